@@ -1,0 +1,30 @@
+# clusterspace: `make demo` and `make test` each set everything up on a fresh machine.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test lint vermin setup clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/cluster --log-level WARNING up --duration 30 --plot out/demo --log-dir out/demo/logs --summary-json out/demo/summary.json
+
+vermin: $(STAMP)
+	$(VENV)/bin/vermin --no-tips --target=3.5- --violations $$($(PY) -m agents.brickside)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+test: $(STAMP) vermin
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -1,0 +1,60 @@
+"""The agent's configuration schema (one frozen config per agent process).
+
+Brick-side module: Python 3.5 compatible, standard library only.
+"""
+
+import re
+
+from protocol.config import BOOL, FLOAT, FLOATS, INT, STR, Field, Schema
+
+_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+
+
+def _valid_id(value):
+    if not _ID.match(value):
+        return "%r is not a valid id ([A-Za-z0-9_-]{1,32})" % (value,)
+    return None
+
+
+AGENT_SCHEMA = Schema("AgentConfig", [
+    Field("robot_id", STR, "r1", "robot id, also the zenoh key segment", check=_valid_id),
+    Field("cluster", STR, "demo", "cluster name (key prefix cs/<cluster>/...)",
+          check=_valid_id),
+    Field("router", STR, "tcp/127.0.0.1:7447", "zenoh router endpoint to connect to"),
+    Field("backend", STR, "ideal", "hardware backend", choices=("ideal", "sim", "ev3dev")),
+    Field("control_period_s", FLOAT, 0.01, "inner-loop (PID) period, s",
+          minimum=0.001, maximum=0.1),
+    Field("state_period_s", FLOAT, 0.025, "state publishing period, s",
+          minimum=0.001, maximum=1.0),
+    Field("cmd_timeout_s", FLOAT, 0.25,
+          "watchdog: a command older than this (local receive time) stops the robot, s",
+          minimum=0.01, maximum=10.0),
+    Field("stop_decel_radps2", FLOAT, 200.0,
+          "wheel deceleration while the watchdog ramps the robot to a stop, rad/s^2",
+          minimum=1.0),
+    Field("wheel_radius_m", FLOAT, 0.028, "wheel radius, m (EV3 wheel: 56 mm diameter)",
+          minimum=0.001, maximum=1.0),
+    Field("wheel_separation_m", FLOAT, 0.118, "distance between the wheel contact points, m",
+          minimum=0.01, maximum=5.0),
+    Field("max_wheel_speed_radps", FLOAT, 15.0,
+          "wheel speed limit; both wheels are scaled together above it, rad/s",
+          minimum=0.1, maximum=100.0),
+    Field("full_duty_speed_radps", FLOAT, 17.0,
+          "no-load wheel speed at 100 % duty (PID feed-forward, ideal plant), rad/s",
+          minimum=0.1, maximum=200.0),
+    Field("pid_kp", FLOAT, 2.0, "wheel PID proportional gain, % duty per rad/s", minimum=0.0),
+    Field("pid_ki", FLOAT, 20.0, "wheel PID integral gain, % duty per rad", minimum=0.0),
+    Field("pid_kd", FLOAT, 0.0, "wheel PID derivative gain (on measurement), % duty per rad/s^2",
+          minimum=0.0),
+    Field("backlash_rad", FLOAT, 0.0,
+          "gear play between encoder and wheel compensated in odometry, rad", minimum=0.0,
+          maximum=1.0),
+    Field("initial_pose", FLOATS, (0.0, 0.0, 0.0),
+          "initial odometry pose x_m,y_m,theta_rad (and the simulated robot's start)",
+          length=3),
+    Field("lease_ms", INT, 1000,
+          "zenoh transport lease announced by the agent: a frozen agent is noticed "
+          "after ~3/4 of it, ms", minimum=100, maximum=60000),
+    Field("publish_truth", BOOL, True,
+          "publish the simulated ground-truth pose on the truth key (sim backends only)"),
+])

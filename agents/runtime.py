@@ -1,0 +1,156 @@
+"""The agent's runtime: link + codec around :class:`~agents.core.AgentCore`.
+
+:meth:`AgentRuntime.step` is one tick at local time ``now_s``:
+
+1. drain the link; decode ``cmd`` frames and hand valid ones for this robot to the
+   core (local receive time = ``now_s``); apply ``fault`` frames to the link's fault
+   layer when it has one; reject (count, log once per reason) everything else;
+2. ``core.tick(now_s)``: read -> odometry -> watchdog -> PID -> write;
+3. publish ``state`` (and ``truth`` for simulated backends) every ``state_period_s``.
+
+:func:`run_realtime` drives it at ``control_period_s`` on the monotonic clock; any
+exception stops the motors before it propagates.
+
+Brick-side module: Python 3.5 compatible, standard library + msgpack only.
+"""
+
+import logging
+import time
+
+from protocol import codec
+from protocol.errors import ConfigError, DecodeError, LinkError
+from protocol.link import CMD, FAULT, STATE, TRUTH
+from protocol.messages import Info, State
+
+log = logging.getLogger(__name__)
+
+VERSION = "0.1.0"
+
+
+class AgentRuntime(object):
+    """Runs one robot: ``config`` (agent config), ``core`` (AgentCore), ``link`` (AgentLink)."""
+
+    def __init__(self, config, core, link):
+        self.config = config
+        self.core = core
+        self.link = link
+        self.robot_id = config.robot_id
+        self.rejected = {}
+        self._logged = set()
+        self._state_seq = 0
+        self._next_state_s = None
+        self.commands_applied = 0
+        self.fault_spec = {}
+        self.link.set_info(self._info_frame(0.0))
+
+    def _info_frame(self, now_s):
+        cfg = self.config
+        return codec.encode(Info(
+            id=self.robot_id, seq=0, t=now_s, backend=self.core.hardware.name,
+            version=VERSION, wheel_radius_m=cfg.wheel_radius_m,
+            wheel_separation_m=cfg.wheel_separation_m,
+            max_wheel_speed_radps=cfg.max_wheel_speed_radps, fault=dict(self.fault_spec)))
+
+    def _reject(self, reason, detail):
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        if reason not in self._logged:
+            self._logged.add(reason)
+            log.warning("[%s] rejected frame (%s): %s; further ones are only counted",
+                        self.robot_id, reason, detail)
+
+    def _ingest(self, now_s):
+        for channel, payload in self.link.receive(now_s):
+            if channel == CMD:
+                try:
+                    msg = codec.decode(payload, expected_kind="cmd")
+                except DecodeError as exc:
+                    self._reject("decode", str(exc))
+                    continue
+                if msg.id != self.robot_id:
+                    self._reject("wrong_id", "command for %r" % (msg.id,))
+                    continue
+                if self.core.offer_command(msg.seq, msg.twist, msg.ttl_s, now_s):
+                    self.commands_applied += 1
+                else:
+                    self._reject("stale_seq", "command seq %d" % msg.seq)
+            elif channel == FAULT:
+                self._apply_fault(payload, now_s)
+            else:
+                self._reject("channel", "unexpected channel %r" % (channel,))
+
+    def _apply_fault(self, payload, now_s):
+        try:
+            msg = codec.decode(payload, expected_kind="fault")
+        except DecodeError as exc:
+            self._reject("decode", str(exc))
+            return
+        if msg.id != self.robot_id:
+            self._reject("wrong_id", "fault for %r" % (msg.id,))
+            return
+        apply = getattr(self.link, "apply_fault", None)
+        if apply is None:
+            self._reject("no_fault_layer", "this link has no fault layer")
+            return
+        try:
+            apply(msg.spec, now_s)
+        except ConfigError as exc:
+            self._reject("bad_fault", str(exc))
+            return
+        self.fault_spec = dict(msg.spec)
+        log.info("[%s] fault layer now %s", self.robot_id, self.fault_spec or "clear")
+        self.link.set_info(self._info_frame(now_s))
+
+    def step(self, now_s):
+        """One agent tick at local monotonic time ``now_s`` (s)."""
+        self._ingest(now_s)
+        self.core.tick(now_s)
+        if self._next_state_s is None or now_s >= self._next_state_s:
+            self._publish(now_s)
+            period = self.config.state_period_s
+            if self._next_state_s is None or now_s - self._next_state_s > period:
+                self._next_state_s = now_s + period
+            else:
+                self._next_state_s += period
+
+    def _publish(self, now_s):
+        core = self.core
+        self._state_seq += 1
+        state = State(id=self.robot_id, seq=self._state_seq, t=now_s,
+                      pose=list(core.pose), twist=list(core.twist),
+                      wheel_speeds=list(core.wheel_speeds), cmd_seq=core.cmd_seq,
+                      flags=list(core.flags))
+        try:
+            self.link.send(STATE, codec.encode(state), now_s)
+            truth = core.hardware.truth_pose() if self.config.publish_truth else None
+            if truth is not None:
+                self.link.send(TRUTH, codec.encode(state._replace(pose=list(truth))), now_s)
+        except LinkError as exc:
+            self._reject("send_failed", str(exc))
+
+    def stop(self):
+        """Stop the motors (safe to call more than once)."""
+        self.core.stop()
+
+
+def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=time.sleep):
+    """Call ``runtime.step(clock())`` every ``period_s`` until ``should_stop()``.
+
+    Absolute deadlines (no drift); after an overrun of more than a period the missed
+    deadlines are skipped.  The motors are stopped on every exit path, including
+    exceptions, which are re-raised after the stop.  Returns the overrun count.
+    """
+    overruns = 0
+    try:
+        next_s = clock()
+        while not should_stop():
+            runtime.step(clock())
+            next_s += period_s
+            delay = next_s - clock()
+            if delay > 0:
+                sleep(delay)
+            elif delay < -period_s:
+                overruns += 1
+                next_s = clock()
+    finally:
+        runtime.stop()
+    return overruns

@@ -1,0 +1,119 @@
+"""End-of-run summary and figures from a coordinator ``status`` history."""
+
+import math
+import os
+
+import numpy as np
+
+UNITS = {"x_c": "m", "y_c": "m", "Q_c": "rad", "d_c": "m"}
+#: convergence thresholds of the demo (issue 2): |e_d_c| < 1 cm, |e_Q_c| < 0.05 rad
+CONVERGED = {"d_c": 0.01, "Q_c": 0.05}
+
+
+def running_samples(history):
+    """Return ``(t_s, statuses)`` of the samples taken while the cluster was running.
+
+    ``history`` is a list of ``(local_time_s, Status)``; ``t_s`` starts at 0 at the
+    first running sample.
+    """
+    rows = [(t, m) for t, m in history if m.mode == "running"]
+    if not rows:
+        return np.zeros(0), []
+    t0 = rows[0][0]
+    return np.array([t - t0 for t, _ in rows]), [m for _, m in rows]
+
+
+def summarize(history):
+    """Return ``{"text": str, "json": dict}`` with the final cluster errors."""
+    t, msgs = running_samples(history)
+    if not msgs:
+        text = "the cluster never ran (no status in mode 'running' was received)"
+        return {"text": text, "json": {"ran": False}}
+    names = list(msgs[-1].names)
+    err = np.array([m.error for m in msgs])
+    tail = err[t >= t[-1] * 0.9] if t[-1] > 0 else err[-1:]
+    final = dict(zip(names, [float(v) for v in err[-1]]))
+    mean_tail = dict(zip(names, [float(v) for v in np.mean(np.abs(tail), axis=0)]))
+    converged = all(abs(final[k]) < v for k, v in CONVERGED.items() if k in final)
+    modes = {}
+    for _, m in history:
+        modes[m.mode] = modes.get(m.mode, 0) + 1
+    watchdog = sum(1 for m in msgs for e in m.robots.values() if "watchdog" in e.get("flags", ()))
+    lines = ["cluster ran for %.1f s (%d status samples while running)" % (t[-1], len(msgs)),
+             "final cluster errors (reference - measured):"]
+    for n in names:
+        lines.append("  e_%-4s = %+9.4f %-3s  (mean |e| over the last 10 %%: %.4f)"
+                     % (n, final[n], UNITS.get(n, ""), mean_tail[n]))
+    lines.append("formation converged (|e_d_c| < 1 cm and |e_Q_c| < 0.05 rad): %s"
+                 % ("yes" if converged else "NO"))
+    return {"text": "\n".join(lines),
+            "json": {"ran": True, "duration_s": float(t[-1]), "final_error": final,
+                     "mean_abs_error_last_10pct": mean_tail, "converged": converged,
+                     "status_samples": len(msgs), "modes": modes,
+                     "watchdog_samples_while_running": watchdog}}
+
+
+def _reference_robot_positions(ref):
+    """Robot positions of the two-robot cluster for reference ``[x_c, y_c, Q_c, d_c]``."""
+    x, y, q, d = ref
+    phi = q - math.pi / 2
+    return (x + d * math.cos(phi), y + d * math.sin(phi)), (x - d * math.cos(phi),
+                                                           y - d * math.sin(phi))
+
+
+def write_figures(history, out_dir):
+    """Write ``paths.png`` and ``errors.png`` into ``out_dir``; return their paths."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    t, msgs = running_samples(history)
+    paths = []
+    if not msgs:
+        return paths
+    names = list(msgs[-1].names)
+    robot_ids = sorted(msgs[-1].robots)
+
+    fig, ax = plt.subplots(figsize=(6, 7))
+    ref = np.array([m.reference for m in msgs])
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference centre")
+    if len(robot_ids) == 2 and ref.shape[1] >= 4:
+        pts = [_reference_robot_positions(r) for r in ref]
+        for k, rid in enumerate(robot_ids):
+            ax.plot([p[k][0] for p in pts], [p[k][1] for p in pts], ":", lw=1,
+                    color="C%d" % k, label="reference %s" % rid)
+    for k, rid in enumerate(robot_ids):
+        pose = np.array([m.robots[rid]["pose"] for m in msgs if "pose" in m.robots[rid]])
+        if len(pose):
+            ax.plot(pose[:, 0], pose[:, 1], "-", color="C%d" % k, lw=2, label=rid)
+            ax.plot(pose[0, 0], pose[0, 1], "o", color="C%d" % k)
+    cl = np.array([m.cluster for m in msgs])
+    ax.plot(cl[:, 0], cl[:, 1], "-", color="0.4", lw=1, label="cluster centre")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("robot paths (odometry) and reference")
+    path = os.path.join(out_dir, "paths.png")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(path)
+
+    err = np.array([m.error for m in msgs])
+    fig, axes = plt.subplots(len(names), 1, figsize=(7, 1.8 * len(names) + 1), sharex=True)
+    for i, n in enumerate(names):
+        axes[i].plot(t, err[:, i], lw=1.5)
+        axes[i].axhline(0.0, color="k", lw=0.5)
+        axes[i].set_ylabel("e_%s [%s]" % (n, UNITS.get(n, "")))
+        axes[i].grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time since the cluster started [s]")
+    axes[0].set_title("cluster errors (reference - measured)")
+    path = os.path.join(out_dir, "errors.png")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(path)
+    return paths

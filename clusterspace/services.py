@@ -1,0 +1,131 @@
+"""Long-running services behind the CLI: router, coordinator and agent processes.
+
+This is the only layer that chooses implementations (zenoh link, backend,
+controller, reference) and installs signal handlers; everything below it is
+constructed from typed configs.
+"""
+
+import logging
+import signal
+import threading
+import time
+
+from agents.backends.ideal import IdealBackend
+from agents.core import AgentCore
+from agents.runtime import AgentRuntime
+from agents.runtime import run_realtime as run_agent_realtime
+from coordinator.cluster import make_cluster
+from coordinator.controllers.pd import ClusterPD, PDGains
+from coordinator.reference import ConstantReference, LineReference
+from coordinator.runtime import CoordinatorRuntime
+from coordinator.runtime import run_realtime as run_coordinator_realtime
+from protocol.errors import ConfigError
+from protocol.zenoh_link import ZenohAgentLink, ZenohCoordinatorLink, make_config, open_session
+
+log = logging.getLogger(__name__)
+
+
+class StopFlag(object):
+    """Set by SIGINT/SIGTERM; polled by the loops."""
+
+    def __init__(self):
+        self._event = threading.Event()
+
+    def __call__(self):
+        return self._event.is_set()
+
+    def set(self, *_args):
+        self._event.set()
+
+    def wait(self, timeout_s):
+        return self._event.wait(timeout_s)
+
+    def install(self):
+        signal.signal(signal.SIGINT, self.set)
+        signal.signal(signal.SIGTERM, self.set)
+        return self
+
+
+def run_router(listen, stop):
+    """Run a zenoh router listening on ``listen`` (list of endpoints) until ``stop()``."""
+    session = open_session(make_config("router", listen=listen))
+    log.info("zenoh router listening on %s", ", ".join(listen))
+    try:
+        while not stop.wait(0.2):
+            pass
+    finally:
+        session.close()
+        log.info("zenoh router stopped")
+
+
+def build_hardware(config):
+    """Return the hardware backend named by ``config.backend``."""
+    if config.backend == "ideal":
+        return IdealBackend(config.wheel_radius_m, config.wheel_separation_m,
+                            full_duty_speed_radps=config.full_duty_speed_radps,
+                            pose=config.initial_pose)
+    raise ConfigError("config key 'backend': %r is not available yet in this build "
+                      "(available: ideal)" % (config.backend,))
+
+
+def run_agent(config, stop, link=None):
+    """Run one agent until ``stop()``; motors are stopped on every exit path."""
+    hardware = build_hardware(config)
+    core = AgentCore(config, hardware)
+    if link is None:
+        link = ZenohAgentLink(config.robot_id, cluster=config.cluster, router=config.router,
+                              lease_ms=config.lease_ms)
+    runtime = AgentRuntime(config, core, link)
+    log.info("[%s] agent up: backend %s, router %s, period %.3f s", config.robot_id,
+             hardware.name, config.router, config.control_period_s)
+    try:
+        run_agent_realtime(runtime, config.control_period_s, stop)
+    finally:
+        hardware.close()
+        link.close()
+        log.info("[%s] agent stopped (motors off)", config.robot_id)
+    return runtime
+
+
+def build_reference(config):
+    """Return the reference path described by the coordinator config."""
+    if config.reference_kind == "line":
+        heading = "path" if config.reference_heading_follows_path \
+            else config.reference_heading_rad
+        return LineReference(origin_m=config.reference_origin_m,
+                             velocity_mps=config.reference_velocity_mps,
+                             heading_rad=heading, shape=config.reference_shape)
+    pose = tuple(config.reference_origin_m) + (config.reference_heading_rad,) + \
+        tuple(config.reference_shape)
+    return ConstantReference(pose)
+
+
+def build_controller(config, cluster):
+    """Return the cluster controller named by ``config.controller``."""
+    kwargs = {"feedforward": config.pd_feedforward}
+    if config.pd_kp is not None:
+        kwargs["kp"] = config.pd_kp
+    if config.pd_kd is not None:
+        kwargs["kd"] = config.pd_kd
+    if config.pd_k_low is not None:
+        kwargs["k_low"] = config.pd_k_low
+    return ClusterPD(PDGains(**kwargs), cluster)
+
+
+def run_coordinator(config, stop, link=None):
+    """Run the coordinator until ``stop()``; robots are commanded to stop at the end."""
+    cluster = make_cluster(config.kind)
+    if link is None:
+        link = ZenohCoordinatorLink(cluster=config.cluster, router=config.router)
+    runtime = CoordinatorRuntime(config, cluster, build_controller(config, cluster),
+                                 build_reference(config), link)
+    log.info("coordinator up: cluster %s, robots %s, controller %s, period %.3f s",
+             config.cluster, ",".join(config.robots), config.controller,
+             config.control_period_s)
+    try:
+        run_coordinator_realtime(runtime, config.control_period_s, stop)
+        runtime.stop_all(time.monotonic())
+    finally:
+        link.close()
+        log.info("coordinator stopped")
+    return runtime

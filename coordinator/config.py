@@ -1,0 +1,60 @@
+"""The coordinator's configuration schema (one frozen config per coordinator)."""
+
+import re
+
+from protocol.config import BOOL, FLOAT, FLOATS, STR, STRS, Field, Schema
+
+_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+
+
+def _valid_id(value):
+    return None if _ID.match(value) else "%r is not a valid id" % (value,)
+
+
+def _valid_ids(values):
+    if len(values) < 2:
+        return "a cluster needs at least two robots"
+    if len(set(values)) != len(values):
+        return "robot ids must be unique"
+    for v in values:
+        if not _ID.match(v):
+            return "%r is not a valid robot id" % (v,)
+    return None
+
+
+COORDINATOR_SCHEMA = Schema("CoordinatorConfig", [
+    Field("cluster", STR, "demo", "cluster name (key prefix cs/<cluster>/...)",
+          check=_valid_id),
+    Field("coordinator_id", STR, "coordinator", "id carried in status messages",
+          check=_valid_id),
+    Field("router", STR, "tcp/127.0.0.1:7447", "zenoh router endpoint to connect to"),
+    Field("robots", STRS, ("r1", "r2"), "robot ids in cluster order (robot 1 first)",
+          check=_valid_ids),
+    Field("kind", STR, "two", "cluster kind", choices=("two",)),
+    Field("control_period_s", FLOAT, 0.025, "control loop period, s (thesis: 25 ms)",
+          minimum=0.001, maximum=1.0),
+    Field("controller", STR, "pd", "cluster controller", choices=("pd",)),
+    Field("state_timeout_s", FLOAT, 0.3,
+          "a robot whose newest state is older than this makes the cluster degraded, s",
+          minimum=0.01, maximum=10.0),
+    Field("cmd_ttl_s", FLOAT, 0.25, "validity carried by every command (ttl_s), s",
+          minimum=0.01, maximum=10.0),
+    Field("reference_kind", STR, "line", "reference path", choices=("line", "constant")),
+    Field("reference_origin_m", FLOATS, (0.3, 0.0),
+          "line: cluster centre x_c, y_c at t = 0, m; constant: the held centre", length=2),
+    Field("reference_velocity_mps", FLOATS, (0.0, 0.1), "line: centre velocity, m/s",
+          length=2),
+    Field("reference_heading_rad", FLOAT, 1.5707963267948966, "cluster heading Q_c, rad"),
+    Field("reference_heading_follows_path", BOOL, False,
+          "line: heading = direction of motion atan2(vy, vx) instead of reference_heading_rad"),
+    Field("reference_shape", FLOATS, (0.25,), "shape variables; two robots: d_c (half the "
+          "spacing), m", length=1),
+    Field("pd_kp", FLOATS, None, "PD proportional gains for x_c, y_c, Q_c, d_c, 1/s "
+          "(default: the controller's)", length=4, nullable=True),
+    Field("pd_kd", FLOATS, None, "PD derivative gains for x_c, y_c, Q_c, d_c (default: the "
+          "controller's)", length=4, nullable=True),
+    Field("pd_k_low", FLOATS, None, "low-level heading gains k1, k2 of thesis eq. 3.9, 1/s "
+          "(default: the controller's)", length=2, nullable=True),
+    Field("pd_feedforward", BOOL, True,
+          "add the reference velocity to the PD command (the thesis has none)"),
+])

@@ -1,0 +1,147 @@
+"""Wire message types of the clusterspace protocol (schema version 1).
+
+Each message is an immutable :func:`collections.namedtuple` subclass with a ``KIND``
+class attribute (the ``kind`` field on the wire).  Constructing one does **not**
+validate it (that would cost time in every loop); :func:`protocol.codec.encode`
+validates before anything reaches the wire, :func:`protocol.codec.decode` validates
+everything it returns, and :func:`protocol.codec.validate` can be called explicitly.
+
+Common fields of every message:
+
+* ``id``  -- sender id (robot id; for ``Status`` the coordinator id), ``[A-Za-z0-9_-]{1,32}``.
+* ``seq`` -- per-sender, per-kind counter, int, ``0 <= seq < 2**63``.
+* ``t``   -- sender's monotonic clock in seconds (finite float).  Never compared across
+  machines; receivers time everything by their own receive clock.
+
+Vectors are lists of finite numbers (int or float, never bool) of exact length; the
+decoder returns them as lists of float.  SI units everywhere, REP-103 frames (x forward,
+y left, angles counter-clockwise positive).  See ``docs/protocol.md`` for the full
+specification.
+
+Brick-side module: Python 3.5 compatible, standard library only.
+"""
+
+import collections
+
+__all__ = [
+    "SCHEMA_VERSION", "KINDS", "MESSAGE_TYPES",
+    "FLAG_WATCHDOG", "FLAG_SATURATED", "KNOWN_FLAGS",
+    "MAX_FLAGS", "MAX_FLAG_LEN", "MAX_TEXT_LEN", "MAX_SPEC_ENTRIES", "MAX_SPEC_KEY_LEN",
+    "MAX_SPEC_STR_LEN", "MAX_STATUS_DIMS", "MAX_STATUS_ROBOTS", "MAX_ROBOT_ENTRIES",
+    "MAX_ROBOT_LIST_LEN", "SEQ_LIMIT",
+    "State", "Cmd", "Info", "Fault", "Status",
+]
+
+SCHEMA_VERSION = 1
+
+#: ``seq`` and ``cmd_seq`` are below this bound (fits a signed 64-bit integer).
+SEQ_LIMIT = 2 ** 63
+
+#: Known ``State.flags`` (unknown flags are allowed and passed through).
+FLAG_WATCHDOG = "watchdog"     # no fresh command: the agent is stopping / stopped the robot
+FLAG_SATURATED = "saturated"   # a wheel speed set-point was clipped to the motor limit
+KNOWN_FLAGS = (FLAG_WATCHDOG, FLAG_SATURATED)
+
+# Schema size limits (checked by the codec in both directions).
+MAX_FLAGS = 16            # State.flags entries
+MAX_FLAG_LEN = 32         # characters per flag (1..32)
+MAX_TEXT_LEN = 64         # Info.backend, Info.version, Status.mode, Status.names items
+MAX_SPEC_ENTRIES = 32     # Fault.spec / Info.fault entries
+MAX_SPEC_KEY_LEN = 64     # characters per spec key (1..64)
+MAX_SPEC_STR_LEN = 256    # characters per str spec value
+MAX_STATUS_DIMS = 256     # Status.names / cluster / reference / error length
+MAX_STATUS_ROBOTS = 256   # Status.robots entries
+MAX_ROBOT_ENTRIES = 32    # entries of one Status.robots[<id>] map
+MAX_ROBOT_LIST_LEN = 32   # items of a list value inside a Status.robots[<id>] map
+
+
+class State(collections.namedtuple(
+        "State", "id seq t pose twist wheel_speeds cmd_seq flags")):
+    """Robot state, agent -> all, on ``cs/<cluster>/robot/<id>/state`` (best effort).
+
+    * ``id`` (str): robot id.  ``seq`` (int): state counter.  ``t`` (float, s): agent clock.
+    * ``pose`` ``[x_m, y_m, theta_rad]``: odometry pose in the robot's odometry frame,
+      ``theta_rad`` wrapped to (-pi, pi].
+    * ``twist`` ``[v_mps, w_radps]``: measured forward speed (m/s) and yaw rate (rad/s).
+    * ``wheel_speeds`` ``[left_radps, right_radps]``: measured wheel speeds (rad/s).
+    * ``cmd_seq`` (int): ``seq`` of the last command applied, ``-1`` if none yet.
+    * ``flags`` (list of str): at most 16 flags of 1..32 characters; known ones are
+      ``"watchdog"`` and ``"saturated"``, unknown ones are allowed.
+    """
+
+    __slots__ = ()
+    KIND = "state"
+
+
+class Cmd(collections.namedtuple("Cmd", "id seq t twist ttl_s")):
+    """Velocity command, coordinator -> one robot, on ``cs/<cluster>/robot/<id>/cmd``.
+
+    * ``id`` (str): id of the robot the command is for.  ``seq`` (int): command counter;
+      the agent drops commands whose ``seq`` is not greater than the last applied one.
+      ``t`` (float, s): coordinator clock.
+    * ``twist`` ``[v_mps, w_radps]``: commanded forward speed (m/s) and yaw rate (rad/s).
+    * ``ttl_s`` (float > 0, s): how long after its *local receive time* the agent may
+      obey the command (the agent uses ``min(ttl_s, cmd_timeout_s)``).
+    """
+
+    __slots__ = ()
+    KIND = "cmd"
+
+
+class Info(collections.namedtuple(
+        "Info", "id seq t backend version wheel_radius_m wheel_separation_m "
+                "max_wheel_speed_radps fault")):
+    """Robot description, reply of the ``cs/<cluster>/robot/<id>/info`` queryable.
+
+    * ``backend`` (str, 1..64 chars): hardware backend (e.g. ``"ev3dev"``, ``"sim"``).
+    * ``version`` (str, 1..64 chars): agent software version.
+    * ``wheel_radius_m`` (float > 0, m), ``wheel_separation_m`` (float > 0, m: track width),
+      ``max_wheel_speed_radps`` (float > 0, rad/s).
+    * ``fault`` (dict): the fault spec currently active on the robot's link (same rules
+      as :attr:`Fault.spec`), ``{}`` when none.
+    """
+
+    __slots__ = ()
+    KIND = "info"
+
+
+class Fault(collections.namedtuple("Fault", "id seq t spec")):
+    """Runtime fault injection, tool -> one robot, on ``cs/<cluster>/robot/<id>/fault``.
+
+    * ``id`` (str): id of the robot whose link gets the fault.
+    * ``spec`` (dict): at most 32 entries, keys str of 1..64 characters, values
+      finite number, bool, str (<= 256 characters) or None.  Its meaning is defined by
+      the fault model, not by the protocol; ``{}`` clears all faults.
+    """
+
+    __slots__ = ()
+    KIND = "fault"
+
+
+class Status(collections.namedtuple(
+        "Status", "id seq t mode names cluster reference error robots")):
+    """Cluster status, coordinator -> all, on ``cs/<cluster>/status``.
+
+    * ``id`` (str): coordinator id.  ``t`` (float, s): coordinator clock.
+    * ``mode`` (str, 1..64 chars): e.g. ``"waiting"``, ``"running"``, ``"degraded"``,
+      ``"stopped"``.
+    * ``names`` (list of str, 1..64 chars each, at most 256): names of the cluster-space
+      variables, e.g. ``["x_c", "y_c", "theta_c", "phi1", "phi2", "p", "q"]``.
+    * ``cluster``, ``reference``, ``error`` (lists of float, same length as ``names``):
+      cluster state, reference and tracking error as computed by the coordinator, each
+      component in its SI unit (m or rad).
+    * ``robots`` (dict): robot id -> small map (str keys, at most 32 entries; values
+      finite number, bool, str, None or a list of at most 32 such scalars), e.g.
+      ``{"r1": {"age_s": 0.02, "flags": []}}``.
+    """
+
+    __slots__ = ()
+    KIND = "status"
+
+
+#: Message class by wire ``kind``.
+MESSAGE_TYPES = collections.OrderedDict(
+    (cls.KIND, cls) for cls in (State, Cmd, Info, Fault, Status))
+
+#: All wire kinds, in a fixed order.
+KINDS = tuple(MESSAGE_TYPES)

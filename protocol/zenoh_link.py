@@ -1,0 +1,313 @@
+"""Zenoh implementations of the link seam (host side only: zenoh has no EV3 build).
+
+Every session is a zenoh *client* with static ``connect/endpoints`` and multicast
+scouting off; the router is the only peer it needs.  QoS, as in design §4:
+
+* ``state``/``truth``: best effort, congestion DROP, express, REAL_TIME priority —
+  newest wins, old samples are worthless;
+* ``cmd``: reliable, congestion BLOCK, express, REAL_TIME priority;
+* presence: liveliness tokens ``cs/<cluster>/robot/<id>/alive`` and
+  ``cs/<cluster>/coordinator/alive``; agents announce a short transport lease
+  (default 1000 ms) so a frozen agent is noticed in about a second.
+
+Zenoh callbacks run on zenoh's threads: they only append ``(channel, payload)`` to a
+bounded deque that the owning loop drains in ``receive``; no zenoh call is made from
+a callback.  Zenoh errors are mapped to :class:`~protocol.errors.LinkError`.
+"""
+
+import collections
+import json
+import logging
+import threading
+
+import zenoh
+
+from protocol import keys
+from protocol.errors import LinkError
+from protocol.link import CMD, FAULT, STATE, TRUTH, AgentLink, CoordinatorLink
+
+log = logging.getLogger(__name__)
+
+#: frames kept per link before the oldest are dropped (a loop that stalls must not
+#: grow memory without bound)
+INBOX_FRAMES = 4096
+
+_log_init = threading.Lock()
+_log_done = []
+
+
+def init_logging():
+    """Route zenoh's own (Rust) logging from ``RUST_LOG`` or at error level, once."""
+    with _log_init:
+        if not _log_done:
+            zenoh.init_log_from_env_or("error")
+            _log_done.append(True)
+
+
+def make_config(mode="client", connect=(), listen=(), lease_ms=None, extra=None):
+    """Build a ``zenoh.Config``.
+
+    ``mode`` is ``client``, ``peer`` or ``router``; ``connect``/``listen`` are lists of
+    endpoints such as ``tcp/127.0.0.1:7447``; ``lease_ms`` the transport lease this
+    session announces; ``extra`` a mapping of further ``path -> value`` settings
+    (values JSON-encoded).  Multicast scouting is always off.
+    """
+    cfg = zenoh.Config()
+    settings = [("mode", mode), ("scouting/multicast/enabled", False)]
+    if connect:
+        settings.append(("connect/endpoints", list(connect)))
+    if listen:
+        settings.append(("listen/endpoints", list(listen)))
+    if lease_ms is not None:
+        settings.append(("transport/link/tx/lease", int(lease_ms)))
+    if mode == "client":
+        # retry the router forever at start-up instead of failing the process
+        settings.append(("connect/timeout_ms", -1))
+    for key, value in (extra or {}).items():
+        settings.append((key, value))
+    try:
+        for key, value in settings:
+            cfg.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise LinkError("invalid zenoh setting %s: %s" % (key, exc)) from exc
+    return cfg
+
+
+def open_session(config):
+    """Open a zenoh session, mapping zenoh errors to LinkError."""
+    init_logging()
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise LinkError("cannot open zenoh session: %s" % exc) from exc
+
+
+class _Inbox(object):
+    """Thread-safe bounded queue filled by zenoh callbacks, drained by the loop."""
+
+    def __init__(self, maxlen=INBOX_FRAMES):
+        self._q = collections.deque(maxlen=maxlen)
+        self.overflowed = 0
+
+    def put(self, item):
+        if len(self._q) == self._q.maxlen:
+            self.overflowed += 1
+        self._q.append(item)
+
+    def drain(self):
+        out = []
+        q = self._q
+        while True:
+            try:
+                out.append(q.popleft())
+            except IndexError:
+                return out
+
+
+class _Presence(object):
+    """Set of alive keys maintained from a liveliness subscriber's samples."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._alive = set()
+        self.events = collections.deque(maxlen=1024)
+
+    def on_sample(self, sample):
+        key = str(sample.key_expr)
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            if alive:
+                self._alive.add(key)
+            else:
+                self._alive.discard(key)
+        self.events.append((key, alive))
+
+    def snapshot(self):
+        with self._lock:
+            return frozenset(self._alive)
+
+
+class ZenohAgentLink(AgentLink):
+    """Agent side over zenoh.  ``router`` is the endpoint, e.g. ``tcp/127.0.0.1:7447``."""
+
+    def __init__(self, robot_id, cluster=keys.DEFAULT_CLUSTER, router="tcp/127.0.0.1:7447",
+                 lease_ms=1000, session=None, zenoh_extra=None):
+        self.robot_id = keys.validate_id(robot_id)
+        self.cluster = keys.validate_id(cluster, "cluster name")
+        self._own_session = session is None
+        if session is None:
+            session = open_session(make_config("client", connect=[router], lease_ms=lease_ms,
+                                               extra=zenoh_extra))
+        self.session = session
+        self._inbox = _Inbox()
+        self._info = None
+        self._closed = False
+        self._coordinator = _Presence()
+        try:
+            self._state_pub = session.declare_publisher(
+                keys.state_key(cluster, robot_id), congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.REAL_TIME, express=True,
+                reliability=zenoh.Reliability.BEST_EFFORT)
+            self._truth_pub = session.declare_publisher(
+                keys.truth_key(cluster, robot_id), congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA, express=True,
+                reliability=zenoh.Reliability.BEST_EFFORT)
+            self._subs = [
+                session.declare_subscriber(keys.cmd_key(cluster, robot_id),
+                                           lambda s: self._inbox.put((CMD, s.payload.to_bytes()))),
+                session.declare_subscriber(keys.fault_key(cluster, robot_id),
+                                           lambda s: self._inbox.put((FAULT,
+                                                                      s.payload.to_bytes()))),
+                session.liveliness().declare_subscriber(keys.coordinator_alive_key(cluster),
+                                                        self._coordinator.on_sample,
+                                                        history=True),
+            ]
+            self._queryable = session.declare_queryable(keys.info_key(cluster, robot_id),
+                                                        self._on_info_query)
+            self._token = session.liveliness().declare_token(keys.alive_key(cluster, robot_id))
+        except zenoh.ZError as exc:
+            self.close()
+            raise LinkError("zenoh agent link for %s: %s" % (robot_id, exc)) from exc
+
+    def _on_info_query(self, query):
+        info = self._info
+        if info is not None:
+            query.reply(query.key_expr, info)
+
+    def send(self, channel, payload, now_s):
+        if self._closed:
+            raise LinkError("link of %s is closed" % self.robot_id)
+        pub = self._state_pub if channel == STATE else self._truth_pub if channel == TRUTH \
+            else None
+        if pub is None:
+            raise ValueError("an agent cannot send on channel %r" % (channel,))
+        try:
+            pub.put(payload)
+        except zenoh.ZError as exc:
+            raise LinkError("publishing %s of %s: %s" % (channel, self.robot_id, exc)) from exc
+
+    def receive(self, now_s):
+        return self._inbox.drain()
+
+    def set_info(self, payload):
+        self._info = bytes(payload)
+
+    def coordinator_present(self):
+        return bool(self._coordinator.snapshot())
+
+    @property
+    def inbox_overflowed(self):
+        return self._inbox.overflowed
+
+    def close(self):
+        if self._closed:
+            return
+        self._closed = True
+        if self._own_session and getattr(self, "session", None) is not None:
+            try:
+                self.session.close()
+            except zenoh.ZError as exc:  # closing must never raise
+                log.debug("closing zenoh session of %s: %s", self.robot_id, exc)
+
+
+class ZenohCoordinatorLink(CoordinatorLink):
+    """Coordinator side over zenoh for the cluster named ``cluster``."""
+
+    def __init__(self, cluster=keys.DEFAULT_CLUSTER, router="tcp/127.0.0.1:7447",
+                 session=None, announce=True, zenoh_extra=None):
+        self.cluster = keys.validate_id(cluster, "cluster name")
+        self._own_session = session is None
+        if session is None:
+            session = open_session(make_config("client", connect=[router], extra=zenoh_extra))
+        self.session = session
+        self._inbox = _Inbox(maxlen=INBOX_FRAMES * 4)
+        self._closed = False
+        self._presence = _Presence()
+        self._cmd_pubs = {}
+        self._prefix_len = len("cs/%s/robot/" % cluster)
+        try:
+            self._subs = [
+                session.declare_subscriber(keys.robot_wildcard(cluster, STATE),
+                                           self._on_robot_sample),
+                session.declare_subscriber(keys.robot_wildcard(cluster, TRUTH),
+                                           self._on_robot_sample),
+                session.liveliness().declare_subscriber(keys.robot_wildcard(cluster, "alive"),
+                                                        self._presence.on_sample, history=True),
+            ]
+            self._status_pub = session.declare_publisher(
+                keys.status_key(cluster), congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA, reliability=zenoh.Reliability.BEST_EFFORT)
+            self._token = (session.liveliness().declare_token(
+                keys.coordinator_alive_key(cluster)) if announce else None)
+        except zenoh.ZError as exc:
+            self.close()
+            raise LinkError("zenoh coordinator link for %s: %s" % (cluster, exc)) from exc
+
+    def _on_robot_sample(self, sample):
+        key = str(sample.key_expr)
+        rest = key[self._prefix_len:]
+        robot_id, _, channel = rest.partition("/")
+        self._inbox.put((robot_id, channel, sample.payload.to_bytes()))
+
+    def send(self, robot_id, channel, payload, now_s):
+        if self._closed:
+            raise LinkError("coordinator link is closed")
+        pub = self._cmd_pubs.get((robot_id, channel))
+        try:
+            if pub is None:
+                if channel == CMD:
+                    pub = self.session.declare_publisher(
+                        keys.cmd_key(self.cluster, robot_id),
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                        priority=zenoh.Priority.REAL_TIME, express=True,
+                        reliability=zenoh.Reliability.RELIABLE)
+                elif channel == FAULT:
+                    pub = self.session.declare_publisher(
+                        keys.fault_key(self.cluster, robot_id),
+                        reliability=zenoh.Reliability.RELIABLE)
+                else:
+                    raise ValueError("the coordinator cannot send on channel %r" % (channel,))
+                self._cmd_pubs[(robot_id, channel)] = pub
+            pub.put(payload)
+        except zenoh.ZError as exc:
+            raise LinkError("sending %s to %s: %s" % (channel, robot_id, exc)) from exc
+
+    def publish_status(self, payload, now_s):
+        try:
+            self._status_pub.put(payload)
+        except zenoh.ZError as exc:
+            raise LinkError("publishing status: %s" % exc) from exc
+
+    def receive(self, now_s):
+        return self._inbox.drain()
+
+    def present_robots(self):
+        out = set()
+        for key in self._presence.snapshot():
+            rest = key[self._prefix_len:]
+            out.add(rest.partition("/")[0])
+        return frozenset(out)
+
+    def query_info(self, robot_id, timeout_s=1.0):
+        try:
+            replies = self.session.get(keys.info_key(self.cluster, robot_id), timeout=timeout_s)
+            for reply in replies:
+                if reply.ok is not None:
+                    return reply.ok.payload.to_bytes()
+        except zenoh.ZError as exc:
+            raise LinkError("querying info of %s: %s" % (robot_id, exc)) from exc
+        return None
+
+    @property
+    def inbox_overflowed(self):
+        return self._inbox.overflowed
+
+    def close(self):
+        if self._closed:
+            return
+        self._closed = True
+        if self._own_session and getattr(self, "session", None) is not None:
+            try:
+                self.session.close()
+            except zenoh.ZError as exc:
+                log.debug("closing coordinator zenoh session: %s", exc)
