@@ -117,8 +117,10 @@ def run_coordinator(config, stop, link=None):
     cluster = make_cluster(config.kind)
     if link is None:
         link = ZenohCoordinatorLink(cluster=config.cluster, router=config.router)
+    # wall-clock microseconds: a restarted coordinator's commands outrank the old ones
     runtime = CoordinatorRuntime(config, cluster, build_controller(config, cluster),
-                                 build_reference(config), link)
+                                 build_reference(config), link,
+                                 first_cmd_seq=int(time.time() * 1e6))
     log.info("coordinator up: cluster %s, robots %s, controller %s, period %.3f s",
              config.cluster, ",".join(config.robots), config.controller,
              config.control_period_s)

@@ -62,9 +62,14 @@ class CoordinatorRuntime(object):
     definition, ``controller`` an object with ``initial_memory()`` and
     ``step(memory, r, reference_sample, dt_s)``, ``reference`` an object with
     ``evaluate(t_s)``, ``link`` a :class:`~protocol.link.CoordinatorLink`.
+
+    ``first_cmd_seq`` seeds the command sequence.  Agents drop commands whose ``seq``
+    does not exceed the last one they applied, so a *restarted* coordinator must start
+    above its predecessor: the real-time service passes the start-up wall-clock time in
+    microseconds (monotonic across restarts while the host clock is sane).
     """
 
-    def __init__(self, config, cluster, controller, reference, link):
+    def __init__(self, config, cluster, controller, reference, link, first_cmd_seq=0):
         self.config = config
         self.cluster = cluster
         self.controller = controller
@@ -77,7 +82,7 @@ class CoordinatorRuntime(object):
         self.reference_time_s = 0.0
         self.names = tuple(cluster.names[:cluster.n_pose])
         self._last_step_s = None
-        self._cmd_seq = 0
+        self._cmd_seq = int(first_cmd_seq)
         self._status_seq = 0
         self.rejected = {}  # reason -> count
         self._logged = set()

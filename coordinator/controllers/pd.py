@@ -169,14 +169,17 @@ class PDGains:
     ) -> None:
         if unknown:
             raise ConfigError(
-                "unknown PD gain(s) %s; known: %s" % (", ".join(sorted(unknown)), ", ".join(_FIELDS))
+                "unknown PD gain(s) %s; known: %s"
+                % (", ".join(sorted(unknown)), ", ".join(_FIELDS))
             )
         kp_t = _gain_vector(kp, "kp")
         if not all(v > 0.0 for v in kp_t):
             raise ConfigError("kp must be > 0 for every variable, got %r" % (kp_t,))
         kd_t = _gain_vector(kd, "kd")
         if len(kd_t) != len(kp_t):
-            raise ConfigError("kd must have as many values as kp (%d), got %d" % (len(kp_t), len(kd_t)))
+            raise ConfigError(
+                "kd must have as many values as kp (%d), got %d" % (len(kp_t), len(kd_t))
+            )
         if not all(0.0 <= v < 1.0 for v in kd_t):
             raise ConfigError("kd must be in [0, 1) for every variable, got %r" % (kd_t,))
         k1, k2 = _gain_vector(k_low, "k_low", 2)
@@ -223,7 +226,9 @@ def _reference_arrays(reference: Any, n_pose: int) -> tuple[np.ndarray, np.ndarr
     for name, value in (("c_d", c_d), ("c_dot_d", c_dot_d), ("c_ddot_d", c_ddot_d)):
         arr = np.asarray(value, dtype=float)
         if arr.shape != (n_pose,):
-            raise ValueError("reference %s must have shape (%d,), got %s" % (name, n_pose, arr.shape))
+            raise ValueError(
+                "reference %s must have shape (%d,), got %s" % (name, n_pose, arr.shape)
+            )
         if not np.all(np.isfinite(arr)):
             raise ValueError("reference %s must be finite, got %r" % (name, arr.tolist()))
         out.append(arr)

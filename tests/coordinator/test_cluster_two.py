@@ -131,8 +131,9 @@ def test_inverse_of_forward_is_identity(r):
 @settings(max_examples=300, deadline=None)
 @given(cluster_vectors())
 def test_forward_of_inverse_is_identity(c):
-    np.testing.assert_allclose(CLUSTER.difference(CLUSTER.forward(CLUSTER.inverse(c)), c), 0,
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        CLUSTER.difference(CLUSTER.forward(CLUSTER.inverse(c)), c), 0, atol=1e-9
+    )
 
 
 @settings(max_examples=300, deadline=None)

@@ -42,8 +42,7 @@ def test_thesis_line_values():
 def test_line_derivatives_match_finite_differences(x0, y0, vx, vy, heading, t):
     if heading == "path" and vx == 0.0 and vy == 0.0:
         vx = 1.0
-    ref = LineReference(origin_m=(x0, y0), velocity_mps=(vx, vy), heading_rad=heading,
-                        shape=(0.3,))
+    ref = LineReference(origin_m=(x0, y0), velocity_mps=(vx, vy), heading_rad=heading, shape=(0.3,))
     c_d, c_dot, c_ddot = ref.evaluate(t)
 
     def pose(s):
@@ -62,8 +61,7 @@ def test_line_derivatives_match_finite_differences(x0, y0, vx, vy, heading, t):
 def test_path_heading_follows_the_motion(x0, y0, vx, vy, t):
     if math.hypot(vx, vy) < 1e-3:
         vx, vy = 0.5, -0.2
-    ref = LineReference(origin_m=(x0, y0), velocity_mps=(vx, vy), heading_rad="path",
-                        shape=(0.2,))
+    ref = LineReference(origin_m=(x0, y0), velocity_mps=(vx, vy), heading_rad="path", shape=(0.2,))
     a, b = ref.evaluate(t)[0], ref.evaluate(t + 1.0)[0]
     motion = math.atan2(b[1] - a[1], b[0] - a[0])
     assert abs(wrap_to_pi(a[2] - motion)) < 1e-6
@@ -81,8 +79,9 @@ def test_path_heading_examples():
 
 
 def test_fixed_heading_is_wrapped_and_shape_is_passed_through():
-    ref = LineReference(origin_m=(1, 2), velocity_mps=(0, 0), heading_rad=3 * math.pi,
-                        shape=(0.1, 0.2, 0.3))
+    ref = LineReference(
+        origin_m=(1, 2), velocity_mps=(0, 0), heading_rad=3 * math.pi, shape=(0.1, 0.2, 0.3)
+    )
     assert ref.heading_rad == pytest.approx(math.pi)
     assert ref.n_pose == 6
     c_d, c_dot, _ = ref.evaluate(5.0)

@@ -380,6 +380,34 @@ def test_bad_values_are_described_without_recursing():
     expect_field_error(frame, "flags", "got list")
 
 
+@pytest.mark.parametrize("exc", [
+    RecursionError("maximum recursion depth"), MemoryError(), OverflowError("int"),
+    UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"), TypeError("unhashable"),
+    msgpack.ExtraData({}, b"x"), msgpack.StackError(), KeyError("internal"),
+    RuntimeError("anything else"),
+], ids=lambda e: type(e).__name__)
+def test_any_unpacker_exception_becomes_decode_error(monkeypatch, exc):
+    def failing_unpack(data):
+        raise exc
+
+    monkeypatch.setattr(codec, "_unpack", failing_unpack)
+    with pytest.raises(DecodeError, match="^frame: not valid msgpack") as info:
+        decode(b"\x80")
+    assert info.value.__cause__ is exc
+
+
+def test_checker_bug_still_surfaces_as_decode_error(monkeypatch):
+    def broken(field, value):
+        raise ZeroDivisionError("bug")
+
+    cls, fields, post = codec._SCHEMAS["cmd"]
+    fields = tuple((name, broken if name == "ttl_s" else check) for name, check in fields)
+    monkeypatch.setitem(codec._SCHEMAS, "cmd", (cls, fields, post))
+    with pytest.raises(DecodeError, match="validation failed") as info:
+        decode(encode(CMD))
+    assert isinstance(info.value.__cause__, ZeroDivisionError)
+
+
 # ------------------------------------------------------------------- msgpack API seam
 
 def _real_unpackb_as(version_kwargs):

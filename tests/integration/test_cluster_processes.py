@@ -1,0 +1,97 @@
+"""Router, coordinator and two agents as real processes over zenoh on loopback."""
+
+import math
+import signal
+import threading
+import time
+
+import pytest
+
+from clusterspace.up import StatusMonitor
+from protocol import codec, keys
+from protocol.zenoh_link import make_config, open_session
+
+pytestmark = pytest.mark.integration
+
+POSES = {"r1": (0.2, 0.0, math.pi / 2), "r2": (0.0, 0.0, math.pi / 2)}
+
+
+class StateWatcher:
+    """Records (local receive time, State) for every robot of a cluster."""
+
+    def __init__(self, router, cluster):
+        self.session = open_session(make_config("client", connect=[router]))
+        self.lock = threading.Lock()
+        self.samples = []
+        self.sub = self.session.declare_subscriber(keys.robot_wildcard(cluster, "state"),
+                                                   self._on)
+
+    def _on(self, sample):
+        msg = codec.decode(sample.payload.to_bytes(), expected_kind="state")
+        with self.lock:
+            self.samples.append((time.monotonic(), msg))
+
+    def since(self, t0):
+        with self.lock:
+            return [(t, m) for t, m in self.samples if t >= t0]
+
+    def close(self):
+        self.session.close()
+
+
+def start_cluster(processes, router, cluster):
+    processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
+    for rid, pose in POSES.items():
+        processes.start("agent-" + rid, "agent", "--robot-id", rid, "--router", router,
+                        "--cluster", cluster, "--backend", "ideal",
+                        "--set", "initial_pose=%r,%r,%r" % pose)
+
+
+def wait_converged(monitor, timeout_s):
+    """Wait until the formation errors are small; return the status that showed it."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = monitor.latest()
+        if msg is not None and msg.mode == "running":
+            err = dict(zip(msg.names, msg.error))
+            if abs(err["d_c"]) < 0.01 and abs(err["Q_c"]) < 0.05 and \
+                    abs(err["x_c"]) < 0.02 and abs(err["y_c"]) < 0.02:
+                return msg
+        time.sleep(0.05)
+    raise AssertionError("no convergence within %.0f s; last status: %r"
+                         % (timeout_s, monitor.latest()))
+
+
+def test_two_agent_processes_converge_and_stop_when_the_coordinator_dies(processes, router):
+    cluster = "itp"
+    monitor = StatusMonitor(router, cluster)
+    watcher = StateWatcher(router, cluster)
+    try:
+        start_cluster(processes, router, cluster)
+        status = wait_converged(monitor, timeout_s=30.0)
+        for rid in POSES:
+            assert "watchdog" not in status.robots[rid]["flags"]
+
+        coordinator, = [p for p in processes.procs if p.name == "coordinator"]
+        t_kill = time.monotonic()
+        coordinator.send_signal(signal.SIGKILL)
+        coordinator.wait(5)
+        time.sleep(1.0)
+        for rid in POSES:
+            tripped = [t for t, m in watcher.since(t_kill) if m.id == rid and
+                       "watchdog" in m.flags]
+            assert tripped, "%s never reported the watchdog after the coordinator died" % rid
+            delay = tripped[0] - t_kill
+            assert delay < 0.5, "%s reported the watchdog after %.3f s" % (rid, delay)
+            # and it is stopped: the newest states show no motion
+            last = [m for t, m in watcher.since(t_kill + 0.8) if m.id == rid]
+            assert last and all(abs(m.twist[0]) < 1e-3 for m in last)
+        # agents keep running (they are not the ones that died)
+        agents = [p for p in processes.procs if p.name.startswith("agent-")]
+        for proc in agents:
+            assert proc.poll() is None
+        for proc in agents:
+            assert processes.stop(proc) == 0
+    finally:
+        monitor.close()
+        watcher.close()

@@ -1,0 +1,481 @@
+"""Tests of the layered configuration (protocol/config.py) with the real schemas."""
+
+import json
+import math
+
+import pytest
+
+from agents.config import AGENT_SCHEMA
+from coordinator.config import COORDINATOR_SCHEMA
+from protocol.config import FLOAT, Field, Schema, load, parse_overrides, read_file
+from protocol.errors import ConfigError
+
+SCHEMAS = [AGENT_SCHEMA, COORDINATOR_SCHEMA]
+
+
+def write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return str(path)
+
+
+def raises_naming(key, *args, **kwargs):
+    """Run load(*args, **kwargs); assert ConfigError whose message names ``key``."""
+    with pytest.raises(ConfigError) as info:
+        load(*args, **kwargs)
+    assert repr(key) in str(info.value), str(info.value)
+    return info.value
+
+
+# ------------------------------------------------------------------------ defaults
+
+def test_agent_defaults():
+    cfg = load(AGENT_SCHEMA)
+    assert cfg.robot_id == "r1"
+    assert cfg.cluster == "demo"
+    assert cfg.backend == "ideal"
+    assert cfg.control_period_s == 0.01
+    assert cfg.state_period_s == 0.025
+    assert cfg.cmd_timeout_s == 0.25
+    assert cfg.initial_pose == (0.0, 0.0, 0.0)
+    assert cfg.lease_ms == 1000 and type(cfg.lease_ms) is int
+    assert cfg.publish_truth is True
+    assert cfg == AGENT_SCHEMA.defaults()
+    assert isinstance(cfg, AGENT_SCHEMA.type)
+
+
+def test_coordinator_defaults():
+    cfg = load(COORDINATOR_SCHEMA)
+    assert cfg.robots == ("r1", "r2")
+    assert cfg.kind == "two"
+    assert cfg.controller == "pd"
+    assert cfg.reference_origin_m == (0.3, 0.0)
+    assert cfg.reference_velocity_mps == (0.0, 0.1)
+    assert cfg.reference_shape == (0.25,)
+    assert cfg.pd_kp is None and cfg.pd_kd is None and cfg.pd_k_low is None
+    assert cfg.pd_feedforward is True
+    assert cfg.reference_heading_rad == pytest.approx(math.pi / 2)
+
+
+@pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.name)
+def test_every_default_is_valid_and_typed(schema):
+    cfg = schema.defaults()
+    for name, field in schema.fields.items():
+        value = getattr(cfg, name)
+        if value is None:
+            assert field.nullable
+        else:
+            assert field.coerce(value) == value
+
+
+# ------------------------------------------------------------------------ layering
+
+def test_toml_file_overrides_defaults(tmp_path):
+    path = write(tmp_path, "agent.toml",
+                 'robot_id = "r7"\nstate_period_s = 0.05\nlease_ms = 2000\n'
+                 'publish_truth = false\ninitial_pose = [1.0, 2, -0.5]\n')
+    cfg = load(AGENT_SCHEMA, path=path)
+    assert cfg.robot_id == "r7"
+    assert cfg.state_period_s == 0.05
+    assert cfg.lease_ms == 2000
+    assert cfg.publish_truth is False
+    assert cfg.initial_pose == (1.0, 2.0, -0.5)
+    assert all(type(v) is float for v in cfg.initial_pose)
+    assert cfg.cluster == "demo"  # untouched keys keep their default
+
+
+def test_json_file_overrides_defaults(tmp_path):
+    path = write(tmp_path, "coord.json", json.dumps({
+        "robots": ["a", "b", "c"], "cmd_ttl_s": 0.5, "pd_kp": [1, 2, 3, 4],
+        "reference_kind": "constant"}))
+    cfg = load(COORDINATOR_SCHEMA, path=path)
+    assert cfg.robots == ("a", "b", "c")
+    assert cfg.cmd_ttl_s == 0.5
+    assert cfg.pd_kp == (1.0, 2.0, 3.0, 4.0)
+    assert cfg.reference_kind == "constant"
+    assert cfg.kind == "two"
+
+
+def test_flags_override_file_and_none_means_not_given(tmp_path):
+    path = write(tmp_path, "agent.json",
+                 json.dumps({"robot_id": "file", "cluster": "filecluster",
+                             "cmd_timeout_s": 0.5}))
+    cfg = load(AGENT_SCHEMA, path=path,
+               flags={"robot_id": "flag", "cluster": None, "lease_ms": None})
+    assert cfg.robot_id == "flag"
+    assert cfg.cluster == "filecluster"  # None flag: the file value stays
+    assert cfg.lease_ms == 1000  # None flag: the default stays
+    assert cfg.cmd_timeout_s == 0.5
+
+
+def test_set_overrides_flags_and_file_later_wins(tmp_path):
+    path = write(tmp_path, "agent.toml", 'robot_id = "file"\nlease_ms = 300\n')
+    cfg = load(AGENT_SCHEMA, path=path, flags={"robot_id": "flag", "lease_ms": 400},
+               overrides=["robot_id=set1", "lease_ms=500", "robot_id=set2"])
+    assert cfg.robot_id == "set2"
+    assert cfg.lease_ms == 500
+
+
+def test_full_layer_order(tmp_path):
+    path = write(tmp_path, "agent.json", json.dumps({
+        "state_period_s": 0.1, "cmd_timeout_s": 0.2, "control_period_s": 0.02}))
+    cfg = load(AGENT_SCHEMA, path=path,
+               flags={"cmd_timeout_s": 0.3, "control_period_s": 0.03},
+               overrides=["control_period_s=0.04"])
+    assert cfg.wheel_radius_m == 0.028  # default
+    assert cfg.state_period_s == 0.1  # file
+    assert cfg.cmd_timeout_s == 0.3  # flag
+    assert cfg.control_period_s == 0.04  # --set
+
+
+def test_set_strings_are_coerced():
+    cfg = load(AGENT_SCHEMA, overrides=[
+        " publish_truth = no ", "initial_pose=[1, 2.5, -3]", "lease_ms=250",
+        "wheel_radius_m=0.03", "router=tcp/10.0.0.1:7447"])
+    assert cfg.publish_truth is False
+    assert cfg.initial_pose == (1.0, 2.5, -3.0)
+    assert cfg.lease_ms == 250
+    assert cfg.wheel_radius_m == 0.03
+    assert cfg.router == "tcp/10.0.0.1:7447"  # only the first '=' splits
+    cfg = load(COORDINATOR_SCHEMA, overrides=["robots=a, b,c", "pd_feedforward=off"])
+    assert cfg.robots == ("a", "b", "c")
+    assert cfg.pd_feedforward is False
+
+
+@pytest.mark.parametrize("text,expected", [
+    ("1", True), ("true", True), ("YES", True), ("on", True),
+    ("0", False), ("False", False), ("no", False), ("off", False)])
+def test_bool_spellings(text, expected):
+    assert load(AGENT_SCHEMA, overrides=["publish_truth=" + text]).publish_truth is expected
+
+
+def test_parse_overrides():
+    out = parse_overrides(["a=1", "b = x=y ", "a=2"])
+    assert list(out.items()) == [("a", "2"), ("b", "x=y")]
+    assert parse_overrides(None) == {}
+    assert parse_overrides(["empty="]) == {"empty": ""}
+    for bad in ("novalue", "=3", " =3"):
+        with pytest.raises(ConfigError):
+            parse_overrides([bad])
+
+
+def test_flags_with_values_are_coerced():
+    cfg = load(AGENT_SCHEMA, flags={"lease_ms": "750", "wheel_radius_m": 0.03,
+                                    "publish_truth": False})
+    assert cfg.lease_ms == 750 and cfg.publish_truth is False
+
+
+# ------------------------------------------------------------------------ unknown keys
+
+def test_unknown_key_from_file(tmp_path):
+    path = write(tmp_path, "agent.toml", 'robot_id = "r1"\nbogus_key = 3\n')
+    raises_naming("bogus_key", AGENT_SCHEMA, path=path)
+    path = write(tmp_path, "agent.json", '{"bogus_json": 1}')
+    raises_naming("bogus_json", AGENT_SCHEMA, path=path)
+
+
+def test_unknown_key_from_flags():
+    raises_naming("bogus_flag", AGENT_SCHEMA, flags={"bogus_flag": 1})
+
+
+def test_unknown_key_from_set():
+    raises_naming("bogus_set", COORDINATOR_SCHEMA, overrides=["bogus_set=1"])
+
+
+def test_key_of_the_other_schema_is_unknown():
+    raises_naming("robots", AGENT_SCHEMA, overrides=["robots=a,b"])
+    raises_naming("robot_id", COORDINATOR_SCHEMA, overrides=["robot_id=r1"])
+
+
+# ------------------------------------------------------------------------ bad values
+
+@pytest.mark.parametrize("key,value", [
+    ("control_period_s", 0.0),  # below minimum 0.001
+    ("control_period_s", 0.5),  # above maximum 0.1
+    ("state_period_s", 2.0),
+    ("cmd_timeout_s", 0.001),
+    ("lease_ms", 99),
+    ("lease_ms", 60001),
+    ("pid_kp", -1.0),
+    ("backlash_rad", 1.5),
+    ("stop_decel_radps2", 0.5),
+])
+def test_agent_out_of_range(key, value):
+    raises_naming(key, AGENT_SCHEMA, flags={key: value})
+    raises_naming(key, AGENT_SCHEMA, overrides=["%s=%r" % (key, value)])
+
+
+def test_bounds_are_inclusive():
+    cfg = load(AGENT_SCHEMA, flags={"control_period_s": 0.001, "lease_ms": 60000})
+    assert cfg.control_period_s == 0.001 and cfg.lease_ms == 60000
+
+
+@pytest.mark.parametrize("schema,key,value", [
+    (AGENT_SCHEMA, "wheel_radius_m", True),  # bool where a number is expected
+    (AGENT_SCHEMA, "wheel_radius_m", False),
+    (AGENT_SCHEMA, "lease_ms", True),
+    (AGENT_SCHEMA, "wheel_radius_m", "abc"),
+    (AGENT_SCHEMA, "lease_ms", "abc"),
+    (AGENT_SCHEMA, "lease_ms", 1000.5),  # not an integer
+    (AGENT_SCHEMA, "lease_ms", "1.5"),
+    (AGENT_SCHEMA, "wheel_radius_m", float("nan")),
+    (AGENT_SCHEMA, "wheel_radius_m", float("inf")),
+    (AGENT_SCHEMA, "pid_kp", float("inf")),  # no maximum: still must be finite
+    (AGENT_SCHEMA, "lease_ms", float("nan")),
+    (AGENT_SCHEMA, "lease_ms", float("inf")),
+    (AGENT_SCHEMA, "wheel_radius_m", [0.03]),
+    (AGENT_SCHEMA, "publish_truth", 1),  # number where a bool is expected
+    (AGENT_SCHEMA, "publish_truth", "maybe"),
+    (AGENT_SCHEMA, "robot_id", 7),  # number where a string is expected
+    (AGENT_SCHEMA, "robot_id", None),  # not nullable
+    (AGENT_SCHEMA, "initial_pose", (0.0, 0.0)),  # wrong length
+    (AGENT_SCHEMA, "initial_pose", (0.0, 0.0, 0.0, 0.0)),
+    (AGENT_SCHEMA, "initial_pose", (0.0, float("nan"), 0.0)),
+    (AGENT_SCHEMA, "initial_pose", (0.0, True, 0.0)),
+    (AGENT_SCHEMA, "initial_pose", 3.0),
+    (COORDINATOR_SCHEMA, "reference_origin_m", (1.0,)),
+    (COORDINATOR_SCHEMA, "pd_kp", (1.0, 2.0, 3.0)),
+    (COORDINATOR_SCHEMA, "pd_k_low", (1.0, "x")),
+    (COORDINATOR_SCHEMA, "robots", ["r1", 2]),
+    (COORDINATOR_SCHEMA, "robots", "r1"),  # one robot (string form)
+    (COORDINATOR_SCHEMA, "reference_heading_follows_path", "sometimes"),
+])
+def test_ill_typed_values_from_flags(schema, key, value):
+    if value is None:  # a None flag means "not given": check the value path directly
+        with pytest.raises(ConfigError) as info:
+            schema.update(schema.defaults(), {key: None})
+        assert repr(key) in str(info.value)
+    else:
+        raises_naming(key, schema, flags={key: value})
+
+
+@pytest.mark.parametrize("schema,pair", [
+    (AGENT_SCHEMA, "wheel_radius_m=abc"),
+    (AGENT_SCHEMA, "wheel_radius_m="),
+    (AGENT_SCHEMA, "wheel_radius_m=nan"),
+    (AGENT_SCHEMA, "wheel_radius_m=inf"),
+    (AGENT_SCHEMA, "pid_kp=-inf"),
+    (AGENT_SCHEMA, "lease_ms=abc"),
+    (AGENT_SCHEMA, "lease_ms=nan"),
+    (AGENT_SCHEMA, "initial_pose=1,2"),
+    (AGENT_SCHEMA, "initial_pose=1,x,3"),
+    (AGENT_SCHEMA, "initial_pose=1,nan,3"),
+    (AGENT_SCHEMA, "publish_truth=2"),
+    (COORDINATOR_SCHEMA, "pd_kp=1,2,3"),
+    (COORDINATOR_SCHEMA, "reference_shape="),
+])
+def test_ill_typed_values_from_set(schema, pair):
+    raises_naming(pair.partition("=")[0], schema, overrides=[pair])
+
+
+@pytest.mark.parametrize("text", ["NaN", "Infinity", "-Infinity", "true", '"abc"', "[1]"])
+def test_ill_typed_values_from_json(tmp_path, text):
+    path = write(tmp_path, "agent.json", '{"wheel_radius_m": %s}' % text)
+    raises_naming("wheel_radius_m", AGENT_SCHEMA, path=path)
+
+
+@pytest.mark.parametrize("text", ["nan", "inf", "-inf", "true", '"abc"', "[1.0]"])
+def test_ill_typed_values_from_toml(tmp_path, text):
+    path = write(tmp_path, "agent.toml", "wheel_radius_m = %s\n" % text)
+    raises_naming("wheel_radius_m", AGENT_SCHEMA, path=path)
+
+
+def test_huge_json_integer_is_a_config_error(tmp_path):
+    # JSON integers are unbounded; float() of a 400-digit int raises OverflowError.
+    # The documented contract is ConfigError naming the key for any bad value.
+    path = write(tmp_path, "agent.json", '{"wheel_radius_m": 1%s}' % ("0" * 400))
+    raises_naming("wheel_radius_m", AGENT_SCHEMA, path=path)
+
+
+def test_integral_float_is_accepted_for_int():
+    cfg = load(AGENT_SCHEMA, flags={"lease_ms": 1500.0})
+    assert cfg.lease_ms == 1500 and type(cfg.lease_ms) is int
+
+
+@pytest.mark.parametrize("bad_id", ["a/b", "", "a b", "x" * 33, "r*", "r1/state", "é"])
+def test_invalid_robot_id(bad_id):
+    raises_naming("robot_id", AGENT_SCHEMA, flags={"robot_id": bad_id})
+    raises_naming("robot_id", AGENT_SCHEMA, overrides=["robot_id=" + bad_id])
+
+
+def test_valid_ids():
+    cfg = load(AGENT_SCHEMA, overrides=["robot_id=R_1-x", "cluster=" + "c" * 32])
+    assert cfg.robot_id == "R_1-x" and cfg.cluster == "c" * 32
+
+
+def test_invalid_cluster_ids():
+    raises_naming("cluster", AGENT_SCHEMA, overrides=["cluster=a/b"])
+    raises_naming("cluster", COORDINATOR_SCHEMA, overrides=["cluster=a/b"])
+    raises_naming("coordinator_id", COORDINATOR_SCHEMA, overrides=["coordinator_id=*"])
+
+
+@pytest.mark.parametrize("robots", [
+    ["r1", "r1"], ["r1", "r2", "r1"], ["r1"], [], ["r1", "a/b"], ["r1", ""]])
+def test_invalid_robot_lists(tmp_path, robots):
+    raises_naming("robots", COORDINATOR_SCHEMA, flags={"robots": robots})
+    raises_naming("robots", COORDINATOR_SCHEMA, overrides=["robots=" + ",".join(robots)])
+    path = write(tmp_path, "c.json", json.dumps({"robots": robots}))
+    raises_naming("robots", COORDINATOR_SCHEMA, path=path)
+
+
+@pytest.mark.parametrize("schema,key,value", [
+    (AGENT_SCHEMA, "backend", "ev4"),
+    (AGENT_SCHEMA, "backend", "Ideal"),
+    (COORDINATOR_SCHEMA, "kind", "three"),
+    (COORDINATOR_SCHEMA, "controller", "lqr"),
+    (COORDINATOR_SCHEMA, "reference_kind", "circle"),
+])
+def test_bad_choice(schema, key, value):
+    err = raises_naming(key, schema, overrides=["%s=%s" % (key, value)])
+    assert repr(value) in str(err)
+
+
+def test_good_choices():
+    for backend in ("ideal", "sim", "ev3dev"):
+        assert load(AGENT_SCHEMA, flags={"backend": backend}).backend == backend
+
+
+def test_bad_value_in_file_names_key(tmp_path):
+    path = write(tmp_path, "agent.toml", "lease_ms = 5\n")
+    raises_naming("lease_ms", AGENT_SCHEMA, path=path)
+    path = write(tmp_path, "agent.json", '{"initial_pose": [1, 2]}')
+    raises_naming("initial_pose", AGENT_SCHEMA, path=path)
+
+
+# ------------------------------------------------------------------------ file format
+
+def test_nested_toml_table_rejected(tmp_path):
+    path = write(tmp_path, "agent.toml", 'robot_id = "r1"\n[pid]\nkp = 2.0\n')
+    err = raises_naming("pid", AGENT_SCHEMA, path=path)
+    assert "nested" in str(err)
+
+
+def test_nested_toml_inline_table_rejected(tmp_path):
+    path = write(tmp_path, "agent.toml", 'pid = { kp = 2.0 }\n')
+    raises_naming("pid", AGENT_SCHEMA, path=path)
+
+
+def test_nested_json_object_rejected(tmp_path):
+    path = write(tmp_path, "agent.json", '{"robot_id": {"x": 1}}')
+    raises_naming("robot_id", AGENT_SCHEMA, path=path)
+
+
+@pytest.mark.parametrize("name,text", [
+    ("bad.toml", 'robot_id = "r1\n'),
+    ("bad.toml", "robot_id = \n"),
+    ("bad.toml", "= 3\n"),
+    ("bad.toml", 'robot_id = "a"\nrobot_id = "b"\n'),  # duplicate key
+    ("bad.json", '{"robot_id": "r1",}'),
+    ("bad.json", "{"),
+    ("bad.json", ""),
+    ("bad.cfg", "robot_id = r1"),  # not .toml: read as JSON
+])
+def test_malformed_files_rejected(tmp_path, name, text):
+    path = write(tmp_path, name, text)
+    with pytest.raises(ConfigError) as info:
+        load(AGENT_SCHEMA, path=path)
+    assert path in str(info.value)
+
+
+def test_non_utf8_file_rejected(tmp_path):
+    for name in ("bad.toml", "bad.json"):
+        path = tmp_path / name
+        path.write_bytes(b'{"robot_id": "\xff\xfe"}')
+        with pytest.raises(ConfigError):
+            load(AGENT_SCHEMA, path=str(path))
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", '"r1"', "3", "null"])
+def test_json_top_level_must_be_a_table(tmp_path, text):
+    path = write(tmp_path, "agent.json", text)
+    with pytest.raises(ConfigError):
+        load(AGENT_SCHEMA, path=path)
+
+
+def test_missing_file_rejected(tmp_path):
+    path = str(tmp_path / "nope.toml")
+    with pytest.raises(ConfigError) as info:
+        load(AGENT_SCHEMA, path=path)
+    assert "nope.toml" in str(info.value)
+
+
+def test_read_file_returns_flat_mapping(tmp_path):
+    path = write(tmp_path, "a.toml", 'a = 1\nb = "x"\nc = [1, 2]\n')
+    assert read_file(path) == {"a": 1, "b": "x", "c": [1, 2]}
+    path = write(tmp_path, "a.json", '{"a": 1}')
+    assert read_file(tmp_path / "a.json") == {"a": 1}
+
+
+def test_empty_files_give_defaults(tmp_path):
+    assert load(AGENT_SCHEMA, path=write(tmp_path, "e.toml", "")) == AGENT_SCHEMA.defaults()
+    assert load(AGENT_SCHEMA, path=write(tmp_path, "e.json", "{}")) == AGENT_SCHEMA.defaults()
+
+
+# ------------------------------------------------------------------------ frozen
+
+@pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.name)
+def test_config_is_immutable(schema):
+    cfg = load(schema)
+    name = next(iter(schema.fields))
+    with pytest.raises(AttributeError):
+        setattr(cfg, name, "changed")
+    with pytest.raises(AttributeError):
+        cfg.new_attribute = 1
+    assert getattr(cfg, name) == schema.fields[name].default
+
+
+def test_list_values_are_immutable_tuples(tmp_path):
+    path = write(tmp_path, "c.json", json.dumps({"robots": ["a", "b"], "pd_kp": [1, 2, 3, 4]}))
+    cfg = load(COORDINATOR_SCHEMA, path=path)
+    assert isinstance(cfg.robots, tuple) and isinstance(cfg.pd_kp, tuple)
+
+
+def test_update_returns_a_new_config():
+    base = AGENT_SCHEMA.defaults()
+    changed = AGENT_SCHEMA.update(base, {"robot_id": "r9"})
+    assert base.robot_id == "r1" and changed.robot_id == "r9"
+
+
+# ------------------------------------------------------------------------ help
+
+@pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.name)
+def test_help_lines_mention_every_key_and_default(schema):
+    lines = schema.help_lines()
+    assert len(lines) == len(schema.fields)
+    for line, (name, field) in zip(lines, schema.fields.items()):
+        assert line.strip().startswith(name + ":")
+        default = field.default
+        if isinstance(default, tuple):
+            shown = ",".join(str(v) for v in default)
+        else:
+            shown = str(default)
+        assert "default: %s" % shown in line, line
+
+
+def test_help_lines_show_bounds_and_choices():
+    text = "\n".join(AGENT_SCHEMA.help_lines())
+    assert "one of: ideal, sim, ev3dev" in text
+    line = [ln for ln in AGENT_SCHEMA.help_lines() if ln.strip().startswith("lease_ms:")][0]
+    assert "min 100" in line and "max 60000" in line
+
+
+# ------------------------------------------------------------------------ schema
+
+def test_schema_rejects_duplicate_fields_and_bad_kinds():
+    with pytest.raises(ValueError):
+        Schema("S", [Field("a", FLOAT, 1.0, "a"), Field("a", FLOAT, 2.0, "a")])
+    with pytest.raises(ValueError):
+        Field("a", "complex", 1.0, "a")
+
+
+def test_schema_rejects_invalid_default():
+    with pytest.raises(ConfigError):
+        Field("a", FLOAT, -1.0, "a", minimum=0.0)
+
+
+def test_custom_check_message_names_key():
+    schema = Schema("S", [Field("even", "int", 2, "an even number",
+                                check=lambda v: None if v % 2 == 0 else "must be even")])
+    assert load(schema, overrides=["even=4"]).even == 4
+    err = raises_naming("even", schema, overrides=["even=3"])
+    assert "must be even" in str(err)
