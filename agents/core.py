@@ -8,13 +8,36 @@ with decoded commands and :meth:`tick` with the current local time.
 Brick-side module: Python 3.5 compatible, standard library only.
 """
 
-from agents.drive import ramp_toward, saturate_wheels, twist_to_wheels, wheels_to_twist
+from agents.drive import saturate_wheels, twist_to_wheels, wheels_to_twist
 from agents.odometry import Odometry
 from agents.pid import PidGains, WheelPid
 from agents.watchdog import CommandWatchdog
 
 FLAG_WATCHDOG = "watchdog"
 FLAG_SATURATED = "saturated"
+
+
+def ramp_down_together(left_radps, right_radps, max_step_radps):
+    """Reduce both set-points by one factor so the faster drops by ``max_step_radps``.
+
+    Both wheels reach zero on the same tick and the stop keeps the commanded
+    curvature (the robot does not swerve while the watchdog stops it).
+    """
+    peak = max(abs(left_radps), abs(right_radps))
+    if peak <= max_step_radps:
+        return 0.0, 0.0
+    scale = (peak - max_step_radps) / peak
+    return left_radps * scale, right_radps * scale
+
+
+def _stopping_duty(pid, setpoint_radps, measured_radps, dt_s):
+    if setpoint_radps == 0.0:
+        pid.reset()
+        return 0.0
+    duty = pid.step(setpoint_radps, measured_radps, dt_s)
+    if duty * setpoint_radps < 0.0:
+        return 0.0
+    return duty
 
 
 class AgentCore(object):
@@ -66,9 +89,8 @@ class AgentCore(object):
         twist = self.watchdog.check(now_s)
         if twist is None:
             flags.append(FLAG_WATCHDOG)
-            step = cfg.stop_decel_radps2 * dt
-            left = ramp_toward(self.setpoint_radps[0], 0.0, step)
-            right = ramp_toward(self.setpoint_radps[1], 0.0, step)
+            left, right = ramp_down_together(self.setpoint_radps[0], self.setpoint_radps[1],
+                                             cfg.stop_decel_radps2 * dt)
         else:
             self.cmd_seq = self.watchdog.last_seq
             left, right = twist_to_wheels(twist[0], twist[1], cfg.wheel_radius_m,
@@ -79,11 +101,11 @@ class AgentCore(object):
                 self.saturated_ticks += 1
         self.setpoint_radps = (left, right)
 
-        if twist is None and left == 0.0 and right == 0.0:
-            # stopped by the watchdog: brake, and forget the integrators
-            self.pid_left.reset()
-            self.pid_right.reset()
-            duty = (0.0, 0.0)
+        if twist is None:
+            # stopping: a wheel whose set-point reached zero brakes (duty 0, PID reset),
+            # and no wheel is ever driven against its set-point's direction
+            duty = (_stopping_duty(self.pid_left, left, reading.left_radps, dt),
+                    _stopping_duty(self.pid_right, right, reading.right_radps, dt))
         else:
             duty = (self.pid_left.step(left, reading.left_radps, dt),
                     self.pid_right.step(right, reading.right_radps, dt))

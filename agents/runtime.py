@@ -38,7 +38,9 @@ class AgentRuntime(object):
         self.rejected = {}
         self._logged = set()
         self._state_seq = 0
-        self._next_state_s = None
+        self._state_origin_s = None
+        self._state_k = 0
+        self._applied_faults = None
         self.commands_applied = 0
         self.fault_spec = {}
         self.link.set_info(self._info_frame(0.0))
@@ -97,20 +99,36 @@ class AgentRuntime(object):
             self._reject("bad_fault", str(exc))
             return
         self.fault_spec = dict(msg.spec)
+        self._applied_faults = getattr(self.link, "faults", None)
         log.info("[%s] fault layer now %s", self.robot_id, self.fault_spec or "clear")
         self.link.set_info(self._info_frame(now_s))
+
+    def _check_fault_expiry(self, now_s):
+        """Report a timed fault that ran out (the link cleared it) in ``info``."""
+        if self.fault_spec and getattr(self.link, "faults", None) is not self._applied_faults:
+            log.info("[%s] timed fault expired; fault layer clear", self.robot_id)
+            self.fault_spec = {}
+            self._applied_faults = None
+            self.link.set_info(self._info_frame(now_s))
 
     def step(self, now_s):
         """One agent tick at local monotonic time ``now_s`` (s)."""
         self._ingest(now_s)
+        self._check_fault_expiry(now_s)
         self.core.tick(now_s)
-        if self._next_state_s is None or now_s >= self._next_state_s:
+        # states at start + k * period (no accumulated float drift); a half-tick of
+        # tolerance so a state period equal to the tick period publishes every tick
+        period = self.config.state_period_s
+        tolerance = 0.5 * min(period, self.config.control_period_s)
+        if self._state_origin_s is None:
+            self._state_origin_s = now_s
+        due = self._state_origin_s + self._state_k * period
+        if now_s + tolerance >= due:
             self._publish(now_s)
-            period = self.config.state_period_s
-            if self._next_state_s is None or now_s - self._next_state_s > period:
-                self._next_state_s = now_s + period
-            else:
-                self._next_state_s += period
+            self._state_k += 1
+            if now_s - due > period:  # overran by more than a period: skip the backlog
+                self._state_origin_s = now_s
+                self._state_k = 1
 
     def _publish(self, now_s):
         core = self.core

@@ -86,7 +86,10 @@ class Field(object):
         else:
             if not isinstance(value, (int, float)):
                 self._fail("expected a number, got %r" % (value,))
-            value = float(value)
+            try:
+                value = float(value)
+            except OverflowError:
+                self._fail("number out of range: %r" % (value,))
             if not math.isfinite(value):
                 self._fail("expected a finite number, got %r" % (value,))
         if self.minimum is not None and value < self.minimum:

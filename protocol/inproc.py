@@ -48,6 +48,8 @@ class _InProcAgentLink(AgentLink):
         self.bus._to_coordinator.append((self.robot_id, channel, payload))
 
     def receive(self, now_s):
+        if self._closed:  # a successor with the same id owns the queue now
+            return []
         q = self.bus._to_agent.get(self.robot_id)
         out = list(q) if q else []
         if q:
@@ -55,7 +57,8 @@ class _InProcAgentLink(AgentLink):
         return out
 
     def set_info(self, payload):
-        self.bus._info[self.robot_id] = payload
+        if not self._closed:
+            self.bus._info[self.robot_id] = payload
 
     def coordinator_present(self):
         return True

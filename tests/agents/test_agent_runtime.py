@@ -1,0 +1,422 @@
+"""Tests of the agent runtime (agents/runtime.py) on an in-process bus, virtual clock.
+
+Ticks are at ``i * 0.01`` s (100 Hz); nothing sleeps.
+"""
+
+import logging
+
+import pytest
+
+from agents.backends.ideal import IdealBackend
+from agents.config import AGENT_SCHEMA
+from agents.core import AgentCore
+from agents.runtime import AgentRuntime
+from protocol import codec
+from protocol.faults import CLEAR_LINK, FaultSpec
+from protocol.faulty_link import FaultyAgentLink
+from protocol.inproc import InProcBus
+from protocol.link import CMD, FAULT, STATE, TRUTH, AgentLink
+from protocol.messages import Cmd, Fault, Info, State
+
+DT = 0.01
+LOGGER = "agents.runtime"
+
+
+def tick_time(i):
+    return round(i * DT, 9)
+
+
+class Rig(object):
+    """One agent runtime on an InProcBus plus the coordinator's end and a fake clock."""
+
+    def __init__(self, faulty=False, link_wrapper=None, **overrides):
+        self.config = AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), overrides)
+        self.bus = InProcBus()
+        self.coord = self.bus.coordinator_link()
+        link = self.bus.agent_link(self.config.robot_id)
+        if faulty:
+            link = FaultyAgentLink(link, seed=1)
+        if link_wrapper is not None:
+            link = link_wrapper(link)
+        self.link = link
+        cfg = self.config
+        self.hardware = IdealBackend(cfg.wheel_radius_m, cfg.wheel_separation_m,
+                                     full_duty_speed_radps=cfg.full_duty_speed_radps,
+                                     pose=cfg.initial_pose)
+        self.core = AgentCore(cfg, self.hardware)
+        self.runtime = AgentRuntime(cfg, self.core, link)
+        self.i = 0
+        self.cmd_seq = 0
+        self.states = []
+        self.truths = []
+
+    @property
+    def now(self):
+        return tick_time(self.i)
+
+    def tick(self, n=1):
+        for _ in range(n):
+            self.runtime.step(self.now)
+            for rid, channel, payload in self.coord.receive(self.now):
+                assert rid == self.config.robot_id
+                if channel == STATE:
+                    self.states.append(codec.decode(payload, expected_kind="state"))
+                elif channel == TRUTH:
+                    self.truths.append(codec.decode(payload, expected_kind="state"))
+            self.i += 1
+
+    def cmd(self, v=0.1, w=0.0, seq=None, robot_id=None, ttl_s=0.25):
+        if seq is None:
+            self.cmd_seq += 1
+            seq = self.cmd_seq
+        frame = codec.encode(Cmd(id=robot_id or self.config.robot_id, seq=seq, t=self.now,
+                                 twist=[v, w], ttl_s=ttl_s))
+        self.coord.send(self.config.robot_id, CMD, frame, self.now)
+        return seq
+
+    def raw(self, channel, payload):
+        self.coord.send(self.config.robot_id, channel, payload, self.now)
+
+    def fault(self, spec, robot_id=None, seq=1):
+        frame = codec.encode(Fault(id=robot_id or self.config.robot_id, seq=seq, t=self.now,
+                                   spec=spec))
+        self.raw(FAULT, frame)
+
+    def info(self):
+        return codec.decode(self.coord.query_info(self.config.robot_id), expected_kind="info")
+
+
+def warnings_of(caplog):
+    return [r for r in caplog.records if r.name == LOGGER and r.levelno == logging.WARNING]
+
+
+# ------------------------------------------------------------------------ commands
+
+def test_valid_command_is_applied_and_robot_moves():
+    rig = Rig()
+    rig.tick(5)
+    assert rig.states[-1].cmd_seq == -1
+    assert "watchdog" in rig.states[-1].flags
+    x0 = rig.hardware.pose[0]
+    for _ in range(50):  # 0.5 s at 0.1 m/s, refreshed every tick
+        rig.cmd(v=0.1)
+        rig.tick()
+    assert rig.runtime.commands_applied == 50
+    assert rig.runtime.rejected == {}
+    assert rig.core.cmd_seq == rig.cmd_seq
+    last = rig.states[-1]
+    seqs = [st.cmd_seq for st in rig.states]
+    assert seqs == sorted(seqs)  # cmd_seq in states follows the commands
+    assert rig.cmd_seq - 3 <= last.cmd_seq <= rig.cmd_seq  # newest state <= 2.5 ticks old
+    assert last.flags == []
+    assert last.twist[0] == pytest.approx(0.1, rel=0.02)
+    assert rig.hardware.pose[0] - x0 == pytest.approx(0.1 * 0.49, rel=0.05)
+    assert rig.core.pose[0] == pytest.approx(rig.hardware.pose[0], abs=1e-3)  # odometry
+    assert last.pose[0] == pytest.approx(rig.hardware.pose[0], abs=0.1 * 0.03)  # <= 3 ticks old
+    assert abs(rig.hardware.pose[1]) < 1e-9
+
+
+def test_state_cmd_seq_follows_commands():
+    rig = Rig()
+    seen = []
+    for seq in (1, 2, 5, 9):
+        rig.cmd(seq=seq)
+        rig.tick(3)
+        seen.append(rig.states[-1].cmd_seq)
+    assert seen == [1, 2, 5, 9]
+
+
+def test_turning_command():
+    rig = Rig()
+    for _ in range(100):
+        rig.cmd(v=0.0, w=1.0)
+        rig.tick()
+    assert rig.states[-1].twist[1] == pytest.approx(1.0, rel=0.02)
+    assert rig.hardware.pose[2] == pytest.approx(0.99, rel=0.05)
+
+
+# ------------------------------------------------------------------------ rejection
+
+def drive_then(rig, n=10):
+    """Obey one command (seq 100, v 0.1) for a few ticks; returns its seq."""
+    rig.cmd(seq=100, v=0.1, ttl_s=10.0)
+    rig.tick(n)
+    assert rig.states[-1].cmd_seq == 100
+    return 100
+
+
+@pytest.mark.parametrize("reason,send", [
+    ("decode", lambda rig: rig.raw(CMD, b"\xc1garbage")),
+    ("decode", lambda rig: rig.raw(CMD, b"")),
+    ("decode", lambda rig: rig.raw(CMD, b"\x81\xa1v\x01")),  # {"v": 1}: no kind
+    ("wrong_id", lambda rig: rig.cmd(seq=1000, robot_id="r2", v=-0.5)),
+    ("stale_seq", lambda rig: rig.cmd(seq=100, v=-0.5)),  # same seq again
+    ("stale_seq", lambda rig: rig.cmd(seq=3, v=-0.5)),  # older seq
+    # a message of the wrong kind on the cmd channel
+    ("decode", lambda rig: rig.raw(CMD, codec.encode(State(
+        id="r1", seq=1000, t=0.0, pose=[0, 0, 0], twist=[-0.5, 0], wheel_speeds=[0, 0],
+        cmd_seq=-1, flags=[])))),
+    ("decode", lambda rig: rig.raw(CMD, codec.encode(Fault(
+        id="r1", seq=1000, t=0.0, spec={})))),
+])
+def test_bad_command_frames_are_rejected_and_counted(reason, send):
+    rig = Rig(cmd_timeout_s=10.0)
+    drive_then(rig)
+    twist_before = rig.core.watchdog.twist
+    applied = rig.runtime.commands_applied
+    for _ in range(25):
+        send(rig)
+        rig.tick()
+    assert rig.runtime.rejected == {reason: 25}
+    assert rig.runtime.commands_applied == applied
+    assert rig.core.watchdog.twist == twist_before == (0.1, 0.0)
+    assert rig.states[-1].cmd_seq == 100
+    assert rig.states[-1].twist[0] == pytest.approx(0.1, rel=0.02)
+    assert rig.states[-1].flags == []
+
+
+def test_wrong_kind_on_fault_channel_is_rejected():
+    rig = Rig(faulty=True)
+    frame = codec.encode(Cmd(id="r1", seq=1, t=0.0, twist=[0.1, 0.0], ttl_s=0.25))
+    rig.raw(FAULT, frame)
+    rig.raw(FAULT, b"\x00\x01")
+    rig.tick()
+    assert rig.runtime.rejected == {"decode": 2}
+    assert rig.runtime.commands_applied == 0
+    assert rig.link.faults == CLEAR_LINK
+
+
+def test_each_reason_logged_once_and_loop_keeps_running(caplog):
+    caplog.set_level(logging.INFO, logger=LOGGER)
+    rig = Rig(cmd_timeout_s=10.0)
+    drive_then(rig)
+    for _ in range(40):
+        rig.raw(CMD, b"\xc1\xc1\xc1")
+        rig.cmd(seq=7777, robot_id="someone_else", v=-1.0)
+        rig.cmd(seq=50, v=-1.0)
+        rig.tick()
+    assert rig.runtime.rejected == {"decode": 40, "wrong_id": 40, "stale_seq": 40}
+    warnings = warnings_of(caplog)
+    assert len(warnings) == 3
+    text = "\n".join(r.getMessage() for r in warnings)
+    for reason in ("decode", "wrong_id", "stale_seq"):
+        assert "(%s)" % reason in text
+    # the loop still runs and still obeys the good command; a new good one is taken
+    states_before = len(rig.states)
+    rig.tick(10)
+    assert len(rig.states) > states_before
+    assert rig.states[-1].cmd_seq == 100
+    rig.cmd(seq=101, v=0.05)
+    rig.tick(20)
+    assert rig.states[-1].cmd_seq == 101
+    assert rig.states[-1].twist[0] == pytest.approx(0.05, rel=0.02)
+    assert len(warnings_of(caplog)) == 3
+
+
+def test_unexpected_channel_is_rejected():
+    class Injecting(AgentLink):
+        """Delivers one frame on a channel the agent never listens to."""
+
+        def __init__(self, inner):
+            self.inner = inner
+            self.robot_id = inner.robot_id
+            self.extra = [("status", b"x"), ("state", b"y")]
+
+        def send(self, channel, payload, now_s):
+            self.inner.send(channel, payload, now_s)
+
+        def receive(self, now_s):
+            out, self.extra = self.extra + self.inner.receive(now_s), []
+            return out
+
+        def set_info(self, payload):
+            self.inner.set_info(payload)
+
+    rig = Rig(link_wrapper=Injecting)
+    rig.cmd(v=0.1)
+    rig.tick(3)
+    assert rig.runtime.rejected == {"channel": 2}
+    assert rig.runtime.commands_applied == 1
+
+
+# ------------------------------------------------------------------------ publishing
+
+def test_state_published_every_state_period():
+    rig = Rig(state_period_s=0.025)
+    rig.tick(100)  # 1 s of ticks at 100 Hz
+    assert len(rig.states) == 40
+    assert [s.seq for s in rig.states] == list(range(1, 41))
+    assert len(rig.truths) == 40  # ideal backend has a ground truth
+    assert rig.states[0].t == 0.0
+
+
+@pytest.mark.parametrize("period,expected", [(0.02, 50), (0.05, 20), (0.1, 10), (1.0, 1)])
+def test_state_rate_other_periods(period, expected):
+    rig = Rig(state_period_s=period)
+    rig.tick(100)
+    assert len(rig.states) == expected
+
+
+def test_state_every_tick_when_period_equals_tick():
+    # state_period_s == control_period_s (valid config) must publish on every tick.
+    # The runtime accumulates next_state_s += period in floating point, so the deadline
+    # drifts just above the tick time (0.01 * 6 summed = 0.060000000000000005 > 0.06)
+    # and ticks are skipped: 98 states in the first 100 ticks.
+    rig = Rig(state_period_s=0.01)
+    rig.tick(100)
+    assert len(rig.states) == 100
+    gaps = [round(b.t - a.t, 9) for a, b in zip(rig.states, rig.states[1:])]
+    assert max(gaps) == 0.01
+
+
+def test_no_truth_when_disabled():
+    rig = Rig(publish_truth=False)
+    rig.tick(10)
+    assert rig.truths == [] and len(rig.states) == 4
+
+
+def test_state_messages_are_well_formed():
+    rig = Rig(robot_id="bot_7", initial_pose=(1.0, 2.0, 0.5))
+    rig.tick(3)
+    s = rig.states[0]
+    assert s.id == "bot_7"
+    assert s.pose == pytest.approx([1.0, 2.0, 0.5])
+    assert s.wheel_speeds == [0.0, 0.0]
+
+
+# ------------------------------------------------------------------------ watchdog
+
+def test_watchdog_flag_appears_when_commands_stop():
+    rig = Rig(cmd_timeout_s=0.25)
+    assert "watchdog" in rig.core.flags
+    rig.tick(3)
+    assert all("watchdog" in s.flags for s in rig.states)
+    for _ in range(20):
+        rig.cmd(v=0.1, ttl_s=1.0)
+        rig.tick()
+    assert "watchdog" not in rig.states[-1].flags
+    last_cmd_s = rig.now - DT
+    rig.tick(50)  # 0.5 s without commands
+    flagged = [s for s in rig.states if s.t > last_cmd_s + 0.25 + 1e-9]
+    fresh = [s for s in rig.states if last_cmd_s - 0.1 < s.t <= last_cmd_s + 0.25 - 1e-9]
+    assert flagged and fresh
+    assert all("watchdog" in s.flags for s in flagged)
+    assert all("watchdog" not in s.flags for s in fresh)
+    assert rig.states[-1].twist == [0.0, 0.0]  # ramped to a stop
+    assert rig.states[-1].cmd_seq == rig.cmd_seq  # the last command is still reported
+
+
+def test_short_ttl_trips_the_watchdog_early():
+    rig = Rig(cmd_timeout_s=1.0)
+    rig.cmd(v=0.1, ttl_s=0.05)
+    rig.tick(4)
+    assert "watchdog" not in rig.core.flags
+    rig.tick(10)
+    assert "watchdog" in rig.core.flags
+
+
+# ------------------------------------------------------------------------ faults
+
+def test_fault_frame_applies_on_a_faulty_link_and_shows_in_info():
+    rig = Rig(faulty=True)
+    assert rig.info().fault == {}
+    assert isinstance(rig.info(), Info)
+    spec = {"direction": "from_robot", "partition": True}
+    rig.fault(spec)
+    rig.tick()
+    assert rig.runtime.rejected == {}
+    assert rig.link.faults.from_robot == FaultSpec(partition=True)
+    assert rig.runtime.fault_spec == spec
+    assert rig.info().fault == spec
+    n = len(rig.states)
+    rig.tick(20)
+    assert len(rig.states) == n  # partitioned: no state reaches the coordinator
+    # commands still arrive and are obeyed
+    rig.cmd(v=0.1)
+    rig.tick(3)
+    assert rig.core.cmd_seq == rig.cmd_seq
+    # clearing
+    rig.fault({}, seq=2)
+    rig.tick(3)
+    assert rig.link.faults == CLEAR_LINK
+    assert rig.info().fault == {}
+    assert len(rig.states) > n
+
+
+def test_fault_frame_lifts_a_to_robot_partition():
+    rig = Rig(faulty=True)
+    rig.fault({"direction": "to_robot", "partition": True})
+    rig.tick()
+    rig.cmd(v=0.1)
+    rig.tick(3)
+    assert rig.runtime.commands_applied == 0
+    rig.fault({}, seq=2)
+    rig.tick()
+    rig.cmd(v=0.1)
+    rig.tick(2)
+    assert rig.runtime.commands_applied == 1
+
+
+def test_fault_frame_on_a_plain_link_is_rejected(caplog):
+    caplog.set_level(logging.WARNING, logger=LOGGER)
+    rig = Rig(faulty=False)
+    for seq in range(1, 6):
+        rig.fault({"delay_s": 0.1}, seq=seq)
+        rig.tick()
+    assert rig.runtime.rejected == {"no_fault_layer": 5}
+    assert rig.runtime.fault_spec == {}
+    assert rig.info().fault == {}
+    assert len(warnings_of(caplog)) == 1
+
+
+def test_invalid_fault_is_rejected_and_old_fault_stays():
+    rig = Rig(faulty=True)
+    good = {"direction": "to_robot", "delay_s": 0.05}
+    rig.fault(good)
+    rig.tick()
+    for seq, bad in enumerate(({"loss": 3.0}, {"bogus": 1}, {"direction": "up"}), 2):
+        rig.fault(bad, seq=seq)
+        rig.tick()
+    assert rig.runtime.rejected == {"bad_fault": 3}
+    assert rig.link.faults.to_robot == FaultSpec(delay_s=0.05)
+    assert rig.info().fault == good
+
+
+def test_fault_for_another_robot_is_rejected():
+    rig = Rig(faulty=True)
+    rig.fault({"partition": True}, robot_id="r2")
+    rig.tick()
+    assert rig.runtime.rejected == {"wrong_id": 1}
+    assert rig.link.faults == CLEAR_LINK
+
+
+def test_info_fault_field_clears_when_a_timed_fault_expires():
+    rig = Rig(faulty=True)
+    rig.fault({"direction": "from_robot", "partition": True, "for_s": 0.1})
+    rig.tick()
+    assert rig.info().fault["for_s"] == 0.1
+    rig.tick(20)  # 0.2 s: the fault layer has expired the fault
+    assert rig.link.faults == CLEAR_LINK
+    # Info.fault is documented as "the fault spec currently active on the link"
+    assert rig.info().fault == {}
+
+
+def test_info_frame_describes_the_robot():
+    rig = Rig(wheel_radius_m=0.03, wheel_separation_m=0.2, max_wheel_speed_radps=12.0)
+    info = rig.info()
+    assert info.id == "r1"
+    assert info.backend == "ideal"
+    assert info.wheel_radius_m == 0.03
+    assert info.wheel_separation_m == 0.2
+    assert info.max_wheel_speed_radps == 12.0
+
+
+def test_stop_stops_the_motors():
+    rig = Rig()
+    for _ in range(10):
+        rig.cmd(v=0.1)
+        rig.tick()
+    assert rig.hardware.left_radps != 0.0
+    rig.runtime.stop()
+    rig.runtime.stop()
+    assert rig.hardware.left_radps == 0.0 and rig.hardware.right_radps == 0.0
