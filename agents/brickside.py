@@ -21,6 +21,7 @@ BRICK_MODULES = (
     "protocol/link.py",
     "protocol/faulty_link.py",
     "protocol/inproc.py",
+    "protocol/periodic.py",
     "agents/__init__.py",
     "agents/brickside.py",
     "agents/config.py",

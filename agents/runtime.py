@@ -21,6 +21,7 @@ from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.link import CMD, FAULT, STATE, TRUTH
 from protocol.messages import Info, State
+from protocol.periodic import run_periodic
 
 log = logging.getLogger(__name__)
 
@@ -151,24 +152,12 @@ class AgentRuntime(object):
 
 
 def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=time.sleep):
-    """Call ``runtime.step(clock())`` every ``period_s`` until ``should_stop()``.
+    """Drive ``runtime.step`` every ``period_s`` (see :func:`protocol.periodic.run_periodic`).
 
-    Absolute deadlines (no drift); after an overrun of more than a period the missed
-    deadlines are skipped.  The motors are stopped on every exit path, including
-    exceptions, which are re-raised after the stop.  Returns the overrun count.
+    The motors are stopped on every exit path, including exceptions, which are
+    re-raised after the stop.  Returns the overrun count.
     """
-    overruns = 0
     try:
-        next_s = clock()
-        while not should_stop():
-            runtime.step(clock())
-            next_s += period_s
-            delay = next_s - clock()
-            if delay > 0:
-                sleep(delay)
-            elif delay < -period_s:
-                overruns += 1
-                next_s = clock()
+        return run_periodic(runtime.step, period_s, should_stop, clock, sleep)
     finally:
         runtime.stop()
-    return overruns

@@ -27,6 +27,7 @@ from protocol import codec
 from protocol.errors import DecodeError, LinkError
 from protocol.link import STATE, TRUTH
 from protocol.messages import Cmd, Status
+from protocol.periodic import run_periodic
 
 log = logging.getLogger(__name__)
 
@@ -229,20 +230,5 @@ class CoordinatorRuntime(object):
 
 
 def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=time.sleep):
-    """Drive ``runtime.step`` every ``period_s`` on ``clock`` until ``should_stop()``.
-
-    Deadlines are absolute (no drift); a tick that overruns by more than one period
-    skips the missed deadlines instead of bursting.  Returns the number of overruns.
-    """
-    next_s = clock()
-    overruns = 0
-    while not should_stop():
-        runtime.step(clock())
-        next_s += period_s
-        delay = next_s - clock()
-        if delay > 0:
-            sleep(delay)
-        elif delay < -period_s:
-            overruns += 1
-            next_s = clock()
-    return overruns
+    """Drive ``runtime.step`` every ``period_s`` until ``should_stop()``; returns overruns."""
+    return run_periodic(runtime.step, period_s, should_stop, clock, sleep)
