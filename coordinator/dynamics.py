@@ -1,7 +1,7 @@
 """Rigid-body dynamics of differential-drive robots, in robot space and in cluster space.
 
 Thesis §2.2 (eqs 2.3-2.8) with design errata 2, 3 and 4 applied; the derivation, the checks
-of every erratum and the conventions are in ``docs/cluster-dynamics.md``.
+of every erratum and the conventions are in ``docs/cluster-space.md`` (section "Cluster dynamics").
 
 Conventions (SI units, REP-103: x forward, y left, angles counter-clockwise positive):
 
@@ -406,7 +406,7 @@ def reduced_dynamics(V: Any, params_list: Sequence[RobotParams]) -> tuple[np.nda
     """Block-diagonal ``(H, E)`` (2n x 2n, 2n) of the whole cluster, built per robot in O(n).
 
     ``V = [v1, w1, ..., vn, wn]``; equals :func:`cluster_dynamics` ``H, E`` for every cluster
-    definition (see ``docs/cluster-dynamics.md``).
+    definition (see ``docs/cluster-space.md`` (section "Cluster dynamics")).
     """
     ps = _params_list(params_list)
     V = _vector(V, 2 * len(ps), "V")

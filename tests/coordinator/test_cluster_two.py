@@ -254,10 +254,8 @@ def test_bad_vectors_raise_value_error(bad):
 def test_make_cluster():
     assert isinstance(make_cluster("two"), TwoRobotCluster)
     assert make_cluster("two", min_spacing_m=0.02).min_spacing_m == 0.02
-    with pytest.raises(ValueError, match="cluster kind 'three' is not implemented yet"):
-        make_cluster("three")
-    with pytest.raises(ValueError, match="not implemented yet"):
-        make_cluster(("n", 4))
+    assert make_cluster("three").n_robots == 3
+    assert make_cluster(("n", 4)).n_robots == 4
     for kind in ("four", "", 2, None, ("m", 3)):
         with pytest.raises(ValueError, match="unknown cluster kind"):
             make_cluster(kind)

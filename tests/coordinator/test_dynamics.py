@@ -315,10 +315,7 @@ class PolarCluster(ClusterDefinition):
 def _clusters():
     out = [pytest.param(TwoRobotCluster(), id="two"), pytest.param(PolarCluster(3), id="polar3")]
     for kind, label in (("three", "three"), (("n", 4), "n4")):
-        try:
-            out.append(pytest.param(make_cluster(kind), id=label))
-        except ValueError:  # not implemented yet (being added in coordinator/cluster.py)
-            pass
+        out.append(pytest.param(make_cluster(kind), id=label))
     return out
 
 
