@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from coordinator.arrays import as_finite_vector as _as_vector
 from protocol.mathutil import wrap_to_pi
 
 __all__ = [
@@ -58,14 +59,6 @@ class SingularConfigurationError(ValueError):
     """
 
 
-def _as_vector(value: Any, size: int, name: str) -> np.ndarray:
-    """Return ``value`` as a finite float64 vector of shape ``(size,)`` or raise ValueError."""
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (size,):
-        raise ValueError("%s must have shape (%d,), got %s" % (name, size, arr.shape))
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("%s must be finite, got %r" % (name, arr.tolist()))
-    return arr
 
 
 class ClusterDefinition(ABC):

@@ -55,6 +55,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.linalg import block_diag
 
+from coordinator.arrays import as_finite_vector as _vector
 from coordinator.cluster import ClusterDefinition
 from protocol.errors import ConfigError
 
@@ -138,13 +139,6 @@ class RobotParams:
 
 
 # -- validation helpers ----------------------------------------------------------------------
-def _vector(value: Any, size: int, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (size,):
-        raise ValueError("%s must have shape (%d,), got %s" % (name, size, arr.shape))
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("%s must be finite, got %r" % (name, arr.tolist()))
-    return arr
 
 
 def _params(value: Any) -> RobotParams:
