@@ -300,38 +300,34 @@ def _n_robots(r: Any, name: str = "r") -> int:
     return arr.size // 3
 
 
-def stacked_constraint_matrix(r: Any) -> np.ndarray:
-    """Block-diagonal ``A_bar(r)`` (n x 3n): one no-slip row per robot."""
+def _stack_per_robot(block: Any, r: Any, r_dot: Any = None) -> np.ndarray:
+    """Block-diagonal stack of ``block(r_i)`` (or ``block(r_i, r_dot_i)``) over the robots."""
     n = _n_robots(r)
     arr = _vector(r, 3 * n, "r")
-    return block_diag(*(constraint_matrix(arr[3 * i : 3 * i + 3]) for i in range(n)))
+    if r_dot is None:
+        return block_diag(*(block(arr[3 * i : 3 * i + 3]) for i in range(n)))
+    vel = _vector(r_dot, 3 * n, "r_dot")
+    return block_diag(*(block(arr[3 * i : 3 * i + 3], vel[3 * i : 3 * i + 3]) for i in range(n)))
+
+
+def stacked_constraint_matrix(r: Any) -> np.ndarray:
+    """Block-diagonal ``A_bar(r)`` (n x 3n): one no-slip row per robot."""
+    return _stack_per_robot(constraint_matrix, r)
 
 
 def stacked_constraint_matrix_dot(r: Any, r_dot: Any) -> np.ndarray:
     """Block-diagonal ``A_bar_dot(r, r_dot)`` (n x 3n)."""
-    n = _n_robots(r)
-    arr = _vector(r, 3 * n, "r")
-    vel = _vector(r_dot, 3 * n, "r_dot")
-    return block_diag(
-        *(constraint_matrix_dot(arr[3 * i : 3 * i + 3], vel[3 * i : 3 * i + 3]) for i in range(n))
-    )
+    return _stack_per_robot(constraint_matrix_dot, r, r_dot)
 
 
 def stacked_velocity_basis(r: Any) -> np.ndarray:
     """Block-diagonal ``S_bar(r)`` (3n x 2n): ``r_dot = S_bar V``."""
-    n = _n_robots(r)
-    arr = _vector(r, 3 * n, "r")
-    return block_diag(*(velocity_basis(arr[3 * i : 3 * i + 3]) for i in range(n)))
+    return _stack_per_robot(velocity_basis, r)
 
 
 def stacked_velocity_basis_dot(r: Any, r_dot: Any) -> np.ndarray:
     """Block-diagonal ``S_bar_dot(r, r_dot)`` (3n x 2n, 1/s)."""
-    n = _n_robots(r)
-    arr = _vector(r, 3 * n, "r")
-    vel = _vector(r_dot, 3 * n, "r_dot")
-    return block_diag(
-        *(velocity_basis_dot(arr[3 * i : 3 * i + 3], vel[3 * i : 3 * i + 3]) for i in range(n))
-    )
+    return _stack_per_robot(velocity_basis_dot, r, r_dot)
 
 
 def constrained_forward_dynamics(
