@@ -16,6 +16,7 @@ from coordinator.cluster import (
     make_cluster,
 )
 from protocol.mathutil import wrap_to_pi
+from tests.coordinator.cluster_checks import numeric_jacobian, robot_diff
 
 MAX_N = 50
 CLUSTERS = {n: NRobotCluster(n) for n in range(2, MAX_N + 1)}
@@ -61,20 +62,8 @@ def cluster_vectors(draw):
     return cluster, c
 
 
-def robot_diff(r_a, r_b):
-    d = np.asarray(r_a, float) - np.asarray(r_b, float)
-    d[2::3] = wrap_to_pi(d[2::3])
-    return d
 
 
-def numeric_jacobian(cluster, r, h=1e-6):
-    size = cluster.size
-    jac = np.zeros((size, size))
-    for k in range(size):
-        e = np.zeros(size)
-        e[k] = h
-        jac[:, k] = cluster.difference(cluster.forward(r + e), cluster.forward(r - e)) / (2 * h)
-    return jac
 
 
 def rotate(r, alpha, about=(0.0, 0.0)):

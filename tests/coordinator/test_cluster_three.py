@@ -14,9 +14,10 @@ from coordinator.cluster import (
     make_cluster,
 )
 from protocol.mathutil import wrap_to_pi
+from tests.coordinator.cluster_checks import numeric_jacobian as _numeric_jacobian
+from tests.coordinator.cluster_checks import robot_diff
 
 CLUSTER = ThreeRobotCluster()
-ANGLES_R = np.array([False, False, True] * 3)  # headings in r
 #: margins kept from the singular set in the random configurations (m, dimensionless)
 MARGIN_M, MARGIN_SIN = 0.02, 0.05
 
@@ -83,19 +84,10 @@ def cluster_vectors(draw):
     return c
 
 
-def robot_diff(r_a, r_b):
-    d = np.asarray(r_a, float) - np.asarray(r_b, float)
-    d[ANGLES_R] = wrap_to_pi(d[ANGLES_R])
-    return d
 
 
 def numeric_jacobian(r, h=1e-6):
-    jac = np.zeros((9, 9))
-    for k in range(9):
-        e = np.zeros(9)
-        e[k] = h
-        jac[:, k] = CLUSTER.difference(CLUSTER.forward(r + e), CLUSTER.forward(r - e)) / (2 * h)
-    return jac
+    return _numeric_jacobian(CLUSTER, r, h)
 
 
 def mirror(r):

@@ -14,9 +14,10 @@ from coordinator.cluster import (
     make_cluster,
 )
 from protocol.mathutil import wrap_to_pi
+from tests.coordinator.cluster_checks import numeric_jacobian as _numeric_jacobian
+from tests.coordinator.cluster_checks import robot_diff
 
 CLUSTER = TwoRobotCluster()
-ANGLES_R = np.array([False, False, True, False, False, True])  # headings in r
 
 coord = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False)
 heading = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)
@@ -52,19 +53,10 @@ vectors6 = st.lists(rate, min_size=6, max_size=6).map(np.array)
 vectors4 = st.lists(rate, min_size=4, max_size=4).map(np.array)
 
 
-def robot_diff(r_a, r_b):
-    d = np.asarray(r_a, float) - np.asarray(r_b, float)
-    d[ANGLES_R] = wrap_to_pi(d[ANGLES_R])
-    return d
 
 
 def numeric_jacobian(r, h=1e-6):
-    jac = np.zeros((6, 6))
-    for k in range(6):
-        e = np.zeros(6)
-        e[k] = h
-        jac[:, k] = CLUSTER.difference(CLUSTER.forward(r + e), CLUSTER.forward(r - e)) / (2 * h)
-    return jac
+    return _numeric_jacobian(CLUSTER, r, h)
 
 
 # -- definition ---------------------------------------------------------------------------
