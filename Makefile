@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint vermin setup report clean
+.PHONY: demo test lint vermin setup report clean test-packages
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,7 +27,11 @@ vermin: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
-test: $(STAMP) vermin
+# Debian packages used as real components by the tests (OpenSSH server, systemd-analyze)
+test-packages:
+	sh tools/ensure-test-packages
+
+test: $(STAMP) vermin test-packages
 	$(PY) -m pytest -q
 
 clean:

@@ -113,6 +113,11 @@ def build_parser():
     parser.add_argument("--log-level", default="INFO",
                         choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                         help="logging level (default: INFO)")
+    parser.add_argument("--stop-all", action="store_true",
+                        help="stop every tacho motor under --sysfs-root and exit (the "
+                             "systemd unit's ExecStopPost)")
+    parser.add_argument("--version", action="store_true",
+                        help="print the agent, Python and msgpack versions and exit")
     parser.epilog = "config keys (--set KEY=VALUE):\n" + "\n".join(AGENT_SCHEMA.help_lines())
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     return parser
@@ -127,13 +132,36 @@ def load_brick_config(args):
                 defaults=BRICK_DEFAULTS)
 
 
+def version_text():
+    """``clusterspace agent X (python A.B.C, msgpack D.E.F)``: what runs this bundle."""
+    import msgpack
+
+    from agents.runtime import VERSION
+    return "clusterspace agent %s (python %s, msgpack %s)" % (
+        VERSION, ".".join(str(n) for n in sys.version_info[:3]),
+        ".".join(str(n) for n in msgpack.version))
+
+
+def stop_all(sysfs_root):
+    """Stop every tacho motor under ``sysfs_root``; print the ports; return the exit code."""
+    from agents.backends.ev3dev import stop_all_motors
+    ports = stop_all_motors(sysfs_root or "/sys/class")
+    print("stopped: %s" % (", ".join(ports) or "none"))
+    return 0
+
+
 def main(argv=None):
     """Entry point of the brick bundle; returns the exit code."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=getattr(logging, args.log_level),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if args.version:
+        print(version_text())
+        return 0
     stop = StopFlag().install()
     try:
+        if args.stop_all:
+            return stop_all(args.sysfs_root)
         config = load_brick_config(args)
         hardware = build_brick_hardware(config)
         try:

@@ -158,6 +158,59 @@ def build_parser():
     p.add_argument("-o", "--out", metavar="FILE", default="agent.pyz",
                    help="the archive to write (default: agent.pyz)")
 
+    p = sub.add_parser("deploy", formatter_class=_formatter,
+                       help="install the agent on a robot over SSH as a systemd service",
+                       description="Deploy the agent onto a robot.")
+    deploy_sub = p.add_subparsers(dest="deploy_command", metavar="TARGET")
+    deploy_sub.required = True
+    p = deploy_sub.add_parser(
+        "ev3", formatter_class=_formatter,
+        help="an EV3 brick running ev3dev",
+        description="Copy the bundle, the robot's key and its config to an EV3 brick over "
+                    "SSH (one reused OpenSSH connection), check its Python and msgpack, "
+                    "install and start a systemd unit that restarts the agent on failure "
+                    "and stops every motor when it ends.  See docs/ev3.md.")
+    p.add_argument("host", metavar="HOST", help="the brick's host name or address")
+    p.add_argument("--robot-id", metavar="ID", required=True, help="the robot's id")
+    p.add_argument("--gateway", metavar="HOST:PORT", required=True,
+                   help="the gateway as the brick reaches it (cluster gateway --listen)")
+    p.add_argument("--user", default="robot", help="SSH user on the brick (default: robot)")
+    p.add_argument("--port", type=int, default=22, help="SSH port (default: 22)")
+    p.add_argument("--identity", metavar="FILE", default=None,
+                   help="SSH private key (default: ssh's own choice)")
+    p.add_argument("--ssh-option", metavar="NAME=VALUE", action="append", default=[],
+                   help="extra `ssh -o` option; repeatable")
+    p.add_argument("--keys", metavar="DIR", default="keys",
+                   help="folder of <robot>.key files from `cluster keys new` (default: keys)")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="agent config file (TOML/JSON) to install with the agent")
+    p.add_argument("--bundle", metavar="FILE", default=None,
+                   help="a bundle from `cluster bundle` (default: build one now)")
+    p.add_argument("--remote-dir", metavar="DIR", default=None,
+                   help="folder on the brick for bundle, key and config "
+                        "(default: /home/USER/clusterspace)")
+    p.add_argument("--unit-dir", metavar="DIR", default="/etc/systemd/system",
+                   help="where the unit goes (default: /etc/systemd/system)")
+    p.add_argument("--python", metavar="PATH", default="/usr/bin/python3",
+                   help="the brick's Python (default: /usr/bin/python3)")
+    p.add_argument("--sysfs-root", metavar="DIR", default=None,
+                   help="the folder that holds tacho-motor/ on the brick (default: /sys/class)")
+    p.add_argument("--sudo", metavar="CMD", default="sudo -n",
+                   help="prefix of the commands that need root; '' for none (default: sudo -n)")
+    p.add_argument("--ask-sudo-password", action="store_true",
+                   help="ask for the sudo password once and give it to each sudo step")
+    p.add_argument("--systemctl", metavar="CMD", default="systemctl",
+                   help="systemctl on the brick (default: systemctl)")
+    p.add_argument("--agent-log-level", default="INFO",
+                   choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                   help="the agent's logging level in the unit (default: INFO)")
+    p.add_argument("--settle", metavar="S", type=float, default=8.0,
+                   help="seconds the started agent must stay active (default: 8)")
+    p.add_argument("--no-start", action="store_true",
+                   help="install and enable the unit, but do not (re)start it")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print every step and the unit without touching the brick")
+
     p = sub.add_parser("keys", formatter_class=_formatter,
                        help="make the per-robot keys of the brick's UDP link",
                        description="Key management for the UDP link between brick agents "
@@ -206,6 +259,24 @@ def _cmd_bundle(args, stop):
     modules = build_bundle(args.out)
     print("bundle: %s (%d modules)" % (args.out, len(modules)))
     return 0
+
+
+def _cmd_deploy(args, stop):
+    from clusterspace.deploy import DeployOptions, ask_sudo_password, deploy, parse_gateway
+    opts = DeployOptions(
+        host=args.host, robot_id=args.robot_id, gateway=parse_gateway(args.gateway),
+        user=args.user, port=args.port, identity=args.identity,
+        ssh_options=tuple(args.ssh_option), keys_dir=args.keys, config_file=args.config,
+        bundle=args.bundle, remote_dir=args.remote_dir, unit_dir=args.unit_dir,
+        python=args.python, sudo=args.sudo, systemctl=args.systemctl,
+        sysfs_root=args.sysfs_root, log_level=args.agent_log_level, start=not args.no_start,
+        settle_s=args.settle)
+    if args.ask_sudo_password:
+        from dataclasses import replace
+        # a dry run shows where the password would go without asking for it
+        opts = replace(opts, sudo_password="" if args.dry_run
+                       else ask_sudo_password(opts.user, opts.host))
+    return deploy(opts, dry_run=args.dry_run)
 
 
 def _cmd_keys(args, stop):
@@ -328,7 +399,7 @@ def _cmd_sim(args, stop):
 COMMANDS = {"router": _cmd_router, "coordinator": _cmd_coordinator, "agent": _cmd_agent,
             "up": _cmd_up, "sim": _cmd_sim, "report": _cmd_report,
             "keys": _cmd_keys, "gateway": _cmd_gateway,
-            "bundle": _cmd_bundle}
+            "bundle": _cmd_bundle, "deploy": _cmd_deploy}
 
 
 def main(argv=None):

@@ -82,3 +82,31 @@ def test_the_brick_defaults_sit_below_the_config_file(tmp_path):
         ["--config", str(robot), "--set", "wheel_radius_m=0.0279", "--backend", "ideal"]))
     assert config.control_period_s == 0.01  # the file wins over the brick default
     assert config.wheel_radius_m == 0.0279 and config.backend == "ideal"
+
+
+def test_the_bundle_stops_every_motor_and_reports_its_versions(tmp_path):
+    """``--stop-all`` is the systemd unit's ExecStopPost; ``--version`` is what deploy
+    checks on the brick."""
+    out = tmp_path / "agent.pyz"
+    build_bundle(str(out))
+    root, motors = make_tree(tmp_path)
+    for motor in motors.values():
+        (motor / "duty_cycle_sp").write_text("55\n")
+        (motor / "command").write_text("run-direct\n")
+    ran = subprocess.run([sys.executable, "-I", str(out), "--stop-all", "--sysfs-root",
+                          str(root)], capture_output=True, text=True, timeout=60)
+    assert ran.returncode == 0, ran.stderr
+    assert ran.stdout.strip() == "stopped: outA, outB, outC"
+    for motor in motors.values():
+        assert (motor / "duty_cycle_sp").read_text().strip() == "0"
+        assert (motor / "command").read_text().strip() == "stop"
+    # no motors at all (nothing plugged in): nothing to stop, still a clean exit
+    empty = subprocess.run([sys.executable, "-I", str(out), "--stop-all", "--sysfs-root",
+                            str(tmp_path / "nothing")], capture_output=True, text=True,
+                           timeout=60)
+    assert (empty.returncode, empty.stdout.strip()) == (0, "stopped: none")
+    version = subprocess.run([sys.executable, "-I", str(out), "--version"],
+                             capture_output=True, text=True, timeout=60)
+    assert version.returncode == 0
+    assert version.stdout.startswith("clusterspace agent 0.1.0 (python 3.")
+    assert "msgpack 1." in version.stdout

@@ -20,15 +20,21 @@ def test_width_zero_is_the_identity():
 
 
 def test_the_play_is_crossed_before_the_output_moves():
+    # width w = 0.2 rad: the output y follows the input x only when x leaves the band
+    # [y - w/2, y + w/2] = [y - 0.1, y + 0.1]
     op = PlayOperator(0.2)
-    assert op.update(1.0) == 1.0  # starts in the middle of the play
-    assert op.update(1.1) == 1.0  # half the play forward: nothing moves
-    assert op.update(1.5) == pytest.approx(1.4)  # pushing: lags by half the play
-    assert op.update(1.35) == pytest.approx(1.4)  # reversal: the whole play to cross
-    assert op.update(1.3) == pytest.approx(1.4)
-    assert op.update(1.0) == pytest.approx(1.1)  # pushing backward now
+    assert op.update(1.0) == 1.0  # first sample: y = x (the gear starts mid-play)
+    assert op.update(1.1) == 1.0  # x = 1.1 <= y + 0.1 = 1.1: still inside, y stays 1.0
+    assert op.update(1.5) == pytest.approx(1.4)  # pushing forward: y = x - 0.1 = 1.4
+    # reversal: x must come down to y - 0.1 = 1.3 before y moves (the whole play, 0.2)
+    assert op.update(1.35) == pytest.approx(1.4)  # 1.35 > 1.3: inside
+    assert op.update(1.3) == pytest.approx(1.4)  # 1.3 = 1.3: at the edge, still 1.4
+    assert op.update(1.0) == pytest.approx(1.1)  # pushing backward: y = x + 0.1 = 1.1
+    # second reversal: up to y + 0.1 = 1.2 without moving, then y = x - 0.1
+    assert op.update(1.2) == pytest.approx(1.1)
+    assert op.update(1.6) == pytest.approx(1.5)  # 1.6 - 0.1 = 1.5
     op.reset()
-    assert op.update(7.0) == 7.0
+    assert op.update(7.0) == 7.0  # after reset the next sample starts mid-play again
 
 
 @pytest.mark.parametrize("bad", [-0.1, math.nan, math.inf])

@@ -83,3 +83,76 @@ def router(processes):
     processes.start("router", "router", "--listen", endpoint)
     wait_for_port(port)
     return endpoint
+
+
+class SshServer:
+    """A running OpenSSH ``sshd`` on 127.0.0.1 that lets ``user`` in with ``identity``."""
+
+    def __init__(self, port, identity, known_hosts, user, log_path):
+        self.port = port
+        self.identity = identity
+        self.known_hosts = known_hosts
+        self.user = user
+        self.log_path = log_path
+
+    def client_args(self):
+        """``cluster deploy`` flags that reach this server."""
+        return ["--port", str(self.port), "--user", self.user, "--identity", self.identity,
+                "--ssh-option", "UserKnownHostsFile=" + self.known_hosts]
+
+    def ssh(self, command, timeout_s=30.0):
+        """Run ``command`` through this server with the system's ssh client."""
+        return subprocess.run(
+            ["ssh", "-p", str(self.port), "-i", self.identity, "-o", "IdentitiesOnly=yes",
+             "-o", "BatchMode=yes", "-o", "UserKnownHostsFile=" + self.known_hosts,
+             "-o", "StrictHostKeyChecking=accept-new", "%s@127.0.0.1" % self.user, command],
+            stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s)
+
+    def log(self):
+        with open(self.log_path) as fh:
+            return fh.read()
+
+
+@pytest.fixture
+def sshd(tmp_path):
+    """A real OpenSSH server (Debian's ``openssh-server``; ``make test`` installs it) on a
+    free loopback port, with a fresh host key and a fresh client key for the current user."""
+    import getpass
+    binary = "/usr/sbin/sshd"
+    if not os.access(binary, os.X_OK):
+        pytest.fail("OpenSSH's sshd is needed for the deploy tests: apt-get install "
+                    "openssh-server (make test runs tools/ensure-test-packages, which does "
+                    "it as root)")
+    folder = tmp_path / "sshd"
+    folder.mkdir()
+    for name in ("host_key", "client_key"):
+        subprocess.run(["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-f",
+                        str(folder / name)], check=True)
+    authorized = folder / "authorized_keys"
+    authorized.write_text((folder / "client_key.pub").read_text())
+    authorized.chmod(0o600)
+    if os.geteuid() == 0:
+        os.makedirs("/run/sshd", mode=0o755, exist_ok=True)  # privilege separation folder
+    port = free_port()
+    config = folder / "sshd_config"
+    config.write_text("\n".join([
+        "Port %d" % port, "ListenAddress 127.0.0.1", "HostKey %s" % (folder / "host_key"),
+        "AuthorizedKeysFile %s" % authorized, "PasswordAuthentication no",
+        "KbdInteractiveAuthentication no", "UsePAM no", "StrictModes no",
+        "PidFile %s" % (folder / "sshd.pid"), "MaxSessions 20", ""]))
+    log_path = str(folder / "sshd.log")
+    log = open(log_path, "wb")
+    proc = subprocess.Popen([binary, "-D", "-e", "-f", str(config)], stdin=subprocess.DEVNULL,
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        wait_for_port(port)
+        yield SshServer(port, str(folder / "client_key"), str(folder / "known_hosts"),
+                        getpass.getuser(), log_path)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
