@@ -13,9 +13,8 @@ along a circular arc (constant wheel speeds over the step).  With
 Pure: no clock.  Brick-side module (Python 3.5).
 """
 
-import math
 
-from protocol.mathutil import wrap_to_pi
+from protocol.mathutil import integrate_arc
 
 
 class Odometry(object):
@@ -75,15 +74,3 @@ def arc_step(d_left_rad, d_right_rad, wheel_radius_m, wheel_separation_m):
     return ds, dq
 
 
-def integrate_arc(x_m, y_m, theta_rad, ds_m, dq_rad):
-    """Exact pose after moving ``ds_m`` along an arc that turns by ``dq_rad``."""
-    if abs(dq_rad) < 1e-6:
-        # second-order series of the exact formula: no 0/0
-        mid = theta_rad + 0.5 * dq_rad
-        x_m += ds_m * math.cos(mid)
-        y_m += ds_m * math.sin(mid)
-    else:
-        radius = ds_m / dq_rad
-        x_m += radius * (math.sin(theta_rad + dq_rad) - math.sin(theta_rad))
-        y_m -= radius * (math.cos(theta_rad + dq_rad) - math.cos(theta_rad))
-    return x_m, y_m, wrap_to_pi(theta_rad + dq_rad)

@@ -21,10 +21,10 @@ import time
 
 import numpy as np
 
-from agents.odometry import integrate_arc
 from coordinator.cluster import make_cluster_for
 from coordinator.controllers import Measurement, make_controller
 from coordinator.reference import make_reference
+from protocol.mathutil import integrate_arc
 
 HALF_PI = math.pi / 2
 START = {

@@ -35,10 +35,10 @@ import numpy as np
 import osqp
 
 from agents.drive import saturate_wheels, twist_to_wheels, wheels_to_twist
-from agents.odometry import integrate_arc
 from coordinator.cluster import ClusterDefinition, ThreeRobotCluster, TwoRobotCluster
 from coordinator.controllers.mpc import MPCController, MPCGains
 from coordinator.reference import LineReference
+from protocol.mathutil import integrate_arc
 
 PERIOD_S = 0.05
 WHEEL_LIMIT_RADPS = 5.0

@@ -39,6 +39,14 @@ COORDINATOR_SCHEMA = Schema("CoordinatorConfig", [
     Field("state_timeout_s", FLOAT, 0.3,
           "a robot whose newest state is older than this makes the cluster degraded, s",
           minimum=0.01, maximum=10.0),
+    Field("degraded_mode", STR, "hold",
+          "while a robot is stale or gone: hold (the others keep the formation against the "
+          "paused reference) or stop (every robot is commanded to stop)",
+          choices=("hold", "stop")),
+    Field("delay_compensation", BOOL, False,
+          "predict each robot's pose forward by its state age plus half the measured "
+          "command round trip, with its measured twist, before the controller step (for "
+          "slow links: on loopback it costs a little, docs/resilience.md)"),
     Field("status_period_s", FLOAT, 0.0,
           "status publishing period, s (0: every control tick; mode changes always publish)",
           minimum=0.0, maximum=10.0),

@@ -4,18 +4,36 @@
 clock itself, so the same code runs under the real-time driver (:func:`run_realtime`)
 and under a virtual clock.  Per tick:
 
-1. drain the link; decode every ``state`` frame, reject (and count) frames that fail
-   to decode, name another robot than their key, are not in the cluster, or whose
-   ``seq`` does not advance;
-2. decide the mode: ``waiting`` until every configured robot has reported a state,
-   then ``running``; ``degraded`` while any robot's newest state is older than
-   ``state_timeout_s`` (every robot is then commanded to stop and the reference clock
-   pauses), back to ``running`` when all are fresh again;
-3. in ``running``: ``r`` from the newest odometry poses, controller step against the
-   reference at the reference time, one ``cmd`` per robot (twist, ``ttl_s``);
-4. publish ``status`` (cluster state, reference, errors, mode, per-robot summary).
+1. drain the link; decode every ``state`` (and ``info``) frame, reject (and count)
+   frames that fail to decode, name another robot than their key, are not in the
+   cluster, or whose ``seq`` does not advance; track per robot the state age, rate and
+   loss (``seq`` gaps) and the command round trip (the ``cmd_seq`` a state echoes);
+2. discovery: a robot is *present* while its liveliness token is; when it appears
+   (and every 2 s until it answers) its ``info`` is requested without blocking;
+3. decide the mode: ``waiting`` until every configured robot is present and has
+   reported a state, then ``running``; ``degraded`` while any robot is *not ok*
+   (token gone, or newest state older than ``state_timeout_s``), back to ``running``
+   on its own when all are ok again.  While degraded the reference clock is paused
+   and, by ``degraded_mode``: ``hold`` -- the controller keeps running for the ok
+   robots, against the cluster pose measured when the robot went missing (its last
+   reported pose included) with zero reference velocity: the others wait in shape, as
+   in the thesis's BAFC experiment, and return to it when pushed; the missing robot is
+   commanded to stop; ``stop`` -- every robot is commanded to stop.  On resuming, the
+   reference continues from where it paused;
+4. in ``running`` (and ``hold``): ``r`` from the newest odometry poses -- with
+   ``delay_compensation``, each pose predicted forward by its state age plus half the
+   measured command round trip with its measured twist (exact arc) --, controller
+   step against the reference at the reference time, one ``cmd`` per robot;
+5. publish ``status`` (cluster state, reference, errors, mode, per-robot summary:
+   ``age_s``, ``rate_hz``, ``loss``, ``lost``, ``present``, ``ok``, ``rtt_s``,
+   ``fault``, ``backend``, pose, flags).
+
+A restarted coordinator picks running agents up as they are: it needs nothing from
+its predecessor (its command ``seq`` starts above the old one, see
+:class:`CoordinatorRuntime`).
 """
 
+import collections
 import logging
 import math
 import time
@@ -26,7 +44,8 @@ from coordinator.cluster import SingularConfigurationError
 from coordinator.controllers.base import Measurement
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
-from protocol.link import STATE, TRUTH
+from protocol.link import INFO, STATE, TRUTH
+from protocol.mathutil import integrate_arc
 from protocol.messages import Cmd, Status
 from protocol.periodic import run_periodic
 
@@ -38,11 +57,24 @@ DEGRADED = "degraded"
 STOPPED = "stopped"
 
 
+#: window of the per-robot state rate and loss figures, s
+RATE_WINDOW_S = 2.0
+#: a present robot that has not answered its info request is asked again after this, s
+INFO_RETRY_S = 2.0
+#: command round-trip samples kept per robot (the median is used)
+RTT_SAMPLES = 15
+#: send times of the newest commands kept per robot (for the round trip)
+SENT_MEMORY = 128
+#: longest forward prediction of the delay compensation, s
+MAX_PREDICTION_S = 0.5
+
+
 class RobotTrack(object):
-    """What the coordinator knows about one robot."""
+    """What the coordinator knows about one robot (all times on the coordinator clock)."""
 
     __slots__ = ("robot_id", "state", "received_s", "truth", "states", "rejected",
-                 "cmd_seq_sent")
+                 "cmd_seq_sent", "present", "info", "info_requested_s", "lost",
+                 "_window", "_rtt_samples", "_sent", "_echoed_cmd_seq", "fault_text")
 
     def __init__(self, robot_id):
         self.robot_id = robot_id
@@ -52,9 +84,83 @@ class RobotTrack(object):
         self.states = 0
         self.rejected = 0
         self.cmd_seq_sent = -1
+        self.present = False  # liveliness token alive
+        self.info = None  # newest decoded Info
+        self.info_requested_s = None
+        self.lost = 0  # states missing from seq gaps, cumulative
+        self.fault_text = ""  # the robot's active fault (from its info), "" none
+        self._window = collections.deque()  # (received_s, seq) of the last RATE_WINDOW_S
+        self._rtt_samples = collections.deque(maxlen=RTT_SAMPLES)
+        self._sent = collections.OrderedDict()  # cmd seq -> send time
+        self._echoed_cmd_seq = None
 
     def age_s(self, now_s):
+        """Seconds since the newest state arrived (inf before the first)."""
         return math.inf if self.received_s is None else now_s - self.received_s
+
+    def accept(self, msg, now_s):
+        """Take ``msg`` (a State whose ``seq`` advanced) as the newest state."""
+        if self.state is not None:
+            self.lost += max(0, msg.seq - self.state.seq - 1)
+        self.state = msg
+        self.received_s = now_s
+        self.states += 1
+        self._window.append((now_s, msg.seq))
+        self._trim(now_s)
+        if msg.cmd_seq != self._echoed_cmd_seq:
+            self._echoed_cmd_seq = msg.cmd_seq
+            sent_s = self._sent.get(msg.cmd_seq)
+            if sent_s is not None:  # first state that reports this command applied
+                self._rtt_samples.append(now_s - sent_s)
+
+    def sent(self, seq, now_s):
+        """Remember that command ``seq`` left at ``now_s``."""
+        self._sent[seq] = now_s
+        while len(self._sent) > SENT_MEMORY:
+            self._sent.popitem(last=False)
+
+    def _trim(self, now_s):
+        while self._window and self._window[0][0] < now_s - RATE_WINDOW_S:
+            self._window.popleft()
+
+    def rate_hz(self, now_s):
+        """States received per second over the last ``RATE_WINDOW_S``."""
+        self._trim(now_s)
+        if not self._window:
+            return 0.0
+        return len(self._window) / RATE_WINDOW_S
+
+    def loss(self, now_s):
+        """Fraction of the states sent in the last ``RATE_WINDOW_S`` that did not arrive
+        (from ``seq`` gaps; 1.0 when a robot that reported before has gone silent)."""
+        self._trim(now_s)
+        if not self._window:
+            return 0.0 if self.state is None else 1.0
+        first_seq, last_seq = self._window[0][1], self._window[-1][1]
+        return 1.0 - len(self._window) / float(last_seq - first_seq + 1)
+
+    @property
+    def rtt_s(self):
+        """Median command round trip (command sent -> first state reporting it applied),
+        s; None before the first sample."""
+        if not self._rtt_samples:
+            return None
+        ordered = sorted(self._rtt_samples)
+        return ordered[len(ordered) // 2]
+
+    def predicted_pose(self, now_s):
+        """The newest pose moved forward along an exact arc with the measured twist, by
+        the state's age here plus half the command round trip (its flight from the
+        robot), capped at ``MAX_PREDICTION_S``.
+
+        Half the round trip, not all of it: in the lockstep simulator (50 +- 10 ms each
+        way, 20 % loss, docs/resilience.md) predicting by the age plus the whole round
+        trip over-corrects (the along-track error grows again), while half of it cut the
+        steady along-track error by 4-5x."""
+        x_m, y_m, theta_rad = self.state.pose
+        horizon_s = min(MAX_PREDICTION_S, self.age_s(now_s) + 0.5 * (self.rtt_s or 0.0))
+        v_mps, w_radps = self.state.twist
+        return integrate_arc(x_m, y_m, theta_rad, v_mps * horizon_s, w_radps * horizon_s)
 
 
 class CoordinatorRuntime(object):
@@ -103,6 +209,8 @@ class CoordinatorRuntime(object):
         self.last_command = None  # (n_robots, 2) array of the newest commands sent
         self.ticks = 0
         self._status_due_s = None
+        self._hold_pose = None  # cluster pose held while degraded in hold mode
+        self.degraded_reason = ""  # why the cluster is degraded ("" when it is not)
 
     # -- input ------------------------------------------------------------------
     def _reject(self, reason, detail):
@@ -117,6 +225,9 @@ class CoordinatorRuntime(object):
             track = self.tracks.get(robot_id)
             if track is None:
                 self._reject("unknown_robot", "robot %r is not in this cluster" % (robot_id,))
+                continue
+            if channel == INFO:
+                self._take_info(track, payload)
                 continue
             if channel == TRUTH:
                 try:
@@ -143,9 +254,69 @@ class CoordinatorRuntime(object):
                 self._reject("stale_seq", "state of %s seq %d after %d"
                              % (robot_id, msg.seq, track.state.seq))
                 continue
-            track.state = msg
-            track.received_s = now_s
-            track.states += 1
+            if track.state is not None and \
+                    ("fault" in msg.flags) != ("fault" in track.state.flags):
+                self._request_info(track, now_s)  # its fault changed: ask what it is now
+            track.accept(msg, now_s)
+
+    def _take_info(self, track, payload):
+        try:
+            msg = codec.decode(payload, expected_kind="info")
+        except DecodeError as exc:
+            self._reject("decode", "info of %s: %s" % (track.robot_id, exc))
+            return
+        if msg.id != track.robot_id:
+            self._reject("wrong_id", "info on the key of %s names %r"
+                         % (track.robot_id, msg.id))
+            return
+        fault_text = " ".join("%s=%s" % (k, msg.fault[k]) for k in sorted(msg.fault))
+        if track.info is None:
+            log.info("robot %s: %s backend, agent %s, wheel radius %.4f m, separation "
+                     "%.4f m, max wheel speed %.2f rad/s%s", track.robot_id, msg.backend,
+                     msg.version, msg.wheel_radius_m, msg.wheel_separation_m,
+                     msg.max_wheel_speed_radps,
+                     ", fault " + fault_text if fault_text else "")
+        elif fault_text != track.fault_text:
+            log.info("robot %s: fault now %s", track.robot_id, fault_text or "clear")
+        track.info = msg
+        track.fault_text = fault_text
+
+    def _request_info(self, track, now_s):
+        track.info_requested_s = now_s
+        try:
+            self.link.request_info(track.robot_id)
+        except LinkError as exc:
+            self._reject("send_failed", "info request to %s: %s" % (track.robot_id, exc))
+
+    def _discover(self, now_s):
+        """Follow the liveliness tokens; ask new robots (and silent ones) for their info."""
+        present = self.link.present_robots()
+        for rid, track in self.tracks.items():
+            was = track.present
+            track.present = rid in present
+            if track.present and not was:
+                log.info("robot %s is present", rid)
+                self._request_info(track, now_s)
+            elif was and not track.present:
+                log.warning("robot %s: its liveliness token is gone", rid)
+            elif track.present and track.info is None and \
+                    now_s - track.info_requested_s >= INFO_RETRY_S:
+                self._request_info(track, now_s)
+
+    def robot_ok(self, track, now_s):
+        """A robot is ok while its token is alive and its newest state is fresh."""
+        return track.present and track.age_s(now_s) <= self.config.state_timeout_s
+
+    def _not_ok_reasons(self, now_s):
+        reasons = []
+        for rid, track in self.tracks.items():
+            if not track.present:
+                reasons.append("%s: no liveliness token" % rid)
+            elif track.state is None:
+                reasons.append("%s: no state yet" % rid)
+            elif track.age_s(now_s) > self.config.state_timeout_s:
+                reasons.append("%s: no state for %.2f s" % (rid, track.age_s(now_s)))
+        return reasons
 
     # -- the tick ---------------------------------------------------------------
     def step(self, now_s):
@@ -154,26 +325,36 @@ class CoordinatorRuntime(object):
             else max(1e-6, now_s - self._last_step_s)
         self._last_step_s = now_s
         self._ingest(now_s)
-        timeout = self.config.state_timeout_s
-        have_all = all(t.state is not None for t in self.tracks.values())
-        fresh = have_all and all(t.age_s(now_s) <= timeout for t in self.tracks.values())
+        self._discover(now_s)
+        ok = [self.robot_ok(self.tracks[rid], now_s) for rid in self.robot_ids]
+        all_ok = all(ok)
 
         previous = self.mode
         if self.mode == WAITING:
-            if fresh:
+            if all_ok:
                 self.mode = RUNNING
         elif self.mode in (RUNNING, DEGRADED):
-            self.mode = RUNNING if fresh else DEGRADED
+            self.mode = RUNNING if all_ok else DEGRADED
         if self.mode != previous:
-            log.info("cluster %s: %s -> %s", self.config.cluster, previous, self.mode)
-            if self.mode == RUNNING:
-                # restart the derivative history: the error jumped while we were away
-                self.memory = self.controller.initial_memory()
+            if self.mode == DEGRADED:
+                self.degraded_reason = "; ".join(self._not_ok_reasons(now_s))
+                log.warning("cluster %s: %s -> degraded (%s): %s", self.config.cluster,
+                            previous, self.config.degraded_mode, self.degraded_reason)
+                if self.config.degraded_mode == "hold":
+                    self._hold_pose = self.hold_pose()
+            else:
+                log.info("cluster %s: %s -> %s", self.config.cluster, previous, self.mode)
+                self.degraded_reason = ""
+            # restart the derivative history: the error jumped while we were away
+            self.memory = self.controller.initial_memory()
 
         error = reference_values = values = None
-        if self.mode == RUNNING:
-            measurement = self.measurement()
+        hold = self.mode == DEGRADED and self.config.degraded_mode == "hold"
+        if self.mode == RUNNING or hold:
+            measurement = self.measurement(now_s)
             sample = self.reference.evaluate(self.reference_time_s)
+            if hold:  # hold the shape the cluster had when the robot went missing
+                sample = (self._hold_pose, np.zeros_like(sample[1]), np.zeros_like(sample[2]))
             try:
                 command, self.memory, info = self.controller.step(self.memory, measurement,
                                                                   sample, dt)
@@ -186,8 +367,11 @@ class CoordinatorRuntime(object):
                 values = [float(v) for v in info["cluster"][:len(self.names)]]
                 error = [float(v) for v in info["error"]]
             reference_values = [float(v) for v in sample[0]]
+            command = np.array(command, dtype=float)
+            command[[not k for k in ok]] = 0.0  # a missing robot is told to stop
             self._send_commands(command, now_s)
-            self.reference_time_s += dt
+            if self.mode == RUNNING:
+                self.reference_time_s += dt
         elif self.mode == DEGRADED:
             self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)
         period = self.config.status_period_s
@@ -198,6 +382,12 @@ class CoordinatorRuntime(object):
         self.ticks += 1
         return self.mode
 
+    def hold_pose(self):
+        """The cluster pose (``n_pose`` values) of the newest reported robot poses: what
+        ``hold`` keeps while a robot is missing (its last reported pose included)."""
+        return np.asarray(self.cluster.forward(self.robot_vector()), dtype=float)[
+            :len(self.names)].copy()
+
     def robot_vector(self):
         """``r = [x1, y1, q1, x2, ...]`` from the newest odometry poses (cluster order)."""
         r = np.empty(3 * len(self.robot_ids))
@@ -205,12 +395,22 @@ class CoordinatorRuntime(object):
             r[3 * i:3 * i + 3] = self.tracks[rid].state.pose
         return r
 
-    def measurement(self):
-        """The newest :class:`Measurement`: odometry poses and measured twists."""
+    def measurement(self, now_s=None):
+        """The :class:`Measurement` the controller sees at ``now_s``: the newest odometry
+        poses -- predicted forward (:meth:`RobotTrack.predicted_pose`) when
+        ``delay_compensation`` is on, ``now_s`` is given and the robot is ok -- and the
+        measured twists (zero for a robot that is not ok: it has been told to stop)."""
         twist = np.empty(2 * len(self.robot_ids))
+        r = self.robot_vector()
         for i, rid in enumerate(self.robot_ids):
-            twist[2 * i:2 * i + 2] = self.tracks[rid].state.twist
-        return Measurement(self.robot_vector(), twist)
+            track = self.tracks[rid]
+            if now_s is not None and not self.robot_ok(track, now_s):
+                twist[2 * i:2 * i + 2] = 0.0
+                continue
+            twist[2 * i:2 * i + 2] = track.state.twist
+            if now_s is not None and self.config.delay_compensation:
+                r[3 * i:3 * i + 3] = track.predicted_pose(now_s)
+        return Measurement(r, twist)
 
     def _send_commands(self, command, now_s):
         self.last_command = command
@@ -225,6 +425,7 @@ class CoordinatorRuntime(object):
             try:
                 self.link.send(rid, "cmd", codec.encode(msg), now_s)
                 self.tracks[rid].cmd_seq_sent = self._cmd_seq
+                self.tracks[rid].sent(self._cmd_seq, now_s)
             except LinkError as exc:
                 self._reject("send_failed", "cmd to %s: %s" % (rid, exc))
 
@@ -232,8 +433,14 @@ class CoordinatorRuntime(object):
         n = len(self.names)
         robots = {}
         for rid, track in self.tracks.items():
+            rtt = track.rtt_s
             entry = {"age_s": min(track.age_s(now_s), 1e9), "states": track.states,
-                     "rejected": track.rejected}
+                     "rejected": track.rejected, "rate_hz": track.rate_hz(now_s),
+                     "loss": track.loss(now_s), "lost": track.lost,
+                     "present": track.present, "ok": self.robot_ok(track, now_s),
+                     "rtt_s": rtt, "fault": track.fault_text}
+            if track.info is not None:
+                entry["backend"] = track.info.backend
             if track.state is not None:
                 entry["pose"] = [float(v) for v in track.state.pose]
                 entry["flags"] = list(track.state.flags)

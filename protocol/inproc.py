@@ -11,7 +11,7 @@ Brick-side module: Python 3.5 compatible, standard library only.
 import collections
 
 from protocol.errors import LinkError
-from protocol.link import AGENT_IN, AGENT_OUT, AgentLink, CoordinatorLink
+from protocol.link import AGENT_IN, AGENT_OUT, INFO, AgentLink, CoordinatorLink
 
 
 class InProcBus(object):
@@ -96,3 +96,8 @@ class _InProcCoordinatorLink(CoordinatorLink):
 
     def query_info(self, robot_id, timeout_s=1.0):
         return self.bus._info.get(robot_id)
+
+    def request_info(self, robot_id):
+        payload = self.bus._info.get(robot_id)
+        if payload is not None:
+            self.bus._to_coordinator.append((robot_id, INFO, payload))

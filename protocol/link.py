@@ -76,5 +76,10 @@ class CoordinatorLink(metaclass=abc.ABCMeta):
         """Return the robot's encoded ``info`` frame, or None if it does not answer."""
         return None
 
+    def request_info(self, robot_id):
+        """Ask for the robot's ``info`` without waiting: the reply, if any, comes out of
+        a later :meth:`receive` as ``(robot_id, "info", payload)``.  Default: no reply
+        (a link without info queries)."""
+
     def close(self):
         """Release the link (idempotent)."""

@@ -24,7 +24,7 @@ import zenoh
 
 from protocol import keys
 from protocol.errors import LinkError
-from protocol.link import CMD, FAULT, STATE, TRUTH, AgentLink, CoordinatorLink
+from protocol.link import CMD, FAULT, INFO, STATE, TRUTH, AgentLink, CoordinatorLink
 
 log = logging.getLogger(__name__)
 
@@ -309,6 +309,16 @@ class ZenohCoordinatorLink(CoordinatorLink):
         except zenoh.ZError as exc:
             raise LinkError("querying info of %s: %s" % (robot_id, exc)) from exc
         return None
+
+    def request_info(self, robot_id):
+        def on_reply(reply):  # zenoh's thread: only hand the payload to the loop
+            if reply.ok is not None:
+                self._inbox.put((robot_id, INFO, reply.ok.payload.to_bytes()))
+        try:
+            self.session.get(keys.info_key(self.cluster, robot_id), handler=on_reply,
+                             timeout=1.0)
+        except zenoh.ZError as exc:
+            raise LinkError("requesting info of %s: %s" % (robot_id, exc)) from exc
 
     @property
     def inbox_overflowed(self):

@@ -170,6 +170,8 @@ def run_scenario(
             "control_period_s": scenario.control_period_s,
             "state_timeout_s": scenario.state_timeout_s,
             "cmd_ttl_s": scenario.cmd_ttl_s,
+            "degraded_mode": scenario.degraded_mode,
+            "delay_compensation": scenario.delay_compensation,
             # status is for people and recordings: 10 Hz is plenty and saves ~30 % of a run
             "status_period_s": 0.1,
         },

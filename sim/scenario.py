@@ -59,7 +59,14 @@ _TOP_KEYS = (
     "disturbances",
     "faults",
 )
-_CLUSTER_KEYS = ("kind", "control_period_s", "state_timeout_s", "cmd_ttl_s")
+_CLUSTER_KEYS = (
+    "kind",
+    "control_period_s",
+    "state_timeout_s",
+    "cmd_ttl_s",
+    "degraded_mode",
+    "delay_compensation",
+)
 #: agent config keys a scenario may set (the rest belong to the runner)
 _AGENT_KEYS = tuple(
     f
@@ -111,6 +118,8 @@ class Scenario:
     faults: tuple[FaultWindow, ...] = ()
     state_timeout_s: float = 0.3
     cmd_ttl_s: float = 0.25
+    degraded_mode: str = "hold"
+    delay_compensation: bool = False
     description: str = ""
     source: str | None = None
 
@@ -200,6 +209,14 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         cluster.get("state_timeout_s", 0.3), "[cluster].state_timeout_s", positive=True
     )
     cmd_ttl_s = _number(cluster.get("cmd_ttl_s", 0.25), "[cluster].cmd_ttl_s", positive=True)
+    degraded_mode = cluster.get("degraded_mode", "hold")
+    if degraded_mode not in ("hold", "stop"):
+        raise ConfigError("[cluster].degraded_mode must be hold or stop, got %r" % (degraded_mode,))
+    delay_compensation = cluster.get("delay_compensation", False)
+    if not isinstance(delay_compensation, bool):
+        raise ConfigError(
+            "[cluster].delay_compensation must be true or false, got %r" % (delay_compensation,)
+        )
 
     shared_plant = dict(_table(data.get("plant", {}), "[plant]"))
     _check_keys(shared_plant, PlantParams.keys(), "[plant]")
@@ -310,6 +327,8 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         faults=tuple(faults),
         state_timeout_s=state_timeout_s,
         cmd_ttl_s=cmd_ttl_s,
+        degraded_mode=degraded_mode,
+        delay_compensation=delay_compensation,
         description=description,
         source=source,
     )

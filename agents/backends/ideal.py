@@ -10,7 +10,8 @@ Brick-side module: Python 3.5 compatible, standard library only.
 """
 
 from agents.hardware import Hardware, WheelReading
-from agents.odometry import arc_step, integrate_arc
+from agents.odometry import arc_step
+from protocol.mathutil import integrate_arc
 
 
 class IdealBackend(Hardware):

@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from agents.odometry import Odometry, arc_step, integrate_arc
+from agents.odometry import Odometry, arc_step
+from protocol.mathutil import integrate_arc
 
 R = 0.028  # wheel radius, m
 B = 0.118  # wheel separation, m

@@ -6,7 +6,6 @@ import math
 import numpy as np
 import pytest
 
-from agents.odometry import integrate_arc
 from coordinator.cluster import NRobotCluster, ThreeRobotCluster, TwoRobotCluster
 from coordinator.controllers import ClusterPD, Controller, PDGains
 from coordinator.controllers.bafc import (
@@ -19,6 +18,7 @@ from coordinator.controllers.bafc import (
 )
 from coordinator.reference import LineReference
 from protocol.errors import ConfigError
+from protocol.mathutil import integrate_arc
 
 DT_S = 0.025
 H = math.pi / 2

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from agents.drive import saturate_wheels, twist_to_wheels, wheels_to_twist
-from agents.odometry import integrate_arc
 from coordinator.cluster import ThreeRobotCluster, TwoRobotCluster
 from coordinator.controllers.kinematic import KinematicController, KinematicGains
 from coordinator.controllers.mpc import (
@@ -19,6 +18,7 @@ from coordinator.controllers.mpc import (
 )
 from coordinator.reference import LineReference, make_reference
 from protocol.errors import ConfigError
+from protocol.mathutil import integrate_arc
 
 RADIUS_M = 0.028
 SEPARATION_M = 0.118

@@ -87,7 +87,7 @@ def test_pd_cluster_converges_on_the_thesis_line():
 
 
 def test_a_silent_robot_degrades_the_cluster_stops_the_others_and_recovers():
-    sim = Lockstep(state_timeout_s=0.3)
+    sim = Lockstep(state_timeout_s=0.3, degraded_mode="stop")
     sim.run(10.0)
     assert sim.coordinator.mode == RUNNING
     t_ref = sim.coordinator.reference_time_s

@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 from scipy.special import erf, erfinv
 
-from agents.odometry import integrate_arc
 from coordinator.cluster import make_cluster_for
 from coordinator.controllers.base import Measurement
 from coordinator.controllers.fuzzy import fasmc_gain
@@ -42,6 +41,7 @@ from coordinator.dynamics import (
 )
 from coordinator.reference import LineReference, make_reference
 from protocol.errors import ConfigError
+from protocol.mathutil import integrate_arc
 
 DT_S = 0.025
 PLANT_STEP_S = 0.001

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from agents.odometry import arc_step, integrate_arc
+from agents.odometry import arc_step
 from coordinator.dynamics import RobotParams, robot_accelerations
 from protocol.errors import ConfigError
+from protocol.mathutil import integrate_arc
 from sim.plant import NX, STATE_NAMES, PlantParams, RobotPlant, plant_rhs
 
 DEG = math.pi / 180.0

@@ -1,0 +1,174 @@
+"""Coordinator runtime: presence, info discovery, rate/loss/round-trip tracking, the two
+degraded modes, and delay compensation (virtual clock, in-process bus)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from coordinator.runtime import DEGRADED, RUNNING, WAITING, RobotTrack
+from protocol import codec
+from protocol.messages import Info, State
+from tests.coordinator.test_runtime import TICK_S, Lockstep
+
+
+def state(seq, cmd_seq=-1, pose=(0.0, 0.0, 0.0), twist=(0.0, 0.0), flags=()):
+    return State(id="r1", seq=seq, t=0.0, pose=list(pose), twist=list(twist),
+                 wheel_speeds=[0.0, 0.0], cmd_seq=cmd_seq, flags=list(flags))
+
+
+# ---------------------------------------------------------------- RobotTrack arithmetic
+def test_rate_and_loss_from_seq_gaps_over_the_window():
+    track = RobotTrack("r1")
+    assert track.rate_hz(0.0) == 0.0 and track.loss(0.0) == 0.0  # nothing heard yet
+    # 40 Hz for 2 s, every 4th state lost: seq 0..79, 60 received
+    received = [seq for seq in range(80) if seq % 4 != 3]
+    for seq in received:
+        track.accept(state(seq), seq * 0.025)
+    now = 79 * 0.025
+    # window [now - 2 s, now] holds seqs 0..79 minus the lost: 60 of 80 sent
+    assert track.rate_hz(now) == pytest.approx(60 / 2.0)  # 30 Hz
+    assert track.loss(now) == pytest.approx(1.0 - 60 / 79.0)  # 0..78 sent, 60 received
+    assert track.lost == 19  # one gap of 1 after every third state: seqs 3, 7, ..., 75
+    # silence: the window empties and a robot that reported before shows total loss
+    assert track.rate_hz(now + 2.1) == 0.0 and track.loss(now + 2.1) == 1.0
+
+
+def test_round_trip_is_the_median_time_from_a_command_to_its_first_echo():
+    track = RobotTrack("r1")
+    for k, delay in enumerate((0.10, 0.12, 0.30, 0.11, 0.13)):
+        t_sent = float(k)
+        track.sent(100 + k, t_sent)
+        track.accept(state(2 * k, cmd_seq=100 + k), t_sent + delay)
+        track.accept(state(2 * k + 1, cmd_seq=100 + k), t_sent + delay + 0.025)  # echo again
+    # samples 0.10, 0.12, 0.30, 0.11, 0.13 (repeated echoes do not count): median 0.12
+    assert track.rtt_s == pytest.approx(0.12)
+
+
+def test_prediction_moves_the_pose_along_an_arc_by_age_plus_half_the_round_trip():
+    track = RobotTrack("r1")
+    track.sent(7, 0.0)
+    track.accept(state(1, cmd_seq=7, pose=(1.0, 2.0, 0.0), twist=(0.2, 0.0)), 0.1)
+    # rtt = 0.1 s; at now = 0.15 the state is 0.05 s old: horizon 0.05 + 0.05 = 0.1 s
+    # straight: x = 1.0 + 0.2 * 0.1 = 1.02
+    assert track.predicted_pose(0.15) == pytest.approx((1.02, 2.0, 0.0))
+    track.accept(state(2, cmd_seq=7, pose=(0.0, 0.0, 0.0), twist=(0.1, 1.0)), 0.2)
+    # turning: horizon 0 + 0.05; ds = 0.005 m, dq = 0.05 rad, radius 0.1 m
+    # x = 0.1 sin(0.05) = 0.0049979, y = 0.1 (1 - cos(0.05)) = 0.000124974
+    x, y, q = track.predicted_pose(0.2)
+    assert (x, y, q) == pytest.approx((0.1 * math.sin(0.05), 0.1 * (1 - math.cos(0.05)), 0.05))
+    # the horizon is capped at 0.5 s: 10 s old, 0.1 m/s -> 0.05 m, not 1 m
+    track.accept(state(3, cmd_seq=7, pose=(0.0, 0.0, 0.0), twist=(0.1, 0.0)), 1.0)
+    assert track.predicted_pose(11.0)[0] == pytest.approx(0.05)
+
+
+# ------------------------------------------------------------- discovery and presence
+def test_info_is_requested_when_a_robot_appears_and_shows_in_status():
+    sim = Lockstep()
+    sim.run(0.5)
+    track = sim.coordinator.tracks["r1"]
+    assert track.present and track.info is not None
+    assert track.info.backend == "ideal"
+    entry = sim.status().robots["r1"]
+    assert entry["present"] and entry["ok"] and entry["backend"] == "ideal"
+    assert entry["fault"] == ""
+    assert entry["rate_hz"] > 0 and entry["loss"] == 0.0 and entry["lost"] == 0
+    assert entry["rtt_s"] is not None and 0.0 < entry["rtt_s"] < 0.1
+
+
+def test_a_fault_flag_change_triggers_a_new_info_request():
+    sim = Lockstep()
+    sim.run(1.0)
+    fault = {"direction": "both", "delay_s": 0.02}
+    # what the agent publishes while a fault is active: the flag, and the spec in info
+    sim.bus._info["r1"] = codec.encode(Info(
+        id="r1", seq=0, t=0.0, backend="ideal", version="x", wheel_radius_m=0.028,
+        wheel_separation_m=0.118, max_wheel_speed_radps=15.0, fault=fault))
+    good = sim.coordinator.tracks["r1"].state
+    sim.bus._to_coordinator.append(("r1", "state", codec.encode(
+        good._replace(seq=good.seq + 1000, flags=["fault"]))))
+    sim.coordinator.step(sim.now)  # takes the flagged state, asks for info
+    sim.coordinator.step(sim.now + TICK_S)  # takes the reply
+    assert sim.coordinator.tracks["r1"].fault_text == "delay_s=0.02 direction=both"
+    assert sim.status().robots["r1"]["fault"] == "delay_s=0.02 direction=both"
+
+
+def test_a_robot_whose_token_disappears_degrades_the_cluster_at_once():
+    sim = Lockstep()
+    sim.run(5.0)
+    assert sim.coordinator.mode == RUNNING
+    sim.agents["r2"].link.close()  # the token goes with the link (a killed process)
+    sim.frozen = {"r2"}
+    sim.run(2 * 0.025)  # within two coordinator ticks, long before state_timeout_s
+    assert sim.coordinator.mode == DEGRADED
+    assert "r2: no liveliness token" in sim.coordinator.degraded_reason
+    entry = sim.status().robots["r2"]
+    assert entry["present"] is False and entry["ok"] is False
+
+
+def test_waiting_needs_every_robot_present():
+    sim = Lockstep()
+    sim.agents["r2"].link.close()
+    sim.frozen = {"r2"}
+    sim.run(1.0)
+    assert sim.coordinator.mode == WAITING
+
+
+# ------------------------------------------------------------------ the degraded modes
+def hold_run(mode, away_s=3.0):
+    sim = Lockstep(state_timeout_s=0.3, degraded_mode=mode)
+    sim.run(10.0)
+    sim.frozen = {"r2"}
+    sim.run(0.3 + 2 * 0.025)
+    assert sim.coordinator.mode == DEGRADED
+    r1_start = np.array(sim.agents["r1"].core.pose)
+    sim.run(away_s)
+    return sim, np.array(sim.agents["r1"].core.pose) - r1_start
+
+
+@pytest.mark.parametrize("mode", ["hold", "stop"])
+def test_the_others_wait_in_shape_while_a_robot_is_missing(mode):
+    sim, moved = hold_run(mode)
+    assert np.hypot(moved[0], moved[1]) < 0.005  # r1 stays put (ideal plant: < 5 mm)
+    assert abs(moved[2]) < 0.1  # and barely turns
+    # the missing robot is told to stop in both modes
+    commands = sim.bus._to_agent["r2"]
+    last = codec.decode(commands[-1][1], expected_kind="cmd")
+    assert last.twist == [0.0, 0.0]
+    sim.frozen = set()
+    sim.run(10.0)
+    status = sim.status()
+    assert status.mode == RUNNING
+    err = dict(zip(status.names, status.error))
+    assert abs(err["d_c"]) < 0.01 and abs(err["Q_c"]) < 0.05
+
+
+def test_hold_keeps_controlling_the_present_robot_and_stop_does_not():
+    """In hold the present robot is still commanded by the controller (it returns to its
+    place when moved); in stop it only ever gets zero commands."""
+    for mode, expect_active in (("hold", True), ("stop", False)):
+        sim, _ = hold_run(mode, away_s=0.5)
+        # r1's odometry says it slid 5 cm sideways (as after a push with wheel slip)
+        sim.agents["r1"].core.odometry.x_m += 0.05
+        twists = []
+        for _ in range(40):  # 1 s of coordinator ticks
+            sim.run(0.025)
+            twists.append(tuple(sim.coordinator.last_command[0]))
+        moving = any(abs(v) > 1e-6 or abs(w) > 1e-6 for v, w in twists)
+        assert moving == expect_active, (mode, twists[-5:])
+
+
+# ----------------------------------------------------------------- delay compensation
+def test_delay_compensation_changes_only_what_the_controller_sees():
+    on, off = Lockstep(delay_compensation=True), Lockstep(delay_compensation=False)
+    for sim in (on, off):
+        sim.run(12.0)  # converged: both drive north along the line
+        sim.coordinator._ingest(sim.now)
+    now = on.now + 0.02
+    assert np.allclose(off.coordinator.measurement(now).r, off.coordinator.robot_vector())
+    predicted = on.coordinator.measurement(now).r
+    reported = on.coordinator.robot_vector()
+    ahead = predicted - reported
+    # both robots drive north (+y) at about 0.1 m/s: the prediction is ahead in y only
+    for i in range(2):
+        assert ahead[3 * i + 1] > 0.0 and abs(ahead[3 * i]) < 0.5 * ahead[3 * i + 1]
