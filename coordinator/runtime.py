@@ -12,12 +12,15 @@ and under a virtual clock.  Per tick:
    (and every 2 s until it answers) its ``info`` is requested without blocking;
 3. decide the mode: ``waiting`` until every configured robot is present and has
    reported a state, then ``running``; ``degraded`` while any robot is *not ok*
-   (token gone, or newest state older than ``state_timeout_s``), back to ``running``
+   (token gone, newest state older than ``state_timeout_s``, or -- while running --
+   its state reports the command watchdog tripped), back to ``running``
    on its own when all are ok again.  While degraded the reference clock is paused
    and, by ``degraded_mode``: ``hold`` -- the controller keeps running for the ok
    robots, against the cluster pose measured when the robot went missing (its last
-   reported pose included) with zero reference velocity: the others wait in shape, as
-   in the thesis's BAFC experiment, and return to it when pushed; the missing robot is
+   reported pose included) with zero reference velocity, forward/backward only (no
+   turning: near a standstill the unicycle controllers would spin a robot round to
+   correct a millimetre): the others wait in shape, as in the thesis's BAFC experiment,
+   and roll back to their place when pushed along their heading; the missing robot is
    commanded to stop; ``stop`` -- every robot is commanded to stop.  On resuming, the
    reference continues from where it paused;
 4. in ``running`` (and ``hold``): ``r`` from the newest odometry poses -- with
@@ -46,7 +49,7 @@ from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.link import INFO, STATE, TRUTH
 from protocol.mathutil import integrate_arc
-from protocol.messages import Cmd, Status
+from protocol.messages import FLAG_WATCHDOG, Cmd, Status
 from protocol.periodic import run_periodic
 
 log = logging.getLogger(__name__)
@@ -65,6 +68,9 @@ INFO_RETRY_S = 2.0
 RTT_SAMPLES = 15
 #: send times of the newest commands kept per robot (for the round trip)
 SENT_MEMORY = 128
+#: after a robot's token reappears, a state ``seq`` going back is a restarted agent for
+#: this long (afterwards it is a stale frame), s
+REJOIN_WINDOW_S = 2.0
 #: longest forward prediction of the delay compensation, s
 MAX_PREDICTION_S = 0.5
 
@@ -74,7 +80,8 @@ class RobotTrack(object):
 
     __slots__ = ("robot_id", "state", "received_s", "truth", "states", "rejected",
                  "cmd_seq_sent", "present", "info", "info_requested_s", "lost",
-                 "_window", "_rtt_samples", "_sent", "_echoed_cmd_seq", "fault_text")
+                 "_window", "_rtt_samples", "_sent", "_echoed_cmd_seq", "fault_text",
+                 "rejoined_until_s")
 
     def __init__(self, robot_id):
         self.robot_id = robot_id
@@ -89,6 +96,7 @@ class RobotTrack(object):
         self.info_requested_s = None
         self.lost = 0  # states missing from seq gaps, cumulative
         self.fault_text = ""  # the robot's active fault (from its info), "" none
+        self.rejoined_until_s = -math.inf  # token came back: till then a seq may restart
         self._window = collections.deque()  # (received_s, seq) of the last RATE_WINDOW_S
         self._rtt_samples = collections.deque(maxlen=RTT_SAMPLES)
         self._sent = collections.OrderedDict()  # cmd seq -> send time
@@ -112,6 +120,14 @@ class RobotTrack(object):
             sent_s = self._sent.get(msg.cmd_seq)
             if sent_s is not None:  # first state that reports this command applied
                 self._rtt_samples.append(now_s - sent_s)
+
+    def restart(self):
+        """Forget the previous incarnation's states (its ``seq`` numbering)."""
+        self.state = None
+        self.received_s = None
+        self._window.clear()
+        self._echoed_cmd_seq = None
+        self.rejoined_until_s = -math.inf
 
     def sent(self, seq, now_s):
         """Remember that command ``seq`` left at ``now_s``."""
@@ -249,6 +265,12 @@ class CoordinatorRuntime(object):
                 track.rejected += 1
                 self._reject("wrong_id", "state on the key of %s names %r" % (robot_id, msg.id))
                 continue
+            if track.state is not None and msg.seq <= track.state.seq and \
+                    now_s <= track.rejoined_until_s:
+                # a restarted agent counts from the start again: a new incarnation
+                log.info("robot %s rejoined: its states restart at seq %d (was %d)",
+                         robot_id, msg.seq, track.state.seq)
+                track.restart()
             if track.state is not None and msg.seq <= track.state.seq:
                 track.rejected += 1
                 self._reject("stale_seq", "state of %s seq %d after %d"
@@ -296,6 +318,9 @@ class CoordinatorRuntime(object):
             track.present = rid in present
             if track.present and not was:
                 log.info("robot %s is present", rid)
+                if track.state is not None:
+                    track.rejoined_until_s = now_s + REJOIN_WINDOW_S
+                track.info = None  # a new incarnation may be a different build or robot
                 self._request_info(track, now_s)
             elif was and not track.present:
                 log.warning("robot %s: its liveliness token is gone", rid)
@@ -304,8 +329,12 @@ class CoordinatorRuntime(object):
                 self._request_info(track, now_s)
 
     def robot_ok(self, track, now_s):
-        """A robot is ok while its token is alive and its newest state is fresh."""
-        return track.present and track.age_s(now_s) <= self.config.state_timeout_s
+        """A robot is ok while its token is alive, its newest state is fresh and -- once
+        the cluster has started -- it does not report its command watchdog tripped (its
+        commands do not reach it: a one-way partition)."""
+        if not (track.present and track.age_s(now_s) <= self.config.state_timeout_s):
+            return False
+        return self.mode == WAITING or FLAG_WATCHDOG not in track.state.flags
 
     def _not_ok_reasons(self, now_s):
         reasons = []
@@ -316,6 +345,8 @@ class CoordinatorRuntime(object):
                 reasons.append("%s: no state yet" % rid)
             elif track.age_s(now_s) > self.config.state_timeout_s:
                 reasons.append("%s: no state for %.2f s" % (rid, track.age_s(now_s)))
+            elif FLAG_WATCHDOG in track.state.flags:
+                reasons.append("%s: its command watchdog tripped" % rid)
         return reasons
 
     # -- the tick ---------------------------------------------------------------
@@ -368,6 +399,11 @@ class CoordinatorRuntime(object):
                 error = [float(v) for v in info["error"]]
             reference_values = [float(v) for v in sample[0]]
             command = np.array(command, dtype=float)
+            if hold and not self.torque_output:
+                # hold a place, do not steer to it: near a standstill the unicycle
+                # controllers' desired heading is the direction of a tiny velocity, and a
+                # robot told to correct 1 mm sideways would turn round on the spot
+                command[:, 1] = 0.0
             command[[not k for k in ok]] = 0.0  # a missing robot is told to stop
             self._send_commands(command, now_s)
             if self.mode == RUNNING:

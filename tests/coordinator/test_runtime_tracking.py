@@ -172,3 +172,49 @@ def test_delay_compensation_changes_only_what_the_controller_sees():
     # both robots drive north (+y) at about 0.1 m/s: the prediction is ahead in y only
     for i in range(2):
         assert ahead[3 * i + 1] > 0.0 and abs(ahead[3 * i]) < 0.5 * ahead[3 * i + 1]
+
+
+def test_a_robot_that_stops_hearing_commands_degrades_the_cluster():
+    """A one-way partition (commands lost, states still arriving): the robot's watchdog
+    trips, its states say so, and the coordinator treats it as missing until a command
+    gets through again."""
+    sim = Lockstep(state_timeout_s=0.3)
+    sim.run(10.0)
+    agent = sim.agents["r1"]
+    inbox = agent.link.receive  # the commands sent to r1 are lost from now on
+    agent.link.receive = lambda now_s: (inbox(now_s), [])[1]
+    sim.run(0.25 + 0.05 + 0.025)  # cmd_timeout_s + an agent period + a coordinator period
+    assert "watchdog" in agent.core.flags
+    assert sim.coordinator.mode == DEGRADED
+    assert "r1: its command watchdog tripped" in sim.coordinator.degraded_reason
+    agent.link.receive = inbox  # commands get through again
+    sim.run(0.2)
+    assert sim.coordinator.mode == RUNNING and "watchdog" not in agent.core.flags
+
+
+def test_a_restarted_agent_is_taken_back_although_its_seq_starts_again():
+    from agents.runtime import AgentRuntime
+    sim = Lockstep()
+    sim.run(5.0)
+    old = sim.agents["r2"]
+    old_seq = sim.coordinator.tracks["r2"].state.seq
+    assert old_seq > 100
+    old.link.close()  # killed: the token goes
+    sim.frozen = {"r2"}
+    sim.run(0.5)
+    assert sim.coordinator.mode == DEGRADED
+    # the same robot, a new agent process: its states count from 1 again
+    sim.agents["r2"] = AgentRuntime(old.config, old.core, sim.bus.agent_link("r2"))
+    sim.frozen = set()
+    sim.run(1.0)
+    track = sim.coordinator.tracks["r2"]
+    assert track.state.seq < 100 and sim.coordinator.mode == RUNNING
+    assert track.loss(sim.now) == 0.0  # the numbering of the old incarnation is gone
+    # outside the rejoin window (2 s) a seq going back is a stale frame again
+    sim.run(1.5)
+    before = sim.coordinator.rejected.get("stale_seq", 0)
+    newest = track.state.seq
+    sim.bus._to_coordinator.append(("r2", "state", codec.encode(track.state._replace(seq=1))))
+    sim.run(0.1)
+    assert sim.coordinator.rejected["stale_seq"] == before + 1
+    assert track.state.seq > newest  # the live numbering goes on

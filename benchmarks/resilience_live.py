@@ -1,0 +1,153 @@
+"""Live resilience run: the real processes under 20 % loss and 50 +- 10 ms delay.
+
+``python -m benchmarks.resilience_live [--duration S] [--repeats N]`` starts a zenoh
+router, the coordinator and two simulated agents (separate processes on loopback), puts
+the same fault on both directions of every robot's link (through the ``fault`` key, as
+``cluster fault set`` does), lets the line reference run, and measures from the
+coordinator's status stream (10 Hz... 40 Hz):
+
+* ``rms_d_c_m`` / ``max_d_c_m``: the *true* shape error |d_c - 0.25 m| from the robots'
+  ground-truth poses (the sim agents publish them), after ``--settle`` seconds;
+  (the centre error is not measured live: the truth reaches the coordinator one link
+  delay late, so truth against the coordinator's reference shows a lag of speed x delay
+  that the robots do not have; the lockstep sweep measures it exactly);
+* ``watchdog_fraction``: the fraction of status samples in which a robot reported its
+  watchdog tripped, and ``degraded_fraction`` of samples in degraded mode;
+* the per-robot loss and round trip the coordinator measured.
+
+It does that with ``delay_compensation`` off and on (alternating, ``--repeats`` times
+each) and prints one JSON object.  Numbers go in docs/resilience.md; nothing here is a
+test assertion.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import socket
+import statistics
+import sys
+import tempfile
+import time
+
+from clusterspace.up import Child, StatusMonitor, cli_argv, default_poses, wait_for_port
+from protocol import codec, keys
+from protocol.messages import Fault
+from protocol.zenoh_link import make_config, open_session
+
+SHAPE_D_C_M = 0.25
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def send_fault(session, cluster: str, rid: str, spec: dict) -> None:
+    session.put(keys.fault_key(cluster, rid),
+                codec.encode(Fault(id=rid, seq=1, t=0.0, spec=spec)))
+
+
+def one_run(fault: dict, compensation: bool, duration_s: float, settle_s: float,
+            log_dir: str) -> dict:
+    """Run the cluster once under ``fault`` and return its figures."""
+    port = free_port()
+    router = "tcp/127.0.0.1:%d" % port
+    cluster = "res%d" % port
+    children = [Child("router", cli_argv("router", "--listen", router))]
+    monitor = session = None
+    try:
+        if not wait_for_port("127.0.0.1", port, 20.0):
+            raise RuntimeError("router did not start")
+        children.append(Child("coordinator", cli_argv(
+            "coordinator", "--router", router, "--cluster", cluster, "--set",
+            "delay_compensation=%s" % ("true" if compensation else "false")),
+            "%s/coordinator-%s.log" % (log_dir, compensation)))
+        ids = ["r1", "r2"]
+        for rid, pose in zip(ids, default_poses(2)):
+            children.append(Child("agent " + rid, cli_argv(
+                "agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
+                "--backend", "sim", "--set", "initial_pose=%r,%r,%r" % tuple(pose))))
+        session = open_session(make_config("client", connect=[router]))
+        monitor = StatusMonitor(router, cluster)
+        deadline = time.monotonic() + 30.0
+        while monitor.latest() is None or monitor.latest().mode != "running":
+            if time.monotonic() > deadline:
+                raise RuntimeError("the cluster did not start")
+            time.sleep(0.05)
+        t0 = time.monotonic()
+        for rid in ids:
+            send_fault(session, cluster, rid, fault)
+        while time.monotonic() - t0 < duration_s:
+            time.sleep(0.1)
+        history = [(t - t0, m) for t, m in monitor.snapshot() if t >= t0]
+    finally:
+        if monitor is not None:
+            monitor.close()
+        if session is not None:
+            session.close()
+        for child in children[1:] + children[:1]:
+            child.stop()
+    window = [(t, m) for t, m in history if t >= settle_s]
+    d_err = []
+    watchdog = degraded = 0
+    for _, msg in window:
+        degraded += msg.mode == "degraded"
+        watchdog += any("watchdog" in msg.robots[rid].get("flags", []) for rid in ids)
+        truths = [msg.robots[rid].get("truth") for rid in ids]
+        if None in truths:
+            continue
+        (x1, y1, _), (x2, y2, _) = truths
+        d_err.append(abs(0.5 * math.hypot(x1 - x2, y1 - y2) - SHAPE_D_C_M))
+    last = history[-1][1]
+    return {
+        "delay_compensation": compensation,
+        "samples": len(window),
+        "rms_d_c_m": math.sqrt(statistics.fmean(e * e for e in d_err)),
+        "max_d_c_m": max(d_err),
+        "watchdog_fraction": watchdog / max(1, len(window)),
+        "degraded_fraction": degraded / max(1, len(window)),
+        "loss": {rid: last.robots[rid].get("loss") for rid in ids},
+        "rtt_s": {rid: last.robots[rid].get("rtt_s") for rid in ids},
+        "completed": last.mode in ("running", "degraded"),
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.resilience_live",
+                                     description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration", type=float, default=40.0, help="seconds per run")
+    parser.add_argument("--settle", type=float, default=10.0,
+                        help="seconds after the fault before errors count")
+    parser.add_argument("--repeats", type=int, default=2, help="runs per setting")
+    parser.add_argument("--loss", type=float, default=0.2)
+    parser.add_argument("--delay-ms", type=float, default=50.0)
+    parser.add_argument("--jitter-ms", type=float, default=10.0)
+    args = parser.parse_args(argv)
+    fault = {"direction": "both", "loss": args.loss, "delay_s": args.delay_ms / 1000.0,
+             "jitter_s": args.jitter_ms / 1000.0}
+    runs = []
+    with tempfile.TemporaryDirectory() as log_dir:
+        for _ in range(args.repeats):
+            for compensation in (False, True):
+                runs.append(one_run(fault, compensation, args.duration, args.settle, log_dir))
+                print(json.dumps(runs[-1]), file=sys.stderr)
+    summary = {}
+    for compensation in (False, True):
+        mine = [r for r in runs if r["delay_compensation"] is compensation]
+        summary["on" if compensation else "off"] = {
+            key: statistics.fmean(r[key] for r in mine)
+            for key in ("rms_d_c_m", "max_d_c_m", "watchdog_fraction",
+                        "degraded_fraction")}
+    print(json.dumps({"machine": platform.processor() or platform.machine(),
+                      "python": platform.python_version(), "fault": fault,
+                      "duration_s": args.duration, "settle_s": args.settle,
+                      "summary": summary, "runs": runs}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
