@@ -4,9 +4,17 @@
 
 1. drain the link; decode ``cmd`` frames and hand valid ones for this robot to the
    core (local receive time = ``now_s``); apply ``fault`` frames to the link's fault
-   layer when it has one; reject (count, log once per reason) everything else;
+   layer; reject (count, log once per reason) everything else;
 2. ``core.tick(now_s)``: read -> odometry -> watchdog -> PID -> write;
 3. publish ``state`` (and ``truth`` for simulated backends) every ``state_period_s``.
+
+The agent applies network faults to its own traffic: when the first ``fault`` frame
+arrives on a link without a fault layer (no ``apply_fault``), the link is wrapped in a
+:class:`~protocol.faulty_link.FaultyAgentLink` from then on (``fault_layer=False`` turns
+that off), so an agent that never gets one (a brick behind the gateway, which holds that
+robot's fault layer itself) pays nothing for it.  While a fault is in force the ``info`` reply
+reports it in ``fault`` and every published state carries the ``"fault"`` flag; both
+clear when the fault is cleared or a timed fault (``for_s``) runs out.
 
 :func:`run_realtime` drives it at ``control_period_s`` on the monotonic clock; any
 exception stops the motors before it propagates.
@@ -19,6 +27,8 @@ import time
 
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
+from protocol.faults import FLAG_FAULT
+from protocol.faulty_link import FaultyAgentLink
 from protocol.link import CMD, FAULT, STATE, TRUTH
 from protocol.messages import Info, State
 from protocol.periodic import run_periodic
@@ -29,12 +39,18 @@ VERSION = "0.1.0"
 
 
 class AgentRuntime(object):
-    """Runs one robot: ``config`` (agent config), ``core`` (AgentCore), ``link`` (AgentLink)."""
+    """Runs one robot: ``config`` (agent config), ``core`` (AgentCore), ``link`` (AgentLink).
 
-    def __init__(self, config, core, link):
+    ``fault_layer`` (bool): on the first ``fault`` frame, wrap a ``link`` that has no
+    fault layer of its own in a :class:`~protocol.faulty_link.FaultyAgentLink` (default
+    True); with False, ``fault`` frames on such a link are rejected (``no_fault_layer``).
+    """
+
+    def __init__(self, config, core, link, fault_layer=True):
         self.config = config
         self.core = core
         self.link = link
+        self._fault_layer = fault_layer
         self.robot_id = config.robot_id
         self.rejected = {}
         self._logged = set()
@@ -91,6 +107,10 @@ class AgentRuntime(object):
             self._reject("wrong_id", "fault for %r" % (msg.id,))
             return
         apply = getattr(self.link, "apply_fault", None)
+        if apply is None and self._fault_layer:
+            self.link = FaultyAgentLink(self.link, now_s=now_s)
+            log.info("[%s] link wrapped in a fault layer", self.robot_id)
+            apply = self.link.apply_fault
         if apply is None:
             self._reject("no_fault_layer", "this link has no fault layer")
             return
@@ -99,10 +119,18 @@ class AgentRuntime(object):
         except ConfigError as exc:
             self._reject("bad_fault", str(exc))
             return
-        self.fault_spec = dict(msg.spec)
-        self._applied_faults = getattr(self.link, "faults", None)
+        faults = getattr(self.link, "faults", None)
+        # a spec that changes nothing (e.g. {} or {"delay_s": 0}) is reported as clear
+        active = bool(msg.spec) if faults is None else not faults.is_clear()
+        self.fault_spec = dict(msg.spec) if active else {}
+        self._applied_faults = faults
         log.info("[%s] fault layer now %s", self.robot_id, self.fault_spec or "clear")
         self.link.set_info(self._info_frame(now_s))
+
+    @property
+    def fault_active(self):
+        """True while a fault is in force on this robot's link."""
+        return bool(self.fault_spec)
 
     def _check_fault_expiry(self, now_s):
         """Report a timed fault that ran out (the link cleared it) in ``info``."""
@@ -138,6 +166,8 @@ class AgentRuntime(object):
                       pose=list(core.pose), twist=list(core.twist),
                       wheel_speeds=list(core.wheel_speeds), cmd_seq=core.cmd_seq,
                       flags=list(core.flags))
+        if self.fault_spec:
+            state.flags.append(FLAG_FAULT)
         try:
             self.link.send(STATE, codec.encode(state), now_s)
             truth = core.hardware.truth_pose() if self.config.publish_truth else None

@@ -1,6 +1,7 @@
 """The ``cluster`` command line.  Argument parsing lives here and only here."""
 
 import argparse
+import importlib
 import json
 import logging
 import sys
@@ -34,6 +35,12 @@ def _common_net(parser, what="connect to"):
     parser.add_argument("--cluster", metavar="NAME", default=None,
                         help="cluster name, the key prefix cs/NAME/... (default: %s)"
                              % DEFAULT_CLUSTER)
+
+
+#: commands whose parser and run() live in their own module:
+#: ``add_parser(sub, formatter, common_net)`` and ``run(args, stop) -> exit code``
+TOOL_MODULES = {"fault": "clusterspace.faultcli", "watch": "clusterspace.watch",
+                "record": "clusterspace.record", "plot": "clusterspace.plotrec"}
 
 
 def build_parser():
@@ -88,8 +95,16 @@ def build_parser():
                         % DEFAULT_ROUTER)
     p.add_argument("--cluster", metavar="NAME", default=DEFAULT_CLUSTER,
                    help="cluster name (default: %s)" % DEFAULT_CLUSTER)
-    p.add_argument("--robots", type=int, default=2, metavar="N",
-                   help="number of simulated robots (default: 2; the two-robot cluster)")
+    p.add_argument("--robots", type=int, default=None, metavar="N",
+                   help="number of simulated robots (default: 2, the thesis's two-robot "
+                        "line; 3 or more: an n-robot cluster keeping its start shape)")
+    p.add_argument("--scenario", metavar="FILE", default=None,
+                   help="run a scenario file live: robots, controller, reference, [cluster] "
+                        "and [agent] keys, and its [[faults]] sent while it runs (default: "
+                        "none, the embedded two-robot line)")
+    p.add_argument("--controller", metavar="KIND", default=None,
+                   help="cluster controller (pd, bafc, kinematic, smc, asmc, fasmc, mpc; "
+                        "default: the scenario's, else pd)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after this many seconds (default: run until Ctrl-C)")
     p.add_argument("--plot", metavar="DIR", default=None,
@@ -179,7 +194,7 @@ def build_parser():
     p.add_argument("--identity", metavar="FILE", default=None,
                    help="SSH private key (default: ssh's own choice)")
     p.add_argument("--ssh-option", metavar="NAME=VALUE", action="append", default=[],
-                   help="extra `ssh -o` option; repeatable")
+                   help="extra `ssh -o` option; repeatable (default: none)")
     p.add_argument("--keys", metavar="DIR", default="keys",
                    help="folder of <robot>.key files from `cluster keys new` (default: keys)")
     p.add_argument("--config", metavar="FILE", default=None,
@@ -226,6 +241,9 @@ def build_parser():
                    help="folder for the key files (default: keys)")
     p.add_argument("--force", action="store_true",
                    help="replace existing key files (default: refuse)")
+
+    for module in TOOL_MODULES.values():
+        importlib.import_module(module).add_parser(sub, _formatter, _common_net)
 
     p = sub.add_parser("report", formatter_class=_formatter,
                        help="reproduce the thesis's experiments and write the document",
@@ -321,17 +339,32 @@ def _cmd_agent(args, stop):
 
 
 def _cmd_up(args, stop):
+    import tempfile
+
     from clusterspace.report import summarize, write_figures
-    from clusterspace.up import default_poses, run_up
-    if args.robots != 2:
-        raise ClusterspaceError("--robots: only the two-robot cluster exists in this build")
-    # validate the overrides here, before any process starts
-    load(COORDINATOR_SCHEMA, overrides=args.coordinator_set)
-    load(AGENT_SCHEMA, overrides=args.agent_set)
-    robots = [("r%d" % (i + 1), pose) for i, pose in enumerate(default_poses(args.robots))]
-    history = run_up(args.router, args.cluster, robots, args.duration, stop,
-                     log_dir=args.log_dir, coordinator_set=args.coordinator_set,
-                     agent_set=args.agent_set)
+    from clusterspace.up import run_up
+    from clusterspace.uplan import plan_from_robots, plan_from_scenario
+    plant_dir = args.log_dir or tempfile.mkdtemp(prefix="cluster-up-")
+    if args.scenario:
+        if args.robots is not None:
+            raise ConfigError("--robots and --scenario: the scenario names its robots")
+        plan = plan_from_scenario(args.scenario, controller=args.controller,
+                                  plant_dir=plant_dir)
+    else:
+        plan = plan_from_robots(2 if args.robots is None else args.robots, args.controller)
+    coordinator_set = plan.coordinator_set + list(args.coordinator_set)
+    agent_set = plan.agent_set + list(args.agent_set)
+    # validate everything here, before any process starts
+    ids = [rid for rid, _ in plan.robots]
+    load(COORDINATOR_SCHEMA, overrides=coordinator_set + ["robots=" + ",".join(ids)])
+    for rid in ids:
+        load(AGENT_SCHEMA, overrides=agent_set + plan.robot_set.get(rid, []))
+    for note in plan.notes:
+        print("note: " + note)
+    duration = args.duration if args.duration is not None else plan.duration_s
+    history = run_up(args.router, args.cluster, plan.robots, duration, stop,
+                     log_dir=args.log_dir, coordinator_set=coordinator_set,
+                     agent_set=agent_set, robot_set=plan.robot_set, faults=plan.faults)
     summary = summarize(history)
     print()
     print(summary["text"])
@@ -409,6 +442,8 @@ def main(argv=None):
     from agents.main import StopFlag
     stop = StopFlag().install()
     try:
+        if args.command in TOOL_MODULES:
+            return importlib.import_module(TOOL_MODULES[args.command]).run(args, stop)
         return COMMANDS[args.command](args, stop)
     except ClusterspaceError as exc:
         print("cluster %s: error: %s" % (args.command, exc), file=sys.stderr)

@@ -3,7 +3,8 @@
 One UDP socket serves every robot whose key is in the keys folder (``cluster keys new``).
 For each authenticated datagram from robot ``r`` (:mod:`protocol.udp_frames`):
 
-* ``state`` / ``truth`` are re-published on ``r``'s zenoh keys and ``info`` answers its info
+* ``state`` / ``truth`` are re-published on ``r``'s zenoh keys and ``info`` (validated: an
+  info frame that does not decode, or names another robot, is dropped) answers its info
   queryable - through a :class:`~protocol.zenoh_link.ZenohAgentLink` for ``r``, so the
   coordinator cannot tell a UDP robot from a zenoh robot;
 * the link, and with it ``r``'s liveliness token, exists while frames keep arriving: after
@@ -11,7 +12,11 @@ For each authenticated datagram from robot ``r`` (:mod:`protocol.udp_frames`):
 * ``cmd`` frames for ``r`` are sealed and sent to the address ``r`` last spoke from;
 * ``fault`` frames for ``r`` set the fault layer (:class:`~protocol.faulty_link.FaultyAgentLink`)
   the gateway keeps around ``r``'s zenoh link, so runtime fault injection works for UDP robots
-  too (the brick itself has no fault layer).
+  too (the brick itself has no fault layer).  Since the gateway holds that layer, it also
+  reports it the way an agent does: while a fault is in force, ``r``'s info reply carries it
+  in ``fault`` and every state (and truth) it republishes carries the ``"fault"`` flag; both
+  clear when the fault is cleared or a timed fault runs out.  A link that is withdrawn after
+  silence takes its fault layer with it: a robot that comes back starts clear.
 
 Everything that does not authenticate (unknown robot, forged, replayed, reflected, malformed)
 is dropped and counted in :attr:`Gateway.rejected`, logged once per reason.
@@ -25,6 +30,7 @@ import time
 
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
+from protocol.faults import FLAG_FAULT
 from protocol.faulty_link import FaultyAgentLink
 from protocol.link import CMD, FAULT, INFO, STATE, TRUTH
 from protocol.udp_frames import GATEWAY, FrameAuth, FrameError, load_key, peek_robot_id
@@ -51,7 +57,9 @@ class _Robot(object):
         self.address = None
         self.last_heard_s = None
         self.link = None
-        self.info = None
+        self.info = None          # the robot's own decoded Info (its fault: {})
+        self.fault_spec = {}      # the fault map in force on the gateway's layer, {} = clear
+        self.applied_faults = None
 
 
 class Gateway(object):
@@ -93,10 +101,40 @@ class Gateway(object):
             inner = ZenohAgentLink(robot.robot_id, cluster=self.cluster, session=self.session)
             seed = None if self.seed is None else "%s-%s" % (self.seed, robot.robot_id)
             robot.link = FaultyAgentLink(inner, seed=seed, now_s=now_s)
-            if robot.info is not None:
-                robot.link.set_info(robot.info)
+            robot.fault_spec = {}
+            robot.applied_faults = None
+            self._publish_info(robot, now_s)
             log.info("robot %s is up (udp %s:%d)", robot.robot_id, *robot.address)
         return robot.link
+
+    def _publish_info(self, robot, now_s):
+        """Answer ``robot``'s info queries with its own info, ``fault`` set to ours."""
+        if robot.info is None or robot.link is None:
+            return
+        robot.link.set_info(codec.encode(robot.info._replace(fault=dict(robot.fault_spec))))
+
+    def _flag_fault(self, robot, payload):
+        """``payload`` (an encoded state) with the ``"fault"`` flag added; None if invalid."""
+        try:
+            state = codec.decode(payload, expected_kind="state")
+            if FLAG_FAULT in state.flags:
+                return payload
+            return codec.encode(state._replace(flags=list(state.flags) + [FLAG_FAULT]))
+        except (DecodeError, ValueError) as exc:
+            self._reject("bad_state", "%s: %s" % (robot.robot_id, exc))
+            return None
+
+    def _check_expiry(self, robot, now_s):
+        """Report a timed fault of ``robot`` that ran out (its layer cleared it)."""
+        link = robot.link
+        if link is None or not robot.fault_spec:
+            return
+        link.duplex.expire(now_s)
+        if link.faults is not robot.applied_faults:
+            log.info("robot %s: timed fault expired; fault layer clear", robot.robot_id)
+            robot.fault_spec = {}
+            robot.applied_faults = None
+            self._publish_info(robot, now_s)
 
     def _from_robots(self, now_s):
         while True:
@@ -119,9 +157,22 @@ class Gateway(object):
             robot.last_heard_s = now_s
             link = self._link(robot, now_s)
             if channel == INFO:
-                robot.info = payload
-                link.set_info(payload)
+                try:
+                    info = codec.decode(payload, expected_kind="info")
+                except DecodeError as exc:
+                    self._reject("bad_info", "%s: %s" % (rid, exc))
+                    continue
+                if info.id != rid:
+                    self._reject("bad_info", "info of %r from %s" % (info.id, rid))
+                    continue
+                robot.info = info
+                self._publish_info(robot, now_s)
             elif channel in (STATE, TRUTH):
+                self._check_expiry(robot, now_s)
+                if robot.fault_spec:
+                    payload = self._flag_fault(robot, payload)
+                    if payload is None:
+                        continue
                 try:
                     link.send(channel, payload, now_s)
                     self.forwarded["to_zenoh"] += 1
@@ -154,20 +205,30 @@ class Gateway(object):
         except (DecodeError, ConfigError) as exc:
             self._reject("bad_fault", str(exc))
             return
-        log.info("robot %s: fault layer now %s", robot.robot_id, msg.spec or "clear")
+        faults = robot.link.faults
+        robot.fault_spec = {} if faults.is_clear() else dict(msg.spec)
+        robot.applied_faults = faults
+        self._publish_info(robot, now_s)
+        log.info("robot %s: fault layer now %s", robot.robot_id, robot.fault_spec or "clear")
 
     def _expire(self, now_s):
         for robot in self.robots.values():
             if robot.link is not None and now_s - robot.last_heard_s > self.robot_timeout_s:
-                log.warning("robot %s silent for %.2f s: its zenoh presence is withdrawn",
-                            robot.robot_id, now_s - robot.last_heard_s)
+                log.warning("robot %s silent for %.2f s: its zenoh presence is withdrawn%s",
+                            robot.robot_id, now_s - robot.last_heard_s,
+                            " (and its fault layer, %s)" % (robot.fault_spec,)
+                            if robot.fault_spec else "")
                 robot.link.close()
                 robot.link = None
+                robot.fault_spec = {}
+                robot.applied_faults = None
 
     def step(self, now_s):
         """One pass: datagrams in, commands out, silent robots withdrawn."""
         self._from_robots(now_s)
         self._to_robots(now_s)
+        for robot in self.robots.values():
+            self._check_expiry(robot, now_s)
         self._expire(now_s)
 
     def wait(self, timeout_s):

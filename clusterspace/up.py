@@ -135,6 +135,17 @@ def status_line(msg, elapsed_s):
     return "%6.1f s  %-8s %s  %s" % (elapsed_s, msg.mode, errs, " ".join(flags))
 
 
+def _send_fault(session, cluster, robot_id, spec):
+    """Publish one ``fault`` frame (what ``cluster fault set`` sends) on ``session``."""
+    from protocol.messages import Fault
+    try:
+        session.put(keys.fault_key(cluster, robot_id),
+                    codec.encode(Fault(id=robot_id, seq=int(time.time() * 1e6), t=0.0,
+                                       spec=dict(spec))))
+    except Exception as exc:  # noqa: BLE001 - zenoh errors: reported, the run goes on
+        log.warning("could not send the fault for %s: %s", robot_id, exc)
+
+
 def default_poses(n):
     """Start poses for ``n`` robots: the thesis's two-robot line experiment first."""
     thesis = [(0.2, 0.0, math.pi / 2), (0.0, 0.0, math.pi / 2)]
@@ -145,12 +156,15 @@ def default_poses(n):
 
 
 def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_set=(),
-           agent_set=(), print_fn=print, wait_s=20.0):
+           agent_set=(), print_fn=print, wait_s=20.0, robot_set=None, faults=()):
     """Start router, coordinator and agents; supervise; return the status history.
 
     ``robots`` is a list of ``(robot_id, (x_m, y_m, theta_rad))``; ``duration_s`` None
     runs until ``stop()``; ``coordinator_set``/``agent_set`` are extra ``key=value``
-    settings.  Raises LinkError if the router does not come up.
+    settings, ``robot_set`` maps a robot id to settings of that agent only.  ``faults``
+    (:class:`clusterspace.uplan.ScheduledFault`) are sent as ``fault`` frames, each
+    ``at_s`` after the coordinator first reports ``running`` (the agents clear a timed
+    one themselves).  Raises LinkError if the router does not come up.
     """
     host, port = endpoint_host_port(router)
     if log_dir:
@@ -176,16 +190,26 @@ def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_
             args = ["agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
                     "--backend", "sim", "--set",
                     "initial_pose=%r,%r,%r" % tuple(float(p) for p in pose)]
-            for kv in agent_set:
+            for kv in list(agent_set) + list((robot_set or {}).get(rid, ())):
                 args += ["--set", kv]
             children.append(Child("agent " + rid, cli_argv(*args), log_path("agent-" + rid)))
         monitor = StatusMonitor(router, cluster)
         start = time.monotonic()
         next_print = start
+        pending = sorted(faults, key=lambda f: f.at_s)
+        running_since = None
         while not stop():
             now = time.monotonic()
             if duration_s is not None and now - start >= duration_s:
                 break
+            latest = monitor.latest()
+            if running_since is None and latest is not None and latest.mode == "running":
+                running_since = now
+            while pending and running_since is not None and \
+                    now - running_since >= pending[0].at_s:
+                fault = pending.pop(0)
+                _send_fault(monitor.session, cluster, fault.robot, fault.spec)
+                print_fn("%6.1f s  fault on %s: %s" % (now - start, fault.robot, fault.spec))
             dead = [c.name for c in children if not c.alive()]
             if dead:
                 raise LinkError("process(es) exited unexpectedly: %s" % ", ".join(dead))

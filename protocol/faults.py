@@ -89,6 +89,7 @@ __all__ = [
     "CLEAR",
     "DEFAULT_REORDER_DELAY_S",
     "DIRECTIONS",
+    "FLAG_FAULT",
     "DuplexFaults",
     "FaultChannel",
     "FaultSpec",
@@ -101,6 +102,10 @@ TO_ROBOT = "to_robot"
 FROM_ROBOT = "from_robot"
 BOTH = "both"
 DIRECTIONS = (TO_ROBOT, FROM_ROBOT, BOTH)
+
+#: ``State.flags`` entry of a robot whose link has a fault in force (set by whoever holds
+#: that robot's fault layer: the agent itself, or the gateway for a UDP robot).
+FLAG_FAULT = "fault"
 
 # Float slack for the rate limiter: frames pushed at exactly the limit rate, with
 # times computed as i * period, must all pass.

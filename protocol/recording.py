@@ -27,17 +27,29 @@ File layout (one MCAP file per recording, written by :class:`McapRecorder`):
   the kind (``title`` = kind), generated from the message fields, plus ``"rejected"`` and
   ``"event"``.  All seven are registered when the file is created.
 * **Time base**: ``log_time`` and ``publish_time`` are the recorder's clock ``t_s``
-  (seconds, any monotonic or virtual clock, never negative) as integer nanoseconds,
-  exactly as given; they are *not* Unix time unless the caller's clock is.  Messages
-  may be written out of time order; readers sort by ``log_time``.  The MCAP
-  ``sequence`` is a per-topic write counter (the message's own ``seq`` is in the JSON).
-* File-level metadata record ``"clusterspace"``: ``cluster``, ``schema_version`` and
-  ``time_base``.  Chunks are zstd-compressed; a recording is complete only after
+  (seconds, never negative) as integer nanoseconds, exactly as given.  Which clock it is
+  is the recorder's ``time_base`` (see :data:`TIME_BASES`), named in the metadata:
+
+  - ``"recorder"`` (default; ``cluster sim run --record``): any monotonic or virtual
+    clock, e.g. simulated seconds from 0; *not* Unix time;
+  - ``"unix"`` (``cluster record`` of a live cluster): Unix time (s since 1970-01-01
+    UTC) of the recording host when the frame arrived there, so Foxglove shows wall
+    time.  The senders' own clocks stay in each message's ``t`` field.
+
+  Both are read the same way; tools that plot time axes should use times relative to
+  the first record.  Messages may be written out of time order; readers sort by
+  ``log_time``.  The MCAP ``sequence`` is a per-topic write counter (the message's own
+  ``seq`` is in the JSON).
+* File-level metadata record ``"clusterspace"``: ``cluster``, ``schema_version``,
+  ``clock`` (the time base: ``"recorder"`` or ``"unix"``; files written before it existed
+  lack it and use ``"recorder"``) and ``time_base`` (a sentence saying the same).
+  Chunks are zstd-compressed; a recording is complete only after
   :meth:`McapRecorder.close` (a crashed recorder leaves a file without summary, which
   :func:`read_recording` refuses; ``mcap recover`` can salvage its complete chunks).
 
 :func:`read_recording` returns the records of such a file as :class:`RecordedMessage`
-tuples in time order, for tests, plots and ``cluster plot``.
+tuples in time order, for tests, plots and ``cluster plot``; :func:`read_metadata` its
+``"clusterspace"`` metadata.
 
 Host-side module (Python >= 3.10; needs the ``mcap`` package), not for the EV3 brick.
 """
@@ -66,8 +78,10 @@ __all__ = [
     "REJECTED_TOPIC_SUFFIX",
     "CHANNEL_KINDS",
     "SCHEMAS",
+    "TIME_BASES",
     "McapRecorder",
     "RecordedMessage",
+    "read_metadata",
     "read_recording",
     "message_schema",
 ]
@@ -80,6 +94,14 @@ REJECTED_TOPIC_SUFFIX = "/rejected"
 EVENTS_TOPIC_SUFFIX = "/events"
 REJECTED_KIND = "rejected"
 EVENT_KIND = "event"
+#: Metadata record name of the file-level clusterspace metadata.
+METADATA_NAME = "clusterspace"
+
+#: time base -> the ``time_base`` sentence written into the metadata (see the module doc).
+TIME_BASES = {
+    "recorder": "log_time = recorder clock t_s * 1e9 (ns), not Unix time",
+    "unix": "log_time = Unix time t_s * 1e9 (ns, UTC) of the recording host at arrival",
+}
 
 #: Robot channel -> the message kind its frames carry (``truth`` carries ``state`` frames).
 ROBOT_CHANNEL_KINDS = {STATE: "state", TRUTH: "state", CMD: "cmd", INFO: "info", FAULT: "fault"}
@@ -277,20 +299,37 @@ class McapRecorder:
     builtin ``OSError`` of ``open`` unchanged.  ``cluster`` is the cluster id (invalid:
     :class:`~protocol.errors.InvalidIdError`, before the file is touched).
 
-    Counters: ``messages`` (protocol messages written), ``events`` (events written) and
+    ``time_base`` is ``"recorder"`` (default: ``t_s`` is any monotonic or virtual clock)
+    or ``"unix"`` (``t_s`` is Unix time, for live recordings); it only changes what the
+    metadata says, never how times are written.  Another value raises ``ValueError``
+    before the file is touched.
+
+    Counters: ``messages`` (protocol messages written), ``events`` (events written),
     ``rejected`` (reason -> number of frames not recorded; reasons ``"decode"``,
-    ``"wrong_id"``, ``"channel"``, ``"robot_id"`` as in the runtimes).
+    ``"wrong_id"``, ``"channel"``, ``"robot_id"`` as in the runtimes) and ``topics``
+    (topic -> records written on it, including the events and rejected topics).
 
     Safe to call from several threads (one lock); use as a context manager or call
     :meth:`close`, without which the file is incomplete.
     """
 
-    def __init__(self, path: str | os.PathLike, cluster: str = keys.DEFAULT_CLUSTER):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        cluster: str = keys.DEFAULT_CLUSTER,
+        time_base: str = "recorder",
+    ):
         self.cluster = keys.validate_id(cluster, "cluster id")
+        if time_base not in TIME_BASES:
+            raise ValueError(
+                f"time_base: expected one of {', '.join(TIME_BASES)}, got {time_base!r}"
+            )
+        self.time_base = time_base
         self.path = os.fspath(path)
         self.messages = 0
         self.events = 0
         self.rejected: dict[str, int] = {}
+        self.topics: dict[str, int] = {}
         self._prefix = keys.cluster_prefix(self.cluster)
         self._channels: dict[str, int] = {}  # topic -> channel id
         self._sequence: dict[int, int] = {}  # channel id -> next MCAP sequence
@@ -307,11 +346,12 @@ class McapRecorder:
                 for name, schema in SCHEMAS.items()
             }
             self._writer.add_metadata(
-                "clusterspace",
+                METADATA_NAME,
                 {
                     "cluster": self.cluster,
                     "schema_version": str(SCHEMA_VERSION),
-                    "time_base": "log_time = recorder clock t_s * 1e9 (ns), not Unix time",
+                    "clock": time_base,
+                    "time_base": TIME_BASES[time_base],
                 },
             )
         except BaseException:
@@ -343,6 +383,7 @@ class McapRecorder:
             publish_time=t_ns,
             sequence=sequence,
         )
+        self.topics[topic] = self.topics.get(topic, 0) + 1
 
     def _check_open(self):
         if self._closed:
@@ -485,7 +526,8 @@ class McapRecorder:
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"
         return (
-            f"McapRecorder({self.path!r}, cluster={self.cluster!r}, {state}, "
+            f"McapRecorder({self.path!r}, cluster={self.cluster!r}, "
+            f"time_base={self.time_base!r}, {state}, "
             f"messages={self.messages}, rejected={sum(self.rejected.values())})"
         )
 
@@ -532,13 +574,28 @@ def read_recording(path: str | os.PathLike) -> list[RecordedMessage]:
     :class:`~protocol.errors.DecodeError` naming the file, with the parser's exception
     as ``__cause__``.
     """
+    return _checked(path, _read)
+
+
+def read_metadata(path: str | os.PathLike) -> dict[str, str]:
+    """The ``"clusterspace"`` metadata of the MCAP recording ``path`` as a dict of str.
+
+    Keys as written by :class:`McapRecorder` (``cluster``, ``schema_version``,
+    ``time_base`` and, since it exists, ``clock``); a file without that record gives
+    ``{}``.  Errors exactly as :func:`read_recording`.
+    """
+    return _checked(path, _read_metadata)
+
+
+def _checked(path, read):
+    """Open ``path`` and return ``read(stream)``, mapping a damaged file to DecodeError."""
     path = os.fspath(path)
     with open(path, "rb") as stream:  # OSError propagates unchanged
         size = os.fstat(stream.fileno()).st_size
         try:
             if size < _MIN_MCAP_BYTES:
                 raise DecodeError(f"{size} bytes is too short for an MCAP file")
-            return _read(stream)
+            return read(stream)
         except OSError:
             raise  # a real I/O error, not a damaged file
         except Exception as exc:  # mcap, struct, json, zstd, lz4 ... errors: a bad file
@@ -546,7 +603,7 @@ def read_recording(path: str | os.PathLike) -> list[RecordedMessage]:
             raise DecodeError(f"{path}: not a readable MCAP recording ({detail})") from exc
 
 
-def _read(stream):
+def _complete_reader(stream):
     head = stream.read(len(_MAGIC))
     stream.seek(-len(_MAGIC), os.SEEK_END)
     tail = stream.read(len(_MAGIC))
@@ -559,6 +616,19 @@ def _read(stream):
     reader = make_reader(stream)
     if reader.get_summary() is None:
         raise DecodeError("MCAP file has no summary (recorder not closed?)")
+    return reader
+
+
+def _read_metadata(stream):
+    reader = _complete_reader(stream)
+    for record in reader.iter_metadata():
+        if record.name == METADATA_NAME:
+            return {str(k): str(v) for k, v in record.metadata.items()}
+    return {}
+
+
+def _read(stream):
+    reader = _complete_reader(stream)
     out = []
     for schema, channel, message in reader.iter_messages(log_time_order=True):
         if channel.message_encoding != MESSAGE_ENCODING:

@@ -1,12 +1,14 @@
 """``cluster --help`` and ``cluster <sub> --help`` explain every option."""
 
+import argparse
 import re
 
 import pytest
 
 from clusterspace.cli import build_parser
 
-SUBCOMMANDS = ("router", "coordinator", "agent", "up", "report")
+SUBCOMMANDS = ("router", "coordinator", "agent", "up", "report", "gateway", "bundle", "watch",
+               "record", "plot", "fault", "deploy")
 
 
 def help_text(*argv):
@@ -29,15 +31,21 @@ def test_every_option_has_help_with_its_default(sub, capsys):
     help_text(sub)
     out = capsys.readouterr().out
     parser = build_parser()
-    subparser = parser._subparsers._group_actions[0].choices[sub]
-    for action in subparser._actions:
-        if action.dest == "help":
-            continue
-        assert action.help, "%s %s has no help" % (sub, action.option_strings)
-        takes_value = action.nargs != 0 and action.option_strings  # positionals: no default
-        if takes_value and action.dest not in ("config", "overrides", "coordinator_set",
-                                                "agent_set"):
-            assert re.search(r"default", action.help), (sub, action.option_strings)
+    pending = [(sub, parser._subparsers._group_actions[0].choices[sub])]
+    while pending:  # nested commands (fault set, deploy ev3) are checked the same way
+        name, subparser = pending.pop()
+        for action in subparser._actions:
+            if action.dest == "help":
+                continue
+            if isinstance(action, argparse._SubParsersAction):
+                pending += [(name + " " + k, p) for k, p in action.choices.items()]
+                continue
+            assert action.help, "%s %s has no help" % (name, action.option_strings)
+            takes_value = (action.nargs != 0 and action.option_strings  # positionals: none
+                           and not action.required)
+            if takes_value and action.dest not in ("config", "overrides", "coordinator_set",
+                                                    "agent_set"):
+                assert re.search(r"default", action.help), (name, action.option_strings)
     if sub in ("coordinator", "agent"):
         # the config keys accepted by --set are listed with their defaults
         assert "config keys (--set KEY=VALUE)" in out

@@ -29,7 +29,7 @@ def tick_time(i):
 class Rig(object):
     """One agent runtime on an InProcBus plus the coordinator's end and a fake clock."""
 
-    def __init__(self, faulty=False, link_wrapper=None, **overrides):
+    def __init__(self, faulty=False, link_wrapper=None, fault_layer=True, **overrides):
         self.config = AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), overrides)
         self.bus = InProcBus()
         self.coord = self.bus.coordinator_link()
@@ -44,7 +44,7 @@ class Rig(object):
                                      full_duty_speed_radps=cfg.full_duty_speed_radps,
                                      pose=cfg.initial_pose)
         self.core = AgentCore(cfg, self.hardware)
-        self.runtime = AgentRuntime(cfg, self.core, link)
+        self.runtime = AgentRuntime(cfg, self.core, link, fault_layer=fault_layer)
         self.i = 0
         self.cmd_seq = 0
         self.states = []
@@ -343,6 +343,74 @@ def test_fault_frame_applies_on_a_faulty_link_and_shows_in_info():
     assert len(rig.states) > n
 
 
+def test_a_plain_link_gets_a_fault_layer_with_the_first_fault_frame():
+    rig = Rig(faulty=False)
+    rig.tick(3)
+    assert rig.runtime.link is rig.link  # no fault yet: no layer, no cost
+    rig.fault({"direction": "from_robot", "partition": True})
+    rig.tick()
+    assert isinstance(rig.runtime.link, FaultyAgentLink)
+    assert rig.runtime.link.inner is rig.link
+    assert rig.runtime.rejected == {}
+    assert rig.info().fault == {"direction": "from_robot", "partition": True}
+    n = len(rig.states)
+    rig.tick(10)
+    assert len(rig.states) == n
+    rig.fault({}, seq=2)
+    rig.tick()
+    assert rig.info().fault == {}
+    rig.tick(3)
+    assert len(rig.states) > n
+
+
+def test_a_faulty_link_is_not_wrapped_twice():
+    rig = Rig(faulty=True)
+    rig.fault({"loss": 0.5})
+    rig.tick()
+    assert rig.runtime.link is rig.link
+
+
+def test_states_carry_the_fault_flag_while_a_fault_is_in_force():
+    rig = Rig(faulty=True)
+    rig.tick(5)
+    assert all("fault" not in st.flags for st in rig.states)
+    rig.fault({"direction": "to_robot", "delay_s": 0.05})
+    rig.tick()
+    n = len(rig.states)
+    rig.tick(10)
+    assert len(rig.states) > n
+    assert all("fault" in st.flags for st in rig.states[n:])
+    assert rig.runtime.fault_active
+    rig.fault({}, seq=2)
+    rig.tick()
+    n = len(rig.states)
+    rig.tick(10)
+    assert len(rig.states) > n
+    assert all("fault" not in st.flags for st in rig.states[n:])
+    assert not rig.runtime.fault_active
+
+
+def test_fault_flag_and_info_clear_when_a_timed_fault_expires():
+    rig = Rig(faulty=True)
+    rig.fault({"direction": "to_robot", "loss": 0.5, "for_s": 0.1})
+    rig.tick(5)
+    assert "fault" in rig.states[-1].flags
+    assert rig.info().fault == {"direction": "to_robot", "loss": 0.5, "for_s": 0.1}
+    rig.tick(15)  # 0.2 s after the fault arrived
+    assert rig.link.faults == CLEAR_LINK
+    assert "fault" not in rig.states[-1].flags
+    assert rig.info().fault == {}
+
+
+def test_a_spec_that_changes_nothing_is_reported_as_clear():
+    rig = Rig(faulty=True)
+    rig.fault({"direction": "both", "delay_s": 0.0, "burst_len": 3})
+    rig.tick(5)
+    assert rig.runtime.rejected == {}
+    assert rig.info().fault == {}
+    assert "fault" not in rig.states[-1].flags
+
+
 def test_fault_frame_lifts_a_to_robot_partition():
     rig = Rig(faulty=True)
     rig.fault({"direction": "to_robot", "partition": True})
@@ -357,9 +425,9 @@ def test_fault_frame_lifts_a_to_robot_partition():
     assert rig.runtime.commands_applied == 1
 
 
-def test_fault_frame_on_a_plain_link_is_rejected(caplog):
+def test_fault_frame_on_a_plain_link_is_rejected_without_a_fault_layer(caplog):
     caplog.set_level(logging.WARNING, logger=LOGGER)
-    rig = Rig(faulty=False)
+    rig = Rig(faulty=False, fault_layer=False)
     for seq in range(1, 6):
         rig.fault({"delay_s": 0.1}, seq=seq)
         rig.tick()

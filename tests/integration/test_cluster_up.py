@@ -72,3 +72,33 @@ def test_up_rejects_a_bad_override_before_starting_anything(tmp_path):
     assert code == 2
     assert "cmd_timeout_s" in out
     assert processes_mentioning(endpoint) == []
+
+
+def test_up_runs_a_scenario_file_and_sends_its_faults_on_schedule(tmp_path):
+    scenario = tmp_path / "faulty.toml"
+    with open(os.path.join(os.path.dirname(__file__), "..", "..", "scenarios",
+                           "line-pd.toml")) as fh:
+        text = fh.read()
+    # 12 s of the line with a 30 % loss window on r2 from 3 s to 7 s, and no push
+    head = text[:text.index("[[disturbances]]")].replace("duration_s = 30.0",
+                                                        "duration_s = 12.0")
+    scenario.write_text(head + "\n".join([
+        "[[faults]]", 'robot = "r2"', "start_s = 3.0", "end_s = 7.0", "loss = 0.3",
+        'direction = "both"', ""]))
+    code, out, _ = run_up(tmp_path, "--scenario", str(scenario), "--controller", "bafc")
+    assert code == 0, out
+    fault_lines = [line for line in out.splitlines() if "fault on r2" in line]
+    assert len(fault_lines) == 1 and "'for_s': 4.0" in fault_lines[0], out
+    # the coordinator's status shows r2 with the fault flag while it lasts, then clean
+    flagged = [line for line in out.splitlines() if "r2[fault" in line]
+    assert 2 <= len(flagged) <= 5, out
+    status_lines = [line for line in out.splitlines() if " running " in line]
+    assert "r2[-" in status_lines[-1], out  # cleared by the agent when for_s ran out
+    assert "formation converged (|e_d_c| < 1 cm and |e_Q_c| < 0.05 rad): yes" in out
+
+
+def test_up_refuses_what_a_scenario_cannot_do_live_before_starting(tmp_path):
+    code, out, endpoint = run_up(tmp_path, "--scenario", os.path.join(
+        os.path.dirname(__file__), "..", "..", "scenarios", "thesis", "sinusoid-smc-two.toml"))
+    assert code == 2 and "torque actuation exists only in `cluster sim run`" in out
+    assert processes_mentioning(endpoint) == []

@@ -16,6 +16,7 @@ from protocol.recording import (
     McapRecorder,
     RecordedMessage,
     message_schema,
+    read_metadata,
     read_recording,
 )
 
@@ -546,3 +547,44 @@ def test_reading_a_recording_that_is_still_being_written_raises_decode_error(tmp
         with pytest.raises(DecodeError):
             read_recording(path)
     assert len(read_recording(path)) == 1
+
+
+def test_time_base_is_named_in_the_metadata(tmp_path):
+    live, sim = tmp_path / "live.mcap", tmp_path / "sim.mcap"
+    with McapRecorder(live, cluster="lab", time_base="unix") as rec:
+        rec.frame(1_765_000_000.25, "r1", STATE, codec.encode(STATE_MSG))
+    McapRecorder(sim).close()
+    meta = read_metadata(live)
+    assert meta["clock"] == "unix" and meta["cluster"] == "lab"
+    assert "Unix time" in meta["time_base"] and "ns" in meta["time_base"]
+    assert read_metadata(sim)["clock"] == "recorder"
+    assert "not Unix time" in read_metadata(sim)["time_base"]
+    # the time base changes the metadata only: times are written as given
+    assert read_recording(live)[0].t_s == pytest.approx(1_765_000_000.25, abs=1e-6)
+
+
+def test_unknown_time_base_is_refused_before_the_file_is_created(tmp_path):
+    path = tmp_path / "run.mcap"
+    with pytest.raises(ValueError, match="time_base"):
+        McapRecorder(path, time_base="gps")
+    assert not path.exists()
+
+
+def test_read_metadata_of_a_bad_file_raises_like_read_recording(tmp_path):
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(_complete_recording(tmp_path)[:-1])
+    with pytest.raises(DecodeError, match="not closed or is truncated"):
+        read_metadata(path)
+    with pytest.raises(FileNotFoundError):
+        read_metadata(tmp_path / "missing.mcap")
+
+
+def test_records_are_counted_per_topic(tmp_path):
+    with McapRecorder(tmp_path / "run.mcap") as rec:
+        rec.frame(1.0, "r1", STATE, codec.encode(STATE_MSG))
+        rec.frame(1.1, "r1", STATE, codec.encode(STATE_MSG))
+        rec.frame(1.2, None, STATUS, codec.encode(STATUS_MSG))
+        rec.frame(1.3, "r1", STATE, b"junk")
+        rec.event(1.4, "alive", {"alive": True})
+    assert rec.topics == {"cs/demo/robot/r1/state": 2, "cs/demo/status": 1,
+                          "cs/demo/rejected": 1, "cs/demo/events": 1}
