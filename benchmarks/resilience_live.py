@@ -18,6 +18,12 @@ coordinator's status stream (10 Hz... 40 Hz):
 It does that with ``delay_compensation`` off and on (alternating, ``--repeats`` times
 each) and prints one JSON object.  Numbers go in docs/resilience.md; nothing here is a
 test assertion.
+
+``--detection`` instead measures, on one running cluster, how long each failure takes to
+show: a one-way partition of r1 (its watchdog in its states; the coordinator degraded),
+SIGSTOP and SIGKILL of r2's agent (degraded) and its restart (running again), SIGKILL of
+the coordinator (every robot stopped) and a new coordinator (running again) -- wall
+times from the act to the first status or state that shows it.
 """
 
 from __future__ import annotations
@@ -25,11 +31,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
+import signal
 import socket
 import statistics
 import sys
 import tempfile
+import threading
 import time
 
 from clusterspace.up import Child, StatusMonitor, cli_argv, default_poses, wait_for_port
@@ -116,6 +125,100 @@ def one_run(fault: dict, compensation: bool, duration_s: float, settle_s: float,
     }
 
 
+class _States:
+    """Every robot state of a cluster with its local receive time (thread-safe)."""
+
+    def __init__(self, session, cluster):
+        self.lock = threading.Lock()
+        self.samples = []
+        self.sub = session.declare_subscriber(keys.robot_wildcard(cluster, "state"), self._on)
+
+    def _on(self, sample):
+        msg = codec.decode(sample.payload.to_bytes(), expected_kind="state")
+        with self.lock:
+            self.samples.append((time.monotonic(), msg))
+
+    def since(self, t0):
+        with self.lock:
+            return [m for t, m in self.samples if t >= t0]
+
+
+def _until(predicate, timeout_s=20.0) -> float:
+    t0 = time.monotonic()
+    while not predicate():
+        if time.monotonic() - t0 > timeout_s:
+            return math.nan
+        time.sleep(0.002)
+    return time.monotonic() - t0
+
+
+def detection(log_dir: str) -> dict:
+    """Seconds from each failure (or repair) to the first sign of it; see the docstring."""
+    port = free_port()
+    router = "tcp/127.0.0.1:%d" % port
+    cluster = "det%d" % port
+    children = [Child("router", cli_argv("router", "--listen", router))]
+    wait_for_port("127.0.0.1", port, 20.0)
+
+    def coordinator(name):
+        return Child(name, cli_argv("coordinator", "--router", router, "--cluster", cluster),
+                     "%s/%s.log" % (log_dir, name))
+
+    def agent(rid, pose):
+        return Child("agent " + rid, cli_argv(
+            "agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
+            "--backend", "sim", "--set", "initial_pose=%r,%r,%r" % tuple(pose)))
+    poses = dict(zip(("r1", "r2"), default_poses(2)))
+    children.append(coordinator("coordinator"))
+    agents = {rid: agent(rid, pose) for rid, pose in poses.items()}
+    children += list(agents.values())
+    session = open_session(make_config("client", connect=[router]))
+    monitor = StatusMonitor(router, cluster)
+    states = _States(session, cluster)
+
+    def mode(name):
+        return lambda: monitor.latest() is not None and monitor.latest().mode == name
+    out = {}
+    try:
+        _until(mode("running"), 30.0)
+        time.sleep(5.0)
+        t0 = time.monotonic()
+        send_fault(session, cluster, "r1", {"direction": "to_robot", "partition": True,
+                                            "for_s": 2.0})
+        out["partition_r1_watchdog_reported_s"] = _until(lambda: any(
+            m.id == "r1" and "watchdog" in m.flags for m in states.since(t0)))
+        _until(mode("degraded"))
+        out["partition_r1_degraded_s"] = time.monotonic() - t0
+        _until(mode("running"))
+        out["partition_r1_running_again_after_end_s"] = time.monotonic() - t0 - 2.0
+        time.sleep(3.0)
+        os.kill(agents["r2"].proc.pid, signal.SIGSTOP)
+        out["sigstop_r2_degraded_s"] = _until(mode("degraded"))
+        os.kill(agents["r2"].proc.pid, signal.SIGCONT)
+        out["sigcont_r2_running_s"] = _until(mode("running"))
+        time.sleep(3.0)
+        agents["r2"].proc.send_signal(signal.SIGKILL)
+        out["sigkill_r2_degraded_s"] = _until(mode("degraded"))
+        t0 = time.monotonic()
+        children.append(agent("r2", poses["r2"]))
+        out["restart_r2_running_s"] = _until(mode("running"), 30.0)
+        time.sleep(3.0)
+        t0 = time.monotonic()
+        children[1].proc.send_signal(signal.SIGKILL)
+        out["sigkill_coordinator_all_stopped_s"] = _until(lambda: all(any(
+            m.id == rid and "watchdog" in m.flags and abs(m.twist[0]) < 0.005
+            for m in states.since(t0)) for rid in poses))
+        children.append(coordinator("coordinator-2"))
+        out["new_coordinator_running_s"] = _until(lambda: any(
+            t > t0 and m.mode == "running" for t, m in monitor.snapshot()), 30.0)
+    finally:
+        monitor.close()
+        session.close()
+        for child in reversed(children):
+            child.stop()
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.resilience_live",
                                      description=__doc__.split("\n\n")[0])
@@ -126,7 +229,15 @@ def main(argv=None) -> int:
     parser.add_argument("--loss", type=float, default=0.2)
     parser.add_argument("--delay-ms", type=float, default=50.0)
     parser.add_argument("--jitter-ms", type=float, default=10.0)
+    parser.add_argument("--detection", action="store_true",
+                        help="measure failure detection and recovery times instead")
     args = parser.parse_args(argv)
+    if args.detection:
+        with tempfile.TemporaryDirectory() as log_dir:
+            print(json.dumps({"machine": platform.processor() or platform.machine(),
+                              "python": platform.python_version(),
+                              "detection_s": detection(log_dir)}, indent=2))
+        return 0
     fault = {"direction": "both", "loss": args.loss, "delay_s": args.delay_ms / 1000.0,
              "jitter_s": args.jitter_ms / 1000.0}
     runs = []
