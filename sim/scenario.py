@@ -43,6 +43,7 @@ __all__ = [
     "load_plant_file",
     "load_scenario",
     "parse_scenario",
+    "read_toml",
 ]
 
 _TOP_KEYS = (
@@ -389,13 +390,14 @@ def _pick(items: list, part: str, where: str) -> Any:
 
 def load_plant_file(path: str) -> PlantParams:
     """Plant parameters from a TOML file: top-level keys, or a ``[plant]`` table."""
-    data = _read_toml(path, "plant file")
+    data = read_toml(path, "plant file")
     if set(data) == {"plant"}:
         data = _table(data["plant"], "[plant]")
     return PlantParams.from_mapping(data, where="plant file %s" % path)
 
 
-def _read_toml(path: str, what: str) -> dict[str, Any]:
+def read_toml(path: str, what: str) -> dict[str, Any]:
+    """The TOML file at ``path`` as a dict; ConfigError naming ``what`` if unreadable."""
     try:
         with open(path, "rb") as handle:
             return tomllib.load(handle)
@@ -407,7 +409,7 @@ def _read_toml(path: str, what: str) -> dict[str, Any]:
 
 def load_scenario(path: str, overrides: Sequence[str] = (), seed: int | None = None) -> Scenario:
     """Read, override (``--set``), re-seed (``--seed``) and validate a scenario file."""
-    data = _read_toml(path, "scenario")
+    data = read_toml(path, "scenario")
     data = apply_overrides(data, overrides)
     if seed is not None:
         data["seed"] = seed
