@@ -122,7 +122,9 @@ CONTROLLER_KINDS = tuple(_BUILDERS)
 #: torque controllers through their integrator filter) or as wheel torques applied to the
 #: plants directly (lockstep simulator only, as the thesis's simulations).
 ACTUATIONS = ("velocity", "torque")
-_WIRING_KEYS = ("kind", "actuation", "integrator_gain")
+_WIRING_KEYS = ("kind", "actuation", "integrator_gain", "wheel_speed_limit_radps")
+#: the integrator filter's anti-windup default: the agents' ``max_wheel_speed_radps``
+DEFAULT_WHEEL_SPEED_LIMIT_RADPS = 15.0
 
 
 def make_controller(spec: Mapping[str, Any], cluster: ClusterDefinition) -> Controller:
@@ -130,7 +132,10 @@ def make_controller(spec: Mapping[str, Any], cluster: ClusterDefinition) -> Cont
 
     ``spec["kind"]`` is one of :data:`CONTROLLER_KINDS` (default ``"pd"``); ``actuation`` one of
     :data:`ACTUATIONS` (default ``"velocity"``: a torque controller comes wrapped in its
-    integrator filter, whose gain is ``integrator_gain``, default 1); every other key is
+    integrator filter, whose gain is ``integrator_gain``, default 1, and whose velocity
+    command is scaled so no wheel exceeds ``wheel_speed_limit_radps``, default 15 rad/s as
+    the agents' limit: without it a loop made to oscillate by delay winds the command up to
+    hundreds of m/s, docs/resilience.md); every other key is
     a gain of that controller (the keywords of its gains class: :class:`PDGains`,
     :class:`KinematicGains`, ...).  Gains not given take the controller's defaults, sized to
     the cluster (one value per pose variable).  Raises ConfigError naming the key for an
@@ -163,13 +168,18 @@ def make_controller(spec: Mapping[str, Any], cluster: ClusterDefinition) -> Cont
                 "controller %r commands velocities; actuation = 'torque' needs a torque "
                 "controller (smc, asmc, fasmc)" % kind
             )
-        if "integrator_gain" in spec:
-            raise ConfigError("integrator_gain applies to torque controllers only")
+        for key in ("integrator_gain", "wheel_speed_limit_radps"):
+            if key in spec:
+                raise ConfigError("%s applies to torque controllers only" % key)
         return controller
     if actuation == "velocity":
         from coordinator.controllers.smc import IntegratorFilter
 
-        return IntegratorFilter(controller, gain=spec.get("integrator_gain", 1.0))
-    if "integrator_gain" in spec:
-        raise ConfigError("integrator_gain applies to actuation = 'velocity' only")
+        return IntegratorFilter(
+            controller, gain=spec.get("integrator_gain", 1.0),
+            wheel_speed_limit_radps=spec.get("wheel_speed_limit_radps",
+                                             DEFAULT_WHEEL_SPEED_LIMIT_RADPS))
+    for key in ("integrator_gain", "wheel_speed_limit_radps"):
+        if key in spec:
+            raise ConfigError("%s applies to actuation = 'velocity' only" % key)
     return controller
