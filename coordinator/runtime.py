@@ -218,6 +218,7 @@ class CoordinatorRuntime(object):
         self.names = tuple(cluster.names[:cluster.n_pose])
         self._last_step_s = None
         self._cmd_seq = int(first_cmd_seq)
+        self._first_cmd_seq = int(first_cmd_seq)
         self._status_seq = 0
         self.rejected = {}  # reason -> count
         self._logged = set()
@@ -329,12 +330,18 @@ class CoordinatorRuntime(object):
                 self._request_info(track, now_s)
 
     def robot_ok(self, track, now_s):
-        """A robot is ok while its token is alive, its newest state is fresh and -- once
-        the cluster has started -- it does not report its command watchdog tripped (its
-        commands do not reach it: a one-way partition)."""
+        """A robot is ok while its token is alive, its newest state is fresh and it does not
+        report its command watchdog tripped after applying our commands (they no longer
+        reach it: a one-way partition)."""
         if not (track.present and track.age_s(now_s) <= self.config.state_timeout_s):
             return False
-        return self.mode == WAITING or FLAG_WATCHDOG not in track.state.flags
+        return not self._watchdog_counts(track)
+
+    def _watchdog_counts(self, track):
+        """The robot's watchdog flag says *our* commands stopped reaching it: it has applied
+        one of this coordinator's commands before (so not at start-up, while the first
+        command is on its way, and never under torque actuation, which sends none)."""
+        return FLAG_WATCHDOG in track.state.flags and track.state.cmd_seq > self._first_cmd_seq
 
     def _not_ok_reasons(self, now_s):
         reasons = []
@@ -345,7 +352,7 @@ class CoordinatorRuntime(object):
                 reasons.append("%s: no state yet" % rid)
             elif track.age_s(now_s) > self.config.state_timeout_s:
                 reasons.append("%s: no state for %.2f s" % (rid, track.age_s(now_s)))
-            elif FLAG_WATCHDOG in track.state.flags:
+            elif self._watchdog_counts(track):
                 reasons.append("%s: its command watchdog tripped" % rid)
         return reasons
 
