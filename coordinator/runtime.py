@@ -25,7 +25,8 @@ and under a virtual clock.  Per tick:
    reference continues from where it paused;
 4. in ``running`` (and ``hold``): ``r`` from the newest odometry poses -- with
    ``delay_compensation``, each pose predicted forward by its state age plus half the
-   measured command round trip with its measured twist (exact arc) --, controller
+   measured command round trip beyond one control period, with its measured twist
+   (exact arc) --, controller
    step against the reference at the reference time, one ``cmd`` per robot;
 5. publish ``status`` (cluster state, reference, errors, mode, per-robot summary:
    ``age_s``, ``rate_hz``, ``loss``, ``lost``, ``present``, ``ok``, ``rtt_s``,
@@ -164,17 +165,20 @@ class RobotTrack(object):
         ordered = sorted(self._rtt_samples)
         return ordered[len(ordered) // 2]
 
-    def predicted_pose(self, now_s):
+    def predicted_pose(self, now_s, loop_s=0.0):
         """The newest pose moved forward along an exact arc with the measured twist, by
-        the state's age here plus half the command round trip (its flight from the
-        robot), capped at ``MAX_PREDICTION_S``.
+        the state's age here plus half of what the command round trip exceeds ``loop_s``
+        (the coordinator's control period: the wait for its tick, which the round trip
+        includes on any network), capped at ``MAX_PREDICTION_S``.
 
-        Half the round trip, not all of it: in the lockstep simulator (50 +- 10 ms each
-        way, 20 % loss, docs/resilience.md) predicting by the age plus the whole round
-        trip over-corrects (the along-track error grows again), while half of it cut the
-        steady along-track error by 4-5x."""
+        Chosen in the lockstep simulator (docs/resilience.md, PD, RMS centre error after
+        10 s): age + half the round trip cut the error at 50 ms each way from 6.3 to
+        1.3 mm but cost 1.3 mm on a clean network; minus one period it is 0.32 mm at
+        50 ms, 0.65 mm at 200 ms (21.5 mm without) and 0.57 mm on a clean network (0.46
+        mm without); the whole round trip over-corrects."""
         x_m, y_m, theta_rad = self.state.pose
-        horizon_s = min(MAX_PREDICTION_S, self.age_s(now_s) + 0.5 * (self.rtt_s or 0.0))
+        excess_s = max(0.0, (self.rtt_s or 0.0) - loop_s)
+        horizon_s = min(MAX_PREDICTION_S, self.age_s(now_s) + 0.5 * excess_s)
         v_mps, w_radps = self.state.twist
         return integrate_arc(x_m, y_m, theta_rad, v_mps * horizon_s, w_radps * horizon_s)
 
@@ -452,7 +456,8 @@ class CoordinatorRuntime(object):
                 continue
             twist[2 * i:2 * i + 2] = track.state.twist
             if now_s is not None and self.config.delay_compensation:
-                r[3 * i:3 * i + 3] = track.predicted_pose(now_s)
+                r[3 * i:3 * i + 3] = track.predicted_pose(
+                    now_s, self.config.control_period_s)
         return Measurement(r, twist)
 
     def _send_commands(self, command, now_s):

@@ -218,3 +218,14 @@ def test_a_restarted_agent_is_taken_back_although_its_seq_starts_again():
     sim.run(0.1)
     assert sim.coordinator.rejected["stale_seq"] == before + 1
     assert track.state.seq > newest  # the live numbering goes on
+
+
+def test_the_prediction_leaves_out_one_control_period_of_the_round_trip():
+    track = RobotTrack("r1")
+    track.sent(7, 0.0)
+    track.accept(state(1, cmd_seq=7, pose=(0.0, 0.0, 0.0), twist=(0.2, 0.0)), 0.1)
+    # rtt 0.1 s, loop 0.025 s: horizon = age 0 + (0.1 - 0.025) / 2 = 0.0375 s
+    # x = 0.2 m/s * 0.0375 s = 0.0075 m
+    assert track.predicted_pose(0.1, loop_s=0.025)[0] == pytest.approx(0.0075)
+    # a round trip shorter than the loop predicts by the age alone (never backwards)
+    assert track.predicted_pose(0.1, loop_s=0.5)[0] == 0.0
