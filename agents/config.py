@@ -36,6 +36,9 @@ AGENT_SCHEMA = Schema("AgentConfig", [
           "how the agent reaches the cluster: zenoh (via the router) or udp://HOST:PORT "
           "(via cluster gateway; needs key_file)", check=_valid_link),
     Field("key_file", STR, "", "udp link: this robot's key file (cluster keys new)"),
+    Field("certs", STR, "",
+          "zenoh link: folder of cluster certs init (ca.pem, <robot_id>.pem/.key): mutual "
+          "TLS to a tls/ router; empty: plain, unauthenticated"),
     Field("backend", STR, "sim", "hardware backend: sim (simulated EV3 robot), ideal "
           "(kinematic plant) or ev3dev", choices=("ideal", "sim", "ev3dev")),
     Field("control_period_s", FLOAT, 0.01, "inner-loop (PID) period, s",

@@ -12,6 +12,7 @@ from protocol.config import load
 from protocol.errors import ClusterspaceError, ConfigError
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+DEFAULT_SECURE_ROUTER = "tls/127.0.0.1:7447"
 DEFAULT_CLUSTER = "demo"
 
 
@@ -29,12 +30,26 @@ def _config_args(parser, schema):
     parser.epilog = "config keys (--set KEY=VALUE):\n" + "\n".join(schema.help_lines())
 
 
-def _common_net(parser, what="connect to"):
+def _common_net(parser, what="connect to", identity=None):
+    """``--router`` and ``--cluster``; with ``identity`` (a tool's name) also ``--certs`` and
+    ``--identity`` (whose certificate the tool presents)."""
     parser.add_argument("--router", metavar="ENDPOINT", default=None,
-                        help="zenoh router endpoint to %s (default: %s)" % (what, DEFAULT_ROUTER))
+                        help="zenoh router endpoint to %s (default: %s; with --certs %s)"
+                             % (what, DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER))
     parser.add_argument("--cluster", metavar="NAME", default=None,
                         help="cluster name, the key prefix cs/NAME/... (default: %s)"
                              % DEFAULT_CLUSTER)
+    if identity is not None:
+        _certs_arg(parser)
+        parser.add_argument("--identity", metavar="NAME", default=identity,
+                            help="with --certs: whose certificate to present, DIR/NAME.pem "
+                                 "(default: %s)" % identity)
+
+
+def _certs_arg(parser, what="connect to a tls/ router with mutual TLS"):
+    parser.add_argument("--certs", metavar="DIR", default=None,
+                        help="folder of `cluster certs init`: %s (default: none, plain tcp "
+                             "without authentication; docs/security.md)" % what)
 
 
 #: commands whose parser and run() live in their own module:
@@ -58,7 +73,13 @@ def build_parser():
                        help="run a zenoh router (the hub every robot and tool connects to)",
                        description="Run a zenoh router in this process until Ctrl-C/SIGTERM.")
     p.add_argument("--listen", metavar="ENDPOINT", action="append", default=None,
-                   help="endpoint to listen on; repeatable (default: %s)" % DEFAULT_ROUTER)
+                   help="endpoint to listen on; repeatable (default: %s; with --certs %s)"
+                        % (DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER))
+    _certs_arg(p, "listen on tls/ only, require client certificates of its CA and enforce "
+                  "the access-control list of the identities it issued")
+    p.add_argument("--cluster", metavar="NAME", default=DEFAULT_CLUSTER,
+                   help="with --certs: the cluster whose keys the access-control list "
+                        "covers (default: %s)" % DEFAULT_CLUSTER)
 
     p = sub.add_parser("coordinator", formatter_class=_formatter,
                        help="run the cluster controller",
@@ -68,6 +89,7 @@ def build_parser():
     _common_net(p)
     p.add_argument("--robots", metavar="ID,ID", default=None,
                    help="robot ids in cluster order (default: r1,r2)")
+    _certs_arg(p, "mutual TLS as `coordinator` (config key certs)")
     _config_args(p, COORDINATOR_SCHEMA)
 
     p = sub.add_parser("agent", formatter_class=_formatter,
@@ -83,6 +105,7 @@ def build_parser():
     p.add_argument("--key-file", metavar="FILE", default=None,
                    help="udp link: this robot's key file (default: none)")
     _common_net(p)
+    _certs_arg(p, "zenoh link: mutual TLS as the robot id (config key certs)")
     _config_args(p, AGENT_SCHEMA)
 
     p = sub.add_parser("up", formatter_class=_formatter,
@@ -90,9 +113,15 @@ def build_parser():
                        description="Start a zenoh router, the coordinator and N simulated "
                                    "agents as separate processes, print one status line per "
                                    "second, and stop everything on Ctrl-C or after --duration.")
-    p.add_argument("--router", metavar="ENDPOINT", default=DEFAULT_ROUTER,
-                   help="endpoint the embedded router listens on (default: %s)"
-                        % DEFAULT_ROUTER)
+    p.add_argument("--router", metavar="ENDPOINT", default=None,
+                   help="endpoint the embedded router listens on (default: %s; with --secure "
+                        "%s)" % (DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER))
+    p.add_argument("--secure", action="store_true",
+                   help="every process over mutual TLS with the router enforcing the "
+                        "access-control list (docs/security.md); default: plain tcp")
+    p.add_argument("--certs", metavar="DIR", default=None,
+                   help="with --secure: the certificate folder; made (cluster certs init) "
+                        "when it has no ca.pem yet (default: certs); implies --secure")
     p.add_argument("--cluster", metavar="NAME", default=DEFAULT_CLUSTER,
                    help="cluster name (default: %s)" % DEFAULT_CLUSTER)
     p.add_argument("--robots", type=int, default=None, metavar="N",
@@ -165,6 +194,7 @@ def build_parser():
     p.add_argument("--keys", metavar="DIR", default="keys",
                    help="folder of <robot>.key files (default: keys)")
     _common_net(p)
+    _certs_arg(p, "mutual TLS as `gateway`, which may act for every robot of the cluster")
 
     p = sub.add_parser("bundle", formatter_class=_formatter,
                        help="build the EV3 agent as one zipapp (python3 agent.pyz ...)",
@@ -242,6 +272,44 @@ def build_parser():
     p.add_argument("--force", action="store_true",
                    help="replace existing key files (default: refuse)")
 
+    p = sub.add_parser("certs", formatter_class=_formatter,
+                       help="make the TLS certificates of a secure cluster (zenoh side)",
+                       description="Certificates for `--certs DIR`: a CA and one certificate "
+                                   "per identity (router, coordinator, gateway, each robot, "
+                                   "each tool).  See docs/security.md.")
+    certs_sub = p.add_subparsers(dest="certs_command", metavar="CERTS_COMMAND")
+    certs_sub.required = True
+    p = certs_sub.add_parser(
+        "init", formatter_class=_formatter, help="create a CA and every certificate",
+        description="Write DIR/ca.pem+ca.key, router.pem+.key (SANs: --router-host), "
+                    "coordinator, gateway, one pair per robot (CN = robot id) and per tool "
+                    "(CN = tool name), and DIR/identities.json, which the router's "
+                    "access-control list is built from.  Keys are ECDSA P-256, mode 0600; "
+                    "certificates 0644; DIR 0700.")
+    p.add_argument("dir", metavar="DIR", help="folder for the files")
+    p.add_argument("--robots", metavar="ID,ID", required=True, help="robot ids")
+    p.add_argument("--tools", metavar="NAME,NAME", default="watch,fault,record",
+                   help="tool identities; only `fault` may publish faults, the others only "
+                        "read (default: watch,fault,record)")
+    p.add_argument("--router-host", metavar="HOST,HOST", default="127.0.0.1,localhost",
+                   help="host names / IP addresses clients use to reach the router, its "
+                        "certificate's SANs (default: 127.0.0.1,localhost)")
+    p.add_argument("--days", metavar="N", type=int, default=365,
+                   help="validity of every certificate, days (default: 365)")
+    p.add_argument("--force", action="store_true",
+                   help="replace existing files (default: refuse)")
+    p = certs_sub.add_parser(
+        "acl", formatter_class=_formatter,
+        help="print the access-control list the router builds from DIR",
+        description="Print one line per grant: identity, flow (ingress: the client sends; "
+                    "egress: the router delivers to it), messages, key expressions.  "
+                    "Everything else is denied.")
+    p.add_argument("dir", metavar="DIR", help="folder of `cluster certs init`")
+    p.add_argument("--cluster", metavar="NAME", default=DEFAULT_CLUSTER,
+                   help="cluster name (default: %s)" % DEFAULT_CLUSTER)
+    p.add_argument("--json", action="store_true",
+                   help="print the router's access_control section as JSON instead")
+
     for module in TOOL_MODULES.values():
         importlib.import_module(module).add_parser(sub, _formatter, _common_net)
 
@@ -267,8 +335,29 @@ def _cmd_gateway(args, stop):
         listen = parse_udp_endpoint(args.listen)
     except ValueError as exc:
         raise ConfigError("--listen: %s" % exc) from exc
+    from clusterspace.certs import secure_router
     run_gateway(args.keys, listen, args.cluster or DEFAULT_CLUSTER,
-                args.router or DEFAULT_ROUTER, stop)
+                secure_router(args.router, args.certs, DEFAULT_ROUTER), stop,
+                certs=args.certs)
+    return 0
+
+
+def _cmd_certs(args, stop):
+    from clusterspace import certs
+    if args.certs_command == "init":
+        paths = certs.init_certs(args.dir, args.robots, args.tools, args.router_host,
+                                 days=args.days, force=args.force)
+        for path in paths:
+            print("wrote %s" % path)
+        print("keep %s offline; copy ca.pem and an identity's .pem/.key to each machine "
+              "(docs/security.md)" % certs.key_path(args.dir, certs.CA))
+        return 0
+    manifest = certs.load_manifest(args.dir)
+    if args.json:
+        print(json.dumps(certs.acl_config(args.cluster, manifest["robots"],
+                                          manifest["tools"]), indent=2))
+    else:
+        print("\n".join(certs.acl_table(args.cluster, manifest["robots"], manifest["tools"])))
     return 0
 
 
@@ -316,15 +405,22 @@ def _cmd_report(args, stop):
 
 def _cmd_router(args, stop):
     from clusterspace.services import run_router
-    run_router(args.listen or [DEFAULT_ROUTER], stop)
+    listen = args.listen or [DEFAULT_SECURE_ROUTER if args.certs else DEFAULT_ROUTER]
+    run_router(listen, stop, certs=args.certs, cluster=args.cluster)
     return 0
+
+
+def _secure_defaults(args):
+    """Schema defaults for a process given ``--certs``: the router endpoint becomes tls/."""
+    return {"router": DEFAULT_SECURE_ROUTER} if args.certs else None
 
 
 def _cmd_coordinator(args, stop):
     from clusterspace.services import run_coordinator
-    flags = {"router": args.router, "cluster": args.cluster,
+    flags = {"router": args.router, "cluster": args.cluster, "certs": args.certs,
              "robots": args.robots.split(",") if args.robots else None}
-    config = load(COORDINATOR_SCHEMA, flags=flags, path=args.config, overrides=args.overrides)
+    config = load(COORDINATOR_SCHEMA, flags=flags, path=args.config, overrides=args.overrides,
+                  defaults=_secure_defaults(args))
     run_coordinator(config, stop)
     return 0
 
@@ -332,8 +428,10 @@ def _cmd_coordinator(args, stop):
 def _cmd_agent(args, stop):
     from clusterspace.services import run_agent
     flags = {"robot_id": args.robot_id, "backend": args.backend, "router": args.router,
-             "cluster": args.cluster, "link": args.link, "key_file": args.key_file}
-    config = load(AGENT_SCHEMA, flags=flags, path=args.config, overrides=args.overrides)
+             "cluster": args.cluster, "link": args.link, "key_file": args.key_file,
+             "certs": args.certs}
+    config = load(AGENT_SCHEMA, flags=flags, path=args.config, overrides=args.overrides,
+                  defaults=_secure_defaults(args))
     run_agent(config, stop)
     return 0
 
@@ -362,9 +460,17 @@ def _cmd_up(args, stop):
     for note in plan.notes:
         print("note: " + note)
     duration = args.duration if args.duration is not None else plan.duration_s
-    history = run_up(args.router, args.cluster, plan.robots, duration, stop,
+    certs_dir = None
+    router = args.router or DEFAULT_ROUTER
+    if args.secure or args.certs:
+        from clusterspace.certs import prepare_up_certs, tls_endpoint
+        router = args.router or tls_endpoint(DEFAULT_ROUTER)
+        certs_dir = prepare_up_certs(args.certs or "certs", ids, router, print_fn=print,
+                                     faults=bool(plan.faults))
+    history = run_up(router, args.cluster, plan.robots, duration, stop,
                      log_dir=args.log_dir, coordinator_set=coordinator_set,
-                     agent_set=agent_set, robot_set=plan.robot_set, faults=plan.faults)
+                     agent_set=agent_set, robot_set=plan.robot_set, faults=plan.faults,
+                     certs=certs_dir)
     summary = summarize(history)
     print()
     print(summary["text"])
@@ -431,7 +537,7 @@ def _cmd_sim(args, stop):
 
 COMMANDS = {"router": _cmd_router, "coordinator": _cmd_coordinator, "agent": _cmd_agent,
             "up": _cmd_up, "sim": _cmd_sim, "report": _cmd_report,
-            "keys": _cmd_keys, "gateway": _cmd_gateway,
+            "keys": _cmd_keys, "certs": _cmd_certs, "gateway": _cmd_gateway,
             "bundle": _cmd_bundle, "deploy": _cmd_deploy}
 
 

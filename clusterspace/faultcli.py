@@ -302,15 +302,32 @@ def tool_stdout():
 
 
 
-def open_tool_session(router):
+def tool_security(args, router):
+    """``zenoh_extra`` of a tool run with parsed ``args``: None without ``--certs``, else
+    mutual TLS as ``--identity`` (ConfigError unless ``router`` is ``tls/...``)."""
+    from clusterspace.certs import zenoh_security
+    return zenoh_security(getattr(args, "certs", None), getattr(args, "identity", None),
+                          router)
+
+
+def tool_router(args):
+    """The router endpoint of a tool: ``--router``, else the (secure) default."""
+    from clusterspace.certs import secure_router
+    from clusterspace.cli import DEFAULT_ROUTER
+    return secure_router(args.router, getattr(args, "certs", None), DEFAULT_ROUTER)
+
+
+def open_tool_session(router, zenoh_extra=None):
     """A zenoh client session on ``router`` that gives up after ``CONNECT_TIMEOUT_MS``.
 
+    ``zenoh_extra`` further settings (the TLS identity of :func:`tool_security`).
     Raises LinkError naming the router when it cannot be reached.
     """
     from protocol.zenoh_link import make_config, open_session
+    extra = {"connect/timeout_ms": CONNECT_TIMEOUT_MS}
+    extra.update(zenoh_extra or {})
     try:
-        return open_session(make_config(
-            "client", connect=[router], extra={"connect/timeout_ms": CONNECT_TIMEOUT_MS}))
+        return open_session(make_config("client", connect=[router], extra=extra))
     except LinkError as exc:
         raise LinkError("no zenoh router reachable at %s within %.0f s (is `cluster router` "
                         "or `cluster up` running there?): %s"
@@ -326,9 +343,9 @@ def _matching(pub):
 class _Net(object):
     """A zenoh client session for one cluster: presence, info queries, fault publishing."""
 
-    def __init__(self, router, cluster):
+    def __init__(self, router, cluster, zenoh_extra=None):
         self.cluster = keys.validate_id(cluster, "cluster name")
-        self.session = open_tool_session(router)
+        self.session = open_tool_session(router, zenoh_extra)
         self._pubs = {}
         self._seq = time.time_ns() // 1000000  # grows across invocations
 
@@ -442,7 +459,7 @@ def add_parser(sub, formatter, common_net):
                     "Units: %s; %s.\n"
                     "Exit codes: 0 confirmed, 1 robot not present or not confirmed in time, "
                     "2 bad arguments." % (DURATION_HELP, FRACTION_HELP))
-    common_net(p)
+    common_net(p, identity="fault")
     fsub = p.add_subparsers(dest="fault_command", metavar="FAULT_COMMAND")
     fsub.required = True
 
@@ -454,6 +471,10 @@ def add_parser(sub, formatter, common_net):
                             "tcp/127.0.0.1:7447)")
         q.add_argument("--cluster", metavar="NAME", default=argparse.SUPPRESS,
                        help="cluster name, as `cluster fault --cluster` (default: demo)")
+        q.add_argument("--certs", metavar="DIR", default=argparse.SUPPRESS,
+                       help="as `cluster fault --certs`: mutual TLS (default: none)")
+        q.add_argument("--identity", metavar="NAME", default=argparse.SUPPRESS,
+                       help="as `cluster fault --identity` (default: fault)")
 
     def direction_and_for(q):
         q.add_argument("--direction", choices=DIRECTIONS, default="both",
@@ -592,8 +613,9 @@ def run(args, stop):
     Bad arguments raise ConfigError (the CLI prints it and exits with 2); an unreachable
     router raises LinkError.
     """
-    from clusterspace.cli import DEFAULT_CLUSTER, DEFAULT_ROUTER
-    router = args.router or DEFAULT_ROUTER
+    from clusterspace.cli import DEFAULT_CLUSTER
+    router = tool_router(args)
+    extra = tool_security(args, router)
     cluster = keys.validate_id(args.cluster or DEFAULT_CLUSTER, "cluster name")
     command = args.fault_command
     robot = getattr(args, "robot", None)
@@ -605,7 +627,7 @@ def run(args, stop):
         spec = wire_spec(faults_from_args(args))
         timeout_s = parse_duration(args.timeout, "--timeout")
     out = tool_stdout()
-    net = _Net(router, cluster)
+    net = _Net(router, cluster, extra)
     try:
         if command == "show":
             return _show(net, args.json, out)

@@ -246,10 +246,17 @@ class Gateway(object):
         self.sock.close()
 
 
-def run_gateway(keys_dir, listen, cluster, router, stop, period_s=0.002):
-    """Serve until ``stop()``: wake on every datagram, and at least every ``period_s``."""
+def run_gateway(keys_dir, listen, cluster, router, stop, period_s=0.002, certs=None):
+    """Serve until ``stop()``: wake on every datagram, and at least every ``period_s``.
+
+    ``certs`` a folder of ``cluster certs init`` (None: plain zenoh): then the gateway
+    connects to a ``tls/`` router with mutual TLS as the ``gateway`` identity, which the
+    router's ACL lets act for every robot of the cluster.
+    """
+    from clusterspace import certs as zcerts
     keys = load_keys(keys_dir)
-    session = open_session(make_config("client", connect=[router], lease_ms=1000))
+    extra = zcerts.zenoh_security(certs, zcerts.GATEWAY, router)
+    session = open_session(make_config("client", connect=[router], lease_ms=1000, extra=extra))
     gateway = Gateway(keys, listen, cluster, session)
     log.info("gateway up: udp %s:%d, robots %s, router %s", listen[0], gateway.address[1],
              ",".join(sorted(keys)), router)

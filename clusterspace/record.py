@@ -64,7 +64,7 @@ def add_parser(sub, formatter, common_net):
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop this many seconds after the start, the wait for the router "
                         "included (default: run until Ctrl-C)")
-    common_net(p)
+    common_net(p, identity="record")
     return p
 
 
@@ -271,12 +271,14 @@ def summary_lines(recorder, live, path, elapsed_s):
     return lines
 
 
-def _open_session(router, deadline_s, stop):
+def _open_session(router, deadline_s, stop, zenoh_extra=None):
     """Open a zenoh client session to ``router``, retrying until ``stop()`` or the
-    monotonic ``deadline_s`` (None: none); return it or None if stopped first."""
+    monotonic ``deadline_s`` (None: none); return it or None if stopped first.
+    ``zenoh_extra`` further settings (a TLS identity)."""
     from protocol.errors import LinkError
     from protocol.zenoh_link import make_config, open_session
     config_extra = {"connect/timeout_ms": int(CONNECT_TIMEOUT_S * 1000)}
+    config_extra.update(zenoh_extra or {})
     warned = False
     while True:
         try:
@@ -296,18 +298,20 @@ def run(args, stop):
     print the summary and return the exit code (0)."""
     import zenoh
 
-    from clusterspace.cli import DEFAULT_CLUSTER, DEFAULT_ROUTER
+    from clusterspace.cli import DEFAULT_CLUSTER
+    from clusterspace.faultcli import tool_router, tool_security
     from protocol import keys
     from protocol.errors import ConfigError, LinkError
     from protocol.recording import McapRecorder
 
-    router = args.router or DEFAULT_ROUTER
+    router = tool_router(args)
+    extra = tool_security(args, router)
     cluster = keys.validate_id(args.cluster or DEFAULT_CLUSTER, "cluster name")
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration: must be > 0 s, got %r" % (args.duration,))
     start_s = time.monotonic()
     deadline_s = None if args.duration is None else start_s + args.duration
-    session = _open_session(router, deadline_s, stop)
+    session = _open_session(router, deadline_s, stop, extra)
     if session is None:
         return 0
     recorder = live = None

@@ -16,6 +16,7 @@ else:  # pragma: no cover - Python 3.10
 
 from agents.main import build_brick_hardware, build_udp_link
 from agents.main import run as run_agent_loop
+from clusterspace.certs import COORDINATOR, check_tls_endpoints, router_settings, zenoh_security
 from coordinator.cluster import make_cluster_for
 from coordinator.controllers import make_controller
 from coordinator.reference import ConstantReference, LineReference
@@ -30,10 +31,20 @@ from sim.scenario import load_plant_file
 log = logging.getLogger(__name__)
 
 
-def run_router(listen, stop):
-    """Run a zenoh router listening on ``listen`` (list of endpoints) until ``stop()``."""
-    session = open_session(make_config("router", listen=listen))
-    log.info("zenoh router listening on %s", ", ".join(listen))
+def run_router(listen, stop, certs=None, cluster="demo"):
+    """Run a zenoh router listening on ``listen`` (list of endpoints) until ``stop()``.
+
+    ``certs`` a folder from ``cluster certs init`` (None: plain, open router): then every
+    endpoint must be ``tls/...``, clients must present a certificate of that CA, and the
+    access-control list of :func:`clusterspace.certs.acl_config` for ``cluster`` applies.
+    """
+    extra = None
+    if certs:
+        check_tls_endpoints(listen, "--listen")
+        extra = router_settings(certs, cluster)
+    session = open_session(make_config("router", listen=listen, extra=extra))
+    log.info("zenoh router listening on %s%s", ", ".join(listen),
+             " (mutual TLS, ACL of cluster %s from %s)" % (cluster, certs) if certs else "")
     try:
         while not stop.wait(0.2):
             pass
@@ -53,10 +64,13 @@ def build_hardware(config):
 
 
 def build_agent_link(config):
-    """The agent's link named by ``config.link``: zenoh, or UDP to a gateway."""
+    """The agent's link named by ``config.link``: zenoh (mutual TLS as the robot's own
+    identity when ``config.certs`` is set), or UDP to a gateway."""
     if config.link == "zenoh":
         return ZenohAgentLink(config.robot_id, cluster=config.cluster, router=config.router,
-                              lease_ms=config.lease_ms)
+                              lease_ms=config.lease_ms,
+                              zenoh_extra=zenoh_security(config.certs, config.robot_id,
+                                                         config.router))
     return build_udp_link(config)
 
 
@@ -129,7 +143,9 @@ def run_coordinator(config, stop, link=None):
                           "shape variables" % (reference.n_pose - 3, config.kind,
                                                len(config.robots), cluster.n_pose - 3))
     if link is None:
-        link = ZenohCoordinatorLink(cluster=config.cluster, router=config.router)
+        link = ZenohCoordinatorLink(cluster=config.cluster, router=config.router,
+                                    zenoh_extra=zenoh_security(config.certs, COORDINATOR,
+                                                               config.router))
     # wall-clock microseconds: a restarted coordinator's commands outrank the old ones
     runtime = CoordinatorRuntime(config, cluster, build_controller(config, cluster),
                                  reference, link,

@@ -21,6 +21,7 @@ import sys
 import threading
 import time
 
+from clusterspace.certs import FAULT_TOOL, check_tls_endpoints, zenoh_security
 from protocol import codec, keys
 from protocol.errors import DecodeError, LinkError
 from protocol.zenoh_link import make_config, open_session
@@ -91,8 +92,8 @@ def cli_argv(*args):
 class StatusMonitor(object):
     """Collects decoded ``status`` messages of one cluster (thread-safe)."""
 
-    def __init__(self, router, cluster):
-        self.session = open_session(make_config("client", connect=[router]))
+    def __init__(self, router, cluster, zenoh_extra=None):
+        self.session = open_session(make_config("client", connect=[router], extra=zenoh_extra))
         self._lock = threading.Lock()
         self.history = []  # (local receive time s, Status)
         self.rejected = 0
@@ -156,7 +157,7 @@ def default_poses(n):
 
 
 def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_set=(),
-           agent_set=(), print_fn=print, wait_s=20.0, robot_set=None, faults=()):
+           agent_set=(), print_fn=print, wait_s=20.0, robot_set=None, faults=(), certs=None):
     """Start router, coordinator and agents; supervise; return the status history.
 
     ``robots`` is a list of ``(robot_id, (x_m, y_m, theta_rad))``; ``duration_s`` None
@@ -164,9 +165,15 @@ def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_
     settings, ``robot_set`` maps a robot id to settings of that agent only.  ``faults``
     (:class:`clusterspace.uplan.ScheduledFault`) are sent as ``fault`` frames, each
     ``at_s`` after the coordinator first reports ``running`` (the agents clear a timed
-    one themselves).  Raises LinkError if the router does not come up.
+    one themselves).  ``certs`` a folder of ``cluster certs init`` (None: plain tcp): then
+    ``router`` is ``tls/...``, every child gets ``--certs``, the router enforces the ACL,
+    the status monitor is the ``watch`` identity and faults are sent as ``fault``.
+    Raises LinkError if the router does not come up.
     """
     host, port = endpoint_host_port(router)
+    secure = ["--certs", certs] if certs else []
+    if certs:
+        check_tls_endpoints([router])
     if log_dir:
         os.makedirs(log_dir, exist_ok=True)
 
@@ -174,26 +181,29 @@ def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_
         return os.path.join(log_dir, name + ".log") if log_dir else None
 
     children = []
-    monitor = None
+    monitor = fault_session = None
     try:
-        children.append(Child("router", cli_argv("router", "--listen", router),
-                              log_path("router")))
+        router_args = ["router", "--listen", router]
+        if certs:
+            router_args += ["--cluster", cluster] + secure
+        children.append(Child("router", cli_argv(*router_args), log_path("router")))
         if not wait_for_port(host, port, wait_s):
             raise LinkError("the zenoh router did not start listening on %s" % router)
         ids = ",".join(rid for rid, _ in robots)
         coord_args = ["coordinator", "--router", router, "--cluster", cluster,
-                      "--robots", ids]
+                      "--robots", ids] + secure
         for kv in coordinator_set:
             coord_args += ["--set", kv]
         children.append(Child("coordinator", cli_argv(*coord_args), log_path("coordinator")))
         for rid, pose in robots:
             args = ["agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
                     "--backend", "sim", "--set",
-                    "initial_pose=%r,%r,%r" % tuple(float(p) for p in pose)]
+                    "initial_pose=%r,%r,%r" % tuple(float(p) for p in pose)] + secure
             for kv in list(agent_set) + list((robot_set or {}).get(rid, ())):
                 args += ["--set", kv]
             children.append(Child("agent " + rid, cli_argv(*args), log_path("agent-" + rid)))
-        monitor = StatusMonitor(router, cluster)
+        monitor = StatusMonitor(router, cluster,
+                                zenoh_extra=zenoh_security(certs, "watch", router))
         start = time.monotonic()
         next_print = start
         pending = sorted(faults, key=lambda f: f.at_s)
@@ -208,7 +218,11 @@ def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_
             while pending and running_since is not None and \
                     now - running_since >= pending[0].at_s:
                 fault = pending.pop(0)
-                _send_fault(monitor.session, cluster, fault.robot, fault.spec)
+                if fault_session is None:  # only the fault identity may publish faults
+                    fault_session = monitor.session if not certs else open_session(
+                        make_config("client", connect=[router],
+                                    extra=zenoh_security(certs, FAULT_TOOL, router)))
+                _send_fault(fault_session, cluster, fault.robot, fault.spec)
                 print_fn("%6.1f s  fault on %s: %s" % (now - start, fault.robot, fault.spec))
             dead = [c.name for c in children if not c.alive()]
             if dead:
@@ -219,6 +233,12 @@ def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_
             stop.wait(0.05)
         return monitor.snapshot()
     finally:
+        if fault_session is not None and monitor is not None and \
+                fault_session is not monitor.session:
+            try:
+                fault_session.close()
+            except Exception as exc:  # noqa: BLE001 - closing must never raise
+                log.debug("closing the fault session: %s", exc)
         if monitor is not None:
             monitor.close()
         # coordinator first (it commands a stop), then agents, then the router

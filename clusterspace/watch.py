@@ -347,7 +347,7 @@ class LiveWatch(object):
     returns the model's snapshot at the current time.
     """
 
-    def __init__(self, router, cluster, clock=time.monotonic, session=None):
+    def __init__(self, router, cluster, clock=time.monotonic, session=None, zenoh_extra=None):
         import zenoh
 
         from clusterspace.faultcli import open_tool_session
@@ -358,7 +358,7 @@ class LiveWatch(object):
         self.overflowed = 0
         self._own = session is None
         if session is None:
-            session = open_tool_session(router)
+            session = open_tool_session(router, zenoh_extra)
         self.session = session
         self._prefix = "%s/robot/" % keys.cluster_prefix(self.cluster)
         try:
@@ -485,7 +485,7 @@ def add_parser(sub, formatter, common_net):
                     "coordinator's status, with the coordinator's own per-robot figures "
                     "when it publishes them.  On a terminal the table is redrawn in place; "
                     "otherwise one table is printed per refresh." % WINDOW_S)
-    common_net(p)
+    common_net(p, identity="watch")
     p.add_argument("--interval", metavar="S", type=float, default=DEFAULT_INTERVAL_S,
                    help="refresh period, s (default: %g)" % DEFAULT_INTERVAL_S)
     p.add_argument("--json", action="store_true",
@@ -507,8 +507,8 @@ def run(args, stop, out=None):
     :func:`~clusterspace.faultcli.tool_stdout`).  Raises ConfigError for a bad
     ``--interval``/``--collect`` and LinkError when the router cannot be reached.
     """
-    from clusterspace.cli import DEFAULT_CLUSTER, DEFAULT_ROUTER
-    from clusterspace.faultcli import tool_stdout
+    from clusterspace.cli import DEFAULT_CLUSTER
+    from clusterspace.faultcli import tool_router, tool_security, tool_stdout
     from protocol.errors import ConfigError
     for name in ("interval", "collect"):
         value = getattr(args, name)
@@ -516,7 +516,9 @@ def run(args, stop, out=None):
             raise ConfigError("--%s: must be a finite number of seconds > 0, got %r"
                               % (name, value))
     out = out or tool_stdout()
-    watch = LiveWatch(args.router or DEFAULT_ROUTER, args.cluster or DEFAULT_CLUSTER)
+    router = tool_router(args)
+    watch = LiveWatch(router, args.cluster or DEFAULT_CLUSTER,
+                      zenoh_extra=tool_security(args, router))
     render = render_json if args.json else render_table
     tty = (not args.json) and hasattr(out, "isatty") and out.isatty()
     try:

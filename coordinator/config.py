@@ -29,6 +29,9 @@ COORDINATOR_SCHEMA = Schema("CoordinatorConfig", [
     Field("coordinator_id", STR, "coordinator", "id carried in status messages",
           check=_valid_id),
     Field("router", STR, "tcp/127.0.0.1:7447", "zenoh router endpoint to connect to"),
+    Field("certs", STR, "",
+          "folder of cluster certs init (ca.pem, coordinator.pem/.key): mutual TLS to a "
+          "tls/ router; empty: plain, unauthenticated"),
     Field("robots", STRS, ("r1", "r2"), "robot ids in cluster order (robot 1 first)",
           check=_valid_ids),
     Field("kind", STR, "two", "cluster kind: two, three or n (any number of robots)",

@@ -10,6 +10,11 @@ scouting off; the router is the only peer it needs.  QoS, as in design §4:
   ``cs/<cluster>/coordinator/alive``; agents announce a short transport lease
   (default 1000 ms) so a frozen agent is noticed in about a second.
 
+Security: both links take ``zenoh_extra``, further settings for :func:`make_config`; a
+secure cluster passes the mutual-TLS settings of the process's identity there
+(``clusterspace.certs.client_tls_settings``), and the router enforces the ACL
+(``docs/security.md``); this module itself knows nothing of certificates.
+
 Zenoh callbacks run on zenoh's threads: they only append ``(channel, payload)`` to a
 bounded deque that the owning loop drains in ``receive``; no zenoh call is made from
 a callback.  Zenoh errors are mapped to :class:`~protocol.errors.LinkError`.

@@ -8,7 +8,7 @@ import pytest
 from clusterspace.cli import build_parser
 
 SUBCOMMANDS = ("router", "coordinator", "agent", "up", "report", "gateway", "bundle", "watch",
-               "record", "plot", "fault", "deploy")
+               "record", "plot", "fault", "deploy", "certs")
 
 
 def help_text(*argv):

@@ -247,7 +247,7 @@ def test_no_confirmation_within_the_timeout():
 
 
 def run_with(monkeypatch, net, *argv):
-    monkeypatch.setattr(faultcli, "_Net", lambda router, cluster: net)
+    monkeypatch.setattr(faultcli, "_Net", lambda router, cluster, zenoh_extra=None: net)
     return faultcli.run(parse(*argv), never)
 
 
