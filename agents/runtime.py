@@ -4,9 +4,23 @@
 
 1. drain the link; decode ``cmd`` frames and hand valid ones for this robot to the
    core (local receive time = ``now_s``); apply ``fault`` frames to the link's fault
-   layer; reject (count, log once per reason) everything else;
+   layer; reject (count in :attr:`AgentRuntime.rejected`, log once per reason)
+   everything else, and never let one frame stop the loop.  Reasons: ``decode`` (not a
+   frame of the expected kind), ``out_of_range`` (a value outside the codec's limits,
+   :class:`protocol.codec.OutOfRangeError`: NaN/inf, a twist beyond 100 m/s or
+   1000 rad/s, ``ttl_s`` outside (0, 10] s, ``seq`` >= 2**53, ...), ``wrong_id`` (a
+   frame naming another robot), ``stale_seq`` (a command whose ``seq`` does not exceed
+   the last applied one), ``bad_fault`` (a fault spec the fault model refuses; checked
+   before anything changes), ``no_fault_layer``, ``channel``, and ``error`` (anything
+   unexpected while handling one frame, logged with its traceback);
 2. ``core.tick(now_s)``: read -> odometry -> watchdog -> PID -> write;
-3. publish ``state`` (and ``truth`` for simulated backends) every ``state_period_s``.
+3. publish ``state`` (and ``truth`` for simulated backends) every ``state_period_s``,
+   headings wrapped to (-pi, pi]; a state the codec refuses (a sensor gone mad) is
+   counted as ``encode_failed`` and skipped, the loop goes on.
+
+:meth:`AgentRuntime.counters` gathers the rejection counters (the runtime's and the
+link's); :func:`run_realtime` logs them once at exit as one JSON line
+(``[<id>] agent counters: {...}``), which tools and the fuzz campaign read.
 
 The agent applies network faults to its own traffic: when the first ``fault`` frame
 arrives on a link without a fault layer (no ``apply_fault``), the link is wrapped in a
@@ -22,14 +36,16 @@ exception stops the motors before it propagates.
 Brick-side module: Python 3.5 compatible, standard library + msgpack only.
 """
 
+import json
 import logging
 import time
 
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
-from protocol.faults import FLAG_FAULT
+from protocol.faults import FLAG_FAULT, LinkFaults
 from protocol.faulty_link import FaultyAgentLink
 from protocol.link import CMD, FAULT, STATE, TRUTH
+from protocol.mathutil import wrap_to_pi
 from protocol.messages import Info, State
 from protocol.periodic import run_periodic
 
@@ -70,41 +86,62 @@ class AgentRuntime(object):
             wheel_separation_m=cfg.wheel_separation_m,
             max_wheel_speed_radps=cfg.max_wheel_speed_radps, fault=dict(self.fault_spec)))
 
-    def _reject(self, reason, detail):
+    def _reject(self, reason, detail, exc_info=False):
+        """Count one rejected frame under ``reason``; log the first of each reason."""
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         if reason not in self._logged:
             self._logged.add(reason)
             log.warning("[%s] rejected frame (%s): %s; further ones are only counted",
-                        self.robot_id, reason, detail)
+                        self.robot_id, reason, detail, exc_info=exc_info)
+
+    def _decode(self, payload, kind):
+        """The decoded ``kind`` message of ``payload`` if it is for this robot, or None
+        (counted: ``decode``, ``out_of_range`` or ``wrong_id``)."""
+        try:
+            msg = codec.decode(payload, expected_kind=kind)
+        except codec.OutOfRangeError as exc:
+            self._reject("out_of_range", "%s: %s" % (kind, exc))
+            return None
+        except DecodeError as exc:
+            self._reject("decode", "%s: %s" % (kind, exc))
+            return None
+        if msg.id != self.robot_id:
+            self._reject("wrong_id", "%s for %r" % (kind, msg.id))
+            return None
+        return msg
 
     def _ingest(self, now_s):
         for channel, payload in self.link.receive(now_s):
-            if channel == CMD:
-                try:
-                    msg = codec.decode(payload, expected_kind="cmd")
-                except DecodeError as exc:
-                    self._reject("decode", str(exc))
-                    continue
-                if msg.id != self.robot_id:
-                    self._reject("wrong_id", "command for %r" % (msg.id,))
-                    continue
-                if self.core.offer_command(msg.seq, msg.twist, msg.ttl_s, now_s):
-                    self.commands_applied += 1
-                else:
-                    self._reject("stale_seq", "command seq %d" % msg.seq)
-            elif channel == FAULT:
-                self._apply_fault(payload, now_s)
+            try:
+                self._take(channel, payload, now_s)
+            except Exception as exc:  # one bad frame must never stop the loop
+                self._reject("error", "%s frame: %s: %s" % (channel, type(exc).__name__, exc),
+                             exc_info=True)
+
+    def _take(self, channel, payload, now_s):
+        """Handle one received frame (``channel``, ``payload`` bytes) at ``now_s``."""
+        if channel == CMD:
+            msg = self._decode(payload, "cmd")
+            if msg is None:
+                return
+            if self.core.offer_command(msg.seq, msg.twist, msg.ttl_s, now_s):
+                self.commands_applied += 1
             else:
-                self._reject("channel", "unexpected channel %r" % (channel,))
+                self._reject("stale_seq", "command seq %d after %d"
+                             % (msg.seq, self.core.watchdog.last_seq))
+        elif channel == FAULT:
+            self._apply_fault(payload, now_s)
+        else:
+            self._reject("channel", "unexpected channel %r" % (channel,))
 
     def _apply_fault(self, payload, now_s):
-        try:
-            msg = codec.decode(payload, expected_kind="fault")
-        except DecodeError as exc:
-            self._reject("decode", str(exc))
+        msg = self._decode(payload, "fault")
+        if msg is None:
             return
-        if msg.id != self.robot_id:
-            self._reject("wrong_id", "fault for %r" % (msg.id,))
+        try:  # check the spec before anything changes (no fault layer for a bad frame)
+            LinkFaults.from_dict(msg.spec)
+        except ConfigError as exc:
+            self._reject("bad_fault", str(exc))
             return
         apply = getattr(self.link, "apply_fault", None)
         if apply is None and self._fault_layer:
@@ -162,8 +199,9 @@ class AgentRuntime(object):
     def _publish(self, now_s):
         core = self.core
         self._state_seq += 1
+        x_m, y_m, theta_rad = core.pose
         state = State(id=self.robot_id, seq=self._state_seq, t=now_s,
-                      pose=list(core.pose), twist=list(core.twist),
+                      pose=[x_m, y_m, wrap_to_pi(theta_rad)], twist=list(core.twist),
                       wheel_speeds=list(core.wheel_speeds), cmd_seq=core.cmd_seq,
                       flags=list(core.flags))
         if self.fault_spec:
@@ -171,10 +209,25 @@ class AgentRuntime(object):
         try:
             self.link.send(STATE, codec.encode(state), now_s)
             truth = core.hardware.truth_pose() if self.config.publish_truth else None
-            if truth is not None:
-                self.link.send(TRUTH, codec.encode(state._replace(pose=list(truth))), now_s)
+            if truth is not None:  # (a plant's heading is not wrapped)
+                pose = [truth[0], truth[1], wrap_to_pi(truth[2])]
+                self.link.send(TRUTH, codec.encode(state._replace(pose=pose)), now_s)
         except LinkError as exc:
             self._reject("send_failed", str(exc))
+        except codec.EncodeError as exc:  # values beyond the codec's limits: skip this one
+            self._reject("encode_failed", str(exc))
+
+    def counters(self):
+        """The rejection counters as a JSON-ready dict: ``rejected`` (reason -> count,
+        this runtime), ``link_rejected`` (the UDP link's, ``{}`` for other links),
+        ``inbox_overflowed`` (frames a zenoh link dropped because the loop lagged, 0 for
+        other links), ``commands_applied``."""
+        link = self.link
+        inner = getattr(link, "inner", link)  # under a fault layer
+        return {"robot": self.robot_id, "rejected": dict(self.rejected),
+                "link_rejected": dict(getattr(inner, "rejected", None) or {}),
+                "inbox_overflowed": int(getattr(inner, "inbox_overflowed", 0) or 0),
+                "commands_applied": self.commands_applied}
 
     def stop(self):
         """Stop the motors (safe to call more than once)."""
@@ -185,9 +238,15 @@ def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=tim
     """Drive ``runtime.step`` every ``period_s`` (see :func:`protocol.periodic.run_periodic`).
 
     The motors are stopped on every exit path, including exceptions, which are
-    re-raised after the stop.  Returns the overrun count.
+    re-raised after the stop; then the rejection counters (:meth:`AgentRuntime.counters`)
+    are logged as one line ``[<id>] agent counters: <JSON>``.  Returns the overrun count.
     """
     try:
         return run_periodic(runtime.step, period_s, should_stop, clock, sleep)
     finally:
         runtime.stop()
+        try:
+            log.info("[%s] agent counters: %s", runtime.robot_id,
+                     json.dumps(runtime.counters(), sort_keys=True))
+        except Exception as exc:  # reporting must not hide the real exit reason
+            log.warning("[%s] agent counters unavailable: %s", runtime.robot_id, exc)

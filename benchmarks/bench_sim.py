@@ -16,13 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import statistics
 import sys
 
 import numpy as np
 
+from benchmarks.common import machine as common_machine
 from coordinator.cluster import make_cluster_for
 from sim.runner import run_scenario
 from sim.scenario import parse_scenario
@@ -50,17 +49,8 @@ def experiment(n_robots: int, duration_s: float) -> dict:
 
 
 def machine() -> dict:
-    cpu = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "numpy": np.__version__}
+    """The machine's identity (benchmarks.common.machine) plus the numpy version."""
+    return dict(common_machine(), numpy=np.__version__)
 
 
 def main(argv=None) -> int:

@@ -34,25 +34,19 @@ import math
 import os
 import platform
 import signal
-import socket
 import statistics
 import sys
 import tempfile
 import threading
 import time
 
+from benchmarks.common import free_port
 from clusterspace.up import Child, StatusMonitor, cli_argv, default_poses, wait_for_port
 from protocol import codec, keys
 from protocol.messages import Fault
 from protocol.zenoh_link import make_config, open_session
 
 SHAPE_D_C_M = 0.25
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def send_fault(session, cluster: str, rid: str, spec: dict) -> None:

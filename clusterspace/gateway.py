@@ -3,13 +3,15 @@
 One UDP socket serves every robot whose key is in the keys folder (``cluster keys new``).
 For each authenticated datagram from robot ``r`` (:mod:`protocol.udp_frames`):
 
-* ``state`` / ``truth`` are re-published on ``r``'s zenoh keys and ``info`` (validated: an
-  info frame that does not decode, or names another robot, is dropped) answers its info
-  queryable - through a :class:`~protocol.zenoh_link.ZenohAgentLink` for ``r``, so the
-  coordinator cannot tell a UDP robot from a zenoh robot;
+* ``state`` / ``truth`` are re-published on ``r``'s zenoh keys and ``info`` answers its info
+  queryable (each validated first: a frame that does not decode, is out of range or names
+  another robot is dropped and counted as ``bad_state`` / ``bad_info``, so even a key
+  holder's garbage stops here) - through a :class:`~protocol.zenoh_link.ZenohAgentLink`
+  for ``r``, so the coordinator cannot tell a UDP robot from a zenoh robot;
 * the link, and with it ``r``'s liveliness token, exists while frames keep arriving: after
   ``robot_timeout_s`` of silence it is closed and the token disappears;
-* ``cmd`` frames for ``r`` are sealed and sent to the address ``r`` last spoke from;
+* ``cmd`` frames for ``r`` are checked (``bad_cmd``: undecodable, out of range, or for
+  another robot) and sealed and sent to the address ``r`` last spoke from;
 * ``fault`` frames for ``r`` set the fault layer (:class:`~protocol.faulty_link.FaultyAgentLink`)
   the gateway keeps around ``r``'s zenoh link, so runtime fault injection works for UDP robots
   too (the brick itself has no fault layer).  Since the gateway holds that layer, it also
@@ -19,9 +21,12 @@ For each authenticated datagram from robot ``r`` (:mod:`protocol.udp_frames`):
   silence takes its fault layer with it: a robot that comes back starts clear.
 
 Everything that does not authenticate (unknown robot, forged, replayed, reflected, malformed)
-is dropped and counted in :attr:`Gateway.rejected`, logged once per reason.
+is dropped and counted in :attr:`Gateway.rejected`, logged once per reason; an unexpected
+error on one datagram is counted as ``error`` and the loop goes on.  The counters are
+logged as one JSON line when the gateway stops.
 """
 
+import json
 import logging
 import os
 import select
@@ -89,12 +94,12 @@ class Gateway(object):
     def address(self):
         return self.sock.getsockname()
 
-    def _reject(self, reason, detail):
+    def _reject(self, reason, detail, exc_info=False):
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         if reason not in self._logged:
             self._logged.add(reason)
-            log.warning("rejected datagram (%s): %s; further ones are only counted",
-                        reason, detail)
+            log.warning("rejected frame (%s): %s; further ones are only counted",
+                        reason, detail, exc_info=exc_info)
 
     def _link(self, robot, now_s):
         if robot.link is None:
@@ -112,17 +117,6 @@ class Gateway(object):
         if robot.info is None or robot.link is None:
             return
         robot.link.set_info(codec.encode(robot.info._replace(fault=dict(robot.fault_spec))))
-
-    def _flag_fault(self, robot, payload):
-        """``payload`` (an encoded state) with the ``"fault"`` flag added; None if invalid."""
-        try:
-            state = codec.decode(payload, expected_kind="state")
-            if FLAG_FAULT in state.flags:
-                return payload
-            return codec.encode(state._replace(flags=list(state.flags) + [FLAG_FAULT]))
-        except (DecodeError, ValueError) as exc:
-            self._reject("bad_state", "%s: %s" % (robot.robot_id, exc))
-            return None
 
     def _check_expiry(self, robot, now_s):
         """Report a timed fault of ``robot`` that ran out (its layer cleared it)."""
@@ -142,44 +136,60 @@ class Gateway(object):
                 datagram, source = self.sock.recvfrom(65535)
             except OSError:
                 return  # EAGAIN (drained), or an ICMP error for an earlier send
-            rid = peek_robot_id(datagram)
-            robot = self.robots.get(rid) if rid is not None else None
-            if robot is None:
-                self._reject("unknown_robot", "datagram from %s:%d for %r" % (source[0],
-                                                                              source[1], rid))
-                continue
             try:
-                channel, _seq, payload = robot.auth.open(datagram)
-            except FrameError as exc:
-                self._reject(exc.reason, "%s from %s:%d" % (rid, source[0], source[1]))
-                continue
-            robot.address = source
-            robot.last_heard_s = now_s
-            link = self._link(robot, now_s)
-            if channel == INFO:
-                try:
-                    info = codec.decode(payload, expected_kind="info")
-                except DecodeError as exc:
-                    self._reject("bad_info", "%s: %s" % (rid, exc))
-                    continue
-                if info.id != rid:
-                    self._reject("bad_info", "info of %r from %s" % (info.id, rid))
-                    continue
+                self._take_datagram(datagram, source, now_s)
+            except Exception as exc:  # one datagram must never stop the gateway
+                self._reject("error", "datagram from %s:%d: %s: %s"
+                             % (source[0], source[1], type(exc).__name__, exc), exc_info=True)
+
+    def _take_datagram(self, datagram, source, now_s):
+        rid = peek_robot_id(datagram)
+        robot = self.robots.get(rid) if rid is not None else None
+        if robot is None:
+            self._reject("unknown_robot", "datagram from %s:%d for %r" % (source[0],
+                                                                          source[1], rid))
+            return
+        try:
+            channel, _seq, payload = robot.auth.open(datagram)
+        except FrameError as exc:
+            self._reject(exc.reason, "%s from %s:%d" % (rid, source[0], source[1]))
+            return
+        robot.address = source
+        robot.last_heard_s = now_s
+        link = self._link(robot, now_s)
+        if channel == INFO:
+            info = self._decode_own(robot, payload, "info", "bad_info")
+            if info is not None:
                 robot.info = info
                 self._publish_info(robot, now_s)
-            elif channel in (STATE, TRUTH):
-                self._check_expiry(robot, now_s)
-                if robot.fault_spec:
-                    payload = self._flag_fault(robot, payload)
-                    if payload is None:
-                        continue
-                try:
-                    link.send(channel, payload, now_s)
-                    self.forwarded["to_zenoh"] += 1
-                except LinkError as exc:
-                    self._reject("publish_failed", str(exc))
-            else:
-                self._reject("channel", "%s sent on %r" % (rid, channel))
+        elif channel in (STATE, TRUTH):
+            # a key holder's garbage stops here, not at the coordinator
+            state = self._decode_own(robot, payload, "state", "bad_state")
+            if state is None:
+                return
+            self._check_expiry(robot, now_s)
+            if robot.fault_spec and FLAG_FAULT not in state.flags:
+                payload = codec.encode(state._replace(flags=list(state.flags) + [FLAG_FAULT]))
+            try:
+                link.send(channel, payload, now_s)
+                self.forwarded["to_zenoh"] += 1
+            except LinkError as exc:
+                self._reject("publish_failed", str(exc))
+        else:
+            self._reject("channel", "%s sent on %r" % (rid, channel))
+
+    def _decode_own(self, robot, payload, kind, reason):
+        """``payload`` decoded as a ``kind`` message of ``robot``, or None (counted as
+        ``reason``: it does not decode, is out of range, or names another robot)."""
+        try:
+            msg = codec.decode(payload, expected_kind=kind)
+        except DecodeError as exc:
+            self._reject(reason, "%s %s: %s" % (robot.robot_id, kind, exc))
+            return None
+        if msg.id != robot.robot_id:
+            self._reject(reason, "%s of %r on the key of %s" % (kind, msg.id, robot.robot_id))
+            return None
+        return msg
 
     def _to_robots(self, now_s):
         for robot in self.robots.values():
@@ -190,6 +200,8 @@ class Gateway(object):
                 if channel == FAULT:
                     self._apply_fault(robot, payload, now_s)
                 elif channel == CMD:
+                    if self._decode_own(robot, payload, "cmd", "bad_cmd") is None:
+                        continue  # never sealed for the brick: it would only reject it
                     try:
                         self.sock.sendto(robot.auth.seal(CMD, payload), robot.address)
                         self.forwarded["to_robot"] += 1
@@ -267,5 +279,8 @@ def run_gateway(keys_dir, listen, cluster, router, stop, period_s=0.002, certs=N
     finally:
         gateway.close()
         session.close()
+        log.info("gateway counters: %s", json.dumps({"rejected": gateway.rejected,
+                                                     "forwarded": gateway.forwarded},
+                                                    sort_keys=True))
         log.info("gateway stopped")
     return gateway

@@ -4,9 +4,16 @@
 clock itself, so the same code runs under the real-time driver (:func:`run_realtime`)
 and under a virtual clock.  Per tick:
 
-1. drain the link; decode every ``state`` (and ``info``) frame, reject (and count)
-   frames that fail to decode, name another robot than their key, are not in the
-   cluster, or whose ``seq`` does not advance; track per robot the state age, rate and
+1. drain the link; decode every ``state``, ``truth`` (and ``info``) frame, reject
+   (count in :attr:`CoordinatorRuntime.rejected` by reason, and per robot in its
+   track's ``rejected``, the status's ``rejected``; log once per reason) frames that
+   fail to decode (``decode``), hold a value outside the codec's limits
+   (``out_of_range``: NaN/inf, ``|theta| > pi``, a speed beyond sense, ``seq`` >= 2**53,
+   ``cmd_seq`` < -1, ...), name another robot than their key (``wrong_id``), are not in
+   the cluster (``unknown_robot``), whose ``seq`` does not advance (``stale_seq``, for
+   ``state`` and ``truth`` separately) or that come on another channel (``channel``);
+   anything unexpected while handling one frame is counted as ``error`` (logged with
+   its traceback) and the loop goes on.  Track per robot the state age, rate and
    loss (``seq`` gaps) and the command round trip (the ``cmd_seq`` a state echoes);
 2. discovery: a robot is *present* while its liveliness token is; when it appears
    (and every 2 s until it answers) its ``info`` is requested without blocking;
@@ -32,12 +39,19 @@ and under a virtual clock.  Per tick:
    ``age_s``, ``rate_hz``, ``loss``, ``lost``, ``present``, ``ok``, ``rtt_s``,
    ``fault``, ``backend``, pose, flags).
 
+Outgoing frames never stop the loop either: a command the controller made non-finite
+or beyond the codec's twist limits is replaced by a stop or clipped (counted as
+``bad_command``), a status the codec refuses is counted as ``encode_failed``.
+:func:`run_realtime` logs the counters (:meth:`CoordinatorRuntime.counters`) at exit
+as one JSON line, ``coordinator counters: {...}``.
+
 A restarted coordinator picks running agents up as they are: it needs nothing from
 its predecessor (its command ``seq`` starts above the old one, see
 :class:`CoordinatorRuntime`).
 """
 
 import collections
+import json
 import logging
 import math
 import time
@@ -50,7 +64,14 @@ from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.link import INFO, STATE, TRUTH
 from protocol.mathutil import integrate_arc
-from protocol.messages import FLAG_WATCHDOG, Cmd, Status
+from protocol.messages import (
+    FLAG_WATCHDOG,
+    MAX_ROBOT_STR_LEN,
+    MAX_SPEED_MPS,
+    MAX_YAW_RATE_RADPS,
+    Cmd,
+    Status,
+)
 from protocol.periodic import run_periodic
 
 log = logging.getLogger(__name__)
@@ -79,8 +100,8 @@ MAX_PREDICTION_S = 0.5
 class RobotTrack(object):
     """What the coordinator knows about one robot (all times on the coordinator clock)."""
 
-    __slots__ = ("robot_id", "state", "received_s", "truth", "states", "rejected",
-                 "cmd_seq_sent", "present", "info", "info_requested_s", "lost",
+    __slots__ = ("robot_id", "state", "received_s", "truth", "truth_seq", "states",
+                 "rejected", "cmd_seq_sent", "present", "info", "info_requested_s", "lost",
                  "_window", "_rtt_samples", "_sent", "_echoed_cmd_seq", "fault_text",
                  "rejoined_until_s")
 
@@ -89,6 +110,7 @@ class RobotTrack(object):
         self.state = None  # newest decoded State
         self.received_s = None  # local receive time of ``state``
         self.truth = None  # newest ground-truth pose (sim backends), never used for control
+        self.truth_seq = None  # seq of the truth frame that gave ``truth``
         self.states = 0
         self.rejected = 0
         self.cmd_seq_sent = -1
@@ -126,6 +148,7 @@ class RobotTrack(object):
         """Forget the previous incarnation's states (its ``seq`` numbering)."""
         self.state = None
         self.received_s = None
+        self.truth_seq = None
         self._window.clear()
         self._echoed_cmd_seq = None
         self.rejoined_until_s = -math.inf
@@ -234,69 +257,101 @@ class CoordinatorRuntime(object):
         self.degraded_reason = ""  # why the cluster is degraded ("" when it is not)
 
     # -- input ------------------------------------------------------------------
-    def _reject(self, reason, detail):
+    def _reject(self, reason, detail, track=None, exc_info=False):
+        """Count one rejected frame under ``reason`` (and in ``track.rejected``); log the
+        first of each reason."""
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        if track is not None:
+            track.rejected += 1
         if reason not in self._logged:  # log each kind of bad input once
             self._logged.add(reason)
             log.warning("rejected frame (%s): %s; further ones are only counted", reason,
-                        detail)
+                        detail, exc_info=exc_info)
+
+    def _decode(self, track, payload, kind, what):
+        """The decoded ``kind`` message of ``payload`` (``what`` of ``track``'s robot:
+        state, truth, info) if it names that robot, or None (counted: ``decode``,
+        ``out_of_range`` or ``wrong_id``)."""
+        try:
+            msg = codec.decode(payload, expected_kind=kind)
+        except codec.OutOfRangeError as exc:
+            self._reject("out_of_range", "%s of %s: %s" % (what, track.robot_id, exc), track)
+            return None
+        except DecodeError as exc:
+            self._reject("decode", "%s of %s: %s" % (what, track.robot_id, exc), track)
+            return None
+        if msg.id != track.robot_id:
+            self._reject("wrong_id", "%s on the key of %s names %r"
+                         % (what, track.robot_id, msg.id), track)
+            return None
+        return msg
 
     def _ingest(self, now_s):
         for robot_id, channel, payload in self.link.receive(now_s):
-            track = self.tracks.get(robot_id)
-            if track is None:
-                self._reject("unknown_robot", "robot %r is not in this cluster" % (robot_id,))
-                continue
-            if channel == INFO:
-                self._take_info(track, payload)
-                continue
-            if channel == TRUTH:
-                try:
-                    msg = codec.decode(payload, expected_kind="state")
-                except DecodeError as exc:
-                    self._reject("decode", "truth of %s: %s" % (robot_id, exc))
-                    continue
-                track.truth = tuple(msg.pose)
-                continue
-            if channel != STATE:
-                continue
             try:
-                msg = codec.decode(payload, expected_kind="state")
-            except DecodeError as exc:
-                track.rejected += 1
-                self._reject("decode", "state of %s: %s" % (robot_id, exc))
-                continue
-            if msg.id != robot_id:
-                track.rejected += 1
-                self._reject("wrong_id", "state on the key of %s names %r" % (robot_id, msg.id))
-                continue
-            if track.state is not None and msg.seq <= track.state.seq and \
-                    now_s <= track.rejoined_until_s:
-                # a restarted agent counts from the start again: a new incarnation
-                log.info("robot %s rejoined: its states restart at seq %d (was %d)",
-                         robot_id, msg.seq, track.state.seq)
-                track.restart()
-            if track.state is not None and msg.seq <= track.state.seq:
-                track.rejected += 1
-                self._reject("stale_seq", "state of %s seq %d after %d"
-                             % (robot_id, msg.seq, track.state.seq))
-                continue
-            if track.state is not None and \
-                    ("fault" in msg.flags) != ("fault" in track.state.flags):
-                self._request_info(track, now_s)  # its fault changed: ask what it is now
-            track.accept(msg, now_s)
+                self._take(robot_id, channel, payload, now_s)
+            except Exception as exc:  # one bad frame must never stop the loop
+                self._reject("error", "%s frame of %r: %s: %s"
+                             % (channel, robot_id, type(exc).__name__, exc), exc_info=True)
+
+    def _take(self, robot_id, channel, payload, now_s):
+        """Handle one received frame: ``payload`` (bytes) on ``robot_id``'s ``channel``."""
+        track = self.tracks.get(robot_id) if type(robot_id) is str else None
+        if track is None:
+            self._reject("unknown_robot", "robot %r is not in this cluster" % (robot_id,))
+            return
+        if channel == INFO:
+            self._take_info(track, payload)
+        elif channel == TRUTH:
+            self._take_truth(track, payload, now_s)
+        elif channel == STATE:
+            self._take_state(track, payload, now_s)
+        else:
+            self._reject("channel", "%r frame of %s" % (channel, robot_id), track)
+
+    def _take_state(self, track, payload, now_s):
+        robot_id = track.robot_id
+        msg = self._decode(track, payload, "state", "state")
+        if msg is None:
+            return
+        if track.state is not None and msg.seq <= track.state.seq and \
+                now_s <= track.rejoined_until_s:
+            # a restarted agent counts from the start again: a new incarnation
+            log.info("robot %s rejoined: its states restart at seq %d (was %d)",
+                     robot_id, msg.seq, track.state.seq)
+            track.restart()
+        if track.state is not None and msg.seq <= track.state.seq:
+            self._reject("stale_seq", "state of %s seq %d after %d"
+                         % (robot_id, msg.seq, track.state.seq), track)
+            return
+        if track.state is not None and \
+                ("fault" in msg.flags) != ("fault" in track.state.flags):
+            self._request_info(track, now_s)  # its fault changed: ask what it is now
+        track.accept(msg, now_s)
+
+    def _take_truth(self, track, payload, now_s):
+        """A ground-truth frame (a state whose pose is the truth): same checks as a
+        state, its ``seq`` counted apart (the agent sends it with its state's ``seq``)."""
+        msg = self._decode(track, payload, "state", "truth")
+        if msg is None:
+            return
+        if track.truth_seq is not None and msg.seq <= track.truth_seq:
+            if now_s <= track.rejoined_until_s:  # a restarted agent, as for states
+                track.truth_seq = None
+            else:
+                self._reject("stale_seq", "truth of %s seq %d after %d"
+                             % (track.robot_id, msg.seq, track.truth_seq), track)
+                return
+        track.truth_seq = msg.seq
+        track.truth = tuple(msg.pose)
 
     def _take_info(self, track, payload):
-        try:
-            msg = codec.decode(payload, expected_kind="info")
-        except DecodeError as exc:
-            self._reject("decode", "info of %s: %s" % (track.robot_id, exc))
-            return
-        if msg.id != track.robot_id:
-            self._reject("wrong_id", "info on the key of %s names %r"
-                         % (track.robot_id, msg.id))
+        msg = self._decode(track, payload, "info", "info")
+        if msg is None:
             return
         fault_text = " ".join("%s=%s" % (k, msg.fault[k]) for k in sorted(msg.fault))
+        if len(fault_text) > MAX_ROBOT_STR_LEN:  # the status carries at most this much
+            fault_text = fault_text[:MAX_ROBOT_STR_LEN - 3] + "..."
         if track.info is None:
             log.info("robot %s: %s backend, agent %s, wheel radius %.4f m, separation "
                      "%.4f m, max wheel speed %.2f rad/s%s", track.robot_id, msg.backend,
@@ -334,9 +389,9 @@ class CoordinatorRuntime(object):
                 self._request_info(track, now_s)
 
     def robot_ok(self, track, now_s):
-        """A robot is ok while its token is alive, its newest state is fresh and it does not
-        report its command watchdog tripped after applying our commands (they no longer
-        reach it: a one-way partition)."""
+        """A robot is ok while its token is alive, its newest state is fresh and -- once
+        the cluster has started -- it does not report its command watchdog tripped (its
+        commands do not reach it: a one-way partition)."""
         if not (track.present and track.age_s(now_s) <= self.config.state_timeout_s):
             return False
         return not self._watchdog_counts(track)
@@ -460,6 +515,21 @@ class CoordinatorRuntime(object):
                     now_s, self.config.control_period_s)
         return Measurement(r, twist)
 
+    def _safe_twist(self, rid, v_mps, w_radps):
+        """``[v, w]`` the codec accepts: a non-finite command becomes a stop, one beyond
+        the twist limits is clipped to them (both counted as ``bad_command``)."""
+        v_mps, w_radps = float(v_mps), float(w_radps)
+        if not (math.isfinite(v_mps) and math.isfinite(w_radps)):
+            self._reject("bad_command", "controller gave %s a non-finite command (%r, %r): "
+                         "stop sent instead" % (rid, v_mps, w_radps))
+            return [0.0, 0.0]
+        if abs(v_mps) > MAX_SPEED_MPS or abs(w_radps) > MAX_YAW_RATE_RADPS:
+            self._reject("bad_command", "controller gave %s (%r, %r), beyond the codec's "
+                         "limits: clipped" % (rid, v_mps, w_radps))
+            v_mps = max(-MAX_SPEED_MPS, min(MAX_SPEED_MPS, v_mps))
+            w_radps = max(-MAX_YAW_RATE_RADPS, min(MAX_YAW_RATE_RADPS, w_radps))
+        return [v_mps, w_radps]
+
     def _send_commands(self, command, now_s):
         self.last_command = command
         if self.torque_output:  # wheel torques go straight to the plants (lockstep only)
@@ -468,7 +538,7 @@ class CoordinatorRuntime(object):
         for i, rid in enumerate(self.robot_ids):
             self._cmd_seq += 1
             msg = Cmd(id=rid, seq=self._cmd_seq, t=now_s,
-                      twist=[float(command[i][0]), float(command[i][1])],
+                      twist=self._safe_twist(rid, command[i][0], command[i][1]),
                       ttl_s=self.config.cmd_ttl_s)
             try:
                 self.link.send(rid, "cmd", codec.encode(msg), now_s)
@@ -476,6 +546,8 @@ class CoordinatorRuntime(object):
                 self.tracks[rid].sent(self._cmd_seq, now_s)
             except LinkError as exc:
                 self._reject("send_failed", "cmd to %s: %s" % (rid, exc))
+            except codec.EncodeError as exc:  # (cannot happen after _safe_twist)
+                self._reject("encode_failed", "cmd to %s: %s" % (rid, exc))
 
     def _publish_status(self, now_s, values, reference_values, error):
         n = len(self.names)
@@ -507,6 +579,17 @@ class CoordinatorRuntime(object):
             self.link.publish_status(codec.encode(msg), now_s)
         except LinkError as exc:
             self._reject("send_failed", "status: %s" % exc)
+        except codec.EncodeError as exc:  # e.g. a controller's non-finite error values
+            self._reject("encode_failed", "status: %s" % exc)
+
+    def counters(self):
+        """The rejection counters as a JSON-ready dict: ``rejected`` (reason -> count),
+        ``robots`` (robot id -> ``{"rejected": n, "states": n}``), ``inbox_overflowed``
+        (frames a zenoh link dropped because the loop lagged; 0 for other links)."""
+        return {"rejected": dict(self.rejected),
+                "robots": dict((rid, {"rejected": t.rejected, "states": t.states})
+                               for rid, t in self.tracks.items()),
+                "inbox_overflowed": int(getattr(self.link, "inbox_overflowed", 0) or 0)}
 
     def stop_all(self, now_s):
         """Command every robot to stop (used on shutdown)."""
@@ -515,5 +598,14 @@ class CoordinatorRuntime(object):
 
 
 def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=time.sleep):
-    """Drive ``runtime.step`` every ``period_s`` until ``should_stop()``; returns overruns."""
-    return run_periodic(runtime.step, period_s, should_stop, clock, sleep)
+    """Drive ``runtime.step`` every ``period_s`` until ``should_stop()``; returns overruns.
+
+    On every exit path the counters (:meth:`CoordinatorRuntime.counters`) are logged as
+    one line ``coordinator counters: <JSON>``."""
+    try:
+        return run_periodic(runtime.step, period_s, should_stop, clock, sleep)
+    finally:
+        try:
+            log.info("coordinator counters: %s", json.dumps(runtime.counters(), sort_keys=True))
+        except Exception as exc:  # reporting must not hide the real exit reason
+            log.warning("coordinator counters unavailable: %s", exc)

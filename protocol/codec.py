@@ -11,6 +11,12 @@ Floats are float64, vectors are arrays, ids and texts are msgpack str (UTF-8).
   nothing else, whatever the input bytes: ``.field`` names the offending field, or is
   ``None`` when the frame as a whole is bad (not bytes, too big, not msgpack, not a map).
   Unknown extra fields are ignored (additive schema evolution).
+* A number of the right type but outside its range -- NaN or +-inf anywhere, a ``seq``
+  of 2**53 or more, a ``cmd_seq`` below -1, a twist, wheel speed or position beyond
+  physical sense, a heading with ``|theta| > pi``, a ``ttl_s`` outside (0, 10] s, an
+  ``Info`` geometry outside its bounds -- raises :class:`OutOfRangeError`, the
+  ``DecodeError`` subclass that receivers count as ``out_of_range``.  The limits are
+  the ``MAX_*`` constants of :mod:`protocol.messages` (table in its docstring).
 
 Speed: every state, command and status goes through here, so messages of those kinds
 whose values are all plain (exact floats, ints, strs, lists of floats) take a fast path
@@ -34,14 +40,22 @@ from protocol.keys import _ID_MATCH, ID_PATTERN
 from protocol.messages import (
     MAX_FLAG_LEN,
     MAX_FLAGS,
+    MAX_POSITION_M,
     MAX_ROBOT_ENTRIES,
     MAX_ROBOT_LIST_LEN,
+    MAX_ROBOT_STR_LEN,
     MAX_SPEC_ENTRIES,
     MAX_SPEC_KEY_LEN,
     MAX_SPEC_STR_LEN,
+    MAX_SPEED_MPS,
     MAX_STATUS_DIMS,
     MAX_STATUS_ROBOTS,
     MAX_TEXT_LEN,
+    MAX_TTL_S,
+    MAX_WHEEL_RADIUS_M,
+    MAX_WHEEL_SEPARATION_M,
+    MAX_WHEEL_SPEED_RADPS,
+    MAX_YAW_RATE_RADPS,
     SCHEMA_VERSION,
     SEQ_LIMIT,
     Cmd,
@@ -54,7 +68,7 @@ from protocol.messages import (
 __all__ = [
     "MAX_FRAME_BYTES", "MAX_STR_BYTES", "MAX_BIN_BYTES", "MAX_EXT_BYTES",
     "MAX_ARRAY_LEN", "MAX_MAP_LEN", "MSGPACK_API",
-    "EncodeError", "encode", "decode", "validate", "make_unpacker",
+    "EncodeError", "OutOfRangeError", "encode", "decode", "validate", "make_unpacker",
 ]
 
 #: Default largest accepted frame (bytes); ``encode`` never produces a bigger one.
@@ -73,6 +87,15 @@ class EncodeError(ClusterspaceError, ValueError):
     def __init__(self, message, field=None):
         super(EncodeError, self).__init__(message)
         self.field = field
+
+
+class OutOfRangeError(DecodeError):
+    """A field holds a number of the right type outside its range (NaN and +-inf
+    included), or an int ``seq`` / ``cmd_seq`` outside ``[0 or -1, 2**53)``.
+
+    A :class:`~protocol.errors.DecodeError` (``.field`` names the field), so everything
+    that catches DecodeError catches it; receivers count it as ``out_of_range``.
+    """
 
 
 # --------------------------------------------------------------------------- msgpack API
@@ -185,6 +208,9 @@ def _packb(obj):
 
 _isfinite = math.isfinite
 _SCALAR_TYPES = (str, int, float, bool, type(None))
+_PI = math.pi
+_INT_MIN = -2 ** 63  # the ints msgpack can carry (int64 and uint64)
+_INT_END = 2 ** 64
 
 
 def _show(v):
@@ -197,6 +223,23 @@ def _show(v):
 
 def _bad(field, text):
     raise DecodeError("field %r: %s" % (field, text), field)
+
+
+def _out(field, text):
+    raise OutOfRangeError("field %r: %s" % (field, text), field)
+
+
+def _is_number_type(v):
+    """True for an int (not bool) or float, finite or not: a value of the right type."""
+    return isinstance(v, float) or (isinstance(v, int) and not isinstance(v, bool))
+
+
+def _bad_number(field, text, v):
+    """Reject ``v`` for a number field: OutOfRangeError if it is a number (of the right
+    type but outside the range, NaN, +-inf), else DecodeError."""
+    if _is_number_type(v):
+        _out(field, text)
+    _bad(field, text)
 
 
 def _number(v):
@@ -214,18 +257,24 @@ def _number(v):
 def _finite(field, v):
     r = _number(v)
     if r is None:
-        _bad(field, "expected a finite number, got %s" % _show(v))
+        _bad_number(field, "expected a finite number, got %s" % _show(v), v)
     return r
 
 
-def _positive(field, v):
-    r = _number(v)
-    if r is None or not r > 0.0:
-        _bad(field, "expected a finite number > 0, got %s" % _show(v))
-    return r
+def _positive_upto(limit, unit):
+    """A check of a number in ``(0, limit]`` (``unit`` for the message)."""
+    def check(field, v):
+        r = _number(v)
+        if r is None or not 0.0 < r <= limit:
+            _bad_number(field, "expected a finite number > 0 and <= %g %s, got %s"
+                        % (limit, unit, _show(v)), v)
+        return r
+    return check
 
 
-def _vector(field, v, n):
+def _vector(field, v, n, limits=None, units=None):
+    """``v`` as a list of ``n`` floats; item ``i`` within ``[-limits[i], limits[i]]``
+    (``units[i]`` for the message) when ``limits`` is given."""
     if not isinstance(v, (list, tuple)):
         _bad(field, "expected %d numbers, got %s" % (n, _show(v)))
     if len(v) != n:
@@ -234,7 +283,11 @@ def _vector(field, v, n):
     for i, x in enumerate(v):
         r = _number(x)
         if r is None:
-            _bad(field, "expected %d numbers, item %d is %s" % (n, i, _show(x)))
+            _bad_number(field, "expected %d finite numbers, item %d is %s"
+                        % (n, i, _show(x)), x)
+        if limits is not None and not -limits[i] <= r <= limits[i]:
+            _out(field, "item %d is %s, outside [-%g, %g] %s"
+                 % (i, _show(x), limits[i], limits[i], units[i]))
         out.append(r)
     return out
 
@@ -248,7 +301,7 @@ def _floats(field, v, max_len):
     for i, x in enumerate(v):
         r = _number(x)
         if r is None:
-            _bad(field, "expected finite numbers, item %d is %s" % (i, _show(x)))
+            _bad_number(field, "expected finite numbers, item %d is %s" % (i, _show(x)), x)
         out.append(r)
     return out
 
@@ -282,8 +335,10 @@ def _id(field, v):
 
 
 def _int_range(field, v, lo):
-    if not isinstance(v, int) or isinstance(v, bool) or not lo <= v < SEQ_LIMIT:
-        _bad(field, "expected an int in [%d, 2**63), got %s" % (lo, _show(v)))
+    if not isinstance(v, int) or isinstance(v, bool):
+        _bad(field, "expected an int in [%d, 2**53), got %s" % (lo, _show(v)))
+    if not lo <= v < SEQ_LIMIT:
+        _out(field, "expected an int in [%d, 2**53), got %s" % (lo, _show(v)))
     return int(v)
 
 
@@ -294,7 +349,7 @@ def _scalar(v):
     if isinstance(v, str):
         return True, str(v)
     if isinstance(v, int):
-        if -SEQ_LIMIT <= v < 2 * SEQ_LIMIT:  # what msgpack can carry (int64 / uint64)
+        if _INT_MIN <= v < _INT_END:  # what msgpack can carry (int64 / uint64)
             return True, int(v)
         return False, None
     if isinstance(v, float) and _isfinite(v):
@@ -338,16 +393,18 @@ def _robot_map(field, rid, v):
             items = []
             for item in value:
                 ok, item = _scalar(item)
-                if not ok:
+                if not ok or (isinstance(item, str) and len(item) > MAX_ROBOT_STR_LEN):
                     _bad(field, "entry %r.%s: list items must be finite numbers, bools, "
-                                "strings or None" % (rid, key))
+                                "strings of at most %d characters or None"
+                         % (rid, key, MAX_ROBOT_STR_LEN))
                 items.append(item)
             value = items
         else:
             ok, value = _scalar(value)
-            if not ok:
-                _bad(field, "entry %r.%s: expected a finite number, bool, string, None "
-                            "or a list of those" % (rid, key))
+            if not ok or (isinstance(value, str) and len(value) > MAX_ROBOT_STR_LEN):
+                _bad(field, "entry %r.%s: expected a finite number, bool, string of at "
+                            "most %d characters, None or a list of those"
+                     % (rid, key, MAX_ROBOT_STR_LEN))
         out[str(key)] = value
     return out
 
@@ -377,12 +434,30 @@ def _cmd_seq(field, v):
     return _int_range(field, v, -1)
 
 
-def _vec3(field, v):
-    return _vector(field, v, 3)
+_POSE_LIMITS = (MAX_POSITION_M, MAX_POSITION_M, _PI)
+_POSE_UNITS = ("m", "m", "rad")
+_TWIST_LIMITS = (MAX_SPEED_MPS, MAX_YAW_RATE_RADPS)
+_TWIST_UNITS = ("m/s", "rad/s")
+_WHEEL_LIMITS = (MAX_WHEEL_SPEED_RADPS, MAX_WHEEL_SPEED_RADPS)
+_WHEEL_UNITS = ("rad/s", "rad/s")
 
 
-def _vec2(field, v):
-    return _vector(field, v, 2)
+def _pose(field, v):
+    return _vector(field, v, 3, _POSE_LIMITS, _POSE_UNITS)
+
+
+def _twist(field, v):
+    return _vector(field, v, 2, _TWIST_LIMITS, _TWIST_UNITS)
+
+
+def _wheel_speeds(field, v):
+    return _vector(field, v, 2, _WHEEL_LIMITS, _WHEEL_UNITS)
+
+
+_ttl = _positive_upto(MAX_TTL_S, "s")
+_wheel_radius = _positive_upto(MAX_WHEEL_RADIUS_M, "m")
+_wheel_separation = _positive_upto(MAX_WHEEL_SEPARATION_M, "m")
+_wheel_speed_limit = _positive_upto(MAX_WHEEL_SPEED_RADPS, "rad/s")
 
 
 def _short_text(field, v):
@@ -409,13 +484,13 @@ _COMMON = (("id", _id), ("seq", _seq), ("t", _finite))
 # kind -> (class, ((field, check), ...) in namedtuple order, cross-field check or None)
 _SCHEMAS = {
     "state": (State, _COMMON + (
-        ("pose", _vec3), ("twist", _vec2), ("wheel_speeds", _vec2),
+        ("pose", _pose), ("twist", _twist), ("wheel_speeds", _wheel_speeds),
         ("cmd_seq", _cmd_seq), ("flags", _flags)), None),
-    "cmd": (Cmd, _COMMON + (("twist", _vec2), ("ttl_s", _positive)), None),
+    "cmd": (Cmd, _COMMON + (("twist", _twist), ("ttl_s", _ttl)), None),
     "info": (Info, _COMMON + (
         ("backend", _short_text), ("version", _short_text),
-        ("wheel_radius_m", _positive), ("wheel_separation_m", _positive),
-        ("max_wheel_speed_radps", _positive), ("fault", _spec)), None),
+        ("wheel_radius_m", _wheel_radius), ("wheel_separation_m", _wheel_separation),
+        ("max_wheel_speed_radps", _wheel_speed_limit), ("fault", _spec)), None),
     "fault": (Fault, _COMMON + (("spec", _spec),), None),
     "status": (Status, _COMMON + (
         ("mode", _short_text), ("names", _names), ("cluster", _dims),
@@ -441,9 +516,6 @@ _MISSING = object()
 # checked, so that what it packs is exactly what was checked (as with the general
 # checks).  decode passes False and gets ``values`` itself back: the lists and maps of
 # a freshly unpacked frame belong to nobody else.
-
-_INT_MIN = -SEQ_LIMIT  # the ints msgpack can carry (int64 and uint64), as in _scalar
-_INT_END = 2 * SEQ_LIMIT
 
 # Ids that matched _ID_MATCH, so that a known id costs a set lookup instead of the
 # regex.  Bounded: once full, new ids are only matched (a flood of ids cannot grow it).
@@ -507,6 +579,9 @@ def _plain_robots(v, copy):
             elif t is int:
                 if not _INT_MIN <= value < _INT_END:
                     return None
+            elif t is str:
+                if len(value) > MAX_ROBOT_STR_LEN:
+                    return None
             elif t is list:
                 if len(value) > MAX_ROBOT_LIST_LEN:
                     return None
@@ -520,9 +595,12 @@ def _plain_robots(v, copy):
                     elif t is int:
                         if not _INT_MIN <= item < _INT_END:
                             return None
-                    elif not (t is str or t is bool or item is None):
+                    elif t is str:
+                        if len(item) > MAX_ROBOT_STR_LEN:
+                            return None
+                    elif not (t is bool or item is None):
                         return None
-            elif not (t is str or t is bool or value is None):
+            elif not (t is bool or value is None):
                 return None
     return out
 
@@ -541,11 +619,16 @@ def _plain_state(values, copy):
     x, y, theta = pose
     v, w = twist
     left, right = wheel_speeds
+    # the range comparisons are False for NaN and cover +-inf: no isfinite needed
     if not (type(x) is float and type(y) is float and type(theta) is float
             and type(v) is float and type(w) is float
             and type(left) is float and type(right) is float
-            and _isfinite(x) and _isfinite(y) and _isfinite(theta)
-            and _isfinite(v) and _isfinite(w) and _isfinite(left) and _isfinite(right)):
+            and -MAX_POSITION_M <= x <= MAX_POSITION_M
+            and -MAX_POSITION_M <= y <= MAX_POSITION_M and -_PI <= theta <= _PI
+            and -MAX_SPEED_MPS <= v <= MAX_SPEED_MPS
+            and -MAX_YAW_RATE_RADPS <= w <= MAX_YAW_RATE_RADPS
+            and -MAX_WHEEL_SPEED_RADPS <= left <= MAX_WHEEL_SPEED_RADPS
+            and -MAX_WHEEL_SPEED_RADPS <= right <= MAX_WHEEL_SPEED_RADPS):
         return None
     if copy:
         flags = flags[:]
@@ -562,11 +645,12 @@ def _plain_cmd(values, copy):
     if not (type(rid) is str and (rid in _known_ids or _new_id(rid))
             and type(seq) is int and 0 <= seq < SEQ_LIMIT
             and type(t) is float and _isfinite(t)
-            and type(ttl_s) is float and ttl_s > 0.0 and _isfinite(ttl_s)
+            and type(ttl_s) is float and 0.0 < ttl_s <= MAX_TTL_S
             and type(twist) is list and len(twist) == 2):
         return None
     v, w = twist
-    if not (type(v) is float and type(w) is float and _isfinite(v) and _isfinite(w)):
+    if not (type(v) is float and type(w) is float and -MAX_SPEED_MPS <= v <= MAX_SPEED_MPS
+            and -MAX_YAW_RATE_RADPS <= w <= MAX_YAW_RATE_RADPS):
         return None
     return (rid, seq, t, [v, w], ttl_s) if copy else values
 

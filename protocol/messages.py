@@ -9,7 +9,7 @@ everything it returns, and :func:`protocol.codec.validate` can be called explici
 Common fields of every message:
 
 * ``id``  -- sender id (robot id; for ``Status`` the coordinator id), ``[A-Za-z0-9_-]{1,32}``.
-* ``seq`` -- per-sender, per-kind counter, int, ``0 <= seq < 2**63``.
+* ``seq`` -- per-sender, per-kind counter, int, ``0 <= seq < 2**53`` (:data:`SEQ_LIMIT`).
 * ``t``   -- sender's monotonic clock in seconds (finite float).  Never compared across
   machines; receivers time everything by their own receive clock.
 
@@ -17,6 +17,30 @@ Vectors are lists of finite numbers (int or float, never bool) of exact length; 
 decoder returns them as lists of float.  SI units everywhere, REP-103 frames (x forward,
 y left, angles counter-clockwise positive).  See ``docs/protocol.md`` for the full
 specification.
+
+Value limits (checked by the codec in both directions; a value outside them is a
+:class:`protocol.codec.OutOfRangeError`, a ``DecodeError`` naming the field).  They are
+far beyond what any robot of this project does, so only nonsense is refused:
+
+=====================================  ===============================================
+``seq`` (every kind)                   ``0 <= seq < 2**53`` (:data:`SEQ_LIMIT`: exact in a
+                                       float64 / JSON number; 2**53 us is year 2255, so
+                                       wall-clock-microsecond seeds fit)
+``State.cmd_seq``                      ``-1 <= cmd_seq < 2**53``
+``Cmd.twist``, ``State.twist``         ``|v| <= 100 m/s`` (:data:`MAX_SPEED_MPS`),
+                                       ``|w| <= 1000 rad/s`` (:data:`MAX_YAW_RATE_RADPS`)
+``State.wheel_speeds``                 ``|left|, |right| <= 1000 rad/s``
+                                       (:data:`MAX_WHEEL_SPEED_RADPS`)
+``State.pose``                         ``|x|, |y| <= 1e6 m`` (:data:`MAX_POSITION_M`),
+                                       ``-pi <= theta <= pi`` (wrapped heading; senders
+                                       wrap to (-pi, pi], -pi is tolerated)
+``Cmd.ttl_s``                          ``0 < ttl_s <= 10 s`` (:data:`MAX_TTL_S`)
+``Info.wheel_radius_m``                ``0 < r <= 10 m`` (:data:`MAX_WHEEL_RADIUS_M`)
+``Info.wheel_separation_m``            ``0 < b <= 100 m`` (:data:`MAX_WHEEL_SEPARATION_M`)
+``Info.max_wheel_speed_radps``         ``0 < w <= 1000 rad/s``
+``t`` and every other number           finite (NaN and +-inf are refused everywhere)
+``Status.robots[<id>]`` str values     at most 256 characters (:data:`MAX_ROBOT_STR_LEN`)
+=====================================  ===============================================
 
 Brick-side module: Python 3.5 compatible, standard library only.
 """
@@ -28,14 +52,28 @@ __all__ = [
     "FLAG_WATCHDOG", "FLAG_SATURATED", "KNOWN_FLAGS",
     "MAX_FLAGS", "MAX_FLAG_LEN", "MAX_TEXT_LEN", "MAX_SPEC_ENTRIES", "MAX_SPEC_KEY_LEN",
     "MAX_SPEC_STR_LEN", "MAX_STATUS_DIMS", "MAX_STATUS_ROBOTS", "MAX_ROBOT_ENTRIES",
-    "MAX_ROBOT_LIST_LEN", "SEQ_LIMIT",
+    "MAX_ROBOT_LIST_LEN", "MAX_ROBOT_STR_LEN", "SEQ_LIMIT", "MAX_SPEED_MPS",
+    "MAX_YAW_RATE_RADPS", "MAX_WHEEL_SPEED_RADPS", "MAX_POSITION_M", "MAX_TTL_S",
+    "MAX_WHEEL_RADIUS_M", "MAX_WHEEL_SEPARATION_M",
     "State", "Cmd", "Info", "Fault", "Status",
 ]
 
 SCHEMA_VERSION = 1
 
-#: ``seq`` and ``cmd_seq`` are below this bound (fits a signed 64-bit integer).
-SEQ_LIMIT = 2 ** 63
+#: ``seq`` and ``cmd_seq`` are below this bound: every such int is exact as a float64
+#: (JSON, Foxglove), and a seed of wall-clock microseconds stays below it until 2255.
+#: A larger ``seq`` is refused as nonsense: accepted, it would make every later frame
+#: of its sender look stale.
+SEQ_LIMIT = 2 ** 53
+
+# Value limits (checked by the codec in both directions, see the module docstring).
+MAX_SPEED_MPS = 100.0            # |v| of Cmd.twist and State.twist, m/s
+MAX_YAW_RATE_RADPS = 1000.0      # |w| of Cmd.twist and State.twist, rad/s
+MAX_WHEEL_SPEED_RADPS = 1000.0   # |State.wheel_speeds|, Info.max_wheel_speed_radps, rad/s
+MAX_POSITION_M = 1.0e6           # |x|, |y| of State.pose, m (theta: |theta| <= pi)
+MAX_TTL_S = 10.0                 # Cmd.ttl_s in (0, MAX_TTL_S], s
+MAX_WHEEL_RADIUS_M = 10.0        # Info.wheel_radius_m in (0, MAX_WHEEL_RADIUS_M], m
+MAX_WHEEL_SEPARATION_M = 100.0   # Info.wheel_separation_m in (0, ...], m
 
 #: Known ``State.flags`` (unknown flags are allowed and passed through).
 FLAG_WATCHDOG = "watchdog"     # no fresh command: the agent is stopping / stopped the robot
@@ -53,6 +91,7 @@ MAX_STATUS_DIMS = 256     # Status.names / cluster / reference / error length
 MAX_STATUS_ROBOTS = 256   # Status.robots entries
 MAX_ROBOT_ENTRIES = 32    # entries of one Status.robots[<id>] map
 MAX_ROBOT_LIST_LEN = 32   # items of a list value inside a Status.robots[<id>] map
+MAX_ROBOT_STR_LEN = 256   # characters of a str value (or list item) in that map
 
 
 class State(collections.namedtuple(
@@ -61,10 +100,14 @@ class State(collections.namedtuple(
 
     * ``id`` (str): robot id.  ``seq`` (int): state counter.  ``t`` (float, s): agent clock.
     * ``pose`` ``[x_m, y_m, theta_rad]``: odometry pose in the robot's odometry frame,
-      ``theta_rad`` wrapped to (-pi, pi].
-    * ``twist`` ``[v_mps, w_radps]``: measured forward speed (m/s) and yaw rate (rad/s).
-    * ``wheel_speeds`` ``[left_radps, right_radps]``: measured wheel speeds (rad/s).
-    * ``cmd_seq`` (int): ``seq`` of the last command applied, ``-1`` if none yet.
+      ``theta_rad`` wrapped to (-pi, pi]; ``|x_m|, |y_m| <= 1e6``, ``|theta_rad| <= pi``.
+      On the ``truth`` key: the ground-truth pose, heading wrapped the same way.
+    * ``twist`` ``[v_mps, w_radps]``: measured forward speed (m/s) and yaw rate (rad/s),
+      ``|v| <= 100``, ``|w| <= 1000``.
+    * ``wheel_speeds`` ``[left_radps, right_radps]``: measured wheel speeds (rad/s),
+      each ``|.| <= 1000``.
+    * ``cmd_seq`` (int): ``seq`` of the last command applied, ``-1`` if none yet;
+      ``-1 <= cmd_seq < 2**53``.
     * ``flags`` (list of str): at most 16 flags of 1..32 characters; known ones are
       ``"watchdog"`` and ``"saturated"``, unknown ones are allowed.
     """
@@ -79,9 +122,11 @@ class Cmd(collections.namedtuple("Cmd", "id seq t twist ttl_s")):
     * ``id`` (str): id of the robot the command is for.  ``seq`` (int): command counter;
       the agent drops commands whose ``seq`` is not greater than the last applied one.
       ``t`` (float, s): coordinator clock.
-    * ``twist`` ``[v_mps, w_radps]``: commanded forward speed (m/s) and yaw rate (rad/s).
-    * ``ttl_s`` (float > 0, s): how long after its *local receive time* the agent may
-      obey the command (the agent uses ``min(ttl_s, cmd_timeout_s)``).
+    * ``twist`` ``[v_mps, w_radps]``: commanded forward speed (m/s) and yaw rate (rad/s),
+      ``|v| <= 100 m/s``, ``|w| <= 1000 rad/s`` (the agent saturates its wheels far
+      below; a command beyond these is nonsense and refused, never clipped).
+    * ``ttl_s`` (float, ``0 < ttl_s <= 10``, s): how long after its *local receive time*
+      the agent may obey the command (the agent uses ``min(ttl_s, cmd_timeout_s)``).
     """
 
     __slots__ = ()
@@ -95,8 +140,8 @@ class Info(collections.namedtuple(
 
     * ``backend`` (str, 1..64 chars): hardware backend (e.g. ``"ev3dev"``, ``"sim"``).
     * ``version`` (str, 1..64 chars): agent software version.
-    * ``wheel_radius_m`` (float > 0, m), ``wheel_separation_m`` (float > 0, m: track width),
-      ``max_wheel_speed_radps`` (float > 0, rad/s).
+    * ``wheel_radius_m`` (float in (0, 10], m), ``wheel_separation_m`` (float in
+      (0, 100], m: track width), ``max_wheel_speed_radps`` (float in (0, 1000], rad/s).
     * ``fault`` (dict): the fault spec currently active on the robot's link (same rules
       as :attr:`Fault.spec`), ``{}`` when none.
     """
@@ -131,7 +176,8 @@ class Status(collections.namedtuple(
       cluster state, reference and tracking error as computed by the coordinator, each
       component in its SI unit (m or rad).
     * ``robots`` (dict): robot id -> small map (str keys, at most 32 entries; values
-      finite number, bool, str, None or a list of at most 32 such scalars), e.g.
+      finite number, bool, str of at most 256 characters, None or a list of at most 32
+      such scalars), e.g.
       ``{"r1": {"age_s": 0.02, "flags": []}}``.
     """
 

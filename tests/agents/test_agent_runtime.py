@@ -3,14 +3,17 @@
 Ticks are at ``i * 0.01`` s (100 Hz); nothing sleeps.
 """
 
+import json
 import logging
+import math
 
+import msgpack
 import pytest
 
 from agents.backends.ideal import IdealBackend
 from agents.config import AGENT_SCHEMA
 from agents.core import AgentCore
-from agents.runtime import AgentRuntime
+from agents.runtime import AgentRuntime, run_realtime
 from protocol import codec
 from protocol.faults import CLEAR_LINK, FaultSpec
 from protocol.faulty_link import FaultyAgentLink
@@ -488,3 +491,117 @@ def test_stop_stops_the_motors():
     rig.runtime.stop()
     rig.runtime.stop()
     assert rig.hardware.left_radps == 0.0 and rig.hardware.right_radps == 0.0
+
+
+# ------------------------------------------------------- value limits and robustness
+
+def raw_cmd(**fields):
+    """A cmd frame for r1 packed without validation, ``fields`` overriding the defaults."""
+    frame = {"v": 1, "kind": "cmd", "id": "r1", "seq": 1000, "t": 0.0, "twist": [-0.5, 0.0],
+             "ttl_s": 0.25}
+    frame.update(fields)
+    return msgpack.packb(frame, use_bin_type=True)
+
+
+@pytest.mark.parametrize("fields", [
+    {"twist": [150.0, 0.0]}, {"twist": [0.0, -2000.0]}, {"twist": [float("nan"), 0.0]},
+    {"twist": [0.0, float("inf")]}, {"ttl_s": 0.0}, {"ttl_s": -1.0}, {"ttl_s": 60.0},
+    {"ttl_s": float("inf")}, {"seq": 2 ** 53}, {"seq": 2 ** 64 - 1}, {"seq": -5},
+    {"t": float("nan")},
+])
+def test_out_of_range_commands_are_rejected_and_change_nothing(fields):
+    rig = Rig(cmd_timeout_s=10.0)
+    drive_then(rig)
+    for _ in range(5):
+        rig.raw(CMD, raw_cmd(**fields))
+        rig.tick()
+    assert rig.runtime.rejected == {"out_of_range": 5}
+    assert rig.core.watchdog.twist == (0.1, 0.0)
+    assert rig.core.watchdog.last_seq == 100
+    # a huge seq was not taken: the next ordinary command still is
+    rig.cmd(seq=101, v=0.05)
+    rig.tick(2)
+    assert rig.states[-1].cmd_seq == 101
+
+
+def test_out_of_range_fault_frames_are_counted():
+    rig = Rig(faulty=True)
+    frame = {"v": 1, "kind": "fault", "id": "r1", "seq": 2 ** 60, "t": 0.0, "spec": {}}
+    rig.raw(FAULT, msgpack.packb(frame, use_bin_type=True))
+    rig.tick()
+    assert rig.runtime.rejected == {"out_of_range": 1}
+    assert rig.link.faults == CLEAR_LINK
+
+
+def test_a_bad_fault_spec_does_not_wrap_a_plain_link():
+    rig = Rig(faulty=False)
+    link = rig.runtime.link
+    rig.fault({"bogus": 1})
+    rig.fault({"loss": 7.0}, seq=2)
+    rig.tick()
+    assert rig.runtime.rejected == {"bad_fault": 2}
+    assert rig.runtime.link is link  # no fault layer for a frame that was refused
+    assert rig.runtime.fault_spec == {}
+
+
+def test_an_unexpected_error_in_one_frame_is_counted_and_the_loop_goes_on(caplog):
+    caplog.set_level(logging.WARNING, logger=LOGGER)
+    rig = Rig(cmd_timeout_s=10.0)
+    drive_then(rig)
+
+    def broken_offer(*_args):
+        raise RuntimeError("boom")
+
+    original = rig.core.offer_command
+    rig.core.offer_command = broken_offer
+    rig.cmd(seq=200, v=-0.1)
+    rig.cmd(seq=201, v=-0.1)
+    rig.tick()
+    assert rig.runtime.rejected == {"error": 2}
+    warnings = warnings_of(caplog)
+    assert len(warnings) == 1 and warnings[0].exc_info is not None
+    rig.core.offer_command = original
+    rig.cmd(seq=202, v=0.05)
+    rig.tick(2)
+    assert rig.states[-1].cmd_seq == 202
+
+
+def test_headings_are_wrapped_before_publishing():
+    rig = Rig(initial_pose=(0.0, 0.0, 7.0))  # an unwrapped start heading
+    rig.tick(3)
+    assert rig.runtime.rejected == {}
+    for msg in rig.states + rig.truths:
+        assert -math.pi <= msg.pose[2] <= math.pi
+        assert msg.pose[2] == pytest.approx(7.0 - 2 * math.pi)
+
+
+def test_a_state_beyond_the_codec_limits_is_skipped_and_counted(caplog):
+    caplog.set_level(logging.WARNING, logger=LOGGER)
+    rig = Rig()
+    rig.tick(3)
+    published = len(rig.states)
+    rig.core.odometry.x_m = 5e6  # beyond MAX_POSITION_M: a sensor gone mad
+    rig.tick(10)
+    assert rig.runtime.rejected.get("encode_failed", 0) >= 1
+    assert len(rig.states) == published  # nothing invalid went out
+    rig.core.odometry.x_m = 0.0
+    rig.tick(5)
+    assert len(rig.states) > published
+    assert len(warnings_of(caplog)) == 1
+
+
+def test_counters_are_logged_at_exit(caplog):
+    caplog.set_level(logging.INFO, logger=LOGGER)
+    rig = Rig()
+    rig.raw(CMD, b"\xc1")
+    rig.cmd(seq=5, robot_id="r9")
+    clock = iter(tick_time(i) for i in range(1000))
+    stops = iter([False, False, True])
+    run_realtime(rig.runtime, DT, lambda: next(stops), clock=lambda: next(clock),
+                 sleep=lambda _s: None)
+    lines = [r.getMessage() for r in caplog.records if "agent counters: " in r.getMessage()]
+    assert len(lines) == 1
+    counters = json.loads(lines[0].split("agent counters: ", 1)[1])
+    assert counters["rejected"] == {"decode": 1, "wrong_id": 1}
+    assert counters["robot"] == "r1" and counters["commands_applied"] == 0
+    assert counters == rig.runtime.counters()

@@ -75,3 +75,52 @@ def test_a_keys_folder_without_keys_is_a_config_error(tmp_path):
         load_keys(str(tmp_path))
     with pytest.raises(ConfigError, match="cannot read"):
         load_keys(str(tmp_path / "missing"))
+
+
+def test_a_key_holders_garbage_and_bad_commands_stop_at_the_gateway(router, tmp_path):
+    """Authenticated frames whose payload does not decode, is out of range or names
+    another robot are not re-published; commands from zenoh that the brick would only
+    reject are not sealed for it."""
+    from protocol.messages import Cmd
+    keys_dir = str(tmp_path / "keys")
+    new_keys(["r1"], keys_dir)
+    session = open_session(make_config("client", connect=[router]))
+    gateway = Gateway(load_keys(keys_dir), ("127.0.0.1", 0), "itgk", session)
+    coordinator = ZenohCoordinatorLink(cluster="itgk", router=router)
+    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    robot.bind(("127.0.0.1", 0))
+    robot.settimeout(0.05)
+    try:
+        auth = FrameAuth(load_key(keys_dir + "/r1.key"), ROBOT, "r1")
+        garbage = [b"\xc1\x00garbage", state("r2", 5),  # undecodable; another robot's
+                   codec.encode(State(id="r1", seq=6, t=0.0, pose=[0.0, 0.0, 0.0],
+                                      twist=[0.0, 0.0], wheel_speeds=[0.0, 0.0], cmd_seq=-1,
+                                      flags=[]))[:-2]]  # truncated
+        robot.sendto(auth.seal("state", state("r1", 1)), gateway.address)
+        for payload in garbage:
+            robot.sendto(auth.seal("truth", payload), gateway.address)
+        pump(gateway, 0.3, 1.0)
+        assert gateway.forwarded["to_zenoh"] == 1
+        assert gateway.rejected == {"bad_state": 3}
+        deadline = time.monotonic() + 5
+        while "r1" not in coordinator.present_robots() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        good = codec.encode(Cmd(id="r1", seq=10, t=0.0, twist=[0.1, 0.0], ttl_s=0.25))
+        wrong = codec.encode(Cmd(id="r2", seq=11, t=0.0, twist=[0.1, 0.0], ttl_s=0.25))
+        for payload in (wrong, b"\x92junk", good):
+            coordinator.send("r1", "cmd", payload, 1.0)
+        pump(gateway, 0.5, 1.1)
+        assert gateway.rejected.get("bad_cmd") == 2
+        assert gateway.forwarded["to_robot"] == 1  # only the good one reached the brick
+        received = []
+        try:
+            while True:
+                received.append(robot.recv(65535))
+        except socket.timeout:
+            pass
+        assert len(received) == 1
+    finally:
+        robot.close()
+        coordinator.close()
+        gateway.close()
+        session.close()

@@ -127,10 +127,13 @@ def test_unknown_extra_fields_are_ignored():
 
 
 def test_boundary_values_are_accepted():
-    big = 2 ** 63 - 1
+    big = 2 ** 53 - 1
     assert decode(encode(State("x" * 32, big, -1e300, [0, 0, 0], [0, 0], [0, 0], big,
                                ["f" * 32] * 16))).seq == big
     assert decode(encode(Cmd("_", 0, 0.0, [0.0, 0.0], 5e-324))).ttl_s == 5e-324
+    assert decode(encode(Cmd("_", 0, 0.0, [-100.0, 1000.0], 10.0))).ttl_s == 10.0
+    assert decode(encode(State("r1", 0, 0.0, [1e6, -1e6, -math.pi], [100, -1000],
+                               [1000, -1000], -1, []))).pose[2] == -math.pi
     assert decode(encode(Status("c", 0, 0.0, "m", [], [], [], [], {}))).names == []
     assert decode(encode(Fault("r1", 0, 0.0, {}))).spec == {}
 
@@ -232,6 +235,7 @@ BAD_FIELDS = [
     (CMD, "id", 5, "invalid id"),
     (CMD, "seq", -1, "expected an int"),
     (CMD, "seq", 2 ** 63, "expected an int"),
+    (CMD, "seq", 2 ** 53, "expected an int in [0, 2**53)"),
     (CMD, "seq", 1.0, "expected an int"),
     (CMD, "seq", True, "expected an int"),
     (CMD, "seq", "1", "expected an int"),
@@ -250,6 +254,9 @@ BAD_FIELDS = [
     (CMD, "twist", {"v": 0.1}, "expected 2 numbers"),
     (CMD, "twist", 0.1, "expected 2 numbers"),
     (CMD, "ttl_s", 0.0, "> 0"),
+    (CMD, "ttl_s", 10.000001, "<= 10 s"),
+    (CMD, "twist", [100.5, 0.0], "item 0 is 100.5, outside"),
+    (CMD, "twist", [0.0, -1e4], "item 1 is -10000.0, outside"),
     (CMD, "ttl_s", -0.1, "> 0"),
     (CMD, "ttl_s", NAN, "> 0"),
     (CMD, "ttl_s", INF, "> 0"),
@@ -263,6 +270,11 @@ BAD_FIELDS = [
     (STATE, "wheel_speeds", [1.0, -INF], "item 1"),
     (STATE, "cmd_seq", -2, "expected an int in [-1"),
     (STATE, "cmd_seq", 2 ** 63, "expected an int"),
+    (STATE, "cmd_seq", 2 ** 53, "expected an int"),
+    (STATE, "pose", [0.0, 0.0, 3.2], "item 2 is 3.2, outside"),
+    (STATE, "pose", [1e7, 0.0, 0.0], "item 0 is 10000000.0, outside"),
+    (STATE, "twist", [0.0, 1001.0], "item 1"),
+    (STATE, "wheel_speeds", [2000.0, 0.0], "item 0 is 2000.0"),
     (STATE, "cmd_seq", None, "expected an int"),
     (STATE, "flags", "watchdog", "list of strings"),
     (STATE, "flags", ["ok"] * 17, "at most 16"),
@@ -278,6 +290,9 @@ BAD_FIELDS = [
     (INFO, "wheel_radius_m", -0.028, "> 0"),
     (INFO, "wheel_separation_m", NAN, "> 0"),
     (INFO, "max_wheel_speed_radps", INF, "> 0"),
+    (INFO, "max_wheel_speed_radps", 1e4, "<= 1000 rad/s"),
+    (INFO, "wheel_radius_m", 11.0, "<= 10 m"),
+    (INFO, "wheel_separation_m", 101, "<= 100 m"),
     (INFO, "max_wheel_speed_radps", True, "> 0"),
     (INFO, "fault", None, "expected a map"),
     (INFO, "fault", [], "expected a map"),
@@ -534,12 +549,16 @@ class _Float(float):
 
 
 ROBOTS_EDGES = {"r1": {"max": 2 ** 64 - 1, "min": -2 ** 63, "yes": True, "no": False,
-                       "none": None, "text": "x" * 300, "mixed": [1, "a", None, False, 0.5],
+                       "none": None, "text": "x" * 256, "mixed": [1, "a", None, False, 0.5],
                        "empty": [], "long": [0.0] * 32, "k" * 64: 1.0},
                 "r-2_X": {}}
 PLAIN_EDGES = [
-    CMD._replace(ttl_s=5e-324), CMD._replace(t=-0.0, twist=[-1e308, 1e308]),
-    CMD._replace(id="x" * 32, seq=2 ** 63 - 1), STATE._replace(cmd_seq=-1, flags=[]),
+    CMD._replace(ttl_s=5e-324), CMD._replace(t=-1e308, twist=[-100.0, 1000.0]),
+    CMD._replace(ttl_s=10.0, twist=[100.0, -1000.0]),
+    STATE._replace(pose=[-1e6, 1e6, math.pi], twist=[-100.0, 1000.0],
+                   wheel_speeds=[1000.0, -1000.0]),
+    STATE._replace(pose=[0.0, 0.0, -math.pi]),
+    CMD._replace(id="x" * 32, seq=2 ** 53 - 1), STATE._replace(cmd_seq=-1, flags=[]),
     STATE._replace(flags=["f" * 32] * 16), STATUS._replace(robots=ROBOTS_EDGES),
     STATUS._replace(names=["n" * 64] * 256, cluster=[0.5] * 256, reference=[0.5] * 256,
                     error=[0.5] * 256),

@@ -1,6 +1,8 @@
 """Property tests of the codec: only DecodeError ever escapes decode(); valid messages
 round-trip exactly."""
 
+import math
+
 import msgpack
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -17,9 +19,21 @@ FUZZ = settings(deadline=None, max_examples=300,
 # ------------------------------------------------------------------ valid messages
 
 ids = st.from_regex(r"[A-Za-z0-9_-]{1,32}", fullmatch=True)
-seqs = st.integers(min_value=0, max_value=2 ** 63 - 1)
+seqs = st.integers(min_value=0, max_value=2 ** 53 - 1)
 finite = st.floats(allow_nan=False, allow_infinity=False)
-positive = st.floats(min_value=5e-324, allow_nan=False, allow_infinity=False)
+
+
+def bounded(limit):
+    return st.floats(min_value=-limit, max_value=limit)
+
+
+def upto(limit):
+    return st.floats(min_value=5e-324, max_value=limit)
+
+
+poses = st.tuples(bounded(1e6), bounded(1e6), bounded(math.pi)).map(list)
+twists = st.tuples(bounded(100.0), bounded(1000.0)).map(list)
+wheel_speeds = st.tuples(bounded(1000.0), bounded(1000.0)).map(list)
 text = st.text(min_size=1, max_size=64)
 scalars = st.one_of(st.none(), st.booleans(), finite,
                     st.integers(min_value=-2 ** 63, max_value=2 ** 64 - 1),
@@ -31,11 +45,12 @@ def vec(n):
     return st.lists(finite, min_size=n, max_size=n)
 
 
-states = st.builds(State, ids, seqs, finite, vec(3), vec(2), vec(2),
-                   st.integers(min_value=-1, max_value=2 ** 63 - 1),
+states = st.builds(State, ids, seqs, finite, poses, twists, wheel_speeds,
+                   st.integers(min_value=-1, max_value=2 ** 53 - 1),
                    st.lists(st.text(min_size=1, max_size=32), max_size=16))
-cmds = st.builds(Cmd, ids, seqs, finite, vec(2), positive)
-infos = st.builds(Info, ids, seqs, finite, text, text, positive, positive, positive, specs)
+cmds = st.builds(Cmd, ids, seqs, finite, twists, upto(10.0))
+infos = st.builds(Info, ids, seqs, finite, text, text, upto(10.0), upto(100.0), upto(1000.0),
+                  specs)
 faults = st.builds(Fault, ids, seqs, finite, specs)
 
 
