@@ -116,7 +116,7 @@ def test_a_key_holders_garbage_and_bad_commands_stop_at_the_gateway(router, tmp_
         try:
             while True:
                 received.append(robot.recv(65535))
-        except socket.timeout:
+        except TimeoutError:
             pass
         assert len(received) == 1
     finally:
