@@ -325,6 +325,19 @@ def build_parser():
                    help="the document to write (default: docs/thesis-reproduction.md)")
     p.add_argument("--figures", metavar="DIR", default="docs/figures/thesis",
                    help="folder for the figures (default: docs/figures/thesis)")
+
+    p = sub.add_parser("bench", formatter_class=_formatter,
+                       help="measure every speed figure of BENCHMARKS.md in one run",
+                       description="Time the controllers, the control-loop latency, the "
+                                   "lockstep simulator (and IR-SIM, when the bench extra is "
+                                   "installed), the coordinator's tick up to 1000 robots and "
+                                   "the agent (tick and memory of a real process); print a "
+                                   "table, or one JSON object.  Progress goes to stderr.")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object instead of the table (default: the table)")
+    p.add_argument("--quick", action="store_true",
+                   help="short runs, fewer repeats and a coarser search, under a minute "
+                        "(default: the full run, about 90 s)")
     return parser
 
 
@@ -483,6 +496,20 @@ def _cmd_up(args, stop):
     return 0
 
 
+def _cmd_bench(args, stop):
+    try:
+        from benchmarks.suite import format_table, run_suite
+    except ImportError as exc:  # benchmarks/ lives in the source tree, not in the wheel
+        raise ConfigError("cluster bench runs from a source checkout (pip install -e .): "
+                          "%s" % exc) from exc
+    # the coordinator logs every robot it discovers: keep the timed loops quiet
+    logging.getLogger().setLevel(max(logging.getLogger().level, logging.WARNING))
+    result = run_suite(args.quick, lambda text: print("bench: " + text, file=sys.stderr,
+                                                      flush=True))
+    print(json.dumps(result) if args.json else format_table(result))
+    return 0
+
+
 def _format_metrics(m):
     """A readable summary of ``cluster sim run`` metrics."""
     lines = ["scenario %s: %s controller (%s actuation), %s cluster (%s), %.1f s simulated "
@@ -538,7 +565,7 @@ def _cmd_sim(args, stop):
 COMMANDS = {"router": _cmd_router, "coordinator": _cmd_coordinator, "agent": _cmd_agent,
             "up": _cmd_up, "sim": _cmd_sim, "report": _cmd_report,
             "keys": _cmd_keys, "certs": _cmd_certs, "gateway": _cmd_gateway,
-            "bundle": _cmd_bundle, "deploy": _cmd_deploy}
+            "bundle": _cmd_bundle, "deploy": _cmd_deploy, "bench": _cmd_bench}
 
 
 def main(argv=None):
