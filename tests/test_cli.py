@@ -8,7 +8,7 @@ import pytest
 from clusterspace.cli import build_parser
 
 SUBCOMMANDS = ("router", "coordinator", "agent", "up", "report", "gateway", "bundle", "watch",
-               "record", "plot", "fault", "deploy", "certs")
+               "record", "plot", "fault", "deploy", "certs", "bench")
 
 
 def help_text(*argv):
