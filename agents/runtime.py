@@ -30,12 +30,26 @@ robot's fault layer itself) pays nothing for it.  While a fault is in force the 
 reports it in ``fault`` and every published state carries the ``"fault"`` flag; both
 clear when the fault is cleared or a timed fault (``for_s``) runs out.
 
-:func:`run_realtime` drives it at ``control_period_s`` on the monotonic clock; any
+Loop latency: a ``cmd`` frame may carry ``state_seq``, the newest state of this robot
+the coordinator used (an optional field, :mod:`protocol.messages`).  The runtime keeps
+the local publish times of its newest ``PUBLISHED_MEMORY`` states and, for each accepted
+command whose ``state_seq`` it still knows, records ``accept time - publish time`` in
+:attr:`AgentRuntime.loop_latency` and ``time of the next core tick - publish time`` in
+:attr:`AgentRuntime.pid_latency` (bounded :class:`LatencyStats`: a ring of samples plus
+a fixed histogram); :func:`run_realtime` logs both at exit as
+``[<id>] agent loop latency: {...}``.  All times come from ``now_s`` (or, under the
+real-time driver, its clock), so on one machine the figure is exact.
+
+:func:`run_realtime` drives it at ``control_period_s`` on the monotonic clock; on a link
+with ``wait_frames`` it also wakes for each command, ticks at once, and publishes its
+states one period after the command computed from the previous one (minus the usual
+loop latency), so that the states of all robots reach the coordinator together; any
 exception stops the motors before it propagates.
 
 Brick-side module: Python 3.5 compatible, standard library + msgpack only.
 """
 
+import collections
 import json
 import logging
 import time
@@ -52,6 +66,99 @@ from protocol.periodic import run_periodic
 log = logging.getLogger(__name__)
 
 VERSION = "0.1.0"
+
+#: publish times of this many newest states are kept to match ``Cmd.state_seq``
+PUBLISHED_MEMORY = 16
+#: latency samples kept (the newest; count, mean and max cover all)
+LATENCY_SAMPLES = 4096
+#: loop latencies the state phase follows (their median is the lead)
+PHASE_SAMPLES = 9
+
+
+#: histogram buckets: 0.05 ms wide below 5 ms, 1 ms wide up to 100 ms, then one more
+HIST_FINE_MS = 0.05
+HIST_FINE_UPTO_MS = 5.0
+HIST_COARSE_UPTO_MS = 100.0
+
+
+def _bucket(value_ms):
+    """Histogram bucket index of a latency in ms (negative ones count as 0)."""
+    if value_ms < HIST_FINE_UPTO_MS:
+        return max(0, int(value_ms / HIST_FINE_MS))
+    fine = int(round(HIST_FINE_UPTO_MS / HIST_FINE_MS))
+    if value_ms < HIST_COARSE_UPTO_MS:
+        return fine + int(value_ms - HIST_FINE_UPTO_MS)
+    return fine + int(HIST_COARSE_UPTO_MS - HIST_FINE_UPTO_MS)
+
+
+def bucket_upper_ms(index):
+    """Upper bound (ms) of histogram bucket ``index`` (inf for the last)."""
+    fine = int(round(HIST_FINE_UPTO_MS / HIST_FINE_MS))
+    if index < fine:
+        return round((index + 1) * HIST_FINE_MS, 6)
+    if index < fine + int(HIST_COARSE_UPTO_MS - HIST_FINE_UPTO_MS):
+        return HIST_FINE_UPTO_MS + (index - fine + 1)
+    return float("inf")
+
+
+class LatencyStats(object):
+    """A bounded latency record: the newest ``size`` samples (s) in a ring, a fixed
+    histogram of every sample (0.05 ms buckets below 5 ms, 1 ms ones to 100 ms, then
+    one; records of several processes merge by adding it), and the count, sum and
+    maximum of every sample.  :meth:`summary` gives percentiles (nearest rank, over
+    the kept samples) in milliseconds."""
+
+    def __init__(self, size=LATENCY_SAMPLES):
+        self.size = int(size)
+        self._ring = []
+        self._next = 0
+        self.count = 0
+        self.total_s = 0.0
+        self.max_s = 0.0
+        self.hist = [0] * (_bucket(float("inf")) + 1)
+
+    def add(self, value_s):
+        value_s = float(value_s)
+        self.hist[_bucket(1000.0 * value_s)] += 1
+        if len(self._ring) < self.size:
+            self._ring.append(value_s)
+        else:
+            self._ring[self._next] = value_s
+            self._next = (self._next + 1) % self.size
+        self.count += 1
+        self.total_s += value_s
+        if value_s > self.max_s:
+            self.max_s = value_s
+
+    def samples(self):
+        """The kept samples (s), oldest first."""
+        return self._ring[self._next:] + self._ring[:self._next]
+
+    def percentile_s(self, q):
+        """The ``q`` quantile (0..1, nearest rank) of the kept samples, s; None if none."""
+        if not self._ring:
+            return None
+        ordered = sorted(self._ring)
+        rank = int(q * len(ordered) + 0.5) - 1
+        return ordered[min(len(ordered) - 1, max(0, rank))]
+
+    def summary(self):
+        """``{"count", "kept", "mean_ms", "p50_ms", "p90_ms", "p99_ms", "max_ms",
+        "hist"}`` (None figures before the first sample); ``hist`` maps the upper bound
+        of each non-empty bucket (ms, as text; "inf" for the last) to its count."""
+        out = {"count": self.count, "kept": len(self._ring),
+               "hist": dict(("%g" % bucket_upper_ms(i), n)
+                            for i, n in enumerate(self.hist) if n)}
+        if not self.count:
+            for key in ("mean_ms", "p50_ms", "p90_ms", "p99_ms", "max_ms"):
+                out[key] = None
+            return out
+        out["mean_ms"] = 1000.0 * self.total_s / self.count
+        out["p50_ms"] = 1000.0 * self.percentile_s(0.5)
+        out["p90_ms"] = 1000.0 * self.percentile_s(0.9)
+        out["p99_ms"] = 1000.0 * self.percentile_s(0.99)
+        out["max_ms"] = 1000.0 * self.max_s
+        return out
 
 
 class AgentRuntime(object):
@@ -76,6 +183,24 @@ class AgentRuntime(object):
         self._applied_faults = None
         self.commands_applied = 0
         self.fault_spec = {}
+        # loop latency: publish time of the newest states by seq, and two records of
+        # "state published -> the command computed from it (Cmd.state_seq)": accepted
+        # by the runtime (``loop_latency``) and in force at the wheel PID, i.e. the next
+        # core tick (``pid_latency``; the same when commands are only taken in ticks)
+        self._published = collections.OrderedDict()
+        self.loop_latency = LatencyStats()
+        self.pid_latency = LatencyStats()
+        self._pid_pending_s = None
+        # state phase following (the real-time driver with wake-ups turns it on): the
+        # next state is published one period after the command computed from the newest
+        # state arrived, minus the usual loop latency, so that the states of all robots
+        # reach the coordinator together, just before it ticks
+        self.follow_commands = False
+        self.publish_tolerance_s = None  # None: half a tick (see step)
+        # the real-time driver sets its clock here: a state's publish time is then taken
+        # right before it is sent (after the tick's work), else it is the tick's now_s
+        self.clock = None
+        self._phase_latencies = collections.deque(maxlen=PHASE_SAMPLES)
         self.link.set_info(self._info_frame(0.0))
 
     def _info_frame(self, now_s):
@@ -94,11 +219,12 @@ class AgentRuntime(object):
             log.warning("[%s] rejected frame (%s): %s; further ones are only counted",
                         self.robot_id, reason, detail, exc_info=exc_info)
 
-    def _decode(self, payload, kind):
+    def _decode(self, payload, kind, extras=None):
         """The decoded ``kind`` message of ``payload`` if it is for this robot, or None
-        (counted: ``decode``, ``out_of_range`` or ``wrong_id``)."""
+        (counted: ``decode``, ``out_of_range`` or ``wrong_id``); ``extras`` a dict for
+        its optional fields (``codec.decode``)."""
         try:
-            msg = codec.decode(payload, expected_kind=kind)
+            msg = codec.decode(payload, expected_kind=kind, extras=extras)
         except codec.OutOfRangeError as exc:
             self._reject("out_of_range", "%s: %s" % (kind, exc))
             return None
@@ -109,6 +235,12 @@ class AgentRuntime(object):
             self._reject("wrong_id", "%s for %r" % (kind, msg.id))
             return None
         return msg
+
+    def ingest(self, now_s):
+        """Take the frames that have arrived by ``now_s`` without running a tick (a
+        real-time driver woken by a command calls this: the command is accepted, and its
+        local receive time taken, as it arrives; the PID uses it on its next tick)."""
+        self._ingest(now_s)
 
     def _ingest(self, now_s):
         for channel, payload in self.link.receive(now_s):
@@ -121,11 +253,13 @@ class AgentRuntime(object):
     def _take(self, channel, payload, now_s):
         """Handle one received frame (``channel``, ``payload`` bytes) at ``now_s``."""
         if channel == CMD:
-            msg = self._decode(payload, "cmd")
+            extras = {}
+            msg = self._decode(payload, "cmd", extras)
             if msg is None:
                 return
             if self.core.offer_command(msg.seq, msg.twist, msg.ttl_s, now_s):
                 self.commands_applied += 1
+                self._applied(extras.get("state_seq", -1), now_s)
             else:
                 self._reject("stale_seq", "command seq %d after %d"
                              % (msg.seq, self.core.watchdog.last_seq))
@@ -164,6 +298,45 @@ class AgentRuntime(object):
         log.info("[%s] fault layer now %s", self.robot_id, self.fault_spec or "clear")
         self.link.set_info(self._info_frame(now_s))
 
+    def _applied(self, state_seq, now_s):
+        """A command computed from our state ``state_seq`` was accepted at ``now_s``:
+        record the loop latency (if we still know that state) and follow its phase."""
+        published_s = self._published.get(state_seq)
+        if published_s is None:  # -1, an old coordinator, or a state long gone
+            return
+        latency_s = now_s - published_s
+        self.loop_latency.add(latency_s)
+        self._pid_pending_s = published_s
+        if self.follow_commands and state_seq == self._state_seq:
+            self._follow(latency_s, now_s)
+
+    def _follow(self, latency_s, now_s):
+        """Re-phase the state schedule: next state at ``now_s + period - lead``, lead
+        the median recent loop latency (at most a tenth of the period).  Only for a
+        command computed from the newest state (the caller checks) within a period:
+        over a slow link, where commands answer older states, the own schedule stays."""
+        period = self.config.state_period_s
+        if not 0.0 <= latency_s < period:
+            return
+        self._phase_latencies.append(latency_s)
+        ordered = sorted(self._phase_latencies)
+        lead = min(ordered[len(ordered) // 2], 0.1 * period)
+        self._state_origin_s = now_s + period - lead
+        self._state_k = 0
+
+    def next_state_due_s(self):
+        """Local time the next state is due (None before the first tick)."""
+        if self._state_origin_s is None:
+            return None
+        return self._state_origin_s + self._state_k * self.config.state_period_s
+
+    def latency_summary(self):
+        """The loop latency record as a JSON-ready dict: ``robot``, ``loop`` (state
+        published -> command computed from it accepted) and ``pid`` (-> in force at the
+        wheel PID), each :meth:`LatencyStats.summary`."""
+        return {"robot": self.robot_id, "loop": self.loop_latency.summary(),
+                "pid": self.pid_latency.summary()}
+
     @property
     def fault_active(self):
         """True while a fault is in force on this robot's link."""
@@ -182,10 +355,15 @@ class AgentRuntime(object):
         self._ingest(now_s)
         self._check_fault_expiry(now_s)
         self.core.tick(now_s)
+        if self._pid_pending_s is not None:
+            self.pid_latency.add(now_s - self._pid_pending_s)
+            self._pid_pending_s = None
         # states at start + k * period (no accumulated float drift); a half-tick of
         # tolerance so a state period equal to the tick period publishes every tick
         period = self.config.state_period_s
-        tolerance = 0.5 * min(period, self.config.control_period_s)
+        tolerance = self.publish_tolerance_s
+        if tolerance is None:
+            tolerance = 0.5 * min(period, self.config.control_period_s)
         if self._state_origin_s is None:
             self._state_origin_s = now_s
         due = self._state_origin_s + self._state_k * period
@@ -207,7 +385,12 @@ class AgentRuntime(object):
         if self.fault_spec:
             state.flags.append(FLAG_FAULT)
         try:
-            self.link.send(STATE, codec.encode(state), now_s)
+            frame = codec.encode(state)
+            published = self._published
+            published[self._state_seq] = now_s if self.clock is None else self.clock()
+            if len(published) > PUBLISHED_MEMORY:
+                published.popitem(last=False)
+            self.link.send(STATE, frame, now_s)
             truth = core.hardware.truth_pose() if self.config.publish_truth else None
             if truth is not None:  # (a plant's heading is not wrapped)
                 pose = [truth[0], truth[1], wrap_to_pi(truth[2])]
@@ -234,19 +417,73 @@ class AgentRuntime(object):
         self.core.stop()
 
 
+def _run_woken(runtime, period_s, should_stop, clock, sleep):
+    """The loop of :func:`run_realtime` on a link with ``wait_frames``: ticks every
+    ``period_s`` and at every state due time (the state phase follows the commands,
+    :attr:`AgentRuntime.follow_commands`); in between it sleeps in ``wait_frames``, takes
+    a command the moment it arrives (:meth:`AgentRuntime.ingest`) and ticks at once, so
+    that the wheel PID uses it without waiting for the next tick of the grid (which then
+    restarts from there: the inner loop runs at least every ``period_s``)."""
+    runtime.follow_commands = True
+    runtime.publish_tolerance_s = min(0.0005, 0.25 * period_s)
+    runtime.clock = clock
+    overruns = 0
+    next_s = clock()
+    while not should_stop():
+        now = clock()
+        due = runtime.next_state_due_s()
+        state_tick = due is not None and due < next_s
+        target = due if state_tick else next_s
+        if now >= target:
+            runtime.step(now)
+            if state_tick:  # a state tick: the inner-loop grid restarts here
+                next_s = now + period_s
+            else:
+                next_s += period_s
+                if clock() - next_s > period_s:  # overran: skip the backlog
+                    overruns += 1
+                    next_s = clock()
+            continue
+        wait = getattr(runtime.link, "wait_frames", None)
+        if wait is None:  # (a fault layer wraps the link now: it delays frames itself)
+            sleep(target - now)
+        elif wait(target - now):
+            applied = runtime.commands_applied
+            now = clock()
+            runtime.ingest(now)
+            if runtime.commands_applied != applied:
+                # a new command: tick now, so that the wheel PID has its set-point at once
+                # (not up to a period later); the inner-loop grid restarts here
+                runtime.step(now)
+                next_s = now + period_s
+    return overruns
+
+
 def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=time.sleep):
     """Drive ``runtime.step`` every ``period_s`` (see :func:`protocol.periodic.run_periodic`).
 
+    When the link offers ``wait_frames(timeout_s)`` (block until a frame may have arrived
+    or the timeout passed; True if woken by a frame -- the zenoh links of
+    :mod:`clusterspace.services`), commands are taken the moment they arrive and the
+    state phase follows them (:func:`_run_woken`); otherwise (the brick's UDP link,
+    in-process links) the loop is strictly periodic.
+
     The motors are stopped on every exit path, including exceptions, which are
     re-raised after the stop; then the rejection counters (:meth:`AgentRuntime.counters`)
-    are logged as one line ``[<id>] agent counters: <JSON>``.  Returns the overrun count.
+    are logged as one line ``[<id>] agent counters: <JSON>`` and the loop latency
+    (:meth:`AgentRuntime.latency_summary`) as ``[<id>] agent loop latency: <JSON>``.
+    Returns the overrun count.
     """
     try:
+        if getattr(runtime.link, "wait_frames", None) is not None:
+            return _run_woken(runtime, period_s, should_stop, clock, sleep)
         return run_periodic(runtime.step, period_s, should_stop, clock, sleep)
     finally:
         runtime.stop()
         try:
             log.info("[%s] agent counters: %s", runtime.robot_id,
                      json.dumps(runtime.counters(), sort_keys=True))
+            log.info("[%s] agent loop latency: %s", runtime.robot_id,
+                     json.dumps(runtime.latency_summary(), sort_keys=True))
         except Exception as exc:  # reporting must not hide the real exit reason
             log.warning("[%s] agent counters unavailable: %s", runtime.robot_id, exc)

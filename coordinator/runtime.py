@@ -45,6 +45,17 @@ or beyond the codec's twist limits is replaced by a stop or clipped (counted as
 :func:`run_realtime` logs the counters (:meth:`CoordinatorRuntime.counters`) at exit
 as one JSON line, ``coordinator counters: {...}``.
 
+Every command carries ``state_seq`` (optional field): the ``seq`` of the robot's newest
+state at the tick (``-1`` if none), so the agent can time the loop.  A cluster of more
+than ``STATUS_ROBOT_ENTRIES`` robots gets a status with that many per-robot entries (not
+ok ones first) plus a summary entry (:meth:`CoordinatorRuntime.status_robots`), and one
+of more than 256 cluster variables the first 256 with summary error figures.
+
+Scheduling: :meth:`step` is pure (the lockstep simulator calls it on a virtual clock).
+The real-time driver :func:`run_realtime` ticks every ``control_period_s``, or -- on a
+link with ``wait_frames`` -- as soon as every robot ok at the last tick has sent a newer
+state (between 0.8 and 1.2 periods after the previous tick), see :func:`_run_woken`.
+
 A restarted coordinator picks running agents up as they are: it needs nothing from
 its predecessor (its command ``seq`` starts above the old one, see
 :class:`CoordinatorRuntime`).
@@ -68,7 +79,9 @@ from protocol.messages import (
     FLAG_WATCHDOG,
     MAX_ROBOT_STR_LEN,
     MAX_SPEED_MPS,
+    MAX_STATUS_DIMS,
     MAX_YAW_RATE_RADPS,
+    STATUS_SUMMARY_KEY,
     Cmd,
     Status,
 )
@@ -95,6 +108,22 @@ SENT_MEMORY = 128
 REJOIN_WINDOW_S = 2.0
 #: longest forward prediction of the delay compensation, s
 MAX_PREDICTION_S = 0.5
+#: per-robot entries in one status at most (the frame limit is 64 KiB, an entry is up to
+#: ~300 bytes); a bigger cluster's status lists the robots that are not ok first, then
+#: the others in cluster order, and adds the whole-cluster summary
+#: ``robots[STATUS_SUMMARY_KEY]`` (:meth:`CoordinatorRuntime.status_robots`)
+STATUS_ROBOT_ENTRIES = 128
+#: ids of robots that are not ok listed in the status summary at most
+SUMMARY_IDS = 32
+#: event-driven real-time driver (:func:`run_realtime` on a link with ``wait_frames``):
+#: no tick sooner than this fraction of the period after the previous one (the rate cap;
+#: the agents' 40 Hz states set the rate), none later than (1 + this) periods (a late or
+#: missing robot does not hold the others)
+MIN_TICK_FRACTION = 0.8
+LATE_TICK_FRACTION = 0.2
+
+
+_NO_OK_FIGURES = (None, {})
 
 
 class RobotTrack(object):
@@ -255,6 +284,11 @@ class CoordinatorRuntime(object):
         self._status_due_s = None
         self._hold_pose = None  # cluster pose held while degraded in hold mode
         self.degraded_reason = ""  # why the cluster is degraded ("" when it is not)
+        # the round: robots whose newest state arrived since the last tick, and how many
+        # robots were ok at the last tick (round_complete() for event-driven drivers)
+        self._fresh = set()
+        self._round_ids = frozenset()
+        self._ok_now = _NO_OK_FIGURES
 
     # -- input ------------------------------------------------------------------
     def _reject(self, reason, detail, track=None, exc_info=False):
@@ -285,6 +319,16 @@ class CoordinatorRuntime(object):
                          % (what, track.robot_id, msg.id), track)
             return None
         return msg
+
+    def ingest(self, now_s):
+        """Take the frames that have arrived by ``now_s`` without ticking (an
+        event-driven driver calls this as frames arrive; :meth:`step` takes the rest)."""
+        self._ingest(now_s)
+
+    def round_complete(self):
+        """True once every robot that was ok at the last tick has sent a newer state
+        (False before the first tick and while no robot is ok)."""
+        return 0 < len(self._round_ids) <= len(self._fresh)
 
     def _ingest(self, now_s):
         for robot_id, channel, payload in self.link.receive(now_s):
@@ -328,6 +372,9 @@ class CoordinatorRuntime(object):
                 ("fault" in msg.flags) != ("fault" in track.state.flags):
             self._request_info(track, now_s)  # its fault changed: ask what it is now
         track.accept(msg, now_s)
+        if robot_id in self._round_ids:
+            self._fresh.add(robot_id)
+        self._ok_now = _NO_OK_FIGURES
 
     def _take_truth(self, track, payload, now_s):
         """A ground-truth frame (a state whose pose is the truth): same checks as a
@@ -396,6 +443,15 @@ class CoordinatorRuntime(object):
             return False
         return not self._watchdog_counts(track)
 
+    def _ok(self, track, now_s):
+        """:meth:`robot_ok`, from this tick's figures when ``now_s`` is the tick's."""
+        at_s, ok = self._ok_now
+        if at_s == now_s:
+            value = ok.get(track.robot_id)
+            if value is not None:
+                return value
+        return self.robot_ok(track, now_s)
+
     def _watchdog_counts(self, track):
         """The robot's watchdog flag says *our* commands stopped reaching it: it has applied
         one of this coordinator's commands before (so not at start-up, while the first
@@ -423,8 +479,13 @@ class CoordinatorRuntime(object):
         self._last_step_s = now_s
         self._ingest(now_s)
         self._discover(now_s)
-        ok = [self.robot_ok(self.tracks[rid], now_s) for rid in self.robot_ids]
+        tracks = self.tracks
+        ok = [self.robot_ok(tracks[rid], now_s) for rid in self.robot_ids]
         all_ok = all(ok)
+        self._fresh = set()
+        self._round_ids = frozenset(rid for rid, k in zip(self.robot_ids, ok) if k)
+        self._ok_now = (now_s, dict(zip(self.robot_ids, ok)))  # (nothing changes them
+        # until the next ingest: measurement() and the status reuse them)
 
         previous = self.mode
         if self.mode == WAITING:
@@ -492,28 +553,29 @@ class CoordinatorRuntime(object):
 
     def robot_vector(self):
         """``r = [x1, y1, q1, x2, ...]`` from the newest odometry poses (cluster order)."""
-        r = np.empty(3 * len(self.robot_ids))
-        for i, rid in enumerate(self.robot_ids):
-            r[3 * i:3 * i + 3] = self.tracks[rid].state.pose
-        return r
+        tracks = self.tracks
+        return np.array([tracks[rid].state.pose for rid in self.robot_ids],
+                        dtype=float).reshape(-1)
 
     def measurement(self, now_s=None):
         """The :class:`Measurement` the controller sees at ``now_s``: the newest odometry
         poses -- predicted forward (:meth:`RobotTrack.predicted_pose`) when
         ``delay_compensation`` is on, ``now_s`` is given and the robot is ok -- and the
         measured twists (zero for a robot that is not ok: it has been told to stop)."""
-        twist = np.empty(2 * len(self.robot_ids))
         r = self.robot_vector()
+        twists = []
+        stopped = [0.0, 0.0]
+        compensate = now_s is not None and self.config.delay_compensation
         for i, rid in enumerate(self.robot_ids):
             track = self.tracks[rid]
-            if now_s is not None and not self.robot_ok(track, now_s):
-                twist[2 * i:2 * i + 2] = 0.0
+            if now_s is not None and not self._ok(track, now_s):
+                twists.append(stopped)
                 continue
-            twist[2 * i:2 * i + 2] = track.state.twist
-            if now_s is not None and self.config.delay_compensation:
+            twists.append(track.state.twist)
+            if compensate:
                 r[3 * i:3 * i + 3] = track.predicted_pose(
                     now_s, self.config.control_period_s)
-        return Measurement(r, twist)
+        return Measurement(r, np.array(twists, dtype=float).reshape(-1))
 
     def _safe_twist(self, rid, v_mps, w_radps):
         """``[v, w]`` the codec accepts: a non-finite command becomes a stop, one beyond
@@ -535,52 +597,132 @@ class CoordinatorRuntime(object):
         if self.torque_output:  # wheel torques go straight to the plants (lockstep only)
             self.torque_sink(command, now_s)
             return
-        for i, rid in enumerate(self.robot_ids):
+        ttl_s = float(self.config.cmd_ttl_s)
+        tracks = self.tracks
+        rows = command.tolist() if hasattr(command, "tolist") else command
+        for rid, (v_mps, w_radps) in zip(self.robot_ids, rows):
             self._cmd_seq += 1
-            msg = Cmd(id=rid, seq=self._cmd_seq, t=now_s,
-                      twist=self._safe_twist(rid, command[i][0], command[i][1]),
-                      ttl_s=self.config.cmd_ttl_s)
+            track = tracks[rid]
+            if not (-MAX_SPEED_MPS <= v_mps <= MAX_SPEED_MPS
+                    and -MAX_YAW_RATE_RADPS <= w_radps <= MAX_YAW_RATE_RADPS):
+                twist = self._safe_twist(rid, v_mps, w_radps)  # (False for NaN too)
+            else:
+                twist = [float(v_mps), float(w_radps)]
+            msg = Cmd(id=rid, seq=self._cmd_seq, t=now_s, twist=twist, ttl_s=ttl_s)
+            # the newest state this command was computed from (the agent times the loop)
+            state_seq = track.state.seq if track.state is not None else -1
             try:
-                self.link.send(rid, "cmd", codec.encode(msg), now_s)
-                self.tracks[rid].cmd_seq_sent = self._cmd_seq
-                self.tracks[rid].sent(self._cmd_seq, now_s)
+                self.link.send(rid, "cmd", codec.encode(msg, {"state_seq": state_seq}),
+                               now_s)
+                track.cmd_seq_sent = self._cmd_seq
+                track.sent(self._cmd_seq, now_s)
             except LinkError as exc:
                 self._reject("send_failed", "cmd to %s: %s" % (rid, exc))
             except codec.EncodeError as exc:  # (cannot happen after _safe_twist)
                 self._reject("encode_failed", "cmd to %s: %s" % (rid, exc))
 
+    def _robot_entry(self, track, now_s, ok):
+        """The status entry of one robot (``ok``: :meth:`robot_ok`)."""
+        entry = {"age_s": min(track.age_s(now_s), 1e9), "states": track.states,
+                 "rejected": track.rejected, "rate_hz": track.rate_hz(now_s),
+                 "loss": track.loss(now_s), "lost": track.lost,
+                 "present": track.present, "ok": ok,
+                 "rtt_s": track.rtt_s, "fault": track.fault_text}
+        if track.info is not None:
+            entry["backend"] = track.info.backend
+        state = track.state
+        if state is not None:
+            entry["pose"] = list(state.pose)  # (decoded: a fresh list of floats)
+            entry["flags"] = list(state.flags)
+            entry["cmd_seq"] = state.cmd_seq
+        if track.truth is not None:
+            entry["truth"] = list(track.truth)
+        return entry
+
+    def status_robots(self, now_s, limit=STATUS_ROBOT_ENTRIES):
+        """The ``Status.robots`` map at ``now_s``.
+
+        A cluster of at most ``limit`` robots: one entry per robot (docs/protocol.md).
+        A bigger one: entries of at most ``limit`` robots -- every robot that is not ok
+        first (cluster order), then ok ones in cluster order -- and the whole-cluster
+        summary under :data:`~protocol.messages.STATUS_SUMMARY_KEY`: ``robots`` (cluster
+        size), ``listed`` (entries in this status), ``ok``, ``not_ok``, ``present``,
+        ``watchdog`` (robots reporting the watchdog flag), ``fault`` (robots with an
+        active fault), ``states``, ``lost``, ``rejected`` (totals), ``age_max_s`` (the
+        stalest state, s; 1e9 when a robot never reported), ``rate_hz_min``,
+        ``loss_max``, ``rtt_s_median`` (the median robot's round trip, nil if none) and
+        ``not_ok_ids`` (the first :data:`SUMMARY_IDS` robots that are not ok)."""
+        tracks = self.tracks
+        if len(tracks) <= limit:
+            return dict((rid, self._robot_entry(t, now_s, self._ok(t, now_s)))
+                        for rid, t in tracks.items())
+        bad, good = [], []
+        for rid in self.robot_ids:
+            (good if self._ok(tracks[rid], now_s) else bad).append(rid)
+        listed = (bad + good)[:limit]
+        bad_set = set(bad)
+        robots = dict((rid, self._robot_entry(tracks[rid], now_s, rid not in bad_set))
+                      for rid in listed)
+        present = watchdog = faulty = states = lost = rejected = 0
+        age_max = 0.0
+        rate_min = math.inf
+        loss_max = 0.0
+        rtts = []
+        for rid in self.robot_ids:
+            track = tracks[rid]
+            present += track.present
+            faulty += bool(track.fault_text)
+            states += track.states
+            lost += track.lost
+            rejected += track.rejected
+            age_max = max(age_max, min(track.age_s(now_s), 1e9))
+            rate_min = min(rate_min, track.rate_hz(now_s))
+            loss_max = max(loss_max, track.loss(now_s))
+            if track.state is not None and FLAG_WATCHDOG in track.state.flags:
+                watchdog += 1
+            if track._rtt_samples:
+                rtts.append(track.rtt_s)
+        rtts.sort()
+        robots[STATUS_SUMMARY_KEY] = {
+            "robots": len(self.robot_ids), "listed": len(listed), "ok": len(good),
+            "not_ok": len(bad), "present": present, "watchdog": watchdog,
+            "fault": faulty, "states": states, "lost": lost, "rejected": rejected,
+            "age_max_s": age_max, "rate_hz_min": rate_min, "loss_max": loss_max,
+            "rtt_s_median": rtts[len(rtts) // 2] if rtts else None,
+            "not_ok_ids": bad[:SUMMARY_IDS]}
+        return robots
+
     def _publish_status(self, now_s, values, reference_values, error):
         n = len(self.names)
-        robots = {}
-        for rid, track in self.tracks.items():
-            rtt = track.rtt_s
-            entry = {"age_s": min(track.age_s(now_s), 1e9), "states": track.states,
-                     "rejected": track.rejected, "rate_hz": track.rate_hz(now_s),
-                     "loss": track.loss(now_s), "lost": track.lost,
-                     "present": track.present, "ok": self.robot_ok(track, now_s),
-                     "rtt_s": rtt, "fault": track.fault_text}
-            if track.info is not None:
-                entry["backend"] = track.info.backend
-            if track.state is not None:
-                entry["pose"] = [float(v) for v in track.state.pose]
-                entry["flags"] = list(track.state.flags)
-                entry["cmd_seq"] = track.state.cmd_seq
-            if track.truth is not None:
-                entry["truth"] = [float(v) for v in track.truth]
-            robots[rid] = entry
         self._status_seq += 1
         nan_free = [0.0] * n
-        msg = Status(id=self.config.coordinator_id, seq=self._status_seq, t=now_s,
-                     mode=self.mode, names=list(self.names),
-                     cluster=values if values is not None else nan_free,
-                     reference=reference_values if reference_values is not None else nan_free,
-                     error=error if error is not None else nan_free, robots=robots)
-        try:
-            self.link.publish_status(codec.encode(msg), now_s)
-        except LinkError as exc:
-            self._reject("send_failed", "status: %s" % exc)
-        except codec.EncodeError as exc:  # e.g. a controller's non-finite error values
-            self._reject("encode_failed", "status: %s" % exc)
+        values = values if values is not None else nan_free
+        reference_values = reference_values if reference_values is not None else nan_free
+        error = error if error is not None else nan_free
+        names = list(self.names)
+        dims = None
+        if n > MAX_STATUS_DIMS:  # a big n-robot cluster: the first MAX_STATUS_DIMS variables
+            dims = _error_figures(n, error)
+            names, values, reference_values, error = (
+                v[:MAX_STATUS_DIMS] for v in (names, values, reference_values, error))
+        limit = STATUS_ROBOT_ENTRIES
+        while True:
+            robots = self.status_robots(now_s, limit)
+            if dims is not None:
+                robots.setdefault(STATUS_SUMMARY_KEY, {}).update(dims)
+            msg = Status(id=self.config.coordinator_id, seq=self._status_seq, t=now_s,
+                         mode=self.mode, names=names, cluster=values,
+                         reference=reference_values, error=error, robots=robots)
+            try:
+                self.link.publish_status(codec.encode(msg), now_s)
+            except LinkError as exc:
+                self._reject("send_failed", "status: %s" % exc)
+            except codec.EncodeError as exc:  # e.g. a controller's non-finite error values
+                if exc.field is None and "MAX_FRAME_BYTES" in str(exc) and limit > 1:
+                    limit //= 2  # (long fault texts): fewer entries, never no status
+                    continue
+                self._reject("encode_failed", "status: %s" % exc)
+            return
 
     def counters(self):
         """The rejection counters as a JSON-ready dict: ``rejected`` (reason -> count),
@@ -597,12 +739,60 @@ class CoordinatorRuntime(object):
         self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)
 
 
+def _error_figures(n, error):
+    """Summary figures of all ``n`` cluster variables' errors (a status carries only the
+    first ``MAX_STATUS_DIMS``): ``dims``, ``error_rms`` and ``error_max_abs``."""
+    finite = [abs(float(e)) for e in error if math.isfinite(e)]
+    rms = math.sqrt(sum(e * e for e in finite) / len(finite)) if finite else 0.0
+    return {"dims": n, "error_rms": rms, "error_max_abs": max(finite) if finite else 0.0}
+
+
+def _run_woken(runtime, period_s, should_stop, clock, sleep):
+    """The loop of :func:`run_realtime` on a link with ``wait_frames``: frames are taken
+    as they arrive (:meth:`CoordinatorRuntime.ingest`), and a tick runs as soon as the
+    round is complete (:meth:`CoordinatorRuntime.round_complete`: every robot ok at the
+    last tick has sent a newer state) but not sooner than ``MIN_TICK_FRACTION`` periods
+    after the previous tick, and at the latest ``1 + LATE_TICK_FRACTION`` periods after
+    it.  ``step(now_s)`` itself is unchanged (the lockstep simulator calls it on its
+    virtual clock)."""
+    min_gap_s = MIN_TICK_FRACTION * period_s
+    max_gap_s = (1.0 + LATE_TICK_FRACTION) * period_s
+    overruns = 0
+    last_s = None
+    while not should_stop():
+        now = clock()
+        runtime.ingest(now)
+        if last_s is not None:
+            deadline = last_s + (min_gap_s if runtime.round_complete() else max_gap_s)
+        if last_s is None or now >= deadline:
+            if last_s is not None and now - last_s > 2.0 * period_s:
+                overruns += 1
+            last_s = now
+            runtime.step(now)
+            continue
+        timeout = deadline - now
+        wait = getattr(runtime.link, "wait_frames", None)
+        if wait is None:
+            sleep(min(timeout, 0.001))
+        else:
+            wait(timeout)
+    return overruns
+
+
 def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=time.sleep):
-    """Drive ``runtime.step`` every ``period_s`` until ``should_stop()``; returns overruns.
+    """Drive ``runtime.step`` until ``should_stop()``; returns overruns.
+
+    On a link with ``wait_frames(timeout_s)`` (block until a frame may have arrived; the
+    zenoh link of :mod:`clusterspace.services`) a tick follows the arrival of the states
+    of the cluster (:func:`_run_woken`): the loop's latency is then the network's, not up
+    to a period of waiting for a free-running clock.  Otherwise ``step`` runs every
+    ``period_s`` (:func:`protocol.periodic.run_periodic`).
 
     On every exit path the counters (:meth:`CoordinatorRuntime.counters`) are logged as
     one line ``coordinator counters: <JSON>``."""
     try:
+        if getattr(runtime.link, "wait_frames", None) is not None:
+            return _run_woken(runtime, period_s, should_stop, clock, sleep)
         return run_periodic(runtime.step, period_s, should_stop, clock, sleep)
     finally:
         try:

@@ -11,6 +11,10 @@ Floats are float64, vectors are arrays, ids and texts are msgpack str (UTF-8).
   nothing else, whatever the input bytes: ``.field`` names the offending field, or is
   ``None`` when the frame as a whole is bad (not bytes, too big, not msgpack, not a map).
   Unknown extra fields are ignored (additive schema evolution).
+* Optional fields added after version 1 (``Cmd``'s ``state_seq``) are not namedtuple
+  fields: ``encode(msg, extras={...})`` writes them (omitted when at their default),
+  ``decode(data, extras={})`` fills the given dict with them (defaults for absent ones);
+  see :data:`OPTIONAL_DEFAULTS` and :mod:`protocol.messages`.
 * A number of the right type but outside its range -- NaN or +-inf anywhere, a ``seq``
   of 2**53 or more, a ``cmd_seq`` below -1, a twist, wheel speed or position beyond
   physical sense, a heading with ``|theta| > pi``, a ``ttl_s`` outside (0, 10] s, an
@@ -69,6 +73,7 @@ __all__ = [
     "MAX_FRAME_BYTES", "MAX_STR_BYTES", "MAX_BIN_BYTES", "MAX_EXT_BYTES",
     "MAX_ARRAY_LEN", "MAX_MAP_LEN", "MSGPACK_API",
     "EncodeError", "OutOfRangeError", "encode", "decode", "validate", "make_unpacker",
+    "OPTIONAL_DEFAULTS",
 ]
 
 #: Default largest accepted frame (bytes); ``encode`` never produces a bigger one.
@@ -498,6 +503,27 @@ _SCHEMAS = {
 }
 _MISSING = object()
 
+def _plain_cmd_seq(v):
+    return type(v) is int and -1 <= v < SEQ_LIMIT
+
+
+# kind -> ((field, check, default, plain), ...): optional fields added to a kind after schema
+# version 1 (additive evolution, docs/protocol.md section 5).  They are not fields of the
+# message's namedtuple (whose fields every frame must carry): ``encode(msg, extras=...)``
+# writes them, ``decode(data, extras=...)`` reads them, and a frame without one decodes
+# with its default.  A present one must be valid (a new decoder understands it); an old
+# decoder ignores it like any unknown field.
+_OPTIONAL = {
+    "cmd": (("state_seq", _cmd_seq, -1, _plain_cmd_seq),),
+}
+_OPTIONAL_BY_NAME = dict(
+    (kind, dict((entry[0], entry[1:]) for entry in fields))
+    for kind, fields in _OPTIONAL.items())
+#: kind -> {optional field: the value a frame without it means}
+OPTIONAL_DEFAULTS = dict(
+    (kind, dict((entry[0], entry[2]) for entry in fields))
+    for kind, fields in _OPTIONAL.items())
+
 
 # ------------------------------------------------------------------------- fast paths
 # encode and decode run for every state, command and status, and nearly every such
@@ -761,8 +787,30 @@ def validate(msg):
     return type(msg)(*args)
 
 
-def encode(msg):
+def _with_extras(kind, frame, extras):
+    """``frame`` plus the optional fields ``extras`` (a dict) of ``kind``; a field equal
+    to its default is left out (the frame is then the same as before the field existed)."""
+    optional = _OPTIONAL_BY_NAME.get(kind, {})
+    for name, value in extras.items():
+        if name not in optional:
+            raise EncodeError("%s has no optional field %r" % (kind, name), name)
+        check, default, plain = optional[name]
+        if not plain(value):
+            try:
+                value = check(name, value)
+            except DecodeError as exc:
+                raise EncodeError("invalid %s extra field: %s" % (kind, exc), name) from None
+        if value != default:
+            frame[name] = value
+    return frame
+
+
+def encode(msg, extras=None):
     """Validate ``msg`` and encode it into one msgpack frame (bytes).
+
+    ``extras`` (dict, optional): optional fields of the message's kind that are not
+    namedtuple fields (:data:`OPTIONAL_DEFAULTS`, e.g. ``{"state_seq": 41}`` for a
+    ``Cmd``); each is validated, and left out of the frame when it equals its default.
 
     Raises :class:`EncodeError` (``ValueError``) naming the field if the message is
     invalid or the frame would exceed ``MAX_FRAME_BYTES``; ``TypeError`` if ``msg`` is
@@ -787,6 +835,8 @@ def encode(msg):
             raise EncodeError("invalid %s message: %s" % (type(msg).__name__, exc),
                               exc.field) from None
         frame = _frame_of(kind, names, args)
+    if extras:
+        frame = _with_extras(kind, frame, extras)
     try:
         data = _packb(frame)
     except Exception as exc:  # validated input should always pack; map anything else
@@ -797,12 +847,27 @@ def encode(msg):
     return data
 
 
-def decode(data, expected_kind=None, max_frame_bytes=MAX_FRAME_BYTES):
+def _take_optional(optional, obj, extras):
+    """Check the optional fields of a decoded map ``obj``; fill ``extras`` if not None."""
+    for name, check, default, plain in optional:
+        value = obj.get(name, _MISSING)
+        if value is _MISSING:
+            value = default
+        elif not plain(value):  # the general check words the error (or normalizes)
+            value = check(name, value)
+        if extras is not None:
+            extras[name] = value
+
+
+def decode(data, expected_kind=None, max_frame_bytes=MAX_FRAME_BYTES, extras=None):
     """Decode and validate one frame; return a message of the kind it declares.
 
     ``data`` is bytes, bytearray or memoryview of at most ``max_frame_bytes`` bytes.
     With ``expected_kind`` (one of :data:`~protocol.messages.KINDS`) a frame of any other
-    kind is rejected.  Raises only :class:`~protocol.errors.DecodeError`.
+    kind is rejected.  ``extras`` (a dict, optional) receives the optional fields of the
+    frame's kind (:data:`OPTIONAL_DEFAULTS`; the default for one the frame lacks); a
+    present optional field is validated whether or not ``extras`` is given.
+    Raises only :class:`~protocol.errors.DecodeError`.
     """
     if isinstance(data, (bytes, bytearray)):
         size = len(data)
@@ -842,6 +907,9 @@ def decode(data, expected_kind=None, max_frame_bytes=MAX_FRAME_BYTES):
 
     cls, fields, post = schema
     try:
+        optional = _OPTIONAL.get(kind)
+        if optional is not None:
+            _take_optional(optional, obj, extras)
         hot = _HOT.get(kind)
         if hot is not None and hot[0] is schema:  # (tests swap schemas to skip the fast path)
             try:

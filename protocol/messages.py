@@ -42,6 +42,25 @@ far beyond what any robot of this project does, so only nonsense is refused:
 ``Status.robots[<id>]`` str values     at most 256 characters (:data:`MAX_ROBOT_STR_LEN`)
 =====================================  ===============================================
 
+Optional fields (additive evolution, ``docs/protocol.md`` section 5): fields added after
+schema version 1 are *not* namedtuple fields (every frame must carry those, and old
+decoders require exactly them); they travel next to them in the frame, are written by
+``codec.encode(msg, extras={...})`` (left out when equal to their default, so such a frame
+is byte for byte what an old sender sends), read by ``codec.decode(data, extras={})``
+(the default when absent) and ignored by old decoders as unknown fields:
+
+* ``cmd`` ``state_seq`` (int, ``-1 <= state_seq < 2**53``, default ``-1``): the ``seq``
+  of the newest ``state`` of this robot that the coordinator had when it computed the
+  command; ``-1``: none (e.g. a stop sent before any state).  The agent matches it with
+  the local publish time of that state to measure the distributed loop's latency
+  (state published -> command computed from it applied), with one clock.
+
+Status of a big cluster: ``Status.robots`` carries at most :data:`MAX_STATUS_ROBOTS`
+(256) entries and a frame at most 64 KiB, so a coordinator of more robots sends the
+entries of the robots that are *not ok* first (then the others, in cluster order) up to
+its per-status limit, and the whole cluster's figures in ``Status.robots["_cluster"]``
+(see :data:`STATUS_SUMMARY_KEY`; a reserved id: never name a robot so).
+
 Brick-side module: Python 3.5 compatible, standard library only.
 """
 
@@ -54,7 +73,7 @@ __all__ = [
     "MAX_SPEC_STR_LEN", "MAX_STATUS_DIMS", "MAX_STATUS_ROBOTS", "MAX_ROBOT_ENTRIES",
     "MAX_ROBOT_LIST_LEN", "MAX_ROBOT_STR_LEN", "SEQ_LIMIT", "MAX_SPEED_MPS",
     "MAX_YAW_RATE_RADPS", "MAX_WHEEL_SPEED_RADPS", "MAX_POSITION_M", "MAX_TTL_S",
-    "MAX_WHEEL_RADIUS_M", "MAX_WHEEL_SEPARATION_M",
+    "MAX_WHEEL_RADIUS_M", "MAX_WHEEL_SEPARATION_M", "STATUS_SUMMARY_KEY",
     "State", "Cmd", "Info", "Fault", "Status",
 ]
 
@@ -93,6 +112,11 @@ MAX_ROBOT_ENTRIES = 32    # entries of one Status.robots[<id>] map
 MAX_ROBOT_LIST_LEN = 32   # items of a list value inside a Status.robots[<id>] map
 MAX_ROBOT_STR_LEN = 256   # characters of a str value (or list item) in that map
 
+#: ``Status.robots`` key of the whole-cluster summary entry a coordinator sends when
+#: the cluster is too big for one entry per robot (module docstring); reserved, never a
+#: robot id.
+STATUS_SUMMARY_KEY = "_cluster"
+
 
 class State(collections.namedtuple(
         "State", "id seq t pose twist wheel_speeds cmd_seq flags")):
@@ -127,6 +151,10 @@ class Cmd(collections.namedtuple("Cmd", "id seq t twist ttl_s")):
       below; a command beyond these is nonsense and refused, never clipped).
     * ``ttl_s`` (float, ``0 < ttl_s <= 10``, s): how long after its *local receive time*
       the agent may obey the command (the agent uses ``min(ttl_s, cmd_timeout_s)``).
+
+    Optional on the wire (not a namedtuple field; see the module docstring):
+    ``state_seq`` (int, default -1), the ``seq`` of the robot's newest state the
+    command was computed from.
     """
 
     __slots__ = ()

@@ -43,9 +43,8 @@ def test_quick_json_has_every_key(quick_run):
             _pcts(out["controller_step_us"][name][kind], (name, kind))
 
     latency = out["loop_latency_ms"]
-    if "error" not in latency:  # benchmarks/bench_latency.py may not exist yet
-        for key in ("p50", "p99", "floor_p50", "floor_p99"):
-            assert key in latency, key
+    for key in ("p50", "p99", "floor_p50", "floor_p99"):
+        assert isinstance(latency.get(key), (int, float)), (key, latency)
 
     for n in COUNTS:
         assert out["sim_rtf"][n]["rtf"] > 0

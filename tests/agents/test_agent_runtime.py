@@ -605,3 +605,115 @@ def test_counters_are_logged_at_exit(caplog):
     assert counters["rejected"] == {"decode": 1, "wrong_id": 1}
     assert counters["robot"] == "r1" and counters["commands_applied"] == 0
     assert counters == rig.runtime.counters()
+
+
+# -------------------------------------------------------------- loop latency (state_seq)
+
+def cmd_for_state(rig, state_seq, seq, v=0.1):
+    frame = codec.encode(Cmd(id=rig.config.robot_id, seq=seq, t=rig.now, twist=[v, 0.0],
+                             ttl_s=0.25), {"state_seq": state_seq})
+    rig.coord.send(rig.config.robot_id, CMD, frame, rig.now)
+
+
+def test_loop_latency_is_recorded_from_the_state_a_command_names():
+    rig = Rig()
+    rig.tick()  # t = 0: state seq 1 published
+    assert rig.states[-1].seq == 1
+    cmd_for_state(rig, 1, seq=1)
+    rig.tick()  # t = 0.01: taken, 10 ms after the state went out
+    loop = rig.runtime.loop_latency
+    assert loop.count == 1 and loop.samples() == [pytest.approx(0.01)]
+    assert rig.runtime.pid_latency.samples() == [pytest.approx(0.01)]
+    # taken between ticks (a woken driver): accepted at once, in force at the next tick
+    assert rig.states[-1].seq == 1  # (the next state is due at 25 ms)
+    cmd_for_state(rig, 1, seq=2)
+    rig.runtime.ingest(0.013)
+    assert loop.samples()[-1] == pytest.approx(0.013)
+    rig.tick()  # t = 0.02
+    assert rig.runtime.pid_latency.samples()[-1] == pytest.approx(0.02)
+    assert rig.core.watchdog.last_seq == 2
+
+
+def test_commands_without_a_known_state_record_nothing():
+    rig = Rig()
+    rig.tick()
+    rig.cmd()  # an old coordinator: no state_seq
+    cmd_for_state(rig, -1, seq=10)  # none
+    cmd_for_state(rig, 999, seq=11)  # a state this agent never published
+    rig.tick()
+    assert rig.runtime.commands_applied == 3
+    assert rig.runtime.loop_latency.count == 0
+    summary = rig.runtime.latency_summary()
+    assert summary["loop"]["count"] == 0 and summary["loop"]["p99_ms"] is None
+
+
+def test_latency_record_is_bounded_and_summarised():
+    from agents.runtime import LatencyStats, bucket_upper_ms
+    stats = LatencyStats(size=8)
+    for i in range(100):
+        stats.add(0.001 * (i % 10))  # 0..9 ms
+    assert stats.count == 100 and len(stats.samples()) == 8
+    summary = stats.summary()
+    assert summary["max_ms"] == pytest.approx(9.0)
+    assert summary["mean_ms"] == pytest.approx(4.5)
+    assert sum(summary["hist"].values()) == 100
+    assert summary["hist"]["0.05"] == 10 and summary["hist"]["7"] == 10  # 0 ms; 6 ms
+    assert bucket_upper_ms(0) == 0.05 and math.isinf(bucket_upper_ms(len(stats.hist) - 1))
+    json.dumps(summary)
+
+
+def test_following_commands_moves_the_state_phase():
+    rig = Rig()
+    rig.runtime.follow_commands = True
+    rig.tick()  # t = 0: state 1; next due at 0.025
+    assert rig.runtime.next_state_due_s() == pytest.approx(0.025)
+    cmd_for_state(rig, 1, seq=1)
+    rig.runtime.ingest(0.003)  # 3 ms loop: one period later, minus the lead (<= 2.5 ms)
+    assert rig.runtime.next_state_due_s() == pytest.approx(0.003 + 0.025 - 0.0025)
+    cmd_for_state(rig, 1, seq=2)
+    rig.runtime.ingest(0.030)  # a period or more: a slow loop, the schedule stays
+    assert rig.runtime.next_state_due_s() == pytest.approx(0.0255)
+    rig.tick(3)  # t = 0.01 .. 0.03: state 2 published at 0.03 (due 0.0255)
+    assert rig.states[-1].seq == 2
+    cmd_for_state(rig, 1, seq=3)  # computed from an older state: no phase information
+    rig.runtime.ingest(0.031)
+    assert rig.runtime.next_state_due_s() == pytest.approx(0.0505)
+
+
+def test_latency_is_logged_at_exit(caplog):
+    caplog.set_level(logging.INFO, logger=LOGGER)
+    rig = Rig()
+    clock = iter(tick_time(i) for i in range(1000))
+    stops = iter([False, False, True])
+    run_realtime(rig.runtime, DT, lambda: next(stops), clock=lambda: next(clock),
+                 sleep=lambda _s: None)
+    lines = [r.getMessage() for r in caplog.records if "agent loop latency: " in r.getMessage()]
+    assert len(lines) == 1
+    summary = json.loads(lines[0].split("agent loop latency: ", 1)[1])
+    assert summary["robot"] == "r1" and summary["loop"]["count"] == 0
+
+
+def test_a_woken_driver_takes_commands_as_they_arrive():
+    """run_realtime on a link with wait_frames: a command is accepted when it arrives,
+    not at the next tick (fake clock: wait_frames jumps it to the arrival)."""
+    rig = Rig()
+    now = [0.0]
+    arrivals = []
+
+    def wait_frames(timeout_s):
+        if arrivals and arrivals[0] <= now[0] + timeout_s:
+            now[0] = arrivals.pop(0)
+            cmd_for_state(rig, rig.runtime._state_seq, seq=len(rig.runtime._published))
+            return True
+        now[0] += timeout_s
+        return False
+
+    rig.link.wait_frames = wait_frames
+    arrivals[:] = [0.0015, 0.0265]
+    stop_at = [0.06]
+    run_realtime(rig.runtime, DT, lambda: now[0] >= stop_at[0], clock=lambda: now[0],
+                 sleep=lambda s: None)
+    samples = rig.runtime.loop_latency.samples()
+    assert samples[0] == pytest.approx(0.0015)
+    assert len(samples) == 2 and samples[1] < 0.01  # the state phase followed the command
+    assert rig.runtime.follow_commands

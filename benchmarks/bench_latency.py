@@ -1,0 +1,325 @@
+"""The distributed loop's latency against its floor, with real processes on loopback.
+
+``python -m benchmarks.bench_latency [--quick] [--no-wake]`` starts a zenoh router, the
+coordinator and three simulated agents (``cluster agent --backend sim``; 40 Hz states
+and ticks), and, in the same run and through the same router, two more processes that
+play ping-pong with a payload of the size of a state frame. It prints one JSON object.
+
+What is measured, all on the one CLOCK_MONOTONIC every process of this machine shares:
+
+* **loop latency** (``p50``, ``p99``, ms): from an agent publishing a state to that agent
+  accepting the command the coordinator computed from it (``Cmd.state_seq``). It holds
+  two network hops (agent -> router -> coordinator, coordinator -> router -> agent), the
+  coordinator's wait for its tick, its tick (decode, cluster maps, controller, encode)
+  and the agent's wait until it takes the command. Each agent records it
+  (:class:`agents.runtime.LatencyStats`) and logs it at exit (``agent loop latency:``);
+  the histograms of the three agents are merged here (0.05 ms buckets: a percentile is
+  the upper bound of its bucket). ``pid_p50``/``pid_p99``: the same up to the wheel PID's
+  next tick, where the new set-point takes effect (the inner loop samples at 10 ms).
+* **floor** (``floor_p50``, ``floor_p99``, ms): the *round trip* of a ping-pong between
+  two processes through the same router, payload as big as a state frame -- the same
+  two hops with no work in between, so like is compared with like. The pinger publishes
+  best effort (as a state) at 40 Hz, the echo hands each ping from its zenoh callback to
+  its own thread (as the runtimes do) and publishes it back reliable and express (as a
+  command).
+
+``--no-wake`` runs the cluster with ``CLUSTERSPACE_WAKE=0``: strictly periodic loops (a
+free-running 25 ms coordinator clock, commands taken on the agents' 10 ms ticks), the
+design before event-driven scheduling.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+from benchmarks.common import free_port, machine
+
+ROBOTS = 3
+RATE_HZ = 40
+QUICK_S = 8.0
+FULL_S = 30.0
+_LATENCY_LINE = re.compile(r"agent loop latency: (\{.*\})")
+
+
+def state_frame_bytes() -> int:
+    """Size of a typical encoded state frame (what the agents publish)."""
+    from protocol import codec
+    from protocol.messages import State
+    return len(codec.encode(State("r1", 12345, 1234.567891, [0.2012345, 0.5123456, 1.5712345],
+                                  [0.1012345, 0.0012345], [3.5712345, 3.5812345],
+                                  1765756800123456, [])))
+
+
+# ----------------------------------------------------------------- ping-pong processes
+
+def _session(router: str):
+    from protocol.zenoh_link import make_config, open_session
+    return open_session(make_config("client", connect=[router]))
+
+
+def run_echo(router: str, prefix: str, stop: threading.Event) -> None:
+    """Echo every ``<prefix>/ping`` sample back on ``<prefix>/pong`` until ``stop``."""
+    import collections
+
+    import zenoh
+    session = _session(router)
+    inbox = collections.deque(maxlen=64)
+    bell = threading.Event()
+
+    def on_ping(sample):  # zenoh's thread: hand over, as the runtimes do
+        inbox.append(sample.payload.to_bytes())
+        bell.set()
+    pub = session.declare_publisher(
+        prefix + "/pong", congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.REAL_TIME, express=True,
+        reliability=zenoh.Reliability.RELIABLE)
+    sub = session.declare_subscriber(prefix + "/ping", on_ping)
+    try:
+        while not stop.is_set():
+            if not bell.wait(0.2):
+                continue
+            bell.clear()
+            while inbox:
+                pub.put(inbox.popleft())
+    finally:
+        sub.undeclare()
+        session.close()
+
+
+def run_ping(router: str, prefix: str, payload_bytes: int, duration_s: float,
+             rate_hz: float, stop: threading.Event) -> list:
+    """Ping at ``rate_hz`` for ``duration_s``; return the round trips (s)."""
+    import zenoh
+    session = _session(router)
+    got = {}
+    bell = threading.Event()
+
+    def on_pong(sample):
+        data = sample.payload.to_bytes()
+        got[int.from_bytes(data[:8], "big")] = time.monotonic()
+        bell.set()
+    pub = session.declare_publisher(
+        prefix + "/ping", congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.REAL_TIME, express=True,
+        reliability=zenoh.Reliability.BEST_EFFORT)
+    sub = session.declare_subscriber(prefix + "/pong", on_pong)
+    rtts = []
+    try:
+        # wait for the echo: until a pong comes back (or give up after 20 s)
+        deadline = time.monotonic() + 20.0
+        k = 0
+        while not got and time.monotonic() < deadline and not stop.is_set():
+            pub.put(k.to_bytes(8, "big") + bytes(payload_bytes - 8))
+            bell.wait(0.1)
+        got.clear()
+        period = 1.0 / rate_hz
+        start = next_s = time.monotonic()
+        while time.monotonic() - start < duration_s and not stop.is_set():
+            k += 1
+            bell.clear()
+            sent = time.monotonic()
+            pub.put(k.to_bytes(8, "big") + bytes(payload_bytes - 8))
+            while k not in got and time.monotonic() - sent < 0.5:
+                bell.wait(0.5)
+                bell.clear()
+            if k in got:
+                rtts.append(got.pop(k) - sent)
+            next_s += period
+            delay = next_s - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+    finally:
+        sub.undeclare()
+        session.close()
+    return rtts
+
+
+def _child_main(argv) -> int:
+    """``--echo ROUTER PREFIX`` / ``--ping ROUTER PREFIX BYTES SECONDS``: one side of the
+    floor's ping-pong in its own process (the pinger prints its round trips as JSON)."""
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if argv[0] == "--echo":
+        run_echo(argv[1], argv[2], stop)
+        return 0
+    rtts = run_ping(argv[1], argv[2], int(argv[3]), float(argv[4]), RATE_HZ, stop)
+    print(json.dumps({"rtt_s": rtts}))
+    return 0
+
+
+# ------------------------------------------------------------------------ the bench
+
+def _percentile(values, q):
+    ordered = sorted(values)
+    if not ordered:
+        return None
+    rank = int(q * len(ordered) + 0.5) - 1
+    return ordered[min(len(ordered) - 1, max(0, rank))]
+
+
+def _hist_percentile(hist: dict, q: float):
+    """``q`` quantile (ms, the bucket's upper bound) of a merged histogram."""
+    items = sorted((float(k), n) for k, n in hist.items())
+    total = sum(n for _, n in items)
+    if not total:
+        return None
+    rank = max(1, int(math.ceil(q * total)))
+    seen = 0
+    for upper, n in items:
+        seen += n
+        if seen >= rank:
+            return upper
+    return items[-1][0]
+
+
+def _merge(summaries, key):
+    hist = {}
+    for summary in summaries:
+        for bound, n in summary[key]["hist"].items():
+            hist[bound] = hist.get(bound, 0) + n
+    return hist
+
+
+def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
+                         wake: bool = True, log_dir: str | None = None) -> dict:
+    """Run the cluster and the floor once; return the figures (module docstring).
+
+    ``duration_s`` overrides the run time (quick: 8 s, full: 30 s) counted from the
+    coordinator's first ``running`` status; ``wake`` False runs strictly periodic loops.
+    """
+    from clusterspace.up import Child, StatusMonitor, cli_argv, wait_for_port
+    from clusterspace.uplan import plan_from_robots
+
+    run_s = duration_s if duration_s is not None else (QUICK_S if quick else FULL_S)
+    own_dir = None
+    if log_dir is None:
+        own_dir = tempfile.TemporaryDirectory()
+        log_dir = own_dir.name
+    port = free_port()
+    router = "tcp/127.0.0.1:%d" % port
+    cluster = "lat%d" % port
+    env_wake = os.environ.get("CLUSTERSPACE_WAKE")
+    os.environ["CLUSTERSPACE_WAKE"] = "1" if wake else "0"
+    children = []
+    monitor = None
+    pinger = None
+    ping_out = os.path.join(log_dir, "ping.json")
+    payload = state_frame_bytes()
+    try:
+        children.append(Child("router", cli_argv("router", "--listen", router),
+                              os.path.join(log_dir, "router.log")))
+        if not wait_for_port("127.0.0.1", port, 20.0):
+            raise RuntimeError("the zenoh router did not start")
+        plan = plan_from_robots(ROBOTS)  # what `cluster up --robots 3` runs
+        coord_args = ["coordinator", "--router", router, "--cluster", cluster, "--robots",
+                      ",".join(rid for rid, _pose in plan.robots)]
+        for kv in plan.coordinator_set:
+            coord_args += ["--set", kv]
+        children.append(Child("coordinator", cli_argv(*coord_args),
+                              os.path.join(log_dir, "coordinator.log")))
+        for rid, pose in plan.robots:
+            children.append(Child("agent " + rid, cli_argv(
+                "agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
+                "--backend", "sim", "--set", "initial_pose=%r,%r,%r" % tuple(pose)),
+                os.path.join(log_dir, "agent-%s.log" % rid)))
+        monitor = StatusMonitor(router, cluster)
+        deadline = time.monotonic() + 40.0
+        while monitor.latest() is None or monitor.latest().mode != "running":
+            if time.monotonic() > deadline:
+                raise RuntimeError("the cluster did not reach running (logs: %s)" % log_dir)
+            dead = [c.name for c in children if not c.alive()]
+            if dead:
+                raise RuntimeError("exited: %s (logs: %s)" % (", ".join(dead), log_dir))
+            time.sleep(0.05)
+        # the floor runs while the cluster runs: same router, same machine load
+        prefix = "bench/%s" % cluster
+        children.append(Child("echo", [sys.executable, "-m", "benchmarks.bench_latency",
+                                       "--echo", router, prefix],
+                              os.path.join(log_dir, "echo.log")))
+        with open(ping_out, "wb") as ping_fh, \
+                open(os.path.join(log_dir, "ping.log"), "wb") as ping_err:
+            pinger = subprocess.Popen(
+                [sys.executable, "-m", "benchmarks.bench_latency", "--ping", router, prefix,
+                 str(payload), str(run_s)], stdin=subprocess.DEVNULL, stdout=ping_fh,
+                stderr=ping_err, start_new_session=True)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < run_s:
+            time.sleep(0.1)
+        try:
+            pinger.wait(30.0)
+        except subprocess.TimeoutExpired:
+            pinger.send_signal(signal.SIGINT)
+            pinger.wait(10.0)
+        last = monitor.latest()
+    finally:
+        if monitor is not None:
+            monitor.close()
+        if pinger is not None and pinger.poll() is None:
+            pinger.kill()
+            pinger.wait()
+        # coordinator, agents (they log their latency at exit), echo, then the router
+        for child in children[1:] + children[:1]:
+            child.stop()
+        if env_wake is None:
+            os.environ.pop("CLUSTERSPACE_WAKE", None)
+        else:
+            os.environ["CLUSTERSPACE_WAKE"] = env_wake
+    summaries = []
+    for rid, _pose in plan.robots:
+        with open(os.path.join(log_dir, "agent-%s.log" % rid)) as fh:
+            found = _LATENCY_LINE.findall(fh.read())
+        if not found:
+            raise RuntimeError("agent %s logged no latency (logs: %s)" % (rid, log_dir))
+        summaries.append(json.loads(found[-1]))
+    with open(ping_out) as fh:
+        rtts = json.loads(fh.read() or '{"rtt_s": []}')["rtt_s"]
+    if own_dir is not None:
+        own_dir.cleanup()
+    loop = _merge(summaries, "loop")
+    pid = _merge(summaries, "pid")
+    floor_ms = [1000.0 * x for x in rtts]
+    return {
+        "p50": _hist_percentile(loop, 0.5), "p99": _hist_percentile(loop, 0.99),
+        "pid_p50": _hist_percentile(pid, 0.5), "pid_p99": _hist_percentile(pid, 0.99),
+        "floor_p50": _percentile(floor_ms, 0.5), "floor_p99": _percentile(floor_ms, 0.99),
+        "samples": sum(s["loop"]["count"] for s in summaries),
+        "floor_samples": len(floor_ms),
+        "robots": ROBOTS, "rate_hz": RATE_HZ, "duration_s": run_s, "wake": wake,
+        "payload_bytes": payload, "floor": "round trip (two hops, as the loop)",
+        "per_robot": {s["robot"]: {k: s["loop"][k] for k in ("count", "p50_ms", "p99_ms",
+                                                              "max_ms")}
+                      for s in summaries},
+        "last_mode": last.mode if last is not None else None,
+        "machine": machine(),
+    }
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in ("--echo", "--ping"):
+        return _child_main(argv)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_latency",
+                                     description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="8 s instead of 30 s")
+    parser.add_argument("--duration", type=float, default=None, help="seconds to run")
+    parser.add_argument("--no-wake", action="store_true",
+                        help="strictly periodic loops (the design before wake-ups)")
+    args = parser.parse_args(argv)
+    print(json.dumps(measure_loop_latency(args.quick, args.duration, not args.no_wake),
+                     indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
