@@ -46,6 +46,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from benchmarks import bench_controllers
 from benchmarks.common import free_port
 from benchmarks.common import machine as common_machine
 
@@ -54,18 +55,9 @@ SIM_COUNTS = (2, 3, 10, 100)
 #: cluster sizes whose coordinator tick is reported
 TICK_COUNTS = (10, 100, 1000)
 #: controller kinds (the MPC in its default mode) and the MPC horizons timed on their own
-CONTROLLER_CASES = (
-    ("pd", {"kind": "pd"}),
-    ("bafc", {"kind": "bafc"}),
-    ("kinematic", {"kind": "kinematic"}),
-    ("smc", {"kind": "smc"}),
-    ("asmc", {"kind": "asmc"}),
-    ("fasmc", {"kind": "fasmc"}),
-    ("mpc", {"kind": "mpc"}),
-    ("mpc_n1", {"kind": "mpc", "mode": "horizon", "horizon": 1}),
-    ("mpc_n10", {"kind": "mpc", "mode": "horizon", "horizon": 10}),
-    ("mpc_n20", {"kind": "mpc", "mode": "horizon", "horizon": 20}),
-)
+CONTROLLER_CASES = tuple(
+    [("mpc", {"kind": "mpc"}) if name == "mpc_gains_n1" else (name, spec)
+     for name, spec in bench_controllers.CASES])
 PERIOD_S = 0.025
 TICK_BUDGET_MS = 25.0
 

@@ -156,3 +156,20 @@ def sshd(tmp_path):
             proc.kill()
             proc.wait()
         log.close()
+
+
+def faulty_line_scenario(folder, duration_s, robot, start_s, end_s, loss):
+    """Write ``folder/faulty.toml``: scenarios/line-pd.toml for ``duration_s`` without its
+    push, with one loss window (``loss`` on both directions of ``robot`` from ``start_s`` to
+    ``end_s``); return its path as a str."""
+    with open(os.path.join(os.path.dirname(__file__), "..", "..", "scenarios",
+                           "line-pd.toml")) as fh:
+        text = fh.read()
+    head = text[:text.index("[[disturbances]]")].replace("duration_s = 30.0",
+                                                        "duration_s = %r" % duration_s)
+    path = os.path.join(str(folder), "faulty.toml")
+    with open(path, "w") as fh:
+        fh.write(head + "\n".join([
+            "[[faults]]", 'robot = "%s"' % robot, "start_s = %r" % start_s,
+            "end_s = %r" % end_s, "loss = %r" % loss, 'direction = "both"', ""]))
+    return path

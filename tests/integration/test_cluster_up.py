@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from tests.integration.conftest import free_port
+from tests.integration.conftest import faulty_line_scenario, free_port
 
 pytestmark = pytest.mark.integration
 
@@ -75,16 +75,8 @@ def test_up_rejects_a_bad_override_before_starting_anything(tmp_path):
 
 
 def test_up_runs_a_scenario_file_and_sends_its_faults_on_schedule(tmp_path):
-    scenario = tmp_path / "faulty.toml"
-    with open(os.path.join(os.path.dirname(__file__), "..", "..", "scenarios",
-                           "line-pd.toml")) as fh:
-        text = fh.read()
     # 12 s of the line with a 30 % loss window on r2 from 3 s to 7 s, and no push
-    head = text[:text.index("[[disturbances]]")].replace("duration_s = 30.0",
-                                                        "duration_s = 12.0")
-    scenario.write_text(head + "\n".join([
-        "[[faults]]", 'robot = "r2"', "start_s = 3.0", "end_s = 7.0", "loss = 0.3",
-        'direction = "both"', ""]))
+    scenario = faulty_line_scenario(tmp_path, 12.0, "r2", 3.0, 7.0, 0.3)
     code, out, _ = run_up(tmp_path, "--scenario", str(scenario), "--controller", "bafc")
     assert code == 0, out
     fault_lines = [line for line in out.splitlines() if "fault on r2" in line]

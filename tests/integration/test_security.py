@@ -24,7 +24,7 @@ from protocol import codec, keys
 from protocol.errors import LinkError
 from protocol.messages import Cmd, Fault, State
 from protocol.zenoh_link import make_config, open_session
-from tests.integration.conftest import free_port, wait_for_port
+from tests.integration.conftest import faulty_line_scenario, free_port, wait_for_port
 from tests.integration.test_cluster_processes import POSES, wait_converged
 from tests.integration.test_cluster_up import processes_mentioning
 
@@ -184,15 +184,7 @@ def test_secure_cluster_converges_and_every_attack_fails(processes, pki):
 
 def test_cluster_up_secure_end_to_end(tmp_path):
     """``cluster up --secure`` of a 12 s scenario whose fault (sent as ``fault``) lands."""
-    scenario = tmp_path / "faulty.toml"
-    with open(os.path.join(os.path.dirname(__file__), "..", "..", "scenarios",
-                           "line-pd.toml")) as fh:
-        text = fh.read()
-    head = text[:text.index("[[disturbances]]")].replace("duration_s = 30.0",
-                                                        "duration_s = 12.0")
-    scenario.write_text(head + "\n".join([
-        "[[faults]]", 'robot = "r2"', "start_s = 3.0", "end_s = 6.0", "loss = 0.3",
-        'direction = "both"', ""]))
+    scenario = faulty_line_scenario(tmp_path, 12.0, "r2", 3.0, 6.0, 0.3)
     port = free_port()
     endpoint = "tls/127.0.0.1:%d" % port
     argv = [sys.executable, "-m", "clusterspace", "--log-level", "WARNING", "up", "--secure",
