@@ -53,7 +53,6 @@ from dataclasses import dataclass, fields
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.linalg import block_diag
 
 from coordinator.arrays import as_finite_vector as _vector
 from coordinator.arrays import finite_number
@@ -132,8 +131,15 @@ class RobotParams:
         return self.inertia_kgm2 + self.mass_kg * self.com_offset_m**2
 
 
-# -- validation helpers ----------------------------------------------------------------------
+def block_diag(*blocks):
+    """``scipy.linalg.block_diag`` of ``blocks``, imported on first use (the agents and the
+    simulated plant import this module and never need scipy)."""
+    from scipy.linalg import block_diag as scipy_block_diag
 
+    return scipy_block_diag(*blocks)
+
+
+# -- validation helpers ----------------------------------------------------------------------
 
 def _params(value: Any) -> RobotParams:
     if not isinstance(value, RobotParams):

@@ -44,10 +44,12 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+
+if TYPE_CHECKING:  # scipy is imported where a spline is built: an agent never needs it
+    from scipy.interpolate import CubicSpline
 
 from protocol.errors import ClusterspaceError, ConfigError
 from protocol.mathutil import wrap_to_pi
@@ -625,6 +627,8 @@ class WaypointsReference:
 
         knot_points = np.array(points + ((points[0],) if self.closed else ()), dtype=np.float64)
         knots = self._knot_times(knot_points)
+        from scipy.interpolate import CubicSpline
+
         spline = CubicSpline(
             knots,
             knot_points,
