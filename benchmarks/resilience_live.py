@@ -41,17 +41,12 @@ import threading
 import time
 
 from benchmarks.common import free_port
+from clusterspace.faultcli import put_fault
 from clusterspace.up import Child, StatusMonitor, cli_argv, default_poses, wait_for_port
 from protocol import codec, keys
-from protocol.messages import Fault
 from protocol.zenoh_link import make_config, open_session
 
 SHAPE_D_C_M = 0.25
-
-
-def send_fault(session, cluster: str, rid: str, spec: dict) -> None:
-    session.put(keys.fault_key(cluster, rid),
-                codec.encode(Fault(id=rid, seq=1, t=0.0, spec=spec)))
 
 
 def one_run(fault: dict, compensation: bool, duration_s: float, settle_s: float,
@@ -83,7 +78,7 @@ def one_run(fault: dict, compensation: bool, duration_s: float, settle_s: float,
             time.sleep(0.05)
         t0 = time.monotonic()
         for rid in ids:
-            send_fault(session, cluster, rid, fault)
+            put_fault(session, cluster, rid, fault)
         while time.monotonic() - t0 < duration_s:
             time.sleep(0.1)
         history = [(t - t0, m) for t, m in monitor.snapshot() if t >= t0]
@@ -177,7 +172,7 @@ def detection(log_dir: str) -> dict:
         _until(mode("running"), 30.0)
         time.sleep(5.0)
         t0 = time.monotonic()
-        send_fault(session, cluster, "r1", {"direction": "to_robot", "partition": True,
+        put_fault(session, cluster, "r1", {"direction": "to_robot", "partition": True,
                                             "for_s": 2.0})
         out["partition_r1_watchdog_reported_s"] = _until(lambda: any(
             m.id == "r1" and "watchdog" in m.flags for m in states.since(t0)))

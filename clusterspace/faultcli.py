@@ -263,6 +263,13 @@ def fault_message(robot_id, spec, seq, t_s):
                               t=float(t_s), spec=dict(spec)))
 
 
+def put_fault(session, cluster, robot_id, spec):
+    """Publish ``spec`` as ``robot_id``'s fault frame on an open zenoh ``session`` (no
+    confirmation; ``seq`` from the wall clock in microseconds, like the tool's)."""
+    session.put(keys.fault_key(cluster, robot_id),
+                fault_message(robot_id, spec, int(time.time() * 1e6), time.monotonic()))
+
+
 def show_table(rows):
     """Text table of ``{robot: {"present": bool, "answered": bool, "fault": map|None}}``."""
     lines = ["%-12s %-8s %s" % ("robot", "present", "fault")]

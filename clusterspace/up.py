@@ -138,11 +138,9 @@ def status_line(msg, elapsed_s):
 
 def _send_fault(session, cluster, robot_id, spec):
     """Publish one ``fault`` frame (what ``cluster fault set`` sends) on ``session``."""
-    from protocol.messages import Fault
+    from clusterspace.faultcli import put_fault
     try:
-        session.put(keys.fault_key(cluster, robot_id),
-                    codec.encode(Fault(id=robot_id, seq=int(time.time() * 1e6), t=0.0,
-                                       spec=dict(spec))))
+        put_fault(session, cluster, robot_id, spec)
     except Exception as exc:  # noqa: BLE001 - zenoh errors: reported, the run goes on
         log.warning("could not send the fault for %s: %s", robot_id, exc)
 

@@ -2,30 +2,20 @@
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import time
 
 import pytest
 
-
-def free_port():
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from benchmarks.common import free_port  # noqa: F401 (the tests import it from here)
+from clusterspace.up import wait_for_port as port_open
 
 
 def wait_for_port(port, timeout_s=15.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)
-    raise AssertionError("nothing listens on 127.0.0.1:%d after %.0f s" % (port, timeout_s))
+    """Wait until something listens on 127.0.0.1:``port`` (AssertionError after
+    ``timeout_s``)."""
+    if not port_open("127.0.0.1", port, timeout_s):
+        raise AssertionError("nothing listens on 127.0.0.1:%d after %.0f s" % (port, timeout_s))
 
 
 class Processes:

@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from benchmarks.common import free_port
 from clusterspace.linkkeys import new_keys
 from clusterspace.up import StatusMonitor
 from protocol import codec
@@ -17,9 +18,8 @@ pytestmark = pytest.mark.integration
 
 
 def free_udp_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A UDP port on 127.0.0.1 that nothing is bound to right now."""
+    return free_port(socket.SOCK_DGRAM)
 
 
 def test_udp_agents_converge_through_the_gateway_and_stop_when_it_dies(processes, router,

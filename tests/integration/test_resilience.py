@@ -8,9 +8,8 @@ import time
 
 import pytest
 
+from clusterspace.faultcli import put_fault
 from clusterspace.up import StatusMonitor
-from protocol import codec, keys
-from protocol.messages import Fault
 from protocol.zenoh_link import make_config, open_session
 from tests.integration.test_cluster_processes import POSES, StateWatcher, wait_converged
 
@@ -43,8 +42,7 @@ def send_fault(router, cluster, rid, spec):
     """Publish a fault frame for ``rid`` (what ``cluster fault`` sends)."""
     session = open_session(make_config("client", connect=[router]))
     try:
-        session.put(keys.fault_key(cluster, rid),
-                    codec.encode(Fault(id=rid, seq=1, t=0.0, spec=spec)))
+        put_fault(session, cluster, rid, spec)
         time.sleep(0.1)  # let the put leave before the session closes
     finally:
         session.close()
