@@ -32,7 +32,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import signal
 import statistics
 import sys
@@ -40,7 +39,7 @@ import tempfile
 import threading
 import time
 
-from benchmarks.common import free_port
+from benchmarks.common import free_port, machine
 from clusterspace.faultcli import put_fault
 from clusterspace.up import Child, StatusMonitor, cli_argv, default_poses, wait_for_port
 from protocol import codec, keys
@@ -223,8 +222,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.detection:
         with tempfile.TemporaryDirectory() as log_dir:
-            print(json.dumps({"machine": platform.processor() or platform.machine(),
-                              "python": platform.python_version(),
+            print(json.dumps({"machine": machine(),
                               "detection_s": detection(log_dir)}, indent=2))
         return 0
     fault = {"direction": "both", "loss": args.loss, "delay_s": args.delay_ms / 1000.0,
@@ -242,8 +240,7 @@ def main(argv=None) -> int:
             key: statistics.fmean(r[key] for r in mine)
             for key in ("rms_d_c_m", "max_d_c_m", "watchdog_fraction",
                         "degraded_fraction")}
-    print(json.dumps({"machine": platform.processor() or platform.machine(),
-                      "python": platform.python_version(), "fault": fault,
+    print(json.dumps({"machine": machine(), "fault": fault,
                       "duration_s": args.duration, "settle_s": args.settle,
                       "summary": summary, "runs": runs}, indent=2))
     return 0

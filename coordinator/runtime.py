@@ -436,9 +436,9 @@ class CoordinatorRuntime(object):
                 self._request_info(track, now_s)
 
     def robot_ok(self, track, now_s):
-        """A robot is ok while its token is alive, its newest state is fresh and -- once
-        the cluster has started -- it does not report its command watchdog tripped (its
-        commands do not reach it: a one-way partition)."""
+        """A robot is ok while its token is alive, its newest state is fresh and it does not
+        report its command watchdog tripped after applying our commands (they no longer
+        reach it: a one-way partition)."""
         if not (track.present and track.age_s(now_s) <= self.config.state_timeout_s):
             return False
         return not self._watchdog_counts(track)
