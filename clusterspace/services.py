@@ -8,7 +8,6 @@ constructed from typed configs.
 import logging
 import os
 import sys
-import threading
 import time
 
 if sys.version_info >= (3, 11):
@@ -37,51 +36,10 @@ log = logging.getLogger(__name__)
 WAKE_ENV = "CLUSTERSPACE_WAKE"
 
 
-class Doorbell(object):
-    """Wraps a zenoh link's inbox so that every frame put in it rings an event: the
-    link's loop sleeps in :meth:`wait` (installed as the link's ``wait_frames``) instead
-    of a fixed sleep and runs the moment a frame arrives.
-
-    The inbox is the one the zenoh callbacks fill (``link._inbox``, with ``put``,
-    ``drain`` and ``overflowed``); frames put in the wrapped inbox before the swap are
-    still drained through the wrapper, so none is lost."""
-
-    def __init__(self, inbox):
-        self._inner = inbox
-        self._event = threading.Event()
-
-    def put(self, item):  # zenoh's thread
-        self._inner.put(item)
-        self._event.set()
-
-    def drain(self):
-        return self._inner.drain()
-
-    @property
-    def overflowed(self):
-        return self._inner.overflowed
-
-    def wait(self, timeout_s):
-        """Block until a frame was put since the last call or ``timeout_s`` passed;
-        True if a frame was.  (The event is cleared before the caller drains, so a
-        frame that comes in between rings again.)"""
-        rang = self._event.wait(max(0.0, timeout_s))
-        self._event.clear()
-        return rang
-
-
-def install_doorbell(link):
-    """Give a zenoh ``link`` ``wait_frames`` (a :class:`Doorbell` on its inbox); returns
-    the link.  Does nothing when ``CLUSTERSPACE_WAKE=0`` or the link has no inbox."""
-    if os.environ.get(WAKE_ENV, "1").strip() in ("0", "false", "no", "off"):
-        return link
-    inbox = getattr(link, "_inbox", None)
-    if inbox is None or not hasattr(inbox, "put") or not hasattr(inbox, "drain"):
-        return link
-    bell = Doorbell(inbox)
-    link._inbox = bell
-    link.wait_frames = bell.wait
-    return link
+def wake_enabled():
+    """Event-driven real-time loops (``wait_frames`` on the zenoh links) unless
+    ``CLUSTERSPACE_WAKE=0``."""
+    return os.environ.get(WAKE_ENV, "1").strip() not in ("0", "false", "no", "off")
 
 
 def run_router(listen, stop, certs=None, cluster="demo"):
@@ -120,10 +78,10 @@ def build_agent_link(config):
     """The agent's link named by ``config.link``: zenoh (mutual TLS as the robot's own
     identity when ``config.certs`` is set), or UDP to a gateway."""
     if config.link == "zenoh":
-        return install_doorbell(ZenohAgentLink(
+        return ZenohAgentLink(
             config.robot_id, cluster=config.cluster, router=config.router,
-            lease_ms=config.lease_ms,
-            zenoh_extra=zenoh_security(config.certs, config.robot_id, config.router)))
+            lease_ms=config.lease_ms, wake=wake_enabled(),
+            zenoh_extra=zenoh_security(config.certs, config.robot_id, config.router))
     return build_udp_link(config)
 
 
@@ -196,9 +154,9 @@ def run_coordinator(config, stop, link=None):
                           "shape variables" % (reference.n_pose - 3, config.kind,
                                                len(config.robots), cluster.n_pose - 3))
     if link is None:
-        link = install_doorbell(ZenohCoordinatorLink(
-            cluster=config.cluster, router=config.router,
-            zenoh_extra=zenoh_security(config.certs, COORDINATOR, config.router)))
+        link = ZenohCoordinatorLink(
+            cluster=config.cluster, router=config.router, wake=wake_enabled(),
+            zenoh_extra=zenoh_security(config.certs, COORDINATOR, config.router))
     # wall-clock microseconds: a restarted coordinator's commands outrank the old ones
     runtime = CoordinatorRuntime(config, cluster, build_controller(config, cluster),
                                  reference, link,

@@ -93,11 +93,21 @@ class _Inbox(object):
     def __init__(self, maxlen=INBOX_FRAMES):
         self._q = collections.deque(maxlen=maxlen)
         self.overflowed = 0
+        self._arrived = threading.Event()
 
     def put(self, item):
         if len(self._q) == self._q.maxlen:
             self.overflowed += 1
         self._q.append(item)
+        self._arrived.set()
+
+    def wait(self, timeout_s):
+        """Block until a frame was put since the last call or ``timeout_s`` passed; True
+        if one was.  (Cleared before the caller drains: a frame arriving in between
+        rings again.)"""
+        arrived = self._arrived.wait(max(0.0, timeout_s))
+        self._arrived.clear()
+        return arrived
 
     def drain(self):
         out = []
@@ -136,7 +146,7 @@ class ZenohAgentLink(AgentLink):
     """Agent side over zenoh.  ``router`` is the endpoint, e.g. ``tcp/127.0.0.1:7447``."""
 
     def __init__(self, robot_id, cluster=keys.DEFAULT_CLUSTER, router="tcp/127.0.0.1:7447",
-                 lease_ms=1000, session=None, zenoh_extra=None):
+                 lease_ms=1000, session=None, zenoh_extra=None, wake=False):
         self.robot_id = keys.validate_id(robot_id)
         self.cluster = keys.validate_id(cluster, "cluster name")
         self._own_session = session is None
@@ -145,6 +155,8 @@ class ZenohAgentLink(AgentLink):
                                                extra=zenoh_extra))
         self.session = session
         self._inbox = _Inbox()
+        if wake:  # the real-time loop sleeps until a frame arrives (agents.runtime)
+            self.wait_frames = self._inbox.wait
         self._info = None
         self._closed = False
         self._coordinator = _Presence()
@@ -231,13 +243,15 @@ class ZenohCoordinatorLink(CoordinatorLink):
     """Coordinator side over zenoh for the cluster named ``cluster``."""
 
     def __init__(self, cluster=keys.DEFAULT_CLUSTER, router="tcp/127.0.0.1:7447",
-                 session=None, announce=True, zenoh_extra=None):
+                 session=None, announce=True, zenoh_extra=None, wake=False):
         self.cluster = keys.validate_id(cluster, "cluster name")
         self._own_session = session is None
         if session is None:
             session = open_session(make_config("client", connect=[router], extra=zenoh_extra))
         self.session = session
         self._inbox = _Inbox(maxlen=INBOX_FRAMES * 4)
+        if wake:  # the real-time loop ticks when the states arrive (coordinator.runtime)
+            self.wait_frames = self._inbox.wait
         self._closed = False
         self._presence = _Presence()
         self._cmd_pubs = {}
