@@ -10,7 +10,9 @@ pytestmark = pytest.mark.integration
 
 
 def test_loop_latency_bench_runs_and_reports_every_figure(tmp_path):
-    out = bench_latency.measure_loop_latency(quick=True, duration_s=2.0,
+    # 6 s, not 2: the agents record from their start, and the first rounds (before they
+    # line up) can exceed the histogram (> 100 ms, p99 = inf) when they are >= 1 % of it
+    out = bench_latency.measure_loop_latency(quick=True, duration_s=6.0,
                                              log_dir=str(tmp_path))
     for key in ("p50", "p99", "floor_p50", "floor_p99"):
         assert out[key] is not None and math.isfinite(out[key]) and out[key] > 0.0, key
