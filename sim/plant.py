@@ -42,6 +42,14 @@ wheel does not).  Reaching the other side is a plastic impact that conserves the
 momentum of motor and body.  Mode changes are resolved at the physics step (1 ms); within a
 step the dynamics are smooth and integrated with classical fixed-step RK4.
 
+**Closed-form spans.**  Where the model is linear - both gears engaged, the robot free, no
+centre-of-mass offset or external force, both wheels outside the friction band (there
+``tanh`` is exactly +-1 in double precision) - the plant jumps up to ten physics steps at
+once by the exact solution of the wheel dynamics (two real modes) and a Gauss-Legendre
+quadrature of the pose; bounds proven before each span keep it from jumping over a gear
+separation or into the friction band (:meth:`RobotPlant._exact_steps`).  The steps it
+lands on are the same 1 ms grid; ``RobotPlant(..., exact=False)`` uses RK4 throughout.
+
 **Sensors.**  The encoder reads the motor-side angle ``theta_wheel + gap``, quantised to
 ``encoder_resolution_rad`` (1 degree); the speed reading is the motor speed plus optional
 Gaussian noise, quantised to ``speed_resolution_radps`` (ev3dev reports counts/s).
@@ -363,14 +371,69 @@ def torque_rhs(
     return [v * math.cos(theta), v * math.sin(theta), w, dwl, dwr, wl, wr, dwl, dwr, 0.0, 0.0]
 
 
+#: :meth:`RobotPlant._exact_steps` needs ``|omega| >= SATURATED * friction_smoothing_radps``:
+#: from tanh(19.1) on, tanh is exactly 1.0 in double precision.
+SATURATED = 20.0
+#: longest span (physics steps) of one closed-form step, so the pose quadrature stays exact
+EXACT_SPAN_STEPS = 10
+#: 4-point Gauss-Legendre nodes and weights on [-1, 1]
+_GAUSS4 = (
+    (-0.8611363115940526, 0.3478548451374538),
+    (-0.3399810435848563, 0.6521451548625461),
+    (0.3399810435848563, 0.6521451548625461),
+    (0.8611363115940526, 0.3478548451374538),
+)
+
+
+def _span_table(c: tuple, span_s: float, damp_left: float, damp_right: float):
+    """Modes of the engaged wheel dynamics and their exponentials over one span.
+
+    ``c``: the plant constants; ``span_s``: the span (s); ``damp_*``: each motor's damping
+    (N m s/rad, back-EMF or brake).  ``A = -G diag(damp_left, damp_right)``, ``G`` the
+    inverse of the engaged wheel-space inertia, has real eigenvalues (it is similar to a
+    symmetric negative-definite matrix).  Returns ``(span_s, lambda_1, lambda_2, V (4
+    entries, columns = eigenvectors), V^-1 (4), e^{lambda_k T} (2), (e^{lambda_k T}-1)/
+    lambda_k (2), nodes)`` with ``nodes`` the Gauss-Legendre ``(t_j, weight_j,
+    e^{lambda_k t_j}, (e^{lambda_k t_j}-1)/lambda_k)``, or False when the modes are
+    degenerate (no coupling between the wheels, or a double eigenvalue).
+    """
+    h11, h22, h12, jm = c[5], c[6], c[7], c[8]
+    a11, a22 = h11 + jm, h22 + jm
+    det = a11 * a22 - h12 * h12
+    g11, g22, g12 = a22 / det, a11 / det, -h12 / det
+    m11, m12 = -g11 * damp_left, -g12 * damp_right
+    m21, m22 = -g12 * damp_left, -g22 * damp_right
+    half = 0.5 * (m11 + m22)
+    delta = math.sqrt(max(0.0, 0.25 * (m11 - m22) ** 2 + m12 * m21))
+    if abs(m12) < 1e-12 * (abs(m11) + abs(m22)) or delta < 1e-9 * abs(half):
+        return False
+    l1, l2 = half + delta, half - delta
+    v11, v12, v21, v22 = m12, m12, l1 - m11, l2 - m11
+    det_v = v11 * v22 - v12 * v21
+    w11, w12, w21, w22 = v22 / det_v, -v12 / det_v, -v21 / det_v, v11 / det_v
+
+    def grow(t):
+        e_1, e_2 = math.exp(l1 * t), math.exp(l2 * t)
+        return e_1, e_2, math.expm1(l1 * t) / l1, math.expm1(l2 * t) / l2
+
+    e1, e2, i1, i2 = grow(span_s)
+    nodes = []
+    for xi, weight in _GAUSS4:
+        t = 0.5 * span_s * (1.0 + xi)
+        x1, x2, j1, j2 = grow(t)
+        nodes.append((t, 0.5 * span_s * weight, x1, x2, j1, j2))
+    return (span_s, l1, l2, v11, v12, v21, v22, w11, w12, w21, w22, e1, e2, i1, i2, tuple(nodes))
+
+
 class RobotPlant:
-    """A simulated robot advanced in fixed RK4 steps of ``params.step_s``.
+    """A simulated robot advanced in fixed steps of ``params.step_s`` (RK4, or closed form).
 
     ``RobotPlant(params, pose=(x_m, y_m, theta_rad), seed=None, disturbances=())``.
     Drive it with :meth:`set_duty` and :meth:`advance_to`; read :meth:`encoders`,
     :meth:`speeds`, :attr:`pose`.  ``seed`` seeds the speed-reading noise.  Disturbances are
     objects with ``start_s``, ``end_s``, ``hold`` (bool) and ``external`` (the 4-tuple of
-    :func:`plant_rhs`), e.g. :class:`sim.disturbances.Disturbance`.
+    :func:`plant_rhs`), e.g. :class:`sim.disturbances.Disturbance`.  ``exact`` (default
+    True): take closed-form spans where the model is linear (module docstring).
     """
 
     def __init__(
@@ -379,6 +442,7 @@ class RobotPlant:
         pose: Sequence[float] = (0.0, 0.0, 0.0),
         seed: Any = None,
         disturbances: Iterable[Any] = (),
+        exact: bool = True,
     ) -> None:
         self.params = PlantParams() if params is None else params
         if not isinstance(self.params, PlantParams):
@@ -412,6 +476,9 @@ class RobotPlant:
         self.held = False
         self._next_event_s = -math.inf
         self._update_disturbances()
+        #: take exact spans (:meth:`_exact_steps`) where the model is linear; False: RK4 only
+        self.exact = bool(exact)
+        self._spans: dict = {}
 
     # -- inputs ------------------------------------------------------------------------------
     def set_duty(self, left_pct: float, right_pct: float) -> tuple[float, float]:
@@ -480,7 +547,8 @@ class RobotPlant:
     def advance_to(self, t_s: float) -> int:
         """Integrate up to time ``t_s`` (s) in whole steps; returns the number of steps taken.
 
-        Steps with both gears engaged, the robot free and no disturbance change due take the
+        Steps with both gears engaged, the robot free and no disturbance change due take
+        :meth:`_exact_steps` (the closed-form solution, where the model is linear) or else the
         specialised :meth:`_engaged_steps` path (the same RK4, unrolled); every other step
         takes :meth:`step`.
         """
@@ -493,10 +561,112 @@ class RobotPlant:
                 if self._next_event_s < math.inf:
                     # stop before the step that starts a disturbance change
                     last = min(last, int(math.ceil(self._next_event_s / dt - 0.5)))
-                if last > self.steps and self._engaged_steps(last):
-                    continue
+                if last > self.steps:
+                    if self.exact and self._exact_steps(last):
+                        continue
+                    if self._engaged_steps(last):
+                        continue
             self.step()
         return self.steps - start
+
+    def _exact_steps(self, last: int) -> bool:
+        """Advance to step index ``last`` by the closed-form solution, if the model is linear.
+
+        Both gears engaged, the robot free, no centre-of-mass offset or external force, and
+        both wheels turning faster than ``SATURATED * friction_smoothing_radps`` in a fixed
+        direction: then ``tanh`` is exactly +-1 in floating point and the wheel dynamics are
+        linear with a constant input, ``omega_dot = A (omega - omega_ss)``, ``A = -G D``
+        (``G`` the inverse engaged inertia, ``D`` the motor damping).  The wheel speeds and
+        angles follow in closed form from the two real modes of ``A`` (exact: the same
+        values at each 1 ms step that the ODE itself has there, where RK4 is accurate to
+        ~1e-9); the pose is the integral of ``v cos(theta)``, ``v sin(theta)`` over speeds
+        and heading known exactly as functions of time, taken by 4-point Gauss-Legendre
+        quadrature per span of at most :data:`EXACT_SPAN_STEPS` steps (error below 1e-10 m
+        for EV3 parameters, see tests/sim/test_plant_exact.py).
+
+        Before stepping, rigorous lower bounds (each mode term lies between its values at
+        the ends of the span) prove that each wheel stays above the friction band and that
+        each gear keeps transmitting torque into its contact side for the whole span.
+        Returns False without stepping if that cannot be proven (or the modes are
+        degenerate): the RK4 paths then take these steps, one at a time.
+        """
+        if self._external != (0.0, 0.0, 0.0, 0.0):
+            return False
+        c = self._c
+        if c[4] != 0.0:  # centre-of-mass offset: Coriolis terms, not linear
+            return False
+        rl, rr, b = c[0], c[1], c[2]
+        jm, fric, roll, inv_s = c[8], c[13], c[14], c[15]
+        state = self.x
+        wl, wr = state[3], state[4]
+        thr = SATURATED / inv_s
+        if not (abs(wl) >= thr and abs(wr) >= thr):
+            return False
+        du_l, du_r = self.duty_pct
+        dl = c[10] if du_l == 0.0 else c[9]
+        dr = c[10] if du_r == 0.0 else c[9]
+        n = self.steps
+        count = min(last - n, EXACT_SPAN_STEPS)
+        key = (count, dl, dr)
+        table = self._spans.get(key)
+        if table is None:
+            table = self._spans[key] = _span_table(c, count * self.dt_s, dl, dr)
+        if table is False:
+            return False
+        (span_s, l1, l2, v11, v12, v21, v22, w11, w12, w21, w22, e1, e2, i1, i2, nodes) = table
+        ql = 1.0 if wl > 0.0 else -1.0
+        qr = 1.0 if wr > 0.0 else -1.0
+        fr = fric + roll
+        ss_l = (c[11] * du_l - fr * ql) / dl
+        ss_r = (c[12] * du_r - fr * qr) / dr
+        el, er = wl - ss_l, wr - ss_r
+        z1 = w11 * el + w12 * er
+        z2 = w21 * el + w22 * er
+        # the wheels stay out of the friction band: sigma_i omega_i(t) >= thr on the span
+        # (a mode term a e^{lambda t} with lambda < 0 lies between a e^{lambda T} and a)
+        a, bb = ql * v11 * z1, ql * v12 * z2
+        if ql * ss_l + (a if a < 0.0 else a * e1) + (bb if bb < 0.0 else bb * e2) < thr:
+            return False
+        a, bb = qr * v21 * z1, qr * v22 * z2
+        if qr * ss_r + (a if a < 0.0 else a * e1) + (bb if bb < 0.0 else bb * e2) < thr:
+            return False
+        if not self._rigid:
+            # transmitted torque u - fric sigma - d omega - J_m omega_dot keeps its side s:
+            # = roll sigma - sum_k (d + J_m lambda_k) V_ik z_k e^{lambda_k t}
+            sl, sr = self.contact
+            a = -sl * (dl + jm * l1) * v11 * z1
+            bb = -sl * (dl + jm * l2) * v12 * z2
+            if sl * roll * ql + (a if a < 0.0 else a * e1) + (bb if bb < 0.0 else bb * e2) <= 0.0:
+                return False
+            a = -sr * (dr + jm * l1) * v21 * z1
+            bb = -sr * (dr + jm * l2) * v22 * z2
+            if sr * roll * qr + (a if a < 0.0 else a * e1) + (bb if bb < 0.0 else bb * e2) <= 0.0:
+                return False
+        hrl, hrr, rlb, rrb = 0.5 * rl, 0.5 * rr, rl / b, rr / b
+        v_ss = hrl * ss_l + hrr * ss_r
+        w_ss = rrb * ss_r - rlb * ss_l
+        pv1, pv2 = (hrl * v11 + hrr * v21) * z1, (hrl * v12 + hrr * v22) * z2
+        pw1, pw2 = (rrb * v21 - rlb * v11) * z1, (rrb * v22 - rlb * v12) * z2
+        x, y, q = state[0], state[1], state[2]
+        cos, sin = math.cos, math.sin
+        for t_j, weight, x1, x2, j1, j2 in nodes:
+            v = v_ss + pv1 * x1 + pv2 * x2
+            heading = q + w_ss * t_j + pw1 * j1 + pw2 * j2
+            x += weight * v * cos(heading)
+            y += weight * v * sin(heading)
+        dal = ss_l * span_s + v11 * z1 * i1 + v12 * z2 * i2
+        dar = ss_r * span_s + v21 * z1 * i1 + v22 * z2 * i2
+        wl = ss_l + v11 * z1 * e1 + v12 * z2 * e2
+        wr = ss_r + v21 * z1 * e1 + v22 * z2 * e2
+        state[0], state[1], state[2] = x, y, q + rrb * dar - rlb * dal
+        state[3], state[4] = wl, wr
+        state[5] += dal
+        state[6] += dar
+        state[7], state[8] = wl, wr
+        n += count
+        self.steps = n
+        self.t_s = n * self.dt_s
+        return True
 
     def _engaged_steps(self, last: int) -> bool:
         """RK4 steps up to step index ``last`` while both gears stay engaged and the robot free.

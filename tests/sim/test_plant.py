@@ -737,14 +737,16 @@ def encoder_distance(plant):
 @pytest.mark.parametrize("slip", [0.0, 0.1, 0.3])
 def test_slip_shortens_the_true_distance(slip):
     """With equal slip s on both wheels the robot drives straight and travels (1 - s) times
-    the distance the encoders report (to one encoder count)."""
+    the distance the encoders report (to one encoder count).  Straight to rounding: the
+    closed-form spans sum two modes per wheel, so the heading may carry ~1e-16 rad."""
     p = rigid(left_slip=slip, right_slip=slip)
     plant = RobotPlant(p)
     drive(plant, (100.0, 100.0), 1.0)
     travelled = plant.pose[0]
     reported = encoder_distance(plant)
     assert reported > 0.3
-    assert plant.pose[1] == pytest.approx(0.0, abs=1e-12) and plant.pose[2] == 0.0
+    assert plant.pose[1] == pytest.approx(0.0, abs=1e-12)
+    assert plant.pose[2] == pytest.approx(0.0, abs=1e-12)
     count = p.wheel_radius_m * p.encoder_resolution_rad
     assert travelled == pytest.approx((1.0 - slip) * reported, abs=(1.0 - slip) * count)
 
