@@ -98,6 +98,7 @@ STATE_NAMES = (
 NX = len(STATE_NAMES)
 
 _DEG = math.pi / 180.0
+_INF = math.inf
 
 #: (lower bound, bound excluded, upper bound inclusive) per parameter; the default for
 #: fields not listed is "> 0, unbounded".
@@ -484,16 +485,16 @@ class RobotPlant:
     def set_duty(self, left_pct: float, right_pct: float) -> tuple[float, float]:
         """Apply duty cycles (clamped to -100..100, rounded to the duty resolution)."""
         res = self.params.duty_resolution_pct
-        out = []
-        for raw in (left_pct, right_pct):
-            value = float(raw)
-            if not math.isfinite(value):
-                raise ValueError("duty must be finite, got %r" % (raw,))
-            value = max(-100.0, min(100.0, value))
-            if res > 0.0:
-                value = round(value / res) * res
-            out.append(value + 0.0)  # no negative zero
-        self.duty_pct = (out[0], out[1])
+        left, right = float(left_pct), float(right_pct)
+        if not (-_INF < left < _INF and -_INF < right < _INF):
+            bad = left_pct if not -_INF < left < _INF else right_pct
+            raise ValueError("duty must be finite, got %r" % (bad,))
+        left = -100.0 if left < -100.0 else (100.0 if left > 100.0 else left)
+        right = -100.0 if right < -100.0 else (100.0 if right > 100.0 else right)
+        if res > 0.0:
+            left = round(left / res) * res
+            right = round(right / res) * res
+        self.duty_pct = (left + 0.0, right + 0.0)  # no negative zero
         return self.duty_pct
 
     def set_wheel_torque(self, left_nm: float, right_nm: float) -> None:
