@@ -11,6 +11,8 @@
 * ``sim_rtf`` - real-time factor of the lockstep simulator (:func:`sim.runner.run_scenario`,
   the full stack: 1 kHz plants, agent loops, coordinator, bus) for 2, 3, 10 and 100 robots
   (:func:`benchmarks.bench_sim.experiment`);
+* ``plant_rtf`` - the simulated robots alone, set up like the IR-SIM runs (fixed command,
+  poses read every 25 ms; :func:`plant_rtf`): the like-for-like counterpart of ``irsim_rtf``;
 * ``irsim_rtf`` - the same robot counts in IR-SIM (``pip install 'clusterspace[bench]'``;
   headless, diff-drive robots, 25 ms kinematic steps with a fixed command, states read back
   every step, no controller), or ``{"error": ...}`` when it is not installed or fails;
@@ -141,6 +143,39 @@ def sim_rtf(quick: bool, progress: Progress = _quiet) -> dict:
         progress("lockstep simulator, %d robots" % n)
         scenario = parse_scenario(experiment(n, duration_s))
         runs = [run_scenario(scenario).metrics["realtime_factor"] for _ in range(repeats)]
+        out[str(n)] = {"rtf": statistics.median(runs), "runs": runs, "duration_s": duration_s}
+    return out
+
+
+def plant_rtf(quick: bool, progress: Progress = _quiet) -> dict:
+    """Real-time factor of the simulated robots alone, set up as the IR-SIM runs are.
+
+    The like-for-like counterpart of ``irsim_rtf``: the same robot counts and start poses
+    (:func:`benchmarks.bench_sim.experiment`), one :class:`sim.plant.RobotPlant` each (1 kHz
+    physics, default EV3 parameters, closed-form spans where the model is linear), a fixed
+    command (27 % duty: ~0.1 m/s, IR-SIM's fixed 0.1 m/s), every plant advanced and its pose
+    read back every 25 ms; no agent, controller or bus.
+    """
+    from benchmarks.bench_sim import experiment
+    from sim.plant import RobotPlant
+
+    out: dict[str, Any] = {"physics_rate_hz": 1000.0, "step_s": PERIOD_S, "duty_pct": 27.0}
+    for n, (duration_s, repeats) in _sim_plan(quick).items():
+        progress("plants alone, %d robots" % n)
+        poses = [robot["pose"] for robot in experiment(n, duration_s)["robots"]]
+        runs = []
+        for _ in range(repeats):
+            plants = [RobotPlant(pose=pose) for pose in poses]
+            for plant in plants:
+                plant.set_duty(27.0, 27.0)
+            steps = int(round(duration_s / PERIOD_S))
+            start = time.perf_counter()
+            for k in range(1, steps + 1):
+                t_s = k * PERIOD_S
+                for plant in plants:
+                    plant.advance_to(t_s)
+                    plant.pose  # noqa: B018 (read back, as the IR-SIM runs do)
+            runs.append(round(duration_s / (time.perf_counter() - start), 2))
         out[str(n)] = {"rtf": statistics.median(runs), "runs": runs, "duration_s": duration_s}
     return out
 
@@ -435,6 +470,7 @@ PARTS = (
     ("controller_step_us", controller_step_us),
     ("loop_latency_ms", loop_latency_ms),
     ("sim_rtf", sim_rtf),
+    ("plant_rtf", plant_rtf),
     ("coordinator_tick_ms", coordinator_tick_ms),
     ("agent_tick_us", agent_tick_us),
     ("agent_rss_mb", agent_rss_mb),
@@ -442,7 +478,7 @@ PARTS = (
 )
 #: the order of the keys in the result
 KEYS = ("date", "quick", "machine", "controller_step_us", "loop_latency_ms", "sim_rtf",
-        "irsim_rtf", "coordinator_tick_ms", "agent_tick_us", "agent_rss_mb", "wall_s")
+        "plant_rtf", "irsim_rtf", "coordinator_tick_ms", "agent_tick_us", "agent_rss_mb", "wall_s")
 
 
 def run_suite(quick: bool = False, progress: Progress | None = None) -> dict:
@@ -513,13 +549,13 @@ def format_table(result: dict) -> str:
                      % (_fmt(lat.get("p50")), _fmt(lat.get("p99")),
                         _fmt(lat.get("floor_p50")), _fmt(lat.get("floor_p99"))))
     lines.append("")
-    sim, irs = result["sim_rtf"], result["irsim_rtf"]
-    lines.append("real-time factor       lockstep sim   IR-SIM")
+    sim, plants, irs = result["sim_rtf"], result["plant_rtf"], result["irsim_rtf"]
+    lines.append("real-time factor    lockstep sim (full stack)   plants alone   IR-SIM")
     for n in SIM_COUNTS:
-        ours = sim.get(str(n), {}).get("rtf") if isinstance(sim, dict) else None
-        theirs = irs.get(str(n), {}).get("rtf") if isinstance(irs, dict) else None
-        lines.append("  %4d robots %16s %8s" % (n, _fmt(ours, "x"), _fmt(theirs, "x")))
-    for key in ("sim_rtf", "irsim_rtf"):
+        row = [part.get(str(n), {}).get("rtf") if isinstance(part, dict) else None
+               for part in (sim, plants, irs)]
+        lines.append("  %4d robots %29s %14s %8s" % ((n,) + tuple(_fmt(v, "x") for v in row)))
+    for key in ("sim_rtf", "plant_rtf", "irsim_rtf"):
         if error_of(key):
             lines.append("  %s error: %s" % (key, error_of(key)))
     lines.append("")

@@ -48,6 +48,7 @@ def test_quick_json_has_every_key(quick_run):
 
     for n in COUNTS:
         assert out["sim_rtf"][n]["rtf"] > 0
+        assert out["plant_rtf"][n]["rtf"] > 0
     irsim = out["irsim_rtf"]
     if "error" in irsim:  # the bench extra is optional
         assert isinstance(irsim["error"], str) and irsim["error"]
