@@ -61,6 +61,8 @@ its predecessor (its command ``seq`` starts above the old one, see
 :class:`CoordinatorRuntime`).
 """
 
+import array
+import bisect
 import collections
 import json
 import logging
@@ -131,8 +133,8 @@ class RobotTrack(object):
 
     __slots__ = ("robot_id", "state", "received_s", "truth", "truth_seq", "states",
                  "rejected", "cmd_seq_sent", "present", "info", "info_requested_s", "lost",
-                 "_window", "_rtt_samples", "_sent", "_echoed_cmd_seq", "fault_text",
-                 "rejoined_until_s")
+                 "_window_s", "_window_seq", "_rtt_samples", "_sent", "_echoed_cmd_seq",
+                 "fault_text", "rejoined_until_s")
 
     def __init__(self, robot_id):
         self.robot_id = robot_id
@@ -149,9 +151,13 @@ class RobotTrack(object):
         self.lost = 0  # states missing from seq gaps, cumulative
         self.fault_text = ""  # the robot's active fault (from its info), "" none
         self.rejoined_until_s = -math.inf  # token came back: till then a seq may restart
-        self._window = collections.deque()  # (received_s, seq) of the last RATE_WINDOW_S
+        # receive times and seqs of the states of the last RATE_WINDOW_S, oldest first
+        # (arrays and a plain dict of numbers: nothing a garbage collection has to walk,
+        # which at 1000 robots was ~11 ms of every full collection)
+        self._window_s = array.array("d")
+        self._window_seq = array.array("q")
         self._rtt_samples = collections.deque(maxlen=RTT_SAMPLES)
-        self._sent = collections.OrderedDict()  # cmd seq -> send time
+        self._sent = {}  # cmd seq -> send time, oldest first (insertion order)
         self._echoed_cmd_seq = None
 
     def age_s(self, now_s):
@@ -165,7 +171,8 @@ class RobotTrack(object):
         self.state = msg
         self.received_s = now_s
         self.states += 1
-        self._window.append((now_s, msg.seq))
+        self._window_s.append(now_s)
+        self._window_seq.append(msg.seq)
         self._trim(now_s)
         if msg.cmd_seq != self._echoed_cmd_seq:
             self._echoed_cmd_seq = msg.cmd_seq
@@ -178,35 +185,38 @@ class RobotTrack(object):
         self.state = None
         self.received_s = None
         self.truth_seq = None
-        self._window.clear()
+        del self._window_s[:], self._window_seq[:]
         self._echoed_cmd_seq = None
         self.rejoined_until_s = -math.inf
 
     def sent(self, seq, now_s):
         """Remember that command ``seq`` left at ``now_s``."""
-        self._sent[seq] = now_s
-        while len(self._sent) > SENT_MEMORY:
-            self._sent.popitem(last=False)
+        sent = self._sent
+        sent[seq] = now_s
+        if len(sent) > SENT_MEMORY:
+            del sent[next(iter(sent))]
 
     def _trim(self, now_s):
-        while self._window and self._window[0][0] < now_s - RATE_WINDOW_S:
-            self._window.popleft()
+        times = self._window_s
+        if times and times[0] < now_s - RATE_WINDOW_S:
+            old = bisect.bisect_left(times, now_s - RATE_WINDOW_S)
+            del times[:old], self._window_seq[:old]
 
     def rate_hz(self, now_s):
         """States received per second over the last ``RATE_WINDOW_S``."""
         self._trim(now_s)
-        if not self._window:
+        if not self._window_s:
             return 0.0
-        return len(self._window) / RATE_WINDOW_S
+        return len(self._window_s) / RATE_WINDOW_S
 
     def loss(self, now_s):
         """Fraction of the states sent in the last ``RATE_WINDOW_S`` that did not arrive
         (from ``seq`` gaps; 1.0 when a robot that reported before has gone silent)."""
         self._trim(now_s)
-        if not self._window:
+        seqs = self._window_seq
+        if not seqs:
             return 0.0 if self.state is None else 1.0
-        first_seq, last_seq = self._window[0][1], self._window[-1][1]
-        return 1.0 - len(self._window) / float(last_seq - first_seq + 1)
+        return 1.0 - len(seqs) / float(seqs[-1] - seqs[0] + 1)
 
     @property
     def rtt_s(self):

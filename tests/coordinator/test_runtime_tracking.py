@@ -1,6 +1,7 @@
 """Coordinator runtime: presence, info discovery, rate/loss/round-trip tracking, the two
 degraded modes, and delay compensation (virtual clock, in-process bus)."""
 
+import gc
 import math
 
 import numpy as np
@@ -32,6 +33,29 @@ def test_rate_and_loss_from_seq_gaps_over_the_window():
     assert track.lost == 19  # one gap of 1 after every third state: seqs 3, 7, ..., 75
     # silence: the window empties and a robot that reported before shows total loss
     assert track.rate_hz(now + 2.1) == 0.0 and track.loss(now + 2.1) == 1.0
+
+
+def test_a_track_keeps_no_containers_a_garbage_collection_walks():
+    """What a track keeps per state and per command (the 2 s window, the 128 commands
+    sent) must not be containers the cyclic collector traverses: with 1000 robots those
+    made every full collection ~16 ms (11 ms of it these), a 25 ms p99 tick.  An array
+    holds raw numbers (the collector sees no elements in it); a plain dict of numbers is
+    untracked by the first collection."""
+    track = RobotTrack("r1")
+    for seq in range(200):
+        track.sent(seq, seq * 0.025)
+        track.accept(state(seq, cmd_seq=seq - 1), seq * 0.025 + 0.01)
+    gc.collect()
+    assert len(track._sent) == 128  # SENT_MEMORY, the newest
+    assert min(track._sent) == 200 - 128
+    assert not gc.is_tracked(track._sent)
+    for numbers in (track._window_s, track._window_seq):
+        assert all(isinstance(ref, type) for ref in gc.get_referents(numbers))
+    kept = len(track._window_s)
+    assert kept == len(track._window_seq) and 80 <= kept <= 81  # 2 s at 40 Hz
+    assert list(track._window_seq) == list(range(200 - kept, 200))
+    assert track.rate_hz(199 * 0.025 + 0.01) == pytest.approx(kept / 2.0)
+    assert track.loss(199 * 0.025 + 0.01) == 0.0
 
 
 def test_round_trip_is_the_median_time_from_a_command_to_its_first_echo():
