@@ -19,8 +19,9 @@ File layout (one MCAP file per recording, written by :class:`McapRecorder`):
   ``cluster``, ``channel`` and (robot topics) ``robot``.
 * **Encodings**: every message is one UTF-8 JSON object (message encoding ``"json"``).
   A protocol message is its decoded namedtuple as a map of its field names plus
-  ``"kind"`` (``"state"``, ``"cmd"``, ...), values as on the wire (SI units, see
-  ``docs/protocol.md``).  A rejection is ``{"kind": "rejected", "channel", "robot",
+  ``"kind"`` (``"state"``, ``"cmd"``, ...) and the kind's optional fields
+  (``codec.OPTIONAL_DEFAULTS``: a command's ``state_seq``), values as on the wire (SI
+  units, see ``docs/protocol.md``).  A rejection is ``{"kind": "rejected", "channel", "robot",
   "reason", "error", "size_bytes"}``; an event is ``{"kind": "event", "name", "robot",
   "data"}``.
 * **Schemas**: schema encoding ``"jsonschema"``, one schema per message kind named after
@@ -217,24 +218,42 @@ _KIND_FIELDS = {
 }
 
 
-def _object_schema(kind, description, properties):
+#: Optional fields (codec.OPTIONAL_DEFAULTS) per kind: recorded with the value the frame
+#: carried, or the default a frame without one means; not required by the schema (older
+#: recordings lack them).
+_OPTIONAL_FIELDS = {
+    "cmd": {
+        "state_seq": {
+            "type": "integer",
+            "minimum": -1,
+            "description": "seq of the robot's state the command was computed from, -1 if "
+            "unknown (the agent times the loop with it)",
+        },
+    },
+}
+
+
+def _object_schema(kind, description, properties, optional=None):
     props = {"kind": {"type": "string", "const": kind, "description": "record kind"}}
     props.update(properties)
+    required = list(props)
+    props.update(optional or {})
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": kind,
         "description": description,
         "type": "object",
         "properties": props,
-        "required": list(props),
+        "required": required,
     }
 
 
 def message_schema(kind: str) -> dict:
     """The JSON schema (a dict) of protocol message ``kind`` (one of ``messages.KINDS``).
 
-    Properties are ``"kind"`` and the message's fields in namedtuple order, all required.
-    Raises ``KeyError`` for an unknown kind or a field without a schema entry.
+    Properties are ``"kind"`` and the message's fields in namedtuple order, all required,
+    then the kind's optional fields (not required).  Raises ``KeyError`` for an unknown kind
+    or a field (optional ones included) without a schema entry.
     """
     cls = MESSAGE_TYPES[kind]
     own = _KIND_FIELDS[kind]
@@ -242,7 +261,10 @@ def message_schema(kind: str) -> dict:
     for name in cls._fields:
         fields[name] = own[name] if name in own else _COMMON_FIELDS[name]
     summary = (cls.__doc__ or kind).strip().splitlines()[0]
-    return _object_schema(kind, f"clusterspace v{SCHEMA_VERSION} {summary}", fields)
+    optional = _OPTIONAL_FIELDS.get(kind, {})
+    if set(optional) != set(codec.OPTIONAL_DEFAULTS.get(kind, {})):
+        raise KeyError("%s: optional fields %s need a schema entry" % (kind, sorted(optional)))
+    return _object_schema(kind, f"clusterspace v{SCHEMA_VERSION} {summary}", fields, optional)
 
 
 _NULLABLE_TEXT = {"type": ["string", "null"]}
@@ -449,8 +471,9 @@ class McapRecorder:
                     self._reject(t_ns, robot_id, channel, "robot_id", str(exc), payload)
                     return False
                 metadata = {"cluster": self.cluster, "channel": channel, "robot": robot_id}
+            extras = {}
             try:
-                msg = codec.decode(payload, expected_kind=kind)
+                msg = codec.decode(payload, expected_kind=kind, extras=extras)
             except DecodeError as exc:
                 self._reject(t_ns, robot_id, channel, "decode", str(exc), payload)
                 return False
@@ -460,6 +483,7 @@ class McapRecorder:
                 return False
             record = {"kind": kind}
             record.update(zip(msg._fields, msg))
+            record.update(extras)
             self._write(topic, kind, metadata, t_ns, record)
             self.messages += 1
             return True

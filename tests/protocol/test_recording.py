@@ -61,10 +61,13 @@ TRAFFIC = [
 ]
 
 
-def as_record(msg):
-    """What the recorder writes for ``msg``: its fields plus ``kind``."""
+def as_record(msg, **extras):
+    """What the recorder writes for ``msg``: its fields plus ``kind`` and the kind's optional
+    fields (``extras``, else the value a frame without them means)."""
     record = {"kind": msg.KIND}
     record.update(zip(msg._fields, codec.validate(msg)))
+    record.update(codec.OPTIONAL_DEFAULTS.get(msg.KIND, {}))
+    record.update(extras)
     return record
 
 
@@ -208,9 +211,29 @@ def test_messages_can_be_rebuilt_and_reencoded(tmp_path):
     path = tmp_path / "run.mcap"
     record_traffic(path)
     for got, (_t, _r, _c, msg, _topic) in zip(read_recording(path), TRAFFIC):
-        fields = {k: v for k, v in got.data.items() if k != "kind"}
+        optional = codec.OPTIONAL_DEFAULTS.get(got.kind, {})
+        fields = {k: v for k, v in got.data.items() if k != "kind" and k not in optional}
+        extras = {k: v for k, v in got.data.items() if k in optional}
         rebuilt = MESSAGE_TYPES[got.kind](**fields)
-        assert codec.decode(codec.encode(rebuilt)) == codec.validate(msg)
+        assert codec.decode(codec.encode(rebuilt, extras)) == codec.validate(msg)
+
+
+def test_a_commands_state_seq_is_recorded(tmp_path):
+    """The optional ``state_seq`` of a command (the state it was computed from) is kept,
+    and a command without one records the default -1; the schema knows the field but
+    does not require it (recordings made before it existed stay valid)."""
+    path = tmp_path / "run.mcap"
+    with McapRecorder(path) as rec:
+        rec.frame(1.0, "r1", CMD, codec.encode(CMD_MSG, {"state_seq": 41}))
+        rec.frame(1.1, "r1", CMD, codec.encode(CMD_MSG._replace(seq=8)))
+    first, second = read_recording(path)
+    assert first.data == as_record(CMD_MSG, state_seq=41)
+    assert second.data["state_seq"] == -1
+    for _schema, _channel, message in raw_messages(path):
+        assert schema_errors(SCHEMAS["cmd"], json.loads(message.data)) == []
+    old = {k: v for k, v in first.data.items() if k != "state_seq"}
+    assert schema_errors(SCHEMAS["cmd"], old) == []
+    assert schema_errors(SCHEMAS["cmd"], dict(first.data, state_seq=-2))
 
 
 def test_out_of_order_times_are_kept_and_read_sorted(tmp_path):
@@ -285,11 +308,13 @@ def test_one_jsonschema_per_kind_in_the_summary(tmp_path):
         assert doc["title"] == name
         assert doc["type"] == "object"
         assert doc["properties"]["kind"]["const"] == name
-        assert set(doc["required"]) == set(doc["properties"])
+        optional = codec.OPTIONAL_DEFAULTS.get(name, {})
+        assert set(doc["required"]) == set(doc["properties"]) - set(optional)
     for kind, cls in MESSAGE_TYPES.items():
         doc = json.loads(schemas[kind].data)
-        assert list(doc["properties"]) == ["kind", *cls._fields]
-        assert all(doc["properties"][f].get("description") for f in cls._fields)
+        optional = list(codec.OPTIONAL_DEFAULTS.get(kind, {}))
+        assert list(doc["properties"]) == ["kind", *cls._fields, *optional]
+        assert all(doc["properties"][f].get("description") for f in cls._fields + tuple(optional))
 
     by_id = {s.id: s.name for s in info.schemas.values()}
     for channel in info.channels.values():
