@@ -52,6 +52,7 @@ Brick-side module: Python 3.5 compatible, standard library + msgpack only.
 import collections
 import json
 import logging
+import os
 import time
 
 from protocol import codec
@@ -71,8 +72,14 @@ VERSION = "0.1.0"
 PUBLISHED_MEMORY = 16
 #: latency samples kept (the newest; count, mean and max cover all)
 LATENCY_SAMPLES = 4096
+#: environment variable: when "1", :func:`run_realtime` logs the kept loop latency
+#: samples with their times at exit (``loop_samples``; benchmarks window them)
+LATENCY_SAMPLES_ENV = "CLUSTERSPACE_LATENCY_SAMPLES"
 #: loop latencies the state phase follows (their median is the lead)
 PHASE_SAMPLES = 9
+#: the state phase moves by the median of this many newest phase errors (one command
+#: delayed by a hiccup of the network or the scheduler does not move it)
+PHASE_VOTES = 3
 
 
 #: histogram buckets: 0.05 ms wide below 5 ms, 1 ms wide up to 100 ms, then one more
@@ -102,28 +109,35 @@ def bucket_upper_ms(index):
 
 
 class LatencyStats(object):
-    """A bounded latency record: the newest ``size`` samples (s) in a ring, a fixed
-    histogram of every sample (0.05 ms buckets below 5 ms, 1 ms ones to 100 ms, then
-    one; records of several processes merge by adding it), and the count, sum and
-    maximum of every sample.  :meth:`summary` gives percentiles (nearest rank, over
-    the kept samples) in milliseconds."""
+    """A bounded latency record: the newest ``size`` samples (s) in a ring, each with
+    the local time it refers to when :meth:`add` was given one (``at_s``: for the loop
+    latency the state's publish time; a benchmark keeps a common window of several
+    records with it, :meth:`timed_samples`), a fixed histogram of every sample (0.05 ms
+    buckets below 5 ms, 1 ms ones to 100 ms, then one; records of several processes
+    merge by adding it), and the count, sum and maximum of every sample.
+    :meth:`summary` gives percentiles (nearest rank, over the kept samples) in
+    milliseconds."""
 
     def __init__(self, size=LATENCY_SAMPLES):
         self.size = int(size)
         self._ring = []
+        self._times = []
         self._next = 0
         self.count = 0
         self.total_s = 0.0
         self.max_s = 0.0
         self.hist = [0] * (_bucket(float("inf")) + 1)
 
-    def add(self, value_s):
+    def add(self, value_s, at_s=None):
+        """Record one sample ``value_s`` (s); ``at_s`` the local time it refers to."""
         value_s = float(value_s)
         self.hist[_bucket(1000.0 * value_s)] += 1
         if len(self._ring) < self.size:
             self._ring.append(value_s)
+            self._times.append(at_s)
         else:
             self._ring[self._next] = value_s
+            self._times[self._next] = at_s
             self._next = (self._next + 1) % self.size
         self.count += 1
         self.total_s += value_s
@@ -133,6 +147,12 @@ class LatencyStats(object):
     def samples(self):
         """The kept samples (s), oldest first."""
         return self._ring[self._next:] + self._ring[:self._next]
+
+    def timed_samples(self):
+        """The kept samples as ``(at_s, value_s)`` pairs, oldest first (``at_s`` None
+        for a sample added without a time)."""
+        times = self._times[self._next:] + self._times[:self._next]
+        return list(zip(times, self.samples()))
 
     def percentile_s(self, q):
         """The ``q`` quantile (0..1, nearest rank) of the kept samples, s; None if none."""
@@ -201,6 +221,8 @@ class AgentRuntime(object):
         # right before it is sent (after the tick's work), else it is the tick's now_s
         self.clock = None
         self._phase_latencies = collections.deque(maxlen=PHASE_SAMPLES)
+        self._phase_errors = collections.deque(maxlen=PHASE_VOTES)  # see _follow
+        self._followed_seq = None  # the state whose first command re-phased us
         self.link.set_info(self._info_frame(0.0))
 
     def _info_frame(self, now_s):
@@ -305,23 +327,48 @@ class AgentRuntime(object):
         if published_s is None:  # -1, an old coordinator, or a state long gone
             return
         latency_s = now_s - published_s
-        self.loop_latency.add(latency_s)
+        self.loop_latency.add(latency_s, published_s)
         self._pid_pending_s = published_s
-        if self.follow_commands and state_seq == self._state_seq:
+        if self.follow_commands and state_seq == self._state_seq and \
+                state_seq != self._followed_seq:
+            # (only the first command computed from a state: a second one -- the
+            # coordinator ticked again before our next state, e.g. catching up after
+            # a late tick -- says nothing about when it ticks on our states)
+            self._followed_seq = state_seq
             self._follow(latency_s, now_s)
 
     def _follow(self, latency_s, now_s):
-        """Re-phase the state schedule: next state at ``now_s + period - lead``, lead
-        the median recent loop latency (at most a tenth of the period).  Only for a
-        command computed from the newest state (the caller checks) within a period:
-        over a slow link, where commands answer older states, the own schedule stays."""
+        """Re-phase the state schedule towards ``now_s + period - lead``, lead the median
+        recent loop latency (at most a tenth of the period).  Only for a command computed
+        from the newest state (the caller checks) within a period: over a slow link,
+        where commands answer older states, the own schedule stays.
+
+        The schedule moves by the median of the last ``PHASE_VOTES`` phase errors (the
+        target minus the state due next), not to the newest target: a single command
+        late by a hiccup (a scheduler or network stall of a few ms) would otherwise
+        delay this robot's next state by as much, past the coordinator's late-tick
+        deadline, and the coordinator would tick without it (a stale command and a
+        round of waiting: three tail samples per hiccup).  Before that many commands
+        (start-up) it follows the newest one."""
         period = self.config.state_period_s
         if not 0.0 <= latency_s < period:
             return
         self._phase_latencies.append(latency_s)
         ordered = sorted(self._phase_latencies)
         lead = min(ordered[len(ordered) // 2], 0.1 * period)
-        self._state_origin_s = now_s + period - lead
+        due = self.next_state_due_s()
+        target = now_s + period - lead
+        if due is None:
+            due = target
+        errors = self._phase_errors
+        errors.append(target - due)
+        if len(errors) < PHASE_VOTES:
+            shift = errors[-1]
+        else:
+            shift = sorted(errors)[len(errors) // 2]
+        for i in range(len(errors)):  # (the errors are relative to the schedule)
+            errors[i] -= shift
+        self._state_origin_s = due + shift
         self._state_k = 0
 
     def next_state_due_s(self):
@@ -330,12 +377,19 @@ class AgentRuntime(object):
             return None
         return self._state_origin_s + self._state_k * self.config.state_period_s
 
-    def latency_summary(self):
+    def latency_summary(self, samples=False):
         """The loop latency record as a JSON-ready dict: ``robot``, ``loop`` (state
         published -> command computed from it accepted) and ``pid`` (-> in force at the
-        wheel PID), each :meth:`LatencyStats.summary`."""
-        return {"robot": self.robot_id, "loop": self.loop_latency.summary(),
-                "pid": self.pid_latency.summary()}
+        wheel PID), each :meth:`LatencyStats.summary`; with ``samples``, also
+        ``loop_samples``: ``{"published_s": [...], "latency_s": [...]}``, the kept loop
+        samples with the publish time of their state (local clock, oldest first)."""
+        out = {"robot": self.robot_id, "loop": self.loop_latency.summary(),
+               "pid": self.pid_latency.summary()}
+        if samples:
+            timed = [(t, v) for t, v in self.loop_latency.timed_samples() if t is not None]
+            out["loop_samples"] = {"published_s": [round(t, 6) for t, _v in timed],
+                                   "latency_s": [round(v, 7) for _t, v in timed]}
+        return out
 
     @property
     def fault_active(self):
@@ -356,7 +410,7 @@ class AgentRuntime(object):
         self._check_fault_expiry(now_s)
         self.core.tick(now_s)
         if self._pid_pending_s is not None:
-            self.pid_latency.add(now_s - self._pid_pending_s)
+            self.pid_latency.add(now_s - self._pid_pending_s, self._pid_pending_s)
             self._pid_pending_s = None
         # states at start + k * period (no accumulated float drift); a half-tick of
         # tolerance so a state period equal to the tick period publishes every tick
@@ -373,6 +427,7 @@ class AgentRuntime(object):
             if now_s - due > period:  # overran by more than a period: skip the backlog
                 self._state_origin_s = now_s
                 self._state_k = 1
+                self._phase_errors.clear()  # relative to the old schedule
 
     def _publish(self, now_s):
         core = self.core
@@ -471,7 +526,8 @@ def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=tim
     The motors are stopped on every exit path, including exceptions, which are
     re-raised after the stop; then the rejection counters (:meth:`AgentRuntime.counters`)
     are logged as one line ``[<id>] agent counters: <JSON>`` and the loop latency
-    (:meth:`AgentRuntime.latency_summary`) as ``[<id>] agent loop latency: <JSON>``.
+    (:meth:`AgentRuntime.latency_summary`; with its samples when the environment has
+    ``CLUSTERSPACE_LATENCY_SAMPLES=1``) as ``[<id>] agent loop latency: <JSON>``.
     Returns the overrun count.
     """
     try:
@@ -483,7 +539,8 @@ def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=tim
         try:
             log.info("[%s] agent counters: %s", runtime.robot_id,
                      json.dumps(runtime.counters(), sort_keys=True))
+            samples = os.environ.get(LATENCY_SAMPLES_ENV, "").strip() == "1"
             log.info("[%s] agent loop latency: %s", runtime.robot_id,
-                     json.dumps(runtime.latency_summary(), sort_keys=True))
+                     json.dumps(runtime.latency_summary(samples), sort_keys=True))
         except Exception as exc:  # reporting must not hide the real exit reason
             log.warning("[%s] agent counters unavailable: %s", runtime.robot_id, exc)

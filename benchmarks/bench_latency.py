@@ -13,8 +13,9 @@ What is measured, all on the one CLOCK_MONOTONIC every process of this machine s
   coordinator's wait for its tick, its tick (decode, cluster maps, controller, encode)
   and the agent's wait until it takes the command. Each agent records it
   (:class:`agents.runtime.LatencyStats`) and logs it at exit (``agent loop latency:``);
-  the histograms of the three agents are merged here (0.05 ms buckets: a percentile is
-  the upper bound of its bucket). ``pid_p50``/``pid_p99``: the same up to the wheel PID's
+  the samples of the three agents are merged here (the bench runs them with
+  ``CLUSTERSPACE_LATENCY_SAMPLES=1``: they log their kept samples with the publish
+  time of each state). ``pid_p50``/``pid_p99``: the same up to the wheel PID's
   next tick, where the new set-point takes effect (the inner loop samples at 10 ms).
 * **floor** (``floor_p50``, ``floor_p99``, ms): the *round trip* of a ping-pong between
   two processes through the same router, payload as big as a state frame -- the same
@@ -22,6 +23,26 @@ What is measured, all on the one CLOCK_MONOTONIC every process of this machine s
   best effort (as a state) at 40 Hz, the echo hands each ping from its zenoh callback to
   its own thread (as the runtimes do) and publishes it back reliable and express (as a
   command).
+
+**The window** (``window_s``, ``warmup_s``): both figures come from one window of the
+shared clock, from ``warmup_s`` (default 1 s) after the first ping to the last ping; a
+loop sample belongs to it by the publish time of its state, a floor sample by the send
+time of its ping.  The first second is steady-state hygiene applied to both alike: it
+holds the start-up transients of each -- the floor's first round trips over fresh
+zenoh routes (up to ~9 ms measured) and the cluster's first rounds, before the agents'
+state phases have lined up with the coordinator's ticks (up to ~30 ms; most of them
+come before the first ping anyway, as the pinger starts after the cluster runs) -- and
+the end cuts off the shutdown (the coordinator stops first: the agents' last commands
+answer states up to ~60 ms old).  Nothing else is dropped: a stall in the window
+counts, in both.  ``all_p50``/``all_p99`` are the loop figures of the agents' whole
+records (their histograms: start-up and shutdown included) for comparison;
+``pid_p50``/``pid_p99`` are whole-record figures too.  The loop figures of the window
+are nearest-rank percentiles of its samples, computed as the floor's.
+
+The bench process follows the cluster's ``status`` only until it runs and again after
+the floor has finished (``last_mode``): decoding 40 statuses a second, each right after
+the commands went out, would load the 2-core machine in the very window measured
+(measured: loop p99/floor p99 1.93-2.54 with it, 1.76-1.97 without, three runs each).
 
 ``--no-wake`` runs the cluster with ``CLUSTERSPACE_WAKE=0``: strictly periodic loops (a
 free-running 25 ms coordinator clock, commands taken on the agents' 10 ms ticks), the
@@ -42,12 +63,15 @@ import tempfile
 import threading
 import time
 
+from agents.runtime import LATENCY_SAMPLES_ENV as SAMPLES_ENV
 from benchmarks.common import free_port, machine
 
 ROBOTS = 3
 RATE_HZ = 40
 QUICK_S = 8.0
 FULL_S = 30.0
+#: start of the window after the first ping, s (applied to the loop and the floor alike)
+WARMUP_S = 1.0
 _LATENCY_LINE = re.compile(r"agent loop latency: (\{.*\})")
 
 
@@ -98,7 +122,8 @@ def run_echo(router: str, prefix: str, stop: threading.Event) -> None:
 
 def run_ping(router: str, prefix: str, payload_bytes: int, duration_s: float,
              rate_hz: float, stop: threading.Event) -> list:
-    """Ping at ``rate_hz`` for ``duration_s``; return the round trips (s)."""
+    """Ping at ``rate_hz`` for ``duration_s``; return ``(sent_s, round trip s)`` pairs
+    (``sent_s`` on the monotonic clock)."""
     import zenoh
     session = _session(router)
     got = {}
@@ -133,7 +158,7 @@ def run_ping(router: str, prefix: str, payload_bytes: int, duration_s: float,
                 bell.wait(0.5)
                 bell.clear()
             if k in got:
-                rtts.append(got.pop(k) - sent)
+                rtts.append((sent, got.pop(k) - sent))
             next_s += period
             delay = next_s - time.monotonic()
             if delay > 0:
@@ -153,8 +178,8 @@ def _child_main(argv) -> int:
     if argv[0] == "--echo":
         run_echo(argv[1], argv[2], stop)
         return 0
-    rtts = run_ping(argv[1], argv[2], int(argv[3]), float(argv[4]), RATE_HZ, stop)
-    print(json.dumps({"rtt_s": rtts}))
+    pings = run_ping(argv[1], argv[2], int(argv[3]), float(argv[4]), RATE_HZ, stop)
+    print(json.dumps({"sent_s": [t for t, _rtt in pings], "rtt_s": [rtt for _t, rtt in pings]}))
     return 0
 
 
@@ -183,6 +208,40 @@ def _hist_percentile(hist: dict, q: float):
     return items[-1][0]
 
 
+def in_window(pairs, start_s: float, end_s: float) -> list:
+    """The values of ``(time_s, value)`` pairs whose time is in ``[start_s, end_s]``."""
+    return [value for t, value in pairs if start_s <= t <= end_s]
+
+
+def window_of(sent_s, warmup_s: float):
+    """``(start_s, end_s)``: the window of the record (module docstring) from the
+    floor's ping send times; None without pings."""
+    if not sent_s:
+        return None
+    return sent_s[0] + warmup_s, sent_s[-1]
+
+
+def loop_pairs(summary: dict, start_s: float) -> list:
+    """``(published_s, latency_s)`` of one agent's logged samples; RuntimeError if its
+    ring no longer holds the start of the window (a run too long for it)."""
+    samples = summary.get("loop_samples")
+    if samples is None:
+        raise RuntimeError("agent %s logged no samples (CLUSTERSPACE_LATENCY_SAMPLES)"
+                           % summary.get("robot"))
+    pairs = list(zip(samples["published_s"], samples["latency_s"]))
+    if summary["loop"]["count"] > len(pairs) and (not pairs or pairs[0][0] > start_s):
+        raise RuntimeError("agent %s kept only its newest %d samples: the window is longer "
+                           "than its record" % (summary.get("robot"), len(pairs)))
+    return pairs
+
+
+def _figures(values_s) -> dict:
+    """``count``, ``p50_ms``, ``p99_ms``, ``max_ms`` of latencies in s."""
+    ms = [1000.0 * v for v in values_s]
+    return {"count": len(ms), "p50_ms": _percentile(ms, 0.5), "p99_ms": _percentile(ms, 0.99),
+            "max_ms": max(ms) if ms else None}
+
+
 def _merge(summaries, key):
     hist = {}
     for summary in summaries:
@@ -192,11 +251,13 @@ def _merge(summaries, key):
 
 
 def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
-                         wake: bool = True, log_dir: str | None = None) -> dict:
+                         wake: bool = True, log_dir: str | None = None,
+                         warmup_s: float = WARMUP_S) -> dict:
     """Run the cluster and the floor once; return the figures (module docstring).
 
-    ``duration_s`` overrides the run time (quick: 8 s, full: 30 s) counted from the
-    coordinator's first ``running`` status; ``wake`` False runs strictly periodic loops.
+    ``duration_s`` overrides the run time (quick: 8 s, full: 30 s: the floor's pinging,
+    which starts once the cluster runs); ``wake`` False runs strictly periodic loops;
+    ``warmup_s`` the start of the window after the first ping (both records alike).
     """
     from clusterspace.up import Child, StatusMonitor, cli_argv, wait_for_port
     from clusterspace.uplan import plan_from_robots
@@ -209,8 +270,9 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
     port = free_port()
     router = "tcp/127.0.0.1:%d" % port
     cluster = "lat%d" % port
-    env_wake = os.environ.get("CLUSTERSPACE_WAKE")
+    env_saved = dict((k, os.environ.get(k)) for k in ("CLUSTERSPACE_WAKE", SAMPLES_ENV))
     os.environ["CLUSTERSPACE_WAKE"] = "1" if wake else "0"
+    os.environ[SAMPLES_ENV] = "1"  # the agents log their samples: the window is cut here
     children = []
     monitor = None
     pinger = None
@@ -242,6 +304,10 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
             if dead:
                 raise RuntimeError("exited: %s (logs: %s)" % (", ".join(dead), log_dir))
             time.sleep(0.05)
+        # the bench itself stays out of the measurement: no status decoding in this
+        # process (40 a second, each right after the commands went out) while it runs
+        monitor.close()
+        monitor = None
         # the floor runs while the cluster runs: same router, same machine load
         prefix = "bench/%s" % cluster
         children.append(Child("echo", [sys.executable, "-m", "benchmarks.bench_latency",
@@ -261,6 +327,10 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
         except subprocess.TimeoutExpired:
             pinger.send_signal(signal.SIGINT)
             pinger.wait(10.0)
+        monitor = StatusMonitor(router, cluster)  # (the mode the cluster ended in)
+        deadline = time.monotonic() + 10.0
+        while monitor.latest() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
         last = monitor.latest()
     finally:
         if monitor is not None:
@@ -271,10 +341,11 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
         # coordinator, agents (they log their latency at exit), echo, then the router
         for child in children[1:] + children[:1]:
             child.stop()
-        if env_wake is None:
-            os.environ.pop("CLUSTERSPACE_WAKE", None)
-        else:
-            os.environ["CLUSTERSPACE_WAKE"] = env_wake
+        for key, value in env_saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
     summaries = []
     for rid, _pose in plan.robots:
         with open(os.path.join(log_dir, "agent-%s.log" % rid)) as fh:
@@ -283,23 +354,31 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
             raise RuntimeError("agent %s logged no latency (logs: %s)" % (rid, log_dir))
         summaries.append(json.loads(found[-1]))
     with open(ping_out) as fh:
-        rtts = json.loads(fh.read() or '{"rtt_s": []}')["rtt_s"]
+        pings = json.loads(fh.read() or '{"rtt_s": [], "sent_s": []}')
     if own_dir is not None:
         own_dir.cleanup()
-    loop = _merge(summaries, "loop")
+    window = window_of(pings["sent_s"], warmup_s)
+    if window is None:
+        raise RuntimeError("the floor's ping-pong got no answer")
+    start_s, end_s = window
+    loop_ms = [1000.0 * x for s in summaries for x in in_window(loop_pairs(s, start_s),
+                                                                 start_s, end_s)]
+    floor_ms = [1000.0 * x for x in in_window(zip(pings["sent_s"], pings["rtt_s"]),
+                                              start_s, end_s)]
+    loop_all = _merge(summaries, "loop")
     pid = _merge(summaries, "pid")
-    floor_ms = [1000.0 * x for x in rtts]
     return {
-        "p50": _hist_percentile(loop, 0.5), "p99": _hist_percentile(loop, 0.99),
-        "pid_p50": _hist_percentile(pid, 0.5), "pid_p99": _hist_percentile(pid, 0.99),
+        "p50": _percentile(loop_ms, 0.5), "p99": _percentile(loop_ms, 0.99),
         "floor_p50": _percentile(floor_ms, 0.5), "floor_p99": _percentile(floor_ms, 0.99),
-        "samples": sum(s["loop"]["count"] for s in summaries),
-        "floor_samples": len(floor_ms),
+        "samples": len(loop_ms), "floor_samples": len(floor_ms),
+        "warmup_s": warmup_s, "window_s": max(0.0, end_s - start_s),
+        "all_p50": _hist_percentile(loop_all, 0.5), "all_p99": _hist_percentile(loop_all, 0.99),
+        "all_samples": sum(s["loop"]["count"] for s in summaries),
+        "pid_p50": _hist_percentile(pid, 0.5), "pid_p99": _hist_percentile(pid, 0.99),
         "robots": ROBOTS, "rate_hz": RATE_HZ, "duration_s": run_s, "wake": wake,
         "payload_bytes": payload, "floor": "round trip (two hops, as the loop)",
-        "per_robot": {s["robot"]: {k: s["loop"][k] for k in ("count", "p50_ms", "p99_ms",
-                                                              "max_ms")}
-                      for s in summaries},
+        "per_robot": dict((s["robot"], _figures(in_window(loop_pairs(s, start_s), start_s,
+                                                            end_s))) for s in summaries),
         "last_mode": last.mode if last is not None else None,
         "machine": machine(),
     }
@@ -313,11 +392,14 @@ def main(argv=None) -> int:
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="8 s instead of 30 s")
     parser.add_argument("--duration", type=float, default=None, help="seconds to run")
+    parser.add_argument("--warmup", type=float, default=WARMUP_S,
+                        help="start of the window after the first ping, s (loop and "
+                             "floor alike; default %(default)s)")
     parser.add_argument("--no-wake", action="store_true",
                         help="strictly periodic loops (the design before wake-ups)")
     args = parser.parse_args(argv)
-    print(json.dumps(measure_loop_latency(args.quick, args.duration, not args.no_wake),
-                     indent=2))
+    print(json.dumps(measure_loop_latency(args.quick, args.duration, not args.no_wake,
+                                          warmup_s=args.warmup), indent=2))
     return 0
 
 

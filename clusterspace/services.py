@@ -5,6 +5,7 @@ controller, reference) and installs signal handlers; everything below it is
 constructed from typed configs.
 """
 
+import gc
 import logging
 import os
 import sys
@@ -34,6 +35,16 @@ log = logging.getLogger(__name__)
 #: ``CLUSTERSPACE_WAKE=0`` in the environment: no wake-ups, the loops are strictly
 #: periodic (the behaviour before event-driven scheduling; benchmarks compare the two)
 WAKE_ENV = "CLUSTERSPACE_WAKE"
+
+
+def settle_heap():
+    """Collect, then freeze the heap (:func:`gc.freeze`) before a real-time loop starts:
+    the modules, zenoh bindings and configs of start-up move to the permanent
+    generation, so the collections the loop's allocations trigger no longer walk them
+    (measured: single pauses of 1-4 ms in the agents and coordinator otherwise, each a
+    loop-latency tail sample when it hits between a state and its command)."""
+    gc.collect()
+    gc.freeze()
 
 
 def wake_enabled():
@@ -94,6 +105,7 @@ def run_agent(config, stop, link=None):
     except Exception:
         hardware.close()
         raise
+    settle_heap()
     return run_agent_loop(config, hardware, link, stop)
 
 
@@ -164,6 +176,7 @@ def run_coordinator(config, stop, link=None):
     log.info("coordinator up: cluster %s, robots %s, controller %s, period %.3f s",
              config.cluster, ",".join(config.robots), config.controller,
              config.control_period_s)
+    settle_heap()
     try:
         run_coordinator_realtime(runtime, config.control_period_s, stop)
         runtime.stop_all(time.monotonic())

@@ -54,7 +54,10 @@ of more than 256 cluster variables the first 256 with summary error figures.
 Scheduling: :meth:`step` is pure (the lockstep simulator calls it on a virtual clock).
 The real-time driver :func:`run_realtime` ticks every ``control_period_s``, or -- on a
 link with ``wait_frames`` -- as soon as every robot ok at the last tick has sent a newer
-state (between 0.8 and 1.2 periods after the previous tick), see :func:`_run_woken`.
+state (between 0.8 and 1.2 periods after the previous tick; up to 1.6 when no state of
+the round has come by then, a stall that delays them all), and after a late tick it
+answers the states that tick went without as soon as they arrive (a catch-up tick), see
+:func:`_run_woken`.
 
 A restarted coordinator picks running agents up as they are: it needs nothing from
 its predecessor (its command ``seq`` starts above the old one, see
@@ -757,27 +760,57 @@ def _error_figures(n, error):
     return {"dims": n, "error_rms": rms, "error_max_abs": max(finite) if finite else 0.0}
 
 
+#: event-driven driver: if no robot of the round has sent a newer state by the late
+#: tick's deadline, it waits until (1 + this) periods after the previous tick instead
+#: (a tick on no new state at all only repeats the previous commands, a period older)
+QUIET_TICK_FRACTION = 0.6
+
+
 def _run_woken(runtime, period_s, should_stop, clock, sleep):
     """The loop of :func:`run_realtime` on a link with ``wait_frames``: frames are taken
     as they arrive (:meth:`CoordinatorRuntime.ingest`), and a tick runs as soon as the
     round is complete (:meth:`CoordinatorRuntime.round_complete`: every robot ok at the
     last tick has sent a newer state) but not sooner than ``MIN_TICK_FRACTION`` periods
     after the previous tick, and at the latest ``1 + LATE_TICK_FRACTION`` periods after
-    it.  ``step(now_s)`` itself is unchanged (the lockstep simulator calls it on its
-    virtual clock)."""
+    it -- ``1 + QUIET_TICK_FRACTION`` periods if no robot of the round had sent a newer
+    state by then (a stall of the host or the network that delays every state: a tick
+    then would only answer the same states again, and when they come, they come in a
+    bunch).  ``step(now_s)`` itself is unchanged
+    (the lockstep simulator calls it on its virtual clock).
+
+    A *catch-up* tick follows a late one: the states the late tick went without (a
+    robot's state delayed past the deadline by a stall of the network or the host) are
+    answered the moment the last of them arrives, not a whole round later, and the
+    rate cap and the deadline still count from the late tick (so the next regular tick
+    keeps its cadence).  Without it, those states would wait most of a period, and the
+    agents, whose state phase follows the commands, would lock onto a coordinator that
+    ticks at its rate cap on states that arrived just after each tick (measured:
+    rounds of 17-25 ms loop latency after one stall of ~6 ms)."""
     min_gap_s = MIN_TICK_FRACTION * period_s
     max_gap_s = (1.0 + LATE_TICK_FRACTION) * period_s
+    quiet_gap_s = (1.0 + QUIET_TICK_FRACTION) * period_s
     overruns = 0
     last_s = None
+    missing = None  # after a late tick: {robot id: state seq} of those it went without
     while not should_stop():
         now = clock()
         runtime.ingest(now)
+        catch_up = missing is not None and _reported(runtime, missing)
         if last_s is not None:
-            deadline = last_s + (min_gap_s if runtime.round_complete() else max_gap_s)
-        if last_s is None or now >= deadline:
-            if last_s is not None and now - last_s > 2.0 * period_s:
-                overruns += 1
-            last_s = now
+            if runtime.round_complete():
+                deadline = last_s + min_gap_s
+            elif _quiet(runtime, last_s + max_gap_s):
+                deadline = last_s + quiet_gap_s
+            else:
+                deadline = last_s + max_gap_s
+        if catch_up or last_s is None or now >= deadline:
+            missing = None
+            if not catch_up:
+                if last_s is not None and now - last_s > 2.0 * period_s:
+                    overruns += 1
+                if last_s is not None and not runtime.round_complete():
+                    missing = _stale_robots(runtime)
+                last_s = now
             runtime.step(now)
             continue
         timeout = deadline - now
@@ -787,6 +820,39 @@ def _run_woken(runtime, period_s, should_stop, clock, sleep):
         else:
             wait(timeout)
     return overruns
+
+
+def _quiet(runtime, late_s):
+    """True while the round (not empty) had no newer state by ``late_s``: none yet, or
+    only ones that arrived after it (a stall that delayed every state: they come in a
+    bunch, and the tick waits for the bunch, not just its first)."""
+    if not runtime._round_ids:
+        return False
+    tracks = runtime.tracks
+    for rid in runtime._fresh:
+        if tracks[rid].received_s <= late_s:
+            return False
+    return True
+
+
+def _stale_robots(runtime):
+    """``{robot id: seq of its newest state}`` of the robots of the round that have not
+    sent a newer state (a late tick is about to go without them); None if none."""
+    stale = {}
+    for rid in runtime._round_ids - runtime._fresh:
+        state = runtime.tracks[rid].state
+        stale[rid] = state.seq if state is not None else -1
+    return stale or None
+
+
+def _reported(runtime, stale):
+    """True once every robot of ``stale`` (:func:`_stale_robots`) has a newer state."""
+    tracks = runtime.tracks
+    for rid, seq in stale.items():
+        state = tracks[rid].state
+        if state is None or state.seq <= seq:
+            return False
+    return True
 
 
 def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=time.sleep):
