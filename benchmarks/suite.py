@@ -318,8 +318,16 @@ class _TickRig:
 
 def tick_ms(n: int, ticks: int) -> dict:
     """p50/p99 (ms) of the coordinator's tick with ``n`` robots, its mode and counters, and
-    the full (generation 2) garbage collections seen meanwhile (count, longest ms)."""
+    the full (generation 2) garbage collections seen meanwhile (count, longest ms).
+
+    As in the coordinator service (:func:`clusterspace.services.settle_heap`), the heap
+    is collected and frozen once the runtime is built, so a full collection walks what
+    the ticks allocate, not what start-up (here: every earlier part of the suite) left;
+    it is unfrozen afterwards."""
+    from clusterspace.services import settle_heap
+
     rig = _TickRig(n)
+    settle_heap()
     pauses: list[float] = []
 
     def watch_gc(phase, info):
@@ -334,6 +342,7 @@ def tick_ms(n: int, ticks: int) -> dict:
         times = rig.tick_times_ms(ticks)
     finally:
         gc.callbacks.remove(watch_gc)
+        gc.unfreeze()
     out = _pcts(times, 1.0, 3)
     out.update(ticks=ticks, mode=rig.runtime.mode, rejected=dict(rig.runtime.rejected),
                status_frames=rig.runtime.link.bus.status_frames, gc_full=len(pauses),
