@@ -44,6 +44,13 @@ the floor has finished (``last_mode``): decoding 40 statuses a second, each righ
 the commands went out, would load the 2-core machine in the very window measured
 (measured: loop p99/floor p99 1.93-2.54 with it, 1.76-1.97 without, three runs each).
 
+**Ground truth** (``truth``, ``--truth``): by default the sim agents run with
+``publish_truth=false``, the traffic of a physical robot, which has no ground truth to
+publish: the loop measured is the control loop as deployed.  With ``--truth`` they also
+publish the simulator's ground truth on the ``truth`` key after each state (the
+evaluation traffic of ``cluster up``: three more frames a round for the router and the
+coordinator to handle; measured: loop p99/floor p99 1.66-2.15 with it, eleven runs).
+
 ``--no-wake`` runs the cluster with ``CLUSTERSPACE_WAKE=0``: strictly periodic loops (a
 free-running 25 ms coordinator clock, commands taken on the agents' 10 ms ticks), the
 design before event-driven scheduling.
@@ -252,12 +259,13 @@ def _merge(summaries, key):
 
 def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
                          wake: bool = True, log_dir: str | None = None,
-                         warmup_s: float = WARMUP_S) -> dict:
+                         warmup_s: float = WARMUP_S, truth: bool = False) -> dict:
     """Run the cluster and the floor once; return the figures (module docstring).
 
     ``duration_s`` overrides the run time (quick: 8 s, full: 30 s: the floor's pinging,
     which starts once the cluster runs); ``wake`` False runs strictly periodic loops;
-    ``warmup_s`` the start of the window after the first ping (both records alike).
+    ``warmup_s`` the start of the window after the first ping (both records alike);
+    ``truth`` True lets the sim agents publish their ground truth too (module docstring).
     """
     from clusterspace.up import Child, StatusMonitor, cli_argv, wait_for_port
     from clusterspace.uplan import plan_from_robots
@@ -293,7 +301,8 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
         for rid, pose in plan.robots:
             children.append(Child("agent " + rid, cli_argv(
                 "agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
-                "--backend", "sim", "--set", "initial_pose=%r,%r,%r" % tuple(pose)),
+                "--backend", "sim", "--set", "publish_truth=%s" % ("true" if truth else "false"),
+                "--set", "initial_pose=%r,%r,%r" % tuple(pose)),
                 os.path.join(log_dir, "agent-%s.log" % rid)))
         monitor = StatusMonitor(router, cluster)
         deadline = time.monotonic() + 40.0
@@ -376,10 +385,14 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
         "all_samples": sum(s["loop"]["count"] for s in summaries),
         "pid_p50": _hist_percentile(pid, 0.5), "pid_p99": _hist_percentile(pid, 0.99),
         "robots": ROBOTS, "rate_hz": RATE_HZ, "duration_s": run_s, "wake": wake,
+        "truth": truth,
         "payload_bytes": payload, "floor": "round trip (two hops, as the loop)",
         "per_robot": dict((s["robot"], _figures(in_window(loop_pairs(s, start_s), start_s,
                                                             end_s))) for s in summaries),
         "last_mode": last.mode if last is not None else None,
+        # (the coordinator lists a robot's truth in its status once it has received one)
+        "truth_seen": last is not None and any(
+            isinstance(entry, dict) and "truth" in entry for entry in last.robots.values()),
         "machine": machine(),
     }
 
@@ -395,11 +408,14 @@ def main(argv=None) -> int:
     parser.add_argument("--warmup", type=float, default=WARMUP_S,
                         help="start of the window after the first ping, s (loop and "
                              "floor alike; default %(default)s)")
+    parser.add_argument("--truth", action="store_true",
+                        help="the sim agents also publish their ground truth (default: no, "
+                             "as a physical robot)")
     parser.add_argument("--no-wake", action="store_true",
                         help="strictly periodic loops (the design before wake-ups)")
     args = parser.parse_args(argv)
     print(json.dumps(measure_loop_latency(args.quick, args.duration, not args.no_wake,
-                                          warmup_s=args.warmup), indent=2))
+                                          warmup_s=args.warmup, truth=args.truth), indent=2))
     return 0
 
 

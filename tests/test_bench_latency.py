@@ -46,6 +46,8 @@ def test_loop_latency_bench_runs_and_reports_every_figure(tmp_path, monkeypatch)
     assert len(spans) == 2 and spans[0][1] is not None
     assert spans[1][0] - spans[0][1] >= 6.0
     assert out["last_mode"] == "running"
+    # the agents send what a physical robot sends: no ground truth
+    assert out["truth"] is False and out["truth_seen"] is False
     assert out["robots"] == 3 and out["rate_hz"] == 40
     assert set(out["per_robot"]) == {"r1", "r2", "r3"}
     assert out["payload_bytes"] == bench_latency.state_frame_bytes()
