@@ -1,10 +1,13 @@
-"""Helpers shared by the benchmark scripts: free loopback ports and the machine's identity."""
+"""Helpers shared by the benchmark scripts (and the integration tests): free loopback
+ports, the machine's identity, and a recorder of a live cluster's robot states."""
 
 from __future__ import annotations
 
 import os
 import platform
 import socket
+import threading
+import time
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -29,3 +32,30 @@ def machine() -> dict:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
             "platform": platform.platform()}
+
+
+class StateRecorder:
+    """Every robot state of cluster ``cluster`` heard on the zenoh ``session``, with its
+    local receive time (``time.monotonic``); thread-safe.  ``since(t0)`` gives the
+    ``(receive_s, State)`` pairs received at or after ``t0``; ``close()`` undeclares the
+    subscriber (the session stays the caller's)."""
+
+    def __init__(self, session, cluster: str):
+        from protocol import codec, keys
+
+        self._decode = codec.decode
+        self.lock = threading.Lock()
+        self.samples: list = []
+        self.sub = session.declare_subscriber(keys.robot_wildcard(cluster, "state"), self._on)
+
+    def _on(self, sample) -> None:
+        msg = self._decode(sample.payload.to_bytes(), expected_kind="state")
+        with self.lock:
+            self.samples.append((time.monotonic(), msg))
+
+    def since(self, t0: float) -> list:
+        with self.lock:
+            return [(t, m) for t, m in self.samples if t >= t0]
+
+    def close(self) -> None:
+        self.sub.undeclare()

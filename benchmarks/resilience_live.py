@@ -36,13 +36,11 @@ import signal
 import statistics
 import sys
 import tempfile
-import threading
 import time
 
-from benchmarks.common import free_port, machine
+from benchmarks.common import StateRecorder, free_port, machine
 from clusterspace.faultcli import put_fault
 from clusterspace.up import Child, StatusMonitor, cli_argv, default_poses, wait_for_port
-from protocol import codec, keys
 from protocol.zenoh_link import make_config, open_session
 
 SHAPE_D_C_M = 0.25
@@ -113,24 +111,6 @@ def one_run(fault: dict, compensation: bool, duration_s: float, settle_s: float,
     }
 
 
-class _States:
-    """Every robot state of a cluster with its local receive time (thread-safe)."""
-
-    def __init__(self, session, cluster):
-        self.lock = threading.Lock()
-        self.samples = []
-        self.sub = session.declare_subscriber(keys.robot_wildcard(cluster, "state"), self._on)
-
-    def _on(self, sample):
-        msg = codec.decode(sample.payload.to_bytes(), expected_kind="state")
-        with self.lock:
-            self.samples.append((time.monotonic(), msg))
-
-    def since(self, t0):
-        with self.lock:
-            return [m for t, m in self.samples if t >= t0]
-
-
 def _until(predicate, timeout_s=20.0) -> float:
     t0 = time.monotonic()
     while not predicate():
@@ -162,7 +142,7 @@ def detection(log_dir: str) -> dict:
     children += list(agents.values())
     session = open_session(make_config("client", connect=[router]))
     monitor = StatusMonitor(router, cluster)
-    states = _States(session, cluster)
+    states = StateRecorder(session, cluster)
 
     def mode(name):
         return lambda: monitor.latest() is not None and monitor.latest().mode == name
@@ -174,7 +154,7 @@ def detection(log_dir: str) -> dict:
         put_fault(session, cluster, "r1", {"direction": "to_robot", "partition": True,
                                             "for_s": 2.0})
         out["partition_r1_watchdog_reported_s"] = _until(lambda: any(
-            m.id == "r1" and "watchdog" in m.flags for m in states.since(t0)))
+            m.id == "r1" and "watchdog" in m.flags for _, m in states.since(t0)))
         _until(mode("degraded"))
         out["partition_r1_degraded_s"] = time.monotonic() - t0
         _until(mode("running"))
@@ -195,7 +175,7 @@ def detection(log_dir: str) -> dict:
         children[1].proc.send_signal(signal.SIGKILL)
         out["sigkill_coordinator_all_stopped_s"] = _until(lambda: all(any(
             m.id == rid and "watchdog" in m.flags and abs(m.twist[0]) < 0.005
-            for m in states.since(t0)) for rid in poses))
+            for _, m in states.since(t0)) for rid in poses))
         children.append(coordinator("coordinator-2"))
         out["new_coordinator_running_s"] = _until(lambda: any(
             t > t0 and m.mode == "running" for t, m in monitor.snapshot()), 30.0)

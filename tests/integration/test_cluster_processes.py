@@ -2,13 +2,12 @@
 
 import math
 import signal
-import threading
 import time
 
 import pytest
 
+from benchmarks.common import StateRecorder
 from clusterspace.up import StatusMonitor
-from protocol import codec, keys
 from protocol.zenoh_link import make_config, open_session
 
 pytestmark = pytest.mark.integration
@@ -16,24 +15,13 @@ pytestmark = pytest.mark.integration
 POSES = {"r1": (0.2, 0.0, math.pi / 2), "r2": (0.0, 0.0, math.pi / 2)}
 
 
-class StateWatcher:
-    """Records (local receive time, State) for every robot of a cluster."""
+class StateWatcher(StateRecorder):
+    """Records (local receive time, State) for every robot of a cluster, on a session of
+    its own to ``router``."""
 
     def __init__(self, router, cluster):
         self.session = open_session(make_config("client", connect=[router]))
-        self.lock = threading.Lock()
-        self.samples = []
-        self.sub = self.session.declare_subscriber(keys.robot_wildcard(cluster, "state"),
-                                                   self._on)
-
-    def _on(self, sample):
-        msg = codec.decode(sample.payload.to_bytes(), expected_kind="state")
-        with self.lock:
-            self.samples.append((time.monotonic(), msg))
-
-    def since(self, t0):
-        with self.lock:
-            return [(t, m) for t, m in self.samples if t >= t0]
+        super().__init__(self.session, cluster)
 
     def close(self):
         self.session.close()
