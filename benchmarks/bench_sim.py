@@ -2,9 +2,10 @@
 
 Run ``python -m benchmarks.bench_sim`` (``--help`` for options).  For each robot count the
 same experiment runs ``--repeats`` times through :func:`sim.runner.run_scenario` - the full
-stack: 1 kHz RK4 plants with motor, gear-play and encoder models, every agent loop at 100 Hz
-(watchdog, PID, odometry, msgpack), the coordinator at 40 Hz (decode, cluster maps, PD
-controller, encode), the in-process bus and fault layer - and the best and median real-time
+stack: 1 kHz plants (closed form where linear, RK4 elsewhere) with motor, gear-play and
+encoder models, every agent loop at 100 Hz (watchdog, PID, odometry, msgpack), the
+coordinator at 40 Hz (decode, cluster maps, PD controller, encode), the in-process bus and
+fault layer - and the best and median real-time
 factor (simulated seconds per wall second) are printed as one JSON document.
 
 Robots start on a line and hold a formation moving at 0.1 m/s: 2 robots use the ``two``

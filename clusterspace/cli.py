@@ -158,7 +158,7 @@ def build_parser():
         help="run a scenario on a virtual clock and print its metrics",
         description="Run SCENARIO.toml (docs/scenarios.md) in one process on a virtual clock: "
                     "the real coordinator and agent loops, the simulated EV3 robots (1 kHz "
-                    "RK4) and the in-process link with its fault layer.  Prints the metrics "
+                    "physics) and the in-process link with its fault layer.  Prints the metrics "
                     "(errors against ground truth, control effort, network counters).")
     p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
     p.add_argument("--json", action="store_true",

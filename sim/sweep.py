@@ -760,7 +760,7 @@ def _section(sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str
         "* Base scenario `%s` (the thesis's two-robot line: x_c = 0.3 m, y_c = 0.1 t m, "
         "Q_c = π/2, d_c = 0.25 m, robots starting at (0.2, 0, π/2) and (0, 0, π/2)), "
         "%g s simulated per run, simulated EV3 robots (motors, 3° gear play, 1° encoders, "
-        "RK4 at 1 kHz), agents at 100 Hz (states published at 40 Hz), coordinator at "
+        "1 kHz physics), agents at 100 Hz (states published at 40 Hz), coordinator at "
         "40 Hz. The scenario's own fault window %s." % (
             cfg["scenario"], cfg["duration_s"],
             "is replaced and its push kept" if cfg["keep_disturbances"]
