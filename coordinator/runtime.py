@@ -343,6 +343,36 @@ class CoordinatorRuntime(object):
         (False before the first tick and while no robot is ok)."""
         return 0 < len(self._round_ids) <= len(self._fresh)
 
+    def round_quiet(self, late_s):
+        """True while the round (not empty) had no newer state by local time ``late_s``:
+        none yet, or only ones that arrived after it (a stall that delayed every state:
+        they come in a bunch, and a real-time driver waits for the bunch)."""
+        if not self._round_ids:
+            return False
+        tracks = self.tracks
+        for rid in self._fresh:
+            if tracks[rid].received_s <= late_s:
+                return False
+        return True
+
+    def round_stale(self):
+        """``{robot id: seq of its newest state}`` of the robots of the round that have
+        not sent a newer state (a late tick is about to go without them); None if none."""
+        stale = {}
+        for rid in self._round_ids - self._fresh:
+            state = self.tracks[rid].state
+            stale[rid] = state.seq if state is not None else -1
+        return stale or None
+
+    def reported_since(self, stale):
+        """True once every robot of ``stale`` (:meth:`round_stale`) has a newer state."""
+        tracks = self.tracks
+        for rid, seq in stale.items():
+            state = tracks[rid].state
+            if state is None or state.seq <= seq:
+                return False
+        return True
+
     def _ingest(self, now_s):
         for robot_id, channel, payload in self.link.receive(now_s):
             try:
@@ -795,11 +825,11 @@ def _run_woken(runtime, period_s, should_stop, clock, sleep):
     while not should_stop():
         now = clock()
         runtime.ingest(now)
-        catch_up = missing is not None and _reported(runtime, missing)
+        catch_up = missing is not None and runtime.reported_since(missing)
         if last_s is not None:
             if runtime.round_complete():
                 deadline = last_s + min_gap_s
-            elif _quiet(runtime, last_s + max_gap_s):
+            elif runtime.round_quiet(last_s + max_gap_s):
                 deadline = last_s + quiet_gap_s
             else:
                 deadline = last_s + max_gap_s
@@ -809,7 +839,7 @@ def _run_woken(runtime, period_s, should_stop, clock, sleep):
                 if last_s is not None and now - last_s > 2.0 * period_s:
                     overruns += 1
                 if last_s is not None and not runtime.round_complete():
-                    missing = _stale_robots(runtime)
+                    missing = runtime.round_stale()
                 last_s = now
             runtime.step(now)
             continue
@@ -820,39 +850,6 @@ def _run_woken(runtime, period_s, should_stop, clock, sleep):
         else:
             wait(timeout)
     return overruns
-
-
-def _quiet(runtime, late_s):
-    """True while the round (not empty) had no newer state by ``late_s``: none yet, or
-    only ones that arrived after it (a stall that delayed every state: they come in a
-    bunch, and the tick waits for the bunch, not just its first)."""
-    if not runtime._round_ids:
-        return False
-    tracks = runtime.tracks
-    for rid in runtime._fresh:
-        if tracks[rid].received_s <= late_s:
-            return False
-    return True
-
-
-def _stale_robots(runtime):
-    """``{robot id: seq of its newest state}`` of the robots of the round that have not
-    sent a newer state (a late tick is about to go without them); None if none."""
-    stale = {}
-    for rid in runtime._round_ids - runtime._fresh:
-        state = runtime.tracks[rid].state
-        stale[rid] = state.seq if state is not None else -1
-    return stale or None
-
-
-def _reported(runtime, stale):
-    """True once every robot of ``stale`` (:func:`_stale_robots`) has a newer state."""
-    tracks = runtime.tracks
-    for rid, seq in stale.items():
-        state = tracks[rid].state
-        if state is None or state.seq <= seq:
-            return False
-    return True
 
 
 def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=time.sleep):
