@@ -370,8 +370,9 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
     if window is None:
         raise RuntimeError("the floor's ping-pong got no answer")
     start_s, end_s = window
-    loop_ms = [1000.0 * x for s in summaries for x in in_window(loop_pairs(s, start_s),
-                                                                 start_s, end_s)]
+    windowed = dict((s["robot"], in_window(loop_pairs(s, start_s), start_s, end_s))
+                    for s in summaries)  # robot -> its loop latencies (s) in the window
+    loop_ms = [1000.0 * x for values in windowed.values() for x in values]
     floor_ms = [1000.0 * x for x in in_window(zip(pings["sent_s"], pings["rtt_s"]),
                                               start_s, end_s)]
     loop_all = _merge(summaries, "loop")
@@ -387,8 +388,7 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
         "robots": ROBOTS, "rate_hz": RATE_HZ, "duration_s": run_s, "wake": wake,
         "truth": truth,
         "payload_bytes": payload, "floor": "round trip (two hops, as the loop)",
-        "per_robot": dict((s["robot"], _figures(in_window(loop_pairs(s, start_s), start_s,
-                                                            end_s))) for s in summaries),
+        "per_robot": dict((rid, _figures(values)) for rid, values in windowed.items()),
         "last_mode": last.mode if last is not None else None,
         # (the coordinator lists a robot's truth in its status once it has received one)
         "truth_seen": last is not None and any(
