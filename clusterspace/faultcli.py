@@ -583,9 +583,19 @@ def _err(text):
     print("cluster fault: %s" % text, file=sys.stderr)
 
 
+#: rounds of info queries ``cluster fault show`` makes for robots that have not answered
+#: (each of up to QUERY_TIMEOUT_S: one slow reply on a loaded machine is not "no answer")
+SHOW_QUERY_ROUNDS = 3
+
+
 def _show(net, as_json, out):
     present = net.present()
     infos = net.infos(sorted(present))
+    for _ in range(SHOW_QUERY_ROUNDS - 1):
+        silent = sorted(rid for rid in present if infos.get(rid) is None)
+        if not silent:
+            break
+        infos.update(net.infos(silent))
     rows = dict((rid, {"present": True, "answered": infos.get(rid) is not None,
                        "fault": None if infos.get(rid) is None else dict(infos[rid].fault)})
                 for rid in present)

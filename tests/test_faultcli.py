@@ -299,6 +299,39 @@ def test_run_show_json(monkeypatch, capsys):
         "r2": {"present": True, "answered": True, "fault": {}}}}
 
 
+def test_show_asks_again_for_a_robot_whose_reply_was_late(monkeypatch, capsys):
+    """A robot whose info reply missed the first query's timeout (a loaded machine: seen
+    as a flaky integration test) is asked again, alone; one that never answers is
+    reported as not answered after SHOW_QUERY_ROUNDS rounds."""
+    import json
+
+    class LateNet(FakeNet):
+        def __init__(self, late):
+            super().__init__()
+            self.late = dict(late)  # rid -> rounds without a reply
+            self.asked = []
+
+        def infos(self, rids):
+            self.asked.append(list(rids))
+            out = super().infos(rids)
+            for rid in rids:
+                if self.late.get(rid, 0) > 0:
+                    self.late[rid] -= 1
+                    out[rid] = None
+            return out
+
+    net = LateNet({"r2": 1})
+    assert run_with(monkeypatch, net, "show", "--json") == 0
+    robots = json.loads(capsys.readouterr().out)["robots"]
+    assert robots["r2"] == {"present": True, "answered": True, "fault": {}}
+    assert net.asked == [["r1", "r2"], ["r2"]]
+    mute = LateNet({"r2": 99})
+    assert run_with(monkeypatch, mute, "show", "--json") == 0
+    robots = json.loads(capsys.readouterr().out)["robots"]
+    assert robots["r2"] == {"present": True, "answered": False, "fault": None}
+    assert mute.asked == [["r1", "r2"]] + [["r2"]] * (faultcli.SHOW_QUERY_ROUNDS - 1)
+
+
 @pytest.mark.parametrize("argv", [
     ("fault", "--router", "tcp/h:1", "--cluster", "c1", "set", "r1", "--loss", "1%"),
     ("fault", "set", "r1", "--loss", "1%", "--router", "tcp/h:1", "--cluster", "c1"),
