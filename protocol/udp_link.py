@@ -8,7 +8,10 @@ reflected, malformed) is dropped and counted in :attr:`rejected` by reason, neve
 into the agent loop.
 
 * ``info``: sent when set and re-sent every ``info_period_s`` (1 s), so a gateway that
-  starts after the agent, or restarts, learns the robot's geometry without asking.
+  starts after the agent, or restarts, learns the robot's geometry without asking; and
+  again with the next frame after any sign that the gateway was not there (a failed send,
+  an ICMP refusal on receive), so a gateway that came up a moment after the agent does
+  not list the robot without its info for a whole period.
 * Presence: :meth:`coordinator_present` is True while an authentic frame from the gateway
   arrived within ``presence_timeout_s`` (1 s); the agent's command watchdog, not this, is
   what stops the robot.
@@ -84,6 +87,9 @@ class UdpAgentLink(AgentLink):
             self.sock.send(datagram)
         except OSError as exc:
             self._count("send_failed")
+            # the refusal may be of an earlier datagram, the info among them: send it again
+            # with the next frame, not a period later
+            self._info_due_s = None
             raise LinkError("UDP send to %s:%d failed: %s"
                             % (self.gateway[0], self.gateway[1], exc)) from exc
         self.sent += 1
@@ -101,7 +107,7 @@ class UdpAgentLink(AgentLink):
             try:
                 self._send_raw(INFO, self._info)
             except LinkError:
-                pass  # counted; the next period tries again
+                pass  # counted; _send_raw has made it due again
 
     def receive(self, now_s):
         self._now_s = now_s
@@ -115,6 +121,9 @@ class UdpAgentLink(AgentLink):
                     break
                 if exc.errno == errno.ECONNREFUSED:  # ICMP from an earlier send: no gateway
                     self._count("gateway_unreachable")
+                    # that send may have been the info: say it again with the next frame,
+                    # or a gateway that starts after us knows us without it for a period
+                    self._info_due_s = None
                     continue
                 raise LinkError("UDP receive failed: %s" % exc) from exc
             try:

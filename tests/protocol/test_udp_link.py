@@ -116,6 +116,42 @@ def test_a_missing_gateway_is_counted_and_the_loop_goes_on():
         link.close()
 
 
+def test_a_gateway_that_starts_just_after_the_agent_gets_the_info_at_once():
+    """The agent's first info goes to a port nobody listens on yet (refused: ICMP); the
+    gateway binds that port a moment later.  The info must come with the agent's next
+    frames, not a whole info period (here 10 s) later: CI saw `cluster fault show` find a
+    UDP robot present and publishing but without its info for that period."""
+    spare = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spare.bind(("127.0.0.1", 0))
+    address = spare.getsockname()
+    spare.close()  # nobody listens there yet
+    link = UdpAgentLink("r1", address, KEY, bind=("127.0.0.1", 0), info_period_s=10.0)
+    gateway = None
+    try:
+        link.set_info(b"INFO")
+        link.receive(0.0)  # the info goes out, into the void
+        time.sleep(0.05)
+        for k in range(1, 4):  # the refusal comes back on a receive or a send
+            link.receive(0.01 * k)
+            try:
+                link.send("state", b"s", 0.01 * k)
+            except LinkError:
+                pass
+        assert sum(link.rejected.values()) >= 1
+        gateway = Peer()
+        gateway.sock.close()
+        gateway.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gateway.sock.bind(address)
+        gateway.sock.settimeout(2.0)
+        link.send("state", b"s", 0.05)  # 0.05 s: the info is not due again before 10 s
+        got = [gateway.recv()[0][::2] for _ in range(2)]
+        assert ("info", b"INFO") in got and ("state", b"s") in got
+    finally:
+        link.close()
+        if gateway is not None:
+            gateway.close()
+
+
 def test_endpoint_parsing():
     assert parse_udp_endpoint("udp://10.0.0.2:9000") == ("10.0.0.2", 9000)
     assert parse_udp_endpoint("pc.local:1") == ("pc.local", 1)
