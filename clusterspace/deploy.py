@@ -32,8 +32,8 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from protocol.errors import ClusterspaceError, ConfigError
 from protocol.keys import is_valid_id

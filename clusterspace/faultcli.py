@@ -347,7 +347,7 @@ def _matching(pub):
     return bool(getattr(status, "matching", status))
 
 
-class _Net(object):
+class _Net:
     """A zenoh client session for one cluster: presence, info queries, fault publishing."""
 
     def __init__(self, router, cluster, zenoh_extra=None):

@@ -55,7 +55,7 @@ def load_keys(keys_dir):
     return dict((n[:-4], load_key(os.path.join(keys_dir, n))) for n in names)
 
 
-class _Robot(object):
+class _Robot:
     def __init__(self, robot_id, key):
         self.robot_id = robot_id
         self.auth = FrameAuth(key, GATEWAY, robot_id)
@@ -67,7 +67,7 @@ class _Robot(object):
         self.applied_faults = None
 
 
-class Gateway(object):
+class Gateway:
     """Bridges the robots of ``keys`` (``{id: key}``) on the UDP socket bound to ``listen``.
 
     ``session`` a zenoh session (the gateway's own, shared by every robot's link).

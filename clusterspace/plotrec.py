@@ -161,7 +161,7 @@ def absence_windows(events, end_s):
     return sorted(out, key=lambda w: w[1])
 
 
-class RecordingData(object):
+class RecordingData:
     """What :func:`extract` pulls out of a recording's records (times relative, s).
 
     Attributes: ``robots`` (sorted ids), ``state``/``truth`` (id -> lists ``t_s``,

@@ -101,7 +101,7 @@ def alive_owner(cluster, key):
     return None, None
 
 
-class LiveRecorder(object):
+class LiveRecorder:
     """The zenoh-free core of ``cluster record``: a queue in, an McapRecorder out.
 
     ``recorder`` is a :class:`protocol.recording.McapRecorder` (or anything with its

@@ -52,7 +52,7 @@ def wait_for_port(host, port, timeout_s):
     return False
 
 
-class Child(object):
+class Child:
     """One supervised process."""
 
     def __init__(self, name, argv, log_path=None):
@@ -89,7 +89,7 @@ def cli_argv(*args):
     return [sys.executable, "-m", "clusterspace"] + [str(a) for a in args]
 
 
-class StatusMonitor(object):
+class StatusMonitor:
     """Collects decoded ``status`` messages of one cluster (thread-safe)."""
 
     def __init__(self, router, cluster, zenoh_extra=None):

@@ -63,7 +63,7 @@ COORDINATOR_KEYS = ("age_s", "rate_hz", "loss", "lost", "present", "fault", "ok"
 COORDINATOR_TABLE_KEYS = ("age_s", "rate_hz", "loss", "lost", "ok")
 
 
-class RobotTrack(object):
+class RobotTrack:
     """What the watch knows about one robot (mutable; owned by :class:`WatchModel`)."""
 
     def __init__(self, robot_id):
@@ -91,7 +91,7 @@ class RobotTrack(object):
         return FLAG_FAULT in self.last_state.flags
 
 
-class WatchModel(object):
+class WatchModel:
     """Per-robot rate, loss, age, flags, presence and fault of cluster ``cluster``.
 
     Feed it with :meth:`on_state`, :meth:`on_status`, :meth:`on_presence` and
@@ -339,7 +339,7 @@ def render_json(snap):
 # --------------------------------------------------------------------------- live feed
 
 
-class LiveWatch(object):
+class LiveWatch:
     """A :class:`WatchModel` fed from a zenoh client session on ``router``.
 
     :meth:`update` (call it from the loop, never from a zenoh callback) decodes what the

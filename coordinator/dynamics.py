@@ -49,8 +49,9 @@ Pure math: numpy/scipy and the standard library; no clock, no I/O, no logging.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -131,7 +131,7 @@ LATE_TICK_FRACTION = 0.2
 _NO_OK_FIGURES = (None, {})
 
 
-class RobotTrack(object):
+class RobotTrack:
     """What the coordinator knows about one robot (all times on the coordinator clock)."""
 
     __slots__ = ("robot_id", "state", "received_s", "truth", "truth_seq", "states",
@@ -248,7 +248,7 @@ class RobotTrack(object):
         return integrate_arc(x_m, y_m, theta_rad, v_mps * horizon_s, w_radps * horizon_s)
 
 
-class CoordinatorRuntime(object):
+class CoordinatorRuntime:
     """One cluster's coordinator.
 
     ``config`` is a coordinator config (:mod:`coordinator.config`), ``cluster`` a cluster

@@ -87,7 +87,7 @@ def open_session(config):
         raise LinkError("cannot open zenoh session: %s" % exc) from exc
 
 
-class _Inbox(object):
+class _Inbox:
     """Thread-safe bounded queue filled by zenoh callbacks, drained by the loop."""
 
     def __init__(self, maxlen=INBOX_FRAMES):
@@ -119,7 +119,7 @@ class _Inbox(object):
                 return out
 
 
-class _Presence(object):
+class _Presence:
     """Set of alive keys maintained from a liveliness subscriber's samples."""
 
     def __init__(self):

@@ -16,8 +16,9 @@ Several windows may overlap; forces add, and any active hold wins.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from protocol.errors import ConfigError
 

@@ -65,8 +65,9 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 from coordinator.arrays import finite_number
 from coordinator.dynamics import RobotParams

@@ -17,8 +17,9 @@ import copy
 import math
 import os
 import sys
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from agents.config import AGENT_SCHEMA
 from coordinator.cluster import CLUSTER_KINDS, make_cluster_for

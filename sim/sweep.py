@@ -66,7 +66,8 @@ import subprocess
 import sys
 import time
 import zlib
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

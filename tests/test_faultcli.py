@@ -172,7 +172,7 @@ def test_help_states_the_units():
 
 # ------------------------------------------------------------------ confirmation logic
 
-class FakeClock(object):
+class FakeClock:
     def __init__(self):
         self.t = 0.0
 
@@ -181,7 +181,7 @@ class FakeClock(object):
         return self.t
 
 
-class FakeNet(object):
+class FakeNet:
     """Applies published faults after ``lose_first`` publishes; ``answer`` False: mute."""
 
     cluster = "t"

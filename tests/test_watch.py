@@ -212,7 +212,7 @@ def test_bad_frames_are_counted_and_logged_once(caplog):
     assert len([r for r in caplog.records if r.name == "clusterspace.watch"]) == 1
 
 
-class Stop(object):
+class Stop:
     def __call__(self):
         return False
 

@@ -29,7 +29,7 @@ def tick_time(i):
     return round(i * DT, 9)
 
 
-class Rig(object):
+class Rig:
     """One agent runtime on an InProcBus plus the coordinator's end and a fake clock."""
 
     def __init__(self, faulty=False, link_wrapper=None, fault_layer=True, **overrides):

@@ -19,7 +19,7 @@ def make(**overrides):
     return AgentCore(cfg, hw), hw
 
 
-class Driver(object):
+class Driver:
     """Fake clock: tick k happens at t = k/100 s (exact decimal steps)."""
 
     def __init__(self, core):

@@ -64,7 +64,7 @@ def put(path, name, value):
     (path / name).write_text("%s\n" % (value,))
 
 
-class NoDevice(object):
+class NoDevice:
     """An open attribute file of an unplugged motor: every access fails with ENODEV."""
 
     def __init__(self, path):

@@ -162,7 +162,7 @@ def test_each_reason_is_logged_once(caplog):
     assert len([r for r in caplog.records if r.name == LOGGER]) == 3
 
 
-class NonsenseController(object):
+class NonsenseController:
     """Gives NaN for robot 1 and an absurd speed for robot 2."""
 
     output = "twist"

@@ -23,7 +23,7 @@ from protocol.messages import (
 )
 
 
-class BigCluster(object):
+class BigCluster:
     def __init__(self, n):
         self.bus = InProcBus()
         self.ids = ["r%d" % (i + 1) for i in range(n)]

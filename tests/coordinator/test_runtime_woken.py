@@ -24,7 +24,7 @@ PERIOD = 0.025
 POSES = {"r1": (0.2, 0.0, math.pi / 2), "r2": (0.0, 0.0, math.pi / 2)}
 
 
-class Rig(object):
+class Rig:
     def __init__(self, arrivals):
         """``arrivals``: sorted ``(time_s, robot_id)`` of the states the robots send."""
         self.bus = InProcBus()

@@ -25,7 +25,7 @@ INFO = codec.encode(Info(id="r1", seq=0, t=0.0, backend="ev3dev", version="0.1.0
                          max_wheel_speed_radps=15.0, fault={}))
 
 
-class Rig(object):
+class Rig:
     def __init__(self, router, tmp_path):
         keys_dir = str(tmp_path / "keys")
         new_keys(["r1"], keys_dir)

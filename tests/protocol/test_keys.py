@@ -112,7 +112,7 @@ def test_parse_rejects_unknown_channel():
 
 
 def test_parse_accepts_key_objects_via_str():
-    class FakeKeyExpr(object):
+    class FakeKeyExpr:
         def __str__(self):
             return "cs/demo/robot/r7/truth"
 
