@@ -54,15 +54,19 @@ class AgentCore(object):
     def __init__(self, config, hardware):
         self.config = config
         self.hardware = hardware
-        gains = PidGains(kp_pct_per_radps=config.pid_kp, ki_pct_per_rad=config.pid_ki,
-                         kd_pct_per_radps2=config.pid_kd,
-                         ff_pct_per_radps=100.0 / config.full_duty_speed_radps)
+        gains = PidGains(
+            kp_pct_per_radps=config.pid_kp,
+            ki_pct_per_rad=config.pid_ki,
+            kd_pct_per_radps2=config.pid_kd,
+            ff_pct_per_radps=100.0 / config.full_duty_speed_radps,
+        )
         self.pid_left = WheelPid(gains)
         self.pid_right = WheelPid(gains)
         self.backlash_left = PlayOperator(config.backlash_rad)
         self.backlash_right = PlayOperator(config.backlash_rad)
-        self.odometry = Odometry(config.wheel_radius_m, config.wheel_separation_m,
-                                 config.initial_pose)
+        self.odometry = Odometry(
+            config.wheel_radius_m, config.wheel_separation_m, config.initial_pose
+        )
         self.watchdog = CommandWatchdog(config.cmd_timeout_s)
         self.setpoint_radps = (0.0, 0.0)
         self.wheel_speeds = (0.0, 0.0)
@@ -85,20 +89,25 @@ class AgentCore(object):
         dt = 0.0 if self._last_s is None else max(0.0, now_s - self._last_s)
         self._last_s = now_s
         reading = self.hardware.read(now_s)
-        self.odometry.update(self.backlash_left.update(reading.left_rad),
-                             self.backlash_right.update(reading.right_rad), dt)
+        self.odometry.update(
+            self.backlash_left.update(reading.left_rad),
+            self.backlash_right.update(reading.right_rad),
+            dt,
+        )
         self.wheel_speeds = (reading.left_radps, reading.right_radps)
 
         flags = []
         twist = self.watchdog.check(now_s)
         if twist is None:
             flags.append(FLAG_WATCHDOG)
-            left, right = ramp_down_together(self.setpoint_radps[0], self.setpoint_radps[1],
-                                             cfg.stop_decel_radps2 * dt)
+            left, right = ramp_down_together(
+                self.setpoint_radps[0], self.setpoint_radps[1], cfg.stop_decel_radps2 * dt
+            )
         else:
             self.cmd_seq = self.watchdog.last_seq
-            left, right = twist_to_wheels(twist[0], twist[1], cfg.wheel_radius_m,
-                                          cfg.wheel_separation_m)
+            left, right = twist_to_wheels(
+                twist[0], twist[1], cfg.wheel_radius_m, cfg.wheel_separation_m
+            )
             left, right, saturated = saturate_wheels(left, right, cfg.max_wheel_speed_radps)
             if saturated:
                 flags.append(FLAG_SATURATED)
@@ -108,11 +117,15 @@ class AgentCore(object):
         if twist is None:
             # stopping: a wheel whose set-point reached zero brakes (duty 0, PID reset),
             # and no wheel is ever driven against its set-point's direction
-            duty = (_stopping_duty(self.pid_left, left, reading.left_radps, dt),
-                    _stopping_duty(self.pid_right, right, reading.right_radps, dt))
+            duty = (
+                _stopping_duty(self.pid_left, left, reading.left_radps, dt),
+                _stopping_duty(self.pid_right, right, reading.right_radps, dt),
+            )
         else:
-            duty = (self.pid_left.step(left, reading.left_radps, dt),
-                    self.pid_right.step(right, reading.right_radps, dt))
+            duty = (
+                self.pid_left.step(left, reading.left_radps, dt),
+                self.pid_right.step(right, reading.right_radps, dt),
+            )
         self.hardware.write(duty[0], duty[1])
         self.duty_pct = duty
         self.flags = flags
@@ -131,5 +144,9 @@ class AgentCore(object):
     @property
     def twist(self):
         """Measured body twist ``(v_mps, w_radps)`` from the wheel speed readings."""
-        return wheels_to_twist(self.wheel_speeds[0], self.wheel_speeds[1],
-                               self.config.wheel_radius_m, self.config.wheel_separation_m)
+        return wheels_to_twist(
+            self.wheel_speeds[0],
+            self.wheel_speeds[1],
+            self.config.wheel_radius_m,
+            self.config.wheel_separation_m,
+        )

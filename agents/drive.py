@@ -11,14 +11,15 @@ Brick-side module: Python 3.5 compatible, standard library only.
 def twist_to_wheels(v_mps, w_radps, wheel_radius_m, wheel_separation_m):
     """Return ``(left_radps, right_radps)`` wheel speeds for a body twist."""
     half = 0.5 * wheel_separation_m
-    return ((v_mps - w_radps * half) / wheel_radius_m,
-            (v_mps + w_radps * half) / wheel_radius_m)
+    return ((v_mps - w_radps * half) / wheel_radius_m, (v_mps + w_radps * half) / wheel_radius_m)
 
 
 def wheels_to_twist(left_radps, right_radps, wheel_radius_m, wheel_separation_m):
     """Return ``(v_mps, w_radps)`` for wheel speeds (inverse of :func:`twist_to_wheels`)."""
-    return (0.5 * wheel_radius_m * (left_radps + right_radps),
-            wheel_radius_m * (right_radps - left_radps) / wheel_separation_m)
+    return (
+        0.5 * wheel_radius_m * (left_radps + right_radps),
+        wheel_radius_m * (right_radps - left_radps) / wheel_separation_m,
+    )
 
 
 def saturate_wheels(left_radps, right_radps, max_wheel_speed_radps):

@@ -19,8 +19,7 @@ import collections
 
 #: One sample of both wheels: angles in rad (positive = the wheel turning the robot
 #: forward), speeds in rad/s.
-WheelReading = collections.namedtuple(
-    "WheelReading", "left_rad right_rad left_radps right_radps")
+WheelReading = collections.namedtuple("WheelReading", "left_rad right_rad left_radps right_radps")
 
 
 class Hardware(metaclass=abc.ABCMeta):

@@ -52,8 +52,13 @@ class StopFlag(object):
 def run(config, hardware, link, stop):
     """Run the agent of ``config`` on ``hardware`` over ``link`` until ``stop()``."""
     runtime = AgentRuntime(config, AgentCore(config, hardware), link)
-    log.info("[%s] agent up: backend %s, link %s, period %.3f s", config.robot_id,
-             hardware.name, config.link, config.control_period_s)
+    log.info(
+        "[%s] agent up: backend %s, link %s, period %.3f s",
+        config.robot_id,
+        hardware.name,
+        config.link,
+        config.control_period_s,
+    )
     try:
         run_realtime(runtime, config.control_period_s, stop)
     finally:
@@ -67,57 +72,101 @@ def build_brick_hardware(config):
     """The backends a brick has: ``ev3dev`` and ``ideal`` (ConfigError for others)."""
     if config.backend == "ev3dev":
         from agents.backends.ev3dev import Ev3devBackend
-        return Ev3devBackend(sysfs_root=config.sysfs_root, left_port=config.left_port,
-                             right_port=config.right_port, left_polarity=config.left_polarity,
-                             right_polarity=config.right_polarity)
+
+        return Ev3devBackend(
+            sysfs_root=config.sysfs_root,
+            left_port=config.left_port,
+            right_port=config.right_port,
+            left_polarity=config.left_polarity,
+            right_polarity=config.right_polarity,
+        )
     if config.backend == "ideal":
         from agents.backends.ideal import IdealBackend
-        return IdealBackend(config.wheel_radius_m, config.wheel_separation_m,
-                            full_duty_speed_radps=config.full_duty_speed_radps,
-                            pose=config.initial_pose)
-    raise ConfigError("config key 'backend': %r is not available on the brick (ev3dev, ideal)"
-                      % (config.backend,))
+
+        return IdealBackend(
+            config.wheel_radius_m,
+            config.wheel_separation_m,
+            full_duty_speed_radps=config.full_duty_speed_radps,
+            pose=config.initial_pose,
+        )
+    raise ConfigError(
+        "config key 'backend': %r is not available on the brick (ev3dev, ideal)" % (config.backend,)
+    )
 
 
 def build_udp_link(config):
     """The UDP link to the gateway named by ``config.link`` (``udp://HOST:PORT``)."""
     from protocol.udp_frames import load_key
     from protocol.udp_link import UdpAgentLink, parse_udp_endpoint
+
     if not config.link.startswith("udp://"):
         raise ConfigError("config key 'link': the brick talks to a gateway: udp://HOST:PORT")
     if not config.key_file:
         raise ConfigError("config key 'key_file': the udp link needs this robot's key file")
-    return UdpAgentLink(config.robot_id, parse_udp_endpoint(config.link),
-                        load_key(config.key_file))
+    return UdpAgentLink(config.robot_id, parse_udp_endpoint(config.link), load_key(config.key_file))
 
 
 def build_parser():
     parser = argparse.ArgumentParser(
-        prog="agent.pyz", description="clusterspace robot agent for the EV3 brick (ev3dev): "
+        prog="agent.pyz",
+        description="clusterspace robot agent for the EV3 brick (ev3dev): "
         "encoders -> odometry -> command watchdog -> wheel PID -> motors, talking to "
-        "`cluster gateway` over authenticated UDP.")
-    parser.add_argument("--robot-id", metavar="ID", default=None,
-                        help="this robot's id (default: r1)")
-    parser.add_argument("--link", metavar="udp://HOST:PORT", default=None,
-                        help="the gateway to talk to (required unless set in --config)")
-    parser.add_argument("--key-file", metavar="FILE", default=None,
-                        help="this robot's key file from `cluster keys new`")
-    parser.add_argument("--sysfs-root", metavar="DIR", default=None,
-                        help="the folder that holds tacho-motor/ (default: /sys/class)")
-    parser.add_argument("--backend", choices=("ev3dev", "ideal"), default=None,
-                        help="motor backend (default: ev3dev)")
-    parser.add_argument("--config", metavar="FILE", default=None,
-                        help="TOML or JSON file of agent config keys")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE", help="override one config key; repeatable")
-    parser.add_argument("--log-level", default="INFO",
-                        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-                        help="logging level (default: INFO)")
-    parser.add_argument("--stop-all", action="store_true",
-                        help="stop every tacho motor under --sysfs-root and exit (the "
-                             "systemd unit's ExecStopPost)")
-    parser.add_argument("--version", action="store_true",
-                        help="print the agent, Python and msgpack versions and exit")
+        "`cluster gateway` over authenticated UDP.",
+    )
+    parser.add_argument(
+        "--robot-id", metavar="ID", default=None, help="this robot's id (default: r1)"
+    )
+    parser.add_argument(
+        "--link",
+        metavar="udp://HOST:PORT",
+        default=None,
+        help="the gateway to talk to (required unless set in --config)",
+    )
+    parser.add_argument(
+        "--key-file",
+        metavar="FILE",
+        default=None,
+        help="this robot's key file from `cluster keys new`",
+    )
+    parser.add_argument(
+        "--sysfs-root",
+        metavar="DIR",
+        default=None,
+        help="the folder that holds tacho-motor/ (default: /sys/class)",
+    )
+    parser.add_argument(
+        "--backend",
+        choices=("ev3dev", "ideal"),
+        default=None,
+        help="motor backend (default: ev3dev)",
+    )
+    parser.add_argument(
+        "--config", metavar="FILE", default=None, help="TOML or JSON file of agent config keys"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one config key; repeatable",
+    )
+    parser.add_argument(
+        "--log-level",
+        default="INFO",
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+        help="logging level (default: INFO)",
+    )
+    parser.add_argument(
+        "--stop-all",
+        action="store_true",
+        help="stop every tacho motor under --sysfs-root and exit (the systemd unit's ExecStopPost)",
+    )
+    parser.add_argument(
+        "--version",
+        action="store_true",
+        help="print the agent, Python and msgpack versions and exit",
+    )
     parser.epilog = "config keys (--set KEY=VALUE):\n" + "\n".join(AGENT_SCHEMA.help_lines())
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     return parser
@@ -126,10 +175,20 @@ def build_parser():
 def load_brick_config(args):
     """The agent config of parsed bundle arguments ``args``: the brick's defaults, then the
     ``--config`` file, then the flags, then ``--set``."""
-    flags = {"robot_id": args.robot_id, "link": args.link, "key_file": args.key_file,
-             "sysfs_root": args.sysfs_root, "backend": args.backend}
-    return load(AGENT_SCHEMA, flags=flags, path=args.config, overrides=args.overrides,
-                defaults=BRICK_DEFAULTS)
+    flags = {
+        "robot_id": args.robot_id,
+        "link": args.link,
+        "key_file": args.key_file,
+        "sysfs_root": args.sysfs_root,
+        "backend": args.backend,
+    }
+    return load(
+        AGENT_SCHEMA,
+        flags=flags,
+        path=args.config,
+        overrides=args.overrides,
+        defaults=BRICK_DEFAULTS,
+    )
 
 
 def version_text():
@@ -137,14 +196,18 @@ def version_text():
     import msgpack
 
     from agents.runtime import VERSION
+
     return "clusterspace agent %s (python %s, msgpack %s)" % (
-        VERSION, ".".join(str(n) for n in sys.version_info[:3]),
-        ".".join(str(n) for n in msgpack.version))
+        VERSION,
+        ".".join(str(n) for n in sys.version_info[:3]),
+        ".".join(str(n) for n in msgpack.version),
+    )
 
 
 def stop_all(sysfs_root):
     """Stop every tacho motor under ``sysfs_root``; print the ports; return the exit code."""
     from agents.backends.ev3dev import stop_all_motors
+
     ports = stop_all_motors(sysfs_root or "/sys/class")
     print("stopped: %s" % (", ".join(ports) or "none"))
     return 0
@@ -153,8 +216,10 @@ def stop_all(sysfs_root):
 def main(argv=None):
     """Entry point of the brick bundle; returns the exit code."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=getattr(logging, args.log_level),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=getattr(logging, args.log_level),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
     if args.version:
         print(version_text())
         return 0

@@ -13,7 +13,6 @@ along a circular arc (constant wheel speeds over the step).  With
 Pure: no clock.  Brick-side module (Python 3.5).
 """
 
-
 from protocol.mathutil import integrate_arc
 
 
@@ -24,8 +23,17 @@ class Odometry(object):
     wrapped to (-pi, pi]; ``twist`` is ``(v_mps, w_radps)`` over the last step.
     """
 
-    __slots__ = ("wheel_radius_m", "wheel_separation_m", "x_m", "y_m", "theta_rad",
-                 "v_mps", "w_radps", "_last_left_rad", "_last_right_rad")
+    __slots__ = (
+        "wheel_radius_m",
+        "wheel_separation_m",
+        "x_m",
+        "y_m",
+        "theta_rad",
+        "v_mps",
+        "w_radps",
+        "_last_left_rad",
+        "_last_right_rad",
+    )
 
     def __init__(self, wheel_radius_m, wheel_separation_m, pose=(0.0, 0.0, 0.0)):
         if not wheel_radius_m > 0.0 or not wheel_separation_m > 0.0:
@@ -60,7 +68,8 @@ class Odometry(object):
         self._last_left_rad, self._last_right_rad = left_rad, right_rad
         ds, dq = arc_step(d_left, d_right, self.wheel_radius_m, self.wheel_separation_m)
         self.x_m, self.y_m, self.theta_rad = integrate_arc(
-            self.x_m, self.y_m, self.theta_rad, ds, dq)
+            self.x_m, self.y_m, self.theta_rad, ds, dq
+        )
         if dt_s > 0.0:
             self.v_mps = ds / dt_s
             self.w_radps = dq / dt_s
@@ -72,5 +81,3 @@ def arc_step(d_left_rad, d_right_rad, wheel_radius_m, wheel_separation_m):
     ds = 0.5 * wheel_radius_m * (d_left_rad + d_right_rad)
     dq = wheel_radius_m * (d_right_rad - d_left_rad) / wheel_separation_m
     return ds, dq
-
-

@@ -28,15 +28,28 @@ class PidGains(object):
     ``limit_pct``         output clamp, % (0 < limit <= 100).
     """
 
-    __slots__ = ("kp_pct_per_radps", "ki_pct_per_rad", "kd_pct_per_radps2",
-                 "ff_pct_per_radps", "limit_pct")
+    __slots__ = (
+        "kp_pct_per_radps",
+        "ki_pct_per_rad",
+        "kd_pct_per_radps2",
+        "ff_pct_per_radps",
+        "limit_pct",
+    )
 
-    def __init__(self, kp_pct_per_radps=2.0, ki_pct_per_rad=20.0, kd_pct_per_radps2=0.0,
-                 ff_pct_per_radps=100.0 / 17.0, limit_pct=100.0):
-        for name, value in (("kp_pct_per_radps", kp_pct_per_radps),
-                            ("ki_pct_per_rad", ki_pct_per_rad),
-                            ("kd_pct_per_radps2", kd_pct_per_radps2),
-                            ("ff_pct_per_radps", ff_pct_per_radps)):
+    def __init__(
+        self,
+        kp_pct_per_radps=2.0,
+        ki_pct_per_rad=20.0,
+        kd_pct_per_radps2=0.0,
+        ff_pct_per_radps=100.0 / 17.0,
+        limit_pct=100.0,
+    ):
+        for name, value in (
+            ("kp_pct_per_radps", kp_pct_per_radps),
+            ("ki_pct_per_rad", ki_pct_per_rad),
+            ("kd_pct_per_radps2", kd_pct_per_radps2),
+            ("ff_pct_per_radps", ff_pct_per_radps),
+        ):
             if not value >= 0.0:
                 raise ValueError("PID gain %s must be >= 0, got %r" % (name, value))
         if not 0.0 < limit_pct <= 100.0:
@@ -72,8 +85,11 @@ class WheelPid(object):
         else:
             derivative = (measured_radps - self._last_measured) / dt_s
         self._last_measured = measured_radps
-        base = (g.ff_pct_per_radps * setpoint_radps + g.kp_pct_per_radps * error
-                - g.kd_pct_per_radps2 * derivative)
+        base = (
+            g.ff_pct_per_radps * setpoint_radps
+            + g.kp_pct_per_radps * error
+            - g.kd_pct_per_radps2 * derivative
+        )
         candidate_integral = self.integral_rad + error * max(dt_s, 0.0)
         out = base + g.ki_pct_per_rad * candidate_integral
         limit = g.limit_pct

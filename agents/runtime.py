@@ -146,12 +146,12 @@ class LatencyStats(object):
 
     def samples(self):
         """The kept samples (s), oldest first."""
-        return self._ring[self._next:] + self._ring[:self._next]
+        return self._ring[self._next :] + self._ring[: self._next]
 
     def timed_samples(self):
         """The kept samples as ``(at_s, value_s)`` pairs, oldest first (``at_s`` None
         for a sample added without a time)."""
-        times = self._times[self._next:] + self._times[:self._next]
+        times = self._times[self._next :] + self._times[: self._next]
         return list(zip(times, self.samples()))
 
     def percentile_s(self, q):
@@ -166,9 +166,11 @@ class LatencyStats(object):
         """``{"count", "kept", "mean_ms", "p50_ms", "p90_ms", "p99_ms", "max_ms",
         "hist"}`` (None figures before the first sample); ``hist`` maps the upper bound
         of each non-empty bucket (ms, as text; "inf" for the last) to its count."""
-        out = {"count": self.count, "kept": len(self._ring),
-               "hist": dict(("%g" % bucket_upper_ms(i), n)
-                            for i, n in enumerate(self.hist) if n)}
+        out = {
+            "count": self.count,
+            "kept": len(self._ring),
+            "hist": dict(("%g" % bucket_upper_ms(i), n) for i, n in enumerate(self.hist) if n),
+        }
         if not self.count:
             for key in ("mean_ms", "p50_ms", "p90_ms", "p99_ms", "max_ms"):
                 out[key] = None
@@ -227,19 +229,32 @@ class AgentRuntime(object):
 
     def _info_frame(self, now_s):
         cfg = self.config
-        return codec.encode(Info(
-            id=self.robot_id, seq=0, t=now_s, backend=self.core.hardware.name,
-            version=VERSION, wheel_radius_m=cfg.wheel_radius_m,
-            wheel_separation_m=cfg.wheel_separation_m,
-            max_wheel_speed_radps=cfg.max_wheel_speed_radps, fault=dict(self.fault_spec)))
+        return codec.encode(
+            Info(
+                id=self.robot_id,
+                seq=0,
+                t=now_s,
+                backend=self.core.hardware.name,
+                version=VERSION,
+                wheel_radius_m=cfg.wheel_radius_m,
+                wheel_separation_m=cfg.wheel_separation_m,
+                max_wheel_speed_radps=cfg.max_wheel_speed_radps,
+                fault=dict(self.fault_spec),
+            )
+        )
 
     def _reject(self, reason, detail, exc_info=False):
         """Count one rejected frame under ``reason``; log the first of each reason."""
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         if reason not in self._logged:
             self._logged.add(reason)
-            log.warning("[%s] rejected frame (%s): %s; further ones are only counted",
-                        self.robot_id, reason, detail, exc_info=exc_info)
+            log.warning(
+                "[%s] rejected frame (%s): %s; further ones are only counted",
+                self.robot_id,
+                reason,
+                detail,
+                exc_info=exc_info,
+            )
 
     def _decode(self, payload, kind, extras=None):
         """The decoded ``kind`` message of ``payload`` if it is for this robot, or None
@@ -269,8 +284,9 @@ class AgentRuntime(object):
             try:
                 self._take(channel, payload, now_s)
             except Exception as exc:  # one bad frame must never stop the loop
-                self._reject("error", "%s frame: %s: %s" % (channel, type(exc).__name__, exc),
-                             exc_info=True)
+                self._reject(
+                    "error", "%s frame: %s: %s" % (channel, type(exc).__name__, exc), exc_info=True
+                )
 
     def _take(self, channel, payload, now_s):
         """Handle one received frame (``channel``, ``payload`` bytes) at ``now_s``."""
@@ -283,8 +299,9 @@ class AgentRuntime(object):
                 self.commands_applied += 1
                 self._applied(extras.get("state_seq", -1), now_s)
             else:
-                self._reject("stale_seq", "command seq %d after %d"
-                             % (msg.seq, self.core.watchdog.last_seq))
+                self._reject(
+                    "stale_seq", "command seq %d after %d" % (msg.seq, self.core.watchdog.last_seq)
+                )
         elif channel == FAULT:
             self._apply_fault(payload, now_s)
         else:
@@ -329,8 +346,11 @@ class AgentRuntime(object):
         latency_s = now_s - published_s
         self.loop_latency.add(latency_s, published_s)
         self._pid_pending_s = published_s
-        if self.follow_commands and state_seq == self._state_seq and \
-                state_seq != self._followed_seq:
+        if (
+            self.follow_commands
+            and state_seq == self._state_seq
+            and state_seq != self._followed_seq
+        ):
             # (only the first command computed from a state: a second one -- the
             # coordinator ticked again before our next state, e.g. catching up after
             # a late tick -- says nothing about when it ticks on our states)
@@ -383,12 +403,17 @@ class AgentRuntime(object):
         wheel PID), each :meth:`LatencyStats.summary`; with ``samples``, also
         ``loop_samples``: ``{"published_s": [...], "latency_s": [...]}``, the kept loop
         samples with the publish time of their state (local clock, oldest first)."""
-        out = {"robot": self.robot_id, "loop": self.loop_latency.summary(),
-               "pid": self.pid_latency.summary()}
+        out = {
+            "robot": self.robot_id,
+            "loop": self.loop_latency.summary(),
+            "pid": self.pid_latency.summary(),
+        }
         if samples:
             timed = [(t, v) for t, v in self.loop_latency.timed_samples() if t is not None]
-            out["loop_samples"] = {"published_s": [round(t, 6) for t, _v in timed],
-                                   "latency_s": [round(v, 7) for _t, v in timed]}
+            out["loop_samples"] = {
+                "published_s": [round(t, 6) for t, _v in timed],
+                "latency_s": [round(v, 7) for _t, v in timed],
+            }
         return out
 
     @property
@@ -433,10 +458,16 @@ class AgentRuntime(object):
         core = self.core
         self._state_seq += 1
         x_m, y_m, theta_rad = core.pose
-        state = State(id=self.robot_id, seq=self._state_seq, t=now_s,
-                      pose=[x_m, y_m, wrap_to_pi(theta_rad)], twist=list(core.twist),
-                      wheel_speeds=list(core.wheel_speeds), cmd_seq=core.cmd_seq,
-                      flags=list(core.flags))
+        state = State(
+            id=self.robot_id,
+            seq=self._state_seq,
+            t=now_s,
+            pose=[x_m, y_m, wrap_to_pi(theta_rad)],
+            twist=list(core.twist),
+            wheel_speeds=list(core.wheel_speeds),
+            cmd_seq=core.cmd_seq,
+            flags=list(core.flags),
+        )
         if self.fault_spec:
             state.flags.append(FLAG_FAULT)
         try:
@@ -462,10 +493,13 @@ class AgentRuntime(object):
         other links), ``commands_applied``."""
         link = self.link
         inner = getattr(link, "inner", link)  # under a fault layer
-        return {"robot": self.robot_id, "rejected": dict(self.rejected),
-                "link_rejected": dict(getattr(inner, "rejected", None) or {}),
-                "inbox_overflowed": int(getattr(inner, "inbox_overflowed", 0) or 0),
-                "commands_applied": self.commands_applied}
+        return {
+            "robot": self.robot_id,
+            "rejected": dict(self.rejected),
+            "link_rejected": dict(getattr(inner, "rejected", None) or {}),
+            "inbox_overflowed": int(getattr(inner, "inbox_overflowed", 0) or 0),
+            "commands_applied": self.commands_applied,
+        }
 
     def stop(self):
         """Stop the motors (safe to call more than once)."""
@@ -537,10 +571,16 @@ def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=tim
     finally:
         runtime.stop()
         try:
-            log.info("[%s] agent counters: %s", runtime.robot_id,
-                     json.dumps(runtime.counters(), sort_keys=True))
+            log.info(
+                "[%s] agent counters: %s",
+                runtime.robot_id,
+                json.dumps(runtime.counters(), sort_keys=True),
+            )
             samples = os.environ.get(LATENCY_SAMPLES_ENV, "").strip() == "1"
-            log.info("[%s] agent loop latency: %s", runtime.robot_id,
-                     json.dumps(runtime.latency_summary(samples), sort_keys=True))
+            log.info(
+                "[%s] agent loop latency: %s",
+                runtime.robot_id,
+                json.dumps(runtime.latency_summary(samples), sort_keys=True),
+            )
         except Exception as exc:  # reporting must not hide the real exit reason
             log.warning("[%s] agent counters unavailable: %s", runtime.robot_id, exc)

@@ -20,8 +20,16 @@ class CommandWatchdog(object):
     transitions into the tripped state).
     """
 
-    __slots__ = ("cmd_timeout_s", "last_seq", "twist", "_expires_s", "_tripped",
-                 "accepted", "rejected_stale", "trips")
+    __slots__ = (
+        "cmd_timeout_s",
+        "last_seq",
+        "twist",
+        "_expires_s",
+        "_tripped",
+        "accepted",
+        "rejected_stale",
+        "trips",
+    )
 
     def __init__(self, cmd_timeout_s=0.25):
         if not cmd_timeout_s > 0.0:

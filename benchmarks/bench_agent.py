@@ -37,9 +37,16 @@ def fake_tree(root: Path) -> None:
     for index, port in ((0, "outB"), (1, "outC")):
         d = root / "tacho-motor" / ("motor%d" % index)
         d.mkdir(parents=True)
-        for name, value in (("address", "ev3-ports:" + port), ("count_per_rot", "360"),
-                            ("position", "0"), ("speed", "0"), ("duty_cycle_sp", "0"),
-                            ("command", ""), ("stop_action", ""), ("polarity", "normal")):
+        for name, value in (
+            ("address", "ev3-ports:" + port),
+            ("count_per_rot", "360"),
+            ("position", "0"),
+            ("speed", "0"),
+            ("duty_cycle_sp", "0"),
+            ("command", ""),
+            ("stop_action", ""),
+            ("polarity", "normal"),
+        ):
             (d / name).write_text(value + "\n")
 
 
@@ -64,9 +71,11 @@ def run(hardware, ticks: int) -> list[float]:
 
 def summary(times: list[float]) -> dict:
     times = sorted(times)
-    return {"p50_us": round(statistics.median(times) * 1e6, 1),
-            "p99_us": round(times[int(0.99 * (len(times) - 1))] * 1e6, 1),
-            "mean_us": round(statistics.fmean(times) * 1e6, 1)}
+    return {
+        "p50_us": round(statistics.median(times) * 1e6, 1),
+        "p99_us": round(times[int(0.99 * (len(times) - 1))] * 1e6, 1),
+        "mean_us": round(statistics.fmean(times) * 1e6, 1),
+    }
 
 
 def main() -> int:

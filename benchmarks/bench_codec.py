@@ -37,20 +37,33 @@ STATUS_NAMES = ("x_c", "y_c", "Q_c", "beta_c", "q_c", "p_c", "q1", "q2", "q3")
 
 def sample_messages(robots: int = 3) -> dict[str, Any]:
     """The benchmarked messages by name: ``state``, ``cmd`` and ``status_<robots>r``."""
-    state = State("r1", 12345, 1234.5625, [0.5125, -0.25, 3.0], [0.1, 0.2], [1.5, -2.5],
-                  12340, ["saturated"])
+    state = State(
+        "r1", 12345, 1234.5625, [0.5125, -0.25, 3.0], [0.1, 0.2], [1.5, -2.5], 12340, ["saturated"]
+    )
     cmd = Cmd("r1", 777, 1234.55, [0.1, -0.2], 0.2)
     n = len(STATUS_NAMES)
     entries = {}
     for i in range(1, robots + 1):
         entries["r%d" % i] = {
-            "age_s": 0.02 * i, "states": 4000 + i, "rejected": 0,
-            "pose": [0.5 * i, -0.25 * i, 0.1 * i], "flags": [], "cmd_seq": 3990 + i,
+            "age_s": 0.02 * i,
+            "states": 4000 + i,
+            "rejected": 0,
+            "pose": [0.5 * i, -0.25 * i, 0.1 * i],
+            "flags": [],
+            "cmd_seq": 3990 + i,
             "truth": [0.5 * i + 0.01, -0.25 * i, 0.1 * i - 0.01],
         }
-    status = Status("coord", 4242, 1234.575, "running", list(STATUS_NAMES),
-                    [0.1 * k for k in range(n)], [0.1 * k + 0.05 for k in range(n)],
-                    [-0.05] * n, entries)
+    status = Status(
+        "coord",
+        4242,
+        1234.575,
+        "running",
+        list(STATUS_NAMES),
+        [0.1 * k for k in range(n)],
+        [0.1 * k + 0.05 for k in range(n)],
+        [-0.05] * n,
+        entries,
+    )
     return {"state": state, "cmd": cmd, "status_%dr" % robots: status}
 
 
@@ -76,8 +89,13 @@ def run(module: Any, robots: int, repeats: int, batch_s: float) -> list[dict[str
         data = module.encode(msg)
         if module.decode(data, expected_kind=msg.KIND) != msg:
             raise RuntimeError("%s does not round-trip through %s" % (name, module.__name__))
-        namespace = {"encode": module.encode, "decode": module.decode, "msg": msg,
-                     "data": data, "kind": msg.KIND}
+        namespace = {
+            "encode": module.encode,
+            "decode": module.decode,
+            "msg": msg,
+            "data": data,
+            "kind": msg.KIND,
+        }
         ops = (
             ("encode", "encode(msg)"),
             ("decode", "decode(data, expected_kind=kind)"),
@@ -85,8 +103,12 @@ def run(module: Any, robots: int, repeats: int, batch_s: float) -> list[dict[str
         for op, stmt in ops:
             seconds = time_call(stmt, namespace, repeats, batch_s)
             results.append(
-                {"message": name, "op": op, "median_us": round(seconds * 1e6, 3),
-                 "frame_bytes": len(data)}
+                {
+                    "message": name,
+                    "op": op,
+                    "median_us": round(seconds * 1e6, 3),
+                    "frame_bytes": len(data),
+                }
             )
     return results
 
@@ -95,8 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python benchmarks/bench_codec.py", description=__doc__.splitlines()[0]
     )
-    parser.add_argument("--robots", type=int, default=3,
-                        help="robots in the status message (default 3)")
+    parser.add_argument(
+        "--robots", type=int, default=3, help="robots in the status message (default 3)"
+    )
     parser.add_argument("--repeats", type=int, default=51, help="timed batches (default 51)")
     parser.add_argument(
         "--batch-ms", type=float, default=5.0, help="minimum batch length, ms (default 5)"

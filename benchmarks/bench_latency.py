@@ -86,15 +86,29 @@ def state_frame_bytes() -> int:
     """Size of a typical encoded state frame (what the agents publish)."""
     from protocol import codec
     from protocol.messages import State
-    return len(codec.encode(State("r1", 12345, 1234.567891, [0.2012345, 0.5123456, 1.5712345],
-                                  [0.1012345, 0.0012345], [3.5712345, 3.5812345],
-                                  1765756800123456, [])))
+
+    return len(
+        codec.encode(
+            State(
+                "r1",
+                12345,
+                1234.567891,
+                [0.2012345, 0.5123456, 1.5712345],
+                [0.1012345, 0.0012345],
+                [3.5712345, 3.5812345],
+                1765756800123456,
+                [],
+            )
+        )
+    )
 
 
 # ----------------------------------------------------------------- ping-pong processes
 
+
 def _session(router: str):
     from protocol.zenoh_link import make_config, open_session
+
     return open_session(make_config("client", connect=[router]))
 
 
@@ -103,6 +117,7 @@ def run_echo(router: str, prefix: str, stop: threading.Event) -> None:
     import collections
 
     import zenoh
+
     session = _session(router)
     inbox = collections.deque(maxlen=64)
     bell = threading.Event()
@@ -110,10 +125,14 @@ def run_echo(router: str, prefix: str, stop: threading.Event) -> None:
     def on_ping(sample):  # zenoh's thread: hand over, as the runtimes do
         inbox.append(sample.payload.to_bytes())
         bell.set()
+
     pub = session.declare_publisher(
-        prefix + "/pong", congestion_control=zenoh.CongestionControl.BLOCK,
-        priority=zenoh.Priority.REAL_TIME, express=True,
-        reliability=zenoh.Reliability.RELIABLE)
+        prefix + "/pong",
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.REAL_TIME,
+        express=True,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
     sub = session.declare_subscriber(prefix + "/ping", on_ping)
     try:
         while not stop.is_set():
@@ -127,11 +146,18 @@ def run_echo(router: str, prefix: str, stop: threading.Event) -> None:
         session.close()
 
 
-def run_ping(router: str, prefix: str, payload_bytes: int, duration_s: float,
-             rate_hz: float, stop: threading.Event) -> list:
+def run_ping(
+    router: str,
+    prefix: str,
+    payload_bytes: int,
+    duration_s: float,
+    rate_hz: float,
+    stop: threading.Event,
+) -> list:
     """Ping at ``rate_hz`` for ``duration_s``; return ``(sent_s, round trip s)`` pairs
     (``sent_s`` on the monotonic clock)."""
     import zenoh
+
     session = _session(router)
     got = {}
     bell = threading.Event()
@@ -140,10 +166,14 @@ def run_ping(router: str, prefix: str, payload_bytes: int, duration_s: float,
         data = sample.payload.to_bytes()
         got[int.from_bytes(data[:8], "big")] = time.monotonic()
         bell.set()
+
     pub = session.declare_publisher(
-        prefix + "/ping", congestion_control=zenoh.CongestionControl.DROP,
-        priority=zenoh.Priority.REAL_TIME, express=True,
-        reliability=zenoh.Reliability.BEST_EFFORT)
+        prefix + "/ping",
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.REAL_TIME,
+        express=True,
+        reliability=zenoh.Reliability.BEST_EFFORT,
+    )
     sub = session.declare_subscriber(prefix + "/pong", on_pong)
     rtts = []
     try:
@@ -192,6 +222,7 @@ def _child_main(argv) -> int:
 
 # ------------------------------------------------------------------------ the bench
 
+
 def _percentile(values, q):
     ordered = sorted(values)
     if not ordered:
@@ -233,20 +264,27 @@ def loop_pairs(summary: dict, start_s: float) -> list:
     ring no longer holds the start of the window (a run too long for it)."""
     samples = summary.get("loop_samples")
     if samples is None:
-        raise RuntimeError("agent %s logged no samples (CLUSTERSPACE_LATENCY_SAMPLES)"
-                           % summary.get("robot"))
+        raise RuntimeError(
+            "agent %s logged no samples (CLUSTERSPACE_LATENCY_SAMPLES)" % summary.get("robot")
+        )
     pairs = list(zip(samples["published_s"], samples["latency_s"]))
     if summary["loop"]["count"] > len(pairs) and (not pairs or pairs[0][0] > start_s):
-        raise RuntimeError("agent %s kept only its newest %d samples: the window is longer "
-                           "than its record" % (summary.get("robot"), len(pairs)))
+        raise RuntimeError(
+            "agent %s kept only its newest %d samples: the window is longer "
+            "than its record" % (summary.get("robot"), len(pairs))
+        )
     return pairs
 
 
 def _figures(values_s) -> dict:
     """``count``, ``p50_ms``, ``p99_ms``, ``max_ms`` of latencies in s."""
     ms = [1000.0 * v for v in values_s]
-    return {"count": len(ms), "p50_ms": _percentile(ms, 0.5), "p99_ms": _percentile(ms, 0.99),
-            "max_ms": max(ms) if ms else None}
+    return {
+        "count": len(ms),
+        "p50_ms": _percentile(ms, 0.5),
+        "p99_ms": _percentile(ms, 0.99),
+        "max_ms": max(ms) if ms else None,
+    }
 
 
 def _merge(summaries, key):
@@ -257,9 +295,14 @@ def _merge(summaries, key):
     return hist
 
 
-def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
-                         wake: bool = True, log_dir: str | None = None,
-                         warmup_s: float = WARMUP_S, truth: bool = False) -> dict:
+def measure_loop_latency(
+    quick: bool = True,
+    duration_s: float | None = None,
+    wake: bool = True,
+    log_dir: str | None = None,
+    warmup_s: float = WARMUP_S,
+    truth: bool = False,
+) -> dict:
     """Run the cluster and the floor once; return the figures (module docstring).
 
     ``duration_s`` overrides the run time (quick: 8 s, full: 30 s: the floor's pinging,
@@ -287,23 +330,52 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
     ping_out = os.path.join(log_dir, "ping.json")
     payload = state_frame_bytes()
     try:
-        children.append(Child("router", cli_argv("router", "--listen", router),
-                              os.path.join(log_dir, "router.log")))
+        children.append(
+            Child(
+                "router",
+                cli_argv("router", "--listen", router),
+                os.path.join(log_dir, "router.log"),
+            )
+        )
         if not wait_for_port("127.0.0.1", port, 20.0):
             raise RuntimeError("the zenoh router did not start")
         plan = plan_from_robots(ROBOTS)  # what `cluster up --robots 3` runs
-        coord_args = ["coordinator", "--router", router, "--cluster", cluster, "--robots",
-                      ",".join(rid for rid, _pose in plan.robots)]
+        coord_args = [
+            "coordinator",
+            "--router",
+            router,
+            "--cluster",
+            cluster,
+            "--robots",
+            ",".join(rid for rid, _pose in plan.robots),
+        ]
         for kv in plan.coordinator_set:
             coord_args += ["--set", kv]
-        children.append(Child("coordinator", cli_argv(*coord_args),
-                              os.path.join(log_dir, "coordinator.log")))
+        children.append(
+            Child("coordinator", cli_argv(*coord_args), os.path.join(log_dir, "coordinator.log"))
+        )
         for rid, pose in plan.robots:
-            children.append(Child("agent " + rid, cli_argv(
-                "agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
-                "--backend", "sim", "--set", "publish_truth=%s" % ("true" if truth else "false"),
-                "--set", "initial_pose=%r,%r,%r" % tuple(pose)),
-                os.path.join(log_dir, "agent-%s.log" % rid)))
+            children.append(
+                Child(
+                    "agent " + rid,
+                    cli_argv(
+                        "agent",
+                        "--robot-id",
+                        rid,
+                        "--router",
+                        router,
+                        "--cluster",
+                        cluster,
+                        "--backend",
+                        "sim",
+                        "--set",
+                        "publish_truth=%s" % ("true" if truth else "false"),
+                        "--set",
+                        "initial_pose=%r,%r,%r" % tuple(pose),
+                    ),
+                    os.path.join(log_dir, "agent-%s.log" % rid),
+                )
+            )
         monitor = StatusMonitor(router, cluster)
         deadline = time.monotonic() + 40.0
         while monitor.latest() is None or monitor.latest().mode != "running":
@@ -319,15 +391,33 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
         monitor = None
         # the floor runs while the cluster runs: same router, same machine load
         prefix = "bench/%s" % cluster
-        children.append(Child("echo", [sys.executable, "-m", "benchmarks.bench_latency",
-                                       "--echo", router, prefix],
-                              os.path.join(log_dir, "echo.log")))
-        with open(ping_out, "wb") as ping_fh, \
-                open(os.path.join(log_dir, "ping.log"), "wb") as ping_err:
+        children.append(
+            Child(
+                "echo",
+                [sys.executable, "-m", "benchmarks.bench_latency", "--echo", router, prefix],
+                os.path.join(log_dir, "echo.log"),
+            )
+        )
+        with (
+            open(ping_out, "wb") as ping_fh,
+            open(os.path.join(log_dir, "ping.log"), "wb") as ping_err,
+        ):
             pinger = subprocess.Popen(
-                [sys.executable, "-m", "benchmarks.bench_latency", "--ping", router, prefix,
-                 str(payload), str(run_s)], stdin=subprocess.DEVNULL, stdout=ping_fh,
-                stderr=ping_err, start_new_session=True)
+                [
+                    sys.executable,
+                    "-m",
+                    "benchmarks.bench_latency",
+                    "--ping",
+                    router,
+                    prefix,
+                    str(payload),
+                    str(run_s),
+                ],
+                stdin=subprocess.DEVNULL,
+                stdout=ping_fh,
+                stderr=ping_err,
+                start_new_session=True,
+            )
         t0 = time.monotonic()
         while time.monotonic() - t0 < run_s:
             time.sleep(0.1)
@@ -370,29 +460,39 @@ def measure_loop_latency(quick: bool = True, duration_s: float | None = None,
     if window is None:
         raise RuntimeError("the floor's ping-pong got no answer")
     start_s, end_s = window
-    windowed = dict((s["robot"], in_window(loop_pairs(s, start_s), start_s, end_s))
-                    for s in summaries)  # robot -> its loop latencies (s) in the window
+    windowed = dict(
+        (s["robot"], in_window(loop_pairs(s, start_s), start_s, end_s)) for s in summaries
+    )  # robot -> its loop latencies (s) in the window
     loop_ms = [1000.0 * x for values in windowed.values() for x in values]
-    floor_ms = [1000.0 * x for x in in_window(zip(pings["sent_s"], pings["rtt_s"]),
-                                              start_s, end_s)]
+    floor_ms = [1000.0 * x for x in in_window(zip(pings["sent_s"], pings["rtt_s"]), start_s, end_s)]
     loop_all = _merge(summaries, "loop")
     pid = _merge(summaries, "pid")
     return {
-        "p50": _percentile(loop_ms, 0.5), "p99": _percentile(loop_ms, 0.99),
-        "floor_p50": _percentile(floor_ms, 0.5), "floor_p99": _percentile(floor_ms, 0.99),
-        "samples": len(loop_ms), "floor_samples": len(floor_ms),
-        "warmup_s": warmup_s, "window_s": max(0.0, end_s - start_s),
-        "all_p50": _hist_percentile(loop_all, 0.5), "all_p99": _hist_percentile(loop_all, 0.99),
+        "p50": _percentile(loop_ms, 0.5),
+        "p99": _percentile(loop_ms, 0.99),
+        "floor_p50": _percentile(floor_ms, 0.5),
+        "floor_p99": _percentile(floor_ms, 0.99),
+        "samples": len(loop_ms),
+        "floor_samples": len(floor_ms),
+        "warmup_s": warmup_s,
+        "window_s": max(0.0, end_s - start_s),
+        "all_p50": _hist_percentile(loop_all, 0.5),
+        "all_p99": _hist_percentile(loop_all, 0.99),
         "all_samples": sum(s["loop"]["count"] for s in summaries),
-        "pid_p50": _hist_percentile(pid, 0.5), "pid_p99": _hist_percentile(pid, 0.99),
-        "robots": ROBOTS, "rate_hz": RATE_HZ, "duration_s": run_s, "wake": wake,
+        "pid_p50": _hist_percentile(pid, 0.5),
+        "pid_p99": _hist_percentile(pid, 0.99),
+        "robots": ROBOTS,
+        "rate_hz": RATE_HZ,
+        "duration_s": run_s,
+        "wake": wake,
         "truth": truth,
-        "payload_bytes": payload, "floor": "round trip (two hops, as the loop)",
+        "payload_bytes": payload,
+        "floor": "round trip (two hops, as the loop)",
         "per_robot": dict((rid, _figures(values)) for rid, values in windowed.items()),
         "last_mode": last.mode if last is not None else None,
         # (the coordinator lists a robot's truth in its status once it has received one)
-        "truth_seen": last is not None and any(
-            isinstance(entry, dict) and "truth" in entry for entry in last.robots.values()),
+        "truth_seen": last is not None
+        and any(isinstance(entry, dict) and "truth" in entry for entry in last.robots.values()),
         "machine": machine(),
     }
 
@@ -401,21 +501,37 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in ("--echo", "--ping"):
         return _child_main(argv)
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_latency",
-                                     description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.bench_latency", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--quick", action="store_true", help="8 s instead of 30 s")
     parser.add_argument("--duration", type=float, default=None, help="seconds to run")
-    parser.add_argument("--warmup", type=float, default=WARMUP_S,
-                        help="start of the window after the first ping, s (loop and "
-                             "floor alike; default %(default)s)")
-    parser.add_argument("--truth", action="store_true",
-                        help="the sim agents also publish their ground truth (default: no, "
-                             "as a physical robot)")
-    parser.add_argument("--no-wake", action="store_true",
-                        help="strictly periodic loops (the design before wake-ups)")
+    parser.add_argument(
+        "--warmup",
+        type=float,
+        default=WARMUP_S,
+        help="start of the window after the first ping, s (loop and "
+        "floor alike; default %(default)s)",
+    )
+    parser.add_argument(
+        "--truth",
+        action="store_true",
+        help="the sim agents also publish their ground truth (default: no, as a physical robot)",
+    )
+    parser.add_argument(
+        "--no-wake",
+        action="store_true",
+        help="strictly periodic loops (the design before wake-ups)",
+    )
     args = parser.parse_args(argv)
-    print(json.dumps(measure_loop_latency(args.quick, args.duration, not args.no_wake,
-                                          warmup_s=args.warmup, truth=args.truth), indent=2))
+    print(
+        json.dumps(
+            measure_loop_latency(
+                args.quick, args.duration, not args.no_wake, warmup_s=args.warmup, truth=args.truth
+            ),
+            indent=2,
+        )
+    )
     return 0
 
 

@@ -41,12 +41,21 @@ def experiment(n_robots: int, duration_s: float) -> dict:
         kind = "two" if n_robots == 2 else "n"
     cluster = make_cluster_for(kind, n_robots)
     c0 = cluster.forward(np.array(poses, dtype=float).reshape(-1))[: cluster.n_pose]
-    reference = {"kind": "line", "origin": [float(c0[0]), float(c0[1]) + 0.05],
-                 "velocity_mps": [0.0, 0.1], "heading_rad": float(c0[2]),
-                 "shape": [float(v) for v in c0[3:]]}
-    return {"name": "bench-%d" % n_robots, "duration_s": duration_s, "seed": 1,
-            "cluster": {"kind": kind}, "reference": reference,
-            "robots": [{"id": "r%d" % (i + 1), "pose": p} for i, p in enumerate(poses)]}
+    reference = {
+        "kind": "line",
+        "origin": [float(c0[0]), float(c0[1]) + 0.05],
+        "velocity_mps": [0.0, 0.1],
+        "heading_rad": float(c0[2]),
+        "shape": [float(v) for v in c0[3:]],
+    }
+    return {
+        "name": "bench-%d" % n_robots,
+        "duration_s": duration_s,
+        "seed": 1,
+        "cluster": {"kind": kind},
+        "reference": reference,
+        "robots": [{"id": "r%d" % (i + 1), "pose": p} for i, p in enumerate(poses)],
+    }
 
 
 def machine() -> dict:
@@ -56,19 +65,28 @@ def machine() -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--robots", type=int, nargs="+", default=list(DEFAULT_COUNTS),
-                        help="robot counts (default: %s)" % " ".join(map(str, DEFAULT_COUNTS)))
-    parser.add_argument("--duration", type=float, default=60.0,
-                        help="simulated seconds per run (default: 60)")
+    parser.add_argument(
+        "--robots",
+        type=int,
+        nargs="+",
+        default=list(DEFAULT_COUNTS),
+        help="robot counts (default: %s)" % " ".join(map(str, DEFAULT_COUNTS)),
+    )
+    parser.add_argument(
+        "--duration", type=float, default=60.0, help="simulated seconds per run (default: 60)"
+    )
     parser.add_argument("--repeats", type=int, default=3, help="runs per count (default: 3)")
     args = parser.parse_args(argv)
-    out = {"machine": machine(), "duration_s": args.duration, "physics_rate_hz": 1000.0,
-           "sim_rtf": {}}
+    out = {
+        "machine": machine(),
+        "duration_s": args.duration,
+        "physics_rate_hz": 1000.0,
+        "sim_rtf": {},
+    }
     for n in args.robots:
         scenario = parse_scenario(experiment(n, args.duration))
         rtf = [run_scenario(scenario).metrics["realtime_factor"] for _ in range(args.repeats)]
-        out["sim_rtf"][str(n)] = {"best": max(rtf), "median": statistics.median(rtf),
-                                  "runs": rtf}
+        out["sim_rtf"][str(n)] = {"best": max(rtf), "median": statistics.median(rtf), "runs": rtf}
     json.dump(out, sys.stdout, indent=2)
     print()
     return 0

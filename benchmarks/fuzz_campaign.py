@@ -105,6 +105,7 @@ STATE_MARGIN = 200  # fuzz states use seq <= (newest seen) - this: stale at the 
 
 # ------------------------------------------------------------------ processes
 
+
 def wait_for_port(port, timeout_s=20.0):
     if not _port_open("127.0.0.1", port, timeout_s):
         raise RuntimeError("nothing listens on 127.0.0.1:%d" % port)
@@ -119,15 +120,22 @@ class Procs:
 
     def start(self, name, argv):
         log = open(os.path.join(self.log_dir, name + ".log"), "wb")
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         proc.log_file = log
         self.procs[name] = proc
         return proc
 
     def cluster(self, name, *args):
-        return self.start(name, [sys.executable, "-m", "clusterspace", "--log-level", "INFO"]
-                          + [str(a) for a in args])
+        return self.start(
+            name,
+            [sys.executable, "-m", "clusterspace", "--log-level", "INFO"] + [str(a) for a in args],
+        )
 
     def dead(self):
         return sorted(n for n, p in self.procs.items() if p.poll() is not None)
@@ -167,6 +175,7 @@ def counters_from_log(text, marker):
 
 # ------------------------------------------------------------------ the watcher
 
+
 class Watcher:
     """Records the coordinator's commands, the robots' states and the status modes."""
 
@@ -196,8 +205,11 @@ class Watcher:
             msg = codec.decode(sample.payload.to_bytes(), expected_kind="cmd")
         except DecodeError:
             return
-        if msg.id == self._rid(sample) and msg.seq > self.t0_us and \
-                sample.payload.to_bytes() not in self.ours:
+        if (
+            msg.id == self._rid(sample)
+            and msg.seq > self.t0_us
+            and sample.payload.to_bytes() not in self.ours
+        ):
             with self.lock:
                 self.commands[msg.id].add(msg.seq)
 
@@ -233,8 +245,10 @@ class Watcher:
     def applied_ok(self):
         """True when every robot reports having applied a command of this coordinator."""
         with self.lock:
-            return all(self.cmd_seqs.get(r) and self.cmd_seqs[r][-1] in self.commands[r]
-                       for r in CLUSTER_ROBOTS)
+            return all(
+                self.cmd_seqs.get(r) and self.cmd_seqs[r][-1] in self.commands[r]
+                for r in CLUSTER_ROBOTS
+            )
 
     def check_commands(self):
         """``(states checked, violations)``: states whose cmd_seq is not a command the
@@ -265,32 +279,88 @@ class Watcher:
 
 # ------------------------------------------------------------------ frames
 
-HOSTILE_SCALARS = [None, True, False, 0, -1, 2 ** 64 - 1, -2 ** 63, 1.5, float("nan"),
-                   float("inf"), "", "x" * 300, b"\x00\xff", [], {}, [1, [2, [3]]],
-                   {"a": {"b": None}}]
+HOSTILE_SCALARS = [
+    None,
+    True,
+    False,
+    0,
+    -1,
+    2**64 - 1,
+    -(2**63),
+    1.5,
+    float("nan"),
+    float("inf"),
+    "",
+    "x" * 300,
+    b"\x00\xff",
+    [],
+    {},
+    [1, [2, [3]]],
+    {"a": {"b": None}},
+]
 OUT_OF_RANGE = {
-    "cmd": [("twist", [150.0, 0.0]), ("twist", [0.0, -5e3]), ("twist", [float("nan"), 0.0]),
-            ("twist", [0.0, float("inf")]), ("ttl_s", 0.0), ("ttl_s", -1.0), ("ttl_s", 3600.0),
-            ("ttl_s", float("inf")), ("seq", -1), ("t", float("nan"))],
-    "state": [("pose", [0.0, 0.0, 3.5]), ("pose", [0.0, 0.0, -7.0]), ("pose", [2e6, 0.0, 0.0]),
-              ("pose", [0.0, float("nan"), 0.0]), ("twist", [500.0, 0.0]),
-              ("twist", [0.0, float("-inf")]), ("wheel_speeds", [1e5, 0.0]),
-              ("cmd_seq", -2), ("cmd_seq", -10 ** 9), ("t", float("inf"))],
+    "cmd": [
+        ("twist", [150.0, 0.0]),
+        ("twist", [0.0, -5e3]),
+        ("twist", [float("nan"), 0.0]),
+        ("twist", [0.0, float("inf")]),
+        ("ttl_s", 0.0),
+        ("ttl_s", -1.0),
+        ("ttl_s", 3600.0),
+        ("ttl_s", float("inf")),
+        ("seq", -1),
+        ("t", float("nan")),
+    ],
+    "state": [
+        ("pose", [0.0, 0.0, 3.5]),
+        ("pose", [0.0, 0.0, -7.0]),
+        ("pose", [2e6, 0.0, 0.0]),
+        ("pose", [0.0, float("nan"), 0.0]),
+        ("twist", [500.0, 0.0]),
+        ("twist", [0.0, float("-inf")]),
+        ("wheel_speeds", [1e5, 0.0]),
+        ("cmd_seq", -2),
+        ("cmd_seq", -(10**9)),
+        ("t", float("inf")),
+    ],
     "fault": [("t", float("nan")), ("seq", -3)],
     "info": [("wheel_radius_m", 50.0), ("max_wheel_speed_radps", 1e5)],
     "status": [("t", float("inf"))],
 }
-BAD_SPECS = [{"bogus": 1}, {"loss": 5.0}, {"direction": "up"}, {"delay_s": -1.0},
-             {"burst_len": 0}, {"loss": "much"}, {"partition": 3}, {"for_s": -2.0},
-             {"reorder": 1.5}, {"jitter_s": -0.5}, {"rate_limit_hz": "x"}]
+BAD_SPECS = [
+    {"bogus": 1},
+    {"loss": 5.0},
+    {"direction": "up"},
+    {"delay_s": -1.0},
+    {"burst_len": 0},
+    {"loss": "much"},
+    {"partition": 3},
+    {"for_s": -2.0},
+    {"reorder": 1.5},
+    {"jitter_s": -0.5},
+    {"rate_limit_hz": "x"},
+]
 GOOD_SPECS = [{}, {"loss": 0.5}, {"partition": True}, {"delay_s": 0.05, "for_s": 1.0}]
 
 
 class Gen:
     """Frame generator (seeded): base messages and their mutations."""
 
-    MUTATIONS = ("random", "flip", "truncate", "splice", "delete", "swap", "extra", "shape",
-                 "range", "huge_seq", "wrong_id", "wrong_kind", "stale")
+    MUTATIONS = (
+        "random",
+        "flip",
+        "truncate",
+        "splice",
+        "delete",
+        "swap",
+        "extra",
+        "shape",
+        "range",
+        "huge_seq",
+        "wrong_id",
+        "wrong_kind",
+        "stale",
+    )
 
     def __init__(self, rng, t0_us):
         self.rng = rng
@@ -300,27 +370,43 @@ class Gen:
         return self.rng.uniform(lo, hi)
 
     def other_id(self, rid):
-        return self.rng.choice([r for r in ("r1", "r2", "r3", "r9", "g1", "coordinator")
-                                if r != rid])
+        return self.rng.choice(
+            [r for r in ("r1", "r2", "r3", "r9", "g1", "coordinator") if r != rid]
+        )
 
     def message(self, kind, rid, seq):
         rng = self.rng
         if kind == "cmd":
             return Cmd(rid, seq, self.f(0, 1e4), [self.f(), self.f(-3, 3)], self.f(0.01, 1.0))
         if kind == "state":
-            return State(rid, seq, self.f(0, 1e4), [self.f(-5, 5), self.f(-5, 5),
-                                                    self.f(-math.pi, math.pi)],
-                         [self.f(), self.f()], [self.f(-15, 15), self.f(-15, 15)],
-                         rng.randrange(-1, 10 ** 6), rng.sample(["watchdog", "saturated",
-                                                                "fault", "x"], rng.randrange(3)))
+            return State(
+                rid,
+                seq,
+                self.f(0, 1e4),
+                [self.f(-5, 5), self.f(-5, 5), self.f(-math.pi, math.pi)],
+                [self.f(), self.f()],
+                [self.f(-15, 15), self.f(-15, 15)],
+                rng.randrange(-1, 10**6),
+                rng.sample(["watchdog", "saturated", "fault", "x"], rng.randrange(3)),
+            )
         if kind == "fault":
             spec = rng.choice(BAD_SPECS) if rng.random() < 0.8 else rng.choice(GOOD_SPECS)
             return Fault(rid, seq, self.f(0, 1e4), dict(spec))
         if kind == "info":
-            return Info(rid, 0, 0.0, "sim", "0.1.0", self.f(0.01, 0.1), self.f(0.05, 0.3),
-                        self.f(5, 20), {})
-        return Status("coordinator", seq, 0.0, "running", ["x_c", "y_c"], [0.0, 0.1],
-                      [0.0, 0.1], [0.0, 0.0], {rid: {"age_s": 0.01, "ok": True}})
+            return Info(
+                rid, 0, 0.0, "sim", "0.1.0", self.f(0.01, 0.1), self.f(0.05, 0.3), self.f(5, 20), {}
+            )
+        return Status(
+            "coordinator",
+            seq,
+            0.0,
+            "running",
+            ["x_c", "y_c"],
+            [0.0, 0.1],
+            [0.0, 0.1],
+            [0.0, 0.0],
+            {rid: {"age_s": 0.01, "ok": True}},
+        )
 
     def frame(self, kind, rid, stale_seq):
         """``(mutation, bytes)``: a hostile frame for a receiver expecting ``kind`` from
@@ -330,18 +416,31 @@ class Gen:
         if how == "random":
             return how, bytes(rng.getrandbits(8) for _ in range(rng.randrange(200)))
         if how == "shape":
-            obj = rng.choice([[1, 2, 3], 42, "state", None, {"v": 1}, {"kind": kind},
-                              {"v": 1, "kind": kind}, [{"v": 1, "kind": kind, "id": rid}],
-                              {1: 2}, {"v": True, "kind": kind}, b"\x00" * 8])
+            obj = rng.choice(
+                [
+                    [1, 2, 3],
+                    42,
+                    "state",
+                    None,
+                    {"v": 1},
+                    {"kind": kind},
+                    {"v": 1, "kind": kind},
+                    [{"v": 1, "kind": kind, "id": rid}],
+                    {1: 2},
+                    {"v": True, "kind": kind},
+                    b"\x00" * 8,
+                ]
+            )
             return how, msgpack.packb(obj, use_bin_type=True)
         base_kind = kind
         if how == "wrong_kind":
-            base_kind = rng.choice([k for k in ("cmd", "state", "fault", "info", "status")
-                                    if k != kind])
+            base_kind = rng.choice(
+                [k for k in ("cmd", "state", "fault", "info", "status") if k != kind]
+            )
         msg_id = self.other_id(rid) if how == "wrong_id" else rid
         seq = stale_seq()
         if how == "wrong_id" and kind in ("cmd", "state"):
-            seq = rng.randrange(2 ** 53)  # fresh as can be, but for another robot
+            seq = rng.randrange(2**53)  # fresh as can be, but for another robot
         data = codec.encode(self.message(base_kind, msg_id, seq))
         if how in ("wrong_kind", "wrong_id", "stale"):
             return how, data
@@ -351,28 +450,30 @@ class Gen:
                 out[rng.randrange(len(out))] ^= 1 << rng.randrange(8)
             return how, bytes(out)
         if how == "truncate":
-            return how, data[:rng.randrange(len(data))]
+            return how, data[: rng.randrange(len(data))]
         if how == "splice":
             i = rng.randrange(len(data) + 1)
             j = min(len(data), i + rng.randrange(5))
-            return how, data[:i] + bytes(rng.getrandbits(8) for _ in range(rng.randrange(5))) \
-                + data[j:]
+            return how, data[:i] + bytes(
+                rng.getrandbits(8) for _ in range(rng.randrange(5))
+            ) + data[j:]
         frame = msgpack.unpackb(data, raw=False)
         if how == "delete":
             del frame[rng.choice(sorted(frame))]
         elif how == "swap":
             field = rng.choice(sorted(frame))
-            frame[field] = rng.choice([v for v in HOSTILE_SCALARS
-                                       if type(v) is not type(frame[field])])
+            frame[field] = rng.choice(
+                [v for v in HOSTILE_SCALARS if type(v) is not type(frame[field])]
+            )
         elif how == "extra":
-            frame[rng.choice(["x", "battery_v", "", "seq2", "twist_"])] = \
-                rng.choice(HOSTILE_SCALARS)
+            frame[rng.choice(["x", "battery_v", "", "seq2", "twist_"])] = rng.choice(
+                HOSTILE_SCALARS
+            )
         elif how == "range":
             field, value = rng.choice(OUT_OF_RANGE[base_kind])
             frame[field] = value
         elif how == "huge_seq":
-            frame["seq"] = rng.choice([2 ** 53, 2 ** 53 + rng.randrange(2 ** 60), 2 ** 63,
-                                       2 ** 64 - 1])
+            frame["seq"] = rng.choice([2**53, 2**53 + rng.randrange(2**60), 2**63, 2**64 - 1])
         return how, msgpack.packb(frame, use_bin_type=True)
 
 
@@ -434,7 +535,7 @@ class GatewayMirror:
 
     def __init__(self, keyring):
         self.auth = {rid: FrameAuth(key, GATEWAY, rid) for rid, key in keyring.items()}
-        self.auth[UDP_AGENT]._window.highest = 2 ** 64  # every campaign seq is old for r3
+        self.auth[UDP_AGENT]._window.highest = 2**64  # every campaign seq is old for r3
 
     def verdict(self, datagram):
         """``(receiver, reason)`` of the rejection, or None if accepted (an info)."""
@@ -466,9 +567,21 @@ class GatewayMirror:
 class UdpFuzzer:
     """Builds hostile datagrams for the gateway (seeded)."""
 
-    KINDS = ("random_bytes", "header_garbage", "flip_sealed", "foreign_key", "wrong_role",
-             "replay_r3", "replay_g1", "g1_garbage_state", "g1_garbage_truth",
-             "g1_garbage_info", "g1_wrong_channel", "g1_unknown_channel", "unknown_robot")
+    KINDS = (
+        "random_bytes",
+        "header_garbage",
+        "flip_sealed",
+        "foreign_key",
+        "wrong_role",
+        "replay_r3",
+        "replay_g1",
+        "g1_garbage_state",
+        "g1_garbage_truth",
+        "g1_garbage_info",
+        "g1_wrong_channel",
+        "g1_unknown_channel",
+        "unknown_robot",
+    )
 
     def __init__(self, rng, gen, keyring):
         self.rng = rng
@@ -483,7 +596,7 @@ class UdpFuzzer:
         if rng.random() < 0.3:
             return bytes(rng.getrandbits(8) for _ in range(rng.randrange(120)))
         kind = "state" if kind == "truth" else kind
-        _how, data = self.gen.frame(kind, GHOST, lambda: rng.randrange(10 ** 6))
+        _how, data = self.gen.frame(kind, GHOST, lambda: rng.randrange(10**6))
         return data
 
     def datagram(self):
@@ -493,8 +606,17 @@ class UdpFuzzer:
             return how, bytes(rng.getrandbits(8) for _ in range(rng.randrange(300)))
         if how == "header_garbage":
             rid = rng.choice([UDP_AGENT, GHOST, "r9"]).encode()
-            head = _HEADER.pack(b"CS", rng.choice([1, 1, 2]), rng.choice([ROBOT, GATEWAY]),
-                                rng.randrange(8), rng.getrandbits(64), len(rid)) + rid
+            head = (
+                _HEADER.pack(
+                    b"CS",
+                    rng.choice([1, 1, 2]),
+                    rng.choice([ROBOT, GATEWAY]),
+                    rng.randrange(8),
+                    rng.getrandbits(64),
+                    len(rid),
+                )
+                + rid
+            )
             return how, head + bytes(rng.getrandbits(8) for _ in range(rng.randrange(80)))
         if how == "unknown_robot":
             return how, FrameAuth(os.urandom(32), ROBOT, "r9").seal("state", b"x")
@@ -504,10 +626,12 @@ class UdpFuzzer:
         if how == "wrong_role":
             rid = rng.choice([UDP_AGENT, GHOST])
             return how, FrameAuth(self.keys[rid], GATEWAY, rid).seal(
-                rng.choice(list(CHANNEL_CODES)), self.garbage("state"))
+                rng.choice(list(CHANNEL_CODES)), self.garbage("state")
+            )
         if how == "replay_r3":  # authentic, but far below the real agent's seq
-            return how, self.r3_old.seal(rng.choice(["state", "truth", "info"]),
-                                         self.garbage("state"))
+            return how, self.r3_old.seal(
+                rng.choice(["state", "truth", "info"]), self.garbage("state")
+            )
         if how == "replay_g1" and self.sent_g1:
             return how, rng.choice(self.sent_g1)
         if how == "flip_sealed":
@@ -519,8 +643,14 @@ class UdpFuzzer:
             return how, bytes(out)
         if how == "g1_unknown_channel":
             self.g1._seq += 1
-            return how, raw_datagram(self.keys[GHOST], ROBOT, GHOST, rng.randrange(6, 256),
-                                     self.g1._seq, self.garbage("state"))
+            return how, raw_datagram(
+                self.keys[GHOST],
+                ROBOT,
+                GHOST,
+                rng.randrange(6, 256),
+                self.g1._seq,
+                self.garbage("state"),
+            )
         if how == "g1_wrong_channel":
             return how, self.g1.seal(rng.choice(["cmd", "fault"]), self.garbage("cmd"))
         if how == "g1_garbage_info":
@@ -537,7 +667,6 @@ class UdpFuzzer:
 
 
 # ------------------------------------------------------------------ the campaign
-
 
 
 def campaign(frames, seed, rate_hz, log_dir, say, control=False):
@@ -565,49 +694,93 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
     try:
         procs.cluster("router", "router", "--listen", router)
         wait_for_port(port)
-        procs.cluster("gateway", "gateway", "--listen", "udp://127.0.0.1:%d" % udp_port,
-                      "--keys", keys_dir, "--router", router, "--cluster", cluster)
+        procs.cluster(
+            "gateway",
+            "gateway",
+            "--listen",
+            "udp://127.0.0.1:%d" % udp_port,
+            "--keys",
+            keys_dir,
+            "--router",
+            router,
+            "--cluster",
+            cluster,
+        )
         session = open_session(make_config("client", connect=[router]))
         t0_us = int(time.time() * 1e6)  # every coordinator command seq is above this
         watcher = Watcher(session, cluster, t0_us)
-        args = ["coordinator", "--router", router, "--cluster", cluster,
-                "--robots", ",".join(CLUSTER_ROBOTS)]
+        args = [
+            "coordinator",
+            "--router",
+            router,
+            "--cluster",
+            cluster,
+            "--robots",
+            ",".join(CLUSTER_ROBOTS),
+        ]
         for item in plan.coordinator_set:
             args += ["--set", item]
         procs.cluster("coordinator", *args)
         for rid in ZENOH_AGENTS:
-            procs.cluster("agent-" + rid, "agent", "--robot-id", rid, "--router", router,
-                          "--cluster", cluster, "--backend", "sim",
-                          "--set", "initial_pose=%r,%r,%r" % poses[rid])
-        procs.cluster("agent-" + UDP_AGENT, "agent", "--robot-id", UDP_AGENT,
-                      "--link", "udp://127.0.0.1:%d" % udp_port,
-                      "--key-file", os.path.join(keys_dir, UDP_AGENT + ".key"),
-                      "--set", "initial_pose=%r,%r,%r" % poses[UDP_AGENT])
+            procs.cluster(
+                "agent-" + rid,
+                "agent",
+                "--robot-id",
+                rid,
+                "--router",
+                router,
+                "--cluster",
+                cluster,
+                "--backend",
+                "sim",
+                "--set",
+                "initial_pose=%r,%r,%r" % poses[rid],
+            )
+        procs.cluster(
+            "agent-" + UDP_AGENT,
+            "agent",
+            "--robot-id",
+            UDP_AGENT,
+            "--link",
+            "udp://127.0.0.1:%d" % udp_port,
+            "--key-file",
+            os.path.join(keys_dir, UDP_AGENT + ".key"),
+            "--set",
+            "initial_pose=%r,%r,%r" % poses[UDP_AGENT],
+        )
         say("processes started (logs in %s); waiting for the cluster to run" % log_dir)
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline:
             status = watcher.status
-            if status is not None and status.mode == "running" and watcher.applied_ok() \
-                    and watcher.truth_seen >= set(CLUSTER_ROBOTS) \
-                    and min(watcher.newest_seq(r) for r in CLUSTER_ROBOTS) > 4 * STATE_MARGIN:
+            if (
+                status is not None
+                and status.mode == "running"
+                and watcher.applied_ok()
+                and watcher.truth_seen >= set(CLUSTER_ROBOTS)
+                and min(watcher.newest_seq(r) for r in CLUSTER_ROBOTS) > 4 * STATE_MARGIN
+            ):
                 break
             if procs.dead():
                 raise RuntimeError("processes died before the start: %s" % procs.dead())
             time.sleep(0.1)
         else:
-            raise RuntimeError("the cluster did not run within 60 s (last status %r)"
-                               % (watcher.status,))
+            raise RuntimeError(
+                "the cluster did not run within 60 s (last status %r)" % (watcher.status,)
+            )
 
         # -- fuzz
         from zenoh import CongestionControl, Reliability
+
         pubs = {}
 
         def publisher(key):
             pub = pubs.get(key)
             if pub is None:
                 pub = pubs[key] = session.declare_publisher(
-                    key, congestion_control=CongestionControl.BLOCK,
-                    reliability=Reliability.RELIABLE)
+                    key,
+                    congestion_control=CongestionControl.BLOCK,
+                    reliability=Reliability.RELIABLE,
+                )
             return pub
 
         gen = Gen(rng, t0_us)
@@ -618,10 +791,16 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
         sent = collections.defaultdict(collections.Counter)
         expected = collections.defaultdict(collections.Counter)
         regenerated = 0
-        targets = [("agent r1 cmd", 18), ("agent r1 fault", 6), ("agent r3 cmd (gateway)", 10),
-                   ("gateway r3 fault", 5), ("coordinator state", 20),
-                   ("coordinator truth", 8), ("coordinator unknown robot", 6),
-                   ("gateway udp", 27)]
+        targets = [
+            ("agent r1 cmd", 18),
+            ("agent r1 fault", 6),
+            ("agent r3 cmd (gateway)", 10),
+            ("gateway r3 fault", 5),
+            ("coordinator state", 20),
+            ("coordinator truth", 8),
+            ("coordinator unknown robot", 6),
+            ("gateway udp", 27),
+        ]
         names = [n for n, _w in targets]
         weights = [w for _n, w in targets]
         say("fuzzing: %d frames at %.0f/s" % (frames, rate_hz))
@@ -643,8 +822,11 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
                 receiver, reason = verdict
                 expected[receiver][reason] += 1
             else:
-                if target.startswith("agent r1") or target.startswith("agent r3") \
-                        or target == "gateway r3 fault":
+                if (
+                    target.startswith("agent r1")
+                    or target.startswith("agent r3")
+                    or target == "gateway r3 fault"
+                ):
                     rid = "r1" if "r1" in target else UDP_AGENT
                     channel = "fault" if "fault" in target else "cmd"
                     how, data = gen.frame(channel, rid, lambda: rng.randrange(t0_us))
@@ -654,28 +836,34 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
                     else:
                         reason = agent_verdict(data, rid, channel, t0_us)
                         receiver = "agent " + rid
-                        if rid == UDP_AGENT and reason in ("decode", "out_of_range",
-                                                           "wrong_id"):
+                        if rid == UDP_AGENT and reason in ("decode", "out_of_range", "wrong_id"):
                             # the gateway checks commands before sealing them for the brick
                             receiver, reason = "gateway", "bad_cmd"
                     key = keys.robot_key(cluster, rid, channel)
                 elif target == "coordinator unknown robot":
                     rid = rng.choice(UNKNOWN_IDS)
                     channel = rng.choice(["state", "truth"])
-                    how, data = gen.frame("state", rid if keys.is_valid_id(rid) else "r9",
-                                          lambda: rng.randrange(10 ** 6))
+                    how, data = gen.frame(
+                        "state",
+                        rid if keys.is_valid_id(rid) else "r9",
+                        lambda: rng.randrange(10**6),
+                    )
                     receiver, reason = "coordinator", "unknown_robot"
                     key = "cs/%s/robot/%s/%s" % (cluster, rid, channel)
                 else:
                     rid = rng.choice(CLUSTER_ROBOTS)
                     channel = "truth" if target.endswith("truth") else "state"
                     floor = watcher.newest_seq(rid) - STATE_MARGIN
-                    how, data = gen.frame("state", rid,
-                                          lambda floor=floor: rng.randrange(floor))
+                    how, data = gen.frame("state", rid, lambda floor=floor: rng.randrange(floor))
                     msg, reason = decode_reason(data, "state")
                     if reason is None:
-                        reason = "wrong_id" if msg.id != rid else \
-                            "stale_seq" if msg.seq <= floor else None
+                        reason = (
+                            "wrong_id"
+                            if msg.id != rid
+                            else "stale_seq"
+                            if msg.seq <= floor
+                            else None
+                        )
                     receiver = "coordinator"
                     key = keys.robot_key(cluster, rid, channel)
                 if reason is None:  # it would be accepted: not a fuzz frame
@@ -688,7 +876,7 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
             sent[target][how] += 1
             n += 1
             if control and n == frames // 2:
-                payload = codec.encode(Cmd("r1", 2 ** 53 - 1, 0.0, [0.0, 0.0], 0.25))
+                payload = codec.encode(Cmd("r1", 2**53 - 1, 0.0, [0.0, 0.0], 0.25))
                 watcher.ours.add(payload)  # (before it goes out: not a coordinator command)
                 publisher(keys.cmd_key(cluster, "r1")).put(payload)
             ahead = n / rate_hz - (time.monotonic() - t_fuzz)
@@ -707,8 +895,9 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
 
         # -- stop: coordinator first (its counters include everything), then the rest
         exit_codes = {}
-        for name in ["coordinator"] + ["agent-" + r for r in CLUSTER_ROBOTS] + ["gateway",
-                                                                                "router"]:
+        for name in (
+            ["coordinator"] + ["agent-" + r for r in CLUSTER_ROBOTS] + ["gateway", "router"]
+        ):
             exit_codes[name] = procs.stop(name)
     finally:
         if watcher is not None:
@@ -735,8 +924,11 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
         if obs is None:
             unaccounted[receiver] = "no counters in its log"
             continue
-        diff = dict((r, obs.get(r, 0) - exp.get(r, 0)) for r in set(exp) | set(obs)
-                    if obs.get(r, 0) != exp.get(r, 0))
+        diff = dict(
+            (r, obs.get(r, 0) - exp.get(r, 0))
+            for r in set(exp) | set(obs)
+            if obs.get(r, 0) != exp.get(r, 0)
+        )
         if diff:
             unaccounted[receiver] = diff
     crashes = len(dead_during) + sum(1 for code in exit_codes.values() if code != 0)
@@ -758,12 +950,18 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
             "udp_agent_link_rejected": (agents.get(UDP_AGENT) or {}).get("link_rejected"),
             "inbox_overflowed": dict(
                 [("coordinator", (coordinator or {}).get("inbox_overflowed"))]
-                + [("agent " + r, (agents.get(r) or {}).get("inbox_overflowed"))
-                   for r in CLUSTER_ROBOTS]),
+                + [
+                    ("agent " + r, (agents.get(r) or {}).get("inbox_overflowed"))
+                    for r in CLUSTER_ROBOTS
+                ]
+            ),
             "gateway_forwarded": (gateway or {}).get("forwarded"),
         },
-        "status_rejected": dict((rid, e.get("rejected")) for rid, e in
-                                sorted(last_status.robots.items())) if last_status else None,
+        "status_rejected": dict(
+            (rid, e.get("rejected")) for rid, e in sorted(last_status.robots.items())
+        )
+        if last_status
+        else None,
         "crashes": crashes,
         "died_during_run": dead_during,
         "exit_codes": exit_codes,
@@ -786,19 +984,26 @@ def main(argv=None):
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks.fuzz_campaign",
         description="Hostile frames at a real cluster (router, coordinator, two zenoh "
-                    "agents, a gateway with a UDP agent); checks nothing crashes, no "
-                    "command changes and every frame is rejected and counted.")
-    parser.add_argument("--frames", type=int, default=100000,
-                        help="frames to send in total (default: 100000)")
+        "agents, a gateway with a UDP agent); checks nothing crashes, no "
+        "command changes and every frame is rejected and counted.",
+    )
+    parser.add_argument(
+        "--frames", type=int, default=100000, help="frames to send in total (default: 100000)"
+    )
     parser.add_argument("--seed", type=int, default=1, help="random seed (default: 1)")
-    parser.add_argument("--rate", type=float, default=2500.0,
-                        help="frames per second (default: 2500)")
-    parser.add_argument("--log-dir", default=None,
-                        help="folder for the processes' logs (default: a temporary one)")
+    parser.add_argument(
+        "--rate", type=float, default=2500.0, help="frames per second (default: 2500)"
+    )
+    parser.add_argument(
+        "--log-dir", default=None, help="folder for the processes' logs (default: a temporary one)"
+    )
     parser.add_argument("--json", action="store_true", help="print only the JSON summary")
-    parser.add_argument("--control", action="store_true",
-                        help="control run: half-way, also send r1 one valid, fresh command "
-                             "(seq 2**53-1); the checks must catch it (exit 1)")
+    parser.add_argument(
+        "--control",
+        action="store_true",
+        help="control run: half-way, also send r1 one valid, fresh command "
+        "(seq 2**53-1); the checks must catch it (exit 1)",
+    )
     args = parser.parse_args(argv)
     log_dir = args.log_dir or tempfile.mkdtemp(prefix="fuzz-campaign-")
     os.makedirs(log_dir, exist_ok=True)
@@ -809,8 +1014,12 @@ def main(argv=None):
 
     summary = campaign(args.frames, args.seed, args.rate, log_dir, say, control=args.control)
     print(json.dumps(summary, indent=None if args.json else 2, sort_keys=True))
-    ok = summary["crashes"] == 0 and summary["commands_changed"] == 0 and \
-        summary["all_rejected"] and summary["mode_always_running"]
+    ok = (
+        summary["crashes"] == 0
+        and summary["commands_changed"] == 0
+        and summary["all_rejected"]
+        and summary["mode_always_running"]
+    )
     return 0 if ok else 1
 
 

@@ -46,8 +46,9 @@ from protocol.zenoh_link import make_config, open_session
 SHAPE_D_C_M = 0.25
 
 
-def one_run(fault: dict, compensation: bool, duration_s: float, settle_s: float,
-            log_dir: str) -> dict:
+def one_run(
+    fault: dict, compensation: bool, duration_s: float, settle_s: float, log_dir: str
+) -> dict:
     """Run the cluster once under ``fault`` and return its figures."""
     port = free_port()
     router = "tcp/127.0.0.1:%d" % port
@@ -57,15 +58,41 @@ def one_run(fault: dict, compensation: bool, duration_s: float, settle_s: float,
     try:
         if not wait_for_port("127.0.0.1", port, 20.0):
             raise RuntimeError("router did not start")
-        children.append(Child("coordinator", cli_argv(
-            "coordinator", "--router", router, "--cluster", cluster, "--set",
-            "delay_compensation=%s" % ("true" if compensation else "false")),
-            "%s/coordinator-%s.log" % (log_dir, compensation)))
+        children.append(
+            Child(
+                "coordinator",
+                cli_argv(
+                    "coordinator",
+                    "--router",
+                    router,
+                    "--cluster",
+                    cluster,
+                    "--set",
+                    "delay_compensation=%s" % ("true" if compensation else "false"),
+                ),
+                "%s/coordinator-%s.log" % (log_dir, compensation),
+            )
+        )
         ids = ["r1", "r2"]
         for rid, pose in zip(ids, default_poses(2)):
-            children.append(Child("agent " + rid, cli_argv(
-                "agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
-                "--backend", "sim", "--set", "initial_pose=%r,%r,%r" % tuple(pose))))
+            children.append(
+                Child(
+                    "agent " + rid,
+                    cli_argv(
+                        "agent",
+                        "--robot-id",
+                        rid,
+                        "--router",
+                        router,
+                        "--cluster",
+                        cluster,
+                        "--backend",
+                        "sim",
+                        "--set",
+                        "initial_pose=%r,%r,%r" % tuple(pose),
+                    ),
+                )
+            )
         session = open_session(make_config("client", connect=[router]))
         monitor = StatusMonitor(router, cluster)
         deadline = time.monotonic() + 30.0
@@ -129,13 +156,30 @@ def detection(log_dir: str) -> dict:
     wait_for_port("127.0.0.1", port, 20.0)
 
     def coordinator(name):
-        return Child(name, cli_argv("coordinator", "--router", router, "--cluster", cluster),
-                     "%s/%s.log" % (log_dir, name))
+        return Child(
+            name,
+            cli_argv("coordinator", "--router", router, "--cluster", cluster),
+            "%s/%s.log" % (log_dir, name),
+        )
 
     def agent(rid, pose):
-        return Child("agent " + rid, cli_argv(
-            "agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
-            "--backend", "sim", "--set", "initial_pose=%r,%r,%r" % tuple(pose)))
+        return Child(
+            "agent " + rid,
+            cli_argv(
+                "agent",
+                "--robot-id",
+                rid,
+                "--router",
+                router,
+                "--cluster",
+                cluster,
+                "--backend",
+                "sim",
+                "--set",
+                "initial_pose=%r,%r,%r" % tuple(pose),
+            ),
+        )
+
     poses = dict(zip(("r1", "r2"), default_poses(2)))
     children.append(coordinator("coordinator"))
     agents = {rid: agent(rid, pose) for rid, pose in poses.items()}
@@ -146,15 +190,18 @@ def detection(log_dir: str) -> dict:
 
     def mode(name):
         return lambda: monitor.latest() is not None and monitor.latest().mode == name
+
     out = {}
     try:
         _until(mode("running"), 30.0)
         time.sleep(5.0)
         t0 = time.monotonic()
-        put_fault(session, cluster, "r1", {"direction": "to_robot", "partition": True,
-                                            "for_s": 2.0})
-        out["partition_r1_watchdog_reported_s"] = _until(lambda: any(
-            m.id == "r1" and "watchdog" in m.flags for _, m in states.since(t0)))
+        put_fault(
+            session, cluster, "r1", {"direction": "to_robot", "partition": True, "for_s": 2.0}
+        )
+        out["partition_r1_watchdog_reported_s"] = _until(
+            lambda: any(m.id == "r1" and "watchdog" in m.flags for _, m in states.since(t0))
+        )
         _until(mode("degraded"))
         out["partition_r1_degraded_s"] = time.monotonic() - t0
         _until(mode("running"))
@@ -173,12 +220,19 @@ def detection(log_dir: str) -> dict:
         time.sleep(3.0)
         t0 = time.monotonic()
         children[1].proc.send_signal(signal.SIGKILL)
-        out["sigkill_coordinator_all_stopped_s"] = _until(lambda: all(any(
-            m.id == rid and "watchdog" in m.flags and abs(m.twist[0]) < 0.005
-            for _, m in states.since(t0)) for rid in poses))
+        out["sigkill_coordinator_all_stopped_s"] = _until(
+            lambda: all(
+                any(
+                    m.id == rid and "watchdog" in m.flags and abs(m.twist[0]) < 0.005
+                    for _, m in states.since(t0)
+                )
+                for rid in poses
+            )
+        )
         children.append(coordinator("coordinator-2"))
-        out["new_coordinator_running_s"] = _until(lambda: any(
-            t > t0 and m.mode == "running" for t, m in monitor.snapshot()), 30.0)
+        out["new_coordinator_running_s"] = _until(
+            lambda: any(t > t0 and m.mode == "running" for t, m in monitor.snapshot()), 30.0
+        )
     finally:
         monitor.close()
         session.close()
@@ -188,25 +242,33 @@ def detection(log_dir: str) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.resilience_live",
-                                     description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.resilience_live", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--duration", type=float, default=40.0, help="seconds per run")
-    parser.add_argument("--settle", type=float, default=10.0,
-                        help="seconds after the fault before errors count")
+    parser.add_argument(
+        "--settle", type=float, default=10.0, help="seconds after the fault before errors count"
+    )
     parser.add_argument("--repeats", type=int, default=2, help="runs per setting")
     parser.add_argument("--loss", type=float, default=0.2)
     parser.add_argument("--delay-ms", type=float, default=50.0)
     parser.add_argument("--jitter-ms", type=float, default=10.0)
-    parser.add_argument("--detection", action="store_true",
-                        help="measure failure detection and recovery times instead")
+    parser.add_argument(
+        "--detection",
+        action="store_true",
+        help="measure failure detection and recovery times instead",
+    )
     args = parser.parse_args(argv)
     if args.detection:
         with tempfile.TemporaryDirectory() as log_dir:
-            print(json.dumps({"machine": machine(),
-                              "detection_s": detection(log_dir)}, indent=2))
+            print(json.dumps({"machine": machine(), "detection_s": detection(log_dir)}, indent=2))
         return 0
-    fault = {"direction": "both", "loss": args.loss, "delay_s": args.delay_ms / 1000.0,
-             "jitter_s": args.jitter_ms / 1000.0}
+    fault = {
+        "direction": "both",
+        "loss": args.loss,
+        "delay_s": args.delay_ms / 1000.0,
+        "jitter_s": args.jitter_ms / 1000.0,
+    }
     runs = []
     with tempfile.TemporaryDirectory() as log_dir:
         for _ in range(args.repeats):
@@ -218,11 +280,21 @@ def main(argv=None) -> int:
         mine = [r for r in runs if r["delay_compensation"] is compensation]
         summary["on" if compensation else "off"] = {
             key: statistics.fmean(r[key] for r in mine)
-            for key in ("rms_d_c_m", "max_d_c_m", "watchdog_fraction",
-                        "degraded_fraction")}
-    print(json.dumps({"machine": machine(), "fault": fault,
-                      "duration_s": args.duration, "settle_s": args.settle,
-                      "summary": summary, "runs": runs}, indent=2))
+            for key in ("rms_d_c_m", "max_d_c_m", "watchdog_fraction", "degraded_fraction")
+        }
+    print(
+        json.dumps(
+            {
+                "machine": machine(),
+                "fault": fault,
+                "duration_s": args.duration,
+                "settle_s": args.settle,
+                "summary": summary,
+                "runs": runs,
+            },
+            indent=2,
+        )
+    )
     return 0
 
 

@@ -59,8 +59,11 @@ SIM_COUNTS = (2, 3, 10, 100)
 TICK_COUNTS = (10, 100, 1000)
 #: controller kinds (the MPC in its default mode) and the MPC horizons timed on their own
 CONTROLLER_CASES = tuple(
-    [("mpc", {"kind": "mpc"}) if name == "mpc_gains_n1" else (name, spec)
-     for name, spec in bench_controllers.CASES])
+    [
+        ("mpc", {"kind": "mpc"}) if name == "mpc_gains_n1" else (name, spec)
+        for name, spec in bench_controllers.CASES
+    ]
+)
 PERIOD_S = 0.025
 TICK_BUDGET_MS = 25.0
 
@@ -81,15 +84,22 @@ def _version(dist: str) -> str | None:
 def _pcts(values, scale: float, digits: int = 1) -> dict:
     """``{"p50", "p99"}`` of ``values`` times ``scale``."""
     arr = np.asarray(values, dtype=float) * scale
-    return {"p50": round(float(np.median(arr)), digits),
-            "p99": round(float(np.percentile(arr, 99)), digits)}
+    return {
+        "p50": round(float(np.median(arr)), digits),
+        "p99": round(float(np.percentile(arr, 99)), digits),
+    }
 
 
 def machine() -> dict:
     """This machine and the versions the figures depend on."""
     out = dict(common_machine())
-    out.update(numpy=np.__version__, zenoh=_version("eclipse-zenoh"), osqp=_version("osqp"),
-               msgpack=_version("msgpack"), irsim=_version("ir-sim"))
+    out.update(
+        numpy=np.__version__,
+        zenoh=_version("eclipse-zenoh"),
+        osqp=_version("osqp"),
+        msgpack=_version("msgpack"),
+        irsim=_version("ir-sim"),
+    )
     try:
         out["load_avg"] = [round(v, 2) for v in os.getloadavg()]
     except OSError:
@@ -106,8 +116,9 @@ def controller_step_us(quick: bool, progress: Progress = _quiet) -> dict:
     out: dict[str, Any] = {"steps": steps}
     for name, spec in CONTROLLER_CASES:
         progress("controller %s" % name)
-        out[name] = {kind: _pcts(time_steps(spec, kind, steps)[20:], 1e6)
-                     for kind in ("two", "three")}
+        out[name] = {
+            kind: _pcts(time_steps(spec, kind, steps)[20:], 1e6) for kind in ("two", "three")
+        }
     return out
 
 
@@ -201,8 +212,8 @@ def _irsim_world(path: Path, n: int) -> None:
         "    kinematics: {name: 'diff'}\n"
         "    shape: {name: 'circle', radius: 0.07}\n"
         "    vel_max: [1.0, 10.0]\n"
-        "    state: [%s]\n"
-        % (size, size, -(0.3 * n + 10.0), PERIOD_S, PERIOD_S, n, states))
+        "    state: [%s]\n" % (size, size, -(0.3 * n + 10.0), PERIOD_S, PERIOD_S, n, states)
+    )
 
 
 def irsim_rtf(quick: bool, progress: Progress = _quiet) -> dict:
@@ -212,10 +223,15 @@ def irsim_rtf(quick: bool, progress: Progress = _quiet) -> dict:
         with contextlib.redirect_stdout(sys.stderr):  # it prints its backend choice
             import irsim
     except Exception as exc:
-        return {"error": "IR-SIM is not installed (pip install 'clusterspace[bench]', "
-                         "PyPI ir-sim): %s: %s" % (type(exc).__name__, exc)}
-    out: dict[str, Any] = {"version": getattr(irsim, "__version__", None),
-                           "step_s": PERIOD_S, "headless": True}
+        return {
+            "error": "IR-SIM is not installed (pip install 'clusterspace[bench]', "
+            "PyPI ir-sim): %s: %s" % (type(exc).__name__, exc)
+        }
+    out: dict[str, Any] = {
+        "version": getattr(irsim, "__version__", None),
+        "step_s": PERIOD_S,
+        "headless": True,
+    }
     try:
         with tempfile.TemporaryDirectory() as tmp:
             for n, (duration_s, repeats) in _sim_plan(quick).items():
@@ -223,8 +239,11 @@ def irsim_rtf(quick: bool, progress: Progress = _quiet) -> dict:
                 world = Path(tmp) / ("bench-%d.yaml" % n)
                 _irsim_world(world, n)
                 runs = [_irsim_run(irsim, world, n, duration_s) for _ in range(repeats)]
-                out[str(n)] = {"rtf": statistics.median(runs), "runs": runs,
-                               "duration_s": duration_s}
+                out[str(n)] = {
+                    "rtf": statistics.median(runs),
+                    "runs": runs,
+                    "duration_s": duration_s,
+                }
     except Exception as exc:
         out["error"] = "IR-SIM failed: %s: %s" % (type(exc).__name__, exc)
     return out
@@ -271,22 +290,45 @@ class _TickRig:
         self.poses = [(-0.3 * i, 0.02 * (i % 2), math.pi / 2) for i in range(n)]
         cluster = make_cluster_for("n", n)
         c0 = cluster.forward(np.array(self.poses, dtype=float).reshape(-1))[: cluster.n_pose]
-        reference = make_reference({"kind": "line", "origin_m": [float(c0[0]), float(c0[1])],
-                                    "velocity_mps": [0.0, 0.1], "heading_rad": float(c0[2]),
-                                    "shape": [float(v) for v in c0[3:]]}, cluster.n_pose)
-        config = COORDINATOR_SCHEMA.update(COORDINATOR_SCHEMA.defaults(),
-                                           {"robots": ids, "kind": "n", "controller": "pd"})
+        reference = make_reference(
+            {
+                "kind": "line",
+                "origin_m": [float(c0[0]), float(c0[1])],
+                "velocity_mps": [0.0, 0.1],
+                "heading_rad": float(c0[2]),
+                "shape": [float(v) for v in c0[3:]],
+            },
+            cluster.n_pose,
+        )
+        config = COORDINATOR_SCHEMA.update(
+            COORDINATOR_SCHEMA.defaults(), {"robots": ids, "kind": "n", "controller": "pd"}
+        )
         bus = InProcBus()
         self.agents = [bus.agent_link(rid) for rid in ids]
         for rid, link in zip(ids, self.agents):
-            link.set_info(codec.encode(Info(id=rid, seq=1, t=0.0, backend="ideal",
-                                            version="bench", wheel_radius_m=0.028,
-                                            wheel_separation_m=0.118,
-                                            max_wheel_speed_radps=15.0, fault={})))
+            link.set_info(
+                codec.encode(
+                    Info(
+                        id=rid,
+                        seq=1,
+                        t=0.0,
+                        backend="ideal",
+                        version="bench",
+                        wheel_radius_m=0.028,
+                        wheel_separation_m=0.118,
+                        max_wheel_speed_radps=15.0,
+                        fault={},
+                    )
+                )
+            )
         self.ids = ids
-        self.runtime = CoordinatorRuntime(config, cluster, make_controller({"kind": "pd"},
-                                                                           cluster),
-                                          reference, bus.coordinator_link())
+        self.runtime = CoordinatorRuntime(
+            config,
+            cluster,
+            make_controller({"kind": "pd"}, cluster),
+            reference,
+            bus.coordinator_link(),
+        )
         self.seq = 0
 
     def fill(self, now_s: float) -> None:
@@ -294,10 +336,22 @@ class _TickRig:
         self.seq += 1
         encode, state = self.codec.encode, self.State
         for rid, link, (x, y, q) in zip(self.ids, self.agents, self.poses):
-            link.send("state", encode(state(id=rid, seq=self.seq, t=now_s,
-                                            pose=[x, y + 0.1 * now_s, q], twist=[0.1, 0.0],
-                                            wheel_speeds=[3.5, 3.5], cmd_seq=-1, flags=[])),
-                      now_s)
+            link.send(
+                "state",
+                encode(
+                    state(
+                        id=rid,
+                        seq=self.seq,
+                        t=now_s,
+                        pose=[x, y + 0.1 * now_s, q],
+                        twist=[0.1, 0.0],
+                        wheel_speeds=[3.5, 3.5],
+                        cmd_seq=-1,
+                        flags=[],
+                    )
+                ),
+                now_s,
+            )
 
     def drain(self, now_s: float) -> None:
         for link in self.agents:
@@ -345,9 +399,14 @@ def tick_ms(n: int, ticks: int) -> dict:
         gc.callbacks.remove(watch_gc)
         gc.unfreeze()
     out = _pcts(times, 1.0, 3)
-    out.update(ticks=ticks, mode=rig.runtime.mode, rejected=dict(rig.runtime.rejected),
-               status_frames=rig.runtime.link.bus.status_frames, gc_full=len(pauses),
-               gc_full_max_ms=round(max(pauses), 1) if pauses else 0.0)
+    out.update(
+        ticks=ticks,
+        mode=rig.runtime.mode,
+        rejected=dict(rig.runtime.rejected),
+        status_frames=rig.runtime.link.bus.status_frames,
+        gc_full=len(pauses),
+        gc_full_max_ms=round(max(pauses), 1) if pauses else 0.0,
+    )
     return out
 
 
@@ -359,7 +418,8 @@ def coordinator_tick_ms(quick: bool, progress: Progress = _quiet) -> dict:
         progress("coordinator tick, %d robots" % n)
         out[str(n)] = tick_ms(n, ticks)
     out["max_robots_at_40hz"], out["search"] = _search_max_robots(
-        {n: out[str(n)]["p99"] for n in TICK_COUNTS}, quick, progress)
+        {n: out[str(n)]["p99"] for n in TICK_COUNTS}, quick, progress
+    )
     return out
 
 
@@ -448,13 +508,30 @@ def agent_rss_mb(quick: bool, progress: Progress = _quiet) -> dict:
     router = agent = None
     with tempfile.TemporaryFile() as errors:  # a file: a full pipe would stall the agent
         try:
-            router = subprocess.Popen(python + ["router", "--listen", endpoint], env=env,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            router = subprocess.Popen(
+                python + ["router", "--listen", endpoint],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
             time.sleep(1.0)
-            agent = subprocess.Popen(python + ["agent", "--backend", "sim", "--robot-id", "r1",
-                                               "--router", endpoint,
-                                               "--cluster", "bench%d" % os.getpid()],
-                                     env=env, stdout=subprocess.DEVNULL, stderr=errors)
+            agent = subprocess.Popen(
+                python
+                + [
+                    "agent",
+                    "--backend",
+                    "sim",
+                    "--robot-id",
+                    "r1",
+                    "--router",
+                    endpoint,
+                    "--cluster",
+                    "bench%d" % os.getpid(),
+                ],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=errors,
+            )
             time.sleep(settle_s)
             if agent.poll() is not None:
                 errors.seek(0)
@@ -462,9 +539,13 @@ def agent_rss_mb(quick: bool, progress: Progress = _quiet) -> dict:
                 return {"error": "the agent exited (%s): %s" % (agent.returncode, tail)}
             kb = _status_kb(agent.pid)
             router_kb = _status_kb(router.pid) if router.poll() is None else {}
-            return {"rss": round(kb["VmRSS"] / 1024, 1), "peak": round(kb["VmHWM"] / 1024, 1),
-                    "router_rss": round(router_kb["VmRSS"] / 1024, 1) if router_kb else None,
-                    "after_s": settle_s, "backend": "sim"}
+            return {
+                "rss": round(kb["VmRSS"] / 1024, 1),
+                "peak": round(kb["VmHWM"] / 1024, 1),
+                "router_rss": round(router_kb["VmRSS"] / 1024, 1) if router_kb else None,
+                "after_s": settle_s,
+                "backend": "sim",
+            }
         except Exception as exc:
             return {"error": "%s: %s" % (type(exc).__name__, exc)}
         finally:
@@ -487,8 +568,20 @@ PARTS = (
     ("irsim_rtf", irsim_rtf),
 )
 #: the order of the keys in the result
-KEYS = ("date", "quick", "machine", "controller_step_us", "loop_latency_ms", "sim_rtf",
-        "plant_rtf", "irsim_rtf", "coordinator_tick_ms", "agent_tick_us", "agent_rss_mb", "wall_s")
+KEYS = (
+    "date",
+    "quick",
+    "machine",
+    "controller_step_us",
+    "loop_latency_ms",
+    "sim_rtf",
+    "plant_rtf",
+    "irsim_rtf",
+    "coordinator_tick_ms",
+    "agent_tick_us",
+    "agent_rss_mb",
+    "wall_s",
+)
 
 
 def run_suite(quick: bool = False, progress: Progress | None = None) -> dict:
@@ -530,11 +623,20 @@ def _fmt(value, unit: str = "") -> str:
 def format_table(result: dict) -> str:
     """A readable summary of :func:`run_suite`'s result."""
     m = result["machine"]
-    lines = ["cluster bench%s, %s" % (" --quick" if result.get("quick") else "",
-                                      result.get("date", "")),
-             "machine: %s, %s cores; Python %s, numpy %s, eclipse-zenoh %s, osqp %s, ir-sim %s"
-             % (m.get("cpu"), m.get("cores"), m.get("python"), m.get("numpy"), m.get("zenoh"),
-                m.get("osqp"), m.get("irsim") or "not installed"), ""]
+    lines = [
+        "cluster bench%s, %s" % (" --quick" if result.get("quick") else "", result.get("date", "")),
+        "machine: %s, %s cores; Python %s, numpy %s, eclipse-zenoh %s, osqp %s, ir-sim %s"
+        % (
+            m.get("cpu"),
+            m.get("cores"),
+            m.get("python"),
+            m.get("numpy"),
+            m.get("zenoh"),
+            m.get("osqp"),
+            m.get("irsim") or "not installed",
+        ),
+        "",
+    ]
 
     def error_of(key):
         part = result.get(key)
@@ -547,23 +649,38 @@ def format_table(result: dict) -> str:
     else:
         for name, _ in CONTROLLER_CASES:
             row = cs[name]
-            lines.append("  %-20s %9s %9s %10s %9s"
-                         % (name, _fmt(row["two"]["p50"]), _fmt(row["two"]["p99"]),
-                            _fmt(row["three"]["p50"]), _fmt(row["three"]["p99"])))
+            lines.append(
+                "  %-20s %9s %9s %10s %9s"
+                % (
+                    name,
+                    _fmt(row["two"]["p50"]),
+                    _fmt(row["two"]["p99"]),
+                    _fmt(row["three"]["p50"]),
+                    _fmt(row["three"]["p99"]),
+                )
+            )
     lines.append("")
     lat = result["loop_latency_ms"]
     if error_of("loop_latency_ms"):
         lines.append("loop latency: error: %s" % lat["error"])
     else:
-        lines.append("loop latency, ms: p50 %s, p99 %s (floor p50 %s, p99 %s)"
-                     % (_fmt(lat.get("p50")), _fmt(lat.get("p99")),
-                        _fmt(lat.get("floor_p50")), _fmt(lat.get("floor_p99"))))
+        lines.append(
+            "loop latency, ms: p50 %s, p99 %s (floor p50 %s, p99 %s)"
+            % (
+                _fmt(lat.get("p50")),
+                _fmt(lat.get("p99")),
+                _fmt(lat.get("floor_p50")),
+                _fmt(lat.get("floor_p99")),
+            )
+        )
     lines.append("")
     sim, plants, irs = result["sim_rtf"], result["plant_rtf"], result["irsim_rtf"]
     lines.append("real-time factor    lockstep sim (full stack)   plants alone   IR-SIM")
     for n in SIM_COUNTS:
-        row = [part.get(str(n), {}).get("rtf") if isinstance(part, dict) else None
-               for part in (sim, plants, irs)]
+        row = [
+            part.get(str(n), {}).get("rtf") if isinstance(part, dict) else None
+            for part in (sim, plants, irs)
+        ]
         lines.append("  %4d robots %29s %14s %8s" % ((n,) + tuple(_fmt(v, "x") for v in row)))
     for key in ("sim_rtf", "plant_rtf", "irsim_rtf"):
         if error_of(key):
@@ -583,13 +700,17 @@ def format_table(result: dict) -> str:
     if error_of("agent_tick_us"):
         lines.append("agent tick: error: %s" % agent["error"])
     else:
-        lines.append("agent tick, us: p50 %s, p99 %s (ideal backend, CPU time)"
-                     % (_fmt(agent["p50"]), _fmt(agent["p99"])))
+        lines.append(
+            "agent tick, us: p50 %s, p99 %s (ideal backend, CPU time)"
+            % (_fmt(agent["p50"]), _fmt(agent["p99"]))
+        )
     if error_of("agent_rss_mb"):
         lines.append("agent memory: error: %s" % rss["error"])
     else:
-        lines.append("agent memory (--backend sim, after %s s): RSS %s MB, peak %s MB"
-                     % (_fmt(rss["after_s"]), _fmt(rss["rss"]), _fmt(rss["peak"])))
+        lines.append(
+            "agent memory (--backend sim, after %s s): RSS %s MB, peak %s MB"
+            % (_fmt(rss["after_s"]), _fmt(rss["rss"]), _fmt(rss["peak"]))
+        )
     lines.append("")
     lines.append("wall time: %s s" % result.get("wall_s"))
     return "\n".join(lines)

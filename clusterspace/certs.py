@@ -41,13 +41,25 @@ _RESERVED = frozenset((CA, ROUTER, COORDINATOR, GATEWAY))
 
 # ACL message kinds (zenoh 1.x ``access_control`` vocabulary)
 PUT, DECLARE_SUBSCRIBER, QUERY, DECLARE_QUERYABLE, REPLY = (
-    "put", "declare_subscriber", "query", "declare_queryable", "reply")
+    "put",
+    "declare_subscriber",
+    "query",
+    "declare_queryable",
+    "reply",
+)
 LIVELINESS_TOKEN, DECLARE_LIVELINESS_SUBSCRIBER, LIVELINESS_QUERY = (
-    "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+)
 #: declarations the router may tell a client about (names of subscribers, queryables and
 #: tokens matching what the client itself asked for - never data)
-DECLARATIONS = (DECLARE_SUBSCRIBER, DECLARE_QUERYABLE, LIVELINESS_TOKEN,
-                DECLARE_LIVELINESS_SUBSCRIBER)
+DECLARATIONS = (
+    DECLARE_SUBSCRIBER,
+    DECLARE_QUERYABLE,
+    LIVELINESS_TOKEN,
+    DECLARE_LIVELINESS_SUBSCRIBER,
+)
 INGRESS, EGRESS = "ingress", "egress"
 
 
@@ -94,8 +106,9 @@ def plan_identities(robots, tools=DEFAULT_TOOLS):
         raise ConfigError("robot ids and tool names must be unique, got %s" % ",".join(names))
     clash = sorted(set(names) & _RESERVED)
     if clash:
-        raise ConfigError("%s: reserved identity name(s) (%s)"
-                          % (",".join(clash), ", ".join(sorted(_RESERVED))))
+        raise ConfigError(
+            "%s: reserved identity name(s) (%s)" % (",".join(clash), ", ".join(sorted(_RESERVED)))
+        )
     return robots, tools
 
 
@@ -110,8 +123,15 @@ def _write(path, data, mode, force):
     os.chmod(path, mode)  # also when the file existed, and whatever the umask
 
 
-def init_certs(certs_dir, robots, tools=DEFAULT_TOOLS, router_hosts=DEFAULT_ROUTER_HOSTS,
-               days=DEFAULT_DAYS, force=False, now=None):
+def init_certs(
+    certs_dir,
+    robots,
+    tools=DEFAULT_TOOLS,
+    router_hosts=DEFAULT_ROUTER_HOSTS,
+    days=DEFAULT_DAYS,
+    force=False,
+    now=None,
+):
     """Create a CA and one certificate per identity in ``certs_dir``; return the paths.
 
     ``robots`` and ``tools`` are lists (or ``"a,b"`` strings) of identity names;
@@ -131,8 +151,7 @@ def init_certs(certs_dir, robots, tools=DEFAULT_TOOLS, router_hosts=DEFAULT_ROUT
     if not hosts:
         raise ConfigError("--router-host: name at least one host name or address")
     if not (isinstance(days, int) and 1 <= days <= 36500):
-        raise ConfigError("--days: must be a whole number of days in 1..36500, got %r"
-                          % (days,))
+        raise ConfigError("--days: must be a whole number of days in 1..36500, got %r" % (days,))
     sans = []
     for host in hosts:
         try:
@@ -141,22 +160,21 @@ def init_certs(certs_dir, robots, tools=DEFAULT_TOOLS, router_hosts=DEFAULT_ROUT
             try:
                 sans.append(x509.DNSName(host))
             except ValueError as exc:
-                raise ConfigError("--router-host: %r is not a host name or address (%s)"
-                                  % (host, exc)) from exc
+                raise ConfigError(
+                    "--router-host: %r is not a host name or address (%s)" % (host, exc)
+                ) from exc
     clients = [COORDINATOR, GATEWAY] + robots + tools
     names = [CA, ROUTER] + clients
     paths = [p for n in names for p in (cert_path(certs_dir, n), key_path(certs_dir, n))]
     paths.append(os.path.join(certs_dir, MANIFEST))
     existing = [p for p in paths if os.path.exists(p)]
     if existing and not force:
-        raise ConfigError("file(s) exist: %s (use --force to replace them)"
-                          % ", ".join(existing))
+        raise ConfigError("file(s) exist: %s (use --force to replace them)" % ", ".join(existing))
     try:
         os.makedirs(certs_dir, mode=0o700, exist_ok=True)
         os.chmod(certs_dir, 0o700)
     except OSError as exc:
-        raise ConfigError("cannot create the certificate folder %s: %s"
-                          % (certs_dir, exc)) from exc
+        raise ConfigError("cannot create the certificate folder %s: %s" % (certs_dir, exc)) from exc
 
     now = now or datetime.datetime.now(datetime.timezone.utc)
     not_before = now - datetime.timedelta(minutes=5)  # tolerate small clock skew
@@ -166,55 +184,87 @@ def init_certs(certs_dir, robots, tools=DEFAULT_TOOLS, router_hosts=DEFAULT_ROUT
         return ec.generate_private_key(ec.SECP256R1())
 
     def key_pem(key):
-        return key.private_bytes(serialization.Encoding.PEM,
-                                 serialization.PrivateFormat.PKCS8,
-                                 serialization.NoEncryption())
+        return key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )
 
     def name(cn):
-        return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "clusterspace"),
-                          x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+        return x509.Name(
+            [
+                x509.NameAttribute(NameOID.ORGANIZATION_NAME, "clusterspace"),
+                x509.NameAttribute(NameOID.COMMON_NAME, cn),
+            ]
+        )
 
     ca_key = new_key()
     ca_name = name("clusterspace CA")
-    ca_cert = (x509.CertificateBuilder()
-               .subject_name(ca_name).issuer_name(ca_name)
-               .public_key(ca_key.public_key())
-               .serial_number(x509.random_serial_number())
-               .not_valid_before(not_before).not_valid_after(not_after)
-               .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-               .add_extension(x509.KeyUsage(digital_signature=False, content_commitment=False,
-                                            key_encipherment=False, data_encipherment=False,
-                                            key_agreement=False, key_cert_sign=True,
-                                            crl_sign=True, encipher_only=False,
-                                            decipher_only=False), critical=True)
-               .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()),
-                              critical=False)
-               .sign(ca_key, hashes.SHA256()))
+    ca_cert = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(not_before)
+        .not_valid_after(not_after)
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=False,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=True,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(
+            x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
     ca_ski = ca_cert.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
 
     def leaf(cn, server):
         key = new_key()
-        usage = [ExtendedKeyUsageOID.SERVER_AUTH] if server else \
-            [ExtendedKeyUsageOID.CLIENT_AUTH]
-        builder = (x509.CertificateBuilder()
-                   .subject_name(name(cn)).issuer_name(ca_name)
-                   .public_key(key.public_key())
-                   .serial_number(x509.random_serial_number())
-                   .not_valid_before(not_before).not_valid_after(not_after)
-                   .add_extension(x509.BasicConstraints(ca=False, path_length=None),
-                                  critical=True)
-                   .add_extension(x509.KeyUsage(digital_signature=True,
-                                                content_commitment=False,
-                                                key_encipherment=False,
-                                                data_encipherment=False, key_agreement=False,
-                                                key_cert_sign=False, crl_sign=False,
-                                                encipher_only=False, decipher_only=False),
-                                  critical=True)
-                   .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
-                   .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()),
-                                  critical=False)
-                   .add_extension(x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(
-                       ca_ski), critical=False))
+        usage = [ExtendedKeyUsageOID.SERVER_AUTH] if server else [ExtendedKeyUsageOID.CLIENT_AUTH]
+        builder = (
+            x509.CertificateBuilder()
+            .subject_name(name(cn))
+            .issuer_name(ca_name)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(not_before)
+            .not_valid_after(not_after)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(
+                x509.KeyUsage(
+                    digital_signature=True,
+                    content_commitment=False,
+                    key_encipherment=False,
+                    data_encipherment=False,
+                    key_agreement=False,
+                    key_cert_sign=False,
+                    crl_sign=False,
+                    encipher_only=False,
+                    decipher_only=False,
+                ),
+                critical=True,
+            )
+            .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
+            .add_extension(
+                x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False
+            )
+            .add_extension(
+                x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski),
+                critical=False,
+            )
+        )
         if server:
             builder = builder.add_extension(x509.SubjectAlternativeName(sans), critical=False)
         return key, builder.sign(ca_key, hashes.SHA256())
@@ -224,13 +274,22 @@ def init_certs(certs_dir, robots, tools=DEFAULT_TOOLS, router_hosts=DEFAULT_ROUT
     written = []
     for ident, key, cert in pairs:
         _write(key_path(certs_dir, ident), key_pem(key), 0o600, force)
-        _write(cert_path(certs_dir, ident), cert.public_bytes(serialization.Encoding.PEM),
-               0o644, force)
+        _write(
+            cert_path(certs_dir, ident), cert.public_bytes(serialization.Encoding.PEM), 0o644, force
+        )
         written += [cert_path(certs_dir, ident), key_path(certs_dir, ident)]
-    manifest = {"robots": robots, "tools": tools, "router_hosts": hosts,
-                "not_after": not_after.strftime("%Y-%m-%dT%H:%M:%SZ")}
-    _write(os.path.join(certs_dir, MANIFEST),
-           (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode(), 0o644, force)
+    manifest = {
+        "robots": robots,
+        "tools": tools,
+        "router_hosts": hosts,
+        "not_after": not_after.strftime("%Y-%m-%dT%H:%M:%SZ"),
+    }
+    _write(
+        os.path.join(certs_dir, MANIFEST),
+        (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode(),
+        0o644,
+        force,
+    )
     written.append(os.path.join(certs_dir, MANIFEST))
     return written
 
@@ -246,10 +305,10 @@ def load_manifest(certs_dir):
             data = json.load(handle)
         robots, tools = plan_identities(data["robots"], data.get("tools", ()))
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ConfigError("cannot read %s (made by `cluster certs init`): %s"
-                          % (path, exc)) from exc
-    return {"robots": robots, "tools": tools,
-            "router_hosts": list(data.get("router_hosts", ()))}
+        raise ConfigError(
+            "cannot read %s (made by `cluster certs init`): %s" % (path, exc)
+        ) from exc
+    return {"robots": robots, "tools": tools, "router_hosts": list(data.get("router_hosts", ()))}
 
 
 def _need(path):
@@ -322,8 +381,9 @@ def check_tls_endpoints(endpoints, option="--router"):
     """Raise ConfigError unless every endpoint is ``tls/HOST:PORT`` (secure mode)."""
     for ep in endpoints:
         if not ep.startswith("tls/"):
-            raise ConfigError("%s %s: with --certs every endpoint must be tls/HOST:PORT"
-                              % (option, ep))
+            raise ConfigError(
+                "%s %s: with --certs every endpoint must be tls/HOST:PORT" % (option, ep)
+            )
 
 
 def tls_endpoint(endpoint):
@@ -342,17 +402,19 @@ def prepare_up_certs(certs_dir, robot_ids, router, print_fn=print, faults=False)
     check_tls_endpoints([router])
     if not os.path.exists(cert_path(certs_dir, CA)):
         host = router[4:].rpartition(":")[0].strip("[]")
-        hosts = list(DEFAULT_ROUTER_HOSTS) + ([host] if host not in DEFAULT_ROUTER_HOSTS
-                                              else [])
+        hosts = list(DEFAULT_ROUTER_HOSTS) + ([host] if host not in DEFAULT_ROUTER_HOSTS else [])
         init_certs(certs_dir, robot_ids, DEFAULT_TOOLS, hosts)
         print_fn("note: made a CA and certificates in %s (cluster certs init)" % certs_dir)
     manifest = load_manifest(certs_dir)
     missing = [r for r in robot_ids if r not in manifest["robots"]]
     if missing:
-        raise ConfigError("%s has no certificate for robot(s) %s (issued: %s)"
-                          % (certs_dir, ",".join(missing), ",".join(manifest["robots"])))
-    for ident in [ROUTER, COORDINATOR, "watch"] + ([FAULT_TOOL] if faults else []) + \
-            list(robot_ids):
+        raise ConfigError(
+            "%s has no certificate for robot(s) %s (issued: %s)"
+            % (certs_dir, ",".join(missing), ",".join(manifest["robots"]))
+        )
+    for ident in (
+        [ROUTER, COORDINATOR, "watch"] + ([FAULT_TOOL] if faults else []) + list(robot_ids)
+    ):
         _need(cert_path(certs_dir, ident))
         _need(key_path(certs_dir, ident))
     return os.path.abspath(certs_dir)
@@ -390,8 +452,11 @@ def permissions(cluster, role, robots=()):
     for rid in ids:  # a robot, or the gateway for each of its robots
         grants += [
             (INGRESS, (PUT,), (_robot(cluster, rid, "state"), _robot(cluster, rid, "truth"))),
-            (INGRESS, (DECLARE_SUBSCRIBER,), (_robot(cluster, rid, "cmd"),
-                                              _robot(cluster, rid, "fault"))),
+            (
+                INGRESS,
+                (DECLARE_SUBSCRIBER,),
+                (_robot(cluster, rid, "cmd"), _robot(cluster, rid, "fault")),
+            ),
             (EGRESS, (PUT,), (_robot(cluster, rid, "cmd"), _robot(cluster, rid, "fault"))),
             (INGRESS, (DECLARE_QUERYABLE, REPLY), (_robot(cluster, rid, "info"),)),
             (EGRESS, (QUERY,), (_robot(cluster, rid, "info"),)),
@@ -406,21 +471,30 @@ def permissions(cluster, role, robots=()):
     if role == COORDINATOR:
         return grants + [
             (INGRESS, (PUT,), (_all_robots(cluster, "cmd"), status)),
-            (INGRESS, (DECLARE_SUBSCRIBER,), (_all_robots(cluster, "state"),
-                                              _all_robots(cluster, "truth"))),
+            (
+                INGRESS,
+                (DECLARE_SUBSCRIBER,),
+                (_all_robots(cluster, "state"), _all_robots(cluster, "truth")),
+            ),
             (EGRESS, (PUT,), (_all_robots(cluster, "state"), _all_robots(cluster, "truth"))),
             (INGRESS, (QUERY,), (_all_robots(cluster, "info"),)),
             (EGRESS, (REPLY,), (_all_robots(cluster, "info"),)),
             (INGRESS, (LIVELINESS_TOKEN,), (coordinator_alive,)),
-            (INGRESS, (DECLARE_LIVELINESS_SUBSCRIBER, LIVELINESS_QUERY),
-             (_all_robots(cluster, "alive"),)),
+            (
+                INGRESS,
+                (DECLARE_LIVELINESS_SUBSCRIBER, LIVELINESS_QUERY),
+                (_all_robots(cluster, "alive"),),
+            ),
         ]
     # tools: see the cluster (presence, info); fault also publishes fault frames
     grants += [
         (INGRESS, (QUERY,), (_all_robots(cluster, "info"),)),
         (EGRESS, (REPLY,), (_all_robots(cluster, "info"),)),
-        (INGRESS, (DECLARE_LIVELINESS_SUBSCRIBER, LIVELINESS_QUERY),
-         (_all_robots(cluster, "alive"), coordinator_alive)),
+        (
+            INGRESS,
+            (DECLARE_LIVELINESS_SUBSCRIBER, LIVELINESS_QUERY),
+            (_all_robots(cluster, "alive"), coordinator_alive),
+        ),
     ]
     if role == FAULT_TOOL:
         return grants + [(INGRESS, (PUT,), (_all_robots(cluster, "fault"),))]
@@ -446,12 +520,24 @@ def acl_config(cluster, robots, tools=DEFAULT_TOOLS):
         ids = []
         for i, (flow, messages, key_exprs) in enumerate(permissions(cluster, role, robots)):
             rule_id = "%s-%d" % (cn, i)
-            rules.append({"id": rule_id, "permission": "allow", "flows": [flow],
-                          "messages": list(messages), "key_exprs": list(key_exprs)})
+            rules.append(
+                {
+                    "id": rule_id,
+                    "permission": "allow",
+                    "flows": [flow],
+                    "messages": list(messages),
+                    "key_exprs": list(key_exprs),
+                }
+            )
             ids.append(rule_id)
         policies.append({"id": "policy-" + cn, "rules": ids, "subjects": ["cn-" + cn]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules,
-            "subjects": subjects, "policies": policies}
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
 
 
 def acl_table(cluster, robots, tools=DEFAULT_TOOLS):
@@ -463,7 +549,8 @@ def acl_table(cluster, robots, tools=DEFAULT_TOOLS):
         cn = policy["subjects"][0][3:]
         for rid in policy["rules"]:
             rule = by_id[rid]
-            lines.append("%-12s %-8s %-45s %s" % (cn, rule["flows"][0],
-                                                  ",".join(rule["messages"]),
-                                                  " ".join(rule["key_exprs"])))
+            lines.append(
+                "%-12s %-8s %-45s %s"
+                % (cn, rule["flows"][0], ",".join(rule["messages"]), " ".join(rule["key_exprs"]))
+            )
     return lines

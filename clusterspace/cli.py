@@ -21,354 +21,676 @@ def _formatter(prog):
 
 
 def _config_args(parser, schema):
-    parser.add_argument("--config", metavar="FILE",
-                        help="TOML or JSON file of flat config keys (layer 2 of 4: defaults, "
-                             "file, flags, --set)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE",
-                        help="override one config key; repeatable; keys are listed below")
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML or JSON file of flat config keys (layer 2 of 4: defaults, file, flags, --set)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one config key; repeatable; keys are listed below",
+    )
     parser.epilog = "config keys (--set KEY=VALUE):\n" + "\n".join(schema.help_lines())
 
 
 def _common_net(parser, what="connect to", identity=None):
     """``--router`` and ``--cluster``; with ``identity`` (a tool's name) also ``--certs`` and
     ``--identity`` (whose certificate the tool presents)."""
-    parser.add_argument("--router", metavar="ENDPOINT", default=None,
-                        help="zenoh router endpoint to %s (default: %s; with --certs %s)"
-                             % (what, DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER))
-    parser.add_argument("--cluster", metavar="NAME", default=None,
-                        help="cluster name, the key prefix cs/NAME/... (default: %s)"
-                             % DEFAULT_CLUSTER)
+    parser.add_argument(
+        "--router",
+        metavar="ENDPOINT",
+        default=None,
+        help="zenoh router endpoint to %s (default: %s; with --certs %s)"
+        % (what, DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER),
+    )
+    parser.add_argument(
+        "--cluster",
+        metavar="NAME",
+        default=None,
+        help="cluster name, the key prefix cs/NAME/... (default: %s)" % DEFAULT_CLUSTER,
+    )
     if identity is not None:
         _certs_arg(parser)
-        parser.add_argument("--identity", metavar="NAME", default=identity,
-                            help="with --certs: whose certificate to present, DIR/NAME.pem "
-                                 "(default: %s)" % identity)
+        parser.add_argument(
+            "--identity",
+            metavar="NAME",
+            default=identity,
+            help="with --certs: whose certificate to present, DIR/NAME.pem "
+            "(default: %s)" % identity,
+        )
 
 
 def _certs_arg(parser, what="connect to a tls/ router with mutual TLS"):
-    parser.add_argument("--certs", metavar="DIR", default=None,
-                        help="folder of `cluster certs init`: %s (default: none, plain tcp "
-                             "without authentication; docs/security.md)" % what)
+    parser.add_argument(
+        "--certs",
+        metavar="DIR",
+        default=None,
+        help="folder of `cluster certs init`: %s (default: none, plain tcp "
+        "without authentication; docs/security.md)" % what,
+    )
 
 
 #: commands whose parser and run() live in their own module:
 #: ``add_parser(sub, formatter, common_net)`` and ``run(args, stop) -> exit code``
-TOOL_MODULES = {"fault": "clusterspace.faultcli", "watch": "clusterspace.watch",
-                "record": "clusterspace.record", "plot": "clusterspace.plotrec"}
+TOOL_MODULES = {
+    "fault": "clusterspace.faultcli",
+    "watch": "clusterspace.watch",
+    "record": "clusterspace.record",
+    "plot": "clusterspace.plotrec",
+}
 
 
 def build_parser():
     parser = argparse.ArgumentParser(
-        prog="cluster", formatter_class=_formatter,
+        prog="cluster",
+        formatter_class=_formatter,
         description="clusterspace: drive differential-drive robots as one formation "
-                    "(cluster-space control over Eclipse Zenoh).")
-    parser.add_argument("--log-level", default="INFO",
-                        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-                        help="logging level of this process (default: INFO)")
+        "(cluster-space control over Eclipse Zenoh).",
+    )
+    parser.add_argument(
+        "--log-level",
+        default="INFO",
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+        help="logging level of this process (default: INFO)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    p = sub.add_parser("router", formatter_class=_formatter,
-                       help="run a zenoh router (the hub every robot and tool connects to)",
-                       description="Run a zenoh router in this process until Ctrl-C/SIGTERM.")
-    p.add_argument("--listen", metavar="ENDPOINT", action="append", default=None,
-                   help="endpoint to listen on; repeatable (default: %s; with --certs %s)"
-                        % (DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER))
-    _certs_arg(p, "listen on tls/ only, require client certificates of its CA and enforce "
-                  "the access-control list of the identities it issued")
-    p.add_argument("--cluster", metavar="NAME", default=DEFAULT_CLUSTER,
-                   help="with --certs: the cluster whose keys the access-control list "
-                        "covers (default: %s)" % DEFAULT_CLUSTER)
+    p = sub.add_parser(
+        "router",
+        formatter_class=_formatter,
+        help="run a zenoh router (the hub every robot and tool connects to)",
+        description="Run a zenoh router in this process until Ctrl-C/SIGTERM.",
+    )
+    p.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="endpoint to listen on; repeatable (default: %s; with --certs %s)"
+        % (DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER),
+    )
+    _certs_arg(
+        p,
+        "listen on tls/ only, require client certificates of its CA and enforce "
+        "the access-control list of the identities it issued",
+    )
+    p.add_argument(
+        "--cluster",
+        metavar="NAME",
+        default=DEFAULT_CLUSTER,
+        help="with --certs: the cluster whose keys the access-control list "
+        "covers (default: %s)" % DEFAULT_CLUSTER,
+    )
 
-    p = sub.add_parser("coordinator", formatter_class=_formatter,
-                       help="run the cluster controller",
-                       description="Run the coordinator: every control period take the newest "
-                                   "state of each robot, run the cluster controller, publish "
-                                   "one command per robot and the cluster status.")
+    p = sub.add_parser(
+        "coordinator",
+        formatter_class=_formatter,
+        help="run the cluster controller",
+        description="Run the coordinator: every control period take the newest "
+        "state of each robot, run the cluster controller, publish "
+        "one command per robot and the cluster status.",
+    )
     _common_net(p)
-    p.add_argument("--robots", metavar="ID,ID", default=None,
-                   help="robot ids in cluster order (default: r1,r2)")
+    p.add_argument(
+        "--robots",
+        metavar="ID,ID",
+        default=None,
+        help="robot ids in cluster order (default: r1,r2)",
+    )
     _certs_arg(p, "mutual TLS as `coordinator` (config key certs)")
     _config_args(p, COORDINATOR_SCHEMA)
 
-    p = sub.add_parser("agent", formatter_class=_formatter,
-                       help="run one robot's agent",
-                       description="Run one robot: read encoders -> odometry -> command "
-                                   "watchdog -> wheel PID -> motors, publishing its state.")
-    p.add_argument("--robot-id", metavar="ID", default=None,
-                   help="this robot's id, [A-Za-z0-9_-]{1,32} (default: r1)")
-    p.add_argument("--backend", choices=("ideal", "sim", "ev3dev"), default=None,
-                   help="hardware backend (default: sim, a simulated EV3 robot)")
-    p.add_argument("--link", metavar="LINK", default=None,
-                   help="zenoh, or udp://HOST:PORT for a gateway (default: zenoh)")
-    p.add_argument("--key-file", metavar="FILE", default=None,
-                   help="udp link: this robot's key file (default: none)")
+    p = sub.add_parser(
+        "agent",
+        formatter_class=_formatter,
+        help="run one robot's agent",
+        description="Run one robot: read encoders -> odometry -> command "
+        "watchdog -> wheel PID -> motors, publishing its state.",
+    )
+    p.add_argument(
+        "--robot-id",
+        metavar="ID",
+        default=None,
+        help="this robot's id, [A-Za-z0-9_-]{1,32} (default: r1)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("ideal", "sim", "ev3dev"),
+        default=None,
+        help="hardware backend (default: sim, a simulated EV3 robot)",
+    )
+    p.add_argument(
+        "--link",
+        metavar="LINK",
+        default=None,
+        help="zenoh, or udp://HOST:PORT for a gateway (default: zenoh)",
+    )
+    p.add_argument(
+        "--key-file",
+        metavar="FILE",
+        default=None,
+        help="udp link: this robot's key file (default: none)",
+    )
     _common_net(p)
     _certs_arg(p, "zenoh link: mutual TLS as the robot id (config key certs)")
     _config_args(p, AGENT_SCHEMA)
 
-    p = sub.add_parser("up", formatter_class=_formatter,
-                       help="run router, coordinator and simulated agents together",
-                       description="Start a zenoh router, the coordinator and N simulated "
-                                   "agents as separate processes, print one status line per "
-                                   "second, and stop everything on Ctrl-C or after --duration.")
-    p.add_argument("--router", metavar="ENDPOINT", default=None,
-                   help="endpoint the embedded router listens on (default: %s; with --secure "
-                        "%s)" % (DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER))
-    p.add_argument("--secure", action="store_true",
-                   help="every process over mutual TLS with the router enforcing the "
-                        "access-control list (docs/security.md); default: plain tcp")
-    p.add_argument("--certs", metavar="DIR", default=None,
-                   help="with --secure: the certificate folder; made (cluster certs init) "
-                        "when it has no ca.pem yet (default: certs); implies --secure")
-    p.add_argument("--cluster", metavar="NAME", default=DEFAULT_CLUSTER,
-                   help="cluster name (default: %s)" % DEFAULT_CLUSTER)
-    p.add_argument("--robots", type=int, default=None, metavar="N",
-                   help="number of simulated robots (default: 2, the thesis's two-robot "
-                        "line; 3 or more: an n-robot cluster keeping its start shape)")
-    p.add_argument("--scenario", metavar="FILE", default=None,
-                   help="run a scenario file live: robots, controller, reference, [cluster] "
-                        "and [agent] keys, and its [[faults]] sent while it runs (default: "
-                        "none, the embedded two-robot line)")
-    p.add_argument("--controller", metavar="KIND", default=None,
-                   help="cluster controller (pd, bafc, kinematic, smc, asmc, fasmc, mpc; "
-                        "default: the scenario's, else pd)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after this many seconds (default: run until Ctrl-C)")
-    p.add_argument("--plot", metavar="DIR", default=None,
-                   help="write figures (PNG) of the run into DIR at the end (default: none)")
-    p.add_argument("--log-dir", metavar="DIR", default=None,
-                   help="write each child process's log to DIR/NAME.log (default: discard)")
-    p.add_argument("--summary-json", metavar="FILE", default=None,
-                   help="also write the end-of-run summary as JSON to FILE (default: none)")
-    p.add_argument("--coordinator-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="config override passed to the coordinator; repeatable")
-    p.add_argument("--agent-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="config override passed to every agent; repeatable")
+    p = sub.add_parser(
+        "up",
+        formatter_class=_formatter,
+        help="run router, coordinator and simulated agents together",
+        description="Start a zenoh router, the coordinator and N simulated "
+        "agents as separate processes, print one status line per "
+        "second, and stop everything on Ctrl-C or after --duration.",
+    )
+    p.add_argument(
+        "--router",
+        metavar="ENDPOINT",
+        default=None,
+        help="endpoint the embedded router listens on (default: %s; with --secure "
+        "%s)" % (DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER),
+    )
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="every process over mutual TLS with the router enforcing the "
+        "access-control list (docs/security.md); default: plain tcp",
+    )
+    p.add_argument(
+        "--certs",
+        metavar="DIR",
+        default=None,
+        help="with --secure: the certificate folder; made (cluster certs init) "
+        "when it has no ca.pem yet (default: certs); implies --secure",
+    )
+    p.add_argument(
+        "--cluster",
+        metavar="NAME",
+        default=DEFAULT_CLUSTER,
+        help="cluster name (default: %s)" % DEFAULT_CLUSTER,
+    )
+    p.add_argument(
+        "--robots",
+        type=int,
+        default=None,
+        metavar="N",
+        help="number of simulated robots (default: 2, the thesis's two-robot "
+        "line; 3 or more: an n-robot cluster keeping its start shape)",
+    )
+    p.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="run a scenario file live: robots, controller, reference, [cluster] "
+        "and [agent] keys, and its [[faults]] sent while it runs (default: "
+        "none, the embedded two-robot line)",
+    )
+    p.add_argument(
+        "--controller",
+        metavar="KIND",
+        default=None,
+        help="cluster controller (pd, bafc, kinematic, smc, asmc, fasmc, mpc; "
+        "default: the scenario's, else pd)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after this many seconds (default: run until Ctrl-C)",
+    )
+    p.add_argument(
+        "--plot",
+        metavar="DIR",
+        default=None,
+        help="write figures (PNG) of the run into DIR at the end (default: none)",
+    )
+    p.add_argument(
+        "--log-dir",
+        metavar="DIR",
+        default=None,
+        help="write each child process's log to DIR/NAME.log (default: discard)",
+    )
+    p.add_argument(
+        "--summary-json",
+        metavar="FILE",
+        default=None,
+        help="also write the end-of-run summary as JSON to FILE (default: none)",
+    )
+    p.add_argument(
+        "--coordinator-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override passed to the coordinator; repeatable",
+    )
+    p.add_argument(
+        "--agent-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override passed to every agent; repeatable",
+    )
 
-    p = sub.add_parser("sim", formatter_class=_formatter,
-                       help="lockstep simulation of a scenario file (much faster than real "
-                            "time)",
-                       description="Simulation tools.")
+    p = sub.add_parser(
+        "sim",
+        formatter_class=_formatter,
+        help="lockstep simulation of a scenario file (much faster than real time)",
+        description="Simulation tools.",
+    )
     sim_sub = p.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
     sim_sub.required = True
     p = sim_sub.add_parser(
-        "run", formatter_class=_formatter,
+        "run",
+        formatter_class=_formatter,
         help="run a scenario on a virtual clock and print its metrics",
         description="Run SCENARIO.toml (docs/scenarios.md) in one process on a virtual clock: "
-                    "the real coordinator and agent loops, the simulated EV3 robots (1 kHz "
-                    "physics) and the in-process link with its fault layer.  Prints the metrics "
-                    "(errors against ground truth, control effort, network counters).")
+        "the real coordinator and agent loops, the simulated EV3 robots (1 kHz "
+        "physics) and the in-process link with its fault layer.  Prints the metrics "
+        "(errors against ground truth, control effort, network counters).",
+    )
     p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
-    p.add_argument("--json", action="store_true",
-                   help="print the metrics as one JSON object (default: a readable table)")
-    p.add_argument("--seed", type=int, default=None, metavar="N",
-                   help="seed of every random choice (default: the scenario's seed)")
-    p.add_argument("--set", dest="overrides", action="append", default=[],
-                   metavar="KEY=VALUE",
-                   help="override a scenario key, dotted path, TOML value; repeatable "
-                        "(e.g. duration_s=60, controller.kp=[1,1,1,1], "
-                        "robots.r2.speed_noise_radps=0.2)")
-    p.add_argument("--plot", metavar="DIR", default=None,
-                   help="write figures (PNG) into DIR (default: none)")
-    p.add_argument("--record", metavar="FILE", default=None,
-                   help="record every frame of the run into FILE (MCAP, JSON messages; opens "
-                        "in Foxglove) (default: none)")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the metrics as one JSON object (default: a readable table)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        metavar="N",
+        help="seed of every random choice (default: the scenario's seed)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, dotted path, TOML value; repeatable "
+        "(e.g. duration_s=60, controller.kp=[1,1,1,1], "
+        "robots.r2.speed_noise_radps=0.2)",
+    )
+    p.add_argument(
+        "--plot", metavar="DIR", default=None, help="write figures (PNG) into DIR (default: none)"
+    )
+    p.add_argument(
+        "--record",
+        metavar="FILE",
+        default=None,
+        help="record every frame of the run into FILE (MCAP, JSON messages; opens "
+        "in Foxglove) (default: none)",
+    )
     p = sim_sub.add_parser(
-        "ev3fs", formatter_class=_formatter,
+        "ev3fs",
+        formatter_class=_formatter,
         help="simulated EV3 robots behind fake ev3dev sysfs trees (for the brick agent)",
         description="Create DIR/<id>/tacho-motor/... per robot and keep its position and "
-                    "speed files updated, in real time, from the duty cycles an agent writes.")
+        "speed files updated, in real time, from the duty cycles an agent writes.",
+    )
     p.add_argument("dir", metavar="DIR", help="folder for the sysfs trees")
-    p.add_argument("--robots", metavar="ID,ID", default="r1,r2",
-                   help="robot ids (default: r1,r2); start poses as in cluster up")
+    p.add_argument(
+        "--robots",
+        metavar="ID,ID",
+        default="r1,r2",
+        help="robot ids (default: r1,r2); start poses as in cluster up",
+    )
 
-    p = sub.add_parser("gateway", formatter_class=_formatter,
-                       help="bridge brick agents on UDP into the cluster's zenoh keys",
-                       description="Serve the robots whose keys are in --keys on one UDP "
-                                   "port: authenticated frames in, their zenoh presence, "
-                                   "state and info out; their commands back.")
-    p.add_argument("--listen", metavar="udp://HOST:PORT", default="udp://0.0.0.0:7448",
-                   help="UDP address to serve on (default: udp://0.0.0.0:7448)")
-    p.add_argument("--keys", metavar="DIR", default="keys",
-                   help="folder of <robot>.key files (default: keys)")
+    p = sub.add_parser(
+        "gateway",
+        formatter_class=_formatter,
+        help="bridge brick agents on UDP into the cluster's zenoh keys",
+        description="Serve the robots whose keys are in --keys on one UDP "
+        "port: authenticated frames in, their zenoh presence, "
+        "state and info out; their commands back.",
+    )
+    p.add_argument(
+        "--listen",
+        metavar="udp://HOST:PORT",
+        default="udp://0.0.0.0:7448",
+        help="UDP address to serve on (default: udp://0.0.0.0:7448)",
+    )
+    p.add_argument(
+        "--keys", metavar="DIR", default="keys", help="folder of <robot>.key files (default: keys)"
+    )
     _common_net(p)
     _certs_arg(p, "mutual TLS as `gateway`, which may act for every robot of the cluster")
 
-    p = sub.add_parser("bundle", formatter_class=_formatter,
-                       help="build the EV3 agent as one zipapp (python3 agent.pyz ...)",
-                       description="Build a zipapp of exactly the brick-side modules "
-                                   "(Python 3.5, standard library + msgpack).")
-    p.add_argument("-o", "--out", metavar="FILE", default="agent.pyz",
-                   help="the archive to write (default: agent.pyz)")
+    p = sub.add_parser(
+        "bundle",
+        formatter_class=_formatter,
+        help="build the EV3 agent as one zipapp (python3 agent.pyz ...)",
+        description="Build a zipapp of exactly the brick-side modules "
+        "(Python 3.5, standard library + msgpack).",
+    )
+    p.add_argument(
+        "-o",
+        "--out",
+        metavar="FILE",
+        default="agent.pyz",
+        help="the archive to write (default: agent.pyz)",
+    )
 
-    p = sub.add_parser("deploy", formatter_class=_formatter,
-                       help="install the agent on a robot over SSH as a systemd service",
-                       description="Deploy the agent onto a robot.")
+    p = sub.add_parser(
+        "deploy",
+        formatter_class=_formatter,
+        help="install the agent on a robot over SSH as a systemd service",
+        description="Deploy the agent onto a robot.",
+    )
     deploy_sub = p.add_subparsers(dest="deploy_command", metavar="TARGET")
     deploy_sub.required = True
     p = deploy_sub.add_parser(
-        "ev3", formatter_class=_formatter,
+        "ev3",
+        formatter_class=_formatter,
         help="an EV3 brick running ev3dev",
         description="Copy the bundle, the robot's key and its config to an EV3 brick over "
-                    "SSH (one reused OpenSSH connection), check its Python and msgpack, "
-                    "install and start a systemd unit that restarts the agent on failure "
-                    "and stops every motor when it ends.  See docs/ev3.md.")
+        "SSH (one reused OpenSSH connection), check its Python and msgpack, "
+        "install and start a systemd unit that restarts the agent on failure "
+        "and stops every motor when it ends.  See docs/ev3.md.",
+    )
     p.add_argument("host", metavar="HOST", help="the brick's host name or address")
     p.add_argument("--robot-id", metavar="ID", required=True, help="the robot's id")
-    p.add_argument("--gateway", metavar="HOST:PORT", required=True,
-                   help="the gateway as the brick reaches it (cluster gateway --listen)")
+    p.add_argument(
+        "--gateway",
+        metavar="HOST:PORT",
+        required=True,
+        help="the gateway as the brick reaches it (cluster gateway --listen)",
+    )
     p.add_argument("--user", default="robot", help="SSH user on the brick (default: robot)")
     p.add_argument("--port", type=int, default=22, help="SSH port (default: 22)")
-    p.add_argument("--identity", metavar="FILE", default=None,
-                   help="SSH private key (default: ssh's own choice)")
-    p.add_argument("--ssh-option", metavar="NAME=VALUE", action="append", default=[],
-                   help="extra `ssh -o` option; repeatable (default: none)")
-    p.add_argument("--keys", metavar="DIR", default="keys",
-                   help="folder of <robot>.key files from `cluster keys new` (default: keys)")
-    p.add_argument("--config", metavar="FILE", default=None,
-                   help="agent config file (TOML/JSON) to install with the agent")
-    p.add_argument("--bundle", metavar="FILE", default=None,
-                   help="a bundle from `cluster bundle` (default: build one now)")
-    p.add_argument("--remote-dir", metavar="DIR", default=None,
-                   help="folder on the brick for bundle, key and config "
-                        "(default: /home/USER/clusterspace)")
-    p.add_argument("--unit-dir", metavar="DIR", default="/etc/systemd/system",
-                   help="where the unit goes (default: /etc/systemd/system)")
-    p.add_argument("--python", metavar="PATH", default="/usr/bin/python3",
-                   help="the brick's Python (default: /usr/bin/python3)")
-    p.add_argument("--sysfs-root", metavar="DIR", default=None,
-                   help="the folder that holds tacho-motor/ on the brick (default: /sys/class)")
-    p.add_argument("--sudo", metavar="CMD", default="sudo -n",
-                   help="prefix of the commands that need root; '' for none (default: sudo -n)")
-    p.add_argument("--ask-sudo-password", action="store_true",
-                   help="ask for the sudo password once and give it to each sudo step")
-    p.add_argument("--systemctl", metavar="CMD", default="systemctl",
-                   help="systemctl on the brick (default: systemctl)")
-    p.add_argument("--agent-log-level", default="INFO",
-                   choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-                   help="the agent's logging level in the unit (default: INFO)")
-    p.add_argument("--settle", metavar="S", type=float, default=8.0,
-                   help="seconds the started agent must stay active (default: 8)")
-    p.add_argument("--no-start", action="store_true",
-                   help="install and enable the unit, but do not (re)start it")
-    p.add_argument("--dry-run", action="store_true",
-                   help="print every step and the unit without touching the brick")
+    p.add_argument(
+        "--identity",
+        metavar="FILE",
+        default=None,
+        help="SSH private key (default: ssh's own choice)",
+    )
+    p.add_argument(
+        "--ssh-option",
+        metavar="NAME=VALUE",
+        action="append",
+        default=[],
+        help="extra `ssh -o` option; repeatable (default: none)",
+    )
+    p.add_argument(
+        "--keys",
+        metavar="DIR",
+        default="keys",
+        help="folder of <robot>.key files from `cluster keys new` (default: keys)",
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        default=None,
+        help="agent config file (TOML/JSON) to install with the agent",
+    )
+    p.add_argument(
+        "--bundle",
+        metavar="FILE",
+        default=None,
+        help="a bundle from `cluster bundle` (default: build one now)",
+    )
+    p.add_argument(
+        "--remote-dir",
+        metavar="DIR",
+        default=None,
+        help="folder on the brick for bundle, key and config (default: /home/USER/clusterspace)",
+    )
+    p.add_argument(
+        "--unit-dir",
+        metavar="DIR",
+        default="/etc/systemd/system",
+        help="where the unit goes (default: /etc/systemd/system)",
+    )
+    p.add_argument(
+        "--python",
+        metavar="PATH",
+        default="/usr/bin/python3",
+        help="the brick's Python (default: /usr/bin/python3)",
+    )
+    p.add_argument(
+        "--sysfs-root",
+        metavar="DIR",
+        default=None,
+        help="the folder that holds tacho-motor/ on the brick (default: /sys/class)",
+    )
+    p.add_argument(
+        "--sudo",
+        metavar="CMD",
+        default="sudo -n",
+        help="prefix of the commands that need root; '' for none (default: sudo -n)",
+    )
+    p.add_argument(
+        "--ask-sudo-password",
+        action="store_true",
+        help="ask for the sudo password once and give it to each sudo step",
+    )
+    p.add_argument(
+        "--systemctl",
+        metavar="CMD",
+        default="systemctl",
+        help="systemctl on the brick (default: systemctl)",
+    )
+    p.add_argument(
+        "--agent-log-level",
+        default="INFO",
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+        help="the agent's logging level in the unit (default: INFO)",
+    )
+    p.add_argument(
+        "--settle",
+        metavar="S",
+        type=float,
+        default=8.0,
+        help="seconds the started agent must stay active (default: 8)",
+    )
+    p.add_argument(
+        "--no-start",
+        action="store_true",
+        help="install and enable the unit, but do not (re)start it",
+    )
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print every step and the unit without touching the brick",
+    )
 
-    p = sub.add_parser("keys", formatter_class=_formatter,
-                       help="make the per-robot keys of the brick's UDP link",
-                       description="Key management for the UDP link between brick agents "
-                                   "and the gateway (HMAC-SHA256 per robot).")
+    p = sub.add_parser(
+        "keys",
+        formatter_class=_formatter,
+        help="make the per-robot keys of the brick's UDP link",
+        description="Key management for the UDP link between brick agents "
+        "and the gateway (HMAC-SHA256 per robot).",
+    )
     keys_sub = p.add_subparsers(dest="keys_command", metavar="KEYS_COMMAND")
     keys_sub.required = True
-    p = keys_sub.add_parser("new", formatter_class=_formatter,
-                            help="write a new random key per robot",
-                            description="Write DIR/<id>.key (mode 0600) for every robot id; "
-                                        "copy each to its robot and keep DIR for the gateway.")
+    p = keys_sub.add_parser(
+        "new",
+        formatter_class=_formatter,
+        help="write a new random key per robot",
+        description="Write DIR/<id>.key (mode 0600) for every robot id; "
+        "copy each to its robot and keep DIR for the gateway.",
+    )
     p.add_argument("robot_ids", nargs="+", metavar="ID", help="robot ids")
-    p.add_argument("-o", "--out", metavar="DIR", default="keys",
-                   help="folder for the key files (default: keys)")
-    p.add_argument("--force", action="store_true",
-                   help="replace existing key files (default: refuse)")
+    p.add_argument(
+        "-o",
+        "--out",
+        metavar="DIR",
+        default="keys",
+        help="folder for the key files (default: keys)",
+    )
+    p.add_argument(
+        "--force", action="store_true", help="replace existing key files (default: refuse)"
+    )
 
-    p = sub.add_parser("certs", formatter_class=_formatter,
-                       help="make the TLS certificates of a secure cluster (zenoh side)",
-                       description="Certificates for `--certs DIR`: a CA and one certificate "
-                                   "per identity (router, coordinator, gateway, each robot, "
-                                   "each tool).  See docs/security.md.")
+    p = sub.add_parser(
+        "certs",
+        formatter_class=_formatter,
+        help="make the TLS certificates of a secure cluster (zenoh side)",
+        description="Certificates for `--certs DIR`: a CA and one certificate "
+        "per identity (router, coordinator, gateway, each robot, "
+        "each tool).  See docs/security.md.",
+    )
     certs_sub = p.add_subparsers(dest="certs_command", metavar="CERTS_COMMAND")
     certs_sub.required = True
     p = certs_sub.add_parser(
-        "init", formatter_class=_formatter, help="create a CA and every certificate",
+        "init",
+        formatter_class=_formatter,
+        help="create a CA and every certificate",
         description="Write DIR/ca.pem+ca.key, router.pem+.key (SANs: --router-host), "
-                    "coordinator, gateway, one pair per robot (CN = robot id) and per tool "
-                    "(CN = tool name), and DIR/identities.json, which the router's "
-                    "access-control list is built from.  Keys are ECDSA P-256, mode 0600; "
-                    "certificates 0644; DIR 0700.")
+        "coordinator, gateway, one pair per robot (CN = robot id) and per tool "
+        "(CN = tool name), and DIR/identities.json, which the router's "
+        "access-control list is built from.  Keys are ECDSA P-256, mode 0600; "
+        "certificates 0644; DIR 0700.",
+    )
     p.add_argument("dir", metavar="DIR", help="folder for the files")
     p.add_argument("--robots", metavar="ID,ID", required=True, help="robot ids")
-    p.add_argument("--tools", metavar="NAME,NAME", default="watch,fault,record",
-                   help="tool identities; only `fault` may publish faults, the others only "
-                        "read (default: watch,fault,record)")
-    p.add_argument("--router-host", metavar="HOST,HOST", default="127.0.0.1,localhost",
-                   help="host names / IP addresses clients use to reach the router, its "
-                        "certificate's SANs (default: 127.0.0.1,localhost)")
-    p.add_argument("--days", metavar="N", type=int, default=365,
-                   help="validity of every certificate, days (default: 365)")
-    p.add_argument("--force", action="store_true",
-                   help="replace existing files (default: refuse)")
+    p.add_argument(
+        "--tools",
+        metavar="NAME,NAME",
+        default="watch,fault,record",
+        help="tool identities; only `fault` may publish faults, the others only "
+        "read (default: watch,fault,record)",
+    )
+    p.add_argument(
+        "--router-host",
+        metavar="HOST,HOST",
+        default="127.0.0.1,localhost",
+        help="host names / IP addresses clients use to reach the router, its "
+        "certificate's SANs (default: 127.0.0.1,localhost)",
+    )
+    p.add_argument(
+        "--days",
+        metavar="N",
+        type=int,
+        default=365,
+        help="validity of every certificate, days (default: 365)",
+    )
+    p.add_argument("--force", action="store_true", help="replace existing files (default: refuse)")
     p = certs_sub.add_parser(
-        "acl", formatter_class=_formatter,
+        "acl",
+        formatter_class=_formatter,
         help="print the access-control list the router builds from DIR",
         description="Print one line per grant: identity, flow (ingress: the client sends; "
-                    "egress: the router delivers to it), messages, key expressions.  "
-                    "Everything else is denied.")
+        "egress: the router delivers to it), messages, key expressions.  "
+        "Everything else is denied.",
+    )
     p.add_argument("dir", metavar="DIR", help="folder of `cluster certs init`")
-    p.add_argument("--cluster", metavar="NAME", default=DEFAULT_CLUSTER,
-                   help="cluster name (default: %s)" % DEFAULT_CLUSTER)
-    p.add_argument("--json", action="store_true",
-                   help="print the router's access_control section as JSON instead")
+    p.add_argument(
+        "--cluster",
+        metavar="NAME",
+        default=DEFAULT_CLUSTER,
+        help="cluster name (default: %s)" % DEFAULT_CLUSTER,
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the router's access_control section as JSON instead",
+    )
 
     for module in TOOL_MODULES.values():
         importlib.import_module(module).add_parser(sub, _formatter, _common_net)
 
-    p = sub.add_parser("report", formatter_class=_formatter,
-                       help="reproduce the thesis's experiments and write the document",
-                       description="Run the thesis's experiments (scenarios/thesis/) in the "
-                                   "lockstep simulator and write docs/thesis-reproduction.md "
-                                   "with its figures.")
+    p = sub.add_parser(
+        "report",
+        formatter_class=_formatter,
+        help="reproduce the thesis's experiments and write the document",
+        description="Run the thesis's experiments (scenarios/thesis/) in the "
+        "lockstep simulator and write docs/thesis-reproduction.md "
+        "with its figures.",
+    )
     p.add_argument("which", choices=("thesis",), help="the report to write")
-    p.add_argument("--scenarios", metavar="DIR", default="scenarios/thesis",
-                   help="folder of the experiment scenario files (default: scenarios/thesis)")
-    p.add_argument("-o", "--out", metavar="FILE", default="docs/thesis-reproduction.md",
-                   help="the document to write (default: docs/thesis-reproduction.md)")
-    p.add_argument("--figures", metavar="DIR", default="docs/figures/thesis",
-                   help="folder for the figures (default: docs/figures/thesis)")
+    p.add_argument(
+        "--scenarios",
+        metavar="DIR",
+        default="scenarios/thesis",
+        help="folder of the experiment scenario files (default: scenarios/thesis)",
+    )
+    p.add_argument(
+        "-o",
+        "--out",
+        metavar="FILE",
+        default="docs/thesis-reproduction.md",
+        help="the document to write (default: docs/thesis-reproduction.md)",
+    )
+    p.add_argument(
+        "--figures",
+        metavar="DIR",
+        default="docs/figures/thesis",
+        help="folder for the figures (default: docs/figures/thesis)",
+    )
 
-    p = sub.add_parser("bench", formatter_class=_formatter,
-                       help="measure every speed figure of BENCHMARKS.md in one run",
-                       description="Time the controllers, the control-loop latency, the "
-                                   "lockstep simulator (and IR-SIM, when the bench extra is "
-                                   "installed), the coordinator's tick up to 1000 robots and "
-                                   "the agent (tick and memory of a real process); print a "
-                                   "table, or one JSON object.  Progress goes to stderr.")
-    p.add_argument("--json", action="store_true",
-                   help="print one JSON object instead of the table (default: the table)")
-    p.add_argument("--quick", action="store_true",
-                   help="short runs, fewer repeats and a coarser search, under a minute "
-                        "(default: the full run, about 90 s)")
+    p = sub.add_parser(
+        "bench",
+        formatter_class=_formatter,
+        help="measure every speed figure of BENCHMARKS.md in one run",
+        description="Time the controllers, the control-loop latency, the "
+        "lockstep simulator (and IR-SIM, when the bench extra is "
+        "installed), the coordinator's tick up to 1000 robots and "
+        "the agent (tick and memory of a real process); print a "
+        "table, or one JSON object.  Progress goes to stderr.",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object instead of the table (default: the table)",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="short runs, fewer repeats and a coarser search, under a minute "
+        "(default: the full run, about 90 s)",
+    )
     return parser
 
 
 def _cmd_gateway(args, stop):
     from clusterspace.gateway import run_gateway
     from protocol.udp_link import parse_udp_endpoint
+
     try:
         listen = parse_udp_endpoint(args.listen)
     except ValueError as exc:
         raise ConfigError("--listen: %s" % exc) from exc
     from clusterspace.certs import secure_router
-    run_gateway(args.keys, listen, args.cluster or DEFAULT_CLUSTER,
-                secure_router(args.router, args.certs, DEFAULT_ROUTER), stop,
-                certs=args.certs)
+
+    run_gateway(
+        args.keys,
+        listen,
+        args.cluster or DEFAULT_CLUSTER,
+        secure_router(args.router, args.certs, DEFAULT_ROUTER),
+        stop,
+        certs=args.certs,
+    )
     return 0
 
 
 def _cmd_certs(args, stop):
     from clusterspace import certs
+
     if args.certs_command == "init":
-        paths = certs.init_certs(args.dir, args.robots, args.tools, args.router_host,
-                                 days=args.days, force=args.force)
+        paths = certs.init_certs(
+            args.dir, args.robots, args.tools, args.router_host, days=args.days, force=args.force
+        )
         for path in paths:
             print("wrote %s" % path)
-        print("keep %s offline; copy ca.pem and an identity's .pem/.key to each machine "
-              "(docs/security.md)" % certs.key_path(args.dir, certs.CA))
+        print(
+            "keep %s offline; copy ca.pem and an identity's .pem/.key to each machine "
+            "(docs/security.md)" % certs.key_path(args.dir, certs.CA)
+        )
         return 0
     manifest = certs.load_manifest(args.dir)
     if args.json:
-        print(json.dumps(certs.acl_config(args.cluster, manifest["robots"],
-                                          manifest["tools"]), indent=2))
+        print(
+            json.dumps(
+                certs.acl_config(args.cluster, manifest["robots"], manifest["tools"]), indent=2
+            )
+        )
     else:
         print("\n".join(certs.acl_table(args.cluster, manifest["robots"], manifest["tools"])))
     return 0
@@ -376,6 +698,7 @@ def _cmd_certs(args, stop):
 
 def _cmd_bundle(args, stop):
     from clusterspace.bundle import build_bundle
+
     modules = build_bundle(args.out)
     print("bundle: %s (%d modules)" % (args.out, len(modules)))
     return 0
@@ -383,24 +706,41 @@ def _cmd_bundle(args, stop):
 
 def _cmd_deploy(args, stop):
     from clusterspace.deploy import DeployOptions, ask_sudo_password, deploy, parse_gateway
+
     opts = DeployOptions(
-        host=args.host, robot_id=args.robot_id, gateway=parse_gateway(args.gateway),
-        user=args.user, port=args.port, identity=args.identity,
-        ssh_options=tuple(args.ssh_option), keys_dir=args.keys, config_file=args.config,
-        bundle=args.bundle, remote_dir=args.remote_dir, unit_dir=args.unit_dir,
-        python=args.python, sudo=args.sudo, systemctl=args.systemctl,
-        sysfs_root=args.sysfs_root, log_level=args.agent_log_level, start=not args.no_start,
-        settle_s=args.settle)
+        host=args.host,
+        robot_id=args.robot_id,
+        gateway=parse_gateway(args.gateway),
+        user=args.user,
+        port=args.port,
+        identity=args.identity,
+        ssh_options=tuple(args.ssh_option),
+        keys_dir=args.keys,
+        config_file=args.config,
+        bundle=args.bundle,
+        remote_dir=args.remote_dir,
+        unit_dir=args.unit_dir,
+        python=args.python,
+        sudo=args.sudo,
+        systemctl=args.systemctl,
+        sysfs_root=args.sysfs_root,
+        log_level=args.agent_log_level,
+        start=not args.no_start,
+        settle_s=args.settle,
+    )
     if args.ask_sudo_password:
         from dataclasses import replace
+
         # a dry run shows where the password would go without asking for it
-        opts = replace(opts, sudo_password="" if args.dry_run
-                       else ask_sudo_password(opts.user, opts.host))
+        opts = replace(
+            opts, sudo_password="" if args.dry_run else ask_sudo_password(opts.user, opts.host)
+        )
     return deploy(opts, dry_run=args.dry_run)
 
 
 def _cmd_keys(args, stop):
     from clusterspace.linkkeys import new_keys
+
     for path in new_keys(args.robot_ids, args.out, force=args.force):
         print("key: %s" % path)
     return 0
@@ -408,8 +748,13 @@ def _cmd_keys(args, stop):
 
 def _cmd_report(args, stop):
     from sim.thesis import write_report
-    summary = write_report(args.scenarios, args.out, args.figures,
-                           progress=lambda text: print("running " + text, file=sys.stderr))
+
+    summary = write_report(
+        args.scenarios,
+        args.out,
+        args.figures,
+        progress=lambda text: print("running " + text, file=sys.stderr),
+    )
     for entry in summary:
         print("%-20s %s" % (entry["key"], entry["verdict"]))
     print("report: %s" % args.out)
@@ -418,6 +763,7 @@ def _cmd_report(args, stop):
 
 def _cmd_router(args, stop):
     from clusterspace.services import run_router
+
     listen = args.listen or [DEFAULT_SECURE_ROUTER if args.certs else DEFAULT_ROUTER]
     run_router(listen, stop, certs=args.certs, cluster=args.cluster)
     return 0
@@ -430,21 +776,43 @@ def _secure_defaults(args):
 
 def _cmd_coordinator(args, stop):
     from clusterspace.services import run_coordinator
-    flags = {"router": args.router, "cluster": args.cluster, "certs": args.certs,
-             "robots": args.robots.split(",") if args.robots else None}
-    config = load(COORDINATOR_SCHEMA, flags=flags, path=args.config, overrides=args.overrides,
-                  defaults=_secure_defaults(args))
+
+    flags = {
+        "router": args.router,
+        "cluster": args.cluster,
+        "certs": args.certs,
+        "robots": args.robots.split(",") if args.robots else None,
+    }
+    config = load(
+        COORDINATOR_SCHEMA,
+        flags=flags,
+        path=args.config,
+        overrides=args.overrides,
+        defaults=_secure_defaults(args),
+    )
     run_coordinator(config, stop)
     return 0
 
 
 def _cmd_agent(args, stop):
     from clusterspace.services import run_agent
-    flags = {"robot_id": args.robot_id, "backend": args.backend, "router": args.router,
-             "cluster": args.cluster, "link": args.link, "key_file": args.key_file,
-             "certs": args.certs}
-    config = load(AGENT_SCHEMA, flags=flags, path=args.config, overrides=args.overrides,
-                  defaults=_secure_defaults(args))
+
+    flags = {
+        "robot_id": args.robot_id,
+        "backend": args.backend,
+        "router": args.router,
+        "cluster": args.cluster,
+        "link": args.link,
+        "key_file": args.key_file,
+        "certs": args.certs,
+    }
+    config = load(
+        AGENT_SCHEMA,
+        flags=flags,
+        path=args.config,
+        overrides=args.overrides,
+        defaults=_secure_defaults(args),
+    )
     run_agent(config, stop)
     return 0
 
@@ -455,12 +823,12 @@ def _cmd_up(args, stop):
     from clusterspace.report import summarize, write_figures
     from clusterspace.up import run_up
     from clusterspace.uplan import plan_from_robots, plan_from_scenario
+
     plant_dir = args.log_dir or tempfile.mkdtemp(prefix="cluster-up-")
     if args.scenario:
         if args.robots is not None:
             raise ConfigError("--robots and --scenario: the scenario names its robots")
-        plan = plan_from_scenario(args.scenario, controller=args.controller,
-                                  plant_dir=plant_dir)
+        plan = plan_from_scenario(args.scenario, controller=args.controller, plant_dir=plant_dir)
     else:
         plan = plan_from_robots(2 if args.robots is None else args.robots, args.controller)
     coordinator_set = plan.coordinator_set + list(args.coordinator_set)
@@ -477,13 +845,24 @@ def _cmd_up(args, stop):
     router = args.router or DEFAULT_ROUTER
     if args.secure or args.certs:
         from clusterspace.certs import prepare_up_certs, tls_endpoint
+
         router = args.router or tls_endpoint(DEFAULT_ROUTER)
-        certs_dir = prepare_up_certs(args.certs or "certs", ids, router, print_fn=print,
-                                     faults=bool(plan.faults))
-    history = run_up(router, args.cluster, plan.robots, duration, stop,
-                     log_dir=args.log_dir, coordinator_set=coordinator_set,
-                     agent_set=agent_set, robot_set=plan.robot_set, faults=plan.faults,
-                     certs=certs_dir)
+        certs_dir = prepare_up_certs(
+            args.certs or "certs", ids, router, print_fn=print, faults=bool(plan.faults)
+        )
+    history = run_up(
+        router,
+        args.cluster,
+        plan.robots,
+        duration,
+        stop,
+        log_dir=args.log_dir,
+        coordinator_set=coordinator_set,
+        agent_set=agent_set,
+        robot_set=plan.robot_set,
+        faults=plan.faults,
+        certs=certs_dir,
+    )
     summary = summarize(history)
     print()
     print(summary["text"])
@@ -500,36 +879,56 @@ def _cmd_bench(args, stop):
     try:
         from benchmarks.suite import format_table, run_suite
     except ImportError as exc:  # benchmarks/ lives in the source tree, not in the wheel
-        raise ConfigError("cluster bench runs from a source checkout (pip install -e .): "
-                          "%s" % exc) from exc
+        raise ConfigError(
+            "cluster bench runs from a source checkout (pip install -e .): %s" % exc
+        ) from exc
     # the coordinator logs every robot it discovers: keep the timed loops quiet
     logging.getLogger().setLevel(max(logging.getLogger().level, logging.WARNING))
-    result = run_suite(args.quick, lambda text: print("bench: " + text, file=sys.stderr,
-                                                      flush=True))
+    result = run_suite(
+        args.quick, lambda text: print("bench: " + text, file=sys.stderr, flush=True)
+    )
     print(json.dumps(result) if args.json else format_table(result))
     return 0
 
 
 def _format_metrics(m):
     """A readable summary of ``cluster sim run`` metrics."""
-    lines = ["scenario %s: %s controller (%s actuation), %s cluster (%s), %.1f s simulated "
-             "in %.2f s (%.0fx real time), seed %d"
-             % (m["scenario"], m["controller"], m["actuation"], m["cluster"],
-                ",".join(m["robots"]),
-                m["duration_s"], m["wall_time_s"], m["realtime_factor"] or 0, m["seed"]),
-             "%-6s %12s %12s %12s %10s" % ("state", "rms", "max |e|", "final", "settled")]
+    lines = [
+        "scenario %s: %s controller (%s actuation), %s cluster (%s), %.1f s simulated "
+        "in %.2f s (%.0fx real time), seed %d"
+        % (
+            m["scenario"],
+            m["controller"],
+            m["actuation"],
+            m["cluster"],
+            ",".join(m["robots"]),
+            m["duration_s"],
+            m["wall_time_s"],
+            m["realtime_factor"] or 0,
+            m["seed"],
+        ),
+        "%-6s %12s %12s %12s %10s" % ("state", "rms", "max |e|", "final", "settled"),
+    ]
     for name in m["states"]:
         settled = m["settling_time_s"][name]
-        lines.append("%-6s %12.5f %12.5f %12.5f %10s"
-                     % (name, m["rms_error"][name], m["max_abs_error"][name],
-                        m["final_error"][name],
-                        "never" if settled is None else "%.2f s" % settled))
+        lines.append(
+            "%-6s %12.5f %12.5f %12.5f %10s"
+            % (
+                name,
+                m["rms_error"][name],
+                m["max_abs_error"][name],
+                m["final_error"][name],
+                "never" if settled is None else "%.2f s" % settled,
+            )
+        )
     peaks = ", ".join("%s %.3f" % (k, v) for k, v in m["max_abs_control"].items())
-    lines.append("max |command|: %s; watchdog trips: %s; saturated: %s"
-                 % (peaks, m["watchdog_trips"],
-                    {k: round(v, 3) for k, v in m["saturated_fraction"].items()}))
-    lines.append("odometry drift [m]: %s" % {k: round(v, 4)
-                                              for k, v in m["odometry_drift_m"].items()})
+    lines.append(
+        "max |command|: %s; watchdog trips: %s; saturated: %s"
+        % (peaks, m["watchdog_trips"], {k: round(v, 3) for k, v in m["saturated_fraction"].items()})
+    )
+    lines.append(
+        "odometry drift [m]: %s" % {k: round(v, 4) for k, v in m["odometry_drift_m"].items()}
+    )
     lines.append("network: %s" % m["network"])
     return "\n".join(lines)
 
@@ -538,15 +937,18 @@ def _cmd_sim(args, stop):
     if args.sim_command == "ev3fs":
         from clusterspace.up import default_poses
         from sim.ev3fs import run_ev3fs
+
         ids = args.robots.split(",")
         run_ev3fs(args.dir, list(zip(ids, default_poses(len(ids)))), stop)
         return 0
     from sim.runner import run_scenario
     from sim.scenario import load_scenario
+
     scenario = load_scenario(args.scenario, overrides=args.overrides, seed=args.seed)
     recorder = None
     if args.record:
         from protocol.recording import McapRecorder
+
         recorder = McapRecorder(args.record, cluster="sim")
     result = run_scenario(scenario, recorder=recorder)
     if args.json:
@@ -555,6 +957,7 @@ def _cmd_sim(args, stop):
         print(_format_metrics(result.metrics))
     if args.plot:
         from sim.plots import write_run_figures
+
         for path in write_run_figures(result, args.plot):
             print("figure: %s" % path, file=sys.stderr if args.json else sys.stdout)
     if args.record:
@@ -562,17 +965,30 @@ def _cmd_sim(args, stop):
     return 0
 
 
-COMMANDS = {"router": _cmd_router, "coordinator": _cmd_coordinator, "agent": _cmd_agent,
-            "up": _cmd_up, "sim": _cmd_sim, "report": _cmd_report,
-            "keys": _cmd_keys, "certs": _cmd_certs, "gateway": _cmd_gateway,
-            "bundle": _cmd_bundle, "deploy": _cmd_deploy, "bench": _cmd_bench}
+COMMANDS = {
+    "router": _cmd_router,
+    "coordinator": _cmd_coordinator,
+    "agent": _cmd_agent,
+    "up": _cmd_up,
+    "sim": _cmd_sim,
+    "report": _cmd_report,
+    "keys": _cmd_keys,
+    "certs": _cmd_certs,
+    "gateway": _cmd_gateway,
+    "bundle": _cmd_bundle,
+    "deploy": _cmd_deploy,
+    "bench": _cmd_bench,
+}
 
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=getattr(logging, args.log_level),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=getattr(logging, args.log_level),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
     from agents.main import StopFlag
+
     stop = StopFlag().install()
     try:
         if args.command in TOOL_MODULES:

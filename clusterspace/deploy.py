@@ -42,15 +42,17 @@ from protocol.keys import is_valid_id
 MIN_BRICK_PYTHON = (3, 5)
 
 #: what to do when the brick has no msgpack (mirrors docs/ev3.md section 2)
-MSGPACK_HELP = "\n".join([
-    "msgpack is missing on the brick. On ev3dev-stretch (Debian 9, now archived) run on "
-    "the brick:",
-    "  sudo sed -i 's|http://deb.debian.org/debian|http://archive.debian.org/debian|; "
-    "/stretch-updates/d; /security/d' /etc/apt/sources.list",
-    "  sudo apt-get -o Acquire::Check-Valid-Until=false update",
-    "  sudo apt-get install python3-msgpack",
-    "then run this deploy again (docs/ev3.md, section 2).",
-])
+MSGPACK_HELP = "\n".join(
+    [
+        "msgpack is missing on the brick. On ev3dev-stretch (Debian 9, now archived) run on "
+        "the brick:",
+        "  sudo sed -i 's|http://deb.debian.org/debian|http://archive.debian.org/debian|; "
+        "/stretch-updates/d; /security/d' /etc/apt/sources.list",
+        "  sudo apt-get -o Acquire::Check-Valid-Until=false update",
+        "  sudo apt-get install python3-msgpack",
+        "then run this deploy again (docs/ev3.md, section 2).",
+    ]
+)
 
 _USER_RE = re.compile(r"^[a-z_][a-z0-9_.-]{0,31}$")
 _HOST_RE = re.compile(r"^[A-Za-z0-9_.:%\[\]-]+$")
@@ -79,6 +81,7 @@ def systemd_quote(arg: str) -> str:
 def parse_gateway(text: str) -> tuple[str, int]:
     """``HOST:PORT`` or ``udp://HOST:PORT`` -> ``(host, port)``; :class:`ConfigError` if bad."""
     from protocol.udp_link import parse_udp_endpoint
+
     endpoint = text if text.startswith("udp://") else "udp://" + text
     try:
         return parse_udp_endpoint(endpoint)
@@ -132,15 +135,18 @@ class DeployOptions:
         if not self.settle_s >= 0.0:
             raise ConfigError("--settle %r: expected seconds >= 0" % (self.settle_s,))
         if self.log_level not in ("DEBUG", "INFO", "WARNING", "ERROR"):
-            raise ConfigError("--agent-log-level %r: DEBUG, INFO, WARNING or ERROR"
-                              % (self.log_level,))
+            raise ConfigError(
+                "--agent-log-level %r: DEBUG, INFO, WARNING or ERROR" % (self.log_level,)
+            )
         for name in ("remote_dir", "unit_dir", "python", "sysfs_root"):
             value = getattr(self, name)
             if value is None:
                 continue
             if not value.startswith("/") or re.search(r"\s", value):
-                raise ConfigError("--%s %r: expected an absolute path without spaces"
-                                  % (name.replace("_", "-"), value))
+                raise ConfigError(
+                    "--%s %r: expected an absolute path without spaces"
+                    % (name.replace("_", "-"), value)
+                )
             systemd_quote(value)  # control characters
         for option in self.ssh_options:
             if not option or option.startswith("-") or "=" not in option:
@@ -180,9 +186,16 @@ class DeployOptions:
 
 def agent_command(opts: DeployOptions) -> list[str]:
     """The agent's command line on the brick (the unit's ``ExecStart``), as words."""
-    words = [opts.python, opts.remote("agent.pyz"), "--robot-id", opts.robot_id,
-             "--link", "udp://%s:%d" % _bracket(opts.gateway),
-             "--key-file", opts.remote(opts.robot_id + ".key")]
+    words = [
+        opts.python,
+        opts.remote("agent.pyz"),
+        "--robot-id",
+        opts.robot_id,
+        "--link",
+        "udp://%s:%d" % _bracket(opts.gateway),
+        "--key-file",
+        opts.remote(opts.robot_id + ".key"),
+    ]
     if opts.remote_config:
         words += ["--config", opts.remote_config]
     if opts.sysfs_root:
@@ -212,30 +225,32 @@ def render_unit(opts: DeployOptions) -> str:
     way the agent ended.
     """
     host, port = _bracket(opts.gateway)
-    return "\n".join([
-        "# written by `cluster deploy ev3` -- clusterspace agent of robot %s" % opts.robot_id,
-        "[Unit]",
-        "Description=clusterspace agent %s (gateway %s:%d)" % (opts.robot_id, host, port),
-        "Wants=network-online.target",
-        "After=network-online.target",
-        "StartLimitIntervalSec=0",
-        "",
-        "[Service]",
-        "Type=simple",
-        "User=%s" % opts.user,
-        "WorkingDirectory=%s" % opts.brick_dir,
-        "Environment=PYTHONUNBUFFERED=1",
-        "ExecStart=%s" % " ".join(systemd_quote(w) for w in agent_command(opts)),
-        "ExecStopPost=%s" % " ".join(systemd_quote(w) for w in stop_command(opts)),
-        "KillSignal=SIGTERM",
-        "TimeoutStopSec=5",
-        "Restart=on-failure",
-        "RestartSec=3",
-        "",
-        "[Install]",
-        "WantedBy=multi-user.target",
-        "",
-    ])
+    return "\n".join(
+        [
+            "# written by `cluster deploy ev3` -- clusterspace agent of robot %s" % opts.robot_id,
+            "[Unit]",
+            "Description=clusterspace agent %s (gateway %s:%d)" % (opts.robot_id, host, port),
+            "Wants=network-online.target",
+            "After=network-online.target",
+            "StartLimitIntervalSec=0",
+            "",
+            "[Service]",
+            "Type=simple",
+            "User=%s" % opts.user,
+            "WorkingDirectory=%s" % opts.brick_dir,
+            "Environment=PYTHONUNBUFFERED=1",
+            "ExecStart=%s" % " ".join(systemd_quote(w) for w in agent_command(opts)),
+            "ExecStopPost=%s" % " ".join(systemd_quote(w) for w in stop_command(opts)),
+            "KillSignal=SIGTERM",
+            "TimeoutStopSec=5",
+            "Restart=on-failure",
+            "RestartSec=3",
+            "",
+            "[Install]",
+            "WantedBy=multi-user.target",
+            "",
+        ]
+    )
 
 
 # -------------------------------------------------------------------------------- SSH
@@ -270,10 +285,19 @@ class Ssh:
     def argv(self, *extra: str) -> list[str]:
         """The ``ssh`` words before the remote command, ``extra`` options included."""
         opts = self.opts
-        words = [opts.ssh, "-p", str(opts.port),
-                 "-o", "ControlPath=" + self._control_path(),
-                 "-o", "StrictHostKeyChecking=accept-new",
-                 "-o", "ConnectTimeout=10", "-o", "ServerAliveInterval=5"]
+        words = [
+            opts.ssh,
+            "-p",
+            str(opts.port),
+            "-o",
+            "ControlPath=" + self._control_path(),
+            "-o",
+            "StrictHostKeyChecking=accept-new",
+            "-o",
+            "ConnectTimeout=10",
+            "-o",
+            "ServerAliveInterval=5",
+        ]
         if opts.identity:
             words += ["-i", opts.identity, "-o", "IdentitiesOnly=yes"]
         for option in opts.ssh_options:
@@ -285,34 +309,53 @@ class Ssh:
         with tempfile.TemporaryFile() as err:
             # stderr to a file, not a pipe: the backgrounded master keeps it open
             try:
-                proc = self.runner(self.argv("-M", "-N", "-f", "-o", "ControlPersist=300"),
-                                   stdin=None, stdout=subprocess.DEVNULL, stderr=err,
-                                   timeout=120)
+                proc = self.runner(
+                    self.argv("-M", "-N", "-f", "-o", "ControlPersist=300"),
+                    stdin=None,
+                    stdout=subprocess.DEVNULL,
+                    stderr=err,
+                    timeout=120,
+                )
             except FileNotFoundError as exc:
-                raise DeployError("no OpenSSH client %r on this machine (Debian: "
-                                  "apt-get install openssh-client)" % self.opts.ssh) from exc
+                raise DeployError(
+                    "no OpenSSH client %r on this machine (Debian: "
+                    "apt-get install openssh-client)" % self.opts.ssh
+                ) from exc
             except subprocess.TimeoutExpired as exc:
                 raise DeployError("ssh to %s timed out" % self.opts.host) from exc
             err.seek(0)
             message = err.read().decode("utf-8", "replace").strip()
         self.connected = proc.returncode == 0
         if proc.returncode != 0:
-            raise DeployError("cannot connect to %s@%s port %d: %s" % (
-                self.opts.user, self.opts.host, self.opts.port,
-                message.splitlines()[-1] if message else "ssh exit %d" % proc.returncode))
+            raise DeployError(
+                "cannot connect to %s@%s port %d: %s"
+                % (
+                    self.opts.user,
+                    self.opts.host,
+                    self.opts.port,
+                    message.splitlines()[-1] if message else "ssh exit %d" % proc.returncode,
+                )
+            )
 
     def run(self, command: str, stdin: bytes | None = None, timeout_s: float = 120.0) -> Result:
         """Run the shell ``command`` on the brick through the master connection."""
         try:
-            proc = self.runner(self.argv("-o", "ControlMaster=no", "-o", "BatchMode=yes")
-                               + [command],
-                               input=stdin if stdin is not None else b"",
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, timeout=timeout_s)
+            proc = self.runner(
+                self.argv("-o", "ControlMaster=no", "-o", "BatchMode=yes") + [command],
+                input=stdin if stdin is not None else b"",
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                timeout=timeout_s,
+            )
         except subprocess.TimeoutExpired as exc:
-            raise DeployError("the brick did not finish %r within %.0f s"
-                              % (command, timeout_s)) from exc
-        return Result(proc.returncode, proc.stdout.decode("utf-8", "replace"),
-                      proc.stderr.decode("utf-8", "replace"))
+            raise DeployError(
+                "the brick did not finish %r within %.0f s" % (command, timeout_s)
+            ) from exc
+        return Result(
+            proc.returncode,
+            proc.stdout.decode("utf-8", "replace"),
+            proc.stderr.decode("utf-8", "replace"),
+        )
 
     def close(self) -> None:
         """End the master connection (if any) and remove its socket folder."""
@@ -320,8 +363,13 @@ class Ssh:
             return
         if self.connected:
             try:
-                self.runner(self.argv("-O", "exit"), stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=10)
+                self.runner(
+                    self.argv("-O", "exit"),
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    timeout=10,
+                )
             except (OSError, subprocess.TimeoutExpired):
                 pass  # the master ends by itself after ControlPersist
             self.connected = False
@@ -355,8 +403,10 @@ def _sha256_hex(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-_VERIFY = ('import hashlib,sys; d=open(sys.argv[1],"rb").read(); '
-           "sys.exit(0 if hashlib.sha256(d).hexdigest()==sys.argv[2] else 3)")
+_VERIFY = (
+    'import hashlib,sys; d=open(sys.argv[1],"rb").read(); '
+    "sys.exit(0 if hashlib.sha256(d).hexdigest()==sys.argv[2] else 3)"
+)
 
 
 def _first_line(result: Result) -> str:
@@ -369,14 +419,16 @@ def _expect_ok(what: str) -> Callable[[Result], str]:
         if result.returncode != 0:
             raise DeployError("%s failed: %s" % (what, _first_line(result)))
         return result.stdout.strip().splitlines()[-1] if result.stdout.strip() else ""
+
     return check
 
 
 class Deployment:
     """The steps of one deploy, built from :class:`DeployOptions` and the local files."""
 
-    def __init__(self, opts: DeployOptions, bundle_bytes: bytes, key_bytes: bytes,
-                 config_bytes: bytes | None):
+    def __init__(
+        self, opts: DeployOptions, bundle_bytes: bytes, key_bytes: bytes, config_bytes: bytes | None
+    ):
         self.opts = opts
         self.bundle_bytes = bundle_bytes
         self.key_bytes = key_bytes
@@ -390,20 +442,30 @@ class Deployment:
         prefix = "sudo -S -p ''" if opts.sudo_password is not None else opts.sudo
         return prefix + " " + command
 
-    def _put(self, title: str, data: bytes, remote_path: str, mode: str,
-             label: str) -> Step:
+    def _put(self, title: str, data: bytes, remote_path: str, mode: str, label: str) -> Step:
         part = remote_path + ".part"
-        command = ("umask 077 && cat > %s && %s -c %s %s %s && chmod %s %s && mv -f %s %s"
-                   % (_q(part), _q(self.opts.python), _q(_VERIFY), _q(part),
-                      _sha256_hex(data), mode, _q(part), _q(part), _q(remote_path)))
+        command = "umask 077 && cat > %s && %s -c %s %s %s && chmod %s %s && mv -f %s %s" % (
+            _q(part),
+            _q(self.opts.python),
+            _q(_VERIFY),
+            _q(part),
+            _sha256_hex(data),
+            mode,
+            _q(part),
+            _q(part),
+            _q(remote_path),
+        )
 
         def check(result: Result) -> str:
             if result.returncode == 3:
-                raise DeployError("%s: the copy on the brick does not match (SHA-256); "
-                                  "the link dropped bytes -- run again" % title)
+                raise DeployError(
+                    "%s: the copy on the brick does not match (SHA-256); "
+                    "the link dropped bytes -- run again" % title
+                )
             if result.returncode != 0:
                 raise DeployError("%s failed: %s" % (title, _first_line(result)))
             return "%d bytes, sha256 %s" % (len(data), _sha256_hex(data)[:12])
+
         return Step(title, command, check, stdin=data, stdin_label=label)
 
     def steps(self) -> list[Step]:
@@ -411,49 +473,96 @@ class Deployment:
         py = _q(opts.python)
         unit = _q(opts.unit_name)
         steps = [
-            Step("check the brick's Python (%d.%d or newer)" % MIN_BRICK_PYTHON,
-                 "%s -c %s" % (py, _q('import sys; print("%d.%d.%d" % sys.version_info[:3])')),
-                 self._check_python),
-            Step("check msgpack on the brick",
-                 "%s -c %s" % (py, _q('import msgpack; '
-                                      'print(".".join(map(str, msgpack.version)))')),
-                 self._check_msgpack),
-            Step("create %s (mode 0700)" % opts.brick_dir,
-                 "mkdir -p %s && chmod 700 %s" % (_q(opts.brick_dir), _q(opts.brick_dir)),
-                 _expect_ok("creating %s" % opts.brick_dir)),
-            self._put("copy the bundle to %s" % opts.remote("agent.pyz"), self.bundle_bytes,
-                      opts.remote("agent.pyz"), "0755", "agent.pyz"),
-            self._put("copy the key of %s (mode 0600)" % opts.robot_id, self.key_bytes,
-                      opts.remote(opts.robot_id + ".key"), "0600", opts.key_file),
+            Step(
+                "check the brick's Python (%d.%d or newer)" % MIN_BRICK_PYTHON,
+                "%s -c %s" % (py, _q('import sys; print("%d.%d.%d" % sys.version_info[:3])')),
+                self._check_python,
+            ),
+            Step(
+                "check msgpack on the brick",
+                "%s -c %s" % (py, _q('import msgpack; print(".".join(map(str, msgpack.version)))')),
+                self._check_msgpack,
+            ),
+            Step(
+                "create %s (mode 0700)" % opts.brick_dir,
+                "mkdir -p %s && chmod 700 %s" % (_q(opts.brick_dir), _q(opts.brick_dir)),
+                _expect_ok("creating %s" % opts.brick_dir),
+            ),
+            self._put(
+                "copy the bundle to %s" % opts.remote("agent.pyz"),
+                self.bundle_bytes,
+                opts.remote("agent.pyz"),
+                "0755",
+                "agent.pyz",
+            ),
+            self._put(
+                "copy the key of %s (mode 0600)" % opts.robot_id,
+                self.key_bytes,
+                opts.remote(opts.robot_id + ".key"),
+                "0600",
+                opts.key_file,
+            ),
         ]
         if self.config_bytes is not None:
-            steps.append(self._put("copy the agent config to %s" % opts.remote_config,
-                                   self.config_bytes, opts.remote_config, "0644",
-                                   str(opts.config_file)))
+            steps.append(
+                self._put(
+                    "copy the agent config to %s" % opts.remote_config,
+                    self.config_bytes,
+                    opts.remote_config,
+                    "0644",
+                    str(opts.config_file),
+                )
+            )
         steps += [
-            Step("check the bundle runs on the brick",
-                 "%s %s --version" % (py, _q(opts.remote("agent.pyz"))),
-                 _expect_ok("running agent.pyz --version on the brick")),
-            self._put("write the unit %s" % opts.remote(opts.unit_name),
-                      self.unit_text.encode("utf-8"), opts.remote(opts.unit_name), "0644",
-                      "rendered unit"),
-            Step("install the unit into %s" % opts.unit_dir,
-                 self._sudo("install -m 0644 %s %s" % (_q(opts.remote(opts.unit_name)),
-                                                       _q(opts.unit_dir + "/" + opts.unit_name))),
-                 self._check_sudo("installing the unit"), sudo=True),
-            Step("reload systemd", self._sudo("%s daemon-reload" % opts.systemctl),
-                 self._check_sudo("systemctl daemon-reload"), sudo=True),
-            Step("enable %s at boot" % opts.unit_name,
-                 self._sudo("%s enable %s" % (opts.systemctl, unit)),
-                 self._check_sudo("systemctl enable"), sudo=True),
+            Step(
+                "check the bundle runs on the brick",
+                "%s %s --version" % (py, _q(opts.remote("agent.pyz"))),
+                _expect_ok("running agent.pyz --version on the brick"),
+            ),
+            self._put(
+                "write the unit %s" % opts.remote(opts.unit_name),
+                self.unit_text.encode("utf-8"),
+                opts.remote(opts.unit_name),
+                "0644",
+                "rendered unit",
+            ),
+            Step(
+                "install the unit into %s" % opts.unit_dir,
+                self._sudo(
+                    "install -m 0644 %s %s"
+                    % (_q(opts.remote(opts.unit_name)), _q(opts.unit_dir + "/" + opts.unit_name))
+                ),
+                self._check_sudo("installing the unit"),
+                sudo=True,
+            ),
+            Step(
+                "reload systemd",
+                self._sudo("%s daemon-reload" % opts.systemctl),
+                self._check_sudo("systemctl daemon-reload"),
+                sudo=True,
+            ),
+            Step(
+                "enable %s at boot" % opts.unit_name,
+                self._sudo("%s enable %s" % (opts.systemctl, unit)),
+                self._check_sudo("systemctl enable"),
+                sudo=True,
+            ),
         ]
         if opts.start:
             steps += [
-                Step("(re)start the agent", self._sudo("%s restart %s" % (opts.systemctl, unit)),
-                     self._check_sudo("systemctl restart"), sudo=True),
-                Step("check the agent stays active for %g s" % opts.settle_s,
-                     "%s is-active %s" % (opts.systemctl, unit), self._check_active,
-                     repeat_s=opts.settle_s, journal_on_failure=True),
+                Step(
+                    "(re)start the agent",
+                    self._sudo("%s restart %s" % (opts.systemctl, unit)),
+                    self._check_sudo("systemctl restart"),
+                    sudo=True,
+                ),
+                Step(
+                    "check the agent stays active for %g s" % opts.settle_s,
+                    "%s is-active %s" % (opts.systemctl, unit),
+                    self._check_active,
+                    repeat_s=opts.settle_s,
+                    journal_on_failure=True,
+                ),
             ]
         return steps
 
@@ -461,21 +570,27 @@ class Deployment:
     def _check_python(self, result: Result) -> str:
         opts = self.opts
         if result.returncode == 127:
-            raise DeployError("no Python at %s on %s (ev3dev ships /usr/bin/python3; pass "
-                              "--python PATH if it lives elsewhere)" % (opts.python, opts.host))
+            raise DeployError(
+                "no Python at %s on %s (ev3dev ships /usr/bin/python3; pass "
+                "--python PATH if it lives elsewhere)" % (opts.python, opts.host)
+            )
         if result.returncode != 0:
-            raise DeployError("running %s on %s failed: %s"
-                              % (opts.python, opts.host, _first_line(result)))
+            raise DeployError(
+                "running %s on %s failed: %s" % (opts.python, opts.host, _first_line(result))
+            )
         text = result.stdout.strip()
         try:
             version = tuple(int(part) for part in text.split("."))
         except ValueError:
-            raise DeployError("%s on %s printed %r, not a version"
-                              % (opts.python, opts.host, text)) from None
+            raise DeployError(
+                "%s on %s printed %r, not a version" % (opts.python, opts.host, text)
+            ) from None
         if version[:2] < MIN_BRICK_PYTHON:
-            raise DeployError("%s on %s is Python %s; the agent needs %d.%d or newer "
-                              "(ev3dev-stretch has 3.5.3: flash a current ev3dev image)"
-                              % ((opts.python, opts.host, text) + MIN_BRICK_PYTHON))
+            raise DeployError(
+                "%s on %s is Python %s; the agent needs %d.%d or newer "
+                "(ev3dev-stretch has 3.5.3: flash a current ev3dev image)"
+                % ((opts.python, opts.host, text) + MIN_BRICK_PYTHON)
+            )
         return "Python " + text
 
     def _check_msgpack(self, result: Result) -> str:
@@ -488,17 +603,22 @@ class Deployment:
     def _check_sudo(self, what: str) -> Callable[[Result], str]:
         def check(result: Result) -> str:
             if result.returncode != 0:
-                if "password is required" in result.stderr or "terminal is required" \
-                        in result.stderr:
+                if (
+                    "password is required" in result.stderr
+                    or "terminal is required" in result.stderr
+                ):
                     raise DeployError(
                         "%s: sudo on %s asks for a password; run again with "
                         "--ask-sudo-password (ev3dev's default password is `maker`)"
-                        % (what, self.opts.host))
+                        % (what, self.opts.host)
+                    )
                 if "incorrect password" in result.stderr:
-                    raise DeployError("%s: sudo on %s refused the password"
-                                      % (what, self.opts.host))
+                    raise DeployError(
+                        "%s: sudo on %s refused the password" % (what, self.opts.host)
+                    )
                 raise DeployError("%s failed: %s" % (what, _first_line(result)))
             return result.stdout.strip()
+
         return check
 
     def _check_active(self, result: Result) -> str:
@@ -513,8 +633,9 @@ class Deployment:
         return None
 
     def journal_command(self) -> str:
-        return self._sudo("%s -u %s -n 30 --no-pager" % (self.opts.journalctl,
-                                                         _q(self.opts.unit_name)))
+        return self._sudo(
+            "%s -u %s -n 30 --no-pager" % (self.opts.journalctl, _q(self.opts.unit_name))
+        )
 
 
 def load_deployment(opts: DeployOptions) -> Deployment:
@@ -523,10 +644,13 @@ def load_deployment(opts: DeployOptions) -> Deployment:
     from agents.main import BRICK_DEFAULTS
     from protocol.config import load
     from protocol.udp_frames import load_key
+
     if not os.path.isfile(opts.key_file):
-        raise ConfigError("no key for %s at %s: make one with `cluster keys new %s -o %s` "
-                          "(the gateway needs the same folder)"
-                          % (opts.robot_id, opts.key_file, opts.robot_id, opts.keys_dir))
+        raise ConfigError(
+            "no key for %s at %s: make one with `cluster keys new %s -o %s` "
+            "(the gateway needs the same folder)"
+            % (opts.robot_id, opts.key_file, opts.robot_id, opts.keys_dir)
+        )
     load_key(opts.key_file)  # a malformed key fails here, not on the brick
     with open(opts.key_file, "rb") as fh:
         key_bytes = fh.read()
@@ -543,6 +667,7 @@ def load_deployment(opts: DeployOptions) -> Deployment:
             raise ConfigError("--bundle %r: %s" % (opts.bundle, exc.strerror)) from exc
     else:
         from clusterspace.bundle import build_bundle
+
         with tempfile.TemporaryDirectory() as stage:
             path = os.path.join(stage, "agent.pyz")
             build_bundle(path)
@@ -551,8 +676,13 @@ def load_deployment(opts: DeployOptions) -> Deployment:
     return Deployment(opts, bundle_bytes, key_bytes, config_bytes)
 
 
-def deploy(opts: DeployOptions, out: Callable[[str], None] = print, dry_run: bool = False,
-           runner: Callable = subprocess.run, sleep: Callable[[float], None] = time.sleep) -> int:
+def deploy(
+    opts: DeployOptions,
+    out: Callable[[str], None] = print,
+    dry_run: bool = False,
+    runner: Callable = subprocess.run,
+    sleep: Callable[[float], None] = time.sleep,
+) -> int:
     """Run (or with ``dry_run`` only print) every step of the deploy; return the exit code.
 
     Raises :class:`DeployError` at the first failing step (later steps are not run), and
@@ -569,8 +699,11 @@ def deploy(opts: DeployOptions, out: Callable[[str], None] = print, dry_run: boo
             out("[1/%d] connect to %s (one SSH connection, reused by every step)" % (total, target))
             out("    $ " + shlex.join(ssh.argv("-M", "-N", "-f", "-o", "ControlPersist=300")))
             out("each later step runs its command on the brick through that connection:")
-            out("    $ " + shlex.join(ssh.argv("-o", "ControlMaster=no", "-o", "BatchMode=yes"))
-                + " COMMAND")
+            out(
+                "    $ "
+                + shlex.join(ssh.argv("-o", "ControlMaster=no", "-o", "BatchMode=yes"))
+                + " COMMAND"
+            )
             for number, step in enumerate(steps, start=2):
                 out("[%d/%d] %s" % (number, total, step.title))
                 line = step.command
@@ -593,23 +726,30 @@ def deploy(opts: DeployOptions, out: Callable[[str], None] = print, dry_run: boo
             while True:
                 result = ssh.run(step.command, stdin)
                 if result.returncode == 255:
-                    raise DeployError("%s: the SSH connection to %s failed: %s"
-                                      % (step.title, opts.host, _first_line(result)))
+                    raise DeployError(
+                        "%s: the SSH connection to %s failed: %s"
+                        % (step.title, opts.host, _first_line(result))
+                    )
                 try:
                     detail = step.check(result)
                 except DeployError:
                     if step.journal_on_failure:
                         journal = ssh.run(plan.journal_command(), plan.sudo_stdin())
-                        out("the unit's journal on %s:\n%s" % (
-                            opts.host, (journal.stdout + journal.stderr).rstrip()))
+                        out(
+                            "the unit's journal on %s:\n%s"
+                            % (opts.host, (journal.stdout + journal.stderr).rstrip())
+                        )
                     raise
                 if time.monotonic() >= deadline:
                     break
                 sleep(0.5)
-            out("[%d/%d] %s: ok%s" % (number, total, step.title,
-                                      " (%s)" % detail if detail else ""))
-        out("deployed %s to %s: logs with `ssh %s@%s journalctl -u %s -f`"
-            % (opts.robot_id, opts.host, opts.user, opts.host, opts.unit_name))
+            out(
+                "[%d/%d] %s: ok%s" % (number, total, step.title, " (%s)" % detail if detail else "")
+            )
+        out(
+            "deployed %s to %s: logs with `ssh %s@%s journalctl -u %s -f`"
+            % (opts.robot_id, opts.host, opts.user, opts.host, opts.unit_name)
+        )
         return 0
     finally:
         ssh.close()

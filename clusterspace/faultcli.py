@@ -56,10 +56,19 @@ _FRACTION_RE = re.compile(r"\s*(" + _NUMBER + r")\s*(%?)\s*\Z")
 _DURATION_UNITS = {"": 1.0, "s": 1.0, "ms": 1e-3}
 
 #: command-line option of each fault key (for error messages)
-_OPTION_OF = {"delay_s": "--delay", "jitter_s": "--jitter", "loss": "--loss",
-              "burst_len": "--burst", "duplicate": "--duplicate", "reorder": "--reorder",
-              "reorder_delay_s": "--reorder-delay", "rate_limit_hz": "--rate-limit",
-              "for_s": "--for", "direction": "--direction", "partition": "partition"}
+_OPTION_OF = {
+    "delay_s": "--delay",
+    "jitter_s": "--jitter",
+    "loss": "--loss",
+    "burst_len": "--burst",
+    "duplicate": "--duplicate",
+    "reorder": "--reorder",
+    "reorder_delay_s": "--reorder-delay",
+    "rate_limit_hz": "--rate-limit",
+    "for_s": "--for",
+    "direction": "--direction",
+    "partition": "partition",
+}
 
 
 def _finite(option, text, value):
@@ -82,8 +91,10 @@ def parse_duration(text, option="duration"):
         raise ConfigError("%s: %r is not a duration (%s)" % (option, text, DURATION_HELP))
     number, unit = m.group(1), m.group(2)
     if unit not in _DURATION_UNITS:
-        raise ConfigError("%s: %r: unit %r is ambiguous or unknown; use ms or s (%s)"
-                          % (option, text, unit, DURATION_HELP))
+        raise ConfigError(
+            "%s: %r: unit %r is ambiguous or unknown; use ms or s (%s)"
+            % (option, text, unit, DURATION_HELP)
+        )
     return _finite(option, text, float(number) * _DURATION_UNITS[unit])
 
 
@@ -99,8 +110,10 @@ def parse_fraction(text, option="fraction"):
     if m.group(2):
         value /= 100.0
     elif value > 1.0:
-        raise ConfigError("%s: %r: a bare number is a fraction 0..1; did you mean %s%%?"
-                          % (option, text, m.group(1)))
+        raise ConfigError(
+            "%s: %r: a bare number is a fraction 0..1; did you mean %s%%?"
+            % (option, text, m.group(1))
+        )
     if value > 1.0:
         raise ConfigError("%s: %r is above 100%%" % (option, text))
     return value
@@ -127,9 +140,19 @@ def _with_option(exc):
     return ConfigError(text)
 
 
-def build_faults(command, direction="both", for_s=None, delay_s=None, jitter_s=None,
-                 loss=None, burst_len=None, duplicate=None, reorder=None,
-                 reorder_delay_s=None, rate_limit_hz=None):
+def build_faults(
+    command,
+    direction="both",
+    for_s=None,
+    delay_s=None,
+    jitter_s=None,
+    loss=None,
+    burst_len=None,
+    duplicate=None,
+    reorder=None,
+    reorder_delay_s=None,
+    rate_limit_hz=None,
+):
     """The :class:`LinkFaults` of ``command`` (``"set"``, ``"partition"`` or ``"clear"``).
 
     Values are SI floats (already parsed) or None for "not given".  ``set`` needs at least
@@ -143,20 +166,33 @@ def build_faults(command, direction="both", for_s=None, delay_s=None, jitter_s=N
             return LinkFaults.on(direction, FaultSpec(partition=True), for_s)
         if command != "set":
             raise ValueError("unknown fault command %r" % (command,))
-        given = dict((k, v) for k, v in (
-            ("delay_s", delay_s), ("jitter_s", jitter_s), ("loss", loss),
-            ("burst_len", burst_len), ("duplicate", duplicate), ("reorder", reorder),
-            ("reorder_delay_s", reorder_delay_s), ("rate_limit_hz", rate_limit_hz))
-            if v is not None)
+        given = dict(
+            (k, v)
+            for k, v in (
+                ("delay_s", delay_s),
+                ("jitter_s", jitter_s),
+                ("loss", loss),
+                ("burst_len", burst_len),
+                ("duplicate", duplicate),
+                ("reorder", reorder),
+                ("reorder_delay_s", reorder_delay_s),
+                ("rate_limit_hz", rate_limit_hz),
+            )
+            if v is not None
+        )
         if not given:
-            raise ConfigError("set: name at least one fault (--delay, --jitter, --loss, "
-                              "--duplicate, --reorder, --rate-limit); "
-                              "`cluster fault partition` partitions, `clear` clears")
+            raise ConfigError(
+                "set: name at least one fault (--delay, --jitter, --loss, "
+                "--duplicate, --reorder, --rate-limit); "
+                "`cluster fault partition` partitions, `clear` clears"
+            )
         spec = FaultSpec(**given)
         if spec.is_clear():
-            raise ConfigError("set: %s changes nothing (--burst needs --loss, --reorder-delay "
-                              "needs --reorder, zero values are no fault)"
-                              % ", ".join(_OPTION_OF[k] for k in sorted(given)))
+            raise ConfigError(
+                "set: %s changes nothing (--burst needs --loss, --reorder-delay "
+                "needs --reorder, zero values are no fault)"
+                % ", ".join(_OPTION_OF[k] for k in sorted(given))
+            )
         return LinkFaults.on(direction, spec, for_s)
     except ConfigError as exc:
         if str(exc).startswith(("set:", "--")):
@@ -182,8 +218,11 @@ def wire_spec(faults):
         out = _compact(full)
         out["direction"] = full["direction"]
     else:
-        out = dict((name, _compact(full[name])) for name in ("to_robot", "from_robot")
-                   if _compact(full[name]))
+        out = dict(
+            (name, _compact(full[name]))
+            for name in ("to_robot", "from_robot")
+            if _compact(full[name])
+        )
     if faults.for_s is not None:
         out["for_s"] = faults.for_s
     return out
@@ -222,8 +261,10 @@ def _describe_spec(spec):
     if spec.jitter_s:
         parts.append("jitter %s" % _ms(spec.jitter_s))
     if spec.loss:
-        parts.append("loss %s" % _pct(spec.loss) + (
-            " (bursts of %g)" % spec.burst_len if spec.burst_len is not None else ""))
+        parts.append(
+            "loss %s" % _pct(spec.loss)
+            + (" (bursts of %g)" % spec.burst_len if spec.burst_len is not None else "")
+        )
     if spec.duplicate:
         parts.append("duplicate %s" % _pct(spec.duplicate))
     if spec.reorder:
@@ -249,9 +290,11 @@ def describe(spec):
     if faults.to_robot == faults.from_robot:
         text = "both: " + _describe_spec(faults.to_robot)
     else:
-        text = "; ".join("%s: %s" % (name, _describe_spec(faults.spec(name)))
-                         for name in ("to_robot", "from_robot")
-                         if not faults.spec(name).is_clear())
+        text = "; ".join(
+            "%s: %s" % (name, _describe_spec(faults.spec(name)))
+            for name in ("to_robot", "from_robot")
+            if not faults.spec(name).is_clear()
+        )
     if faults.for_s is not None:
         text += "; for %s" % _ms(faults.for_s)
     return text
@@ -259,15 +302,20 @@ def describe(spec):
 
 def fault_message(robot_id, spec, seq, t_s):
     """The encoded :class:`~protocol.messages.Fault` frame for ``robot_id`` (bytes)."""
-    return codec.encode(Fault(id=keys.validate_id(robot_id), seq=int(seq) % SEQ_LIMIT,
-                              t=float(t_s), spec=dict(spec)))
+    return codec.encode(
+        Fault(
+            id=keys.validate_id(robot_id), seq=int(seq) % SEQ_LIMIT, t=float(t_s), spec=dict(spec)
+        )
+    )
 
 
 def put_fault(session, cluster, robot_id, spec):
     """Publish ``spec`` as ``robot_id``'s fault frame on an open zenoh ``session`` (no
     confirmation; ``seq`` from the wall clock in microseconds, like the tool's)."""
-    session.put(keys.fault_key(cluster, robot_id),
-                fault_message(robot_id, spec, int(time.time() * 1e6), time.monotonic()))
+    session.put(
+        keys.fault_key(cluster, robot_id),
+        fault_message(robot_id, spec, int(time.time() * 1e6), time.monotonic()),
+    )
 
 
 def show_table(rows):
@@ -308,19 +356,19 @@ def tool_stdout():
     return io.TextIOWrapper(io.FileIO(keep, "w"), encoding="utf-8", line_buffering=True)
 
 
-
 def tool_security(args, router):
     """``zenoh_extra`` of a tool run with parsed ``args``: None without ``--certs``, else
     mutual TLS as ``--identity`` (ConfigError unless ``router`` is ``tls/...``)."""
     from clusterspace.certs import zenoh_security
-    return zenoh_security(getattr(args, "certs", None), getattr(args, "identity", None),
-                          router)
+
+    return zenoh_security(getattr(args, "certs", None), getattr(args, "identity", None), router)
 
 
 def tool_router(args):
     """The router endpoint of a tool: ``--router``, else the (secure) default."""
     from clusterspace.certs import secure_router
     from clusterspace.cli import DEFAULT_ROUTER
+
     return secure_router(args.router, getattr(args, "certs", None), DEFAULT_ROUTER)
 
 
@@ -331,14 +379,16 @@ def open_tool_session(router, zenoh_extra=None):
     Raises LinkError naming the router when it cannot be reached.
     """
     from protocol.zenoh_link import make_config, open_session
+
     extra = {"connect/timeout_ms": CONNECT_TIMEOUT_MS}
     extra.update(zenoh_extra or {})
     try:
         return open_session(make_config("client", connect=[router], extra=extra))
     except LinkError as exc:
-        raise LinkError("no zenoh router reachable at %s within %.0f s (is `cluster router` "
-                        "or `cluster up` running there?): %s"
-                        % (router, CONNECT_TIMEOUT_MS / 1000.0, exc)) from exc
+        raise LinkError(
+            "no zenoh router reachable at %s within %.0f s (is `cluster router` "
+            "or `cluster up` running there?): %s" % (router, CONNECT_TIMEOUT_MS / 1000.0, exc)
+        ) from exc
 
 
 def _matching(pub):
@@ -359,10 +409,12 @@ class _Net:
     def present(self):
         """Robot ids whose liveliness token ``cs/<cluster>/robot/<id>/alive`` is present."""
         import zenoh
+
         out = set()
         try:
             replies = self.session.liveliness().get(
-                keys.robot_wildcard(self.cluster, "alive"), timeout=QUERY_TIMEOUT_S)
+                keys.robot_wildcard(self.cluster, "alive"), timeout=QUERY_TIMEOUT_S
+            )
             for reply in replies:
                 if reply.ok is not None:
                     try:
@@ -376,21 +428,23 @@ class _Net:
     def infos(self, robot_ids):
         """``{id: Info or None}``: each robot's info reply (None: no or invalid reply)."""
         import zenoh
+
         pending = {}
         out = {}
         try:
             for rid in robot_ids:  # all queries in flight at once
-                pending[rid] = self.session.get(keys.info_key(self.cluster, rid),
-                                                target=zenoh.QueryTarget.ALL,
-                                                timeout=QUERY_TIMEOUT_S)
+                pending[rid] = self.session.get(
+                    keys.info_key(self.cluster, rid),
+                    target=zenoh.QueryTarget.ALL,
+                    timeout=QUERY_TIMEOUT_S,
+                )
             for rid, replies in pending.items():
                 out[rid] = None
                 for reply in replies:
                     if reply.ok is None or out[rid] is not None:
                         continue
                     try:
-                        out[rid] = codec.decode(reply.ok.payload.to_bytes(),
-                                                expected_kind="info")
+                        out[rid] = codec.decode(reply.ok.payload.to_bytes(), expected_kind="info")
                     except DecodeError as exc:
                         log.warning("invalid info reply of %s: %s", rid, exc)
         except zenoh.ZError as exc:
@@ -400,13 +454,15 @@ class _Net:
     def publish(self, robot_id, spec, wait_match_s=1.0):
         """Publish the fault map ``spec`` to ``robot_id`` (reliable), once."""
         import zenoh
+
         try:
             pub = self._pubs.get(robot_id)
             if pub is None:
                 pub = self.session.declare_publisher(
                     keys.fault_key(self.cluster, robot_id),
                     reliability=zenoh.Reliability.RELIABLE,
-                    congestion_control=zenoh.CongestionControl.BLOCK)
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )
                 self._pubs[robot_id] = pub
                 # a fresh publisher learns the robot's subscriber from the router first
                 deadline = time.monotonic() + wait_match_s
@@ -424,8 +480,7 @@ class _Net:
             log.debug("closing the fault tool's session: %s", exc)
 
 
-def apply_and_confirm(net, robot_id, spec, stop, timeout_s=CONFIRM_TIMEOUT_S,
-                      clock=time.monotonic):
+def apply_and_confirm(net, robot_id, spec, stop, timeout_s=CONFIRM_TIMEOUT_S, clock=time.monotonic):
     """Publish ``spec`` to ``robot_id`` and wait until its info reports it.
 
     Returns ``(confirmed, elapsed_s, last_reported)``: ``last_reported`` is the fault map
@@ -457,15 +512,17 @@ def apply_and_confirm(net, robot_id, spec, stop, timeout_s=CONFIRM_TIMEOUT_S,
 def add_parser(sub, formatter, common_net):
     """Add ``cluster fault`` and its sub-commands to the subparsers ``sub``."""
     p = sub.add_parser(
-        "fault", formatter_class=formatter,
+        "fault",
+        formatter_class=formatter,
         help="inject network faults on a robot's link at run time, or show them",
         description="Set, partition, clear or show the network faults on a robot's link "
-                    "while the cluster runs.  The robot's agent (or the gateway of a UDP "
-                    "robot) applies them to that robot's own traffic and confirms them in "
-                    "its info reply; this command waits for that confirmation.\n"
-                    "Units: %s; %s.\n"
-                    "Exit codes: 0 confirmed, 1 robot not present or not confirmed in time, "
-                    "2 bad arguments." % (DURATION_HELP, FRACTION_HELP))
+        "while the cluster runs.  The robot's agent (or the gateway of a UDP "
+        "robot) applies them to that robot's own traffic and confirms them in "
+        "its info reply; this command waits for that confirmation.\n"
+        "Units: %s; %s.\n"
+        "Exit codes: 0 confirmed, 1 robot not present or not confirmed in time, "
+        "2 bad arguments." % (DURATION_HELP, FRACTION_HELP),
+    )
     common_net(p, identity="fault")
     fsub = p.add_subparsers(dest="fault_command", metavar="FAULT_COMMAND")
     fsub.required = True
@@ -473,84 +530,144 @@ def add_parser(sub, formatter, common_net):
     def net_options(q):
         # --router/--cluster also after the sub-command (``cluster fault set r1 --router
         # EP``); SUPPRESS keeps a value given before it (``cluster fault --router EP set``)
-        q.add_argument("--router", metavar="ENDPOINT", default=argparse.SUPPRESS,
-                       help="zenoh router endpoint, as `cluster fault --router` (default: "
-                            "tcp/127.0.0.1:7447)")
-        q.add_argument("--cluster", metavar="NAME", default=argparse.SUPPRESS,
-                       help="cluster name, as `cluster fault --cluster` (default: demo)")
-        q.add_argument("--certs", metavar="DIR", default=argparse.SUPPRESS,
-                       help="as `cluster fault --certs`: mutual TLS (default: none)")
-        q.add_argument("--identity", metavar="NAME", default=argparse.SUPPRESS,
-                       help="as `cluster fault --identity` (default: fault)")
+        q.add_argument(
+            "--router",
+            metavar="ENDPOINT",
+            default=argparse.SUPPRESS,
+            help="zenoh router endpoint, as `cluster fault --router` (default: tcp/127.0.0.1:7447)",
+        )
+        q.add_argument(
+            "--cluster",
+            metavar="NAME",
+            default=argparse.SUPPRESS,
+            help="cluster name, as `cluster fault --cluster` (default: demo)",
+        )
+        q.add_argument(
+            "--certs",
+            metavar="DIR",
+            default=argparse.SUPPRESS,
+            help="as `cluster fault --certs`: mutual TLS (default: none)",
+        )
+        q.add_argument(
+            "--identity",
+            metavar="NAME",
+            default=argparse.SUPPRESS,
+            help="as `cluster fault --identity` (default: fault)",
+        )
 
     def direction_and_for(q):
-        q.add_argument("--direction", choices=DIRECTIONS, default="both",
-                       help="to_robot (commands), from_robot (states) or both "
-                            "(default: both)")
-        q.add_argument("--for", dest="for_", metavar="DURATION", default=None,
-                       help="clear by itself this long after the robot received it "
-                            "(default: until changed); e.g. 5s")
-        q.add_argument("--timeout", metavar="DURATION", default="%gs" % CONFIRM_TIMEOUT_S,
-                       help="how long to wait for the robot's confirmation (default: %gs)"
-                            % CONFIRM_TIMEOUT_S)
+        q.add_argument(
+            "--direction",
+            choices=DIRECTIONS,
+            default="both",
+            help="to_robot (commands), from_robot (states) or both (default: both)",
+        )
+        q.add_argument(
+            "--for",
+            dest="for_",
+            metavar="DURATION",
+            default=None,
+            help="clear by itself this long after the robot received it "
+            "(default: until changed); e.g. 5s",
+        )
+        q.add_argument(
+            "--timeout",
+            metavar="DURATION",
+            default="%gs" % CONFIRM_TIMEOUT_S,
+            help="how long to wait for the robot's confirmation (default: %gs)" % CONFIRM_TIMEOUT_S,
+        )
 
-    q = fsub.add_parser("set", formatter_class=formatter,
-                        help="set delay, jitter, loss, duplication, reordering on a link",
-                        description="Replace the faults on ROBOT's link by these (what is "
-                                    "not named is clear).  %s; %s."
-                                    % (DURATION_HELP, FRACTION_HELP))
+    q = fsub.add_parser(
+        "set",
+        formatter_class=formatter,
+        help="set delay, jitter, loss, duplication, reordering on a link",
+        description="Replace the faults on ROBOT's link by these (what is "
+        "not named is clear).  %s; %s." % (DURATION_HELP, FRACTION_HELP),
+    )
     q.add_argument("robot", metavar="ROBOT", help="robot id")
     net_options(q)
-    q.add_argument("--delay", metavar="DURATION",
-                   help="added latency per frame, e.g. 50ms (default: none)")
-    q.add_argument("--jitter", metavar="DURATION",
-                   help="uniform +-jitter on the delay (never reorders), e.g. 10ms "
-                        "(default: none)")
-    q.add_argument("--loss", metavar="FRACTION",
-                   help="long-run loss probability, e.g. 20%% (default: none)")
-    q.add_argument("--burst", metavar="LEN",
-                   help="mean loss burst length in frames (Gilbert-Elliott; default: "
-                        "independent losses)")
-    q.add_argument("--duplicate", metavar="FRACTION",
-                   help="duplication probability, e.g. 5%% (default: none)")
-    q.add_argument("--reorder", metavar="FRACTION",
-                   help="probability a frame is held back so later ones overtake it "
-                        "(default: none)")
-    q.add_argument("--reorder-delay", metavar="DURATION",
-                   help="how long a reordered frame is held back (default: 20ms)")
-    q.add_argument("--rate-limit", metavar="HZ",
-                   help="at most this many frames per second (default: no limit)")
+    q.add_argument(
+        "--delay", metavar="DURATION", help="added latency per frame, e.g. 50ms (default: none)"
+    )
+    q.add_argument(
+        "--jitter",
+        metavar="DURATION",
+        help="uniform +-jitter on the delay (never reorders), e.g. 10ms (default: none)",
+    )
+    q.add_argument(
+        "--loss", metavar="FRACTION", help="long-run loss probability, e.g. 20%% (default: none)"
+    )
+    q.add_argument(
+        "--burst",
+        metavar="LEN",
+        help="mean loss burst length in frames (Gilbert-Elliott; default: independent losses)",
+    )
+    q.add_argument(
+        "--duplicate", metavar="FRACTION", help="duplication probability, e.g. 5%% (default: none)"
+    )
+    q.add_argument(
+        "--reorder",
+        metavar="FRACTION",
+        help="probability a frame is held back so later ones overtake it (default: none)",
+    )
+    q.add_argument(
+        "--reorder-delay",
+        metavar="DURATION",
+        help="how long a reordered frame is held back (default: 20ms)",
+    )
+    q.add_argument(
+        "--rate-limit", metavar="HZ", help="at most this many frames per second (default: no limit)"
+    )
     direction_and_for(q)
 
-    q = fsub.add_parser("partition", formatter_class=formatter,
-                        help="drop every frame of a link (fault frames still pass)",
-                        description="Partition ROBOT's link: every state and/or command is "
-                                    "dropped; fault frames bypass the fault layer, so "
-                                    "`cluster fault clear ROBOT` always lifts it.  %s."
-                                    % DURATION_HELP)
+    q = fsub.add_parser(
+        "partition",
+        formatter_class=formatter,
+        help="drop every frame of a link (fault frames still pass)",
+        description="Partition ROBOT's link: every state and/or command is "
+        "dropped; fault frames bypass the fault layer, so "
+        "`cluster fault clear ROBOT` always lifts it.  %s." % DURATION_HELP,
+    )
     q.add_argument("robot", metavar="ROBOT", help="robot id")
     net_options(q)
     direction_and_for(q)
 
-    q = fsub.add_parser("clear", formatter_class=formatter,
-                        help="clear the faults of one robot, or of every present robot",
-                        description="Clear every fault on ROBOT's link; without ROBOT, on the "
-                                    "link of every robot whose liveliness token is present.")
-    q.add_argument("robot", metavar="ROBOT", nargs="?", default=None,
-                   help="robot id (default: every present robot)")
+    q = fsub.add_parser(
+        "clear",
+        formatter_class=formatter,
+        help="clear the faults of one robot, or of every present robot",
+        description="Clear every fault on ROBOT's link; without ROBOT, on the "
+        "link of every robot whose liveliness token is present.",
+    )
+    q.add_argument(
+        "robot",
+        metavar="ROBOT",
+        nargs="?",
+        default=None,
+        help="robot id (default: every present robot)",
+    )
     net_options(q)
-    q.add_argument("--timeout", metavar="DURATION", default="%gs" % CONFIRM_TIMEOUT_S,
-                   help="how long to wait for each robot's confirmation (default: %gs)"
-                        % CONFIRM_TIMEOUT_S)
+    q.add_argument(
+        "--timeout",
+        metavar="DURATION",
+        default="%gs" % CONFIRM_TIMEOUT_S,
+        help="how long to wait for each robot's confirmation (default: %gs)" % CONFIRM_TIMEOUT_S,
+    )
 
-    q = fsub.add_parser("show", formatter_class=formatter,
-                        help="show the fault in force on every present robot's link",
-                        description="Query the info of every robot whose liveliness token is "
-                                    "present and print robot -> the fault its info reports.")
+    q = fsub.add_parser(
+        "show",
+        formatter_class=formatter,
+        help="show the fault in force on every present robot's link",
+        description="Query the info of every robot whose liveliness token is "
+        "present and print robot -> the fault its info reports.",
+    )
     net_options(q)
-    q.add_argument("--json", action="store_true",
-                   help='print one JSON object: {"cluster": ..., "robots": {id: {"present", '
-                        '"answered", "fault"}}}')
+    q.add_argument(
+        "--json",
+        action="store_true",
+        help='print one JSON object: {"cluster": ..., "robots": {id: {"present", '
+        '"answered", "fault"}}}',
+    )
 
 
 def faults_from_args(args):
@@ -568,7 +685,9 @@ def faults_from_args(args):
         return None if value is None else parse(value, option)
 
     return build_faults(
-        "set", args.direction, for_s,
+        "set",
+        args.direction,
+        for_s,
         delay_s=opt(args.delay, parse_duration, "--delay"),
         jitter_s=opt(args.jitter, parse_duration, "--jitter"),
         loss=opt(args.loss, parse_fraction, "--loss"),
@@ -576,7 +695,8 @@ def faults_from_args(args):
         duplicate=opt(args.duplicate, parse_fraction, "--duplicate"),
         reorder=opt(args.reorder, parse_fraction, "--reorder"),
         reorder_delay_s=opt(args.reorder_delay, parse_duration, "--reorder-delay"),
-        rate_limit_hz=opt(args.rate_limit, parse_positive, "--rate-limit"))
+        rate_limit_hz=opt(args.rate_limit, parse_positive, "--rate-limit"),
+    )
 
 
 def _err(text):
@@ -596,9 +716,17 @@ def _show(net, as_json, out):
         if not silent:
             break
         infos.update(net.infos(silent))
-    rows = dict((rid, {"present": True, "answered": infos.get(rid) is not None,
-                       "fault": None if infos.get(rid) is None else dict(infos[rid].fault)})
-                for rid in present)
+    rows = dict(
+        (
+            rid,
+            {
+                "present": True,
+                "answered": infos.get(rid) is not None,
+                "fault": None if infos.get(rid) is None else dict(infos[rid].fault),
+            },
+        )
+        for rid in present
+    )
     if as_json:
         print(json.dumps({"cluster": net.cluster, "robots": rows}, sort_keys=True), file=out)
     else:
@@ -611,16 +739,19 @@ def _apply(net, robot_ids, spec, timeout_s, stop, out):
     for rid in robot_ids:
         ok, elapsed, last = apply_and_confirm(net, rid, spec, stop, timeout_s)
         if ok:
-            print("%s: %s (confirmed by the robot in %.2f s)" % (rid, describe(spec), elapsed),
-                  file=out)
+            print(
+                "%s: %s (confirmed by the robot in %.2f s)" % (rid, describe(spec), elapsed),
+                file=out,
+            )
         else:
             failed += 1
             if last is None:
-                _err("%s did not confirm the fault within %.1f s: no info reply"
-                     % (rid, timeout_s))
+                _err("%s did not confirm the fault within %.1f s: no info reply" % (rid, timeout_s))
             else:
-                _err("%s did not confirm the fault within %.1f s: its info reports %s, "
-                     "not %s" % (rid, timeout_s, describe(last), describe(spec)))
+                _err(
+                    "%s did not confirm the fault within %.1f s: its info reports %s, "
+                    "not %s" % (rid, timeout_s, describe(last), describe(spec))
+                )
     return 1 if failed else 0
 
 
@@ -631,6 +762,7 @@ def run(args, stop):
     router raises LinkError.
     """
     from clusterspace.cli import DEFAULT_CLUSTER
+
     router = tool_router(args)
     extra = tool_security(args, router)
     cluster = keys.validate_id(args.cluster or DEFAULT_CLUSTER, "cluster name")
@@ -655,8 +787,10 @@ def run(args, stop):
                 print("no robot present in cluster %s: nothing to clear" % cluster, file=out)
                 return 0
         elif robot not in present:
-            _err("robot %r is not present in cluster %s (present: %s)"
-                 % (robot, cluster, ", ".join(sorted(present)) or "none"))
+            _err(
+                "robot %r is not present in cluster %s (present: %s)"
+                % (robot, cluster, ", ".join(sorted(present)) or "none")
+            )
             return 1
         else:
             targets = [robot]

@@ -62,8 +62,8 @@ class _Robot:
         self.address = None
         self.last_heard_s = None
         self.link = None
-        self.info = None          # the robot's own decoded Info (its fault: {})
-        self.fault_spec = {}      # the fault map in force on the gateway's layer, {} = clear
+        self.info = None  # the robot's own decoded Info (its fault: {})
+        self.fault_spec = {}  # the fault map in force on the gateway's layer, {} = clear
         self.applied_faults = None
 
 
@@ -87,8 +87,7 @@ class Gateway:
             self.sock.setblocking(False)
             self.sock.bind(listen)
         except OSError as exc:
-            raise LinkError("cannot listen on udp %s:%d: %s" % (listen[0], listen[1], exc)) \
-                from exc
+            raise LinkError("cannot listen on udp %s:%d: %s" % (listen[0], listen[1], exc)) from exc
 
     @property
     def address(self):
@@ -98,8 +97,12 @@ class Gateway:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         if reason not in self._logged:
             self._logged.add(reason)
-            log.warning("rejected frame (%s): %s; further ones are only counted",
-                        reason, detail, exc_info=exc_info)
+            log.warning(
+                "rejected frame (%s): %s; further ones are only counted",
+                reason,
+                detail,
+                exc_info=exc_info,
+            )
 
     def _link(self, robot, now_s):
         if robot.link is None:
@@ -139,15 +142,19 @@ class Gateway:
             try:
                 self._take_datagram(datagram, source, now_s)
             except Exception as exc:  # one datagram must never stop the gateway
-                self._reject("error", "datagram from %s:%d: %s: %s"
-                             % (source[0], source[1], type(exc).__name__, exc), exc_info=True)
+                self._reject(
+                    "error",
+                    "datagram from %s:%d: %s: %s" % (source[0], source[1], type(exc).__name__, exc),
+                    exc_info=True,
+                )
 
     def _take_datagram(self, datagram, source, now_s):
         rid = peek_robot_id(datagram)
         robot = self.robots.get(rid) if rid is not None else None
         if robot is None:
-            self._reject("unknown_robot", "datagram from %s:%d for %r" % (source[0],
-                                                                          source[1], rid))
+            self._reject(
+                "unknown_robot", "datagram from %s:%d for %r" % (source[0], source[1], rid)
+            )
             return
         try:
             channel, _seq, payload = robot.auth.open(datagram)
@@ -226,10 +233,12 @@ class Gateway:
     def _expire(self, now_s):
         for robot in self.robots.values():
             if robot.link is not None and now_s - robot.last_heard_s > self.robot_timeout_s:
-                log.warning("robot %s silent for %.2f s: its zenoh presence is withdrawn%s",
-                            robot.robot_id, now_s - robot.last_heard_s,
-                            " (and its fault layer, %s)" % (robot.fault_spec,)
-                            if robot.fault_spec else "")
+                log.warning(
+                    "robot %s silent for %.2f s: its zenoh presence is withdrawn%s",
+                    robot.robot_id,
+                    now_s - robot.last_heard_s,
+                    " (and its fault layer, %s)" % (robot.fault_spec,) if robot.fault_spec else "",
+                )
                 robot.link.close()
                 robot.link = None
                 robot.fault_spec = {}
@@ -266,12 +275,18 @@ def run_gateway(keys_dir, listen, cluster, router, stop, period_s=0.002, certs=N
     router's ACL lets act for every robot of the cluster.
     """
     from clusterspace import certs as zcerts
+
     keys = load_keys(keys_dir)
     extra = zcerts.zenoh_security(certs, zcerts.GATEWAY, router)
     session = open_session(make_config("client", connect=[router], lease_ms=1000, extra=extra))
     gateway = Gateway(keys, listen, cluster, session)
-    log.info("gateway up: udp %s:%d, robots %s, router %s", listen[0], gateway.address[1],
-             ",".join(sorted(keys)), router)
+    log.info(
+        "gateway up: udp %s:%d, robots %s, router %s",
+        listen[0],
+        gateway.address[1],
+        ",".join(sorted(keys)),
+        router,
+    )
     try:
         while not stop():
             gateway.step(time.monotonic())
@@ -279,8 +294,11 @@ def run_gateway(keys_dir, listen, cluster, router, stop, period_s=0.002, certs=N
     finally:
         gateway.close()
         session.close()
-        log.info("gateway counters: %s", json.dumps({"rejected": gateway.rejected,
-                                                     "forwarded": gateway.forwarded},
-                                                    sort_keys=True))
+        log.info(
+            "gateway counters: %s",
+            json.dumps(
+                {"rejected": gateway.rejected, "forwarded": gateway.forwarded}, sort_keys=True
+            ),
+        )
         log.info("gateway stopped")
     return gateway

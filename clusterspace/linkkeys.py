@@ -32,8 +32,9 @@ def new_keys(robot_ids, out_dir, force=False):
     paths = [os.path.join(out_dir, rid + ".key") for rid in ids]
     existing = [p for p in paths if os.path.exists(p)]
     if existing and not force:
-        raise ConfigError("key file(s) exist: %s (use --force to replace them)"
-                          % ", ".join(existing))
+        raise ConfigError(
+            "key file(s) exist: %s (use --force to replace them)" % ", ".join(existing)
+        )
     os.makedirs(out_dir, mode=0o700, exist_ok=True)
     for path in paths:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)

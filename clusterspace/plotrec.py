@@ -44,16 +44,22 @@ _FIGURES = ("paths", "cluster", "errors", "commands", "links")
 def add_parser(sub, formatter, common_net):
     """Add the ``plot`` subcommand to the argparse sub-parsers ``sub``; return it."""
     p = sub.add_parser(
-        "plot", formatter_class=formatter,
+        "plot",
+        formatter_class=formatter,
         help="figures (PNG) of an MCAP recording (cluster record / cluster sim run --record)",
         description="Read FILE.mcap and write paths.png, cluster.png, errors.png, "
-                    "commands.png and links.png (state age, rate and loss per robot) into "
-                    "DIR; fault windows are shaded grey and robot absences red.  Prints "
-                    "each figure's path.")
+        "commands.png and links.png (state age, rate and loss per robot) into "
+        "DIR; fault windows are shaded grey and robot absences red.  Prints "
+        "each figure's path.",
+    )
     p.add_argument("file", metavar="FILE.mcap", help="recording to plot")
-    p.add_argument("-o", "--out", metavar="DIR", default=None,
-                   help="folder for the figures, created if missing (default: FILE without "
-                        "its .mcap suffix)")
+    p.add_argument(
+        "-o",
+        "--out",
+        metavar="DIR",
+        default=None,
+        help="folder for the figures, created if missing (default: FILE without its .mcap suffix)",
+    )
     # accepted for symmetry with the other tools; a file needs no network
     common_net(p)
     return p
@@ -65,6 +71,7 @@ def is_angle(name):
 
 
 # ---------------------------------------------------------------------- pure extraction
+
 
 def seq_stats(t_s, seq, window_s=LOSS_WINDOW_S, step_s=STATS_STEP_S):
     """Rate and loss of one robot's state stream from the ``seq`` of its messages.
@@ -83,8 +90,14 @@ def seq_stats(t_s, seq, window_s=LOSS_WINDOW_S, step_s=STATS_STEP_S):
 
     t = np.asarray(t_s, dtype=float)
     s = np.asarray(seq, dtype=np.int64)
-    out = {"t_s": [], "rate_hz": [], "loss": [], "lost": [], "total_lost": 0,
-           "received": int(len(t))}
+    out = {
+        "t_s": [],
+        "rate_hz": [],
+        "loss": [],
+        "lost": [],
+        "total_lost": 0,
+        "received": int(len(t)),
+    }
     if len(t) < 2:
         return out
     gaps = np.zeros(len(s), dtype=np.int64)
@@ -105,10 +118,14 @@ def seq_stats(t_s, seq, window_s=LOSS_WINDOW_S, step_s=STATS_STEP_S):
     loss = np.where(sent > 0, lost_w / np.maximum(sent, 1), 1.0)
     loss = np.where(received == 0, 1.0, loss)
     # a window that reaches back to the first arrival spans one period fewer than arrivals
-    rate = np.where(grid - t[0] < window_s, np.maximum(received - 1, 0) / span,
-                    received / span)
-    out.update(t_s=grid.tolist(), rate_hz=rate.tolist(), loss=loss.tolist(),
-               lost=lost_hi.tolist(), total_lost=int(lost_cum[-1]))
+    rate = np.where(grid - t[0] < window_s, np.maximum(received - 1, 0) / span, received / span)
+    out.update(
+        t_s=grid.tolist(),
+        rate_hz=rate.tolist(),
+        loss=loss.tolist(),
+        lost=lost_hi.tolist(),
+        total_lost=int(lost_cum[-1]),
+    )
     return out
 
 
@@ -131,8 +148,12 @@ def fault_windows(faults, end_s):
             current = None
         if isinstance(spec, dict) and spec:
             for_s = spec.get("for_s")
-            timed = isinstance(for_s, (int, float)) and not isinstance(for_s, bool) \
-                and math.isfinite(for_s) and for_s > 0
+            timed = (
+                isinstance(for_s, (int, float))
+                and not isinstance(for_s, bool)
+                and math.isfinite(for_s)
+                and for_s > 0
+            )
             current = (t, t + for_s if timed else None, spec)
     if current is not None:
         start, planned, cur_spec = current
@@ -179,8 +200,15 @@ class RecordingData:
         self.state = {}
         self.truth = {}
         self.cmd = {}
-        self.status = {"t_s": [], "mode": [], "cluster": [], "reference": [], "error": [],
-                       "names": [], "robots": {}}
+        self.status = {
+            "t_s": [],
+            "mode": [],
+            "cluster": [],
+            "reference": [],
+            "error": [],
+            "names": [],
+            "robots": {},
+        }
         self.faults = {}
         self.absences = []
         self.info = {}
@@ -190,8 +218,7 @@ class RecordingData:
 
 
 #: status robot entry keys plotted (numbers; bools as 0/1)
-STATUS_ROBOT_KEYS = ("age_s", "rate_hz", "loss", "lost", "present", "ok", "states",
-                     "rejected")
+STATUS_ROBOT_KEYS = ("age_s", "rate_hz", "loss", "lost", "present", "ok", "states", "rejected")
 
 
 def _number(value):
@@ -226,8 +253,9 @@ def extract(records, clock="recorder"):
         try:
             if rec.kind == "state" and rec.robot_id is not None:
                 target = data.truth if channel == "truth" else data.state
-                series = target.setdefault(rec.robot_id,
-                                           {"t_s": [], "x_m": [], "y_m": [], "seq": []})
+                series = target.setdefault(
+                    rec.robot_id, {"t_s": [], "x_m": [], "y_m": [], "seq": []}
+                )
                 x, y = float(d["pose"][0]), float(d["pose"][1])
                 seq = int(d["seq"])
                 series["t_s"].append(t)
@@ -237,8 +265,7 @@ def extract(records, clock="recorder"):
                 robots.add(rec.robot_id)
             elif rec.kind == "cmd" and rec.robot_id is not None:
                 v, w = float(d["twist"][0]), float(d["twist"][1])
-                series = data.cmd.setdefault(rec.robot_id,
-                                             {"t_s": [], "v_mps": [], "w_radps": []})
+                series = data.cmd.setdefault(rec.robot_id, {"t_s": [], "v_mps": [], "w_radps": []})
                 series["t_s"].append(t)
                 series["v_mps"].append(v)
                 series["w_radps"].append(w)
@@ -258,7 +285,7 @@ def extract(records, clock="recorder"):
                 st["t_s"].append(t)
                 st["mode"].append(mode)
                 for key, row in zip(("cluster", "reference", "error"), rows):
-                    st[key].append((row + [math.nan] * len(names))[:len(names)])
+                    st[key].append((row + [math.nan] * len(names))[: len(names)])
                 entries = d.get("robots") if isinstance(d.get("robots"), dict) else {}
                 status_robot_rows.append(entries)
                 robots.update(rid for rid in entries if isinstance(rid, str))
@@ -310,12 +337,15 @@ def load(path):
         raise ConfigError("%s: cannot read: %s" % (path, exc)) from exc
     data = extract(records, metadata.get("clock", "recorder"))
     if not any(data.counts.get(k) for k in ("state", "cmd", "status")):
-        raise ClusterspaceError("%s: no state, cmd or status message recorded (%d records): "
-                                "nothing to plot" % (path, len(records)))
+        raise ClusterspaceError(
+            "%s: no state, cmd or status message recorded (%d records): "
+            "nothing to plot" % (path, len(records))
+        )
     return data
 
 
 # ------------------------------------------------------------------------------ figures
+
 
 def _shade(ax, data):
     """Shade the fault windows (grey) and absence windows (red) of ``data`` on ``ax``."""
@@ -327,8 +357,15 @@ def _shade(ax, data):
 
 
 def _no_data(ax, what):
-    ax.text(0.5, 0.5, "no %s recorded" % what, transform=ax.transAxes, ha="center",
-            va="center", color="0.4")
+    ax.text(
+        0.5,
+        0.5,
+        "no %s recorded" % what,
+        transform=ax.transAxes,
+        ha="center",
+        va="center",
+        color="0.4",
+    )
 
 
 def _color(data, rid):
@@ -337,6 +374,7 @@ def _color(data, rid):
 
 def _save(fig, out_dir, name):
     import matplotlib.pyplot as plt
+
     path = os.path.join(out_dir, name + ".png")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -354,10 +392,21 @@ def _paths(plt, data, out_dir, title):
     names = st["names"]
     if st["t_s"] and "x_c" in names and "y_c" in names:
         ix, iy = names.index("x_c"), names.index("y_c")
-        ax.plot([r[ix] for r in st["reference"]], [r[iy] for r in st["reference"]], "k--",
-                lw=1, label="reference centre")
-        ax.plot([r[ix] for r in st["cluster"]], [r[iy] for r in st["cluster"]], "k-",
-                lw=0.8, alpha=0.7, label="centre (status)")
+        ax.plot(
+            [r[ix] for r in st["reference"]],
+            [r[iy] for r in st["reference"]],
+            "k--",
+            lw=1,
+            label="reference centre",
+        )
+        ax.plot(
+            [r[ix] for r in st["cluster"]],
+            [r[iy] for r in st["cluster"]],
+            "k-",
+            lw=0.8,
+            alpha=0.7,
+            label="centre (status)",
+        )
     drawn = False
     for rid in data.robots:
         color = _color(data, rid)
@@ -410,8 +459,7 @@ def _status_series(plt, data, out_dir, title, name, keys, ylabel):
 
 def _commands(plt, data, out_dir, title):
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
-    for ax, key, label in zip(axes, ("v_mps", "w_radps"), ("v command [m/s]",
-                                                          "w command [rad/s]")):
+    for ax, key, label in zip(axes, ("v_mps", "w_radps"), ("v command [m/s]", "w command [rad/s]")):
         _shade(ax, data)
         for rid in data.robots:
             series = data.cmd.get(rid)
@@ -443,20 +491,37 @@ def _links(plt, data, out_dir, title):
         series = data.state.get(rid)
         if series:
             stats = seq_stats(series["t_s"], series["seq"])
-            axes[1].plot(stats["t_s"], stats["rate_hz"], lw=1.2, color=color,
-                         label=rid + " (from seq)")
-            axes[2].plot(stats["t_s"], [100.0 * v for v in stats["loss"]], lw=1.2, color=color,
-                         label=rid + " (from seq)")
-            axes[3].plot(stats["t_s"], stats["lost"], lw=1.2, color=color,
-                         label=rid + " (from seq)")
-        for ax, key, scale in ((axes[1], "rate_hz", 1.0), (axes[2], "loss", 100.0),
-                               (axes[3], "lost", 1.0)):
+            axes[1].plot(
+                stats["t_s"], stats["rate_hz"], lw=1.2, color=color, label=rid + " (from seq)"
+            )
+            axes[2].plot(
+                stats["t_s"],
+                [100.0 * v for v in stats["loss"]],
+                lw=1.2,
+                color=color,
+                label=rid + " (from seq)",
+            )
+            axes[3].plot(
+                stats["t_s"], stats["lost"], lw=1.2, color=color, label=rid + " (from seq)"
+            )
+        for ax, key, scale in (
+            (axes[1], "rate_hz", 1.0),
+            (axes[2], "loss", 100.0),
+            (axes[3], "lost", 1.0),
+        ):
             values = entries.get(key, [])
             if st["t_s"] and any(not math.isnan(v) for v in values):
-                ax.plot(st["t_s"], [scale * v for v in values], "--", lw=0.9, color=color,
-                        label=rid + " (coordinator)")
-    for ax, label in zip(axes, ("state age [ms]", "state rate [Hz]", "state loss [%]",
-                                "states lost")):
+                ax.plot(
+                    st["t_s"],
+                    [scale * v for v in values],
+                    "--",
+                    lw=0.9,
+                    color=color,
+                    label=rid + " (coordinator)",
+                )
+    for ax, label in zip(
+        axes, ("state age [ms]", "state rate [Hz]", "state loss [%]", "states lost")
+    ):
         ax.set_ylabel(label)
         if ax.lines:
             ax.legend(loc="best", fontsize=7)
@@ -464,8 +529,10 @@ def _links(plt, data, out_dir, title):
             _no_data(ax, "status" if ax is axes[0] else "state")
     axes[2].set_ylim(-5, 105)
     axes[-1].set_xlabel(_time_label(data))
-    axes[0].set_title("%s: state age, rate and loss over the last %.0f s "
-                      "(grey: faults, red: absent)" % (title, LOSS_WINDOW_S))
+    axes[0].set_title(
+        "%s: state age, rate and loss over the last %.0f s "
+        "(grey: faults, red: absent)" % (title, LOSS_WINDOW_S)
+    )
     return _save(fig, out_dir, "links")
 
 
@@ -481,13 +548,24 @@ def write_figures(data, out_dir, title="recording"):
     os.makedirs(out_dir, exist_ok=True)
     return [
         _paths(plt, data, out_dir, title),
-        _status_series(plt, data, out_dir,
-                       "%s: cluster state (solid) and reference (dashed)" % title, "cluster",
-                       (("cluster", "-", "cluster"), ("reference", "k--", "reference")),
-                       "%s [%s]"),
-        _status_series(plt, data, out_dir,
-                       "%s: errors, reference - cluster (grey: faults, red: absent)" % title,
-                       "errors", (("error", "-", "error"),), "e_%s [%s]"),
+        _status_series(
+            plt,
+            data,
+            out_dir,
+            "%s: cluster state (solid) and reference (dashed)" % title,
+            "cluster",
+            (("cluster", "-", "cluster"), ("reference", "k--", "reference")),
+            "%s [%s]",
+        ),
+        _status_series(
+            plt,
+            data,
+            out_dir,
+            "%s: errors, reference - cluster (grey: faults, red: absent)" % title,
+            "errors",
+            (("error", "-", "error"),),
+            "e_%s [%s]",
+        ),
         _commands(plt, data, out_dir, title),
         _links(plt, data, out_dir, title),
     ]
@@ -516,7 +594,13 @@ def run(args, stop):
         if series:
             stats = seq_stats(series["t_s"], series["seq"])
             sent = stats["received"] + stats["total_lost"]
-            print("states %s: %d received, %d lost (%.1f %%)"
-                  % (rid, stats["received"], stats["total_lost"],
-                     100.0 * stats["total_lost"] / sent if sent else 0.0))
+            print(
+                "states %s: %d received, %d lost (%.1f %%)"
+                % (
+                    rid,
+                    stats["received"],
+                    stats["total_lost"],
+                    100.0 * stats["total_lost"] / sent if sent else 0.0,
+                )
+            )
     return 0

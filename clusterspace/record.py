@@ -52,18 +52,25 @@ _FRAME, _ALIVE, _INFO, _INFO_DONE = "frame", "alive", "info", "info_done"
 def add_parser(sub, formatter, common_net):
     """Add the ``record`` subcommand to the argparse sub-parsers ``sub``; return it."""
     p = sub.add_parser(
-        "record", formatter_class=formatter,
+        "record",
+        formatter_class=formatter,
         help="record every key of a live cluster into an MCAP file (opens in Foxglove)",
         description="Subscribe to cs/NAME/** and the liveliness tokens of a running cluster "
-                    "and write everything into FILE.mcap (JSON messages with JSON schemas, "
-                    "one channel per key, Unix time base), until Ctrl-C/SIGTERM or "
-                    "--duration.  Robots' info replies and appear/disappear events are "
-                    "recorded too.  Prints messages per topic at the end.  Plot the file "
-                    "with `cluster plot FILE.mcap -o DIR`.")
+        "and write everything into FILE.mcap (JSON messages with JSON schemas, "
+        "one channel per key, Unix time base), until Ctrl-C/SIGTERM or "
+        "--duration.  Robots' info replies and appear/disappear events are "
+        "recorded too.  Prints messages per topic at the end.  Plot the file "
+        "with `cluster plot FILE.mcap -o DIR`.",
+    )
     p.add_argument("file", metavar="FILE.mcap", help="recording to write (overwritten)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop this many seconds after the start, the wait for the router "
-                        "included (default: run until Ctrl-C)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop this many seconds after the start, the wait for the router "
+        "included (default: run until Ctrl-C)",
+    )
     common_net(p, identity="record")
     return p
 
@@ -78,7 +85,7 @@ def classify_key(cluster, key):
     """
     key = str(key)
     prefix = "cs/%s/" % cluster
-    rest = key[len(prefix):] if key.startswith(prefix) else key
+    rest = key[len(prefix) :] if key.startswith(prefix) else key
     parts = rest.split("/")
     if len(parts) == 3 and parts[0] == "robot":
         return parts[1], parts[2]
@@ -93,7 +100,7 @@ def alive_owner(cluster, key):
     prefix = "cs/%s/" % cluster
     if not key.startswith(prefix):
         return None, None
-    parts = key[len(prefix):].split("/")
+    parts = key[len(prefix) :].split("/")
     if len(parts) == 3 and parts[0] == "robot" and parts[2] == "alive":
         return "robot", parts[1]
     if parts == ["coordinator", "alive"]:
@@ -113,8 +120,7 @@ class LiveRecorder:
     the queue.  :meth:`pump` (one thread) writes what is queued and issues queries.
     """
 
-    def __init__(self, recorder, cluster, query_info, clock=time.time,
-                 maxsize=QUEUE_SAMPLES):
+    def __init__(self, recorder, cluster, query_info, clock=time.time, maxsize=QUEUE_SAMPLES):
         self.recorder = recorder
         self.cluster = cluster
         self._query_info = query_info
@@ -157,8 +163,7 @@ class LiveRecorder:
         and start due info queries; return the number of items handled."""
         handled = 0
         try:
-            item = self._queue.get(timeout=timeout_s) if timeout_s > 0 else \
-                self._queue.get_nowait()
+            item = self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
         except queue.Empty:
             item = None
         while item is not None:
@@ -208,8 +213,9 @@ class LiveRecorder:
             log.debug("ignoring liveliness key %s", key)
             return
         try:
-            self.recorder.event(t_s, "alive", {"alive": alive, "role": role, "key": key},
-                                robot_id=robot_id)
+            self.recorder.event(
+                t_s, "alive", {"alive": alive, "role": role, "key": key}, robot_id=robot_id
+            )
         except ValueError as exc:  # an invalid robot id in the key
             log.warning("liveliness key %s not recorded: %s", key, exc)
             return
@@ -230,10 +236,14 @@ class LiveRecorder:
         if self._attempts.get(robot_id, 0) < INFO_ATTEMPTS:
             self._retry_at[robot_id] = t_s + INFO_RETRY_S
             return
-        log.warning("robot %s did not answer its info query (%d attempts)", robot_id,
-                    self._attempts.get(robot_id, 0))
-        self.recorder.event(t_s, "info", {"ok": False, "attempts": self._attempts[robot_id]},
-                            robot_id=robot_id)
+        log.warning(
+            "robot %s did not answer its info query (%d attempts)",
+            robot_id,
+            self._attempts.get(robot_id, 0),
+        )
+        self.recorder.event(
+            t_s, "info", {"ok": False, "attempts": self._attempts[robot_id]}, robot_id=robot_id
+        )
 
     def _start_due_queries(self):
         if not self._retry_at:
@@ -256,14 +266,17 @@ def summary_lines(recorder, live, path, elapsed_s):
     its ``topics``/``messages``/``events``/``rejected`` counters) and ``live`` (a
     :class:`LiveRecorder`, or None), for ``path`` after ``elapsed_s`` seconds."""
     rejected = sum(recorder.rejected.values())
-    lines = ["recorded %s: %d messages, %d events, %d rejected in %.1f s"
-             % (path, recorder.messages, recorder.events, rejected, elapsed_s)]
+    lines = [
+        "recorded %s: %d messages, %d events, %d rejected in %.1f s"
+        % (path, recorder.messages, recorder.events, rejected, elapsed_s)
+    ]
     width = max([len(t) for t in recorder.topics] + [10])
     for topic in sorted(recorder.topics):
         lines.append("  %-*s %7d" % (width, topic, recorder.topics[topic]))
     if rejected:
-        lines.append("  rejected: " + ", ".join("%s %d" % kv
-                                                 for kv in sorted(recorder.rejected.items())))
+        lines.append(
+            "  rejected: " + ", ".join("%s %d" % kv for kv in sorted(recorder.rejected.items()))
+        )
     if live is not None and live.dropped:
         lines.append("  dropped (writer too slow): %d" % live.dropped)
     if live is not None and live.callback_errors:
@@ -277,6 +290,7 @@ def _open_session(router, deadline_s, stop, zenoh_extra=None):
     ``zenoh_extra`` further settings (a TLS identity)."""
     from protocol.errors import LinkError
     from protocol.zenoh_link import make_config, open_session
+
     config_extra = {"connect/timeout_ms": int(CONNECT_TIMEOUT_S * 1000)}
     config_extra.update(zenoh_extra or {})
     warned = False
@@ -324,8 +338,8 @@ def run(args, stop):
 
         def query_info(robot_id):
             handler = zenoh.handlers.Callback(
-                lambda reply: _on_reply(live, robot_id, reply),
-                lambda: live.on_info_done(robot_id))
+                lambda reply: _on_reply(live, robot_id, reply), lambda: live.on_info_done(robot_id)
+            )
             session.get(keys.info_key(cluster, robot_id), handler, timeout=INFO_TIMEOUT_S)
 
         live = LiveRecorder(recorder, cluster, query_info)
@@ -344,13 +358,17 @@ def run(args, stop):
 
         try:
             liveliness = session.liveliness()
-            subscribers.extend([  # kept referenced until the session closes
-                session.declare_subscriber(keys.cluster_prefix(cluster) + "/**", on_sample),
-                liveliness.declare_subscriber(keys.robot_wildcard(cluster, "alive"), on_alive,
-                                              history=True),
-                liveliness.declare_subscriber(keys.coordinator_alive_key(cluster), on_alive,
-                                              history=True),
-            ])
+            subscribers.extend(
+                [  # kept referenced until the session closes
+                    session.declare_subscriber(keys.cluster_prefix(cluster) + "/**", on_sample),
+                    liveliness.declare_subscriber(
+                        keys.robot_wildcard(cluster, "alive"), on_alive, history=True
+                    ),
+                    liveliness.declare_subscriber(
+                        keys.coordinator_alive_key(cluster), on_alive, history=True
+                    ),
+                ]
+            )
         except zenoh.ZError as exc:
             raise LinkError("subscribing to cluster %s: %s" % (cluster, exc)) from exc
         log.info("recording cluster %s from %s into %s", cluster, router, args.file)

@@ -39,31 +39,48 @@ def summarize(history):
     for _, m in history:
         modes[m.mode] = modes.get(m.mode, 0) + 1
     watchdog = sum(1 for m in msgs for e in m.robots.values() if "watchdog" in e.get("flags", ()))
-    lines = ["cluster ran for %.1f s (%d status samples while running)" % (t[-1], len(msgs)),
-             "final cluster errors (reference - measured):"]
+    lines = [
+        "cluster ran for %.1f s (%d status samples while running)" % (t[-1], len(msgs)),
+        "final cluster errors (reference - measured):",
+    ]
     for n in names:
-        lines.append("  e_%-4s = %+9.4f %-3s  (mean |e| over the last 10 %%: %.4f)"
-                     % (n, final[n], UNITS.get(n, ""), mean_tail[n]))
-    lines.append("formation converged (|e_d_c| < 1 cm and |e_Q_c| < 0.05 rad): %s"
-                 % ("yes" if converged else "NO"))
-    return {"text": "\n".join(lines),
-            "json": {"ran": True, "duration_s": float(t[-1]), "final_error": final,
-                     "mean_abs_error_last_10pct": mean_tail, "converged": converged,
-                     "status_samples": len(msgs), "modes": modes,
-                     "watchdog_samples_while_running": watchdog}}
+        lines.append(
+            "  e_%-4s = %+9.4f %-3s  (mean |e| over the last 10 %%: %.4f)"
+            % (n, final[n], UNITS.get(n, ""), mean_tail[n])
+        )
+    lines.append(
+        "formation converged (|e_d_c| < 1 cm and |e_Q_c| < 0.05 rad): %s"
+        % ("yes" if converged else "NO")
+    )
+    return {
+        "text": "\n".join(lines),
+        "json": {
+            "ran": True,
+            "duration_s": float(t[-1]),
+            "final_error": final,
+            "mean_abs_error_last_10pct": mean_tail,
+            "converged": converged,
+            "status_samples": len(msgs),
+            "modes": modes,
+            "watchdog_samples_while_running": watchdog,
+        },
+    }
 
 
 def _reference_robot_positions(ref):
     """Robot positions of the two-robot cluster for reference ``[x_c, y_c, Q_c, d_c]``."""
     x, y, q, d = ref
     phi = q - math.pi / 2
-    return (x + d * math.cos(phi), y + d * math.sin(phi)), (x - d * math.cos(phi),
-                                                           y - d * math.sin(phi))
+    return (x + d * math.cos(phi), y + d * math.sin(phi)), (
+        x - d * math.cos(phi),
+        y - d * math.sin(phi),
+    )
 
 
 def write_figures(history, out_dir):
     """Write ``paths.png`` and ``errors.png`` into ``out_dir``; return their paths."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -81,8 +98,14 @@ def write_figures(history, out_dir):
     if len(robot_ids) == 2 and ref.shape[1] >= 4:
         pts = [_reference_robot_positions(r) for r in ref]
         for k, rid in enumerate(robot_ids):
-            ax.plot([p[k][0] for p in pts], [p[k][1] for p in pts], ":", lw=1,
-                    color="C%d" % k, label="reference %s" % rid)
+            ax.plot(
+                [p[k][0] for p in pts],
+                [p[k][1] for p in pts],
+                ":",
+                lw=1,
+                color="C%d" % k,
+                label="reference %s" % rid,
+            )
     for k, rid in enumerate(robot_ids):
         pose = np.array([m.robots[rid]["pose"] for m in msgs if "pose" in m.robots[rid]])
         if len(pose):

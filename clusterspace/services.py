@@ -65,8 +65,11 @@ def run_router(listen, stop, certs=None, cluster="demo"):
         check_tls_endpoints(listen, "--listen")
         extra = router_settings(certs, cluster)
     session = open_session(make_config("router", listen=listen, extra=extra))
-    log.info("zenoh router listening on %s%s", ", ".join(listen),
-             " (mutual TLS, ACL of cluster %s from %s)" % (cluster, certs) if certs else "")
+    log.info(
+        "zenoh router listening on %s%s",
+        ", ".join(listen),
+        " (mutual TLS, ACL of cluster %s from %s)" % (cluster, certs) if certs else "",
+    )
     try:
         while not stop.wait(0.2):
             pass
@@ -80,8 +83,9 @@ def build_hardware(config):
     (``ev3dev``, ``ideal``) as :func:`agents.main.build_brick_hardware` builds them."""
     if config.backend == "sim":
         params = load_plant_file(config.plant_file) if config.plant_file else PlantParams()
-        return SimBackend(RobotPlant(params, pose=config.initial_pose,
-                                     seed="%s-plant" % config.robot_id))
+        return SimBackend(
+            RobotPlant(params, pose=config.initial_pose, seed="%s-plant" % config.robot_id)
+        )
     return build_brick_hardware(config)
 
 
@@ -90,9 +94,13 @@ def build_agent_link(config):
     identity when ``config.certs`` is set), or UDP to a gateway."""
     if config.link == "zenoh":
         return ZenohAgentLink(
-            config.robot_id, cluster=config.cluster, router=config.router,
-            lease_ms=config.lease_ms, wake=wake_enabled(),
-            zenoh_extra=zenoh_security(config.certs, config.robot_id, config.router))
+            config.robot_id,
+            cluster=config.cluster,
+            router=config.router,
+            lease_ms=config.lease_ms,
+            wake=wake_enabled(),
+            zenoh_extra=zenoh_security(config.certs, config.robot_id, config.router),
+        )
     return build_udp_link(config)
 
 
@@ -112,13 +120,18 @@ def run_agent(config, stop, link=None):
 def build_reference(config):
     """Return the reference path described by the coordinator config."""
     if config.reference_kind == "line":
-        heading = "path" if config.reference_heading_follows_path \
-            else config.reference_heading_rad
-        return LineReference(origin_m=config.reference_origin_m,
-                             velocity_mps=config.reference_velocity_mps,
-                             heading_rad=heading, shape=config.reference_shape)
-    pose = tuple(config.reference_origin_m) + (config.reference_heading_rad,) + \
-        tuple(config.reference_shape)
+        heading = "path" if config.reference_heading_follows_path else config.reference_heading_rad
+        return LineReference(
+            origin_m=config.reference_origin_m,
+            velocity_mps=config.reference_velocity_mps,
+            heading_rad=heading,
+            shape=config.reference_shape,
+        )
+    pose = (
+        tuple(config.reference_origin_m)
+        + (config.reference_heading_rad,)
+        + tuple(config.reference_shape)
+    )
     return ConstantReference(pose)
 
 
@@ -129,11 +142,14 @@ def parse_gains(text):
     try:
         table = tomllib.loads("gains = " + text)["gains"]
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("config key 'controller_gains': not a TOML inline table (%s): %r"
-                          % (exc, text)) from exc
+        raise ConfigError(
+            "config key 'controller_gains': not a TOML inline table (%s): %r" % (exc, text)
+        ) from exc
     if not isinstance(table, dict):
-        raise ConfigError("config key 'controller_gains': expected a table like "
-                          "'{k = [1.0, 20.0, 4.0]}', got %r" % (text,))
+        raise ConfigError(
+            "config key 'controller_gains': expected a table like "
+            "'{k = [1.0, 20.0, 4.0]}', got %r" % (text,)
+        )
     return table
 
 
@@ -151,9 +167,11 @@ def build_controller(config, cluster):
             spec["k_low"] = config.pd_k_low
     spec.update(parse_gains(config.controller_gains))
     if spec.get("actuation", "velocity") != "velocity":
-        raise ConfigError("config key 'controller_gains': a live coordinator drives velocity "
-                          "agents (actuation = 'velocity'); torque actuation is for the "
-                          "lockstep simulator")
+        raise ConfigError(
+            "config key 'controller_gains': a live coordinator drives velocity "
+            "agents (actuation = 'velocity'); torque actuation is for the "
+            "lockstep simulator"
+        )
     return make_controller(spec, cluster)
 
 
@@ -162,20 +180,34 @@ def run_coordinator(config, stop, link=None):
     cluster = make_cluster_for(config.kind, len(config.robots))
     reference = build_reference(config)
     if reference.n_pose != cluster.n_pose:
-        raise ConfigError("reference_shape has %d values but a %r cluster of %d robots has %d "
-                          "shape variables" % (reference.n_pose - 3, config.kind,
-                                               len(config.robots), cluster.n_pose - 3))
+        raise ConfigError(
+            "reference_shape has %d values but a %r cluster of %d robots has %d "
+            "shape variables"
+            % (reference.n_pose - 3, config.kind, len(config.robots), cluster.n_pose - 3)
+        )
     if link is None:
         link = ZenohCoordinatorLink(
-            cluster=config.cluster, router=config.router, wake=wake_enabled(),
-            zenoh_extra=zenoh_security(config.certs, COORDINATOR, config.router))
+            cluster=config.cluster,
+            router=config.router,
+            wake=wake_enabled(),
+            zenoh_extra=zenoh_security(config.certs, COORDINATOR, config.router),
+        )
     # wall-clock microseconds: a restarted coordinator's commands outrank the old ones
-    runtime = CoordinatorRuntime(config, cluster, build_controller(config, cluster),
-                                 reference, link,
-                                 first_cmd_seq=int(time.time() * 1e6))
-    log.info("coordinator up: cluster %s, robots %s, controller %s, period %.3f s",
-             config.cluster, ",".join(config.robots), config.controller,
-             config.control_period_s)
+    runtime = CoordinatorRuntime(
+        config,
+        cluster,
+        build_controller(config, cluster),
+        reference,
+        link,
+        first_cmd_seq=int(time.time() * 1e6),
+    )
+    log.info(
+        "coordinator up: cluster %s, robots %s, controller %s, period %.3f s",
+        config.cluster,
+        ",".join(config.robots),
+        config.controller,
+        config.control_period_s,
+    )
     settle_heap()
     try:
         run_coordinator_realtime(runtime, config.control_period_s, stop)

@@ -62,9 +62,14 @@ class Child:
         self._out = out
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
-        self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out,
-                                     stderr=subprocess.STDOUT, start_new_session=True,
-                                     env=env)
+        self.proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env=env,
+        )
 
     def alive(self):
         return self.proc.poll() is None
@@ -139,6 +144,7 @@ def status_line(msg, elapsed_s):
 def _send_fault(session, cluster, robot_id, spec):
     """Publish one ``fault`` frame (what ``cluster fault set`` sends) on ``session``."""
     from clusterspace.faultcli import put_fault
+
     try:
         put_fault(session, cluster, robot_id, spec)
     except Exception as exc:  # noqa: BLE001 - zenoh errors: reported, the run goes on
@@ -154,8 +160,21 @@ def default_poses(n):
     return poses
 
 
-def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_set=(),
-           agent_set=(), print_fn=print, wait_s=20.0, robot_set=None, faults=(), certs=None):
+def run_up(
+    router,
+    cluster,
+    robots,
+    duration_s,
+    stop,
+    log_dir=None,
+    coordinator_set=(),
+    agent_set=(),
+    print_fn=print,
+    wait_s=20.0,
+    robot_set=None,
+    faults=(),
+    certs=None,
+):
     """Start router, coordinator and agents; supervise; return the status history.
 
     ``robots`` is a list of ``(robot_id, (x_m, y_m, theta_rad))``; ``duration_s`` None
@@ -188,20 +207,36 @@ def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_
         if not wait_for_port(host, port, wait_s):
             raise LinkError("the zenoh router did not start listening on %s" % router)
         ids = ",".join(rid for rid, _ in robots)
-        coord_args = ["coordinator", "--router", router, "--cluster", cluster,
-                      "--robots", ids] + secure
+        coord_args = [
+            "coordinator",
+            "--router",
+            router,
+            "--cluster",
+            cluster,
+            "--robots",
+            ids,
+        ] + secure
         for kv in coordinator_set:
             coord_args += ["--set", kv]
         children.append(Child("coordinator", cli_argv(*coord_args), log_path("coordinator")))
         for rid, pose in robots:
-            args = ["agent", "--robot-id", rid, "--router", router, "--cluster", cluster,
-                    "--backend", "sim", "--set",
-                    "initial_pose=%r,%r,%r" % tuple(float(p) for p in pose)] + secure
+            args = [
+                "agent",
+                "--robot-id",
+                rid,
+                "--router",
+                router,
+                "--cluster",
+                cluster,
+                "--backend",
+                "sim",
+                "--set",
+                "initial_pose=%r,%r,%r" % tuple(float(p) for p in pose),
+            ] + secure
             for kv in list(agent_set) + list((robot_set or {}).get(rid, ())):
                 args += ["--set", kv]
             children.append(Child("agent " + rid, cli_argv(*args), log_path("agent-" + rid)))
-        monitor = StatusMonitor(router, cluster,
-                                zenoh_extra=zenoh_security(certs, "watch", router))
+        monitor = StatusMonitor(router, cluster, zenoh_extra=zenoh_security(certs, "watch", router))
         start = time.monotonic()
         next_print = start
         pending = sorted(faults, key=lambda f: f.at_s)
@@ -213,13 +248,20 @@ def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_
             latest = monitor.latest()
             if running_since is None and latest is not None and latest.mode == "running":
                 running_since = now
-            while pending and running_since is not None and \
-                    now - running_since >= pending[0].at_s:
+            while pending and running_since is not None and now - running_since >= pending[0].at_s:
                 fault = pending.pop(0)
                 if fault_session is None:  # only the fault identity may publish faults
-                    fault_session = monitor.session if not certs else open_session(
-                        make_config("client", connect=[router],
-                                    extra=zenoh_security(certs, FAULT_TOOL, router)))
+                    fault_session = (
+                        monitor.session
+                        if not certs
+                        else open_session(
+                            make_config(
+                                "client",
+                                connect=[router],
+                                extra=zenoh_security(certs, FAULT_TOOL, router),
+                            )
+                        )
+                    )
                 _send_fault(fault_session, cluster, fault.robot, fault.spec)
                 print_fn("%6.1f s  fault on %s: %s" % (now - start, fault.robot, fault.spec))
             dead = [c.name for c in children if not c.alive()]
@@ -231,8 +273,11 @@ def run_up(router, cluster, robots, duration_s, stop, log_dir=None, coordinator_
             stop.wait(0.05)
         return monitor.snapshot()
     finally:
-        if fault_session is not None and monitor is not None and \
-                fault_session is not monitor.session:
+        if (
+            fault_session is not None
+            and monitor is not None
+            and fault_session is not monitor.session
+        ):
             try:
                 fault_session.close()
             except Exception as exc:  # noqa: BLE001 - closing must never raise

@@ -76,6 +76,7 @@ def _set(key, value) -> str:
 def plan_from_robots(n_robots: int, controller: str | None = None) -> UpPlan:
     """The embedded default for ``n_robots`` simulated robots (ConfigError if < 2)."""
     from clusterspace.up import default_poses
+
     if n_robots < 2:
         raise ConfigError("--robots: a cluster needs at least two robots, got %d" % n_robots)
     poses = default_poses(n_robots)
@@ -85,27 +86,32 @@ def plan_from_robots(n_robots: int, controller: str | None = None) -> UpPlan:
         import numpy as np
 
         from coordinator.cluster import make_cluster_for
+
         cluster = make_cluster_for("n", n_robots)
         c = cluster.forward(np.array([v for _, pose in robots for v in pose]))
         heading = float(c[2])
         coordinator_set += [
-            "kind=n", _set("reference_origin_m", (float(c[0]), float(c[1]))),
+            "kind=n",
+            _set("reference_origin_m", (float(c[0]), float(c[1]))),
             _set("reference_heading_rad", heading),
             _set("reference_velocity_mps", (0.1 * math.cos(heading), 0.1 * math.sin(heading))),
-            _set("reference_shape", [float(v) for v in c[3:cluster.n_pose]])]
+            _set("reference_shape", [float(v) for v in c[3 : cluster.n_pose]]),
+        ]
     if controller:
         coordinator_set.append("controller=" + controller)
     return UpPlan(robots=robots, coordinator_set=coordinator_set)
 
 
-def plan_from_scenario(path: str, overrides=(), controller: str | None = None,
-                       plant_dir: str | None = None) -> UpPlan:
+def plan_from_scenario(
+    path: str, overrides=(), controller: str | None = None, plant_dir: str | None = None
+) -> UpPlan:
     """The live counterpart of the scenario file at ``path`` (ConfigError if it uses what
     the live processes cannot do: another reference than line/constant, torque
     actuation).  Per-robot plant parameters are written as plant files into
     ``plant_dir`` (needed when a robot's plant differs from the defaults)."""
     from sim.plant import PlantParams
     from sim.scenario import load_scenario
+
     scenario = load_scenario(path, overrides=overrides)
     robots = [(spec.id, tuple(spec.pose)) for spec in scenario.robots]
     spec = dict(scenario.controller)
@@ -113,62 +119,84 @@ def plan_from_scenario(path: str, overrides=(), controller: str | None = None,
     if controller:
         spec.pop("kind", None)
     if spec.get("actuation", "velocity") != "velocity":
-        raise ConfigError("%s: [controller].actuation = %r: live agents are driven in "
-                          "velocity; torque actuation exists only in `cluster sim run`"
-                          % (path, spec["actuation"]))
+        raise ConfigError(
+            "%s: [controller].actuation = %r: live agents are driven in "
+            "velocity; torque actuation exists only in `cluster sim run`"
+            % (path, spec["actuation"])
+        )
     coordinator_set = [
-        "kind=" + scenario.cluster_kind, "controller=" + kind,
+        "kind=" + scenario.cluster_kind,
+        "controller=" + kind,
         _set("control_period_s", scenario.control_period_s),
         _set("state_timeout_s", scenario.state_timeout_s),
         _set("cmd_ttl_s", scenario.cmd_ttl_s),
         "degraded_mode=" + scenario.degraded_mode,
-        _set("delay_compensation", scenario.delay_compensation)]
+        _set("delay_compensation", scenario.delay_compensation),
+    ]
     if spec and not controller:
         coordinator_set.append("controller_gains=" + toml_value(spec))
     from coordinator.cluster import make_cluster_for
     from coordinator.reference import ConstantReference, LineReference, make_reference
+
     n_pose = make_cluster_for(scenario.cluster_kind, len(robots)).n_pose
     reference = make_reference(dict(scenario.reference), n_pose)
     if isinstance(reference, LineReference):
-        coordinator_set += ["reference_kind=line",
-                            _set("reference_origin_m", reference.origin_m),
-                            _set("reference_velocity_mps", reference.velocity_mps),
-                            _set("reference_shape", reference.shape)]
+        coordinator_set += [
+            "reference_kind=line",
+            _set("reference_origin_m", reference.origin_m),
+            _set("reference_velocity_mps", reference.velocity_mps),
+            _set("reference_shape", reference.shape),
+        ]
         if reference.heading_rad == "path":
             coordinator_set.append("reference_heading_follows_path=true")
         else:
             coordinator_set.append(_set("reference_heading_rad", reference.heading_value_rad))
     elif isinstance(reference, ConstantReference):
         pose = list(reference.pose)
-        coordinator_set += ["reference_kind=constant", _set("reference_origin_m", pose[:2]),
-                            _set("reference_heading_rad", pose[2]),
-                            _set("reference_shape", pose[3:])]
+        coordinator_set += [
+            "reference_kind=constant",
+            _set("reference_origin_m", pose[:2]),
+            _set("reference_heading_rad", pose[2]),
+            _set("reference_shape", pose[3:]),
+        ]
     else:
-        raise ConfigError("%s: [reference].kind = %r: the live coordinator follows line and "
-                          "constant references (the others run in `cluster sim run`)"
-                          % (path, scenario.reference.get("kind")))
+        raise ConfigError(
+            "%s: [reference].kind = %r: the live coordinator follows line and "
+            "constant references (the others run in `cluster sim run`)"
+            % (path, scenario.reference.get("kind"))
+        )
     agent_set = ["%s=%s" % (k, toml_value(v)) for k, v in scenario.agent.items()]
     robot_set = {}
     default_plant = PlantParams()
     for spec_robot in scenario.robots:
         if spec_robot.plant != default_plant:
             if plant_dir is None:
-                raise ConfigError("robot %s has its own plant: a folder for its plant file "
-                                  "is needed" % spec_robot.id)
+                raise ConfigError(
+                    "robot %s has its own plant: a folder for its plant file "
+                    "is needed" % spec_robot.id
+                )
             os.makedirs(plant_dir, exist_ok=True)
             plant_path = os.path.join(plant_dir, "plant-%s.toml" % spec_robot.id)
             with open(plant_path, "w") as fh:
                 for key in PlantParams.keys():
                     fh.write("%s = %s\n" % (key, toml_value(getattr(spec_robot.plant, key))))
             robot_set[spec_robot.id] = ["plant_file=" + plant_path]
-    faults = [ScheduledFault(w.start_s, w.robot,
-                             dict(w.faults, for_s=round(w.end_s - w.start_s, 9)))
-              for w in sorted(scenario.faults, key=lambda w: w.start_s)]
+    faults = [
+        ScheduledFault(w.start_s, w.robot, dict(w.faults, for_s=round(w.end_s - w.start_s, 9)))
+        for w in sorted(scenario.faults, key=lambda w: w.start_s)
+    ]
     notes = []
     if scenario.disturbances:
-        notes.append("%d disturbance(s) of %s are not applied: pushes and holds exist only "
-                     "in the lockstep simulator (cluster sim run)"
-                     % (len(scenario.disturbances), path))
-    return UpPlan(robots=robots, coordinator_set=coordinator_set, agent_set=agent_set,
-                  robot_set=robot_set, faults=faults, duration_s=scenario.duration_s,
-                  notes=notes)
+        notes.append(
+            "%d disturbance(s) of %s are not applied: pushes and holds exist only "
+            "in the lockstep simulator (cluster sim run)" % (len(scenario.disturbances), path)
+        )
+    return UpPlan(
+        robots=robots,
+        coordinator_set=coordinator_set,
+        agent_set=agent_set,
+        robot_set=robot_set,
+        faults=faults,
+        duration_s=scenario.duration_s,
+        notes=notes,
+    )

@@ -68,14 +68,14 @@ class RobotTrack:
 
     def __init__(self, robot_id):
         self.robot_id = robot_id
-        self.samples = collections.deque()   # (receive time s, seq), oldest first
-        self.first_s = None                  # first state since (re)start, s
-        self.last_s = None                   # newest state's receive time, s
+        self.samples = collections.deque()  # (receive time s, seq), oldest first
+        self.first_s = None  # first state since (re)start, s
+        self.last_s = None  # newest state's receive time, s
         self.last_state = None
         self.received = 0
         self.restarts = 0
-        self.present = None                  # None: no liveliness news yet
-        self.fault = None                    # fault map from info; None = unknown
+        self.present = None  # None: no liveliness news yet
+        self.fault = None  # fault map from info; None = unknown
         self.fault_queried_s = None
         self.fault_flag_at_query = None
         self.stale_at_query = None
@@ -115,8 +115,7 @@ class WatchModel:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         if reason not in self._logged:
             self._logged.add(reason)
-            log.warning("ignoring a frame (%s): %s; further ones are only counted",
-                        reason, detail)
+            log.warning("ignoring a frame (%s): %s; further ones are only counted", reason, detail)
 
     def track(self, robot_id):
         """The :class:`RobotTrack` of ``robot_id`` (created on first use)."""
@@ -137,8 +136,12 @@ class WatchModel:
         self._trim(track, recv_s)
         newest = max(s for _, s in track.samples) if track.samples else None
         if newest is not None and state.seq + RESTART_SEQ_GAP < newest:
-            log.info("robot %s restarted (state seq %d after %d): rate and loss start afresh",
-                     state.id, state.seq, newest)
+            log.info(
+                "robot %s restarted (state seq %d after %d): rate and loss start afresh",
+                state.id,
+                state.seq,
+                newest,
+            )
             track.samples.clear()
             track.first_s = None
             track.restarts += 1
@@ -182,10 +185,12 @@ class WatchModel:
         for rid, track in self.robots.items():
             if not track.present and track.last_state is None:
                 continue
-            if (track.fault_queried_s is None
-                    or track.fault_flag() != track.fault_flag_at_query
-                    or track.stale(now_s) != track.stale_at_query
-                    or now_s - track.fault_queried_s >= self.fault_requery_s):
+            if (
+                track.fault_queried_s is None
+                or track.fault_flag() != track.fault_flag_at_query
+                or track.stale(now_s) != track.stale_at_query
+                or now_s - track.fault_queried_s >= self.fault_requery_s
+            ):
                 due.append(rid)
         return sorted(due)
 
@@ -233,8 +238,8 @@ class WatchModel:
     def snapshot(self, now_s):
         """One JSON-ready dict of everything at ``now_s`` (stable keys, None = unknown)::
 
-            {"cluster", "mode", "errors": {name: error}, "status_age_s",
-             "coordinator_present", "rejected", "robots": {id: robot_figures(...)}}
+        {"cluster", "mode", "errors": {name: error}, "status_age_s",
+         "coordinator_present", "rejected", "robots": {id: robot_figures(...)}}
         """
         status = self.status
         return {
@@ -244,8 +249,7 @@ class WatchModel:
             "status_age_s": None if self.status_s is None else max(0.0, now_s - self.status_s),
             "coordinator_present": self.coordinator_present,
             "rejected": dict(self.rejected),
-            "robots": dict((rid, self.robot_figures(rid, now_s))
-                           for rid in sorted(self.robots)),
+            "robots": dict((rid, self.robot_figures(rid, now_s)) for rid in sorted(self.robots)),
         }
 
 
@@ -277,6 +281,7 @@ def _fmt_present(present):
 
 def _fmt_fault(fault):
     from clusterspace.faultcli import describe
+
     if fault is None:
         return "?"
     return "-" if not fault else describe(fault)
@@ -298,25 +303,35 @@ def render_table(snap):
     lines = [head]
     if errors:
         lines.append(errors)
-    lines.append("%-10s %-7s %8s %9s %-12s %-20s %s"
-                 % ("robot", "present", "age", "rate", "loss", "flags", "fault"))
+    lines.append(
+        "%-10s %-7s %8s %9s %-12s %-20s %s"
+        % ("robot", "present", "age", "rate", "loss", "flags", "fault")
+    )
     for rid, r in snap["robots"].items():
         line = "%-10s %-7s %8s %9s %-12s %-20s %s" % (
-            rid, _fmt_present(r["present"]), _fmt_age(r["age_s"]), _fmt_rate(r["rate_hz"]),
-            _fmt_loss(r["loss"], r["lost"]), ",".join(r["flags"]) or "-",
-            _fmt_fault(r["fault"]))
+            rid,
+            _fmt_present(r["present"]),
+            _fmt_age(r["age_s"]),
+            _fmt_rate(r["rate_hz"]),
+            _fmt_loss(r["loss"], r["lost"]),
+            ",".join(r["flags"]) or "-",
+            _fmt_fault(r["fault"]),
+        )
         coord = r["coordinator"]
         if coord:  # its numbers; its present/fault views are in the JSON
-            shown = ["%s=%s" % (k, _fmt_number(coord[k])) for k in COORDINATOR_TABLE_KEYS
-                     if k in coord]
+            shown = [
+                "%s=%s" % (k, _fmt_number(coord[k])) for k in COORDINATOR_TABLE_KEYS if k in coord
+            ]
             if shown:
                 line += "   [coordinator: %s]" % " ".join(shown)
         lines.append(line)
     if not snap["robots"]:
         lines.append("(no robot seen yet)")
     if snap["rejected"]:
-        lines.append("ignored frames: %s" % ", ".join(
-            "%s %d" % kv for kv in sorted(snap["rejected"].items())))
+        lines.append(
+            "ignored frames: %s"
+            % ", ".join("%s %d" % kv for kv in sorted(snap["rejected"].items()))
+        )
     return "\n".join(lines)
 
 
@@ -351,6 +366,7 @@ class LiveWatch:
         import zenoh
 
         from clusterspace.faultcli import open_tool_session
+
         self.cluster = keys.validate_id(cluster, "cluster name")
         self.clock = clock
         self.model = WatchModel(self.cluster)
@@ -364,14 +380,22 @@ class LiveWatch:
         try:
             live = session.liveliness()
             self._subs = [
-                session.declare_subscriber(keys.robot_wildcard(self.cluster, "state"),
-                                           lambda s: self._put("state", s)),
-                session.declare_subscriber(keys.status_key(self.cluster),
-                                           lambda s: self._put("status", s)),
-                live.declare_subscriber(keys.robot_wildcard(self.cluster, "alive"),
-                                        lambda s: self._put("alive", s), history=True),
-                live.declare_subscriber(keys.coordinator_alive_key(self.cluster),
-                                        lambda s: self._put("coordinator", s), history=True),
+                session.declare_subscriber(
+                    keys.robot_wildcard(self.cluster, "state"), lambda s: self._put("state", s)
+                ),
+                session.declare_subscriber(
+                    keys.status_key(self.cluster), lambda s: self._put("status", s)
+                ),
+                live.declare_subscriber(
+                    keys.robot_wildcard(self.cluster, "alive"),
+                    lambda s: self._put("alive", s),
+                    history=True,
+                ),
+                live.declare_subscriber(
+                    keys.coordinator_alive_key(self.cluster),
+                    lambda s: self._put("coordinator", s),
+                    history=True,
+                ),
             ]
         except zenoh.ZError as exc:
             self.close()
@@ -380,8 +404,14 @@ class LiveWatch:
     def _put(self, what, sample):
         # zenoh thread: copy out and queue, nothing else
         import zenoh
-        item = (what, self.clock(), str(sample.key_expr), sample.payload.to_bytes(),
-                sample.kind == zenoh.SampleKind.PUT)
+
+        item = (
+            what,
+            self.clock(),
+            str(sample.key_expr),
+            sample.payload.to_bytes(),
+            sample.kind == zenoh.SampleKind.PUT,
+        )
         if len(self._queue) == self._queue.maxlen:
             self.overflowed += 1
         self._queue.append(item)
@@ -422,20 +452,29 @@ class LiveWatch:
     def query_faults(self, robot_ids):
         """``{id: fault map, or None if it did not answer}``; all queries in flight at once."""
         import zenoh
+
         out = {}
         try:
-            pending = [(rid, self.session.get(keys.info_key(self.cluster, rid),
-                                              target=zenoh.QueryTarget.ALL,
-                                              timeout=INFO_TIMEOUT_S))
-                       for rid in robot_ids]
+            pending = [
+                (
+                    rid,
+                    self.session.get(
+                        keys.info_key(self.cluster, rid),
+                        target=zenoh.QueryTarget.ALL,
+                        timeout=INFO_TIMEOUT_S,
+                    ),
+                )
+                for rid in robot_ids
+            ]
             for rid, replies in pending:
                 out[rid] = None
                 for reply in replies:
                     if reply.ok is None or out[rid] is not None:
                         continue
                     try:
-                        out[rid] = dict(codec.decode(reply.ok.payload.to_bytes(),
-                                                     expected_kind="info").fault)
+                        out[rid] = dict(
+                            codec.decode(reply.ok.payload.to_bytes(), expected_kind="info").fault
+                        )
                     except DecodeError as exc:
                         self.model.reject("bad_info", "%s: %s" % (rid, exc))
         except zenoh.ZError as exc:
@@ -476,28 +515,45 @@ class LiveWatch:
 def add_parser(sub, formatter, common_net):
     """Add ``cluster watch`` to the subparsers ``sub``."""
     p = sub.add_parser(
-        "watch", formatter_class=formatter,
+        "watch",
+        formatter_class=formatter,
         help="live table: per robot state age, rate, loss, flags, presence, fault",
         description="Watch a running cluster: per robot the age of its newest state, its "
-                    "state rate and loss (from seq gaps, over the last %g s, measured by "
-                    "this process), its flags (watchdog, saturated, fault), its liveliness "
-                    "and the fault its info reports; the cluster mode and errors from the "
-                    "coordinator's status, with the coordinator's own per-robot figures "
-                    "when it publishes them.  On a terminal the table is redrawn in place; "
-                    "otherwise one table is printed per refresh." % WINDOW_S)
+        "state rate and loss (from seq gaps, over the last %g s, measured by "
+        "this process), its flags (watchdog, saturated, fault), its liveliness "
+        "and the fault its info reports; the cluster mode and errors from the "
+        "coordinator's status, with the coordinator's own per-robot figures "
+        "when it publishes them.  On a terminal the table is redrawn in place; "
+        "otherwise one table is printed per refresh." % WINDOW_S,
+    )
     common_net(p, identity="watch")
-    p.add_argument("--interval", metavar="S", type=float, default=DEFAULT_INTERVAL_S,
-                   help="refresh period, s (default: %g)" % DEFAULT_INTERVAL_S)
-    p.add_argument("--json", action="store_true",
-                   help="print JSON objects (one line each) instead of the table: keys "
-                        "cluster, mode, errors, status_age_s, coordinator_present, rejected, "
-                        "robots{id: {age_s, rate_hz, loss, lost, received, restarts, present, "
-                        "flags, fault, fault_flag, coordinator}}")
-    p.add_argument("--once", action="store_true",
-                   help="collect for %g s, print one snapshot and exit" % ONCE_COLLECT_S)
-    p.add_argument("--collect", metavar="S", type=float, default=ONCE_COLLECT_S,
-                   help="with --once: how long to collect first, s (default: %g)"
-                        % ONCE_COLLECT_S)
+    p.add_argument(
+        "--interval",
+        metavar="S",
+        type=float,
+        default=DEFAULT_INTERVAL_S,
+        help="refresh period, s (default: %g)" % DEFAULT_INTERVAL_S,
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print JSON objects (one line each) instead of the table: keys "
+        "cluster, mode, errors, status_age_s, coordinator_present, rejected, "
+        "robots{id: {age_s, rate_hz, loss, lost, received, restarts, present, "
+        "flags, fault, fault_flag, coordinator}}",
+    )
+    p.add_argument(
+        "--once",
+        action="store_true",
+        help="collect for %g s, print one snapshot and exit" % ONCE_COLLECT_S,
+    )
+    p.add_argument(
+        "--collect",
+        metavar="S",
+        type=float,
+        default=ONCE_COLLECT_S,
+        help="with --once: how long to collect first, s (default: %g)" % ONCE_COLLECT_S,
+    )
 
 
 def run(args, stop, out=None):
@@ -510,15 +566,18 @@ def run(args, stop, out=None):
     from clusterspace.cli import DEFAULT_CLUSTER
     from clusterspace.faultcli import tool_router, tool_security, tool_stdout
     from protocol.errors import ConfigError
+
     for name in ("interval", "collect"):
         value = getattr(args, name)
         if not (math.isfinite(value) and value > 0.0):
-            raise ConfigError("--%s: must be a finite number of seconds > 0, got %r"
-                              % (name, value))
+            raise ConfigError(
+                "--%s: must be a finite number of seconds > 0, got %r" % (name, value)
+            )
     out = out or tool_stdout()
     router = tool_router(args)
-    watch = LiveWatch(router, args.cluster or DEFAULT_CLUSTER,
-                      zenoh_extra=tool_security(args, router))
+    watch = LiveWatch(
+        router, args.cluster or DEFAULT_CLUSTER, zenoh_extra=tool_security(args, router)
+    )
     render = render_json if args.json else render_table
     tty = (not args.json) and hasattr(out, "isatty") and out.isatty()
     try:

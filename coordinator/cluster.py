@@ -60,8 +60,6 @@ class SingularConfigurationError(ValueError):
     """
 
 
-
-
 class ClusterDefinition(ABC):
     """Interface of a cluster definition (two, three or n robots).
 
@@ -500,9 +498,9 @@ class ThreeRobotCluster(ClusterDefinition):
                 )
         sin_beta = cross / (q * p)
         if not abs(sin_beta) >= min_sin:
-            return (
-                "collinear triangle: |sin beta_c| = %.3g is below min_sin_beta=%.3g"
-                % (abs(sin_beta), min_sin)
+            return "collinear triangle: |sin beta_c| = %.3g is below min_sin_beta=%.3g" % (
+                abs(sin_beta),
+                min_sin,
             )
         if not dist1 >= limit:
             return (
@@ -1146,8 +1144,7 @@ def make_cluster(kind: Any, **options: Any) -> ClusterDefinition:
         n = kind[1]
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
             raise ValueError(
-                "cluster kind %r: n (number of robots) must be an integer >= 2, got %r"
-                % (kind, n)
+                "cluster kind %r: n (number of robots) must be an integer >= 2, got %r" % (kind, n)
             )
         return NRobotCluster(n, **options)
     raise ValueError("unknown cluster kind %r (expected 'two', 'three' or ('n', n))" % (kind,))

@@ -142,6 +142,7 @@ def block_diag(*blocks):
 
 # -- validation helpers ----------------------------------------------------------------------
 
+
 def _params(value: Any) -> RobotParams:
     if not isinstance(value, RobotParams):
         raise TypeError("expected RobotParams, got %r" % (value,))

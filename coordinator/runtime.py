@@ -134,10 +134,27 @@ _NO_OK_FIGURES = (None, {})
 class RobotTrack:
     """What the coordinator knows about one robot (all times on the coordinator clock)."""
 
-    __slots__ = ("robot_id", "state", "received_s", "truth", "truth_seq", "states",
-                 "rejected", "cmd_seq_sent", "present", "info", "info_requested_s", "lost",
-                 "_window_s", "_window_seq", "_rtt_samples", "_sent", "_echoed_cmd_seq",
-                 "fault_text", "rejoined_until_s")
+    __slots__ = (
+        "robot_id",
+        "state",
+        "received_s",
+        "truth",
+        "truth_seq",
+        "states",
+        "rejected",
+        "cmd_seq_sent",
+        "present",
+        "info",
+        "info_requested_s",
+        "lost",
+        "_window_s",
+        "_window_seq",
+        "_rtt_samples",
+        "_sent",
+        "_echoed_cmd_seq",
+        "fault_text",
+        "rejoined_until_s",
+    )
 
     def __init__(self, robot_id):
         self.robot_id = robot_id
@@ -266,13 +283,16 @@ class CoordinatorRuntime:
     microseconds (monotonic across restarts while the host clock is sane).
     """
 
-    def __init__(self, config, cluster, controller, reference, link, first_cmd_seq=0,
-                 torque_sink=None):
+    def __init__(
+        self, config, cluster, controller, reference, link, first_cmd_seq=0, torque_sink=None
+    ):
         self.torque_output = getattr(controller, "output", "twist") == "torque"
         if self.torque_output and torque_sink is None:
-            raise ConfigError("this controller outputs wheel torques: drive velocity agents "
-                              "through its integrator filter (actuation = velocity), or give "
-                              "a torque sink (the lockstep simulator's torque actuation)")
+            raise ConfigError(
+                "this controller outputs wheel torques: drive velocity agents "
+                "through its integrator filter (actuation = velocity), or give "
+                "a torque sink (the lockstep simulator's torque actuation)"
+            )
         self.torque_sink = torque_sink
         self.config = config
         self.cluster = cluster
@@ -284,7 +304,7 @@ class CoordinatorRuntime:
         self.memory = controller.initial_memory()
         self.mode = WAITING
         self.reference_time_s = 0.0
-        self.names = tuple(cluster.names[:cluster.n_pose])
+        self.names = tuple(cluster.names[: cluster.n_pose])
         self._last_step_s = None
         self._cmd_seq = int(first_cmd_seq)
         self._first_cmd_seq = int(first_cmd_seq)
@@ -312,8 +332,12 @@ class CoordinatorRuntime:
             track.rejected += 1
         if reason not in self._logged:  # log each kind of bad input once
             self._logged.add(reason)
-            log.warning("rejected frame (%s): %s; further ones are only counted", reason,
-                        detail, exc_info=exc_info)
+            log.warning(
+                "rejected frame (%s): %s; further ones are only counted",
+                reason,
+                detail,
+                exc_info=exc_info,
+            )
 
     def _decode(self, track, payload, kind, what):
         """The decoded ``kind`` message of ``payload`` (``what`` of ``track``'s robot:
@@ -328,8 +352,9 @@ class CoordinatorRuntime:
             self._reject("decode", "%s of %s: %s" % (what, track.robot_id, exc), track)
             return None
         if msg.id != track.robot_id:
-            self._reject("wrong_id", "%s on the key of %s names %r"
-                         % (what, track.robot_id, msg.id), track)
+            self._reject(
+                "wrong_id", "%s on the key of %s names %r" % (what, track.robot_id, msg.id), track
+            )
             return None
         return msg
 
@@ -378,8 +403,11 @@ class CoordinatorRuntime:
             try:
                 self._take(robot_id, channel, payload, now_s)
             except Exception as exc:  # one bad frame must never stop the loop
-                self._reject("error", "%s frame of %r: %s: %s"
-                             % (channel, robot_id, type(exc).__name__, exc), exc_info=True)
+                self._reject(
+                    "error",
+                    "%s frame of %r: %s: %s" % (channel, robot_id, type(exc).__name__, exc),
+                    exc_info=True,
+                )
 
     def _take(self, robot_id, channel, payload, now_s):
         """Handle one received frame: ``payload`` (bytes) on ``robot_id``'s ``channel``."""
@@ -401,18 +429,27 @@ class CoordinatorRuntime:
         msg = self._decode(track, payload, "state", "state")
         if msg is None:
             return
-        if track.state is not None and msg.seq <= track.state.seq and \
-                now_s <= track.rejoined_until_s:
+        if (
+            track.state is not None
+            and msg.seq <= track.state.seq
+            and now_s <= track.rejoined_until_s
+        ):
             # a restarted agent counts from the start again: a new incarnation
-            log.info("robot %s rejoined: its states restart at seq %d (was %d)",
-                     robot_id, msg.seq, track.state.seq)
+            log.info(
+                "robot %s rejoined: its states restart at seq %d (was %d)",
+                robot_id,
+                msg.seq,
+                track.state.seq,
+            )
             track.restart()
         if track.state is not None and msg.seq <= track.state.seq:
-            self._reject("stale_seq", "state of %s seq %d after %d"
-                         % (robot_id, msg.seq, track.state.seq), track)
+            self._reject(
+                "stale_seq",
+                "state of %s seq %d after %d" % (robot_id, msg.seq, track.state.seq),
+                track,
+            )
             return
-        if track.state is not None and \
-                ("fault" in msg.flags) != ("fault" in track.state.flags):
+        if track.state is not None and ("fault" in msg.flags) != ("fault" in track.state.flags):
             self._request_info(track, now_s)  # its fault changed: ask what it is now
         track.accept(msg, now_s)
         if robot_id in self._round_ids:
@@ -429,8 +466,11 @@ class CoordinatorRuntime:
             if now_s <= track.rejoined_until_s:  # a restarted agent, as for states
                 track.truth_seq = None
             else:
-                self._reject("stale_seq", "truth of %s seq %d after %d"
-                             % (track.robot_id, msg.seq, track.truth_seq), track)
+                self._reject(
+                    "stale_seq",
+                    "truth of %s seq %d after %d" % (track.robot_id, msg.seq, track.truth_seq),
+                    track,
+                )
                 return
         track.truth_seq = msg.seq
         track.truth = tuple(msg.pose)
@@ -441,13 +481,19 @@ class CoordinatorRuntime:
             return
         fault_text = " ".join("%s=%s" % (k, msg.fault[k]) for k in sorted(msg.fault))
         if len(fault_text) > MAX_ROBOT_STR_LEN:  # the status carries at most this much
-            fault_text = fault_text[:MAX_ROBOT_STR_LEN - 3] + "..."
+            fault_text = fault_text[: MAX_ROBOT_STR_LEN - 3] + "..."
         if track.info is None:
-            log.info("robot %s: %s backend, agent %s, wheel radius %.4f m, separation "
-                     "%.4f m, max wheel speed %.2f rad/s%s", track.robot_id, msg.backend,
-                     msg.version, msg.wheel_radius_m, msg.wheel_separation_m,
-                     msg.max_wheel_speed_radps,
-                     ", fault " + fault_text if fault_text else "")
+            log.info(
+                "robot %s: %s backend, agent %s, wheel radius %.4f m, separation "
+                "%.4f m, max wheel speed %.2f rad/s%s",
+                track.robot_id,
+                msg.backend,
+                msg.version,
+                msg.wheel_radius_m,
+                msg.wheel_separation_m,
+                msg.max_wheel_speed_radps,
+                ", fault " + fault_text if fault_text else "",
+            )
         elif fault_text != track.fault_text:
             log.info("robot %s: fault now %s", track.robot_id, fault_text or "clear")
         track.info = msg
@@ -474,8 +520,11 @@ class CoordinatorRuntime:
                 self._request_info(track, now_s)
             elif was and not track.present:
                 log.warning("robot %s: its liveliness token is gone", rid)
-            elif track.present and track.info is None and \
-                    now_s - track.info_requested_s >= INFO_RETRY_S:
+            elif (
+                track.present
+                and track.info is None
+                and now_s - track.info_requested_s >= INFO_RETRY_S
+            ):
                 self._request_info(track, now_s)
 
     def robot_ok(self, track, now_s):
@@ -517,8 +566,11 @@ class CoordinatorRuntime:
     # -- the tick ---------------------------------------------------------------
     def step(self, now_s):
         """Run one coordinator tick at local time ``now_s`` (s).  Returns the mode."""
-        dt = self.config.control_period_s if self._last_step_s is None \
+        dt = (
+            self.config.control_period_s
+            if self._last_step_s is None
             else max(1e-6, now_s - self._last_step_s)
+        )
         self._last_step_s = now_s
         self._ingest(now_s)
         self._discover(now_s)
@@ -539,8 +591,13 @@ class CoordinatorRuntime:
         if self.mode != previous:
             if self.mode == DEGRADED:
                 self.degraded_reason = "; ".join(self._not_ok_reasons(now_s))
-                log.warning("cluster %s: %s -> degraded (%s): %s", self.config.cluster,
-                            previous, self.config.degraded_mode, self.degraded_reason)
+                log.warning(
+                    "cluster %s: %s -> degraded (%s): %s",
+                    self.config.cluster,
+                    previous,
+                    self.config.degraded_mode,
+                    self.degraded_reason,
+                )
                 if self.config.degraded_mode == "hold":
                     self._hold_pose = self.hold_pose()
             else:
@@ -557,15 +614,16 @@ class CoordinatorRuntime:
             if hold:  # hold the shape the cluster had when the robot went missing
                 sample = (self._hold_pose, np.zeros_like(sample[1]), np.zeros_like(sample[2]))
             try:
-                command, self.memory, info = self.controller.step(self.memory, measurement,
-                                                                  sample, dt)
+                command, self.memory, info = self.controller.step(
+                    self.memory, measurement, sample, dt
+                )
             except SingularConfigurationError as exc:
                 self._reject("singular", str(exc))
                 command = np.zeros((len(self.robot_ids), 2))
                 info = None
             self.last_info = info
             if info is not None:
-                values = [float(v) for v in info["cluster"][:len(self.names)]]
+                values = [float(v) for v in info["cluster"][: len(self.names)]]
                 error = [float(v) for v in info["error"]]
             reference_values = [float(v) for v in sample[0]]
             command = np.array(command, dtype=float)
@@ -581,8 +639,12 @@ class CoordinatorRuntime:
         elif self.mode == DEGRADED:
             self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)
         period = self.config.status_period_s
-        if (period <= 0.0 or self.mode != previous or self._status_due_s is None
-                or now_s >= self._status_due_s - 1e-9):
+        if (
+            period <= 0.0
+            or self.mode != previous
+            or self._status_due_s is None
+            or now_s >= self._status_due_s - 1e-9
+        ):
             self._publish_status(now_s, values, reference_values, error)
             self._status_due_s = now_s + period
         self.ticks += 1
@@ -592,13 +654,13 @@ class CoordinatorRuntime:
         """The cluster pose (``n_pose`` values) of the newest reported robot poses: what
         ``hold`` keeps while a robot is missing (its last reported pose included)."""
         return np.asarray(self.cluster.forward(self.robot_vector()), dtype=float)[
-            :len(self.names)].copy()
+            : len(self.names)
+        ].copy()
 
     def robot_vector(self):
         """``r = [x1, y1, q1, x2, ...]`` from the newest odometry poses (cluster order)."""
         tracks = self.tracks
-        return np.array([tracks[rid].state.pose for rid in self.robot_ids],
-                        dtype=float).reshape(-1)
+        return np.array([tracks[rid].state.pose for rid in self.robot_ids], dtype=float).reshape(-1)
 
     def measurement(self, now_s=None):
         """The :class:`Measurement` the controller sees at ``now_s``: the newest odometry
@@ -616,8 +678,7 @@ class CoordinatorRuntime:
                 continue
             twists.append(track.state.twist)
             if compensate:
-                r[3 * i:3 * i + 3] = track.predicted_pose(
-                    now_s, self.config.control_period_s)
+                r[3 * i : 3 * i + 3] = track.predicted_pose(now_s, self.config.control_period_s)
         return Measurement(r, np.array(twists, dtype=float).reshape(-1))
 
     def _safe_twist(self, rid, v_mps, w_radps):
@@ -625,12 +686,18 @@ class CoordinatorRuntime:
         the twist limits is clipped to them (both counted as ``bad_command``)."""
         v_mps, w_radps = float(v_mps), float(w_radps)
         if not (math.isfinite(v_mps) and math.isfinite(w_radps)):
-            self._reject("bad_command", "controller gave %s a non-finite command (%r, %r): "
-                         "stop sent instead" % (rid, v_mps, w_radps))
+            self._reject(
+                "bad_command",
+                "controller gave %s a non-finite command (%r, %r): "
+                "stop sent instead" % (rid, v_mps, w_radps),
+            )
             return [0.0, 0.0]
         if abs(v_mps) > MAX_SPEED_MPS or abs(w_radps) > MAX_YAW_RATE_RADPS:
-            self._reject("bad_command", "controller gave %s (%r, %r), beyond the codec's "
-                         "limits: clipped" % (rid, v_mps, w_radps))
+            self._reject(
+                "bad_command",
+                "controller gave %s (%r, %r), beyond the codec's "
+                "limits: clipped" % (rid, v_mps, w_radps),
+            )
             v_mps = max(-MAX_SPEED_MPS, min(MAX_SPEED_MPS, v_mps))
             w_radps = max(-MAX_YAW_RATE_RADPS, min(MAX_YAW_RATE_RADPS, w_radps))
         return [v_mps, w_radps]
@@ -646,8 +713,10 @@ class CoordinatorRuntime:
         for rid, (v_mps, w_radps) in zip(self.robot_ids, rows):
             self._cmd_seq += 1
             track = tracks[rid]
-            if not (-MAX_SPEED_MPS <= v_mps <= MAX_SPEED_MPS
-                    and -MAX_YAW_RATE_RADPS <= w_radps <= MAX_YAW_RATE_RADPS):
+            if not (
+                -MAX_SPEED_MPS <= v_mps <= MAX_SPEED_MPS
+                and -MAX_YAW_RATE_RADPS <= w_radps <= MAX_YAW_RATE_RADPS
+            ):
                 twist = self._safe_twist(rid, v_mps, w_radps)  # (False for NaN too)
             else:
                 twist = [float(v_mps), float(w_radps)]
@@ -655,8 +724,7 @@ class CoordinatorRuntime:
             # the newest state this command was computed from (the agent times the loop)
             state_seq = track.state.seq if track.state is not None else -1
             try:
-                self.link.send(rid, "cmd", codec.encode(msg, {"state_seq": state_seq}),
-                               now_s)
+                self.link.send(rid, "cmd", codec.encode(msg, {"state_seq": state_seq}), now_s)
                 track.cmd_seq_sent = self._cmd_seq
                 track.sent(self._cmd_seq, now_s)
             except LinkError as exc:
@@ -666,11 +734,18 @@ class CoordinatorRuntime:
 
     def _robot_entry(self, track, now_s, ok):
         """The status entry of one robot (``ok``: :meth:`robot_ok`)."""
-        entry = {"age_s": min(track.age_s(now_s), 1e9), "states": track.states,
-                 "rejected": track.rejected, "rate_hz": track.rate_hz(now_s),
-                 "loss": track.loss(now_s), "lost": track.lost,
-                 "present": track.present, "ok": ok,
-                 "rtt_s": track.rtt_s, "fault": track.fault_text}
+        entry = {
+            "age_s": min(track.age_s(now_s), 1e9),
+            "states": track.states,
+            "rejected": track.rejected,
+            "rate_hz": track.rate_hz(now_s),
+            "loss": track.loss(now_s),
+            "lost": track.lost,
+            "present": track.present,
+            "ok": ok,
+            "rtt_s": track.rtt_s,
+            "fault": track.fault_text,
+        }
         if track.info is not None:
             entry["backend"] = track.info.backend
         state = track.state
@@ -697,15 +772,17 @@ class CoordinatorRuntime:
         ``not_ok_ids`` (the first :data:`SUMMARY_IDS` robots that are not ok)."""
         tracks = self.tracks
         if len(tracks) <= limit:
-            return dict((rid, self._robot_entry(t, now_s, self._ok(t, now_s)))
-                        for rid, t in tracks.items())
+            return dict(
+                (rid, self._robot_entry(t, now_s, self._ok(t, now_s))) for rid, t in tracks.items()
+            )
         bad, good = [], []
         for rid in self.robot_ids:
             (good if self._ok(tracks[rid], now_s) else bad).append(rid)
         listed = (bad + good)[:limit]
         bad_set = set(bad)
-        robots = dict((rid, self._robot_entry(tracks[rid], now_s, rid not in bad_set))
-                      for rid in listed)
+        robots = dict(
+            (rid, self._robot_entry(tracks[rid], now_s, rid not in bad_set)) for rid in listed
+        )
         present = watchdog = faulty = states = lost = rejected = 0
         age_max = 0.0
         rate_min = math.inf
@@ -727,12 +804,22 @@ class CoordinatorRuntime:
                 rtts.append(track.rtt_s)
         rtts.sort()
         robots[STATUS_SUMMARY_KEY] = {
-            "robots": len(self.robot_ids), "listed": len(listed), "ok": len(good),
-            "not_ok": len(bad), "present": present, "watchdog": watchdog,
-            "fault": faulty, "states": states, "lost": lost, "rejected": rejected,
-            "age_max_s": age_max, "rate_hz_min": rate_min, "loss_max": loss_max,
+            "robots": len(self.robot_ids),
+            "listed": len(listed),
+            "ok": len(good),
+            "not_ok": len(bad),
+            "present": present,
+            "watchdog": watchdog,
+            "fault": faulty,
+            "states": states,
+            "lost": lost,
+            "rejected": rejected,
+            "age_max_s": age_max,
+            "rate_hz_min": rate_min,
+            "loss_max": loss_max,
             "rtt_s_median": rtts[len(rtts) // 2] if rtts else None,
-            "not_ok_ids": bad[:SUMMARY_IDS]}
+            "not_ok_ids": bad[:SUMMARY_IDS],
+        }
         return robots
 
     def _publish_status(self, now_s, values, reference_values, error):
@@ -747,15 +834,24 @@ class CoordinatorRuntime:
         if n > MAX_STATUS_DIMS:  # a big n-robot cluster: the first MAX_STATUS_DIMS variables
             dims = _error_figures(n, error)
             names, values, reference_values, error = (
-                v[:MAX_STATUS_DIMS] for v in (names, values, reference_values, error))
+                v[:MAX_STATUS_DIMS] for v in (names, values, reference_values, error)
+            )
         limit = STATUS_ROBOT_ENTRIES
         while True:
             robots = self.status_robots(now_s, limit)
             if dims is not None:
                 robots.setdefault(STATUS_SUMMARY_KEY, {}).update(dims)
-            msg = Status(id=self.config.coordinator_id, seq=self._status_seq, t=now_s,
-                         mode=self.mode, names=names, cluster=values,
-                         reference=reference_values, error=error, robots=robots)
+            msg = Status(
+                id=self.config.coordinator_id,
+                seq=self._status_seq,
+                t=now_s,
+                mode=self.mode,
+                names=names,
+                cluster=values,
+                reference=reference_values,
+                error=error,
+                robots=robots,
+            )
             try:
                 self.link.publish_status(codec.encode(msg), now_s)
             except LinkError as exc:
@@ -771,10 +867,14 @@ class CoordinatorRuntime:
         """The rejection counters as a JSON-ready dict: ``rejected`` (reason -> count),
         ``robots`` (robot id -> ``{"rejected": n, "states": n}``), ``inbox_overflowed``
         (frames a zenoh link dropped because the loop lagged; 0 for other links)."""
-        return {"rejected": dict(self.rejected),
-                "robots": dict((rid, {"rejected": t.rejected, "states": t.states})
-                               for rid, t in self.tracks.items()),
-                "inbox_overflowed": int(getattr(self.link, "inbox_overflowed", 0) or 0)}
+        return {
+            "rejected": dict(self.rejected),
+            "robots": dict(
+                (rid, {"rejected": t.rejected, "states": t.states})
+                for rid, t in self.tracks.items()
+            ),
+            "inbox_overflowed": int(getattr(self.link, "inbox_overflowed", 0) or 0),
+        }
 
     def stop_all(self, now_s):
         """Command every robot to stop (used on shutdown)."""

@@ -70,9 +70,19 @@ from protocol.messages import (
 )
 
 __all__ = [
-    "MAX_FRAME_BYTES", "MAX_STR_BYTES", "MAX_BIN_BYTES", "MAX_EXT_BYTES",
-    "MAX_ARRAY_LEN", "MAX_MAP_LEN", "MSGPACK_API",
-    "EncodeError", "OutOfRangeError", "encode", "decode", "validate", "make_unpacker",
+    "MAX_FRAME_BYTES",
+    "MAX_STR_BYTES",
+    "MAX_BIN_BYTES",
+    "MAX_EXT_BYTES",
+    "MAX_ARRAY_LEN",
+    "MAX_MAP_LEN",
+    "MSGPACK_API",
+    "EncodeError",
+    "OutOfRangeError",
+    "encode",
+    "decode",
+    "validate",
+    "make_unpacker",
     "OPTIONAL_DEFAULTS",
 ]
 
@@ -120,30 +130,53 @@ _LIMITS = {
 # ``unpackb`` far more cheaply than the keyword dict of ``functools.partial(unpackb,
 # **kwargs)`` (about a sixth of the unpack time of a small frame).
 
+
 def _bind_raw_strict_map_key(unpackb):
     def unpack(data):
-        return unpackb(data, raw=False, strict_map_key=True, use_list=True,
-                       max_str_len=MAX_STR_BYTES, max_bin_len=MAX_BIN_BYTES,
-                       max_ext_len=MAX_EXT_BYTES, max_array_len=MAX_ARRAY_LEN,
-                       max_map_len=MAX_MAP_LEN)
+        return unpackb(
+            data,
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            max_str_len=MAX_STR_BYTES,
+            max_bin_len=MAX_BIN_BYTES,
+            max_ext_len=MAX_EXT_BYTES,
+            max_array_len=MAX_ARRAY_LEN,
+            max_map_len=MAX_MAP_LEN,
+        )
+
     return unpack
 
 
 def _bind_raw(unpackb):
     def unpack(data):
-        return unpackb(data, raw=False, use_list=True,
-                       max_str_len=MAX_STR_BYTES, max_bin_len=MAX_BIN_BYTES,
-                       max_ext_len=MAX_EXT_BYTES, max_array_len=MAX_ARRAY_LEN,
-                       max_map_len=MAX_MAP_LEN)
+        return unpackb(
+            data,
+            raw=False,
+            use_list=True,
+            max_str_len=MAX_STR_BYTES,
+            max_bin_len=MAX_BIN_BYTES,
+            max_ext_len=MAX_EXT_BYTES,
+            max_array_len=MAX_ARRAY_LEN,
+            max_map_len=MAX_MAP_LEN,
+        )
+
     return unpack
 
 
 def _bind_encoding(unpackb):
     def unpack(data):
-        return unpackb(data, encoding="utf-8", use_list=True,
-                       max_str_len=MAX_STR_BYTES, max_bin_len=MAX_BIN_BYTES,
-                       max_ext_len=MAX_EXT_BYTES, max_array_len=MAX_ARRAY_LEN,
-                       max_map_len=MAX_MAP_LEN)
+        return unpackb(
+            data,
+            encoding="utf-8",
+            use_list=True,
+            max_str_len=MAX_STR_BYTES,
+            max_bin_len=MAX_BIN_BYTES,
+            max_ext_len=MAX_EXT_BYTES,
+            max_array_len=MAX_ARRAY_LEN,
+            max_map_len=MAX_MAP_LEN,
+        )
+
     return unpack
 
 
@@ -176,9 +209,10 @@ def make_unpacker(unpackb):
             continue
         if probe == {"k": ["v"]}:
             return name, bind(unpackb)
-    raise ImportError("protocol.codec: msgpack %r has no supported unpackb API "
-                      "(need 0.4.x or newer with max_*_len limits)"
-                      % (getattr(msgpack, "version", None),))
+    raise ImportError(
+        "protocol.codec: msgpack %r has no supported unpackb API "
+        "(need 0.4.x or newer with max_*_len limits)" % (getattr(msgpack, "version", None),)
+    )
 
 
 MSGPACK_API, _unpack = make_unpacker(msgpack.unpackb)
@@ -214,8 +248,8 @@ def _packb(obj):
 _isfinite = math.isfinite
 _SCALAR_TYPES = (str, int, float, bool, type(None))
 _PI = math.pi
-_INT_MIN = -2 ** 63  # the ints msgpack can carry (int64 and uint64)
-_INT_END = 2 ** 64
+_INT_MIN = -(2**63)  # the ints msgpack can carry (int64 and uint64)
+_INT_END = 2**64
 
 
 def _show(v):
@@ -268,12 +302,17 @@ def _finite(field, v):
 
 def _positive_upto(limit, unit):
     """A check of a number in ``(0, limit]`` (``unit`` for the message)."""
+
     def check(field, v):
         r = _number(v)
         if r is None or not 0.0 < r <= limit:
-            _bad_number(field, "expected a finite number > 0 and <= %g %s, got %s"
-                        % (limit, unit, _show(v)), v)
+            _bad_number(
+                field,
+                "expected a finite number > 0 and <= %g %s, got %s" % (limit, unit, _show(v)),
+                v,
+            )
         return r
+
     return check
 
 
@@ -288,11 +327,13 @@ def _vector(field, v, n, limits=None, units=None):
     for i, x in enumerate(v):
         r = _number(x)
         if r is None:
-            _bad_number(field, "expected %d finite numbers, item %d is %s"
-                        % (n, i, _show(x)), x)
+            _bad_number(field, "expected %d finite numbers, item %d is %s" % (n, i, _show(x)), x)
         if limits is not None and not -limits[i] <= r <= limits[i]:
-            _out(field, "item %d is %s, outside [-%g, %g] %s"
-                 % (i, _show(x), limits[i], limits[i], units[i]))
+            _out(
+                field,
+                "item %d is %s, outside [-%g, %g] %s"
+                % (i, _show(x), limits[i], limits[i], units[i]),
+            )
         out.append(r)
     return out
 
@@ -327,8 +368,10 @@ def _texts(field, v, max_items, max_len):
     out = []
     for i, s in enumerate(v):
         if not isinstance(s, str) or not 0 < len(s) <= max_len:
-            _bad(field, "item %d: expected a string of 1..%d characters, got %s"
-                 % (i, max_len, _show(s)))
+            _bad(
+                field,
+                "item %d: expected a string of 1..%d characters, got %s" % (i, max_len, _show(s)),
+            )
         out.append(str(s))
     return out
 
@@ -370,12 +413,17 @@ def _spec(field, v):
     out = {}
     for key, value in v.items():
         if not isinstance(key, str) or not 0 < len(key) <= MAX_SPEC_KEY_LEN:
-            _bad(field, "keys must be strings of 1..%d characters, got %s"
-                 % (MAX_SPEC_KEY_LEN, _show(key)))
+            _bad(
+                field,
+                "keys must be strings of 1..%d characters, got %s" % (MAX_SPEC_KEY_LEN, _show(key)),
+            )
         ok, value = _scalar(value)
         if not ok or (isinstance(value, str) and len(value) > MAX_SPEC_STR_LEN):
-            _bad(field, "entry %r: expected a finite number, bool, None or a string of "
-                        "at most %d characters" % (key, MAX_SPEC_STR_LEN))
+            _bad(
+                field,
+                "entry %r: expected a finite number, bool, None or a string of "
+                "at most %d characters" % (key, MAX_SPEC_STR_LEN),
+            )
         out[str(key)] = value
     return out
 
@@ -384,32 +432,42 @@ def _robot_map(field, rid, v):
     if not isinstance(v, dict):
         _bad(field, "entry %r: expected a map, got %s" % (rid, _show(v)))
     if len(v) > MAX_ROBOT_ENTRIES:
-        _bad(field, "entry %r: expected at most %d entries, got %d"
-             % (rid, MAX_ROBOT_ENTRIES, len(v)))
+        _bad(
+            field,
+            "entry %r: expected at most %d entries, got %d" % (rid, MAX_ROBOT_ENTRIES, len(v)),
+        )
     out = {}
     for key, value in v.items():
         if not isinstance(key, str) or not 0 < len(key) <= MAX_SPEC_KEY_LEN:
-            _bad(field, "entry %r: keys must be strings of 1..%d characters, got %s"
-                 % (rid, MAX_SPEC_KEY_LEN, _show(key)))
+            _bad(
+                field,
+                "entry %r: keys must be strings of 1..%d characters, got %s"
+                % (rid, MAX_SPEC_KEY_LEN, _show(key)),
+            )
         if isinstance(value, (list, tuple)):
             if len(value) > MAX_ROBOT_LIST_LEN:
-                _bad(field, "entry %r.%s: expected at most %d items"
-                     % (rid, key, MAX_ROBOT_LIST_LEN))
+                _bad(
+                    field, "entry %r.%s: expected at most %d items" % (rid, key, MAX_ROBOT_LIST_LEN)
+                )
             items = []
             for item in value:
                 ok, item = _scalar(item)
                 if not ok or (isinstance(item, str) and len(item) > MAX_ROBOT_STR_LEN):
-                    _bad(field, "entry %r.%s: list items must be finite numbers, bools, "
-                                "strings of at most %d characters or None"
-                         % (rid, key, MAX_ROBOT_STR_LEN))
+                    _bad(
+                        field,
+                        "entry %r.%s: list items must be finite numbers, bools, "
+                        "strings of at most %d characters or None" % (rid, key, MAX_ROBOT_STR_LEN),
+                    )
                 items.append(item)
             value = items
         else:
             ok, value = _scalar(value)
             if not ok or (isinstance(value, str) and len(value) > MAX_ROBOT_STR_LEN):
-                _bad(field, "entry %r.%s: expected a finite number, bool, string of at "
-                            "most %d characters, None or a list of those"
-                     % (rid, key, MAX_ROBOT_STR_LEN))
+                _bad(
+                    field,
+                    "entry %r.%s: expected a finite number, bool, string of at "
+                    "most %d characters, None or a list of those" % (rid, key, MAX_ROBOT_STR_LEN),
+                )
         out[str(key)] = value
     return out
 
@@ -488,20 +546,49 @@ _COMMON = (("id", _id), ("seq", _seq), ("t", _finite))
 
 # kind -> (class, ((field, check), ...) in namedtuple order, cross-field check or None)
 _SCHEMAS = {
-    "state": (State, _COMMON + (
-        ("pose", _pose), ("twist", _twist), ("wheel_speeds", _wheel_speeds),
-        ("cmd_seq", _cmd_seq), ("flags", _flags)), None),
+    "state": (
+        State,
+        _COMMON
+        + (
+            ("pose", _pose),
+            ("twist", _twist),
+            ("wheel_speeds", _wheel_speeds),
+            ("cmd_seq", _cmd_seq),
+            ("flags", _flags),
+        ),
+        None,
+    ),
     "cmd": (Cmd, _COMMON + (("twist", _twist), ("ttl_s", _ttl)), None),
-    "info": (Info, _COMMON + (
-        ("backend", _short_text), ("version", _short_text),
-        ("wheel_radius_m", _wheel_radius), ("wheel_separation_m", _wheel_separation),
-        ("max_wheel_speed_radps", _wheel_speed_limit), ("fault", _spec)), None),
+    "info": (
+        Info,
+        _COMMON
+        + (
+            ("backend", _short_text),
+            ("version", _short_text),
+            ("wheel_radius_m", _wheel_radius),
+            ("wheel_separation_m", _wheel_separation),
+            ("max_wheel_speed_radps", _wheel_speed_limit),
+            ("fault", _spec),
+        ),
+        None,
+    ),
     "fault": (Fault, _COMMON + (("spec", _spec),), None),
-    "status": (Status, _COMMON + (
-        ("mode", _short_text), ("names", _names), ("cluster", _dims),
-        ("reference", _dims), ("error", _dims), ("robots", _robots)), _check_status),
+    "status": (
+        Status,
+        _COMMON
+        + (
+            ("mode", _short_text),
+            ("names", _names),
+            ("cluster", _dims),
+            ("reference", _dims),
+            ("error", _dims),
+            ("robots", _robots),
+        ),
+        _check_status,
+    ),
 }
 _MISSING = object()
+
 
 def _plain_cmd_seq(v):
     return type(v) is int and -1 <= v < SEQ_LIMIT
@@ -517,12 +604,12 @@ _OPTIONAL = {
     "cmd": (("state_seq", _cmd_seq, -1, _plain_cmd_seq),),
 }
 _OPTIONAL_BY_NAME = dict(
-    (kind, dict((entry[0], entry[1:]) for entry in fields))
-    for kind, fields in _OPTIONAL.items())
+    (kind, dict((entry[0], entry[1:]) for entry in fields)) for kind, fields in _OPTIONAL.items()
+)
 #: kind -> {optional field: the value a frame without it means}
 OPTIONAL_DEFAULTS = dict(
-    (kind, dict((entry[0], entry[2]) for entry in fields))
-    for kind, fields in _OPTIONAL.items())
+    (kind, dict((entry[0], entry[2]) for entry in fields)) for kind, fields in _OPTIONAL.items()
+)
 
 
 # ------------------------------------------------------------------------- fast paths
@@ -590,8 +677,12 @@ def _plain_robots(v, copy):
         return None
     out = {} if copy else v
     for rid, entry in v.items():
-        if (type(rid) is not str or not (rid in _known_ids or _new_id(rid))
-                or type(entry) is not dict or len(entry) > MAX_ROBOT_ENTRIES):
+        if (
+            type(rid) is not str
+            or not (rid in _known_ids or _new_id(rid))
+            or type(entry) is not dict
+            or len(entry) > MAX_ROBOT_ENTRIES
+        ):
             return None
         if copy:
             entry = out[rid] = entry.copy()
@@ -633,28 +724,45 @@ def _plain_robots(v, copy):
 
 def _plain_state(values, copy):
     rid, seq, t, pose, twist, wheel_speeds, cmd_seq, flags = values
-    if not (type(rid) is str and (rid in _known_ids or _new_id(rid))
-            and type(seq) is int and 0 <= seq < SEQ_LIMIT
-            and type(t) is float and _isfinite(t)
-            and type(cmd_seq) is int and -1 <= cmd_seq < SEQ_LIMIT
-            and type(pose) is list and len(pose) == 3
-            and type(twist) is list and len(twist) == 2
-            and type(wheel_speeds) is list and len(wheel_speeds) == 2
-            and type(flags) is list and len(flags) <= MAX_FLAGS):
+    if not (
+        type(rid) is str
+        and (rid in _known_ids or _new_id(rid))
+        and type(seq) is int
+        and 0 <= seq < SEQ_LIMIT
+        and type(t) is float
+        and _isfinite(t)
+        and type(cmd_seq) is int
+        and -1 <= cmd_seq < SEQ_LIMIT
+        and type(pose) is list
+        and len(pose) == 3
+        and type(twist) is list
+        and len(twist) == 2
+        and type(wheel_speeds) is list
+        and len(wheel_speeds) == 2
+        and type(flags) is list
+        and len(flags) <= MAX_FLAGS
+    ):
         return None
     x, y, theta = pose
     v, w = twist
     left, right = wheel_speeds
     # the range comparisons are False for NaN and cover +-inf: no isfinite needed
-    if not (type(x) is float and type(y) is float and type(theta) is float
-            and type(v) is float and type(w) is float
-            and type(left) is float and type(right) is float
-            and -MAX_POSITION_M <= x <= MAX_POSITION_M
-            and -MAX_POSITION_M <= y <= MAX_POSITION_M and -_PI <= theta <= _PI
-            and -MAX_SPEED_MPS <= v <= MAX_SPEED_MPS
-            and -MAX_YAW_RATE_RADPS <= w <= MAX_YAW_RATE_RADPS
-            and -MAX_WHEEL_SPEED_RADPS <= left <= MAX_WHEEL_SPEED_RADPS
-            and -MAX_WHEEL_SPEED_RADPS <= right <= MAX_WHEEL_SPEED_RADPS):
+    if not (
+        type(x) is float
+        and type(y) is float
+        and type(theta) is float
+        and type(v) is float
+        and type(w) is float
+        and type(left) is float
+        and type(right) is float
+        and -MAX_POSITION_M <= x <= MAX_POSITION_M
+        and -MAX_POSITION_M <= y <= MAX_POSITION_M
+        and -_PI <= theta <= _PI
+        and -MAX_SPEED_MPS <= v <= MAX_SPEED_MPS
+        and -MAX_YAW_RATE_RADPS <= w <= MAX_YAW_RATE_RADPS
+        and -MAX_WHEEL_SPEED_RADPS <= left <= MAX_WHEEL_SPEED_RADPS
+        and -MAX_WHEEL_SPEED_RADPS <= right <= MAX_WHEEL_SPEED_RADPS
+    ):
         return None
     if copy:
         flags = flags[:]
@@ -668,25 +776,42 @@ def _plain_state(values, copy):
 
 def _plain_cmd(values, copy):
     rid, seq, t, twist, ttl_s = values
-    if not (type(rid) is str and (rid in _known_ids or _new_id(rid))
-            and type(seq) is int and 0 <= seq < SEQ_LIMIT
-            and type(t) is float and _isfinite(t)
-            and type(ttl_s) is float and 0.0 < ttl_s <= MAX_TTL_S
-            and type(twist) is list and len(twist) == 2):
+    if not (
+        type(rid) is str
+        and (rid in _known_ids or _new_id(rid))
+        and type(seq) is int
+        and 0 <= seq < SEQ_LIMIT
+        and type(t) is float
+        and _isfinite(t)
+        and type(ttl_s) is float
+        and 0.0 < ttl_s <= MAX_TTL_S
+        and type(twist) is list
+        and len(twist) == 2
+    ):
         return None
     v, w = twist
-    if not (type(v) is float and type(w) is float and -MAX_SPEED_MPS <= v <= MAX_SPEED_MPS
-            and -MAX_YAW_RATE_RADPS <= w <= MAX_YAW_RATE_RADPS):
+    if not (
+        type(v) is float
+        and type(w) is float
+        and -MAX_SPEED_MPS <= v <= MAX_SPEED_MPS
+        and -MAX_YAW_RATE_RADPS <= w <= MAX_YAW_RATE_RADPS
+    ):
         return None
     return (rid, seq, t, [v, w], ttl_s) if copy else values
 
 
 def _plain_status(values, copy):
     rid, seq, t, mode, names, cluster, reference, error, robots = values
-    if not (type(rid) is str and (rid in _known_ids or _new_id(rid))
-            and type(seq) is int and 0 <= seq < SEQ_LIMIT
-            and type(t) is float and _isfinite(t)
-            and type(mode) is str and 0 < len(mode) <= MAX_TEXT_LEN):
+    if not (
+        type(rid) is str
+        and (rid in _known_ids or _new_id(rid))
+        and type(seq) is int
+        and 0 <= seq < SEQ_LIMIT
+        and type(t) is float
+        and _isfinite(t)
+        and type(mode) is str
+        and 0 < len(mode) <= MAX_TEXT_LEN
+    ):
         return None
     names = _plain_texts(names, MAX_STATUS_DIMS, MAX_TEXT_LEN, copy)
     if names is None:
@@ -706,21 +831,48 @@ def _plain_status(values, copy):
 # The frame of a hot kind as one dict display, several times cheaper than filling it
 # from the field names (_frame_of): "v", "kind", then the fields in namedtuple order.
 
+
 def _state_frame(a):
-    return {"v": SCHEMA_VERSION, "kind": "state", "id": a[0], "seq": a[1], "t": a[2],
-            "pose": a[3], "twist": a[4], "wheel_speeds": a[5], "cmd_seq": a[6],
-            "flags": a[7]}
+    return {
+        "v": SCHEMA_VERSION,
+        "kind": "state",
+        "id": a[0],
+        "seq": a[1],
+        "t": a[2],
+        "pose": a[3],
+        "twist": a[4],
+        "wheel_speeds": a[5],
+        "cmd_seq": a[6],
+        "flags": a[7],
+    }
 
 
 def _cmd_frame(a):
-    return {"v": SCHEMA_VERSION, "kind": "cmd", "id": a[0], "seq": a[1], "t": a[2],
-            "twist": a[3], "ttl_s": a[4]}
+    return {
+        "v": SCHEMA_VERSION,
+        "kind": "cmd",
+        "id": a[0],
+        "seq": a[1],
+        "t": a[2],
+        "twist": a[3],
+        "ttl_s": a[4],
+    }
 
 
 def _status_frame(a):
-    return {"v": SCHEMA_VERSION, "kind": "status", "id": a[0], "seq": a[1], "t": a[2],
-            "mode": a[3], "names": a[4], "cluster": a[5], "reference": a[6],
-            "error": a[7], "robots": a[8]}
+    return {
+        "v": SCHEMA_VERSION,
+        "kind": "status",
+        "id": a[0],
+        "seq": a[1],
+        "t": a[2],
+        "mode": a[3],
+        "names": a[4],
+        "cluster": a[5],
+        "reference": a[6],
+        "error": a[7],
+        "robots": a[8],
+    }
 
 
 def _frame_of(kind, names, args):
@@ -750,9 +902,13 @@ _HOT = {
 # class -> (kind, field checks, field names, cross-field check or None,
 #           plain or None, frame maker or None)
 _BY_CLASS = dict(
-    (cls, (kind, fields, tuple(name for name, _check in fields), post)
-     + (_HOT[kind][2:] if kind in _HOT else (None, None)))
-    for kind, (cls, fields, post) in _SCHEMAS.items())
+    (
+        cls,
+        (kind, fields, tuple(name for name, _check in fields), post)
+        + (_HOT[kind][2:] if kind in _HOT else (None, None)),
+    )
+    for kind, (cls, fields, post) in _SCHEMAS.items()
+)
 
 # Builds a message from its field list without the namedtuple's Python-level __new__
 # (the schema guarantees the length): about half the cost of ``cls(*args)``.
@@ -761,9 +917,11 @@ _tuple_new = tuple.__new__
 
 # ------------------------------------------------------------------------- public API
 
+
 def _not_a_message(msg):
-    return TypeError("expected a protocol message (State, Cmd, Info, Fault, Status), "
-                     "got %s" % type(msg).__name__)
+    return TypeError(
+        "expected a protocol message (State, Cmd, Info, Fault, Status), got %s" % type(msg).__name__
+    )
 
 
 def _checked(msg, fields, post):
@@ -782,8 +940,7 @@ def validate(msg):
     try:
         args = _checked(msg, entry[1], entry[3])
     except DecodeError as exc:
-        raise EncodeError("invalid %s message: %s" % (type(msg).__name__, exc),
-                          exc.field) from None
+        raise EncodeError("invalid %s message: %s" % (type(msg).__name__, exc), exc.field) from None
     return type(msg)(*args)
 
 
@@ -832,8 +989,9 @@ def encode(msg, extras=None):
         try:
             args = _checked(msg, fields, post)
         except DecodeError as exc:
-            raise EncodeError("invalid %s message: %s" % (type(msg).__name__, exc),
-                              exc.field) from None
+            raise EncodeError(
+                "invalid %s message: %s" % (type(msg).__name__, exc), exc.field
+            ) from None
         frame = _frame_of(kind, names, args)
     if extras:
         frame = _with_extras(kind, frame, extras)
@@ -842,8 +1000,9 @@ def encode(msg, extras=None):
     except Exception as exc:  # validated input should always pack; map anything else
         raise EncodeError("cannot pack %s message: %s" % (kind, exc)) from exc
     if len(data) > MAX_FRAME_BYTES:
-        raise EncodeError("%s frame of %d bytes exceeds MAX_FRAME_BYTES=%d"
-                          % (kind, len(data), MAX_FRAME_BYTES))
+        raise EncodeError(
+            "%s frame of %d bytes exceeds MAX_FRAME_BYTES=%d" % (kind, len(data), MAX_FRAME_BYTES)
+        )
     return data
 
 
@@ -876,16 +1035,14 @@ def decode(data, expected_kind=None, max_frame_bytes=MAX_FRAME_BYTES, extras=Non
     else:
         raise DecodeError("frame: expected bytes, got %s" % type(data).__name__)
     if size > max_frame_bytes:
-        raise DecodeError("frame: %d bytes exceeds the limit of %d"
-                          % (size, max_frame_bytes))
+        raise DecodeError("frame: %d bytes exceeds the limit of %d" % (size, max_frame_bytes))
     try:
         obj = _unpack(data)
     except Exception as exc:
         text = str(exc)
         if len(text) > 80:
             text = text[:77] + "..."
-        raise DecodeError("frame: not valid msgpack (%s: %s)"
-                          % (type(exc).__name__, text)) from exc
+        raise DecodeError("frame: not valid msgpack (%s: %s)" % (type(exc).__name__, text)) from exc
     if type(obj) is not dict:
         raise DecodeError("frame: expected a msgpack map, got %s" % type(obj).__name__)
 
@@ -893,8 +1050,11 @@ def decode(data, expected_kind=None, max_frame_bytes=MAX_FRAME_BYTES, extras=Non
     if version is _MISSING:
         raise DecodeError("field 'v': missing", "v")
     if type(version) is not int or version != SCHEMA_VERSION:
-        raise DecodeError("field 'v': unsupported schema version %s (expected %d)"
-                          % (_show(version), SCHEMA_VERSION), "v")
+        raise DecodeError(
+            "field 'v': unsupported schema version %s (expected %d)"
+            % (_show(version), SCHEMA_VERSION),
+            "v",
+        )
     kind = obj.get("kind", _MISSING)
     if kind is _MISSING:
         raise DecodeError("field 'kind': missing", "kind")
@@ -902,8 +1062,7 @@ def decode(data, expected_kind=None, max_frame_bytes=MAX_FRAME_BYTES, extras=Non
     if schema is None:
         raise DecodeError("field 'kind': unknown kind %s" % _show(kind), "kind")
     if expected_kind is not None and kind != expected_kind:
-        raise DecodeError("field 'kind': expected %r, got %r" % (expected_kind, kind),
-                          "kind")
+        raise DecodeError("field 'kind': expected %r, got %r" % (expected_kind, kind), "kind")
 
     cls, fields, post = schema
     try:

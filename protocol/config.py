@@ -46,11 +46,32 @@ class Field(object):
     means, with its unit.
     """
 
-    __slots__ = ("name", "kind", "default", "doc", "minimum", "maximum", "choices",
-                 "length", "check", "nullable")
+    __slots__ = (
+        "name",
+        "kind",
+        "default",
+        "doc",
+        "minimum",
+        "maximum",
+        "choices",
+        "length",
+        "check",
+        "nullable",
+    )
 
-    def __init__(self, name, kind, default, doc, minimum=None, maximum=None,
-                 choices=None, length=None, check=None, nullable=False):
+    def __init__(
+        self,
+        name,
+        kind,
+        default,
+        doc,
+        minimum=None,
+        maximum=None,
+        choices=None,
+        length=None,
+        check=None,
+        nullable=False,
+    ):
         if kind not in _KINDS:
             raise ValueError("field %r: unknown kind %r" % (name, kind))
         self.name = name
@@ -75,8 +96,7 @@ class Field(object):
             try:
                 value = int(value, 0) if integer else float(value)
             except ValueError:
-                self._fail("expected %s, got %r" % ("an integer" if integer else "a number",
-                                                    value))
+                self._fail("expected %s, got %r" % ("an integer" if integer else "a number", value))
         if integer:
             if not isinstance(value, int):
                 if isinstance(value, float) and value.is_integer():
@@ -185,8 +205,10 @@ class Schema(object):
         try:
             return self.fields[key]
         except KeyError:
-            raise ConfigError("unknown config key %r for %s (known: %s)"
-                              % (key, self.name, ", ".join(self.fields))) from None
+            raise ConfigError(
+                "unknown config key %r for %s (known: %s)"
+                % (key, self.name, ", ".join(self.fields))
+            ) from None
 
     def update(self, config, mapping):
         """Return a copy of ``config`` with the keys of ``mapping`` replaced (validated)."""
@@ -226,8 +248,10 @@ def read_file(path):
             try:
                 import tomli as toml
             except ImportError as exc:
-                raise ConfigError("TOML config files need Python >= 3.11 or tomli; "
-                                  "use a JSON file on this machine") from exc
+                raise ConfigError(
+                    "TOML config files need Python >= 3.11 or tomli; "
+                    "use a JSON file on this machine"
+                ) from exc
         try:
             mapping = toml.loads(data.decode("utf-8"))
         except (ValueError, UnicodeDecodeError) as exc:
@@ -241,8 +265,9 @@ def read_file(path):
         raise ConfigError("config file %r must hold a table of keys" % (path,))
     for key, value in mapping.items():
         if isinstance(value, dict):
-            raise ConfigError("config key %r: nested tables are not supported; "
-                              "use flat keys" % (key,))
+            raise ConfigError(
+                "config key %r: nested tables are not supported; use flat keys" % (key,)
+            )
     return mapping
 
 

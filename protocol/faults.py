@@ -111,8 +111,17 @@ FLAG_FAULT = "fault"
 # times computed as i * period, must all pass.
 _RATE_EPS_S = 1e-9
 
-_FIELDS = ("delay_s", "jitter_s", "loss", "burst_len", "duplicate", "reorder",
-           "reorder_delay_s", "partition", "rate_limit_hz")
+_FIELDS = (
+    "delay_s",
+    "jitter_s",
+    "loss",
+    "burst_len",
+    "duplicate",
+    "reorder",
+    "reorder_delay_s",
+    "partition",
+    "rate_limit_hz",
+)
 _LINK_KEYS = ("direction", "for_s")
 
 _heappush = heapq.heappush
@@ -168,9 +177,18 @@ class FaultSpec(object):
 
     __slots__ = _FIELDS
 
-    def __init__(self, delay_s=0.0, jitter_s=0.0, loss=0.0, burst_len=None, duplicate=0.0,
-                 reorder=0.0, reorder_delay_s=DEFAULT_REORDER_DELAY_S, partition=False,
-                 rate_limit_hz=None):
+    def __init__(
+        self,
+        delay_s=0.0,
+        jitter_s=0.0,
+        loss=0.0,
+        burst_len=None,
+        duplicate=0.0,
+        reorder=0.0,
+        reorder_delay_s=DEFAULT_REORDER_DELAY_S,
+        partition=False,
+        rate_limit_hz=None,
+    ):
         delay_s = _number("delay_s", delay_s, minimum=0.0)
         jitter_s = _number("jitter_s", jitter_s, minimum=0.0)
         loss = _number("loss", loss, minimum=0.0, maximum=1.0)
@@ -182,9 +200,12 @@ class FaultSpec(object):
             _fail("partition", "expected true or false, got %r" % (partition,))
         rate_limit_hz = _number("rate_limit_hz", rate_limit_hz, positive=True, nullable=True)
         if burst_len is not None and loss > burst_len / (burst_len + 1.0):
-            _fail("loss", "%r is not reachable with burst_len=%r: Gilbert-Elliott bursts "
-                          "need loss <= burst_len / (burst_len + 1) = %.6g"
-                  % (loss, burst_len, burst_len / (burst_len + 1.0)))
+            _fail(
+                "loss",
+                "%r is not reachable with burst_len=%r: Gilbert-Elliott bursts "
+                "need loss <= burst_len / (burst_len + 1) = %.6g"
+                % (loss, burst_len, burst_len / (burst_len + 1.0)),
+            )
         setter = object.__setattr__
         setter(self, "delay_s", delay_s)
         setter(self, "jitter_s", jitter_s)
@@ -221,8 +242,11 @@ class FaultSpec(object):
         return (FaultSpec, self._values())
 
     def __repr__(self):
-        changed = ["%s=%r" % (name, getattr(self, name)) for name in _FIELDS
-                   if getattr(self, name) != _DEFAULTS[name]]
+        changed = [
+            "%s=%r" % (name, getattr(self, name))
+            for name in _FIELDS
+            if getattr(self, name) != _DEFAULTS[name]
+        ]
         return "FaultSpec(%s)" % ", ".join(changed)
 
     def replace(self, **changes):
@@ -230,16 +254,21 @@ class FaultSpec(object):
         values = self.to_dict()
         for key in changes:
             if key not in values:
-                raise ConfigError("unknown fault key %r (known: %s)"
-                                  % (key, ", ".join(_FIELDS)))
+                raise ConfigError("unknown fault key %r (known: %s)" % (key, ", ".join(_FIELDS)))
         values.update(changes)
         return FaultSpec(**values)
 
     def is_clear(self):
         """True when the spec changes nothing (frames pass through untouched, at once)."""
-        return (self.delay_s == 0.0 and self.jitter_s == 0.0 and self.loss == 0.0
-                and self.duplicate == 0.0 and self.reorder == 0.0 and not self.partition
-                and self.rate_limit_hz is None)
+        return (
+            self.delay_s == 0.0
+            and self.jitter_s == 0.0
+            and self.loss == 0.0
+            and self.duplicate == 0.0
+            and self.reorder == 0.0
+            and not self.partition
+            and self.rate_limit_hz is None
+        )
 
     def to_dict(self):
         """Every field, by name (None for unset optional numbers)."""
@@ -251,8 +280,7 @@ class FaultSpec(object):
         _check_mapping(d, "fault spec")
         for key in d:
             if key not in _FIELDS:
-                raise ConfigError("unknown fault key %r (known: %s)"
-                                  % (key, ", ".join(_FIELDS)))
+                raise ConfigError("unknown fault key %r (known: %s)" % (key, ", ".join(_FIELDS)))
         return cls(**d)
 
 
@@ -272,8 +300,9 @@ class LinkFaults(object):
     def __init__(self, to_robot=CLEAR, from_robot=CLEAR, for_s=None):
         for name, spec in ((TO_ROBOT, to_robot), (FROM_ROBOT, from_robot)):
             if not isinstance(spec, FaultSpec):
-                raise TypeError("LinkFaults.%s must be a FaultSpec, got %s"
-                                % (name, type(spec).__name__))
+                raise TypeError(
+                    "LinkFaults.%s must be a FaultSpec, got %s" % (name, type(spec).__name__)
+                )
         for_s = _number("for_s", for_s, positive=True, nullable=True)
         object.__setattr__(self, "to_robot", to_robot)
         object.__setattr__(self, "from_robot", from_robot)
@@ -353,8 +382,10 @@ class LinkFaults(object):
         if TO_ROBOT in d or FROM_ROBOT in d:
             for key in d:
                 if key not in (TO_ROBOT, FROM_ROBOT, "for_s"):
-                    raise ConfigError("fault key %r: not allowed with the nested form "
-                                      "(known: to_robot, from_robot, for_s)" % (key,))
+                    raise ConfigError(
+                        "fault key %r: not allowed with the nested form "
+                        "(known: to_robot, from_robot, for_s)" % (key,)
+                    )
             specs = []
             for name in (TO_ROBOT, FROM_ROBOT):
                 sub = d.get(name)
@@ -373,13 +404,13 @@ class LinkFaults(object):
             if key in _LINK_KEYS:
                 continue
             if key not in _FIELDS:
-                raise ConfigError("unknown fault key %r (known: %s)"
-                                  % (key, ", ".join(_LINK_KEYS + _FIELDS)))
+                raise ConfigError(
+                    "unknown fault key %r (known: %s)" % (key, ", ".join(_LINK_KEYS + _FIELDS))
+                )
             fields[key] = value
         direction = d.get("direction", BOTH)
         if direction not in DIRECTIONS:
-            _fail("direction", "expected one of %s, got %r" % (", ".join(DIRECTIONS),
-                                                                direction))
+            _fail("direction", "expected one of %s, got %r" % (", ".join(DIRECTIONS), direction))
         return cls.on(direction, FaultSpec(**fields), for_s)
 
 
@@ -408,8 +439,9 @@ class FaultStats(object):
         return dict((name, getattr(self, name)) for name in self.__slots__)
 
     def __repr__(self):
-        return "FaultStats(%s)" % ", ".join("%s=%d" % (name, getattr(self, name))
-                                            for name in self.__slots__)
+        return "FaultStats(%s)" % ", ".join(
+            "%s=%d" % (name, getattr(self, name)) for name in self.__slots__
+        )
 
 
 class FaultChannel(object):
@@ -420,9 +452,26 @@ class FaultChannel(object):
     pushed at ``now_s`` is due at ``now_s`` (``pop_due(now_s)`` returns it).
     """
 
-    __slots__ = ("stats", "spec_since_s", "_spec", "_clear", "_heap", "_count", "_floor_s",
-                 "_last_pass_s", "_bad", "_rng_loss", "_rng_delay", "_rng_reorder",
-                 "_rng_dup", "_loss", "_ge", "_p_gb", "_p_bg", "_period_s")
+    __slots__ = (
+        "stats",
+        "spec_since_s",
+        "_spec",
+        "_clear",
+        "_heap",
+        "_count",
+        "_floor_s",
+        "_last_pass_s",
+        "_bad",
+        "_rng_loss",
+        "_rng_delay",
+        "_rng_reorder",
+        "_rng_dup",
+        "_loss",
+        "_ge",
+        "_p_gb",
+        "_p_bg",
+        "_period_s",
+    )
 
     def __init__(self, spec=CLEAR, seed=None):
         master = random.Random(seed)
@@ -604,6 +653,9 @@ class DuplexFaults(object):
 
     def next_event_s(self):
         """Earliest of the expiry and both channels' next deliveries, or None."""
-        times = [t for t in (self.expires_s, self.to_robot.next_due_s(),
-                             self.from_robot.next_due_s()) if t is not None]
+        times = [
+            t
+            for t in (self.expires_s, self.to_robot.next_due_s(), self.from_robot.next_due_s())
+            if t is not None
+        ]
         return min(times) if times else None

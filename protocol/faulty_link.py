@@ -56,8 +56,10 @@ class FaultyAgentLink(AgentLink):
 
     def stats(self):
         """Counters of both directions: ``{"to_robot": {...}, "from_robot": {...}}``."""
-        return {"to_robot": self.duplex.to_robot.stats.as_dict(),
-                "from_robot": self.duplex.from_robot.stats.as_dict()}
+        return {
+            "to_robot": self.duplex.to_robot.stats.as_dict(),
+            "from_robot": self.duplex.from_robot.stats.as_dict(),
+        }
 
     def set_info(self, payload):
         self.inner.set_info(payload)

@@ -22,11 +22,24 @@ import re
 from protocol.errors import InvalidIdError
 
 __all__ = [
-    "DEFAULT_CLUSTER", "ID_PATTERN", "KEY_ROOT", "ROBOT_CHANNELS",
-    "is_valid_id", "validate_id",
-    "cluster_prefix", "robot_key", "robot_wildcard", "parse_robot_key",
-    "state_key", "cmd_key", "alive_key", "info_key", "fault_key", "truth_key",
-    "status_key", "coordinator_alive_key",
+    "DEFAULT_CLUSTER",
+    "ID_PATTERN",
+    "KEY_ROOT",
+    "ROBOT_CHANNELS",
+    "is_valid_id",
+    "validate_id",
+    "cluster_prefix",
+    "robot_key",
+    "robot_wildcard",
+    "parse_robot_key",
+    "state_key",
+    "cmd_key",
+    "alive_key",
+    "info_key",
+    "fault_key",
+    "truth_key",
+    "status_key",
+    "coordinator_alive_key",
 ]
 
 DEFAULT_CLUSTER = "demo"
@@ -57,8 +70,9 @@ def validate_id(s, what="robot id"):
 
 def _check_channel(channel):
     if channel not in _CHANNELS:
-        raise ValueError("unknown robot channel %r: expected one of %s"
-                         % (channel, ", ".join(ROBOT_CHANNELS)))
+        raise ValueError(
+            "unknown robot channel %r: expected one of %s" % (channel, ", ".join(ROBOT_CHANNELS))
+        )
 
 
 def cluster_prefix(cluster):
@@ -69,8 +83,12 @@ def cluster_prefix(cluster):
 def robot_key(cluster, robot_id, channel):
     """``cs/<cluster>/robot/<robot_id>/<channel>``; channel is one of ROBOT_CHANNELS."""
     _check_channel(channel)
-    return "%s/%s/robot/%s/%s" % (KEY_ROOT, validate_id(cluster, "cluster id"),
-                                  validate_id(robot_id, "robot id"), channel)
+    return "%s/%s/robot/%s/%s" % (
+        KEY_ROOT,
+        validate_id(cluster, "cluster id"),
+        validate_id(robot_id, "robot id"),
+        channel,
+    )
 
 
 def robot_wildcard(cluster, channel):
@@ -130,8 +148,9 @@ def parse_robot_key(key):
         key = str(key)
     parts = key.split("/")
     if len(parts) != 5 or parts[0] != KEY_ROOT or parts[2] != "robot":
-        raise ValueError("not a robot key %r: expected %s/<cluster>/robot/<id>/<channel>"
-                         % (key, KEY_ROOT))
+        raise ValueError(
+            "not a robot key %r: expected %s/<cluster>/robot/<id>/<channel>" % (key, KEY_ROOT)
+        )
     cluster = validate_id(parts[1], "cluster id")
     robot_id = validate_id(parts[3], "robot id")
     _check_channel(parts[4])

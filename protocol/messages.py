@@ -67,14 +67,37 @@ Brick-side module: Python 3.5 compatible, standard library only.
 import collections
 
 __all__ = [
-    "SCHEMA_VERSION", "KINDS", "MESSAGE_TYPES",
-    "FLAG_WATCHDOG", "FLAG_SATURATED", "KNOWN_FLAGS",
-    "MAX_FLAGS", "MAX_FLAG_LEN", "MAX_TEXT_LEN", "MAX_SPEC_ENTRIES", "MAX_SPEC_KEY_LEN",
-    "MAX_SPEC_STR_LEN", "MAX_STATUS_DIMS", "MAX_STATUS_ROBOTS", "MAX_ROBOT_ENTRIES",
-    "MAX_ROBOT_LIST_LEN", "MAX_ROBOT_STR_LEN", "SEQ_LIMIT", "MAX_SPEED_MPS",
-    "MAX_YAW_RATE_RADPS", "MAX_WHEEL_SPEED_RADPS", "MAX_POSITION_M", "MAX_TTL_S",
-    "MAX_WHEEL_RADIUS_M", "MAX_WHEEL_SEPARATION_M", "STATUS_SUMMARY_KEY",
-    "State", "Cmd", "Info", "Fault", "Status",
+    "SCHEMA_VERSION",
+    "KINDS",
+    "MESSAGE_TYPES",
+    "FLAG_WATCHDOG",
+    "FLAG_SATURATED",
+    "KNOWN_FLAGS",
+    "MAX_FLAGS",
+    "MAX_FLAG_LEN",
+    "MAX_TEXT_LEN",
+    "MAX_SPEC_ENTRIES",
+    "MAX_SPEC_KEY_LEN",
+    "MAX_SPEC_STR_LEN",
+    "MAX_STATUS_DIMS",
+    "MAX_STATUS_ROBOTS",
+    "MAX_ROBOT_ENTRIES",
+    "MAX_ROBOT_LIST_LEN",
+    "MAX_ROBOT_STR_LEN",
+    "SEQ_LIMIT",
+    "MAX_SPEED_MPS",
+    "MAX_YAW_RATE_RADPS",
+    "MAX_WHEEL_SPEED_RADPS",
+    "MAX_POSITION_M",
+    "MAX_TTL_S",
+    "MAX_WHEEL_RADIUS_M",
+    "MAX_WHEEL_SEPARATION_M",
+    "STATUS_SUMMARY_KEY",
+    "State",
+    "Cmd",
+    "Info",
+    "Fault",
+    "Status",
 ]
 
 SCHEMA_VERSION = 1
@@ -83,34 +106,34 @@ SCHEMA_VERSION = 1
 #: (JSON, Foxglove), and a seed of wall-clock microseconds stays below it until 2255.
 #: A larger ``seq`` is refused as nonsense: accepted, it would make every later frame
 #: of its sender look stale.
-SEQ_LIMIT = 2 ** 53
+SEQ_LIMIT = 2**53
 
 # Value limits (checked by the codec in both directions, see the module docstring).
-MAX_SPEED_MPS = 100.0            # |v| of Cmd.twist and State.twist, m/s
-MAX_YAW_RATE_RADPS = 1000.0      # |w| of Cmd.twist and State.twist, rad/s
-MAX_WHEEL_SPEED_RADPS = 1000.0   # |State.wheel_speeds|, Info.max_wheel_speed_radps, rad/s
-MAX_POSITION_M = 1.0e6           # |x|, |y| of State.pose, m (theta: |theta| <= pi)
-MAX_TTL_S = 10.0                 # Cmd.ttl_s in (0, MAX_TTL_S], s
-MAX_WHEEL_RADIUS_M = 10.0        # Info.wheel_radius_m in (0, MAX_WHEEL_RADIUS_M], m
-MAX_WHEEL_SEPARATION_M = 100.0   # Info.wheel_separation_m in (0, ...], m
+MAX_SPEED_MPS = 100.0  # |v| of Cmd.twist and State.twist, m/s
+MAX_YAW_RATE_RADPS = 1000.0  # |w| of Cmd.twist and State.twist, rad/s
+MAX_WHEEL_SPEED_RADPS = 1000.0  # |State.wheel_speeds|, Info.max_wheel_speed_radps, rad/s
+MAX_POSITION_M = 1.0e6  # |x|, |y| of State.pose, m (theta: |theta| <= pi)
+MAX_TTL_S = 10.0  # Cmd.ttl_s in (0, MAX_TTL_S], s
+MAX_WHEEL_RADIUS_M = 10.0  # Info.wheel_radius_m in (0, MAX_WHEEL_RADIUS_M], m
+MAX_WHEEL_SEPARATION_M = 100.0  # Info.wheel_separation_m in (0, ...], m
 
 #: Known ``State.flags`` (unknown flags are allowed and passed through).
-FLAG_WATCHDOG = "watchdog"     # no fresh command: the agent is stopping / stopped the robot
-FLAG_SATURATED = "saturated"   # a wheel speed set-point was clipped to the motor limit
+FLAG_WATCHDOG = "watchdog"  # no fresh command: the agent is stopping / stopped the robot
+FLAG_SATURATED = "saturated"  # a wheel speed set-point was clipped to the motor limit
 KNOWN_FLAGS = (FLAG_WATCHDOG, FLAG_SATURATED)
 
 # Schema size limits (checked by the codec in both directions).
-MAX_FLAGS = 16            # State.flags entries
-MAX_FLAG_LEN = 32         # characters per flag (1..32)
-MAX_TEXT_LEN = 64         # Info.backend, Info.version, Status.mode, Status.names items
-MAX_SPEC_ENTRIES = 32     # Fault.spec / Info.fault entries
-MAX_SPEC_KEY_LEN = 64     # characters per spec key (1..64)
-MAX_SPEC_STR_LEN = 256    # characters per str spec value
-MAX_STATUS_DIMS = 256     # Status.names / cluster / reference / error length
-MAX_STATUS_ROBOTS = 256   # Status.robots entries
-MAX_ROBOT_ENTRIES = 32    # entries of one Status.robots[<id>] map
-MAX_ROBOT_LIST_LEN = 32   # items of a list value inside a Status.robots[<id>] map
-MAX_ROBOT_STR_LEN = 256   # characters of a str value (or list item) in that map
+MAX_FLAGS = 16  # State.flags entries
+MAX_FLAG_LEN = 32  # characters per flag (1..32)
+MAX_TEXT_LEN = 64  # Info.backend, Info.version, Status.mode, Status.names items
+MAX_SPEC_ENTRIES = 32  # Fault.spec / Info.fault entries
+MAX_SPEC_KEY_LEN = 64  # characters per spec key (1..64)
+MAX_SPEC_STR_LEN = 256  # characters per str spec value
+MAX_STATUS_DIMS = 256  # Status.names / cluster / reference / error length
+MAX_STATUS_ROBOTS = 256  # Status.robots entries
+MAX_ROBOT_ENTRIES = 32  # entries of one Status.robots[<id>] map
+MAX_ROBOT_LIST_LEN = 32  # items of a list value inside a Status.robots[<id>] map
+MAX_ROBOT_STR_LEN = 256  # characters of a str value (or list item) in that map
 
 #: ``Status.robots`` key of the whole-cluster summary entry a coordinator sends when
 #: the cluster is too big for one entry per robot (module docstring); reserved, never a
@@ -118,8 +141,7 @@ MAX_ROBOT_STR_LEN = 256   # characters of a str value (or list item) in that map
 STATUS_SUMMARY_KEY = "_cluster"
 
 
-class State(collections.namedtuple(
-        "State", "id seq t pose twist wheel_speeds cmd_seq flags")):
+class State(collections.namedtuple("State", "id seq t pose twist wheel_speeds cmd_seq flags")):
     """Robot state, agent -> all, on ``cs/<cluster>/robot/<id>/state`` (best effort).
 
     * ``id`` (str): robot id.  ``seq`` (int): state counter.  ``t`` (float, s): agent clock.
@@ -161,9 +183,12 @@ class Cmd(collections.namedtuple("Cmd", "id seq t twist ttl_s")):
     KIND = "cmd"
 
 
-class Info(collections.namedtuple(
-        "Info", "id seq t backend version wheel_radius_m wheel_separation_m "
-                "max_wheel_speed_radps fault")):
+class Info(
+    collections.namedtuple(
+        "Info",
+        "id seq t backend version wheel_radius_m wheel_separation_m max_wheel_speed_radps fault",
+    )
+):
     """Robot description, reply of the ``cs/<cluster>/robot/<id>/info`` queryable.
 
     * ``backend`` (str, 1..64 chars): hardware backend (e.g. ``"ev3dev"``, ``"sim"``).
@@ -191,8 +216,9 @@ class Fault(collections.namedtuple("Fault", "id seq t spec")):
     KIND = "fault"
 
 
-class Status(collections.namedtuple(
-        "Status", "id seq t mode names cluster reference error robots")):
+class Status(
+    collections.namedtuple("Status", "id seq t mode names cluster reference error robots")
+):
     """Cluster status, coordinator -> all, on ``cs/<cluster>/status``.
 
     * ``id`` (str): coordinator id.  ``t`` (float, s): coordinator clock.
@@ -215,7 +241,8 @@ class Status(collections.namedtuple(
 
 #: Message class by wire ``kind``.
 MESSAGE_TYPES = collections.OrderedDict(
-    (cls.KIND, cls) for cls in (State, Cmd, Info, Fault, Status))
+    (cls.KIND, cls) for cls in (State, Cmd, Info, Fault, Status)
+)
 
 #: All wire kinds, in a fixed order.
 KINDS = tuple(MESSAGE_TYPES)

@@ -53,8 +53,16 @@ _CHANNELS = dict((code, name) for name, code in CHANNEL_CODES.items())
 _HEADER = struct.Struct(">2sBcBQB")
 MAX_DATAGRAM_BYTES = 65507
 
-__all__ = ["FrameAuth", "FrameError", "GATEWAY", "ROBOT", "KEY_BYTES", "format_key", "load_key",
-           "peek_robot_id"]
+__all__ = [
+    "FrameAuth",
+    "FrameError",
+    "GATEWAY",
+    "ROBOT",
+    "KEY_BYTES",
+    "format_key",
+    "load_key",
+    "peek_robot_id",
+]
 
 
 def format_key(key):
@@ -67,6 +75,7 @@ def format_key(key):
 def load_key(path):
     """Read a key file written by ``cluster keys new``; ConfigError naming the file if bad."""
     from protocol.errors import ConfigError
+
     try:
         with open(path) as handle:
             text = handle.read().strip()
@@ -77,8 +86,9 @@ def load_key(path):
     except ValueError:
         key = b""
     if len(key) != KEY_BYTES:
-        raise ConfigError("key file %s must hold %d hex digits (cluster keys new)"
-                          % (path, 2 * KEY_BYTES))
+        raise ConfigError(
+            "key file %s must hold %d hex digits (cluster keys new)" % (path, 2 * KEY_BYTES)
+        )
     return key
 
 
@@ -92,11 +102,11 @@ class FrameError(DecodeError):
 
 def peek_robot_id(datagram):
     """The robot id a datagram claims (unauthenticated: only to pick the key), or None."""
-    data = bytes(datagram[:_HEADER.size + 32])
+    data = bytes(datagram[: _HEADER.size + 32])
     if len(data) < _HEADER.size or data[:2] != MAGIC:
         return None
     id_len = data[_HEADER.size - 1]
-    raw = data[_HEADER.size:_HEADER.size + id_len]
+    raw = data[_HEADER.size : _HEADER.size + id_len]
     if len(raw) != id_len:
         return None
     try:
@@ -186,7 +196,7 @@ class FrameAuth(object):
         # authenticated from here on: the checks below catch misuse, not forgery
         if role != self.peer_role:
             raise FrameError("role", "frame from a %r, expected %r" % (role, self.peer_role))
-        if data[_HEADER.size:id_end] != self._id_bytes:
+        if data[_HEADER.size : id_end] != self._id_bytes:
             raise FrameError("robot", "frame for another robot id")
         channel = _CHANNELS.get(code)
         if channel is None:

@@ -36,7 +36,7 @@ MAX_DATAGRAM_BYTES = 65535
 
 def parse_udp_endpoint(text):
     """``"udp://HOST:PORT"`` or ``"HOST:PORT"`` -> ``(host, port)``; ValueError otherwise."""
-    rest = text[len("udp://"):] if text.startswith("udp://") else text
+    rest = text[len("udp://") :] if text.startswith("udp://") else text
     host, sep, port = rest.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError("expected udp://HOST:PORT, got %r" % (text,))
@@ -50,8 +50,16 @@ class UdpAgentLink(AgentLink):
     ``(host, port)`` (default: any address, a free port).
     """
 
-    def __init__(self, robot_id, gateway, key, bind=("0.0.0.0", 0), info_period_s=1.0,
-                 presence_timeout_s=1.0, first_seq=None):
+    def __init__(
+        self,
+        robot_id,
+        gateway,
+        key,
+        bind=("0.0.0.0", 0),
+        info_period_s=1.0,
+        presence_timeout_s=1.0,
+        first_seq=None,
+    ):
         self.robot_id = robot_id
         self.auth = FrameAuth(key, ROBOT, robot_id, first_seq=first_seq)
         self.gateway = (socket.gethostbyname(gateway[0]), int(gateway[1]))
@@ -90,8 +98,9 @@ class UdpAgentLink(AgentLink):
             # the refusal may be of an earlier datagram, the info among them: send it again
             # with the next frame, not a period later
             self._info_due_s = None
-            raise LinkError("UDP send to %s:%d failed: %s"
-                            % (self.gateway[0], self.gateway[1], exc)) from exc
+            raise LinkError(
+                "UDP send to %s:%d failed: %s" % (self.gateway[0], self.gateway[1], exc)
+            ) from exc
         self.sent += 1
 
     def send(self, channel, payload, now_s):

@@ -145,14 +145,23 @@ class _Presence:
 class ZenohAgentLink(AgentLink):
     """Agent side over zenoh.  ``router`` is the endpoint, e.g. ``tcp/127.0.0.1:7447``."""
 
-    def __init__(self, robot_id, cluster=keys.DEFAULT_CLUSTER, router="tcp/127.0.0.1:7447",
-                 lease_ms=1000, session=None, zenoh_extra=None, wake=False):
+    def __init__(
+        self,
+        robot_id,
+        cluster=keys.DEFAULT_CLUSTER,
+        router="tcp/127.0.0.1:7447",
+        lease_ms=1000,
+        session=None,
+        zenoh_extra=None,
+        wake=False,
+    ):
         self.robot_id = keys.validate_id(robot_id)
         self.cluster = keys.validate_id(cluster, "cluster name")
         self._own_session = session is None
         if session is None:
-            session = open_session(make_config("client", connect=[router], lease_ms=lease_ms,
-                                               extra=zenoh_extra))
+            session = open_session(
+                make_config("client", connect=[router], lease_ms=lease_ms, extra=zenoh_extra)
+            )
         self.session = session
         self._inbox = _Inbox()
         if wake:  # the real-time loop sleeps until a frame arrives (agents.runtime)
@@ -162,25 +171,35 @@ class ZenohAgentLink(AgentLink):
         self._coordinator = _Presence()
         try:
             self._state_pub = session.declare_publisher(
-                keys.state_key(cluster, robot_id), congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.REAL_TIME, express=True,
-                reliability=zenoh.Reliability.BEST_EFFORT)
+                keys.state_key(cluster, robot_id),
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.REAL_TIME,
+                express=True,
+                reliability=zenoh.Reliability.BEST_EFFORT,
+            )
             self._truth_pub = session.declare_publisher(
-                keys.truth_key(cluster, robot_id), congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.DATA, express=True,
-                reliability=zenoh.Reliability.BEST_EFFORT)
+                keys.truth_key(cluster, robot_id),
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA,
+                express=True,
+                reliability=zenoh.Reliability.BEST_EFFORT,
+            )
             self._subs = [
-                session.declare_subscriber(keys.cmd_key(cluster, robot_id),
-                                           lambda s: self._inbox.put((CMD, s.payload.to_bytes()))),
-                session.declare_subscriber(keys.fault_key(cluster, robot_id),
-                                           lambda s: self._inbox.put((FAULT,
-                                                                      s.payload.to_bytes()))),
-                session.liveliness().declare_subscriber(keys.coordinator_alive_key(cluster),
-                                                        self._coordinator.on_sample,
-                                                        history=True),
+                session.declare_subscriber(
+                    keys.cmd_key(cluster, robot_id),
+                    lambda s: self._inbox.put((CMD, s.payload.to_bytes())),
+                ),
+                session.declare_subscriber(
+                    keys.fault_key(cluster, robot_id),
+                    lambda s: self._inbox.put((FAULT, s.payload.to_bytes())),
+                ),
+                session.liveliness().declare_subscriber(
+                    keys.coordinator_alive_key(cluster), self._coordinator.on_sample, history=True
+                ),
             ]
-            self._queryable = session.declare_queryable(keys.info_key(cluster, robot_id),
-                                                        self._on_info_query)
+            self._queryable = session.declare_queryable(
+                keys.info_key(cluster, robot_id), self._on_info_query
+            )
             self._token = session.liveliness().declare_token(keys.alive_key(cluster, robot_id))
         except zenoh.ZError as exc:
             self.close()
@@ -194,8 +213,7 @@ class ZenohAgentLink(AgentLink):
     def send(self, channel, payload, now_s):
         if self._closed:
             raise LinkError("link of %s is closed" % self.robot_id)
-        pub = self._state_pub if channel == STATE else self._truth_pub if channel == TRUTH \
-            else None
+        pub = self._state_pub if channel == STATE else self._truth_pub if channel == TRUTH else None
         if pub is None:
             raise ValueError("an agent cannot send on channel %r" % (channel,))
         try:
@@ -228,8 +246,10 @@ class ZenohAgentLink(AgentLink):
             return
         # a shared session lives on (the gateway's): withdraw this robot's declarations,
         # its liveliness token first, so the coordinator sees the robot leave
-        entities = [getattr(self, name, None) for name in ("_token", "_queryable",
-                                                           "_state_pub", "_truth_pub")]
+        entities = [
+            getattr(self, name, None)
+            for name in ("_token", "_queryable", "_state_pub", "_truth_pub")
+        ]
         for entity in entities + list(getattr(self, "_subs", ())):
             if entity is None:
                 continue
@@ -242,8 +262,15 @@ class ZenohAgentLink(AgentLink):
 class ZenohCoordinatorLink(CoordinatorLink):
     """Coordinator side over zenoh for the cluster named ``cluster``."""
 
-    def __init__(self, cluster=keys.DEFAULT_CLUSTER, router="tcp/127.0.0.1:7447",
-                 session=None, announce=True, zenoh_extra=None, wake=False):
+    def __init__(
+        self,
+        cluster=keys.DEFAULT_CLUSTER,
+        router="tcp/127.0.0.1:7447",
+        session=None,
+        announce=True,
+        zenoh_extra=None,
+        wake=False,
+    ):
         self.cluster = keys.validate_id(cluster, "cluster name")
         self._own_session = session is None
         if session is None:
@@ -258,25 +285,34 @@ class ZenohCoordinatorLink(CoordinatorLink):
         self._prefix_len = len("cs/%s/robot/" % cluster)
         try:
             self._subs = [
-                session.declare_subscriber(keys.robot_wildcard(cluster, STATE),
-                                           self._on_robot_sample),
-                session.declare_subscriber(keys.robot_wildcard(cluster, TRUTH),
-                                           self._on_robot_sample),
-                session.liveliness().declare_subscriber(keys.robot_wildcard(cluster, "alive"),
-                                                        self._presence.on_sample, history=True),
+                session.declare_subscriber(
+                    keys.robot_wildcard(cluster, STATE), self._on_robot_sample
+                ),
+                session.declare_subscriber(
+                    keys.robot_wildcard(cluster, TRUTH), self._on_robot_sample
+                ),
+                session.liveliness().declare_subscriber(
+                    keys.robot_wildcard(cluster, "alive"), self._presence.on_sample, history=True
+                ),
             ]
             self._status_pub = session.declare_publisher(
-                keys.status_key(cluster), congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.DATA, reliability=zenoh.Reliability.BEST_EFFORT)
-            self._token = (session.liveliness().declare_token(
-                keys.coordinator_alive_key(cluster)) if announce else None)
+                keys.status_key(cluster),
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA,
+                reliability=zenoh.Reliability.BEST_EFFORT,
+            )
+            self._token = (
+                session.liveliness().declare_token(keys.coordinator_alive_key(cluster))
+                if announce
+                else None
+            )
         except zenoh.ZError as exc:
             self.close()
             raise LinkError("zenoh coordinator link for %s: %s" % (cluster, exc)) from exc
 
     def _on_robot_sample(self, sample):
         key = str(sample.key_expr)
-        rest = key[self._prefix_len:]
+        rest = key[self._prefix_len :]
         robot_id, _, channel = rest.partition("/")
         self._inbox.put((robot_id, channel, sample.payload.to_bytes()))
 
@@ -290,12 +326,15 @@ class ZenohCoordinatorLink(CoordinatorLink):
                     pub = self.session.declare_publisher(
                         keys.cmd_key(self.cluster, robot_id),
                         congestion_control=zenoh.CongestionControl.BLOCK,
-                        priority=zenoh.Priority.REAL_TIME, express=True,
-                        reliability=zenoh.Reliability.RELIABLE)
+                        priority=zenoh.Priority.REAL_TIME,
+                        express=True,
+                        reliability=zenoh.Reliability.RELIABLE,
+                    )
                 elif channel == FAULT:
                     pub = self.session.declare_publisher(
                         keys.fault_key(self.cluster, robot_id),
-                        reliability=zenoh.Reliability.RELIABLE)
+                        reliability=zenoh.Reliability.RELIABLE,
+                    )
                 else:
                     raise ValueError("the coordinator cannot send on channel %r" % (channel,))
                 self._cmd_pubs[(robot_id, channel)] = pub
@@ -315,7 +354,7 @@ class ZenohCoordinatorLink(CoordinatorLink):
     def present_robots(self):
         out = set()
         for key in self._presence.snapshot():
-            rest = key[self._prefix_len:]
+            rest = key[self._prefix_len :]
             out.add(rest.partition("/")[0])
         return frozenset(out)
 
@@ -333,9 +372,9 @@ class ZenohCoordinatorLink(CoordinatorLink):
         def on_reply(reply):  # zenoh's thread: only hand the payload to the loop
             if reply.ok is not None:
                 self._inbox.put((robot_id, INFO, reply.ok.payload.to_bytes()))
+
         try:
-            self.session.get(keys.info_key(self.cluster, robot_id), handler=on_reply,
-                             timeout=1.0)
+            self.session.get(keys.info_key(self.cluster, robot_id), handler=on_reply, timeout=1.0)
         except zenoh.ZError as exc:
             raise LinkError("requesting info of %s: %s" % (robot_id, exc)) from exc
 

@@ -63,17 +63,23 @@ class Ev3FsRobot:
         for name, port in _PORTS:
             d = os.path.join(root, "tacho-motor", name)
             os.makedirs(d, exist_ok=True)
-            for attr, value in (("address", "ev3-ports:" + port), ("driver_name",
-                                "lego-ev3-l-motor"), ("count_per_rot", "360"),
-                                ("command", ""), ("stop_action", "coast"),
-                                ("polarity", "normal")):
+            for attr, value in (
+                ("address", "ev3-ports:" + port),
+                ("driver_name", "lego-ev3-l-motor"),
+                ("count_per_rot", "360"),
+                ("command", ""),
+                ("stop_action", "coast"),
+                ("polarity", "normal"),
+            ):
                 _write(os.path.join(d, attr), value)
-            self.files.append({
-                "position": _HotFile(os.path.join(d, "position"), 0),
-                "speed": _HotFile(os.path.join(d, "speed"), 0),
-                "duty": _HotFile(os.path.join(d, "duty_cycle_sp"), 0),
-                "command": os.path.join(d, "command"),
-            })
+            self.files.append(
+                {
+                    "position": _HotFile(os.path.join(d, "position"), 0),
+                    "speed": _HotFile(os.path.join(d, "speed"), 0),
+                    "duty": _HotFile(os.path.join(d, "duty_cycle_sp"), 0),
+                    "command": os.path.join(d, "command"),
+                }
+            )
 
     def _duty(self, files) -> float:
         with open(files["command"]) as fh:
@@ -88,8 +94,10 @@ class Ev3FsRobot:
         reading = self.backend.read(now_s)
         self.backend.write(self._duty(self.files[0]), self._duty(self.files[1]))
         deg = 180.0 / math.pi
-        for files, angle, speed in ((self.files[0], reading.left_rad, reading.left_radps),
-                                    (self.files[1], reading.right_rad, reading.right_radps)):
+        for files, angle, speed in (
+            (self.files[0], reading.left_rad, reading.left_radps),
+            (self.files[1], reading.right_rad, reading.right_radps),
+        ):
             files["position"].put(int(round(angle * deg)))
             files["speed"].put(int(round(speed * deg)))
 

@@ -427,12 +427,12 @@ def _span_table(c: tuple, span_s: float, damp_left: float, damp_right: float):
     return (span_s, l1, l2, v11, v12, v21, v22, w11, w12, w21, w22, e1, e2, i1, i2, tuple(nodes))
 
 
-
 def _span_min(const: float, a: float, b: float, e1: float, e2: float) -> float:
     """A lower bound of ``const + a e^{lambda_1 t} + b e^{lambda_2 t}`` for ``t`` in
     ``[0, T]`` (both ``lambda < 0``; ``e1``, ``e2`` = ``e^{lambda_k T}``): each mode term is
     monotonic, so it lies between its value at 0 and at ``T``."""
     return const + (a if a < 0.0 else a * e1) + (b if b < 0.0 else b * e2)
+
 
 class RobotPlant:
     """A simulated robot advanced in fixed steps of ``params.step_s`` (RK4, or closed form).
@@ -632,17 +632,33 @@ class RobotPlant:
         z1 = w11 * el + w12 * er
         z2 = w21 * el + w22 * er
         # the wheels stay out of the friction band: sigma_i omega_i(t) >= thr on the span
-        if _span_min(ql * ss_l, ql * v11 * z1, ql * v12 * z2, e1, e2) < thr or \
-                _span_min(qr * ss_r, qr * v21 * z1, qr * v22 * z2, e1, e2) < thr:
+        if (
+            _span_min(ql * ss_l, ql * v11 * z1, ql * v12 * z2, e1, e2) < thr
+            or _span_min(qr * ss_r, qr * v21 * z1, qr * v22 * z2, e1, e2) < thr
+        ):
             return False
         if not self._rigid:
             # transmitted torque u - fric sigma - d omega - J_m omega_dot keeps its side s:
             # = roll sigma - sum_k (d + J_m lambda_k) V_ik z_k e^{lambda_k t}
             sl, sr = self.contact
-            if _span_min(sl * roll * ql, -sl * (dl + jm * l1) * v11 * z1,
-                         -sl * (dl + jm * l2) * v12 * z2, e1, e2) <= 0.0 or \
-                    _span_min(sr * roll * qr, -sr * (dr + jm * l1) * v21 * z1,
-                              -sr * (dr + jm * l2) * v22 * z2, e1, e2) <= 0.0:
+            if (
+                _span_min(
+                    sl * roll * ql,
+                    -sl * (dl + jm * l1) * v11 * z1,
+                    -sl * (dl + jm * l2) * v12 * z2,
+                    e1,
+                    e2,
+                )
+                <= 0.0
+                or _span_min(
+                    sr * roll * qr,
+                    -sr * (dr + jm * l1) * v21 * z1,
+                    -sr * (dr + jm * l2) * v22 * z2,
+                    e1,
+                    e2,
+                )
+                <= 0.0
+            ):
                 return False
         hrl, hrr, rlb, rrb = 0.5 * rl, 0.5 * rr, rl / b, rr / b
         v_ss = hrl * ss_l + hrr * ss_r

@@ -59,10 +59,22 @@ def write_run_figures(result: Any, out_dir: str) -> list[str]:
     ref_positions = np.array(ref_positions)
     for i, rid in enumerate(ids):
         color = "C%d" % i
-        ax.plot(trace.truth[:, i, 0], trace.truth[:, i, 1], "-", color=color, lw=2,
-                label="%s (truth)" % rid)
-        ax.plot(trace.odometry[:, i, 0], trace.odometry[:, i, 1], "--", color=color, lw=1,
-                label="%s (odometry)" % rid)
+        ax.plot(
+            trace.truth[:, i, 0],
+            trace.truth[:, i, 1],
+            "-",
+            color=color,
+            lw=2,
+            label="%s (truth)" % rid,
+        )
+        ax.plot(
+            trace.odometry[:, i, 0],
+            trace.odometry[:, i, 1],
+            "--",
+            color=color,
+            lw=1,
+            label="%s (odometry)" % rid,
+        )
         if len(ref_positions):
             ax.plot(ref_positions[:, i, 0], ref_positions[:, i, 1], ":", color=color, lw=1)
         ax.plot(trace.truth[0, i, 0], trace.truth[0, i, 1], "o", color=color)
@@ -109,8 +121,9 @@ def write_run_figures(result: Any, out_dir: str) -> list[str]:
     _shade(axes[2], scenario)
     for i, rid in enumerate(ids):
         axes[2].plot(trace.t_s, trace.duty[:, i, 0], lw=0.8, color="C%d" % i, label=rid + " left")
-        axes[2].plot(trace.t_s, trace.duty[:, i, 1], lw=0.8, color="C%d" % i, ls="--",
-                     label=rid + " right")
+        axes[2].plot(
+            trace.t_s, trace.duty[:, i, 1], lw=0.8, color="C%d" % i, ls="--", label=rid + " right"
+        )
     axes[2].set_ylabel("duty [%]")
     axes[2].grid(True, alpha=0.3)
     axes[2].set_xlabel("time [s]")

@@ -123,7 +123,10 @@ def cell_seed(base_seed: int, loss: float, delay_s: float) -> int:
 
 
 def formation_errors(
-    t_s: np.ndarray, error: np.ndarray, names: Sequence[str], settle_s: float,
+    t_s: np.ndarray,
+    error: np.ndarray,
+    names: Sequence[str],
+    settle_s: float,
     final_window_s: float,
 ) -> dict[str, dict[str, float | None]]:
     """RMS and final centre, heading and shape errors of one run.
@@ -154,8 +157,14 @@ def formation_errors(
 
 
 def _cell_data(
-    base: Mapping[str, Any], kind: str, loss: float, delay_s: float, duration_s: float,
-    jitter_fraction: float, overrides: Sequence[str], keep_disturbances: bool,
+    base: Mapping[str, Any],
+    kind: str,
+    loss: float,
+    delay_s: float,
+    duration_s: float,
+    jitter_fraction: float,
+    overrides: Sequence[str],
+    keep_disturbances: bool,
     delay_compensation: bool | None = None,
 ) -> dict[str, Any]:
     """The scenario mapping of one cell (see the module docstring).
@@ -244,9 +253,11 @@ def _run_cell(job: tuple) -> dict[str, Any]:
     )
     fin = errors["final"]
     completed = finite
-    diverged = (not completed) or (fin["centre"] or 0.0) > DIVERGED_CENTRE_M or (
-        fin["shape"] or 0.0
-    ) > DIVERGED_SHAPE_M
+    diverged = (
+        (not completed)
+        or (fin["centre"] or 0.0) > DIVERGED_CENTRE_M
+        or (fin["shape"] or 0.0) > DIVERGED_SHAPE_M
+    )
     modes = trace.mode
     cell.update(
         completed=completed,
@@ -272,8 +283,13 @@ def _read_scenario_file(path: str) -> dict[str, Any]:
 
 
 def _check_grid(
-    controllers: Sequence[str], loss: Sequence[float], delay_s: Sequence[float],
-    duration_s: float, settle_s: float, final_window_s: float, jitter_fraction: float,
+    controllers: Sequence[str],
+    loss: Sequence[float],
+    delay_s: Sequence[float],
+    duration_s: float,
+    settle_s: float,
+    final_window_s: float,
+    jitter_fraction: float,
     workers: int,
 ) -> None:
     if not controllers:
@@ -293,8 +309,8 @@ def _check_grid(
                 raise ConfigError("%s values must be finite numbers, got %r" % (name, v))
             if v < 0.0 or (top is not None and v >= top):
                 raise ConfigError(
-                    "%s values must be >= 0%s, got %r" % (name, "" if top is None else
-                                                          " and < %g" % top, v)
+                    "%s values must be >= 0%s, got %r"
+                    % (name, "" if top is None else " and < %g" % top, v)
                 )
         if len(set(values)) != len(values):
             raise ConfigError("%s values must not repeat" % name)
@@ -348,10 +364,10 @@ def run_sweep(
     controllers = tuple(controllers)
     loss = tuple(float(v) for v in loss)
     delay_s = tuple(float(v) for v in delay_s)
-    _check_grid(controllers, loss, delay_s, duration_s, settle_s, final_window_s,
-                jitter_fraction, workers)
-    own_keys = _OWN_KEYS + (
-        ("cluster.delay_compensation",) if compare_delay_compensation else ())
+    _check_grid(
+        controllers, loss, delay_s, duration_s, settle_s, final_window_s, jitter_fraction, workers
+    )
+    own_keys = _OWN_KEYS + (("cluster.delay_compensation",) if compare_delay_compensation else ())
     for item in overrides:
         path = item.partition("=")[0].strip()
         for own in own_keys:
@@ -360,25 +376,39 @@ def run_sweep(
                     "--set %r: the sweep sets %s itself (use its options)" % (item, own)
                 )
     base = _read_scenario_file(scenario_path)
-    compensations: tuple[bool | None, ...] = (False, True) if compare_delay_compensation \
-        else (None,)
+    compensations: tuple[bool | None, ...] = (
+        (False, True) if compare_delay_compensation else (None,)
+    )
     jobs = []
     effective = set()
     for kind in controllers:
         for comp in compensations:
             for p in loss:
                 for d in delay_s:
-                    data = _cell_data(base, kind, p, d, duration_s, jitter_fraction, overrides,
-                                      keep_disturbances, comp)
+                    data = _cell_data(
+                        base,
+                        kind,
+                        p,
+                        d,
+                        duration_s,
+                        jitter_fraction,
+                        overrides,
+                        keep_disturbances,
+                        comp,
+                    )
                     try:
                         scenario = parse_scenario(data, source=scenario_path)
                     except ConfigError as exc:
                         raise ConfigError(
-                            "cell %s, loss %g, delay %g s: %s" % (kind, p, d, exc)) from exc
-                    effective.add((getattr(scenario, "delay_compensation", None),
-                                   getattr(scenario, "degraded_mode", None)))
-                    jobs.append((data, kind, p, d, jitter_fraction * d, settle_s,
-                                 final_window_s))
+                            "cell %s, loss %g, delay %g s: %s" % (kind, p, d, exc)
+                        ) from exc
+                    effective.add(
+                        (
+                            getattr(scenario, "delay_compensation", None),
+                            getattr(scenario, "degraded_mode", None),
+                        )
+                    )
+                    jobs.append((data, kind, p, d, jitter_fraction * d, settle_s, final_window_s))
     code = code_state()  # before the workers import the code
     started = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     wall_start = time.perf_counter()
@@ -397,7 +427,8 @@ def run_sweep(
                     progress(cell, len(cells), len(jobs))
     config = {
         "scenario": os.path.relpath(scenario_path, _ROOT)
-        if os.path.abspath(scenario_path).startswith(_ROOT + os.sep) else scenario_path,
+        if os.path.abspath(scenario_path).startswith(_ROOT + os.sep)
+        else scenario_path,
         "scenario_name": base.get("name", os.path.splitext(os.path.basename(scenario_path))[0]),
         "base_seed": int(base.get("seed", 0)),
         "controllers": list(controllers),
@@ -440,17 +471,18 @@ def code_state() -> dict[str, Any]:
     ``sim/`` that differ from HEAD (read-only ``git rev-parse`` / ``git diff --name-only``);
     both None when git is not available.
     """
+
     def git(*args: str) -> str | None:
         try:
-            done = subprocess.run(["git", *args], cwd=_ROOT, capture_output=True, text=True,
-                                  timeout=20)
+            done = subprocess.run(
+                ["git", *args], cwd=_ROOT, capture_output=True, text=True, timeout=20
+            )
         except (OSError, subprocess.SubprocessError):
             return None
         return done.stdout if done.returncode == 0 else None
 
     head = git("rev-parse", "HEAD")
-    changed = git("diff", "--name-only", "HEAD", "--", "protocol", "agents", "coordinator",
-                  "sim")
+    changed = git("diff", "--name-only", "HEAD", "--", "protocol", "agents", "coordinator", "sim")
     return {
         "commit": head.strip() if head else None,
         "uncommitted": None if changed is None else sorted(changed.split()),
@@ -482,19 +514,25 @@ def _variants(sweep: Mapping[str, Any]) -> list[tuple[str, bool | None]]:
 
 
 def _cells_of(sweep: Mapping[str, Any], kind: str, comp: bool | None) -> list[dict]:
-    return [c for c in sweep["cells"] if c["controller"] == kind
-            and (comp is None or c.get("delay_compensation") == comp)]
+    return [
+        c
+        for c in sweep["cells"]
+        if c["controller"] == kind and (comp is None or c.get("delay_compensation") == comp)
+    ]
 
 
-def _find(sweep: Mapping[str, Any], kind: str, comp: bool | None, loss: float,
-          delay_s: float) -> dict:
-    (cell,) = [c for c in _cells_of(sweep, kind, comp)
-               if c["loss"] == loss and c["delay_s"] == delay_s]
+def _find(
+    sweep: Mapping[str, Any], kind: str, comp: bool | None, loss: float, delay_s: float
+) -> dict:
+    (cell,) = [
+        c for c in _cells_of(sweep, kind, comp) if c["loss"] == loss and c["delay_s"] == delay_s
+    ]
     return cell
 
 
-def _grid(sweep: Mapping[str, Any], kind: str, error: str, stat: str,
-          comp: bool | None = None) -> np.ndarray:
+def _grid(
+    sweep: Mapping[str, Any], kind: str, error: str, stat: str, comp: bool | None = None
+) -> np.ndarray:
     """(n_loss, n_delay) array of one statistic of one controller (NaN where None)."""
     cfg = sweep["config"]
     out = np.full((len(cfg["loss"]), len(cfg["delay_s"])), np.nan)
@@ -548,8 +586,11 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
     norms = {}
     for error, stat, _title, factor, _unit in _PANELS:
         values = np.concatenate(
-            [_grid(sweep, k, error, stat, comp).ravel() * factor
-             for k in kinds for _, comp in variants]
+            [
+                _grid(sweep, k, error, stat, comp).ravel() * factor
+                for k in kinds
+                for _, comp in variants
+            ]
         )
         values = values[np.isfinite(values) & (values > 0)]
         lo = float(values.min()) if len(values) else 1e-3
@@ -563,26 +604,36 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
                 grid = _grid(sweep, kind, error, stat, comp) * factor
                 norm = norms[(error, stat)]
                 shown = np.where(np.isfinite(grid), np.maximum(grid, norm.vmin), np.nan)
-                image = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis",
-                                  norm=norm)
+                image = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis", norm=norm)
                 for i in range(grid.shape[0]):
                     for j in range(grid.shape[1]):
                         value = grid[i, j]
                         shade = norm(max(value, norm.vmin)) if math.isfinite(value) else 0.0
-                        ax.text(j, i, _fmt_number(value), ha="center", va="center",
-                                fontsize=8, color="black" if shade > 0.6 else "white")
+                        ax.text(
+                            j,
+                            i,
+                            _fmt_number(value),
+                            ha="center",
+                            va="center",
+                            fontsize=8,
+                            color="black" if shade > 0.6 else "white",
+                        )
                 ax.set_xticks(range(len(delay_ms)), ["%g" % d for d in delay_ms])
                 ax.set_yticks(range(len(loss_pct)), ["%g" % p for p in loss_pct])
-                ax.set_xlabel("one-way delay [ms] (jitter %g %%)"
-                              % (100 * cfg["jitter_fraction"]))
+                ax.set_xlabel("one-way delay [ms] (jitter %g %%)" % (100 * cfg["jitter_fraction"]))
                 ax.set_ylabel("loss [%]")
                 ax.set_title("%s [%s]" % (title, unit), fontsize=9)
                 fig.colorbar(image, ax=ax, shrink=0.85)
             fig.suptitle(
                 "%s%s, velocity actuation: faults on both directions of every link, %g s runs "
                 "(RMS after %g s, final = last %g s)"
-                % (kind, ", delay " + label if label else "", cfg["duration_s"],
-                   cfg["settle_s"], cfg["final_window_s"]),
+                % (
+                    kind,
+                    ", delay " + label if label else "",
+                    cfg["duration_s"],
+                    cfg["settle_s"],
+                    cfg["final_window_s"],
+                ),
                 fontsize=10,
             )
             fig.tight_layout()
@@ -591,18 +642,31 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
             plt.close(fig)
             paths.append(path)
 
-    fig, axes = plt.subplots(2, len(loss_pct), figsize=(3.2 * len(loss_pct) + 1, 6.5),
-                             sharex=True, sharey="row", squeeze=False)
-    for row, (error, label) in enumerate((("shape", "RMS |e_d_c| [mm]"),
-                                          ("centre", "RMS centre error [mm]"))):
+    fig, axes = plt.subplots(
+        2,
+        len(loss_pct),
+        figsize=(3.2 * len(loss_pct) + 1, 6.5),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+    )
+    for row, (error, label) in enumerate(
+        (("shape", "RMS |e_d_c| [mm]"), ("centre", "RMS centre error [mm]"))
+    ):
         for col, p in enumerate(loss_pct):
             ax = axes[row, col]
             for k, kind in enumerate(kinds):
                 for _label, comp in variants:
                     grid = _grid(sweep, kind, error, "rms", comp) * 1e3
-                    ax.plot(delay_ms, grid[col], "o-" if comp is not False else "o--", ms=3,
-                            lw=1.2 if comp is not False else 0.9, color="C%d" % k,
-                            label=kind if comp is not False else None)
+                    ax.plot(
+                        delay_ms,
+                        grid[col],
+                        "o-" if comp is not False else "o--",
+                        ms=3,
+                        lw=1.2 if comp is not False else 0.9,
+                        color="C%d" % k,
+                        label=kind if comp is not False else None,
+                    )
             ax.set_yscale("log")
             ax.grid(True, which="both", alpha=0.3)
             if row == 0:
@@ -612,12 +676,15 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
             if col == 0:
                 ax.set_ylabel(label)
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="center right", fontsize=8, title="controller",
-               title_fontsize=8)
+    fig.legend(
+        handles, labels, loc="center right", fontsize=8, title="controller", title_fontsize=8
+    )
     compared = len(variants) > 1
-    fig.suptitle("RMS formation error after %g s against delay, per loss (log scale)%s"
-                 % (cfg["settle_s"], "; solid: delay compensation on, dashed: off"
-                    if compared else ""), fontsize=10)
+    fig.suptitle(
+        "RMS formation error after %g s against delay, per loss (log scale)%s"
+        % (cfg["settle_s"], "; solid: delay compensation on, dashed: off" if compared else ""),
+        fontsize=10,
+    )
     fig.tight_layout(rect=(0, 0, 0.92, 1))
     path = os.path.join(out_dir, "summary.png")
     fig.savefig(path, dpi=90)
@@ -652,7 +719,10 @@ def _machine() -> str:
     except (OSError, subprocess.SubprocessError):
         pass
     return "%s, %d CPUs (`os.cpu_count()`), Linux %s; Python %s, numpy %s" % (
-        model, os.cpu_count() or 0, platform.release(), platform.python_version(),
+        model,
+        os.cpu_count() or 0,
+        platform.release(),
+        platform.python_version(),
         np.__version__,
     )
 
@@ -660,8 +730,9 @@ def _machine() -> str:
 def _table(sweep: Mapping[str, Any], error: str, stat: str, factor: float) -> list[str]:
     cfg = sweep["config"]
     variants = _variants(sweep)
-    head = "| controller | loss | " + " | ".join(
-        "%g ms" % (1000 * d) for d in cfg["delay_s"]) + " |"
+    head = (
+        "| controller | loss | " + " | ".join("%g ms" % (1000 * d) for d in cfg["delay_s"]) + " |"
+    )
     lines = [head, "| --- | ---: |" + " ---: |" * len(cfg["delay_s"])]
     for kind in cfg["controllers"]:
         for p in cfg["loss"]:
@@ -682,19 +753,28 @@ def _code_lines(code: Mapping[str, Any] | None) -> list[str]:
     if not code or not code.get("commit"):
         return []
     changed = code.get("uncommitted") or []
-    return ["* Code: commit `%s`%s." % (
-        code["commit"][:12],
-        "" if not changed else " with uncommitted changes in %s (the numbers belong to that "
-        "working tree)" % ", ".join("`%s`" % p for p in changed))]
+    return [
+        "* Code: commit `%s`%s."
+        % (
+            code["commit"][:12],
+            ""
+            if not changed
+            else " with uncommitted changes in %s (the numbers belong to that "
+            "working tree)" % ", ".join("`%s`" % p for p in changed),
+        )
+    ]
 
 
-def _range_table(sweep: Mapping[str, Any], value: Callable[[dict], float | None], fmt: str,
-                 what: str) -> list[str]:
+def _range_table(
+    sweep: Mapping[str, Any], value: Callable[[dict], float | None], fmt: str, what: str
+) -> list[str]:
     """Markdown table (loss x delay) of the min-max of ``value(cell)`` over every controller
     (and compensation setting) of each (loss, delay) cell."""
     cfg = sweep["config"]
-    lines = ["| %s | " % what + " | ".join("%g ms" % (1000 * d) for d in cfg["delay_s"]) + " |",
-             "| ---: |" + " ---: |" * len(cfg["delay_s"])]
+    lines = [
+        "| %s | " % what + " | ".join("%g ms" % (1000 * d) for d in cfg["delay_s"]) + " |",
+        "| ---: |" + " ---: |" * len(cfg["delay_s"]),
+    ]
     for p in cfg["loss"]:
         row = []
         for d in cfg["delay_s"]:
@@ -710,8 +790,14 @@ def _range_table(sweep: Mapping[str, Any], value: Callable[[dict], float | None]
     return lines
 
 
-def _section(sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str],
-             command: str, json_path: str | None, notes: str) -> str:
+def _section(
+    sweep: Mapping[str, Any],
+    doc_path: str,
+    figure_paths: Sequence[str],
+    command: str,
+    json_path: str | None,
+    notes: str,
+) -> str:
     cfg = sweep["config"]
     cells = sweep["cells"]
     variants = _variants(sweep)
@@ -719,26 +805,33 @@ def _section(sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str
     coordinator = cfg.get("coordinator", {})
     degraded_mode = coordinator.get("degraded_mode")
     now = sweep.get("date_utc") or datetime.datetime.now(datetime.timezone.utc).strftime(
-        "%Y-%m-%d %H:%M UTC")
+        "%Y-%m-%d %H:%M UTC"
+    )
     rel = lambda p: os.path.relpath(p, os.path.dirname(os.path.abspath(doc_path)))  # noqa: E731
     n_diverged = sum(1 for c in cells if c["diverged"])
     n_failed = sum(1 for c in cells if not c["completed"])
     trips = sum(c["watchdog_trips_total"] or 0 for c in cells)
     worst_degraded = max((c["degraded_fraction"] or 0.0) for c in cells)
     if compared:
-        comp_text = ("every cell runs twice, with the coordinator's delay compensation "
-                     "(`[cluster].delay_compensation`) **off and on**, on the same seed")
+        comp_text = (
+            "every cell runs twice, with the coordinator's delay compensation "
+            "(`[cluster].delay_compensation`) **off and on**, on the same seed"
+        )
     else:
         comp_text = "the coordinator's delay compensation: %s" % {
-            True: "on", False: "off", None: "not in this coordinator"}.get(
-            coordinator.get("delay_compensation"), str(coordinator.get("delay_compensation")))
-    not_ok = ("a robot not ok (no state for more than `state_timeout_s` = 0.3 s, or another "
-              "reason the coordinator logs; `coordinator/runtime.py`)")
+            True: "on",
+            False: "off",
+            None: "not in this coordinator",
+        }.get(coordinator.get("delay_compensation"), str(coordinator.get("delay_compensation")))
+    not_ok = (
+        "a robot not ok (no state for more than `state_timeout_s` = 0.3 s, or another "
+        "reason the coordinator logs; `coordinator/runtime.py`)"
+    )
     degraded_text = {
         "hold": "%s: the reference clock paused and the ok robots holding the formation "
-                "(`degraded_mode = \"hold\"`)",
+        '(`degraded_mode = "hold"`)',
         "stop": "%s: the reference clock paused and every robot commanded to stop "
-                "(`degraded_mode = \"stop\"`)",
+        '(`degraded_mode = "stop"`)',
     }.get(degraded_mode, "%s: the reference clock paused") % not_ok
     lines = [
         SECTION_TITLE,
@@ -748,13 +841,24 @@ def _section(sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str
         "",
         "* Command: `%s`" % command,
         "* Date: %s; machine: %s; %d worker processes (spawn); wall time of the sweep "
-        "%.0f s for %d runs." % (now, sweep.get("machine") or _machine(), cfg["workers"],
-                                 sweep["wall_time_s"], len(cells)),
+        "%.0f s for %d runs."
+        % (
+            now,
+            sweep.get("machine") or _machine(),
+            cfg["workers"],
+            sweep["wall_time_s"],
+            len(cells),
+        ),
         *_code_lines(sweep.get("code")),
-        *(["* Data: [`%s`](%s) (every cell: errors, watchdog trips, degraded fraction, "
-           "network counters, peak commands, saturation, seed)."
-           % (os.path.basename(json_path), rel(json_path))]
-          if json_path else []),
+        *(
+            [
+                "* Data: [`%s`](%s) (every cell: errors, watchdog trips, degraded fraction, "
+                "network counters, peak commands, saturation, seed)."
+                % (os.path.basename(json_path), rel(json_path))
+            ]
+            if json_path
+            else []
+        ),
         "",
         "### Set-up",
         "",
@@ -762,11 +866,15 @@ def _section(sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str
         "Q_c = π/2, d_c = 0.25 m, robots starting at (0.2, 0, π/2) and (0, 0, π/2)), "
         "%g s simulated per run, simulated EV3 robots (motors, 3° gear play, 1° encoders, "
         "1 kHz physics), agents at 100 Hz (states published at 40 Hz), coordinator at "
-        "40 Hz. The scenario's own fault window %s." % (
-            cfg["scenario"], cfg["duration_s"],
-            "is replaced and its push kept" if cfg["keep_disturbances"]
-            else "and push are removed: the network is the only thing varied"),
-        "* Controllers %s, all with `actuation = \"velocity\"`: commands travel over the "
+        "40 Hz. The scenario's own fault window %s."
+        % (
+            cfg["scenario"],
+            cfg["duration_s"],
+            "is replaced and its push kept"
+            if cfg["keep_disturbances"]
+            else "and push are removed: the network is the only thing varied",
+        ),
+        '* Controllers %s, all with `actuation = "velocity"`: commands travel over the '
         "faulty links as twists to the agents' wheel PIDs, as on live agents (`smc`, `asmc`, "
         "`fasmc` through the thesis's integrator filter, gain 1); default gains."
         % ", ".join("`%s`" % k for k in cfg["controllers"]),
@@ -774,18 +882,25 @@ def _section(sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str
         "independent loss with probability %s; one-way delay %s ms with uniform jitter "
         "±%g %% of the delay (the fault layer never lets jitter reorder frames). Both "
         "directions are delayed, so a robot state reaches the coordinator one delay late "
-        "and the command computed from it reaches the wheels another delay later." % (
+        "and the command computed from it reaches the wheels another delay later."
+        % (
             ", ".join("%g %%" % (100 * p) for p in cfg["loss"]),
             ", ".join("%g" % (1000 * d) for d in cfg["delay_s"]),
-            100 * cfg["jitter_fraction"]),
+            100 * cfg["jitter_fraction"],
+        ),
         "* Coordinator: %s." % comp_text,
-        "* Seeds: one per (loss, delay) cell, a CRC32 of `\"<base seed>-<loss>-<delay>\"` "
+        '* Seeds: one per (loss, delay) cell, a CRC32 of `"<base seed>-<loss>-<delay>"` '
         "(`sim.sweep.cell_seed`), the same for every controller%s: every run of a cell "
         "meets the same lost frames. Re-running the command reproduces every number."
         % (" and both compensation settings" if compared else ""),
-        *(["* Overrides on every cell: %s." % ", ".join("`--set %s`" % o
-                                                      for o in cfg["overrides"])]
-          if cfg["overrides"] else []),
+        *(
+            [
+                "* Overrides on every cell: %s."
+                % ", ".join("`--set %s`" % o for o in cfg["overrides"])
+            ]
+            if cfg["overrides"]
+            else []
+        ),
         "",
         "### Definitions",
         "",
@@ -797,11 +912,11 @@ def _section(sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str
         "**shape error** = |e_d_c|, m.",
         "* **RMS** = root mean square over the samples with t ≥ %g s (the first %g s are "
         "the initial formation error closing: d_c starts at 0.1 m and x_c 0.2 m off, which "
-        "is not the network's doing); **final** = mean over the last %g s." % (
-            cfg["settle_s"], cfg["settle_s"], cfg["final_window_s"]),
+        "is not the network's doing); **final** = mean over the last %g s."
+        % (cfg["settle_s"], cfg["settle_s"], cfg["final_window_s"]),
         "* **diverged** (bold in the tables): final centre error > %g m or final shape error "
-        "> %g m, or a run that did not complete (an exception or a non-finite error)." % (
-            cfg["diverged_centre_m"], cfg["diverged_shape_m"]),
+        "> %g m, or a run that did not complete (an exception or a non-finite error)."
+        % (cfg["diverged_centre_m"], cfg["diverged_shape_m"]),
         "* **watchdog trips**: times an agent's command watchdog (0.25 s) stopped its "
         "robot after it had been commanded; **degraded fraction**: the share of coordinator "
         "ticks in degraded mode: %s." % degraded_text,
@@ -809,8 +924,8 @@ def _section(sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str
         "### Results",
         "",
         "%d runs, %d did not complete, %d diverged; %d watchdog trips in all; the largest "
-        "degraded fraction of a cell %.1f %%." % (len(cells), n_failed, n_diverged, trips,
-                                                  100 * worst_degraded),
+        "degraded fraction of a cell %.1f %%."
+        % (len(cells), n_failed, n_diverged, trips, 100 * worst_degraded),
         "",
     ]
     if compared:
@@ -827,39 +942,69 @@ def _section(sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str
     ):
         lines += ["#### %s, %s (rows: loss, columns: one-way delay)" % (title, unit), ""]
         lines += _table(sweep, error, stat, factor) + [""]
-    lines += ["#### Watchdog trips and degraded ticks, all controllers%s (min–max over them; "
-              "rows: loss, columns: one-way delay)" % (
-                  " and both compensation settings" if compared else ""), ""]
+    lines += [
+        "#### Watchdog trips and degraded ticks, all controllers%s (min–max over them; "
+        "rows: loss, columns: one-way delay)"
+        % (" and both compensation settings" if compared else ""),
+        "",
+    ]
     lines += _range_table(sweep, lambda c: c["watchdog_trips_total"], "%d", "watchdog trips")
     lines += [""]
-    lines += _range_table(sweep, lambda c: None if c["degraded_fraction"] is None
-                          else 100 * c["degraded_fraction"], "%.2f", "degraded ticks, %")
+    lines += _range_table(
+        sweep,
+        lambda c: None if c["degraded_fraction"] is None else 100 * c["degraded_fraction"],
+        "%.2f",
+        "degraded ticks, %",
+    )
     lines += [""]
     failed = [c for c in cells if not c["completed"]]
     if failed:
         lines += ["Runs that did not complete:", ""]
-        lines += ["* %s, compensation %s, loss %g %%, delay %g ms: %s" % (
-            c["controller"], {True: "on", False: "off"}.get(c.get("delay_compensation"), "—"),
-            100 * c["loss"], 1000 * c["delay_s"], c["error"]) for c in failed]
+        lines += [
+            "* %s, compensation %s, loss %g %%, delay %g ms: %s"
+            % (
+                c["controller"],
+                {True: "on", False: "off"}.get(c.get("delay_compensation"), "—"),
+                100 * c["loss"],
+                1000 * c["delay_s"],
+                c["error"],
+            )
+            for c in failed
+        ]
         lines += [""]
     if any(name.startswith("heatmap-") for name in figures):
-        lines += ["#### Heatmaps per controller", "",
-                  "One logarithmic colour scale per panel, shared by every controller%s; the "
-                  "numbers are written in the cells." % (
-                      " and both compensation settings" if compared else ""), ""]
+        lines += [
+            "#### Heatmaps per controller",
+            "",
+            "One logarithmic colour scale per panel, shared by every controller%s; the "
+            "numbers are written in the cells."
+            % (" and both compensation settings" if compared else ""),
+            "",
+        ]
         for kind in cfg["controllers"]:
             for label, comp in variants:
                 name = _heatmap_name(kind, comp)
                 if name in figures:
-                    lines += ["![%s%s](%s)" % (kind, ", " + label if label else "",
-                                               rel(figures[name])), ""]
-    lines += ["### What the numbers show", "", NOTES_BEGIN, notes.strip() or
-              "(to be written after looking at the numbers)", NOTES_END, ""]
+                    lines += [
+                        "![%s%s](%s)" % (kind, ", " + label if label else "", rel(figures[name])),
+                        "",
+                    ]
+    lines += [
+        "### What the numbers show",
+        "",
+        NOTES_BEGIN,
+        notes.strip() or "(to be written after looking at the numbers)",
+        NOTES_END,
+        "",
+    ]
     return "\n".join(lines)
 
 
 def write_doc_section(
-    sweep: Mapping[str, Any], doc_path: str, figure_paths: Sequence[str], command: str,
+    sweep: Mapping[str, Any],
+    doc_path: str,
+    figure_paths: Sequence[str],
+    command: str,
     json_path: str | None = None,
 ) -> None:
     """Write the section "Lockstep sweep: loss and delay" of ``doc_path`` (Markdown).
@@ -884,8 +1029,9 @@ def write_doc_section(
             lines.append("")
             end = start = len(lines)
     else:
-        end = next((i for i in range(start + 1, len(lines))
-                    if lines[i].startswith("## ")), len(lines))
+        end = next(
+            (i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines)
+        )
     old = "\n".join(lines[start:end])
     notes = ""
     if NOTES_BEGIN in old and NOTES_END in old:
@@ -916,41 +1062,87 @@ def _parser() -> argparse.ArgumentParser:
         "run; print one line per cell, optionally write JSON, figures and the section "
         "'Lockstep sweep: loss and delay' of a Markdown document.",
     )
-    parser.add_argument("--scenario", default=DEFAULT_SCENARIO,
-                        help="base scenario file (default: scenarios/line-pd.toml)")
-    parser.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
-                        help="comma-separated controller kinds (default: %(default)s)")
-    parser.add_argument("--loss", default="0,10,20,30,40",
-                        help="comma-separated loss probabilities, %% (default: %(default)s)")
-    parser.add_argument("--delay-ms", default="0,50,100,150,200",
-                        help="comma-separated one-way delays, ms (default: %(default)s)")
-    parser.add_argument("--jitter-fraction", type=float, default=DEFAULT_JITTER_FRACTION,
-                        help="jitter as a fraction of the delay (default: %(default)s)")
-    parser.add_argument("--duration", type=float, default=DEFAULT_DURATION_S,
-                        help="simulated seconds per run (default: %(default)s)")
-    parser.add_argument("--settle", type=float, default=DEFAULT_SETTLE_S,
-                        help="RMS counts samples from this time on, s (default: %(default)s)")
-    parser.add_argument("--final-window", type=float, default=DEFAULT_FINAL_WINDOW_S,
-                        help="final error = mean over the last S seconds (default: %(default)s)")
-    parser.add_argument("--keep-disturbances", action="store_true",
-                        help="keep the base scenario's [[disturbances]] (default: removed)")
-    parser.add_argument("--workers", type=int, default=2,
-                        help="worker processes (default: %(default)s)")
-    parser.add_argument("--compare-delay-compensation", action="store_true",
-                        help="run every cell twice, with the coordinator's "
-                        "[cluster].delay_compensation off and on (same seed)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE",
-                        help="scenario override applied to every cell (repeatable), e.g. "
-                        "cluster.state_timeout_s=0.5")
+    parser.add_argument(
+        "--scenario",
+        default=DEFAULT_SCENARIO,
+        help="base scenario file (default: scenarios/line-pd.toml)",
+    )
+    parser.add_argument(
+        "--controllers",
+        default=",".join(DEFAULT_CONTROLLERS),
+        help="comma-separated controller kinds (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--loss",
+        default="0,10,20,30,40",
+        help="comma-separated loss probabilities, %% (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--delay-ms",
+        default="0,50,100,150,200",
+        help="comma-separated one-way delays, ms (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--jitter-fraction",
+        type=float,
+        default=DEFAULT_JITTER_FRACTION,
+        help="jitter as a fraction of the delay (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=DEFAULT_DURATION_S,
+        help="simulated seconds per run (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=DEFAULT_SETTLE_S,
+        help="RMS counts samples from this time on, s (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--final-window",
+        type=float,
+        default=DEFAULT_FINAL_WINDOW_S,
+        help="final error = mean over the last S seconds (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--keep-disturbances",
+        action="store_true",
+        help="keep the base scenario's [[disturbances]] (default: removed)",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=2, help="worker processes (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--compare-delay-compensation",
+        action="store_true",
+        help="run every cell twice, with the coordinator's "
+        "[cluster].delay_compensation off and on (same seed)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scenario override applied to every cell (repeatable), e.g. "
+        "cluster.state_timeout_s=0.5",
+    )
     parser.add_argument("--json", metavar="OUT.json", help="write the sweep as JSON")
-    parser.add_argument("--from-json", metavar="IN.json",
-                        help="run nothing: read a sweep written by --json and write its "
-                        "--figures and --doc (the document keeps the command stored in it)")
+    parser.add_argument(
+        "--from-json",
+        metavar="IN.json",
+        help="run nothing: read a sweep written by --json and write its "
+        "--figures and --doc (the document keeps the command stored in it)",
+    )
     parser.add_argument("--figures", metavar="DIR", help="write the PNG figures into DIR")
-    parser.add_argument("--doc", metavar="FILE.md",
-                        help="write the section 'Lockstep sweep: loss and delay' of FILE.md "
-                        "(created if missing; needs --figures for the images)")
+    parser.add_argument(
+        "--doc",
+        metavar="FILE.md",
+        help="write the section 'Lockstep sweep: loss and delay' of FILE.md "
+        "(created if missing; needs --figures for the images)",
+    )
     return parser
 
 
@@ -967,8 +1159,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         figures = write_figures(sweep, args.figures) if args.figures else []
         if args.doc:
-            write_doc_section(sweep, args.doc, figures, sweep.get("command", "python -m sim.sweep"),
-                              args.from_json)
+            write_doc_section(
+                sweep,
+                args.doc,
+                figures,
+                sweep.get("command", "python -m sim.sweep"),
+                args.from_json,
+            )
         return 0
     try:
         controllers = [k.strip() for k in args.controllers.split(",") if k.strip()]
@@ -979,20 +1176,42 @@ def main(argv: Sequence[str] | None = None) -> int:
             rms, fin = cell["rms"], cell["final"]
             fmt = lambda v: "   n/a" if v is None else "%6.1f" % (1e3 * v)  # noqa: E731
             comp = {True: " comp on ", False: " comp off", None: ""}[
-                cell.get("delay_compensation") if args.compare_delay_compensation else None]
-            print("[%3d/%d] %-9s%s loss %4.0f%% delay %3.0f ms  rms shape %s centre %s mm  "
-                  "final shape %s centre %s mm  wd %s%s" % (
-                      done, total, cell["controller"], comp, 100 * cell["loss"],
-                      1000 * cell["delay_s"], fmt(rms["shape"]), fmt(rms["centre"]),
-                      fmt(fin["shape"]), fmt(fin["centre"]), cell["watchdog_trips_total"],
-                      "  DIVERGED" if cell["diverged"] else ""), flush=True)
+                cell.get("delay_compensation") if args.compare_delay_compensation else None
+            ]
+            print(
+                "[%3d/%d] %-9s%s loss %4.0f%% delay %3.0f ms  rms shape %s centre %s mm  "
+                "final shape %s centre %s mm  wd %s%s"
+                % (
+                    done,
+                    total,
+                    cell["controller"],
+                    comp,
+                    100 * cell["loss"],
+                    1000 * cell["delay_s"],
+                    fmt(rms["shape"]),
+                    fmt(rms["centre"]),
+                    fmt(fin["shape"]),
+                    fmt(fin["centre"]),
+                    cell["watchdog_trips_total"],
+                    "  DIVERGED" if cell["diverged"] else "",
+                ),
+                flush=True,
+            )
 
         sweep = run_sweep(
-            scenario_path=args.scenario, controllers=controllers, loss=loss, delay_s=delay,
-            duration_s=args.duration, overrides=args.overrides, settle_s=args.settle,
-            final_window_s=args.final_window, jitter_fraction=args.jitter_fraction,
-            keep_disturbances=args.keep_disturbances, workers=args.workers,
-            compare_delay_compensation=args.compare_delay_compensation, progress=progress,
+            scenario_path=args.scenario,
+            controllers=controllers,
+            loss=loss,
+            delay_s=delay,
+            duration_s=args.duration,
+            overrides=args.overrides,
+            settle_s=args.settle,
+            final_window_s=args.final_window,
+            jitter_fraction=args.jitter_fraction,
+            keep_disturbances=args.keep_disturbances,
+            workers=args.workers,
+            compare_delay_compensation=args.compare_delay_compensation,
+            progress=progress,
         )
     except ConfigError as exc:
         print("error: %s" % exc, file=sys.stderr)

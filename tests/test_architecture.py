@@ -56,16 +56,19 @@ def project_files():
             yield package, path
 
 
-@pytest.mark.parametrize("package,path", list(project_files()),
-                         ids=lambda v: str(v.relative_to(ROOT)) if hasattr(v, "relative_to")
-                         else v)
+@pytest.mark.parametrize(
+    "package,path",
+    list(project_files()),
+    ids=lambda v: str(v.relative_to(ROOT)) if hasattr(v, "relative_to") else v,
+)
 def test_module_respects_dependency_direction(package, path):
     assert violations(package, path.read_text()) == set()
 
 
 def test_checker_catches_agents_importing_coordinator():
     assert violations("agents", "from coordinator.cluster import make_cluster\n") == {
-        "coordinator.cluster"}
+        "coordinator.cluster"
+    }
     assert violations("coordinator", "import agents.core\n") == {"agents.core"}
     assert violations("protocol", "def f():\n    import sim.plant\n") == {"sim.plant"}
     assert violations("agents", "import sim\n") == {"sim"}

@@ -15,8 +15,18 @@ import pytest
 from clusterspace.cli import build_parser
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CONTROLLERS = ("pd", "bafc", "kinematic", "smc", "asmc", "fasmc", "mpc", "mpc_n1", "mpc_n10",
-               "mpc_n20")
+CONTROLLERS = (
+    "pd",
+    "bafc",
+    "kinematic",
+    "smc",
+    "asmc",
+    "fasmc",
+    "mpc",
+    "mpc_n1",
+    "mpc_n10",
+    "mpc_n20",
+)
 COUNTS = ("2", "3", "10", "100")
 
 
@@ -28,8 +38,13 @@ def _pcts(part, where):
 
 @pytest.fixture(scope="module")
 def quick_run():
-    proc = subprocess.run([sys.executable, "-m", "clusterspace", "bench", "--quick", "--json"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-m", "clusterspace", "bench", "--quick", "--json"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     return json.loads(proc.stdout)  # exactly one JSON object on stdout
 

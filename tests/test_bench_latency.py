@@ -30,8 +30,7 @@ def test_loop_latency_bench_runs_and_reports_every_figure(tmp_path, monkeypatch)
     # 6 s, not 2: the whole-record figures (all_*) include the agents' first rounds
     # (before they line up), which can exceed the histogram (> 100 ms, inf) when they
     # are >= 1 % of it
-    out = bench_latency.measure_loop_latency(quick=True, duration_s=6.0,
-                                             log_dir=str(tmp_path))
+    out = bench_latency.measure_loop_latency(quick=True, duration_s=6.0, log_dir=str(tmp_path))
     for key in ("p50", "p99", "floor_p50", "floor_p99", "all_p50", "all_p99"):
         assert out[key] is not None and math.isfinite(out[key]) and out[key] > 0.0, key
     assert out["p50"] <= out["p99"] and out["floor_p50"] <= out["floor_p99"]

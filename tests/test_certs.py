@@ -51,22 +51,25 @@ def test_every_identity_gets_a_pair_signed_by_the_ca_with_its_name(site):
         assert cn(cert) == name
         cert.verify_directly_issued_by(ca)
         usage = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
-        expected = ExtendedKeyUsageOID.SERVER_AUTH if name == "router" else \
-            ExtendedKeyUsageOID.CLIENT_AUTH
+        expected = (
+            ExtendedKeyUsageOID.SERVER_AUTH if name == "router" else ExtendedKeyUsageOID.CLIENT_AUTH
+        )
         assert list(usage) == [expected]
         assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
         days = (cert.not_valid_after_utc - cert.not_valid_before_utc).days
         assert 30 <= days <= 31
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
     assert sorted(os.path.basename(p) for p in paths) == sorted(
-        ["ca.pem", "ca.key", "identities.json"] +
-        [n + ext for n in identities for ext in (".pem", ".key")])
+        ["ca.pem", "ca.key", "identities.json"]
+        + [n + ext for n in identities for ext in (".pem", ".key")]
+    )
 
 
 def test_the_router_certificate_names_its_hosts(site):
     folder, _ = site
-    sans = load(folder, "router").extensions.get_extension_for_class(
-        x509.SubjectAlternativeName).value
+    sans = (
+        load(folder, "router").extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    )
     assert [str(ip) for ip in sans.get_values_for_type(x509.IPAddress)] == ["127.0.0.1"]
     assert sans.get_values_for_type(x509.DNSName) == ["localhost"]
 
@@ -99,17 +102,21 @@ def test_existing_files_are_kept_unless_forced(tmp_path):
     assert mode(certs.key_path(folder, "a")) == 0o600
 
 
-@pytest.mark.parametrize("robots,tools,named", [
-    ("", "watch", "at least one"),
-    ("r1,r1", "watch", "unique"),
-    ("r1", "r1", "unique"),
-    ("r1,router", "watch", "reserved"),
-    ("r1", "ca", "reserved"),
-    ("r/1", "watch", "invalid robot id"),
-    ("r1", "wat*ch", "invalid tool name"),
-])
-def test_bad_identities_are_config_errors_before_anything_is_written(tmp_path, robots, tools,
-                                                                     named):
+@pytest.mark.parametrize(
+    "robots,tools,named",
+    [
+        ("", "watch", "at least one"),
+        ("r1,r1", "watch", "unique"),
+        ("r1", "r1", "unique"),
+        ("r1,router", "watch", "reserved"),
+        ("r1", "ca", "reserved"),
+        ("r/1", "watch", "invalid robot id"),
+        ("r1", "wat*ch", "invalid tool name"),
+    ],
+)
+def test_bad_identities_are_config_errors_before_anything_is_written(
+    tmp_path, robots, tools, named
+):
     with pytest.raises(ConfigError, match=named):
         certs.init_certs(str(tmp_path / "c"), robots, tools)
     assert not (tmp_path / "c").exists()
@@ -126,9 +133,11 @@ def test_client_settings_are_mutual_tls_with_the_identity_s_own_pair(site):
     folder, _ = site
     extra = certs.client_tls_settings(folder, "r1")
     assert extra["transport/link/tls/connect_certificate"] == os.path.abspath(
-        certs.cert_path(folder, "r1"))
+        certs.cert_path(folder, "r1")
+    )
     assert extra["transport/link/tls/connect_private_key"] == os.path.abspath(
-        certs.key_path(folder, "r1"))
+        certs.key_path(folder, "r1")
+    )
     assert extra["transport/link/tls/enable_mtls"] is True
     assert extra["transport/link/tls/verify_name_on_connect"] is True
     assert extra["transport/link/protocols"] == ["tls"]
@@ -183,8 +192,11 @@ def allowed(acl, common_name, flow, message, key):
             continue
         for rid in policy["rules"]:
             rule = rules[rid]
-            if flow in rule["flows"] and message in rule["messages"] and any(
-                    _includes(k.split("/"), key.split("/")) for k in rule["key_exprs"]):
+            if (
+                flow in rule["flows"]
+                and message in rule["messages"]
+                and any(_includes(k.split("/"), key.split("/")) for k in rule["key_exprs"])
+            ):
                 return rule["permission"] == "allow"
     return acl["default_permission"] == "allow"
 
@@ -193,80 +205,90 @@ ACL = certs.acl_config("demo", ROBOTS)
 K = "cs/demo/robot/%s/%s"
 
 
-@pytest.mark.parametrize("who,flow,message,key,ok", [
-    # a robot: its own state/truth, info replies, token; its own cmd and fault only
-    ("r1", "ingress", "put", K % ("r1", "state"), True),
-    ("r1", "ingress", "put", K % ("r1", "truth"), True),
-    ("r2", "ingress", "put", K % ("r1", "state"), False),
-    ("r1", "ingress", "put", K % ("r1", "cmd"), False),
-    ("r1", "ingress", "put", K % ("r2", "cmd"), False),
-    ("r1", "ingress", "put", K % ("r1", "fault"), False),
-    ("r1", "ingress", "put", "cs/demo/status", False),
-    ("r1", "ingress", "declare_subscriber", K % ("r1", "cmd"), True),
-    ("r1", "ingress", "declare_subscriber", K % ("r1", "fault"), True),
-    ("r2", "ingress", "declare_subscriber", K % ("r1", "cmd"), False),
-    ("r2", "ingress", "declare_subscriber", K % ("*", "cmd"), False),
-    ("r2", "ingress", "declare_subscriber", K % ("*", "state"), False),
-    ("r1", "egress", "put", K % ("r1", "cmd"), True),
-    ("r1", "egress", "put", K % ("r2", "cmd"), False),
-    ("r1", "egress", "put", K % ("r2", "state"), False),
-    ("r1", "ingress", "declare_queryable", K % ("r1", "info"), True),
-    ("r1", "ingress", "reply", K % ("r1", "info"), True),
-    ("r2", "ingress", "reply", K % ("r1", "info"), False),
-    ("r1", "egress", "query", K % ("r1", "info"), True),
-    ("r1", "ingress", "liveliness_token", K % ("r1", "alive"), True),
-    ("r2", "ingress", "liveliness_token", K % ("r1", "alive"), False),
-    ("r1", "ingress", "liveliness_token", "cs/demo/coordinator/alive", False),
-    ("r1", "ingress", "declare_liveliness_subscriber", "cs/demo/coordinator/alive", True),
-    ("r1", "ingress", "put", "cs/other/robot/r1/state", False),
-    # the coordinator: commands, status, states, info queries, presence
-    ("coordinator", "ingress", "put", K % ("r1", "cmd"), True),
-    ("coordinator", "ingress", "put", K % ("r2", "cmd"), True),
-    ("coordinator", "ingress", "put", "cs/demo/status", True),
-    ("coordinator", "ingress", "put", K % ("r1", "fault"), False),
-    ("coordinator", "ingress", "put", K % ("r1", "state"), False),
-    ("coordinator", "ingress", "declare_subscriber", K % ("*", "state"), True),
-    ("coordinator", "ingress", "declare_subscriber", K % ("*", "cmd"), False),
-    ("coordinator", "egress", "put", K % ("r2", "truth"), True),
-    ("coordinator", "ingress", "query", K % ("r2", "info"), True),
-    ("coordinator", "egress", "reply", K % ("r2", "info"), True),
-    ("coordinator", "ingress", "liveliness_token", "cs/demo/coordinator/alive", True),
-    ("coordinator", "ingress", "liveliness_token", K % ("r1", "alive"), False),
-    ("coordinator", "ingress", "declare_liveliness_subscriber", K % ("*", "alive"), True),
-    # tools: fault may publish faults; watch and record only read
-    ("fault", "ingress", "put", K % ("r1", "fault"), True),
-    ("fault", "ingress", "put", K % ("r1", "cmd"), False),
-    ("fault", "ingress", "liveliness_query", K % ("*", "alive"), True),
-    ("fault", "ingress", "query", K % ("r1", "info"), True),
-    ("watch", "ingress", "put", K % ("r1", "fault"), False),
-    ("watch", "ingress", "put", K % ("r1", "cmd"), False),
-    ("watch", "ingress", "put", K % ("r1", "state"), False),
-    ("watch", "ingress", "declare_subscriber", K % ("*", "state"), True),
-    ("watch", "ingress", "declare_subscriber", "cs/demo/status", True),
-    ("watch", "egress", "put", K % ("r1", "state"), True),
-    ("watch", "ingress", "liveliness_token", K % ("r1", "alive"), False),
-    ("watch", "ingress", "declare_queryable", K % ("r1", "info"), False),
-    ("record", "ingress", "declare_subscriber", "cs/demo/**", True),
-    ("record", "ingress", "put", "cs/demo/status", False),
-    ("record", "ingress", "declare_subscriber", "cs/**", False),
-    # the gateway acts for every robot of the cluster, and only as a robot
-    ("gateway", "ingress", "put", K % ("r1", "state"), True),
-    ("gateway", "ingress", "put", K % ("r2", "state"), True),
-    ("gateway", "ingress", "liveliness_token", K % ("r2", "alive"), True),
-    ("gateway", "ingress", "put", K % ("r1", "cmd"), False),
-    ("gateway", "ingress", "put", K % ("r3", "state"), False),
-    # nobody else: a certificate name the ACL does not know can do nothing
-    ("mallory", "ingress", "put", K % ("r1", "state"), False),
-    ("mallory", "ingress", "declare_subscriber", "cs/demo/**", False),
-    ("mallory", "egress", "put", K % ("r1", "cmd"), False),
-])
+@pytest.mark.parametrize(
+    "who,flow,message,key,ok",
+    [
+        # a robot: its own state/truth, info replies, token; its own cmd and fault only
+        ("r1", "ingress", "put", K % ("r1", "state"), True),
+        ("r1", "ingress", "put", K % ("r1", "truth"), True),
+        ("r2", "ingress", "put", K % ("r1", "state"), False),
+        ("r1", "ingress", "put", K % ("r1", "cmd"), False),
+        ("r1", "ingress", "put", K % ("r2", "cmd"), False),
+        ("r1", "ingress", "put", K % ("r1", "fault"), False),
+        ("r1", "ingress", "put", "cs/demo/status", False),
+        ("r1", "ingress", "declare_subscriber", K % ("r1", "cmd"), True),
+        ("r1", "ingress", "declare_subscriber", K % ("r1", "fault"), True),
+        ("r2", "ingress", "declare_subscriber", K % ("r1", "cmd"), False),
+        ("r2", "ingress", "declare_subscriber", K % ("*", "cmd"), False),
+        ("r2", "ingress", "declare_subscriber", K % ("*", "state"), False),
+        ("r1", "egress", "put", K % ("r1", "cmd"), True),
+        ("r1", "egress", "put", K % ("r2", "cmd"), False),
+        ("r1", "egress", "put", K % ("r2", "state"), False),
+        ("r1", "ingress", "declare_queryable", K % ("r1", "info"), True),
+        ("r1", "ingress", "reply", K % ("r1", "info"), True),
+        ("r2", "ingress", "reply", K % ("r1", "info"), False),
+        ("r1", "egress", "query", K % ("r1", "info"), True),
+        ("r1", "ingress", "liveliness_token", K % ("r1", "alive"), True),
+        ("r2", "ingress", "liveliness_token", K % ("r1", "alive"), False),
+        ("r1", "ingress", "liveliness_token", "cs/demo/coordinator/alive", False),
+        ("r1", "ingress", "declare_liveliness_subscriber", "cs/demo/coordinator/alive", True),
+        ("r1", "ingress", "put", "cs/other/robot/r1/state", False),
+        # the coordinator: commands, status, states, info queries, presence
+        ("coordinator", "ingress", "put", K % ("r1", "cmd"), True),
+        ("coordinator", "ingress", "put", K % ("r2", "cmd"), True),
+        ("coordinator", "ingress", "put", "cs/demo/status", True),
+        ("coordinator", "ingress", "put", K % ("r1", "fault"), False),
+        ("coordinator", "ingress", "put", K % ("r1", "state"), False),
+        ("coordinator", "ingress", "declare_subscriber", K % ("*", "state"), True),
+        ("coordinator", "ingress", "declare_subscriber", K % ("*", "cmd"), False),
+        ("coordinator", "egress", "put", K % ("r2", "truth"), True),
+        ("coordinator", "ingress", "query", K % ("r2", "info"), True),
+        ("coordinator", "egress", "reply", K % ("r2", "info"), True),
+        ("coordinator", "ingress", "liveliness_token", "cs/demo/coordinator/alive", True),
+        ("coordinator", "ingress", "liveliness_token", K % ("r1", "alive"), False),
+        ("coordinator", "ingress", "declare_liveliness_subscriber", K % ("*", "alive"), True),
+        # tools: fault may publish faults; watch and record only read
+        ("fault", "ingress", "put", K % ("r1", "fault"), True),
+        ("fault", "ingress", "put", K % ("r1", "cmd"), False),
+        ("fault", "ingress", "liveliness_query", K % ("*", "alive"), True),
+        ("fault", "ingress", "query", K % ("r1", "info"), True),
+        ("watch", "ingress", "put", K % ("r1", "fault"), False),
+        ("watch", "ingress", "put", K % ("r1", "cmd"), False),
+        ("watch", "ingress", "put", K % ("r1", "state"), False),
+        ("watch", "ingress", "declare_subscriber", K % ("*", "state"), True),
+        ("watch", "ingress", "declare_subscriber", "cs/demo/status", True),
+        ("watch", "egress", "put", K % ("r1", "state"), True),
+        ("watch", "ingress", "liveliness_token", K % ("r1", "alive"), False),
+        ("watch", "ingress", "declare_queryable", K % ("r1", "info"), False),
+        ("record", "ingress", "declare_subscriber", "cs/demo/**", True),
+        ("record", "ingress", "put", "cs/demo/status", False),
+        ("record", "ingress", "declare_subscriber", "cs/**", False),
+        # the gateway acts for every robot of the cluster, and only as a robot
+        ("gateway", "ingress", "put", K % ("r1", "state"), True),
+        ("gateway", "ingress", "put", K % ("r2", "state"), True),
+        ("gateway", "ingress", "liveliness_token", K % ("r2", "alive"), True),
+        ("gateway", "ingress", "put", K % ("r1", "cmd"), False),
+        ("gateway", "ingress", "put", K % ("r3", "state"), False),
+        # nobody else: a certificate name the ACL does not know can do nothing
+        ("mallory", "ingress", "put", K % ("r1", "state"), False),
+        ("mallory", "ingress", "declare_subscriber", "cs/demo/**", False),
+        ("mallory", "egress", "put", K % ("r1", "cmd"), False),
+    ],
+)
 def test_the_acl_grants_exactly_the_table(who, flow, message, key, ok):
     assert allowed(ACL, who, flow, message, key) is ok
 
 
 def test_the_acl_has_one_subject_and_policy_per_identity():
     assert [s["cert_common_names"] for s in ACL["subjects"]] == [
-        ["coordinator"], ["gateway"], ["r1"], ["r2"], ["watch"], ["fault"], ["record"]]
+        ["coordinator"],
+        ["gateway"],
+        ["r1"],
+        ["r2"],
+        ["watch"],
+        ["fault"],
+        ["record"],
+    ]
     assert len(ACL["policies"]) == len(ACL["subjects"])
     assert len({r["id"] for r in ACL["rules"]}) == len(ACL["rules"])
     assert all(r["permission"] == "allow" for r in ACL["rules"])
@@ -277,11 +299,11 @@ def test_the_acl_has_one_subject_and_policy_per_identity():
 def test_up_makes_certificates_once_and_then_reuses_them(tmp_path):
     folder = str(tmp_path / "up")
     notes = []
-    assert certs.prepare_up_certs(folder, ["r1", "r2"], "tls/127.0.0.2:7000",
-                                  notes.append) == os.path.abspath(folder)
+    assert certs.prepare_up_certs(
+        folder, ["r1", "r2"], "tls/127.0.0.2:7000", notes.append
+    ) == os.path.abspath(folder)
     assert len(notes) == 1
-    assert certs.load_manifest(folder)["router_hosts"] == ["127.0.0.1", "localhost",
-                                                           "127.0.0.2"]
+    assert certs.load_manifest(folder)["router_hosts"] == ["127.0.0.1", "localhost", "127.0.0.2"]
     certs.prepare_up_certs(folder, ["r1"], "tls/127.0.0.2:7000", notes.append)
     assert len(notes) == 1
     with pytest.raises(ConfigError, match="no certificate for robot"):
@@ -292,8 +314,24 @@ def test_up_makes_certificates_once_and_then_reuses_them(tmp_path):
 
 def test_cli_certs_init_and_acl(tmp_path, capsys):
     folder = str(tmp_path / "c")
-    assert main(["certs", "init", folder, "--robots", "a,b", "--tools", "watch",
-                 "--router-host", "10.0.0.5,router.lan", "--days", "10"]) == 0
+    assert (
+        main(
+            [
+                "certs",
+                "init",
+                folder,
+                "--robots",
+                "a,b",
+                "--tools",
+                "watch",
+                "--router-host",
+                "10.0.0.5,router.lan",
+                "--days",
+                "10",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "wrote %s" % certs.cert_path(folder, "a") in out
     assert json.loads(read(os.path.join(folder, "identities.json")))["tools"] == ["watch"]
@@ -315,21 +353,23 @@ def test_up_needs_the_fault_identity_only_when_it_sends_faults(tmp_path):
         certs.prepare_up_certs(folder, ["r1", "r2"], "tls/127.0.0.1:7000", print, faults=True)
 
 
-@pytest.mark.parametrize("argv", [
-    ["router", "--listen", "tcp/127.0.0.1:7447"],
-    ["agent", "--robot-id", "r1", "--router", "tcp/127.0.0.1:7447"],
-    ["coordinator", "--router", "tcp/127.0.0.1:7447"],
-    ["gateway", "--router", "tcp/127.0.0.1:7447", "--listen", "udp://127.0.0.1:1"],
-    ["watch", "--router", "tcp/127.0.0.1:7447", "--once"],
-    ["fault", "show", "--router", "tcp/127.0.0.1:7447"],
-    ["record", "x.mcap", "--router", "tcp/127.0.0.1:7447"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["router", "--listen", "tcp/127.0.0.1:7447"],
+        ["agent", "--robot-id", "r1", "--router", "tcp/127.0.0.1:7447"],
+        ["coordinator", "--router", "tcp/127.0.0.1:7447"],
+        ["gateway", "--router", "tcp/127.0.0.1:7447", "--listen", "udp://127.0.0.1:1"],
+        ["watch", "--router", "tcp/127.0.0.1:7447", "--once"],
+        ["fault", "show", "--router", "tcp/127.0.0.1:7447"],
+        ["record", "x.mcap", "--router", "tcp/127.0.0.1:7447"],
+    ],
+)
 def test_with_certs_a_tcp_endpoint_is_refused_before_connecting(site, tmp_path, capsys, argv):
     folder, _ = site
     keys_dir = tmp_path / "keys"
     keys_dir.mkdir()
     (keys_dir / "r1.key").write_text("00" * 32 + "\n")
-    argv = argv + ["--certs", folder] + (["--keys", str(keys_dir)] if argv[0] == "gateway"
-                                         else [])
+    argv = argv + ["--certs", folder] + (["--keys", str(keys_dir)] if argv[0] == "gateway" else [])
     assert main(argv) == 2
     assert "tls/HOST:PORT" in capsys.readouterr().err

@@ -7,8 +7,22 @@ import pytest
 
 from clusterspace.cli import build_parser
 
-SUBCOMMANDS = ("router", "coordinator", "agent", "up", "report", "gateway", "bundle", "watch",
-               "record", "plot", "fault", "deploy", "certs", "bench")
+SUBCOMMANDS = (
+    "router",
+    "coordinator",
+    "agent",
+    "up",
+    "report",
+    "gateway",
+    "bundle",
+    "watch",
+    "record",
+    "plot",
+    "fault",
+    "deploy",
+    "certs",
+    "bench",
+)
 
 
 def help_text(*argv):
@@ -41,10 +55,17 @@ def test_every_option_has_help_with_its_default(sub, capsys):
                 pending += [(name + " " + k, p) for k, p in action.choices.items()]
                 continue
             assert action.help, "%s %s has no help" % (name, action.option_strings)
-            takes_value = (action.nargs != 0 and action.option_strings  # positionals: none
-                           and not action.required)
-            if takes_value and action.dest not in ("config", "overrides", "coordinator_set",
-                                                    "agent_set"):
+            takes_value = (
+                action.nargs != 0
+                and action.option_strings  # positionals: none
+                and not action.required
+            )
+            if takes_value and action.dest not in (
+                "config",
+                "overrides",
+                "coordinator_set",
+                "agent_set",
+            ):
                 assert re.search(r"default", action.help), (name, action.option_strings)
     if sub in ("coordinator", "agent"):
         # the config keys accepted by --set are listed with their defaults

@@ -25,22 +25,31 @@ def options(tmp_path, **overrides):
         new_keys(["r1"], str(keys))
     bundle = tmp_path / "agent.pyz"
     bundle.write_bytes(b"PK fake bundle bytes")
-    fields = dict(host="ev3-1.local", robot_id="r1", gateway=("192.168.1.10", 7448),
-                  keys_dir=str(keys), bundle=str(bundle), settle_s=0.0)
+    fields = dict(
+        host="ev3-1.local",
+        robot_id="r1",
+        gateway=("192.168.1.10", 7448),
+        keys_dir=str(keys),
+        bundle=str(bundle),
+        settle_s=0.0,
+    )
     fields.update(overrides)
     return DeployOptions(**fields)
 
 
 # ----------------------------------------------------------------------- systemd quoting
-@pytest.mark.parametrize("word, quoted", [
-    ("/usr/bin/python3", "/usr/bin/python3"),
-    ("udp://10.0.0.5:7448", "udp://10.0.0.5:7448"),
-    ("a b", '"a b"'),
-    ("50%", '"50%%"'),              # % starts a specifier: doubled
-    ("$HOME", '"$$HOME"'),          # $ starts a variable: doubled
-    ('say "hi"\\', '"say \\"hi\\"\\\\"'),
-    ("", '""'),
-])
+@pytest.mark.parametrize(
+    "word, quoted",
+    [
+        ("/usr/bin/python3", "/usr/bin/python3"),
+        ("udp://10.0.0.5:7448", "udp://10.0.0.5:7448"),
+        ("a b", '"a b"'),
+        ("50%", '"50%%"'),  # % starts a specifier: doubled
+        ("$HOME", '"$$HOME"'),  # $ starts a variable: doubled
+        ('say "hi"\\', '"say \\"hi\\"\\\\"'),
+        ("", '""'),
+    ],
+)
 def test_systemd_quote(word, quoted):
     assert systemd_quote(word) == quoted
 
@@ -56,46 +65,67 @@ def test_the_default_unit(tmp_path):
     lines = unit.splitlines()
     assert "User=robot" in lines
     assert "WorkingDirectory=/home/robot/clusterspace" in lines
-    assert ("ExecStart=/usr/bin/python3 /home/robot/clusterspace/agent.pyz --robot-id r1 "
-            "--link udp://192.168.1.10:7448 --key-file /home/robot/clusterspace/r1.key "
-            "--log-level INFO") in lines
+    assert (
+        "ExecStart=/usr/bin/python3 /home/robot/clusterspace/agent.pyz --robot-id r1 "
+        "--link udp://192.168.1.10:7448 --key-file /home/robot/clusterspace/r1.key "
+        "--log-level INFO"
+    ) in lines
     assert "ExecStopPost=/usr/bin/python3 /home/robot/clusterspace/agent.pyz --stop-all" in lines
-    assert {"Restart=on-failure", "RestartSec=3", "KillSignal=SIGTERM", "TimeoutStopSec=5",
-            "StartLimitIntervalSec=0", "WantedBy=multi-user.target",
-            "After=network-online.target"} <= set(lines)
+    assert {
+        "Restart=on-failure",
+        "RestartSec=3",
+        "KillSignal=SIGTERM",
+        "TimeoutStopSec=5",
+        "StartLimitIntervalSec=0",
+        "WantedBy=multi-user.target",
+        "After=network-online.target",
+    } <= set(lines)
     assert lines.index("[Unit]") < lines.index("[Service]") < lines.index("[Install]")
 
 
 def test_the_unit_carries_config_sysfs_root_and_ipv6_gateways(tmp_path):
     config = tmp_path / "robot.json"
     config.write_text('{"wheel_radius_m": 0.028}')
-    opts = options(tmp_path, user="root", config_file=str(config), sysfs_root="/mnt/sys",
-                   gateway=("fd00::1", 7448), log_level="DEBUG")
+    opts = options(
+        tmp_path,
+        user="root",
+        config_file=str(config),
+        sysfs_root="/mnt/sys",
+        gateway=("fd00::1", 7448),
+        log_level="DEBUG",
+    )
     lines = render_unit(opts).splitlines()
     assert "WorkingDirectory=/root/clusterspace" in lines
-    assert ("ExecStart=/usr/bin/python3 /root/clusterspace/agent.pyz --robot-id r1 --link "
-            "udp://[fd00::1]:7448 --key-file /root/clusterspace/r1.key --config "
-            "/root/clusterspace/agent.json --sysfs-root /mnt/sys --log-level DEBUG") in lines
-    assert ("ExecStopPost=/usr/bin/python3 /root/clusterspace/agent.pyz --stop-all "
-            "--sysfs-root /mnt/sys") in lines
+    assert (
+        "ExecStart=/usr/bin/python3 /root/clusterspace/agent.pyz --robot-id r1 --link "
+        "udp://[fd00::1]:7448 --key-file /root/clusterspace/r1.key --config "
+        "/root/clusterspace/agent.json --sysfs-root /mnt/sys --log-level DEBUG"
+    ) in lines
+    assert (
+        "ExecStopPost=/usr/bin/python3 /root/clusterspace/agent.pyz --stop-all "
+        "--sysfs-root /mnt/sys"
+    ) in lines
 
 
 # ---------------------------------------------------------------------------- validation
-@pytest.mark.parametrize("field, value, message", [
-    ("host", "-oProxyCommand=evil", "host"),
-    ("host", "two words", "host"),
-    ("robot_id", "r 1", "--robot-id"),
-    ("user", "Robot;rm", "--user"),
-    ("port", 0, "--port"),
-    ("remote_dir", "clusterspace", "--remote-dir"),
-    ("remote_dir", "/home/robot/my robots", "--remote-dir"),
-    ("python", "python3", "--python"),
-    ("ssh_options", ("-oProxyCommand=x",), "--ssh-option"),
-    ("ssh_options", ("Compression",), "--ssh-option"),
-    ("settle_s", float("nan"), "--settle"),
-    ("identity", "/no/such/key", "--identity"),
-    ("config_file", "/no/such/robot.toml", "--config"),
-])
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("host", "-oProxyCommand=evil", "host"),
+        ("host", "two words", "host"),
+        ("robot_id", "r 1", "--robot-id"),
+        ("user", "Robot;rm", "--user"),
+        ("port", 0, "--port"),
+        ("remote_dir", "clusterspace", "--remote-dir"),
+        ("remote_dir", "/home/robot/my robots", "--remote-dir"),
+        ("python", "python3", "--python"),
+        ("ssh_options", ("-oProxyCommand=x",), "--ssh-option"),
+        ("ssh_options", ("Compression",), "--ssh-option"),
+        ("settle_s", float("nan"), "--settle"),
+        ("identity", "/no/such/key", "--identity"),
+        ("config_file", "/no/such/robot.toml", "--config"),
+    ],
+)
 def test_bad_options_are_config_errors(tmp_path, field, value, message):
     with pytest.raises(ConfigError, match=message):
         options(tmp_path, **{field: value})
@@ -106,10 +136,13 @@ def test_unknown_options_are_refused(tmp_path):
         options(tmp_path, hostname="x")
 
 
-@pytest.mark.parametrize("text, expected", [
-    ("10.0.0.5:7448", ("10.0.0.5", 7448)),
-    ("udp://pc.local:9000", ("pc.local", 9000)),
-])
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("10.0.0.5:7448", ("10.0.0.5", 7448)),
+        ("udp://pc.local:9000", ("pc.local", 9000)),
+    ],
+)
 def test_parse_gateway(text, expected):
     assert parse_gateway(text) == expected
 
@@ -180,22 +213,35 @@ def test_a_good_deploy_runs_every_step_in_order(tmp_path):
     brick = Brick()
     code, lines = run(options(tmp_path), brick)
     assert code == 0
-    order = ["sys.version_info", "import msgpack", "mkdir -p", "agent.pyz.part",
-             "r1.key.part", "--version", ".service.part", "install -m 0644",
-             "daemon-reload", "enable", "restart", "is-active"]
-    positions = [next(i for i, (c, _) in enumerate(brick.commands) if text in c)
-                 for text in order]
+    order = [
+        "sys.version_info",
+        "import msgpack",
+        "mkdir -p",
+        "agent.pyz.part",
+        "r1.key.part",
+        "--version",
+        ".service.part",
+        "install -m 0644",
+        "daemon-reload",
+        "enable",
+        "restart",
+        "is-active",
+    ]
+    positions = [next(i for i, (c, _) in enumerate(brick.commands) if text in c) for text in order]
     assert positions == sorted(positions)
     bundle_stdin = next(s for c, s in brick.commands if "agent.pyz.part" in c)
     assert bundle_stdin == b"PK fake bundle bytes"
     assert lines[-1].startswith("deployed r1 to ev3-1.local")
 
 
-@pytest.mark.parametrize("reply, message", [
-    ((0, "3.4.2\n", ""), "is Python 3.4.2; the agent needs 3.5 or newer"),
-    ((127, "", "sh: 1: /usr/bin/python3: not found"), "no Python at /usr/bin/python3"),
-    ((0, "garbage\n", ""), "not a version"),
-])
+@pytest.mark.parametrize(
+    "reply, message",
+    [
+        ((0, "3.4.2\n", ""), "is Python 3.4.2; the agent needs 3.5 or newer"),
+        ((127, "", "sh: 1: /usr/bin/python3: not found"), "no Python at /usr/bin/python3"),
+        ((0, "garbage\n", ""), "not a version"),
+    ],
+)
 def test_python_problems_stop_before_anything_is_copied(tmp_path, reply, message):
     brick = Brick([("sys.version_info",) + reply])
     with pytest.raises(DeployError, match=message):
@@ -214,8 +260,12 @@ def test_the_sudo_password_goes_to_every_sudo_step_on_stdin(tmp_path):
     brick = Brick()
     run(options(tmp_path, sudo_password="maker"), brick)
     sudo_steps = [(c, s) for c, s in brick.commands if c.startswith("sudo ")]
-    assert [c.split()[4] for c, _ in sudo_steps] == ["install", "systemctl", "systemctl",
-                                                     "systemctl"]
+    assert [c.split()[4] for c, _ in sudo_steps] == [
+        "install",
+        "systemctl",
+        "systemctl",
+        "systemctl",
+    ]
     assert all(c.startswith("sudo -S -p '' ") and s == b"maker\n" for c, s in sudo_steps)
 
 
@@ -226,8 +276,12 @@ def test_no_sudo_at_all(tmp_path):
 
 
 def test_an_agent_that_does_not_stay_up_shows_its_journal(tmp_path):
-    brick = Brick([("is-active", 3, "activating\n", ""),
-                   ("journalctl", 0, "agent: error: motor on port outB disconnected\n", "")])
+    brick = Brick(
+        [
+            ("is-active", 3, "activating\n", ""),
+            ("journalctl", 0, "agent: error: motor on port outB disconnected\n", ""),
+        ]
+    )
     with pytest.raises(DeployError, match="the agent is activating, not active"):
         run(options(tmp_path), brick)
     assert brick.ran("journalctl -u clusterspace-agent-r1.service -n 30 --no-pager")
@@ -248,8 +302,11 @@ def test_a_dropped_connection_names_the_step(tmp_path):
 
 def test_a_refused_login_is_reported_with_ssh_words(tmp_path):
     brick = Brick(master=(255, "robot@ev3-1.local: Permission denied (publickey,password).\n"))
-    with pytest.raises(DeployError, match=r"cannot connect to robot@ev3-1.local port 22: "
-                                          r"robot@ev3-1.local: Permission denied"):
+    with pytest.raises(
+        DeployError,
+        match=r"cannot connect to robot@ev3-1.local port 22: "
+        r"robot@ev3-1.local: Permission denied",
+    ):
         run(options(tmp_path), brick)
     assert brick.commands == []
 

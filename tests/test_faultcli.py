@@ -16,33 +16,73 @@ def parse(*argv):
 
 # ------------------------------------------------------------------ durations, fractions
 
-@pytest.mark.parametrize("text, seconds", [
-    ("50ms", 0.05), ("0.05s", 0.05), ("2s", 2.0), ("2", 2.0), (" 3 ms ", 0.003),
-    ("0", 0.0), (".5s", 0.5), ("1e-3s", 0.001), ("1500ms", 1.5)])
+
+@pytest.mark.parametrize(
+    "text, seconds",
+    [
+        ("50ms", 0.05),
+        ("0.05s", 0.05),
+        ("2s", 2.0),
+        ("2", 2.0),
+        (" 3 ms ", 0.003),
+        ("0", 0.0),
+        (".5s", 0.5),
+        ("1e-3s", 0.001),
+        ("1500ms", 1.5),
+    ],
+)
 def test_durations(text, seconds):
     assert faultcli.parse_duration(text, "--delay") == pytest.approx(seconds, abs=1e-12)
 
 
-@pytest.mark.parametrize("text, match", [
-    ("5m", "ambiguous"), ("1min", "ambiguous"), ("2us", "ambiguous"), ("abc", "not a duration"),
-    ("", "not a duration"), ("-1s", "negative"), ("nan", "not a duration"),
-    ("inf", "not a duration"), ("1e400", "finite"), ("1.2.3s", "not a duration")])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("5m", "ambiguous"),
+        ("1min", "ambiguous"),
+        ("2us", "ambiguous"),
+        ("abc", "not a duration"),
+        ("", "not a duration"),
+        ("-1s", "negative"),
+        ("nan", "not a duration"),
+        ("inf", "not a duration"),
+        ("1e400", "finite"),
+        ("1.2.3s", "not a duration"),
+    ],
+)
 def test_bad_durations_name_the_option(text, match):
     with pytest.raises(ConfigError, match=match) as err:
         faultcli.parse_duration(text, "--delay")
     assert str(err.value).startswith("--delay:")
 
 
-@pytest.mark.parametrize("text, fraction", [
-    ("20%", 0.2), ("0.2", 0.2), ("0", 0.0), ("1", 1.0), ("100%", 1.0), ("0.5%", 0.005),
-    (" 5 % ", 0.05)])
+@pytest.mark.parametrize(
+    "text, fraction",
+    [
+        ("20%", 0.2),
+        ("0.2", 0.2),
+        ("0", 0.0),
+        ("1", 1.0),
+        ("100%", 1.0),
+        ("0.5%", 0.005),
+        (" 5 % ", 0.05),
+    ],
+)
 def test_fractions(text, fraction):
     assert faultcli.parse_fraction(text, "--loss") == pytest.approx(fraction)
 
 
-@pytest.mark.parametrize("text, match", [
-    ("20", "did you mean 20%"), ("150%", "above 100%"), ("-5%", "negative"),
-    ("nan", "not a fraction"), ("x%", "not a fraction"), ("1e400", "finite")])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("20", "did you mean 20%"),
+        ("150%", "above 100%"),
+        ("-5%", "negative"),
+        ("nan", "not a fraction"),
+        ("x%", "not a fraction"),
+        ("1e400", "finite"),
+    ],
+)
 def test_bad_fractions(text, match):
     with pytest.raises(ConfigError, match=match):
         faultcli.parse_fraction(text, "--loss")
@@ -57,36 +97,68 @@ def test_positive_numbers():
 
 # ------------------------------------------------------------------ building the message
 
+
 def test_the_documented_example_sends_the_documented_map():
     # protocol/faults.py: "cluster fault set ROBOT --delay 50ms --loss 20% --direction both
     # --for 5s sends the first example"
-    args = parse("set", "r1", "--delay", "50ms", "--loss", "20%", "--direction", "both",
-                 "--for", "5s")
+    args = parse(
+        "set", "r1", "--delay", "50ms", "--loss", "20%", "--direction", "both", "--for", "5s"
+    )
     faults = faultcli.faults_from_args(args)
     assert faults == LinkFaults.on("both", FaultSpec(delay_s=0.05, loss=0.2), for_s=5.0)
-    assert faultcli.wire_spec(faults) == {"direction": "both", "delay_s": 0.05, "loss": 0.2,
-                                          "for_s": 5.0}
+    assert faultcli.wire_spec(faults) == {
+        "direction": "both",
+        "delay_s": 0.05,
+        "loss": 0.2,
+        "for_s": 5.0,
+    }
 
 
 def test_every_set_option_reaches_the_spec():
-    args = parse("set", "r1", "--delay", "20ms", "--jitter", "5ms", "--loss", "10%",
-                 "--burst", "3", "--duplicate", "5%", "--reorder", "0.1", "--reorder-delay",
-                 "30ms", "--rate-limit", "20", "--direction", "from_robot")
+    args = parse(
+        "set",
+        "r1",
+        "--delay",
+        "20ms",
+        "--jitter",
+        "5ms",
+        "--loss",
+        "10%",
+        "--burst",
+        "3",
+        "--duplicate",
+        "5%",
+        "--reorder",
+        "0.1",
+        "--reorder-delay",
+        "30ms",
+        "--rate-limit",
+        "20",
+        "--direction",
+        "from_robot",
+    )
     faults = faultcli.faults_from_args(args)
     assert faults.to_robot == CLEAR
-    assert faults.from_robot == FaultSpec(delay_s=0.02, jitter_s=0.005, loss=0.1, burst_len=3,
-                                          duplicate=0.05, reorder=0.1, reorder_delay_s=0.03,
-                                          rate_limit_hz=20.0)
+    assert faults.from_robot == FaultSpec(
+        delay_s=0.02,
+        jitter_s=0.005,
+        loss=0.1,
+        burst_len=3,
+        duplicate=0.05,
+        reorder=0.1,
+        reorder_delay_s=0.03,
+        rate_limit_hz=20.0,
+    )
     wire = faultcli.wire_spec(faults)
     assert wire["direction"] == "from_robot"
     assert LinkFaults.from_dict(wire) == faults
 
 
 def test_partition_and_clear():
-    faults = faultcli.faults_from_args(parse("partition", "r2", "--direction", "to_robot",
-                                             "--for", "2s"))
-    assert faultcli.wire_spec(faults) == {"direction": "to_robot", "partition": True,
-                                          "for_s": 2.0}
+    faults = faultcli.faults_from_args(
+        parse("partition", "r2", "--direction", "to_robot", "--for", "2s")
+    )
+    assert faultcli.wire_spec(faults) == {"direction": "to_robot", "partition": True, "for_s": 2.0}
     assert faultcli.wire_spec(faultcli.faults_from_args(parse("clear", "r2"))) == {}
     assert faultcli.wire_spec(faultcli.faults_from_args(parse("clear"))) == {}
     assert parse("clear").robot is None
@@ -100,15 +172,18 @@ def test_wire_spec_nested_form_round_trips():
     assert faultcli.wire_spec(CLEAR_LINK) == {}
 
 
-@pytest.mark.parametrize("argv, match", [
-    (("set", "r1"), "at least one fault"),
-    (("set", "r1", "--burst", "3"), "changes nothing"),
-    (("set", "r1", "--delay", "0s"), "changes nothing"),
-    (("set", "r1", "--loss", "90%", "--burst", "3"), r"--loss: fault key 'loss'.*burst_len"),
-    (("set", "r1", "--delay", "1ms", "--for", "0s"), "--for"),
-    (("set", "r1", "--delay", "1ms", "--for", "5m"), "--for.*ambiguous"),
-    (("partition", "r1", "--for", "-1"), "--for"),
-])
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (("set", "r1"), "at least one fault"),
+        (("set", "r1", "--burst", "3"), "changes nothing"),
+        (("set", "r1", "--delay", "0s"), "changes nothing"),
+        (("set", "r1", "--loss", "90%", "--burst", "3"), r"--loss: fault key 'loss'.*burst_len"),
+        (("set", "r1", "--delay", "1ms", "--for", "0s"), "--for"),
+        (("set", "r1", "--delay", "1ms", "--for", "5m"), "--for.*ambiguous"),
+        (("partition", "r1", "--for", "-1"), "--for"),
+    ],
+)
 def test_invalid_combinations_are_config_errors_naming_the_option(argv, match):
     with pytest.raises(ConfigError, match=match):
         faultcli.faults_from_args(parse(*argv))
@@ -141,19 +216,23 @@ def test_same_faults_compares_meaning_not_spelling():
 
 def test_describe():
     assert faultcli.describe({}) == "clear"
-    assert faultcli.describe({"direction": "both", "delay_s": 0.02, "loss": 0.3,
-                              "for_s": 3.0}) == "both: delay 20 ms, loss 30%; for 3 s"
-    assert faultcli.describe({"direction": "to_robot", "partition": True}) == \
-        "to_robot: partition"
+    assert (
+        faultcli.describe({"direction": "both", "delay_s": 0.02, "loss": 0.3, "for_s": 3.0})
+        == "both: delay 20 ms, loss 30%; for 3 s"
+    )
+    assert faultcli.describe({"direction": "to_robot", "partition": True}) == "to_robot: partition"
     assert "bursts of 3" in faultcli.describe({"loss": 0.2, "burst_len": 3})
     assert faultcli.describe({"bogus": 1}).startswith("unreadable")
 
 
 def test_show_table():
-    text = faultcli.show_table({
-        "r1": {"present": True, "answered": True, "fault": {"loss": 0.3}},
-        "r2": {"present": True, "answered": True, "fault": {}},
-        "r3": {"present": True, "answered": False, "fault": None}})
+    text = faultcli.show_table(
+        {
+            "r1": {"present": True, "answered": True, "fault": {"loss": 0.3}},
+            "r2": {"present": True, "answered": True, "fault": {}},
+            "r3": {"present": True, "answered": False, "fault": None},
+        }
+    )
     lines = text.splitlines()
     assert lines[0].split() == ["robot", "present", "fault"]
     assert "both: loss 30%" in lines[1] and lines[1].startswith("r1")
@@ -171,6 +250,7 @@ def test_help_states_the_units():
 
 
 # ------------------------------------------------------------------ confirmation logic
+
 
 class FakeClock:
     def __init__(self):
@@ -205,9 +285,21 @@ class FakeNet:
     def infos(self, rids):
         out = {}
         for rid in rids:
-            out[rid] = None if not self.answer else Info(
-                id=rid, seq=0, t=0.0, backend="sim", version="x", wheel_radius_m=0.03,
-                wheel_separation_m=0.1, max_wheel_speed_radps=10.0, fault=self.faults[rid])
+            out[rid] = (
+                None
+                if not self.answer
+                else Info(
+                    id=rid,
+                    seq=0,
+                    t=0.0,
+                    backend="sim",
+                    version="x",
+                    wheel_radius_m=0.03,
+                    wheel_separation_m=0.1,
+                    max_wheel_speed_radps=10.0,
+                    fault=self.faults[rid],
+                )
+            )
         return out
 
     def close(self):
@@ -220,29 +312,33 @@ def never():
 
 def test_confirmation_succeeds_when_the_info_shows_the_fault():
     net = FakeNet()
-    ok, elapsed, last = faultcli.apply_and_confirm(net, "r1", {"loss": 0.3}, never,
-                                                   clock=FakeClock())
+    ok, elapsed, last = faultcli.apply_and_confirm(
+        net, "r1", {"loss": 0.3}, never, clock=FakeClock()
+    )
     assert ok and last == {"loss": 0.3}
     assert net.published == [("r1", {"loss": 0.3})]
 
 
 def test_a_lost_first_frame_is_published_again():
     net = FakeNet(lose_first=1)
-    ok, _, _ = faultcli.apply_and_confirm(net, "r1", {"loss": 0.3}, never, timeout_s=2.0,
-                                          clock=FakeClock())
+    ok, _, _ = faultcli.apply_and_confirm(
+        net, "r1", {"loss": 0.3}, never, timeout_s=2.0, clock=FakeClock()
+    )
     assert ok
     assert len(net.published) == 2
 
 
 def test_no_confirmation_within_the_timeout():
-    net = FakeNet(lose_first=10 ** 6)
-    ok, elapsed, last = faultcli.apply_and_confirm(net, "r1", {"loss": 0.3}, never,
-                                                   timeout_s=1.0, clock=FakeClock())
+    net = FakeNet(lose_first=10**6)
+    ok, elapsed, last = faultcli.apply_and_confirm(
+        net, "r1", {"loss": 0.3}, never, timeout_s=1.0, clock=FakeClock()
+    )
     assert not ok and last == {}
     assert 1.0 <= elapsed < 1.3
     mute = FakeNet(answer=False)
-    ok, _, last = faultcli.apply_and_confirm(mute, "r1", {"loss": 0.3}, never,
-                                             timeout_s=0.5, clock=FakeClock())
+    ok, _, last = faultcli.apply_and_confirm(
+        mute, "r1", {"loss": 0.3}, never, timeout_s=0.5, clock=FakeClock()
+    )
     assert not ok and last is None
 
 
@@ -272,7 +368,7 @@ def test_run_set_confirms(monkeypatch, capsys):
 
 
 def test_run_not_confirmed_exits_1(monkeypatch, capsys):
-    net = FakeNet(lose_first=10 ** 6)
+    net = FakeNet(lose_first=10**6)
     assert run_with(monkeypatch, net, "set", "r1", "--loss", "30%", "--timeout", "0.3s") == 1
     assert "did not confirm" in capsys.readouterr().err
 
@@ -290,13 +386,18 @@ def test_run_clear_without_robot_clears_every_present_robot(monkeypatch, capsys)
 
 def test_run_show_json(monkeypatch, capsys):
     import json
+
     net = FakeNet()
     net.faults["r1"] = {"loss": 0.3}
     assert run_with(monkeypatch, net, "show", "--json") == 0
     out = json.loads(capsys.readouterr().out)
-    assert out == {"cluster": "t", "robots": {
-        "r1": {"present": True, "answered": True, "fault": {"loss": 0.3}},
-        "r2": {"present": True, "answered": True, "fault": {}}}}
+    assert out == {
+        "cluster": "t",
+        "robots": {
+            "r1": {"present": True, "answered": True, "fault": {"loss": 0.3}},
+            "r2": {"present": True, "answered": True, "fault": {}},
+        },
+    }
 
 
 def test_show_asks_again_for_a_robot_whose_reply_was_late(monkeypatch, capsys):
@@ -332,12 +433,15 @@ def test_show_asks_again_for_a_robot_whose_reply_was_late(monkeypatch, capsys):
     assert mute.asked == [["r1", "r2"]] + [["r2"]] * (faultcli.SHOW_QUERY_ROUNDS - 1)
 
 
-@pytest.mark.parametrize("argv", [
-    ("fault", "--router", "tcp/h:1", "--cluster", "c1", "set", "r1", "--loss", "1%"),
-    ("fault", "set", "r1", "--loss", "1%", "--router", "tcp/h:1", "--cluster", "c1"),
-    ("fault", "--cluster", "c1", "show", "--router", "tcp/h:1"),
-    ("fault", "clear", "--router", "tcp/h:1", "--cluster", "c1"),
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("fault", "--router", "tcp/h:1", "--cluster", "c1", "set", "r1", "--loss", "1%"),
+        ("fault", "set", "r1", "--loss", "1%", "--router", "tcp/h:1", "--cluster", "c1"),
+        ("fault", "--cluster", "c1", "show", "--router", "tcp/h:1"),
+        ("fault", "clear", "--router", "tcp/h:1", "--cluster", "c1"),
+    ],
+)
 def test_router_and_cluster_before_or_after_the_sub_command(argv):
     args = build_parser().parse_args(list(argv))
     assert (args.router, args.cluster) == ("tcp/h:1", "c1")
@@ -352,11 +456,13 @@ def test_tool_stdout_keeps_stdout_for_results_and_sends_fd1_writers_to_stderr():
     # zenoh's Rust logger writes straight to fd 1; a --json consumer must not see it
     import subprocess
     import sys
-    code = ("import os\nfrom clusterspace.faultcli import tool_stdout\n"
-            "out = tool_stdout()\nos.write(1, b'a zenoh log line\\n')\n"
-            "print('{\"result\": 1}', file=out)\nout.flush()\n")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=30)
+
+    code = (
+        "import os\nfrom clusterspace.faultcli import tool_stdout\n"
+        "out = tool_stdout()\nos.write(1, b'a zenoh log line\\n')\n"
+        "print('{\"result\": 1}', file=out)\nout.flush()\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == '{"result": 1}\n'
     assert "a zenoh log line" in proc.stderr
@@ -364,4 +470,5 @@ def test_tool_stdout_keeps_stdout_for_results_and_sends_fd1_writers_to_stderr():
 
 def test_tool_stdout_is_sys_stdout_when_it_is_captured(capsys):
     import sys
+
     assert faultcli.tool_stdout() is sys.stdout

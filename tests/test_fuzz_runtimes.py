@@ -30,58 +30,111 @@ from protocol.link import CMD, FAULT
 from protocol.messages import Cmd, Fault, Info, State, Status
 from tests.coordinator.test_runtime import Lockstep
 
-FUZZ = settings(deadline=None, max_examples=150, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+FUZZ = settings(
+    deadline=None,
+    max_examples=150,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
 
 # ------------------------------------------------------------------------ frames
 
 ids = st.one_of(st.just("r1"), st.sampled_from(["r1", "r2", "r9", "x" * 32, "coordinator"]))
-seqs = st.one_of(st.integers(min_value=0, max_value=200),
-                 st.integers(min_value=0, max_value=2 ** 53 - 1))
+seqs = st.one_of(
+    st.integers(min_value=0, max_value=200), st.integers(min_value=0, max_value=2**53 - 1)
+)
 small = st.floats(min_value=-2.0, max_value=2.0)
 angles = st.floats(min_value=-math.pi, max_value=math.pi)
 ttls = st.floats(min_value=1e-3, max_value=10.0)
 
 cmds = st.builds(Cmd, ids, seqs, small, st.tuples(small, small).map(list), ttls)
-states = st.builds(State, ids, seqs, small, st.tuples(small, small, angles).map(list),
-                   st.tuples(small, small).map(list), st.tuples(small, small).map(list),
-                   st.integers(min_value=-1, max_value=2 ** 40),
-                   st.lists(st.sampled_from(["watchdog", "saturated", "fault", "x"]),
-                            max_size=3))
+states = st.builds(
+    State,
+    ids,
+    seqs,
+    small,
+    st.tuples(small, small, angles).map(list),
+    st.tuples(small, small).map(list),
+    st.tuples(small, small).map(list),
+    st.integers(min_value=-1, max_value=2**40),
+    st.lists(st.sampled_from(["watchdog", "saturated", "fault", "x"]), max_size=3),
+)
 fault_specs = st.one_of(
-    st.just({}), st.fixed_dictionaries({"loss": st.floats(min_value=0.0, max_value=1.0)}),
+    st.just({}),
+    st.fixed_dictionaries({"loss": st.floats(min_value=0.0, max_value=1.0)}),
     st.fixed_dictionaries({"partition": st.booleans()}),
     st.fixed_dictionaries({"bogus": st.integers(min_value=-1000, max_value=1000)}),
-    st.fixed_dictionaries({"delay_s": st.floats(min_value=-1.0, max_value=100.0)}))
+    st.fixed_dictionaries({"delay_s": st.floats(min_value=-1.0, max_value=100.0)}),
+)
 faults = st.builds(Fault, ids, seqs, small, fault_specs)
-infos = st.builds(Info, ids, st.just(0), small, st.just("sim"), st.just("0.1.0"),
-                  st.floats(min_value=0.01, max_value=1.0),
-                  st.floats(min_value=0.05, max_value=1.0),
-                  st.floats(min_value=1.0, max_value=50.0), st.just({}))
-statuses = st.builds(Status, st.just("coordinator"), seqs, small, st.just("running"),
-                     st.just(["x_c"]), st.just([0.0]), st.just([0.0]), st.just([0.0]),
-                     st.just({}))
+infos = st.builds(
+    Info,
+    ids,
+    st.just(0),
+    small,
+    st.just("sim"),
+    st.just("0.1.0"),
+    st.floats(min_value=0.01, max_value=1.0),
+    st.floats(min_value=0.05, max_value=1.0),
+    st.floats(min_value=1.0, max_value=50.0),
+    st.just({}),
+)
+statuses = st.builds(
+    Status,
+    st.just("coordinator"),
+    seqs,
+    small,
+    st.just("running"),
+    st.just(["x_c"]),
+    st.just([0.0]),
+    st.just([0.0]),
+    st.just([0.0]),
+    st.just({}),
+)
 messages = st.one_of(cmds, states, faults, infos, statuses)
 
 hostile = st.recursive(
-    st.one_of(st.none(), st.booleans(), st.integers(min_value=-2 ** 63, max_value=2 ** 64 - 1),
-              st.floats(), st.text(max_size=20), st.binary(max_size=20)),
-    lambda children: st.one_of(st.lists(children, max_size=4),
-                               st.dictionaries(st.text(max_size=6), children, max_size=4)),
-    max_leaves=12)
+    st.one_of(
+        st.none(),
+        st.booleans(),
+        st.integers(min_value=-(2**63), max_value=2**64 - 1),
+        st.floats(),
+        st.text(max_size=20),
+        st.binary(max_size=20),
+    ),
+    lambda children: st.one_of(
+        st.lists(children, max_size=4), st.dictionaries(st.text(max_size=6), children, max_size=4)
+    ),
+    max_leaves=12,
+)
 
 # values out of range for one field of a kind
 OUT_OF_RANGE = {
-    "cmd": [("twist", [150.0, 0.0]), ("twist", [0.0, 5e3]), ("twist", [float("nan"), 0.0]),
-            ("ttl_s", 0.0), ("ttl_s", 1e6), ("ttl_s", float("inf")), ("seq", 2 ** 53),
-            ("seq", 2 ** 64 - 1), ("seq", -1), ("t", float("nan"))],
-    "state": [("pose", [0.0, 0.0, 4.0]), ("pose", [1e7, 0.0, 0.0]),
-              ("pose", [0.0, float("inf"), 0.0]), ("twist", [1e3, 0.0]),
-              ("wheel_speeds", [1e4, 0.0]), ("cmd_seq", -2), ("cmd_seq", 2 ** 60),
-              ("seq", 2 ** 53)],
-    "fault": [("seq", 2 ** 63), ("t", float("-inf"))],
+    "cmd": [
+        ("twist", [150.0, 0.0]),
+        ("twist", [0.0, 5e3]),
+        ("twist", [float("nan"), 0.0]),
+        ("ttl_s", 0.0),
+        ("ttl_s", 1e6),
+        ("ttl_s", float("inf")),
+        ("seq", 2**53),
+        ("seq", 2**64 - 1),
+        ("seq", -1),
+        ("t", float("nan")),
+    ],
+    "state": [
+        ("pose", [0.0, 0.0, 4.0]),
+        ("pose", [1e7, 0.0, 0.0]),
+        ("pose", [0.0, float("inf"), 0.0]),
+        ("twist", [1e3, 0.0]),
+        ("wheel_speeds", [1e4, 0.0]),
+        ("cmd_seq", -2),
+        ("cmd_seq", 2**60),
+        ("seq", 2**53),
+    ],
+    "fault": [("seq", 2**63), ("t", float("-inf"))],
     "info": [("wheel_radius_m", 1e3), ("max_wheel_speed_radps", -1.0)],
-    "status": [("seq", 2 ** 53)],
+    "status": [("seq", 2**53)],
 }
 
 
@@ -95,8 +148,22 @@ def _pack(obj):
 @st.composite
 def frames(draw, msg_strategy=messages):
     """One hostile (or occasionally valid) frame, as bytes."""
-    how = draw(st.sampled_from(["random", "flip", "truncate", "splice", "delete", "swap",
-                                "extra", "shape", "range", "valid"]))
+    how = draw(
+        st.sampled_from(
+            [
+                "random",
+                "flip",
+                "truncate",
+                "splice",
+                "delete",
+                "swap",
+                "extra",
+                "shape",
+                "range",
+                "valid",
+            ]
+        )
+    )
     if how == "random":
         return draw(st.binary(max_size=200))
     if how == "shape":  # valid msgpack, not a frame
@@ -112,7 +179,7 @@ def frames(draw, msg_strategy=messages):
             out[i] ^= 1 << draw(st.integers(min_value=0, max_value=7))
         return bytes(out)
     if how == "truncate":
-        return data[:draw(st.integers(min_value=0, max_value=len(data) - 1))]
+        return data[: draw(st.integers(min_value=0, max_value=len(data) - 1))]
     if how == "splice":
         i = draw(st.integers(min_value=0, max_value=len(data)))
         j = draw(st.integers(min_value=i, max_value=min(len(data), i + 4)))
@@ -144,11 +211,13 @@ def total(counts):
 
 # ------------------------------------------------------------------------ the agent
 
+
 def make_agent():
     cfg = AGENT_SCHEMA.defaults()._replace(robot_id="r1", cmd_timeout_s=10.0)
     bus = InProcBus()
-    hw = IdealBackend(cfg.wheel_radius_m, cfg.wheel_separation_m, cfg.full_duty_speed_radps,
-                      (0.0, 0.0, 0.0))
+    hw = IdealBackend(
+        cfg.wheel_radius_m, cfg.wheel_separation_m, cfg.full_duty_speed_radps, (0.0, 0.0, 0.0)
+    )
     runtime = AgentRuntime(cfg, AgentCore(cfg, hw), FaultyAgentLink(bus.agent_link("r1")))
     coord = bus.coordinator_link()
     coord.send("r1", CMD, codec.encode(Cmd("r1", 100, 0.0, [0.1, 0.0], 10.0)), 0.0)
@@ -157,8 +226,9 @@ def make_agent():
     return runtime, coord
 
 
-agent_frames = st.tuples(st.sampled_from([CMD, FAULT]),
-                         frames(st.one_of(cmds, faults, states, messages)))
+agent_frames = st.tuples(
+    st.sampled_from([CMD, FAULT]), frames(st.one_of(cmds, faults, states, messages))
+)
 
 
 @FUZZ
@@ -217,16 +287,24 @@ def running_coordinator():
 
 def state_like(rid_strategy):
     """States whose seq is near the current one of r1/r2 (so some are fresh)."""
-    return st.builds(State, rid_strategy, st.integers(min_value=0, max_value=400), small,
-                     st.tuples(small, small, angles).map(list),
-                     st.tuples(small, small).map(list), st.tuples(small, small).map(list),
-                     st.integers(min_value=-1, max_value=10), st.just([]))
+    return st.builds(
+        State,
+        rid_strategy,
+        st.integers(min_value=0, max_value=400),
+        small,
+        st.tuples(small, small, angles).map(list),
+        st.tuples(small, small).map(list),
+        st.tuples(small, small).map(list),
+        st.integers(min_value=-1, max_value=10),
+        st.just([]),
+    )
 
 
 coordinator_frames = st.tuples(
     st.sampled_from(["r1", "r2", "r1", "r2", "r9", "bad id", "r1/state"]),
     st.sampled_from(["state", "truth", "info"]),
-    frames(st.one_of(state_like(st.sampled_from(["r1", "r2", "r3"])), infos, messages)))
+    frames(st.one_of(state_like(st.sampled_from(["r1", "r2", "r3"])), infos, messages)),
+)
 
 
 @FUZZ
@@ -248,13 +326,14 @@ def test_coordinator_rejects_and_counts_every_frame_that_is_not_a_fresh_valid_st
             assert track.state == msg
             i = coordinator.robot_ids.index(key_id)
             expected = vector.copy()
-            expected[3 * i:3 * i + 3] = msg.pose
+            expected[3 * i : 3 * i + 3] = msg.pose
             assert list(coordinator.robot_vector()) == list(expected)
             assert total(coordinator.rejected) == rejected
             continue
         assert list(coordinator.robot_vector()) == list(vector)
-        if ours and (channel == "info" or (channel == "truth" and (
-                truth_seq is None or msg.seq > truth_seq))):
+        if ours and (
+            channel == "info" or (channel == "truth" and (truth_seq is None or msg.seq > truth_seq))
+        ):
             assert total(coordinator.rejected) == rejected  # taken (never for control)
             continue
         assert total(coordinator.rejected) == rejected + 1, (key_id, channel, data)

@@ -24,7 +24,7 @@ def test_keys_are_random_private_and_load_on_both_sides(tmp_path):
 
 
 def test_existing_keys_are_kept_unless_forced(tmp_path):
-    path, = new_keys(["r1"], str(tmp_path))
+    (path,) = new_keys(["r1"], str(tmp_path))
     before = load_key(path)
     with pytest.raises(ConfigError, match="exist"):
         new_keys(["r1"], str(tmp_path))
@@ -33,8 +33,9 @@ def test_existing_keys_are_kept_unless_forced(tmp_path):
     assert load_key(path) != before
 
 
-@pytest.mark.parametrize("ids,named", [([], "at least one"), (["r1", "r1"], "unique"),
-                                       (["bad id"], "invalid")])
+@pytest.mark.parametrize(
+    "ids,named", [([], "at least one"), (["r1", "r1"], "unique"), (["bad id"], "invalid")]
+)
 def test_bad_ids(tmp_path, ids, named):
     with pytest.raises(ConfigError, match=named):
         new_keys(ids, str(tmp_path))
@@ -51,12 +52,28 @@ def test_bad_key_files_name_the_file(tmp_path):
 
 
 def test_the_cli(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "clusterspace", "keys", "new", "r1", "r2",
-                           "-o", str(tmp_path / "k")], capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "clusterspace",
+            "keys",
+            "new",
+            "r1",
+            "r2",
+            "-o",
+            str(tmp_path / "k"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count("key: ") == 2
-    again = subprocess.run([sys.executable, "-m", "clusterspace", "keys", "new", "r1",
-                            "-o", str(tmp_path / "k")], capture_output=True, text=True,
-                           timeout=60)
+    again = subprocess.run(
+        [sys.executable, "-m", "clusterspace", "keys", "new", "r1", "-o", str(tmp_path / "k")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert again.returncode == 2 and "--force" in again.stderr

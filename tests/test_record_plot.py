@@ -26,11 +26,19 @@ def cmd(rid, seq, v=0.1, w=0.0):
     return codec.encode(Cmd(rid, seq, 0.0, [v, w], 0.2))
 
 
-def status(seq, mode="running", robots=None, values=(0.3, 0.1, 1.57, 0.25),
-           reference=(0.3, 0.1, 1.5708, 0.25)):
+def status(
+    seq,
+    mode="running",
+    robots=None,
+    values=(0.3, 0.1, 1.57, 0.25),
+    reference=(0.3, 0.1, 1.5708, 0.25),
+):
     error = [r - v for r, v in zip(reference, values)]
-    return codec.encode(Status("coordinator", seq, 0.0, mode, NAMES, list(values),
-                               list(reference), error, robots or {}))
+    return codec.encode(
+        Status(
+            "coordinator", seq, 0.0, mode, NAMES, list(values), list(reference), error, robots or {}
+        )
+    )
 
 
 def info(rid):
@@ -46,6 +54,7 @@ class Clock:
 
 
 # ------------------------------------------------------------------------ record: keys
+
 
 def test_classify_key_splits_robot_and_cluster_keys():
     assert record.classify_key("demo", "cs/demo/robot/r1/state") == ("r1", "state")
@@ -64,12 +73,12 @@ def test_alive_owner_knows_robot_and_coordinator_tokens_only():
 
 # ---------------------------------------------------------------------- record: writer
 
+
 def _live(tmp_path, clock=None, maxsize=record.QUEUE_SAMPLES):
     path = tmp_path / "live.mcap"
     rec = McapRecorder(path, cluster="demo", time_base="unix")
     queries = []
-    live = record.LiveRecorder(rec, "demo", queries.append, clock=clock or Clock(),
-                               maxsize=maxsize)
+    live = record.LiveRecorder(rec, "demo", queries.append, clock=clock or Clock(), maxsize=maxsize)
     return path, rec, live, queries
 
 
@@ -82,8 +91,9 @@ def test_frames_are_recorded_on_their_key_and_bad_ones_rejected(tmp_path):
     live.on_sample(keys.cmd_key("demo", "r1"), cmd("r1", 1))
     live.on_sample(keys.status_key("demo"), status(1, mode="waiting"))
     live.on_sample(keys.status_key("demo"), status(2))
-    live.on_sample(keys.fault_key("demo", "r2"),
-                   codec.encode(Fault("r2", 1, 0.0, {"loss": 0.5, "for_s": 1.0})))
+    live.on_sample(
+        keys.fault_key("demo", "r2"), codec.encode(Fault("r2", 1, 0.0, {"loss": 0.5, "for_s": 1.0}))
+    )
     live.on_sample("cs/demo/robot/r1/state", b"\xc1 not msgpack")
     live.on_sample("cs/demo/robot/r1/state", state("r2", 3))  # wrong id for the key
     live.on_sample("cs/demo/what/ever", b"x")
@@ -91,14 +101,22 @@ def test_frames_are_recorded_on_their_key_and_bad_ones_rejected(tmp_path):
     rec.close()
     records = read_recording(path)
     topics = {r.topic for r in records}
-    assert topics == {"cs/demo/robot/r1/state", "cs/demo/robot/r1/truth",
-                      "cs/demo/robot/r1/cmd", "cs/demo/status", "cs/demo/robot/r2/fault",
-                      "cs/demo/rejected", "cs/demo/events"}
+    assert topics == {
+        "cs/demo/robot/r1/state",
+        "cs/demo/robot/r1/truth",
+        "cs/demo/robot/r1/cmd",
+        "cs/demo/status",
+        "cs/demo/robot/r2/fault",
+        "cs/demo/rejected",
+        "cs/demo/events",
+    }
     assert rec.messages == 6
     assert rec.rejected == {"decode": 1, "wrong_id": 1, "channel": 1}
     modes = [r.data["data"] for r in records if r.kind == "event"]
-    assert modes == [{"mode": "waiting", "previous": None},
-                     {"mode": "running", "previous": "waiting"}]
+    assert modes == [
+        {"mode": "waiting", "previous": None},
+        {"mode": "running", "previous": "waiting"},
+    ]
     assert records[0].t_s == pytest.approx(T0, abs=1e-6)
     assert read_metadata(path)["clock"] == "unix"
 
@@ -123,10 +141,17 @@ def test_liveliness_is_recorded_and_an_appearing_robot_is_asked_for_its_info(tmp
     assert queries == ["r1", "r1"]
     rec.close()
     records = read_recording(path)
-    alive = [(r.robot_id, r.data["data"]["role"], r.data["data"]["alive"])
-             for r in records if r.kind == "event"]
-    assert alive == [(None, "coordinator", True), ("r1", "robot", True),
-                     ("r1", "robot", False), ("r1", "robot", True)]
+    alive = [
+        (r.robot_id, r.data["data"]["role"], r.data["data"]["alive"])
+        for r in records
+        if r.kind == "event"
+    ]
+    assert alive == [
+        (None, "coordinator", True),
+        ("r1", "robot", True),
+        ("r1", "robot", False),
+        ("r1", "robot", True),
+    ]
     infos = [r for r in records if r.kind == "info"]
     assert [(r.topic, r.data["backend"]) for r in infos] == [("cs/demo/robot/r1/info", "sim")]
 
@@ -213,15 +238,22 @@ def test_record_refuses_a_non_positive_duration():
 
 
 def test_cli_parses_record_and_plot():
-    args = build_parser().parse_args(["record", "f.mcap", "--duration", "2.5", "--router",
-                                      "tcp/127.0.0.1:1", "--cluster", "lab"])
-    assert (args.command, args.file, args.duration, args.router, args.cluster) == \
-        ("record", "f.mcap", 2.5, "tcp/127.0.0.1:1", "lab")
+    args = build_parser().parse_args(
+        ["record", "f.mcap", "--duration", "2.5", "--router", "tcp/127.0.0.1:1", "--cluster", "lab"]
+    )
+    assert (args.command, args.file, args.duration, args.router, args.cluster) == (
+        "record",
+        "f.mcap",
+        2.5,
+        "tcp/127.0.0.1:1",
+        "lab",
+    )
     args = build_parser().parse_args(["plot", "f.mcap", "-o", "figs"])
     assert (args.command, args.file, args.out, args.router) == ("plot", "f.mcap", "figs", None)
 
 
 # ------------------------------------------------------------------ plot: pure functions
+
 
 def test_seq_stats_of_a_clean_stream():
     t = [i * 0.025 for i in range(200)]  # 40 Hz for 5 s
@@ -278,32 +310,45 @@ def test_fault_windows():
     assert plotrec.fault_windows([(8.0, timed)], 10.0) == [(8.0, 10.0, timed)]
     # a newer fault replaces the older one; the clear after a timed window changes nothing
     other = {"delay_s": 0.1}
-    assert plotrec.fault_windows([(1.0, timed), (2.0, other), (4.0, {})], 10.0) == \
-        [(1.0, 2.0, timed), (2.0, 4.0, other)]
+    assert plotrec.fault_windows([(1.0, timed), (2.0, other), (4.0, {})], 10.0) == [
+        (1.0, 2.0, timed),
+        (2.0, 4.0, other),
+    ]
     assert plotrec.fault_windows([(1.0, timed), (6.0, {})], 10.0) == [(1.0, 4.0, timed)]
     # a fault message at the very end gives no empty window; junk specs are clears
     assert plotrec.fault_windows([(10.0, spec)], 10.0) == []
-    assert plotrec.fault_windows([(1.0, None), (2.0, {"for_s": True, "x": 1})], 4.0) == \
-        [(2.0, 4.0, {"for_s": True, "x": 1})]
+    assert plotrec.fault_windows([(1.0, None), (2.0, {"for_s": True, "x": 1})], 4.0) == [
+        (2.0, 4.0, {"for_s": True, "x": 1})
+    ]
 
 
 def test_absence_windows():
-    events = [(0.0, "r1", True), (0.0, "coordinator", True), (2.0, "r1", False),
-              (2.5, "r1", False), (3.0, "coordinator", False), (4.0, "r1", True),
-              (5.0, "r2", False)]
-    assert plotrec.absence_windows(events, 6.0) == [("r1", 2.0, 4.0),
-                                                   ("coordinator", 3.0, 6.0),
-                                                   ("r2", 5.0, 6.0)]
+    events = [
+        (0.0, "r1", True),
+        (0.0, "coordinator", True),
+        (2.0, "r1", False),
+        (2.5, "r1", False),
+        (3.0, "coordinator", False),
+        (4.0, "r1", True),
+        (5.0, "r2", False),
+    ]
+    assert plotrec.absence_windows(events, 6.0) == [
+        ("r1", 2.0, 4.0),
+        ("coordinator", 3.0, 6.0),
+        ("r2", 5.0, 6.0),
+    ]
     assert plotrec.absence_windows([(6.0, "r1", False)], 6.0) == []
 
 
 def test_is_angle():
-    assert [plotrec.is_angle(n) for n in ("x_c", "y_c", "Q_c", "d_c", "beta_c", "q_c",
-                                          "p_c", "q1", "theta_c", "phi2")] == \
-        [False, False, True, False, True, False, False, True, True, True]
+    assert [
+        plotrec.is_angle(n)
+        for n in ("x_c", "y_c", "Q_c", "d_c", "beta_c", "q_c", "p_c", "q1", "theta_c", "phi2")
+    ] == [False, False, True, False, True, False, False, True, True, True]
 
 
 # ------------------------------------------------------------- plot: synthetic recordings
+
 
 def _synthetic(path, time_base="unix", new_status=True):
     """A 6 s recording of two robots: r2 loses every 4th state from 2 s on, gets a 1.5 s
@@ -324,25 +369,44 @@ def _synthetic(path, time_base="unix", new_status=True):
                 rec.frame(t, rid, "cmd", cmd(rid, 2 * k + i, v=0.1, w=0.01 * i))
             if k % 4 == 0:
                 if new_status:
-                    entry = {"age_s": 0.01, "rate_hz": 40.0, "loss": 0.0, "lost": 0,
-                             "present": True, "fault": "", "ok": True, "states": k}
+                    entry = {
+                        "age_s": 0.01,
+                        "rate_hz": 40.0,
+                        "loss": 0.0,
+                        "lost": 0,
+                        "present": True,
+                        "fault": "",
+                        "ok": True,
+                        "states": k,
+                    }
                 else:
                     entry = {"age_s": 0.01, "states": k, "rejected": 0, "flags": []}
                 robots = {"r1": entry, "r2": dict(entry, age_s=0.02)}
                 if k == 0:
-                    rec.frame(t, None, "status", status(k, mode="waiting", robots=robots,
-                                                        values=(0, 0, 0, 0),
-                                                        reference=(0, 0, 0, 0)))
+                    rec.frame(
+                        t,
+                        None,
+                        "status",
+                        status(
+                            k,
+                            mode="waiting",
+                            robots=robots,
+                            values=(0, 0, 0, 0),
+                            reference=(0, 0, 0, 0),
+                        ),
+                    )
                 else:
-                    rec.frame(t, None, "status", status(k, robots=robots,
-                                                        values=(0.3, 0.1 * k * 0.025, 1.57,
-                                                                0.25)))
-        rec.frame(t0 + 2.0, "r2", "fault",
-                  codec.encode(Fault("r2", 1, 0.0, {"loss": 0.25, "for_s": 1.5})))
-        rec.event(t0 + 3.0, "alive", {"alive": False, "role": "robot", "key": "k"},
-                  robot_id="r2")
-        rec.event(t0 + 4.0, "alive", {"alive": True, "role": "robot", "key": "k"},
-                  robot_id="r2")
+                    rec.frame(
+                        t,
+                        None,
+                        "status",
+                        status(k, robots=robots, values=(0.3, 0.1 * k * 0.025, 1.57, 0.25)),
+                    )
+        rec.frame(
+            t0 + 2.0, "r2", "fault", codec.encode(Fault("r2", 1, 0.0, {"loss": 0.25, "for_s": 1.5}))
+        )
+        rec.event(t0 + 3.0, "alive", {"alive": False, "role": "robot", "key": "k"}, robot_id="r2")
+        rec.event(t0 + 4.0, "alive", {"alive": True, "role": "robot", "key": "k"}, robot_id="r2")
     return path
 
 
@@ -387,11 +451,14 @@ def test_plot_run_writes_every_figure_and_prints_its_path(tmp_path, capsys):
     args = argparse.Namespace(file=str(path), out=str(out), router=None, cluster=None)
     assert plotrec.run(args, lambda: False) == 0
     printed = capsys.readouterr().out.splitlines()
-    expected = [str(out / (name + ".png")) for name in
-                ("paths", "cluster", "errors", "commands", "links")]
+    expected = [
+        str(out / (name + ".png")) for name in ("paths", "cluster", "errors", "commands", "links")
+    ]
     assert printed[:5] == ["figure: " + p for p in expected]
-    assert printed[5:] == ["states r1: 240 received, 0 lost (0.0 %)",
-                           "states r2: 200 received, 39 lost (16.3 %)"]
+    assert printed[5:] == [
+        "states r1: 240 received, 0 lost (0.0 %)",
+        "states r2: 200 received, 39 lost (16.3 %)",
+    ]
     for p in expected:
         with open(p, "rb") as fh:
             head = fh.read(8)
@@ -441,7 +508,6 @@ def test_plot_into_an_unwritable_folder_is_a_config_error(tmp_path):
     path = _synthetic(tmp_path / "live.mcap")
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    args = argparse.Namespace(file=str(path), out=str(blocker / "sub"), router=None,
-                              cluster=None)
+    args = argparse.Namespace(file=str(path), out=str(blocker / "sub"), router=None, cluster=None)
     with pytest.raises(ConfigError, match="cannot write figures"):
         plotrec.run(args, lambda: False)

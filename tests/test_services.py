@@ -22,21 +22,26 @@ def test_every_kind_builds_for_velocity_agents(kind):
 
 
 def test_gains_come_from_the_inline_table_and_pd_keys():
-    kin = build_controller(config(controller="kinematic",
-                                  controller_gains="{k = [1.0, 20.0, 4.0]}"), TWO)
+    kin = build_controller(
+        config(controller="kinematic", controller_gains="{k = [1.0, 20.0, 4.0]}"), TWO
+    )
     assert kin.gains.k == (1.0, 20.0, 4.0)
-    pd = build_controller(config(pd_kp=(1.0, 1.0, 1.0, 1.0),
-                                 controller_gains="{kd = [0.0, 0.0, 0.0, 0.0]}"), TWO)
+    pd = build_controller(
+        config(pd_kp=(1.0, 1.0, 1.0, 1.0), controller_gains="{kd = [0.0, 0.0, 0.0, 0.0]}"), TWO
+    )
     assert pd.gains.kp == (1.0,) * 4 and pd.gains.kd == (0.0,) * 4
     assert parse_gains("  ") == {}
 
 
-@pytest.mark.parametrize("kind,gains,named", [
-    ("pd", "{kq = 1}", "kq"),
-    ("bafc", "nonsense", "TOML inline table"),
-    ("smc", '{actuation = "torque"}', "lockstep"),
-    ("mpc", '{mode = "psychic"}', "mode"),
-])
+@pytest.mark.parametrize(
+    "kind,gains,named",
+    [
+        ("pd", "{kq = 1}", "kq"),
+        ("bafc", "nonsense", "TOML inline table"),
+        ("smc", '{actuation = "torque"}', "lockstep"),
+        ("mpc", '{mode = "psychic"}', "mode"),
+    ],
+)
 def test_bad_gains_are_config_errors(kind, gains, named):
     with pytest.raises(ConfigError, match=named):
         build_controller(config(controller=kind, controller_gains=gains), TWO)
@@ -48,9 +53,16 @@ def test_the_agent_config_builds_the_ev3dev_backend_on_a_sysfs_tree(tmp_path):
     from tests.agents.test_ev3dev_backend import make_tree
 
     root, _motors = make_tree(tmp_path)
-    config = AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), {
-        "backend": "ev3dev", "sysfs_root": str(root), "left_port": "C", "right_port": "B",
-        "left_polarity": -1})
+    config = AGENT_SCHEMA.update(
+        AGENT_SCHEMA.defaults(),
+        {
+            "backend": "ev3dev",
+            "sysfs_root": str(root),
+            "left_port": "C",
+            "right_port": "B",
+            "left_polarity": -1,
+        },
+    )
     hardware = build_hardware(config)
     try:
         assert hardware.name == "ev3dev"

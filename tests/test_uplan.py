@@ -34,7 +34,8 @@ def test_three_or_more_robots_keep_their_start_shape():
     assert math.hypot(*config.reference_velocity_mps) == pytest.approx(0.1)
     heading = config.reference_heading_rad
     assert config.reference_velocity_mps == pytest.approx(
-        (0.1 * math.cos(heading), 0.1 * math.sin(heading)))
+        (0.1 * math.cos(heading), 0.1 * math.sin(heading))
+    )
 
 
 def test_one_robot_is_not_a_cluster():
@@ -51,24 +52,49 @@ def test_a_scenario_file_maps_onto_the_live_processes(tmp_path):
     assert config.reference_heading_rad == pytest.approx(1.5708)
     assert plan.duration_s == 30.0
     # its [[faults]] window (r2, 5..8 s) becomes one timed fault frame at 5 s
-    fault, = plan.faults
+    (fault,) = plan.faults
     assert (fault.at_s, fault.robot) == (5.0, "r2")
-    assert fault.spec == {"loss": 0.2, "delay_s": 0.05, "jitter_s": 0.01,
-                          "direction": "both", "for_s": 3.0}
+    assert fault.spec == {
+        "loss": 0.2,
+        "delay_s": 0.05,
+        "jitter_s": 0.01,
+        "direction": "both",
+        "for_s": 3.0,
+    }
     # the push on r2 cannot happen on live processes: said, not pretended
     assert any("disturbance" in note for note in plan.notes)
 
 
 def test_scenario_gains_agent_keys_and_per_robot_plants(tmp_path):
     scenario = tmp_path / "s.toml"
-    scenario.write_text("\n".join([
-        'name = "s"', "duration_s = 5.0", "[cluster]", 'kind = "two"',
-        'degraded_mode = "stop"', "delay_compensation = true",
-        "[[robots]]", 'id = "a"', "pose = [0.2, 0.0, 1.5708]",
-        "[[robots]]", 'id = "b"', "pose = [0.0, 0.0, 1.5708]", "wheel_radius_m = 0.03",
-        "[agent]", "cmd_timeout_s = 0.4",
-        "[controller]", 'kind = "pd"', "kp = [1.0, 1.0, 2.0, 1.0]",
-        "[reference]", 'kind = "constant"', "pose = [0.1, 0.2, 1.0, 0.3]", ""]))
+    scenario.write_text(
+        "\n".join(
+            [
+                'name = "s"',
+                "duration_s = 5.0",
+                "[cluster]",
+                'kind = "two"',
+                'degraded_mode = "stop"',
+                "delay_compensation = true",
+                "[[robots]]",
+                'id = "a"',
+                "pose = [0.2, 0.0, 1.5708]",
+                "[[robots]]",
+                'id = "b"',
+                "pose = [0.0, 0.0, 1.5708]",
+                "wheel_radius_m = 0.03",
+                "[agent]",
+                "cmd_timeout_s = 0.4",
+                "[controller]",
+                'kind = "pd"',
+                "kp = [1.0, 1.0, 2.0, 1.0]",
+                "[reference]",
+                'kind = "constant"',
+                "pose = [0.1, 0.2, 1.0, 0.3]",
+                "",
+            ]
+        )
+    )
     plan = plan_from_scenario(str(scenario), plant_dir=str(tmp_path / "plants"))
     config = coordinator_config(plan)
     assert config.reference_kind == "constant" and config.reference_shape == (0.3,)
@@ -76,9 +102,10 @@ def test_scenario_gains_agent_keys_and_per_robot_plants(tmp_path):
     assert config.controller_gains == "{kp = [1.0, 1.0, 2.0, 1.0]}"
     assert load(AGENT_SCHEMA, overrides=plan.agent_set).cmd_timeout_s == 0.4
     assert "a" not in plan.robot_set  # default plant: nothing to pass
-    plant_set, = plan.robot_set["b"]
+    (plant_set,) = plan.robot_set["b"]
     assert plant_set.startswith("plant_file=")
     from sim.scenario import load_plant_file
+
     assert load_plant_file(plant_set.split("=", 1)[1]).wheel_radius_m == 0.03
 
 
@@ -88,9 +115,11 @@ def test_what_the_live_processes_cannot_do_is_an_error(tmp_path):
         plan_from_scenario("scenarios/thesis/sinusoid-smc-two.toml", plant_dir=str(tmp_path))
     # in velocity actuation, the sinusoid reference itself is what the coordinator lacks
     with pytest.raises(ConfigError, match="line and constant"):
-        plan_from_scenario("scenarios/thesis/sinusoid-smc-two.toml",
-                           overrides=["controller.actuation=velocity"],
-                           plant_dir=str(tmp_path))
+        plan_from_scenario(
+            "scenarios/thesis/sinusoid-smc-two.toml",
+            overrides=["controller.actuation=velocity"],
+            plant_dir=str(tmp_path),
+        )
 
 
 def test_toml_values():

@@ -14,8 +14,16 @@ PERIOD = 0.025  # 40 Hz, the agents' state period
 
 
 def state(rid, seq, flags=()):
-    return State(id=rid, seq=seq, t=0.0, pose=[0.0, 0.0, 0.0], twist=[0.0, 0.0],
-                 wheel_speeds=[0.0, 0.0], cmd_seq=-1, flags=list(flags))
+    return State(
+        id=rid,
+        seq=seq,
+        t=0.0,
+        pose=[0.0, 0.0, 0.0],
+        twist=[0.0, 0.0],
+        wheel_speeds=[0.0, 0.0],
+        cmd_seq=-1,
+        flags=list(flags),
+    )
 
 
 def feed(model, rid, seqs, t0=0.0, period=PERIOD, flags=()):
@@ -147,18 +155,40 @@ def test_a_fault_query_is_due_when_states_stop_and_when_they_resume():
 
 
 def status(robots, mode="running"):
-    return Status(id="coordinator", seq=1, t=0.0, mode=mode, names=["x_c", "y_c"],
-                  cluster=[0.0, 0.0], reference=[0.0, 0.0], error=[0.01, -0.002],
-                  robots=robots)
+    return Status(
+        id="coordinator",
+        seq=1,
+        t=0.0,
+        mode=mode,
+        names=["x_c", "y_c"],
+        cluster=[0.0, 0.0],
+        reference=[0.0, 0.0],
+        error=[0.01, -0.002],
+        robots=robots,
+    )
 
 
 def test_snapshot_has_stable_keys_and_the_coordinators_figures_when_present():
     m = WatchModel("t")
     snap = m.snapshot(0.0)
-    assert snap == {"cluster": "t", "mode": None, "errors": {}, "status_age_s": None,
-                    "coordinator_present": None, "rejected": {}, "robots": {}}
-    m.on_status(status({"r1": {"age_s": 0.02, "rate_hz": 39.5, "loss": 0.1, "flags": []},
-                        "r2": {"age_s": 0.03}}), 1.0)
+    assert snap == {
+        "cluster": "t",
+        "mode": None,
+        "errors": {},
+        "status_age_s": None,
+        "coordinator_present": None,
+        "rejected": {},
+        "robots": {},
+    }
+    m.on_status(
+        status(
+            {
+                "r1": {"age_s": 0.02, "rate_hz": 39.5, "loss": 0.1, "flags": []},
+                "r2": {"age_s": 0.03},
+            }
+        ),
+        1.0,
+    )
     m.on_presence("r1", True, 0.5)
     t = feed(m, "r1", range(1, 41), t0=0.0)
     snap = m.snapshot(t)
@@ -167,8 +197,19 @@ def test_snapshot_has_stable_keys_and_the_coordinators_figures_when_present():
     assert snap["status_age_s"] == pytest.approx(0.0)
     assert sorted(snap["robots"]) == ["r1", "r2"]
     r1, r2 = snap["robots"]["r1"], snap["robots"]["r2"]
-    keys = {"age_s", "rate_hz", "loss", "lost", "received", "restarts", "present", "flags",
-            "fault", "fault_flag", "coordinator"}
+    keys = {
+        "age_s",
+        "rate_hz",
+        "loss",
+        "lost",
+        "received",
+        "restarts",
+        "present",
+        "flags",
+        "fault",
+        "fault_flag",
+        "coordinator",
+    }
     assert set(r1) == keys and set(r2) == keys
     assert r1["coordinator"] == {"age_s": 0.02, "rate_hz": 39.5, "loss": 0.1}
     assert r1["present"] is True and r1["rate_hz"] == pytest.approx(40.0, rel=0.05)

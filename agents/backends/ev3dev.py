@@ -94,7 +94,7 @@ def _short(port):
 
 
 def _motor_sort_key(name):
-    digits = name[len("motor"):]
+    digits = name[len("motor") :]
     return (int(digits) if digits.isdigit() else sys.maxsize, name)
 
 
@@ -155,8 +155,8 @@ class TachoMotor(object):
         self.rad_per_count = 2.0 * math.pi / DEFAULT_COUNT_PER_ROT
         self.position_at_start = 0
         self.running = False
-        self.last_duty = None   # last integer duty written; None forces the next write
-        self._last_len = None   # length of the last duty text written
+        self.last_duty = None  # last integer duty written; None forces the next write
+        self._last_len = None  # length of the last duty text written
         self._position = None
         self._speed = None
         self._duty = None
@@ -174,8 +174,10 @@ class TachoMotor(object):
         counts = self._read_once("count_per_rot", optional=True)
         if counts is not None:
             if counts <= 0:
-                raise HardwareError("motor on port %s: %s holds %d, not a positive count"
-                                    % (_short(self.port), self._attr("count_per_rot"), counts))
+                raise HardwareError(
+                    "motor on port %s: %s holds %d, not a positive count"
+                    % (_short(self.port), self._attr("count_per_rot"), counts)
+                )
             self.count_per_rot = counts
         self.rad_per_count = 2.0 * math.pi / self.count_per_rot
         self._position = self._open_file("position", "rb")
@@ -224,11 +226,13 @@ class TachoMotor(object):
     def _error(self, action, name, exc):
         path = self._attr(name)
         if exc.errno in DISCONNECTED_ERRNOS:
-            err = HardwareError("motor on port %s disconnected (%s %s: %s)"
-                                % (_short(self.port), action, path, exc))
+            err = HardwareError(
+                "motor on port %s disconnected (%s %s: %s)" % (_short(self.port), action, path, exc)
+            )
         else:
-            err = HardwareError("motor on port %s: cannot %s %s: %s"
-                                % (_short(self.port), action, path, exc))
+            err = HardwareError(
+                "motor on port %s: cannot %s %s: %s" % (_short(self.port), action, path, exc)
+            )
         return err
 
     def _parse(self, raw, name):
@@ -237,14 +241,17 @@ class TachoMotor(object):
         try:
             return int(raw.strip())
         except ValueError as exc:
-            raise HardwareError("motor on port %s: %s holds %r, not an integer"
-                                % (_short(self.port), self._attr(name), raw)) from exc
+            raise HardwareError(
+                "motor on port %s: %s holds %r, not an integer"
+                % (_short(self.port), self._attr(name), raw)
+            ) from exc
 
     # -- hot path ---------------------------------------------------------------
     def _read_int(self, handle, name):
         if handle is None:
-            raise HardwareError("motor on port %s: %s is closed"
-                                % (_short(self.port), self._attr(name)))
+            raise HardwareError(
+                "motor on port %s: %s is closed" % (_short(self.port), self._attr(name))
+            )
         try:
             handle.seek(0)
             raw = handle.read(_READ_SIZE)
@@ -264,8 +271,9 @@ class TachoMotor(object):
         if duty == self.last_duty:
             return False
         if self._duty is None:
-            raise HardwareError("motor on port %s: %s is closed"
-                                % (_short(self.port), self._attr("duty_cycle_sp")))
+            raise HardwareError(
+                "motor on port %s: %s is closed" % (_short(self.port), self._attr("duty_cycle_sp"))
+            )
         data = str(duty).encode("ascii")
         try:
             self._duty.seek(0)
@@ -290,13 +298,13 @@ class TachoMotor(object):
             else:
                 self._write_text("duty_cycle_sp", "0")
         except (OSError, ValueError) as exc:
-            log.warning("motor on port %s: stop: cannot zero the duty: %s",
-                        _short(self.port), exc)
+            log.warning("motor on port %s: stop: cannot zero the duty: %s", _short(self.port), exc)
         try:
             self._write_text("command", "stop")
         except (OSError, ValueError) as exc:
-            log.warning("motor on port %s: stop: cannot write the stop command: %s",
-                        _short(self.port), exc)
+            log.warning(
+                "motor on port %s: stop: cannot write the stop command: %s", _short(self.port), exc
+            )
         self.last_duty = None
 
     def close_files(self):
@@ -324,28 +332,33 @@ class Ev3devBackend(Hardware):
 
     name = "ev3dev"
 
-    def __init__(self, sysfs_root="/sys/class", left_port="B", right_port="C",
-                 left_polarity=1, right_polarity=1):
+    def __init__(
+        self,
+        sysfs_root="/sys/class",
+        left_port="B",
+        right_port="C",
+        left_polarity=1,
+        right_polarity=1,
+    ):
         self.sysfs_root = sysfs_root
         self.left_port = normalize_port(left_port)
         self.right_port = normalize_port(right_port)
         if self.left_port == self.right_port:
             raise ConfigError("left and right motor share port %s" % _short(self.left_port))
-        for label, value in (("left_polarity", left_polarity),
-                             ("right_polarity", right_polarity)):
+        for label, value in (("left_polarity", left_polarity), ("right_polarity", right_polarity)):
             if value not in (1, -1):
                 raise ConfigError("%s must be 1 or -1, not %r" % (label, value))
         found = discover_motors(sysfs_root)
         class_dir = os.path.join(sysfs_root, "tacho-motor")
         for port in (self.left_port, self.right_port):
             if port not in found:
-                raise HardwareError("motor on port %s not found under %s (found: %s)"
-                                    % (_short(port), class_dir,
-                                       ", ".join(sorted(found)) or "none"))
+                raise HardwareError(
+                    "motor on port %s not found under %s (found: %s)"
+                    % (_short(port), class_dir, ", ".join(sorted(found)) or "none")
+                )
         self.left = TachoMotor(self.left_port, found[self.left_port], int(left_polarity))
         try:
-            self.right = TachoMotor(self.right_port, found[self.right_port],
-                                    int(right_polarity))
+            self.right = TachoMotor(self.right_port, found[self.right_port], int(right_polarity))
         except HardwareError:
             self.left.stop()
             self.left.close_files()

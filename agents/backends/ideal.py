@@ -19,8 +19,9 @@ class IdealBackend(Hardware):
 
     name = "ideal"
 
-    def __init__(self, wheel_radius_m, wheel_separation_m, full_duty_speed_radps=17.0,
-                 pose=(0.0, 0.0, 0.0)):
+    def __init__(
+        self, wheel_radius_m, wheel_separation_m, full_duty_speed_radps=17.0, pose=(0.0, 0.0, 0.0)
+    ):
         self.wheel_radius_m = float(wheel_radius_m)
         self.wheel_separation_m = float(wheel_separation_m)
         self.full_duty_speed_radps = float(full_duty_speed_radps)

@@ -177,9 +177,12 @@ def make_controller(spec: Mapping[str, Any], cluster: ClusterDefinition) -> Cont
         from coordinator.controllers.smc import IntegratorFilter
 
         return IntegratorFilter(
-            controller, gain=spec.get("integrator_gain", 1.0),
-            wheel_speed_limit_radps=spec.get("wheel_speed_limit_radps",
-                                             DEFAULT_WHEEL_SPEED_LIMIT_RADPS))
+            controller,
+            gain=spec.get("integrator_gain", 1.0),
+            wheel_speed_limit_radps=spec.get(
+                "wheel_speed_limit_radps", DEFAULT_WHEEL_SPEED_LIMIT_RADPS
+            ),
+        )
     for key in ("integrator_gain", "wheel_speed_limit_radps"):
         if key in spec:
             raise ConfigError("%s applies to actuation = 'velocity' only" % key)

@@ -43,9 +43,12 @@ class Rig:
             link = link_wrapper(link)
         self.link = link
         cfg = self.config
-        self.hardware = IdealBackend(cfg.wheel_radius_m, cfg.wheel_separation_m,
-                                     full_duty_speed_radps=cfg.full_duty_speed_radps,
-                                     pose=cfg.initial_pose)
+        self.hardware = IdealBackend(
+            cfg.wheel_radius_m,
+            cfg.wheel_separation_m,
+            full_duty_speed_radps=cfg.full_duty_speed_radps,
+            pose=cfg.initial_pose,
+        )
         self.core = AgentCore(cfg, self.hardware)
         self.runtime = AgentRuntime(cfg, self.core, link, fault_layer=fault_layer)
         self.i = 0
@@ -72,8 +75,9 @@ class Rig:
         if seq is None:
             self.cmd_seq += 1
             seq = self.cmd_seq
-        frame = codec.encode(Cmd(id=robot_id or self.config.robot_id, seq=seq, t=self.now,
-                                 twist=[v, w], ttl_s=ttl_s))
+        frame = codec.encode(
+            Cmd(id=robot_id or self.config.robot_id, seq=seq, t=self.now, twist=[v, w], ttl_s=ttl_s)
+        )
         self.coord.send(self.config.robot_id, CMD, frame, self.now)
         return seq
 
@@ -81,8 +85,9 @@ class Rig:
         self.coord.send(self.config.robot_id, channel, payload, self.now)
 
     def fault(self, spec, robot_id=None, seq=1):
-        frame = codec.encode(Fault(id=robot_id or self.config.robot_id, seq=seq, t=self.now,
-                                   spec=spec))
+        frame = codec.encode(
+            Fault(id=robot_id or self.config.robot_id, seq=seq, t=self.now, spec=spec)
+        )
         self.raw(FAULT, frame)
 
     def info(self):
@@ -94,6 +99,7 @@ def warnings_of(caplog):
 
 
 # ------------------------------------------------------------------------ commands
+
 
 def test_valid_command_is_applied_and_robot_moves():
     rig = Rig()
@@ -140,6 +146,7 @@ def test_turning_command():
 
 # ------------------------------------------------------------------------ rejection
 
+
 def drive_then(rig, n=10):
     """Obey one command (seq 100, v 0.1) for a few ticks; returns its seq."""
     rig.cmd(seq=100, v=0.1, ttl_s=10.0)
@@ -148,20 +155,40 @@ def drive_then(rig, n=10):
     return 100
 
 
-@pytest.mark.parametrize("reason,send", [
-    ("decode", lambda rig: rig.raw(CMD, b"\xc1garbage")),
-    ("decode", lambda rig: rig.raw(CMD, b"")),
-    ("decode", lambda rig: rig.raw(CMD, b"\x81\xa1v\x01")),  # {"v": 1}: no kind
-    ("wrong_id", lambda rig: rig.cmd(seq=1000, robot_id="r2", v=-0.5)),
-    ("stale_seq", lambda rig: rig.cmd(seq=100, v=-0.5)),  # same seq again
-    ("stale_seq", lambda rig: rig.cmd(seq=3, v=-0.5)),  # older seq
-    # a message of the wrong kind on the cmd channel
-    ("decode", lambda rig: rig.raw(CMD, codec.encode(State(
-        id="r1", seq=1000, t=0.0, pose=[0, 0, 0], twist=[-0.5, 0], wheel_speeds=[0, 0],
-        cmd_seq=-1, flags=[])))),
-    ("decode", lambda rig: rig.raw(CMD, codec.encode(Fault(
-        id="r1", seq=1000, t=0.0, spec={})))),
-])
+@pytest.mark.parametrize(
+    "reason,send",
+    [
+        ("decode", lambda rig: rig.raw(CMD, b"\xc1garbage")),
+        ("decode", lambda rig: rig.raw(CMD, b"")),
+        ("decode", lambda rig: rig.raw(CMD, b"\x81\xa1v\x01")),  # {"v": 1}: no kind
+        ("wrong_id", lambda rig: rig.cmd(seq=1000, robot_id="r2", v=-0.5)),
+        ("stale_seq", lambda rig: rig.cmd(seq=100, v=-0.5)),  # same seq again
+        ("stale_seq", lambda rig: rig.cmd(seq=3, v=-0.5)),  # older seq
+        # a message of the wrong kind on the cmd channel
+        (
+            "decode",
+            lambda rig: rig.raw(
+                CMD,
+                codec.encode(
+                    State(
+                        id="r1",
+                        seq=1000,
+                        t=0.0,
+                        pose=[0, 0, 0],
+                        twist=[-0.5, 0],
+                        wheel_speeds=[0, 0],
+                        cmd_seq=-1,
+                        flags=[],
+                    )
+                ),
+            ),
+        ),
+        (
+            "decode",
+            lambda rig: rig.raw(CMD, codec.encode(Fault(id="r1", seq=1000, t=0.0, spec={}))),
+        ),
+    ],
+)
 def test_bad_command_frames_are_rejected_and_counted(reason, send):
     rig = Rig(cmd_timeout_s=10.0)
     drive_then(rig)
@@ -244,6 +271,7 @@ def test_unexpected_channel_is_rejected():
 
 # ------------------------------------------------------------------------ publishing
 
+
 def test_state_published_every_state_period():
     rig = Rig(state_period_s=0.025)
     rig.tick(100)  # 1 s of ticks at 100 Hz
@@ -289,6 +317,7 @@ def test_state_messages_are_well_formed():
 
 # ------------------------------------------------------------------------ watchdog
 
+
 def test_watchdog_flag_appears_when_commands_stop():
     rig = Rig(cmd_timeout_s=0.25)
     assert "watchdog" in rig.core.flags
@@ -319,6 +348,7 @@ def test_short_ttl_trips_the_watchdog_early():
 
 
 # ------------------------------------------------------------------------ faults
+
 
 def test_fault_frame_applies_on_a_faulty_link_and_shows_in_info():
     rig = Rig(faulty=True)
@@ -495,20 +525,39 @@ def test_stop_stops_the_motors():
 
 # ------------------------------------------------------- value limits and robustness
 
+
 def raw_cmd(**fields):
     """A cmd frame for r1 packed without validation, ``fields`` overriding the defaults."""
-    frame = {"v": 1, "kind": "cmd", "id": "r1", "seq": 1000, "t": 0.0, "twist": [-0.5, 0.0],
-             "ttl_s": 0.25}
+    frame = {
+        "v": 1,
+        "kind": "cmd",
+        "id": "r1",
+        "seq": 1000,
+        "t": 0.0,
+        "twist": [-0.5, 0.0],
+        "ttl_s": 0.25,
+    }
     frame.update(fields)
     return msgpack.packb(frame, use_bin_type=True)
 
 
-@pytest.mark.parametrize("fields", [
-    {"twist": [150.0, 0.0]}, {"twist": [0.0, -2000.0]}, {"twist": [float("nan"), 0.0]},
-    {"twist": [0.0, float("inf")]}, {"ttl_s": 0.0}, {"ttl_s": -1.0}, {"ttl_s": 60.0},
-    {"ttl_s": float("inf")}, {"seq": 2 ** 53}, {"seq": 2 ** 64 - 1}, {"seq": -5},
-    {"t": float("nan")},
-])
+@pytest.mark.parametrize(
+    "fields",
+    [
+        {"twist": [150.0, 0.0]},
+        {"twist": [0.0, -2000.0]},
+        {"twist": [float("nan"), 0.0]},
+        {"twist": [0.0, float("inf")]},
+        {"ttl_s": 0.0},
+        {"ttl_s": -1.0},
+        {"ttl_s": 60.0},
+        {"ttl_s": float("inf")},
+        {"seq": 2**53},
+        {"seq": 2**64 - 1},
+        {"seq": -5},
+        {"t": float("nan")},
+    ],
+)
 def test_out_of_range_commands_are_rejected_and_change_nothing(fields):
     rig = Rig(cmd_timeout_s=10.0)
     drive_then(rig)
@@ -526,7 +575,7 @@ def test_out_of_range_commands_are_rejected_and_change_nothing(fields):
 
 def test_out_of_range_fault_frames_are_counted():
     rig = Rig(faulty=True)
-    frame = {"v": 1, "kind": "fault", "id": "r1", "seq": 2 ** 60, "t": 0.0, "spec": {}}
+    frame = {"v": 1, "kind": "fault", "id": "r1", "seq": 2**60, "t": 0.0, "spec": {}}
     rig.raw(FAULT, msgpack.packb(frame, use_bin_type=True))
     rig.tick()
     assert rig.runtime.rejected == {"out_of_range": 1}
@@ -597,8 +646,9 @@ def test_counters_are_logged_at_exit(caplog):
     rig.cmd(seq=5, robot_id="r9")
     clock = iter(tick_time(i) for i in range(1000))
     stops = iter([False, False, True])
-    run_realtime(rig.runtime, DT, lambda: next(stops), clock=lambda: next(clock),
-                 sleep=lambda _s: None)
+    run_realtime(
+        rig.runtime, DT, lambda: next(stops), clock=lambda: next(clock), sleep=lambda _s: None
+    )
     lines = [r.getMessage() for r in caplog.records if "agent counters: " in r.getMessage()]
     assert len(lines) == 1
     counters = json.loads(lines[0].split("agent counters: ", 1)[1])
@@ -609,9 +659,12 @@ def test_counters_are_logged_at_exit(caplog):
 
 # -------------------------------------------------------------- loop latency (state_seq)
 
+
 def cmd_for_state(rig, state_seq, seq, v=0.1):
-    frame = codec.encode(Cmd(id=rig.config.robot_id, seq=seq, t=rig.now, twist=[v, 0.0],
-                             ttl_s=0.25), {"state_seq": state_seq})
+    frame = codec.encode(
+        Cmd(id=rig.config.robot_id, seq=seq, t=rig.now, twist=[v, 0.0], ttl_s=0.25),
+        {"state_seq": state_seq},
+    )
     rig.coord.send(rig.config.robot_id, CMD, frame, rig.now)
 
 
@@ -649,6 +702,7 @@ def test_commands_without_a_known_state_record_nothing():
 
 def test_latency_record_is_bounded_and_summarised():
     from agents.runtime import LatencyStats, bucket_upper_ms
+
     stats = LatencyStats(size=8)
     for i in range(100):
         stats.add(0.001 * (i % 10))  # 0..9 ms
@@ -685,8 +739,9 @@ def test_latency_is_logged_at_exit(caplog):
     rig = Rig()
     clock = iter(tick_time(i) for i in range(1000))
     stops = iter([False, False, True])
-    run_realtime(rig.runtime, DT, lambda: next(stops), clock=lambda: next(clock),
-                 sleep=lambda _s: None)
+    run_realtime(
+        rig.runtime, DT, lambda: next(stops), clock=lambda: next(clock), sleep=lambda _s: None
+    )
     lines = [r.getMessage() for r in caplog.records if "agent loop latency: " in r.getMessage()]
     assert len(lines) == 1
     summary = json.loads(lines[0].split("agent loop latency: ", 1)[1])
@@ -711,8 +766,9 @@ def test_a_woken_driver_takes_commands_as_they_arrive():
     rig.link.wait_frames = wait_frames
     arrivals[:] = [0.0015, 0.0265]
     stop_at = [0.06]
-    run_realtime(rig.runtime, DT, lambda: now[0] >= stop_at[0], clock=lambda: now[0],
-                 sleep=lambda s: None)
+    run_realtime(
+        rig.runtime, DT, lambda: now[0] >= stop_at[0], clock=lambda: now[0], sleep=lambda s: None
+    )
     samples = rig.runtime.loop_latency.samples()
     assert samples[0] == pytest.approx(0.0015)
     assert len(samples) == 2 and samples[1] < 0.01  # the state phase followed the command

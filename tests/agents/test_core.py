@@ -14,8 +14,9 @@ PERIOD = 0.01  # control_period_s default
 
 def make(**overrides):
     cfg = AGENT_SCHEMA.defaults()._replace(**overrides)
-    hw = IdealBackend(cfg.wheel_radius_m, cfg.wheel_separation_m, cfg.full_duty_speed_radps,
-                      cfg.initial_pose)
+    hw = IdealBackend(
+        cfg.wheel_radius_m, cfg.wheel_separation_m, cfg.full_duty_speed_radps, cfg.initial_pose
+    )
     return AgentCore(cfg, hw), hw
 
 
@@ -47,8 +48,9 @@ def test_no_command_no_motion_and_watchdog_flag():
     core, hw = make(initial_pose=(0.5, -0.2, 1.0))
     assert core.flags == [FLAG_WATCHDOG]  # before the first tick as well
     seen = []
-    Driver(core).run(100, each=lambda d: seen.append(
-        (list(core.flags), core.duty_pct, core.setpoint_radps)))
+    Driver(core).run(
+        100, each=lambda d: seen.append((list(core.flags), core.duty_pct, core.setpoint_radps))
+    )
     assert all(s == ([FLAG_WATCHDOG], (0.0, 0.0), (0.0, 0.0)) for s in seen)
     assert core.pose == (0.5, -0.2, 1.0)
     assert hw.truth_pose() == (0.5, -0.2, 1.0)
@@ -75,9 +77,13 @@ def test_fresh_command_tracks_twist_and_odometry_advances_along_heading():
     core, hw = make(initial_pose=(1.0, -0.5, q0))
     d = Driver(core)
     truth_err = []
-    d.run(201, cmd=(0.1, 0.0),
-          each=lambda d: truth_err.append(max(abs(a - b) for a, b in
-                                              zip(core.pose, hw.truth_pose()))))
+    d.run(
+        201,
+        cmd=(0.1, 0.0),
+        each=lambda d: truth_err.append(
+            max(abs(a - b) for a, b in zip(core.pose, hw.truth_pose()))
+        ),
+    )
     # odometry integrates exactly the arcs the ideal plant drove
     assert max(truth_err) < 1e-12
     assert core.flags == []
@@ -95,7 +101,8 @@ def test_fresh_command_tracks_twist_and_odometry_advances_along_heading():
     before = core.pose
     d.run(100, cmd=(0.1, 0.0))
     assert math.hypot(core.pose[0] - before[0], core.pose[1] - before[1]) == pytest.approx(
-        0.1, abs=1e-5)
+        0.1, abs=1e-5
+    )
 
 
 def test_turning_command_follows_arc():
@@ -141,8 +148,12 @@ def _stop_after_commands(cmd):
     d = Driver(core)
     d.run(101, cmd=cmd)
     log = []
-    d.run(60, each=lambda d: log.append(
-        (d.now, list(core.flags), core.setpoint_radps, core.wheel_speeds, core.pose)))
+    d.run(
+        60,
+        each=lambda d: log.append(
+            (d.now, list(core.flags), core.setpoint_radps, core.wheel_speeds, core.pose)
+        ),
+    )
     return core, hw, log
 
 

@@ -8,12 +8,15 @@ R = 0.028  # wheel radius, m
 B = 0.118  # wheel separation, m
 
 
-@pytest.mark.parametrize("v,w,left,right", [
-    (0.1, 0.0, 0.1 / 0.028, 0.1 / 0.028),        # both 3.5714 rad/s
-    (0.0, 1.0, -0.059 / 0.028, 0.059 / 0.028),   # -/+ w*b/2/r = -/+ 2.1071 rad/s
-    (0.1, 1.0, 0.041 / 0.028, 0.159 / 0.028),    # (0.1 -/+ 0.059)/0.028 = 1.4643, 5.6786
-    (-0.2, -2.0, -0.082 / 0.028, -0.318 / 0.028),  # (-0.2 +/- 0.118)/0.028 = -2.9286, -11.357
-])
+@pytest.mark.parametrize(
+    "v,w,left,right",
+    [
+        (0.1, 0.0, 0.1 / 0.028, 0.1 / 0.028),  # both 3.5714 rad/s
+        (0.0, 1.0, -0.059 / 0.028, 0.059 / 0.028),  # -/+ w*b/2/r = -/+ 2.1071 rad/s
+        (0.1, 1.0, 0.041 / 0.028, 0.159 / 0.028),  # (0.1 -/+ 0.059)/0.028 = 1.4643, 5.6786
+        (-0.2, -2.0, -0.082 / 0.028, -0.318 / 0.028),  # (-0.2 +/- 0.118)/0.028 = -2.9286, -11.357
+    ],
+)
 def test_twist_to_wheels_hand_values(v, w, left, right):
     assert twist_to_wheels(v, w, R, B) == pytest.approx((left, right), abs=1e-12)
 
@@ -65,15 +68,18 @@ def test_no_saturation_under_or_at_the_limit(left, right):
     assert saturate_wheels(left, right, 15.0) == (left, right, False)
 
 
-@pytest.mark.parametrize("current,target,step,expected", [
-    (5.0, 0.0, 2.0, 3.0),     # 5 - 2
-    (-5.0, 0.0, 2.0, -3.0),   # -5 + 2
-    (1.0, 0.0, 2.0, 0.0),     # within one step -> target
-    (0.0, 0.0, 2.0, 0.0),
-    (0.0, 10.0, 2.5, 2.5),    # upward: 0 + 2.5
-    (3.0, 0.0, 0.0, 3.0),     # zero step: stays
-    (2.0, 0.0, 2.0, 0.0),     # exactly one step
-])
+@pytest.mark.parametrize(
+    "current,target,step,expected",
+    [
+        (5.0, 0.0, 2.0, 3.0),  # 5 - 2
+        (-5.0, 0.0, 2.0, -3.0),  # -5 + 2
+        (1.0, 0.0, 2.0, 0.0),  # within one step -> target
+        (0.0, 0.0, 2.0, 0.0),
+        (0.0, 10.0, 2.5, 2.5),  # upward: 0 + 2.5
+        (3.0, 0.0, 0.0, 3.0),  # zero step: stays
+        (2.0, 0.0, 2.0, 0.0),  # exactly one step
+    ],
+)
 def test_ramp_toward(current, target, step, expected):
     assert ramp_toward(current, target, step) == expected
 

@@ -23,15 +23,31 @@ from protocol.errors import ConfigError, HardwareError
 TWO_PI = 2.0 * math.pi
 
 
-def add_motor(root, index, port, count_per_rot=360, position=0, speed=0,
-              driver="lego-ev3-l-motor", newline=True, extra_files=True):
+def add_motor(
+    root,
+    index,
+    port,
+    count_per_rot=360,
+    position=0,
+    speed=0,
+    driver="lego-ev3-l-motor",
+    newline=True,
+    extra_files=True,
+):
     """Create ``<root>/tacho-motor/motor<index>`` as ev3dev would, return its path."""
     path = root / "tacho-motor" / ("motor%d" % index)
     path.mkdir(parents=True)
     end = "\n" if newline else ""
-    files = {"address": "ev3-ports:" + port, "driver_name": driver,
-             "position": str(position), "speed": str(speed), "duty_cycle_sp": "0",
-             "command": "", "stop_action": "coast", "polarity": "normal"}
+    files = {
+        "address": "ev3-ports:" + port,
+        "driver_name": driver,
+        "position": str(position),
+        "speed": str(speed),
+        "duty_cycle_sp": "0",
+        "command": "",
+        "stop_action": "coast",
+        "polarity": "normal",
+    }
     if count_per_rot is not None:
         files["count_per_rot"] = str(count_per_rot)
     if not extra_files:
@@ -110,17 +126,17 @@ def test_is_a_hardware_backend(backend):
 
 def test_discovery_by_address_not_by_directory_name(tree, backend):
     root, motors = tree
-    assert backend.left.path == str(motors["outB"])    # motor5
-    assert backend.right.path == str(motors["outC"])   # motor3
+    assert backend.left.path == str(motors["outB"])  # motor5
+    assert backend.right.path == str(motors["outC"])  # motor3
     found = discover_motors(str(root))
     assert found == {port: str(path) for port, path in motors.items()}
 
 
 def test_discovery_ignores_entries_without_address_and_non_motors(tmp_path):
     root, motors = make_tree(tmp_path)
-    (root / "tacho-motor" / "motor7").mkdir()             # no address file
-    (root / "tacho-motor" / "motor8").write_text("x")     # not a directory
-    (root / "tacho-motor" / "README").mkdir()             # not motor*
+    (root / "tacho-motor" / "motor7").mkdir()  # no address file
+    (root / "tacho-motor" / "motor8").write_text("x")  # not a directory
+    (root / "tacho-motor" / "README").mkdir()  # not motor*
     (root / "tacho-motor" / "README" / "address").write_text("ev3-ports:outD\n")
     found = discover_motors(str(root))
     assert sorted(found) == ["outA", "outB", "outC"]
@@ -170,7 +186,7 @@ def test_bad_arguments_are_config_errors(tree):
 def test_start_writes_brake_zero_duty_and_run_direct(tree):
     root, motors = tree
     for port in ("outB", "outC"):
-        put(motors[port], "duty_cycle_sp", 55)        # stale duty of an earlier process
+        put(motors[port], "duty_cycle_sp", 55)  # stale duty of an earlier process
         put(motors[port], "polarity", "inversed")
     hw = Ev3devBackend(str(root))
     for port in ("outB", "outC"):
@@ -178,7 +194,7 @@ def test_start_writes_brake_zero_duty_and_run_direct(tree):
         assert attr(motors[port], "duty_cycle_sp") == "0"
         assert attr(motors[port], "stop_action") == "brake"
         assert attr(motors[port], "polarity") == "normal"
-    assert attr(motors["outA"], "command") == ""     # the unused motor is left alone
+    assert attr(motors["outA"], "command") == ""  # the unused motor is left alone
     hw.close()
 
 
@@ -187,7 +203,7 @@ def test_start_without_optional_files(tmp_path):
     add_motor(root, 0, "outB", count_per_rot=None, extra_files=False)
     add_motor(root, 1, "outC", count_per_rot=None, extra_files=False)
     hw = Ev3devBackend(str(root))
-    assert hw.left.count_per_rot == 360                 # default when the file is absent
+    assert hw.left.count_per_rot == 360  # default when the file is absent
     assert not (root / "tacho-motor" / "motor0" / "stop_action").exists()
     hw.close()
 
@@ -199,20 +215,20 @@ def test_malformed_count_per_rot_names_the_file(tree):
         Ev3devBackend(str(root))
     assert str(motors["outC"] / "count_per_rot") in str(info.value)
     assert "not an integer" in str(info.value)
-    assert attr(motors["outB"], "command") == "stop"    # the left motor was stopped again
+    assert attr(motors["outB"], "command") == "stop"  # the left motor was stopped again
 
 
 # -- units and polarity -------------------------------------------------------------
 def test_read_converts_counts_to_radians_relative_to_start(tree):
     root, motors = tree
-    put(motors["outB"], "position", 1000)               # counter not at zero at start
+    put(motors["outB"], "position", 1000)  # counter not at zero at start
     hw = Ev3devBackend(str(root))
     r = hw.read(0.0)
     assert isinstance(r, WheelReading)
     assert r == (0.0, 0.0, 0.0, 0.0)
-    put(motors["outB"], "position", 1360)               # +360 counts = one turn
-    put(motors["outC"], "position", -90)                # -90 counts = -quarter turn
-    put(motors["outB"], "speed", 180)                   # 180 counts/s = pi rad/s
+    put(motors["outB"], "position", 1360)  # +360 counts = one turn
+    put(motors["outC"], "position", -90)  # -90 counts = -quarter turn
+    put(motors["outB"], "speed", 180)  # 180 counts/s = pi rad/s
     put(motors["outC"], "speed", -720)
     r = hw.read(0.1)
     assert r.left_rad == pytest.approx(TWO_PI)
@@ -227,8 +243,8 @@ def test_read_uses_count_per_rot(tmp_path):
     left = add_motor(root, 0, "outB", count_per_rot=720)
     add_motor(root, 1, "outC")
     hw = Ev3devBackend(str(root))
-    put(left, "position", 360)                          # half a turn of a 720-count motor
-    put(left, "speed", 720)                             # one turn per second
+    put(left, "position", 360)  # half a turn of a 720-count motor
+    put(left, "speed", 720)  # one turn per second
     r = hw.read(0.0)
     assert r.left_rad == pytest.approx(math.pi)
     assert r.left_radps == pytest.approx(TWO_PI)
@@ -277,7 +293,7 @@ def test_write_clamps_and_rounds(tree, backend):
 # when its own text gets shorter (sysfs ignores truncation; nobody else writes the duty).
 def test_first_write_always_happens_even_if_zero(tree, backend):
     _, motors = tree
-    put(motors["outB"], "duty_cycle_sp", "x")          # overwritten behind its back
+    put(motors["outB"], "duty_cycle_sp", "x")  # overwritten behind its back
     backend.write(0.0, 0.0)
     assert attr(motors["outB"], "duty_cycle_sp") == "0"
     assert attr(motors["outC"], "duty_cycle_sp") == "0"
@@ -289,10 +305,10 @@ def test_unchanged_duty_is_not_written_again(tree, backend):
     assert attr(motors["outB"], "duty_cycle_sp") == "30"
     put(motors["outB"], "duty_cycle_sp", "x")
     put(motors["outC"], "duty_cycle_sp", "x")
-    backend.write(29.8, -10.4)                          # rounds to the same integers
+    backend.write(29.8, -10.4)  # rounds to the same integers
     assert attr(motors["outB"], "duty_cycle_sp") == "x"
     assert attr(motors["outC"], "duty_cycle_sp") == "x"
-    backend.write(31.0, -10.0)                          # only the changed wheel is written
+    backend.write(31.0, -10.0)  # only the changed wheel is written
     assert attr(motors["outB"], "duty_cycle_sp") == "31"
     assert attr(motors["outC"], "duty_cycle_sp") == "x"
 
@@ -305,7 +321,7 @@ def test_stop_writes_zero_duty_and_stop_command(tree, backend):
     for port in ("outB", "outC"):
         assert attr(motors[port], "duty_cycle_sp") == "0"
         assert attr(motors[port], "command") == "stop"
-    backend.stop()                                      # idempotent
+    backend.stop()  # idempotent
     assert attr(motors["outB"], "command") == "stop"
 
 
@@ -313,7 +329,7 @@ def test_write_after_stop_restarts_run_direct(tree, backend):
     _, motors = tree
     backend.write(50.0, 50.0)
     backend.stop()
-    backend.write(50.0, 50.0)                           # same value: still written
+    backend.write(50.0, 50.0)  # same value: still written
     for port in ("outB", "outC"):
         assert attr(motors[port], "command") == "run-direct"
         assert attr(motors[port], "duty_cycle_sp") == "50"
@@ -329,7 +345,7 @@ def test_close_stops_and_closes_files(tree):
     assert all(m.closed for m in hw.motors)
     assert attr(motors["outB"], "command") == "stop"
     assert attr(motors["outB"], "duty_cycle_sp") == "0"
-    hw.close()                                          # second close does not raise
+    hw.close()  # second close does not raise
     with pytest.raises(HardwareError, match="closed"):
         hw.read(0.0)
 
@@ -359,6 +375,7 @@ def test_other_os_errors_name_the_file(tree, backend):
     class Busy(NoDevice):
         def _fail(self, *args):
             raise OSError(errno.EBUSY, os.strerror(errno.EBUSY), self.path)
+
         seek = read = write = truncate = _fail
 
     backend.left._speed.close()
@@ -407,7 +424,7 @@ def test_agent_core_ticks_and_odometry_moves_forward(tree):
     config = AGENT_SCHEMA.defaults()
     hw = Ev3devBackend(str(root), left_polarity=-1, right_polarity=1)  # mirrored mounting
     core = AgentCore(config, hw)
-    core.offer_command(0, (0.2, 0.0), 1.0, 0.0)          # 0.2 m/s straight ahead
+    core.offer_command(0, (0.2, 0.0), 1.0, 0.0)  # 0.2 m/s straight ahead
     dt = 0.01
     counts = {"outB": 0.0, "outC": 0.0}
     signs = {"outB": -1, "outC": 1}
@@ -424,7 +441,7 @@ def test_agent_core_ticks_and_odometry_moves_forward(tree):
             put(motors[port], "speed", int(round(sign * speed)))
         core.offer_command(k + 1, (0.2, 0.0), 1.0, now)
     x, y, theta = core.pose
-    assert x > 0.05                                      # moved forward ~0.1 m
+    assert x > 0.05  # moved forward ~0.1 m
     assert abs(y) < 0.01 and abs(theta) < 0.1
     assert core.twist[0] > 0.1
     core.stop()

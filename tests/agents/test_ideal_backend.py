@@ -24,7 +24,7 @@ def test_is_a_hardware_backend():
 def test_write_duty_sets_speed():
     hw = make()
     hw.write(50.0, -25.0)
-    assert hw.left_radps == pytest.approx(8.5)    # 50/100*17 = 8.5
+    assert hw.left_radps == pytest.approx(8.5)  # 50/100*17 = 8.5
     assert hw.right_radps == pytest.approx(-4.25)  # -25/100*17 = -4.25
     r = hw.read(0.0)
     assert isinstance(r, WheelReading)
@@ -53,7 +53,8 @@ def test_read_integrates_straight_exactly():
     assert (r.left_rad, r.right_rad) == pytest.approx((8.5, 8.5))  # 8.5 rad/s * 1 s
     d = R * 8.5  # 0.238 m along heading pi/3
     assert hw.truth_pose() == pytest.approx(
-        (d * math.cos(math.pi / 3.0), d * math.sin(math.pi / 3.0), math.pi / 3.0), abs=1e-12)
+        (d * math.cos(math.pi / 3.0), d * math.sin(math.pi / 3.0), math.pi / 3.0), abs=1e-12
+    )
 
 
 def test_read_integrates_arc_exactly_independent_of_step():
@@ -70,7 +71,8 @@ def test_read_integrates_arc_exactly_independent_of_step():
     v, w = R * 8.5, R * 3.4 / B
     q = w * 2.0
     assert a.truth_pose() == pytest.approx(
-        (v / w * math.sin(q), v / w * (1.0 - math.cos(q)), q), abs=1e-12)
+        (v / w * math.sin(q), v / w * (1.0 - math.cos(q)), q), abs=1e-12
+    )
     assert (a.left_rad, a.right_rad) == pytest.approx((13.6, 20.4))  # 6.8*2, 10.2*2
 
 

@@ -115,13 +115,15 @@ def test_one_step_equals_many_steps():
     # and against the chord form: chord 2*rho*sin(dq/2) in direction q + dq/2, rho = ds/dq
     rho = 0.8 / 2.5
     chord = 2.0 * rho * math.sin(1.25)
-    assert_pose(one, (0.2 + chord * math.cos(1.1 + 1.25), -0.3 + chord * math.sin(1.1 + 1.25),
-                      1.1 + 2.5))
+    assert_pose(
+        one, (0.2 + chord * math.cos(1.1 + 1.25), -0.3 + chord * math.sin(1.1 + 1.25), 1.1 + 2.5)
+    )
 
 
 def test_zero_dq_is_straight():
     assert integrate_arc(1.0, 1.0, math.pi / 2.0, 0.5, 0.0) == pytest.approx(
-        (1.0, 1.5, math.pi / 2.0))  # x += 0.5*cos(pi/2) = 0, y += 0.5*sin(pi/2) = 0.5
+        (1.0, 1.5, math.pi / 2.0)
+    )  # x += 0.5*cos(pi/2) = 0, y += 0.5*sin(pi/2) = 0.5
 
 
 @pytest.mark.parametrize("q0", [0.0, 0.7, -2.9, math.pi])
@@ -134,8 +136,11 @@ def test_tiny_dq_series_branch_continuous_with_exact_branch(q0):
     assert_pose(below, above, tol=1e-11)
     for dq, pose in ((1e-6 * (1.0 - 1e-9), below), (1e-6 * (1.0 + 1e-9), above)):
         chord = 2.0 * ds / dq * math.sin(0.5 * dq)  # closed form, no cancellation
-        assert_pose(pose, (chord * math.cos(q0 + 0.5 * dq), chord * math.sin(q0 + 0.5 * dq),
-                           q0 + dq), tol=1e-11)
+        assert_pose(
+            pose,
+            (chord * math.cos(q0 + 0.5 * dq), chord * math.sin(q0 + 0.5 * dq), q0 + dq),
+            tol=1e-11,
+        )
 
 
 def test_twist_estimate_uses_dt():
@@ -152,10 +157,12 @@ def test_twist_estimate_uses_dt():
 def test_heading_wraps_to_minus_pi_pi():
     # from pi - 0.1 turn +0.2 -> pi + 0.1 -> wrapped to -pi + 0.1
     assert integrate_arc(0.0, 0.0, math.pi - 0.1, 0.0, 0.2)[2] == pytest.approx(
-        -math.pi + 0.1, abs=1e-12)
+        -math.pi + 0.1, abs=1e-12
+    )
     # from -pi + 0.1 turn -0.2 -> -pi - 0.1 -> wrapped to pi - 0.1
     assert integrate_arc(0.0, 0.0, -math.pi + 0.1, 0.0, -0.2)[2] == pytest.approx(
-        math.pi - 0.1, abs=1e-12)
+        math.pi - 0.1, abs=1e-12
+    )
     # -pi is represented as +pi (interval is (-pi, pi])
     assert integrate_arc(0.0, 0.0, 0.0, 0.0, -math.pi)[2] == math.pi
     # many full turns

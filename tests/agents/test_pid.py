@@ -48,8 +48,9 @@ def test_integral_only_accumulates_error_times_dt():
 
 
 def test_derivative_acts_on_measurement_not_setpoint():
-    pid = make(kp_pct_per_radps=0.0, ki_pct_per_rad=0.0, kd_pct_per_radps2=0.5,
-               ff_pct_per_radps=0.0)
+    pid = make(
+        kp_pct_per_radps=0.0, ki_pct_per_rad=0.0, kd_pct_per_radps2=0.5, ff_pct_per_radps=0.0
+    )
     assert pid.step(0.0, 0.0, 0.01) == 0.0  # first step: no derivative history
     # set-point step 0 -> 10, measurement unchanged: d(meas)/dt = 0 -> no kick
     # (a derivative on the error would give kd*de/dt = 0.5*10/0.01 = 500 -> clamped 100)
@@ -63,8 +64,9 @@ def test_derivative_acts_on_measurement_not_setpoint():
 
 
 def test_first_step_and_zero_dt_have_no_derivative():
-    pid = make(kp_pct_per_radps=0.0, ki_pct_per_rad=0.0, kd_pct_per_radps2=1.0,
-               ff_pct_per_radps=0.0)
+    pid = make(
+        kp_pct_per_radps=0.0, ki_pct_per_rad=0.0, kd_pct_per_radps2=1.0, ff_pct_per_radps=0.0
+    )
     assert pid.step(0.0, 5.0, 0.01) == 0.0  # no previous measurement
     assert pid.step(0.0, 7.0, 0.0) == 0.0  # dt = 0: derivative undefined -> 0
     # history was still updated to 7.0: (7.5 - 7)/0.01 = 50; duty = -1*50 = -50
@@ -73,8 +75,7 @@ def test_first_step_and_zero_dt_have_no_derivative():
 
 @pytest.mark.parametrize("limit", [100.0, 60.0])
 def test_output_clamped_to_plus_minus_limit(limit):
-    pid = make(kp_pct_per_radps=50.0, ki_pct_per_rad=0.0, ff_pct_per_radps=0.0,
-               limit_pct=limit)
+    pid = make(kp_pct_per_radps=50.0, ki_pct_per_rad=0.0, ff_pct_per_radps=0.0, limit_pct=limit)
     assert pid.step(10.0, 0.0, 0.01) == limit  # kp*e = 50*10 = 500 -> +limit
     assert pid.saturated
     pid.reset()
@@ -96,8 +97,7 @@ def _naive(ki, limit, errors, dt):
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_anti_windup_holds_integral_and_recovers_promptly(sign):
     # ki = 10, limit 50, dt = 0.1, error = 10 each step -> e*dt = 1 per step
-    pid = make(kp_pct_per_radps=0.0, ki_pct_per_rad=10.0, ff_pct_per_radps=0.0,
-               limit_pct=50.0)
+    pid = make(kp_pct_per_radps=0.0, ki_pct_per_rad=10.0, ff_pct_per_radps=0.0, limit_pct=50.0)
     outs = [pid.step(sign * 10.0, 0.0, 0.1) for _ in range(20)]
     # steps 1..5: I = 1..5, duty = 10*I = 10..50 (50 == limit is not saturated)
     assert outs[:5] == pytest.approx([sign * v for v in (10.0, 20.0, 30.0, 40.0, 50.0)])
@@ -121,8 +121,7 @@ def test_anti_windup_holds_integral_and_recovers_promptly(sign):
 
 def test_saturated_but_error_opposite_still_integrates():
     # saturated by the feed-forward while the error pulls back: the integral may unwind
-    pid = make(kp_pct_per_radps=0.0, ki_pct_per_rad=10.0, ff_pct_per_radps=10.0,
-               limit_pct=50.0)
+    pid = make(kp_pct_per_radps=0.0, ki_pct_per_rad=10.0, ff_pct_per_radps=10.0, limit_pct=50.0)
     out = pid.step(10.0, 11.0, 0.1)
     # e = -1; candidate I = -0.1; duty = 10*10 + 10*(-0.1) = 99 > 50 -> 50, I accepted
     assert out == 50.0
@@ -134,8 +133,13 @@ def test_saturated_but_error_opposite_still_integrates():
 
 
 def test_reset_forgets_integral_derivative_and_saturation():
-    pid = make(kp_pct_per_radps=0.0, ki_pct_per_rad=10.0, kd_pct_per_radps2=1.0,
-               ff_pct_per_radps=0.0, limit_pct=50.0)
+    pid = make(
+        kp_pct_per_radps=0.0,
+        ki_pct_per_rad=10.0,
+        kd_pct_per_radps2=1.0,
+        ff_pct_per_radps=0.0,
+        limit_pct=50.0,
+    )
     for _ in range(10):
         pid.step(10.0, 0.0, 0.1)
     assert pid.integral_rad == pytest.approx(5.0) and pid.saturated
@@ -148,25 +152,33 @@ def test_reset_forgets_integral_derivative_and_saturation():
     assert pid.integral_rad == pytest.approx(-0.1)
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"kp_pct_per_radps": -1.0},
-    {"ki_pct_per_rad": -0.1},
-    {"kd_pct_per_radps2": -1e-9},
-    {"ff_pct_per_radps": -5.0},
-    {"kp_pct_per_radps": math.nan},
-    {"ki_pct_per_rad": math.nan},
-    {"limit_pct": 0.0},
-    {"limit_pct": -10.0},
-    {"limit_pct": 100.5},
-    {"limit_pct": math.nan},
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"kp_pct_per_radps": -1.0},
+        {"ki_pct_per_rad": -0.1},
+        {"kd_pct_per_radps2": -1e-9},
+        {"ff_pct_per_radps": -5.0},
+        {"kp_pct_per_radps": math.nan},
+        {"ki_pct_per_rad": math.nan},
+        {"limit_pct": 0.0},
+        {"limit_pct": -10.0},
+        {"limit_pct": 100.5},
+        {"limit_pct": math.nan},
+    ],
+)
 def test_invalid_gains_raise(kwargs):
     with pytest.raises(ValueError):
         PidGains(**kwargs)
 
 
 def test_valid_gain_edges_accepted():
-    g = PidGains(kp_pct_per_radps=0.0, ki_pct_per_rad=0.0, kd_pct_per_radps2=0.0,
-                 ff_pct_per_radps=0.0, limit_pct=100.0)
+    g = PidGains(
+        kp_pct_per_radps=0.0,
+        ki_pct_per_rad=0.0,
+        kd_pct_per_radps2=0.0,
+        ff_pct_per_radps=0.0,
+        limit_pct=100.0,
+    )
     assert g.limit_pct == 100.0
     assert PidGains(limit_pct=1e-6).limit_pct == 1e-6

@@ -17,11 +17,14 @@ def test_tripped_before_any_command():
     assert wd.accepted == 0 and wd.rejected_stale == 0
 
 
-@pytest.mark.parametrize("timeout,ttl,expiry", [
-    (0.25, 0.5, 1.25),   # min(0.25, 0.5) = 0.25 -> expires 1.0 + 0.25 = 1.25
-    (0.25, 0.125, 1.125),  # min(0.25, 0.125) = 0.125 -> 1.125
-    (0.5, 0.5, 1.5),     # equal -> 1.5
-])
+@pytest.mark.parametrize(
+    "timeout,ttl,expiry",
+    [
+        (0.25, 0.5, 1.25),  # min(0.25, 0.5) = 0.25 -> expires 1.0 + 0.25 = 1.25
+        (0.25, 0.125, 1.125),  # min(0.25, 0.125) = 0.125 -> 1.125
+        (0.5, 0.5, 1.5),  # equal -> 1.5
+    ],
+)
 def test_fresh_until_min_timeout_ttl_after_local_receive(timeout, ttl, expiry):
     wd = CommandWatchdog(timeout)
     assert wd.offer(0, (0.1, -0.2), ttl, 1.0)

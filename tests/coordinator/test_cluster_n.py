@@ -62,10 +62,6 @@ def cluster_vectors(draw):
     return cluster, c
 
 
-
-
-
-
 def rotate(r, alpha, about=(0.0, 0.0)):
     """Rigid rotation of a whole configuration by ``alpha`` about ``about`` (headings too)."""
     out = np.array(r, float)

@@ -85,8 +85,6 @@ def cluster_vectors(draw):
     return c
 
 
-
-
 def numeric_jacobian(r, h=1e-6):
     return _numeric_jacobian(CLUSTER, r, h)
 
@@ -135,8 +133,9 @@ def test_heading_points_from_centroid_to_robot_1():
     pts = [(math.cos(i * k), math.sin(i * k)) for i in range(3)]
     r = [v for (x, y) in pts for v in (x + 1.0, y - 2.0, 0.0)]
     c = CLUSTER.forward(r)
-    np.testing.assert_allclose(c[:6], [1.0, -2.0, 0.0, math.pi / 3, math.sqrt(3), math.sqrt(3)],
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        c[:6], [1.0, -2.0, 0.0, math.pi / 3, math.sqrt(3), math.sqrt(3)], atol=1e-15
+    )
 
 
 @PROPERTY

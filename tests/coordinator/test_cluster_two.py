@@ -53,8 +53,6 @@ vectors6 = st.lists(rate, min_size=6, max_size=6).map(np.array)
 vectors4 = st.lists(rate, min_size=4, max_size=4).map(np.array)
 
 
-
-
 def numeric_jacobian(r, h=1e-6):
     return _numeric_jacobian(CLUSTER, r, h)
 

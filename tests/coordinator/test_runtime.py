@@ -30,15 +30,18 @@ class Lockstep:
         self.agents = {}
         for rid, pose in poses.items():
             cfg = AGENT_SCHEMA.defaults()._replace(robot_id=rid, initial_pose=pose)
-            hw = IdealBackend(cfg.wheel_radius_m, cfg.wheel_separation_m,
-                              cfg.full_duty_speed_radps, pose)
+            hw = IdealBackend(
+                cfg.wheel_radius_m, cfg.wheel_separation_m, cfg.full_duty_speed_radps, pose
+            )
             self.agents[rid] = AgentRuntime(cfg, AgentCore(cfg, hw), self.bus.agent_link(rid))
         cfg = COORDINATOR_SCHEMA.defaults()._replace(**coordinator_overrides)
         cluster = make_cluster("two")
-        reference = LineReference(origin_m=(0.3, 0.0), velocity_mps=(0.0, 0.1),
-                                  heading_rad=math.pi / 2, shape=(0.25,))
-        self.coordinator = CoordinatorRuntime(cfg, cluster, ClusterPD(PDGains(), cluster),
-                                              reference, self.bus.coordinator_link())
+        reference = LineReference(
+            origin_m=(0.3, 0.0), velocity_mps=(0.0, 0.1), heading_rad=math.pi / 2, shape=(0.25,)
+        )
+        self.coordinator = CoordinatorRuntime(
+            cfg, cluster, ClusterPD(PDGains(), cluster), reference, self.bus.coordinator_link()
+        )
         self.k = 0
         self.frozen = set()  # robots whose agent does not run (simulates a partition)
 
@@ -119,9 +122,24 @@ def test_bad_state_frames_are_counted_and_change_nothing():
     inject.append(("r1", "state", codec.encode(good._replace(id="r2", seq=good.seq + 99))))
     inject.append(("r1", "state", codec.encode(good._replace(seq=0))))
     inject.append(("intruder", "state", codec.encode(good._replace(id="intruder"))))
-    inject.append(("r1", "state", codec.encode(State(
-        id="r1", seq=good.seq + 1, t=0.0, pose=[9.0, 9.0, 0.0], twist=[0.0, 0.0],
-        wheel_speeds=[0.0, 0.0], cmd_seq=-1, flags=[]))[:-3]))  # truncated
+    inject.append(
+        (
+            "r1",
+            "state",
+            codec.encode(
+                State(
+                    id="r1",
+                    seq=good.seq + 1,
+                    t=0.0,
+                    pose=[9.0, 9.0, 0.0],
+                    twist=[0.0, 0.0],
+                    wheel_speeds=[0.0, 0.0],
+                    cmd_seq=-1,
+                    flags=[],
+                )
+            )[:-3],
+        )
+    )  # truncated
     sim.coordinator._ingest(sim.now)
     rejected = sim.coordinator.rejected
     assert rejected["decode"] == 2
@@ -154,15 +172,26 @@ def test_a_restarted_coordinator_is_obeyed_when_seeded_above_its_predecessor():
     # a new coordinator seeded like the service does it (higher than anything before)
     cfg, cluster = old.config, old.cluster
     sim.bus = sim.bus  # same bus, same agents
-    sim.coordinator = CoordinatorRuntime(cfg, cluster, ClusterPD(PDGains(), cluster),
-                                         old.reference, sim.bus.coordinator_link(),
-                                         first_cmd_seq=applied + 1_000_000)
+    sim.coordinator = CoordinatorRuntime(
+        cfg,
+        cluster,
+        ClusterPD(PDGains(), cluster),
+        old.reference,
+        sim.bus.coordinator_link(),
+        first_cmd_seq=applied + 1_000_000,
+    )
     sim.run(1.0)
     assert sim.agents["r1"].core.cmd_seq > applied + 1_000_000
     assert "watchdog" not in sim.agents["r1"].core.flags
     # whereas one that restarts its sequence at zero would be ignored as stale
-    stale = CoordinatorRuntime(cfg, cluster, ClusterPD(PDGains(), cluster), old.reference,
-                               sim.bus.coordinator_link(), first_cmd_seq=0)
+    stale = CoordinatorRuntime(
+        cfg,
+        cluster,
+        ClusterPD(PDGains(), cluster),
+        old.reference,
+        sim.bus.coordinator_link(),
+        first_cmd_seq=0,
+    )
     sim.coordinator = stale
     sim.run(1.0)
     assert sim.agents["r1"].rejected.get("stale_seq", 0) > 0

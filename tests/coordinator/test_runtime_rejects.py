@@ -39,13 +39,22 @@ def inject(sim, *items):
     sim.coordinator._ingest(sim.now)
 
 
-@pytest.mark.parametrize("fields", [
-    {"pose": [0.0, 0.0, 3.5]}, {"pose": [0.0, 0.0, -math.pi - 0.01]},
-    {"pose": [2e6, 0.0, 0.0]}, {"pose": [float("nan"), 0.0, 0.0]},
-    {"twist": [500.0, 0.0]}, {"twist": [0.0, float("-inf")]},
-    {"wheel_speeds": [0.0, 1e5]}, {"cmd_seq": -2}, {"cmd_seq": 2 ** 53},
-    {"seq": 2 ** 53}, {"t": float("inf")},
-])
+@pytest.mark.parametrize(
+    "fields",
+    [
+        {"pose": [0.0, 0.0, 3.5]},
+        {"pose": [0.0, 0.0, -math.pi - 0.01]},
+        {"pose": [2e6, 0.0, 0.0]},
+        {"pose": [float("nan"), 0.0, 0.0]},
+        {"twist": [500.0, 0.0]},
+        {"twist": [0.0, float("-inf")]},
+        {"wheel_speeds": [0.0, 1e5]},
+        {"cmd_seq": -2},
+        {"cmd_seq": 2**53},
+        {"seq": 2**53},
+        {"t": float("inf")},
+    ],
+)
 def test_out_of_range_states_are_rejected_and_change_nothing(fields):
     sim = running()
     track = sim.coordinator.tracks["r1"]
@@ -72,20 +81,33 @@ def test_truth_frames_are_checked_like_states():
     seq = track.truth_seq
     good = track.state
     frames = [
-        ("r1", "truth", b"\xc1"),                                              # decode
-        ("r1", "truth", raw_state(good, seq=seq + 1, pose=[0.0, 0.0, 4.0])),   # range
-        ("r1", "truth", codec.encode(good._replace(id="r2", seq=seq + 1,       # wrong id
-                                                   pose=[5.0, 5.0, 0.0]))),
+        ("r1", "truth", b"\xc1"),  # decode
+        ("r1", "truth", raw_state(good, seq=seq + 1, pose=[0.0, 0.0, 4.0])),  # range
+        (
+            "r1",
+            "truth",
+            codec.encode(
+                good._replace(
+                    id="r2",
+                    seq=seq + 1,  # wrong id
+                    pose=[5.0, 5.0, 0.0],
+                )
+            ),
+        ),
         ("r1", "truth", codec.encode(good._replace(seq=seq, pose=[6.0, 6.0, 0.0]))),  # stale
-        ("r9", "truth", codec.encode(good._replace(id="r9"))),                 # unknown
+        ("r9", "truth", codec.encode(good._replace(id="r9"))),  # unknown
     ]
     inject(sim, *frames)
-    assert sim.coordinator.rejected == {"decode": 1, "out_of_range": 1, "wrong_id": 1,
-                                        "stale_seq": 1, "unknown_robot": 1}
+    assert sim.coordinator.rejected == {
+        "decode": 1,
+        "out_of_range": 1,
+        "wrong_id": 1,
+        "stale_seq": 1,
+        "unknown_robot": 1,
+    }
     assert track.truth == truth and track.truth_seq == seq
     # a fresh one is taken
-    inject(sim, ("r1", "truth", codec.encode(good._replace(seq=seq + 5,
-                                                           pose=[1.0, 2.0, 0.5]))))
+    inject(sim, ("r1", "truth", codec.encode(good._replace(seq=seq + 5, pose=[1.0, 2.0, 0.5]))))
     assert track.truth == (1.0, 2.0, 0.5)
 
 
@@ -106,9 +128,12 @@ def test_bad_info_frames_are_counted_per_robot():
     rejected = track.rejected
     bad_range = msgpack.unpackb(codec.encode(info), raw=False)
     bad_range["wheel_radius_m"] = 50.0
-    inject(sim, ("r2", "info", b"junk"),
-           ("r2", "info", msgpack.packb(bad_range, use_bin_type=True)),
-           ("r2", "info", codec.encode(info._replace(id="r1"))))
+    inject(
+        sim,
+        ("r2", "info", b"junk"),
+        ("r2", "info", msgpack.packb(bad_range, use_bin_type=True)),
+        ("r2", "info", codec.encode(info._replace(id="r1"))),
+    )
     assert sim.coordinator.rejected == {"decode": 1, "out_of_range": 1, "wrong_id": 1}
     assert track.rejected == rejected + 3
     assert track.info is info
@@ -127,9 +152,15 @@ def test_long_fault_texts_are_cut_to_what_a_status_carries():
 def test_other_channels_and_odd_robot_ids_are_counted():
     sim = running()
     good = sim.coordinator.tracks["r1"].state
-    inject(sim, ("r1", "cmd", b"x"), ("r1", "status", b"x"),
-           (None, "state", codec.encode(good)), (("r1",), "state", b"x"),
-           ("r1/x", "state", b"x"), ("", "state", b"x"))
+    inject(
+        sim,
+        ("r1", "cmd", b"x"),
+        ("r1", "status", b"x"),
+        (None, "state", codec.encode(good)),
+        (("r1",), "state", b"x"),
+        ("r1/x", "state", b"x"),
+        ("", "state", b"x"),
+    )
     assert sim.coordinator.rejected == {"channel": 2, "unknown_robot": 4}
     assert sim.coordinator.tracks["r1"].rejected == 2
 
@@ -156,8 +187,12 @@ def test_each_reason_is_logged_once(caplog):
     sim = running()
     good = sim.coordinator.tracks["r1"].state
     for _ in range(20):
-        inject(sim, ("r1", "state", b"\xc1"), ("zz", "state", b""),
-               ("r1", "state", raw_state(good, twist=[1e9, 0.0])))
+        inject(
+            sim,
+            ("r1", "state", b"\xc1"),
+            ("zz", "state", b""),
+            ("r1", "state", raw_state(good, twist=[1e9, 0.0])),
+        )
     assert sim.coordinator.rejected == {"decode": 20, "unknown_robot": 20, "out_of_range": 20}
     assert len([r for r in caplog.records if r.name == LOGGER]) == 3
 
@@ -201,10 +236,14 @@ def test_counters_are_logged_at_exit(caplog):
     sim.bus._to_coordinator.extend([("r1", "state", b"\xc1"), ("r7", "state", b"")])
     clock = iter([sim.now + 0.025 * i for i in range(100)])
     stops = iter([False, True])
-    run_realtime(sim.coordinator, 0.025, lambda: next(stops), clock=lambda: next(clock),
-                 sleep=lambda _s: None)
-    lines = [r.getMessage() for r in caplog.records
-             if "coordinator counters: " in r.getMessage()]
+    run_realtime(
+        sim.coordinator,
+        0.025,
+        lambda: next(stops),
+        clock=lambda: next(clock),
+        sleep=lambda _s: None,
+    )
+    lines = [r.getMessage() for r in caplog.records if "coordinator counters: " in r.getMessage()]
     assert len(lines) == 1
     counters = json.loads(lines[0].split("coordinator counters: ", 1)[1])
     assert counters["rejected"] == {"decode": 1, "unknown_robot": 1}
@@ -217,7 +256,8 @@ def test_valid_state_after_rejections_is_taken():
     track = sim.coordinator.tracks["r1"]
     good = track.state
     inject(sim, ("r1", "state", raw_state(good, seq=good.seq + 1, pose=[0.0, 0.0, 9.0])))
-    fresh = State("r1", good.seq + 2, 0.0, [0.5, 0.5, 0.1], [0.0, 0.0], [0.0, 0.0],
-                  good.cmd_seq, [])
+    fresh = State(
+        "r1", good.seq + 2, 0.0, [0.5, 0.5, 0.1], [0.0, 0.0], [0.0, 0.0], good.cmd_seq, []
+    )
     inject(sim, ("r1", "state", codec.encode(fresh)))
     assert track.state == fresh

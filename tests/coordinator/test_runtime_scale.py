@@ -32,12 +32,16 @@ class BigCluster:
         self.poses = [(0.3 * (i % 40), 0.3 * (i // 40), math.pi / 2) for i in range(n)]
         c = cluster.forward(np.array([v for p in self.poses for v in p]))
         cfg = COORDINATOR_SCHEMA.defaults()._replace(robots=tuple(self.ids), kind="n")
-        reference = LineReference(origin_m=(float(c[0]), float(c[1])),
-                                  velocity_mps=(0.0, 0.1), heading_rad=float(c[2]),
-                                  shape=tuple(float(v) for v in c[3:cluster.n_pose]))
+        reference = LineReference(
+            origin_m=(float(c[0]), float(c[1])),
+            velocity_mps=(0.0, 0.1),
+            heading_rad=float(c[2]),
+            shape=tuple(float(v) for v in c[3 : cluster.n_pose]),
+        )
         controller = make_controller({"kind": "pd"}, cluster)
-        self.coordinator = CoordinatorRuntime(cfg, cluster, controller, reference,
-                                              self.bus.coordinator_link())
+        self.coordinator = CoordinatorRuntime(
+            cfg, cluster, controller, reference, self.bus.coordinator_link()
+        )
         self.k = 0
 
     def tick(self, silent=(), watchdog=()):
@@ -48,8 +52,13 @@ class BigCluster:
                 continue
             # a watchdog after one of our commands was applied: the robot is not ok
             flags, cmd_seq = ([FLAG_WATCHDOG], 5) if rid in watchdog else ([], -1)
-            self.links[rid].send("state", codec.encode(State(
-                rid, self.k, now, list(pose), [0.0, 0.0], [0.0, 0.0], cmd_seq, flags)), now)
+            self.links[rid].send(
+                "state",
+                codec.encode(
+                    State(rid, self.k, now, list(pose), [0.0, 0.0], [0.0, 0.0], cmd_seq, flags)
+                ),
+                now,
+            )
         mode = self.coordinator.step(now)
         return now, mode
 

@@ -14,8 +14,16 @@ from tests.coordinator.test_runtime import TICK_S, Lockstep
 
 
 def state(seq, cmd_seq=-1, pose=(0.0, 0.0, 0.0), twist=(0.0, 0.0), flags=()):
-    return State(id="r1", seq=seq, t=0.0, pose=list(pose), twist=list(twist),
-                 wheel_speeds=[0.0, 0.0], cmd_seq=cmd_seq, flags=list(flags))
+    return State(
+        id="r1",
+        seq=seq,
+        t=0.0,
+        pose=list(pose),
+        twist=list(twist),
+        wheel_speeds=[0.0, 0.0],
+        cmd_seq=cmd_seq,
+        flags=list(flags),
+    )
 
 
 # ---------------------------------------------------------------- RobotTrack arithmetic
@@ -105,12 +113,23 @@ def test_a_fault_flag_change_triggers_a_new_info_request():
     sim.run(1.0)
     fault = {"direction": "both", "delay_s": 0.02}
     # what the agent publishes while a fault is active: the flag, and the spec in info
-    sim.bus._info["r1"] = codec.encode(Info(
-        id="r1", seq=0, t=0.0, backend="ideal", version="x", wheel_radius_m=0.028,
-        wheel_separation_m=0.118, max_wheel_speed_radps=15.0, fault=fault))
+    sim.bus._info["r1"] = codec.encode(
+        Info(
+            id="r1",
+            seq=0,
+            t=0.0,
+            backend="ideal",
+            version="x",
+            wheel_radius_m=0.028,
+            wheel_separation_m=0.118,
+            max_wheel_speed_radps=15.0,
+            fault=fault,
+        )
+    )
     good = sim.coordinator.tracks["r1"].state
-    sim.bus._to_coordinator.append(("r1", "state", codec.encode(
-        good._replace(seq=good.seq + 1000, flags=["fault"]))))
+    sim.bus._to_coordinator.append(
+        ("r1", "state", codec.encode(good._replace(seq=good.seq + 1000, flags=["fault"])))
+    )
     sim.coordinator.step(sim.now)  # takes the flagged state, asks for info
     sim.coordinator.step(sim.now + TICK_S)  # takes the reply
     assert sim.coordinator.tracks["r1"].fault_text == "delay_s=0.02 direction=both"
@@ -218,6 +237,7 @@ def test_a_robot_that_stops_hearing_commands_degrades_the_cluster():
 
 def test_a_restarted_agent_is_taken_back_although_its_seq_starts_again():
     from agents.runtime import AgentRuntime
+
     sim = Lockstep()
     sim.run(5.0)
     old = sim.agents["r2"]

@@ -33,10 +33,12 @@ class Rig:
         link.wait_frames = self.wait_frames
         cfg = COORDINATOR_SCHEMA.defaults()
         cluster = make_cluster("two")
-        reference = LineReference(origin_m=(0.3, 0.0), velocity_mps=(0.0, 0.1),
-                                  heading_rad=math.pi / 2, shape=(0.25,))
-        self.coordinator = CoordinatorRuntime(cfg, cluster, ClusterPD(PDGains(), cluster),
-                                              reference, link)
+        reference = LineReference(
+            origin_m=(0.3, 0.0), velocity_mps=(0.0, 0.1), heading_rad=math.pi / 2, shape=(0.25,)
+        )
+        self.coordinator = CoordinatorRuntime(
+            cfg, cluster, ClusterPD(PDGains(), cluster), reference, link
+        )
         self.now = 0.0
         self.arrivals = list(arrivals)
         self.seq = dict((rid, 0) for rid in POSES)
@@ -46,22 +48,41 @@ class Rig:
         def spy(now_s):
             self.ticks.append(now_s)
             return step(now_s)
+
         self.coordinator.step = spy
 
     def wait_frames(self, timeout_s):
         if self.arrivals and self.arrivals[0][0] <= self.now + timeout_s:
             self.now, rid = self.arrivals.pop(0)
             self.seq[rid] += 1
-            self.links[rid].send("state", codec.encode(State(
-                rid, self.seq[rid], self.now, list(POSES[rid]), [0.0, 0.0], [0.0, 0.0],
-                -1, [])), self.now)
+            self.links[rid].send(
+                "state",
+                codec.encode(
+                    State(
+                        rid,
+                        self.seq[rid],
+                        self.now,
+                        list(POSES[rid]),
+                        [0.0, 0.0],
+                        [0.0, 0.0],
+                        -1,
+                        [],
+                    )
+                ),
+                self.now,
+            )
             return True
         self.now += timeout_s
         return False
 
     def run(self, until_s):
-        run_realtime(self.coordinator, PERIOD, lambda: self.now >= until_s,
-                     clock=lambda: self.now, sleep=lambda s: None)
+        run_realtime(
+            self.coordinator,
+            PERIOD,
+            lambda: self.now >= until_s,
+            clock=lambda: self.now,
+            sleep=lambda s: None,
+        )
 
 
 def rounds(n, start=0.001, spread=0.0005, late=()):
@@ -98,6 +119,11 @@ def test_without_wait_frames_the_loop_is_periodic():
     del rig.coordinator.link.wait_frames
     sleeps = []
     stops = iter([False] * 4 + [True])
-    run_realtime(rig.coordinator, PERIOD, lambda: next(stops), clock=lambda: rig.now,
-                 sleep=lambda s: sleeps.append(s))
+    run_realtime(
+        rig.coordinator,
+        PERIOD,
+        lambda: next(stops),
+        clock=lambda: rig.now,
+        sleep=lambda s: sleeps.append(s),
+    )
     assert len(rig.ticks) == 4 and sleeps  # run_periodic's fixed cadence

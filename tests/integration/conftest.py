@@ -27,9 +27,13 @@ class Processes:
 
     def start(self, name, *args):
         log = open(os.path.join(self.log_dir, name + ".log"), "wb")
-        proc = subprocess.Popen([sys.executable, "-m", "clusterspace", *map(str, args)],
-                                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "clusterspace", *map(str, args)],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         proc.log_file = log
         proc.name = name
         self.procs.append(proc)
@@ -47,8 +51,9 @@ class Processes:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-            raise AssertionError("%s did not exit within %.0f s of %s"
-                                 % (proc.name, timeout_s, sig)) from None
+            raise AssertionError(
+                "%s did not exit within %.0f s of %s" % (proc.name, timeout_s, sig)
+            ) from None
 
     def cleanup(self):
         for proc in self.procs:
@@ -87,16 +92,42 @@ class SshServer:
 
     def client_args(self):
         """``cluster deploy`` flags that reach this server."""
-        return ["--port", str(self.port), "--user", self.user, "--identity", self.identity,
-                "--ssh-option", "UserKnownHostsFile=" + self.known_hosts]
+        return [
+            "--port",
+            str(self.port),
+            "--user",
+            self.user,
+            "--identity",
+            self.identity,
+            "--ssh-option",
+            "UserKnownHostsFile=" + self.known_hosts,
+        ]
 
     def ssh(self, command, timeout_s=30.0):
         """Run ``command`` through this server with the system's ssh client."""
         return subprocess.run(
-            ["ssh", "-p", str(self.port), "-i", self.identity, "-o", "IdentitiesOnly=yes",
-             "-o", "BatchMode=yes", "-o", "UserKnownHostsFile=" + self.known_hosts,
-             "-o", "StrictHostKeyChecking=accept-new", "%s@127.0.0.1" % self.user, command],
-            stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s)
+            [
+                "ssh",
+                "-p",
+                str(self.port),
+                "-i",
+                self.identity,
+                "-o",
+                "IdentitiesOnly=yes",
+                "-o",
+                "BatchMode=yes",
+                "-o",
+                "UserKnownHostsFile=" + self.known_hosts,
+                "-o",
+                "StrictHostKeyChecking=accept-new",
+                "%s@127.0.0.1" % self.user,
+                command,
+            ],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
 
     def log(self):
         with open(self.log_path) as fh:
@@ -108,16 +139,20 @@ def sshd(tmp_path):
     """A real OpenSSH server (Debian's ``openssh-server``; ``make test`` installs it) on a
     free loopback port, with a fresh host key and a fresh client key for the current user."""
     import getpass
+
     binary = "/usr/sbin/sshd"
     if not os.access(binary, os.X_OK):
-        pytest.fail("OpenSSH's sshd is needed for the deploy tests: apt-get install "
-                    "openssh-server (make test runs tools/ensure-test-packages, which does "
-                    "it as root)")
+        pytest.fail(
+            "OpenSSH's sshd is needed for the deploy tests: apt-get install "
+            "openssh-server (make test runs tools/ensure-test-packages, which does "
+            "it as root)"
+        )
     folder = tmp_path / "sshd"
     folder.mkdir()
     for name in ("host_key", "client_key"):
-        subprocess.run(["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-f",
-                        str(folder / name)], check=True)
+        subprocess.run(
+            ["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-f", str(folder / name)], check=True
+        )
     authorized = folder / "authorized_keys"
     authorized.write_text((folder / "client_key.pub").read_text())
     authorized.chmod(0o600)
@@ -125,19 +160,41 @@ def sshd(tmp_path):
         os.makedirs("/run/sshd", mode=0o755, exist_ok=True)  # privilege separation folder
     port = free_port()
     config = folder / "sshd_config"
-    config.write_text("\n".join([
-        "Port %d" % port, "ListenAddress 127.0.0.1", "HostKey %s" % (folder / "host_key"),
-        "AuthorizedKeysFile %s" % authorized, "PasswordAuthentication no",
-        "KbdInteractiveAuthentication no", "UsePAM no", "StrictModes no",
-        "PidFile %s" % (folder / "sshd.pid"), "MaxSessions 20", ""]))
+    config.write_text(
+        "\n".join(
+            [
+                "Port %d" % port,
+                "ListenAddress 127.0.0.1",
+                "HostKey %s" % (folder / "host_key"),
+                "AuthorizedKeysFile %s" % authorized,
+                "PasswordAuthentication no",
+                "KbdInteractiveAuthentication no",
+                "UsePAM no",
+                "StrictModes no",
+                "PidFile %s" % (folder / "sshd.pid"),
+                "MaxSessions 20",
+                "",
+            ]
+        )
+    )
     log_path = str(folder / "sshd.log")
     log = open(log_path, "wb")
-    proc = subprocess.Popen([binary, "-D", "-e", "-f", str(config)], stdin=subprocess.DEVNULL,
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(
+        [binary, "-D", "-e", "-f", str(config)],
+        stdin=subprocess.DEVNULL,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         wait_for_port(port)
-        yield SshServer(port, str(folder / "client_key"), str(folder / "known_hosts"),
-                        getpass.getuser(), log_path)
+        yield SshServer(
+            port,
+            str(folder / "client_key"),
+            str(folder / "known_hosts"),
+            getpass.getuser(),
+            log_path,
+        )
     finally:
         proc.terminate()
         try:
@@ -152,14 +209,27 @@ def faulty_line_scenario(folder, duration_s, robot, start_s, end_s, loss):
     """Write ``folder/faulty.toml``: scenarios/line-pd.toml for ``duration_s`` without its
     push, with one loss window (``loss`` on both directions of ``robot`` from ``start_s`` to
     ``end_s``); return its path as a str."""
-    with open(os.path.join(os.path.dirname(__file__), "..", "..", "scenarios",
-                           "line-pd.toml")) as fh:
+    with open(
+        os.path.join(os.path.dirname(__file__), "..", "..", "scenarios", "line-pd.toml")
+    ) as fh:
         text = fh.read()
-    head = text[:text.index("[[disturbances]]")].replace("duration_s = 30.0",
-                                                        "duration_s = %r" % duration_s)
+    head = text[: text.index("[[disturbances]]")].replace(
+        "duration_s = 30.0", "duration_s = %r" % duration_s
+    )
     path = os.path.join(str(folder), "faulty.toml")
     with open(path, "w") as fh:
-        fh.write(head + "\n".join([
-            "[[faults]]", 'robot = "%s"' % robot, "start_s = %r" % start_s,
-            "end_s = %r" % end_s, "loss = %r" % loss, 'direction = "both"', ""]))
+        fh.write(
+            head
+            + "\n".join(
+                [
+                    "[[faults]]",
+                    'robot = "%s"' % robot,
+                    "start_s = %r" % start_s,
+                    "end_s = %r" % end_s,
+                    "loss = %r" % loss,
+                    'direction = "both"',
+                    "",
+                ]
+            )
+        )
     return path

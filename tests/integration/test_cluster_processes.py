@@ -30,9 +30,20 @@ class StateWatcher(StateRecorder):
 def start_cluster(processes, router, cluster):
     processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
     for rid, pose in POSES.items():
-        processes.start("agent-" + rid, "agent", "--robot-id", rid, "--router", router,
-                        "--cluster", cluster, "--backend", "sim",
-                        "--set", "initial_pose=%r,%r,%r" % pose)
+        processes.start(
+            "agent-" + rid,
+            "agent",
+            "--robot-id",
+            rid,
+            "--router",
+            router,
+            "--cluster",
+            cluster,
+            "--backend",
+            "sim",
+            "--set",
+            "initial_pose=%r,%r,%r" % pose,
+        )
 
 
 def wait_converged(monitor, timeout_s):
@@ -42,12 +53,17 @@ def wait_converged(monitor, timeout_s):
         msg = monitor.latest()
         if msg is not None and msg.mode == "running":
             err = dict(zip(msg.names, msg.error))
-            if abs(err["d_c"]) < 0.01 and abs(err["Q_c"]) < 0.05 and \
-                    abs(err["x_c"]) < 0.02 and abs(err["y_c"]) < 0.02:
+            if (
+                abs(err["d_c"]) < 0.01
+                and abs(err["Q_c"]) < 0.05
+                and abs(err["x_c"]) < 0.02
+                and abs(err["y_c"]) < 0.02
+            ):
                 return msg
         time.sleep(0.05)
-    raise AssertionError("no convergence within %.0f s; last status: %r"
-                         % (timeout_s, monitor.latest()))
+    raise AssertionError(
+        "no convergence within %.0f s; last status: %r" % (timeout_s, monitor.latest())
+    )
 
 
 def test_two_agent_processes_converge_and_stop_when_the_coordinator_dies(processes, router):
@@ -63,14 +79,13 @@ def test_two_agent_processes_converge_and_stop_when_the_coordinator_dies(process
             # the simulated robots publish their ground truth; odometry stays close to it
             assert math.dist(entry["truth"][:2], entry["pose"][:2]) < 0.01
 
-        coordinator, = [p for p in processes.procs if p.name == "coordinator"]
+        (coordinator,) = [p for p in processes.procs if p.name == "coordinator"]
         t_kill = time.monotonic()
         coordinator.send_signal(signal.SIGKILL)
         coordinator.wait(5)
         time.sleep(1.0)
         for rid in POSES:
-            tripped = [t for t, m in watcher.since(t_kill) if m.id == rid and
-                       "watchdog" in m.flags]
+            tripped = [t for t, m in watcher.since(t_kill) if m.id == rid and "watchdog" in m.flags]
             assert tripped, "%s never reported the watchdog after the coordinator died" % rid
             delay = tripped[0] - t_kill
             assert delay < 0.5, "%s reported the watchdog after %.3f s" % (rid, delay)
@@ -94,11 +109,29 @@ def test_thesis_controllers_drive_real_agent_processes(processes, router, contro
     cluster = "itc" + controller
     monitor = StatusMonitor(router, cluster)
     try:
-        processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster,
-                        "--set", "controller=%s" % controller)
+        processes.start(
+            "coordinator",
+            "coordinator",
+            "--router",
+            router,
+            "--cluster",
+            cluster,
+            "--set",
+            "controller=%s" % controller,
+        )
         for rid, pose in POSES.items():
-            processes.start("agent-" + rid, "agent", "--robot-id", rid, "--router", router,
-                            "--cluster", cluster, "--set", "initial_pose=%r,%r,%r" % pose)
+            processes.start(
+                "agent-" + rid,
+                "agent",
+                "--robot-id",
+                rid,
+                "--router",
+                router,
+                "--cluster",
+                cluster,
+                "--set",
+                "initial_pose=%r,%r,%r" % pose,
+            )
         status = wait_converged(monitor, timeout_s=40.0)
         assert status.mode == "running"
     finally:

@@ -32,10 +32,26 @@ def processes_mentioning(text):
 
 def run_up(tmp_path, *extra, stop_after_s=None):
     endpoint = "tcp/127.0.0.1:%d" % free_port()
-    argv = [sys.executable, "-m", "clusterspace", "--log-level", "WARNING", "up",
-            "--router", endpoint, "--cluster", "upt", *extra]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, cwd=str(tmp_path))
+    argv = [
+        sys.executable,
+        "-m",
+        "clusterspace",
+        "--log-level",
+        "WARNING",
+        "up",
+        "--router",
+        endpoint,
+        "--cluster",
+        "upt",
+        *extra,
+    ]
+    proc = subprocess.Popen(
+        argv,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        cwd=str(tmp_path),
+    )
     if stop_after_s is not None:
         time.sleep(stop_after_s)
         proc.send_signal(signal.SIGINT)
@@ -44,8 +60,9 @@ def run_up(tmp_path, *extra, stop_after_s=None):
 
 
 def test_up_runs_for_its_duration_converges_writes_figures_and_leaves_nothing(tmp_path):
-    code, out, endpoint = run_up(tmp_path, "--duration", "12", "--plot", "fig",
-                                 "--summary-json", "summary.json")
+    code, out, endpoint = run_up(
+        tmp_path, "--duration", "12", "--plot", "fig", "--summary-json", "summary.json"
+    )
     assert code == 0, out
     assert "running" in out
     assert "final cluster errors" in out
@@ -90,7 +107,12 @@ def test_up_runs_a_scenario_file_and_sends_its_faults_on_schedule(tmp_path):
 
 
 def test_up_refuses_what_a_scenario_cannot_do_live_before_starting(tmp_path):
-    code, out, endpoint = run_up(tmp_path, "--scenario", os.path.join(
-        os.path.dirname(__file__), "..", "..", "scenarios", "thesis", "sinusoid-smc-two.toml"))
+    code, out, endpoint = run_up(
+        tmp_path,
+        "--scenario",
+        os.path.join(
+            os.path.dirname(__file__), "..", "..", "scenarios", "thesis", "sinusoid-smc-two.toml"
+        ),
+    )
     assert code == 2 and "torque actuation exists only in `cluster sim run`" in out
     assert processes_mentioning(endpoint) == []

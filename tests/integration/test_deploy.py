@@ -110,14 +110,26 @@ class Brick:
         self.sysfs, self.motors = make_tree(self.root)
         self.systemctl = self.root / "bin" / "systemctl"
         self.systemctl.parent.mkdir()
-        self.systemctl.write_text(FAKE_SYSTEMCTL.format(
-            python=sys.executable, unit_dir=str(self.unit_dir), state=str(self.state)))
+        self.systemctl.write_text(
+            FAKE_SYSTEMCTL.format(
+                python=sys.executable, unit_dir=str(self.unit_dir), state=str(self.state)
+            )
+        )
         self.systemctl.chmod(0o755)
 
     def args(self):
-        return ["--remote-dir", str(self.remote_dir), "--unit-dir", str(self.unit_dir),
-                "--sysfs-root", str(self.sysfs), "--systemctl", str(self.systemctl),
-                "--sudo", ""]
+        return [
+            "--remote-dir",
+            str(self.remote_dir),
+            "--unit-dir",
+            str(self.unit_dir),
+            "--sysfs-root",
+            str(self.sysfs),
+            "--systemctl",
+            str(self.systemctl),
+            "--sudo",
+            "",
+        ]
 
     def calls(self):
         path = self.state / "calls.log"
@@ -125,9 +137,13 @@ class Brick:
 
 
 def deploy(*args, timeout_s=120.0):
-    return subprocess.run([sys.executable, "-m", "clusterspace", "deploy", "ev3", *args],
-                          stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                          timeout=timeout_s)
+    return subprocess.run(
+        [sys.executable, "-m", "clusterspace", "deploy", "ev3", *args],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
 
 
 def mode(path):
@@ -135,18 +151,43 @@ def mode(path):
 
 
 def test_deploy_installs_and_starts_the_agent_and_its_unit_stops_the_motors(
-        sshd, processes, router, tmp_path):
+    sshd, processes, router, tmp_path
+):
     brick = Brick(tmp_path)
     keys = str(tmp_path / "keys")
     new_keys(["r1"], keys)
     config = tmp_path / "robot.toml"
     config.write_text("wheel_radius_m = 0.028\nbacklash_rad = 0.05\n")
     port = free_udp_port()
-    processes.start("gateway", "gateway", "--listen", "udp://127.0.0.1:%d" % port,
-                    "--keys", keys, "--router", router, "--cluster", "itdeploy")
-    done = deploy("127.0.0.1", "--robot-id", "r1", "--gateway", "127.0.0.1:%d" % port,
-                  "--keys", keys, "--config", str(config), "--python", sys.executable,
-                  "--settle", "1.5", *sshd.client_args(), *brick.args())
+    processes.start(
+        "gateway",
+        "gateway",
+        "--listen",
+        "udp://127.0.0.1:%d" % port,
+        "--keys",
+        keys,
+        "--router",
+        router,
+        "--cluster",
+        "itdeploy",
+    )
+    done = deploy(
+        "127.0.0.1",
+        "--robot-id",
+        "r1",
+        "--gateway",
+        "127.0.0.1:%d" % port,
+        "--keys",
+        keys,
+        "--config",
+        str(config),
+        "--python",
+        sys.executable,
+        "--settle",
+        "1.5",
+        *sshd.client_args(),
+        *brick.args(),
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "[14/14] check the agent stays active for 1.5 s: ok (active)" in done.stdout
     # one SSH connection for the whole deploy (the master), every step multiplexed over it
@@ -163,14 +204,25 @@ def test_deploy_installs_and_starts_the_agent_and_its_unit_stops_the_motors(
 
     # the unit is the rendered one, and systemd's own parser accepts it without a warning
     unit_path = brick.unit_dir / UNIT
-    expected = render_unit(DeployOptions(
-        host="127.0.0.1", robot_id="r1", gateway=("127.0.0.1", port), user=sshd.user,
-        keys_dir=keys, config_file=str(config), remote_dir=str(remote),
-        unit_dir=str(brick.unit_dir), python=sys.executable, sysfs_root=str(brick.sysfs)))
+    expected = render_unit(
+        DeployOptions(
+            host="127.0.0.1",
+            robot_id="r1",
+            gateway=("127.0.0.1", port),
+            user=sshd.user,
+            keys_dir=keys,
+            config_file=str(config),
+            remote_dir=str(remote),
+            unit_dir=str(brick.unit_dir),
+            python=sys.executable,
+            sysfs_root=str(brick.sysfs),
+        )
+    )
     assert unit_path.read_text() == expected
     assert mode(unit_path) == 0o644
-    verify = subprocess.run(["systemd-analyze", "verify", str(unit_path)], capture_output=True,
-                            text=True, timeout=60)
+    verify = subprocess.run(
+        ["systemd-analyze", "verify", str(unit_path)], capture_output=True, text=True, timeout=60
+    )
     assert verify.returncode == 0 and verify.stderr.strip() == "", verify.stderr
     assert brick.calls()[:3] == ["daemon-reload", "enable " + UNIT, "restart " + UNIT]
     assert set(brick.calls()[3:]) == {"is-active " + UNIT} and len(brick.calls()) >= 5
@@ -204,10 +256,21 @@ def test_deploy_stops_before_copying_when_the_brick_lacks_msgpack(sshd, tmp_path
     keys = str(tmp_path / "keys")
     new_keys(["r1"], keys)
     bare = tmp_path / "python-without-msgpack"  # a Python that sees no site-packages
-    bare.write_text("#!/bin/sh\nexec %s -I -S \"$@\"\n" % sys.executable)
+    bare.write_text('#!/bin/sh\nexec %s -I -S "$@"\n' % sys.executable)
     bare.chmod(0o755)
-    done = deploy("127.0.0.1", "--robot-id", "r1", "--gateway", "127.0.0.1:7448",
-                  "--keys", keys, "--python", str(bare), *sshd.client_args(), *brick.args())
+    done = deploy(
+        "127.0.0.1",
+        "--robot-id",
+        "r1",
+        "--gateway",
+        "127.0.0.1:7448",
+        "--keys",
+        keys,
+        "--python",
+        str(bare),
+        *sshd.client_args(),
+        *brick.args(),
+    )
     assert done.returncode == 2
     assert "[2/13] check the brick's Python (3.5 or newer): ok" in done.stdout
     assert "msgpack is missing on the brick" in done.stderr
@@ -221,8 +284,17 @@ def test_deploy_says_when_the_brick_cannot_be_reached(sshd, tmp_path):
     new_keys(["r1"], keys)
     args = sshd.client_args()
     args[args.index("--port") + 1] = str(free_udp_port())  # no SSH server there
-    done = deploy("127.0.0.1", "--robot-id", "r1", "--gateway", "127.0.0.1:7448",
-                  "--keys", keys, *args, timeout_s=60)
+    done = deploy(
+        "127.0.0.1",
+        "--robot-id",
+        "r1",
+        "--gateway",
+        "127.0.0.1:7448",
+        "--keys",
+        keys,
+        *args,
+        timeout_s=60,
+    )
     assert done.returncode == 2
     assert "cannot connect to %s@127.0.0.1" % sshd.user in done.stderr
     assert "Connection refused" in done.stderr
@@ -232,8 +304,18 @@ def test_dry_run_prints_every_step_and_touches_nothing(sshd, tmp_path):
     brick = Brick(tmp_path)
     keys = str(tmp_path / "keys")
     new_keys(["r1"], keys)
-    done = deploy("127.0.0.1", "--robot-id", "r1", "--gateway", "10.0.0.5:7448",
-                  "--keys", keys, "--dry-run", *sshd.client_args(), *brick.args())
+    done = deploy(
+        "127.0.0.1",
+        "--robot-id",
+        "r1",
+        "--gateway",
+        "10.0.0.5:7448",
+        "--keys",
+        keys,
+        "--dry-run",
+        *sshd.client_args(),
+        *brick.args(),
+    )
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert sum(1 for line in lines if line.startswith("[")) == 13

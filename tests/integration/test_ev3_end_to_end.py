@@ -25,8 +25,9 @@ def duty(tree, rid, motor):
     return int(text or 0)
 
 
-def test_bundled_agents_on_ev3fs_converge_and_stop_when_the_gateway_dies(processes, router,
-                                                                         tmp_path):
+def test_bundled_agents_on_ev3fs_converge_and_stop_when_the_gateway_dies(
+    processes, router, tmp_path
+):
     cluster = "itev3"
     bundle = str(tmp_path / "agent.pyz")
     build_bundle(bundle)
@@ -35,24 +36,53 @@ def test_bundled_agents_on_ev3fs_converge_and_stop_when_the_gateway_dies(process
     tree = str(tmp_path / "ev3fs")
     port = free_udp_port()
     processes.start("ev3fs", "sim", "ev3fs", tree, "--robots", ",".join(POSES))
-    gateway = processes.start("gateway", "gateway", "--listen", "udp://127.0.0.1:%d" % port,
-                              "--keys", keys_dir, "--router", router, "--cluster", cluster)
+    gateway = processes.start(
+        "gateway",
+        "gateway",
+        "--listen",
+        "udp://127.0.0.1:%d" % port,
+        "--keys",
+        keys_dir,
+        "--router",
+        router,
+        "--cluster",
+        cluster,
+    )
     processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
     deadline = time.monotonic() + 20
-    while not all(os.path.exists(os.path.join(tree, rid, "tacho-motor", "motor1", "speed"))
-                  for rid in POSES):
+    while not all(
+        os.path.exists(os.path.join(tree, rid, "tacho-motor", "motor1", "speed")) for rid in POSES
+    ):
         assert time.monotonic() < deadline, "the ev3fs trees did not appear"
         time.sleep(0.05)
     agents, logs = [], []
     for rid, pose in POSES.items():
         log = open(str(tmp_path / ("brick-%s.log" % rid)), "wb")
         logs.append(log)
-        agents.append(subprocess.Popen(
-            [sys.executable, "-I", bundle, "--robot-id", rid,
-             "--link", "udp://127.0.0.1:%d" % port, "--key-file",
-             os.path.join(keys_dir, rid + ".key"), "--sysfs-root", os.path.join(tree, rid),
-             "--set", "initial_pose=%r,%r,%r" % pose, "--set", "control_period_s=0.01"],
-            stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
+        agents.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-I",
+                    bundle,
+                    "--robot-id",
+                    rid,
+                    "--link",
+                    "udp://127.0.0.1:%d" % port,
+                    "--key-file",
+                    os.path.join(keys_dir, rid + ".key"),
+                    "--sysfs-root",
+                    os.path.join(tree, rid),
+                    "--set",
+                    "initial_pose=%r,%r,%r" % pose,
+                    "--set",
+                    "control_period_s=0.01",
+                ],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        )
     monitor = StatusMonitor(router, cluster)
     try:
         wait_converged(monitor, timeout_s=40.0)
@@ -63,8 +93,11 @@ def test_bundled_agents_on_ev3fs_converge_and_stop_when_the_gateway_dies(process
         stopped_at = {}
         while time.monotonic() < t_kill + 2.0 and len(stopped_at) < len(POSES):
             for rid in POSES:
-                if rid not in stopped_at and duty(tree, rid, "motor0") == 0 \
-                        and duty(tree, rid, "motor1") == 0:
+                if (
+                    rid not in stopped_at
+                    and duty(tree, rid, "motor0") == 0
+                    and duty(tree, rid, "motor1") == 0
+                ):
                     stopped_at[rid] = time.monotonic() - t_kill
             time.sleep(0.005)
         assert set(stopped_at) == set(POSES), stopped_at

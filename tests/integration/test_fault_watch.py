@@ -19,15 +19,27 @@ pytestmark = pytest.mark.integration
 def cli(router, cluster, *args, timeout_s=15.0):
     """Run ``cluster COMMAND --router R --cluster C ARGS...``; returns CompletedProcess."""
     command, rest = args[0], list(args[1:])
-    argv = [sys.executable, "-m", "clusterspace", command, "--router", router,
-            "--cluster", cluster] + [str(a) for a in rest]
-    return subprocess.run(argv, stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                          timeout=timeout_s)
+    argv = [
+        sys.executable,
+        "-m",
+        "clusterspace",
+        command,
+        "--router",
+        router,
+        "--cluster",
+        cluster,
+    ] + [str(a) for a in rest]
+    return subprocess.run(
+        argv, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s
+    )
 
 
 def ok(proc):
     assert proc.returncode == 0, "exit %d\nstdout: %s\nstderr: %s" % (
-        proc.returncode, proc.stdout, proc.stderr)
+        proc.returncode,
+        proc.stdout,
+        proc.stderr,
+    )
     return proc
 
 
@@ -38,9 +50,20 @@ def show(router, cluster):
 def start_agents(processes, router, cluster):
     processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
     for rid, pose in POSES.items():
-        processes.start("agent-" + rid, "agent", "--robot-id", rid, "--router", router,
-                        "--cluster", cluster, "--backend", "sim",
-                        "--set", "initial_pose=%r,%r,%r" % pose)
+        processes.start(
+            "agent-" + rid,
+            "agent",
+            "--robot-id",
+            rid,
+            "--router",
+            router,
+            "--cluster",
+            cluster,
+            "--backend",
+            "sim",
+            "--set",
+            "initial_pose=%r,%r,%r" % pose,
+        )
 
 
 def poll(watch, condition, timeout_s, what):
@@ -77,14 +100,31 @@ def test_a_timed_fault_is_confirmed_shown_watched_and_clears_itself(processes, r
     # 5 s (not 3): time to start two more processes on 2 shared cores while it lasts
     sent = {"direction": "both", "loss": 0.3, "delay_s": 0.02, "for_s": 5.0}
     t_set = time.monotonic()
-    out = ok(cli(router, cluster, "fault", "set", "r1", "--loss", "30%", "--delay", "20ms",
-                 "--for", "5s")).stdout
+    out = ok(
+        cli(
+            router, cluster, "fault", "set", "r1", "--loss", "30%", "--delay", "20ms", "--for", "5s"
+        )
+    ).stdout
     assert "r1: both: delay 20 ms, loss 30%; for 5 s (confirmed" in out
     # watch (collecting for 1 s) and show, side by side, while the fault lasts
     watcher = subprocess.Popen(
-        [sys.executable, "-m", "clusterspace", "watch", "--router", router, "--cluster",
-         cluster, "--json", "--once"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "clusterspace",
+            "watch",
+            "--router",
+            router,
+            "--cluster",
+            cluster,
+            "--json",
+            "--once",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         robots = show(router, cluster)
         stdout, stderr = watcher.communicate(timeout=15)
@@ -131,18 +171,26 @@ def test_a_partition_stops_the_states_until_it_ends_and_clear_clears_all(process
         t0 = time.monotonic()
         out = ok(cli(router, cluster, "fault", "partition", "r2", "--for", "1s")).stdout
         assert "r2: both: partition; for 1 s (confirmed" in out
-        snap = poll(watch, lambda s: s["robots"]["r2"]["age_s"] > 0.5, 5.0,
-                    "r2's states stop")
+        snap = poll(watch, lambda s: s["robots"]["r2"]["age_s"] > 0.5, 5.0, "r2's states stop")
         assert fresh(snap, "r1"), snap["robots"]["r1"]  # r1 is not affected
         assert snap["robots"]["r2"]["present"]  # the partition drops frames, not the token
-        assert snap["robots"]["r2"]["fault"] == {"direction": "both", "partition": True,
-                                                 "for_s": 1.0}
+        assert snap["robots"]["r2"]["fault"] == {
+            "direction": "both",
+            "partition": True,
+            "for_s": 1.0,
+        }
         snap = poll(watch, lambda s: fresh(s, "r2", 0.1), 5.0, "r2's states resume")
         gap_s = time.monotonic() - t0
         assert gap_s > 0.9, "r2 resumed %.2f s after the partition started" % gap_s
         assert snap["robots"]["r2"]["lost"] > 20, snap["robots"]["r2"]  # ~40 seqs dropped
-        poll(watch, lambda s: "fault" not in s["robots"]["r2"]["flags"]
-             and s["robots"]["r2"]["fault"] == {}, 5.0, "r2 reports the partition over")
+        poll(
+            watch,
+            lambda s: (
+                "fault" not in s["robots"]["r2"]["flags"] and s["robots"]["r2"]["fault"] == {}
+            ),
+            5.0,
+            "r2 reports the partition over",
+        )
     finally:
         watch.close()
 
@@ -164,37 +212,66 @@ def test_a_partition_stops_the_states_until_it_ends_and_clear_clears_all(process
     assert proc.returncode == 2 and "did you mean 20%" in proc.stderr
 
 
-def test_udp_robots_behind_the_gateway_report_their_faults_the_same_way(processes, router,
-                                                                          tmp_path):
+def test_udp_robots_behind_the_gateway_report_their_faults_the_same_way(
+    processes, router, tmp_path
+):
     cluster = "itfg"
     keys_dir = str(tmp_path / "keys")
     new_keys(list(POSES), keys_dir)
     port = free_udp_port()
-    processes.start("gateway", "gateway", "--listen", "udp://127.0.0.1:%d" % port,
-                    "--keys", keys_dir, "--router", router, "--cluster", cluster)
+    processes.start(
+        "gateway",
+        "gateway",
+        "--listen",
+        "udp://127.0.0.1:%d" % port,
+        "--keys",
+        keys_dir,
+        "--router",
+        router,
+        "--cluster",
+        cluster,
+    )
     processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
     for rid, pose in POSES.items():
-        processes.start("agent-" + rid, "agent", "--robot-id", rid,
-                        "--link", "udp://127.0.0.1:%d" % port,
-                        "--key-file", "%s/%s.key" % (keys_dir, rid),
-                        "--set", "initial_pose=%r,%r,%r" % pose)
+        processes.start(
+            "agent-" + rid,
+            "agent",
+            "--robot-id",
+            rid,
+            "--link",
+            "udp://127.0.0.1:%d" % port,
+            "--key-file",
+            "%s/%s.key" % (keys_dir, rid),
+            "--set",
+            "initial_pose=%r,%r,%r" % pose,
+        )
     watch = LiveWatch(router, cluster)
     try:
         poll(watch, all_fresh, 20.0, "both UDP robots publishing through the gateway")
         t_set = time.monotonic()
-        out = ok(cli(router, cluster, "fault", "set", "r1", "--loss", "30%", "--for",
-                     "4s")).stdout
+        out = ok(cli(router, cluster, "fault", "set", "r1", "--loss", "30%", "--for", "4s")).stdout
         assert "(confirmed" in out
         robots = show(router, cluster)
         assert robots["r1"]["fault"] == {"direction": "both", "loss": 0.3, "for_s": 4.0}
         assert robots["r2"]["fault"] == {}
-        snap = poll(watch, lambda s: "fault" in s["robots"]["r1"]["flags"]
-                    and (s["robots"]["r1"]["lost"] or 0) > 0, 3.0,
-                    "the gateway flags r1's states and drops some")
+        snap = poll(
+            watch,
+            lambda s: (
+                "fault" in s["robots"]["r1"]["flags"] and (s["robots"]["r1"]["lost"] or 0) > 0
+            ),
+            3.0,
+            "the gateway flags r1's states and drops some",
+        )
         assert "fault" not in snap["robots"]["r2"]["flags"]
         # the gateway clears the timed fault; its report of the robot clears too
-        snap = poll(watch, lambda s: "fault" not in s["robots"]["r1"]["flags"]
-                    and s["robots"]["r1"]["fault"] == {}, 6.0, "r1's fault expires")
+        snap = poll(
+            watch,
+            lambda s: (
+                "fault" not in s["robots"]["r1"]["flags"] and s["robots"]["r1"]["fault"] == {}
+            ),
+            6.0,
+            "r1's fault expires",
+        )
         assert time.monotonic() - t_set >= 4.0
         assert fresh(snap, "r1")
     finally:

@@ -22,22 +22,39 @@ def free_udp_port():
     return free_port(socket.SOCK_DGRAM)
 
 
-def test_udp_agents_converge_through_the_gateway_and_stop_when_it_dies(processes, router,
-                                                                       tmp_path):
+def test_udp_agents_converge_through_the_gateway_and_stop_when_it_dies(processes, router, tmp_path):
     cluster = "itgw"
     keys_dir = str(tmp_path / "keys")
     new_keys(list(POSES), keys_dir)
     port = free_udp_port()
-    gateway = processes.start("gateway", "gateway", "--listen", "udp://127.0.0.1:%d" % port,
-                              "--keys", keys_dir, "--router", router, "--cluster", cluster)
+    gateway = processes.start(
+        "gateway",
+        "gateway",
+        "--listen",
+        "udp://127.0.0.1:%d" % port,
+        "--keys",
+        keys_dir,
+        "--router",
+        router,
+        "--cluster",
+        cluster,
+    )
     monitor = StatusMonitor(router, cluster)
     try:
         processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
         for rid, pose in POSES.items():
-            processes.start("agent-" + rid, "agent", "--robot-id", rid,
-                            "--link", "udp://127.0.0.1:%d" % port,
-                            "--key-file", "%s/%s.key" % (keys_dir, rid),
-                            "--set", "initial_pose=%r,%r,%r" % pose)
+            processes.start(
+                "agent-" + rid,
+                "agent",
+                "--robot-id",
+                rid,
+                "--link",
+                "udp://127.0.0.1:%d" % port,
+                "--key-file",
+                "%s/%s.key" % (keys_dir, rid),
+                "--set",
+                "initial_pose=%r,%r,%r" % pose,
+            )
         status = wait_converged(monitor, timeout_s=40.0)
         for rid in POSES:  # the coordinator sees UDP robots like any other
             assert "watchdog" not in status.robots[rid]["flags"]
@@ -52,8 +69,7 @@ def test_udp_agents_converge_through_the_gateway_and_stop_when_it_dies(processes
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.1)
-    auths = {rid: FrameAuth(load_key("%s/%s.key" % (keys_dir, rid)), GATEWAY, rid)
-             for rid in POSES}
+    auths = {rid: FrameAuth(load_key("%s/%s.key" % (keys_dir, rid)), GATEWAY, rid) for rid in POSES}
     states = []
     try:
         while time.monotonic() < t_kill + 1.5:

@@ -16,13 +16,33 @@ pytestmark = pytest.mark.integration
 
 
 def state(seq, flags=()):
-    return codec.encode(State(id="r1", seq=seq, t=0.0, pose=[0.0, 0.0, 0.0], twist=[0.0, 0.0],
-                              wheel_speeds=[0.0, 0.0], cmd_seq=-1, flags=list(flags)))
+    return codec.encode(
+        State(
+            id="r1",
+            seq=seq,
+            t=0.0,
+            pose=[0.0, 0.0, 0.0],
+            twist=[0.0, 0.0],
+            wheel_speeds=[0.0, 0.0],
+            cmd_seq=-1,
+            flags=list(flags),
+        )
+    )
 
 
-INFO = codec.encode(Info(id="r1", seq=0, t=0.0, backend="ev3dev", version="0.1.0",
-                         wheel_radius_m=0.028, wheel_separation_m=0.118,
-                         max_wheel_speed_radps=15.0, fault={}))
+INFO = codec.encode(
+    Info(
+        id="r1",
+        seq=0,
+        t=0.0,
+        backend="ev3dev",
+        version="0.1.0",
+        wheel_radius_m=0.028,
+        wheel_separation_m=0.118,
+        max_wheel_speed_radps=15.0,
+        fault={},
+    )
+)
 
 
 class Rig:
@@ -58,8 +78,12 @@ class Rig:
 
     def fault(self, spec):
         self.fault_seq += 1
-        self.coordinator.send("r1", "fault", codec.encode(
-            Fault(id="r1", seq=self.fault_seq, t=0.0, spec=spec)), time.monotonic())
+        self.coordinator.send(
+            "r1",
+            "fault",
+            codec.encode(Fault(id="r1", seq=self.fault_seq, t=0.0, spec=spec)),
+            time.monotonic(),
+        )
 
     def info_fault(self):
         payload = self.coordinator.query_info("r1", timeout_s=2.0)
@@ -97,8 +121,12 @@ def test_info_and_states_of_a_udp_robot_report_the_gateways_fault(router, tmp_pa
         spec = {"direction": "to_robot", "delay_s": 0.01, "for_s": 1.0}
         t_set = time.monotonic()
         rig.fault(spec)
-        pump_until(rig, lambda: rig.gateway.robots["r1"].fault_spec == spec, 2.0,
-                   "the gateway applies the fault")
+        pump_until(
+            rig,
+            lambda: rig.gateway.robots["r1"].fault_spec == spec,
+            2.0,
+            "the gateway applies the fault",
+        )
         assert rig.info_fault() == spec
         # the brick re-sends its own info (fault {}): the gateway still reports its layer
         rig.send("info", INFO)
@@ -108,8 +136,9 @@ def test_info_and_states_of_a_udp_robot_report_the_gateways_fault(router, tmp_pa
         flagged = [m for _, m in rig.states[n:]]
         assert flagged and all("fault" in m.flags for m in flagged)
         # the timed fault runs out: info and states are clean again
-        pump_until(rig, lambda: rig.gateway.robots["r1"].fault_spec == {}, 2.0,
-                   "the timed fault expires")
+        pump_until(
+            rig, lambda: rig.gateway.robots["r1"].fault_spec == {}, 2.0, "the timed fault expires"
+        )
         assert time.monotonic() - t_set >= 1.0
         assert rig.info_fault() == {}
         n = len(rig.states)
@@ -127,8 +156,12 @@ def test_a_cleared_fault_and_a_withdrawn_link_leave_the_robot_clean(router, tmp_
         rig.send("info", INFO)
         rig.wait_present()
         rig.fault({"direction": "from_robot", "partition": True})
-        pump_until(rig, lambda: rig.gateway.robots["r1"].fault_spec != {}, 2.0,
-                   "the gateway applies the partition")
+        pump_until(
+            rig,
+            lambda: rig.gateway.robots["r1"].fault_spec != {},
+            2.0,
+            "the gateway applies the partition",
+        )
         assert rig.info_fault() == {"direction": "from_robot", "partition": True}
         n = len(rig.states)
         rig.pump(0.3)
@@ -139,8 +172,12 @@ def test_a_cleared_fault_and_a_withdrawn_link_leave_the_robot_clean(router, tmp_
         assert all("fault" not in m.flags for _, m in rig.states[n:])
         # a fault, then silence: the link (and its fault layer) is withdrawn
         rig.fault({"loss": 0.5})
-        pump_until(rig, lambda: rig.gateway.robots["r1"].fault_spec != {}, 2.0,
-                   "the gateway applies the loss")
+        pump_until(
+            rig,
+            lambda: rig.gateway.robots["r1"].fault_spec != {},
+            2.0,
+            "the gateway applies the loss",
+        )
         rig.gateway.step(time.monotonic() + 5.0)
         assert rig.gateway.robots["r1"].link is None
         assert rig.gateway.robots["r1"].fault_spec == {}
@@ -155,8 +192,7 @@ def test_a_cleared_fault_and_a_withdrawn_link_leave_the_robot_clean(router, tmp_
         rig.close()
 
 
-def test_an_info_frame_that_does_not_decode_or_names_another_robot_is_dropped(router,
-                                                                              tmp_path):
+def test_an_info_frame_that_does_not_decode_or_names_another_robot_is_dropped(router, tmp_path):
     rig = Rig(router, tmp_path)
     try:
         rig.send("info", INFO)

@@ -17,8 +17,18 @@ pytestmark = pytest.mark.integration
 
 
 def state(rid, seq):
-    return codec.encode(State(id=rid, seq=seq, t=0.0, pose=[0.0, 0.0, 0.0], twist=[0.0, 0.0],
-                              wheel_speeds=[0.0, 0.0], cmd_seq=-1, flags=[]))
+    return codec.encode(
+        State(
+            id=rid,
+            seq=seq,
+            t=0.0,
+            pose=[0.0, 0.0, 0.0],
+            twist=[0.0, 0.0],
+            wheel_speeds=[0.0, 0.0],
+            cmd_seq=-1,
+            flags=[],
+        )
+    )
 
 
 def pump(gateway, seconds, now):
@@ -82,6 +92,7 @@ def test_a_key_holders_garbage_and_bad_commands_stop_at_the_gateway(router, tmp_
     another robot are not re-published; commands from zenoh that the brick would only
     reject are not sealed for it."""
     from protocol.messages import Cmd
+
     keys_dir = str(tmp_path / "keys")
     new_keys(["r1"], keys_dir)
     session = open_session(make_config("client", connect=[router]))
@@ -92,10 +103,22 @@ def test_a_key_holders_garbage_and_bad_commands_stop_at_the_gateway(router, tmp_
     robot.settimeout(0.05)
     try:
         auth = FrameAuth(load_key(keys_dir + "/r1.key"), ROBOT, "r1")
-        garbage = [b"\xc1\x00garbage", state("r2", 5),  # undecodable; another robot's
-                   codec.encode(State(id="r1", seq=6, t=0.0, pose=[0.0, 0.0, 0.0],
-                                      twist=[0.0, 0.0], wheel_speeds=[0.0, 0.0], cmd_seq=-1,
-                                      flags=[]))[:-2]]  # truncated
+        garbage = [
+            b"\xc1\x00garbage",
+            state("r2", 5),  # undecodable; another robot's
+            codec.encode(
+                State(
+                    id="r1",
+                    seq=6,
+                    t=0.0,
+                    pose=[0.0, 0.0, 0.0],
+                    twist=[0.0, 0.0],
+                    wheel_speeds=[0.0, 0.0],
+                    cmd_seq=-1,
+                    flags=[],
+                )
+            )[:-2],
+        ]  # truncated
         robot.sendto(auth.seal("state", state("r1", 1)), gateway.address)
         for payload in garbage:
             robot.sendto(auth.seal("truth", payload), gateway.address)

@@ -27,9 +27,14 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 def cli(*args, timeout_s=60.0):
     """Run ``cluster ARGS...`` to completion; return the CompletedProcess (text)."""
-    return subprocess.run([sys.executable, "-m", "clusterspace", *map(str, args)],
-                          stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                          timeout=timeout_s, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "clusterspace", *map(str, args)],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        cwd=ROOT,
+    )
 
 
 def poll(condition, timeout_s, what):
@@ -42,12 +47,26 @@ def poll(condition, timeout_s, what):
 
 
 def start_cluster(processes, router):
-    procs = {"coordinator": processes.start("coordinator", "coordinator", "--router", router,
-                                            "--cluster", NAME)}
+    procs = {
+        "coordinator": processes.start(
+            "coordinator", "coordinator", "--router", router, "--cluster", NAME
+        )
+    }
     for rid, pose in zip(ROBOTS, ("0.2,0.0,1.5708", "0,0,1.5708")):
-        procs[rid] = processes.start("agent " + rid, "agent", "--robot-id", rid, "--router",
-                                     router, "--cluster", NAME, "--backend", "sim", "--set",
-                                     "initial_pose=" + pose)
+        procs[rid] = processes.start(
+            "agent " + rid,
+            "agent",
+            "--robot-id",
+            rid,
+            "--router",
+            router,
+            "--cluster",
+            NAME,
+            "--backend",
+            "sim",
+            "--set",
+            "initial_pose=" + pose,
+        )
     return procs
 
 
@@ -59,9 +78,16 @@ def mcap_contents(path):
         reader = make_reader(stream)
         assert reader.get_summary() is not None, "the file has no summary"
         for schema, channel, message in reader.iter_messages():
-            entry = out.setdefault(channel.topic, (schema.name, schema.encoding,
-                                                   channel.message_encoding,
-                                                   json.loads(schema.data), []))
+            entry = out.setdefault(
+                channel.topic,
+                (
+                    schema.name,
+                    schema.encoding,
+                    channel.message_encoding,
+                    json.loads(schema.data),
+                    [],
+                ),
+            )
             value = json.loads(message.data.decode("utf-8"))
             assert isinstance(value, dict), channel.topic
             entry[4].append(value)
@@ -84,40 +110,58 @@ def test_record_a_live_cluster_then_plot_it(processes, router, tmp_path):
     timed, stopped = tmp_path / "timed.mcap", tmp_path / "stopped.mcap"
     procs = start_cluster(processes, router)
     # a second recorder without --duration, stopped by SIGINT at the end
-    until_stopped = processes.start("record-stopped", "record", stopped, "--router", router,
-                                    "--cluster", NAME)
+    until_stopped = processes.start(
+        "record-stopped", "record", stopped, "--router", router, "--cluster", NAME
+    )
     monitor = StatusMonitor(router, NAME)
     try:
-        poll(lambda: monitor.latest() is not None and monitor.latest().mode == "running", 20.0,
-             "the cluster to run")
-        poll(lambda: "recording cluster" in processes.log("record-stopped"), 10.0,
-             "the second recorder to subscribe")
+        poll(
+            lambda: monitor.latest() is not None and monitor.latest().mode == "running",
+            20.0,
+            "the cluster to run",
+        )
+        poll(
+            lambda: "recording cluster" in processes.log("record-stopped"),
+            10.0,
+            "the second recorder to subscribe",
+        )
 
         start_unix_s = time.time()
-        result = cli("record", timed, "--duration", 4, "--router", router, "--cluster", NAME,
-                     timeout_s=30.0)
+        result = cli(
+            "record", timed, "--duration", 4, "--router", router, "--cluster", NAME, timeout_s=30.0
+        )
         end_unix_s = time.time()
         assert result.returncode == 0, result.stderr
         # zenoh's own (Rust) error log may also go to stdout: find the summary block
         lines = result.stdout.splitlines()
         heads = [i for i, line in enumerate(lines) if line.startswith("recorded %s: " % timed)]
         assert len(heads) == 1, result.stdout
-        summary = lines[heads[0]:]
+        summary = lines[heads[0] :]
         assert "0 rejected" in summary[0]
 
         # r2 leaves: the running recorder sees its token go
         processes.stop(procs["r2"])
         liveliness = monitor.session.liveliness()
-        poll(lambda: not [r for r in liveliness.get(keys.alive_key(NAME, "r2"), timeout=1.0)
-                          if r.ok is not None], 10.0, "r2's token to disappear")
+        poll(
+            lambda: (
+                not [
+                    r
+                    for r in liveliness.get(keys.alive_key(NAME, "r2"), timeout=1.0)
+                    if r.ok is not None
+                ]
+            ),
+            10.0,
+            "r2's token to disappear",
+        )
         assert processes.stop(until_stopped) == 0
     finally:
         monitor.close()
 
     # -- the timed recording: one JSON channel per key, with its JSON schema ------------
     contents = mcap_contents(timed)
-    expected = {keys.robot_key(NAME, rid, ch) for rid in ROBOTS
-                for ch in ("state", "cmd", "truth", "info")}
+    expected = {
+        keys.robot_key(NAME, rid, ch) for rid in ROBOTS for ch in ("state", "cmd", "truth", "info")
+    }
     expected |= {keys.status_key(NAME), "cs/%s/events" % NAME}
     assert set(contents) == expected
     for topic, (name, schema_encoding, encoding, schema, values) in contents.items():
@@ -134,8 +178,11 @@ def test_record_a_live_cluster_then_plot_it(processes, router, tmp_path):
         assert [(i["id"], i["backend"]) for i in info] == [(rid, "sim")]
     statuses = contents[keys.status_key(NAME)][4]
     assert len(statuses) >= 60 and "running" in {s["mode"] for s in statuses}
-    appeared = {(e["robot"], e["data"]["role"]) for e in contents["cs/%s/events" % NAME][4]
-                if e["name"] == "alive" and e["data"]["alive"]}
+    appeared = {
+        (e["robot"], e["data"]["role"])
+        for e in contents["cs/%s/events" % NAME][4]
+        if e["name"] == "alive" and e["data"]["alive"]
+    }
     assert appeared == {("r1", "robot"), ("r2", "robot"), (None, "coordinator")}
     # the summary counts messages per topic
     rows = [line.split() for line in summary[1:]]
@@ -149,8 +196,11 @@ def test_record_a_live_cluster_then_plot_it(processes, router, tmp_path):
 
     # -- the SIGINT-stopped recording is complete and saw r2 leave ----------------------
     assert "recorded %s" % stopped in processes.log("record-stopped")
-    events = [(r.robot_id, r.data["data"].get("alive")) for r in read_recording(stopped)
-              if r.kind == "event" and r.data["name"] == "alive"]
+    events = [
+        (r.robot_id, r.data["data"].get("alive"))
+        for r in read_recording(stopped)
+        if r.kind == "event" and r.data["name"] == "alive"
+    ]
     assert ("r2", False) in events
     assert events.index(("r2", True)) < events.index(("r2", False))
 
@@ -161,15 +211,15 @@ def test_record_a_live_cluster_then_plot_it(processes, router, tmp_path):
 
 def test_plot_a_lockstep_simulation_recording(tmp_path):
     path = tmp_path / "line.mcap"
-    result = cli("sim", "run", "scenarios/line-pd.toml", "--record", path,
-                 "--set", "duration_s=5")
+    result = cli("sim", "run", "scenarios/line-pd.toml", "--record", path, "--set", "duration_s=5")
     assert result.returncode == 0, result.stderr
     assert read_metadata(path)["clock"] == "recorder"
     out_dir = tmp_path / "figures"
     result = cli("plot", path, "-o", out_dir)
     check_figures(result, out_dir)
-    assert [line.split(":")[0] for line in result.stdout.splitlines()
-            if line.startswith("states ")] == ["states r1", "states r2"]
+    assert [
+        line.split(":")[0] for line in result.stdout.splitlines() if line.startswith("states ")
+    ] == ["states r1", "states r2"]
 
 
 def test_plot_refuses_a_file_that_is_not_a_recording(tmp_path):
@@ -187,8 +237,17 @@ def test_plot_refuses_a_file_that_is_not_a_recording(tmp_path):
 def test_record_gives_up_on_an_unreachable_router_after_its_duration(tmp_path):
     path = tmp_path / "none.mcap"
     started = time.monotonic()
-    result = cli("record", path, "--duration", 1.5, "--router",
-                 "tcp/127.0.0.1:%d" % free_port(), "--cluster", NAME, timeout_s=20.0)
+    result = cli(
+        "record",
+        path,
+        "--duration",
+        1.5,
+        "--router",
+        "tcp/127.0.0.1:%d" % free_port(),
+        "--cluster",
+        NAME,
+        timeout_s=20.0,
+    )
     assert result.returncode == 2
     assert "cannot reach the zenoh router" in result.stderr
     assert time.monotonic() - started < 10.0

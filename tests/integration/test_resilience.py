@@ -33,9 +33,20 @@ def start_coordinator(processes, router, cluster, coordinator_set=(), name="coor
 
 
 def start_agent(processes, router, cluster, rid, name=None):
-    return processes.start(name or "agent-" + rid, "agent", "--robot-id", rid, "--router",
-                           router, "--cluster", cluster, "--backend", "sim",
-                           "--set", "initial_pose=%r,%r,%r" % POSES[rid])
+    return processes.start(
+        name or "agent-" + rid,
+        "agent",
+        "--robot-id",
+        rid,
+        "--router",
+        router,
+        "--cluster",
+        cluster,
+        "--backend",
+        "sim",
+        "--set",
+        "initial_pose=%r,%r,%r" % POSES[rid],
+    )
 
 
 def send_fault(router, cluster, rid, spec):
@@ -70,11 +81,15 @@ def test_a_one_way_partition_degrades_holds_the_other_robot_and_resumes(processe
         start(processes, router, cluster)
         wait_converged(monitor, timeout_s=30.0)
         t0 = time.monotonic()
-        send_fault(router, cluster, "r1", {"direction": "to_robot", "partition": True,
-                                           "for_s": 2.0})
+        send_fault(
+            router, cluster, "r1", {"direction": "to_robot", "partition": True, "for_s": 2.0}
+        )
         # r1 stops hearing commands: its watchdog trips, and its states say so
-        tripped_s = wait_for(lambda: any("watchdog" in m.flags for _, m in watcher.since(t0)
-                                         if m.id == "r1"), 2.0, "r1 reporting its watchdog")
+        tripped_s = wait_for(
+            lambda: any("watchdog" in m.flags for _, m in watcher.since(t0) if m.id == "r1"),
+            2.0,
+            "r1 reporting its watchdog",
+        )
         # (from sending the fault: + the fault frame's trip + the state's way back)
         assert tripped_s < CMD_TIMEOUT_S + AGENT_PERIOD_S + 0.2, tripped_s
         degraded_s = wait_for(mode_is(monitor, "degraded"), 2.0, "degraded mode")
@@ -128,14 +143,20 @@ def test_a_killed_coordinator_stops_every_robot_and_a_new_one_takes_over(process
     try:
         agents = start(processes, router, cluster)
         wait_converged(monitor, timeout_s=30.0)
-        coordinator, = [p for p in processes.procs if p.name == "coordinator"]
+        (coordinator,) = [p for p in processes.procs if p.name == "coordinator"]
         t_kill = time.monotonic()
         coordinator.send_signal(signal.SIGKILL)
 
         def all_stopped():
             recent = watcher.since(t_kill)
-            return all(any(m.id == rid and "watchdog" in m.flags
-                           and abs(m.twist[0]) < 0.005 for _, m in recent) for rid in POSES)
+            return all(
+                any(
+                    m.id == rid and "watchdog" in m.flags and abs(m.twist[0]) < 0.005
+                    for _, m in recent
+                )
+                for rid in POSES
+            )
+
         stopped_s = wait_for(all_stopped, 2.0, "every robot stopped")
         assert stopped_s < 0.5, stopped_s
         start_coordinator(processes, router, cluster, name="coordinator-2")

@@ -31,7 +31,7 @@ from tests.integration.test_cluster_up import processes_mentioning
 pytestmark = pytest.mark.integration
 
 CLUSTER = "sec"
-FORGED_SEQ = 2 ** 52  # outranks every real seq: an agent or coordinator would take it
+FORGED_SEQ = 2**52  # outranks every real seq: an agent or coordinator would take it
 
 
 def session(router, extra, timeout_ms=None):
@@ -48,8 +48,7 @@ class Observer:
         self.session = session(router, client_tls_settings(certs, "record"))
         self.lock = threading.Lock()
         self.samples = []
-        self.sub = self.session.declare_subscriber(keys.cluster_prefix(CLUSTER) + "/**",
-                                                   self._on)
+        self.sub = self.session.declare_subscriber(keys.cluster_prefix(CLUSTER) + "/**", self._on)
 
     def _on(self, sample):
         with self.lock:
@@ -64,9 +63,18 @@ class Observer:
 
 
 def forged_state(rid):
-    return codec.encode(State(id=rid, seq=FORGED_SEQ, t=0.0, pose=[5.0, -5.0, 1.0],
-                              twist=[0.0, 0.0], wheel_speeds=[0.0, 0.0], cmd_seq=-1,
-                              flags=[]))
+    return codec.encode(
+        State(
+            id=rid,
+            seq=FORGED_SEQ,
+            t=0.0,
+            pose=[5.0, -5.0, 1.0],
+            twist=[0.0, 0.0],
+            wheel_speeds=[0.0, 0.0],
+            cmd_seq=-1,
+            flags=[],
+        )
+    )
 
 
 def forged_cmd(rid):
@@ -74,8 +82,9 @@ def forged_cmd(rid):
 
 
 def forged_fault(rid):
-    return codec.encode(Fault(id=rid, seq=FORGED_SEQ, t=0.0,
-                              spec={"direction": "both", "partition": True}))
+    return codec.encode(
+        Fault(id=rid, seq=FORGED_SEQ, t=0.0, spec={"direction": "both", "partition": True})
+    )
 
 
 @pytest.fixture(scope="module")
@@ -91,15 +100,28 @@ def test_secure_cluster_converges_and_every_attack_fails(processes, pki):
     certs, rogue = pki
     port = free_port()
     router = "tls/127.0.0.1:%d" % port
-    processes.start("router", "router", "--listen", router, "--certs", certs,
-                    "--cluster", CLUSTER)
+    processes.start("router", "router", "--listen", router, "--certs", certs, "--cluster", CLUSTER)
     wait_for_port(port)
-    processes.start("coordinator", "coordinator", "--router", router, "--cluster", CLUSTER,
-                    "--certs", certs)
+    processes.start(
+        "coordinator", "coordinator", "--router", router, "--cluster", CLUSTER, "--certs", certs
+    )
     for rid, pose in POSES.items():
-        processes.start("agent-" + rid, "agent", "--robot-id", rid, "--router", router,
-                        "--cluster", CLUSTER, "--backend", "sim", "--certs", certs,
-                        "--set", "initial_pose=%r,%r,%r" % pose)
+        processes.start(
+            "agent-" + rid,
+            "agent",
+            "--robot-id",
+            rid,
+            "--router",
+            router,
+            "--cluster",
+            CLUSTER,
+            "--backend",
+            "sim",
+            "--certs",
+            certs,
+            "--set",
+            "initial_pose=%r,%r,%r" % pose,
+        )
     monitor = StatusMonitor(router, CLUSTER, zenoh_extra=client_tls_settings(certs, "watch"))
     observer = Observer(router, certs)
     opened = []
@@ -112,8 +134,11 @@ def test_secure_cluster_converges_and_every_attack_fails(processes, pki):
 
         # 1. no certificate, plain tcp to the tls port, a certificate of another CA
         with pytest.raises(LinkError):
-            session(router, {"transport/link/tls/root_ca_certificate":
-                             os.path.join(certs, "ca.pem")}, timeout_ms=1500)
+            session(
+                router,
+                {"transport/link/tls/root_ca_certificate": os.path.join(certs, "ca.pem")},
+                timeout_ms=1500,
+            )
         with pytest.raises(LinkError):
             session("tcp/127.0.0.1:%d" % port, {}, timeout_ms=1500)
         with pytest.raises(LinkError):
@@ -128,10 +153,12 @@ def test_secure_cluster_converges_and_every_attack_fails(processes, pki):
         r2 = session(router, client_tls_settings(certs, "r2"))
         opened.append(r2)
         overheard = []
-        r2.declare_subscriber(keys.cmd_key(CLUSTER, "r1"),
-                              lambda s: overheard.append(s.payload.to_bytes()))
-        r2.declare_subscriber(keys.robot_wildcard(CLUSTER, "state"),
-                              lambda s: overheard.append(s.payload.to_bytes()))
+        r2.declare_subscriber(
+            keys.cmd_key(CLUSTER, "r1"), lambda s: overheard.append(s.payload.to_bytes())
+        )
+        r2.declare_subscriber(
+            keys.robot_wildcard(CLUSTER, "state"), lambda s: overheard.append(s.payload.to_bytes())
+        )
         # 3. the watch tool's certificate: partition r1
         watch = session(router, client_tls_settings(certs, "watch"))
         opened.append(watch)
@@ -146,8 +173,13 @@ def test_secure_cluster_converges_and_every_attack_fails(processes, pki):
             time.sleep(0.025)
         time.sleep(0.5)
 
-        forged = {forged_state("r1"), forged_cmd("r1"), forged_cmd("r2"), forged_fault("r1"),
-                  b"\x00forged status"}
+        forged = {
+            forged_state("r1"),
+            forged_cmd("r1"),
+            forged_cmd("r2"),
+            forged_fault("r1"),
+            b"\x00forged status",
+        }
         seen = observer.seen()
         assert not [k for k, p in seen if p in forged], "a forged frame got through"
         # the observer is a valid witness: it saw the real traffic of both robots
@@ -155,22 +187,24 @@ def test_secure_cluster_converges_and_every_attack_fails(processes, pki):
             assert any(k == keys.cmd_key(CLUSTER, rid) for k, _ in seen)
             assert any(k == keys.state_key(CLUSTER, rid) for k, _ in seen)
         # (zenoh hands a session its own puts locally: those are no breach)
-        assert [p for p in overheard if p not in forged] == [], \
+        assert [p for p in overheard if p not in forged] == [], (
             "r2 received another robot's traffic"
+        )
 
         # the robots never obeyed a forged command, the coordinator never took the forged
         # state, r1's link carries no fault, and the formation still holds
-        states = [codec.decode(p, expected_kind="state") for k, p in seen
-                  if k.endswith("/state")]
-        assert states and all(s.cmd_seq != FORGED_SEQ and s.seq != FORGED_SEQ
-                              for s in states)
+        states = [codec.decode(p, expected_kind="state") for k, p in seen if k.endswith("/state")]
+        assert states and all(s.cmd_seq != FORGED_SEQ and s.seq != FORGED_SEQ for s in states)
         after = [m for t, m in monitor.snapshot() if t >= t_attack]
         assert after and all(m.mode == "running" for m in after)
         assert all(abs(m.robots["r1"]["pose"][0] - 5.0) > 1.0 for m in after)
         assert all(m.robots[rid].get("rejected", 0) == 0 for m in after for rid in POSES)
         replies = list(watch.get(keys.info_key(CLUSTER, "r1"), timeout=2.0))
-        infos = [codec.decode(r.ok.payload.to_bytes(), expected_kind="info")
-                 for r in replies if r.ok is not None]
+        infos = [
+            codec.decode(r.ok.payload.to_bytes(), expected_kind="info")
+            for r in replies
+            if r.ok is not None
+        ]
         assert infos and infos[0].fault == {}
         wait_converged(monitor, timeout_s=5.0)
         for proc in processes.procs:
@@ -187,12 +221,34 @@ def test_cluster_up_secure_end_to_end(tmp_path):
     scenario = faulty_line_scenario(tmp_path, 12.0, "r2", 3.0, 6.0, 0.3)
     port = free_port()
     endpoint = "tls/127.0.0.1:%d" % port
-    argv = [sys.executable, "-m", "clusterspace", "--log-level", "WARNING", "up", "--secure",
-            "--certs", str(tmp_path / "certs"), "--router", endpoint, "--cluster", "upsec",
-            "--scenario", str(scenario), "--controller", "bafc",
-            "--log-dir", str(tmp_path / "logs")]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, cwd=str(tmp_path))
+    argv = [
+        sys.executable,
+        "-m",
+        "clusterspace",
+        "--log-level",
+        "WARNING",
+        "up",
+        "--secure",
+        "--certs",
+        str(tmp_path / "certs"),
+        "--router",
+        endpoint,
+        "--cluster",
+        "upsec",
+        "--scenario",
+        str(scenario),
+        "--controller",
+        "bafc",
+        "--log-dir",
+        str(tmp_path / "logs"),
+    ]
+    proc = subprocess.Popen(
+        argv,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        cwd=str(tmp_path),
+    )
     try:
         out, _ = proc.communicate(timeout=60)
     except subprocess.TimeoutExpired:
@@ -214,29 +270,50 @@ def test_udp_robots_through_a_secure_gateway_converge(processes, pki, tmp_path):
     """The gateway's certificate lets it act for the cluster's robots behind it."""
     from clusterspace.linkkeys import new_keys
     from tests.integration.test_gateway import free_udp_port
+
     certs, _ = pki
     port = free_port()
     router = "tls/127.0.0.1:%d" % port
-    processes.start("router", "router", "--listen", router, "--certs", certs,
-                    "--cluster", CLUSTER)
+    processes.start("router", "router", "--listen", router, "--certs", certs, "--cluster", CLUSTER)
     wait_for_port(port)
     keys_dir = str(tmp_path / "keys")
     new_keys(list(POSES), keys_dir)
     udp = "udp://127.0.0.1:%d" % free_udp_port()
-    processes.start("gateway", "gateway", "--listen", udp, "--keys", keys_dir,
-                    "--router", router, "--cluster", CLUSTER, "--certs", certs)
-    processes.start("coordinator", "coordinator", "--router", router, "--cluster", CLUSTER,
-                    "--certs", certs)
+    processes.start(
+        "gateway",
+        "gateway",
+        "--listen",
+        udp,
+        "--keys",
+        keys_dir,
+        "--router",
+        router,
+        "--cluster",
+        CLUSTER,
+        "--certs",
+        certs,
+    )
+    processes.start(
+        "coordinator", "coordinator", "--router", router, "--cluster", CLUSTER, "--certs", certs
+    )
     for rid, pose in POSES.items():
-        processes.start("agent-" + rid, "agent", "--robot-id", rid, "--link", udp,
-                        "--key-file", "%s/%s.key" % (keys_dir, rid),
-                        "--set", "initial_pose=%r,%r,%r" % pose)
+        processes.start(
+            "agent-" + rid,
+            "agent",
+            "--robot-id",
+            rid,
+            "--link",
+            udp,
+            "--key-file",
+            "%s/%s.key" % (keys_dir, rid),
+            "--set",
+            "initial_pose=%r,%r,%r" % pose,
+        )
     monitor = StatusMonitor(router, CLUSTER, zenoh_extra=client_tls_settings(certs, "watch"))
     try:
         status = wait_converged(monitor, timeout_s=30.0)
         for rid in POSES:
             assert "watchdog" not in status.robots[rid]["flags"]
-            assert math.dist(status.robots[rid]["truth"][:2],
-                             status.robots[rid]["pose"][:2]) < 0.01
+            assert math.dist(status.robots[rid]["truth"][:2], status.robots[rid]["pose"][:2]) < 0.01
     finally:
         monitor.close()

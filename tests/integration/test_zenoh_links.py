@@ -22,8 +22,18 @@ def wait_until(predicate, timeout_s=5.0, step_s=0.01):
 
 
 def state(rid, seq):
-    return codec.encode(State(id=rid, seq=seq, t=0.0, pose=[1.0, 2.0, 0.5], twist=[0.0, 0.0],
-                              wheel_speeds=[0.0, 0.0], cmd_seq=-1, flags=[]))
+    return codec.encode(
+        State(
+            id=rid,
+            seq=seq,
+            t=0.0,
+            pose=[1.0, 2.0, 0.5],
+            twist=[0.0, 0.0],
+            wheel_speeds=[0.0, 0.0],
+            cmd_seq=-1,
+            flags=[],
+        )
+    )
 
 
 def test_state_cmd_presence_and_info_round_trip(router):
@@ -32,9 +42,21 @@ def test_state_cmd_presence_and_info_round_trip(router):
     try:
         assert wait_until(lambda: coord.present_robots() == {"r1"})
         assert wait_until(agent.coordinator_present)
-        agent.set_info(codec.encode(Info(id="r1", seq=0, t=0.0, backend="ideal", version="x",
-                                         wheel_radius_m=0.028, wheel_separation_m=0.118,
-                                         max_wheel_speed_radps=15.0, fault={})))
+        agent.set_info(
+            codec.encode(
+                Info(
+                    id="r1",
+                    seq=0,
+                    t=0.0,
+                    backend="ideal",
+                    version="x",
+                    wheel_radius_m=0.028,
+                    wheel_separation_m=0.118,
+                    max_wheel_speed_radps=15.0,
+                    fault={},
+                )
+            )
+        )
         got = []
         for seq in range(1, 6):
             agent.send("state", state("r1", seq), 0.0)

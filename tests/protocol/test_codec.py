@@ -23,16 +23,40 @@ from protocol.messages import (
 
 DOC = pathlib.Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 
-STATE = State("r1", 41, 1234.5, [0.5, -0.25, 3.0], [0.1, 0.2], [1.5, -2.5], 40,
-              ["watchdog", "saturated", "custom-flag"])
+STATE = State(
+    "r1",
+    41,
+    1234.5,
+    [0.5, -0.25, 3.0],
+    [0.1, 0.2],
+    [1.5, -2.5],
+    40,
+    ["watchdog", "saturated", "custom-flag"],
+)
 CMD = Cmd("r1", 7, 12.5, [0.1, -0.2], 0.2)
-INFO = Info("ev3-a", 0, 3.25, "ev3dev", "0.1.0", 0.028, 0.12, 15.0,
-            {"delay_s": 0.05, "loss_pct": 10, "burst": True, "mode": "ge", "seed": None})
+INFO = Info(
+    "ev3-a",
+    0,
+    3.25,
+    "ev3dev",
+    "0.1.0",
+    0.028,
+    0.12,
+    15.0,
+    {"delay_s": 0.05, "loss_pct": 10, "burst": True, "mode": "ge", "seed": None},
+)
 FAULT = Fault("r2", 3, -5.0, {"partition": "rx", "rate_hz": 20.0})
-STATUS = Status("coord", 99, 77.0, "running", ["x_c", "y_c", "theta_c"],
-                [1.0, 2.0, 0.5], [1.5, 2.0, 0.0], [0.5, 0.0, -0.5],
-                {"r1": {"age_s": 0.02, "flags": ["watchdog"], "ok": True, "note": None},
-                 "r2": {}})
+STATUS = Status(
+    "coord",
+    99,
+    77.0,
+    "running",
+    ["x_c", "y_c", "theta_c"],
+    [1.0, 2.0, 0.5],
+    [1.5, 2.0, 0.0],
+    [0.5, 0.0, -0.5],
+    {"r1": {"age_s": 0.02, "flags": ["watchdog"], "ok": True, "note": None}, "r2": {}},
+)
 SAMPLES = [STATE, CMD, INFO, FAULT, STATUS]
 
 
@@ -59,6 +83,7 @@ def expect_field_error(frame_or_bytes, field, fragment=None, **kwargs):
 
 # ------------------------------------------------------------------------ messages
 
+
 def test_kinds_and_classes():
     assert KINDS == ("state", "cmd", "info", "fault", "status")
     assert SCHEMA_VERSION == 1
@@ -75,6 +100,7 @@ def test_messages_are_immutable_namedtuples():
 
 
 # ---------------------------------------------------------------------- round trips
+
 
 @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.KIND)
 def test_round_trip_every_kind(msg):
@@ -127,18 +153,27 @@ def test_unknown_extra_fields_are_ignored():
 
 
 def test_boundary_values_are_accepted():
-    big = 2 ** 53 - 1
-    assert decode(encode(State("x" * 32, big, -1e300, [0, 0, 0], [0, 0], [0, 0], big,
-                               ["f" * 32] * 16))).seq == big
+    big = 2**53 - 1
+    assert (
+        decode(
+            encode(State("x" * 32, big, -1e300, [0, 0, 0], [0, 0], [0, 0], big, ["f" * 32] * 16))
+        ).seq
+        == big
+    )
     assert decode(encode(Cmd("_", 0, 0.0, [0.0, 0.0], 5e-324))).ttl_s == 5e-324
     assert decode(encode(Cmd("_", 0, 0.0, [-100.0, 1000.0], 10.0))).ttl_s == 10.0
-    assert decode(encode(State("r1", 0, 0.0, [1e6, -1e6, -math.pi], [100, -1000],
-                               [1000, -1000], -1, []))).pose[2] == -math.pi
+    assert (
+        decode(
+            encode(State("r1", 0, 0.0, [1e6, -1e6, -math.pi], [100, -1000], [1000, -1000], -1, []))
+        ).pose[2]
+        == -math.pi
+    )
     assert decode(encode(Status("c", 0, 0.0, "m", [], [], [], [], {}))).names == []
     assert decode(encode(Fault("r1", 0, 0.0, {}))).spec == {}
 
 
 # -------------------------------------------------------------- frame-level failures
+
 
 @pytest.mark.parametrize("data", ["text", None, 42, [1, 2], {"v": 1}])
 def test_not_bytes_is_rejected(data):
@@ -157,16 +192,25 @@ def test_oversized_frame_is_rejected_before_unpacking():
     assert decode(data, max_frame_bytes=len(data)) == STATUS
 
 
-@pytest.mark.parametrize("data", [
-    b"", b"\xc1", b"\x81", b"\x82\xa1v\x01", encode(CMD) + b"\x00", encode(CMD)[:-1],
-    b"\x81\xa2\xff\xfe\x01",                    # map key that is not UTF-8
-    b"\x91" * 5000 + b"\xc0",                  # nesting far beyond the stack limit
-    b"\xdd\xff\xff\xff\xff",                   # array header claiming 2**32-1 items
-    b"\xdf\x00\x01\x00\x00" + b"\xc0" * 200,   # map header above MAX_MAP_LEN
-    b"\xdb\x00\x01\x00\x00" + b"a" * 100,      # str header above MAX_STR_BYTES
-    b"\x81\x91\x01\x02",                       # array as a map key
-    b"\x81\x01\x02",                           # int map key (strict_map_key)
-], ids=lambda d: d[:12].hex() or "empty")
+@pytest.mark.parametrize(
+    "data",
+    [
+        b"",
+        b"\xc1",
+        b"\x81",
+        b"\x82\xa1v\x01",
+        encode(CMD) + b"\x00",
+        encode(CMD)[:-1],
+        b"\x81\xa2\xff\xfe\x01",  # map key that is not UTF-8
+        b"\x91" * 5000 + b"\xc0",  # nesting far beyond the stack limit
+        b"\xdd\xff\xff\xff\xff",  # array header claiming 2**32-1 items
+        b"\xdf\x00\x01\x00\x00" + b"\xc0" * 200,  # map header above MAX_MAP_LEN
+        b"\xdb\x00\x01\x00\x00" + b"a" * 100,  # str header above MAX_STR_BYTES
+        b"\x81\x91\x01\x02",  # array as a map key
+        b"\x81\x01\x02",  # int map key (strict_map_key)
+    ],
+    ids=lambda d: d[:12].hex() or "empty",
+)
 def test_malformed_msgpack_is_a_decode_error_from_the_cause(data):
     with pytest.raises(DecodeError, match="^frame: ") as info:
         decode(data)
@@ -206,16 +250,20 @@ def test_unknown_kind_is_rejected(kind):
 
 
 def test_expected_kind_mismatch_is_rejected():
-    err = expect_field_error(encode(STATE), "kind", "expected 'cmd', got 'state'",
-                             expected_kind="cmd")
+    err = expect_field_error(
+        encode(STATE), "kind", "expected 'cmd', got 'state'", expected_kind="cmd"
+    )
     assert isinstance(err, ValueError)
 
 
 # -------------------------------------------------------------- field-level failures
 
-@pytest.mark.parametrize("msg, field", [
-    (msg, field) for msg in SAMPLES for field in msg._fields
-], ids=lambda x: x if isinstance(x, str) else x.KIND)
+
+@pytest.mark.parametrize(
+    "msg, field",
+    [(msg, field) for msg in SAMPLES for field in msg._fields],
+    ids=lambda x: x if isinstance(x, str) else x.KIND,
+)
 def test_every_missing_field_is_named(msg, field):
     frame = raw(msg)
     del frame[field]
@@ -234,8 +282,8 @@ BAD_FIELDS = [
     (CMD, "id", "r\u00e9", "invalid id"),
     (CMD, "id", 5, "invalid id"),
     (CMD, "seq", -1, "expected an int"),
-    (CMD, "seq", 2 ** 63, "expected an int"),
-    (CMD, "seq", 2 ** 53, "expected an int in [0, 2**53)"),
+    (CMD, "seq", 2**63, "expected an int"),
+    (CMD, "seq", 2**53, "expected an int in [0, 2**53)"),
     (CMD, "seq", 1.0, "expected an int"),
     (CMD, "seq", True, "expected an int"),
     (CMD, "seq", "1", "expected an int"),
@@ -269,8 +317,8 @@ BAD_FIELDS = [
     (STATE, "wheel_speeds", [1.0], "expected 2 numbers"),
     (STATE, "wheel_speeds", [1.0, -INF], "item 1"),
     (STATE, "cmd_seq", -2, "expected an int in [-1"),
-    (STATE, "cmd_seq", 2 ** 63, "expected an int"),
-    (STATE, "cmd_seq", 2 ** 53, "expected an int"),
+    (STATE, "cmd_seq", 2**63, "expected an int"),
+    (STATE, "cmd_seq", 2**53, "expected an int"),
     (STATE, "pose", [0.0, 0.0, 3.2], "item 2 is 3.2, outside"),
     (STATE, "pose", [1e7, 0.0, 0.0], "item 0 is 10000000.0, outside"),
     (STATE, "twist", [0.0, 1001.0], "item 1"),
@@ -357,9 +405,9 @@ def test_encode_refuses_the_same_bad_field(case):
 
 def test_encode_rejects_numbers_msgpack_cannot_carry():
     with pytest.raises(EncodeError, match="'t'"):
-        encode(CMD._replace(t=10 ** 400))
+        encode(CMD._replace(t=10**400))
     with pytest.raises(EncodeError, match="'spec'"):
-        encode(FAULT._replace(spec={"seed": 2 ** 64}))
+        encode(FAULT._replace(spec={"seed": 2**64}))
 
 
 def test_encode_rejects_non_messages():
@@ -371,8 +419,9 @@ def test_encode_rejects_non_messages():
 def test_encode_never_emits_an_oversized_frame():
     names = ["n%03d_%s" % (i, "x" * 59) for i in range(256)]
     zeros = [0.0] * 256
-    robots = {"r%03d" % i: {"k%02d_%s" % (j, "y" * 60): "z" * 20 for j in range(32)}
-              for i in range(256)}
+    robots = {
+        "r%03d" % i: {"k%02d_%s" % (j, "y" * 60): "z" * 20 for j in range(32)} for i in range(256)
+    }
     huge = Status("coord", 1, 0.0, "running", names, zeros, zeros, zeros, robots)
     with pytest.raises(EncodeError, match="exceeds MAX_FRAME_BYTES"):
         encode(huge)
@@ -395,12 +444,21 @@ def test_bad_values_are_described_without_recursing():
     expect_field_error(frame, "flags", "got list")
 
 
-@pytest.mark.parametrize("exc", [
-    RecursionError("maximum recursion depth"), MemoryError(), OverflowError("int"),
-    UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"), TypeError("unhashable"),
-    msgpack.ExtraData({}, b"x"), msgpack.StackError(), KeyError("internal"),
-    RuntimeError("anything else"),
-], ids=lambda e: type(e).__name__)
+@pytest.mark.parametrize(
+    "exc",
+    [
+        RecursionError("maximum recursion depth"),
+        MemoryError(),
+        OverflowError("int"),
+        UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"),
+        TypeError("unhashable"),
+        msgpack.ExtraData({}, b"x"),
+        msgpack.StackError(),
+        KeyError("internal"),
+        RuntimeError("anything else"),
+    ],
+    ids=lambda e: type(e).__name__,
+)
 def test_any_unpacker_exception_becomes_decode_error(monkeypatch, exc):
     def failing_unpack(data):
         raise exc
@@ -425,6 +483,7 @@ def test_checker_bug_still_surfaces_as_decode_error(monkeypatch):
 
 # ------------------------------------------------------------------- msgpack API seam
 
+
 def _real_unpackb_as(version_kwargs):
     """A fake ``unpackb`` accepting only the given keyword names (like an old msgpack)."""
     calls = []
@@ -444,9 +503,19 @@ def _real_unpackb_as(version_kwargs):
     return fake_unpackb, calls
 
 
-LIMIT_KWARGS = {"use_list", "max_str_len", "max_bin_len", "max_array_len", "max_map_len",
-                "max_ext_len", "object_hook", "list_hook", "unicode_errors",
-                "object_pairs_hook", "ext_hook"}
+LIMIT_KWARGS = {
+    "use_list",
+    "max_str_len",
+    "max_bin_len",
+    "max_array_len",
+    "max_map_len",
+    "max_ext_len",
+    "object_hook",
+    "list_hook",
+    "unicode_errors",
+    "object_pairs_hook",
+    "ext_hook",
+}
 MSGPACK_04 = LIMIT_KWARGS | {"encoding"}
 MSGPACK_05 = LIMIT_KWARGS | {"encoding", "raw"}
 
@@ -480,8 +549,13 @@ def test_msgpack_04_path_maps_its_errors(monkeypatch):
     frame = raw(CMD)
     frame[7] = "int keys are legal in 0.4 and ignored"
     assert decode(pack(frame)) == CMD
-    for data in (b"\x81\xa2\xff\xfe\x01", b"\x91" * 5000 + b"\xc0", b"\xdd\xff\xff\xff\xff",
-                 encode(CMD)[:-3], b"\x81\x91\x01\x02"):
+    for data in (
+        b"\x81\xa2\xff\xfe\x01",
+        b"\x91" * 5000 + b"\xc0",
+        b"\xdd\xff\xff\xff\xff",
+        encode(CMD)[:-3],
+        b"\x81\x91\x01\x02",
+    ):
         with pytest.raises(DecodeError, match="^frame: "):
             decode(data)
 
@@ -511,8 +585,7 @@ def test_unpackb_returning_bytes_keys_is_skipped():
         make_unpacker(bytes_keys_unpackb)
 
 
-@pytest.mark.parametrize("name, extra", [(name, extra) for name, extra, _ in
-                                         codec._API_CANDIDATES])
+@pytest.mark.parametrize("name, extra", [(name, extra) for name, extra, _ in codec._API_CANDIDATES])
 def test_selected_unpack_passes_exactly_the_probed_keywords(name, extra):
     accepted = set(codec._LIMITS) | set(extra)
     fake, calls = _real_unpackb_as(accepted)
@@ -525,6 +598,7 @@ def test_selected_unpack_passes_exactly_the_probed_keywords(name, extra):
 
 
 # ------------------------------------------------------------------------ docs example
+
 
 def test_docs_hex_example_is_the_encoding_of_the_documented_cmd():
     text = DOC.read_text(encoding="utf-8")
@@ -540,6 +614,7 @@ def test_docs_hex_example_is_the_encoding_of_the_documented_cmd():
 # encode and decode take a fast path for plain state, cmd and status messages and fall
 # back to the general checks for anything else; both must give the same answer.
 
+
 class _Str(str):
     pass
 
@@ -548,26 +623,47 @@ class _Float(float):
     pass
 
 
-ROBOTS_EDGES = {"r1": {"max": 2 ** 64 - 1, "min": -2 ** 63, "yes": True, "no": False,
-                       "none": None, "text": "x" * 256, "mixed": [1, "a", None, False, 0.5],
-                       "empty": [], "long": [0.0] * 32, "k" * 64: 1.0},
-                "r-2_X": {}}
+ROBOTS_EDGES = {
+    "r1": {
+        "max": 2**64 - 1,
+        "min": -(2**63),
+        "yes": True,
+        "no": False,
+        "none": None,
+        "text": "x" * 256,
+        "mixed": [1, "a", None, False, 0.5],
+        "empty": [],
+        "long": [0.0] * 32,
+        "k" * 64: 1.0,
+    },
+    "r-2_X": {},
+}
 PLAIN_EDGES = [
-    CMD._replace(ttl_s=5e-324), CMD._replace(t=-1e308, twist=[-100.0, 1000.0]),
+    CMD._replace(ttl_s=5e-324),
+    CMD._replace(t=-1e308, twist=[-100.0, 1000.0]),
     CMD._replace(ttl_s=10.0, twist=[100.0, -1000.0]),
-    STATE._replace(pose=[-1e6, 1e6, math.pi], twist=[-100.0, 1000.0],
-                   wheel_speeds=[1000.0, -1000.0]),
+    STATE._replace(
+        pose=[-1e6, 1e6, math.pi], twist=[-100.0, 1000.0], wheel_speeds=[1000.0, -1000.0]
+    ),
     STATE._replace(pose=[0.0, 0.0, -math.pi]),
-    CMD._replace(id="x" * 32, seq=2 ** 53 - 1), STATE._replace(cmd_seq=-1, flags=[]),
-    STATE._replace(flags=["f" * 32] * 16), STATUS._replace(robots=ROBOTS_EDGES),
-    STATUS._replace(names=["n" * 64] * 256, cluster=[0.5] * 256, reference=[0.5] * 256,
-                    error=[0.5] * 256),
+    CMD._replace(id="x" * 32, seq=2**53 - 1),
+    STATE._replace(cmd_seq=-1, flags=[]),
+    STATE._replace(flags=["f" * 32] * 16),
+    STATUS._replace(robots=ROBOTS_EDGES),
+    STATUS._replace(
+        names=["n" * 64] * 256, cluster=[0.5] * 256, reference=[0.5] * 256, error=[0.5] * 256
+    ),
 ]
 NON_PLAIN_VALID = [  # accepted by the general checks only, normalized on the way
-    CMD._replace(t=12), CMD._replace(twist=(0.1, -0.2)), CMD._replace(ttl_s=_Float(0.2)),
-    CMD._replace(twist=[1, 2]), STATE._replace(pose=[0, _Float(1.0), 2.5]),
-    STATE._replace(flags=("watchdog",)), STATE._replace(flags=[_Str("watchdog")]),
-    STATUS._replace(mode=_Str("running")), STATUS._replace(cluster=(1, 2, 3)),
+    CMD._replace(t=12),
+    CMD._replace(twist=(0.1, -0.2)),
+    CMD._replace(ttl_s=_Float(0.2)),
+    CMD._replace(twist=[1, 2]),
+    STATE._replace(pose=[0, _Float(1.0), 2.5]),
+    STATE._replace(flags=("watchdog",)),
+    STATE._replace(flags=[_Str("watchdog")]),
+    STATUS._replace(mode=_Str("running")),
+    STATUS._replace(cluster=(1, 2, 3)),
     STATUS._replace(robots={"r1": {_Str("age_s"): _Float(0.5), "l": (1, _Str("a"))}}),
 ]
 
@@ -576,8 +672,11 @@ NON_PLAIN_VALID = [  # accepted by the general checks only, normalized on the wa
 def general_only(monkeypatch):
     """Switch the fast paths off: every message takes the general checks."""
     monkeypatch.setattr(codec, "_HOT", {})
-    monkeypatch.setattr(codec, "_BY_CLASS", {
-        cls: entry[:4] + (None, None) for cls, entry in codec._BY_CLASS.items()})
+    monkeypatch.setattr(
+        codec,
+        "_BY_CLASS",
+        {cls: entry[:4] + (None, None) for cls, entry in codec._BY_CLASS.items()},
+    )
 
 
 def _outcome(call, *args, **kwargs):
@@ -609,14 +708,17 @@ def test_fast_path_agrees_with_the_general_checks(msg, request):
 
 NAN, INF = float("nan"), float("inf")
 REJECTED = [  # (message, field): all plain-looking, so the fast path must decline them
-    (CMD._replace(id=_Str("r1")), "id"),                 # "r1" is a known, valid id
-    (CMD._replace(twist=[0.1, -INF]), "twist"), (CMD._replace(ttl_s=-0.0), "ttl_s"),
-    (CMD._replace(t=NAN), "t"), (CMD._replace(seq=True), "seq"),
-    (STATE._replace(pose=[0.0, NAN, 0.0]), "pose"), (STATE._replace(cmd_seq=False), "cmd_seq"),
+    (CMD._replace(id=_Str("r1")), "id"),  # "r1" is a known, valid id
+    (CMD._replace(twist=[0.1, -INF]), "twist"),
+    (CMD._replace(ttl_s=-0.0), "ttl_s"),
+    (CMD._replace(t=NAN), "t"),
+    (CMD._replace(seq=True), "seq"),
+    (STATE._replace(pose=[0.0, NAN, 0.0]), "pose"),
+    (STATE._replace(cmd_seq=False), "cmd_seq"),
     (STATE._replace(wheel_speeds=[True, 0.0]), "wheel_speeds"),
-    (STATUS._replace(robots={"r1": {"big": 2 ** 64}}), "robots"),
-    (STATUS._replace(robots={"r1": {"small": -2 ** 63 - 1}}), "robots"),
-    (STATUS._replace(robots={"r1": {"l": [2 ** 64]}}), "robots"),
+    (STATUS._replace(robots={"r1": {"big": 2**64}}), "robots"),
+    (STATUS._replace(robots={"r1": {"small": -(2**63) - 1}}), "robots"),
+    (STATUS._replace(robots={"r1": {"l": [2**64]}}), "robots"),
     (STATUS._replace(robots={"r1": {"l": [NAN]}}), "robots"),
     (STATUS._replace(robots={"r1": {"l": [b"x"]}}), "robots"),
     (STATUS._replace(robots={"r1": {"b": b"x"}}), "robots"),

@@ -13,13 +13,12 @@ from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.messages import Cmd, Fault, Info, State, Status
 
-FUZZ = settings(deadline=None, max_examples=300,
-                suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(deadline=None, max_examples=300, suppress_health_check=[HealthCheck.too_slow])
 
 # ------------------------------------------------------------------ valid messages
 
 ids = st.from_regex(r"[A-Za-z0-9_-]{1,32}", fullmatch=True)
-seqs = st.integers(min_value=0, max_value=2 ** 53 - 1)
+seqs = st.integers(min_value=0, max_value=2**53 - 1)
 finite = st.floats(allow_nan=False, allow_infinity=False)
 
 
@@ -35,9 +34,13 @@ poses = st.tuples(bounded(1e6), bounded(1e6), bounded(math.pi)).map(list)
 twists = st.tuples(bounded(100.0), bounded(1000.0)).map(list)
 wheel_speeds = st.tuples(bounded(1000.0), bounded(1000.0)).map(list)
 text = st.text(min_size=1, max_size=64)
-scalars = st.one_of(st.none(), st.booleans(), finite,
-                    st.integers(min_value=-2 ** 63, max_value=2 ** 64 - 1),
-                    st.text(max_size=64))
+scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    finite,
+    st.integers(min_value=-(2**63), max_value=2**64 - 1),
+    st.text(max_size=64),
+)
 specs = st.dictionaries(st.text(min_size=1, max_size=64), scalars, max_size=32)
 
 
@@ -45,12 +48,19 @@ def vec(n):
     return st.lists(finite, min_size=n, max_size=n)
 
 
-states = st.builds(State, ids, seqs, finite, poses, twists, wheel_speeds,
-                   st.integers(min_value=-1, max_value=2 ** 53 - 1),
-                   st.lists(st.text(min_size=1, max_size=32), max_size=16))
+states = st.builds(
+    State,
+    ids,
+    seqs,
+    finite,
+    poses,
+    twists,
+    wheel_speeds,
+    st.integers(min_value=-1, max_value=2**53 - 1),
+    st.lists(st.text(min_size=1, max_size=32), max_size=16),
+)
 cmds = st.builds(Cmd, ids, seqs, finite, twists, upto(10.0))
-infos = st.builds(Info, ids, seqs, finite, text, text, upto(10.0), upto(100.0), upto(1000.0),
-                  specs)
+infos = st.builds(Info, ids, seqs, finite, text, text, upto(10.0), upto(100.0), upto(1000.0), specs)
 faults = st.builds(Fault, ids, seqs, finite, specs)
 
 
@@ -59,11 +69,24 @@ def statuses(draw):
     names = draw(st.lists(text, max_size=12))
     n = len(names)
     robot_values = st.one_of(scalars, st.lists(scalars, max_size=32))
-    robots = draw(st.dictionaries(
-        ids, st.dictionaries(st.text(min_size=1, max_size=64), robot_values, max_size=8),
-        max_size=6))
-    return Status(draw(ids), draw(seqs), draw(finite), draw(text), names,
-                  draw(vec(n)), draw(vec(n)), draw(vec(n)), robots)
+    robots = draw(
+        st.dictionaries(
+            ids,
+            st.dictionaries(st.text(min_size=1, max_size=64), robot_values, max_size=8),
+            max_size=6,
+        )
+    )
+    return Status(
+        draw(ids),
+        draw(seqs),
+        draw(finite),
+        draw(text),
+        names,
+        draw(vec(n)),
+        draw(vec(n)),
+        draw(vec(n)),
+        robots,
+    )
 
 
 messages = st.one_of(states, cmds, infos, faults, statuses())
@@ -80,6 +103,7 @@ def test_valid_messages_round_trip_exactly(msg):
 
 
 # ------------------------------------------------------------------ hostile input
+
 
 def decode_or_decode_error(data):
     """Decode; the only acceptable failure is DecodeError."""
@@ -124,20 +148,27 @@ def _pack_frame(frame, deep=None):
     return b"".join(parts)
 
 
-msgpack_ints = st.integers(min_value=-2 ** 63, max_value=2 ** 64 - 1)
+msgpack_ints = st.integers(min_value=-(2**63), max_value=2**64 - 1)
 hostile_values = st.recursive(
-    st.one_of(st.none(), st.booleans(), msgpack_ints, st.floats(), st.text(max_size=40),
-              st.binary(max_size=40)),
+    st.one_of(
+        st.none(),
+        st.booleans(),
+        msgpack_ints,
+        st.floats(),
+        st.text(max_size=40),
+        st.binary(max_size=40),
+    ),
     lambda children: st.one_of(
         st.lists(children, max_size=8),
-        st.dictionaries(st.one_of(st.text(max_size=8), msgpack_ints), children, max_size=8)),
-    max_leaves=40)
+        st.dictionaries(st.one_of(st.text(max_size=8), msgpack_ints), children, max_size=8),
+    ),
+    max_leaves=40,
+)
 
 mutations = st.one_of(
     st.tuples(st.just("delete"), st.integers(min_value=0), st.none()),
     st.tuples(st.just("set"), st.integers(min_value=0), hostile_values),
-    st.tuples(st.just("deep"), st.integers(min_value=0), st.integers(min_value=1,
-                                                                     max_value=3000)),
+    st.tuples(st.just("deep"), st.integers(min_value=0), st.integers(min_value=1, max_value=3000)),
     st.tuples(st.just("extra"), st.text(max_size=12), hostile_values),
 )
 
@@ -169,21 +200,46 @@ def test_mutated_frames_only_raise_decode_error(msg, ops):
         assert decode(encode(out)) == out
 
 
-def _unpackb_04(packed, use_list=True, encoding=None, max_str_len=None, max_bin_len=None,
-                max_array_len=None, max_map_len=None, max_ext_len=None):
+def _unpackb_04(
+    packed,
+    use_list=True,
+    encoding=None,
+    max_str_len=None,
+    max_bin_len=None,
+    max_array_len=None,
+    max_map_len=None,
+    max_ext_len=None,
+):
     """Stand-in for msgpack 0.4's unpackb: 0.4 keyword names, any map keys."""
-    return msgpack.unpackb(packed, use_list=use_list, raw=encoding is None,
-                           strict_map_key=False, max_str_len=max_str_len,
-                           max_bin_len=max_bin_len, max_array_len=max_array_len,
-                           max_map_len=max_map_len, max_ext_len=max_ext_len)
+    return msgpack.unpackb(
+        packed,
+        use_list=use_list,
+        raw=encoding is None,
+        strict_map_key=False,
+        max_str_len=max_str_len,
+        max_bin_len=max_bin_len,
+        max_array_len=max_array_len,
+        max_map_len=max_map_len,
+        max_ext_len=max_ext_len,
+    )
 
 
 @FUZZ
-@given(st.one_of(st.binary(max_size=256),
-                 st.builds(_pack_frame, st.dictionaries(
-                     st.one_of(st.sampled_from(["v", "kind", "id", "seq", "t", "twist",
-                                                "ttl_s"]), msgpack_ints),
-                     hostile_values, max_size=8))))
+@given(
+    st.one_of(
+        st.binary(max_size=256),
+        st.builds(
+            _pack_frame,
+            st.dictionaries(
+                st.one_of(
+                    st.sampled_from(["v", "kind", "id", "seq", "t", "twist", "ttl_s"]), msgpack_ints
+                ),
+                hostile_values,
+                max_size=8,
+            ),
+        ),
+    )
+)
 def test_msgpack_04_path_only_raises_decode_error(data):
     name, unpack = codec.make_unpacker(_unpackb_04)
     assert name == "encoding"

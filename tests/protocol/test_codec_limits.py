@@ -29,8 +29,17 @@ NAN, INF = float("nan"), float("inf")
 CMD = Cmd("r1", 7, 12.5, [0.1, -0.2], 0.2)
 STATE = State("r1", 3, 1.5, [0.1, 0.2, 0.3], [0.05, 0.01], [1.0, 1.2], 6, ["watchdog"])
 INFO = Info("r1", 0, 0.0, "sim", "0.1.0", 0.028, 0.118, 15.0, {})
-STATUS = Status("coordinator", 1, 2.0, "running", ["x_c"], [0.1], [0.2], [0.1],
-                {"r1": {"fault": "", "age_s": 0.02}})
+STATUS = Status(
+    "coordinator",
+    1,
+    2.0,
+    "running",
+    ["x_c"],
+    [0.1],
+    [0.2],
+    [0.1],
+    {"r1": {"fault": "", "age_s": 0.02}},
+)
 
 
 def frame_with(msg, field, value):
@@ -41,7 +50,7 @@ def frame_with(msg, field, value):
 
 
 def test_limits_are_what_the_docstrings_say():
-    assert SEQ_LIMIT == 2 ** 53
+    assert SEQ_LIMIT == 2**53
     assert (MAX_SPEED_MPS, MAX_YAW_RATE_RADPS, MAX_WHEEL_SPEED_RADPS) == (100.0, 1000.0, 1000.0)
     assert (MAX_POSITION_M, MAX_TTL_S, MAX_ROBOT_STR_LEN) == (1e6, 10.0, 256)
     assert issubclass(OutOfRangeError, DecodeError)
@@ -55,17 +64,17 @@ OUT_OF_RANGE = [
     (CMD, "twist", [0.0, -1e300], "item 1"),
     (CMD, "twist", [NAN, 0.0], "item 0 is nan"),
     (CMD, "twist", [0.0, -INF], "item 1 is -inf"),
-    (CMD, "twist", [2 ** 63, 0.0], "item 0"),
+    (CMD, "twist", [2**63, 0.0], "item 0"),
     (CMD, "ttl_s", 0.0, "> 0 and <= 10 s"),
     (CMD, "ttl_s", -1.0, "> 0 and <= 10 s"),
     (CMD, "ttl_s", 10.5, "> 0 and <= 10 s"),
     (CMD, "ttl_s", 3600, "> 0 and <= 10 s"),
     (CMD, "ttl_s", INF, "> 0"),
     (CMD, "ttl_s", NAN, "> 0"),
-    (CMD, "seq", 2 ** 53, "expected an int in [0, 2**53)"),
-    (CMD, "seq", 2 ** 64 - 1, "expected an int in [0, 2**53)"),
+    (CMD, "seq", 2**53, "expected an int in [0, 2**53)"),
+    (CMD, "seq", 2**64 - 1, "expected an int in [0, 2**53)"),
     (CMD, "seq", -1, "expected an int in [0, 2**53)"),
-    (CMD, "seq", -2 ** 63, "expected an int in [0, 2**53)"),
+    (CMD, "seq", -(2**63), "expected an int in [0, 2**53)"),
     (CMD, "t", NAN, "finite number"),
     (CMD, "t", -INF, "finite number"),
     (STATE, "pose", [0.0, 0.0, math.pi + 1e-9], "item 2"),
@@ -79,9 +88,9 @@ OUT_OF_RANGE = [
     (STATE, "wheel_speeds", [1000.1, 0.0], "item 0"),
     (STATE, "wheel_speeds", [0.0, -5e3], "item 1"),
     (STATE, "cmd_seq", -2, "expected an int in [-1, 2**53)"),
-    (STATE, "cmd_seq", -10 ** 12, "expected an int in [-1, 2**53)"),
-    (STATE, "cmd_seq", 2 ** 53, "expected an int in [-1, 2**53)"),
-    (STATE, "seq", 2 ** 60, "expected an int in [0, 2**53)"),
+    (STATE, "cmd_seq", -(10**12), "expected an int in [-1, 2**53)"),
+    (STATE, "cmd_seq", 2**53, "expected an int in [-1, 2**53)"),
+    (STATE, "seq", 2**60, "expected an int in [0, 2**53)"),
     (STATE, "t", INF, "finite number"),
     (INFO, "wheel_radius_m", 0.0, "> 0 and <= 10 m"),
     (INFO, "wheel_radius_m", 10.01, "> 0 and <= 10 m"),
@@ -106,9 +115,15 @@ def test_out_of_range_values_are_refused_naming_the_field(msg, field, value, fra
 
 
 WRONG_TYPE = [  # right range, wrong type: a DecodeError, not an OutOfRangeError
-    (CMD, "twist", [True, 0.0]), (CMD, "twist", ["1", 0.0]), (CMD, "ttl_s", None),
-    (CMD, "seq", 1.0), (CMD, "seq", True), (STATE, "pose", [0.0, 0.0, None]),
-    (STATE, "cmd_seq", "-1"), (INFO, "wheel_radius_m", False), (CMD, "twist", [0.1]),
+    (CMD, "twist", [True, 0.0]),
+    (CMD, "twist", ["1", 0.0]),
+    (CMD, "ttl_s", None),
+    (CMD, "seq", 1.0),
+    (CMD, "seq", True),
+    (STATE, "pose", [0.0, 0.0, None]),
+    (STATE, "cmd_seq", "-1"),
+    (INFO, "wheel_radius_m", False),
+    (CMD, "twist", [0.1]),
 ]
 
 
@@ -123,12 +138,15 @@ def test_wrong_types_are_decode_errors_not_range_errors(msg, field, value):
 ON_THE_LIMITS = [
     CMD._replace(twist=[100.0, -1000.0], ttl_s=10.0),
     CMD._replace(twist=[-100.0, 1000.0], ttl_s=5e-324),
-    CMD._replace(seq=2 ** 53 - 1),
-    STATE._replace(pose=[1e6, -1e6, math.pi], twist=[100.0, -1000.0],
-                   wheel_speeds=[1000.0, -1000.0], cmd_seq=2 ** 53 - 1),
+    CMD._replace(seq=2**53 - 1),
+    STATE._replace(
+        pose=[1e6, -1e6, math.pi],
+        twist=[100.0, -1000.0],
+        wheel_speeds=[1000.0, -1000.0],
+        cmd_seq=2**53 - 1,
+    ),
     STATE._replace(pose=[-1e6, 1e6, -math.pi], cmd_seq=-1, seq=0),
-    INFO._replace(wheel_radius_m=10.0, wheel_separation_m=100.0,
-                  max_wheel_speed_radps=1000.0),
+    INFO._replace(wheel_radius_m=10.0, wheel_separation_m=100.0, max_wheel_speed_radps=1000.0),
     STATUS._replace(robots={"r1": {"fault": "x" * 256, "l": ["y" * 256]}}),
 ]
 

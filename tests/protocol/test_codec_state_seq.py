@@ -19,7 +19,7 @@ def test_state_seq_round_trip():
     assert msgpack.unpackb(data, raw=False)["state_seq"] == 41
 
 
-@pytest.mark.parametrize("value", [0, 2 ** 53 - 1])
+@pytest.mark.parametrize("value", [0, 2**53 - 1])
 def test_state_seq_boundaries(value):
     extras = {}
     decode(encode(CMD, {"state_seq": value}), extras=extras)
@@ -48,9 +48,17 @@ def test_an_old_decoder_ignores_state_seq(monkeypatch):
     assert decode(data, expected_kind="cmd") == CMD
 
 
-@pytest.mark.parametrize("bad, error", [
-    (-2, codec.OutOfRangeError), (2 ** 53, codec.OutOfRangeError), (1.0, DecodeError),
-    (True, DecodeError), ("7", DecodeError), (None, DecodeError)])
+@pytest.mark.parametrize(
+    "bad, error",
+    [
+        (-2, codec.OutOfRangeError),
+        (2**53, codec.OutOfRangeError),
+        (1.0, DecodeError),
+        (True, DecodeError),
+        ("7", DecodeError),
+        (None, DecodeError),
+    ],
+)
 def test_a_bad_state_seq_is_refused_both_ways(bad, error):
     with pytest.raises(EncodeError) as info:
         encode(CMD, {"state_seq": bad})
@@ -72,6 +80,7 @@ def test_unknown_optional_fields_are_refused_by_encode():
 
 def test_other_kinds_have_no_optional_fields():
     from protocol.messages import Fault
+
     with pytest.raises(EncodeError):
         encode(Fault("r1", 1, 0.0, {}), {"state_seq": 1})
     extras = {}
@@ -85,12 +94,15 @@ def test_the_agent_decodes_a_command_with_state_seq():
     from agents.core import AgentCore
     from agents.runtime import AgentRuntime
     from protocol.inproc import InProcBus
+
     cfg = AGENT_SCHEMA.defaults()
     bus = InProcBus()
     coord = bus.coordinator_link()
-    agent = AgentRuntime(cfg, AgentCore(cfg, IdealBackend(cfg.wheel_radius_m,
-                                                          cfg.wheel_separation_m)),
-                         bus.agent_link(cfg.robot_id))
+    agent = AgentRuntime(
+        cfg,
+        AgentCore(cfg, IdealBackend(cfg.wheel_radius_m, cfg.wheel_separation_m)),
+        bus.agent_link(cfg.robot_id),
+    )
     agent.step(0.0)
     coord.send("r1", "cmd", encode(CMD, {"state_seq": 1}), 0.0)
     agent.step(0.01)

@@ -29,6 +29,7 @@ def raises_naming(key, *args, **kwargs):
 
 # ------------------------------------------------------------------------ defaults
 
+
 def test_agent_defaults():
     cfg = load(AGENT_SCHEMA)
     assert cfg.robot_id == "r1"
@@ -70,10 +71,14 @@ def test_every_default_is_valid_and_typed(schema):
 
 # ------------------------------------------------------------------------ layering
 
+
 def test_toml_file_overrides_defaults(tmp_path):
-    path = write(tmp_path, "agent.toml",
-                 'robot_id = "r7"\nstate_period_s = 0.05\nlease_ms = 2000\n'
-                 'publish_truth = false\ninitial_pose = [1.0, 2, -0.5]\n')
+    path = write(
+        tmp_path,
+        "agent.toml",
+        'robot_id = "r7"\nstate_period_s = 0.05\nlease_ms = 2000\n'
+        "publish_truth = false\ninitial_pose = [1.0, 2, -0.5]\n",
+    )
     cfg = load(AGENT_SCHEMA, path=path)
     assert cfg.robot_id == "r7"
     assert cfg.state_period_s == 0.05
@@ -85,9 +90,18 @@ def test_toml_file_overrides_defaults(tmp_path):
 
 
 def test_json_file_overrides_defaults(tmp_path):
-    path = write(tmp_path, "coord.json", json.dumps({
-        "robots": ["a", "b", "c"], "cmd_ttl_s": 0.5, "pd_kp": [1, 2, 3, 4],
-        "reference_kind": "constant"}))
+    path = write(
+        tmp_path,
+        "coord.json",
+        json.dumps(
+            {
+                "robots": ["a", "b", "c"],
+                "cmd_ttl_s": 0.5,
+                "pd_kp": [1, 2, 3, 4],
+                "reference_kind": "constant",
+            }
+        ),
+    )
     cfg = load(COORDINATOR_SCHEMA, path=path)
     assert cfg.robots == ("a", "b", "c")
     assert cfg.cmd_ttl_s == 0.5
@@ -97,11 +111,14 @@ def test_json_file_overrides_defaults(tmp_path):
 
 
 def test_flags_override_file_and_none_means_not_given(tmp_path):
-    path = write(tmp_path, "agent.json",
-                 json.dumps({"robot_id": "file", "cluster": "filecluster",
-                             "cmd_timeout_s": 0.5}))
-    cfg = load(AGENT_SCHEMA, path=path,
-               flags={"robot_id": "flag", "cluster": None, "lease_ms": None})
+    path = write(
+        tmp_path,
+        "agent.json",
+        json.dumps({"robot_id": "file", "cluster": "filecluster", "cmd_timeout_s": 0.5}),
+    )
+    cfg = load(
+        AGENT_SCHEMA, path=path, flags={"robot_id": "flag", "cluster": None, "lease_ms": None}
+    )
     assert cfg.robot_id == "flag"
     assert cfg.cluster == "filecluster"  # None flag: the file value stays
     assert cfg.lease_ms == 1000  # None flag: the default stays
@@ -110,18 +127,28 @@ def test_flags_override_file_and_none_means_not_given(tmp_path):
 
 def test_set_overrides_flags_and_file_later_wins(tmp_path):
     path = write(tmp_path, "agent.toml", 'robot_id = "file"\nlease_ms = 300\n')
-    cfg = load(AGENT_SCHEMA, path=path, flags={"robot_id": "flag", "lease_ms": 400},
-               overrides=["robot_id=set1", "lease_ms=500", "robot_id=set2"])
+    cfg = load(
+        AGENT_SCHEMA,
+        path=path,
+        flags={"robot_id": "flag", "lease_ms": 400},
+        overrides=["robot_id=set1", "lease_ms=500", "robot_id=set2"],
+    )
     assert cfg.robot_id == "set2"
     assert cfg.lease_ms == 500
 
 
 def test_full_layer_order(tmp_path):
-    path = write(tmp_path, "agent.json", json.dumps({
-        "state_period_s": 0.1, "cmd_timeout_s": 0.2, "control_period_s": 0.02}))
-    cfg = load(AGENT_SCHEMA, path=path,
-               flags={"cmd_timeout_s": 0.3, "control_period_s": 0.03},
-               overrides=["control_period_s=0.04"])
+    path = write(
+        tmp_path,
+        "agent.json",
+        json.dumps({"state_period_s": 0.1, "cmd_timeout_s": 0.2, "control_period_s": 0.02}),
+    )
+    cfg = load(
+        AGENT_SCHEMA,
+        path=path,
+        flags={"cmd_timeout_s": 0.3, "control_period_s": 0.03},
+        overrides=["control_period_s=0.04"],
+    )
     assert cfg.wheel_radius_m == 0.028  # default
     assert cfg.state_period_s == 0.1  # file
     assert cfg.cmd_timeout_s == 0.3  # flag
@@ -129,9 +156,16 @@ def test_full_layer_order(tmp_path):
 
 
 def test_set_strings_are_coerced():
-    cfg = load(AGENT_SCHEMA, overrides=[
-        " publish_truth = no ", "initial_pose=[1, 2.5, -3]", "lease_ms=250",
-        "wheel_radius_m=0.03", "router=tcp/10.0.0.1:7447"])
+    cfg = load(
+        AGENT_SCHEMA,
+        overrides=[
+            " publish_truth = no ",
+            "initial_pose=[1, 2.5, -3]",
+            "lease_ms=250",
+            "wheel_radius_m=0.03",
+            "router=tcp/10.0.0.1:7447",
+        ],
+    )
     assert cfg.publish_truth is False
     assert cfg.initial_pose == (1.0, 2.5, -3.0)
     assert cfg.lease_ms == 250
@@ -142,9 +176,19 @@ def test_set_strings_are_coerced():
     assert cfg.pd_feedforward is False
 
 
-@pytest.mark.parametrize("text,expected", [
-    ("1", True), ("true", True), ("YES", True), ("on", True),
-    ("0", False), ("False", False), ("no", False), ("off", False)])
+@pytest.mark.parametrize(
+    "text,expected",
+    [
+        ("1", True),
+        ("true", True),
+        ("YES", True),
+        ("on", True),
+        ("0", False),
+        ("False", False),
+        ("no", False),
+        ("off", False),
+    ],
+)
 def test_bool_spellings(text, expected):
     assert load(AGENT_SCHEMA, overrides=["publish_truth=" + text]).publish_truth is expected
 
@@ -160,12 +204,14 @@ def test_parse_overrides():
 
 
 def test_flags_with_values_are_coerced():
-    cfg = load(AGENT_SCHEMA, flags={"lease_ms": "750", "wheel_radius_m": 0.03,
-                                    "publish_truth": False})
+    cfg = load(
+        AGENT_SCHEMA, flags={"lease_ms": "750", "wheel_radius_m": 0.03, "publish_truth": False}
+    )
     assert cfg.lease_ms == 750 and cfg.publish_truth is False
 
 
 # ------------------------------------------------------------------------ unknown keys
+
 
 def test_unknown_key_from_file(tmp_path):
     path = write(tmp_path, "agent.toml", 'robot_id = "r1"\nbogus_key = 3\n')
@@ -189,17 +235,21 @@ def test_key_of_the_other_schema_is_unknown():
 
 # ------------------------------------------------------------------------ bad values
 
-@pytest.mark.parametrize("key,value", [
-    ("control_period_s", 0.0),  # below minimum 0.001
-    ("control_period_s", 0.5),  # above maximum 0.1
-    ("state_period_s", 2.0),
-    ("cmd_timeout_s", 0.001),
-    ("lease_ms", 99),
-    ("lease_ms", 60001),
-    ("pid_kp", -1.0),
-    ("backlash_rad", 1.5),
-    ("stop_decel_radps2", 0.5),
-])
+
+@pytest.mark.parametrize(
+    "key,value",
+    [
+        ("control_period_s", 0.0),  # below minimum 0.001
+        ("control_period_s", 0.5),  # above maximum 0.1
+        ("state_period_s", 2.0),
+        ("cmd_timeout_s", 0.001),
+        ("lease_ms", 99),
+        ("lease_ms", 60001),
+        ("pid_kp", -1.0),
+        ("backlash_rad", 1.5),
+        ("stop_decel_radps2", 0.5),
+    ],
+)
 def test_agent_out_of_range(key, value):
     raises_naming(key, AGENT_SCHEMA, flags={key: value})
     raises_naming(key, AGENT_SCHEMA, overrides=["%s=%r" % (key, value)])
@@ -210,36 +260,39 @@ def test_bounds_are_inclusive():
     assert cfg.control_period_s == 0.001 and cfg.lease_ms == 60000
 
 
-@pytest.mark.parametrize("schema,key,value", [
-    (AGENT_SCHEMA, "wheel_radius_m", True),  # bool where a number is expected
-    (AGENT_SCHEMA, "wheel_radius_m", False),
-    (AGENT_SCHEMA, "lease_ms", True),
-    (AGENT_SCHEMA, "wheel_radius_m", "abc"),
-    (AGENT_SCHEMA, "lease_ms", "abc"),
-    (AGENT_SCHEMA, "lease_ms", 1000.5),  # not an integer
-    (AGENT_SCHEMA, "lease_ms", "1.5"),
-    (AGENT_SCHEMA, "wheel_radius_m", float("nan")),
-    (AGENT_SCHEMA, "wheel_radius_m", float("inf")),
-    (AGENT_SCHEMA, "pid_kp", float("inf")),  # no maximum: still must be finite
-    (AGENT_SCHEMA, "lease_ms", float("nan")),
-    (AGENT_SCHEMA, "lease_ms", float("inf")),
-    (AGENT_SCHEMA, "wheel_radius_m", [0.03]),
-    (AGENT_SCHEMA, "publish_truth", 1),  # number where a bool is expected
-    (AGENT_SCHEMA, "publish_truth", "maybe"),
-    (AGENT_SCHEMA, "robot_id", 7),  # number where a string is expected
-    (AGENT_SCHEMA, "robot_id", None),  # not nullable
-    (AGENT_SCHEMA, "initial_pose", (0.0, 0.0)),  # wrong length
-    (AGENT_SCHEMA, "initial_pose", (0.0, 0.0, 0.0, 0.0)),
-    (AGENT_SCHEMA, "initial_pose", (0.0, float("nan"), 0.0)),
-    (AGENT_SCHEMA, "initial_pose", (0.0, True, 0.0)),
-    (AGENT_SCHEMA, "initial_pose", 3.0),
-    (COORDINATOR_SCHEMA, "reference_origin_m", (1.0,)),
-    (COORDINATOR_SCHEMA, "pd_kp", (1.0, 2.0, 3.0)),
-    (COORDINATOR_SCHEMA, "pd_k_low", (1.0, "x")),
-    (COORDINATOR_SCHEMA, "robots", ["r1", 2]),
-    (COORDINATOR_SCHEMA, "robots", "r1"),  # one robot (string form)
-    (COORDINATOR_SCHEMA, "reference_heading_follows_path", "sometimes"),
-])
+@pytest.mark.parametrize(
+    "schema,key,value",
+    [
+        (AGENT_SCHEMA, "wheel_radius_m", True),  # bool where a number is expected
+        (AGENT_SCHEMA, "wheel_radius_m", False),
+        (AGENT_SCHEMA, "lease_ms", True),
+        (AGENT_SCHEMA, "wheel_radius_m", "abc"),
+        (AGENT_SCHEMA, "lease_ms", "abc"),
+        (AGENT_SCHEMA, "lease_ms", 1000.5),  # not an integer
+        (AGENT_SCHEMA, "lease_ms", "1.5"),
+        (AGENT_SCHEMA, "wheel_radius_m", float("nan")),
+        (AGENT_SCHEMA, "wheel_radius_m", float("inf")),
+        (AGENT_SCHEMA, "pid_kp", float("inf")),  # no maximum: still must be finite
+        (AGENT_SCHEMA, "lease_ms", float("nan")),
+        (AGENT_SCHEMA, "lease_ms", float("inf")),
+        (AGENT_SCHEMA, "wheel_radius_m", [0.03]),
+        (AGENT_SCHEMA, "publish_truth", 1),  # number where a bool is expected
+        (AGENT_SCHEMA, "publish_truth", "maybe"),
+        (AGENT_SCHEMA, "robot_id", 7),  # number where a string is expected
+        (AGENT_SCHEMA, "robot_id", None),  # not nullable
+        (AGENT_SCHEMA, "initial_pose", (0.0, 0.0)),  # wrong length
+        (AGENT_SCHEMA, "initial_pose", (0.0, 0.0, 0.0, 0.0)),
+        (AGENT_SCHEMA, "initial_pose", (0.0, float("nan"), 0.0)),
+        (AGENT_SCHEMA, "initial_pose", (0.0, True, 0.0)),
+        (AGENT_SCHEMA, "initial_pose", 3.0),
+        (COORDINATOR_SCHEMA, "reference_origin_m", (1.0,)),
+        (COORDINATOR_SCHEMA, "pd_kp", (1.0, 2.0, 3.0)),
+        (COORDINATOR_SCHEMA, "pd_k_low", (1.0, "x")),
+        (COORDINATOR_SCHEMA, "robots", ["r1", 2]),
+        (COORDINATOR_SCHEMA, "robots", "r1"),  # one robot (string form)
+        (COORDINATOR_SCHEMA, "reference_heading_follows_path", "sometimes"),
+    ],
+)
 def test_ill_typed_values_from_flags(schema, key, value):
     if value is None:  # a None flag means "not given": check the value path directly
         with pytest.raises(ConfigError) as info:
@@ -249,21 +302,24 @@ def test_ill_typed_values_from_flags(schema, key, value):
         raises_naming(key, schema, flags={key: value})
 
 
-@pytest.mark.parametrize("schema,pair", [
-    (AGENT_SCHEMA, "wheel_radius_m=abc"),
-    (AGENT_SCHEMA, "wheel_radius_m="),
-    (AGENT_SCHEMA, "wheel_radius_m=nan"),
-    (AGENT_SCHEMA, "wheel_radius_m=inf"),
-    (AGENT_SCHEMA, "pid_kp=-inf"),
-    (AGENT_SCHEMA, "lease_ms=abc"),
-    (AGENT_SCHEMA, "lease_ms=nan"),
-    (AGENT_SCHEMA, "initial_pose=1,2"),
-    (AGENT_SCHEMA, "initial_pose=1,x,3"),
-    (AGENT_SCHEMA, "initial_pose=1,nan,3"),
-    (AGENT_SCHEMA, "publish_truth=2"),
-    (COORDINATOR_SCHEMA, "pd_kp=1,2,3"),
-    (COORDINATOR_SCHEMA, "reference_shape="),
-])
+@pytest.mark.parametrize(
+    "schema,pair",
+    [
+        (AGENT_SCHEMA, "wheel_radius_m=abc"),
+        (AGENT_SCHEMA, "wheel_radius_m="),
+        (AGENT_SCHEMA, "wheel_radius_m=nan"),
+        (AGENT_SCHEMA, "wheel_radius_m=inf"),
+        (AGENT_SCHEMA, "pid_kp=-inf"),
+        (AGENT_SCHEMA, "lease_ms=abc"),
+        (AGENT_SCHEMA, "lease_ms=nan"),
+        (AGENT_SCHEMA, "initial_pose=1,2"),
+        (AGENT_SCHEMA, "initial_pose=1,x,3"),
+        (AGENT_SCHEMA, "initial_pose=1,nan,3"),
+        (AGENT_SCHEMA, "publish_truth=2"),
+        (COORDINATOR_SCHEMA, "pd_kp=1,2,3"),
+        (COORDINATOR_SCHEMA, "reference_shape="),
+    ],
+)
 def test_ill_typed_values_from_set(schema, pair):
     raises_naming(pair.partition("=")[0], schema, overrides=[pair])
 
@@ -309,8 +365,9 @@ def test_invalid_cluster_ids():
     raises_naming("coordinator_id", COORDINATOR_SCHEMA, overrides=["coordinator_id=*"])
 
 
-@pytest.mark.parametrize("robots", [
-    ["r1", "r1"], ["r1", "r2", "r1"], ["r1"], [], ["r1", "a/b"], ["r1", ""]])
+@pytest.mark.parametrize(
+    "robots", [["r1", "r1"], ["r1", "r2", "r1"], ["r1"], [], ["r1", "a/b"], ["r1", ""]]
+)
 def test_invalid_robot_lists(tmp_path, robots):
     raises_naming("robots", COORDINATOR_SCHEMA, flags={"robots": robots})
     raises_naming("robots", COORDINATOR_SCHEMA, overrides=["robots=" + ",".join(robots)])
@@ -318,13 +375,16 @@ def test_invalid_robot_lists(tmp_path, robots):
     raises_naming("robots", COORDINATOR_SCHEMA, path=path)
 
 
-@pytest.mark.parametrize("schema,key,value", [
-    (AGENT_SCHEMA, "backend", "ev4"),
-    (AGENT_SCHEMA, "backend", "Ideal"),
-    (COORDINATOR_SCHEMA, "kind", "four"),
-    (COORDINATOR_SCHEMA, "controller", "lqr"),
-    (COORDINATOR_SCHEMA, "reference_kind", "circle"),
-])
+@pytest.mark.parametrize(
+    "schema,key,value",
+    [
+        (AGENT_SCHEMA, "backend", "ev4"),
+        (AGENT_SCHEMA, "backend", "Ideal"),
+        (COORDINATOR_SCHEMA, "kind", "four"),
+        (COORDINATOR_SCHEMA, "controller", "lqr"),
+        (COORDINATOR_SCHEMA, "reference_kind", "circle"),
+    ],
+)
 def test_bad_choice(schema, key, value):
     err = raises_naming(key, schema, overrides=["%s=%s" % (key, value)])
     assert repr(value) in str(err)
@@ -344,6 +404,7 @@ def test_bad_value_in_file_names_key(tmp_path):
 
 # ------------------------------------------------------------------------ file format
 
+
 def test_nested_toml_table_rejected(tmp_path):
     path = write(tmp_path, "agent.toml", 'robot_id = "r1"\n[pid]\nkp = 2.0\n')
     err = raises_naming("pid", AGENT_SCHEMA, path=path)
@@ -351,7 +412,7 @@ def test_nested_toml_table_rejected(tmp_path):
 
 
 def test_nested_toml_inline_table_rejected(tmp_path):
-    path = write(tmp_path, "agent.toml", 'pid = { kp = 2.0 }\n')
+    path = write(tmp_path, "agent.toml", "pid = { kp = 2.0 }\n")
     raises_naming("pid", AGENT_SCHEMA, path=path)
 
 
@@ -360,16 +421,19 @@ def test_nested_json_object_rejected(tmp_path):
     raises_naming("robot_id", AGENT_SCHEMA, path=path)
 
 
-@pytest.mark.parametrize("name,text", [
-    ("bad.toml", 'robot_id = "r1\n'),
-    ("bad.toml", "robot_id = \n"),
-    ("bad.toml", "= 3\n"),
-    ("bad.toml", 'robot_id = "a"\nrobot_id = "b"\n'),  # duplicate key
-    ("bad.json", '{"robot_id": "r1",}'),
-    ("bad.json", "{"),
-    ("bad.json", ""),
-    ("bad.cfg", "robot_id = r1"),  # not .toml: read as JSON
-])
+@pytest.mark.parametrize(
+    "name,text",
+    [
+        ("bad.toml", 'robot_id = "r1\n'),
+        ("bad.toml", "robot_id = \n"),
+        ("bad.toml", "= 3\n"),
+        ("bad.toml", 'robot_id = "a"\nrobot_id = "b"\n'),  # duplicate key
+        ("bad.json", '{"robot_id": "r1",}'),
+        ("bad.json", "{"),
+        ("bad.json", ""),
+        ("bad.cfg", "robot_id = r1"),  # not .toml: read as JSON
+    ],
+)
 def test_malformed_files_rejected(tmp_path, name, text):
     path = write(tmp_path, name, text)
     with pytest.raises(ConfigError) as info:
@@ -413,6 +477,7 @@ def test_empty_files_give_defaults(tmp_path):
 
 # ------------------------------------------------------------------------ frozen
 
+
 @pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.name)
 def test_config_is_immutable(schema):
     cfg = load(schema)
@@ -438,6 +503,7 @@ def test_update_returns_a_new_config():
 
 # ------------------------------------------------------------------------ help
 
+
 @pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.name)
 def test_help_lines_mention_every_key_and_default(schema):
     lines = schema.help_lines()
@@ -461,6 +527,7 @@ def test_help_lines_show_bounds_and_choices():
 
 # ------------------------------------------------------------------------ schema
 
+
 def test_schema_rejects_duplicate_fields_and_bad_kinds():
     with pytest.raises(ValueError):
         Schema("S", [Field("a", FLOAT, 1.0, "a"), Field("a", FLOAT, 2.0, "a")])
@@ -474,8 +541,18 @@ def test_schema_rejects_invalid_default():
 
 
 def test_custom_check_message_names_key():
-    schema = Schema("S", [Field("even", "int", 2, "an even number",
-                                check=lambda v: None if v % 2 == 0 else "must be even")])
+    schema = Schema(
+        "S",
+        [
+            Field(
+                "even",
+                "int",
+                2,
+                "an even number",
+                check=lambda v: None if v % 2 == 0 else "must be even",
+            )
+        ],
+    )
     assert load(schema, overrides=["even=4"]).even == 4
     err = raises_naming("even", schema, overrides=["even=3"])
     assert "must be even" in str(err)

@@ -85,6 +85,7 @@ def assert_invariant(ch):
 
 # -- clear spec -----------------------------------------------------------------------
 
+
 def test_clear_spec_passes_frames_through_immediately():
     ch = FaultChannel(CLEAR, seed=0)
     assert CLEAR.is_clear()
@@ -94,8 +95,13 @@ def test_clear_spec_passes_frames_through_immediately():
         assert ch.next_due_s() == t
         assert ch.pop_due(t) == [i]
         assert ch.pending() == 0
-    assert ch.stats.as_dict() == {"sent": 100, "delivered": 100, "dropped": 0,
-                                  "duplicated": 0, "reordered": 0}
+    assert ch.stats.as_dict() == {
+        "sent": 100,
+        "delivered": 100,
+        "dropped": 0,
+        "duplicated": 0,
+        "reordered": 0,
+    }
     assert ch.pop_due(100.0) == []
     assert ch.next_due_s() is None
 
@@ -111,13 +117,20 @@ def test_clear_spec_keeps_fifo_order_for_equal_times():
 def test_is_clear_ignores_knobs_that_do_nothing():
     assert FaultSpec(burst_len=4, reorder_delay_s=0.5).is_clear()
     assert FaultSpec(burst_len=4) != CLEAR
-    for spec in (FaultSpec(delay_s=0.01), FaultSpec(jitter_s=0.01), FaultSpec(loss=0.1),
-                 FaultSpec(duplicate=0.1), FaultSpec(reorder=0.1),
-                 FaultSpec(partition=True), FaultSpec(rate_limit_hz=10)):
+    for spec in (
+        FaultSpec(delay_s=0.01),
+        FaultSpec(jitter_s=0.01),
+        FaultSpec(loss=0.1),
+        FaultSpec(duplicate=0.1),
+        FaultSpec(reorder=0.1),
+        FaultSpec(partition=True),
+        FaultSpec(rate_limit_hz=10),
+    ):
         assert not spec.is_clear(), spec
 
 
 # -- loss ------------------------------------------------------------------------------
+
 
 def test_bernoulli_loss_rate():
     q = 0.2
@@ -156,7 +169,7 @@ def test_gilbert_elliott_rate_and_burst_length_and_burstier_than_bernoulli():
     # Bursts are geometric with mean L = 5 and variance (1 - r) / r^2 = 20 (sd 4.47);
     # about n q / L = 4000 bursts, so sigma of the mean = 4.47 / sqrt(4000) = 0.071,
     # 4 sigma = 0.28.
-    sigma_run = math.sqrt((1 - 1 / burst) * burst ** 2 / len(runs))
+    sigma_run = math.sqrt((1 - 1 / burst) * burst**2 / len(runs))
     assert abs(mean_run - burst) <= 4 * sigma_run
     # Bernoulli at the same rate: mean run 1 / (1 - q) = 1.25 frames.
     bern, _ = run(FaultSpec(loss=q), n=n, seed=5)
@@ -176,12 +189,14 @@ def test_gilbert_elliott_burst_len_one_is_anti_bursty():
 
 def test_loss_pattern_does_not_depend_on_other_knobs():
     base, _ = run(FaultSpec(loss=0.2, delay_s=0.05), n=5000, seed=9)
-    more, _ = run(FaultSpec(loss=0.2, delay_s=0.05, jitter_s=0.02, duplicate=0.3,
-                            reorder=0.2), n=5000, seed=9)
+    more, _ = run(
+        FaultSpec(loss=0.2, delay_s=0.05, jitter_s=0.02, duplicate=0.3, reorder=0.2), n=5000, seed=9
+    )
     assert set(frames(base)) == set(frames(more))
 
 
 # -- delay -----------------------------------------------------------------------------
+
 
 def test_delay_distribution():
     delay, jitter = 0.05, 0.01
@@ -230,6 +245,7 @@ def test_jitter_larger_than_delay_is_clipped_at_zero():
 
 # -- duplication -----------------------------------------------------------------------
 
+
 def test_duplicate_fraction():
     p = 0.1
     out, ch = run(FaultSpec(duplicate=p, delay_s=0.01), seed=7)
@@ -257,6 +273,7 @@ def test_duplicates_are_a_fraction_of_delivered_frames():
 
 # -- reordering -----------------------------------------------------------------------
 
+
 def test_reordering_rate():
     p = 0.1
     spec = FaultSpec(delay_s=0.03, reorder=p, reorder_delay_s=0.025)
@@ -283,6 +300,7 @@ def test_no_reordering_without_reorder_even_with_jitter_loss_and_duplicates():
 
 # -- partition ------------------------------------------------------------------------
 
+
 def test_partition_drops_everything_and_clearing_restores_delivery():
     ch = FaultChannel(FaultSpec(delay_s=0.1), seed=0)
     ch.push("in-flight", 0.0)
@@ -301,8 +319,7 @@ def test_partition_drops_everything_and_clearing_restores_delivery():
 
 
 def test_one_way_partition():
-    link = DuplexFaults(LinkFaults.from_dict({"direction": "to_robot", "partition": True}),
-                        seed=1)
+    link = DuplexFaults(LinkFaults.from_dict({"direction": "to_robot", "partition": True}), seed=1)
     assert link.to_robot.push("cmd", 0.0) == 0
     assert link.from_robot.push("state", 0.0) == 1
     assert link.to_robot.pop_due(1.0) == []
@@ -310,6 +327,7 @@ def test_one_way_partition():
 
 
 # -- rate limit -----------------------------------------------------------------------
+
 
 def test_rate_limit_caps_deliveries():
     rate = 30.0
@@ -340,6 +358,7 @@ def test_rate_limit_in_any_one_second_window():
 
 # -- runtime changes --------------------------------------------------------------------
 
+
 def test_set_spec_keeps_in_flight_delivery_times():
     ch = FaultChannel(FaultSpec(delay_s=1.0), seed=0)
     ch.push("old", 0.0)
@@ -365,8 +384,7 @@ def test_set_same_spec_is_a_no_op():
 
 
 def test_duplex_faults_expire_after_for_s():
-    lf = LinkFaults.from_dict({"direction": "both", "delay_s": 0.05, "loss": 0.2,
-                               "for_s": 5})
+    lf = LinkFaults.from_dict({"direction": "both", "delay_s": 0.05, "loss": 0.2, "for_s": 5})
     link = DuplexFaults(seed=4, now_s=10.0)
     link.apply(lf, 10.0)
     assert link.expires_s == 15.0 and link.next_event_s() == 15.0
@@ -380,8 +398,15 @@ def test_duplex_faults_expire_after_for_s():
 
 # -- reproducibility -------------------------------------------------------------------
 
-ALL_KNOBS = FaultSpec(delay_s=0.03, jitter_s=0.01, loss=0.1, burst_len=2.5, duplicate=0.05,
-                      reorder=0.05, rate_limit_hz=90)
+ALL_KNOBS = FaultSpec(
+    delay_s=0.03,
+    jitter_s=0.01,
+    loss=0.1,
+    burst_len=2.5,
+    duplicate=0.05,
+    reorder=0.05,
+    rate_limit_hz=90,
+)
 
 
 def test_same_seed_same_outcome():
@@ -408,31 +433,35 @@ def test_duplex_channels_are_seeded_independently_and_reproducibly():
 
 # -- spec validation and the wire -----------------------------------------------------
 
-@pytest.mark.parametrize("d, key", [
-    ({"delay": 0.05}, "delay"),
-    ({"delay_s": -0.001}, "delay_s"),
-    ({"delay_s": float("nan")}, "delay_s"),
-    ({"delay_s": float("inf")}, "delay_s"),
-    ({"delay_s": "50ms"}, "delay_s"),
-    ({"delay_s": True}, "delay_s"),
-    ({"delay_s": None}, "delay_s"),
-    ({"jitter_s": -1}, "jitter_s"),
-    ({"loss": 1.5}, "loss"),
-    ({"loss": -0.1}, "loss"),
-    ({"loss": False}, "loss"),
-    ({"burst_len": 0.5}, "burst_len"),
-    ({"burst_len": True}, "burst_len"),
-    ({"loss": 1.0, "burst_len": 4}, "loss"),
-    ({"loss": 0.9, "burst_len": 2}, "loss"),
-    ({"duplicate": 2}, "duplicate"),
-    ({"reorder": -0.5}, "reorder"),
-    ({"reorder_delay_s": 0}, "reorder_delay_s"),
-    ({"partition": 1}, "partition"),
-    ({"partition": "yes"}, "partition"),
-    ({"rate_limit_hz": 0}, "rate_limit_hz"),
-    ({"rate_limit_hz": -5}, "rate_limit_hz"),
-    ({"rate_limit_hz": 10 ** 400}, "rate_limit_hz"),
-])
+
+@pytest.mark.parametrize(
+    "d, key",
+    [
+        ({"delay": 0.05}, "delay"),
+        ({"delay_s": -0.001}, "delay_s"),
+        ({"delay_s": float("nan")}, "delay_s"),
+        ({"delay_s": float("inf")}, "delay_s"),
+        ({"delay_s": "50ms"}, "delay_s"),
+        ({"delay_s": True}, "delay_s"),
+        ({"delay_s": None}, "delay_s"),
+        ({"jitter_s": -1}, "jitter_s"),
+        ({"loss": 1.5}, "loss"),
+        ({"loss": -0.1}, "loss"),
+        ({"loss": False}, "loss"),
+        ({"burst_len": 0.5}, "burst_len"),
+        ({"burst_len": True}, "burst_len"),
+        ({"loss": 1.0, "burst_len": 4}, "loss"),
+        ({"loss": 0.9, "burst_len": 2}, "loss"),
+        ({"duplicate": 2}, "duplicate"),
+        ({"reorder": -0.5}, "reorder"),
+        ({"reorder_delay_s": 0}, "reorder_delay_s"),
+        ({"partition": 1}, "partition"),
+        ({"partition": "yes"}, "partition"),
+        ({"rate_limit_hz": 0}, "rate_limit_hz"),
+        ({"rate_limit_hz": -5}, "rate_limit_hz"),
+        ({"rate_limit_hz": 10**400}, "rate_limit_hz"),
+    ],
+)
 def test_spec_validation_names_the_key(d, key):
     with pytest.raises(ConfigError, match="'%s'" % key):
         FaultSpec.from_dict(d)
@@ -448,8 +477,7 @@ def test_spec_from_dict_rejects_non_maps():
 
 
 def test_spec_accepts_ints_and_the_gilbert_elliott_boundary():
-    spec = FaultSpec.from_dict({"delay_s": 1, "loss": 0, "rate_limit_hz": 50,
-                                "burst_len": 3})
+    spec = FaultSpec.from_dict({"delay_s": 1, "loss": 0, "rate_limit_hz": 50, "burst_len": 3})
     assert spec.delay_s == 1.0 and isinstance(spec.delay_s, float)
     assert isinstance(spec.rate_limit_hz, float) and isinstance(spec.burst_len, float)
     FaultSpec(loss=2.0 / 3.0, burst_len=2)  # p = 1 exactly: allowed
@@ -474,13 +502,15 @@ def test_spec_round_trip_and_value_semantics():
         CLEAR.replace(bogus=3)
 
 
-@pytest.mark.parametrize("d", [
-    {"direction": "both", "delay_s": 0.05, "loss": 0.2, "for_s": 5.0},
-    {"direction": "to_robot", "partition": True},
-    {"direction": "from_robot", "rate_limit_hz": 20, "duplicate": 0.5},
-    {"to_robot": {"delay_s": 0.1}, "from_robot": {"loss": 0.3, "burst_len": 4},
-     "for_s": 2},
-])
+@pytest.mark.parametrize(
+    "d",
+    [
+        {"direction": "both", "delay_s": 0.05, "loss": 0.2, "for_s": 5.0},
+        {"direction": "to_robot", "partition": True},
+        {"direction": "from_robot", "rate_limit_hz": 20, "duplicate": 0.5},
+        {"to_robot": {"delay_s": 0.1}, "from_robot": {"loss": 0.3, "burst_len": 4}, "for_s": 2},
+    ],
+)
 def test_link_faults_round_trip(d):
     lf = LinkFaults.from_dict(d)
     again = LinkFaults.from_dict(lf.to_dict())
@@ -504,19 +534,22 @@ def test_link_faults_directions():
     assert set(nested) == {"to_robot", "from_robot"}
 
 
-@pytest.mark.parametrize("d, key", [
-    ({"direction": "sideways"}, "direction"),
-    ({"direction": None}, "direction"),
-    ({"for_s": -1}, "for_s"),
-    ({"for_s": 0}, "for_s"),
-    ({"for_s": "5s"}, "for_s"),
-    ({"until": 3}, "until"),
-    ({"loss": 2}, "loss"),
-    ({"to_robot": {"loss": 2}}, "loss"),
-    ({"to_robot": {"lag": 2}}, "lag"),
-    ({"to_robot": {}, "delay_s": 0.1}, "delay_s"),
-    ({"to_robot": 0.1}, "to_robot"),
-])
+@pytest.mark.parametrize(
+    "d, key",
+    [
+        ({"direction": "sideways"}, "direction"),
+        ({"direction": None}, "direction"),
+        ({"for_s": -1}, "for_s"),
+        ({"for_s": 0}, "for_s"),
+        ({"for_s": "5s"}, "for_s"),
+        ({"until": 3}, "until"),
+        ({"loss": 2}, "loss"),
+        ({"to_robot": {"loss": 2}}, "loss"),
+        ({"to_robot": {"lag": 2}}, "lag"),
+        ({"to_robot": {}, "delay_s": 0.1}, "delay_s"),
+        ({"to_robot": 0.1}, "to_robot"),
+    ],
+)
 def test_link_faults_validation_names_the_key(d, key):
     with pytest.raises(ConfigError, match="'%s'" % key):
         LinkFaults.from_dict(d)

@@ -165,23 +165,26 @@ def test_apply_fault_nested_form():
     assert coord.receive(0.05) == []
 
 
-@pytest.mark.parametrize("spec", [
-    {"loss": 1.5},
-    {"loss": -0.1},
-    {"delay_s": -1.0},
-    {"delay_s": "50ms"},
-    {"delay_s": True},
-    {"partition": "yes"},
-    {"direction": "sideways", "delay_s": 0.1},
-    {"bogus": 1},
-    {"for_s": 0.0, "delay_s": 0.1},
-    {"for_s": -1.0},
-    {"to_robot": {"loss": 2.0}},
-    {"to_robot": {}, "delay_s": 0.1},
-    {"to_robot": 3},
-    {"delay_s": float("nan")},
-    [("delay_s", 0.1)],
-])
+@pytest.mark.parametrize(
+    "spec",
+    [
+        {"loss": 1.5},
+        {"loss": -0.1},
+        {"delay_s": -1.0},
+        {"delay_s": "50ms"},
+        {"delay_s": True},
+        {"partition": "yes"},
+        {"direction": "sideways", "delay_s": 0.1},
+        {"bogus": 1},
+        {"for_s": 0.0, "delay_s": 0.1},
+        {"for_s": -1.0},
+        {"to_robot": {"loss": 2.0}},
+        {"to_robot": {}, "delay_s": 0.1},
+        {"to_robot": 3},
+        {"delay_s": float("nan")},
+        [("delay_s", 0.1)],
+    ],
+)
 def test_invalid_fault_map_raises_and_keeps_old_faults(spec):
     link, coord, _inner = make()
     link.apply_fault({"direction": "from_robot", "partition": True}, 0.0)
@@ -239,8 +242,7 @@ def test_stats_counts_both_directions():
     stats = link.stats()
     assert set(stats) == {"to_robot", "from_robot"}
     for d in stats.values():
-        assert d == {"sent": 0, "delivered": 0, "dropped": 0, "duplicated": 0,
-                     "reordered": 0}
+        assert d == {"sent": 0, "delivered": 0, "dropped": 0, "duplicated": 0, "reordered": 0}
     link.apply_fault({"direction": "to_robot", "delay_s": 0.1}, 0.0)
     for _ in range(3):
         link.send(STATE, b"s", 0.0)

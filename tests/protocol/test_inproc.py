@@ -15,7 +15,13 @@ def bus():
 
 def test_channel_constants():
     assert (STATE, CMD, INFO, FAULT, TRUTH, STATUS) == (
-        "state", "cmd", "info", "fault", "truth", "status")
+        "state",
+        "cmd",
+        "info",
+        "fault",
+        "truth",
+        "status",
+    )
     assert link.AGENT_OUT == (STATE, TRUTH)
     assert link.AGENT_IN == (CMD, FAULT)
     assert not set(link.AGENT_OUT) & set(link.AGENT_IN)
@@ -34,8 +40,7 @@ def test_agent_to_coordinator_in_order(bus):
     a1.send(STATE, b"s1", 0.0)
     a2.send(STATE, b"s2", 0.0)
     a1.send(TRUTH, b"t1", 0.0)
-    assert coord.receive(0.0) == [("r1", STATE, b"s1"), ("r2", STATE, b"s2"),
-                                  ("r1", TRUTH, b"t1")]
+    assert coord.receive(0.0) == [("r1", STATE, b"s1"), ("r2", STATE, b"s2"), ("r1", TRUTH, b"t1")]
     assert coord.receive(0.0) == []  # drained
 
 
@@ -170,7 +175,7 @@ def test_payloads_pass_unchanged(bus):
     coord = bus.coordinator_link()
     payload = bytes(range(256))
     coord.send("r1", CMD, payload, 0.0)
-    (channel, got), = a.receive(0.0)
+    ((channel, got),) = a.receive(0.0)
     assert got is payload
     a.send(STATE, payload, 0.0)
     assert coord.receive(0.0)[0][2] is payload

@@ -6,8 +6,23 @@ from protocol import keys
 from protocol.errors import InvalidIdError
 
 GOOD_IDS = ["r1", "a", "A_b-9", "x" * 32, "0", "-", "_", "robot-01_B"]
-BAD_IDS = ["", "x" * 33, "a/b", "*", "**", "r 1", "r1\n", "\u00e9t\u00e9", "r\u0661",
-           "$*", "a.b", None, 1, b"r1", ["r1"]]
+BAD_IDS = [
+    "",
+    "x" * 33,
+    "a/b",
+    "*",
+    "**",
+    "r 1",
+    "r1\n",
+    "\u00e9t\u00e9",
+    "r\u0661",
+    "$*",
+    "a.b",
+    None,
+    1,
+    b"r1",
+    ["r1"],
+]
 
 
 @pytest.mark.parametrize("good", GOOD_IDS)
@@ -33,10 +48,17 @@ def test_default_cluster_is_a_valid_id():
     assert keys.validate_id(keys.DEFAULT_CLUSTER, "cluster id") == "demo"
 
 
-@pytest.mark.parametrize("builder, channel", [
-    (keys.state_key, "state"), (keys.cmd_key, "cmd"), (keys.alive_key, "alive"),
-    (keys.info_key, "info"), (keys.fault_key, "fault"), (keys.truth_key, "truth"),
-])
+@pytest.mark.parametrize(
+    "builder, channel",
+    [
+        (keys.state_key, "state"),
+        (keys.cmd_key, "cmd"),
+        (keys.alive_key, "alive"),
+        (keys.info_key, "info"),
+        (keys.fault_key, "fault"),
+        (keys.truth_key, "truth"),
+    ],
+)
 def test_robot_key_builders_follow_the_layout(builder, channel):
     key = builder("demo", "r1")
     assert key == "cs/demo/robot/r1/" + channel
@@ -69,9 +91,12 @@ def test_builders_reject_bad_robot_ids(bad):
 
 @pytest.mark.parametrize("bad", BAD_IDS)
 def test_builders_reject_bad_cluster_ids(bad):
-    for build in (lambda: keys.cmd_key(bad, "r1"), lambda: keys.status_key(bad),
-                  lambda: keys.coordinator_alive_key(bad),
-                  lambda: keys.robot_wildcard(bad, "state")):
+    for build in (
+        lambda: keys.cmd_key(bad, "r1"),
+        lambda: keys.status_key(bad),
+        lambda: keys.coordinator_alive_key(bad),
+        lambda: keys.robot_wildcard(bad, "state"),
+    ):
         with pytest.raises(InvalidIdError, match="cluster id"):
             build()
 
@@ -84,23 +109,36 @@ def test_unknown_channel_is_a_value_error(channel):
         keys.robot_wildcard("demo", channel)
 
 
-@pytest.mark.parametrize("key", [
-    "", "cs", "cs/demo/status", "cs/demo/coordinator/alive", "cs/demo/robot/r1",
-    "cs/demo/robot/r1/state/extra", "xx/demo/robot/r1/state", "cs/demo/robots/r1/state",
-    "/cs/demo/robot/r1/state", "cs/demo/robot/r1/state/",
-])
+@pytest.mark.parametrize(
+    "key",
+    [
+        "",
+        "cs",
+        "cs/demo/status",
+        "cs/demo/coordinator/alive",
+        "cs/demo/robot/r1",
+        "cs/demo/robot/r1/state/extra",
+        "xx/demo/robot/r1/state",
+        "cs/demo/robots/r1/state",
+        "/cs/demo/robot/r1/state",
+        "cs/demo/robot/r1/state/",
+    ],
+)
 def test_parse_rejects_keys_of_another_layout(key):
     with pytest.raises(ValueError, match="not a robot key"):
         keys.parse_robot_key(key)
 
 
-@pytest.mark.parametrize("key, what", [
-    ("cs/demo/robot/*/state", "robot id"),
-    ("cs/demo/robot//state", "robot id"),
-    ("cs/demo/robot/r 1/state", "robot id"),
-    ("cs/*/robot/r1/state", "cluster id"),
-    ("cs/d\u00e9mo/robot/r1/state", "cluster id"),
-])
+@pytest.mark.parametrize(
+    "key, what",
+    [
+        ("cs/demo/robot/*/state", "robot id"),
+        ("cs/demo/robot//state", "robot id"),
+        ("cs/demo/robot/r 1/state", "robot id"),
+        ("cs/*/robot/r1/state", "cluster id"),
+        ("cs/d\u00e9mo/robot/r1/state", "cluster id"),
+    ],
+)
 def test_parse_rejects_bad_ids(key, what):
     with pytest.raises(InvalidIdError, match=what):
         keys.parse_robot_key(key)

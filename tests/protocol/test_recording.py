@@ -611,5 +611,9 @@ def test_records_are_counted_per_topic(tmp_path):
         rec.frame(1.2, None, STATUS, codec.encode(STATUS_MSG))
         rec.frame(1.3, "r1", STATE, b"junk")
         rec.event(1.4, "alive", {"alive": True})
-    assert rec.topics == {"cs/demo/robot/r1/state": 2, "cs/demo/status": 1,
-                          "cs/demo/rejected": 1, "cs/demo/events": 1}
+    assert rec.topics == {
+        "cs/demo/robot/r1/state": 2,
+        "cs/demo/status": 1,
+        "cs/demo/rejected": 1,
+        "cs/demo/events": 1,
+    }

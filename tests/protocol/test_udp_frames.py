@@ -11,8 +11,10 @@ OTHER_KEY = bytes(reversed(range(KEY_BYTES)))
 
 
 def pair(key=KEY, robot_id="r1"):
-    return (FrameAuth(key, ROBOT, robot_id, first_seq=1000),
-            FrameAuth(key, GATEWAY, robot_id, first_seq=5000))
+    return (
+        FrameAuth(key, ROBOT, robot_id, first_seq=1000),
+        FrameAuth(key, GATEWAY, robot_id, first_seq=5000),
+    )
 
 
 def reason(auth, datagram):

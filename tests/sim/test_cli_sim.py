@@ -16,9 +16,14 @@ SCENARIO = str(ROOT / "scenarios" / "line-pd.toml")
 
 def cluster(*argv, timeout_s=120):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "clusterspace", "--log-level", "ERROR", *argv],
-                          capture_output=True, text=True, timeout=timeout_s, cwd=str(ROOT),
-                          env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "clusterspace", "--log-level", "ERROR", *argv],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        cwd=str(ROOT),
+        env=env,
+    )
 
 
 def test_sim_run_help_documents_every_option(capsys):
@@ -33,8 +38,18 @@ def test_sim_run_help_documents_every_option(capsys):
 
 
 def test_json_output_is_one_object_with_the_scenario_metrics(tmp_path):
-    proc = cluster("sim", "run", SCENARIO, "--json", "--seed", "5", "--set", "duration_s=4",
-                   "--plot", str(tmp_path / "fig"))
+    proc = cluster(
+        "sim",
+        "run",
+        SCENARIO,
+        "--json",
+        "--seed",
+        "5",
+        "--set",
+        "duration_s=4",
+        "--plot",
+        str(tmp_path / "fig"),
+    )
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads(proc.stdout)  # nothing but the JSON on stdout
     assert metrics["scenario"] == "line-pd" and metrics["seed"] == 5
@@ -56,8 +71,12 @@ def test_table_output_and_recording(tmp_path):
     kinds = {m.kind for m in messages}
     assert {"state", "cmd", "status"} <= kinds
     topics = {m.topic for m in messages}
-    assert {"cs/sim/robot/r1/state", "cs/sim/robot/r1/truth", "cs/sim/robot/r2/cmd",
-            "cs/sim/status"} <= topics
+    assert {
+        "cs/sim/robot/r1/state",
+        "cs/sim/robot/r1/truth",
+        "cs/sim/robot/r2/cmd",
+        "cs/sim/status",
+    } <= topics
     states = [m for m in messages if m.topic == "cs/sim/robot/r1/state"]
     assert 70 <= len(states) <= 90  # 40 Hz for 2 s
     assert all(a.t_s <= b.t_s for a, b in zip(states, states[1:]))

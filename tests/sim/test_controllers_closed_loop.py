@@ -26,13 +26,27 @@ LENGTH_TOL_M, ANGLE_TOL_RAD = 0.02, 0.03
 def reference_spec(kind, cluster_kind):
     shape = SHAPES[cluster_kind]
     if kind == "line":
-        return {"kind": "line", "origin_m": [0.0, 0.0], "velocity_mps": [0.0, 0.1],
-                "heading_rad": "path", "shape": shape}
+        return {
+            "kind": "line",
+            "origin_m": [0.0, 0.0],
+            "velocity_mps": [0.0, 0.1],
+            "heading_rad": "path",
+            "shape": shape,
+        }
     if kind == "sinusoid":
-        return {"kind": "sinusoid", "amplitude_m": [0.5, 1.0], "angular_rate_radps": [0.1, 0.05],
-                "shape": shape}
-    return {"kind": "circle", "center_m": [0.0, 0.0], "radius_m": 1.0,
-            "angular_rate_radps": 0.08, "shape": shape}
+        return {
+            "kind": "sinusoid",
+            "amplitude_m": [0.5, 1.0],
+            "angular_rate_radps": [0.1, 0.05],
+            "shape": shape,
+        }
+    return {
+        "kind": "circle",
+        "center_m": [0.0, 0.0],
+        "radius_m": 1.0,
+        "angular_rate_radps": 0.08,
+        "shape": shape,
+    }
 
 
 def scenario(controller, cluster_kind, reference, pushed, duration_s=20.0):
@@ -43,10 +57,16 @@ def scenario(controller, cluster_kind, reference, pushed, duration_s=20.0):
     offset = np.r_[0.1, -0.08, 0.1, np.zeros(cluster.n_pose - 3)]
     c0 = np.concatenate([c_d + offset, np.full(n, c_d[2])])
     poses = cluster.inverse(c0).reshape(n, 3)
-    data = {"duration_s": duration_s, "seed": 1, "cluster": {"kind": cluster_kind},
-            "robots": [{"id": "r%d" % (i + 1), "pose": [float(v) for v in p]}
-                       for i, p in enumerate(poses)],
-            "controller": {"kind": controller}, "reference": spec}
+    data = {
+        "duration_s": duration_s,
+        "seed": 1,
+        "cluster": {"kind": cluster_kind},
+        "robots": [
+            {"id": "r%d" % (i + 1), "pose": [float(v) for v in p]} for i, p in enumerate(poses)
+        ],
+        "controller": {"kind": controller},
+        "reference": spec,
+    }
     if pushed:
         data["disturbances"] = [{"robot": "r2", "start_s": 5.0, "end_s": 7.0, "force_n": -1.0}]
     return parse_scenario(data)

@@ -8,9 +8,12 @@ from sim.scenario import load_scenario
 
 
 def partitioned_run(mode):
-    overrides = ["duration_s=22", "disturbances=[]", "cluster.degraded_mode=%s" % mode,
-                 'faults=[{robot="r2", start_s=12.0, end_s=15.0, partition=true, '
-                 'direction="both"}]']
+    overrides = [
+        "duration_s=22",
+        "disturbances=[]",
+        "cluster.degraded_mode=%s" % mode,
+        'faults=[{robot="r2", start_s=12.0, end_s=15.0, partition=true, direction="both"}]',
+    ]
     return run_scenario(load_scenario("scenarios/line-pd.toml", overrides=overrides, seed=1))
 
 
@@ -34,8 +37,7 @@ def test_torque_actuation_never_degrades():
     """Under torque actuation no command travels to the agents, so their watchdogs stay
     tripped: that must not count as "commands do not reach it" (it made every torque run
     of `make report` degraded, with zero torques)."""
-    scenario = load_scenario("scenarios/thesis/sinusoid-smc-two.toml",
-                             overrides=["duration_s=5"])
+    scenario = load_scenario("scenarios/thesis/sinusoid-smc-two.toml", overrides=["duration_s=5"])
     trace = run_scenario(scenario).trace
     assert set(trace.mode) == {"running"}
 
@@ -43,9 +45,11 @@ def test_torque_actuation_never_degrades():
 def test_the_first_commands_on_their_way_do_not_degrade_the_start():
     """With 200 ms each way the first states still carry the watchdog flag (no command has
     arrived yet): the cluster runs from the start instead of dropping to degraded."""
-    overrides = ["duration_s=3", "disturbances=[]",
-                 'faults=[{robot="r1", start_s=0.0, end_s=3.0, delay_s=0.2, direction="both"},'
-                 ' {robot="r2", start_s=0.0, end_s=3.0, delay_s=0.2, direction="both"}]']
-    trace = run_scenario(load_scenario("scenarios/line-pd.toml", overrides=overrides,
-                                       seed=1)).trace
+    overrides = [
+        "duration_s=3",
+        "disturbances=[]",
+        'faults=[{robot="r1", start_s=0.0, end_s=3.0, delay_s=0.2, direction="both"},'
+        ' {robot="r2", start_s=0.0, end_s=3.0, delay_s=0.2, direction="both"}]',
+    ]
+    trace = run_scenario(load_scenario("scenarios/line-pd.toml", overrides=overrides, seed=1)).trace
     assert "degraded" not in trace.mode

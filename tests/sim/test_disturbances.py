@@ -40,8 +40,11 @@ def braked_balance_speed(p, wheel_load_nm):
     friction = p.friction_nm + p.rolling_resistance_nm
 
     def residual(w):
-        return (p.brake_damping_nms * w + friction * math.tanh(w / p.friction_smoothing_radps)
-                - wheel_load_nm)
+        return (
+            p.brake_damping_nms * w
+            + friction * math.tanh(w / p.friction_smoothing_radps)
+            - wheel_load_nm
+        )
 
     return brentq(residual, 0.0, 100.0, xtol=1e-14)
 
@@ -90,10 +93,16 @@ def test_world_force_acts_through_its_component_along_the_heading():
     along the heading acts like the same body-frame force."""
     q0 = 2.2
     p = rigid()
-    across = RobotPlant(p, pose=(0.0, 0.0, q0), disturbances=[
-        push(0.0, 0.5, force_world_n=(-3.0 * math.sin(q0), 3.0 * math.cos(q0)))])
-    along = RobotPlant(p, pose=(0.0, 0.0, q0), disturbances=[
-        push(0.0, 0.5, force_world_n=(3.0 * math.cos(q0), 3.0 * math.sin(q0)))])
+    across = RobotPlant(
+        p,
+        pose=(0.0, 0.0, q0),
+        disturbances=[push(0.0, 0.5, force_world_n=(-3.0 * math.sin(q0), 3.0 * math.cos(q0)))],
+    )
+    along = RobotPlant(
+        p,
+        pose=(0.0, 0.0, q0),
+        disturbances=[push(0.0, 0.5, force_world_n=(3.0 * math.cos(q0), 3.0 * math.sin(q0)))],
+    )
     body = RobotPlant(p, pose=(0.0, 0.0, q0), disturbances=[push(0.0, 0.5, force_n=3.0)])
     for plant in (across, along, body):
         run_to(plant, 0.4)
@@ -203,8 +212,11 @@ def test_fast_path_and_general_step_agree_across_windows(backlash_deg):
     """advance_to in large jumps (its fast path stops before each window edge) and step()
     one at a time give the same trajectory through pushes and a hold."""
     p = PlantParams(backlash_rad=backlash_deg * DEG, com_offset_m=0.02)
-    windows = [push(0.1, 0.35, force_n=2.0, torque_nm=0.05),
-               push(0.2, 0.3, force_world_n=(0.5, -1.0)), hold(0.4, 0.55)]
+    windows = [
+        push(0.1, 0.35, force_n=2.0, torque_nm=0.05),
+        push(0.2, 0.3, force_world_n=(0.5, -1.0)),
+        hold(0.4, 0.55),
+    ]
     jumps, steps = RobotPlant(p, disturbances=windows), RobotPlant(p, disturbances=windows)
     for plant in (jumps, steps):
         plant.set_duty(70.0, 40.0)
@@ -220,8 +232,15 @@ def test_fast_path_and_general_step_agree_across_windows(backlash_deg):
 def test_window_properties():
     """external is the plant_rhs 4-tuple; hold tells the kinds apart; numbers become floats."""
     d = Disturbance.from_mapping(
-        {"robot": "r1", "start_s": 1, "end_s": 2, "force_n": 0.5, "force_world_n": [1, -2],
-         "torque_nm": 0.1})
+        {
+            "robot": "r1",
+            "start_s": 1,
+            "end_s": 2,
+            "force_n": 0.5,
+            "force_world_n": [1, -2],
+            "torque_nm": 0.1,
+        }
+    )
     assert d.external == (0.5, 1.0, -2.0, 0.1)
     assert not d.hold and d.kind == "force"
     assert isinstance(d.start_s, float) and isinstance(d.force_world_n[0], float)

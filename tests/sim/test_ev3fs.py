@@ -19,8 +19,9 @@ def test_the_ev3dev_backend_drives_the_simulated_robot(tmp_path):
         assert abs(reading.left_radps - 0.6 * 16.0) < 2.0  # ~60 % of the loaded top speed
         assert robot.plant.pose[0] > 0.02  # the body moved forward (+x)
         # encoder counts are whole degrees of the plant's encoder
-        assert math.isclose(reading.left_rad, round(math.degrees(reading.left_rad)) *
-                            math.pi / 180.0, abs_tol=1e-12)
+        assert math.isclose(
+            reading.left_rad, round(math.degrees(reading.left_rad)) * math.pi / 180.0, abs_tol=1e-12
+        )
         backend.stop()  # duty 0 + command stop: the simulated motors brake
         for k in range(101, 201):
             robot.step(100.0 + 0.01 * k)

@@ -62,8 +62,12 @@ def drive(plant, duty, duration_s, sample=None):
 def record(plant, duty, duration_s):
     """Like :func:`drive`, returning (state, contact, encoders) copies after each step."""
     out = []
-    drive(plant, duty, duration_s,
-          lambda pl: out.append((list(pl.x), tuple(pl.contact), pl.encoders())))
+    drive(
+        plant,
+        duty,
+        duration_s,
+        lambda pl: out.append((list(pl.x), tuple(pl.contact), pl.encoders())),
+    )
     return out
 
 
@@ -334,7 +338,9 @@ def test_negligible_rotor_inertia_gives_the_reduced_model_directly():
     """With a tiny motor time constant (rotor inertia ~1e-5 of the body's) the body
     accelerations equal robot_accelerations for the bare motor torques."""
     p = PlantParams(
-        com_offset_m=0.02, time_constant_s=1e-8, brake_time_constant_s=1e-9,
+        com_offset_m=0.02,
+        time_constant_s=1e-8,
+        brake_time_constant_s=1e-9,
         rolling_resistance_nm=0.0,
     )
     assert p.rotor_inertia_kgm2 < 1e-5 * forward_inertia(p)
@@ -388,8 +394,9 @@ def test_pose_is_arc_integration_of_wheel_angles():
     plant, s = turning_run(p)
     x, y, q = s[0, :3]
     for k in range(1, len(s)):
-        ds, dq = arc_step(s[k, 5] - s[k - 1, 5], s[k, 6] - s[k - 1, 6],
-                          p.wheel_radius_m, p.wheel_separation_m)
+        ds, dq = arc_step(
+            s[k, 5] - s[k - 1, 5], s[k, 6] - s[k - 1, 6], p.wheel_radius_m, p.wheel_separation_m
+        )
         x, y, q = integrate_arc(x, y, q, ds, dq)
     assert math.hypot(plant.pose[0] - s[0, 0], plant.pose[1] - s[0, 1]) > 0.1
     assert (x, y) == pytest.approx(plant.pose[:2], abs=1e-6)
@@ -459,15 +466,16 @@ def free_flight_time(p, speed):
 
     def rhs(t, y):
         wm, ww, _ = y
-        dwm = (-0.3 * p.stall_torque_nm - p.damping_nms * wm - p.friction_nm * math.tanh(wm / s))
+        dwm = -0.3 * p.stall_torque_nm - p.damping_nms * wm - p.friction_nm * math.tanh(wm / s)
         return [dwm / jm, -p.rolling_resistance_nm / forward_inertia(p), wm - ww]
 
     def closed(t, y):
         return y[2] + 0.5 * p.backlash_rad
 
     closed.terminal = True
-    sol = solve_ivp(rhs, (0.0, 1.0), [speed, speed, 0.5 * p.backlash_rad], events=closed,
-                    rtol=1e-10, atol=1e-12)
+    sol = solve_ivp(
+        rhs, (0.0, 1.0), [speed, speed, 0.5 * p.backlash_rad], events=closed, rtol=1e-10, atol=1e-12
+    )
     return sol.t_events[0][0]
 
 
@@ -759,7 +767,8 @@ def test_slip_on_one_wheel_turns_toward_it():
     v, w = plant.twist
     assert v > 0.0 and w > 0.0
     assert w == pytest.approx(
-        plant.params.wheel_radius_m * (plant.x[4] - 0.9 * plant.x[3]) / 0.118, rel=1e-12)
+        plant.params.wheel_radius_m * (plant.x[4] - 0.9 * plant.x[3]) / 0.118, rel=1e-12
+    )
 
 
 # -- 9. heterogeneous motors ------------------------------------------------------------------
@@ -836,8 +845,14 @@ def test_boundary_values_are_accepted():
     """Zero is allowed where the bound is >= 0 (friction, play, resolutions, slip, com offset
     of either sign)."""
     p = PlantParams(
-        friction_nm=0.0, rolling_resistance_nm=0.0, backlash_rad=0.0, encoder_resolution_rad=0.0,
-        speed_resolution_radps=0.0, left_slip=0.0, right_slip=0.49, com_offset_m=-0.05,
+        friction_nm=0.0,
+        rolling_resistance_nm=0.0,
+        backlash_rad=0.0,
+        encoder_resolution_rad=0.0,
+        speed_resolution_radps=0.0,
+        left_slip=0.0,
+        right_slip=0.49,
+        com_offset_m=-0.05,
         duty_resolution_pct=0.0,
     )
     plant = RobotPlant(p)

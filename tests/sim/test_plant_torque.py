@@ -40,8 +40,14 @@ def test_torque_actuation_integrates_like_solve_ivp_and_ignores_duty():
     plant.set_duty(-100.0, 100.0)  # recorded, moves nothing
     plant.advance_to(1.0)
     x0 = [0.1, -0.2, 0.3] + [0.0] * (NX - 3)
-    sol = solve_ivp(lambda t, x: torque_rhs(t, x, (0.02, 0.03), p), (0.0, 1.0), x0,
-                    method="DOP853", rtol=1e-11, atol=1e-12)
+    sol = solve_ivp(
+        lambda t, x: torque_rhs(t, x, (0.02, 0.03), p),
+        (0.0, 1.0),
+        x0,
+        method="DOP853",
+        rtol=1e-11,
+        atol=1e-12,
+    )
     np.testing.assert_allclose(plant.x, sol.y[:, -1], atol=1e-9)
     v, w = plant.twist
     assert v > 0.0 and w > 0.0  # more torque on the right wheel turns left (REP-103)

@@ -19,11 +19,18 @@ LINE = {
     "duration_s": 12.0,
     "seed": 7,
     "cluster": {"kind": "two", "control_period_s": 0.025},
-    "robots": [{"id": "r1", "pose": [0.2, 0.0, HALF_PI]},
-               {"id": "r2", "pose": [0.0, 0.0, HALF_PI]}],
+    "robots": [
+        {"id": "r1", "pose": [0.2, 0.0, HALF_PI]},
+        {"id": "r2", "pose": [0.0, 0.0, HALF_PI]},
+    ],
     "controller": {"kind": "pd"},
-    "reference": {"kind": "line", "origin": [0.3, 0.0], "velocity_mps": [0.0, 0.1],
-                  "heading_rad": HALF_PI, "shape": [0.25]},
+    "reference": {
+        "kind": "line",
+        "origin": [0.3, 0.0],
+        "velocity_mps": [0.0, 0.1],
+        "heading_rad": HALF_PI,
+        "shape": [0.25],
+    },
 }
 
 #: wall-clock fields: the only ones allowed to differ between two runs of one scenario
@@ -50,16 +57,40 @@ def noisy_line():
     data = copy.deepcopy(LINE)
     for robot in data["robots"]:
         robot["speed_noise_radps"] = 0.3
-    data["faults"] = [{"robot": "r2", "start_s": 2.0, "end_s": 6.0, "loss": 0.3,
-                       "delay_s": 0.03, "jitter_s": 0.01, "direction": "both"}]
+    data["faults"] = [
+        {
+            "robot": "r2",
+            "start_s": 2.0,
+            "end_s": 6.0,
+            "loss": 0.3,
+            "delay_s": 0.03,
+            "jitter_s": 0.01,
+            "direction": "both",
+        }
+    ]
     return data
 
 
 # -- the JSON summary -----------------------------------------------------------------------
 REQUIRED_KEYS = (
-    "scenario", "controller", "cluster", "duration_s", "seed", "wall_time_s", "realtime_factor",
-    "states", "rms_error", "max_abs_error", "final_error", "settling_time_s", "max_abs_control",
-    "control_energy", "watchdog_trips", "saturated_fraction", "odometry_drift_m", "network",
+    "scenario",
+    "controller",
+    "cluster",
+    "duration_s",
+    "seed",
+    "wall_time_s",
+    "realtime_factor",
+    "states",
+    "rms_error",
+    "max_abs_error",
+    "final_error",
+    "settling_time_s",
+    "max_abs_control",
+    "control_energy",
+    "watchdog_trips",
+    "saturated_fraction",
+    "odometry_drift_m",
+    "network",
 )
 
 
@@ -105,11 +136,17 @@ def test_the_pd_cluster_converges_on_simulated_ev3_robots():
     assert m["network"]["sent"] == m["network"]["delivered"]
 
 
-@pytest.mark.parametrize("kind,poses,shape", [
-    ("three", [[0.0, 0.3, 0.0], [-0.2, 0.0, 0.0], [0.2, -0.05, 0.0]], [0.9, 0.35, 0.4]),
-    ("n", [[0.0, 0.0, HALF_PI], [0.3, 0.0, HALF_PI], [0.6, 0.05, HALF_PI], [0.9, 0.0, HALF_PI]],
-     None),
-])
+@pytest.mark.parametrize(
+    "kind,poses,shape",
+    [
+        ("three", [[0.0, 0.3, 0.0], [-0.2, 0.0, 0.0], [0.2, -0.05, 0.0]], [0.9, 0.35, 0.4]),
+        (
+            "n",
+            [[0.0, 0.0, HALF_PI], [0.3, 0.0, HALF_PI], [0.6, 0.05, HALF_PI], [0.9, 0.0, HALF_PI]],
+            None,
+        ),
+    ],
+)
 def test_three_and_n_robot_clusters_run_and_converge(kind, poses, shape):
     from coordinator.cluster import make_cluster_for
 
@@ -154,8 +191,16 @@ def test_a_different_seed_changes_only_the_noisy_parts():
 def test_scenario_faults_show_up_in_the_network_counters():
     clean = run(duration_s=6.0).metrics["network"]
     assert clean["dropped"] == 0
-    faults = [{"robot": "r2", "start_s": 1.0, "end_s": 4.0, "loss": 0.5, "duplicate": 0.2,
-               "direction": "both"}]
+    faults = [
+        {
+            "robot": "r2",
+            "start_s": 1.0,
+            "end_s": 4.0,
+            "loss": 0.5,
+            "duplicate": 0.2,
+            "direction": "both",
+        }
+    ]
     lossy = run(duration_s=6.0, faults=faults).metrics["network"]
     # r2 exchanges 40 states and 40 commands per second: 240 frames in the window
     assert 80 < lossy["dropped"] < 160

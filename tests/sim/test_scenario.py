@@ -15,10 +15,17 @@ HALF_PI = math.pi / 2
 
 BASE = {
     "duration_s": 5.0,
-    "robots": [{"id": "r1", "pose": [0.2, 0.0, HALF_PI]},
-               {"id": "r2", "pose": [0.0, 0.0, HALF_PI]}],
-    "reference": {"kind": "line", "origin": [0.3, 0.0], "velocity_mps": [0.0, 0.1],
-                  "heading_rad": HALF_PI, "shape": [0.25]},
+    "robots": [
+        {"id": "r1", "pose": [0.2, 0.0, HALF_PI]},
+        {"id": "r2", "pose": [0.0, 0.0, HALF_PI]},
+    ],
+    "reference": {
+        "kind": "line",
+        "origin": [0.3, 0.0],
+        "velocity_mps": [0.0, 0.1],
+        "heading_rad": HALF_PI,
+        "shape": [0.25],
+    },
 }
 
 
@@ -48,8 +55,13 @@ def test_the_documented_example_and_the_shipped_scenarios_load(tmp_path):
     assert sc.robots[1].plant.right_torque_scale == 0.9
     assert sc.robots[0].plant.backlash_rad == pytest.approx(0.05236)  # from [plant]
     assert sc.reference["origin_m"] == [0.3, 0.0]  # the documented spelling maps to origin_m
-    assert sc.faults[0].faults == {"loss": 0.2, "delay_s": 0.05, "jitter_s": 0.01,
-                                   "direction": "both", "for_s": 3.0}
+    assert sc.faults[0].faults == {
+        "loss": 0.2,
+        "delay_s": 0.05,
+        "jitter_s": 0.01,
+        "direction": "both",
+        "for_s": 3.0,
+    }
     assert sc.disturbances[0].force_n == 0.3
     for path in sorted((ROOT / "scenarios").rglob("*.toml")):
         load_scenario(str(path))
@@ -62,46 +74,60 @@ def test_defaults():
     assert sc.disturbances == () and sc.faults == ()
 
 
-@pytest.mark.parametrize("change,named", [
-    ((("durations",), 1.0), "durations"),
-    ((("cluster",), {"kind": "two", "period": 0.1}), "period"),
-    ((("robots", 1, "spped_noise_radps"), 0.1), "spped_noise_radps"),
-    ((("plant",), {"mas_kg": 1.0}), "mas_kg"),
-    ((("agent",), {"pid_kq": 1.0}), "pid_kq"),
-    ((("agent",), {"robot_id": "x"}), "robot_id"),  # the runner owns it
-    ((("reference", "velocity"), [0, 1]), "velocity"),
-    ((("controller",), {"kind": "pd", "kq": [1, 1, 1, 1]}), "kq"),
-    ((("disturbances",), [{"robot": "r1", "start_s": 1, "end_s": 2, "forse_n": 1}]), "forse_n"),
-    ((("faults",), [{"robot": "r1", "start_s": 1, "end_s": 2, "los": 0.5}]), "los"),
-])
+@pytest.mark.parametrize(
+    "change,named",
+    [
+        ((("durations",), 1.0), "durations"),
+        ((("cluster",), {"kind": "two", "period": 0.1}), "period"),
+        ((("robots", 1, "spped_noise_radps"), 0.1), "spped_noise_radps"),
+        ((("plant",), {"mas_kg": 1.0}), "mas_kg"),
+        ((("agent",), {"pid_kq": 1.0}), "pid_kq"),
+        ((("agent",), {"robot_id": "x"}), "robot_id"),  # the runner owns it
+        ((("reference", "velocity"), [0, 1]), "velocity"),
+        ((("controller",), {"kind": "pd", "kq": [1, 1, 1, 1]}), "kq"),
+        ((("disturbances",), [{"robot": "r1", "start_s": 1, "end_s": 2, "forse_n": 1}]), "forse_n"),
+        ((("faults",), [{"robot": "r1", "start_s": 1, "end_s": 2, "los": 0.5}]), "los"),
+    ],
+)
 def test_unknown_keys_are_errors_naming_the_key(change, named):
     with pytest.raises(ConfigError, match=named):
         parse_scenario(with_changes(change))
 
 
-@pytest.mark.parametrize("change,named", [
-    ((("duration_s",), -1.0), "duration_s"),
-    ((("seed",), -3), "seed"),
-    ((("seed",), True), "seed"),
-    ((("cluster",), {"kind": "four"}), "kind"),
-    ((("cluster",), {"kind": "three"}), "exactly 3 robots"),
-    ((("reference", "shape"), [0.25, 0.1]), r"\[reference\]"),
-    ((("controller",), {"kind": "mpcc"}), "mpcc"),
-    ((("controller",), {"kp": [1.0, 1.0]}), r"\[controller\]"),
-    ((("robots", 0, "pose"), [0.0, 0.0]), r"robots\[0\].pose"),
-    ((("robots", 0, "mass_kg"), -1.0), "mass_kg"),
-    ((("robots", 1, "id"), "r1"), "unique"),
-    ((("robots", 1, "id"), "bad id!"), r"robots\[1\].id"),
-    ((("robots",), [{"id": "r1", "pose": [0, 0, 0]}]), "at least two"),
-    ((("agent",), {"pid_kp": -1.0}), "pid_kp"),
-    ((("disturbances",), [{"robot": "r9", "start_s": 1, "end_s": 2}]), "r9"),
-    ((("disturbances",), [{"robot": "r1", "start_s": 3, "end_s": 2}]), "start_s"),
-    ((("faults",), [{"robot": "r1", "start_s": 1, "end_s": 2, "loss": 1.5}]), "loss"),
-    ((("faults",), [{"robot": "r1", "start_s": 1, "end_s": 2, "for_s": 1}]), "for_s"),
-    ((("faults",), [{"robot": "r1", "start_s": 1}]), "end_s"),
-    ((("faults",), [{"robot": "r1", "start_s": 1, "end_s": 3, "loss": 0.1},
-                    {"robot": "r1", "start_s": 2, "end_s": 4, "loss": 0.2}]), "overlap"),
-])
+@pytest.mark.parametrize(
+    "change,named",
+    [
+        ((("duration_s",), -1.0), "duration_s"),
+        ((("seed",), -3), "seed"),
+        ((("seed",), True), "seed"),
+        ((("cluster",), {"kind": "four"}), "kind"),
+        ((("cluster",), {"kind": "three"}), "exactly 3 robots"),
+        ((("reference", "shape"), [0.25, 0.1]), r"\[reference\]"),
+        ((("controller",), {"kind": "mpcc"}), "mpcc"),
+        ((("controller",), {"kp": [1.0, 1.0]}), r"\[controller\]"),
+        ((("robots", 0, "pose"), [0.0, 0.0]), r"robots\[0\].pose"),
+        ((("robots", 0, "mass_kg"), -1.0), "mass_kg"),
+        ((("robots", 1, "id"), "r1"), "unique"),
+        ((("robots", 1, "id"), "bad id!"), r"robots\[1\].id"),
+        ((("robots",), [{"id": "r1", "pose": [0, 0, 0]}]), "at least two"),
+        ((("agent",), {"pid_kp": -1.0}), "pid_kp"),
+        ((("disturbances",), [{"robot": "r9", "start_s": 1, "end_s": 2}]), "r9"),
+        ((("disturbances",), [{"robot": "r1", "start_s": 3, "end_s": 2}]), "start_s"),
+        ((("faults",), [{"robot": "r1", "start_s": 1, "end_s": 2, "loss": 1.5}]), "loss"),
+        ((("faults",), [{"robot": "r1", "start_s": 1, "end_s": 2, "for_s": 1}]), "for_s"),
+        ((("faults",), [{"robot": "r1", "start_s": 1}]), "end_s"),
+        (
+            (
+                ("faults",),
+                [
+                    {"robot": "r1", "start_s": 1, "end_s": 3, "loss": 0.1},
+                    {"robot": "r1", "start_s": 2, "end_s": 4, "loss": 0.2},
+                ],
+            ),
+            "overlap",
+        ),
+    ],
+)
 def test_bad_values_are_errors_naming_the_key(change, named):
     with pytest.raises(ConfigError, match=named):
         parse_scenario(with_changes(change))
@@ -118,11 +144,18 @@ def test_missing_required_keys():
 def test_set_overrides_follow_dotted_paths_ids_and_indices():
     data = copy.deepcopy(BASE)
     data["faults"] = [{"robot": "r2", "start_s": 1.0, "end_s": 2.0, "loss": 0.1}]
-    out = apply_overrides(data, [
-        "duration_s=60", "robots.r2.speed_noise_radps=0.2", "robots.0.pose=[1, 2, 3]",
-        "faults.0.loss=0.5", "controller.kp=[1, 1, 0.5, 1]", "reference.heading_rad=path",
-        "name=\"quoted\"",
-    ])
+    out = apply_overrides(
+        data,
+        [
+            "duration_s=60",
+            "robots.r2.speed_noise_radps=0.2",
+            "robots.0.pose=[1, 2, 3]",
+            "faults.0.loss=0.5",
+            "controller.kp=[1, 1, 0.5, 1]",
+            "reference.heading_rad=path",
+            'name="quoted"',
+        ],
+    )
     assert out["duration_s"] == 60
     assert out["robots"][1]["speed_noise_radps"] == 0.2
     assert out["robots"][0]["pose"] == [1, 2, 3]
@@ -135,13 +168,16 @@ def test_set_overrides_follow_dotted_paths_ids_and_indices():
     assert sc.robots[1].plant.speed_noise_radps == 0.2
 
 
-@pytest.mark.parametrize("bad,named", [
-    ("duration_s", "key=value"),
-    ("robots.r9.pose=[0,0,0]", "r9"),
-    ("robots.pose=[0,0,0]", "choose an element"),
-    ("duration_s.x=1", "not a table"),
-    ("a..b=1", "empty key"),
-])
+@pytest.mark.parametrize(
+    "bad,named",
+    [
+        ("duration_s", "key=value"),
+        ("robots.r9.pose=[0,0,0]", "r9"),
+        ("robots.pose=[0,0,0]", "choose an element"),
+        ("duration_s.x=1", "not a table"),
+        ("a..b=1", "empty key"),
+    ],
+)
 def test_bad_overrides_are_errors(bad, named):
     with pytest.raises(ConfigError, match=named):
         apply_overrides(BASE, [bad])

@@ -9,8 +9,15 @@ from protocol.errors import ConfigError
 from sim import sweep as sw
 
 #: a tiny grid: pd only, loss {0, 20 %}, delay {0, 100 ms}, 8 s runs, compensation off/on
-TINY = dict(controllers=("pd",), loss=(0.0, 0.2), delay_s=(0.0, 0.1), duration_s=8.0,
-            settle_s=4.0, final_window_s=2.0, compare_delay_compensation=True)
+TINY = dict(
+    controllers=("pd",),
+    loss=(0.0, 0.2),
+    delay_s=(0.0, 0.1),
+    duration_s=8.0,
+    settle_s=4.0,
+    final_window_s=2.0,
+    compare_delay_compensation=True,
+)
 
 
 def deterministic(result):
@@ -26,8 +33,11 @@ def tiny():
 
 
 def cell(result, loss, delay_s, compensation=False):
-    (out,) = [c for c in result["cells"] if c["loss"] == loss and c["delay_s"] == delay_s
-              and c["delay_compensation"] == compensation]
+    (out,) = [
+        c
+        for c in result["cells"]
+        if c["loss"] == loss and c["delay_s"] == delay_s and c["delay_compensation"] == compensation
+    ]
     return out
 
 
@@ -36,10 +46,14 @@ def test_structure(tiny):
     assert tiny["config"]["loss"] == [0.0, 0.2]
     assert tiny["config"]["delay_s"] == [0.0, 0.1]
     assert tiny["config"]["compare_delay_compensation"] == [False, True]
-    assert [(c["controller"], c["delay_compensation"], c["loss"], c["delay_s"])
-            for c in tiny["cells"]] == [
-        ("pd", comp, loss, delay) for comp in (False, True) for loss in (0.0, 0.2)
-        for delay in (0.0, 0.1)]
+    assert [
+        (c["controller"], c["delay_compensation"], c["loss"], c["delay_s"]) for c in tiny["cells"]
+    ] == [
+        ("pd", comp, loss, delay)
+        for comp in (False, True)
+        for loss in (0.0, 0.2)
+        for delay in (0.0, 0.1)
+    ]
     for c in tiny["cells"]:
         assert c["completed"] is True and c["error"] is None
         assert c["diverged"] is False
@@ -108,11 +122,12 @@ def test_formation_errors_definition():
 
     t = np.arange(0.0, 10.0, 0.5)
     error = np.zeros((len(t), 4))
-    error[:, 0], error[:, 1] = 3.0, 4.0   # centre error 5 everywhere
-    error[:, 2] = -0.1                    # heading
-    error[t >= 8.0, 3] = 2.0              # shape: 2 in the last 2 s only
-    out = sw.formation_errors(t, error, ("x_c", "y_c", "Q_c", "d_c"), settle_s=6.0,
-                              final_window_s=1.5)
+    error[:, 0], error[:, 1] = 3.0, 4.0  # centre error 5 everywhere
+    error[:, 2] = -0.1  # heading
+    error[t >= 8.0, 3] = 2.0  # shape: 2 in the last 2 s only
+    out = sw.formation_errors(
+        t, error, ("x_c", "y_c", "Q_c", "d_c"), settle_s=6.0, final_window_s=1.5
+    )
     assert out["rms"]["centre"] == pytest.approx(5.0)
     assert out["rms"]["heading"] == pytest.approx(0.1)
     # samples at 6.0 .. 9.5 (8 of them), 4 with shape error 2
@@ -120,27 +135,36 @@ def test_formation_errors_definition():
     assert out["final"]["shape"] == pytest.approx(2.0)  # samples at 8.5, 9.0, 9.5
 
 
-@pytest.mark.parametrize("changes", [
-    dict(controllers=("nope",)),
-    dict(controllers=()),
-    dict(loss=(1.0,)),
-    dict(loss=(-0.1,)),
-    dict(delay_s=(-0.05,)),
-    dict(settle_s=8.0),
-    dict(workers=0),
-    dict(overrides=("controller.kind=smc",)),
-    dict(overrides=("faults.0.loss=0.5",)),
-    dict(overrides=("cluster.nope=1",)),
-    dict(overrides=("cluster.delay_compensation=false",)),  # the comparison sets it
-])
+@pytest.mark.parametrize(
+    "changes",
+    [
+        dict(controllers=("nope",)),
+        dict(controllers=()),
+        dict(loss=(1.0,)),
+        dict(loss=(-0.1,)),
+        dict(delay_s=(-0.05,)),
+        dict(settle_s=8.0),
+        dict(workers=0),
+        dict(overrides=("controller.kind=smc",)),
+        dict(overrides=("faults.0.loss=0.5",)),
+        dict(overrides=("cluster.nope=1",)),
+        dict(overrides=("cluster.delay_compensation=false",)),  # the comparison sets it
+    ],
+)
 def test_bad_arguments_raise_config_error(changes):
     with pytest.raises(ConfigError):
         sw.run_sweep(**{**TINY, "workers": 1, **changes})
 
 
 def test_overrides_reach_every_cell():
-    grid = {**TINY, "loss": (0.0,), "delay_s": (0.0, 0.1), "duration_s": 2.0, "settle_s": 0.0,
-            "workers": 1}
+    grid = {
+        **TINY,
+        "loss": (0.0,),
+        "delay_s": (0.0, 0.1),
+        "duration_s": 2.0,
+        "settle_s": 0.0,
+        "workers": 1,
+    }
     plain = sw.run_sweep(**grid)
     slow = sw.run_sweep(**{**grid, "overrides": ("cluster.control_period_s=0.05",)})
     assert slow["config"]["overrides"] == ["cluster.control_period_s=0.05"]
@@ -167,9 +191,28 @@ def test_doc_section_keeps_the_rest_of_the_document(tmp_path, tiny):
 
 def test_cli_writes_json_figures_and_doc(tmp_path, capsys):
     out_json, figures, doc = tmp_path / "sweep.json", tmp_path / "fig", tmp_path / "res.md"
-    code = sw.main(["--controllers", "pd", "--loss", "0", "--delay-ms", "0,50",
-                    "--duration", "3", "--settle", "1", "--workers", "1",
-                    "--json", str(out_json), "--figures", str(figures), "--doc", str(doc)])
+    code = sw.main(
+        [
+            "--controllers",
+            "pd",
+            "--loss",
+            "0",
+            "--delay-ms",
+            "0,50",
+            "--duration",
+            "3",
+            "--settle",
+            "1",
+            "--workers",
+            "1",
+            "--json",
+            str(out_json),
+            "--figures",
+            str(figures),
+            "--doc",
+            str(doc),
+        ]
+    )
     assert code == 0
     assert "2 cells" in capsys.readouterr().out
     data = json.loads(out_json.read_text())
