@@ -37,7 +37,7 @@ import osqp
 
 from agents.drive import saturate_wheels, twist_to_wheels, wheels_to_twist
 from coordinator.cluster import ClusterDefinition, ThreeRobotCluster, TwoRobotCluster
-from coordinator.controllers.mpc import MPCController, MPCGains
+from coordinator.controllers.mpc import MPCGains, make_mpc
 from coordinator.reference import LineReference
 from protocol.mathutil import integrate_arc
 
@@ -111,7 +111,7 @@ def summary(times: list[float], iterations: list[int], fallbacks: int) -> dict[s
 
 def bench_osqp(kind: str, gains: dict[str, Any], steps: int, repeats: int) -> dict[str, Any]:
     cluster, reference, r0 = scenario(kind)
-    controller = MPCController(MPCGains(max_wheel_speed_radps=WHEEL_LIMIT_RADPS, **gains), cluster)
+    controller = make_mpc(MPCGains(max_wheel_speed_radps=WHEEL_LIMIT_RADPS, **gains), cluster)
     times: list[float] = []
     iterations: list[int] = []
     fallbacks = 0

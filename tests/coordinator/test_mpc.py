@@ -10,10 +10,14 @@ from agents.drive import saturate_wheels, twist_to_wheels, wheels_to_twist
 from coordinator.cluster import ThreeRobotCluster, TwoRobotCluster
 from coordinator.controllers.kinematic import KinematicController, KinematicGains
 from coordinator.controllers.mpc import (
+    MODES,
+    GainTuningMPC,
+    HorizonMPC,
     MPCController,
     MPCGains,
     MPCMemory,
     build,
+    make_mpc,
     wheel_speeds_radps,
 )
 from coordinator.reference import LineReference, make_reference
@@ -79,7 +83,7 @@ def settling_time_s(error, band):
 
 def mpc(cluster=TWO, **gains):
     gains.setdefault("max_wheel_speed_radps", LOW_LIMIT_RADPS)
-    return MPCController(MPCGains(**gains), cluster)
+    return make_mpc(MPCGains(**gains), cluster)
 
 
 @functools.cache
@@ -114,10 +118,10 @@ def test_defaults():
 
 
 def test_default_weights_favour_the_formation_shape():
-    controller = MPCController(MPCGains(), TWO)
+    controller = make_mpc(MPCGains(), TWO)
     # x_c, y_c: 1; Q_c: 4 * 0.25^2 (angle); d_c: 4 - the thesis's priority to the shape
     assert controller._q.tolist() == [1.0, 1.0, 0.25, 4.0]
-    three = MPCController(MPCGains(shape_priority=2.0), THREE)
+    three = make_mpc(MPCGains(shape_priority=2.0), THREE)
     assert three._q.tolist() == [1.0, 1.0, 0.125, 0.125, 2.0, 2.0]
 
 
@@ -170,17 +174,35 @@ def test_unknown_keys_raise_and_list_the_known_ones():
 
 def test_sizes_are_checked_against_the_cluster():
     with pytest.raises(ConfigError, match="weights has 4 values"):
-        MPCController(MPCGains(weights=[1, 1, 1, 1]), THREE)
+        make_mpc(MPCGains(weights=[1, 1, 1, 1]), THREE)
     with pytest.raises(ConfigError, match="k_min has 6 values"):
-        MPCController(MPCGains(k_min=[0.1] * 6, k_max=[9.0] * 6), THREE)
+        make_mpc(MPCGains(k_min=[0.1] * 6, k_max=[9.0] * 6), THREE)
 
 
 def test_build_for_the_registry():
     controller = build({"mode": "gains", "horizon": 1, "k": [0.1, 5, 0.1, 0.1, 5, 0.1]}, TWO)
-    assert isinstance(controller, MPCController)
+    assert isinstance(controller, GainTuningMPC) and isinstance(controller, MPCController)
     assert controller.output == "twist"
     assert controller.gains.k == (0.1, 5.0, 0.1, 0.1, 5.0, 0.1)
     assert isinstance(controller.initial_memory(), MPCMemory)
+
+
+def test_each_mode_is_its_own_class_and_make_mpc_picks_it():
+    assert set(MODES) == {"gains", "horizon"}
+    assert type(make_mpc()) is HorizonMPC
+    assert type(make_mpc(MPCGains(mode="gains"), TWO)) is GainTuningMPC
+    assert type(build({}, TWO)) is HorizonMPC
+    assert type(build({"mode": "gains"}, THREE)) is GainTuningMPC
+    # each class alone: its own mode by default, and only its own mode
+    assert GainTuningMPC().gains.mode == "gains" and HorizonMPC().gains.mode == "horizon"
+    with pytest.raises(ValueError, match="HorizonMPC runs mode 'horizon'.*'gains'"):
+        HorizonMPC(MPCGains(mode="gains"), TWO)
+    with pytest.raises(ValueError, match="GainTuningMPC runs mode 'gains'.*'horizon'"):
+        GainTuningMPC(MPCGains(), TWO)
+    with pytest.raises(TypeError, match="make_mpc"):
+        MPCController(MPCGains(), TWO)
+    with pytest.raises(TypeError, match="MPCGains"):
+        make_mpc({"mode": "gains"}, TWO)
 
 
 # -- the constraint set -----------------------------------------------------------------
@@ -198,7 +220,7 @@ def test_scaling_onto_the_diamond_matches_the_agents_wheel_saturation():
 
 def test_ellipse_polygon_lies_inside_the_inscribed_ellipse_and_the_diamond():
     g = MPCGains(constraint="ellipse")
-    controller = MPCController(g, TWO)
+    controller = make_mpc(g, TWO)
     alpha, theta = g.rim_speed_limit_mps, g.half_separation_m
     a_v, a_w = alpha / math.sqrt(2), alpha / (math.sqrt(2) * theta)
     # boundary points of the imposed polygon, found by scaling rays onto it
