@@ -33,10 +33,12 @@ One step, for the measured robots ``r`` and the reference sample ``(c_d, c_dot_d
    (``v_i`` as the projection of the point velocity on the heading, ``Q_id`` falling back to
    ``Q_c`` below ``min_speed_for_heading_mps``).
 
-With ``delta_kp_scale = delta_kd_scale = 0`` the controller *is* ClusterPD with ``kp = kp_bar``,
-``kd = kd_bar`` (tested to 1e-12).  At zero error and zero error rate the tuner's output is the
-table's (Z, Z) cell: Z for ``Delta Kp`` (``Kp = kp_bar``) but NS for ``Delta Kd`` (table 3.2),
-so ``Kd = kd_bar - delta_kd_scale / 3`` at rest (clipped to ``kd_limits``).
+Steps 1 and 5 are the PD's own code: the step is :func:`coordinator.controllers.pd.pd_law`
+given this step's tuned gains (steps 2-4).  With ``delta_kp_scale = delta_kd_scale = 0`` the
+controller *is* ClusterPD with ``kp = kp_bar``, ``kd = kd_bar`` (tested bit for bit).  At
+zero error and zero error rate the tuner's output is the table's (Z, Z) cell: Z for ``Delta
+Kp`` (``Kp = kp_bar``) but NS for ``Delta Kd`` (table 3.2), so ``Kd = kd_bar - delta_kd_scale
+/ 3`` at rest (clipped to ``kd_limits``).
 
 How the tables act here.  In this kinematic loop the ideal closed loop is ``(1 + Kd) E' = -Kp
 E``, so while an error decays ``E`` and ``E_dot`` have opposite signs: the anti-diagonal of
@@ -63,7 +65,6 @@ from typing import Any
 import numpy as np
 
 from coordinator.cluster import ClusterDefinition, ThreeRobotCluster, TwoRobotCluster
-from coordinator.controllers.base import as_measurement, reference_arrays
 from coordinator.controllers.fuzzy import (
     TABLE_3_1,
     TABLE_3_2,
@@ -75,8 +76,7 @@ from coordinator.controllers.pd import (
     DEFAULT_K_LOW,
     DEFAULT_MIN_SPEED_FOR_HEADING_MPS,
     PDGains,
-    error_rate,
-    low_level_commands,
+    pd_law,
 )
 from coordinator.controllers.pd import _gain_vector as _vector
 from protocol.errors import ConfigError
@@ -416,7 +416,8 @@ class BAFCController:
     def step(
         self, memory: BAFCMemory, measurement: Any, reference: Any, dt_s: float
     ) -> tuple[np.ndarray, BAFCMemory, dict[str, Any]]:
-        """One control period (same arguments and command as :meth:`ClusterPD.step`).
+        """One control period (same arguments and command as :meth:`ClusterPD.step`): the PD's
+        law, :func:`coordinator.controllers.pd.pd_law`, with this step's fuzzy-tuned gains.
 
         Returns ``(command, memory, info)``: ``command`` ``(n_robots, 2)`` of ``[v_mps,
         w_radps]``; ``info`` with ``cluster`` (c), ``error`` (E_c), ``error_rate`` (E_dot),
@@ -424,51 +425,26 @@ class BAFCController:
         ``c_dot_cmd``, and the low-level values of ClusterPD: ``point_velocity`` ``(n, 2)``,
         ``q_desired``, ``heading_fallback``, ``e3``, ``e4`` ``(n,)``.
         """
-        dt = float(dt_s)
-        if not (math.isfinite(dt) and dt > 0.0):
-            raise ValueError("dt_s must be finite and > 0, got %r" % (dt_s,))
-        if not isinstance(memory, BAFCMemory):
-            raise TypeError("memory must be a BAFCMemory, got %r" % (type(memory).__name__,))
-        cluster = self.cluster
-        gains = self.gains
-        n_pose = cluster.n_pose
-        c_d, c_dot_d, _ = reference_arrays(reference, n_pose)
-        r = as_measurement(measurement, cluster.n_robots).r
-
-        # eq. 3.1
-        c = cluster.forward(r)
-        error = cluster.pose_error(c_d, c)
-
-        # eq. 3.2: (filtered) finite difference, zero on the first step (as ClusterPD)
-        rate = error_rate(error, memory, self._pose_angles, dt, gains.derivative_filter_s)
-
-        # eqs 3.3-3.4 (+ table 3.3's priority)
-        kp, kd, delta_kp, delta_kd, priority = self.adapted_gains(error, rate)
-
-        # eq. 3.5 (+ feed-forward)
-        c_dot_cmd = kp * error + kd * rate
-        if gains.feedforward:
-            c_dot_cmd = c_dot_cmd + c_dot_d
-
-        # eq. 3.6 (erratum 1) and eqs 3.7-3.9 (erratum 7), as ClusterPD
-        command, low = low_level_commands(
-            cluster, c, r, c_dot_cmd, gains.k_low, gains.min_speed_for_heading_mps
+        return pd_law(
+            self.cluster,
+            self.gains,
+            self._pose_angles,
+            self._tuned_gains,
+            BAFCMemory,
+            memory,
+            measurement,
+            reference,
+            dt_s,
         )
 
-        new_memory = BAFCMemory(error=tuple(error.tolist()), error_rate=tuple(rate.tolist()))
-        info = {
-            "cluster": c,
-            "error": error,
-            "error_rate": rate,
-            "kp": kp,
-            "kd": kd,
-            "delta_kp": delta_kp,
-            "delta_kd": delta_kd,
-            "priority": priority,
-            "c_dot_cmd": c_dot_cmd,
-            **low,
-        }
-        return command, new_memory, info
+    def _tuned_gains(
+        self, error: np.ndarray, error_rate: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        """This step's fuzzy-tuned ``(kp, kd, info)`` for :func:`~.pd.pd_law` (eqs 3.3-3.4)."""
+        kp, kd, delta_kp, delta_kd, priority = self.adapted_gains(error, error_rate)
+        info = {"kp": kp, "kd": kd, "delta_kp": delta_kp, "delta_kd": delta_kd}
+        info["priority"] = priority
+        return kp, kd, info
 
 
 def build(gains: dict[str, Any], cluster: ClusterDefinition) -> BAFCController:

@@ -55,6 +55,7 @@ closer than the cluster's ``min_spacing_m``) raises
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -65,7 +66,7 @@ from coordinator.controllers.base import as_measurement, reference_arrays
 from protocol.errors import ConfigError
 from protocol.mathutil import wrap_to_pi
 
-__all__ = ["ClusterPD", "PDGains", "PDMemory"]
+__all__ = ["ClusterPD", "GainsForStep", "PDGains", "PDMemory", "pd_law"]
 
 #: Index of the cluster heading ``Q_c`` in every cluster vector (``[x_c, y_c, Q_c, ...]``).
 _HEADING_INDEX = 2
@@ -283,6 +284,82 @@ def low_level_commands(
     return command, info
 
 
+#: ``gains_for(error, error_rate) -> (kp, kd, info)``: this step's gains (``(n_pose,)`` each,
+#: 1/s and dimensionless) for ``E_c`` and ``E_dot``, and the diagnostics to add to the step's
+#: info (``{}`` for fixed gains).
+GainsForStep = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, dict[str, Any]]]
+
+
+def pd_law(
+    cluster: ClusterDefinition,
+    settings: Any,
+    pose_angles: np.ndarray,
+    gains_for: GainsForStep,
+    memory_type: type,
+    memory: Any,
+    measurement: Any,
+    reference: Any,
+    dt_s: float,
+) -> tuple[np.ndarray, Any, dict[str, Any]]:
+    """One step of the thesis's cluster PD, eqs 3.1-3.9 (errata 1 and 7), for any gains.
+
+    The law of :class:`ClusterPD` (fixed gains) and of the BAFC (fuzzy-tuned gains,
+    :mod:`coordinator.controllers.bafc`): ``E_c`` (eq. 3.1) and ``E_dot`` (eq. 3.2), this
+    step's ``kp, kd = gains_for(E_c, E_dot)``, ``c_dot_cmd = [c_dot_d +] kp E_c + kd E_dot``
+    (eq. 3.5) and the low level (eqs 3.6-3.9, :func:`low_level_commands`).
+
+    ``settings`` has ``feedforward``, ``derivative_filter_s`` (s), ``k_low`` (1/s) and
+    ``min_speed_for_heading_mps`` (a :class:`PDGains` or a ``BAFCGains``); ``pose_angles`` the
+    boolean mask of the angle variables among the ``n_pose`` pose variables; ``memory`` an
+    instance of ``memory_type`` (a frozen type with ``error`` and ``error_rate``, built with
+    them as keywords); ``measurement``, ``reference`` and ``dt_s`` (s, > 0) as in
+    :meth:`ClusterPD.step`.  Returns ``(command (n, 2) [v_mps, w_radps], memory_type(...),
+    info)``; ``info`` has ``cluster``, ``error``, ``error_rate``, then ``gains_for``'s
+    diagnostics, ``c_dot_cmd`` and those of :func:`low_level_commands`.  Raises ValueError for
+    a bad period, measurement or reference, TypeError for a memory of another type.
+    """
+    dt = float(dt_s)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError("dt_s must be finite and > 0, got %r" % (dt_s,))
+    if not isinstance(memory, memory_type):
+        raise TypeError(
+            "memory must be a %s, got %r" % (memory_type.__name__, type(memory).__name__)
+        )
+    c_d, c_dot_d, _ = reference_arrays(reference, cluster.n_pose)
+    r = as_measurement(measurement, cluster.n_robots).r
+
+    # eq. 3.1
+    c = cluster.forward(r)
+    error = cluster.pose_error(c_d, c)
+
+    # eq. 3.2: (filtered) finite difference, zero on the first step
+    rate = error_rate(error, memory, pose_angles, dt, settings.derivative_filter_s)
+
+    # this step's gains (fixed for the PD; eqs 3.3-3.4 for the BAFC)
+    kp, kd, gain_info = gains_for(error, rate)
+
+    # eq. 3.5 (+ feed-forward)
+    c_dot_cmd = kp * error + kd * rate
+    if settings.feedforward:
+        c_dot_cmd = c_dot_cmd + c_dot_d
+
+    # eqs 3.6-3.9 (errata 1 and 7)
+    command, low = low_level_commands(
+        cluster, c, r, c_dot_cmd, settings.k_low, settings.min_speed_for_heading_mps
+    )
+
+    new_memory = memory_type(error=tuple(error.tolist()), error_rate=tuple(rate.tolist()))
+    info = {
+        "cluster": c,
+        "error": error,
+        "error_rate": rate,
+        **gain_info,
+        "c_dot_cmd": c_dot_cmd,
+        **low,
+    }
+    return command, new_memory, info
+
+
 class ClusterPD:
     """Thesis §3.1 cluster PD controller + low-level unicycle controller.
 
@@ -333,34 +410,20 @@ class ClusterPD:
         ``heading_fallback`` ``(n,)`` bool (Q_id fell back to Q_c), ``e3`` and ``e4`` ``(n,)``
         rad.
         """
-        dt = float(dt_s)
-        if not (math.isfinite(dt) and dt > 0.0):
-            raise ValueError("dt_s must be finite and > 0, got %r" % (dt_s,))
-        if not isinstance(memory, PDMemory):
-            raise TypeError("memory must be a PDMemory, got %r" % (type(memory).__name__,))
-        cluster = self.cluster
-        gains = self.gains
-        n_pose = cluster.n_pose
-        c_d, c_dot_d, _ = reference_arrays(reference, n_pose)
-        r = as_measurement(measurement, cluster.n_robots).r
-
-        # eq. 3.1
-        c = cluster.forward(r)
-        error = cluster.pose_error(c_d, c)
-
-        # eq. 3.2: (filtered) finite difference, zero on the first step
-        rate = error_rate(error, memory, self._pose_angles, dt, gains.derivative_filter_s)
-
-        # eq. 3.5 (+ feed-forward)
-        c_dot_cmd = self._kp * error + self._kd * rate
-        if gains.feedforward:
-            c_dot_cmd = c_dot_cmd + c_dot_d
-
-        # eqs 3.6-3.9 (errata 1 and 7)
-        command, low = low_level_commands(
-            cluster, c, r, c_dot_cmd, gains.k_low, gains.min_speed_for_heading_mps
+        return pd_law(
+            self.cluster,
+            self.gains,
+            self._pose_angles,
+            self._fixed_gains,
+            PDMemory,
+            memory,
+            measurement,
+            reference,
+            dt_s,
         )
 
-        new_memory = PDMemory(error=tuple(error.tolist()), error_rate=tuple(rate.tolist()))
-        info = {"cluster": c, "error": error, "error_rate": rate, "c_dot_cmd": c_dot_cmd, **low}
-        return command, new_memory, info
+    def _fixed_gains(
+        self, error: np.ndarray, error_rate: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        """The PD's gains for every step: ``(kp, kd, {})``."""
+        return self._kp, self._kd, {}

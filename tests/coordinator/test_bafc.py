@@ -274,9 +274,9 @@ def test_without_adaptation_bafc_is_the_cluster_pd():
         sample = ref.evaluate(k * DT_S)
         c_pd, m_pd, i_pd = pd.step(m_pd, r, sample, DT_S)
         c_bafc, m_bafc, i_bafc = bafc.step(m_bafc, r, sample, DT_S)
-        np.testing.assert_allclose(c_bafc, c_pd, rtol=0.0, atol=1e-12)
+        np.testing.assert_array_equal(c_bafc, c_pd)  # one law (pd.pd_law): exactly equal
         for key in i_pd:
-            np.testing.assert_allclose(i_bafc[key], i_pd[key], rtol=0.0, atol=1e-12)
+            np.testing.assert_array_equal(i_bafc[key], i_pd[key])
         np.testing.assert_allclose(i_bafc["kp"], gains.kp_bar)
         r = unicycle_step(r, c_pd, DT_S)
 

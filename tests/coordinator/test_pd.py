@@ -8,6 +8,7 @@ import pytest
 
 from coordinator.cluster import SingularConfigurationError, TwoRobotCluster
 from coordinator.controllers import ClusterPD, Controller, PDGains, PDMemory
+from coordinator.controllers.pd import pd_law
 from coordinator.reference import ConstantReference, LineReference
 
 DT_S = 0.025
@@ -249,6 +250,38 @@ def test_info_contents():
     assert info["c_dot_cmd"].shape == (4,)
     assert info["point_velocity"].shape == (2, 2)
     assert info["q_desired"].shape == (2,)
+
+
+def test_pd_law_applies_the_gains_it_is_given_for_each_step():
+    """The law BAFC shares: this step's gains come from ``gains_for``, fed E_c and E_dot."""
+    gains = PDGains()
+    controller = ClusterPD(PDGains(kp=(1.6, 1.6, 1.6, 1.6), kd=(0.1, 0.1, 0.1, 0.1)), CLUSTER)
+    seen = []
+
+    def doubled(error, rate):
+        seen.append((error.copy(), rate.copy()))
+        return 2.0 * np.array(gains.kp), 2.0 * np.array(gains.kd), {"doubled": True}
+
+    angles = np.array(CLUSTER.angle_mask[:4], dtype=bool)
+    r = np.array(STARTS["thesis"])
+    ref = thesis_line()
+    memory, law_memory = controller.initial_memory(), PDMemory()
+    for k in range(3):
+        sample = ref.evaluate(k * DT_S)
+        command, memory, info = controller.step(memory, r, sample, DT_S)
+        law_command, law_memory, law_info = pd_law(
+            CLUSTER, gains, angles, doubled, PDMemory, law_memory, r, sample, DT_S
+        )
+        np.testing.assert_array_equal(law_command, command)
+        assert law_memory == memory and type(law_memory) is PDMemory
+        np.testing.assert_array_equal(seen[-1][0], info["error"])
+        np.testing.assert_array_equal(seen[-1][1], info["error_rate"])
+        keys = list(law_info)
+        assert keys.index("error_rate") < keys.index("doubled") < keys.index("c_dot_cmd")
+        r = unicycle_step(r, command, DT_S)
+    assert np.any(seen[-1][1] != 0.0)  # the derivative term took part
+    with pytest.raises(TypeError, match="memory must be a PDMemory"):
+        pd_law(CLUSTER, gains, angles, doubled, PDMemory, None, r, sample, DT_S)
 
 
 def test_singular_measurement_raises():
