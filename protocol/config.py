@@ -1,16 +1,23 @@
 """Typed, frozen, layered configuration: defaults -> file -> ``--set key=value``.
 
-Every process (router, coordinator, agent, gateway, tools) describes its settings as
-a :class:`Schema` of :class:`Field` objects.  :func:`load` builds one immutable
-config object from, in order of increasing precedence:
+The one declarative parameter layer of the project.  Every parameter - a process's
+config key, a scenario key, a plant parameter, a controller gain - is declared once as a
+:class:`Field` (name, kind, default, one-line doc, SI unit, bounds); a :class:`Schema`
+groups the fields of one table.  The declaration drives
+
+* validation: :meth:`Field.coerce` (one value), :meth:`Schema.parse` (a whole table:
+  unknown keys, missing required keys, defaults) and :func:`load` (a process's layered
+  config); every error is a :class:`~protocol.errors.ConfigError` naming the key, and its
+  table when there is one (``[plant].mass_kg must be > 0, got -1.0``);
+* ``--help``: :meth:`Field.describe` and :meth:`Schema.help_lines`;
+* the parameter tables of the docs (``protocol/paramdoc.py``, host side).
+
+:func:`load` builds one immutable process config from, in order of increasing precedence:
 
 1. the field defaults,
 2. a TOML or JSON file (flat ``key = value`` pairs),
 3. a mapping of flags already parsed by the CLI,
 4. ``--set key=value`` strings.
-
-Unknown keys, ill-typed values and out-of-range values raise
-:class:`~protocol.errors.ConfigError` naming the key.
 
 Brick-side module: Python 3.5 compatible, standard library only (TOML files need
 ``tomllib``/``tomli`` and therefore a host; JSON files work everywhere).
@@ -19,6 +26,7 @@ Brick-side module: Python 3.5 compatible, standard library only (TOML files need
 import collections
 import json
 import math
+from collections.abc import Mapping
 
 from protocol.errors import ConfigError
 
@@ -30,20 +38,61 @@ INT = "int"
 BOOL = "bool"
 STR = "str"
 FLOATS = "floats"  # list of floats
+INTS = "ints"  # list of integers
 STRS = "strs"  # list of strings
+TABLE = "table"  # a nested table (a mapping), validated by its own schema
+TABLES = "tables"  # an array of tables (a list of mappings)
 
-_KINDS = (FLOAT, INT, BOOL, STR, FLOATS, STRS)
+_KINDS = (FLOAT, INT, BOOL, STR, FLOATS, INTS, STRS, TABLE, TABLES)
+_LISTS = (FLOATS, INTS, STRS, TABLES)
+_NUMBERS = (FLOAT, INT, FLOATS, INTS)
+
+#: the kind as shown in ``--help`` and the doc tables
+KIND_NAMES = {
+    FLOAT: "float",
+    INT: "int",
+    BOOL: "bool",
+    STR: "string",
+    FLOATS: "list of floats",
+    INTS: "list of ints",
+    STRS: "list of strings",
+    TABLE: "table",
+    TABLES: "array of tables",
+}
+
+
+def _show_number(value):
+    """A bound or a default as text: integers without ``.0``, floats in shortest form."""
+    if isinstance(value, float) and value.is_integer() and abs(value) < 1e15:
+        return "%d" % value
+    return repr(value)
+
+
+def _is_mapping(value):
+    return isinstance(value, Mapping)
 
 
 class Field(object):
-    """One configuration key.
+    """One declared parameter.
 
-    ``kind`` is one of ``float``, ``int``, ``bool``, ``str``, ``floats`` (list of
-    floats) or ``strs`` (list of strings).  ``minimum``/``maximum`` bound numbers
-    (and every element of ``floats``); ``choices`` restricts strings; ``length``
-    fixes the length of a list; ``check`` is an optional callable returning an error
-    text (or None) for values that need a custom rule.  ``doc`` says what the key
-    means, with its unit.
+    ``name`` the key; ``kind`` one of :data:`FLOAT`, :data:`INT`, :data:`BOOL`,
+    :data:`STR`, :data:`FLOATS`, :data:`INTS`, :data:`STRS` (lists), :data:`TABLE` or
+    :data:`TABLES` (nested tables, passed through: their own schema validates them);
+    ``default`` the value when the key is not given (``None`` and not ``nullable``: the
+    key is required); ``doc`` one line saying what it means (no unit: that is ``unit``).
+
+    Keyword arguments:
+
+    * ``unit`` - the SI unit as text (``"m"``, ``"rad/s"``, ``"1/s"``, ``"kg m^2"``;
+      ``""`` dimensionless), shown in ``--help`` and the doc tables.
+    * ``minimum``/``maximum`` - inclusive bounds; ``greater_than``/``less_than`` -
+      strict bounds.  They bound numbers and every element of a list of numbers.
+    * ``choices`` - the allowed strings (of a string or of every element of ``strs``).
+    * ``length`` - the exact length of a list (None: any); ``min_length``/``max_length``
+      bound a list's length.
+    * ``check`` - a callable returning an error text (or None) for a rule the bounds do
+      not express; called with the converted value.
+    * ``nullable`` - None is a valid value (and then the default may be None).
     """
 
     __slots__ = (
@@ -57,6 +106,11 @@ class Field(object):
         "length",
         "check",
         "nullable",
+        "unit",
+        "greater_than",
+        "less_than",
+        "min_length",
+        "max_length",
     )
 
     def __init__(
@@ -71,123 +125,251 @@ class Field(object):
         length=None,
         check=None,
         nullable=False,
+        unit="",
+        greater_than=None,
+        less_than=None,
+        min_length=None,
+        max_length=None,
     ):
         if kind not in _KINDS:
             raise ValueError("field %r: unknown kind %r" % (name, kind))
+        if not isinstance(unit, str):
+            raise ValueError("field %r: unit must be a string, got %r" % (name, unit))
+        if length is not None and (min_length is not None or max_length is not None):
+            raise ValueError("field %r: give length or min_length/max_length, not both" % name)
         self.name = name
         self.kind = kind
         self.doc = doc
+        self.unit = unit
         self.minimum = minimum
         self.maximum = maximum
+        self.greater_than = greater_than
+        self.less_than = less_than
         self.choices = tuple(choices) if choices is not None else None
         self.length = length
+        self.min_length = min_length
+        self.max_length = max_length
         self.check = check
         self.nullable = nullable
         self.default = None if default is None else self.coerce(default)
 
-    # -- value handling -------------------------------------------------------
-    def _fail(self, text):
-        raise ConfigError("config key %r: %s" % (self.name, text))
+    @property
+    def required(self):
+        """True if the key has no default (``default=None`` and not ``nullable``)."""
+        return self.default is None and not self.nullable
 
-    def _number(self, value, integer):
+    # -- value handling -------------------------------------------------------
+    def _label(self, label):
+        return "config key %r" % (self.name,) if label is None else label
+
+    def _number(self, value, integer, label, strict):
         if isinstance(value, bool):
-            self._fail("expected a number, got a boolean")
-        if isinstance(value, str):
+            raise ConfigError("%s must be a number, got %r" % (label, value))
+        if isinstance(value, str) and not strict:
             try:
                 value = int(value, 0) if integer else float(value)
             except ValueError:
-                self._fail("expected %s, got %r" % ("an integer" if integer else "a number", value))
+                raise ConfigError(
+                    "%s must be %s, got %r"
+                    % (label, "an integer" if integer else "a number", value)
+                ) from None
         if integer:
             if not isinstance(value, int):
-                if isinstance(value, float) and value.is_integer():
+                if isinstance(value, float) and value.is_integer() and not strict:
                     value = int(value)
                 else:
-                    self._fail("expected an integer, got %r" % (value,))
+                    raise ConfigError("%s must be an integer, got %r" % (label, value))
         else:
             if not isinstance(value, (int, float)):
-                self._fail("expected a number, got %r" % (value,))
+                raise ConfigError("%s must be a number, got %r" % (label, value))
             try:
                 value = float(value)
             except OverflowError:
-                self._fail("number out of range: %r" % (value,))
+                raise ConfigError("%s is out of range: %r" % (label, value)) from None
             if not math.isfinite(value):
-                self._fail("expected a finite number, got %r" % (value,))
-        if self.minimum is not None and value < self.minimum:
-            self._fail("%r is below the minimum %r" % (value, self.minimum))
-        if self.maximum is not None and value > self.maximum:
-            self._fail("%r is above the maximum %r" % (value, self.maximum))
+                raise ConfigError("%s must be finite, got %r" % (label, value))
+        problem = self._bound_problem(value)
+        if problem:
+            raise ConfigError("%s must be %s, got %r" % (label, problem, value))
         return value
 
-    def coerce(self, value):
-        """Return ``value`` converted to this field's kind, or raise ConfigError."""
+    def _bound_problem(self, value):
+        if self.greater_than is not None and not value > self.greater_than:
+            return "> %s" % _show_number(self.greater_than)
+        if self.minimum is not None and value < self.minimum:
+            return ">= %s" % _show_number(self.minimum)
+        if self.less_than is not None and not value < self.less_than:
+            return "< %s" % _show_number(self.less_than)
+        if self.maximum is not None and value > self.maximum:
+            return "<= %s" % _show_number(self.maximum)
+        return None
+
+    def _string(self, value, label):
+        if not isinstance(value, str):
+            raise ConfigError("%s must be a string, got %r" % (label, value))
+        if self.choices is not None and value not in self.choices:
+            raise ConfigError(
+                "%s must be one of %s, got %r" % (label, ", ".join(self.choices), value)
+            )
+        return value
+
+    def _list(self, value, label, strict):
+        kind = self.kind
+        if isinstance(value, str) and not strict and kind != TABLES:
+            text = value.strip().strip("[]")
+            value = [p.strip() for p in text.split(",")] if text else []
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError("%s must be a list, got %r" % (label, value))
+        n = len(value)
+        if self.length is not None and n != self.length:
+            raise ConfigError("%s must have %d values, got %d" % (label, self.length, n))
+        if self.min_length is not None and n < self.min_length:
+            raise ConfigError(
+                "%s must have at least %d values, got %d" % (label, self.min_length, n)
+            )
+        if self.max_length is not None and n > self.max_length:
+            raise ConfigError(
+                "%s must have at most %d values, got %d" % (label, self.max_length, n)
+            )
+        items = []
+        for i, v in enumerate(value):
+            where = "%s[%d]" % (label, i)
+            if kind == FLOATS:
+                items.append(self._number(v, False, where, strict))
+            elif kind == INTS:
+                items.append(self._number(v, True, where, strict))
+            elif kind == STRS:
+                items.append(self._string(v, where))
+            else:
+                if not _is_mapping(v):
+                    raise ConfigError("%s must be a table, got %r" % (where, v))
+                items.append(v)
+        return tuple(items)
+
+    def coerce(self, value, label=None, strict=False):
+        """Return ``value`` converted to this field's kind, or raise ConfigError.
+
+        ``label`` names the key in error texts (default ``config key 'name'``; a table's
+        parser passes ``where.name``).  ``strict``: the value comes typed (TOML, a
+        Python call), so strings are not converted to numbers, booleans or lists and an
+        integer key takes no float; otherwise (``--set``, JSON, flags) they are.
+        Returns a float, int, bool, str, tuple (lists) or the mapping (tables).
+        """
+        label = self._label(label)
         if value is None:
             if self.nullable:
                 return None
-            self._fail("a value is required")
+            raise ConfigError("%s needs a value" % (label,))
         kind = self.kind
         if kind == FLOAT:
-            out = self._number(value, False)
+            out = self._number(value, False, label, strict)
         elif kind == INT:
-            out = self._number(value, True)
+            out = self._number(value, True, label, strict)
         elif kind == BOOL:
             if isinstance(value, bool):
                 out = value
-            elif isinstance(value, str) and value.strip().lower() in _TRUE:
+            elif not strict and isinstance(value, str) and value.strip().lower() in _TRUE:
                 out = True
-            elif isinstance(value, str) and value.strip().lower() in _FALSE:
+            elif not strict and isinstance(value, str) and value.strip().lower() in _FALSE:
                 out = False
             else:
-                self._fail("expected true or false, got %r" % (value,))
+                raise ConfigError("%s must be true or false, got %r" % (label, value))
         elif kind == STR:
-            if not isinstance(value, str):
-                self._fail("expected a string, got %r" % (value,))
+            out = self._string(value, label)
+        elif kind == TABLE:
+            if not _is_mapping(value):
+                raise ConfigError("%s must be a table, got %r" % (label, value))
             out = value
-            if self.choices is not None and out not in self.choices:
-                self._fail("%r is not one of %s" % (out, ", ".join(self.choices)))
         else:
-            if isinstance(value, str):
-                text = value.strip().strip("[]")
-                value = [p.strip() for p in text.split(",")] if text else []
-            if not isinstance(value, (list, tuple)):
-                self._fail("expected a list, got %r" % (value,))
-            if kind == FLOATS:
-                out = tuple(self._number(v, False) for v in value)
-            else:
-                for v in value:
-                    if not isinstance(v, str):
-                        self._fail("expected a list of strings, got %r" % (v,))
-                out = tuple(value)
-            if self.length is not None and len(out) != self.length:
-                self._fail("expected %d values, got %d" % (self.length, len(out)))
+            out = self._list(value, label, strict)
         if self.check is not None:
             problem = self.check(out)
             if problem:
-                self._fail(problem)
+                raise ConfigError("%s: %s" % (label, problem))
         return out
 
-    def describe(self):
-        """One line for ``--help`` texts: the doc, the default and the bounds."""
-        extra = []
+    # -- documentation ----------------------------------------------------------
+    def kind_text(self):
+        """The kind as text, with a list's length: ``float``, ``list of 3 floats``."""
+        if self.kind in _LISTS and self.length is not None:
+            return "list of %d %s" % (self.length, KIND_NAMES[self.kind][len("list of ") :])
+        return KIND_NAMES[self.kind]
+
+    def bounds_text(self):
+        """The bounds, choices and length rules as one short text ('' if none).
+
+        ``(0, 0.5]``-style intervals when both ends are bounded, ``> 0`` / ``>= 0`` /
+        ``<= 1`` for one end, ``one of: a, b``, ``at least 1 values``.
+        """
+        parts = []
+        lo = hi = None
+        if self.greater_than is not None:
+            lo = "(" + _show_number(self.greater_than)
+        elif self.minimum is not None:
+            lo = "[" + _show_number(self.minimum)
+        if self.less_than is not None:
+            hi = _show_number(self.less_than) + ")"
+        elif self.maximum is not None:
+            hi = _show_number(self.maximum) + "]"
+        if lo and hi:
+            parts.append("%s, %s" % (lo, hi))
+        elif lo:
+            parts.append(("> " if lo[0] == "(" else ">= ") + lo[1:])
+        elif hi:
+            parts.append(("< " if hi[-1] == ")" else "<= ") + hi[:-1])
         if self.choices:
-            extra.append("one of: " + ", ".join(self.choices))
-        if self.minimum is not None:
-            extra.append("min %g" % self.minimum)
-        if self.maximum is not None:
-            extra.append("max %g" % self.maximum)
+            parts.append("one of: " + ", ".join(self.choices))
+        if self.min_length is not None and self.max_length is not None:
+            parts.append("%d to %d values" % (self.min_length, self.max_length))
+        elif self.min_length is not None:
+            parts.append("at least %d values" % self.min_length)
+        elif self.max_length is not None:
+            parts.append("at most %d values" % self.max_length)
+        if self.nullable:
+            parts.append("may be unset")
+        return "; ".join(parts)
+
+    def default_text(self):
+        """The default as text: ``0.028``, ``0,0,0`` for lists, ``required``, ``unset``."""
+        default = self.default
+        if default is None:
+            return "unset" if self.nullable else "required"
+        if isinstance(default, tuple):
+            return ",".join(str(v) for v in default)
+        if isinstance(default, bool):
+            return "true" if default else "false"
+        if self.kind == TABLE:
+            return "{}" if not default else str(dict(default))
+        return str(default)
+
+    def describe(self):
+        """One line for ``--help`` texts: the doc, the unit, the default and the bounds."""
+        text = self.doc
+        if self.unit:
+            text += " [%s]" % self.unit
         default = self.default
         if isinstance(default, tuple):
             default = ",".join(str(v) for v in default)
-        text = "%s (default: %s" % (self.doc, default)
-        if extra:
-            text += "; " + "; ".join(extra)
+        text += " (default: %s" % (default,)
+        bounds = self.bounds_text()
+        if bounds:
+            text += "; " + bounds
         return text + ")"
 
 
 class Schema(object):
-    """An ordered set of :class:`Field` objects and the frozen type built from them."""
+    """An ordered set of :class:`Field` objects and the frozen type built from them.
 
-    def __init__(self, name, fields):
+    ``name`` names the namedtuple type (``schema.type``, whose ``schema`` attribute points
+    back here); ``where`` the table the fields live in (``"[plant]"``), used by
+    :meth:`parse` when no other is given; ``check`` an optional callable taking the parsed
+    config and returning an error text (or None) for rules across fields.
+    """
+
+    def __init__(self, name, fields, where=None, check=None):
         self.name = name
+        self.where = where
+        self.check = check
         self.fields = collections.OrderedDict()
         for f in fields:
             if f.name in self.fields:
@@ -196,26 +378,83 @@ class Schema(object):
         self.type = collections.namedtuple(name, list(self.fields))
         self.type.schema = self
 
+    def keys(self):
+        """The field names, in declaration order (a tuple)."""
+        return tuple(self.fields)
+
+    def extend(self, name, fields, where=None, check=None):
+        """A new schema with this one's fields followed by ``fields``."""
+        return Schema(name, list(self.fields.values()) + list(fields), where, check)
+
+    def select(self, name, keys, where=None):
+        """A new schema with only the fields named in ``keys`` (in this schema's order)."""
+        keys = set(keys)
+        unknown = keys.difference(self.fields)
+        if unknown:
+            raise ValueError("no fields %s in %s" % (", ".join(sorted(unknown)), self.name))
+        return Schema(name, [f for n, f in self.fields.items() if n in keys], where)
+
     def defaults(self):
         """Return the config made of every field's default."""
         return self.type(**dict((n, f.default) for n, f in self.fields.items()))
 
-    def field(self, key):
+    def field(self, key, where=None):
         """Return the field named ``key`` or raise ConfigError for an unknown key."""
         try:
             return self.fields[key]
         except KeyError:
+            if where is None:
+                where = self.where
             raise ConfigError(
-                "unknown config key %r for %s (known: %s)"
-                % (key, self.name, ", ".join(self.fields))
+                "unknown key %r in %s (known: %s)"
+                % (key, where or self.name, ", ".join(self.fields))
             ) from None
 
     def update(self, config, mapping):
-        """Return a copy of ``config`` with the keys of ``mapping`` replaced (validated)."""
+        """Return a copy of ``config`` with the keys of ``mapping`` replaced (validated).
+
+        Values may be strings (``--set``, flags): they are converted; errors name the key as
+        ``config key 'name'``.
+        """
         changes = {}
         for key, value in mapping.items():
             changes[key] = self.field(key).coerce(value)
         return config._replace(**changes)
+
+    def parse(self, mapping, where=None, strict=True, defaults=None):
+        """Validate a whole table ``mapping``; return the frozen ``schema.type`` instance.
+
+        Unknown keys raise ``ConfigError("unknown key 'foo' in [plant] (known: ...)")``; a
+        missing required key ``"[plant] needs the key 'x'"``; a bad value names
+        ``where.key`` (``robots[1].mass_kg must be > 0, got -1.0``).  Missing keys take
+        ``defaults[key]`` if given, else the field default.  ``where`` (default: the
+        schema's ``where``) names the table; without one the key alone is named.
+        ``strict`` (default): values come typed (TOML), strings are not converted.
+        """
+        if where is None:
+            where = self.where
+        if not _is_mapping(mapping):
+            raise ConfigError("%s must be a table, got %r" % (where or self.name, mapping))
+        for key in mapping:
+            if key not in self.fields:
+                self.field(key, where)
+        values = {}
+        for name, f in self.fields.items():
+            label = "%s.%s" % (where, name) if where else name
+            if name in mapping:
+                values[name] = f.coerce(mapping[name], label, strict)
+            elif defaults is not None and name in defaults:
+                values[name] = f.coerce(defaults[name], label, strict)
+            elif f.required:
+                raise ConfigError("%s needs the key %r" % (where or self.name, name))
+            else:
+                values[name] = f.default
+        config = self.type(**values)
+        if self.check is not None:
+            problem = self.check(config)
+            if problem:
+                raise ConfigError("%s: %s" % (where, problem) if where else problem)
+        return config
 
     def help_lines(self):
         """One ``key: description`` line per field, for ``--help`` epilogues."""

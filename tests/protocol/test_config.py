@@ -7,7 +7,22 @@ import pytest
 
 from agents.config import AGENT_SCHEMA
 from coordinator.config import COORDINATOR_SCHEMA
-from protocol.config import FLOAT, Field, Schema, load, parse_overrides, read_file
+from protocol.config import (
+    BOOL,
+    FLOAT,
+    FLOATS,
+    INT,
+    INTS,
+    STR,
+    STRS,
+    TABLE,
+    TABLES,
+    Field,
+    Schema,
+    load,
+    parse_overrides,
+    read_file,
+)
 from protocol.errors import ConfigError
 
 SCHEMAS = [AGENT_SCHEMA, COORDINATOR_SCHEMA]
@@ -522,7 +537,7 @@ def test_help_lines_show_bounds_and_choices():
     text = "\n".join(AGENT_SCHEMA.help_lines())
     assert "one of: ideal, sim, ev3dev" in text
     line = [ln for ln in AGENT_SCHEMA.help_lines() if ln.strip().startswith("lease_ms:")][0]
-    assert "min 100" in line and "max 60000" in line
+    assert "[100, 60000]" in line
 
 
 # ------------------------------------------------------------------------ schema
@@ -556,3 +571,226 @@ def test_custom_check_message_names_key():
     assert load(schema, overrides=["even=4"]).even == 4
     err = raises_naming("even", schema, overrides=["even=3"])
     assert "must be even" in str(err)
+
+
+# ------------------------------------------------------------------------ units, strict bounds
+
+
+def test_unit_is_shown_in_describe_and_not_required_in_doc():
+    f = Field("period_s", FLOAT, 0.025, "loop period", unit="s", greater_than=0.0)
+    assert f.unit == "s"
+    assert f.describe() == "loop period [s] (default: 0.025; > 0)"
+    assert Field("gain", FLOAT, 1.0, "a gain").describe() == "a gain (default: 1.0)"
+    with pytest.raises(ValueError):
+        Field("x", FLOAT, 1.0, "x", unit=1)
+
+
+@pytest.mark.parametrize(
+    "kwargs,good,bad,text",
+    [
+        ({"greater_than": 0.0}, [1e-12, 5.0], [0.0, -1.0], "must be > 0, got"),
+        ({"less_than": 1.0}, [0.999, -5.0], [1.0, 2.0], "must be < 1, got"),
+        ({"minimum": 0.5}, [0.5, 3.0], [0.49], "must be >= 0.5, got"),
+        ({"maximum": 0.5}, [0.5, -3.0], [0.51], "must be <= 0.5, got"),
+        ({"greater_than": 0.0, "less_than": 1.0}, [0.5], [0.0, 1.0], "got"),
+    ],
+)
+def test_bounds_inclusive_and_strict(kwargs, good, bad, text):
+    f = Field("x", FLOAT, good[0], "x", **kwargs)
+    for v in good:
+        assert f.coerce(v) == v
+    for v in bad:
+        with pytest.raises(ConfigError) as info:
+            f.coerce(v)
+        assert text in str(info.value) and "'x'" in str(info.value)
+
+
+def test_strict_bound_on_an_integer_and_an_invalid_default():
+    f = Field("n", INT, 3, "a count", greater_than=0)
+    assert f.coerce(1) == 1
+    with pytest.raises(ConfigError, match="must be > 0, got 0"):
+        f.coerce(0)
+    with pytest.raises(ConfigError):
+        Field("a", FLOAT, 0.0, "a", greater_than=0.0)
+
+
+def test_bounds_apply_to_every_element_and_name_the_index():
+    f = Field("kp", FLOATS, (1.0, 2.0), "gains", unit="1/s", greater_than=0.0)
+    assert f.coerce([3, 4, 5]) == (3.0, 4.0, 5.0)  # length None: any length
+    with pytest.raises(ConfigError) as info:
+        f.coerce([1.0, 0.0, 2.0], label="controller.kp")
+    assert str(info.value) == "controller.kp[1] must be > 0, got 0.0"
+    g = Field("counts", INTS, (1, 2), "counts", minimum=1)
+    assert g.coerce([3, "4"]) == (3, 4)
+    with pytest.raises(ConfigError, match=r"\[0\] must be >= 1, got 0"):
+        g.coerce([0, 4])
+
+
+def test_variable_length_lists_with_min_and_max_length():
+    f = Field("shape", FLOATS, (0.25,), "shape variables", min_length=1, max_length=3)
+    assert f.coerce([1, 2, 3]) == (1.0, 2.0, 3.0)
+    with pytest.raises(ConfigError, match="at least 1 values, got 0"):
+        f.coerce([])
+    with pytest.raises(ConfigError, match="at most 3 values, got 4"):
+        f.coerce([1, 2, 3, 4])
+    assert f.bounds_text() == "1 to 3 values"
+    with pytest.raises(ValueError):
+        Field("x", FLOATS, (1.0,), "x", length=1, min_length=1)
+
+
+def test_choices_apply_to_every_string_of_a_list():
+    f = Field("ports", STRS, ("B", "C"), "ports", choices=("A", "B", "C", "D"))
+    assert f.coerce("A, D") == ("A", "D")
+    with pytest.raises(ConfigError, match=r"ports'\[1\] must be one of A, B, C, D, got 'E'"):
+        f.coerce(["A", "E"])
+
+
+def test_strict_coercion_takes_no_strings_for_numbers_bools_or_lists():
+    f = Field("x", FLOAT, 1.0, "x")
+    assert f.coerce("2.5") == 2.5
+    with pytest.raises(ConfigError, match="x must be a number, got '2.5'"):
+        f.coerce("2.5", label="x", strict=True)
+    n = Field("n", INT, 1, "n")
+    assert n.coerce(3.0) == 3
+    with pytest.raises(ConfigError, match="must be an integer, got 3.0"):
+        n.coerce(3.0, strict=True)
+    b = Field("b", BOOL, False, "b")
+    with pytest.raises(ConfigError, match="must be true or false"):
+        b.coerce("yes", strict=True)
+    lst = Field("v", FLOATS, (1.0,), "v")
+    with pytest.raises(ConfigError, match="must be a list"):
+        lst.coerce("1,2", strict=True)
+
+
+def test_tables_and_arrays_of_tables_pass_through_checked_for_shape():
+    t = Field("cluster", TABLE, {}, "the cluster table")
+    assert t.coerce({"kind": "two"}) == {"kind": "two"}
+    with pytest.raises(ConfigError, match="cluster must be a table"):
+        t.coerce(3, label="cluster")
+    ts = Field("robots", TABLES, None, "the robots", min_length=2)
+    assert ts.required
+    assert ts.coerce([{"id": "a"}, {"id": "b"}]) == ({"id": "a"}, {"id": "b"})
+    with pytest.raises(ConfigError, match=r"robots\[1\] must be a table"):
+        ts.coerce([{}, 3], label="robots")
+
+
+def test_bounds_text_forms():
+    def bt(**kw):
+        return Field("x", FLOAT, None, "x", nullable=True, **kw).bounds_text()
+
+    assert bt() == "may be unset"
+    f = Field("x", FLOAT, 0.1, "x", minimum=0.001, maximum=1.0)
+    assert f.bounds_text() == "[0.001, 1]"
+    assert Field("x", FLOAT, 0.1, "x", greater_than=0.0, maximum=0.5).bounds_text() == "(0, 0.5]"
+    assert Field("x", FLOAT, 0.1, "x", minimum=0.0, less_than=1.0).bounds_text() == "[0, 1)"
+    assert Field("x", FLOAT, 0.1, "x", minimum=0.0).bounds_text() == ">= 0"
+    assert Field("x", FLOAT, 0.1, "x", less_than=5.0).bounds_text() == "< 5"
+    assert Field("x", FLOAT, 0.1, "x", maximum=5.0).bounds_text() == "<= 5"
+    assert Field("k", STR, "a", "k", choices=("a", "b")).bounds_text() == "one of: a, b"
+
+
+def test_kind_and_default_texts():
+    assert Field("p", FLOATS, (0.0, 0.0, 0.0), "p", length=3).kind_text() == "list of 3 floats"
+    assert Field("p", FLOATS, (0.0,), "p").kind_text() == "list of floats"
+    assert Field("p", FLOATS, (0.0, 1.5), "p").default_text() == "0.0,1.5"
+    assert Field("b", BOOL, True, "b").default_text() == "true"
+    assert Field("r", FLOAT, None, "r").default_text() == "required"
+    assert Field("r", FLOAT, None, "r", nullable=True).default_text() == "unset"
+
+
+# ------------------------------------------------------------------------ Schema.parse
+
+PLANT = Schema(
+    "Plant",
+    [
+        Field("mass_kg", FLOAT, 0.5, "total mass", unit="kg", greater_than=0.0),
+        Field("slip", FLOAT, 0.0, "wheel slip", minimum=0.0, maximum=0.49),
+        Field("name", STR, None, "a required key"),
+        Field("kp", FLOATS, (1.0, 2.0), "gains", unit="1/s", greater_than=0.0, length=2),
+    ],
+    where="[plant]",
+)
+
+
+def test_parse_returns_the_frozen_type_with_defaults():
+    cfg = PLANT.parse({"name": "n", "mass_kg": 2})
+    assert isinstance(cfg, PLANT.type)
+    assert cfg.mass_kg == 2.0 and type(cfg.mass_kg) is float
+    assert cfg.slip == 0.0 and cfg.kp == (1.0, 2.0)
+    with pytest.raises(AttributeError):
+        cfg.mass_kg = 3.0
+
+
+def test_parse_unknown_key_names_it_and_the_table():
+    with pytest.raises(ConfigError) as info:
+        PLANT.parse({"name": "n", "foo": 1})
+    assert str(info.value) == "unknown key 'foo' in [plant] (known: mass_kg, slip, name, kp)"
+    with pytest.raises(ConfigError, match=r"unknown key 'foo' in robots\[1\] "):
+        PLANT.parse({"name": "n", "foo": 1}, where="robots[1]")
+
+
+def test_parse_bad_value_names_where_and_key():
+    with pytest.raises(ConfigError) as info:
+        PLANT.parse({"name": "n", "mass_kg": -1.0}, where="robots[1].plant")
+    assert str(info.value) == "robots[1].plant.mass_kg must be > 0, got -1.0"
+    with pytest.raises(ConfigError) as info:
+        PLANT.parse({"name": "n", "kp": [1.0, -2.0]}, where="controller")
+    assert str(info.value) == "controller.kp[1] must be > 0, got -2.0"
+    with pytest.raises(ConfigError) as info:
+        PLANT.parse({"name": "n", "slip": 0.5})
+    assert str(info.value) == "[plant].slip must be <= 0.49, got 0.5"
+    with pytest.raises(ConfigError, match=r"^kp must have 2 values, got 3$"):
+        Schema("S", list(PLANT.fields.values())).parse({"name": "n", "kp": [1, 2, 3]})
+
+
+def test_parse_missing_required_key_and_non_table():
+    with pytest.raises(ConfigError) as info:
+        PLANT.parse({"mass_kg": 1.0})
+    assert str(info.value) == "[plant] needs the key 'name'"
+    with pytest.raises(ConfigError, match=r"^\[plant\] must be a table, got 3$"):
+        PLANT.parse(3)
+
+
+def test_parse_is_strict_by_default_and_takes_strings_when_asked():
+    with pytest.raises(ConfigError, match="must be a number, got '2'"):
+        PLANT.parse({"name": "n", "mass_kg": "2"})
+    assert PLANT.parse({"name": "n", "mass_kg": "2"}, strict=False).mass_kg == 2.0
+
+
+def test_parse_defaults_replace_field_defaults_and_are_validated():
+    assert PLANT.parse({"name": "n"}, defaults={"mass_kg": 3.0}).mass_kg == 3.0
+    assert PLANT.parse({"name": "n", "mass_kg": 1.0}, defaults={"mass_kg": 3.0}).mass_kg == 1.0
+    with pytest.raises(ConfigError, match=r"\[plant\].mass_kg must be > 0"):
+        PLANT.parse({"name": "n"}, defaults={"mass_kg": 0.0})
+
+
+def test_parse_cross_field_check_names_the_table():
+    schema = Schema(
+        "W",
+        [Field("start_s", FLOAT, 0.0, "start", unit="s"), Field("end_s", FLOAT, 1.0, "end")],
+        check=lambda c: None if c.end_s > c.start_s else "end_s must be > start_s",
+    )
+    assert schema.parse({"start_s": 1.0, "end_s": 2.0}).end_s == 2.0
+    with pytest.raises(ConfigError) as info:
+        schema.parse({"start_s": 3.0, "end_s": 2.0}, where="faults[0]")
+    assert str(info.value) == "faults[0]: end_s must be > start_s"
+    with pytest.raises(ConfigError, match="^end_s must be > start_s$"):
+        schema.parse({"start_s": 3.0, "end_s": 2.0})
+
+
+def test_extend_and_select():
+    body = Schema("Body", [Field("mass_kg", FLOAT, 0.5, "mass", unit="kg", greater_than=0.0)])
+    plant = body.extend("PlantX", [Field("rate_hz", FLOAT, 1000.0, "rate", unit="Hz")])
+    assert plant.keys() == ("mass_kg", "rate_hz")
+    assert plant.fields["mass_kg"] is body.fields["mass_kg"]
+    assert body.keys() == ("mass_kg",)
+    sub = plant.select("Only", ["rate_hz"], where="[x]")
+    assert sub.keys() == ("rate_hz",) and sub.where == "[x]"
+    with pytest.raises(ValueError):
+        plant.select("Bad", ["nope"])
+
+
+def test_update_names_unknown_keys_with_the_schema_table():
+    with pytest.raises(ConfigError) as info:
+        AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), {"bogus": 1})
+    assert str(info.value).startswith("unknown key 'bogus' in AgentConfig (known: robot_id, ")
