@@ -26,6 +26,7 @@ Brick-side module: Python 3.5 compatible, standard library only (TOML files need
 import collections
 import json
 import math
+import numbers
 from collections.abc import Mapping
 
 from protocol.errors import ConfigError
@@ -42,10 +43,10 @@ INTS = "ints"  # list of integers
 STRS = "strs"  # list of strings
 TABLE = "table"  # a nested table (a mapping), validated by its own schema
 TABLES = "tables"  # an array of tables (a list of mappings)
+POINTS = "points"  # a list of [x, y] pairs of floats
 
-_KINDS = (FLOAT, INT, BOOL, STR, FLOATS, INTS, STRS, TABLE, TABLES)
-_LISTS = (FLOATS, INTS, STRS, TABLES)
-_NUMBERS = (FLOAT, INT, FLOATS, INTS)
+_KINDS = (FLOAT, INT, BOOL, STR, FLOATS, INTS, STRS, TABLE, TABLES, POINTS)
+_LISTS = (FLOATS, INTS, STRS, TABLES, POINTS)
 
 #: the kind as shown in ``--help`` and the doc tables
 KIND_NAMES = {
@@ -58,6 +59,7 @@ KIND_NAMES = {
     STRS: "list of strings",
     TABLE: "table",
     TABLES: "array of tables",
+    POINTS: "list of [x, y] points",
 }
 
 
@@ -76,8 +78,9 @@ class Field(object):
     """One declared parameter.
 
     ``name`` the key; ``kind`` one of :data:`FLOAT`, :data:`INT`, :data:`BOOL`,
-    :data:`STR`, :data:`FLOATS`, :data:`INTS`, :data:`STRS` (lists), :data:`TABLE` or
-    :data:`TABLES` (nested tables, passed through: their own schema validates them);
+    :data:`STR`, :data:`FLOATS`, :data:`INTS`, :data:`STRS` (lists), :data:`POINTS` (a list
+    of ``[x, y]`` pairs), :data:`TABLE` or :data:`TABLES` (nested tables, passed through:
+    their own schema validates them);
     ``default`` the value when the key is not given (``None`` and not ``nullable``: the
     key is required); ``doc`` one line saying what it means (no unit: that is ``unit``).
 
@@ -87,7 +90,8 @@ class Field(object):
       ``""`` dimensionless), shown in ``--help`` and the doc tables.
     * ``minimum``/``maximum`` - inclusive bounds; ``greater_than``/``less_than`` -
       strict bounds.  They bound numbers and every element of a list of numbers.
-    * ``choices`` - the allowed strings (of a string or of every element of ``strs``).
+    * ``choices`` - the allowed strings (of a string or of every element of ``strs``); on
+      a number, named values accepted besides numbers (``"path"`` for a heading).
     * ``length`` - the exact length of a list (None: any); ``min_length``/``max_length``
       bound a list's length.
     * ``check`` - a callable returning an error text (or None) for a rule the bounds do
@@ -163,35 +167,44 @@ class Field(object):
         return "config key %r" % (self.name,) if label is None else label
 
     def _number(self, value, integer, label, strict):
+        raw = value
         if isinstance(value, bool):
-            raise ConfigError("%s must be a number, got %r" % (label, value))
+            raise ConfigError("%s must be %s, got %r" % (label, self._expected(integer), raw))
         if isinstance(value, str) and not strict:
             try:
                 value = int(value, 0) if integer else float(value)
             except ValueError:
                 raise ConfigError(
-                    "%s must be %s, got %r"
-                    % (label, "an integer" if integer else "a number", value)
+                    "%s must be %s, got %r" % (label, self._expected(integer), raw)
                 ) from None
         if integer:
-            if not isinstance(value, int):
+            if not isinstance(value, numbers.Integral):
                 if isinstance(value, float) and value.is_integer() and not strict:
                     value = int(value)
                 else:
-                    raise ConfigError("%s must be an integer, got %r" % (label, value))
+                    raise ConfigError(
+                        "%s must be %s, got %r" % (label, self._expected(integer), raw)
+                    )
+            value = int(value)
         else:
-            if not isinstance(value, (int, float)):
-                raise ConfigError("%s must be a number, got %r" % (label, value))
+            if not isinstance(value, numbers.Real):
+                raise ConfigError("%s must be %s, got %r" % (label, self._expected(integer), raw))
             try:
                 value = float(value)
             except OverflowError:
-                raise ConfigError("%s is out of range: %r" % (label, value)) from None
+                raise ConfigError("%s is out of range: %r" % (label, raw)) from None
             if not math.isfinite(value):
-                raise ConfigError("%s must be finite, got %r" % (label, value))
+                raise ConfigError("%s must be finite, got %r" % (label, raw))
         problem = self._bound_problem(value)
         if problem:
-            raise ConfigError("%s must be %s, got %r" % (label, problem, value))
+            raise ConfigError("%s must be %s, got %r" % (label, problem, raw))
         return value
+
+    def _expected(self, integer):
+        text = "an integer" if integer else "a number"
+        if self.choices and self.kind in (FLOAT, INT):
+            text += " or " + " or ".join(repr(c) for c in self.choices)
+        return text
 
     def _bound_problem(self, value):
         if self.greater_than is not None and not value > self.greater_than:
@@ -240,6 +253,15 @@ class Field(object):
                 items.append(self._number(v, True, where, strict))
             elif kind == STRS:
                 items.append(self._string(v, where))
+            elif kind == POINTS:
+                if not isinstance(v, (list, tuple)) or len(v) != 2:
+                    raise ConfigError("%s must be an [x, y] pair, got %r" % (where, v))
+                items.append(
+                    (
+                        self._number(v[0], False, where + "[0]", strict),
+                        self._number(v[1], False, where + "[1]", strict),
+                    )
+                )
             else:
                 if not _is_mapping(v):
                     raise ConfigError("%s must be a table, got %r" % (where, v))
@@ -261,6 +283,9 @@ class Field(object):
                 return None
             raise ConfigError("%s needs a value" % (label,))
         kind = self.kind
+        if self.choices is not None and kind in (FLOAT, INT) and isinstance(value, str):
+            if value in self.choices:  # a named value of a number ("path" for a heading)
+                return self._checked(value, label)
         if kind == FLOAT:
             out = self._number(value, False, label, strict)
         elif kind == INT:
@@ -282,6 +307,9 @@ class Field(object):
             out = value
         else:
             out = self._list(value, label, strict)
+        return self._checked(out, label)
+
+    def _checked(self, out, label):
         if self.check is not None:
             problem = self.check(out)
             if problem:
@@ -291,9 +319,12 @@ class Field(object):
     # -- documentation ----------------------------------------------------------
     def kind_text(self):
         """The kind as text, with a list's length: ``float``, ``list of 3 floats``."""
+        text = KIND_NAMES[self.kind]
         if self.kind in _LISTS and self.length is not None:
-            return "list of %d %s" % (self.length, KIND_NAMES[self.kind][len("list of ") :])
-        return KIND_NAMES[self.kind]
+            text = "list of %d %s" % (self.length, text.split(" of ", 1)[1])
+        if self.kind in (FLOAT, INT) and self.choices:
+            text += " or string"
+        return text
 
     def bounds_text(self):
         """The bounds, choices and length rules as one short text ('' if none).
@@ -317,7 +348,9 @@ class Field(object):
             parts.append(("> " if lo[0] == "(" else ">= ") + lo[1:])
         elif hi:
             parts.append(("< " if hi[-1] == ")" else "<= ") + hi[:-1])
-        if self.choices:
+        if self.choices and self.kind in (FLOAT, INT):
+            parts.append("or: " + ", ".join(self.choices))
+        elif self.choices:
             parts.append("one of: " + ", ".join(self.choices))
         if self.min_length is not None and self.max_length is not None:
             parts.append("%d to %d values" % (self.min_length, self.max_length))

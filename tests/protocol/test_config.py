@@ -13,6 +13,7 @@ from protocol.config import (
     FLOATS,
     INT,
     INTS,
+    POINTS,
     STR,
     STRS,
     TABLE,
@@ -794,3 +795,36 @@ def test_update_names_unknown_keys_with_the_schema_table():
     with pytest.raises(ConfigError) as info:
         AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), {"bogus": 1})
     assert str(info.value).startswith("unknown key 'bogus' in AgentConfig (known: robot_id, ")
+
+
+def test_a_number_may_have_named_values():
+    f = Field("heading_rad", FLOAT, "path", "heading", unit="rad", choices=("path",))
+    assert f.coerce("path") == "path" and f.coerce(1) == 1.0
+    with pytest.raises(ConfigError) as info:
+        f.coerce("paths", label="heading_rad", strict=True)
+    assert str(info.value) == "heading_rad must be a number or 'path', got 'paths'"
+    assert f.kind_text() == "float or string" and f.bounds_text() == "or: path"
+
+
+def test_points_are_pairs_with_bounds_on_each_coordinate():
+    f = Field("waypoints_m", POINTS, ((0, 0), (1, 0)), "waypoints", unit="m", min_length=2)
+    assert f.default == ((0.0, 0.0), (1.0, 0.0))
+    assert f.coerce([[1, 2], (3, 4.5)]) == ((1.0, 2.0), (3.0, 4.5))
+    with pytest.raises(ConfigError, match=r"^w\[1\] must be an \[x, y\] pair, got \[3\]$"):
+        f.coerce([[1, 2], [3]], label="w")
+    with pytest.raises(ConfigError, match=r"^w\[0\]\[1\] must be finite"):
+        f.coerce([[1, math.inf], [3, 4]], label="w")
+    with pytest.raises(ConfigError, match="at least 2 values"):
+        f.coerce([[1, 2]], label="w")
+    assert f.kind_text() == "list of [x, y] points"
+
+
+def test_any_real_number_type_is_accepted_and_the_message_shows_the_raw_value():
+    import numpy as np
+
+    f = Field("x", FLOAT, 1.0, "x", greater_than=0)
+    assert f.coerce(np.int64(3)) == 3.0 and type(f.coerce(np.float32(2.5))) is float
+    n = Field("n", INT, 1, "n")
+    assert n.coerce(np.int64(4)) == 4 and type(n.coerce(np.int64(4))) is int
+    with pytest.raises(ConfigError, match="^x must be > 0, got -1$"):
+        f.coerce(-1, label="x")
