@@ -23,6 +23,7 @@ Controllers are pure: no clock, no I/O, no logging.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -31,13 +32,9 @@ import numpy as np
 from coordinator.cluster import ClusterDefinition
 from coordinator.controllers.base import Measurement
 from coordinator.controllers.kinematic import KinematicController, KinematicGains
-from coordinator.controllers.pd import (
-    DEFAULT_KD,
-    DEFAULT_KP,
-    ClusterPD,
-    PDGains,
-    PDMemory,
-)
+from coordinator.controllers.pd import ClusterPD, PDGains, PDMemory
+from coordinator.controllers.pd import build as _build_pd
+from protocol.config import STR, Field, Schema
 from protocol.errors import ConfigError
 
 __all__ = [
@@ -50,6 +47,8 @@ __all__ = [
     "Measurement",
     "PDGains",
     "PDMemory",
+    "WIRING",
+    "gains_schema",
     "make_controller",
 ]
 
@@ -67,17 +66,6 @@ class Controller(Protocol):
     ) -> tuple[np.ndarray, Any, dict[str, Any]]:
         """One control period: ``(command, memory, info)``."""
         ...
-
-
-def _per_variable(values: tuple[float, ...], n_pose: int) -> tuple[float, ...]:
-    """A default gain vector (all values equal) sized for a cluster with ``n_pose`` variables."""
-    return (values[0],) * n_pose
-
-
-def _build_pd(gains: dict[str, Any], cluster: ClusterDefinition) -> Controller:
-    gains.setdefault("kp", _per_variable(DEFAULT_KP, cluster.n_pose))
-    gains.setdefault("kd", _per_variable(DEFAULT_KD, cluster.n_pose))
-    return ClusterPD(PDGains(**gains), cluster)
 
 
 def _build_kinematic(gains: dict[str, Any], cluster: ClusterDefinition) -> Controller:
@@ -123,9 +111,44 @@ CONTROLLER_KINDS = tuple(_BUILDERS)
 #: torque controllers through their integrator filter) or as wheel torques applied to the
 #: plants directly (lockstep simulator only, as the thesis's simulations).
 ACTUATIONS = ("velocity", "torque")
+#: The keys of a ``[controller]`` table that are not gains: the kind and the actuation here,
+#: plus a torque controller's integrator filter keys (``smc.INTEGRATOR``); every other key is
+#: a gain of the kind, declared by :func:`gains_schema` ``(kind)``.
+WIRING = Schema(
+    "controller",
+    [
+        Field("kind", STR, "pd", "the cluster controller", choices=CONTROLLER_KINDS),
+        Field(
+            "actuation",
+            STR,
+            "velocity",
+            "commands as velocities (to the agents) or wheel torques (lockstep simulator only)",
+            choices=ACTUATIONS,
+        ),
+    ],
+)
 _WIRING_KEYS = ("kind", "actuation", "integrator_gain", "wheel_speed_limit_radps")
-#: the integrator filter's anti-windup default: the agents' ``max_wheel_speed_radps``
-DEFAULT_WHEEL_SPEED_LIMIT_RADPS = 15.0
+#: the module declaring each kind's gains (its ``GAINS``)
+_GAINS_MODULES = {
+    "pd": "pd",
+    "bafc": "bafc",
+    "kinematic": "kinematic",
+    "smc": "smc",
+    "asmc": "smc",
+    "fasmc": "smc",
+    "mpc": "mpc",
+}
+
+
+def gains_schema(kind: str) -> Schema:
+    """The declaration of controller ``kind``'s gains: ``GAINS`` of its module.
+
+    ``kind`` one of :data:`CONTROLLER_KINDS` (ConfigError otherwise).  The SMC family (smc,
+    asmc, fasmc) shares one declaration.  Per-variable defaults are the two-robot cluster's;
+    the builders size them to the cluster.
+    """
+    kind = WIRING.fields["kind"].coerce(kind, "kind", strict=True)
+    return importlib.import_module("coordinator.controllers." + _GAINS_MODULES[kind]).GAINS
 
 
 def make_controller(spec: Mapping[str, Any], cluster: ClusterDefinition) -> Controller:
@@ -137,25 +160,18 @@ def make_controller(spec: Mapping[str, Any], cluster: ClusterDefinition) -> Cont
     command is scaled so no wheel exceeds ``wheel_speed_limit_radps``, default 15 rad/s as
     the agents' limit: without it a loop made to oscillate by delay winds the command up to
     hundreds of m/s, docs/resilience.md); every other key is
-    a gain of that controller (the keywords of its gains class: :class:`PDGains`,
-    :class:`KinematicGains`, ...).  Gains not given take the controller's defaults, sized to
-    the cluster (one value per pose variable).  Raises ConfigError naming the key for an
-    unknown kind or gain or a bad value.
+    a gain of that controller, declared by :func:`gains_schema` ``(kind)`` (the keywords of
+    its gains class: :class:`PDGains`, :class:`KinematicGains`, ...).  Gains not given take
+    the controller's defaults, sized to the cluster (one value per pose variable).  Raises
+    ConfigError naming the key for an unknown kind or gain or a bad value.
     """
     if not isinstance(spec, Mapping):
         raise ConfigError("controller spec must be a mapping with a 'kind', got %r" % (spec,))
-    kind = spec.get("kind", "pd")
-    if kind not in _BUILDERS:
-        raise ConfigError(
-            "unknown controller kind %r: kind must be one of %s"
-            % (kind, ", ".join(CONTROLLER_KINDS))
-        )
+    kind = WIRING.fields["kind"].coerce(spec.get("kind", "pd"), "kind", strict=True)
     gains = {key: value for key, value in spec.items() if key not in _WIRING_KEYS}
-    actuation = spec.get("actuation", "velocity")
-    if actuation not in ACTUATIONS:
-        raise ConfigError(
-            "actuation must be one of %s, got %r" % (", ".join(ACTUATIONS), actuation)
-        )
+    actuation = WIRING.fields["actuation"].coerce(
+        spec.get("actuation", "velocity"), "actuation", strict=True
+    )
     try:
         controller = _BUILDERS[kind](gains, cluster)
     except ValueError as exc:  # ConfigError is a ValueError; a size mismatch is too
@@ -174,13 +190,14 @@ def make_controller(spec: Mapping[str, Any], cluster: ClusterDefinition) -> Cont
                 raise ConfigError("%s applies to torque controllers only" % key)
         return controller
     if actuation == "velocity":
-        from coordinator.controllers.smc import IntegratorFilter
+        from coordinator.controllers.smc import INTEGRATOR, IntegratorFilter
 
+        defaults = INTEGRATOR.defaults()
         return IntegratorFilter(
             controller,
-            gain=spec.get("integrator_gain", 1.0),
+            gain=spec.get("integrator_gain", defaults.integrator_gain),
             wheel_speed_limit_radps=spec.get(
-                "wheel_speed_limit_radps", DEFAULT_WHEEL_SPEED_LIMIT_RADPS
+                "wheel_speed_limit_radps", defaults.wheel_speed_limit_radps
             ),
         )
     for key in ("integrator_gain", "wheel_speed_limit_radps"):

@@ -58,30 +58,27 @@ re-tuned every period.  The controller is pure: no clock, no I/O, no logging, no
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from coordinator.cluster import ClusterDefinition, ThreeRobotCluster, TwoRobotCluster
+from coordinator.controllers.base import gain_values
 from coordinator.controllers.fuzzy import (
     TABLE_3_1,
     TABLE_3_2,
     delta_gain_engine,
     priority_variable,
 )
+from coordinator.controllers.pd import GAINS as PD_GAINS
 from coordinator.controllers.pd import (
-    DEFAULT_DERIVATIVE_FILTER_S,
-    DEFAULT_K_LOW,
-    DEFAULT_MIN_SPEED_FOR_HEADING_MPS,
-    PDGains,
     pd_law,
 )
-from coordinator.controllers.pd import _gain_vector as _vector
+from protocol.config import FLOAT, FLOATS, INTS, Field, Schema
 from protocol.errors import ConfigError
 
-__all__ = ["BAFCController", "BAFCGains", "BAFCMemory", "build", "default_gains"]
+__all__ = ["GAINS", "BAFCController", "BAFCGains", "BAFCMemory", "build", "default_gains"]
 
 # Defaults for a two-robot cluster (x_c, y_c, Q_c, d_c); see BAFCGains and default_gains.
 DEFAULT_KP_BAR = 0.8
@@ -95,39 +92,6 @@ DEFAULT_DELTA_KD = 0.05
 DEFAULT_KP_MIN = 0.05
 DEFAULT_KD_LIMITS = (0.0, 0.9)
 DEFAULT_PRIORITY_BREAKPOINTS = (0.0, 1.0)
-
-_FIELDS = (
-    "kp_bar",
-    "kd_bar",
-    "error_scale",
-    "error_rate_scale",
-    "delta_kp_scale",
-    "delta_kd_scale",
-    "priority",
-    "priority_breakpoints",
-    "kp_min",
-    "kd_limits",
-    "k_low",
-    "feedforward",
-    "derivative_filter_s",
-    "min_speed_for_heading_mps",
-)
-
-
-def _ranks(value: Any, size: int) -> tuple[int, ...]:
-    try:
-        items = tuple(value)
-    except TypeError as exc:
-        raise ConfigError("priority must be a sequence of integers, got %r" % (value,)) from exc
-    ok = len(items) == size and all(
-        isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0 for v in items
-    )
-    if not ok:
-        raise ConfigError(
-            "priority must be %d integers >= 0 (one rank per pose variable, 0 = most "
-            "important), got %r" % (size, value)
-        )
-    return tuple(int(v) for v in items)
 
 
 def _two_robot_ranks() -> tuple[int, ...]:
@@ -148,9 +112,150 @@ def default_priority(cluster: ClusterDefinition) -> tuple[int, ...]:
     return (2, 3, 1) + (0,) * (cluster.n_pose - 3)
 
 
+def _breakpoints_problem(value: tuple[float, ...]) -> str | None:
+    """``priority_breakpoints = (p0, p1)`` needs ``p0 < p1``."""
+    p0, p1 = value
+    return None if p0 < p1 else "p0 must be < p1, got %r" % ((p0, p1),)
+
+
+def _kd_limits_problem(value: tuple[float, ...]) -> str | None:
+    """``kd_limits = (kd_min, kd_max)`` needs ``kd_min <= kd_max``."""
+    lo, hi = value
+    return None if lo <= hi else "kd_min must be <= kd_max, got %r" % ((lo, hi),)
+
+
+def _two_robot_vector(value: float) -> tuple[float, ...]:
+    """A per-variable default for the two-robot cluster's 4 pose variables."""
+    return (value,) * 4
+
+
+#: The BAFC's gains, declared once (validation, ``--help``, docs/scenarios.md).  The
+#: per-variable defaults here are the two-robot cluster's; :func:`default_gains` is the rule
+#: that sizes them (and ``priority``) to a cluster.  The low level is the PD's (its fields).
+GAINS = Schema(
+    "bafc",
+    [
+        Field(
+            "kp_bar",
+            FLOATS,
+            _two_robot_vector(DEFAULT_KP_BAR),
+            "base proportional gains, one per pose variable (default 0.8 each)",
+            unit="1/s",
+            greater_than=0.0,
+            min_length=1,
+        ),
+        Field(
+            "kd_bar",
+            FLOATS,
+            _two_robot_vector(DEFAULT_KD_BAR),
+            "base derivative gains, inside kd_limits (default 0.05 each)",
+            min_length=1,
+        ),
+        Field(
+            "error_scale",
+            FLOATS,
+            (
+                DEFAULT_LENGTH_ERROR_SCALE_M,
+                DEFAULT_LENGTH_ERROR_SCALE_M,
+                DEFAULT_ANGLE_ERROR_SCALE_RAD,
+                DEFAULT_LENGTH_ERROR_SCALE_M,
+            ),
+            "error counted as 'big' by the tuner, per variable (default 0.1 m, 0.5 rad)",
+            unit="m or rad",
+            greater_than=0.0,
+            min_length=1,
+        ),
+        Field(
+            "error_rate_scale",
+            FLOATS,
+            (
+                DEFAULT_LENGTH_RATE_SCALE_MPS,
+                DEFAULT_LENGTH_RATE_SCALE_MPS,
+                DEFAULT_ANGLE_RATE_SCALE_RADPS,
+                DEFAULT_LENGTH_RATE_SCALE_MPS,
+            ),
+            "error rate counted as 'big', per variable (default 0.1 m/s, 0.5 rad/s)",
+            unit="m/s or rad/s",
+            greater_than=0.0,
+            min_length=1,
+        ),
+        Field(
+            "delta_kp_scale",
+            FLOATS,
+            _two_robot_vector(DEFAULT_DELTA_KP_FRACTION * DEFAULT_KP_BAR),
+            "largest change of Kp the tuner makes, per variable (default kp_bar / 2)",
+            unit="1/s",
+            minimum=0.0,
+            min_length=1,
+        ),
+        Field(
+            "delta_kd_scale",
+            FLOATS,
+            _two_robot_vector(DEFAULT_DELTA_KD),
+            "largest change of Kd the tuner makes, per variable (default 0.05)",
+            minimum=0.0,
+            min_length=1,
+        ),
+        Field(
+            "priority",
+            INTS,
+            None,
+            "rank per pose variable, 0 = most important (unset: default_priority)",
+            minimum=0,
+            min_length=1,
+            nullable=True,
+        ),
+        Field(
+            "priority_breakpoints",
+            FLOATS,
+            DEFAULT_PRIORITY_BREAKPOINTS,
+            "(p0, p1) of the P membership functions: Low is 1 up to p0, 0 from p1",
+            minimum=0.0,
+            maximum=1.0,
+            length=2,
+            check=_breakpoints_problem,
+        ),
+        Field(
+            "kp_min",
+            FLOAT,
+            DEFAULT_KP_MIN,
+            "floor of the adapted Kp",
+            unit="1/s",
+            greater_than=0.0,
+        ),
+        Field(
+            "kd_limits",
+            FLOATS,
+            DEFAULT_KD_LIMITS,
+            "(kd_min, kd_max): clip of the adapted Kd, -1 < kd_min <= kd_max < 1",
+            greater_than=-1.0,
+            less_than=1.0,
+            length=2,
+            check=_kd_limits_problem,
+        ),
+        *(
+            PD_GAINS.fields[name]
+            for name in ("k_low", "feedforward", "derivative_filter_s", "min_speed_for_heading_mps")
+        ),
+    ],
+)
+
+#: the per-variable gains (as many values as ``kp_bar``)
+_PER_VARIABLE = (
+    "kd_bar",
+    "error_scale",
+    "error_rate_scale",
+    "delta_kp_scale",
+    "delta_kd_scale",
+    "priority",
+)
+
+
 @dataclass(frozen=True, init=False)
 class BAFCGains:
-    """Frozen gains of :class:`BAFCController` (keyword-only; unknown keywords: ConfigError).
+    """Frozen gains of :class:`BAFCController`, validated by the declaration :data:`GAINS`.
+
+    Keyword-only; an unknown keyword or a bad value raises ConfigError naming the key.
 
     Per pose variable (``n_pose`` values each; the defaults are for two robots, use
     :func:`default_gains` / :func:`build` for other clusters):
@@ -211,108 +316,29 @@ class BAFCGains:
     derivative_filter_s: float
     min_speed_for_heading_mps: float
 
-    def __init__(
-        self,
-        *,
-        kp_bar: Any = (DEFAULT_KP_BAR,) * 4,
-        kd_bar: Any = (DEFAULT_KD_BAR,) * 4,
-        error_scale: Any = (
-            DEFAULT_LENGTH_ERROR_SCALE_M,
-            DEFAULT_LENGTH_ERROR_SCALE_M,
-            DEFAULT_ANGLE_ERROR_SCALE_RAD,
-            DEFAULT_LENGTH_ERROR_SCALE_M,
-        ),
-        error_rate_scale: Any = (
-            DEFAULT_LENGTH_RATE_SCALE_MPS,
-            DEFAULT_LENGTH_RATE_SCALE_MPS,
-            DEFAULT_ANGLE_RATE_SCALE_RADPS,
-            DEFAULT_LENGTH_RATE_SCALE_MPS,
-        ),
-        delta_kp_scale: Any = (DEFAULT_DELTA_KP_FRACTION * DEFAULT_KP_BAR,) * 4,
-        delta_kd_scale: Any = (DEFAULT_DELTA_KD,) * 4,
-        priority: Any = None,
-        priority_breakpoints: Any = DEFAULT_PRIORITY_BREAKPOINTS,
-        kp_min: Any = DEFAULT_KP_MIN,
-        kd_limits: Any = DEFAULT_KD_LIMITS,
-        k_low: Any = DEFAULT_K_LOW,
-        feedforward: Any = True,
-        derivative_filter_s: Any = DEFAULT_DERIVATIVE_FILTER_S,
-        min_speed_for_heading_mps: Any = DEFAULT_MIN_SPEED_FOR_HEADING_MPS,
-        **unknown: Any,
-    ) -> None:
-        if unknown:
-            raise ConfigError(
-                "unknown BAFC gain(s) %s; known: %s"
-                % (", ".join(sorted(unknown)), ", ".join(_FIELDS))
-            )
-        kp_t = _vector(kp_bar, "kp_bar")
-        n = len(kp_t)
-        if not all(v > 0.0 for v in kp_t):
-            raise ConfigError("kp_bar must be > 0 for every variable, got %r" % (kp_t,))
-        vectors = {"kp_bar": kp_t}
-        for name, value, positive in (
-            ("kd_bar", kd_bar, None),
-            ("error_scale", error_scale, True),
-            ("error_rate_scale", error_rate_scale, True),
-            ("delta_kp_scale", delta_kp_scale, False),
-            ("delta_kd_scale", delta_kd_scale, False),
-        ):
-            items = _vector(value, name, n)
-            if positive is True and not all(v > 0.0 for v in items):
-                raise ConfigError("%s must be > 0 for every variable, got %r" % (name, items))
-            if positive is False and not all(v >= 0.0 for v in items):
-                raise ConfigError("%s must be >= 0 for every variable, got %r" % (name, items))
-            vectors[name] = items
-        if priority is None:
+    def __init__(self, **gains: Any) -> None:
+        values = gain_values(GAINS, gains)
+        n = len(values["kp_bar"])
+        if values["priority"] is None:
             if n != 4:
                 raise ConfigError(
                     "priority has no default for %d pose variables: give it (or use "
                     "coordinator.controllers.bafc.default_gains(cluster))" % n
                 )
-            priority = _two_robot_ranks()
-        ranks = _ranks(priority, n)
-        p0, p1 = _vector(priority_breakpoints, "priority_breakpoints", 2)
-        if not 0.0 <= p0 < p1 <= 1.0:
+            values["priority"] = _two_robot_ranks()
+        for name in _PER_VARIABLE:
+            if len(values[name]) != n:
+                raise ConfigError(
+                    "%s must have as many values as kp_bar (%d, one per pose variable), got %d"
+                    % (name, n, len(values[name]))
+                )
+        kd_lo, kd_hi = values["kd_limits"]
+        if not all(kd_lo <= v <= kd_hi for v in values["kd_bar"]):
             raise ConfigError(
-                "priority_breakpoints must satisfy 0 <= p0 < p1 <= 1, got %r" % ((p0, p1),)
+                "kd_bar must lie in kd_limits %r, got %r" % ((kd_lo, kd_hi), values["kd_bar"])
             )
-        try:
-            kp_min_f = float(kp_min)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError("kp_min must be a number, got %r" % (kp_min,)) from exc
-        if not (math.isfinite(kp_min_f) and kp_min_f > 0.0):
-            raise ConfigError("kp_min must be finite and > 0, got %r" % (kp_min,))
-        kd_lo, kd_hi = _vector(kd_limits, "kd_limits", 2)
-        if not -1.0 < kd_lo <= kd_hi < 1.0:
-            raise ConfigError(
-                "kd_limits must satisfy -1 < kd_min <= kd_max < 1, got %r" % ((kd_lo, kd_hi),)
-            )
-        if not all(kd_lo <= v <= kd_hi for v in vectors["kd_bar"]):
-            raise ConfigError(
-                "kd_bar must lie in kd_limits %r, got %r" % ((kd_lo, kd_hi), vectors["kd_bar"])
-            )
-        # the low-level and derivative settings: PDGains's checks (mapped to our names)
-        try:
-            low = PDGains(
-                kp=kp_t,
-                kd=(0.0,) * n,
-                k_low=k_low,
-                feedforward=feedforward,
-                derivative_filter_s=derivative_filter_s,
-                min_speed_for_heading_mps=min_speed_for_heading_mps,
-            )
-        except ConfigError as exc:
-            raise ConfigError(str(exc)) from exc
-        for name, items in vectors.items():
-            object.__setattr__(self, name, items)
-        object.__setattr__(self, "priority", ranks)
-        object.__setattr__(self, "priority_breakpoints", (p0, p1))
-        object.__setattr__(self, "kp_min", kp_min_f)
-        object.__setattr__(self, "kd_limits", (kd_lo, kd_hi))
-        object.__setattr__(self, "k_low", low.k_low)
-        object.__setattr__(self, "feedforward", low.feedforward)
-        object.__setattr__(self, "derivative_filter_s", low.derivative_filter_s)
-        object.__setattr__(self, "min_speed_for_heading_mps", low.min_speed_for_heading_mps)
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
 
 
 def default_gains(cluster: ClusterDefinition) -> dict[str, Any]:

@@ -20,16 +20,20 @@ cluster math comes from the cluster itself, through the float-level methods of
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from coordinator.arrays import as_finite_vector
 from coordinator.cluster import ClusterDefinition
+from protocol.config import Field, Schema
 from protocol.mathutil import wrap_to_pi
 
 __all__ = [
     "Measurement",
+    "gain_values",
+    "renamed",
     "RobotFrameErrors",
     "as_measurement",
     "desired_robot_velocities",
@@ -102,6 +106,60 @@ def reference_arrays(reference: Any, n_pose: int) -> tuple[np.ndarray, np.ndarra
             raise ValueError("reference %s must be finite, got %r" % (name, arr.tolist()))
         out.append(arr)
     return out[0], out[1], out[2]
+
+
+def _plain(value: Any) -> Any:
+    """numpy arrays and scalars as the Python values a gains table holds (lists, floats)."""
+    if isinstance(value, (np.ndarray, np.generic)):
+        return value.tolist()
+    return value
+
+
+def gain_values(
+    schema: Schema,
+    given: Mapping[str, Any],
+    defaults: Mapping[str, Any] | None = None,
+    scalars: tuple[str, ...] = (),
+) -> dict[str, Any]:
+    """The validated gains of a controller: ``given`` checked against its declaration.
+
+    ``schema`` the controller kind's declaration (``GAINS`` of its module); ``given`` the
+    keys set (keyword arguments or a scenario's ``[controller]`` table, numpy values
+    accepted); missing keys take ``defaults[key]`` if given (a default rule sized to the
+    cluster), else the declared default.  ``scalars`` names list fields that also take one
+    number (turned into a one-value list).  Returns ``{name: value}`` for every declared
+    gain; raises ConfigError naming the key for an unknown key or a bad value.
+    """
+    plain = {}
+    for key, value in given.items():
+        value = _plain(value)
+        if key in scalars and isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = [value]
+        plain[key] = value
+    return schema.parse(plain, None, True, defaults)._asdict()
+
+
+def renamed(field: Field, name: str, **changes: Any) -> Field:
+    """``field`` declared under another key ``name``: same kind, doc, unit and rules, except
+    the keyword arguments of :class:`~protocol.config.Field` given in ``changes`` (e.g. another
+    ``default`` and ``doc``)."""
+    rules = dict(
+        minimum=field.minimum,
+        maximum=field.maximum,
+        choices=field.choices,
+        length=field.length,
+        check=field.check,
+        nullable=field.nullable,
+        unit=field.unit,
+        greater_than=field.greater_than,
+        less_than=field.less_than,
+        min_length=field.min_length,
+        max_length=field.max_length,
+    )
+    default = changes.pop("default", field.default)
+    doc = changes.pop("doc", field.doc)
+    rules.update(changes)
+    return Field(name, field.kind, default, doc, **rules)
 
 
 class RobotFrameErrors(NamedTuple):

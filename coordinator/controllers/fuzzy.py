@@ -105,6 +105,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from coordinator.arrays import finite_number
+
 __all__ = [
     "FIVE",
     "GAMMA_SETS",
@@ -173,16 +175,6 @@ TABLE_5_1 = (
 DEFAULT_SAMPLES = 321
 
 _ENDS = ("shoulder", "extended", "triangle")
-
-
-def _finite_scalar(value: Any, name: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError("%s must be a number, got %r" % (name, value)) from exc
-    if not math.isfinite(out):
-        raise ValueError("%s must be finite, got %r" % (name, value))
-    return out
 
 
 @dataclass(frozen=True)
@@ -304,8 +296,8 @@ class FuzzyVariable:
             lo, hi = universe
         except (TypeError, ValueError) as exc:
             raise ValueError("universe must be (lo, hi), got %r" % (universe,)) from exc
-        lo = _finite_scalar(lo, "universe lo")
-        hi = _finite_scalar(hi, "universe hi")
+        lo = finite_number("universe lo", lo)
+        hi = finite_number("universe hi", hi)
         if not lo < hi:
             raise ValueError("universe must have lo < hi, got %r" % ((lo, hi),))
         self.sets = sets
@@ -330,7 +322,7 @@ class FuzzyVariable:
             raise ValueError("a uniform partition needs at least 2 sets, got %r" % (names,))
         if ends not in _ENDS:
             raise ValueError("ends must be one of %s, got %r" % (", ".join(_ENDS), ends))
-        lo, hi = (_finite_scalar(v, "universe") for v in universe)
+        lo, hi = (finite_number("universe", v) for v in universe)
         if not lo < hi:
             raise ValueError("universe must have lo < hi, got %r" % ((lo, hi),))
         n = len(names)
@@ -423,8 +415,8 @@ def priority_variable(low_top: float = 0.0, high_top: float = 1.0) -> FuzzyVaria
     ``Low = 1`` for ``P <= low_top`` falling to 0 at ``high_top``; ``High = 1 - Low``.
     ``0 <= low_top < high_top <= 1``.
     """
-    lo = _finite_scalar(low_top, "low_top")
-    hi = _finite_scalar(high_top, "high_top")
+    lo = finite_number("low_top", low_top)
+    hi = finite_number("high_top", high_top)
     if not 0.0 <= lo < hi <= 1.0:
         raise ValueError("need 0 <= low_top < high_top <= 1, got %r" % ((lo, hi),))
     return FuzzyVariable(

@@ -33,35 +33,67 @@ from coordinator.cluster import ClusterDefinition
 from coordinator.controllers.base import (
     as_measurement,
     desired_robot_velocity_values,
+    gain_values,
     reference_arrays,
     robot_frame_error_values,
 )
+from protocol.config import FLOAT, FLOATS, Field, Schema
 from protocol.errors import ConfigError
 
-__all__ = ["KinematicController", "KinematicGains"]
+__all__ = ["GAINS", "KinematicController", "KinematicGains"]
 
 DEFAULT_K = (1.0, 20.0, 4.0)
 DEFAULT_MIN_TURN_SPEED_MPS = 0.05
 
-_FIELDS = ("k", "weights", "min_turn_speed_mps")
+
+def _k_problem(value: tuple[float, ...]) -> str | None:
+    """``k`` holds 3 values (shared by every robot) or 3 per robot."""
+    if len(value) % 3:
+        return "must have 3 values (shared) or 3 per robot, got %d" % len(value)
+    return None
 
 
-def _positive_vector(value: Any, name: str, allow_zero: bool = False) -> tuple[float, ...]:
-    try:
-        items = tuple(float(v) for v in value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError("%s must be a sequence of numbers, got %r" % (name, value)) from exc
-    ok = all(math.isfinite(v) and (v >= 0.0 if allow_zero else v > 0.0) for v in items)
-    if not items or not ok:
-        raise ConfigError(
-            "%s must be %s numbers, got %r" % (name, ">= 0" if allow_zero else "> 0", value)
-        )
-    return items
+#: The kinematic controller's gains, declared once (validation, ``--help``,
+#: docs/scenarios.md); the MPC and the SMC family reuse these fields.
+GAINS = Schema(
+    "kinematic",
+    [
+        Field(
+            "k",
+            FLOATS,
+            DEFAULT_K,
+            "eq. 4.2 gains (k_i1, k_i2, k_i3): 3 shared by every robot or 3 per robot",
+            unit="1/s, 1/m^2, 1/m",
+            greater_than=0.0,
+            min_length=3,
+            check=_k_problem,
+        ),
+        Field(
+            "weights",
+            FLOATS,
+            None,
+            "diagonal of W, one per pose variable (unset: all ones)",
+            greater_than=0.0,
+            min_length=1,
+            nullable=True,
+        ),
+        Field(
+            "min_turn_speed_mps",
+            FLOAT,
+            DEFAULT_MIN_TURN_SPEED_MPS,
+            "floor of v_turn in the turn terms (0: the thesis's literal law)",
+            unit="m/s",
+            minimum=0.0,
+        ),
+    ],
+)
 
 
 @dataclass(frozen=True, init=False)
 class KinematicGains:
-    """Frozen gains of :class:`KinematicController` (keyword-only; unknown keywords raise).
+    """Frozen gains of :class:`KinematicController`, validated by the declaration :data:`GAINS`.
+
+    Keyword-only; an unknown keyword or a bad value raises ConfigError naming the key.
 
     * ``k`` - ``(k_i1, k_i2, k_i3)`` of eq. 4.2, either three values shared by every robot or
       ``3 n`` values, robot by robot (the thesis's MPC experiment:
@@ -79,37 +111,9 @@ class KinematicGains:
     weights: tuple[float, ...] | None
     min_turn_speed_mps: float
 
-    def __init__(
-        self,
-        *,
-        k: Any = DEFAULT_K,
-        weights: Any = None,
-        min_turn_speed_mps: Any = DEFAULT_MIN_TURN_SPEED_MPS,
-        **unknown: Any,
-    ) -> None:
-        if unknown:
-            raise ConfigError(
-                "unknown kinematic gain(s) %s; known: %s"
-                % (", ".join(sorted(unknown)), ", ".join(_FIELDS))
-            )
-        k_t = _positive_vector(k, "k")
-        if len(k_t) % 3:
-            raise ConfigError("k must have 3 values (shared) or 3 per robot, got %d" % len(k_t))
-        object.__setattr__(self, "k", k_t)
-        object.__setattr__(
-            self, "weights", None if weights is None else _positive_vector(weights, "weights")
-        )
-        try:
-            floor = float(min_turn_speed_mps)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(
-                "min_turn_speed_mps must be a number, got %r" % (min_turn_speed_mps,)
-            ) from exc
-        if not (math.isfinite(floor) and floor >= 0.0):
-            raise ConfigError(
-                "min_turn_speed_mps must be finite and >= 0, got %r" % (min_turn_speed_mps,)
-            )
-        object.__setattr__(self, "min_turn_speed_mps", floor)
+    def __init__(self, **gains: Any) -> None:
+        for name, value in gain_values(GAINS, gains).items():
+            object.__setattr__(self, name, value)
 
 
 class KinematicController:

@@ -62,11 +62,21 @@ from typing import Any
 import numpy as np
 
 from coordinator.cluster import ClusterDefinition, TwoRobotCluster
-from coordinator.controllers.base import as_measurement, reference_arrays
+from coordinator.controllers.base import as_measurement, gain_values, reference_arrays
+from protocol.config import BOOL, FLOAT, FLOATS, Field, Schema
 from protocol.errors import ConfigError
 from protocol.mathutil import wrap_to_pi
 
-__all__ = ["ClusterPD", "GainsForStep", "PDGains", "PDMemory", "pd_law"]
+__all__ = [
+    "GAINS",
+    "ClusterPD",
+    "GainsForStep",
+    "PDGains",
+    "PDMemory",
+    "build",
+    "default_gains",
+    "pd_law",
+]
 
 #: Index of the cluster heading ``Q_c`` in every cluster vector (``[x_c, y_c, Q_c, ...]``).
 _HEADING_INDEX = 2
@@ -78,43 +88,86 @@ DEFAULT_K_LOW = (0.3, 2.0)
 DEFAULT_DERIVATIVE_FILTER_S = 0.1
 DEFAULT_MIN_SPEED_FOR_HEADING_MPS = 0.002
 
-_FIELDS = (
-    "kp",
-    "kd",
-    "k_low",
-    "feedforward",
-    "derivative_filter_s",
-    "min_speed_for_heading_mps",
+
+def _k_low_problem(value: tuple[float, ...]) -> str | None:
+    """The rule on ``k_low = (k1, k2)``: ``k2 > 0`` and ``0 <= k1 < k2 / 2`` (module docstring)."""
+    k1, k2 = value
+    if not k2 > 0.0:
+        return "k2 must be > 0, got %r" % (k2,)
+    if not k1 < 0.5 * k2:
+        return "k1 must satisfy 0 <= k1 < k2/2 = %r, got %r" % (0.5 * k2, k1)
+    return None
+
+
+#: The PD's gains, declared once (validation, ``--help``, docs/scenarios.md).  ``kp`` and
+#: ``kd`` have one value per cluster pose variable: their defaults here are the two-robot
+#: cluster's; :func:`default_gains` sizes them to a cluster (the registry's rule).
+GAINS = Schema(
+    "pd",
+    [
+        Field(
+            "kp",
+            FLOATS,
+            DEFAULT_KP,
+            "proportional gains on the pose variables (one each; default 0.8 each)",
+            unit="1/s",
+            greater_than=0.0,
+            min_length=1,
+        ),
+        Field(
+            "kd",
+            FLOATS,
+            DEFAULT_KD,
+            "derivative gains on the pose variables (as many as kp; default 0.05 each)",
+            minimum=0.0,
+            less_than=1.0,
+            min_length=1,
+        ),
+        Field(
+            "k_low",
+            FLOATS,
+            DEFAULT_K_LOW,
+            "eq. 3.9 turn-rate gains (k1, k2) on Q_c - Q_id and Q_id - q_i; 0 <= k1 < k2/2",
+            unit="1/s",
+            minimum=0.0,
+            length=2,
+            check=_k_low_problem,
+        ),
+        Field("feedforward", BOOL, True, "add the reference rate c_dot_d to eq. 3.5"),
+        Field(
+            "derivative_filter_s",
+            FLOAT,
+            DEFAULT_DERIVATIVE_FILTER_S,
+            "time constant of the low-pass filter on E_dot (0: none)",
+            unit="s",
+            minimum=0.0,
+        ),
+        Field(
+            "min_speed_for_heading_mps",
+            FLOAT,
+            DEFAULT_MIN_SPEED_FOR_HEADING_MPS,
+            "point speed below which Q_id falls back to the cluster heading Q_c",
+            unit="m/s",
+            minimum=0.0,
+        ),
+    ],
 )
 
 
-def _gain_vector(value: Any, name: str, size: int | None = None) -> tuple[float, ...]:
-    try:
-        items = tuple(float(v) for v in value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError("%s must be a sequence of numbers, got %r" % (name, value)) from exc
-    if not items or (size is not None and len(items) != size):
-        raise ConfigError(
-            "%s must have %s values, got %d" % (name, size if size else "one or more", len(items))
-        )
-    if not all(math.isfinite(v) for v in items):
-        raise ConfigError("%s must be finite, got %r" % (name, items))
-    return items
+def default_gains(cluster: ClusterDefinition) -> dict[str, Any]:
+    """The default rule of the per-variable gains: ``kp``, ``kd`` sized to ``cluster``.
 
-
-def _nonnegative(value: Any, name: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError("%s must be a number, got %r" % (name, value)) from exc
-    if not (math.isfinite(out) and out >= 0.0):
-        raise ConfigError("%s must be finite and >= 0, got %r" % (name, value))
-    return out
+    One :data:`DEFAULT_KP` / :data:`DEFAULT_KD` value per pose variable (``cluster.n_pose``);
+    returns a dict of keywords for :class:`PDGains`.
+    """
+    return {"kp": (DEFAULT_KP[0],) * cluster.n_pose, "kd": (DEFAULT_KD[0],) * cluster.n_pose}
 
 
 @dataclass(frozen=True, init=False)
 class PDGains:
-    """Frozen gains of :class:`ClusterPD` (keyword-only; unknown keywords raise ConfigError).
+    """Frozen gains of :class:`ClusterPD`, validated by the declaration :data:`GAINS`.
+
+    Keyword-only; an unknown keyword or a bad value raises ConfigError naming the key.
 
     * ``kp`` - proportional gains on ``[x_c, y_c, Q_c, d_c]`` (1/s), each > 0.
       One value per cluster pose variable (``n_pose``; 4 for two robots).
@@ -158,51 +211,15 @@ class PDGains:
     derivative_filter_s: float
     min_speed_for_heading_mps: float
 
-    def __init__(
-        self,
-        *,
-        kp: Any = DEFAULT_KP,
-        kd: Any = DEFAULT_KD,
-        k_low: Any = DEFAULT_K_LOW,
-        feedforward: Any = True,
-        derivative_filter_s: Any = DEFAULT_DERIVATIVE_FILTER_S,
-        min_speed_for_heading_mps: Any = DEFAULT_MIN_SPEED_FOR_HEADING_MPS,
-        **unknown: Any,
-    ) -> None:
-        if unknown:
+    def __init__(self, **gains: Any) -> None:
+        values = gain_values(GAINS, gains)
+        if len(values["kd"]) != len(values["kp"]):
             raise ConfigError(
-                "unknown PD gain(s) %s; known: %s"
-                % (", ".join(sorted(unknown)), ", ".join(_FIELDS))
+                "kd must have as many values as kp (%d), got %d"
+                % (len(values["kp"]), len(values["kd"]))
             )
-        kp_t = _gain_vector(kp, "kp")
-        if not all(v > 0.0 for v in kp_t):
-            raise ConfigError("kp must be > 0 for every variable, got %r" % (kp_t,))
-        kd_t = _gain_vector(kd, "kd")
-        if len(kd_t) != len(kp_t):
-            raise ConfigError(
-                "kd must have as many values as kp (%d), got %d" % (len(kp_t), len(kd_t))
-            )
-        if not all(0.0 <= v < 1.0 for v in kd_t):
-            raise ConfigError("kd must be in [0, 1) for every variable, got %r" % (kd_t,))
-        k1, k2 = _gain_vector(k_low, "k_low", 2)
-        if not k2 > 0.0:
-            raise ConfigError("k_low: k2 must be > 0, got %r" % (k2,))
-        if not (0.0 <= k1 < 0.5 * k2):
-            raise ConfigError("k_low: k1 must satisfy 0 <= k1 < k2/2 = %r, got %r" % (0.5 * k2, k1))
-        if not isinstance(feedforward, (bool, np.bool_)):
-            raise ConfigError("feedforward must be a bool, got %r" % (feedforward,))
-        object.__setattr__(self, "kp", kp_t)
-        object.__setattr__(self, "kd", kd_t)
-        object.__setattr__(self, "k_low", (k1, k2))
-        object.__setattr__(self, "feedforward", bool(feedforward))
-        object.__setattr__(
-            self, "derivative_filter_s", _nonnegative(derivative_filter_s, "derivative_filter_s")
-        )
-        object.__setattr__(
-            self,
-            "min_speed_for_heading_mps",
-            _nonnegative(min_speed_for_heading_mps, "min_speed_for_heading_mps"),
-        )
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
 
 
 @dataclass(frozen=True)
@@ -427,3 +444,13 @@ class ClusterPD:
     ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         """The PD's gains for every step: ``(kp, kd, {})``."""
         return self._kp, self._kd, {}
+
+
+def build(gains: dict[str, Any], cluster: ClusterDefinition) -> ClusterPD:
+    """Registry builder: :class:`ClusterPD` from keyword gains, defaults sized to ``cluster``.
+
+    Keys not in ``gains`` take :func:`default_gains` ``(cluster)`` or the declared defaults;
+    ``gains`` is not modified.  Raises ConfigError for unknown keys or bad values (ValueError
+    for a size mismatch with the cluster).
+    """
+    return ClusterPD(PDGains(**{**default_gains(cluster), **dict(gains)}), cluster)

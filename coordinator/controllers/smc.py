@@ -95,19 +95,18 @@ import numpy as np
 from scipy.special import erf
 
 from coordinator.cluster import ClusterDefinition, TwoRobotCluster
-from coordinator.controllers.base import as_measurement
-from coordinator.controllers.kinematic import (
-    DEFAULT_K,
-    DEFAULT_MIN_TURN_SPEED_MPS,
-    KinematicController,
-    KinematicGains,
-)
+from coordinator.controllers.base import as_measurement, gain_values
+from coordinator.controllers.kinematic import GAINS as KINEMATIC_GAINS
+from coordinator.controllers.kinematic import KinematicController, KinematicGains
 from coordinator.dynamics import RobotParams
+from protocol.config import FLOAT, FLOATS, Field, Schema
 from protocol.errors import ConfigError
 
 __all__ = [
     "AdaptiveSlidingModeController",
     "FuzzyAdaptiveSlidingModeController",
+    "GAINS",
+    "INTEGRATOR",
     "IntegratorFilter",
     "IntegratorMemory",
     "SMCGains",
@@ -136,59 +135,159 @@ DEFAULT_S_DOT_FILTER_S = 0.05
 
 _KINEMATIC_FIELDS = ("k", "weights", "min_turn_speed_mps")
 _MODEL_FIELDS = ("mass_kg", "inertia_kgm2", "com_offset_m", "wheel_radius_m", "wheel_separation_m")
-_FIELDS = (
-    *_KINEMATIC_FIELDS,
-    "beta",
-    "k_reach",
-    "erf_width",
-    *_MODEL_FIELDS,
-    "vc_dot_filter_s",
-    "torque_limit_nm",
-    "adapt_rate",
-    "gamma_initial",
-    "gamma_max",
-    "gamma_small",
-    "gamma_medium",
-    "gamma_big",
-    "s_scale",
-    "s_dot_scale",
-    "s_dot_filter_s",
+
+_ACCEL = "m/s^2, rad/s^2"
+_SPEED = "m/s, rad/s"
+
+
+def _per_sliding_variable(
+    name: str, default: Any, doc: str, unit: str, positive: bool = True, nullable: bool = False
+) -> Field:
+    """A value per sliding variable: one number, ``[v, w]`` or ``2 n`` values (> 0 or >= 0)."""
+    bound: dict[str, float] = {"greater_than": 0.0} if positive else {"minimum": 0.0}
+    return Field(
+        name,
+        FLOATS,
+        default,
+        doc + " (per sliding variable: 1, 2 [v, w] or 2 n values)",
+        unit=unit,
+        min_length=1,
+        nullable=nullable,
+        **bound,
+    )
+
+
+#: The SMC family's gains (smc, asmc, fasmc: one table), declared once (validation,
+#: ``--help``, docs/scenarios.md); the kinematic loop's are the kinematic controller's fields.
+GAINS = Schema(
+    "smc",
+    [
+        *(KINEMATIC_GAINS.fields[name] for name in _KINEMATIC_FIELDS),
+        Field(
+            "beta",
+            FLOAT,
+            DEFAULT_BETA,
+            "sliding-surface constant of eq. 4.3: the decay rate of e_c on the surface",
+            unit="1/s",
+            greater_than=0.0,
+        ),
+        _per_sliding_variable(
+            "k_reach", DEFAULT_K_REACH, "reaching-law gain K of eq. 4.8", _ACCEL, positive=False
+        ),
+        _per_sliding_variable("erf_width", DEFAULT_ERF_WIDTH, "width w in erf(s / w)", _SPEED),
+        Field(
+            "mass_kg", FLOAT, _EV3.mass_kg, "nominal model: total mass", unit="kg", greater_than=0.0
+        ),
+        Field(
+            "inertia_kgm2",
+            FLOAT,
+            _EV3.inertia_kgm2,
+            "nominal model: yaw moment of inertia about the centre of mass",
+            unit="kg m^2",
+            greater_than=0.0,
+        ),
+        Field(
+            "com_offset_m",
+            FLOAT,
+            _EV3.com_offset_m,
+            "nominal model: centre of mass ahead of the wheel axle (negative: behind)",
+            unit="m",
+        ),
+        Field(
+            "wheel_radius_m",
+            FLOAT,
+            _EV3.wheel_radius_m,
+            "nominal model: wheel radius",
+            unit="m",
+            greater_than=0.0,
+        ),
+        Field(
+            "wheel_separation_m",
+            FLOAT,
+            _EV3.wheel_separation_m,
+            "nominal model: distance between the wheel contact points",
+            unit="m",
+            greater_than=0.0,
+        ),
+        Field(
+            "vc_dot_filter_s",
+            FLOAT,
+            DEFAULT_VC_DOT_FILTER_S,
+            "time constant of the low-pass filter on v_c_dot (0: raw difference)",
+            unit="s",
+            minimum=0.0,
+        ),
+        Field(
+            "torque_limit_nm",
+            FLOAT,
+            None,
+            "clip of each wheel torque (unset: none)",
+            unit="N m",
+            greater_than=0.0,
+            nullable=True,
+        ),
+        _per_sliding_variable(
+            "adapt_rate", DEFAULT_ADAPT_RATE, "asmc: adaptation rate varrho of eq. 4.9", "1/s^2"
+        ),
+        _per_sliding_variable(
+            "gamma_initial",
+            None,
+            "asmc: initial gamma_hat (unset: k_reach)",
+            _ACCEL,
+            positive=False,
+            nullable=True,
+        ),
+        _per_sliding_variable(
+            "gamma_max", DEFAULT_GAMMA_MAX, "asmc: bound of gamma_hat, >= gamma_initial", _ACCEL
+        ),
+        _per_sliding_variable("gamma_small", DEFAULT_GAMMA_SMALL, "fasmc: output level KS", _ACCEL),
+        _per_sliding_variable(
+            "gamma_medium", DEFAULT_GAMMA_MEDIUM, "fasmc: output level KM", _ACCEL
+        ),
+        _per_sliding_variable("gamma_big", DEFAULT_GAMMA_BIG, "fasmc: output level KB", _ACCEL),
+        _per_sliding_variable("s_scale", DEFAULT_S_SCALE, "fasmc: size of a 'big' s", _SPEED),
+        _per_sliding_variable(
+            "s_dot_scale", DEFAULT_S_DOT_SCALE, "fasmc: size of a 'big' s_dot", _ACCEL
+        ),
+        Field(
+            "s_dot_filter_s",
+            FLOAT,
+            DEFAULT_S_DOT_FILTER_S,
+            "fasmc: time constant of the low-pass filter on s_dot",
+            unit="s",
+            minimum=0.0,
+        ),
+    ],
 )
 
+#: the list gains that also take one number
+_SCALARS = tuple(
+    name for name, f in GAINS.fields.items() if f.kind == FLOATS and name not in _KINEMATIC_FIELDS
+)
 
-# -- validation helpers ----------------------------------------------------------------------
-def _number(value: Any, name: str) -> float:
-    if isinstance(value, (bool, np.bool_)):
-        raise ConfigError("%s must be a number, got %r" % (name, value))
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError("%s must be a number, got %r" % (name, value)) from exc
-    if not math.isfinite(out):
-        raise ConfigError("%s must be finite, got %r" % (name, value))
-    return out
-
-
-def _scalar(value: Any, name: str, allow_zero: bool) -> float:
-    out = _number(value, name)
-    if not (out >= 0.0 if allow_zero else out > 0.0):
-        raise ConfigError("%s must be %s, got %r" % (name, ">= 0" if allow_zero else "> 0", value))
-    return out
-
-
-def _per_variable(value: Any, name: str, allow_zero: bool = False) -> tuple[float, ...]:
-    """A number or a sequence of numbers (> 0, or >= 0) as a tuple; sized by the controller."""
-    if isinstance(value, (str, bytes)):
-        raise ConfigError("%s must be a number or a sequence of numbers, got %r" % (name, value))
-    try:
-        items = tuple(value) if hasattr(value, "__iter__") else (value,)
-    except TypeError as exc:
-        raise ConfigError(
-            "%s must be a number or a sequence of numbers, got %r" % (name, value)
-        ) from exc
-    if not items:
-        raise ConfigError("%s must not be empty" % name)
-    return tuple(_scalar(v, name, allow_zero) for v in items)
+#: :class:`IntegratorFilter`'s settings: the ``[controller]`` keys of a torque controller
+#: driving velocity-controlled robots (``actuation = "velocity"``)
+INTEGRATOR = Schema(
+    "integrator",
+    [
+        Field(
+            "integrator_gain",
+            FLOAT,
+            1.0,
+            "design constant on the integrated torque (1: the nominal model)",
+            greater_than=0.0,
+        ),
+        Field(
+            "wheel_speed_limit_radps",
+            FLOAT,
+            15.0,
+            "anti-windup: scale V_cmd so no wheel exceeds this (the agents' default limit)",
+            unit="rad/s",
+            greater_than=0.0,
+            nullable=True,
+        ),
+    ],
+)
 
 
 def _broadcast(values: tuple[float, ...], n: int, name: str) -> np.ndarray:
@@ -209,7 +308,9 @@ def _broadcast(values: tuple[float, ...], n: int, name: str) -> np.ndarray:
 # -- gains -----------------------------------------------------------------------------------
 @dataclass(frozen=True, init=False)
 class SMCGains:
-    """Frozen gains of the SMC family (keyword-only; unknown keywords raise ConfigError).
+    """Frozen gains of the SMC family, validated by the declaration :data:`GAINS`.
+
+    Keyword-only; an unknown keyword or a bad value raises ConfigError naming the key.
 
     "Per sliding variable" values are a number (shared by all ``2 n`` variables), two values
     ``[v, w]`` shared by every robot (forward-speed row, yaw-rate row), or ``2 n`` values
@@ -316,70 +417,8 @@ class SMCGains:
     s_dot_scale: tuple[float, ...]
     s_dot_filter_s: float
 
-    def __init__(
-        self,
-        *,
-        k: Any = DEFAULT_K,
-        weights: Any = None,
-        min_turn_speed_mps: Any = DEFAULT_MIN_TURN_SPEED_MPS,
-        beta: Any = DEFAULT_BETA,
-        k_reach: Any = DEFAULT_K_REACH,
-        erf_width: Any = DEFAULT_ERF_WIDTH,
-        mass_kg: Any = _EV3.mass_kg,
-        inertia_kgm2: Any = _EV3.inertia_kgm2,
-        com_offset_m: Any = _EV3.com_offset_m,
-        wheel_radius_m: Any = _EV3.wheel_radius_m,
-        wheel_separation_m: Any = _EV3.wheel_separation_m,
-        vc_dot_filter_s: Any = DEFAULT_VC_DOT_FILTER_S,
-        torque_limit_nm: Any = None,
-        adapt_rate: Any = DEFAULT_ADAPT_RATE,
-        gamma_initial: Any = None,
-        gamma_max: Any = DEFAULT_GAMMA_MAX,
-        gamma_small: Any = DEFAULT_GAMMA_SMALL,
-        gamma_medium: Any = DEFAULT_GAMMA_MEDIUM,
-        gamma_big: Any = DEFAULT_GAMMA_BIG,
-        s_scale: Any = DEFAULT_S_SCALE,
-        s_dot_scale: Any = DEFAULT_S_DOT_SCALE,
-        s_dot_filter_s: Any = DEFAULT_S_DOT_FILTER_S,
-        **unknown: Any,
-    ) -> None:
-        if unknown:
-            raise ConfigError(
-                "unknown SMC gain(s) %s; known: %s"
-                % (", ".join(sorted(unknown)), ", ".join(_FIELDS))
-            )
-        kin = KinematicGains(k=k, weights=weights, min_turn_speed_mps=min_turn_speed_mps)
-        params = RobotParams(
-            mass_kg=mass_kg,
-            inertia_kgm2=inertia_kgm2,
-            com_offset_m=com_offset_m,
-            wheel_radius_m=wheel_radius_m,
-            wheel_separation_m=wheel_separation_m,
-        )
-        values: dict[str, Any] = {name: getattr(kin, name) for name in _KINEMATIC_FIELDS}
-        values.update({name: getattr(params, name) for name in _MODEL_FIELDS})
-        values["beta"] = _scalar(beta, "beta", allow_zero=False)
-        values["k_reach"] = _per_variable(k_reach, "k_reach", allow_zero=True)
-        values["erf_width"] = _per_variable(erf_width, "erf_width")
-        values["vc_dot_filter_s"] = _scalar(vc_dot_filter_s, "vc_dot_filter_s", allow_zero=True)
-        values["torque_limit_nm"] = (
-            None
-            if torque_limit_nm is None
-            else _scalar(torque_limit_nm, "torque_limit_nm", allow_zero=False)
-        )
-        values["adapt_rate"] = _per_variable(adapt_rate, "adapt_rate")
-        values["gamma_initial"] = (
-            None
-            if gamma_initial is None
-            else _per_variable(gamma_initial, "gamma_initial", allow_zero=True)
-        )
-        values["gamma_max"] = _per_variable(gamma_max, "gamma_max")
-        values["gamma_small"] = _per_variable(gamma_small, "gamma_small")
-        values["gamma_medium"] = _per_variable(gamma_medium, "gamma_medium")
-        values["gamma_big"] = _per_variable(gamma_big, "gamma_big")
-        values["s_scale"] = _per_variable(s_scale, "s_scale")
-        values["s_dot_scale"] = _per_variable(s_dot_scale, "s_dot_scale")
-        values["s_dot_filter_s"] = _scalar(s_dot_filter_s, "s_dot_filter_s", allow_zero=True)
+    def __init__(self, **gains: Any) -> None:
+        values = gain_values(GAINS, gains, scalars=_SCALARS)
         for name, value in values.items():
             object.__setattr__(self, name, value)
 
@@ -730,17 +769,16 @@ class IntegratorFilter:
             )
         self.controller = controller
         self.cluster = controller.cluster
-        self.gain = _scalar(gain, "gain", allow_zero=False)
+        fields = INTEGRATOR.fields
+        self.gain = fields["integrator_gain"].coerce(gain, "integrator_gain", strict=True)
         if params is None:
             params = getattr(controller, "robot_params", None) or RobotParams()
         if not isinstance(params, RobotParams):
             raise TypeError("params must be a RobotParams, got %r" % (type(params).__name__,))
         self.robot_params = params
         self._model = _NominalModel(params)
-        self.wheel_speed_limit_radps = (
-            None
-            if wheel_speed_limit_radps is None
-            else _scalar(wheel_speed_limit_radps, "wheel_speed_limit_radps", allow_zero=False)
+        self.wheel_speed_limit_radps = fields["wheel_speed_limit_radps"].coerce(
+            wheel_speed_limit_radps, "wheel_speed_limit_radps", strict=True
         )
 
     def __repr__(self) -> str:

@@ -165,8 +165,21 @@ def test_bad_values_raise_config_error_naming_the_key(key, value):
         MPCGains(**{key: value})
 
 
+def test_twist_weights_take_one_number_for_both_or_a_pair():
+    g = MPCGains(rate_weight=0.5, input_weight=[0.1], trust_weight=np.array([0.2, 0.02]))
+    assert (g.rate_weight, g.input_weight, g.trust_weight) == ((0.5, 0.5), (0.1, 0.1), (0.2, 0.02))
+    assert MPCGains().input_weight == (0.0, 0.0)
+
+
+def test_cross_field_rules_name_both_keys():
+    with pytest.raises(ConfigError, match="k_min and k_max .* k_min <= k_max"):
+        MPCGains(k_min=[1.0, 1.0, 1.0], k_max=[2.0, 0.5, 2.0])
+    with pytest.raises(ConfigError, match="k_min and k_max must have the same length"):
+        MPCGains(k_min=[0.1] * 6)
+
+
 def test_unknown_keys_raise_and_list_the_known_ones():
-    with pytest.raises(ConfigError, match="unknown MPC gain.*horizn.*known: mode, horizon"):
+    with pytest.raises(ConfigError, match="unknown key .horizn. in mpc .known: mode, horizon"):
         MPCGains(horizn=5)
     with pytest.raises(ConfigError, match="unknown"):
         build({"kp": [1.0]}, TWO)

@@ -10,6 +10,7 @@ from coordinator.cluster import SingularConfigurationError, TwoRobotCluster
 from coordinator.controllers import ClusterPD, Controller, PDGains, PDMemory
 from coordinator.controllers.pd import pd_law
 from coordinator.reference import ConstantReference, LineReference
+from protocol.errors import ConfigError
 
 DT_S = 0.025
 WHEEL_RADIUS_M = 0.028
@@ -373,3 +374,75 @@ def test_bad_gain_values_are_rejected(kwargs, name):
 def test_gains_must_match_the_cluster():
     with pytest.raises(ValueError, match="pose variables"):
         ClusterPD(PDGains(kp=(1.0,) * 6, kd=(0.0,) * 6), CLUSTER)
+
+
+# -- the gains declarations (every controller kind) ----------------------------------------
+def _gains_classes():
+    from coordinator.controllers import bafc, kinematic, mpc, pd, smc
+
+    return [
+        ("pd", pd.PDGains),
+        ("bafc", bafc.BAFCGains),
+        ("kinematic", kinematic.KinematicGains),
+        ("smc", smc.SMCGains),
+        ("asmc", smc.SMCGains),
+        ("fasmc", smc.SMCGains),
+        ("mpc", mpc.MPCGains),
+    ]
+
+
+@pytest.mark.parametrize("kind, gains_class", _gains_classes())
+def test_each_kind_declares_its_gains_once(kind, gains_class):
+    from coordinator.controllers import CONTROLLER_KINDS, gains_schema
+
+    assert kind in CONTROLLER_KINDS
+    schema = gains_schema(kind)
+    # the frozen class holds exactly the declared gains, built from the declared defaults
+    assert tuple(f.name for f in dataclasses.fields(gains_class)) == schema.keys()
+    defaults = gains_class()
+    for name, f in schema.fields.items():
+        assert f.doc and "\n" not in f.doc, name
+        assert isinstance(f.unit, str)
+        if f.default is not None:
+            assert getattr(defaults, name) == f.default, name
+    # unknown keywords are rejected by the declaration, naming the key and the kind
+    with pytest.raises(ConfigError, match="unknown key 'bogus' in %s" % schema.name):
+        gains_class(bogus=1.0)
+
+
+def test_gains_schema_rejects_an_unknown_kind():
+    from coordinator.controllers import gains_schema
+
+    with pytest.raises(ConfigError, match="kind must be one of pd, .*got 'pid'"):
+        gains_schema("pid")
+
+
+def test_bad_gain_values_name_the_key_and_the_element():
+    with pytest.raises(ConfigError, match=r"^kp\[2\] must be > 0, got -1.0$"):
+        PDGains(kp=(1.0, 1.0, -1.0, 1.0))
+    with pytest.raises(ConfigError, match=r"^kd\[0\] must be < 1, got 1.0$"):
+        PDGains(kd=(1.0, 0.0, 0.0, 0.0))
+    with pytest.raises(ConfigError, match="^k_low: k1 must satisfy 0 <= k1 < k2/2"):
+        PDGains(k_low=(1.0, 2.0))
+    with pytest.raises(ConfigError, match="^feedforward must be true or false"):
+        PDGains(feedforward="yes")  # typed values, as TOML gives them
+    # cross-field rules name both keys
+    with pytest.raises(ConfigError, match="kd must have as many values as kp"):
+        PDGains(kd=(0.1, 0.1, 0.1))
+
+
+def test_numpy_gains_are_plain_values():
+    gains = PDGains(kp=np.full(4, 1.5), feedforward=np.True_, derivative_filter_s=np.float64(0.2))
+    assert gains.kp == (1.5,) * 4 and type(gains.kp[0]) is float
+    assert gains.feedforward is True and type(gains.derivative_filter_s) is float
+
+
+def test_the_builder_sizes_the_per_variable_defaults_to_the_cluster():
+    from coordinator.cluster import ThreeRobotCluster
+    from coordinator.controllers import pd
+
+    three = pd.build({}, ThreeRobotCluster())
+    assert three.gains.kp == (0.8,) * 6 and three.gains.kd == (0.05,) * 6
+    given = {"kp": [1.0] * 6}
+    assert pd.build(given, ThreeRobotCluster()).gains.kp == (1.0,) * 6
+    assert given == {"kp": [1.0] * 6}  # not modified

@@ -19,6 +19,7 @@ from typing import Any
 
 from coordinator.cluster import ClusterDefinition
 from coordinator.controllers.mpc.base import (
+    GAINS,
     MODES,
     MPCController,
     MPCGains,
@@ -29,6 +30,7 @@ from coordinator.controllers.mpc.gains import GainTuningMPC
 from coordinator.controllers.mpc.horizon import HorizonMPC
 
 __all__ = [
+    "GAINS",
     "MODES",
     "GainTuningMPC",
     "HorizonMPC",

@@ -54,18 +54,16 @@ import numpy as np
 import scipy.sparse as sparse
 
 from coordinator.cluster import ClusterDefinition
-from coordinator.controllers.base import as_measurement, reference_arrays
-from coordinator.controllers.kinematic import (
-    DEFAULT_K,
-    DEFAULT_MIN_TURN_SPEED_MPS,
-    KinematicController,
-    KinematicGains,
-)
+from coordinator.controllers.base import as_measurement, gain_values, reference_arrays, renamed
+from coordinator.controllers.kinematic import GAINS as KINEMATIC_GAINS
+from coordinator.controllers.kinematic import KinematicController, KinematicGains
+from protocol.config import FLOAT, FLOATS, INT, STR, Field, Schema
 from protocol.errors import ConfigError
 from protocol.mathutil import wrap_to_pi
 
 __all__ = [
     "ACCEPTED",
+    "GAINS",
     "MPCController",
     "MPCGains",
     "MPCMemory",
@@ -91,98 +89,141 @@ ACCEPTED = ("solved",)
 DEFAULT_K_MIN = (0.05, 1.0, 0.05)
 DEFAULT_K_MAX = (10.0, 200.0, 40.0)
 
-_FIELDS = (
-    "mode",
-    "horizon",
-    "dt_s",
-    "max_wheel_speed_radps",
-    "wheel_radius_m",
-    "wheel_separation_m",
-    "constraint",
-    "weights",
-    "shape_priority",
-    "terminal_weight",
-    "heading_weight",
-    "rate_weight",
-    "input_weight",
-    "trust_weight",
-    "k",
-    "k_min",
-    "k_max",
-    "kinematic_weights",
-    "min_turn_speed_mps",
-    "max_iter",
-    "tolerance",
-    "time_limit_s",
+
+def _weights_problem(value: tuple[float, ...] | None) -> str | None:
+    if value is not None and not any(w > 0.0 for w in value):
+        return "must not all be zero, got %r" % (value,)
+    return None
+
+
+def _twist_weight(name: str, default: tuple[float, ...], doc: str) -> Field:
+    """A weight on ``(v, w)``: one number for both or a pair (s^2/m^2, s^2/rad^2), >= 0."""
+    return Field(
+        name,
+        FLOATS,
+        default,
+        doc + " of (v, w): one number for both or a pair",
+        unit="s^2/m^2, s^2/rad^2",
+        minimum=0.0,
+        min_length=1,
+        max_length=2,
+    )
+
+
+#: the weights on ``(v, w)`` that take one number for both
+_TWIST_WEIGHTS = ("rate_weight", "input_weight", "trust_weight")
+_K = KINEMATIC_GAINS.fields["k"]
+
+#: The MPC's settings (both modes), declared once (validation, ``--help``,
+#: docs/scenarios.md); the kinematic ones are the kinematic controller's fields.
+GAINS = Schema(
+    "mpc",
+    [
+        Field(
+            "mode",
+            STR,
+            "horizon",
+            "the N-step twist MPC (horizon) or the thesis's gain-tuning MPC (gains)",
+            choices=MODES,
+        ),
+        Field("horizon", INT, 20, "N, the prediction steps", minimum=1, maximum=MAX_HORIZON),
+        Field(
+            "dt_s",
+            FLOAT,
+            0.1,
+            "prediction step (unset: the control period)",
+            unit="s",
+            greater_than=0.0,
+            nullable=True,
+        ),
+        Field(
+            "max_wheel_speed_radps",
+            FLOAT,
+            15.0,
+            "wheel-speed limit of the constraint set",
+            unit="rad/s",
+            greater_than=0.0,
+        ),
+        Field("wheel_radius_m", FLOAT, 0.028, "wheel radius", unit="m", greater_than=0.0),
+        Field("wheel_separation_m", FLOAT, 0.118, "wheel separation", unit="m", greater_than=0.0),
+        Field(
+            "constraint",
+            STR,
+            "diamond",
+            "wheel-limit set: the exact diamond or the polygon inside the ellipse",
+            choices=CONSTRAINTS,
+        ),
+        Field(
+            "weights",
+            FLOATS,
+            None,
+            "diagonal of Q on the pose errors, not all 0 (unset: the shape_priority rule)",
+            unit="1/m^2 or 1/rad^2",
+            minimum=0.0,
+            min_length=1,
+            nullable=True,
+            check=_weights_problem,
+        ),
+        Field(
+            "shape_priority",
+            FLOAT,
+            4.0,
+            "default weight of the formation variables (the centre's is 1)",
+            greater_than=0.0,
+        ),
+        Field(
+            "terminal_weight",
+            FLOAT,
+            10.0,
+            "factor on the last stage's cost (horizon mode)",
+            greater_than=0.0,
+        ),
+        Field(
+            "heading_weight",
+            FLOAT,
+            0.1,
+            "weight of the heading errors theta_ie (gains mode)",
+            unit="1/rad^2",
+            minimum=0.0,
+        ),
+        _twist_weight("rate_weight", (0.2, 0.002), "weights on the change between steps"),
+        _twist_weight("input_weight", (0.0, 0.0), "weights on the deviation from the reference"),
+        _twist_weight("trust_weight", (0.05, 0.0005), "weights on the deviation from the nominal"),
+        renamed(_K, "k", doc="nominal kinematic gains (k_i1, k_i2, k_i3): 3 shared or 3 per robot"),
+        renamed(
+            _K,
+            "k_min",
+            default=DEFAULT_K_MIN,
+            doc="gains mode: lower bounds of k (3 shared or 3 per robot), <= k_max",
+        ),
+        renamed(
+            _K,
+            "k_max",
+            default=DEFAULT_K_MAX,
+            doc="gains mode: upper bounds of k (3 shared or 3 per robot), >= k_min",
+        ),
+        renamed(KINEMATIC_GAINS.fields["weights"], "kinematic_weights"),
+        KINEMATIC_GAINS.fields["min_turn_speed_mps"],
+        Field("max_iter", INT, 400, "OSQP's iteration limit", minimum=1),
+        Field("tolerance", FLOAT, 1e-4, "OSQP's absolute and relative tolerance", greater_than=0.0),
+        Field(
+            "time_limit_s",
+            FLOAT,
+            None,
+            "OSQP's wall-clock limit per solve (unset: none; makes steps machine-dependent)",
+            unit="s",
+            greater_than=0.0,
+            nullable=True,
+        ),
+    ],
 )
-
-
-def _number(value: Any, name: str, *, low: float = 0.0, strict: bool = True) -> float:
-    """``value`` as a finite float ``> low`` (``>= low`` unless ``strict``) or ConfigError."""
-    if isinstance(value, bool):
-        raise ConfigError("%s must be a number, got %r" % (name, value))
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError("%s must be a number, got %r" % (name, value)) from exc
-    ok = math.isfinite(number) and (number > low if strict else number >= low)
-    if not ok:
-        raise ConfigError(
-            "%s must be finite and %s %r, got %r" % (name, ">" if strict else ">=", low, value)
-        )
-    return number
-
-
-def _numbers(value: Any, name: str, size: int | None = None) -> tuple[float, ...]:
-    """A non-empty tuple of finite floats ``>= 0`` (of length ``size`` if given)."""
-    if isinstance(value, (str, bytes)):
-        raise ConfigError("%s must be a sequence of numbers, got %r" % (name, value))
-    try:
-        items = tuple(value)
-    except TypeError as exc:
-        raise ConfigError("%s must be a sequence of numbers, got %r" % (name, value)) from exc
-    out = tuple(_number(v, name, strict=False) for v in items)
-    if not out or (size is not None and len(out) != size):
-        raise ConfigError(
-            "%s must have %s values, got %d" % (name, size if size else "one or more", len(out))
-        )
-    return out
-
-
-def _pair(value: Any, name: str) -> tuple[float, float]:
-    """A number (used for v and w alike) or a ``(v, w)`` pair of numbers ``>= 0``."""
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        x = _number(value, name, strict=False)
-        return (x, x)
-    first, second = _numbers(value, name, 2)
-    return (first, second)
-
-
-def _kinematic_gains(**values: Any) -> KinematicGains:
-    """:class:`KinematicGains` from our keywords, its errors renamed to our keys."""
-    names = {
-        "k": "k",
-        "k_min": "k",
-        "k_max": "k",
-        "weights": "weights",
-        "floor": "min_turn_speed_mps",
-    }
-    ours = {"weights": "kinematic_weights", "floor": "min_turn_speed_mps"}
-    kwargs = {names[key]: value for key, value in values.items()}
-    try:
-        return KinematicGains(**kwargs)
-    except ConfigError as exc:
-        message = str(exc)
-        for key in values:
-            theirs = names[key]
-            if message.startswith(theirs + " "):
-                message = ours.get(key, key) + message[len(theirs) :]
-        raise ConfigError(message) from exc
 
 
 @dataclass(frozen=True, init=False)
 class MPCGains:
-    """Frozen settings of both MPCs (keyword-only; unknown keywords raise ConfigError).
+    """Frozen settings of both MPCs, validated by the declaration :data:`GAINS`.
+
+    Keyword-only; an unknown keyword or a bad value raises ConfigError naming the key.
 
     Problem:
 
@@ -254,88 +295,17 @@ class MPCGains:
     tolerance: float
     time_limit_s: float | None
 
-    def __init__(
-        self,
-        *,
-        mode: Any = "horizon",
-        horizon: Any = 20,
-        dt_s: Any = 0.1,
-        max_wheel_speed_radps: Any = 15.0,
-        wheel_radius_m: Any = 0.028,
-        wheel_separation_m: Any = 0.118,
-        constraint: Any = "diamond",
-        weights: Any = None,
-        shape_priority: Any = 4.0,
-        terminal_weight: Any = 10.0,
-        heading_weight: Any = 0.1,
-        rate_weight: Any = (0.2, 0.002),
-        input_weight: Any = 0.0,
-        trust_weight: Any = (0.05, 0.0005),
-        k: Any = DEFAULT_K,
-        k_min: Any = DEFAULT_K_MIN,
-        k_max: Any = DEFAULT_K_MAX,
-        kinematic_weights: Any = None,
-        min_turn_speed_mps: Any = DEFAULT_MIN_TURN_SPEED_MPS,
-        max_iter: Any = 400,
-        tolerance: Any = 1e-4,
-        time_limit_s: Any = None,
-        **unknown: Any,
-    ) -> None:
-        if unknown:
-            raise ConfigError(
-                "unknown MPC gain(s) %s; known: %s"
-                % (", ".join(sorted(unknown)), ", ".join(_FIELDS))
-            )
-        if mode not in MODES:
-            raise ConfigError("mode must be one of %s, got %r" % (", ".join(MODES), mode))
-        if constraint not in CONSTRAINTS:
-            raise ConfigError(
-                "constraint must be one of %s, got %r" % (", ".join(CONSTRAINTS), constraint)
-            )
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
-            raise ConfigError("horizon must be an integer 1..%d, got %r" % (MAX_HORIZON, horizon))
-        if not 1 <= int(horizon) <= MAX_HORIZON:
-            raise ConfigError("horizon must be an integer 1..%d, got %r" % (MAX_HORIZON, horizon))
-        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)):
-            raise ConfigError("max_iter must be an integer >= 1, got %r" % (max_iter,))
-        if int(max_iter) < 1:
-            raise ConfigError("max_iter must be an integer >= 1, got %r" % (max_iter,))
-        if weights is not None:
-            weights = _numbers(weights, "weights")
-            if not any(w > 0.0 for w in weights):
-                raise ConfigError("weights must not all be zero, got %r" % (weights,))
-        kin = _kinematic_gains(k=k, weights=kinematic_weights, floor=min_turn_speed_mps)
-        k_lo = _kinematic_gains(k_min=k_min).k
-        k_hi = _kinematic_gains(k_max=k_max).k
+    def __init__(self, **gains: Any) -> None:
+        values = gain_values(GAINS, gains, scalars=_TWIST_WEIGHTS)
+        for name in _TWIST_WEIGHTS:
+            if len(values[name]) == 1:
+                values[name] = values[name] * 2
+        k_lo, k_hi = values["k_min"], values["k_max"]
         if len(k_lo) != len(k_hi) or any(lo > hi for lo, hi in zip(k_lo, k_hi)):
             raise ConfigError(
                 "k_min and k_max must have the same length with k_min <= k_max, got %r, %r"
                 % (k_lo, k_hi)
             )
-        values = {
-            "mode": mode,
-            "horizon": int(horizon),
-            "dt_s": None if dt_s is None else _number(dt_s, "dt_s"),
-            "max_wheel_speed_radps": _number(max_wheel_speed_radps, "max_wheel_speed_radps"),
-            "wheel_radius_m": _number(wheel_radius_m, "wheel_radius_m"),
-            "wheel_separation_m": _number(wheel_separation_m, "wheel_separation_m"),
-            "constraint": constraint,
-            "weights": weights,
-            "shape_priority": _number(shape_priority, "shape_priority"),
-            "terminal_weight": _number(terminal_weight, "terminal_weight"),
-            "heading_weight": _number(heading_weight, "heading_weight", strict=False),
-            "rate_weight": _pair(rate_weight, "rate_weight"),
-            "input_weight": _pair(input_weight, "input_weight"),
-            "trust_weight": _pair(trust_weight, "trust_weight"),
-            "k": kin.k,
-            "k_min": k_lo,
-            "k_max": k_hi,
-            "kinematic_weights": kin.weights,
-            "min_turn_speed_mps": kin.min_turn_speed_mps,
-            "max_iter": int(max_iter),
-            "tolerance": _number(tolerance, "tolerance"),
-            "time_limit_s": None if time_limit_s is None else _number(time_limit_s, "time_limit_s"),
-        }
         for name, value in values.items():
             object.__setattr__(self, name, value)
 
