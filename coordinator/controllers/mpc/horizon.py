@@ -128,7 +128,8 @@ class HorizonMPC(MPCController):
         self._w_rate, self._w_in, self._w_tr = w_rate, w_in, w_tr
 
         # ---- A: dynamics rows (N nr), then the twist-set rows (N n m_c)
-        rows, cols, self._a_groups = [], [], []
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
 
         def add(r_idx, c_idx):
             rows.append(np.asarray(r_idx).ravel())
@@ -204,7 +205,7 @@ class HorizonMPC(MPCController):
         blocks = np.einsum("kpa,p,kpb->kab", jp, self._q, jp)
         blocks *= 2.0 * self._stage_weights()[:, None, None]
         const = self._p_const
-        if q_curv is not None:
+        if q_curv is not None and w_curv is not None:
             heading = np.arange(2, self._nr, 3)
             blocks[:, heading, heading] += q_curv
             const = const.copy()
