@@ -17,6 +17,7 @@ BRICK_MODULES = (
     "protocol/codec.py",
     "protocol/keys.py",
     "protocol/faults.py",
+    "protocol/ev3.py",
     "protocol/config.py",
     "protocol/link.py",
     "protocol/faulty_link.py",

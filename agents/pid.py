@@ -17,6 +17,8 @@ length ``dt_s``::
 Pure: no clock; time comes in as ``dt_s``.  Brick-side module (Python 3.5).
 """
 
+from protocol import ev3
+
 
 class PidGains(object):
     """Gains of :class:`WheelPid`.
@@ -41,7 +43,7 @@ class PidGains(object):
         kp_pct_per_radps=2.0,
         ki_pct_per_rad=20.0,
         kd_pct_per_radps2=0.0,
-        ff_pct_per_radps=100.0 / 17.0,
+        ff_pct_per_radps=100.0 / ev3.NO_LOAD_SPEED_RADPS,
         limit_pct=100.0,
     ):
         for name, value in (

@@ -28,7 +28,7 @@ from agents.backends.ideal import IdealBackend
 from agents.config import AGENT_SCHEMA
 from agents.core import AgentCore
 from agents.runtime import AgentRuntime
-from protocol import codec
+from protocol import codec, ev3
 from protocol.inproc import InProcBus
 from protocol.messages import Cmd
 
@@ -80,7 +80,7 @@ def summary(times: list[float]) -> dict:
 
 def main() -> int:
     out = {"python": platform.python_version(), "ticks": 20000}
-    out["ideal"] = summary(run(IdealBackend(0.028, 0.118), 20000))
+    out["ideal"] = summary(run(IdealBackend(ev3.WHEEL_RADIUS_M, ev3.WHEEL_SEPARATION_M), 20000))
     with tempfile.TemporaryDirectory() as tmp:
         fake_tree(Path(tmp))
         out["ev3dev_fake_sysfs"] = summary(run(Ev3devBackend(sysfs_root=tmp), 20000))

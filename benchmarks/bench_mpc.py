@@ -39,12 +39,13 @@ from agents.drive import saturate_wheels, twist_to_wheels, wheels_to_twist
 from coordinator.cluster import ClusterDefinition, ThreeRobotCluster, TwoRobotCluster
 from coordinator.controllers.mpc import MPCController, MPCGains
 from coordinator.reference import LineReference
+from protocol import ev3
 from protocol.mathutil import integrate_arc
 
 PERIOD_S = 0.05
 WHEEL_LIMIT_RADPS = 5.0
-WHEEL_RADIUS_M = 0.028
-WHEEL_SEPARATION_M = 0.118
+WHEEL_RADIUS_M = ev3.WHEEL_RADIUS_M
+WHEEL_SEPARATION_M = ev3.WHEEL_SEPARATION_M
 
 
 def unicycle_step(r: np.ndarray, command: np.ndarray, dt_s: float) -> np.ndarray:

@@ -281,7 +281,7 @@ class _TickRig:
         from coordinator.controllers import make_controller
         from coordinator.reference import make_reference
         from coordinator.runtime import CoordinatorRuntime
-        from protocol import codec
+        from protocol import codec, ev3
         from protocol.inproc import InProcBus
         from protocol.messages import Info, State
 
@@ -314,9 +314,9 @@ class _TickRig:
                         t=0.0,
                         backend="ideal",
                         version="bench",
-                        wheel_radius_m=0.028,
-                        wheel_separation_m=0.118,
-                        max_wheel_speed_radps=15.0,
+                        wheel_radius_m=ev3.WHEEL_RADIUS_M,
+                        wheel_separation_m=ev3.WHEEL_SEPARATION_M,
+                        max_wheel_speed_radps=ev3.MAX_WHEEL_SPEED_RADPS,
                         fault={},
                     )
                 )
@@ -464,10 +464,11 @@ def agent_tick_us(quick: bool, progress: Progress = _quiet) -> dict:
     from agents.backends.ev3dev import Ev3devBackend
     from agents.backends.ideal import IdealBackend
     from benchmarks.bench_agent import fake_tree, run
+    from protocol import ev3
 
     ticks = 5000 if quick else 20000
     progress("agent tick")
-    out = _pcts(run(IdealBackend(0.028, 0.118), ticks), 1e6)
+    out = _pcts(run(IdealBackend(ev3.WHEEL_RADIUS_M, ev3.WHEEL_SEPARATION_M), ticks), 1e6)
     out.update(backend="ideal", ticks=ticks)
     with tempfile.TemporaryDirectory() as tmp:
         fake_tree(Path(tmp))

@@ -50,15 +50,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from coordinator.arrays import as_finite_vector as _vector
-from coordinator.arrays import finite_number
 from coordinator.cluster import ClusterDefinition
-from protocol.errors import ConfigError
+from protocol import ev3
+from protocol.params import declared, param, validate
 
 __all__ = [
     "A",
@@ -95,36 +95,46 @@ __all__ = [
 
 
 # -- parameters ------------------------------------------------------------------------------
+@declared(where="body")
 @dataclass(frozen=True)
 class RobotParams:
     """Rigid-body parameters of one differential-drive robot (SI units, validated).
 
-    * ``mass_kg`` - total mass ``m`` (kg), > 0.  EV3 robot: 0.5.
+    * ``mass_kg`` - total mass ``m`` (kg), > 0.
     * ``inertia_kgm2`` - yaw moment of inertia ``I`` (kg m^2) **about the centre of mass**,
-      > 0.  EV3 robot: 0.0025.  (The inertia about the axle midpoint is ``I + m d^2``.)
+      > 0.  (The inertia about the axle midpoint is ``I + m d^2``.)
     * ``com_offset_m`` - ``d`` (m), distance from the wheel-axle midpoint to the centre of
       mass along the heading (positive: ahead of the axle; negative: behind).  Default 0.
-    * ``wheel_radius_m`` - ``rho`` (m), > 0.  EV3: 0.028 (56 mm wheels).
+    * ``wheel_radius_m`` - ``rho`` (m), > 0.
     * ``wheel_separation_m`` - ``b`` (m), distance between the wheel contact points, > 0.
-      EV3: 0.118.
 
-    Values are converted to float; a non-finite or out-of-range value raises
-    :class:`protocol.errors.ConfigError` (a ValueError) naming the field.
+    Defaults: the thesis's EV3 robot (:mod:`protocol.ev3`).  The declaration
+    (``RobotParams.SCHEMA``, :mod:`protocol.params`) is extended by the simulated plant's
+    :class:`sim.plant.PlantParams`.  Values are converted to float; a non-finite or
+    out-of-range value raises :class:`protocol.errors.ConfigError` (a ValueError) naming
+    the field.
     """
 
-    mass_kg: float = 0.5
-    inertia_kgm2: float = 0.0025
-    com_offset_m: float = 0.0
-    wheel_radius_m: float = 0.028
-    wheel_separation_m: float = 0.118
+    mass_kg: float = param(ev3.MASS_KG, "total mass", unit="kg", greater_than=0.0)
+    inertia_kgm2: float = param(
+        ev3.INERTIA_KGM2,
+        "yaw moment of inertia about the centre of mass",
+        unit="kg m^2",
+        greater_than=0.0,
+    )
+    com_offset_m: float = param(
+        0.0, "centre of mass ahead of the wheel axle (negative: behind)", unit="m"
+    )
+    wheel_radius_m: float = param(ev3.WHEEL_RADIUS_M, "wheel radius", unit="m", greater_than=0.0)
+    wheel_separation_m: float = param(
+        ev3.WHEEL_SEPARATION_M,
+        "distance between the wheel contact points",
+        unit="m",
+        greater_than=0.0,
+    )
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            raw = getattr(self, f.name)
-            value = finite_number(f.name, raw)
-            if f.name != "com_offset_m" and not value > 0.0:
-                raise ConfigError("%s must be > 0, got %r" % (f.name, raw))
-            object.__setattr__(self, f.name, value)
+        validate(self)
 
     @property
     def yaw_inertia_axle_kgm2(self) -> float:

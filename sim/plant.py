@@ -66,12 +66,13 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
-from coordinator.arrays import finite_number
 from coordinator.dynamics import RobotParams
+from protocol import ev3
 from protocol.errors import ConfigError
+from protocol.params import declared, param, parse, validate
 
 __all__ = [
     "NX",
@@ -101,91 +102,108 @@ NX = len(STATE_NAMES)
 _DEG = math.pi / 180.0
 _INF = math.inf
 
-#: (lower bound, bound excluded, upper bound inclusive) per parameter; the default for
-#: fields not listed is "> 0, unbounded".
-_LIMITS = {
-    "com_offset_m": (None, False, None),
-    "friction_nm": (0.0, False, None),
-    "rolling_resistance_nm": (0.0, False, None),
-    "backlash_rad": (0.0, False, 0.5),
-    "encoder_resolution_rad": (0.0, False, None),
-    "speed_resolution_radps": (0.0, False, None),
-    "speed_noise_radps": (0.0, False, None),
-    "left_slip": (0.0, False, 0.49),
-    "right_slip": (0.0, False, 0.49),
-    "duty_resolution_pct": (0.0, False, 100.0),
-    "physics_rate_hz": (10.0, False, 1.0e6),
-}
+
+def _brake_not_weaker(p: Any) -> str | None:
+    if p.brake_time_constant_s > p.time_constant_s:
+        return (
+            "brake_time_constant_s (%r) must not exceed time_constant_s (%r): braking "
+            "cannot be weaker than the back-EMF" % (p.brake_time_constant_s, p.time_constant_s)
+        )
+    return None
 
 
+@declared(where="[plant]", check=_brake_not_weaker)
 @dataclass(frozen=True)
-class PlantParams:
+class PlantParams(RobotParams):
     """Every physical parameter of one simulated robot (SI units, validated, frozen).
 
-    Body (defaults: the thesis's EV3 robot)
-      * ``mass_kg`` 0.5, ``inertia_kgm2`` 0.0025 (yaw, about the centre of mass),
-        ``com_offset_m`` 0.0 (centre of mass ahead of the axle), ``wheel_radius_m`` 0.028
-        (56 mm wheels), ``wheel_separation_m`` 0.118.
-    Motor (EV3 large motor, at the output shaft; both wheels alike unless scaled)
-      * ``no_load_speed_radps`` 17.0 - back-EMF speed at 100 % duty (9 V), zero torque.
-      * ``stall_torque_nm`` 0.4 - torque at 100 % duty and zero speed.
-      * ``time_constant_s`` 0.05 - free-shaft mechanical time constant ``J_m / damping``.
-      * ``friction_nm`` 0.02 - Coulomb friction of the gear train.
-      * ``rolling_resistance_nm`` 0.004 - per wheel, on the ground.
-      * ``friction_smoothing_radps`` 0.05 - width of the tanh that smooths Coulomb friction.
-      * ``brake_time_constant_s`` 0.005 - free-shaft time constant at zero duty (braking).
-      * ``left_torque_scale``, ``right_torque_scale`` 1.0 - motor strength (battery, wear).
-    Drive train and sensors
-      * ``backlash_rad`` 3 degrees - gear play between encoder and wheel (0 = rigid).
-      * ``encoder_resolution_rad`` 1 degree; ``speed_resolution_radps`` 1 degree/s.
-      * ``speed_noise_radps`` 0.0 - standard deviation of the speed reading's noise.
-      * ``left_slip``, ``right_slip`` 0.0 - kinematic wheel slip fraction, in [0, 0.49].
-      * ``duty_resolution_pct`` 1.0 - duty rounding (ev3dev takes whole percent; 0 = none).
-    Integration
-      * ``physics_rate_hz`` 1000.0 - fixed RK4 step rate.
+    The body fields (``mass_kg``, ``inertia_kgm2``, ``com_offset_m``, ``wheel_radius_m``,
+    ``wheel_separation_m``) are :class:`coordinator.dynamics.RobotParams`'s declaration,
+    extended here by the motor (EV3 large motor, at the output shaft; both wheels alike
+    unless scaled), the drive train and sensors, and the integration step.  Each field is
+    declared once with its default (the thesis's EV3 robot), unit, bounds and doc
+    (``PlantParams.SCHEMA``; the table in ``docs/scenarios.md`` is generated from it).
+    ``brake_time_constant_s`` must not exceed ``time_constant_s``.
     """
 
-    mass_kg: float = 0.5
-    inertia_kgm2: float = 0.0025
-    com_offset_m: float = 0.0
-    wheel_radius_m: float = 0.028
-    wheel_separation_m: float = 0.118
-    no_load_speed_radps: float = 17.0
-    stall_torque_nm: float = 0.4
-    time_constant_s: float = 0.05
-    friction_nm: float = 0.02
-    rolling_resistance_nm: float = 0.004
-    friction_smoothing_radps: float = 0.05
-    brake_time_constant_s: float = 0.005
-    left_torque_scale: float = 1.0
-    right_torque_scale: float = 1.0
-    backlash_rad: float = 3.0 * _DEG
-    encoder_resolution_rad: float = 1.0 * _DEG
-    speed_resolution_radps: float = 1.0 * _DEG
-    speed_noise_radps: float = 0.0
-    left_slip: float = 0.0
-    right_slip: float = 0.0
-    duty_resolution_pct: float = 1.0
-    physics_rate_hz: float = 1000.0
+    no_load_speed_radps: float = param(
+        ev3.NO_LOAD_SPEED_RADPS,
+        "back-EMF speed at 100 % duty (9 V), zero torque",
+        unit="rad/s",
+        greater_than=0.0,
+    )
+    stall_torque_nm: float = param(
+        0.4, "torque at 100 % duty and zero speed (output shaft)", unit="N m", greater_than=0.0
+    )
+    time_constant_s: float = param(
+        0.05,
+        "free-shaft mechanical time constant J_m / damping; sets the rotor inertia",
+        unit="s",
+        greater_than=0.0,
+    )
+    friction_nm: float = param(0.02, "Coulomb friction of the gear train", unit="N m", minimum=0.0)
+    rolling_resistance_nm: float = param(
+        0.004, "rolling resistance per wheel, on the ground", unit="N m", minimum=0.0
+    )
+    friction_smoothing_radps: float = param(
+        0.05, "width of the tanh that smooths Coulomb friction", unit="rad/s", greater_than=0.0
+    )
+    brake_time_constant_s: float = param(
+        0.005,
+        "free-shaft time constant at zero duty: abrupt braking (<= time_constant_s)",
+        unit="s",
+        greater_than=0.0,
+    )
+    left_torque_scale: float = param(1.0, "left motor strength (battery, wear)", greater_than=0.0)
+    right_torque_scale: float = param(1.0, "right motor strength (battery, wear)", greater_than=0.0)
+    backlash_rad: float = param(
+        3.0 * _DEG,
+        "gear play between encoder and wheel (3 degrees; 0 = rigid)",
+        unit="rad",
+        minimum=0.0,
+        maximum=0.5,
+    )
+    encoder_resolution_rad: float = param(
+        1.0 * _DEG, "encoder quantisation (1 degree; 0 = none)", unit="rad", minimum=0.0
+    )
+    speed_resolution_radps: float = param(
+        1.0 * _DEG,
+        "speed reading quantisation (1 degree/s: ev3dev reports counts/s; 0 = none)",
+        unit="rad/s",
+        minimum=0.0,
+    )
+    speed_noise_radps: float = param(
+        0.0, "standard deviation of the speed reading's noise", unit="rad/s", minimum=0.0
+    )
+    left_slip: float = param(
+        0.0,
+        "fraction of each left wheel turn that does not move the robot (kinematic slip)",
+        minimum=0.0,
+        maximum=0.49,
+    )
+    right_slip: float = param(
+        0.0,
+        "fraction of each right wheel turn that does not move the robot (kinematic slip)",
+        minimum=0.0,
+        maximum=0.49,
+    )
+    duty_resolution_pct: float = param(
+        1.0,
+        "duty rounding (ev3dev takes whole percent; 0 = none)",
+        unit="%",
+        minimum=0.0,
+        maximum=100.0,
+    )
+    physics_rate_hz: float = param(
+        1000.0,
+        "fixed physics step rate (RK4 steps; closed-form spans land on the same grid)",
+        unit="Hz",
+        minimum=10.0,
+        maximum=1.0e6,
+    )
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            raw = getattr(self, f.name)
-            value = finite_number(f.name, raw)
-            lo, lo_open, hi = _LIMITS.get(f.name, (0.0, True, None))
-            if lo is not None and (value < lo or (lo_open and value == lo)):
-                raise ConfigError(
-                    "%s must be %s %r, got %r" % (f.name, ">" if lo_open else ">=", lo, raw)
-                )
-            if hi is not None and value > hi:
-                raise ConfigError("%s must be <= %r, got %r" % (f.name, hi, raw))
-            object.__setattr__(self, f.name, value)
-        if self.brake_time_constant_s > self.time_constant_s:
-            raise ConfigError(
-                "brake_time_constant_s (%r) must not exceed time_constant_s (%r): braking "
-                "cannot be weaker than the back-EMF"
-                % (self.brake_time_constant_s, self.time_constant_s)
-            )
+        validate(self)
 
     # -- derived quantities ------------------------------------------------------------------
     @property
@@ -222,19 +240,16 @@ class PlantParams:
     @classmethod
     def keys(cls) -> tuple[str, ...]:
         """Names of every parameter (the keys a scenario's ``[[robots]]`` table may override)."""
-        return tuple(f.name for f in fields(cls))
+        return cls.SCHEMA.keys()
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any], where: str = "plant") -> PlantParams:
-        """Build from a mapping; unknown keys raise ConfigError naming them and ``where``."""
-        known = set(cls.keys())
-        for key in values:
-            if key not in known:
-                raise ConfigError(
-                    "unknown key %r in %s (plant parameters: %s)"
-                    % (key, where, ", ".join(sorted(known)))
-                )
-        return cls(**dict(values))
+        """Build from a table (TOML values); errors name the key and ``where``.
+
+        Unknown keys: ``unknown key 'mass' in robot r2 (known: ...)``; bad values:
+        ``robot r2.mass_kg must be > 0, got -1``.
+        """
+        return parse(cls, values, where)
 
 
 def _constants(p: PlantParams) -> tuple:

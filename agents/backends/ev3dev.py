@@ -67,12 +67,13 @@ import os
 import sys
 
 from agents.hardware import Hardware, WheelReading
+from protocol import ev3
 from protocol.errors import ConfigError, HardwareError
 
 log = logging.getLogger(__name__)
 
 PORTS = ("outA", "outB", "outC", "outD")
-DEFAULT_COUNT_PER_ROT = 360
+DEFAULT_COUNT_PER_ROT = ev3.COUNT_PER_ROT
 STOP_ACTION = "brake"
 DISCONNECTED_ERRNOS = (errno.ENODEV, errno.ENOENT, errno.ENXIO)
 _READ_SIZE = 64

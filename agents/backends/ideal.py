@@ -11,6 +11,7 @@ Brick-side module: Python 3.5 compatible, standard library only.
 
 from agents.hardware import Hardware, WheelReading
 from agents.odometry import arc_step
+from protocol import ev3
 from protocol.mathutil import integrate_arc
 
 
@@ -20,7 +21,11 @@ class IdealBackend(Hardware):
     name = "ideal"
 
     def __init__(
-        self, wheel_radius_m, wheel_separation_m, full_duty_speed_radps=17.0, pose=(0.0, 0.0, 0.0)
+        self,
+        wheel_radius_m,
+        wheel_separation_m,
+        full_duty_speed_radps=ev3.NO_LOAD_SPEED_RADPS,
+        pose=(0.0, 0.0, 0.0),
     ):
         self.wheel_radius_m = float(wheel_radius_m)
         self.wheel_separation_m = float(wheel_separation_m)
