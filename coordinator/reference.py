@@ -51,8 +51,10 @@ import numpy as np
 if TYPE_CHECKING:  # scipy is imported where a spline is built: an agent never needs it
     from scipy.interpolate import CubicSpline
 
+from protocol.config import BOOL, FLOATS, POINTS
 from protocol.errors import ClusterspaceError, ConfigError
 from protocol.mathutil import wrap_to_pi
+from protocol.params import declared, param, parse, validate
 
 __all__ = [
     "CircleReference",
@@ -90,44 +92,11 @@ class Reference(Protocol):
         ...
 
 
-def _finite_tuple(value: Any, name: str, size: int | None = None) -> tuple[float, ...]:
-    """``value`` as a tuple of finite floats (of length ``size`` if given) or ConfigError."""
-    try:
-        items = tuple(float(v) for v in value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError("%s must be a sequence of numbers, got %r" % (name, value)) from exc
-    if size is not None and len(items) != size:
-        raise ConfigError("%s must have %d values, got %d" % (name, size, len(items)))
-    if not all(math.isfinite(v) for v in items):
-        raise ConfigError("%s must be finite, got %r" % (name, items))
-    return items
-
-
 def _check_time(t_s: Any) -> float:
     t = float(t_s)
     if not math.isfinite(t):
         raise ValueError("t_s must be finite, got %r" % (t_s,))
     return t
-
-
-def _check_shape(shape: Any) -> tuple[float, ...]:
-    items = _finite_tuple(shape, "shape")
-    if not items:
-        raise ConfigError("shape must have at least one value (d_c for two robots)")
-    return items
-
-
-def _finite_float(value: Any, name: str) -> float:
-    """``value`` as a finite float (bools rejected) or ConfigError naming ``name``."""
-    if isinstance(value, bool):
-        raise ConfigError("%s must be a number, got %r" % (name, value))
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError("%s must be a number, got %r" % (name, value)) from exc
-    if not math.isfinite(number):
-        raise ConfigError("%s must be finite, got %r" % (name, value))
-    return number
 
 
 def _wrapped(angle_rad: float) -> float:
@@ -137,39 +106,55 @@ def _wrapped(angle_rad: float) -> float:
     return float(wrap_to_pi(angle_rad))
 
 
-def _check_heading(heading: Any) -> float | str:
-    """``"path"`` or the fixed heading wrapped to (-pi, pi]; ConfigError naming heading_rad."""
-    if isinstance(heading, str):
-        if heading != "path":
-            raise ConfigError("heading_rad must be a number (rad) or 'path', got %r" % (heading,))
-        return heading
-    if isinstance(heading, bool):
-        raise ConfigError("heading_rad must be a number (rad) or 'path', got %r" % (heading,))
-    try:
-        value = float(heading)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(
-            "heading_rad must be a number (rad) or 'path', got %r" % (heading,)
-        ) from exc
-    if not math.isfinite(value):
-        raise ConfigError("heading_rad must be finite, got %r" % (heading,))
-    return _wrapped(value)
+# -- the parameters every kind shares, declared once -----------------------------------------
+def _shape() -> Any:
+    return param(
+        doc="the constant cluster shape variables (two robots: [d_c], half the spacing, m; "
+        "three: [beta_c rad, q_c m, p_c m])",
+        kind=FLOATS,
+        min_length=1,
+    )
 
 
-def _check_rest_speed(rest_speed_mps: Any) -> float:
-    rest_speed = _finite_float(rest_speed_mps, "rest_speed_mps")
-    if rest_speed < 0.0:
-        raise ConfigError("rest_speed_mps must be >= 0, got %r" % (rest_speed_mps,))
-    return rest_speed
+def _heading(default: Any = "path") -> Any:
+    return param(
+        default,
+        'fixed cluster heading Q_c (stored wrapped to (-pi, pi]), or "path": the direction '
+        "of motion",
+        unit="rad",
+        choices=("path",),
+    )
 
 
-def _check_heading_at_rest(heading: float | str, heading_at_rest_rad: Any) -> float | None:
+def _rest_speed() -> Any:
+    return param(
+        DEFAULT_REST_SPEED_MPS,
+        "centre speed below which the direction of motion counts as undefined",
+        unit="m/s",
+        minimum=0.0,
+    )
+
+
+def _pair(default: Any, doc: str, unit: str) -> Any:
+    return param(default, doc, kind=FLOATS, unit=unit, length=2)
+
+
+def _wrap_heading(obj: Any) -> float | str:
+    """Store ``obj.heading_rad`` wrapped (``"path"`` as is) and return it."""
+    heading = obj.heading_rad
+    if not isinstance(heading, str):
+        heading = _wrapped(heading)
+        object.__setattr__(obj, "heading_rad", heading)
+    return heading
+
+
+def _check_heading_at_rest(obj: Any, heading: float | str) -> None:
     """The fallback heading wrapped to (-pi, pi], or None; only valid with ``"path"``."""
-    if heading_at_rest_rad is None:
-        return None
+    if obj.heading_at_rest_rad is None:
+        return
     if heading != "path":
         raise ConfigError("heading_at_rest_rad only applies to heading_rad='path'")
-    return _wrapped(_finite_float(heading_at_rest_rad, "heading_at_rest_rad"))
+    object.__setattr__(obj, "heading_at_rest_rad", _wrapped(obj.heading_at_rest_rad))
 
 
 class PathHeadingError(ClusterspaceError, ValueError):
@@ -247,6 +232,7 @@ def _planar_sample(
     return c_d, c_dot, c_ddot
 
 
+@declared()
 @dataclass(frozen=True, kw_only=True)
 class LineReference:
     """Straight-line motion of the cluster centre at constant velocity, fixed shape.
@@ -265,20 +251,16 @@ class LineReference:
     ``c_dot_d = [vx, vy, 0, 0...]`` and ``c_ddot_d = 0``.
     """
 
-    origin_m: tuple[float, float]
-    velocity_mps: tuple[float, float]
-    shape: tuple[float, ...]
-    heading_rad: float | str = "path"
+    origin_m: tuple[float, float] = _pair(dataclasses.MISSING, "centre x_c, y_c at t = 0", "m")
+    velocity_mps: tuple[float, float] = _pair(dataclasses.MISSING, "centre velocity", "m/s")
+    shape: tuple[float, ...] = _shape()
+    heading_rad: float | str = _heading()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "origin_m", _finite_tuple(self.origin_m, "origin_m", 2))
-        velocity = _finite_tuple(self.velocity_mps, "velocity_mps", 2)
-        object.__setattr__(self, "velocity_mps", velocity)
-        heading = _check_heading(self.heading_rad)
-        if heading == "path" and velocity == (0.0, 0.0):
+        validate(self)
+        heading = _wrap_heading(self)
+        if heading == "path" and self.velocity_mps == (0.0, 0.0):
             raise ConfigError("heading_rad='path' needs a non-zero velocity_mps")
-        object.__setattr__(self, "heading_rad", heading)
-        object.__setattr__(self, "shape", _check_shape(self.shape))
 
     @property
     def n_pose(self) -> int:
@@ -303,6 +285,7 @@ class LineReference:
         return c_d, c_dot, np.zeros(self.n_pose)
 
 
+@declared()
 @dataclass(frozen=True)
 class ConstantReference:
     """A fixed cluster pose: ``pose = (x_c, y_c, Q_c, *shape)`` (m, m, rad, shape units).
@@ -310,15 +293,13 @@ class ConstantReference:
     ``Q_c`` is stored wrapped to (-pi, pi]; both derivatives are zero.
     """
 
-    pose: tuple[float, ...]
+    pose: tuple[float, ...] = param(
+        doc="the whole cluster pose [x_c m, y_c m, Q_c rad, shape...]", kind=FLOATS, min_length=4
+    )
 
     def __post_init__(self) -> None:
-        pose = _finite_tuple(self.pose, "pose")
-        if len(pose) < 4:
-            raise ConfigError(
-                "pose must be (x_c, y_c, Q_c, *shape) with at least one shape value, got %d "
-                "values" % len(pose)
-            )
+        validate(self)
+        pose = self.pose
         pose = (pose[0], pose[1], float(wrap_to_pi(pose[2]))) + pose[3:]
         object.__setattr__(self, "pose", pose)
 
@@ -333,11 +314,7 @@ class ConstantReference:
         return np.array(self.pose), np.zeros(self.n_pose), np.zeros(self.n_pose)
 
 
-def _check_pair(value: Any, name: str) -> tuple[float, float]:
-    first, second = _finite_tuple(value, name, 2)
-    return first, second
-
-
+@declared()
 @dataclass(frozen=True, kw_only=True)
 class SinusoidReference:
     """The thesis's sinusoidal centre path, fixed shape.
@@ -374,34 +351,32 @@ class SinusoidReference:
         "thesis_mpc": {"amplitude_m": (10.0, 30.0), "angular_rate_radps": (0.03, 0.01)},
     }
 
-    amplitude_m: tuple[float, float]
-    angular_rate_radps: tuple[float, float]
-    shape: tuple[float, ...]
-    phase_rad: tuple[float, float] = (0.0, 0.0)
-    offset_m: tuple[float, float] = (0.0, 0.0)
-    heading_rad: float | str = "path"
-    heading_at_rest_rad: float | None = None
-    rest_speed_mps: float = DEFAULT_REST_SPEED_MPS
+    amplitude_m: tuple[float, float] = _pair(dataclasses.MISSING, "amplitudes a_x, a_y", "m")
+    angular_rate_radps: tuple[float, float] = _pair(
+        dataclasses.MISSING, "angular rates w_x, w_y", "rad/s"
+    )
+    shape: tuple[float, ...] = _shape()
+    phase_rad: tuple[float, float] = _pair((0.0, 0.0), "phases phi_x, phi_y", "rad")
+    offset_m: tuple[float, float] = _pair((0.0, 0.0), "centre offsets o_x, o_y", "m")
+    heading_rad: float | str = _heading()
+    heading_at_rest_rad: float | None = param(
+        None,
+        "path heading only: the heading where the centre is at rest (unset: evaluate raises there)",
+        unit="rad",
+        nullable=True,
+    )
+    rest_speed_mps: float = _rest_speed()
 
     def __post_init__(self) -> None:
-        amplitude = _check_pair(self.amplitude_m, "amplitude_m")
-        rate = _check_pair(self.angular_rate_radps, "angular_rate_radps")
-        object.__setattr__(self, "amplitude_m", amplitude)
-        object.__setattr__(self, "angular_rate_radps", rate)
-        object.__setattr__(self, "phase_rad", _check_pair(self.phase_rad, "phase_rad"))
-        object.__setattr__(self, "offset_m", _check_pair(self.offset_m, "offset_m"))
-        object.__setattr__(self, "shape", _check_shape(self.shape))
-        heading = _check_heading(self.heading_rad)
+        validate(self)
+        amplitude, rate = self.amplitude_m, self.angular_rate_radps
+        heading = _wrap_heading(self)
         if heading == "path" and amplitude[0] * rate[0] == 0 and amplitude[1] * rate[1] == 0:
             raise ConfigError(
                 "heading_rad='path' needs a moving path, but amplitude_m * angular_rate_radps "
                 "is zero on both axes"
             )
-        object.__setattr__(self, "heading_rad", heading)
-        object.__setattr__(
-            self, "heading_at_rest_rad", _check_heading_at_rest(heading, self.heading_at_rest_rad)
-        )
-        object.__setattr__(self, "rest_speed_mps", _check_rest_speed(self.rest_speed_mps))
+        _check_heading_at_rest(self, heading)
 
     @classmethod
     def thesis_smc(cls, *, shape: Any, **overrides: Any) -> SinusoidReference:
@@ -442,6 +417,7 @@ class SinusoidReference:
         return _planar_sample(position, velocity, acceleration, heading, self.shape)
 
 
+@declared()
 @dataclass(frozen=True, kw_only=True)
 class CircleReference:
     """Uniform circular motion of the centre, fixed shape.
@@ -456,27 +432,20 @@ class CircleReference:
     ``Q_c'' = 0`` (exactly what :func:`path_heading` gives on a circle).
     """
 
-    center_m: tuple[float, float]
-    radius_m: float
-    angular_rate_radps: float
-    shape: tuple[float, ...]
-    phase_rad: float = 0.0
-    heading_rad: float | str = "path"
+    center_m: tuple[float, float] = _pair(dataclasses.MISSING, "circle centre c_x, c_y", "m")
+    radius_m: float = param(doc="circle radius", unit="m", greater_than=0.0)
+    angular_rate_radps: float = param(
+        doc="angular rate w (positive: counter-clockwise)", unit="rad/s"
+    )
+    shape: tuple[float, ...] = _shape()
+    phase_rad: float = param(0.0, "phase phi at t = 0", unit="rad")
+    heading_rad: float | str = _heading()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "center_m", _check_pair(self.center_m, "center_m"))
-        radius = _finite_float(self.radius_m, "radius_m")
-        if radius <= 0.0:
-            raise ConfigError("radius_m must be > 0, got %r" % (self.radius_m,))
-        object.__setattr__(self, "radius_m", radius)
-        rate = _finite_float(self.angular_rate_radps, "angular_rate_radps")
-        object.__setattr__(self, "angular_rate_radps", rate)
-        object.__setattr__(self, "phase_rad", _finite_float(self.phase_rad, "phase_rad"))
-        object.__setattr__(self, "shape", _check_shape(self.shape))
-        heading = _check_heading(self.heading_rad)
-        if heading == "path" and rate == 0.0:
+        validate(self)
+        heading = _wrap_heading(self)
+        if heading == "path" and self.angular_rate_radps == 0.0:
             raise ConfigError("heading_rad='path' needs a non-zero angular_rate_radps")
-        object.__setattr__(self, "heading_rad", heading)
 
     @property
     def n_pose(self) -> int:
@@ -555,6 +524,7 @@ def _limit_heading(
     return float(wrap_to_pi(math.atan2(direction[1], direction[0])))
 
 
+@declared()
 @dataclass(frozen=True, kw_only=True)
 class WaypointsReference:
     """A smooth centre path through waypoints: one cubic spline in time per axis, fixed shape.
@@ -590,40 +560,47 @@ class WaypointsReference:
     rejected when built (ConfigError): use a fixed ``heading_rad`` for such paths.
     """
 
-    waypoints_m: tuple[tuple[float, float], ...]
-    shape: tuple[float, ...]
-    speed_mps: float | None = None
-    times_s: tuple[float, ...] | None = None
-    heading_rad: float | str = "path"
-    closed: bool = False
-    rest_speed_mps: float = DEFAULT_REST_SPEED_MPS
+    waypoints_m: tuple[tuple[float, float], ...] = param(
+        doc="the waypoints [[x, y], ...] (at least 2; 3 if closed)",
+        kind=POINTS,
+        unit="m",
+        min_length=2,
+    )
+    shape: tuple[float, ...] = _shape()
+    speed_mps: float | None = param(
+        None,
+        "average chord speed that sets the knot times (give this or times_s)",
+        unit="m/s",
+        greater_than=0.0,
+        nullable=True,
+    )
+    times_s: tuple[float, ...] | None = param(
+        None,
+        "strictly increasing knot times, one per waypoint (+1 if closed; give this or speed_mps)",
+        kind=FLOATS,
+        unit="s",
+        nullable=True,
+    )
+    heading_rad: float | str = _heading()
+    closed: bool = param(
+        False,
+        "true: a periodic spline back to the first waypoint; false: clamped, at rest at both ends",
+        kind=BOOL,
+    )
+    rest_speed_mps: float = _rest_speed()
     _spline: CubicSpline = field(init=False, repr=False, compare=False)
     _knots: np.ndarray = field(init=False, repr=False, compare=False)
     _end_headings: tuple[float, float] | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.closed, bool):
-            raise ConfigError("closed must be true or false, got %r" % (self.closed,))
-        if isinstance(self.waypoints_m, (str, bytes)):
-            raise ConfigError("waypoints_m must be a sequence of (x, y) pairs")
-        try:
-            points = tuple(_check_pair(p, "waypoints_m") for p in self.waypoints_m)
-        except TypeError as exc:
+        validate(self)
+        points = self.waypoints_m
+        if self.closed and len(points) < 3:
             raise ConfigError(
-                "waypoints_m must be a sequence of (x, y) pairs, got %r" % (self.waypoints_m,)
-            ) from exc
-        minimum = 3 if self.closed else 2
-        if len(points) < minimum:
-            raise ConfigError(
-                "waypoints_m needs at least %d waypoints%s, got %d"
-                % (minimum, " for a closed path" if self.closed else "", len(points))
+                "waypoints_m needs at least 3 waypoints for a closed path, got %d" % len(points)
             )
-        object.__setattr__(self, "waypoints_m", points)
-        object.__setattr__(self, "shape", _check_shape(self.shape))
-        heading = _check_heading(self.heading_rad)
-        object.__setattr__(self, "heading_rad", heading)
-        rest_speed = _check_rest_speed(self.rest_speed_mps)
-        object.__setattr__(self, "rest_speed_mps", rest_speed)
+        heading = _wrap_heading(self)
+        rest_speed = self.rest_speed_mps
 
         knot_points = np.array(points + ((points[0],) if self.closed else ()), dtype=np.float64)
         knots = self._knot_times(knot_points)
@@ -663,10 +640,7 @@ class WaypointsReference:
         if (self.speed_mps is None) == (self.times_s is None):
             raise ConfigError("give exactly one of speed_mps and times_s")
         if self.speed_mps is not None:
-            speed = _finite_float(self.speed_mps, "speed_mps")
-            if speed <= 0.0:
-                raise ConfigError("speed_mps must be > 0, got %r" % (self.speed_mps,))
-            object.__setattr__(self, "speed_mps", speed)
+            speed = self.speed_mps
             chords = np.hypot(*np.diff(knot_points, axis=0).T)
             if np.any(chords == 0.0):
                 k = int(np.argmax(chords == 0.0))
@@ -675,12 +649,14 @@ class WaypointsReference:
                     "consecutive waypoints (or give times_s)" % (k, (k + 1) % len(self.waypoints_m))
                 )
             return np.concatenate(([0.0], np.cumsum(chords) / speed))
-        if isinstance(self.times_s, (str, bytes)):
-            raise ConfigError("times_s must be a sequence of numbers")
-        times = _finite_tuple(self.times_s, "times_s", len(knot_points))
+        times = self.times_s
+        if len(times) != len(knot_points):
+            raise ConfigError(
+                "times_s must have %d values (one per waypoint%s), got %d"
+                % (len(knot_points), " and the return" if self.closed else "", len(times))
+            )
         if not all(b > a for a, b in zip(times, times[1:])):
             raise ConfigError("times_s must be strictly increasing, got %r" % (times,))
-        object.__setattr__(self, "times_s", times)
         return np.array(times, dtype=np.float64)
 
     @property
@@ -733,64 +709,71 @@ _KINDS: dict[str, type] = {
 }
 
 
-def make_reference(spec: Mapping[str, Any], n_pose: int) -> Reference:
+def make_reference(spec: Mapping[str, Any], n_pose: int, where: str | None = None) -> Reference:
     """Build a reference from a scenario-style mapping (e.g. a TOML table).
 
     ``spec["kind"]`` is one of ``"constant"``, ``"line"``, ``"sinusoid"``, ``"circle"``,
-    ``"waypoints"``; every other key is a keyword argument of that class
-    (:class:`ConstantReference`: ``pose``; :class:`LineReference`: ``origin_m``,
+    ``"waypoints"``; every other key is a parameter of that class, declared in its
+    ``SCHEMA`` (:class:`ConstantReference`: ``pose``; :class:`LineReference`: ``origin_m``,
     ``velocity_mps``, ``heading_rad``, ``shape``; ...), e.g.
     ``{"kind": "circle", "center_m": [0, 0], "radius_m": 1.0, "angular_rate_radps": 0.1,
     "shape": [0.25]}``.  A ``"sinusoid"`` may name ``"preset": "thesis_smc"`` or
     ``"thesis_mpc"``, which supplies ``amplitude_m`` and ``angular_rate_radps``; keys given
     explicitly override the preset.  ``n_pose`` is the cluster's number of pose/shape
-    variables (4 for two robots, 6 for three); the reference must match it.
+    variables (4 for two robots, 6 for three); the reference must match it.  ``where``
+    names the table in error texts (``[reference].radius_m must be > 0, got -1``).
 
     Raises ConfigError naming the offending key: unknown or missing keys, an unknown kind or
-    preset, bad values (the classes' own validation), or a shape of the wrong length.
+    preset, bad values (the classes' declarations and rules), or a shape of the wrong length.
     """
+    at = "%s: " % where if where else ""
     if not isinstance(spec, Mapping):
         raise ConfigError(
-            "reference spec must be a mapping (dict or TOML table) with a 'kind', got %r" % (spec,)
+            "%sreference spec must be a mapping (dict or TOML table) with a 'kind', got %r"
+            % (at, spec)
         )
     if isinstance(n_pose, bool) or not isinstance(n_pose, int) or n_pose < 4:
         raise ConfigError("n_pose must be an integer >= 4, got %r" % (n_pose,))
     kinds = ", ".join(sorted(_KINDS))
     if "kind" not in spec:
-        raise ConfigError("reference spec needs the key 'kind' (one of %s)" % kinds)
+        raise ConfigError("%sreference spec needs the key 'kind' (one of %s)" % (at, kinds))
     kind = spec["kind"]
     if not isinstance(kind, str) or kind not in _KINDS:
-        raise ConfigError("unknown reference kind %r: kind must be one of %s" % (kind, kinds))
+        raise ConfigError("%sunknown reference kind %r: kind must be one of %s" % (at, kind, kinds))
     cls = _KINDS[kind]
-    parameters = [f for f in dataclasses.fields(cls) if f.init]
-    allowed = {f.name for f in parameters} | {"kind"}
+    schema = cls.SCHEMA  # type: ignore[attr-defined]
+    allowed = set(schema.keys()) | {"kind"}
     if cls is SinusoidReference:
         allowed.add("preset")
     for key in spec:
         if key not in allowed:
             raise ConfigError(
-                "unknown key %r in a %r reference spec (allowed: %s)"
-                % (key, kind, ", ".join(sorted(allowed)))
+                "%sunknown key %r in a %r reference spec (allowed: %s)"
+                % (at, key, kind, ", ".join(sorted(allowed)))
             )
     kwargs = {key: value for key, value in spec.items() if key not in ("kind", "preset")}
     if "preset" in spec:
         preset = spec["preset"]
         if not isinstance(preset, str) or preset not in SinusoidReference.PRESETS:
             raise ConfigError(
-                "unknown sinusoid preset %r: preset must be one of %s"
-                % (preset, ", ".join(sorted(SinusoidReference.PRESETS)))
+                "%sunknown sinusoid preset %r: preset must be one of %s"
+                % (at, preset, ", ".join(sorted(SinusoidReference.PRESETS)))
             )
         kwargs = {**SinusoidReference.PRESETS[preset], **kwargs}
-    for f in parameters:
-        no_default = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-        if no_default and f.name not in kwargs:
-            raise ConfigError("a %r reference spec needs the key %r" % (kind, f.name))
-    reference = cls(**kwargs)
+    for name, f in schema.fields.items():
+        if f.required and name not in kwargs:
+            raise ConfigError("%sa %r reference spec needs the key %r" % (at, kind, name))
+    reference = parse(cls, kwargs, where)
     if reference.n_pose != n_pose:
         key = "pose" if cls is ConstantReference else "shape"
         raise ConfigError(
-            "%s gives %d cluster pose/shape variables but the cluster has n_pose = %d (%s must "
-            "have %d values)"
-            % (key, reference.n_pose, n_pose, key, n_pose if key == "pose" else n_pose - 3)
+            "%s%s gives %d cluster pose/shape variables but the cluster has n_pose = %d (%s "
+            "must have %d values)"
+            % (at, key, reference.n_pose, n_pose, key, n_pose if key == "pose" else n_pose - 3)
         )
     return reference
+
+
+def reference_schemas() -> dict[str, Any]:
+    """``{kind: Schema}`` of every reference kind (for ``--help`` and the doc tables)."""
+    return {kind: cls.SCHEMA for kind, cls in sorted(_KINDS.items())}  # type: ignore[attr-defined]

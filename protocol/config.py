@@ -74,6 +74,13 @@ def _is_mapping(value):
     return isinstance(value, Mapping)
 
 
+def _is_sequence(value):
+    """An ordered collection that is not text or a table (a list, tuple, numpy array...)."""
+    if isinstance(value, (str, bytes, bytearray)) or _is_mapping(value):
+        return False
+    return hasattr(value, "__len__") and hasattr(value, "__getitem__")
+
+
 class Field(object):
     """One declared parameter.
 
@@ -232,7 +239,9 @@ class Field(object):
             text = value.strip().strip("[]")
             value = [p.strip() for p in text.split(",")] if text else []
         if not isinstance(value, (list, tuple)):
-            raise ConfigError("%s must be a list, got %r" % (label, value))
+            if not _is_sequence(value):
+                raise ConfigError("%s must be a list, got %r" % (label, value))
+            value = list(value)  # another sequence (a numpy array, a range)
         n = len(value)
         if self.length is not None and n != self.length:
             raise ConfigError("%s must have %d values, got %d" % (label, self.length, n))
@@ -396,13 +405,16 @@ class Schema(object):
     ``name`` names the namedtuple type (``schema.type``, whose ``schema`` attribute points
     back here); ``where`` the table the fields live in (``"[plant]"``), used by
     :meth:`parse` when no other is given; ``check`` an optional callable taking the parsed
-    config and returning an error text (or None) for rules across fields.
+    config and returning an error text (or None) for rules across fields; ``title`` how
+    messages about the table itself (unknown or missing keys) name it when there is no
+    ``where`` (e.g. ``"the scenario"`` for a file's top level, whose keys are named bare).
     """
 
-    def __init__(self, name, fields, where=None, check=None):
+    def __init__(self, name, fields, where=None, check=None, title=None):
         self.name = name
         self.where = where
         self.check = check
+        self.title = title
         self.fields = collections.OrderedDict()
         for f in fields:
             if f.name in self.fields:
@@ -440,7 +452,7 @@ class Schema(object):
                 where = self.where
             raise ConfigError(
                 "unknown key %r in %s (known: %s)"
-                % (key, where or self.name, ", ".join(self.fields))
+                % (key, where or self.title or self.name, ", ".join(self.fields))
             ) from None
 
     def update(self, config, mapping):
@@ -466,8 +478,9 @@ class Schema(object):
         """
         if where is None:
             where = self.where
+        table = where or self.title or self.name
         if not _is_mapping(mapping):
-            raise ConfigError("%s must be a table, got %r" % (where or self.name, mapping))
+            raise ConfigError("%s must be a table, got %r" % (table, mapping))
         for key in mapping:
             if key not in self.fields:
                 self.field(key, where)
@@ -479,7 +492,7 @@ class Schema(object):
             elif defaults is not None and name in defaults:
                 values[name] = f.coerce(defaults[name], label, strict)
             elif f.required:
-                raise ConfigError("%s needs the key %r" % (where or self.name, name))
+                raise ConfigError("%s needs the key %r" % (table, name))
             else:
                 values[name] = f.default
         config = self.type(**values)

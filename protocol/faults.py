@@ -83,6 +83,7 @@ import heapq
 import math
 import random
 
+from protocol.config import BOOL, FLOAT, STR, Field, Schema
 from protocol.errors import ConfigError
 
 __all__ = [
@@ -111,18 +112,94 @@ FLAG_FAULT = "fault"
 # times computed as i * period, must all pass.
 _RATE_EPS_S = 1e-9
 
-_FIELDS = (
-    "delay_s",
-    "jitter_s",
-    "loss",
-    "burst_len",
-    "duplicate",
-    "reorder",
-    "reorder_delay_s",
-    "partition",
-    "rate_limit_hz",
+#: The fault model's keys, declared once: validation (:class:`FaultSpec`), ``--help`` and the
+#: tables of docs/scenarios.md come from these fields.
+FAULT_SCHEMA = Schema(
+    "FaultSpec",
+    [
+        Field(
+            "delay_s", FLOAT, 0.0, "mean one-way delay added to every frame", unit="s", minimum=0.0
+        ),
+        Field(
+            "jitter_s",
+            FLOAT,
+            0.0,
+            "delay spread: U(-jitter, +jitter) (never reorders)",
+            unit="s",
+            minimum=0.0,
+        ),
+        Field(
+            "loss",
+            FLOAT,
+            0.0,
+            "long-run mean probability that a frame is lost",
+            minimum=0.0,
+            maximum=1.0,
+        ),
+        Field(
+            "burst_len",
+            FLOAT,
+            None,
+            "mean loss burst length in frames (Gilbert-Elliott); unset: independent losses",
+            minimum=1.0,
+            nullable=True,
+        ),
+        Field(
+            "duplicate",
+            FLOAT,
+            0.0,
+            "probability that a delivered frame comes twice",
+            minimum=0.0,
+            maximum=1.0,
+        ),
+        Field(
+            "reorder",
+            FLOAT,
+            0.0,
+            "probability that a frame is held back by reorder_delay_s so later ones overtake it",
+            minimum=0.0,
+            maximum=1.0,
+        ),
+        Field(
+            "reorder_delay_s",
+            FLOAT,
+            DEFAULT_REORDER_DELAY_S,
+            "how long a reordered frame is held back",
+            unit="s",
+            greater_than=0.0,
+        ),
+        Field("partition", BOOL, False, "true: every frame is dropped (the link is cut)"),
+        Field(
+            "rate_limit_hz",
+            FLOAT,
+            None,
+            "at most this many frames per second pass (token bucket of depth 1); unset: no limit",
+            unit="Hz",
+            greater_than=0.0,
+            nullable=True,
+        ),
+    ],
 )
-_LINK_KEYS = ("direction", "for_s")
+#: The keys of a whole link's fault message besides the spec's.
+LINK_SCHEMA = Schema(
+    "LinkFaultKeys",
+    [
+        Field("direction", STR, BOTH, "which direction the faults apply to", choices=DIRECTIONS),
+        Field(
+            "for_s",
+            FLOAT,
+            None,
+            "the receiver clears the faults this long after it "
+            "received them (its own clock); unset: until changed",
+            unit="s",
+            greater_than=0.0,
+            nullable=True,
+        ),
+    ],
+)
+_FIELDS = FAULT_SCHEMA.keys()
+_LINK_KEYS = LINK_SCHEMA.keys()
+_D = FAULT_SCHEMA.defaults()
 
 _heappush = heapq.heappush
 _heappop = heapq.heappop
@@ -132,27 +209,9 @@ def _fail(key, text):
     raise ConfigError("fault key %r: %s" % (key, text))
 
 
-def _number(key, value, minimum=None, maximum=None, positive=False, nullable=False):
-    """Validate one numeric field and return it as a float (or None if allowed)."""
-    if value is None:
-        if nullable:
-            return None
-        _fail(key, "a number is required, got None")
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        _fail(key, "expected a number, got %r" % (value,))
-    try:
-        value = float(value)
-    except OverflowError:
-        _fail(key, "number out of range: %r" % (value,))
-    if not math.isfinite(value):
-        _fail(key, "expected a finite number, got %r" % (value,))
-    if positive and not value > 0.0:
-        _fail(key, "must be > 0, got %r" % (value,))
-    if minimum is not None and value < minimum:
-        _fail(key, "must be >= %r, got %r" % (minimum, value))
-    if maximum is not None and value > maximum:
-        _fail(key, "must be <= %r, got %r" % (maximum, value))
-    return value
+def _value(field, value):
+    """``value`` checked by its declared field; errors read ``fault key 'loss' must be ...``."""
+    return field.coerce(value, label="fault key %r" % (field.name,), strict=True)
 
 
 def _check_mapping(d, what):
@@ -179,26 +238,26 @@ class FaultSpec(object):
 
     def __init__(
         self,
-        delay_s=0.0,
-        jitter_s=0.0,
-        loss=0.0,
-        burst_len=None,
-        duplicate=0.0,
-        reorder=0.0,
-        reorder_delay_s=DEFAULT_REORDER_DELAY_S,
-        partition=False,
-        rate_limit_hz=None,
+        delay_s=_D.delay_s,
+        jitter_s=_D.jitter_s,
+        loss=_D.loss,
+        burst_len=_D.burst_len,
+        duplicate=_D.duplicate,
+        reorder=_D.reorder,
+        reorder_delay_s=_D.reorder_delay_s,
+        partition=_D.partition,
+        rate_limit_hz=_D.rate_limit_hz,
     ):
-        delay_s = _number("delay_s", delay_s, minimum=0.0)
-        jitter_s = _number("jitter_s", jitter_s, minimum=0.0)
-        loss = _number("loss", loss, minimum=0.0, maximum=1.0)
-        burst_len = _number("burst_len", burst_len, minimum=1.0, nullable=True)
-        duplicate = _number("duplicate", duplicate, minimum=0.0, maximum=1.0)
-        reorder = _number("reorder", reorder, minimum=0.0, maximum=1.0)
-        reorder_delay_s = _number("reorder_delay_s", reorder_delay_s, positive=True)
-        if not isinstance(partition, bool):
-            _fail("partition", "expected true or false, got %r" % (partition,))
-        rate_limit_hz = _number("rate_limit_hz", rate_limit_hz, positive=True, nullable=True)
+        f = FAULT_SCHEMA.fields
+        delay_s = _value(f["delay_s"], delay_s)
+        jitter_s = _value(f["jitter_s"], jitter_s)
+        loss = _value(f["loss"], loss)
+        burst_len = _value(f["burst_len"], burst_len)
+        duplicate = _value(f["duplicate"], duplicate)
+        reorder = _value(f["reorder"], reorder)
+        reorder_delay_s = _value(f["reorder_delay_s"], reorder_delay_s)
+        partition = _value(f["partition"], partition)
+        rate_limit_hz = _value(f["rate_limit_hz"], rate_limit_hz)
         if burst_len is not None and loss > burst_len / (burst_len + 1.0):
             _fail(
                 "loss",
@@ -303,7 +362,7 @@ class LinkFaults(object):
                 raise TypeError(
                     "LinkFaults.%s must be a FaultSpec, got %s" % (name, type(spec).__name__)
                 )
-        for_s = _number("for_s", for_s, positive=True, nullable=True)
+        for_s = _value(LINK_SCHEMA.fields["for_s"], for_s)
         object.__setattr__(self, "to_robot", to_robot)
         object.__setattr__(self, "from_robot", from_robot)
         object.__setattr__(self, "for_s", for_s)

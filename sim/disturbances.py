@@ -15,66 +15,60 @@ Several windows may overlap; forces add, and any active hold wins.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from protocol.errors import ConfigError
+from protocol.config import FLOATS, STR
+from protocol.params import declared, param, parse, validate
 
 __all__ = ["Disturbance"]
 
 _KINDS = ("force", "hold")
 
 
-def _number(where: str, key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError("%s: %s must be a number, got %r" % (where, key, value))
-    out = float(value)
-    if not math.isfinite(out):
-        raise ConfigError("%s: %s must be finite, got %r" % (where, key, value))
-    return out
+def _window_rules(d: Any) -> str | None:
+    """The rules across fields: a non-empty window, and a hold pushes nothing."""
+    if not d.start_s < d.end_s:
+        return "disturbance on %r: need 0 <= start_s < end_s, got %r, %r" % (
+            d.robot,
+            d.start_s,
+            d.end_s,
+        )
+    if d.kind == "hold" and (d.force_n or d.torque_nm or any(d.force_world_n)):
+        return "disturbance on %r: a 'hold' takes no force or torque" % (d.robot,)
+    return None
 
 
+@declared(where="disturbance", check=_window_rules)
 @dataclass(frozen=True)
 class Disturbance:
-    """One disturbance window on robot ``robot`` (see the module docstring)."""
+    """One disturbance window on robot ``robot`` (see the module docstring).
 
-    robot: str
-    start_s: float
-    end_s: float
-    kind: str = "force"
-    force_n: float = 0.0
-    force_world_n: tuple[float, float] = (0.0, 0.0)
-    torque_nm: float = 0.0
+    Each field is declared once (``Disturbance.SCHEMA``: validation and the
+    ``[[disturbances]]`` table of docs/scenarios.md).
+    """
+
+    robot: str = param(doc="id of the robot pushed or held", kind=STR)
+    start_s: float = param(
+        doc="start of the window (active for start_s <= t < end_s)", unit="s", minimum=0.0
+    )
+    end_s: float = param(doc="end of the window (> start_s)", unit="s")
+    kind: str = param(
+        "force",
+        "force: push with the forces below; hold: the robot is held still, wheels blocked "
+        "(the thesis's BAFC experiment)",
+        kind=STR,
+        choices=_KINDS,
+    )
+    force_n: float = param(0.0, "force along the robot's heading (positive forward)", unit="N")
+    force_world_n: tuple[float, float] = param(
+        (0.0, 0.0), "force f_x, f_y in the world frame", kind=FLOATS, unit="N", length=2
+    )
+    torque_nm: float = param(0.0, "yaw torque (counter-clockwise positive)", unit="N m")
 
     def __post_init__(self) -> None:
-        where = "disturbance on %r" % (self.robot,)
-        if self.kind not in _KINDS:
-            raise ConfigError(
-                "%s: kind must be one of %s, got %r" % (where, ", ".join(_KINDS), self.kind)
-            )
-        start = _number(where, "start_s", self.start_s)
-        end = _number(where, "end_s", self.end_s)
-        if not 0.0 <= start < end:
-            raise ConfigError("%s: need 0 <= start_s < end_s, got %r, %r" % (where, start, end))
-        object.__setattr__(self, "start_s", start)
-        object.__setattr__(self, "end_s", end)
-        object.__setattr__(self, "force_n", _number(where, "force_n", self.force_n))
-        object.__setattr__(self, "torque_nm", _number(where, "torque_nm", self.torque_nm))
-        try:
-            fx, fy = self.force_world_n
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(
-                "%s: force_world_n must be [f_x, f_y], got %r" % (where, self.force_world_n)
-            ) from exc
-        object.__setattr__(
-            self,
-            "force_world_n",
-            (_number(where, "force_world_n", fx), _number(where, "force_world_n", fy)),
-        )
-        if self.kind == "hold" and (self.force_n or self.torque_nm or any(self.force_world_n)):
-            raise ConfigError("%s: a 'hold' takes no force or torque" % where)
+        validate(self)
 
     @property
     def hold(self) -> bool:
@@ -88,16 +82,5 @@ class Disturbance:
 
     @classmethod
     def from_mapping(cls, spec: Mapping[str, Any], where: str = "disturbance") -> Disturbance:
-        """Build from a ``[[disturbances]]`` table; unknown or missing keys raise ConfigError."""
-        if not isinstance(spec, Mapping):
-            raise ConfigError("%s must be a table, got %r" % (where, spec))
-        known = ("robot", "start_s", "end_s", "kind", "force_n", "force_world_n", "torque_nm")
-        for key in spec:
-            if key not in known:
-                raise ConfigError(
-                    "unknown key %r in %s (known: %s)" % (key, where, ", ".join(known))
-                )
-        for key in ("robot", "start_s", "end_s"):
-            if key not in spec:
-                raise ConfigError("%s needs the key %r" % (where, key))
-        return cls(**dict(spec))
+        """Build from a ``[[disturbances]]`` table; errors name the key and ``where``."""
+        return parse(cls, spec, where)

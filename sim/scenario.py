@@ -14,7 +14,6 @@ parameters shared by every robot), ``[agent]`` (agent config shared by every rob
 from __future__ import annotations
 
 import copy
-import math
 import os
 import sys
 from collections.abc import Mapping, Sequence
@@ -22,11 +21,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from agents.config import AGENT_SCHEMA
-from coordinator.cluster import CLUSTER_KINDS, make_cluster_for
+from coordinator.cluster import make_cluster_for
+from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import make_controller
 from coordinator.reference import make_reference
+from protocol.config import FLOAT, FLOATS, INT, STR, TABLE, TABLES, Field, Schema
 from protocol.errors import ConfigError
-from protocol.faults import LinkFaults
+from protocol.faults import FAULT_SCHEMA, LINK_SCHEMA, LinkFaults
 from protocol.keys import validate_id
 from sim.disturbances import Disturbance
 from sim.plant import PlantParams
@@ -37,6 +38,11 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = [
+    "AGENT_TABLE_SCHEMA",
+    "CLUSTER_SCHEMA",
+    "FAULT_WINDOW_SCHEMA",
+    "ROBOT_SCHEMA",
+    "SCENARIO_SCHEMA",
     "FaultWindow",
     "RobotSpec",
     "Scenario",
@@ -47,36 +53,123 @@ __all__ = [
     "read_toml",
 ]
 
-_TOP_KEYS = (
-    "name",
-    "description",
-    "duration_s",
-    "seed",
-    "cluster",
-    "robots",
-    "controller",
-    "reference",
-    "plant",
-    "agent",
-    "disturbances",
-    "faults",
+
+def _valid_robot_id(value: str) -> str | None:
+    try:
+        validate_id(value)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+#: The scenario file's top level (the tables have their own schemas below).
+SCENARIO_SCHEMA = Schema(
+    "Scenario",
+    [
+        Field(
+            "name",
+            STR,
+            None,
+            "scenario name (default: the file name)",
+            nullable=True,
+            check=lambda v: None if v else "must be a non-empty string",
+        ),
+        Field("description", STR, "", "one paragraph saying what the scenario shows"),
+        Field("duration_s", FLOAT, None, "simulated time", unit="s", greater_than=0.0),
+        Field("seed", INT, 0, "seed of every random stream (--seed overrides)", minimum=0),
+        Field("cluster", TABLE, {}, "the cluster and the coordinator's loop: [cluster]"),
+        Field(
+            "robots",
+            TABLES,
+            None,
+            "the robots in cluster order: [[robots]]",
+            min_length=2,
+        ),
+        Field("controller", TABLE, {}, "the controller's kind and gains: [controller]"),
+        Field("reference", TABLE, None, "the desired cluster trajectory: [reference]"),
+        Field("plant", TABLE, {}, "plant parameters shared by every robot: [plant]"),
+        Field("agent", TABLE, {}, "agent config shared by every robot: [agent]"),
+        Field("disturbances", TABLES, (), "pushes and holds: [[disturbances]]"),
+        Field("faults", TABLES, (), "network fault windows: [[faults]]"),
+    ],
+    title="the scenario",
 )
-_CLUSTER_KEYS = (
-    "kind",
-    "control_period_s",
-    "state_timeout_s",
-    "cmd_ttl_s",
-    "degraded_mode",
-    "delay_compensation",
+#: ``[cluster]``: the coordinator config keys a scenario sets, as the coordinator declares them.
+CLUSTER_SCHEMA = COORDINATOR_SCHEMA.select(
+    "ClusterTable",
+    (
+        "kind",
+        "control_period_s",
+        "state_timeout_s",
+        "cmd_ttl_s",
+        "degraded_mode",
+        "delay_compensation",
+    ),
+    where="[cluster]",
 )
-#: agent config keys a scenario may set (the rest belong to the runner)
-_AGENT_KEYS = tuple(
-    f
-    for f in AGENT_SCHEMA.fields
-    if f
-    not in ("robot_id", "cluster", "router", "backend", "initial_pose", "lease_ms", "publish_truth")
+#: ``[agent]``: the agent config keys a scenario may set (the rest belong to the runner).
+AGENT_TABLE_SCHEMA = AGENT_SCHEMA.select(
+    "AgentTable",
+    [
+        f
+        for f in AGENT_SCHEMA.fields
+        if f
+        not in (
+            "robot_id",
+            "cluster",
+            "router",
+            "link",
+            "key_file",
+            "certs",
+            "backend",
+            "initial_pose",
+            "lease_ms",
+            "publish_truth",
+            "sysfs_root",
+            "left_port",
+            "right_port",
+            "left_polarity",
+            "right_polarity",
+            "plant_file",
+        )
+    ],
+    where="[agent]",
 )
-_FAULT_KEYS = ("robot", "start_s", "end_s")
+#: ``[[robots]]``: an id and a pose, then any plant parameter for this robot only.
+ROBOT_SCHEMA = Schema(
+    "RobotTable",
+    [
+        Field("id", STR, None, "robot id (also its zenoh key segment)", check=_valid_robot_id),
+        Field(
+            "pose",
+            FLOATS,
+            None,
+            "initial pose x, y, theta (REP-103)",
+            unit="m, m, rad",
+            length=3,
+        ),
+    ],
+)
+_ROBOT_ENTRY = ROBOT_SCHEMA.extend("RobotEntry", PlantParams.SCHEMA.fields.values())
+#: ``[[faults]]``: the window, then the keys of the fault model (protocol.faults).
+FAULT_WINDOW_SCHEMA = Schema(
+    "FaultWindowTable",
+    [
+        Field("robot", STR, None, "id of the robot whose link the faults are on"),
+        Field("start_s", FLOAT, None, "when the runner sends the faults", unit="s", minimum=0.0),
+        Field(
+            "end_s",
+            FLOAT,
+            None,
+            "when the agent clears them (for_s = end_s - start_s)",
+            unit="s",
+        ),
+    ],
+)
+_FAULT_ENTRY = FAULT_WINDOW_SCHEMA.extend(
+    "FaultEntry",
+    [LINK_SCHEMA.fields["direction"]] + list(FAULT_SCHEMA.fields.values()),
+)
 
 
 @dataclass(frozen=True)
@@ -134,179 +227,87 @@ class Scenario:
         return str(self.controller.get("kind", "pd"))
 
 
-# -- helpers -----------------------------------------------------------------------------------
-def _table(value: Any, where: str) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise ConfigError("%s must be a table, got %r" % (where, value))
-    return value
-
-
-def _check_keys(table: Mapping[str, Any], known: Sequence[str], where: str) -> None:
-    for key in table:
-        if key not in known:
-            raise ConfigError(
-                "unknown key %r in %s (known: %s)" % (key, where, ", ".join(sorted(known)))
-            )
-
-
-def _number(value: Any, where: str, minimum: float | None = None, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError("%s must be a number, got %r" % (where, value))
-    out = float(value)
-    if not math.isfinite(out):
-        raise ConfigError("%s must be finite, got %r" % (where, value))
-    if positive and not out > 0.0:
-        raise ConfigError("%s must be > 0, got %r" % (where, value))
-    if minimum is not None and out < minimum:
-        raise ConfigError("%s must be >= %r, got %r" % (where, minimum, value))
-    return out
-
-
-def _pose(value: Any, where: str) -> tuple[float, float, float]:
-    if not isinstance(value, (list, tuple)) or len(value) != 3:
-        raise ConfigError("%s must be [x_m, y_m, theta_rad], got %r" % (where, value))
-    return tuple(_number(v, where) for v in value)  # type: ignore[return-value]
-
-
-def _agent_overrides(table: Mapping[str, Any]) -> dict[str, Any]:
-    _check_keys(table, _AGENT_KEYS, "[agent]")
-    # validate through the agent schema itself (types, ranges)
-    try:
-        AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), table)
-    except ConfigError as exc:
-        raise ConfigError("[agent]: %s" % exc) from exc
-    return dict(table)
-
-
 # -- parsing -----------------------------------------------------------------------------------
+def _unknown_robot(where: str, robot: str, ids: Sequence[str]) -> ConfigError:
+    return ConfigError("%s.robot: unknown robot %r (robots: %s)" % (where, robot, ", ".join(ids)))
+
+
 def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenario:
-    """Validate a scenario mapping (as read from TOML) into a :class:`Scenario`."""
-    data = _table(data, "the scenario")
-    _check_keys(data, _TOP_KEYS, "the scenario's top level")
-    for key in ("duration_s", "robots", "reference"):
-        if key not in data:
-            raise ConfigError("the scenario needs the key %r" % key)
-    name = data.get("name", os.path.splitext(os.path.basename(source))[0] if source else "scenario")
-    if not isinstance(name, str) or not name:
-        raise ConfigError("name must be a non-empty string, got %r" % (name,))
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        raise ConfigError("description must be a string, got %r" % (description,))
-    duration_s = _number(data["duration_s"], "duration_s", positive=True)
-    seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigError("seed must be an integer >= 0, got %r" % (seed,))
+    """Validate a scenario mapping (as read from TOML) into a :class:`Scenario`.
 
-    cluster = _table(data.get("cluster", {}), "[cluster]")
-    _check_keys(cluster, _CLUSTER_KEYS, "[cluster]")
-    kind = cluster.get("kind", "two")
-    if kind not in CLUSTER_KINDS:
-        raise ConfigError(
-            "[cluster].kind must be one of %s, got %r" % (", ".join(CLUSTER_KINDS), kind)
-        )
-    control_period_s = _number(
-        cluster.get("control_period_s", 0.025), "[cluster].control_period_s", positive=True
-    )
-    state_timeout_s = _number(
-        cluster.get("state_timeout_s", 0.3), "[cluster].state_timeout_s", positive=True
-    )
-    cmd_ttl_s = _number(cluster.get("cmd_ttl_s", 0.25), "[cluster].cmd_ttl_s", positive=True)
-    degraded_mode = cluster.get("degraded_mode", "hold")
-    if degraded_mode not in ("hold", "stop"):
-        raise ConfigError("[cluster].degraded_mode must be hold or stop, got %r" % (degraded_mode,))
-    delay_compensation = cluster.get("delay_compensation", False)
-    if not isinstance(delay_compensation, bool):
-        raise ConfigError(
-            "[cluster].delay_compensation must be true or false, got %r" % (delay_compensation,)
-        )
+    Every table is checked against its declaration (:data:`SCENARIO_SCHEMA`,
+    :data:`CLUSTER_SCHEMA`, ``PlantParams.SCHEMA``, :data:`ROBOT_SCHEMA`,
+    :data:`AGENT_TABLE_SCHEMA`, ``Disturbance.SCHEMA``, :data:`FAULT_WINDOW_SCHEMA` and the
+    fault model's, the reference kinds' and the controller's); a ConfigError names the key
+    and its table (``robots[1].mass_kg must be > 0, got -1.0``).
+    """
+    top = SCENARIO_SCHEMA.parse(data)
+    name = top.name
+    if name is None:
+        name = os.path.splitext(os.path.basename(source))[0] if source else "scenario"
 
-    shared_plant = dict(_table(data.get("plant", {}), "[plant]"))
-    _check_keys(shared_plant, PlantParams.keys(), "[plant]")
-    robots_raw = data["robots"]
-    if not isinstance(robots_raw, list) or len(robots_raw) < 2:
-        raise ConfigError("[[robots]] must list at least two robots")
+    cluster = CLUSTER_SCHEMA.parse(top.cluster)
+    shared_plant = dict(top.plant)
+    PlantParams.from_mapping(shared_plant, where="[plant]")
     robots = []
-    for i, raw in enumerate(robots_raw):
+    for i, raw in enumerate(top.robots):
         where = "robots[%d]" % i
-        raw = _table(raw, where)
-        for key in ("id", "pose"):
-            if key not in raw:
-                raise ConfigError("%s needs the key %r" % (where, key))
-        rid = raw["id"]
-        try:
-            validate_id(rid)
-        except Exception as exc:
-            raise ConfigError("%s.id: %s" % (where, exc)) from exc
-        plant_keys = {k: v for k, v in raw.items() if k not in ("id", "pose")}
-        _check_keys(plant_keys, PlantParams.keys(), "%s (id, pose and plant parameters)" % where)
-        try:
-            plant = PlantParams(**{**shared_plant, **plant_keys})
-        except ConfigError as exc:
-            raise ConfigError("%s: %s" % (where, exc)) from exc
-        robots.append(RobotSpec(id=rid, pose=_pose(raw["pose"], where + ".pose"), plant=plant))
+        entry = _ROBOT_ENTRY.parse(raw, where)
+        plant_keys = {k: v for k, v in raw.items() if k not in ROBOT_SCHEMA.fields}
+        plant = PlantParams.from_mapping({**shared_plant, **plant_keys}, where=where)
+        robots.append(RobotSpec(id=entry.id, pose=entry.pose, plant=plant))  # type: ignore[arg-type]
     ids = [r.id for r in robots]
     if len(set(ids)) != len(ids):
         raise ConfigError("robot ids must be unique, got %s" % ", ".join(ids))
 
-    controller = dict(_table(data.get("controller", {"kind": "pd"}), "[controller]"))
+    controller = dict(top.controller)
     controller.setdefault("kind", "pd")
-    reference = dict(_table(data["reference"], "[reference]"))
+    reference = dict(top.reference)
     if "origin" in reference:  # the documented spelling of LineReference's origin_m
         if "origin_m" in reference:
             raise ConfigError("[reference]: give origin or origin_m, not both")
         reference["origin_m"] = reference.pop("origin")
 
     # build the cluster, controller and reference once, so their errors surface here
-    cluster_def = make_cluster_for(kind, len(robots))
+    cluster_def = make_cluster_for(cluster.kind, len(robots))
     try:
         make_controller(controller, cluster_def)
     except ConfigError as exc:
         raise ConfigError("[controller]: %s" % exc) from exc
-    try:
-        make_reference(reference, cluster_def.n_pose)
-    except ConfigError as exc:
-        raise ConfigError("[reference]: %s" % exc) from exc
+    make_reference(reference, cluster_def.n_pose, where="[reference]")
 
-    agent = _agent_overrides(_table(data.get("agent", {}), "[agent]"))
+    agent = dict(top.agent)
+    AGENT_TABLE_SCHEMA.parse(agent)
 
     disturbances = []
-    for i, raw in enumerate(data.get("disturbances", [])):
+    for i, raw in enumerate(top.disturbances):
         where = "disturbances[%d]" % i
-        dist = Disturbance.from_mapping(_table(raw, where), where)
+        dist = Disturbance.from_mapping(raw, where)
         if dist.robot not in ids:
-            raise ConfigError(
-                "%s.robot: unknown robot %r (robots: %s)" % (where, dist.robot, ", ".join(ids))
-            )
+            raise _unknown_robot(where, dist.robot, ids)
         disturbances.append(dist)
 
     faults = []
-    for i, raw in enumerate(data.get("faults", [])):
+    for i, raw in enumerate(top.faults):
         where = "faults[%d]" % i
-        raw = dict(_table(raw, where))
-        for key in _FAULT_KEYS:
-            if key not in raw:
-                raise ConfigError("%s needs the key %r" % (where, key))
-        robot = raw.pop("robot")
-        if robot not in ids:
-            raise ConfigError(
-                "%s.robot: unknown robot %r (robots: %s)" % (where, robot, ", ".join(ids))
-            )
-        start = _number(raw.pop("start_s"), where + ".start_s", minimum=0.0)
-        end = _number(raw.pop("end_s"), where + ".end_s")
-        if not end > start:
-            raise ConfigError("%s: end_s must be > start_s" % where)
         if "for_s" in raw:
             raise ConfigError("%s: for_s is set from start_s and end_s" % where)
-        wire = dict(raw)
+        window = _FAULT_ENTRY.parse(raw, where)
+        if window.robot not in ids:
+            raise _unknown_robot(where, window.robot, ids)
+        start, end = window.start_s, window.end_s
+        if not end > start:
+            raise ConfigError("%s: end_s must be > start_s" % where)
+        wire = {k: v for k, v in raw.items() if k not in FAULT_WINDOW_SCHEMA.fields}
         wire["for_s"] = end - start
         try:
             LinkFaults.from_dict(wire)
         except ConfigError as exc:
             raise ConfigError("%s: %s" % (where, exc)) from exc
-        faults.append(FaultWindow(robot=robot, start_s=start, end_s=end, faults=wire))
+        faults.append(FaultWindow(robot=window.robot, start_s=start, end_s=end, faults=wire))
     by_robot: dict[str, list[FaultWindow]] = {}
-    for window in faults:
-        by_robot.setdefault(window.robot, []).append(window)
+    for fault_window in faults:
+        by_robot.setdefault(fault_window.robot, []).append(fault_window)
     for robot, windows in by_robot.items():
         windows.sort(key=lambda w: w.start_s)
         for a, b in zip(windows, windows[1:]):
@@ -317,21 +318,21 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
                 )
     return Scenario(
         name=name,
-        duration_s=duration_s,
-        seed=seed,
-        cluster_kind=kind,
-        control_period_s=control_period_s,
+        duration_s=top.duration_s,
+        seed=top.seed,
+        cluster_kind=cluster.kind,
+        control_period_s=cluster.control_period_s,
         robots=tuple(robots),
         controller=controller,
         reference=reference,
         agent=agent,
         disturbances=tuple(disturbances),
         faults=tuple(faults),
-        state_timeout_s=state_timeout_s,
-        cmd_ttl_s=cmd_ttl_s,
-        degraded_mode=degraded_mode,
-        delay_compensation=delay_compensation,
-        description=description,
+        state_timeout_s=cluster.state_timeout_s,
+        cmd_ttl_s=cluster.cmd_ttl_s,
+        degraded_mode=cluster.degraded_mode,
+        delay_compensation=cluster.delay_compensation,
+        description=top.description,
         source=source,
     )
 
@@ -393,7 +394,7 @@ def load_plant_file(path: str) -> PlantParams:
     """Plant parameters from a TOML file: top-level keys, or a ``[plant]`` table."""
     data = read_toml(path, "plant file")
     if set(data) == {"plant"}:
-        data = _table(data["plant"], "[plant]")
+        return PlantParams.from_mapping(data["plant"], where="plant file %s [plant]" % path)
     return PlantParams.from_mapping(data, where="plant file %s" % path)
 
 

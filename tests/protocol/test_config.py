@@ -828,3 +828,26 @@ def test_any_real_number_type_is_accepted_and_the_message_shows_the_raw_value():
     assert n.coerce(np.int64(4)) == 4 and type(n.coerce(np.int64(4))) is int
     with pytest.raises(ConfigError, match="^x must be > 0, got -1$"):
         f.coerce(-1, label="x")
+
+
+def test_lists_accept_other_sequences_but_not_text_or_tables():
+    import numpy as np
+
+    f = Field("v", FLOATS, (0.0,), "v")
+    assert f.coerce(np.array([1.0, 2.0]), strict=True) == (1.0, 2.0)
+    assert f.coerce(range(3), strict=True) == (0.0, 1.0, 2.0)
+    for bad in ("12", b"12", {"a": 1}, {1.0, 2.0}, 3.0):
+        with pytest.raises(ConfigError, match="must be a list"):
+            f.coerce(bad, strict=True)
+
+
+def test_a_title_names_a_top_level_table_whose_keys_are_named_bare():
+    schema = Schema(
+        "Top", [Field("duration_s", FLOAT, None, "d", greater_than=0.0)], title="the file"
+    )
+    with pytest.raises(ConfigError, match=r"^unknown key 'x' in the file \(known: duration_s\)$"):
+        schema.parse({"duration_s": 1.0, "x": 1})
+    with pytest.raises(ConfigError, match=r"^the file needs the key 'duration_s'$"):
+        schema.parse({})
+    with pytest.raises(ConfigError, match=r"^duration_s must be > 0, got 0$"):
+        schema.parse({"duration_s": 0})

@@ -266,7 +266,7 @@ def test_from_mapping_rejects_unknown_and_missing_keys():
     [
         ({"start_s": 1.0, "end_s": 1.0}, "start_s < end_s"),
         ({"start_s": 2.0, "end_s": 1.0}, "start_s < end_s"),
-        ({"start_s": -0.5}, "start_s < end_s"),
+        ({"start_s": -0.5}, r"start_s must be >= 0, got -0.5"),
         ({"kind": "hold", "force_n": 1.0}, "hold"),
         ({"kind": "hold", "torque_nm": 0.1}, "hold"),
         ({"kind": "hold", "force_world_n": [0.0, 1.0]}, "hold"),

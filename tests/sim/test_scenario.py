@@ -109,7 +109,7 @@ def test_unknown_keys_are_errors_naming_the_key(change, named):
         ((("robots", 0, "mass_kg"), -1.0), "mass_kg"),
         ((("robots", 1, "id"), "r1"), "unique"),
         ((("robots", 1, "id"), "bad id!"), r"robots\[1\].id"),
-        ((("robots",), [{"id": "r1", "pose": [0, 0, 0]}]), "at least two"),
+        ((("robots",), [{"id": "r1", "pose": [0, 0, 0]}]), "^robots must have at least 2 values"),
         ((("agent",), {"pid_kp": -1.0}), "pid_kp"),
         ((("disturbances",), [{"robot": "r9", "start_s": 1, "end_s": 2}]), "r9"),
         ((("disturbances",), [{"robot": "r1", "start_s": 3, "end_s": 2}]), "start_s"),
@@ -210,3 +210,53 @@ def test_plant_file(tmp_path):
     bad.write_text("masss_kg = 0.7\n")
     with pytest.raises(ConfigError, match="masss_kg"):
         load_plant_file(str(bad))
+
+
+@pytest.mark.parametrize(
+    "change,message",
+    [
+        ((("robots", 1, "mass_kg"), -1.0), "robots[1].mass_kg must be > 0, got -1.0"),
+        ((("plant",), {"left_slip": 0.6}), "[plant].left_slip must be <= 0.49, got 0.6"),
+        (
+            (("cluster",), {"control_period_s": 0}),
+            "[cluster].control_period_s must be >= 0.001, got 0",
+        ),
+        (
+            (("cluster",), {"degraded_mode": "halt"}),
+            "[cluster].degraded_mode must be one of hold, stop, got 'halt'",
+        ),
+        ((("agent",), {"pid_kp": "2"}), "[agent].pid_kp must be a number, got '2'"),
+        (
+            (("reference", "heading_rad"), "north"),
+            "[reference].heading_rad must be a number or 'path', got 'north'",
+        ),
+        ((("robots", 0, "pose"), [0, 0]), "robots[0].pose must have 3 values, got 2"),
+        ((("duration_s",), 0), "duration_s must be > 0, got 0"),
+        ((("seed",), 1.5), "seed must be an integer, got 1.5"),
+        (
+            (("disturbances",), [{"robot": "r1", "start_s": 0, "end_s": 1, "force_n": "x"}]),
+            "disturbances[0].force_n must be a number, got 'x'",
+        ),
+        (
+            (("faults",), [{"robot": "r1", "start_s": 1, "end_s": 2, "loss": 1.5}]),
+            "faults[0].loss must be <= 1, got 1.5",
+        ),
+        (
+            (("faults",), [{"robot": "r1", "start_s": 1, "end_s": 2, "direction": "up"}]),
+            "faults[0].direction must be one of to_robot, from_robot, both, got 'up'",
+        ),
+    ],
+)
+def test_errors_name_the_table_and_the_key_exactly(change, message):
+    with pytest.raises(ConfigError) as info:
+        parse_scenario(with_changes(change))
+    assert str(info.value) == message
+
+
+def test_unknown_key_lists_the_declared_keys_of_its_table():
+    with pytest.raises(ConfigError) as info:
+        parse_scenario(with_changes((("cluster",), {"period": 0.1})))
+    assert str(info.value) == (
+        "unknown key 'period' in [cluster] (known: kind, control_period_s, state_timeout_s, "
+        "degraded_mode, delay_compensation, cmd_ttl_s)"
+    )
