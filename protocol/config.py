@@ -70,6 +70,11 @@ def _show_number(value):
     return repr(value)
 
 
+def _values(n):
+    """``"1 value"``, ``"3 values"``."""
+    return "%d value%s" % (n, "" if n == 1 else "s")
+
+
 def _is_mapping(value):
     return isinstance(value, Mapping)
 
@@ -244,14 +249,14 @@ class Field(object):
             value = list(value)  # another sequence (a numpy array, a range)
         n = len(value)
         if self.length is not None and n != self.length:
-            raise ConfigError("%s must have %d values, got %d" % (label, self.length, n))
+            raise ConfigError("%s must have %s, got %d" % (label, _values(self.length), n))
         if self.min_length is not None and n < self.min_length:
             raise ConfigError(
-                "%s must have at least %d values, got %d" % (label, self.min_length, n)
+                "%s must have at least %s, got %d" % (label, _values(self.min_length), n)
             )
         if self.max_length is not None and n > self.max_length:
             raise ConfigError(
-                "%s must have at most %d values, got %d" % (label, self.max_length, n)
+                "%s must have at most %s, got %d" % (label, _values(self.max_length), n)
             )
         items = []
         for i, v in enumerate(value):
@@ -332,7 +337,7 @@ class Field(object):
         if self.kind in _LISTS and self.length is not None:
             text = "list of %d %s" % (self.length, text.split(" of ", 1)[1])
         if self.kind in (FLOAT, INT) and self.choices:
-            text += " or string"
+            text += " or " + " or ".join('"%s"' % c for c in self.choices)
         return text
 
     def bounds_text(self):
@@ -357,16 +362,14 @@ class Field(object):
             parts.append(("> " if lo[0] == "(" else ">= ") + lo[1:])
         elif hi:
             parts.append(("< " if hi[-1] == ")" else "<= ") + hi[:-1])
-        if self.choices and self.kind in (FLOAT, INT):
-            parts.append("or: " + ", ".join(self.choices))
-        elif self.choices:
+        if self.choices and self.kind not in (FLOAT, INT):  # a number's names are in its kind
             parts.append("one of: " + ", ".join(self.choices))
         if self.min_length is not None and self.max_length is not None:
-            parts.append("%d to %d values" % (self.min_length, self.max_length))
+            parts.append("%d to %s" % (self.min_length, _values(self.max_length)))
         elif self.min_length is not None:
-            parts.append("at least %d values" % self.min_length)
+            parts.append("at least " + _values(self.min_length))
         elif self.max_length is not None:
-            parts.append("at most %d values" % self.max_length)
+            parts.append("at most " + _values(self.max_length))
         if self.nullable:
             parts.append("may be unset")
         return "; ".join(parts)

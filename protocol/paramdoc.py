@@ -42,6 +42,25 @@ def _cell(text: str) -> str:
     return " ".join(str(text).split()).replace("|", "\\|")
 
 
+def _value_text(value: object) -> str:
+    """A default as it would be written in TOML: ``0.5``, ``[0.0, 0.1]``, ``"hold"``, ``true``.
+
+    Floats whose shortest form is long (``3 * pi / 180``) are shown to 6 significant digits.
+    """
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        text = repr(value)
+        return text if len(text) <= 10 else "%.6g" % value
+    if isinstance(value, str):
+        return '"%s"' % value
+    if isinstance(value, (tuple, list)):
+        return "[%s]" % ", ".join(_value_text(v) for v in value)
+    if isinstance(value, Mapping):
+        return "{%s}" % ", ".join("%s = %s" % (k, _value_text(v)) for k, v in value.items())
+    return str(value)
+
+
 def markdown_table(schema: Schema, skip: tuple[str, ...] = ()) -> str:
     """The schema's fields as a Markdown table (ends with a newline).
 
@@ -53,8 +72,10 @@ def markdown_table(schema: Schema, skip: tuple[str, ...] = ()) -> str:
     for name, f in schema.fields.items():
         if name in skip:
             continue
-        default = f.default_text()
-        default = "`%s`" % default if f.default is not None else "*%s*" % default
+        if f.default is None:
+            default = "*%s*" % f.default_text()
+        else:
+            default = "`%s`" % _value_text(f.default)
         rows.append(
             "| `%s` | %s | %s | %s | %s | %s |\n"
             % (

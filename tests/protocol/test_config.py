@@ -630,7 +630,7 @@ def test_bounds_apply_to_every_element_and_name_the_index():
 def test_variable_length_lists_with_min_and_max_length():
     f = Field("shape", FLOATS, (0.25,), "shape variables", min_length=1, max_length=3)
     assert f.coerce([1, 2, 3]) == (1.0, 2.0, 3.0)
-    with pytest.raises(ConfigError, match="at least 1 values, got 0"):
+    with pytest.raises(ConfigError, match="at least 1 value, got 0"):
         f.coerce([])
     with pytest.raises(ConfigError, match="at most 3 values, got 4"):
         f.coerce([1, 2, 3, 4])
@@ -803,7 +803,7 @@ def test_a_number_may_have_named_values():
     with pytest.raises(ConfigError) as info:
         f.coerce("paths", label="heading_rad", strict=True)
     assert str(info.value) == "heading_rad must be a number or 'path', got 'paths'"
-    assert f.kind_text() == "float or string" and f.bounds_text() == "or: path"
+    assert f.kind_text() == 'float or "path"' and f.bounds_text() == ""
 
 
 def test_points_are_pairs_with_bounds_on_each_coordinate():

@@ -1,8 +1,10 @@
 """Tests of the Markdown parameter tables generated from schemas (protocol/paramdoc.py)."""
 
+import math
+
 import pytest
 
-from protocol.config import FLOAT, FLOATS, STR, Field, Schema
+from protocol.config import BOOL, FLOAT, FLOATS, INT, STR, STRS, TABLE, Field, Schema
 from protocol.errors import ConfigError
 from protocol.paramdoc import markdown_table, region_names, rewrite_regions
 
@@ -23,14 +25,33 @@ def test_markdown_table_one_row_per_field():
     assert lines[0] == "| key | type | default | unit | bounds | description |"
     assert lines[2] == "| `mass_kg` | float | `0.5` | kg | > 0 | total mass |"
     assert (
-        lines[3] == "| `pose` | list of 3 floats | `0.0,0.0,0.0` | - | - | start pose x, y, theta |"
+        lines[3]
+        == "| `pose` | list of 3 floats | `[0.0, 0.0, 0.0]` | - | - | start pose x, y, theta |"
     )
     assert (
-        lines[4] == "| `mode` | string | `hold` | - | one of: hold, stop | what a \\| pipe does |"
+        lines[4] == '| `mode` | string | `"hold"` | - | one of: hold, stop | what a \\| pipe does |'
     )
     assert lines[5] == "| `name` | string | *required* | - | - | a required key |"
     assert lines[6] == "| `kp` | list of floats | *unset* | 1/s | may be unset | gains |"
     assert len(lines) == 7
+
+
+def test_defaults_are_written_as_toml_values():
+    schema = Schema(
+        "D",
+        [
+            Field("on", BOOL, True, "a flag"),
+            Field("angle_rad", FLOAT, 3.0 * math.pi / 180.0, "a long float", unit="rad"),
+            Field("heading_rad", FLOAT, "path", "a number or a name", choices=("path",)),
+            Field("empty", STRS, (), "an empty list"),
+            Field("table", TABLE, {"kind": "pd"}, "a table"),
+            Field("count", INT, 3, "an int"),
+        ],
+    )
+    rows = markdown_table(schema).splitlines()[2:]
+    cells = [row.split(" | ")[2] for row in rows]
+    assert cells == ["`true`", "`0.0523599`", '`"path"`', "`[]`", '`{kind = "pd"}`', "`3`"]
+    assert rows[2].split(" | ")[1] == 'float or "path"'
 
 
 def test_markdown_table_skips_keys():
