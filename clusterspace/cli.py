@@ -7,7 +7,7 @@ import logging
 import sys
 
 from agents.config import AGENT_SCHEMA
-from coordinator.config import COORDINATOR_SCHEMA
+from coordinator.config import COORDINATOR_SCHEMA, load_coordinator_config
 from protocol.config import load
 from protocol.errors import ClusterspaceError, ConfigError
 
@@ -143,7 +143,17 @@ def build_parser():
         help="robot ids in cluster order (default: r1,r2)",
     )
     _certs_arg(p, "mutual TLS as `coordinator` (config key certs)")
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="build the config, the reference and the controller with its gains, print the "
+        "config and exit (no router needed)",
+    )
     _config_args(p, COORDINATOR_SCHEMA)
+    p.epilog += (
+        "\n  controller.KEY=VALUE: one gain of the chosen controller, a TOML value "
+        "(e.g. --set controller.kp=[1,1,1,1]; keys: docs/scenarios.md, [controller])"
+    )
 
     p = sub.add_parser(
         "agent",
@@ -775,7 +785,7 @@ def _secure_defaults(args):
 
 
 def _cmd_coordinator(args, stop):
-    from clusterspace.services import run_coordinator
+    from clusterspace.services import check_coordinator_config, run_coordinator
 
     flags = {
         "router": args.router,
@@ -783,13 +793,17 @@ def _cmd_coordinator(args, stop):
         "certs": args.certs,
         "robots": args.robots.split(",") if args.robots else None,
     }
-    config = load(
-        COORDINATOR_SCHEMA,
+    config = load_coordinator_config(
         flags=flags,
         path=args.config,
         overrides=args.overrides,
         defaults=_secure_defaults(args),
     )
+    if args.dry_run:
+        check_coordinator_config(config)
+        for key, value in config._asdict().items():
+            print("%s = %r" % (key, value))
+        return 0
     run_coordinator(config, stop)
     return 0
 
@@ -835,7 +849,11 @@ def _cmd_up(args, stop):
     agent_set = plan.agent_set + list(args.agent_set)
     # validate everything here, before any process starts
     ids = [rid for rid, _ in plan.robots]
-    load(COORDINATOR_SCHEMA, overrides=coordinator_set + ["robots=" + ",".join(ids)])
+    from clusterspace.services import check_coordinator_config
+
+    check_coordinator_config(
+        load_coordinator_config(overrides=coordinator_set + ["robots=" + ",".join(ids)])
+    )
     for rid in ids:
         load(AGENT_SCHEMA, overrides=agent_set + plan.robot_set.get(rid, []))
     for note in plan.notes:

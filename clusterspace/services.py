@@ -8,18 +8,13 @@ constructed from typed configs.
 import gc
 import logging
 import os
-import sys
 import time
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 from agents.main import build_brick_hardware, build_udp_link
 from agents.main import run as run_agent_loop
 from clusterspace.certs import COORDINATOR, check_tls_endpoints, router_settings, zenoh_security
 from coordinator.cluster import make_cluster_for
+from coordinator.config import parse_inline_gains
 from coordinator.controllers import make_controller
 from coordinator.reference import ConstantReference, LineReference
 from coordinator.runtime import CoordinatorRuntime
@@ -136,26 +131,17 @@ def build_reference(config):
 
 
 def parse_gains(text):
-    """The ``controller_gains`` config value (a TOML inline table) as a dict (ConfigError)."""
-    if not text.strip():
-        return {}
-    try:
-        table = tomllib.loads("gains = " + text)["gains"]
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(
-            "config key 'controller_gains': not a TOML inline table (%s): %r" % (exc, text)
-        ) from exc
-    if not isinstance(table, dict):
-        raise ConfigError(
-            "config key 'controller_gains': expected a table like "
-            "'{k = [1.0, 20.0, 4.0]}', got %r" % (text,)
-        )
-    return table
+    """The deprecated ``controller_gains`` string (a TOML inline table) as a dict (ConfigError);
+    see :func:`coordinator.config.parse_inline_gains`."""
+    return parse_inline_gains(text)
 
 
 def build_controller(config, cluster):
-    """The controller named by ``config.controller``; gains from ``controller_gains`` (and,
-    for pd, the ``pd_*`` keys)."""
+    """The controller named by ``config.controller``; gains from ``controller_gains`` (set by
+    ``--set controller.KEY=VALUE``; for pd they override the ``pd_*`` keys).
+
+    Raises ConfigError naming the gain (``controller.kq``) for an unknown or bad gain, and for
+    ``controller.actuation`` other than velocity (torque actuation is the simulator's)."""
     spec = {"kind": config.controller}
     if config.controller == "pd":
         spec["feedforward"] = config.pd_feedforward
@@ -165,18 +151,32 @@ def build_controller(config, cluster):
             spec["kd"] = config.pd_kd
         if config.pd_k_low is not None:
             spec["k_low"] = config.pd_k_low
-    spec.update(parse_gains(config.controller_gains))
+    gains = config.controller_gains
+    if isinstance(gains, str):  # a config built without the schema (old callers)
+        gains = parse_inline_gains(gains)
+    if "kind" in gains:
+        raise ConfigError(
+            "controller.kind: the controller kind is the config key 'controller' "
+            "(--set controller=%s)" % (gains["kind"],)
+        )
+    spec.update(gains)
     if spec.get("actuation", "velocity") != "velocity":
         raise ConfigError(
-            "config key 'controller_gains': a live coordinator drives velocity "
-            "agents (actuation = 'velocity'); torque actuation is for the "
-            "lockstep simulator"
+            "controller.actuation = %r: a live coordinator drives velocity agents "
+            "(actuation = 'velocity'); torque actuation is for the lockstep simulator"
+            % (spec["actuation"],)
         )
-    return make_controller(spec, cluster)
+    try:
+        return make_controller(spec, cluster)
+    except ConfigError as exc:
+        raise ConfigError("controller %s: %s" % (config.controller, exc)) from exc
 
 
-def run_coordinator(config, stop, link=None):
-    """Run the coordinator until ``stop()``; robots are commanded to stop at the end."""
+def check_coordinator_config(config):
+    """Build what the coordinator builds from ``config`` before it connects: the cluster, the
+    reference and the controller with its gains.  Returns ``(cluster, reference,
+    controller)``; raises ConfigError naming the first bad key (``cluster up`` calls it
+    before any process starts)."""
     cluster = make_cluster_for(config.kind, len(config.robots))
     reference = build_reference(config)
     if reference.n_pose != cluster.n_pose:
@@ -185,6 +185,12 @@ def run_coordinator(config, stop, link=None):
             "shape variables"
             % (reference.n_pose - 3, config.kind, len(config.robots), cluster.n_pose - 3)
         )
+    return cluster, reference, build_controller(config, cluster)
+
+
+def run_coordinator(config, stop, link=None):
+    """Run the coordinator until ``stop()``; robots are commanded to stop at the end."""
+    cluster, reference, controller = check_coordinator_config(config)
     if link is None:
         link = ZenohCoordinatorLink(
             cluster=config.cluster,
@@ -196,7 +202,7 @@ def run_coordinator(config, stop, link=None):
     runtime = CoordinatorRuntime(
         config,
         cluster,
-        build_controller(config, cluster),
+        controller,
         reference,
         link,
         first_cmd_seq=int(time.time() * 1e6),

@@ -134,7 +134,7 @@ def plan_from_scenario(
         _set("delay_compensation", scenario.delay_compensation),
     ]
     if spec and not controller:
-        coordinator_set.append("controller_gains=" + toml_value(spec))
+        coordinator_set += ["controller.%s=%s" % (k, toml_value(v)) for k, v in spec.items()]
     from coordinator.cluster import make_cluster_for
     from coordinator.reference import ConstantReference, LineReference, make_reference
 

@@ -1,9 +1,128 @@
-"""The coordinator's configuration schema (one frozen config per coordinator)."""
+"""The coordinator's configuration schema (one frozen config per coordinator).
 
+:func:`load_coordinator_config` is :func:`protocol.config.load` plus the controller's gains:
+``--set controller.KEY=VALUE`` (a TOML value, like a scenario's ``--set``) sets one gain
+of the chosen controller into ``controller_gains``; the old spelling, an inline TOML table
+string ``controller_gains='{kp = [...]}'``, still works and logs one deprecation warning.
+"""
+
+import logging
 import re
+import sys
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from coordinator.controllers import CONTROLLER_KINDS
-from protocol.config import BOOL, FLOAT, FLOATS, STR, STRS, Field, Schema
+from protocol.config import (
+    BOOL,
+    FLOAT,
+    FLOATS,
+    STR,
+    STRS,
+    TABLE,
+    Field,
+    Schema,
+    load,
+    parse_value,
+)
+from protocol.errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+log = logging.getLogger(__name__)
+
+#: ``--set`` keys with this prefix are gains of the controller (``controller.kp=[...]``)
+GAIN_PREFIX = "controller."
+_deprecation_logged: list[bool] = []
+
+
+def parse_inline_gains(text: str) -> dict[str, Any]:
+    """The deprecated ``controller_gains`` string (a TOML inline table) as a dict.
+
+    ``""`` gives ``{}``; anything else logs (once per process) that the spelling is
+    deprecated.  Raises ConfigError naming ``controller_gains`` for a string that is not an
+    inline table.
+    """
+    if not text.strip():
+        return {}
+    if not _deprecation_logged:
+        _deprecation_logged.append(True)
+        log.warning(
+            "config key 'controller_gains' as an inline table is deprecated: "
+            "use --set controller.KEY=VALUE, e.g. --set controller.kp=[1,1,1,1]"
+        )
+    try:
+        table = tomllib.loads("gains = " + text)["gains"]
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(
+            "config key 'controller_gains': not a TOML inline table (%s): %r" % (exc, text)
+        ) from exc
+    if not isinstance(table, dict):
+        raise ConfigError(
+            "config key 'controller_gains': expected a table like "
+            "'{k = [1.0, 20.0, 4.0]}', got %r" % (text,)
+        )
+    return table
+
+
+class _GainsField(Field):
+    """``controller_gains``: a table; a string is the deprecated inline-TOML spelling."""
+
+    def coerce(self, value: Any, label: str | None = None, strict: bool = False) -> Any:
+        if isinstance(value, str) and not strict:
+            value = parse_inline_gains(value)
+        return Field.coerce(self, value, label, strict)
+
+
+def split_gain_overrides(pairs: Sequence[str] | None) -> tuple[list[str], dict[str, Any]]:
+    """``--set`` pairs split into the plain config keys and the ``controller.KEY`` gains.
+
+    Returns ``(plain_pairs, {gain: typed value})``; a gain's value is a TOML value
+    (:func:`protocol.config.parse_value`).  ``controller=pd`` (the kind) stays plain.
+    Raises ConfigError for ``controller.`` without a key or with a nested one.
+    """
+    plain: list[str] = []
+    gains: dict[str, Any] = {}
+    for pair in pairs or ():
+        key, sep, value = pair.partition("=")
+        key = key.strip()
+        if not key.startswith(GAIN_PREFIX):
+            plain.append(pair)
+            continue
+        name = key[len(GAIN_PREFIX) :]
+        if not sep or not name or "." in name:
+            raise ConfigError(
+                "--set %r: expected controller.KEY=VALUE with one gain name, e.g. "
+                "controller.kp=[1,1,1,1]" % (pair,)
+            )
+        gains[name] = parse_value(value.strip())
+    return plain, gains
+
+
+def load_coordinator_config(
+    flags: Mapping[str, Any] | None = None,
+    path: str | None = None,
+    overrides: Sequence[str] | None = None,
+    defaults: Mapping[str, Any] | None = None,
+) -> Any:
+    """The coordinator's frozen config: :func:`protocol.config.load` with ``controller.KEY``.
+
+    Layers as :func:`~protocol.config.load` (defaults, file, flags, ``--set``); every
+    ``--set controller.KEY=VALUE`` is merged into ``controller_gains`` last (over a
+    deprecated inline table).  The gains are checked against the controller when it is
+    built (``clusterspace.services.check_coordinator_config``).
+    """
+    plain, gains = split_gain_overrides(overrides)
+    config = load(COORDINATOR_SCHEMA, flags=flags, path=path, overrides=plain, defaults=defaults)
+    if gains:
+        merged = dict(config.controller_gains)
+        merged.update(gains)
+        config = COORDINATOR_SCHEMA.update(config, {"controller_gains": merged})
+    return config
+
 
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
@@ -141,18 +260,19 @@ COORDINATOR_SCHEMA = Schema(
             "q_c (m), p_c (m)",
             min_length=1,
         ),
-        Field(
+        _GainsField(
             "controller_gains",
-            STR,
-            "",
-            "gains of the controller as a TOML inline table, e.g. '{k = [1.0, 20.0, 4.0]}' "
-            "(keys: docs/scenarios.md, [controller]); for pd they override the pd_* keys",
+            TABLE,
+            {},
+            "gains of the controller, one per --set controller.KEY=VALUE (e.g. "
+            "controller.kp=[1,1,1,1]; keys: docs/scenarios.md, [controller]); for pd they "
+            "override the pd_* keys.  Deprecated spelling: controller_gains='{kp = [...]}'",
         ),
         Field(
             "pd_kp",
             FLOATS,
             None,
-            "PD proportional gains for x_c, y_c, Q_c, d_c (default: the controller's)",
+            "PD proportional gains for x_c, y_c, Q_c, d_c; unset: the controller's",
             unit="1/s",
             length=4,
             nullable=True,
@@ -161,7 +281,7 @@ COORDINATOR_SCHEMA = Schema(
             "pd_kd",
             FLOATS,
             None,
-            "PD derivative gains for x_c, y_c, Q_c, d_c (default: the controller's)",
+            "PD derivative gains for x_c, y_c, Q_c, d_c; unset: the controller's",
             length=4,
             nullable=True,
         ),
@@ -169,7 +289,7 @@ COORDINATOR_SCHEMA = Schema(
             "pd_k_low",
             FLOATS,
             None,
-            "low-level heading gains k1, k2 of thesis eq. 3.9 (default: the controller's)",
+            "low-level heading gains k1, k2 of thesis eq. 3.9; unset: the controller's",
             unit="1/s",
             length=2,
             nullable=True,

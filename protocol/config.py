@@ -522,6 +522,37 @@ def parse_overrides(pairs):
     return out
 
 
+def _toml():
+    """The TOML reader of this Python (``tomllib``, else ``tomli``), or None (the brick)."""
+    try:
+        import tomllib as toml  # novermin  (host only; guarded)
+    except ImportError:  # Python < 3.11
+        try:
+            import tomli as toml
+        except ImportError:
+            return None
+    return toml
+
+
+def parse_value(text):
+    """A ``--set`` value as a typed value: a TOML value (``0.5``, ``[1, 2]``, ``true``,
+    ``"x"``; JSON where there is no TOML reader), else the text itself (``pd``, ``path``).
+
+    Used where a dotted ``--set table.key=value`` feeds a table validated strictly (a
+    scenario, a controller's gains), so ``controller.kp=[1, 1, 1, 1]`` gives a list.
+    """
+    toml = _toml()
+    if toml is not None:
+        try:
+            return toml.loads("v = " + text)["v"]
+        except ValueError:  # TOMLDecodeError
+            return text
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
 def read_file(path):
     """Read a flat TOML (``.toml``) or JSON (anything else) config file into a dict."""
     try:
@@ -530,16 +561,11 @@ def read_file(path):
     except OSError as exc:
         raise ConfigError("cannot read config file %r: %s" % (path, exc)) from exc
     if str(path).endswith(".toml"):
-        try:
-            import tomllib as toml  # novermin  (host only; guarded)
-        except ImportError:  # Python < 3.11
-            try:
-                import tomli as toml
-            except ImportError as exc:
-                raise ConfigError(
-                    "TOML config files need Python >= 3.11 or tomli; "
-                    "use a JSON file on this machine"
-                ) from exc
+        toml = _toml()
+        if toml is None:
+            raise ConfigError(
+                "TOML config files need Python >= 3.11 or tomli; use a JSON file on this machine"
+            )
         try:
             mapping = toml.loads(data.decode("utf-8"))
         except (ValueError, UnicodeDecodeError) as exc:

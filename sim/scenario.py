@@ -25,7 +25,7 @@ from coordinator.cluster import make_cluster_for
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import make_controller
 from coordinator.reference import make_reference
-from protocol.config import FLOAT, FLOATS, INT, STR, TABLE, TABLES, Field, Schema
+from protocol.config import FLOAT, FLOATS, INT, STR, TABLE, TABLES, Field, Schema, parse_value
 from protocol.errors import ConfigError
 from protocol.faults import FAULT_SCHEMA, LINK_SCHEMA, LinkFaults
 from protocol.keys import validate_id
@@ -329,14 +329,6 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
 
 
 # -- overrides ---------------------------------------------------------------------------------
-def _parse_value(text: str) -> Any:
-    """A ``--set`` value: any TOML value (``0.5``, ``[1, 2]``, ``true``, ``"x"``), else a string."""
-    try:
-        return tomllib.loads("v = " + text)["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
 def apply_overrides(data: Mapping[str, Any], assignments: Sequence[str]) -> dict[str, Any]:
     """Return a copy of ``data`` with ``key.path=value`` assignments applied.
 
@@ -368,7 +360,7 @@ def apply_overrides(data: Mapping[str, Any], assignments: Sequence[str]) -> dict
         last = parts[-1]
         if isinstance(node, list):
             raise ConfigError("--set %r: choose an element of %s by id or index" % (item, path))
-        node[last] = _parse_value(text.strip())
+        node[last] = parse_value(text.strip())
     return out
 
 

@@ -76,4 +76,4 @@ def test_every_option_has_help_with_its_default(sub, capsys):
 def test_agent_help_shows_units():
     parser = build_parser()
     sub = parser._subparsers._group_actions[0].choices["agent"]
-    assert ", s (default: 0.25" in sub.epilog  # cmd_timeout_s with its unit and default
+    assert " [s] (default: 0.25" in sub.epilog  # cmd_timeout_s with its unit and default

@@ -6,14 +6,14 @@ import pytest
 
 from agents.config import AGENT_SCHEMA
 from clusterspace.uplan import plan_from_robots, plan_from_scenario, toml_value
-from coordinator.config import COORDINATOR_SCHEMA
+from coordinator.config import load_coordinator_config
 from protocol.config import load
 from protocol.errors import ConfigError
 
 
 def coordinator_config(plan):
     ids = ",".join(rid for rid, _ in plan.robots)
-    return load(COORDINATOR_SCHEMA, overrides=plan.coordinator_set + ["robots=" + ids])
+    return load_coordinator_config(overrides=plan.coordinator_set + ["robots=" + ids])
 
 
 def test_the_default_is_the_thesis_two_robot_line():
@@ -99,7 +99,8 @@ def test_scenario_gains_agent_keys_and_per_robot_plants(tmp_path):
     config = coordinator_config(plan)
     assert config.reference_kind == "constant" and config.reference_shape == (0.3,)
     assert config.degraded_mode == "stop" and config.delay_compensation is True
-    assert config.controller_gains == "{kp = [1.0, 1.0, 2.0, 1.0]}"
+    assert config.controller_gains == {"kp": [1.0, 1.0, 2.0, 1.0]}
+    assert "controller.kp=[1.0, 1.0, 2.0, 1.0]" in plan.coordinator_set
     assert load(AGENT_SCHEMA, overrides=plan.agent_set).cmd_timeout_s == 0.4
     assert "a" not in plan.robot_set  # default plant: nothing to pass
     (plant_set,) = plan.robot_set["b"]
