@@ -51,13 +51,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from coordinator.arrays import as_finite_vector as _vector
 from coordinator.cluster import ClusterDefinition
 from protocol import ev3
+from protocol.config import Schema
 from protocol.params import declared, param, validate
 
 __all__ = [
@@ -114,6 +115,9 @@ class RobotParams:
     out-of-range value raises :class:`protocol.errors.ConfigError` (a ValueError) naming
     the field.
     """
+
+    if TYPE_CHECKING:  # set by @declared (no annotation at run time: not a dataclass field)
+        SCHEMA: ClassVar[Schema]
 
     mass_kg: float = param(ev3.MASS_KG, "total mass", unit="kg", greater_than=0.0)
     inertia_kgm2: float = param(

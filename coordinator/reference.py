@@ -51,7 +51,7 @@ import numpy as np
 if TYPE_CHECKING:  # scipy is imported where a spline is built: an agent never needs it
     from scipy.interpolate import CubicSpline
 
-from protocol.config import BOOL, FLOATS, POINTS
+from protocol.config import BOOL, FLOATS, POINTS, Schema
 from protocol.errors import ClusterspaceError, ConfigError
 from protocol.mathutil import wrap_to_pi
 from protocol.params import declared, param, parse, validate
@@ -251,6 +251,9 @@ class LineReference:
     ``c_dot_d = [vx, vy, 0, 0...]`` and ``c_ddot_d = 0``.
     """
 
+    if TYPE_CHECKING:  # set by @declared (no annotation at run time: not a dataclass field)
+        SCHEMA: ClassVar[Schema]
+
     origin_m: tuple[float, float] = _pair(dataclasses.MISSING, "centre x_c, y_c at t = 0", "m")
     velocity_mps: tuple[float, float] = _pair(dataclasses.MISSING, "centre velocity", "m/s")
     shape: tuple[float, ...] = _shape()
@@ -292,6 +295,9 @@ class ConstantReference:
 
     ``Q_c`` is stored wrapped to (-pi, pi]; both derivatives are zero.
     """
+
+    if TYPE_CHECKING:  # set by @declared (no annotation at run time: not a dataclass field)
+        SCHEMA: ClassVar[Schema]
 
     pose: tuple[float, ...] = param(
         doc="the whole cluster pose [x_c m, y_c m, Q_c rad, shape...]", kind=FLOATS, min_length=4
@@ -344,6 +350,9 @@ class SinusoidReference:
     The thesis presets are :meth:`thesis_smc` and :meth:`thesis_mpc`; neither thesis path
     ever stops (its minimum speeds are about 0.72 and 0.14 m/s).
     """
+
+    if TYPE_CHECKING:  # set by @declared (no annotation at run time: not a dataclass field)
+        SCHEMA: ClassVar[Schema]
 
     #: The thesis's sinusoids: §4.2/§5 (SMC family) and ch. 6 (MPC).
     PRESETS: ClassVar[dict[str, dict[str, tuple[float, float]]]] = {
@@ -431,6 +440,9 @@ class CircleReference:
     the heading is the tangent, ``Q_c = theta + sign(w) pi/2`` (wrapped), ``Q_c' = w``,
     ``Q_c'' = 0`` (exactly what :func:`path_heading` gives on a circle).
     """
+
+    if TYPE_CHECKING:  # set by @declared (no annotation at run time: not a dataclass field)
+        SCHEMA: ClassVar[Schema]
 
     center_m: tuple[float, float] = _pair(dataclasses.MISSING, "circle centre c_x, c_y", "m")
     radius_m: float = param(doc="circle radius", unit="m", greater_than=0.0)
@@ -560,6 +572,9 @@ class WaypointsReference:
     rejected when built (ConfigError): use a fixed ``heading_rad`` for such paths.
     """
 
+    if TYPE_CHECKING:  # set by @declared (no annotation at run time: not a dataclass field)
+        SCHEMA: ClassVar[Schema]
+
     waypoints_m: tuple[tuple[float, float], ...] = param(
         doc="the waypoints [[x, y], ...] (at least 2; 3 if closed)",
         kind=POINTS,
@@ -649,7 +664,7 @@ class WaypointsReference:
                     "consecutive waypoints (or give times_s)" % (k, (k + 1) % len(self.waypoints_m))
                 )
             return np.concatenate(([0.0], np.cumsum(chords) / speed))
-        times = self.times_s
+        times = tuple(self.times_s or ())
         if len(times) != len(knot_points):
             raise ConfigError(
                 "times_s must have %d values (one per waypoint%s), got %d"
@@ -700,7 +715,7 @@ class WaypointsReference:
 
 
 #: ``make_reference`` kinds.
-_KINDS: dict[str, type] = {
+_KINDS: dict[str, Any] = {
     "constant": ConstantReference,
     "line": LineReference,
     "sinusoid": SinusoidReference,
@@ -741,7 +756,7 @@ def make_reference(spec: Mapping[str, Any], n_pose: int, where: str | None = Non
     if not isinstance(kind, str) or kind not in _KINDS:
         raise ConfigError("%sunknown reference kind %r: kind must be one of %s" % (at, kind, kinds))
     cls = _KINDS[kind]
-    schema = cls.SCHEMA  # type: ignore[attr-defined]
+    schema = cls.SCHEMA
     allowed = set(schema.keys()) | {"kind"}
     if cls is SinusoidReference:
         allowed.add("preset")
@@ -763,7 +778,7 @@ def make_reference(spec: Mapping[str, Any], n_pose: int, where: str | None = Non
     for name, f in schema.fields.items():
         if f.required and name not in kwargs:
             raise ConfigError("%sa %r reference spec needs the key %r" % (at, kind, name))
-    reference = parse(cls, kwargs, where)
+    reference: Reference = parse(cls, kwargs, where)
     if reference.n_pose != n_pose:
         key = "pose" if cls is ConstantReference else "shape"
         raise ConfigError(
@@ -776,4 +791,4 @@ def make_reference(spec: Mapping[str, Any], n_pose: int, where: str | None = Non
 
 def reference_schemas() -> dict[str, Any]:
     """``{kind: Schema}`` of every reference kind (for ``--help`` and the doc tables)."""
-    return {kind: cls.SCHEMA for kind, cls in sorted(_KINDS.items())}  # type: ignore[attr-defined]
+    return {kind: cls.SCHEMA for kind, cls in sorted(_KINDS.items())}

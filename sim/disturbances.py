@@ -17,9 +17,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
-from protocol.config import FLOATS, STR
+from protocol.config import FLOATS, STR, Schema
 from protocol.params import declared, param, parse, validate
 
 __all__ = ["Disturbance"]
@@ -48,6 +48,9 @@ class Disturbance:
     Each field is declared once (``Disturbance.SCHEMA``: validation and the
     ``[[disturbances]]`` table of docs/scenarios.md).
     """
+
+    if TYPE_CHECKING:  # set by @declared (no annotation at run time: not a dataclass field)
+        SCHEMA: ClassVar[Schema]
 
     robot: str = param(doc="id of the robot pushed or held", kind=STR)
     start_s: float = param(

@@ -17,6 +17,7 @@ table comes from the gains schema its module declares (a module-level ``GAINS``
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import sys
 from collections.abc import Callable
@@ -86,15 +87,15 @@ def tables() -> dict[str, str | Callable[[], str]]:
         "scenario": markdown_table(SCENARIO_SCHEMA),
         "cluster": markdown_table(CLUSTER_SCHEMA),
         "robots": markdown_table(ROBOT_SCHEMA),
-        "plant": markdown_table(PlantParams.SCHEMA),  # type: ignore[attr-defined]
+        "plant": markdown_table(PlantParams.SCHEMA),
         "agent": markdown_table(AGENT_TABLE_SCHEMA),
-        "disturbances": markdown_table(Disturbance.SCHEMA),  # type: ignore[attr-defined]
+        "disturbances": markdown_table(Disturbance.SCHEMA),
         "faults": markdown_table(_faults_schema()),
     }
     for kind, schema in reference_schemas().items():
         out["reference." + kind] = markdown_table(schema)
     for kind in CONTROLLER_MODULES:
-        out["controller." + kind] = lambda kind=kind: _controller_table(kind)
+        out["controller." + kind] = functools.partial(_controller_table, kind)
     return out
 
 
