@@ -22,6 +22,7 @@ BRICK_MODULES = (
     "protocol/faulty_link.py",
     "protocol/inproc.py",
     "protocol/periodic.py",
+    "protocol/rejects.py",
     "protocol/udp_frames.py",
     "protocol/udp_link.py",
     "agents/__init__.py",

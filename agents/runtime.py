@@ -63,6 +63,7 @@ from protocol.link import CMD, FAULT, STATE, TRUTH
 from protocol.mathutil import wrap_to_pi
 from protocol.messages import Info, State
 from protocol.periodic import run_periodic
+from protocol.rejects import RejectCounter
 
 log = logging.getLogger(__name__)
 
@@ -197,8 +198,8 @@ class AgentRuntime(object):
         self.link = link
         self._fault_layer = fault_layer
         self.robot_id = config.robot_id
-        self.rejected = {}
-        self._logged = set()
+        # reason -> frames rejected; the first of each reason is logged
+        self.rejected = RejectCounter(log, prefix="[%s] " % self.robot_id)
         self._state_seq = 0
         self._state_origin_s = None
         self._state_k = 0
@@ -243,19 +244,6 @@ class AgentRuntime(object):
             )
         )
 
-    def _reject(self, reason, detail, exc_info=False):
-        """Count one rejected frame under ``reason``; log the first of each reason."""
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
-        if reason not in self._logged:
-            self._logged.add(reason)
-            log.warning(
-                "[%s] rejected frame (%s): %s; further ones are only counted",
-                self.robot_id,
-                reason,
-                detail,
-                exc_info=exc_info,
-            )
-
     def _decode(self, payload, kind, extras=None):
         """The decoded ``kind`` message of ``payload`` if it is for this robot, or None
         (counted: ``decode``, ``out_of_range`` or ``wrong_id``); ``extras`` a dict for
@@ -263,13 +251,13 @@ class AgentRuntime(object):
         try:
             msg = codec.decode(payload, expected_kind=kind, extras=extras)
         except codec.OutOfRangeError as exc:
-            self._reject("out_of_range", "%s: %s" % (kind, exc))
+            self.rejected.reject("out_of_range", "%s: %s" % (kind, exc))
             return None
         except DecodeError as exc:
-            self._reject("decode", "%s: %s" % (kind, exc))
+            self.rejected.reject("decode", "%s: %s" % (kind, exc))
             return None
         if msg.id != self.robot_id:
-            self._reject("wrong_id", "%s for %r" % (kind, msg.id))
+            self.rejected.reject("wrong_id", "%s for %r" % (kind, msg.id))
             return None
         return msg
 
@@ -284,7 +272,7 @@ class AgentRuntime(object):
             try:
                 self._take(channel, payload, now_s)
             except Exception as exc:  # one bad frame must never stop the loop
-                self._reject(
+                self.rejected.reject(
                     "error", "%s frame: %s: %s" % (channel, type(exc).__name__, exc), exc_info=True
                 )
 
@@ -299,13 +287,13 @@ class AgentRuntime(object):
                 self.commands_applied += 1
                 self._applied(extras.get("state_seq", -1), now_s)
             else:
-                self._reject(
+                self.rejected.reject(
                     "stale_seq", "command seq %d after %d" % (msg.seq, self.core.watchdog.last_seq)
                 )
         elif channel == FAULT:
             self._apply_fault(payload, now_s)
         else:
-            self._reject("channel", "unexpected channel %r" % (channel,))
+            self.rejected.reject("channel", "unexpected channel %r" % (channel,))
 
     def _apply_fault(self, payload, now_s):
         msg = self._decode(payload, "fault")
@@ -314,7 +302,7 @@ class AgentRuntime(object):
         try:  # check the spec before anything changes (no fault layer for a bad frame)
             LinkFaults.from_dict(msg.spec)
         except ConfigError as exc:
-            self._reject("bad_fault", str(exc))
+            self.rejected.reject("bad_fault", str(exc))
             return
         apply = getattr(self.link, "apply_fault", None)
         if apply is None and self._fault_layer:
@@ -322,12 +310,12 @@ class AgentRuntime(object):
             log.info("[%s] link wrapped in a fault layer", self.robot_id)
             apply = self.link.apply_fault
         if apply is None:
-            self._reject("no_fault_layer", "this link has no fault layer")
+            self.rejected.reject("no_fault_layer", "this link has no fault layer")
             return
         try:
             apply(msg.spec, now_s)
         except ConfigError as exc:
-            self._reject("bad_fault", str(exc))
+            self.rejected.reject("bad_fault", str(exc))
             return
         faults = getattr(self.link, "faults", None)
         # a spec that changes nothing (e.g. {} or {"delay_s": 0}) is reported as clear
@@ -482,9 +470,9 @@ class AgentRuntime(object):
                 pose = [truth[0], truth[1], wrap_to_pi(truth[2])]
                 self.link.send(TRUTH, codec.encode(state._replace(pose=pose)), now_s)
         except LinkError as exc:
-            self._reject("send_failed", str(exc))
+            self.rejected.reject("send_failed", str(exc))
         except codec.EncodeError as exc:  # values beyond the codec's limits: skip this one
-            self._reject("encode_failed", str(exc))
+            self.rejected.reject("encode_failed", str(exc))
 
     def counters(self):
         """The rejection counters as a JSON-ready dict: ``rejected`` (reason -> count,

@@ -38,6 +38,7 @@ from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.faults import FLAG_FAULT
 from protocol.faulty_link import FaultyAgentLink
 from protocol.link import CMD, FAULT, INFO, STATE, TRUTH
+from protocol.rejects import RejectCounter
 from protocol.udp_frames import GATEWAY, FrameAuth, FrameError, load_key, peek_robot_id
 from protocol.zenoh_link import ZenohAgentLink, make_config, open_session
 
@@ -79,8 +80,7 @@ class Gateway:
         self.robot_timeout_s = float(robot_timeout_s)
         self.seed = seed
         self.robots = dict((rid, _Robot(rid, key)) for rid, key in keys.items())
-        self.rejected = {}
-        self._logged = set()
+        self.rejected = RejectCounter(log)  # reason -> datagrams dropped, logged once
         self.forwarded = {"to_zenoh": 0, "to_robot": 0}
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -92,17 +92,6 @@ class Gateway:
     @property
     def address(self):
         return self.sock.getsockname()
-
-    def _reject(self, reason, detail, exc_info=False):
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
-        if reason not in self._logged:
-            self._logged.add(reason)
-            log.warning(
-                "rejected frame (%s): %s; further ones are only counted",
-                reason,
-                detail,
-                exc_info=exc_info,
-            )
 
     def _link(self, robot, now_s):
         if robot.link is None:
@@ -142,7 +131,7 @@ class Gateway:
             try:
                 self._take_datagram(datagram, source, now_s)
             except Exception as exc:  # one datagram must never stop the gateway
-                self._reject(
+                self.rejected.reject(
                     "error",
                     "datagram from %s:%d: %s: %s" % (source[0], source[1], type(exc).__name__, exc),
                     exc_info=True,
@@ -152,14 +141,14 @@ class Gateway:
         rid = peek_robot_id(datagram)
         robot = self.robots.get(rid) if rid is not None else None
         if robot is None:
-            self._reject(
+            self.rejected.reject(
                 "unknown_robot", "datagram from %s:%d for %r" % (source[0], source[1], rid)
             )
             return
         try:
             channel, _seq, payload = robot.auth.open(datagram)
         except FrameError as exc:
-            self._reject(exc.reason, "%s from %s:%d" % (rid, source[0], source[1]))
+            self.rejected.reject(exc.reason, "%s from %s:%d" % (rid, source[0], source[1]))
             return
         robot.address = source
         robot.last_heard_s = now_s
@@ -181,9 +170,9 @@ class Gateway:
                 link.send(channel, payload, now_s)
                 self.forwarded["to_zenoh"] += 1
             except LinkError as exc:
-                self._reject("publish_failed", str(exc))
+                self.rejected.reject("publish_failed", str(exc))
         else:
-            self._reject("channel", "%s sent on %r" % (rid, channel))
+            self.rejected.reject("channel", "%s sent on %r" % (rid, channel))
 
     def _decode_own(self, robot, payload, kind, reason):
         """``payload`` decoded as a ``kind`` message of ``robot``, or None (counted as
@@ -191,10 +180,12 @@ class Gateway:
         try:
             msg = codec.decode(payload, expected_kind=kind)
         except DecodeError as exc:
-            self._reject(reason, "%s %s: %s" % (robot.robot_id, kind, exc))
+            self.rejected.reject(reason, "%s %s: %s" % (robot.robot_id, kind, exc))
             return None
         if msg.id != robot.robot_id:
-            self._reject(reason, "%s of %r on the key of %s" % (kind, msg.id, robot.robot_id))
+            self.rejected.reject(
+                reason, "%s of %r on the key of %s" % (kind, msg.id, robot.robot_id)
+            )
             return None
         return msg
 
@@ -213,7 +204,7 @@ class Gateway:
                         self.sock.sendto(robot.auth.seal(CMD, payload), robot.address)
                         self.forwarded["to_robot"] += 1
                     except OSError as exc:
-                        self._reject("send_failed", "cmd to %s: %s" % (robot.robot_id, exc))
+                        self.rejected.reject("send_failed", "cmd to %s: %s" % (robot.robot_id, exc))
 
     def _apply_fault(self, robot, payload, now_s):
         try:
@@ -222,7 +213,7 @@ class Gateway:
                 raise DecodeError("fault for %r on the key of %s" % (msg.id, robot.robot_id))
             robot.link.apply_fault(msg.spec, now_s)
         except (DecodeError, ConfigError) as exc:
-            self._reject("bad_fault", str(exc))
+            self.rejected.reject("bad_fault", str(exc))
             return
         faults = robot.link.faults
         robot.fault_spec = {} if faults.is_clear() else dict(msg.spec)

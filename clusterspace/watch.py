@@ -36,6 +36,7 @@ import time
 from protocol import codec, keys
 from protocol.errors import DecodeError, LinkError
 from protocol.faults import FLAG_FAULT
+from protocol.rejects import RejectCounter
 
 log = logging.getLogger(__name__)
 
@@ -107,15 +108,8 @@ class WatchModel:
         self.status = None
         self.status_s = None
         self.coordinator_present = None
-        self.rejected = {}
-        self._logged = set()
-
-    def reject(self, reason, detail):
-        """Count a bad frame; log the first of each ``reason``."""
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
-        if reason not in self._logged:
-            self._logged.add(reason)
-            log.warning("ignoring a frame (%s): %s; further ones are only counted", reason, detail)
+        # reason -> frames ignored, the first of each reason logged
+        self.rejected = RejectCounter(log, what="ignoring a frame")
 
     def track(self, robot_id):
         """The :class:`RobotTrack` of ``robot_id`` (created on first use)."""
@@ -428,22 +422,22 @@ class LiveWatch:
                 try:
                     msg = codec.decode(payload, expected_kind="state")
                 except DecodeError as exc:
-                    model.reject("bad_state", "%s: %s" % (key, exc))
+                    model.rejected.reject("bad_state", "%s: %s" % (key, exc))
                     continue
                 if not key.startswith(self._prefix + msg.id + "/"):
-                    model.reject("wrong_id", "state of %r on %s" % (msg.id, key))
+                    model.rejected.reject("wrong_id", "state of %r on %s" % (msg.id, key))
                     continue
                 model.on_state(msg, recv_s)
             elif what == "status":
                 try:
                     model.on_status(codec.decode(payload, expected_kind="status"), recv_s)
                 except DecodeError as exc:
-                    model.reject("bad_status", "%s: %s" % (key, exc))
+                    model.rejected.reject("bad_status", "%s: %s" % (key, exc))
             elif what == "alive":
                 try:
                     rid = keys.parse_robot_key(key)[1]
                 except ValueError as exc:
-                    model.reject("bad_token", "%s: %s" % (key, exc))
+                    model.rejected.reject("bad_token", "%s: %s" % (key, exc))
                     continue
                 model.on_presence(rid, put, recv_s)
             else:
@@ -476,7 +470,7 @@ class LiveWatch:
                             codec.decode(reply.ok.payload.to_bytes(), expected_kind="info").fault
                         )
                     except DecodeError as exc:
-                        self.model.reject("bad_info", "%s: %s" % (rid, exc))
+                        self.model.rejected.reject("bad_info", "%s: %s" % (rid, exc))
         except zenoh.ZError as exc:
             raise LinkError("querying robot infos: %s" % exc) from exc
         return out

@@ -91,6 +91,7 @@ from protocol.messages import (
     Status,
 )
 from protocol.periodic import run_periodic
+from protocol.rejects import RejectCounter
 
 log = logging.getLogger(__name__)
 
@@ -309,8 +310,7 @@ class CoordinatorRuntime:
         self._cmd_seq = int(first_cmd_seq)
         self._first_cmd_seq = int(first_cmd_seq)
         self._status_seq = 0
-        self.rejected = {}  # reason -> count
-        self._logged = set()
+        self.rejected = RejectCounter(log)  # reason -> count, the first of each logged
         self.last_info = None
         self.last_command = None  # (n_robots, 2) array of the newest commands sent
         self.ticks = 0
@@ -327,17 +327,9 @@ class CoordinatorRuntime:
     def _reject(self, reason, detail, track=None, exc_info=False):
         """Count one rejected frame under ``reason`` (and in ``track.rejected``); log the
         first of each reason."""
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.rejected.reject(reason, detail, exc_info=exc_info)
         if track is not None:
             track.rejected += 1
-        if reason not in self._logged:  # log each kind of bad input once
-            self._logged.add(reason)
-            log.warning(
-                "rejected frame (%s): %s; further ones are only counted",
-                reason,
-                detail,
-                exc_info=exc_info,
-            )
 
     def _decode(self, track, payload, kind, what):
         """The decoded ``kind`` message of ``payload`` (``what`` of ``track``'s robot:

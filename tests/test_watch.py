@@ -225,7 +225,7 @@ def test_render_table():
     feed(m, "r1", [1, 2, 4, 5], t0=0.0, flags=["fault"])
     m.set_fault("r1", {"direction": "both", "loss": 0.3}, 0.1)
     m.set_fault("r2", {}, 0.1)
-    m.reject("bad_state", "x")
+    m.rejected.reject("bad_state", "x")
     text = render_table(m.snapshot(0.3))
     lines = text.splitlines()
     assert lines[0].startswith("cluster demo  mode running")
@@ -248,7 +248,7 @@ def test_render_json_has_no_nan():
 def test_bad_frames_are_counted_and_logged_once(caplog):
     m = WatchModel("t")
     for _ in range(3):
-        m.reject("bad_state", "junk")
+        m.rejected.reject("bad_state", "junk")
     assert m.rejected == {"bad_state": 3}
     assert len([r for r in caplog.records if r.name == "clusterspace.watch"]) == 1
 
