@@ -21,9 +21,9 @@ from agents.main import run as run_agent_loop
 from clusterspace.certs import COORDINATOR, check_tls_endpoints, router_settings, zenoh_security
 from coordinator.cluster import make_cluster_for
 from coordinator.controllers import make_controller
+from coordinator.realtime import run_realtime as run_coordinator_realtime
 from coordinator.reference import ConstantReference, LineReference
 from coordinator.runtime import CoordinatorRuntime
-from coordinator.runtime import run_realtime as run_coordinator_realtime
 from protocol.errors import ConfigError
 from protocol.zenoh_link import ZenohAgentLink, ZenohCoordinatorLink, make_config, open_session
 from sim.backend import SimBackend

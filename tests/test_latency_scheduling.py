@@ -98,7 +98,7 @@ def test_states_delayed_together_get_one_tick_not_a_late_one_before_them():
 
 
 def test_a_silent_round_still_ticks_at_the_quiet_deadline():
-    from coordinator.runtime import QUIET_TICK_FRACTION
+    from coordinator.realtime import QUIET_TICK_FRACTION
 
     arrivals = [a for a in rounds(12) if a[0] < 0.001 + 6 * PERIOD - 0.002]
     rig = Rig(arrivals)  # both robots fall silent after round 5

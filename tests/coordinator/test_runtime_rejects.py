@@ -10,7 +10,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from coordinator.runtime import RUNNING, run_realtime
+from coordinator.realtime import run_realtime
+from coordinator.runtime import RUNNING
 from protocol import codec
 from protocol.messages import Info, State
 from tests.coordinator.test_runtime import Lockstep
@@ -231,7 +232,7 @@ def test_a_status_the_codec_refuses_is_counted_not_raised():
 
 
 def test_counters_are_logged_at_exit(caplog):
-    caplog.set_level(logging.INFO, logger=LOGGER)
+    caplog.set_level(logging.INFO, logger="coordinator.realtime")
     sim = running()
     sim.bus._to_coordinator.extend([("r1", "state", b"\xc1"), ("r7", "state", b"")])
     clock = iter([sim.now + 0.025 * i for i in range(100)])

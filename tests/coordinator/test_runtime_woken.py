@@ -9,13 +9,9 @@ import pytest
 from coordinator.cluster import make_cluster
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers.pd import ClusterPD, PDGains
+from coordinator.realtime import LATE_TICK_FRACTION, MIN_TICK_FRACTION, run_realtime
 from coordinator.reference import LineReference
-from coordinator.runtime import (
-    LATE_TICK_FRACTION,
-    MIN_TICK_FRACTION,
-    CoordinatorRuntime,
-    run_realtime,
-)
+from coordinator.runtime import CoordinatorRuntime
 from protocol import codec
 from protocol.inproc import InProcBus
 from protocol.messages import State
