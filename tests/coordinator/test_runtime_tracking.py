@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.runtime import DEGRADED, RUNNING, WAITING, RobotTrack
+from coordinator.runtime import DEGRADED, RUNNING, WAITING
+from coordinator.track import RobotTrack
 from protocol import codec
 from protocol.messages import Info, State
 from tests.coordinator.test_runtime import TICK_S, Lockstep
