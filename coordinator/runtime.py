@@ -60,13 +60,22 @@ its predecessor (its command ``seq`` starts above the old one, see
 :class:`CoordinatorRuntime`).
 """
 
+from __future__ import annotations
+
 import logging
 import math
+from typing import Any
 
 import numpy as np
 
 from coordinator.cluster import SingularConfigurationError
 from coordinator.controllers.base import Measurement
+from coordinator.status import (
+    STATUS_ROBOT_ENTRIES,
+    cluster_figures,
+    status_message,
+    status_robots,
+)
 from coordinator.track import RobotTrack
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
@@ -75,11 +84,8 @@ from protocol.messages import (
     FLAG_WATCHDOG,
     MAX_ROBOT_STR_LEN,
     MAX_SPEED_MPS,
-    MAX_STATUS_DIMS,
     MAX_YAW_RATE_RADPS,
-    STATUS_SUMMARY_KEY,
     Cmd,
-    Status,
 )
 from protocol.rejects import RejectCounter
 
@@ -96,13 +102,6 @@ INFO_RETRY_S = 2.0
 #: after a robot's token reappears, a state ``seq`` going back is a restarted agent for
 #: this long (afterwards it is a stale frame), s
 REJOIN_WINDOW_S = 2.0
-#: per-robot entries in one status at most (the frame limit is 64 KiB, an entry is up to
-#: ~300 bytes); a bigger cluster's status lists the robots that are not ok first, then
-#: the others in cluster order, and adds the whole-cluster summary
-#: ``robots[STATUS_SUMMARY_KEY]`` (:meth:`CoordinatorRuntime.status_robots`)
-STATUS_ROBOT_ENTRIES = 128
-#: ids of robots that are not ok listed in the status summary at most
-SUMMARY_IDS = 32
 
 
 _NO_OK_FIGURES = (None, {})
@@ -566,125 +565,33 @@ class CoordinatorRuntime:
             except codec.EncodeError as exc:  # (cannot happen after _safe_twist)
                 self._reject("encode_failed", "cmd to %s: %s" % (rid, exc))
 
-    def _robot_entry(self, track, now_s, ok):
-        """The status entry of one robot (``ok``: :meth:`robot_ok`)."""
-        entry = {
-            "age_s": min(track.age_s(now_s), 1e9),
-            "states": track.states,
-            "rejected": track.rejected,
-            "rate_hz": track.rate_hz(now_s),
-            "loss": track.loss(now_s),
-            "lost": track.lost,
-            "present": track.present,
-            "ok": ok,
-            "rtt_s": track.rtt_s,
-            "fault": track.fault_text,
-        }
-        if track.info is not None:
-            entry["backend"] = track.info.backend
-        state = track.state
-        if state is not None:
-            entry["pose"] = list(state.pose)  # (decoded: a fresh list of floats)
-            entry["flags"] = list(state.flags)
-            entry["cmd_seq"] = state.cmd_seq
-        if track.truth is not None:
-            entry["truth"] = list(track.truth)
-        return entry
-
-    def status_robots(self, now_s, limit=STATUS_ROBOT_ENTRIES):
-        """The ``Status.robots`` map at ``now_s``.
-
-        A cluster of at most ``limit`` robots: one entry per robot (docs/protocol.md).
-        A bigger one: entries of at most ``limit`` robots -- every robot that is not ok
-        first (cluster order), then ok ones in cluster order -- and the whole-cluster
-        summary under :data:`~protocol.messages.STATUS_SUMMARY_KEY`: ``robots`` (cluster
-        size), ``listed`` (entries in this status), ``ok``, ``not_ok``, ``present``,
-        ``watchdog`` (robots reporting the watchdog flag), ``fault`` (robots with an
-        active fault), ``states``, ``lost``, ``rejected`` (totals), ``age_max_s`` (the
-        stalest state, s; 1e9 when a robot never reported), ``rate_hz_min``,
-        ``loss_max``, ``rtt_s_median`` (the median robot's round trip, nil if none) and
-        ``not_ok_ids`` (the first :data:`SUMMARY_IDS` robots that are not ok)."""
-        tracks = self.tracks
-        if len(tracks) <= limit:
-            return dict(
-                (rid, self._robot_entry(t, now_s, self._ok(t, now_s))) for rid, t in tracks.items()
-            )
-        bad, good = [], []
-        for rid in self.robot_ids:
-            (good if self._ok(tracks[rid], now_s) else bad).append(rid)
-        listed = (bad + good)[:limit]
-        bad_set = set(bad)
-        robots = dict(
-            (rid, self._robot_entry(tracks[rid], now_s, rid not in bad_set)) for rid in listed
+    def status_robots(
+        self, now_s: float, limit: int = STATUS_ROBOT_ENTRIES
+    ) -> dict[str, dict[str, Any]]:
+        """The ``Status.robots`` map at ``now_s`` (s): :func:`coordinator.status.status_robots`
+        of this cluster's tracks, each robot ok by :meth:`robot_ok` (this tick's figures)."""
+        return status_robots(
+            self.tracks, self.robot_ids, lambda track: self._ok(track, now_s), now_s, limit
         )
-        present = watchdog = faulty = states = lost = rejected = 0
-        age_max = 0.0
-        rate_min = math.inf
-        loss_max = 0.0
-        rtts = []
-        for rid in self.robot_ids:
-            track = tracks[rid]
-            present += track.present
-            faulty += bool(track.fault_text)
-            states += track.states
-            lost += track.lost
-            rejected += track.rejected
-            age_max = max(age_max, min(track.age_s(now_s), 1e9))
-            rate_min = min(rate_min, track.rate_hz(now_s))
-            loss_max = max(loss_max, track.loss(now_s))
-            if track.state is not None and FLAG_WATCHDOG in track.state.flags:
-                watchdog += 1
-            if track.has_rtt:
-                rtts.append(track.rtt_s)
-        rtts.sort()
-        robots[STATUS_SUMMARY_KEY] = {
-            "robots": len(self.robot_ids),
-            "listed": len(listed),
-            "ok": len(good),
-            "not_ok": len(bad),
-            "present": present,
-            "watchdog": watchdog,
-            "fault": faulty,
-            "states": states,
-            "lost": lost,
-            "rejected": rejected,
-            "age_max_s": age_max,
-            "rate_hz_min": rate_min,
-            "loss_max": loss_max,
-            "rtt_s_median": rtts[len(rtts) // 2] if rtts else None,
-            "not_ok_ids": bad[:SUMMARY_IDS],
-        }
-        return robots
 
-    def _publish_status(self, now_s, values, reference_values, error):
-        n = len(self.names)
+    def _publish_status(
+        self,
+        now_s: float,
+        values: list[float] | None,
+        reference_values: list[float] | None,
+        error: list[float] | None,
+    ) -> None:
         self._status_seq += 1
-        nan_free = [0.0] * n
-        values = values if values is not None else nan_free
-        reference_values = reference_values if reference_values is not None else nan_free
-        error = error if error is not None else nan_free
-        names = list(self.names)
-        dims = None
-        if n > MAX_STATUS_DIMS:  # a big n-robot cluster: the first MAX_STATUS_DIMS variables
-            dims = _error_figures(n, error)
-            names, values, reference_values, error = (
-                v[:MAX_STATUS_DIMS] for v in (names, values, reference_values, error)
-            )
+        figures = cluster_figures(self.names, values, reference_values, error)
         limit = STATUS_ROBOT_ENTRIES
         while True:
-            robots = self.status_robots(now_s, limit)
-            if dims is not None:
-                robots.setdefault(STATUS_SUMMARY_KEY, {}).update(dims)
-            msg = Status(
-                id=self.config.coordinator_id,
-                seq=self._status_seq,
-                t=now_s,
-                mode=self.mode,
-                names=names,
-                cluster=values,
-                reference=reference_values,
-                error=error,
-                robots=robots,
+            msg = status_message(
+                self.config.coordinator_id,
+                self._status_seq,
+                now_s,
+                self.mode,
+                figures,
+                self.status_robots(now_s, limit),
             )
             try:
                 self.link.publish_status(codec.encode(msg), now_s)
@@ -714,11 +621,3 @@ class CoordinatorRuntime:
         """Command every robot to stop (used on shutdown)."""
         self.mode = STOPPED
         self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)
-
-
-def _error_figures(n, error):
-    """Summary figures of all ``n`` cluster variables' errors (a status carries only the
-    first ``MAX_STATUS_DIMS``): ``dims``, ``error_rms`` and ``error_max_abs``."""
-    finite = [abs(float(e)) for e in error if math.isfinite(e)]
-    rms = math.sqrt(sum(e * e for e in finite) / len(finite)) if finite else 0.0
-    return {"dims": n, "error_rms": rms, "error_max_abs": max(finite) if finite else 0.0}

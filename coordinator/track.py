@@ -135,11 +135,6 @@ class RobotTrack:
         return 1.0 - len(seqs) / float(seqs[-1] - seqs[0] + 1)
 
     @property
-    def has_rtt(self) -> bool:
-        """True once a command round trip was measured."""
-        return bool(self._rtt_samples)
-
-    @property
     def rtt_s(self) -> float | None:
         """Median command round trip (command sent -> first state reporting it applied),
         s; None before the first sample."""

@@ -11,7 +11,8 @@ from coordinator.cluster import make_cluster_for
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import make_controller
 from coordinator.reference import LineReference
-from coordinator.runtime import RUNNING, STATUS_ROBOT_ENTRIES, CoordinatorRuntime
+from coordinator.runtime import RUNNING, CoordinatorRuntime
+from coordinator.status import STATUS_ROBOT_ENTRIES
 from protocol import codec
 from protocol.inproc import InProcBus
 from protocol.messages import (
