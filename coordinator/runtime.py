@@ -64,12 +64,14 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from coordinator.cluster import SingularConfigurationError
 from coordinator.controllers.base import Measurement
+from coordinator.modes import Action, Mode, NotOk, tick_action, transition
 from coordinator.status import (
     STATUS_ROBOT_ENTRIES,
     cluster_figures,
@@ -90,11 +92,6 @@ from protocol.messages import (
 from protocol.rejects import RejectCounter
 
 log = logging.getLogger(__name__)
-
-WAITING = "waiting"
-RUNNING = "running"
-DEGRADED = "degraded"
-STOPPED = "stopped"
 
 
 #: a present robot that has not answered its info request is asked again after this, s
@@ -144,7 +141,7 @@ class CoordinatorRuntime:
         self.robot_ids = tuple(config.robots)
         self.tracks = dict((rid, RobotTrack(rid)) for rid in self.robot_ids)
         self.memory = controller.initial_memory()
-        self.mode = WAITING
+        self.mode = Mode.WAITING
         self.reference_time_s = 0.0
         self.names = tuple(cluster.names[: cluster.n_pose])
         self._last_step_s = None
@@ -383,18 +380,28 @@ class CoordinatorRuntime:
         command is on its way, and never under torque actuation, which sends none)."""
         return FLAG_WATCHDOG in track.state.flags and track.state.cmd_seq > self._first_cmd_seq
 
-    def _not_ok_reasons(self, now_s):
-        reasons = []
-        for rid, track in self.tracks.items():
-            if not track.present:
-                reasons.append("%s: no liveliness token" % rid)
-            elif track.state is None:
-                reasons.append("%s: no state yet" % rid)
-            elif track.age_s(now_s) > self.config.state_timeout_s:
-                reasons.append("%s: no state for %.2f s" % (rid, track.age_s(now_s)))
-            elif self._watchdog_counts(track):
-                reasons.append("%s: its command watchdog tripped" % rid)
-        return reasons
+    def _not_ok(self, now_s: float, ok: Sequence[bool]) -> list[NotOk]:
+        """The facts about every robot that is not ok (``ok``: :meth:`robot_ok` of each
+        robot at ``now_s``, cluster order), for :func:`coordinator.modes.transition`."""
+        timeout_s = self.config.state_timeout_s
+        facts = []
+        for rid, robot_ok in zip(self.robot_ids, ok):
+            if robot_ok:
+                continue
+            track = self.tracks[rid]
+            age_s = track.age_s(now_s)
+            reported = track.state is not None
+            facts.append(
+                NotOk(
+                    robot_id=rid,
+                    present=track.present,
+                    reported=reported,
+                    stale=age_s > timeout_s,
+                    age_s=age_s,
+                    watchdog=reported and self._watchdog_counts(track),
+                )
+            )
+        return facts
 
     # -- the tick ---------------------------------------------------------------
     def step(self, now_s):
@@ -416,14 +423,11 @@ class CoordinatorRuntime:
         # until the next ingest: measurement() and the status reuse them)
 
         previous = self.mode
-        if self.mode == WAITING:
-            if all_ok:
-                self.mode = RUNNING
-        elif self.mode in (RUNNING, DEGRADED):
-            self.mode = RUNNING if all_ok else DEGRADED
-        if self.mode != previous:
-            if self.mode == DEGRADED:
-                self.degraded_reason = "; ".join(self._not_ok_reasons(now_s))
+        not_ok = [] if all_ok else self._not_ok(now_s, ok)
+        self.mode, reason = transition(previous, not_ok)
+        if self.mode is not previous:
+            if self.mode is Mode.DEGRADED:
+                self.degraded_reason = reason
                 log.warning(
                     "cluster %s: %s -> degraded (%s): %s",
                     self.config.cluster,
@@ -440,8 +444,9 @@ class CoordinatorRuntime:
             self.memory = self.controller.initial_memory()
 
         error = reference_values = values = None
-        hold = self.mode == DEGRADED and self.config.degraded_mode == "hold"
-        if self.mode == RUNNING or hold:
+        action = tick_action(self.mode, self.config.degraded_mode)
+        if action is Action.CONTROL or action is Action.HOLD:
+            hold = action is Action.HOLD
             measurement = self.measurement(now_s)
             sample = self.reference.evaluate(self.reference_time_s)
             if hold:  # hold the shape the cluster had when the robot went missing
@@ -467,9 +472,9 @@ class CoordinatorRuntime:
                 command[:, 1] = 0.0
             command[[not k for k in ok]] = 0.0  # a missing robot is told to stop
             self._send_commands(command, now_s)
-            if self.mode == RUNNING:
+            if not hold:
                 self.reference_time_s += dt
-        elif self.mode == DEGRADED:
+        elif action is Action.STOP:
             self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)
         period = self.config.status_period_s
         if (
@@ -589,7 +594,7 @@ class CoordinatorRuntime:
                 self.config.coordinator_id,
                 self._status_seq,
                 now_s,
-                self.mode,
+                self.mode.value,
                 figures,
                 self.status_robots(now_s, limit),
             )
@@ -619,5 +624,5 @@ class CoordinatorRuntime:
 
     def stop_all(self, now_s):
         """Command every robot to stop (used on shutdown)."""
-        self.mode = STOPPED
+        self.mode = Mode.STOPPED
         self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)

@@ -20,7 +20,7 @@ from agents.backends.ideal import IdealBackend
 from agents.config import AGENT_SCHEMA
 from agents.core import AgentCore
 from agents.runtime import AgentRuntime
-from coordinator.runtime import RUNNING
+from coordinator.modes import Mode
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError
 from protocol.faults import LinkFaults
@@ -280,7 +280,7 @@ def running_coordinator():
         sim = Lockstep()
         sim.run(2.0)
         sim.coordinator._ingest(sim.now)
-        assert sim.coordinator.mode == RUNNING
+        assert sim.coordinator.mode == Mode.RUNNING
         _SIM.append(sim)
     return _SIM[0]
 

@@ -14,8 +14,9 @@ from coordinator.controllers import (
     KinematicController,
     make_controller,
 )
+from coordinator.modes import Mode
 from coordinator.reference import LineReference
-from coordinator.runtime import RUNNING, CoordinatorRuntime
+from coordinator.runtime import CoordinatorRuntime
 from protocol import codec
 from protocol.errors import ConfigError
 from protocol.inproc import InProcBus
@@ -103,7 +104,7 @@ def test_a_torque_controller_needs_a_sink_and_sends_no_commands():
             flags=[],
         )
         links[rid].send("state", codec.encode(state), 0.0)
-    assert runtime.step(0.0) == RUNNING
+    assert runtime.step(0.0) == Mode.RUNNING
     assert len(received) == 1 and received[0][0].shape == (2, 2)
     assert all(link.receive(0.0) == [] for link in links.values())  # no cmd frames
 

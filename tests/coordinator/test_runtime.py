@@ -12,8 +12,9 @@ from agents.runtime import AgentRuntime
 from coordinator.cluster import make_cluster
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers.pd import ClusterPD, PDGains
+from coordinator.modes import Mode
 from coordinator.reference import LineReference
-from coordinator.runtime import DEGRADED, RUNNING, WAITING, CoordinatorRuntime
+from coordinator.runtime import CoordinatorRuntime
 from protocol import codec
 from protocol.inproc import InProcBus
 from protocol.messages import State
@@ -67,18 +68,18 @@ def test_waits_for_every_robot_before_running():
     sim = Lockstep()
     sim.frozen = {"r2"}
     sim.run(1.0)
-    assert sim.coordinator.mode == WAITING
+    assert sim.coordinator.mode == Mode.WAITING
     assert sim.agents["r1"].core.cmd_seq == -1  # nobody was commanded
     sim.frozen = set()
     sim.run(0.1)
-    assert sim.coordinator.mode == RUNNING
+    assert sim.coordinator.mode == Mode.RUNNING
 
 
 def test_pd_cluster_converges_on_the_thesis_line():
     sim = Lockstep()
     sim.run(30.0)
     status = sim.status()
-    assert status.mode == RUNNING
+    assert status.mode == Mode.RUNNING
     err = dict(zip(status.names, status.error))
     assert abs(err["d_c"]) < 0.01
     assert abs(err["Q_c"]) < 0.05
@@ -92,12 +93,12 @@ def test_pd_cluster_converges_on_the_thesis_line():
 def test_a_silent_robot_degrades_the_cluster_stops_the_others_and_recovers():
     sim = Lockstep(state_timeout_s=0.3, degraded_mode="stop")
     sim.run(10.0)
-    assert sim.coordinator.mode == RUNNING
+    assert sim.coordinator.mode == Mode.RUNNING
     t_ref = sim.coordinator.reference_time_s
     sim.frozen = {"r2"}
     sim.run(0.3 + 0.05)  # timeout + two coordinator periods
-    assert sim.coordinator.mode == DEGRADED
-    assert sim.status().mode == DEGRADED
+    assert sim.coordinator.mode == Mode.DEGRADED
+    assert sim.status().mode == Mode.DEGRADED
     sim.run(1.0)
     # r1 was commanded to stop: it stands still while r2 is away
     assert sim.agents["r1"].core.twist == pytest.approx((0.0, 0.0), abs=1e-3)
@@ -106,7 +107,7 @@ def test_a_silent_robot_degrades_the_cluster_stops_the_others_and_recovers():
     sim.frozen = set()
     sim.run(10.0)
     status = sim.status()
-    assert status.mode == RUNNING
+    assert status.mode == Mode.RUNNING
     err = dict(zip(status.names, status.error))
     assert abs(err["d_c"]) < 0.01 and abs(err["Q_c"]) < 0.05
 
@@ -148,7 +149,7 @@ def test_bad_state_frames_are_counted_and_change_nothing():
     assert rejected["unknown_robot"] == 1
     np.testing.assert_allclose(sim.coordinator.robot_vector(), before)
     sim.run(1.0)  # and the loop goes on
-    assert sim.coordinator.mode == RUNNING
+    assert sim.coordinator.mode == Mode.RUNNING
 
 
 def test_commands_carry_increasing_seq_and_the_configured_ttl():

@@ -10,8 +10,8 @@ import msgpack
 import numpy as np
 import pytest
 
+from coordinator.modes import Mode
 from coordinator.realtime import run_realtime
-from coordinator.runtime import RUNNING
 from protocol import codec
 from protocol.messages import Info, State
 from tests.coordinator.test_runtime import Lockstep
@@ -24,7 +24,7 @@ def running():
     sim = Lockstep()
     sim.run(3.0)
     sim.coordinator._ingest(sim.now)
-    assert sim.coordinator.mode == RUNNING
+    assert sim.coordinator.mode == Mode.RUNNING
     return sim
 
 
@@ -70,7 +70,7 @@ def test_out_of_range_states_are_rejected_and_change_nothing(fields):
     assert track.state is good
     np.testing.assert_allclose(sim.coordinator.robot_vector(), before)
     sim.run(0.5)
-    assert sim.coordinator.mode == RUNNING
+    assert sim.coordinator.mode == Mode.RUNNING
     assert sim.status().robots["r1"]["rejected"] == rejected + 1
 
 
@@ -180,7 +180,7 @@ def test_an_unexpected_error_in_one_frame_is_counted_and_the_loop_goes_on(caplog
     assert len(warnings) == 1 and warnings[0].exc_info is not None
     del sim.coordinator._take_state
     sim.run(0.5)
-    assert sim.coordinator.mode == RUNNING
+    assert sim.coordinator.mode == Mode.RUNNING
 
 
 def test_each_reason_is_logged_once(caplog):

@@ -10,8 +10,9 @@ import pytest
 from coordinator.cluster import make_cluster_for
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import make_controller
+from coordinator.modes import Mode
 from coordinator.reference import LineReference
-from coordinator.runtime import RUNNING, CoordinatorRuntime
+from coordinator.runtime import CoordinatorRuntime
 from coordinator.status import STATUS_ROBOT_ENTRIES
 from protocol import codec
 from protocol.inproc import InProcBus
@@ -79,7 +80,7 @@ def test_a_big_cluster_ticks_publishes_status_and_commands_every_robot(n):
     big = BigCluster(n)
     for _ in range(3):
         now, mode = big.tick()
-        assert mode == RUNNING
+        assert mode == Mode.RUNNING
         sent = big.commands(now)
         assert all(len(frames) == 1 for frames in sent.values())
         for rid, (frame,) in sent.items():

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.runtime import DEGRADED, RUNNING, WAITING
+from coordinator.modes import Mode
 from coordinator.track import RobotTrack
 from protocol import codec
 from protocol.messages import Info, State
@@ -140,11 +140,11 @@ def test_a_fault_flag_change_triggers_a_new_info_request():
 def test_a_robot_whose_token_disappears_degrades_the_cluster_at_once():
     sim = Lockstep()
     sim.run(5.0)
-    assert sim.coordinator.mode == RUNNING
+    assert sim.coordinator.mode == Mode.RUNNING
     sim.agents["r2"].link.close()  # the token goes with the link (a killed process)
     sim.frozen = {"r2"}
     sim.run(2 * 0.025)  # within two coordinator ticks, long before state_timeout_s
-    assert sim.coordinator.mode == DEGRADED
+    assert sim.coordinator.mode == Mode.DEGRADED
     assert "r2: no liveliness token" in sim.coordinator.degraded_reason
     entry = sim.status().robots["r2"]
     assert entry["present"] is False and entry["ok"] is False
@@ -155,7 +155,7 @@ def test_waiting_needs_every_robot_present():
     sim.agents["r2"].link.close()
     sim.frozen = {"r2"}
     sim.run(1.0)
-    assert sim.coordinator.mode == WAITING
+    assert sim.coordinator.mode == Mode.WAITING
 
 
 # ------------------------------------------------------------------ the degraded modes
@@ -164,7 +164,7 @@ def hold_run(mode, away_s=3.0):
     sim.run(10.0)
     sim.frozen = {"r2"}
     sim.run(0.3 + 2 * 0.025)
-    assert sim.coordinator.mode == DEGRADED
+    assert sim.coordinator.mode == Mode.DEGRADED
     r1_start = np.array(sim.agents["r1"].core.pose)
     sim.run(away_s)
     return sim, np.array(sim.agents["r1"].core.pose) - r1_start
@@ -182,7 +182,7 @@ def test_the_others_wait_in_shape_while_a_robot_is_missing(mode):
     sim.frozen = set()
     sim.run(10.0)
     status = sim.status()
-    assert status.mode == RUNNING
+    assert status.mode == Mode.RUNNING
     err = dict(zip(status.names, status.error))
     assert abs(err["d_c"]) < 0.01 and abs(err["Q_c"]) < 0.05
 
@@ -229,11 +229,11 @@ def test_a_robot_that_stops_hearing_commands_degrades_the_cluster():
     agent.link.receive = lambda now_s: (inbox(now_s), [])[1]
     sim.run(0.25 + 0.05 + 0.025)  # cmd_timeout_s + an agent period + a coordinator period
     assert "watchdog" in agent.core.flags
-    assert sim.coordinator.mode == DEGRADED
+    assert sim.coordinator.mode == Mode.DEGRADED
     assert "r1: its command watchdog tripped" in sim.coordinator.degraded_reason
     agent.link.receive = inbox  # commands get through again
     sim.run(0.2)
-    assert sim.coordinator.mode == RUNNING and "watchdog" not in agent.core.flags
+    assert sim.coordinator.mode == Mode.RUNNING and "watchdog" not in agent.core.flags
 
 
 def test_a_restarted_agent_is_taken_back_although_its_seq_starts_again():
@@ -247,13 +247,13 @@ def test_a_restarted_agent_is_taken_back_although_its_seq_starts_again():
     old.link.close()  # killed: the token goes
     sim.frozen = {"r2"}
     sim.run(0.5)
-    assert sim.coordinator.mode == DEGRADED
+    assert sim.coordinator.mode == Mode.DEGRADED
     # the same robot, a new agent process: its states count from 1 again
     sim.agents["r2"] = AgentRuntime(old.config, old.core, sim.bus.agent_link("r2"))
     sim.frozen = set()
     sim.run(1.0)
     track = sim.coordinator.tracks["r2"]
-    assert track.state.seq < 100 and sim.coordinator.mode == RUNNING
+    assert track.state.seq < 100 and sim.coordinator.mode == Mode.RUNNING
     assert track.loss(sim.now) == 0.0  # the numbering of the old incarnation is gone
     # outside the rejoin window (2 s) a seq going back is a stale frame again
     sim.run(1.5)
