@@ -14,10 +14,12 @@ clock itself, so the same code runs under the real-time driver
    ``state`` and ``truth`` separately) or that come on another channel (``channel``);
    anything unexpected while handling one frame is counted as ``error`` (logged with
    its traceback) and the loop goes on.  Track per robot the state age, rate and
-   loss (``seq`` gaps) and the command round trip (the ``cmd_seq`` a state echoes);
+   loss (``seq`` gaps) and the command round trip (the ``cmd_seq`` a state echoes):
+   :class:`coordinator.track.RobotTrack`;
 2. discovery: a robot is *present* while its liveliness token is; when it appears
    (and every 2 s until it answers) its ``info`` is requested without blocking;
-3. decide the mode: ``waiting`` until every configured robot is present and has
+3. decide the mode (:func:`coordinator.modes.transition`, the modes
+   :class:`coordinator.modes.Mode`): ``waiting`` until every configured robot is present and has
    reported a state, then ``running``; ``degraded`` while any robot is *not ok*
    (token gone, newest state older than ``state_timeout_s``, or -- while running --
    its state reports the command watchdog tripped), back to ``running``
@@ -37,7 +39,7 @@ clock itself, so the same code runs under the real-time driver
    step against the reference at the reference time, one ``cmd`` per robot;
 5. publish ``status`` (cluster state, reference, errors, mode, per-robot summary:
    ``age_s``, ``rate_hz``, ``loss``, ``lost``, ``present``, ``ok``, ``rtt_s``,
-   ``fault``, ``backend``, pose, flags).
+   ``fault``, ``backend``, pose, flags), built by :mod:`coordinator.status`.
 
 Outgoing frames never stop the loop either: a command the controller made non-finite
 or beyond the codec's twist limits is replaced by a stop or clipped (counted as
@@ -64,12 +66,12 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from coordinator.cluster import SingularConfigurationError
+from coordinator.cluster import ClusterDefinition, SingularConfigurationError
 from coordinator.controllers.base import Measurement
 from coordinator.modes import Action, Mode, NotOk, tick_action, transition
 from coordinator.status import (
@@ -81,7 +83,7 @@ from coordinator.status import (
 from coordinator.track import RobotTrack
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
-from protocol.link import INFO, STATE, TRUTH
+from protocol.link import INFO, STATE, TRUTH, CoordinatorLink
 from protocol.messages import (
     FLAG_WATCHDOG,
     MAX_ROBOT_STR_LEN,
@@ -90,6 +92,10 @@ from protocol.messages import (
     Cmd,
 )
 from protocol.rejects import RejectCounter
+
+if TYPE_CHECKING:
+    from coordinator.controllers import Controller
+    from coordinator.reference import Reference
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +107,7 @@ INFO_RETRY_S = 2.0
 REJOIN_WINDOW_S = 2.0
 
 
-_NO_OK_FIGURES = (None, {})
+_NO_OK_FIGURES: tuple[float | None, dict[str, bool]] = (None, {})
 
 
 class CoordinatorRuntime:
@@ -123,8 +129,15 @@ class CoordinatorRuntime:
     """
 
     def __init__(
-        self, config, cluster, controller, reference, link, first_cmd_seq=0, torque_sink=None
-    ):
+        self,
+        config: Any,
+        cluster: ClusterDefinition,
+        controller: Controller,
+        reference: Reference,
+        link: CoordinatorLink,
+        first_cmd_seq: int = 0,
+        torque_sink: Callable[[np.ndarray, float], None] | None = None,
+    ) -> None:
         self.torque_output = getattr(controller, "output", "twist") == "torque"
         if self.torque_output and torque_sink is None:
             raise ConfigError(
@@ -144,32 +157,35 @@ class CoordinatorRuntime:
         self.mode = Mode.WAITING
         self.reference_time_s = 0.0
         self.names = tuple(cluster.names[: cluster.n_pose])
-        self._last_step_s = None
+        self._last_step_s: float | None = None
         self._cmd_seq = int(first_cmd_seq)
         self._first_cmd_seq = int(first_cmd_seq)
         self._status_seq = 0
         self.rejected = RejectCounter(log)  # reason -> count, the first of each logged
-        self.last_info = None
-        self.last_command = None  # (n_robots, 2) array of the newest commands sent
+        self.last_info: dict[str, Any] | None = None  # the controller's newest info
+        # (n_robots, 2) array of the newest commands sent
+        self.last_command: np.ndarray | None = None
         self.ticks = 0
-        self._status_due_s = None
-        self._hold_pose = None  # cluster pose held while degraded in hold mode
+        self._status_due_s: float | None = None
+        self._hold_pose: np.ndarray | None = None  # cluster pose held while degraded (hold)
         self.degraded_reason = ""  # why the cluster is degraded ("" when it is not)
         # the round: robots whose newest state arrived since the last tick, and how many
         # robots were ok at the last tick (round_complete() for event-driven drivers)
-        self._fresh = set()
-        self._round_ids = frozenset()
-        self._ok_now = _NO_OK_FIGURES
+        self._fresh: set[str] = set()
+        self._round_ids: frozenset[str] = frozenset()
+        self._ok_now: tuple[float | None, dict[str, bool]] = _NO_OK_FIGURES
 
     # -- input ------------------------------------------------------------------
-    def _reject(self, reason, detail, track=None, exc_info=False):
+    def _reject(
+        self, reason: str, detail: str, track: RobotTrack | None = None, exc_info: bool = False
+    ) -> None:
         """Count one rejected frame under ``reason`` (and in ``track.rejected``); log the
         first of each reason."""
         self.rejected.reject(reason, detail, exc_info=exc_info)
         if track is not None:
             track.rejected += 1
 
-    def _decode(self, track, payload, kind, what):
+    def _decode(self, track: RobotTrack, payload: bytes, kind: str, what: str) -> Any:
         """The decoded ``kind`` message of ``payload`` (``what`` of ``track``'s robot:
         state, truth, info) if it names that robot, or None (counted: ``decode``,
         ``out_of_range`` or ``wrong_id``)."""
@@ -188,17 +204,17 @@ class CoordinatorRuntime:
             return None
         return msg
 
-    def ingest(self, now_s):
+    def ingest(self, now_s: float) -> None:
         """Take the frames that have arrived by ``now_s`` without ticking (an
         event-driven driver calls this as frames arrive; :meth:`step` takes the rest)."""
         self._ingest(now_s)
 
-    def round_complete(self):
+    def round_complete(self) -> bool:
         """True once every robot that was ok at the last tick has sent a newer state
         (False before the first tick and while no robot is ok)."""
         return 0 < len(self._round_ids) <= len(self._fresh)
 
-    def round_quiet(self, late_s):
+    def round_quiet(self, late_s: float) -> bool:
         """True while the round (not empty) had no newer state by local time ``late_s``:
         none yet, or only ones that arrived after it (a stall that delayed every state:
         they come in a bunch, and a real-time driver waits for the bunch)."""
@@ -206,11 +222,12 @@ class CoordinatorRuntime:
             return False
         tracks = self.tracks
         for rid in self._fresh:
-            if tracks[rid].received_s <= late_s:
+            received_s = tracks[rid].received_s  # (a fresh robot has one)
+            if received_s is not None and received_s <= late_s:
                 return False
         return True
 
-    def round_stale(self):
+    def round_stale(self) -> dict[str, int] | None:
         """``{robot id: seq of its newest state}`` of the robots of the round that have
         not sent a newer state (a late tick is about to go without them); None if none."""
         stale = {}
@@ -219,7 +236,7 @@ class CoordinatorRuntime:
             stale[rid] = state.seq if state is not None else -1
         return stale or None
 
-    def reported_since(self, stale):
+    def reported_since(self, stale: Mapping[str, int]) -> bool:
         """True once every robot of ``stale`` (:meth:`round_stale`) has a newer state."""
         tracks = self.tracks
         for rid, seq in stale.items():
@@ -228,7 +245,7 @@ class CoordinatorRuntime:
                 return False
         return True
 
-    def _ingest(self, now_s):
+    def _ingest(self, now_s: float) -> None:
         for robot_id, channel, payload in self.link.receive(now_s):
             try:
                 self._take(robot_id, channel, payload, now_s)
@@ -239,7 +256,7 @@ class CoordinatorRuntime:
                     exc_info=True,
                 )
 
-    def _take(self, robot_id, channel, payload, now_s):
+    def _take(self, robot_id: object, channel: str, payload: bytes, now_s: float) -> None:
         """Handle one received frame: ``payload`` (bytes) on ``robot_id``'s ``channel``."""
         track = self.tracks.get(robot_id) if type(robot_id) is str else None
         if track is None:
@@ -254,7 +271,7 @@ class CoordinatorRuntime:
         else:
             self._reject("channel", "%r frame of %s" % (channel, robot_id), track)
 
-    def _take_state(self, track, payload, now_s):
+    def _take_state(self, track: RobotTrack, payload: bytes, now_s: float) -> None:
         robot_id = track.robot_id
         msg = self._decode(track, payload, "state", "state")
         if msg is None:
@@ -286,7 +303,7 @@ class CoordinatorRuntime:
             self._fresh.add(robot_id)
         self._ok_now = _NO_OK_FIGURES
 
-    def _take_truth(self, track, payload, now_s):
+    def _take_truth(self, track: RobotTrack, payload: bytes, now_s: float) -> None:
         """A ground-truth frame (a state whose pose is the truth): same checks as a
         state, its ``seq`` counted apart (the agent sends it with its state's ``seq``)."""
         msg = self._decode(track, payload, "state", "truth")
@@ -305,7 +322,7 @@ class CoordinatorRuntime:
         track.truth_seq = msg.seq
         track.truth = tuple(msg.pose)
 
-    def _take_info(self, track, payload):
+    def _take_info(self, track: RobotTrack, payload: bytes) -> None:
         msg = self._decode(track, payload, "info", "info")
         if msg is None:
             return
@@ -329,14 +346,14 @@ class CoordinatorRuntime:
         track.info = msg
         track.fault_text = fault_text
 
-    def _request_info(self, track, now_s):
+    def _request_info(self, track: RobotTrack, now_s: float) -> None:
         track.info_requested_s = now_s
         try:
             self.link.request_info(track.robot_id)
         except LinkError as exc:
             self._reject("send_failed", "info request to %s: %s" % (track.robot_id, exc))
 
-    def _discover(self, now_s):
+    def _discover(self, now_s: float) -> None:
         """Follow the liveliness tokens; ask new robots (and silent ones) for their info."""
         present = self.link.present_robots()
         for rid, track in self.tracks.items():
@@ -357,7 +374,7 @@ class CoordinatorRuntime:
             ):
                 self._request_info(track, now_s)
 
-    def robot_ok(self, track, now_s):
+    def robot_ok(self, track: RobotTrack, now_s: float) -> bool:
         """A robot is ok while its token is alive, its newest state is fresh and it does not
         report its command watchdog tripped after applying our commands (they no longer
         reach it: a one-way partition)."""
@@ -365,7 +382,7 @@ class CoordinatorRuntime:
             return False
         return not self._watchdog_counts(track)
 
-    def _ok(self, track, now_s):
+    def _ok(self, track: RobotTrack, now_s: float) -> bool:
         """:meth:`robot_ok`, from this tick's figures when ``now_s`` is the tick's."""
         at_s, ok = self._ok_now
         if at_s == now_s:
@@ -374,11 +391,16 @@ class CoordinatorRuntime:
                 return value
         return self.robot_ok(track, now_s)
 
-    def _watchdog_counts(self, track):
+    def _watchdog_counts(self, track: RobotTrack) -> bool:
         """The robot's watchdog flag says *our* commands stopped reaching it: it has applied
         one of this coordinator's commands before (so not at start-up, while the first
         command is on its way, and never under torque actuation, which sends none)."""
-        return FLAG_WATCHDOG in track.state.flags and track.state.cmd_seq > self._first_cmd_seq
+        state = track.state
+        return (
+            state is not None
+            and FLAG_WATCHDOG in state.flags
+            and state.cmd_seq > self._first_cmd_seq
+        )
 
     def _not_ok(self, now_s: float, ok: Sequence[bool]) -> list[NotOk]:
         """The facts about every robot that is not ok (``ok``: :meth:`robot_ok` of each
@@ -404,7 +426,7 @@ class CoordinatorRuntime:
         return facts
 
     # -- the tick ---------------------------------------------------------------
-    def step(self, now_s):
+    def step(self, now_s: float) -> Mode:
         """Run one coordinator tick at local time ``now_s`` (s).  Returns the mode."""
         dt = (
             self.config.control_period_s
@@ -450,6 +472,7 @@ class CoordinatorRuntime:
             measurement = self.measurement(now_s)
             sample = self.reference.evaluate(self.reference_time_s)
             if hold:  # hold the shape the cluster had when the robot went missing
+                assert self._hold_pose is not None  # (taken on entering degraded)
                 sample = (self._hold_pose, np.zeros_like(sample[1]), np.zeros_like(sample[2]))
             try:
                 command, self.memory, info = self.controller.step(
@@ -488,19 +511,21 @@ class CoordinatorRuntime:
         self.ticks += 1
         return self.mode
 
-    def hold_pose(self):
+    def hold_pose(self) -> np.ndarray:
         """The cluster pose (``n_pose`` values) of the newest reported robot poses: what
         ``hold`` keeps while a robot is missing (its last reported pose included)."""
         return np.asarray(self.cluster.forward(self.robot_vector()), dtype=float)[
             : len(self.names)
         ].copy()
 
-    def robot_vector(self):
+    def robot_vector(self) -> np.ndarray:
         """``r = [x1, y1, q1, x2, ...]`` from the newest odometry poses (cluster order)."""
         tracks = self.tracks
-        return np.array([tracks[rid].state.pose for rid in self.robot_ids], dtype=float).reshape(-1)
+        # (only called once every robot has reported: running, or holding in degraded)
+        poses = [tracks[rid].state.pose for rid in self.robot_ids]  # type: ignore[union-attr]
+        return np.array(poses, dtype=float).reshape(-1)
 
-    def measurement(self, now_s=None):
+    def measurement(self, now_s: float | None = None) -> Measurement:
         """The :class:`Measurement` the controller sees at ``now_s``: the newest odometry
         poses -- predicted forward (:meth:`RobotTrack.predicted_pose`) when
         ``delay_compensation`` is on, ``now_s`` is given and the robot is ok -- and the
@@ -514,12 +539,12 @@ class CoordinatorRuntime:
             if now_s is not None and not self._ok(track, now_s):
                 twists.append(stopped)
                 continue
-            twists.append(track.state.twist)
-            if compensate:
+            twists.append(track.state.twist)  # type: ignore[union-attr]
+            if compensate and now_s is not None:
                 r[3 * i : 3 * i + 3] = track.predicted_pose(now_s, self.config.control_period_s)
         return Measurement(r, np.array(twists, dtype=float).reshape(-1))
 
-    def _safe_twist(self, rid, v_mps, w_radps):
+    def _safe_twist(self, rid: str, v_mps: float, w_radps: float) -> list[float]:
         """``[v, w]`` the codec accepts: a non-finite command becomes a stop, one beyond
         the twist limits is clipped to them (both counted as ``bad_command``)."""
         v_mps, w_radps = float(v_mps), float(w_radps)
@@ -540,10 +565,12 @@ class CoordinatorRuntime:
             w_radps = max(-MAX_YAW_RATE_RADPS, min(MAX_YAW_RATE_RADPS, w_radps))
         return [v_mps, w_radps]
 
-    def _send_commands(self, command, now_s):
+    def _send_commands(self, command: np.ndarray, now_s: float) -> None:
         self.last_command = command
-        if self.torque_output:  # wheel torques go straight to the plants (lockstep only)
-            self.torque_sink(command, now_s)
+        sink = self.torque_sink  # (never None with torque output: see __init__)
+        if self.torque_output and sink is not None:
+            # wheel torques go straight to the plants (lockstep only)
+            sink(command, now_s)
             return
         ttl_s = float(self.config.cmd_ttl_s)
         tracks = self.tracks
@@ -609,7 +636,7 @@ class CoordinatorRuntime:
                 self._reject("encode_failed", "status: %s" % exc)
             return
 
-    def counters(self):
+    def counters(self) -> dict[str, Any]:
         """The rejection counters as a JSON-ready dict: ``rejected`` (reason -> count),
         ``robots`` (robot id -> ``{"rejected": n, "states": n}``), ``inbox_overflowed``
         (frames a zenoh link dropped because the loop lagged; 0 for other links)."""
@@ -622,7 +649,7 @@ class CoordinatorRuntime:
             "inbox_overflowed": int(getattr(self.link, "inbox_overflowed", 0) or 0),
         }
 
-    def stop_all(self, now_s):
+    def stop_all(self, now_s: float) -> None:
         """Command every robot to stop (used on shutdown)."""
         self.mode = Mode.STOPPED
         self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)
