@@ -5,10 +5,11 @@ liveliness tokens (with history, so robots already up are seen at once) and show
 robot:
 
 * ``age``: time since its newest state arrived here;
-* ``rate``: states received per second over the last ``WINDOW_S`` (2 s), or since the
-  robot was first seen if that is shorter;
-* ``loss``: from the ``seq`` gaps of the states received in that window:
-  ``lost = (max seq - min seq + 1) - distinct seqs`` and ``loss = lost / (max - min + 1)``
+* ``rate``, ``loss`` and ``lost``: :class:`protocol.seq_window.SeqWindow` over the states
+  received here in the last ``WINDOW_S`` (2 s) -- the one definition the coordinator's
+  status figures use too: distinct states per second (over the time since the robot was
+  first seen, if shorter), and from the ``seq`` gaps of that window
+  ``lost = (max seq - min seq + 1) - distinct seqs``, ``loss = lost / (max - min + 1)``
   (duplicates and reordering do not count; a seq far below the newest is an agent
   restart and starts the window afresh; no state in the window: unknown);
 * ``flags`` of its newest state (``watchdog``, ``saturated``, ``fault``, ...);
@@ -19,7 +20,10 @@ robot:
 
 and the cluster's mode and errors from the newest status.  When the coordinator's status
 carries its own per-robot figures (``age_s``, ``rate_hz``, ``loss``, ``lost``, ``present``,
-``fault``, ``ok``) they are shown next to ours, which are preferred.
+``fault``, ``ok``) they are shown next to ours, which are preferred.  Its ``rate_hz`` and
+``loss`` have the same meaning as ours (measured where the coordinator receives, over the
+states it accepted); its ``lost`` is cumulative since the robot started (ours: in the
+window), so the table shows it as ``lost_total``.
 
 Zenoh callbacks only append ``(what, receive time, key, payload)`` to a bounded deque;
 decoding, bookkeeping and every zenoh call (the info queries) happen in the watch loop.
@@ -37,19 +41,14 @@ from protocol import codec, keys
 from protocol.errors import DecodeError, LinkError
 from protocol.faults import FLAG_FAULT
 from protocol.rejects import RejectCounter
+from protocol.seq_window import WINDOW_S, SeqWindow
 
 log = logging.getLogger(__name__)
 
-#: window of the rate and loss figures, s
-WINDOW_S = 2.0
 #: re-query a robot's info (its fault) at least this often, s
 FAULT_REQUERY_S = 3.0
 #: states older than this count as stopped (re-query the robot's fault), s
 STALE_S = 0.5
-#: a seq this far below the newest one in the window means the agent restarted
-RESTART_SEQ_GAP = 50
-#: shortest span a rate is computed over, s (a rate from 2 samples 1 ms apart is noise)
-MIN_RATE_SPAN_S = 0.2
 #: default refresh period of the table, s
 DEFAULT_INTERVAL_S = 0.25
 #: how long ``--once`` collects before it prints, s
@@ -62,15 +61,17 @@ FEED_FRAMES = 8192
 COORDINATOR_KEYS = ("age_s", "rate_hz", "loss", "lost", "present", "fault", "ok")
 #: those of them the table shows
 COORDINATOR_TABLE_KEYS = ("age_s", "rate_hz", "loss", "lost", "ok")
+#: how the table labels them where the watch's own column of that name means another thing
+#: (the status's ``lost`` is cumulative, the watch's is over its window)
+COORDINATOR_TABLE_LABELS = {"lost": "lost_total"}
 
 
 class RobotTrack:
     """What the watch knows about one robot (mutable; owned by :class:`WatchModel`)."""
 
-    def __init__(self, robot_id):
+    def __init__(self, robot_id, window_s=WINDOW_S):
         self.robot_id = robot_id
-        self.samples = collections.deque()  # (receive time s, seq), oldest first
-        self.first_s = None  # first state since (re)start, s
+        self.window = SeqWindow(window_s)  # the states received in the last window_s
         self.last_s = None  # newest state's receive time, s
         self.last_state = None
         self.received = 0
@@ -115,33 +116,21 @@ class WatchModel:
         """The :class:`RobotTrack` of ``robot_id`` (created on first use)."""
         track = self.robots.get(robot_id)
         if track is None:
-            track = self.robots[robot_id] = RobotTrack(robot_id)
+            track = self.robots[robot_id] = RobotTrack(robot_id, self.window_s)
         return track
-
-    def _trim(self, track, now_s):
-        samples = track.samples
-        horizon = now_s - self.window_s
-        while samples and samples[0][0] <= horizon:
-            samples.popleft()
 
     def on_state(self, state, recv_s):
         """A decoded :class:`~protocol.messages.State` arrived at ``recv_s``."""
         track = self.track(state.id)
-        self._trim(track, recv_s)
-        newest = max(s for _, s in track.samples) if track.samples else None
-        if newest is not None and state.seq + RESTART_SEQ_GAP < newest:
+        newest = track.window.add(recv_s, state.seq)
+        if newest is not None:
             log.info(
                 "robot %s restarted (state seq %d after %d): rate and loss start afresh",
                 state.id,
                 state.seq,
                 newest,
             )
-            track.samples.clear()
-            track.first_s = None
             track.restarts += 1
-        if track.first_s is None:
-            track.first_s = recv_s
-        track.samples.append((recv_s, state.seq))
         if track.last_s is None or recv_s >= track.last_s:
             track.last_s = recv_s
             track.last_state = state
@@ -191,24 +180,18 @@ class WatchModel:
     def robot_figures(self, robot_id, now_s):
         """``{"age_s", "rate_hz", "loss", "lost", "received", ...}`` of one robot at ``now_s``.
 
-        ``age_s`` None: no state yet; ``rate_hz`` None: observed for less than
-        ``MIN_RATE_SPAN_S``; ``loss``/``lost`` None: no state in the window.
+        ``rate_hz``, ``loss`` and ``lost`` (in the window) as
+        :class:`~protocol.seq_window.SeqWindow` defines them.  ``age_s`` None: no state
+        yet; ``rate_hz`` None: observed for less than 0.2 s
+        (:data:`~protocol.seq_window.MIN_RATE_SPAN_S`); ``loss``/``lost`` None: no state in
+        the window.
         """
         track = self.robots[robot_id]
-        self._trim(track, now_s)
-        samples = track.samples
+        window = track.window
         age = None if track.last_s is None else max(0.0, now_s - track.last_s)
-        rate = None
-        if track.first_s is not None:
-            span = min(self.window_s, now_s - track.first_s)
-            if span >= MIN_RATE_SPAN_S:
-                rate = len(samples) / span
-        loss = lost = None
-        if samples:
-            seqs = set(s for _, s in samples)
-            expected = max(seqs) - min(seqs) + 1
-            lost = expected - len(seqs)
-            loss = lost / float(expected)
+        rate = window.rate_hz(now_s)
+        loss = window.loss(now_s)
+        lost = window.lost(now_s)
         state = track.last_state
         entry = {}
         if self.status is not None:
@@ -282,6 +265,8 @@ def _fmt_fault(fault):
 
 
 def _fmt_number(value):
+    if value is None:
+        return "-"
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return str(value)
     return "%.3g" % value
@@ -297,12 +282,21 @@ def render_table(snap):
     lines = [head]
     if errors:
         lines.append(errors)
+    window = "%g s" % WINDOW_S
     lines.append(
-        "%-10s %-7s %8s %9s %-12s %-20s %s"
-        % ("robot", "present", "age", "rate", "loss", "flags", "fault")
+        "%-10s %-7s %8s %9s %-14s %-20s %s"
+        % (
+            "robot",
+            "present",
+            "age",
+            "rate " + window,
+            "loss %s (lost)" % window,
+            "flags",
+            "fault",
+        )
     )
     for rid, r in snap["robots"].items():
-        line = "%-10s %-7s %8s %9s %-12s %-20s %s" % (
+        line = "%-10s %-7s %8s %9s %-14s %-20s %s" % (
             rid,
             _fmt_present(r["present"]),
             _fmt_age(r["age_s"]),
@@ -314,7 +308,9 @@ def render_table(snap):
         coord = r["coordinator"]
         if coord:  # its numbers; its present/fault views are in the JSON
             shown = [
-                "%s=%s" % (k, _fmt_number(coord[k])) for k in COORDINATOR_TABLE_KEYS if k in coord
+                "%s=%s" % (COORDINATOR_TABLE_LABELS.get(k, k), _fmt_number(coord[k]))
+                for k in COORDINATOR_TABLE_KEYS
+                if k in coord
             ]
             if shown:
                 line += "   [coordinator: %s]" % " ".join(shown)
@@ -513,12 +509,15 @@ def add_parser(sub, formatter, common_net):
         formatter_class=formatter,
         help="live table: per robot state age, rate, loss, flags, presence, fault",
         description="Watch a running cluster: per robot the age of its newest state, its "
-        "state rate and loss (from seq gaps, over the last %g s, measured by "
-        "this process), its flags (watchdog, saturated, fault), its liveliness "
-        "and the fault its info reports; the cluster mode and errors from the "
-        "coordinator's status, with the coordinator's own per-robot figures "
-        "when it publishes them.  On a terminal the table is redrawn in place; "
-        "otherwise one table is printed per refresh." % WINDOW_S,
+        "state rate and loss (distinct states per second and the fraction missing "
+        "from the seq gaps, over the last %g s, measured by this process), its "
+        "flags (watchdog, saturated, fault), its liveliness and the fault its "
+        "info reports; the cluster mode and errors from the coordinator's "
+        "status, with the coordinator's own per-robot figures when it publishes "
+        "them (rate and loss defined the same way, measured where the "
+        "coordinator receives; its lost_total counts since the robot started).  "
+        "On a terminal the table is redrawn in place; otherwise one table is "
+        "printed per refresh." % WINDOW_S,
     )
     common_net(p, identity="watch")
     p.add_argument(

@@ -74,9 +74,10 @@ def status_robots(
     size), ``listed`` (entries in this status), ``ok``, ``not_ok``, ``present``,
     ``watchdog`` (robots reporting the watchdog flag), ``fault`` (robots with an
     active fault), ``states``, ``lost``, ``rejected`` (totals), ``age_max_s`` (the
-    stalest state, s; 1e9 when a robot never reported), ``rate_hz_min``,
-    ``loss_max``, ``rtt_s_median`` (the median robot's round trip, nil if none) and
-    ``not_ok_ids`` (the first :data:`SUMMARY_IDS` robots that are not ok)."""
+    stalest state, s; 1e9 when a robot never reported), ``rate_hz_min`` and ``loss_max``
+    (over the robots whose figure is known, nil if none), ``rtt_s_median`` (the median
+    robot's round trip, nil if none) and ``not_ok_ids`` (the first :data:`SUMMARY_IDS`
+    robots that are not ok)."""
     if len(tracks) <= limit:
         return dict((rid, robot_entry(t, now_s, ok(t))) for rid, t in tracks.items())
     bad: list[str] = []
@@ -88,8 +89,8 @@ def status_robots(
     robots = dict((rid, robot_entry(tracks[rid], now_s, rid not in bad_set)) for rid in listed)
     present = watchdog = faulty = states = lost = rejected = 0
     age_max = 0.0
-    rate_min = math.inf
-    loss_max = 0.0
+    rate_min: float | None = None
+    loss_max: float | None = None
     rtts: list[float] = []
     for rid in robot_ids:
         track = tracks[rid]
@@ -99,8 +100,12 @@ def status_robots(
         lost += track.lost
         rejected += track.rejected
         age_max = max(age_max, min(track.age_s(now_s), 1e9))
-        rate_min = min(rate_min, track.rate_hz(now_s))
-        loss_max = max(loss_max, track.loss(now_s))
+        rate_hz = track.rate_hz(now_s)
+        if rate_hz is not None and (rate_min is None or rate_hz < rate_min):
+            rate_min = rate_hz
+        loss = track.loss(now_s)
+        if loss is not None and (loss_max is None or loss > loss_max):
+            loss_max = loss
         if track.state is not None and FLAG_WATCHDOG in track.state.flags:
             watchdog += 1
         rtt_s = track.rtt_s

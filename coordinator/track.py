@@ -1,20 +1,20 @@
 """What the coordinator knows about one robot: :class:`RobotTrack`.
 
-Its newest state and when it arrived, the windowed state rate and loss, the cumulative
-count of states lost in ``seq`` gaps, the command round trip (command sent -> the first
+Its newest state and when it arrived, the windowed state rate and loss
+(:class:`protocol.seq_window.SeqWindow`, the definition ``cluster watch`` uses too), the
+cumulative count of states lost in ``seq`` gaps, the command round trip (command sent -> the first
 state that echoes its ``seq`` as applied) and the delay-compensated pose.  All times are
 on the coordinator's clock and passed in (s); nothing here reads a clock or does I/O.
 """
 
 from __future__ import annotations
 
-import array
-import bisect
 import collections
 import math
 
 from protocol.mathutil import integrate_arc
 from protocol.messages import Info, State
+from protocol.seq_window import SeqWindow
 
 #: window of the per-robot state rate and loss figures, s
 RATE_WINDOW_S = 2.0
@@ -42,8 +42,7 @@ class RobotTrack:
         "info",
         "info_requested_s",
         "lost",
-        "_window_s",
-        "_window_seq",
+        "window",
         "_rtt_samples",
         "_sent",
         "_echoed_cmd_seq",
@@ -67,11 +66,10 @@ class RobotTrack:
         self.lost = 0  # states missing from seq gaps, cumulative
         self.fault_text = ""  # the robot's active fault (from its info), "" none
         self.rejoined_until_s = -math.inf  # token came back: till then a seq may restart
-        # receive times and seqs of the states of the last RATE_WINDOW_S, oldest first
-        # (arrays and a plain dict of numbers: nothing a garbage collection has to walk,
-        # which at 1000 robots was ~11 ms of every full collection)
-        self._window_s = array.array("d")
-        self._window_seq = array.array("q")
+        # the accepted states of the last RATE_WINDOW_S (arrays, and below a plain dict of
+        # numbers: nothing a garbage collection has to walk, which at 1000 robots was
+        # ~11 ms of every full collection)
+        self.window = SeqWindow(RATE_WINDOW_S)
         self._rtt_samples: collections.deque[float] = collections.deque(maxlen=RTT_SAMPLES)
         self._sent: dict[int, float] = {}  # cmd seq -> send time, oldest first
         self._echoed_cmd_seq: int | None = None
@@ -87,9 +85,7 @@ class RobotTrack:
         self.state = msg
         self.received_s = now_s
         self.states += 1
-        self._window_s.append(now_s)
-        self._window_seq.append(msg.seq)
-        self._trim(now_s)
+        self.window.add(now_s, msg.seq)
         if msg.cmd_seq != self._echoed_cmd_seq:
             self._echoed_cmd_seq = msg.cmd_seq
             sent_s = self._sent.get(msg.cmd_seq)
@@ -101,7 +97,7 @@ class RobotTrack:
         self.state = None
         self.received_s = None
         self.truth_seq = None
-        del self._window_s[:], self._window_seq[:]
+        self.window.reset()
         self._echoed_cmd_seq = None
         self.rejoined_until_s = -math.inf
 
@@ -112,27 +108,15 @@ class RobotTrack:
         if len(sent) > SENT_MEMORY:
             del sent[next(iter(sent))]
 
-    def _trim(self, now_s: float) -> None:
-        times = self._window_s
-        if times and times[0] < now_s - RATE_WINDOW_S:
-            old = bisect.bisect_left(times, now_s - RATE_WINDOW_S)
-            del times[:old], self._window_seq[:old]
+    def rate_hz(self, now_s: float) -> float | None:
+        """States received per second over the last ``RATE_WINDOW_S`` (or since the first,
+        if shorter; None for the first 0.2 s): :meth:`SeqWindow.rate_hz`."""
+        return self.window.rate_hz(now_s)
 
-    def rate_hz(self, now_s: float) -> float:
-        """States received per second over the last ``RATE_WINDOW_S``."""
-        self._trim(now_s)
-        if not self._window_s:
-            return 0.0
-        return len(self._window_s) / RATE_WINDOW_S
-
-    def loss(self, now_s: float) -> float:
-        """Fraction of the states sent in the last ``RATE_WINDOW_S`` that did not arrive
-        (from ``seq`` gaps; 1.0 when a robot that reported before has gone silent)."""
-        self._trim(now_s)
-        seqs = self._window_seq
-        if not seqs:
-            return 0.0 if self.state is None else 1.0
-        return 1.0 - len(seqs) / float(seqs[-1] - seqs[0] + 1)
+    def loss(self, now_s: float) -> float | None:
+        """Fraction of the states sent in the last ``RATE_WINDOW_S`` that did not arrive,
+        from ``seq`` gaps (None when none arrived in it): :meth:`SeqWindow.loss`."""
+        return self.window.loss(now_s)
 
     @property
     def rtt_s(self) -> float | None:

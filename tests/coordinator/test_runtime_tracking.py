@@ -29,19 +29,24 @@ def state(seq, cmd_seq=-1, pose=(0.0, 0.0, 0.0), twist=(0.0, 0.0), flags=()):
 
 # ---------------------------------------------------------------- RobotTrack arithmetic
 def test_rate_and_loss_from_seq_gaps_over_the_window():
+    """The status's rate and loss are the SeqWindow's (protocol/seq_window.py), ``lost``
+    is cumulative."""
     track = RobotTrack("r1")
-    assert track.rate_hz(0.0) == 0.0 and track.loss(0.0) == 0.0  # nothing heard yet
+    assert track.rate_hz(0.0) is None and track.loss(0.0) is None  # nothing heard yet
     # 40 Hz for 2 s, every 4th state lost: seq 0..79, 60 received
     received = [seq for seq in range(80) if seq % 4 != 3]
     for seq in received:
         track.accept(state(seq), seq * 0.025)
     now = 79 * 0.025
-    # window [now - 2 s, now] holds seqs 0..79 minus the lost: 60 of 80 sent
-    assert track.rate_hz(now) == pytest.approx(60 / 2.0)  # 30 Hz
+    # window (now - 2 s, now] holds every state so far, heard for 1.975 s: 60 of 0..78
+    assert track.rate_hz(now) == pytest.approx(60 / 1.975)  # 30.4 Hz
     assert track.loss(now) == pytest.approx(1.0 - 60 / 79.0)  # 0..78 sent, 60 received
     assert track.lost == 19  # one gap of 1 after every third state: seqs 3, 7, ..., 75
-    # silence: the window empties and a robot that reported before shows total loss
-    assert track.rate_hz(now + 2.1) == 0.0 and track.loss(now + 2.1) == 1.0
+    # silence: the window empties, nothing arrives (0 Hz) and the loss is unknown
+    assert track.rate_hz(now + 2.1) == 0.0 and track.loss(now + 2.1) is None
+    assert track.lost == 19  # (cumulative: the silence is counted once states resume)
+    track.accept(state(200), now + 2.2)
+    assert track.lost == 19 + 200 - 78 - 1 and track.loss(now + 2.2) == 0.0
 
 
 def test_a_track_keeps_no_containers_a_garbage_collection_walks():
@@ -58,11 +63,13 @@ def test_a_track_keeps_no_containers_a_garbage_collection_walks():
     assert len(track._sent) == 128  # SENT_MEMORY, the newest
     assert min(track._sent) == 200 - 128
     assert not gc.is_tracked(track._sent)
-    for numbers in (track._window_s, track._window_seq):
+    window = track.window
+    for numbers in (window._times, window._seqs):
         assert all(isinstance(ref, type) for ref in gc.get_referents(numbers))
-    kept = len(track._window_s)
-    assert kept == len(track._window_seq) and 80 <= kept <= 81  # 2 s at 40 Hz
-    assert list(track._window_seq) == list(range(200 - kept, 200))
+    assert not hasattr(window, "__dict__")  # (slots: no dict to track either)
+    kept = len(window._times)
+    assert kept == len(window._seqs) and 79 <= kept <= 80  # 2 s at 40 Hz
+    assert list(window._seqs) == list(range(200 - kept, 200))
     assert track.rate_hz(199 * 0.025 + 0.01) == pytest.approx(kept / 2.0)
     assert track.loss(199 * 0.025 + 0.01) == 0.0
 

@@ -1,0 +1,154 @@
+"""Windowed receive rate and loss of one sender's frames, from their ``seq`` gaps.
+
+:class:`SeqWindow` is the one definition of the ``rate_hz``, ``loss`` and (windowed)
+``lost`` figures of a robot's states: the coordinator's status
+(:class:`coordinator.track.RobotTrack`) and ``cluster watch``
+(:mod:`clusterspace.watch`) both compute them with it, so the two columns the watch shows
+side by side mean the same thing (they differ only by where the states were received, and
+the coordinator counts only the states it accepted: a late one whose ``seq`` does not
+advance is rejected there, so it is lost for the coordinator and not for the watch).
+
+The meaning, at local time ``now_s`` (s), over the window ``(now_s - window_s, now_s]``:
+
+* ``rate_hz``: distinct states (``seq`` values) received in the window per second of the
+  window's span, the span being ``window_s`` or, if shorter, the time since the first state
+  after the window started (created or restarted); None (unknown) while that span is
+  shorter than ``min_span_s`` (a rate from two states 1 ms apart is noise), so also before
+  the first state;
+* ``lost``: ``(max seq - min seq + 1) - distinct seqs`` of the states received in the
+  window, and ``loss = lost / (max seq - min seq + 1)``; duplicates and reordering are not
+  loss; None (unknown) when no state was received in the window.  States lost during a
+  silence count once states resume (the gap is then inside the window);
+* a ``seq`` more than ``restart_gap`` below the newest one in the window is a restarted
+  sender (its numbering starts again): the window starts afresh with it
+  (:meth:`SeqWindow.add` says so); :meth:`SeqWindow.reset` does the same on the caller's
+  own evidence (the coordinator: a robot's token came back and its ``seq`` went back).
+
+Receive times must not go backwards; one that does is taken as the newest time so far.
+Pure: time is an argument.  The window is kept in two :mod:`array` arrays (no container the
+garbage collector has to walk: at 1000 robots the coordinator's windows were ~11 ms of
+every full collection when they were deques of tuples).
+"""
+
+from __future__ import annotations
+
+import array
+import bisect
+
+#: default window of the figures, s
+WINDOW_S = 2.0
+#: default shortest span a rate is computed over, s
+MIN_RATE_SPAN_S = 0.2
+#: default: a seq this far below the newest one in the window is a restarted sender
+RESTART_SEQ_GAP = 50
+
+
+class SeqWindow:
+    """The ``(receive time, seq)`` of one sender's frames of the last ``window_s`` (s),
+    and their rate and loss (see the module docstring for the exact meaning)."""
+
+    __slots__ = (
+        "window_s",
+        "min_span_s",
+        "restart_gap",
+        "start_s",
+        "_times",
+        "_seqs",
+        "_increasing",
+    )
+
+    def __init__(
+        self,
+        window_s: float = WINDOW_S,
+        min_span_s: float = MIN_RATE_SPAN_S,
+        restart_gap: int = RESTART_SEQ_GAP,
+    ) -> None:
+        self.window_s = float(window_s)
+        self.min_span_s = float(min_span_s)
+        self.restart_gap = int(restart_gap)
+        #: receive time of the first frame since the window started (s), None before it
+        self.start_s: float | None = None
+        self._times = array.array("d")  # receive times, oldest first
+        self._seqs = array.array("q")  # their seqs
+        self._increasing = True  # every seq above the one before it (the usual case)
+
+    def reset(self) -> None:
+        """Start afresh: forget every frame (a restarted sender); the next :meth:`add`
+        starts the span of the rate."""
+        del self._times[:], self._seqs[:]
+        self._increasing = True
+        self.start_s = None
+
+    def add(self, now_s: float, seq: int) -> int | None:
+        """Record a frame ``seq`` received at ``now_s`` (s).  Returns the newest seq of the
+        window it discarded if ``seq`` is more than ``restart_gap`` below it (a restarted
+        sender: the window starts afresh with this frame), else None."""
+        restarted = None
+        self._trim(now_s)
+        times, seqs = self._times, self._seqs
+        if seqs:
+            newest = seqs[-1] if self._increasing else max(seqs)
+            if seq + self.restart_gap < newest:
+                restarted = newest
+                self.reset()
+            else:
+                now_s = max(now_s, times[-1])
+                if seq <= seqs[-1]:
+                    self._increasing = False
+        if self.start_s is None:
+            self.start_s = now_s
+        times.append(now_s)
+        seqs.append(seq)
+        return restarted
+
+    def _trim(self, now_s: float) -> None:
+        """Drop the frames received at or before ``now_s - window_s``."""
+        times = self._times
+        horizon = now_s - self.window_s
+        if times and times[0] <= horizon:
+            old = bisect.bisect_right(times, horizon)
+            del times[:old], self._seqs[:old]
+            if not times:
+                self._increasing = True
+
+    def _figures(self, now_s: float) -> tuple[int, int]:
+        """``(distinct seqs, max seq - min seq + 1)`` in the window at ``now_s``."""
+        self._trim(now_s)
+        seqs = self._seqs
+        if not seqs:
+            return 0, 0
+        if self._increasing:
+            return len(seqs), seqs[-1] - seqs[0] + 1
+        distinct = len(set(seqs))
+        low, high = min(seqs), max(seqs)
+        if distinct == len(seqs) and all(a < b for a, b in zip(seqs, seqs[1:])):
+            self._increasing = True  # the disorder has left the window
+        return distinct, high - low + 1
+
+    def received(self, now_s: float) -> int:
+        """Distinct seqs received in the window at ``now_s``."""
+        return self._figures(now_s)[0]
+
+    def rate_hz(self, now_s: float) -> float | None:
+        """Distinct states received per second over the window at ``now_s`` (or since the
+        window started, if that is shorter); None while that span is below
+        ``min_span_s``."""
+        self._trim(now_s)
+        if self.start_s is None:
+            return None
+        span_s = min(self.window_s, now_s - self.start_s)
+        if span_s < self.min_span_s:
+            return None
+        return self._figures(now_s)[0] / span_s
+
+    def lost(self, now_s: float) -> int | None:
+        """Seqs missing in the window at ``now_s`` (between its lowest and highest seq);
+        None when the window holds no frame."""
+        distinct, expected = self._figures(now_s)
+        return expected - distinct if expected else None
+
+    def loss(self, now_s: float) -> float | None:
+        """Fraction (0..1) of the seqs between the window's lowest and highest that did not
+        arrive, at ``now_s``; None when the window holds no frame."""
+        distinct, expected = self._figures(now_s)
+        return (expected - distinct) / float(expected) if expected else None
