@@ -1,7 +1,7 @@
 """Zenoh implementations of the link seam (host side only: zenoh has no EV3 build).
 
 Every session is a zenoh *client* with static ``connect/endpoints`` and multicast
-scouting off; the router is the only peer it needs.  QoS, as in design §4:
+scouting off; the router is the only peer it needs.  QoS, as in docs/architecture.md §7:
 
 * ``state``/``truth``: best effort, congestion DROP, express, REAL_TIME priority —
   newest wins, old samples are worthless;

@@ -1,4 +1,4 @@
-"""The dependency direction of design §2, enforced by walking imports with ``ast``.
+"""The dependency direction of docs/architecture.md §3, enforced by walking imports with ``ast``.
 
 protocol  <-  agents          (agents and coordinator never import each other)
 protocol  <-  coordinator

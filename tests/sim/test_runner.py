@@ -13,7 +13,7 @@ from sim.scenario import parse_scenario
 
 HALF_PI = math.pi / 2
 
-#: the thesis's line experiment with two robots (design §6, "Numbers from the source")
+#: the thesis's line experiment, two robots (docs/architecture.md §16, "Numbers from the source")
 LINE = {
     "name": "line",
     "duration_s": 12.0,
