@@ -747,7 +747,7 @@ def _cmd_keys(args, stop):
 
 
 def _cmd_report(args, stop):
-    from sim.thesis import write_report
+    from sim.reports.thesis import write_report
 
     summary = write_report(
         args.scenarios,

@@ -4,7 +4,7 @@ import pathlib
 
 import numpy as np
 
-from sim import thesis
+from sim.reports import thesis
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SCENARIOS = str(ROOT / "scenarios" / "thesis")
