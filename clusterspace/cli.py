@@ -341,6 +341,7 @@ def build_parser():
         default="r1,r2",
         help="robot ids (default: r1,r2); start poses as in cluster up",
     )
+    importlib.import_module("clusterspace.simgrid").add_parser(sim_sub, _formatter)
 
     p = sub.add_parser(
         "gateway",
@@ -934,6 +935,8 @@ def _format_metrics(m):
 
 
 def _cmd_sim(args, stop):
+    if args.sim_command == "grid":
+        return importlib.import_module("clusterspace.simgrid").run(args, stop)
     if args.sim_command == "ev3fs":
         from clusterspace.up import default_poses
         from sim.ev3fs import run_ev3fs
