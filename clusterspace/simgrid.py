@@ -3,7 +3,7 @@
 Runs every ``(controller, loss, delay)`` cell (:func:`sim.sweep.run_sweep`), prints one
 line per cell, and on request writes the sweep as JSON (``--json``), its figures
 (``--figures``, :func:`sim.sweep.write_figures`) and the section "Lockstep sweep: loss and
-delay" of a Markdown document (``--doc``, :func:`sim.sweep.write_doc_section`);
+delay" of a Markdown document (``--doc``, :func:`sim.reports.resilience.write_doc_section`);
 ``--from-json`` re-renders figures and document from a stored sweep without running.
 
 The command line stored in the JSON (and shown in the document) is rebuilt from the
@@ -214,6 +214,7 @@ def run(args, stop):
     polled: the grid runs to its end (Ctrl-C interrupts the worker pool).
     """
     from sim import sweep
+    from sim.reports import resilience
 
     if args.from_json:
         try:
@@ -223,7 +224,7 @@ def run(args, stop):
             raise ConfigError("--from-json: cannot read %s: %s" % (args.from_json, exc)) from exc
         figures = sweep.write_figures(data, args.figures) if args.figures else []
         if args.doc:
-            sweep.write_doc_section(
+            resilience.write_doc_section(
                 data, args.doc, figures, data.get("command", PROG), args.from_json
             )
         return 0
@@ -259,6 +260,6 @@ def run(args, stop):
             fh.write("\n")
     figures = sweep.write_figures(data, args.figures) if args.figures else []
     if args.doc:
-        sweep.write_doc_section(data, args.doc, figures, command, args.json)
+        resilience.write_doc_section(data, args.doc, figures, command, args.json)
     sys.stdout.flush()
     return 0

@@ -48,8 +48,8 @@ Cells run in a ``multiprocessing`` pool (spawn start method, ``workers`` process
 default 2); the result does not depend on the number of workers.
 
 CLI: ``cluster sim grid --help`` (:mod:`clusterspace.simgrid`: writes the JSON, the figures
-of :func:`write_figures` and the section "Lockstep sweep: loss and delay" of
-``docs/resilience.md``).
+of :func:`write_figures` and, with :mod:`sim.reports.resilience`, the section "Lockstep
+sweep: loss and delay" of ``docs/resilience.md``).
 """
 
 from __future__ import annotations
@@ -83,7 +83,13 @@ __all__ = [
     "cell_seed",
     "formation_errors",
     "run_sweep",
-    "write_doc_section",
+    "cells_of",
+    "error_grid",
+    "find_cell",
+    "format_number",
+    "machine_description",
+    "sweep_heatmap_name",
+    "variants",
     "write_figures",
 ]
 
@@ -454,7 +460,7 @@ def run_sweep(
         "config": config,
         "code": code,
         "date_utc": started,
-        "machine": _machine(),
+        "machine": machine_description(),
         "cells": cells,
         "wall_time_s": round(time.perf_counter() - wall_start, 2),
     }
@@ -502,14 +508,16 @@ _PANELS = (
 )
 
 
-def _variants(sweep: Mapping[str, Any]) -> list[tuple[str, bool | None]]:
+def variants(sweep: Mapping[str, Any]) -> list[tuple[str, bool | None]]:
     """``(label, delay_compensation)`` of each sub-grid: two when compared, else one."""
     if sweep["config"].get("compare_delay_compensation"):
         return [("compensation off", False), ("compensation on", True)]
     return [("", None)]
 
 
-def _cells_of(sweep: Mapping[str, Any], kind: str, comp: bool | None) -> list[dict]:
+def cells_of(sweep: Mapping[str, Any], kind: str, comp: bool | None) -> list[dict]:
+    """The cells of controller ``kind`` (and, unless ``comp`` is None, of that delay
+    compensation setting) of ``sweep`` (:func:`run_sweep`), in grid order."""
     return [
         c
         for c in sweep["cells"]
@@ -517,29 +525,35 @@ def _cells_of(sweep: Mapping[str, Any], kind: str, comp: bool | None) -> list[di
     ]
 
 
-def _find(
+def find_cell(
     sweep: Mapping[str, Any], kind: str, comp: bool | None, loss: float, delay_s: float
 ) -> dict:
+    """The one cell ``(kind, comp, loss, delay_s)`` of ``sweep`` (ValueError if not one)."""
     (cell,) = [
-        c for c in _cells_of(sweep, kind, comp) if c["loss"] == loss and c["delay_s"] == delay_s
+        c for c in cells_of(sweep, kind, comp) if c["loss"] == loss and c["delay_s"] == delay_s
     ]
     return cell
 
 
-def _grid(
+def error_grid(
     sweep: Mapping[str, Any], kind: str, error: str, stat: str, comp: bool | None = None
 ) -> np.ndarray:
-    """(n_loss, n_delay) array of one statistic of one controller (NaN where None)."""
+    """(n_loss, n_delay) array of the statistic ``stat`` (``"rms"`` or ``"final"``) of the
+    error ``error`` (``"centre"``, ``"heading"`` or ``"shape"``; m or rad) of controller
+    ``kind`` (compensation ``comp``), rows in the order of ``config["loss"]``, columns of
+    ``config["delay_s"]``; NaN where the cell has None."""
     cfg = sweep["config"]
     out = np.full((len(cfg["loss"]), len(cfg["delay_s"])), np.nan)
-    for cell in _cells_of(sweep, kind, comp):
+    for cell in cells_of(sweep, kind, comp):
         i, j = cfg["loss"].index(cell["loss"]), cfg["delay_s"].index(cell["delay_s"])
         value = cell[stat][error]
         out[i, j] = np.nan if value is None else value
     return out
 
 
-def _fmt_number(value: float) -> str:
+def format_number(value: float) -> str:
+    """``value`` with 3 significant digits at most (``"n/a"`` when not finite), as in the
+    heatmaps' cells and the document's tables."""
     if not math.isfinite(value):
         return "n/a"
     if value >= 100:
@@ -549,7 +563,9 @@ def _fmt_number(value: float) -> str:
     return "%.2f" % value
 
 
-def _heatmap_name(kind: str, comp: bool | None) -> str:
+def sweep_heatmap_name(kind: str, comp: bool | None) -> str:
+    """File name of controller ``kind``'s heatmap (``comp``: its delay compensation, None
+    when the sweep did not compare it)."""
     if comp is None:
         return "heatmap-%s.png" % kind
     return "heatmap-%s-comp-%s.png" % (kind, "on" if comp else "off")
@@ -574,7 +590,7 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
     os.makedirs(out_dir, exist_ok=True)
     cfg = sweep["config"]
     kinds = cfg["controllers"]
-    variants = _variants(sweep)
+    subgrids = variants(sweep)
     loss_pct = [round(100 * v, 3) for v in cfg["loss"]]
     delay_ms = [round(1000 * v, 3) for v in cfg["delay_s"]]
     paths = []
@@ -583,9 +599,9 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
     for error, stat, _title, factor, _unit in _PANELS:
         values = np.concatenate(
             [
-                _grid(sweep, k, error, stat, comp).ravel() * factor
+                error_grid(sweep, k, error, stat, comp).ravel() * factor
                 for k in kinds
-                for _, comp in variants
+                for _, comp in subgrids
             ]
         )
         values = values[np.isfinite(values) & (values > 0)]
@@ -594,10 +610,10 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
         norms[(error, stat)] = LogNorm(vmin=lo, vmax=max(hi, lo * 10))
 
     for kind in kinds:
-        for label, comp in variants:
+        for label, comp in subgrids:
             fig, axes = plt.subplots(3, 2, figsize=(10, 11.5))
             for ax, (error, stat, title, factor, unit) in zip(axes.ravel(), _PANELS):
-                grid = _grid(sweep, kind, error, stat, comp) * factor
+                grid = error_grid(sweep, kind, error, stat, comp) * factor
                 norm = norms[(error, stat)]
                 shown = np.where(np.isfinite(grid), np.maximum(grid, norm.vmin), np.nan)
                 image = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis", norm=norm)
@@ -608,7 +624,7 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
                         ax.text(
                             j,
                             i,
-                            _fmt_number(value),
+                            format_number(value),
                             ha="center",
                             va="center",
                             fontsize=8,
@@ -633,7 +649,7 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
                 fontsize=10,
             )
             fig.tight_layout()
-            path = os.path.join(out_dir, _heatmap_name(kind, comp))
+            path = os.path.join(out_dir, sweep_heatmap_name(kind, comp))
             fig.savefig(path, dpi=90)
             plt.close(fig)
             paths.append(path)
@@ -652,8 +668,8 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
         for col, p in enumerate(loss_pct):
             ax = axes[row, col]
             for k, kind in enumerate(kinds):
-                for _label, comp in variants:
-                    grid = _grid(sweep, kind, error, "rms", comp) * 1e3
+                for _label, comp in subgrids:
+                    grid = error_grid(sweep, kind, error, "rms", comp) * 1e3
                     ax.plot(
                         delay_ms,
                         grid[col],
@@ -675,7 +691,7 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
     fig.legend(
         handles, labels, loc="center right", fontsize=8, title="controller", title_fontsize=8
     )
-    compared = len(variants) > 1
+    compared = len(subgrids) > 1
     fig.suptitle(
         "RMS formation error after %g s against delay, per loss (log scale)%s"
         % (cfg["settle_s"], "; solid: delay compensation on, dashed: off" if compared else ""),
@@ -689,23 +705,8 @@ def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
     return paths
 
 
-# -- the document ------------------------------------------------------------------------------
-SECTION_TITLE = "## Lockstep sweep: loss and delay"
-DOC_TITLE = "# Resilience: faults, degraded modes and delay compensation"
-DOC_INTRO = (
-    "How the formation copes when the network between the coordinator and the robots "
-    "misbehaves: lost and late frames, the coordinator's degraded mode (what it does while "
-    "a robot's state is stale), the agents' command watchdog, and the coordinator's "
-    "compensation for the delay. The sections below measure it, first in the lockstep "
-    "simulator (real coordinator and agent loops on a virtual clock, the same fault layer "
-    "as the live links; `docs/scenarios.md`), then on live runs."
-)
-#: hand-written notes inside the section between these markers survive a regeneration
-NOTES_BEGIN = "<!-- notes: kept when cluster sim grid rewrites this section -->"
-NOTES_END = "<!-- /notes -->"
-
-
-def _machine() -> str:
+def machine_description() -> str:
+    """One line naming this machine's CPU model and count, kernel, Python and numpy."""
     model = platform.processor() or platform.machine()
     try:
         text = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
@@ -721,319 +722,3 @@ def _machine() -> str:
         platform.python_version(),
         np.__version__,
     )
-
-
-def _table(sweep: Mapping[str, Any], error: str, stat: str, factor: float) -> list[str]:
-    cfg = sweep["config"]
-    variants = _variants(sweep)
-    head = (
-        "| controller | loss | " + " | ".join("%g ms" % (1000 * d) for d in cfg["delay_s"]) + " |"
-    )
-    lines = [head, "| --- | ---: |" + " ---: |" * len(cfg["delay_s"])]
-    for kind in cfg["controllers"]:
-        for p in cfg["loss"]:
-            cells = []
-            for d in cfg["delay_s"]:
-                texts = []
-                for _, comp in variants:
-                    cell = _find(sweep, kind, comp, p, d)
-                    value = cell[stat][error]
-                    text = _fmt_number(math.nan if value is None else value * factor)
-                    texts.append("**%s**" % text if cell["diverged"] else text)
-                cells.append(" / ".join(texts))
-            lines.append("| %s | %g %% | %s |" % (kind, 100 * p, " | ".join(cells)))
-    return lines
-
-
-def _code_lines(code: Mapping[str, Any] | None) -> list[str]:
-    if not code or not code.get("commit"):
-        return []
-    changed = code.get("uncommitted") or []
-    return [
-        "* Code: commit `%s`%s."
-        % (
-            code["commit"][:12],
-            ""
-            if not changed
-            else " with uncommitted changes in %s (the numbers belong to that "
-            "working tree)" % ", ".join("`%s`" % p for p in changed),
-        )
-    ]
-
-
-def _range_table(
-    sweep: Mapping[str, Any], value: Callable[[dict], float | None], fmt: str, what: str
-) -> list[str]:
-    """Markdown table (loss x delay) of the min-max of ``value(cell)`` over every controller
-    (and compensation setting) of each (loss, delay) cell."""
-    cfg = sweep["config"]
-    lines = [
-        "| %s | " % what + " | ".join("%g ms" % (1000 * d) for d in cfg["delay_s"]) + " |",
-        "| ---: |" + " ---: |" * len(cfg["delay_s"]),
-    ]
-    for p in cfg["loss"]:
-        row = []
-        for d in cfg["delay_s"]:
-            values = [value(c) for c in sweep["cells"] if c["loss"] == p and c["delay_s"] == d]
-            values = [v for v in values if v is not None]
-            if not values:
-                row.append("n/a")
-            elif fmt % min(values) == fmt % max(values):
-                row.append(fmt % min(values))
-            else:
-                row.append("%s–%s" % (fmt % min(values), fmt % max(values)))
-        lines.append("| %g %% | %s |" % (100 * p, " | ".join(row)))
-    return lines
-
-
-def _section(
-    sweep: Mapping[str, Any],
-    doc_path: str,
-    figure_paths: Sequence[str],
-    command: str,
-    json_path: str | None,
-    notes: str,
-) -> str:
-    cfg = sweep["config"]
-    cells = sweep["cells"]
-    variants = _variants(sweep)
-    compared = len(variants) > 1
-    coordinator = cfg.get("coordinator", {})
-    degraded_mode = coordinator.get("degraded_mode")
-    now = sweep.get("date_utc") or datetime.datetime.now(datetime.timezone.utc).strftime(
-        "%Y-%m-%d %H:%M UTC"
-    )
-    rel = lambda p: os.path.relpath(p, os.path.dirname(os.path.abspath(doc_path)))  # noqa: E731
-    n_diverged = sum(1 for c in cells if c["diverged"])
-    n_failed = sum(1 for c in cells if not c["completed"])
-    trips = sum(c["watchdog_trips_total"] or 0 for c in cells)
-    worst_degraded = max((c["degraded_fraction"] or 0.0) for c in cells)
-    if compared:
-        comp_text = (
-            "every cell runs twice, with the coordinator's delay compensation "
-            "(`[cluster].delay_compensation`) **off and on**, on the same seed"
-        )
-    else:
-        comp_text = "the coordinator's delay compensation: %s" % {
-            True: "on",
-            False: "off",
-            None: "not in this coordinator",
-        }.get(coordinator.get("delay_compensation"), str(coordinator.get("delay_compensation")))
-    not_ok = (
-        "a robot not ok (no state for more than `state_timeout_s` = 0.3 s, or another "
-        "reason the coordinator logs; `coordinator/runtime.py`)"
-    )
-    degraded_text = {
-        "hold": "%s: the reference clock paused and the ok robots holding the formation "
-        '(`degraded_mode = "hold"`)',
-        "stop": "%s: the reference clock paused and every robot commanded to stop "
-        '(`degraded_mode = "stop"`)',
-    }.get(degraded_mode, "%s: the reference clock paused") % not_ok
-    lines = [
-        SECTION_TITLE,
-        "",
-        "Generated by `cluster sim grid` (`sim/sweep.py`); the tables and figures come "
-        "from the runs, the notes at the end are written by hand.",
-        "",
-        "* Command: `%s`" % command,
-        "* Date: %s; machine: %s; %d worker processes (spawn); wall time of the sweep "
-        "%.0f s for %d runs."
-        % (
-            now,
-            sweep.get("machine") or _machine(),
-            cfg["workers"],
-            sweep["wall_time_s"],
-            len(cells),
-        ),
-        *_code_lines(sweep.get("code")),
-        *(
-            [
-                "* Data: [`%s`](%s) (every cell: errors, watchdog trips, degraded fraction, "
-                "network counters, peak commands, saturation, seed)."
-                % (os.path.basename(json_path), rel(json_path))
-            ]
-            if json_path
-            else []
-        ),
-        "",
-        "### Set-up",
-        "",
-        "* Base scenario `%s` (the thesis's two-robot line: x_c = 0.3 m, y_c = 0.1 t m, "
-        "Q_c = π/2, d_c = 0.25 m, robots starting at (0.2, 0, π/2) and (0, 0, π/2)), "
-        "%g s simulated per run, simulated EV3 robots (motors, 3° gear play, 1° encoders, "
-        "1 kHz physics), agents at 100 Hz (states published at 40 Hz), coordinator at "
-        "40 Hz. The scenario's own fault window %s."
-        % (
-            cfg["scenario"],
-            cfg["duration_s"],
-            "is replaced and its push kept"
-            if cfg["keep_disturbances"]
-            else "and push are removed: the network is the only thing varied",
-        ),
-        '* Controllers %s, all with `actuation = "velocity"`: commands travel over the '
-        "faulty links as twists to the agents' wheel PIDs, as on live agents (`smc`, `asmc`, "
-        "`fasmc` through the thesis's integrator filter, gain 1); default gains."
-        % ", ".join("`%s`" % k for k in cfg["controllers"]),
-        "* Faults: on **both directions of every robot's link for the whole run**: "
-        "independent loss with probability %s; one-way delay %s ms with uniform jitter "
-        "±%g %% of the delay (the fault layer never lets jitter reorder frames). Both "
-        "directions are delayed, so a robot state reaches the coordinator one delay late "
-        "and the command computed from it reaches the wheels another delay later."
-        % (
-            ", ".join("%g %%" % (100 * p) for p in cfg["loss"]),
-            ", ".join("%g" % (1000 * d) for d in cfg["delay_s"]),
-            100 * cfg["jitter_fraction"],
-        ),
-        "* Coordinator: %s." % comp_text,
-        '* Seeds: one per (loss, delay) cell, a CRC32 of `"<base seed>-<loss>-<delay>"` '
-        "(`sim.sweep.cell_seed`), the same for every controller%s: every run of a cell "
-        "meets the same lost frames. Re-running the command reproduces every number."
-        % (" and both compensation settings" if compared else ""),
-        *(
-            [
-                "* Overrides on every cell: %s."
-                % ", ".join("`--set %s`" % o for o in cfg["overrides"])
-            ]
-            if cfg["overrides"]
-            else []
-        ),
-        "",
-        "### Definitions",
-        "",
-        "From ground truth (the simulated robots' true poses), at every coordinator tick, "
-        "error = reference − truth in cluster space (angles wrapped), against the reference "
-        "the coordinator is tracking (its clock pauses while the cluster is degraded):",
-        "",
-        "* **centre error** = hypot(e_x_c, e_y_c), m; **heading error** = |e_Q_c|, rad; "
-        "**shape error** = |e_d_c|, m.",
-        "* **RMS** = root mean square over the samples with t ≥ %g s (the first %g s are "
-        "the initial formation error closing: d_c starts at 0.1 m and x_c 0.2 m off, which "
-        "is not the network's doing); **final** = mean over the last %g s."
-        % (cfg["settle_s"], cfg["settle_s"], cfg["final_window_s"]),
-        "* **diverged** (bold in the tables): final centre error > %g m or final shape error "
-        "> %g m, or a run that did not complete (an exception or a non-finite error)."
-        % (cfg["diverged_centre_m"], cfg["diverged_shape_m"]),
-        "* **watchdog trips**: times an agent's command watchdog (0.25 s) stopped its "
-        "robot after it had been commanded; **degraded fraction**: the share of coordinator "
-        "ticks in degraded mode: %s." % degraded_text,
-        "",
-        "### Results",
-        "",
-        "%d runs, %d did not complete, %d diverged; %d watchdog trips in all; the largest "
-        "degraded fraction of a cell %.1f %%."
-        % (len(cells), n_failed, n_diverged, trips, 100 * worst_degraded),
-        "",
-    ]
-    if compared:
-        lines += ["In the tables every cell reads *compensation off / compensation on*.", ""]
-    figures = {os.path.basename(p): p for p in figure_paths}
-    if "summary.png" in figures:
-        lines += ["![RMS errors against delay, per loss](%s)" % rel(figures["summary.png"]), ""]
-    for title, error, stat, factor, unit in (
-        ("RMS shape error |e_d_c|", "shape", "rms", 1e3, "mm"),
-        ("Final shape error |e_d_c|", "shape", "final", 1e3, "mm"),
-        ("RMS centre error", "centre", "rms", 1e3, "mm"),
-        ("Final centre error", "centre", "final", 1e3, "mm"),
-        ("RMS heading error |e_Q_c|", "heading", "rms", 1e3, "mrad"),
-    ):
-        lines += ["#### %s, %s (rows: loss, columns: one-way delay)" % (title, unit), ""]
-        lines += _table(sweep, error, stat, factor) + [""]
-    lines += [
-        "#### Watchdog trips and degraded ticks, all controllers%s (min–max over them; "
-        "rows: loss, columns: one-way delay)"
-        % (" and both compensation settings" if compared else ""),
-        "",
-    ]
-    lines += _range_table(sweep, lambda c: c["watchdog_trips_total"], "%d", "watchdog trips")
-    lines += [""]
-    lines += _range_table(
-        sweep,
-        lambda c: None if c["degraded_fraction"] is None else 100 * c["degraded_fraction"],
-        "%.2f",
-        "degraded ticks, %",
-    )
-    lines += [""]
-    failed = [c for c in cells if not c["completed"]]
-    if failed:
-        lines += ["Runs that did not complete:", ""]
-        lines += [
-            "* %s, compensation %s, loss %g %%, delay %g ms: %s"
-            % (
-                c["controller"],
-                {True: "on", False: "off"}.get(c.get("delay_compensation"), "—"),
-                100 * c["loss"],
-                1000 * c["delay_s"],
-                c["error"],
-            )
-            for c in failed
-        ]
-        lines += [""]
-    if any(name.startswith("heatmap-") for name in figures):
-        lines += [
-            "#### Heatmaps per controller",
-            "",
-            "One logarithmic colour scale per panel, shared by every controller%s; the "
-            "numbers are written in the cells."
-            % (" and both compensation settings" if compared else ""),
-            "",
-        ]
-        for kind in cfg["controllers"]:
-            for label, comp in variants:
-                name = _heatmap_name(kind, comp)
-                if name in figures:
-                    lines += [
-                        "![%s%s](%s)" % (kind, ", " + label if label else "", rel(figures[name])),
-                        "",
-                    ]
-    lines += [
-        "### What the numbers show",
-        "",
-        NOTES_BEGIN,
-        notes.strip() or "(to be written after looking at the numbers)",
-        NOTES_END,
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def write_doc_section(
-    sweep: Mapping[str, Any],
-    doc_path: str,
-    figure_paths: Sequence[str],
-    command: str,
-    json_path: str | None = None,
-) -> None:
-    """Write the section "Lockstep sweep: loss and delay" of ``doc_path`` (Markdown).
-
-    Takes the sweep (:func:`run_sweep`), the document's path, the figure paths
-    (:func:`write_figures`), the command line that produced them and the JSON's path.
-    A missing document is created with its title and introduction; an existing one keeps
-    everything outside the section (from its heading to the next ``## `` heading), and
-    the hand-written notes between :data:`NOTES_BEGIN` and :data:`NOTES_END` inside it.
-    """
-    text = ""
-    if os.path.exists(doc_path):
-        with open(doc_path, encoding="utf-8") as fh:
-            text = fh.read()
-    lines = text.splitlines()
-    if not lines:
-        lines = [DOC_TITLE, "", DOC_INTRO, ""]
-    start = next((i for i, line in enumerate(lines) if line.strip() == SECTION_TITLE), None)
-    if start is None:
-        end = start = len(lines)
-        if lines and lines[-1].strip():
-            lines.append("")
-            end = start = len(lines)
-    else:
-        end = next(
-            (i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines)
-        )
-    old = "\n".join(lines[start:end])
-    notes = ""
-    if NOTES_BEGIN in old and NOTES_END in old:
-        notes = old.split(NOTES_BEGIN, 1)[1].split(NOTES_END, 1)[0]
-    section = _section(sweep, doc_path, figure_paths, command, json_path, notes).splitlines()
-    out = lines[:start] + section + lines[end:]
-    os.makedirs(os.path.dirname(os.path.abspath(doc_path)), exist_ok=True)
-    with open(doc_path, "w", encoding="utf-8") as fh:
-        fh.write("\n".join(out).rstrip("\n") + "\n")

@@ -7,17 +7,7 @@ import pytest
 
 from protocol.errors import ConfigError
 from sim import sweep as sw
-
-#: a tiny grid: pd only, loss {0, 20 %}, delay {0, 100 ms}, 8 s runs, compensation off/on
-TINY = dict(
-    controllers=("pd",),
-    loss=(0.0, 0.2),
-    delay_s=(0.0, 0.1),
-    duration_s=8.0,
-    settle_s=4.0,
-    final_window_s=2.0,
-    compare_delay_compensation=True,
-)
+from tests.sim.sweep_checks import TINY
 
 
 def deterministic(result):
@@ -25,11 +15,6 @@ def deterministic(result):
     cells = [{k: v for k, v in cell.items() if k != "wall_time_s"} for cell in result["cells"]]
     config = {k: v for k, v in result["config"].items() if k != "workers"}
     return json.dumps({"config": config, "cells": cells}, sort_keys=True)
-
-
-@pytest.fixture(scope="module")
-def tiny():
-    return sw.run_sweep(workers=2, **TINY)
 
 
 def cell(result, loss, delay_s, compensation=False):
@@ -171,19 +156,3 @@ def test_overrides_reach_every_cell():
     for a, b in zip(plain["cells"], slow["cells"]):
         # commands at 20 Hz instead of 40 Hz: fewer frames on the links of every cell
         assert b["network"]["sent"] < a["network"]["sent"]
-
-
-def test_doc_section_keeps_the_rest_of_the_document(tmp_path, tiny):
-    doc = tmp_path / "resilience.md"
-    sw.write_doc_section(tiny, str(doc), [], "python -m sim.sweep")
-    text = doc.read_text()
-    assert text.startswith(sw.DOC_TITLE + "\n")
-    assert sw.SECTION_TITLE in text
-    # hand-written notes and other sections survive a rewrite
-    text = text.replace("(to be written after looking at the numbers)", "my notes")
-    doc.write_text(text + "\n## Live runs\n\nsomeone else's section\n")
-    sw.write_doc_section(tiny, str(doc), [], "python -m sim.sweep")
-    text = doc.read_text()
-    assert "my notes" in text
-    assert text.count(sw.SECTION_TITLE) == 1
-    assert text.rstrip().endswith("## Live runs\n\nsomeone else's section")
