@@ -2,7 +2,7 @@
 
 Runs every ``(controller, loss, delay)`` cell (:func:`sim.sweep.run_sweep`), prints one
 line per cell, and on request writes the sweep as JSON (``--json``), its figures
-(``--figures``, :func:`sim.sweep.write_figures`) and the section "Lockstep sweep: loss and
+(``--figures``, :func:`sim.plots.write_sweep_figures`) and the section "Lockstep sweep: loss and
 delay" of a Markdown document (``--doc``, :func:`sim.reports.resilience.write_doc_section`);
 ``--from-json`` re-renders figures and document from a stored sweep without running.
 
@@ -213,7 +213,7 @@ def run(args, stop):
     Bad arguments raise ConfigError (the CLI prints it and exits with 2).  ``stop`` is not
     polled: the grid runs to its end (Ctrl-C interrupts the worker pool).
     """
-    from sim import sweep
+    from sim import plots, sweep
     from sim.reports import resilience
 
     if args.from_json:
@@ -222,7 +222,7 @@ def run(args, stop):
                 data = json.load(fh)
         except (OSError, ValueError) as exc:
             raise ConfigError("--from-json: cannot read %s: %s" % (args.from_json, exc)) from exc
-        figures = sweep.write_figures(data, args.figures) if args.figures else []
+        figures = plots.write_sweep_figures(data, args.figures) if args.figures else []
         if args.doc:
             resilience.write_doc_section(
                 data, args.doc, figures, data.get("command", PROG), args.from_json
@@ -258,7 +258,7 @@ def run(args, stop):
         with open(args.json, "w") as fh:
             json.dump(data, fh, indent=1, sort_keys=True, allow_nan=False)
             fh.write("\n")
-    figures = sweep.write_figures(data, args.figures) if args.figures else []
+    figures = plots.write_sweep_figures(data, args.figures) if args.figures else []
     if args.doc:
         resilience.write_doc_section(data, args.doc, figures, command, args.json)
     sys.stdout.flush()

@@ -1,4 +1,4 @@
-"""Figures of a lockstep run (``cluster sim run --plot DIR``).
+"""Figures of a lockstep run (``cluster sim run --plot DIR``) and of a resilience sweep.
 
 :func:`write_run_figures` writes, from a :class:`sim.runner.RunResult`:
 
@@ -8,19 +8,26 @@
 * ``commands.png`` - the commanded ``v`` and ``w`` per robot and the applied duty cycles.
 
 Disturbance windows are shaded orange and network-fault windows grey on every time axis.
+
+:func:`write_sweep_figures` writes the heatmaps and the summary of a sweep of
+:func:`sim.sweep.run_sweep` (``cluster sim grid --figures DIR``).
+
 Matplotlib runs headless (Agg).
 """
 
 from __future__ import annotations
 
+import math
 import os
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from coordinator.cluster import make_cluster_for
+from sim.sweep import error_grid, variants
 
-__all__ = ["write_run_figures"]
+__all__ = ["format_number", "sweep_heatmap_name", "write_run_figures", "write_sweep_figures"]
 
 _ANGLE_UNIT, _LENGTH_UNIT = "rad", "m"
 
@@ -135,3 +142,170 @@ def write_run_figures(result: Any, out_dir: str) -> list[str]:
     plt.close(fig)
     out.append(path)
     return out
+
+
+# -- a resilience sweep (sim.sweep) -----------------------------------------------------------
+#: (error key, which statistic, title, unit factor, unit label) of the heatmaps
+_SWEEP_PANELS = (
+    ("shape", "rms", "RMS shape error |e_d_c|", 1e3, "mm"),
+    ("shape", "final", "final shape error |e_d_c|", 1e3, "mm"),
+    ("centre", "rms", "RMS centre error", 1e3, "mm"),
+    ("centre", "final", "final centre error", 1e3, "mm"),
+    ("heading", "rms", "RMS heading error |e_Q_c|", 1e3, "mrad"),
+    ("heading", "final", "final heading error |e_Q_c|", 1e3, "mrad"),
+)
+
+
+def format_number(value: float) -> str:
+    """``value`` with 3 significant digits at most (``"n/a"`` when not finite), as in the
+    heatmaps' cells and the document's tables."""
+    if not math.isfinite(value):
+        return "n/a"
+    if value >= 100:
+        return "%.0f" % value
+    if value >= 10:
+        return "%.1f" % value
+    return "%.2f" % value
+
+
+def sweep_heatmap_name(kind: str, comp: bool | None) -> str:
+    """File name of controller ``kind``'s heatmap (``comp``: its delay compensation, None
+    when the sweep did not compare it)."""
+    if comp is None:
+        return "heatmap-%s.png" % kind
+    return "heatmap-%s-comp-%s.png" % (kind, "on" if comp else "off")
+
+
+def write_sweep_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
+    """Write the sweep's figures (PNG, matplotlib Agg) into ``out_dir``; return their paths.
+
+    Takes a sweep of :func:`sim.sweep.run_sweep` (or its JSON read back).  Per controller
+    ``heatmap-<kind>.png`` (``heatmap-<kind>-comp-off.png`` and ``-on.png``
+    when delay compensation was compared): loss (rows) x delay (columns) heatmaps of the
+    RMS and final shape, centre and heading errors, the value written in every cell; one
+    logarithmic colour scale per panel type, shared by all controllers.  ``summary.png``:
+    RMS shape and centre errors against delay, one panel per loss, one line per controller
+    (dashed: compensation off).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    os.makedirs(out_dir, exist_ok=True)
+    cfg = sweep["config"]
+    kinds = cfg["controllers"]
+    subgrids = variants(sweep)
+    loss_pct = [round(100 * v, 3) for v in cfg["loss"]]
+    delay_ms = [round(1000 * v, 3) for v in cfg["delay_s"]]
+    paths = []
+
+    norms = {}
+    for error, stat, _title, factor, _unit in _SWEEP_PANELS:
+        values = np.concatenate(
+            [
+                error_grid(sweep, k, error, stat, comp).ravel() * factor
+                for k in kinds
+                for _, comp in subgrids
+            ]
+        )
+        values = values[np.isfinite(values) & (values > 0)]
+        lo = float(values.min()) if len(values) else 1e-3
+        hi = float(values.max()) if len(values) else 1.0
+        norms[(error, stat)] = LogNorm(vmin=lo, vmax=max(hi, lo * 10))
+
+    for kind in kinds:
+        for label, comp in subgrids:
+            fig, axes = plt.subplots(3, 2, figsize=(10, 11.5))
+            for ax, (error, stat, title, factor, unit) in zip(axes.ravel(), _SWEEP_PANELS):
+                grid = error_grid(sweep, kind, error, stat, comp) * factor
+                norm = norms[(error, stat)]
+                shown = np.where(np.isfinite(grid), np.maximum(grid, norm.vmin), np.nan)
+                image = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis", norm=norm)
+                for i in range(grid.shape[0]):
+                    for j in range(grid.shape[1]):
+                        value = grid[i, j]
+                        shade = norm(max(value, norm.vmin)) if math.isfinite(value) else 0.0
+                        ax.text(
+                            j,
+                            i,
+                            format_number(value),
+                            ha="center",
+                            va="center",
+                            fontsize=8,
+                            color="black" if shade > 0.6 else "white",
+                        )
+                ax.set_xticks(range(len(delay_ms)), ["%g" % d for d in delay_ms])
+                ax.set_yticks(range(len(loss_pct)), ["%g" % p for p in loss_pct])
+                ax.set_xlabel("one-way delay [ms] (jitter %g %%)" % (100 * cfg["jitter_fraction"]))
+                ax.set_ylabel("loss [%]")
+                ax.set_title("%s [%s]" % (title, unit), fontsize=9)
+                fig.colorbar(image, ax=ax, shrink=0.85)
+            fig.suptitle(
+                "%s%s, velocity actuation: faults on both directions of every link, %g s runs "
+                "(RMS after %g s, final = last %g s)"
+                % (
+                    kind,
+                    ", delay " + label if label else "",
+                    cfg["duration_s"],
+                    cfg["settle_s"],
+                    cfg["final_window_s"],
+                ),
+                fontsize=10,
+            )
+            fig.tight_layout()
+            path = os.path.join(out_dir, sweep_heatmap_name(kind, comp))
+            fig.savefig(path, dpi=90)
+            plt.close(fig)
+            paths.append(path)
+
+    fig, axes = plt.subplots(
+        2,
+        len(loss_pct),
+        figsize=(3.2 * len(loss_pct) + 1, 6.5),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+    )
+    for row, (error, label) in enumerate(
+        (("shape", "RMS |e_d_c| [mm]"), ("centre", "RMS centre error [mm]"))
+    ):
+        for col, p in enumerate(loss_pct):
+            ax = axes[row, col]
+            for k, kind in enumerate(kinds):
+                for _label, comp in subgrids:
+                    grid = error_grid(sweep, kind, error, "rms", comp) * 1e3
+                    ax.plot(
+                        delay_ms,
+                        grid[col],
+                        "o-" if comp is not False else "o--",
+                        ms=3,
+                        lw=1.2 if comp is not False else 0.9,
+                        color="C%d" % k,
+                        label=kind if comp is not False else None,
+                    )
+            ax.set_yscale("log")
+            ax.grid(True, which="both", alpha=0.3)
+            if row == 0:
+                ax.set_title("loss %g %%" % p, fontsize=9)
+            if row == 1:
+                ax.set_xlabel("one-way delay [ms]")
+            if col == 0:
+                ax.set_ylabel(label)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(
+        handles, labels, loc="center right", fontsize=8, title="controller", title_fontsize=8
+    )
+    compared = len(subgrids) > 1
+    fig.suptitle(
+        "RMS formation error after %g s against delay, per loss (log scale)%s"
+        % (cfg["settle_s"], "; solid: delay compensation on, dashed: off" if compared else ""),
+        fontsize=10,
+    )
+    fig.tight_layout(rect=(0, 0, 0.92, 1))
+    path = os.path.join(out_dir, "summary.png")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    paths.append(path)
+    return paths

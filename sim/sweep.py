@@ -47,9 +47,9 @@ between two runs).
 Cells run in a ``multiprocessing`` pool (spawn start method, ``workers`` processes,
 default 2); the result does not depend on the number of workers.
 
-CLI: ``cluster sim grid --help`` (:mod:`clusterspace.simgrid`: writes the JSON, the figures
-of :func:`write_figures` and, with :mod:`sim.reports.resilience`, the section "Lockstep
-sweep: loss and delay" of ``docs/resilience.md``).
+CLI: ``cluster sim grid --help`` (:mod:`clusterspace.simgrid`): writes the JSON, the figures
+(:func:`sim.plots.write_sweep_figures`) and the section "Lockstep sweep: loss and delay" of
+``docs/resilience.md`` (:mod:`sim.reports.resilience`).
 """
 
 from __future__ import annotations
@@ -86,11 +86,8 @@ __all__ = [
     "cells_of",
     "error_grid",
     "find_cell",
-    "format_number",
     "machine_description",
-    "sweep_heatmap_name",
     "variants",
-    "write_figures",
 ]
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -496,18 +493,7 @@ def _one_or_all(values: Any) -> Any:
     return distinct[0] if len(distinct) == 1 else distinct
 
 
-# -- figures -----------------------------------------------------------------------------------
-#: (error key, which statistic, title, unit factor, unit label) of the heatmaps
-_PANELS = (
-    ("shape", "rms", "RMS shape error |e_d_c|", 1e3, "mm"),
-    ("shape", "final", "final shape error |e_d_c|", 1e3, "mm"),
-    ("centre", "rms", "RMS centre error", 1e3, "mm"),
-    ("centre", "final", "final centre error", 1e3, "mm"),
-    ("heading", "rms", "RMS heading error |e_Q_c|", 1e3, "mrad"),
-    ("heading", "final", "final heading error |e_Q_c|", 1e3, "mrad"),
-)
-
-
+# -- reading a sweep --------------------------------------------------------------------------
 def variants(sweep: Mapping[str, Any]) -> list[tuple[str, bool | None]]:
     """``(label, delay_compensation)`` of each sub-grid: two when compared, else one."""
     if sweep["config"].get("compare_delay_compensation"):
@@ -549,160 +535,6 @@ def error_grid(
         value = cell[stat][error]
         out[i, j] = np.nan if value is None else value
     return out
-
-
-def format_number(value: float) -> str:
-    """``value`` with 3 significant digits at most (``"n/a"`` when not finite), as in the
-    heatmaps' cells and the document's tables."""
-    if not math.isfinite(value):
-        return "n/a"
-    if value >= 100:
-        return "%.0f" % value
-    if value >= 10:
-        return "%.1f" % value
-    return "%.2f" % value
-
-
-def sweep_heatmap_name(kind: str, comp: bool | None) -> str:
-    """File name of controller ``kind``'s heatmap (``comp``: its delay compensation, None
-    when the sweep did not compare it)."""
-    if comp is None:
-        return "heatmap-%s.png" % kind
-    return "heatmap-%s-comp-%s.png" % (kind, "on" if comp else "off")
-
-
-def write_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
-    """Write the sweep's figures (PNG, matplotlib Agg) into ``out_dir``; return their paths.
-
-    Per controller ``heatmap-<kind>.png`` (``heatmap-<kind>-comp-off.png`` and ``-on.png``
-    when delay compensation was compared): loss (rows) x delay (columns) heatmaps of the
-    RMS and final shape, centre and heading errors, the value written in every cell; one
-    logarithmic colour scale per panel type, shared by all controllers.  ``summary.png``:
-    RMS shape and centre errors against delay, one panel per loss, one line per controller
-    (dashed: compensation off).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
-
-    os.makedirs(out_dir, exist_ok=True)
-    cfg = sweep["config"]
-    kinds = cfg["controllers"]
-    subgrids = variants(sweep)
-    loss_pct = [round(100 * v, 3) for v in cfg["loss"]]
-    delay_ms = [round(1000 * v, 3) for v in cfg["delay_s"]]
-    paths = []
-
-    norms = {}
-    for error, stat, _title, factor, _unit in _PANELS:
-        values = np.concatenate(
-            [
-                error_grid(sweep, k, error, stat, comp).ravel() * factor
-                for k in kinds
-                for _, comp in subgrids
-            ]
-        )
-        values = values[np.isfinite(values) & (values > 0)]
-        lo = float(values.min()) if len(values) else 1e-3
-        hi = float(values.max()) if len(values) else 1.0
-        norms[(error, stat)] = LogNorm(vmin=lo, vmax=max(hi, lo * 10))
-
-    for kind in kinds:
-        for label, comp in subgrids:
-            fig, axes = plt.subplots(3, 2, figsize=(10, 11.5))
-            for ax, (error, stat, title, factor, unit) in zip(axes.ravel(), _PANELS):
-                grid = error_grid(sweep, kind, error, stat, comp) * factor
-                norm = norms[(error, stat)]
-                shown = np.where(np.isfinite(grid), np.maximum(grid, norm.vmin), np.nan)
-                image = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis", norm=norm)
-                for i in range(grid.shape[0]):
-                    for j in range(grid.shape[1]):
-                        value = grid[i, j]
-                        shade = norm(max(value, norm.vmin)) if math.isfinite(value) else 0.0
-                        ax.text(
-                            j,
-                            i,
-                            format_number(value),
-                            ha="center",
-                            va="center",
-                            fontsize=8,
-                            color="black" if shade > 0.6 else "white",
-                        )
-                ax.set_xticks(range(len(delay_ms)), ["%g" % d for d in delay_ms])
-                ax.set_yticks(range(len(loss_pct)), ["%g" % p for p in loss_pct])
-                ax.set_xlabel("one-way delay [ms] (jitter %g %%)" % (100 * cfg["jitter_fraction"]))
-                ax.set_ylabel("loss [%]")
-                ax.set_title("%s [%s]" % (title, unit), fontsize=9)
-                fig.colorbar(image, ax=ax, shrink=0.85)
-            fig.suptitle(
-                "%s%s, velocity actuation: faults on both directions of every link, %g s runs "
-                "(RMS after %g s, final = last %g s)"
-                % (
-                    kind,
-                    ", delay " + label if label else "",
-                    cfg["duration_s"],
-                    cfg["settle_s"],
-                    cfg["final_window_s"],
-                ),
-                fontsize=10,
-            )
-            fig.tight_layout()
-            path = os.path.join(out_dir, sweep_heatmap_name(kind, comp))
-            fig.savefig(path, dpi=90)
-            plt.close(fig)
-            paths.append(path)
-
-    fig, axes = plt.subplots(
-        2,
-        len(loss_pct),
-        figsize=(3.2 * len(loss_pct) + 1, 6.5),
-        sharex=True,
-        sharey="row",
-        squeeze=False,
-    )
-    for row, (error, label) in enumerate(
-        (("shape", "RMS |e_d_c| [mm]"), ("centre", "RMS centre error [mm]"))
-    ):
-        for col, p in enumerate(loss_pct):
-            ax = axes[row, col]
-            for k, kind in enumerate(kinds):
-                for _label, comp in subgrids:
-                    grid = error_grid(sweep, kind, error, "rms", comp) * 1e3
-                    ax.plot(
-                        delay_ms,
-                        grid[col],
-                        "o-" if comp is not False else "o--",
-                        ms=3,
-                        lw=1.2 if comp is not False else 0.9,
-                        color="C%d" % k,
-                        label=kind if comp is not False else None,
-                    )
-            ax.set_yscale("log")
-            ax.grid(True, which="both", alpha=0.3)
-            if row == 0:
-                ax.set_title("loss %g %%" % p, fontsize=9)
-            if row == 1:
-                ax.set_xlabel("one-way delay [ms]")
-            if col == 0:
-                ax.set_ylabel(label)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(
-        handles, labels, loc="center right", fontsize=8, title="controller", title_fontsize=8
-    )
-    compared = len(subgrids) > 1
-    fig.suptitle(
-        "RMS formation error after %g s against delay, per loss (log scale)%s"
-        % (cfg["settle_s"], "; solid: delay compensation on, dashed: off" if compared else ""),
-        fontsize=10,
-    )
-    fig.tight_layout(rect=(0, 0, 0.92, 1))
-    path = os.path.join(out_dir, "summary.png")
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    paths.append(path)
-    return paths
 
 
 def machine_description() -> str:

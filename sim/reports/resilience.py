@@ -17,6 +17,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from sim import sweep as sw
+from sim.plots import format_number, sweep_heatmap_name
 
 __all__ = [
     "DOC_INTRO",
@@ -57,7 +58,7 @@ def _table(sweep: Mapping[str, Any], error: str, stat: str, factor: float) -> li
                 for _, comp in variants:
                     cell = sw.find_cell(sweep, kind, comp, p, d)
                     value = cell[stat][error]
-                    text = sw.format_number(math.nan if value is None else value * factor)
+                    text = format_number(math.nan if value is None else value * factor)
                     texts.append("**%s**" % text if cell["diverged"] else text)
                 cells.append(" / ".join(texts))
             lines.append("| %s | %g %% | %s |" % (kind, 100 * p, " | ".join(cells)))
@@ -299,7 +300,7 @@ def _section(
         ]
         for kind in cfg["controllers"]:
             for label, comp in variants:
-                name = sw.sweep_heatmap_name(kind, comp)
+                name = sweep_heatmap_name(kind, comp)
                 if name in figures:
                     lines += [
                         "![%s%s](%s)" % (kind, ", " + label if label else "", rel(figures[name])),
@@ -326,7 +327,8 @@ def write_doc_section(
     """Write the section "Lockstep sweep: loss and delay" of ``doc_path`` (Markdown).
 
     Takes the sweep (:func:`sim.sweep.run_sweep`), the document's path, the figure paths
-    (:func:`sim.sweep.write_figures`), the command line that produced them and the JSON's path.
+    (:func:`sim.plots.write_sweep_figures`), the command line that produced them and the
+    JSON's path.
     A missing document is created with its title and introduction; an existing one keeps
     everything outside the section (from its heading to the next ``## `` heading), and
     the hand-written notes between :data:`NOTES_BEGIN` and :data:`NOTES_END` inside it.
