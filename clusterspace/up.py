@@ -143,7 +143,7 @@ def status_line(msg, elapsed_s):
 
 def _send_fault(session, cluster, robot_id, spec):
     """Publish one ``fault`` frame (what ``cluster fault set`` sends) on ``session``."""
-    from clusterspace.faultcli import put_fault
+    from clusterspace.faultspec import put_fault
 
     try:
         put_fault(session, cluster, robot_id, spec)

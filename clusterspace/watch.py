@@ -280,7 +280,7 @@ def _fmt_present(present):
 
 
 def _fmt_fault(fault):
-    from clusterspace.faultcli import describe
+    from clusterspace.faultspec import describe
 
     if fault is None:
         return "?"

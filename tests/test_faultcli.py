@@ -2,97 +2,15 @@
 
 import pytest
 
-from clusterspace import faultcli
+from clusterspace import faultcli, faultspec
 from clusterspace.cli import build_parser
-from protocol import codec
 from protocol.errors import ConfigError, InvalidIdError
-from protocol.faults import CLEAR, CLEAR_LINK, FaultSpec, LinkFaults
-from protocol.messages import Fault, Info
+from protocol.faults import CLEAR, FaultSpec, LinkFaults
+from protocol.messages import Info
 
 
 def parse(*argv):
     return build_parser().parse_args(["fault"] + list(argv))
-
-
-# ------------------------------------------------------------------ durations, fractions
-
-
-@pytest.mark.parametrize(
-    "text, seconds",
-    [
-        ("50ms", 0.05),
-        ("0.05s", 0.05),
-        ("2s", 2.0),
-        ("2", 2.0),
-        (" 3 ms ", 0.003),
-        ("0", 0.0),
-        (".5s", 0.5),
-        ("1e-3s", 0.001),
-        ("1500ms", 1.5),
-    ],
-)
-def test_durations(text, seconds):
-    assert faultcli.parse_duration(text, "--delay") == pytest.approx(seconds, abs=1e-12)
-
-
-@pytest.mark.parametrize(
-    "text, match",
-    [
-        ("5m", "ambiguous"),
-        ("1min", "ambiguous"),
-        ("2us", "ambiguous"),
-        ("abc", "not a duration"),
-        ("", "not a duration"),
-        ("-1s", "negative"),
-        ("nan", "not a duration"),
-        ("inf", "not a duration"),
-        ("1e400", "finite"),
-        ("1.2.3s", "not a duration"),
-    ],
-)
-def test_bad_durations_name_the_option(text, match):
-    with pytest.raises(ConfigError, match=match) as err:
-        faultcli.parse_duration(text, "--delay")
-    assert str(err.value).startswith("--delay:")
-
-
-@pytest.mark.parametrize(
-    "text, fraction",
-    [
-        ("20%", 0.2),
-        ("0.2", 0.2),
-        ("0", 0.0),
-        ("1", 1.0),
-        ("100%", 1.0),
-        ("0.5%", 0.005),
-        (" 5 % ", 0.05),
-    ],
-)
-def test_fractions(text, fraction):
-    assert faultcli.parse_fraction(text, "--loss") == pytest.approx(fraction)
-
-
-@pytest.mark.parametrize(
-    "text, match",
-    [
-        ("20", "did you mean 20%"),
-        ("150%", "above 100%"),
-        ("-5%", "negative"),
-        ("nan", "not a fraction"),
-        ("x%", "not a fraction"),
-        ("1e400", "finite"),
-    ],
-)
-def test_bad_fractions(text, match):
-    with pytest.raises(ConfigError, match=match):
-        faultcli.parse_fraction(text, "--loss")
-
-
-def test_positive_numbers():
-    assert faultcli.parse_positive("3", "--burst") == 3.0
-    for bad in ("0", "-2", "x", "inf"):
-        with pytest.raises(ConfigError, match="--burst"):
-            faultcli.parse_positive(bad, "--burst")
 
 
 # ------------------------------------------------------------------ building the message
@@ -106,7 +24,7 @@ def test_the_documented_example_sends_the_documented_map():
     )
     faults = faultcli.faults_from_args(args)
     assert faults == LinkFaults.on("both", FaultSpec(delay_s=0.05, loss=0.2), for_s=5.0)
-    assert faultcli.wire_spec(faults) == {
+    assert faultspec.wire_spec(faults) == {
         "direction": "both",
         "delay_s": 0.05,
         "loss": 0.2,
@@ -149,7 +67,7 @@ def test_every_set_option_reaches_the_spec():
         reorder_delay_s=0.03,
         rate_limit_hz=20.0,
     )
-    wire = faultcli.wire_spec(faults)
+    wire = faultspec.wire_spec(faults)
     assert wire["direction"] == "from_robot"
     assert LinkFaults.from_dict(wire) == faults
 
@@ -158,18 +76,10 @@ def test_partition_and_clear():
     faults = faultcli.faults_from_args(
         parse("partition", "r2", "--direction", "to_robot", "--for", "2s")
     )
-    assert faultcli.wire_spec(faults) == {"direction": "to_robot", "partition": True, "for_s": 2.0}
-    assert faultcli.wire_spec(faultcli.faults_from_args(parse("clear", "r2"))) == {}
-    assert faultcli.wire_spec(faultcli.faults_from_args(parse("clear"))) == {}
+    assert faultspec.wire_spec(faults) == {"direction": "to_robot", "partition": True, "for_s": 2.0}
+    assert faultspec.wire_spec(faultcli.faults_from_args(parse("clear", "r2"))) == {}
+    assert faultspec.wire_spec(faultcli.faults_from_args(parse("clear"))) == {}
     assert parse("clear").robot is None
-
-
-def test_wire_spec_nested_form_round_trips():
-    faults = LinkFaults(FaultSpec(delay_s=0.1), FaultSpec(loss=0.5), for_s=1.0)
-    wire = faultcli.wire_spec(faults)
-    assert wire == {"to_robot": {"delay_s": 0.1}, "from_robot": {"loss": 0.5}, "for_s": 1.0}
-    assert LinkFaults.from_dict(wire) == faults
-    assert faultcli.wire_spec(CLEAR_LINK) == {}
 
 
 @pytest.mark.parametrize(
@@ -189,40 +99,9 @@ def test_invalid_combinations_are_config_errors_naming_the_option(argv, match):
         faultcli.faults_from_args(parse(*argv))
 
 
-def test_build_faults_maps_fault_key_errors_to_options():
-    with pytest.raises(ConfigError, match=r"^--reorder-delay: fault key 'reorder_delay_s'"):
-        faultcli.build_faults("set", reorder=0.1, reorder_delay_s=0.0)
-
-
 def test_direction_must_be_known():
     with pytest.raises(SystemExit):
         parse("set", "r1", "--loss", "1%", "--direction", "sideways")
-
-
-def test_fault_message_is_a_valid_fault_frame():
-    frame = faultcli.fault_message("r1", {"direction": "both", "loss": 0.3}, 7, 1.5)
-    msg = codec.decode(frame, expected_kind="fault")
-    assert msg == Fault(id="r1", seq=7, t=1.5, spec={"direction": "both", "loss": 0.3})
-
-
-def test_same_faults_compares_meaning_not_spelling():
-    assert faultcli.same_faults({"loss": 0.3}, {"direction": "both", "loss": 0.3})
-    assert faultcli.same_faults({}, {})
-    assert faultcli.same_faults({}, {"delay_s": 0.0})
-    assert not faultcli.same_faults({}, {"loss": 0.3})
-    assert not faultcli.same_faults({"loss": 0.3, "for_s": 2.0}, {"loss": 0.3})
-    assert not faultcli.same_faults({"bogus": 1}, {"loss": 0.3})
-
-
-def test_describe():
-    assert faultcli.describe({}) == "clear"
-    assert (
-        faultcli.describe({"direction": "both", "delay_s": 0.02, "loss": 0.3, "for_s": 3.0})
-        == "both: delay 20 ms, loss 30%; for 3 s"
-    )
-    assert faultcli.describe({"direction": "to_robot", "partition": True}) == "to_robot: partition"
-    assert "bursts of 3" in faultcli.describe({"loss": 0.2, "burst_len": 3})
-    assert faultcli.describe({"bogus": 1}).startswith("unreadable")
 
 
 def test_show_table():

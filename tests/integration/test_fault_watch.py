@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from clusterspace.faultcli import same_faults
+from clusterspace.faultspec import same_faults
 from clusterspace.linkkeys import new_keys
 from clusterspace.watch import LiveWatch
 from tests.integration.test_cluster_processes import POSES

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from clusterspace.faultcli import put_fault
+from clusterspace.faultspec import put_fault
 from clusterspace.up import StatusMonitor
 from protocol.zenoh_link import make_config, open_session
 from tests.integration.test_cluster_processes import POSES, StateWatcher, wait_converged
