@@ -107,9 +107,9 @@ def state_frame_bytes() -> int:
 
 
 def _session(router: str):
-    from protocol.zenoh_link import make_config, open_session
+    from clusterspace.toolsession import open_tool_session
 
-    return open_session(make_config("client", connect=[router]))
+    return open_tool_session(router, connect_timeout_ms=None)
 
 
 def run_echo(router: str, prefix: str, stop: threading.Event) -> None:

@@ -674,8 +674,8 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
     valid, fresh, in-range command for r1 (``seq`` 2**53 - 1, not a fuzz frame), which
     r1 rightly takes: the checks must then fail (a test of the checks themselves)."""
     from clusterspace.linkkeys import new_keys
+    from clusterspace.toolsession import open_tool_session
     from clusterspace.uplan import plan_from_robots
-    from protocol.zenoh_link import make_config, open_session
 
     t_start = time.monotonic()
     rng = random.Random(seed)
@@ -706,7 +706,7 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
             "--cluster",
             cluster,
         )
-        session = open_session(make_config("client", connect=[router]))
+        session = open_tool_session(router, connect_timeout_ms=None)
         t0_us = int(time.time() * 1e6)  # every coordinator command seq is above this
         watcher = Watcher(session, cluster, t0_us)
         args = [

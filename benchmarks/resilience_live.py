@@ -40,8 +40,8 @@ import time
 
 from benchmarks.common import StateRecorder, free_port, machine
 from clusterspace.faultspec import put_fault
+from clusterspace.toolsession import open_tool_session
 from clusterspace.up import Child, StatusMonitor, cli_argv, default_poses, wait_for_port
-from protocol.zenoh_link import make_config, open_session
 
 SHAPE_D_C_M = 0.25
 
@@ -93,7 +93,7 @@ def one_run(
                     ),
                 )
             )
-        session = open_session(make_config("client", connect=[router]))
+        session = open_tool_session(router, connect_timeout_ms=None)
         monitor = StatusMonitor(router, cluster)
         deadline = time.monotonic() + 30.0
         while monitor.latest() is None or monitor.latest().mode != "running":
@@ -184,7 +184,7 @@ def detection(log_dir: str) -> dict:
     children.append(coordinator("coordinator"))
     agents = {rid: agent(rid, pose) for rid, pose in poses.items()}
     children += list(agents.values())
-    session = open_session(make_config("client", connect=[router]))
+    session = open_tool_session(router, connect_timeout_ms=None)
     monitor = StatusMonitor(router, cluster)
     states = StateRecorder(session, cluster)
 

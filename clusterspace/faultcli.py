@@ -20,10 +20,8 @@ Only :func:`run` and the ``_Net`` helper touch zenoh (imported inside functions)
 """
 
 import argparse
-import io
 import json
 import logging
-import os
 import sys
 import time
 
@@ -39,6 +37,7 @@ from clusterspace.faultspec import (
     same_faults,
     wire_spec,
 )
+from clusterspace.toolsession import open_tool_session, tool_stdout, tool_target
 from protocol import codec, keys
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.faults import CLEAR_LINK, DIRECTIONS
@@ -51,8 +50,6 @@ CONFIRM_TIMEOUT_S = 2.0
 QUERY_TIMEOUT_S = 0.5
 #: re-publish the fault if the robot has not confirmed it this long after a publish, s
 REPUBLISH_AFTER_S = 0.5
-#: how long a tool waits for the router before giving up, ms
-CONNECT_TIMEOUT_MS = 3000
 
 
 def show_table(rows):
@@ -71,61 +68,6 @@ def show_table(rows):
 
 
 # --------------------------------------------------------------------------- network
-
-
-def tool_stdout():
-    """The stream a tool prints its results to, kept free of zenoh's own log lines.
-
-    zenoh's Rust logger writes to file descriptor 1, which would corrupt ``--json``
-    output.  When ``sys.stdout`` is the process's real stdout, fd 1 is pointed at stderr
-    (so those log lines land there) and a stream on a duplicate of the original stdout
-    is returned; otherwise (tests capturing ``sys.stdout``) ``sys.stdout`` itself.
-    """
-    if sys.stdout is not sys.__stdout__ or sys.stdout is None:
-        return sys.stdout
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):
-        return sys.stdout
-    sys.stdout.flush()
-    keep = os.dup(fd)
-    os.dup2(sys.stderr.fileno(), fd)
-    return io.TextIOWrapper(io.FileIO(keep, "w"), encoding="utf-8", line_buffering=True)
-
-
-def tool_security(args, router):
-    """``zenoh_extra`` of a tool run with parsed ``args``: None without ``--certs``, else
-    mutual TLS as ``--identity`` (ConfigError unless ``router`` is ``tls/...``)."""
-    from clusterspace.certs import zenoh_security
-
-    return zenoh_security(getattr(args, "certs", None), getattr(args, "identity", None), router)
-
-
-def tool_router(args):
-    """The router endpoint of a tool: ``--router``, else the (secure) default."""
-    from clusterspace.certs import secure_router
-    from clusterspace.cli import DEFAULT_ROUTER
-
-    return secure_router(args.router, getattr(args, "certs", None), DEFAULT_ROUTER)
-
-
-def open_tool_session(router, zenoh_extra=None):
-    """A zenoh client session on ``router`` that gives up after ``CONNECT_TIMEOUT_MS``.
-
-    ``zenoh_extra`` further settings (the TLS identity of :func:`tool_security`).
-    Raises LinkError naming the router when it cannot be reached.
-    """
-    from protocol.zenoh_link import make_config, open_session
-
-    extra = {"connect/timeout_ms": CONNECT_TIMEOUT_MS}
-    extra.update(zenoh_extra or {})
-    try:
-        return open_session(make_config("client", connect=[router], extra=extra))
-    except LinkError as exc:
-        raise LinkError(
-            "no zenoh router reachable at %s within %.0f s (is `cluster router` "
-            "or `cluster up` running there?): %s" % (router, CONNECT_TIMEOUT_MS / 1000.0, exc)
-        ) from exc
 
 
 def _matching(pub):
@@ -498,11 +440,8 @@ def run(args, stop):
     Bad arguments raise ConfigError (the CLI prints it and exits with 2); an unreachable
     router raises LinkError.
     """
-    from clusterspace.cli import DEFAULT_CLUSTER
-
-    router = tool_router(args)
-    extra = tool_security(args, router)
-    cluster = keys.validate_id(args.cluster or DEFAULT_CLUSTER, "cluster name")
+    target = tool_target(args)
+    cluster = target.cluster
     command = args.fault_command
     robot = getattr(args, "robot", None)
     if robot is not None:
@@ -513,7 +452,7 @@ def run(args, stop):
         spec = wire_spec(faults_from_args(args))
         timeout_s = parse_duration(args.timeout, "--timeout")
     out = tool_stdout()
-    net = _Net(router, cluster, extra)
+    net = _Net(target.router, cluster, target.zenoh_extra)
     try:
         if command == "show":
             return _show(net, args.json, out)

@@ -288,15 +288,13 @@ def _open_session(router, deadline_s, stop, zenoh_extra=None):
     """Open a zenoh client session to ``router``, retrying until ``stop()`` or the
     monotonic ``deadline_s`` (None: none); return it or None if stopped first.
     ``zenoh_extra`` further settings (a TLS identity)."""
+    from clusterspace.toolsession import open_tool_session
     from protocol.errors import LinkError
-    from protocol.zenoh_link import make_config, open_session
 
-    config_extra = {"connect/timeout_ms": int(CONNECT_TIMEOUT_S * 1000)}
-    config_extra.update(zenoh_extra or {})
     warned = False
     while True:
         try:
-            return open_session(make_config("client", connect=[router], extra=config_extra))
+            return open_tool_session(router, zenoh_extra, int(CONNECT_TIMEOUT_S * 1000))
         except LinkError as exc:
             if stop() or (deadline_s is not None and time.monotonic() >= deadline_s):
                 raise LinkError("cannot reach the zenoh router %s: %s" % (router, exc)) from exc
@@ -312,15 +310,13 @@ def run(args, stop):
     print the summary and return the exit code (0)."""
     import zenoh
 
-    from clusterspace.cli import DEFAULT_CLUSTER
-    from clusterspace.faultcli import tool_router, tool_security
+    from clusterspace.toolsession import tool_target
     from protocol import keys
     from protocol.errors import ConfigError, LinkError
     from protocol.recording import McapRecorder
 
-    router = tool_router(args)
-    extra = tool_security(args, router)
-    cluster = keys.validate_id(args.cluster or DEFAULT_CLUSTER, "cluster name")
+    target = tool_target(args)
+    router, extra, cluster = target.router, target.zenoh_extra, target.cluster
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration: must be > 0 s, got %r" % (args.duration,))
     start_s = time.monotonic()

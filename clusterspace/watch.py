@@ -365,7 +365,7 @@ class LiveWatch:
     def __init__(self, router, cluster, clock=time.monotonic, session=None, zenoh_extra=None):
         import zenoh
 
-        from clusterspace.faultcli import open_tool_session
+        from clusterspace.toolsession import open_tool_session
 
         self.cluster = keys.validate_id(cluster, "cluster name")
         self.clock = clock
@@ -560,11 +560,10 @@ def run(args, stop, out=None):
     """Run ``cluster watch`` from parsed ``args`` until ``stop()``; returns 0.
 
     ``out`` is the text stream (default: stdout, kept free of zenoh's log lines by
-    :func:`~clusterspace.faultcli.tool_stdout`).  Raises ConfigError for a bad
+    :func:`~clusterspace.toolsession.tool_stdout`).  Raises ConfigError for a bad
     ``--interval``/``--collect`` and LinkError when the router cannot be reached.
     """
-    from clusterspace.cli import DEFAULT_CLUSTER
-    from clusterspace.faultcli import tool_router, tool_security, tool_stdout
+    from clusterspace.toolsession import tool_stdout, tool_target
     from protocol.errors import ConfigError
 
     for name in ("interval", "collect"):
@@ -574,10 +573,8 @@ def run(args, stop, out=None):
                 "--%s: must be a finite number of seconds > 0, got %r" % (name, value)
             )
     out = out or tool_stdout()
-    router = tool_router(args)
-    watch = LiveWatch(
-        router, args.cluster or DEFAULT_CLUSTER, zenoh_extra=tool_security(args, router)
-    )
+    target = tool_target(args)
+    watch = LiveWatch(target.router, target.cluster, zenoh_extra=target.zenoh_extra)
     render = render_json if args.json else render_table
     tty = (not args.json) and hasattr(out, "isatty") and out.isatty()
     try:

@@ -329,25 +329,3 @@ def test_router_and_cluster_before_or_after_the_sub_command(argv):
 def test_router_and_cluster_default_to_none():
     args = build_parser().parse_args(["fault", "show"])
     assert (args.router, args.cluster) == (None, None)
-
-
-def test_tool_stdout_keeps_stdout_for_results_and_sends_fd1_writers_to_stderr():
-    # zenoh's Rust logger writes straight to fd 1; a --json consumer must not see it
-    import subprocess
-    import sys
-
-    code = (
-        "import os\nfrom clusterspace.faultcli import tool_stdout\n"
-        "out = tool_stdout()\nos.write(1, b'a zenoh log line\\n')\n"
-        "print('{\"result\": 1}', file=out)\nout.flush()\n"
-    )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout == '{"result": 1}\n'
-    assert "a zenoh log line" in proc.stderr
-
-
-def test_tool_stdout_is_sys_stdout_when_it_is_captured(capsys):
-    import sys
-
-    assert faultcli.tool_stdout() is sys.stdout
