@@ -116,7 +116,8 @@ def run_echo(router: str, prefix: str, stop: threading.Event) -> None:
     """Echo every ``<prefix>/ping`` sample back on ``<prefix>/pong`` until ``stop``."""
     import collections
 
-    import zenoh
+    from protocol.link import CMD
+    from protocol.zenoh_link import declare_publisher
 
     session = _session(router)
     inbox = collections.deque(maxlen=64)
@@ -126,13 +127,7 @@ def run_echo(router: str, prefix: str, stop: threading.Event) -> None:
         inbox.append(sample.payload.to_bytes())
         bell.set()
 
-    pub = session.declare_publisher(
-        prefix + "/pong",
-        congestion_control=zenoh.CongestionControl.BLOCK,
-        priority=zenoh.Priority.REAL_TIME,
-        express=True,
-        reliability=zenoh.Reliability.RELIABLE,
-    )
+    pub = declare_publisher(session, prefix + "/pong", CMD)  # the pong is a command
     sub = session.declare_subscriber(prefix + "/ping", on_ping)
     try:
         while not stop.is_set():
@@ -156,7 +151,8 @@ def run_ping(
 ) -> list:
     """Ping at ``rate_hz`` for ``duration_s``; return ``(sent_s, round trip s)`` pairs
     (``sent_s`` on the monotonic clock)."""
-    import zenoh
+    from protocol.link import STATE
+    from protocol.zenoh_link import declare_publisher
 
     session = _session(router)
     got = {}
@@ -167,13 +163,7 @@ def run_ping(
         got[int.from_bytes(data[:8], "big")] = time.monotonic()
         bell.set()
 
-    pub = session.declare_publisher(
-        prefix + "/ping",
-        congestion_control=zenoh.CongestionControl.DROP,
-        priority=zenoh.Priority.REAL_TIME,
-        express=True,
-        reliability=zenoh.Reliability.BEST_EFFORT,
-    )
+    pub = declare_publisher(session, prefix + "/ping", STATE)  # the ping is a state
     sub = session.declare_subscriber(prefix + "/pong", on_pong)
     rtts = []
     try:

@@ -769,18 +769,17 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
             )
 
         # -- fuzz
-        from zenoh import CongestionControl, Reliability
+        from protocol.link import FAULT
+        from protocol.zenoh_link import declare_publisher
 
         pubs = {}
 
         def publisher(key):
+            # every fuzz frame must reach its receiver to be counted there, whatever its
+            # key: the fault channel's QoS (reliable, blocking) on every key
             pub = pubs.get(key)
             if pub is None:
-                pub = pubs[key] = session.declare_publisher(
-                    key,
-                    congestion_control=CongestionControl.BLOCK,
-                    reliability=Reliability.RELIABLE,
-                )
+                pub = pubs[key] = declare_publisher(session, key, FAULT)
             return pub
 
         gen = Gen(rng, t0_us)

@@ -131,17 +131,16 @@ class _Net:
         return out
 
     def publish(self, robot_id, spec, wait_match_s=1.0):
-        """Publish the fault map ``spec`` to ``robot_id`` (reliable), once."""
+        """Publish the fault map ``spec`` to ``robot_id`` (the fault channel's QoS), once."""
         import zenoh
+
+        from protocol.link import FAULT
+        from protocol.zenoh_link import declare_publisher
 
         try:
             pub = self._pubs.get(robot_id)
             if pub is None:
-                pub = self.session.declare_publisher(
-                    keys.fault_key(self.cluster, robot_id),
-                    reliability=zenoh.Reliability.RELIABLE,
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                )
+                pub = declare_publisher(self.session, keys.fault_key(self.cluster, robot_id), FAULT)
                 self._pubs[robot_id] = pub
                 # a fresh publisher learns the robot's subscriber from the router first
                 deadline = time.monotonic() + wait_match_s

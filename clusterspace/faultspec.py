@@ -284,9 +284,14 @@ def fault_message(robot_id, spec, seq, t_s):
 
 
 def put_fault(session, cluster, robot_id, spec):
-    """Publish ``spec`` as ``robot_id``'s fault frame on an open zenoh ``session`` (no
-    confirmation; ``seq`` from the wall clock in microseconds, like the tool's)."""
+    """Publish ``spec`` as ``robot_id``'s fault frame on an open zenoh ``session`` with the
+    fault channel's QoS (no confirmation; ``seq`` from the wall clock in microseconds, like
+    the tool's)."""
+    from protocol.link import FAULT
+    from protocol.zenoh_link import QOS
+
     session.put(
         keys.fault_key(cluster, robot_id),
         fault_message(robot_id, spec, int(time.time() * 1e6), time.monotonic()),
+        **QOS[FAULT].put_options(),
     )

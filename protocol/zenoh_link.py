@@ -1,11 +1,16 @@
 """Zenoh implementations of the link seam (host side only: zenoh has no EV3 build).
 
 Every session is a zenoh *client* with static ``connect/endpoints`` and multicast
-scouting off; the router is the only peer it needs.  QoS, as in design §4:
+scouting off; the router is the only peer it needs.  QoS, as in design §4: one
+:class:`ChannelQos` per channel in :data:`QOS`, the only place a publisher's reliability,
+congestion control, priority and express flag are written (the links, the tools and the
+benchmarks take theirs from it; ``docs/protocol.md`` shows the same table):
 
-* ``state``/``truth``: best effort, congestion DROP, express, REAL_TIME priority —
-  newest wins, old samples are worthless;
+* ``state``/``truth``/``status``: best effort, congestion DROP - newest wins, old samples
+  are worthless; ``state`` at REAL_TIME priority and express (no batching);
 * ``cmd``: reliable, congestion BLOCK, express, REAL_TIME priority;
+* ``fault``: reliable, congestion BLOCK (a tool's fault must not be dropped on the way);
+* ``info`` (query/reply) and presence have no publisher, hence no entry;
 * presence: liveliness tokens ``cs/<cluster>/robot/<id>/alive`` and
   ``cs/<cluster>/coordinator/alive``; agents announce a short transport lease
   (default 1000 ms) so a frozen agent is noticed in about a second.
@@ -24,18 +29,79 @@ import collections
 import json
 import logging
 import threading
+from dataclasses import dataclass
 
 import zenoh
 
 from protocol import keys
 from protocol.errors import LinkError
-from protocol.link import CMD, FAULT, INFO, STATE, TRUTH, AgentLink, CoordinatorLink
+from protocol.link import CMD, FAULT, INFO, STATE, STATUS, TRUTH, AgentLink, CoordinatorLink
 
 log = logging.getLogger(__name__)
 
 #: frames kept per link before the oldest are dropped (a loop that stalls must not
 #: grow memory without bound)
 INBOX_FRAMES = 4096
+
+
+@dataclass(frozen=True)
+class ChannelQos:
+    """The QoS of one channel's publishers.
+
+    ``reliability`` ``"reliable"`` or ``"best_effort"``; ``congestion_control`` ``"block"``
+    (the publisher waits for room) or ``"drop"`` (the sample is dropped); ``priority`` a
+    ``zenoh.Priority`` name in lower case (``"real_time"``, ``"data"``, ...); ``express``
+    True to send at once, never batched.  Raises ValueError for an unknown value.
+    """
+
+    reliability: str
+    congestion_control: str
+    priority: str
+    express: bool
+
+    def __post_init__(self):
+        for name, enum in (
+            ("reliability", zenoh.Reliability),
+            ("congestion_control", zenoh.CongestionControl),
+            ("priority", zenoh.Priority),
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, str) and value.islower() and hasattr(enum, value.upper())):
+                raise ValueError("ChannelQos.%s: unknown value %r" % (name, value))
+        if not isinstance(self.express, bool):
+            raise ValueError("ChannelQos.express must be a bool, got %r" % (self.express,))
+
+    def publisher_options(self):
+        """Keyword arguments of ``Session.declare_publisher`` for these settings."""
+        return dict(
+            self.put_options(), reliability=getattr(zenoh.Reliability, self.reliability.upper())
+        )
+
+    def put_options(self):
+        """Keyword arguments of ``Session.put`` (which takes no reliability) for these
+        settings."""
+        return {
+            "congestion_control": getattr(zenoh.CongestionControl, self.congestion_control.upper()),
+            "priority": getattr(zenoh.Priority, self.priority.upper()),
+            "express": self.express,
+        }
+
+
+#: channel -> the QoS of its publishers (``docs/protocol.md``, "QoS per channel")
+QOS = {
+    STATE: ChannelQos("best_effort", "drop", "real_time", express=True),
+    TRUTH: ChannelQos("best_effort", "drop", "data", express=True),
+    STATUS: ChannelQos("best_effort", "drop", "data", express=False),
+    CMD: ChannelQos("reliable", "block", "real_time", express=True),
+    FAULT: ChannelQos("reliable", "block", "data", express=False),
+}
+
+
+def declare_publisher(session, key, channel):
+    """Declare a publisher of ``channel`` (a key of :data:`QOS`) on ``key`` of the zenoh
+    ``session`` with that channel's QoS; return it (zenoh errors propagate)."""
+    return session.declare_publisher(key, **QOS[channel].publisher_options())
+
 
 _log_init = threading.Lock()
 _log_done = []
@@ -170,20 +236,8 @@ class ZenohAgentLink(AgentLink):
         self._closed = False
         self._coordinator = _Presence()
         try:
-            self._state_pub = session.declare_publisher(
-                keys.state_key(cluster, robot_id),
-                congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.REAL_TIME,
-                express=True,
-                reliability=zenoh.Reliability.BEST_EFFORT,
-            )
-            self._truth_pub = session.declare_publisher(
-                keys.truth_key(cluster, robot_id),
-                congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.DATA,
-                express=True,
-                reliability=zenoh.Reliability.BEST_EFFORT,
-            )
+            self._state_pub = declare_publisher(session, keys.state_key(cluster, robot_id), STATE)
+            self._truth_pub = declare_publisher(session, keys.truth_key(cluster, robot_id), TRUTH)
             self._subs = [
                 session.declare_subscriber(
                     keys.cmd_key(cluster, robot_id),
@@ -295,12 +349,7 @@ class ZenohCoordinatorLink(CoordinatorLink):
                     keys.robot_wildcard(cluster, "alive"), self._presence.on_sample, history=True
                 ),
             ]
-            self._status_pub = session.declare_publisher(
-                keys.status_key(cluster),
-                congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.DATA,
-                reliability=zenoh.Reliability.BEST_EFFORT,
-            )
+            self._status_pub = declare_publisher(session, keys.status_key(cluster), STATUS)
             self._token = (
                 session.liveliness().declare_token(keys.coordinator_alive_key(cluster))
                 if announce
@@ -323,20 +372,12 @@ class ZenohCoordinatorLink(CoordinatorLink):
         try:
             if pub is None:
                 if channel == CMD:
-                    pub = self.session.declare_publisher(
-                        keys.cmd_key(self.cluster, robot_id),
-                        congestion_control=zenoh.CongestionControl.BLOCK,
-                        priority=zenoh.Priority.REAL_TIME,
-                        express=True,
-                        reliability=zenoh.Reliability.RELIABLE,
-                    )
+                    key = keys.cmd_key(self.cluster, robot_id)
                 elif channel == FAULT:
-                    pub = self.session.declare_publisher(
-                        keys.fault_key(self.cluster, robot_id),
-                        reliability=zenoh.Reliability.RELIABLE,
-                    )
+                    key = keys.fault_key(self.cluster, robot_id)
                 else:
                     raise ValueError("the coordinator cannot send on channel %r" % (channel,))
+                pub = declare_publisher(self.session, key, channel)
                 self._cmd_pubs[(robot_id, channel)] = pub
             pub.put(payload)
         except zenoh.ZError as exc:
