@@ -10,12 +10,14 @@ Sub-commands (router ``--router``, cluster ``--cluster``)::
 
 ``set``/``partition``/``clear`` build the fault map with :mod:`protocol.faults` (so an
 invalid combination is a :class:`~protocol.errors.ConfigError` naming the key), publish a
-``Fault`` message on ``cs/<cluster>/robot/<id>/fault`` (reliable), then query that robot's
+``Fault`` message on ``cs/<cluster>/robot/<id>/fault`` (the fault channel's QoS in
+:data:`protocol.zenoh_link.QOS`: reliable, blocking), then query that robot's
 ``info`` until its ``fault`` field is the map that was sent: the robot (or the gateway of
 a UDP robot) confirms it.  Exit codes: 0 done and confirmed, 1 robot not present or no
 confirmation in time, 2 bad arguments (raised as ConfigError, printed by the CLI).
 
-Units on the command line, the fault map and its wire form: :mod:`clusterspace.faultspec`.
+Units on the command line, the fault map and its wire form: :mod:`clusterspace.faultspec`;
+the session (router, TLS identity, connect timeout): :mod:`clusterspace.toolsession`.
 Only :func:`run` and the ``_Net`` helper touch zenoh (imported inside functions).
 """
 
