@@ -42,52 +42,64 @@ _VALUE_OPTIONS = (
 )
 PROG = "cluster sim grid"
 
+#: the option defaults: those of :func:`sim.sweep.run_sweep`, written out so that building
+#: the ``cluster`` parser does not import the simulator (a test keeps them equal)
+DEFAULTS = {
+    "scenario": "scenarios/line-pd.toml",
+    "controllers": ("pd", "bafc", "kinematic", "smc", "asmc", "fasmc", "mpc"),
+    "loss": (0.0, 0.1, 0.2, 0.3, 0.4),
+    "delay_s": (0.0, 0.05, 0.1, 0.15, 0.2),
+    "duration_s": 60.0,
+    "settle_s": 10.0,
+    "final_window_s": 2.0,
+    "jitter_fraction": 0.2,
+    "workers": 2,
+}
+
 
 def _add_options(p):
-    from sim import sweep
-
     p.add_argument(
         "--scenario",
-        default=sweep.DEFAULT_SCENARIO,
-        help="base scenario file (default: scenarios/line-pd.toml)",
+        default=None,
+        help="base scenario file (default: %s)" % DEFAULTS["scenario"],
     )
     p.add_argument(
         "--controllers",
-        default=",".join(sweep.DEFAULT_CONTROLLERS),
+        default=",".join(DEFAULTS["controllers"]),
         help="comma-separated controller kinds (default: %(default)s)",
     )
     p.add_argument(
         "--loss",
-        default=",".join("%g" % (100 * v) for v in sweep.DEFAULT_LOSS),
+        default=",".join("%g" % (100 * v) for v in DEFAULTS["loss"]),
         help="comma-separated loss probabilities, %% (default: %(default)s)",
     )
     p.add_argument(
         "--delay-ms",
-        default=",".join("%g" % (1000 * v) for v in sweep.DEFAULT_DELAY_S),
+        default=",".join("%g" % (1000 * v) for v in DEFAULTS["delay_s"]),
         help="comma-separated one-way delays, ms (default: %(default)s)",
     )
     p.add_argument(
         "--jitter-fraction",
         type=float,
-        default=sweep.DEFAULT_JITTER_FRACTION,
+        default=DEFAULTS["jitter_fraction"],
         help="jitter as a fraction of the delay (default: %(default)s)",
     )
     p.add_argument(
         "--duration",
         type=float,
-        default=sweep.DEFAULT_DURATION_S,
+        default=DEFAULTS["duration_s"],
         help="simulated seconds per run (default: %(default)s)",
     )
     p.add_argument(
         "--settle",
         type=float,
-        default=sweep.DEFAULT_SETTLE_S,
+        default=DEFAULTS["settle_s"],
         help="RMS counts samples from this time on, s (default: %(default)s)",
     )
     p.add_argument(
         "--final-window",
         type=float,
-        default=sweep.DEFAULT_FINAL_WINDOW_S,
+        default=DEFAULTS["final_window_s"],
         help="final error = mean over the last S seconds (default: %(default)s)",
     )
     p.add_argument(
@@ -95,7 +107,12 @@ def _add_options(p):
         action="store_true",
         help="keep the base scenario's [[disturbances]] (default: removed)",
     )
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default: %(default)s)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=DEFAULTS["workers"],
+        help="worker processes (default: %(default)s)",
+    )
     p.add_argument(
         "--compare-delay-compensation",
         action="store_true",
@@ -236,7 +253,7 @@ def run(args, stop):
         print(_progress_line(cell, done, total, args.compare_delay_compensation), flush=True)
 
     data = sweep.run_sweep(
-        scenario_path=args.scenario,
+        scenario_path=sweep.DEFAULT_SCENARIO if args.scenario is None else args.scenario,
         controllers=controllers,
         loss=loss,
         delay_s=delay,

@@ -63,6 +63,43 @@ def test_cli_writes_json_figures_and_doc(tmp_path, capsys):
     assert "`%s`" % data["command"] in again.read_text()
 
 
+def test_the_option_defaults_are_the_sweeps():
+    import inspect
+
+    from sim import sweep
+
+    workers = inspect.signature(sweep.run_sweep).parameters["workers"].default
+    assert simgrid.DEFAULTS == {
+        "scenario": os.path.relpath(sweep.DEFAULT_SCENARIO, str(ROOT)),
+        "controllers": sweep.DEFAULT_CONTROLLERS,
+        "loss": sweep.DEFAULT_LOSS,
+        "delay_s": sweep.DEFAULT_DELAY_S,
+        "duration_s": sweep.DEFAULT_DURATION_S,
+        "settle_s": sweep.DEFAULT_SETTLE_S,
+        "final_window_s": sweep.DEFAULT_FINAL_WINDOW_S,
+        "jitter_fraction": sweep.DEFAULT_JITTER_FRACTION,
+        "workers": workers,
+    }
+    args = parse()
+    assert args.loss == "0,10,20,30,40" and args.delay_ms == "0,50,100,150,200"
+
+
+def test_building_the_cli_parser_does_not_import_the_simulator():
+    code = (
+        "import sys\nfrom clusterspace.cli import build_parser\nbuild_parser()\n"
+        "print(sorted(m for m in sys.modules if m.startswith('sim')))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
 def test_the_stored_command_parses_back_to_the_same_options():
     argv = [
         "--scenario",
