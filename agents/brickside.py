@@ -12,6 +12,7 @@ import os
 BRICK_MODULES = (
     "protocol/__init__.py",
     "protocol/errors.py",
+    "protocol/defaults.py",
     "protocol/mathutil.py",
     "protocol/messages.py",
     "protocol/codec.py",

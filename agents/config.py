@@ -5,6 +5,7 @@ Brick-side module: Python 3.5 compatible, standard library only.
 
 import re
 
+from protocol import defaults
 from protocol.config import BOOL, FLOAT, FLOATS, INT, STR, Field, Schema
 from protocol.udp_link import parse_udp_endpoint
 
@@ -32,9 +33,13 @@ AGENT_SCHEMA = Schema(
     [
         Field("robot_id", STR, "r1", "robot id, also the zenoh key segment", check=_valid_id),
         Field(
-            "cluster", STR, "demo", "cluster name (key prefix cs/<cluster>/...)", check=_valid_id
+            "cluster",
+            STR,
+            defaults.CLUSTER,
+            "cluster name (key prefix cs/<cluster>/...)",
+            check=_valid_id,
         ),
-        Field("router", STR, "tcp/127.0.0.1:7447", "zenoh router endpoint to connect to"),
+        Field("router", STR, defaults.ROUTER, "zenoh router endpoint to connect to"),
         Field(
             "link",
             STR,

@@ -351,7 +351,8 @@ def zenoh_security(certs_dir, identity, router, option="--router"):
 
 def secure_router(router, certs_dir, default):
     """The endpoint a client uses: ``router``, or when it is None ``default`` - turned into
-    ``tls/...`` when ``certs_dir`` is set (the secure default ``tls/127.0.0.1:7447``)."""
+    ``tls/...`` when ``certs_dir`` is set (:data:`protocol.defaults.ROUTER` becomes
+    :data:`protocol.defaults.SECURE_ROUTER`)."""
     if router:
         return router
     return tls_endpoint(default) if certs_dir else default

@@ -9,11 +9,10 @@ import sys
 from agents.config import AGENT_SCHEMA
 from coordinator.config import COORDINATOR_SCHEMA
 from protocol.config import load
+from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
+from protocol.defaults import ROUTER as DEFAULT_ROUTER
+from protocol.defaults import SECURE_ROUTER as DEFAULT_SECURE_ROUTER
 from protocol.errors import ClusterspaceError, ConfigError
-
-DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
-DEFAULT_SECURE_ROUTER = "tls/127.0.0.1:7447"
-DEFAULT_CLUSTER = "demo"
 
 
 def _formatter(prog):

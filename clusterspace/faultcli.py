@@ -31,7 +31,7 @@ import re
 import sys
 import time
 
-from protocol import codec, keys
+from protocol import codec, defaults, keys
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.faults import CLEAR, CLEAR_LINK, DIRECTIONS, FaultSpec, LinkFaults
 from protocol.messages import SEQ_LIMIT, Fault
@@ -367,9 +367,8 @@ def tool_security(args, router):
 def tool_router(args):
     """The router endpoint of a tool: ``--router``, else the (secure) default."""
     from clusterspace.certs import secure_router
-    from clusterspace.cli import DEFAULT_ROUTER
 
-    return secure_router(args.router, getattr(args, "certs", None), DEFAULT_ROUTER)
+    return secure_router(args.router, getattr(args, "certs", None), defaults.ROUTER)
 
 
 def open_tool_session(router, zenoh_extra=None):
@@ -534,13 +533,14 @@ def add_parser(sub, formatter, common_net):
             "--router",
             metavar="ENDPOINT",
             default=argparse.SUPPRESS,
-            help="zenoh router endpoint, as `cluster fault --router` (default: tcp/127.0.0.1:7447)",
+            help="zenoh router endpoint, as `cluster fault --router` (default: %s)"
+            % defaults.ROUTER,
         )
         q.add_argument(
             "--cluster",
             metavar="NAME",
             default=argparse.SUPPRESS,
-            help="cluster name, as `cluster fault --cluster` (default: demo)",
+            help="cluster name, as `cluster fault --cluster` (default: %s)" % defaults.CLUSTER,
         )
         q.add_argument(
             "--certs",
@@ -761,11 +761,9 @@ def run(args, stop):
     Bad arguments raise ConfigError (the CLI prints it and exits with 2); an unreachable
     router raises LinkError.
     """
-    from clusterspace.cli import DEFAULT_CLUSTER
-
     router = tool_router(args)
     extra = tool_security(args, router)
-    cluster = keys.validate_id(args.cluster or DEFAULT_CLUSTER, "cluster name")
+    cluster = keys.validate_id(args.cluster or defaults.CLUSTER, "cluster name")
     command = args.fault_command
     robot = getattr(args, "robot", None)
     if robot is not None:

@@ -312,9 +312,9 @@ def run(args, stop):
     print the summary and return the exit code (0)."""
     import zenoh
 
-    from clusterspace.cli import DEFAULT_CLUSTER
     from clusterspace.faultcli import tool_router, tool_security
     from protocol import keys
+    from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
     from protocol.errors import ConfigError, LinkError
     from protocol.recording import McapRecorder
 

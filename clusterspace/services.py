@@ -24,6 +24,7 @@ from coordinator.controllers import make_controller
 from coordinator.reference import ConstantReference, LineReference
 from coordinator.runtime import CoordinatorRuntime
 from coordinator.runtime import run_realtime as run_coordinator_realtime
+from protocol import defaults
 from protocol.errors import ConfigError
 from protocol.zenoh_link import ZenohAgentLink, ZenohCoordinatorLink, make_config, open_session
 from sim.backend import SimBackend
@@ -53,7 +54,7 @@ def wake_enabled():
     return os.environ.get(WAKE_ENV, "1").strip() not in ("0", "false", "no", "off")
 
 
-def run_router(listen, stop, certs=None, cluster="demo"):
+def run_router(listen, stop, certs=None, cluster=defaults.CLUSTER):
     """Run a zenoh router listening on ``listen`` (list of endpoints) until ``stop()``.
 
     ``certs`` a folder from ``cluster certs init`` (None: plain, open router): then every

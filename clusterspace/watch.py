@@ -563,8 +563,8 @@ def run(args, stop, out=None):
     :func:`~clusterspace.faultcli.tool_stdout`).  Raises ConfigError for a bad
     ``--interval``/``--collect`` and LinkError when the router cannot be reached.
     """
-    from clusterspace.cli import DEFAULT_CLUSTER
     from clusterspace.faultcli import tool_router, tool_security, tool_stdout
+    from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
     from protocol.errors import ConfigError
 
     for name in ("interval", "collect"):

@@ -3,6 +3,7 @@
 import re
 
 from coordinator.controllers import CONTROLLER_KINDS
+from protocol import defaults
 from protocol.config import BOOL, FLOAT, FLOATS, STR, STRS, Field, Schema
 
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
@@ -27,12 +28,16 @@ COORDINATOR_SCHEMA = Schema(
     "CoordinatorConfig",
     [
         Field(
-            "cluster", STR, "demo", "cluster name (key prefix cs/<cluster>/...)", check=_valid_id
+            "cluster",
+            STR,
+            defaults.CLUSTER,
+            "cluster name (key prefix cs/<cluster>/...)",
+            check=_valid_id,
         ),
         Field(
             "coordinator_id", STR, "coordinator", "id carried in status messages", check=_valid_id
         ),
-        Field("router", STR, "tcp/127.0.0.1:7447", "zenoh router endpoint to connect to"),
+        Field("router", STR, defaults.ROUTER, "zenoh router endpoint to connect to"),
         Field(
             "certs",
             STR,

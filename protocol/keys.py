@@ -19,6 +19,7 @@ Brick-side module: Python 3.5 compatible, standard library only.
 
 import re
 
+from protocol import defaults
 from protocol.errors import InvalidIdError
 
 __all__ = [
@@ -42,7 +43,8 @@ __all__ = [
     "coordinator_alive_key",
 ]
 
-DEFAULT_CLUSTER = "demo"
+#: the cluster name when none is given (:data:`protocol.defaults.CLUSTER`)
+DEFAULT_CLUSTER = defaults.CLUSTER
 KEY_ROOT = "cs"
 ID_PATTERN = "[A-Za-z0-9_-]{1,32}"
 ROBOT_CHANNELS = ("state", "cmd", "alive", "info", "fault", "truth")

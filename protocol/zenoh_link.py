@@ -27,7 +27,7 @@ import threading
 
 import zenoh
 
-from protocol import keys
+from protocol import defaults, keys
 from protocol.errors import LinkError
 from protocol.link import CMD, FAULT, INFO, STATE, TRUTH, AgentLink, CoordinatorLink
 
@@ -53,7 +53,7 @@ def make_config(mode="client", connect=(), listen=(), lease_ms=None, extra=None)
     """Build a ``zenoh.Config``.
 
     ``mode`` is ``client``, ``peer`` or ``router``; ``connect``/``listen`` are lists of
-    endpoints such as ``tcp/127.0.0.1:7447``; ``lease_ms`` the transport lease this
+    endpoints such as :data:`protocol.defaults.ROUTER`; ``lease_ms`` the transport lease this
     session announces; ``extra`` a mapping of further ``path -> value`` settings
     (values JSON-encoded).  Multicast scouting is always off.
     """
@@ -143,13 +143,13 @@ class _Presence:
 
 
 class ZenohAgentLink(AgentLink):
-    """Agent side over zenoh.  ``router`` is the endpoint, e.g. ``tcp/127.0.0.1:7447``."""
+    """Agent side over zenoh; ``router`` is the endpoint (:data:`protocol.defaults.ROUTER`)."""
 
     def __init__(
         self,
         robot_id,
         cluster=keys.DEFAULT_CLUSTER,
-        router="tcp/127.0.0.1:7447",
+        router=defaults.ROUTER,
         lease_ms=1000,
         session=None,
         zenoh_extra=None,
@@ -265,7 +265,7 @@ class ZenohCoordinatorLink(CoordinatorLink):
     def __init__(
         self,
         cluster=keys.DEFAULT_CLUSTER,
-        router="tcp/127.0.0.1:7447",
+        router=defaults.ROUTER,
         session=None,
         announce=True,
         zenoh_extra=None,
