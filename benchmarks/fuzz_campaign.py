@@ -79,7 +79,7 @@ import time
 
 import msgpack
 
-from benchmarks.common import free_port, machine
+from clusterspace.bench.common import free_port, machine
 from clusterspace.up import wait_for_port as _port_open
 from protocol import codec, keys
 from protocol.errors import ConfigError, DecodeError

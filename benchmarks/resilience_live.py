@@ -38,7 +38,7 @@ import sys
 import tempfile
 import time
 
-from benchmarks.common import StateRecorder, free_port, machine
+from clusterspace.bench.common import StateRecorder, free_port, machine
 from clusterspace.faultcli import put_fault
 from clusterspace.up import Child, StatusMonitor, cli_argv, default_poses, wait_for_port
 from protocol.zenoh_link import make_config, open_session

@@ -875,12 +875,8 @@ def _cmd_up(args, stop):
 
 
 def _cmd_bench(args, stop):
-    try:
-        from benchmarks.suite import format_table, run_suite
-    except ImportError as exc:  # benchmarks/ lives in the source tree, not in the wheel
-        raise ConfigError(
-            "cluster bench runs from a source checkout (pip install -e .): %s" % exc
-        ) from exc
+    from clusterspace.bench.suite import format_table, run_suite
+
     # the coordinator logs every robot it discovers: keep the timed loops quiet
     logging.getLogger().setLevel(max(logging.getLogger().level, logging.WARNING))
     result = run_suite(

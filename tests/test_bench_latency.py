@@ -1,10 +1,10 @@
-"""benchmarks/bench_latency.py runs end to end (real processes; no timing assertions)."""
+"""clusterspace/bench/latency.py runs end to end (real processes; no timing assertions)."""
 
 import math
 
 import pytest
 
-from benchmarks import bench_latency
+from clusterspace.bench import latency as bench_latency
 
 pytestmark = pytest.mark.integration
 

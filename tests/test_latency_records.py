@@ -9,7 +9,7 @@ import logging
 import pytest
 
 from agents.runtime import LATENCY_SAMPLES_ENV, LatencyStats, run_realtime
-from benchmarks import bench_latency
+from clusterspace.bench import latency as bench_latency
 from tests.agents.test_agent_runtime import DT, LOGGER, cmd_for_state, tick_time
 from tests.agents.test_agent_runtime import Rig as AgentRig
 

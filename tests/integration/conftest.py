@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from benchmarks.common import free_port  # noqa: F401 (the tests import it from here)
+from clusterspace.bench.common import free_port  # noqa: F401 (the tests import it from here)
 from clusterspace.up import wait_for_port as port_open
 
 

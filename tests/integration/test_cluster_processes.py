@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from benchmarks.common import StateRecorder
+from clusterspace.bench.common import StateRecorder
 from clusterspace.up import StatusMonitor
 from protocol.zenoh_link import make_config, open_session
 

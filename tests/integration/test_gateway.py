@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from benchmarks.common import free_port
+from clusterspace.bench.common import free_port
 from clusterspace.linkkeys import new_keys
 from clusterspace.up import StatusMonitor
 from protocol import codec

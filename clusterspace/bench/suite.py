@@ -5,12 +5,12 @@
 * ``machine`` - CPU model, cores, Python, numpy, eclipse-zenoh, osqp (and ir-sim) versions;
 * ``controller_step_us`` - p50/p99 of one controller ``step`` for every controller kind on
   the ``two`` and ``three`` clusters, and the MPC at horizon 1, 10 and 20
-  (:func:`benchmarks.bench_controllers.time_steps`: closed loop around ideal unicycles);
-* ``loop_latency_ms`` - :func:`benchmarks.bench_latency.measure_loop_latency` (imported
+  (:func:`clusterspace.bench.controllers.time_steps`: closed loop around ideal unicycles);
+* ``loop_latency_ms`` - :func:`clusterspace.bench.latency.measure_loop_latency` (imported
   lazily: ``{"error": ...}`` when that module is missing or fails);
 * ``sim_rtf`` - real-time factor of the lockstep simulator (:func:`sim.runner.run_scenario`,
   the full stack: 1 kHz plants, agent loops, coordinator, bus) for 2, 3, 10 and 100 robots
-  (:func:`benchmarks.bench_sim.experiment`);
+  (:func:`clusterspace.bench.simulators.experiment`);
 * ``plant_rtf`` - the simulated robots alone, set up like the IR-SIM runs (fixed command,
   poses read every 25 ms; :func:`plant_rtf`): the like-for-like counterpart of ``irsim_rtf``;
 * ``irsim_rtf`` - the same robot counts in IR-SIM (``pip install 'clusterspace[bench]'``;
@@ -21,7 +21,7 @@
   for ``n`` clusters of 10, 100 and 1000 robots, with fresh valid State frames of every
   robot put on the bus before each (untimed) tick, and ``max_robots_at_40hz``: the largest
   n whose p99 tick stays under 25 ms (search over n);
-* ``agent_tick_us`` - CPU time of one ``AgentRuntime.step`` (:func:`benchmarks.bench_agent.run`,
+* ``agent_tick_us`` - CPU time of one ``AgentRuntime.step`` (:func:`clusterspace.bench.agent.run`,
   ideal backend; the ev3dev backend on a fake sysfs tree as a sub-key);
 * ``agent_rss_mb`` - resident memory of one real ``cluster agent --backend sim`` process
   connected to a zenoh router on a free loopback port, a few seconds after its start.
@@ -49,9 +49,9 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks import bench_controllers
-from benchmarks.common import free_port
-from benchmarks.common import machine as common_machine
+from clusterspace.bench import controllers as bench_controllers
+from clusterspace.bench.common import free_port
+from clusterspace.bench.common import machine as common_machine
 
 #: robot counts of the simulator comparison
 SIM_COUNTS = (2, 3, 10, 100)
@@ -110,7 +110,7 @@ def machine() -> dict:
 # -- controllers ------------------------------------------------------------------------
 def controller_step_us(quick: bool, progress: Progress = _quiet) -> dict:
     """``{case: {"two": {"p50", "p99"}, "three": {...}}}`` in microseconds per step."""
-    from benchmarks.bench_controllers import time_steps
+    from clusterspace.bench.controllers import time_steps
 
     steps = 150 if quick else 600
     out: dict[str, Any] = {"steps": steps}
@@ -124,12 +124,12 @@ def controller_step_us(quick: bool, progress: Progress = _quiet) -> dict:
 
 # -- loop latency (someone else's module) ---------------------------------------------------
 def loop_latency_ms(quick: bool, progress: Progress = _quiet) -> dict:
-    """:func:`benchmarks.bench_latency.measure_loop_latency`, or ``{"error": ...}``."""
+    """:func:`clusterspace.bench.latency.measure_loop_latency`, or ``{"error": ...}``."""
     progress("loop latency")
     try:
-        module = importlib.import_module("benchmarks.bench_latency")
+        module = importlib.import_module("clusterspace.bench.latency")
     except ImportError as exc:
-        return {"error": "benchmarks.bench_latency is not available: %s" % exc}
+        return {"error": "clusterspace.bench.latency is not available: %s" % exc}
     try:
         return dict(module.measure_loop_latency(quick))
     except Exception as exc:  # a broken part must not lose the other figures
@@ -146,7 +146,7 @@ def _sim_plan(quick: bool) -> dict:
 
 def sim_rtf(quick: bool, progress: Progress = _quiet) -> dict:
     """Real-time factor of the lockstep simulator per robot count (median of the runs)."""
-    from benchmarks.bench_sim import experiment
+    from clusterspace.bench.simulators import experiment
     from sim.runner import run_scenario
     from sim.scenario import parse_scenario
 
@@ -163,12 +163,12 @@ def plant_rtf(quick: bool, progress: Progress = _quiet) -> dict:
     """Real-time factor of the simulated robots alone, set up as the IR-SIM runs are.
 
     The like-for-like counterpart of ``irsim_rtf``: the same robot counts and start poses
-    (:func:`benchmarks.bench_sim.experiment`), one :class:`sim.plant.RobotPlant` each (1 kHz
-    physics, default EV3 parameters, closed-form spans where the model is linear), a fixed
-    command (27 % duty: ~0.1 m/s, IR-SIM's fixed 0.1 m/s), every plant advanced and its pose
-    read back every 25 ms; no agent, controller or bus.
+    (:func:`clusterspace.bench.simulators.experiment`), one :class:`sim.plant.RobotPlant`
+    each (1 kHz physics, default EV3 parameters, closed-form spans where the model is
+    linear), a fixed command (27 % duty: ~0.1 m/s, IR-SIM's fixed 0.1 m/s), every plant
+    advanced and its pose read back every 25 ms; no agent, controller or bus.
     """
-    from benchmarks.bench_sim import experiment
+    from clusterspace.bench.simulators import experiment
     from sim.plant import RobotPlant
 
     out: dict[str, Any] = {"physics_rate_hz": 1000.0, "step_s": PERIOD_S, "duty_pct": 27.0}
@@ -463,7 +463,7 @@ def agent_tick_us(quick: bool, progress: Progress = _quiet) -> dict:
     """CPU time of one agent tick (bench_agent's method), microseconds."""
     from agents.backends.ev3dev import Ev3devBackend
     from agents.backends.ideal import IdealBackend
-    from benchmarks.bench_agent import fake_tree, run
+    from clusterspace.bench.agent import fake_tree, run
 
     ticks = 5000 if quick else 20000
     progress("agent tick")
@@ -503,7 +503,8 @@ def agent_rss_mb(quick: bool, progress: Progress = _quiet) -> dict:
     endpoint = "tcp/127.0.0.1:%d" % free_port()
     python = [sys.executable, "-m", "clusterspace", "--log-level", "WARNING"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    root = str(Path(__file__).resolve().parent.parent)
+    # the folder holding clusterspace/ (a checkout or site-packages): the child runs this code
+    root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     router = agent = None
     with tempfile.TemporaryFile() as errors:  # a file: a full pipe would stall the agent
@@ -717,7 +718,7 @@ def format_table(result: dict) -> str:
 
 
 def main(argv=None) -> int:
-    """``python -m benchmarks.suite [--quick] [--json]`` (the same as ``cluster bench``)."""
+    """``python -m clusterspace.bench.suite [--quick] [--json]`` (the same as ``cluster bench``)."""
     import argparse
     import json
 

@@ -1,6 +1,6 @@
 """The distributed loop's latency against its floor, with real processes on loopback.
 
-``python -m benchmarks.bench_latency [--quick] [--no-wake]`` starts a zenoh router, the
+``python -m clusterspace.bench.latency [--quick] [--no-wake]`` starts a zenoh router, the
 coordinator and three simulated agents (``cluster agent --backend sim``; 40 Hz states
 and ticks), and, in the same run and through the same router, two more processes that
 play ping-pong with a payload of the size of a state frame. It prints one JSON object.
@@ -71,7 +71,7 @@ import threading
 import time
 
 from agents.runtime import LATENCY_SAMPLES_ENV as SAMPLES_ENV
-from benchmarks.common import free_port, machine
+from clusterspace.bench.common import free_port, machine
 
 ROBOTS = 3
 RATE_HZ = 40
@@ -394,7 +394,7 @@ def measure_loop_latency(
         children.append(
             Child(
                 "echo",
-                [sys.executable, "-m", "benchmarks.bench_latency", "--echo", router, prefix],
+                [sys.executable, "-m", "clusterspace.bench.latency", "--echo", router, prefix],
                 os.path.join(log_dir, "echo.log"),
             )
         )
@@ -406,7 +406,7 @@ def measure_loop_latency(
                 [
                     sys.executable,
                     "-m",
-                    "benchmarks.bench_latency",
+                    "clusterspace.bench.latency",
                     "--ping",
                     router,
                     prefix,
@@ -502,7 +502,7 @@ def main(argv=None) -> int:
     if argv and argv[0] in ("--echo", "--ping"):
         return _child_main(argv)
     parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.bench_latency", description=__doc__.split("\n\n")[0]
+        prog="python -m clusterspace.bench.latency", description=__doc__.split("\n\n")[0]
     )
     parser.add_argument("--quick", action="store_true", help="8 s instead of 30 s")
     parser.add_argument("--duration", type=float, default=None, help="seconds to run")

@@ -1,6 +1,6 @@
 """Agent tick benchmark: CPU time of one ``AgentRuntime.step`` (what the brick runs at 50 Hz).
 
-Run ``python -m benchmarks.bench_agent``; prints JSON.  The real agent runtime (command
+Run ``python -m clusterspace.bench.agent``; prints JSON.  The real agent runtime (command
 intake with msgpack decode, watchdog, backlash compensation, odometry, two wheel PIDs,
 state encoding every ``state_period_s``) ticks at 100 Hz of virtual time with a fresh
 command every 25 ms, against

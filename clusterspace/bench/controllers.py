@@ -1,6 +1,6 @@
 """Controller step-time benchmark: median and p99 of one ``step`` for every controller kind.
 
-Run ``python -m benchmarks.bench_controllers`` (``--help`` for options); prints one JSON
+Run ``python -m clusterspace.bench.controllers`` (``--help`` for options); prints one JSON
 document.  Each controller closes the loop around ideal unicycles (the robots follow the
 commanded twists exactly; torque controllers run behind their integrator filter, as for
 velocity-driven agents) from an offset start on a line moving at 0.1 m/s, so the timed

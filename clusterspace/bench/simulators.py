@@ -1,6 +1,6 @@
 """Lockstep-simulator benchmark: real-time factor against the number of robots.
 
-Run ``python -m benchmarks.bench_sim`` (``--help`` for options).  For each robot count the
+Run ``python -m clusterspace.bench.simulators`` (``--help`` for options).  For each robot count the
 same experiment runs ``--repeats`` times through :func:`sim.runner.run_scenario` - the full
 stack: 1 kHz plants (closed form where linear, RK4 elsewhere) with motor, gear-play and
 encoder models, every agent loop at 100 Hz (watchdog, PID, odometry, msgpack), the
@@ -22,7 +22,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.common import machine as common_machine
+from clusterspace.bench.common import machine as common_machine
 from coordinator.cluster import make_cluster_for
 from sim.runner import run_scenario
 from sim.scenario import parse_scenario
@@ -59,7 +59,7 @@ def experiment(n_robots: int, duration_s: float) -> dict:
 
 
 def machine() -> dict:
-    """The machine's identity (benchmarks.common.machine) plus the numpy version."""
+    """The machine's identity (clusterspace.bench.common.machine) plus the numpy version."""
     return dict(common_machine(), numpy=np.__version__)
 
 
