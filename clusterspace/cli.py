@@ -223,11 +223,11 @@ def build_parser():
     )
     p.add_argument(
         "--scenario",
-        metavar="FILE",
+        metavar="NAME|FILE",
         default=None,
-        help="run a scenario file live: robots, controller, reference, [cluster] "
-        "and [agent] keys, and its [[faults]] sent while it runs (default: "
-        "none, the embedded two-robot line)",
+        help="run a scenario live (a shipped name from `cluster sim list`, or a file): "
+        "robots, controller, reference, [cluster] and [agent] keys, and its [[faults]] "
+        "sent while it runs (default: none, the embedded two-robot line)",
     )
     p.add_argument(
         "--controller",
@@ -288,12 +288,17 @@ def build_parser():
         "run",
         formatter_class=_formatter,
         help="run a scenario on a virtual clock and print its metrics",
-        description="Run SCENARIO.toml (docs/scenarios.md) in one process on a virtual clock: "
+        description="Run a scenario (docs/scenarios.md) in one process on a virtual clock: "
         "the real coordinator and agent loops, the simulated EV3 robots (1 kHz "
         "physics) and the in-process link with its fault layer.  Prints the metrics "
         "(errors against ground truth, control effort, network counters).",
     )
-    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
+    p.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        help="a scenario file, or the name of a shipped one (`cluster sim list`, e.g. "
+        "thesis/line-bafc-hold); an existing file wins",
+    )
     p.add_argument(
         "--json",
         action="store_true",
@@ -325,6 +330,13 @@ def build_parser():
         default=None,
         help="record every frame of the run into FILE (MCAP, JSON messages; opens "
         "in Foxglove) (default: none)",
+    )
+    sim_sub.add_parser(
+        "list",
+        formatter_class=_formatter,
+        help="list the shipped scenarios (names for `cluster sim run NAME`)",
+        description="Print the name and description of every scenario shipped with the "
+        "package (sim/scenarios/); `cluster sim run NAME` runs one.",
     )
     p = sim_sub.add_parser(
         "ev3fs",
@@ -599,7 +611,7 @@ def build_parser():
         "report",
         formatter_class=_formatter,
         help="reproduce the thesis's experiments and write the document",
-        description="Run the thesis's experiments (scenarios/thesis/) in the "
+        description="Run the thesis's experiments (the shipped thesis/* scenarios) in the "
         "lockstep simulator and write docs/thesis-reproduction.md "
         "with its figures.",
     )
@@ -607,8 +619,9 @@ def build_parser():
     p.add_argument(
         "--scenarios",
         metavar="DIR",
-        default="scenarios/thesis",
-        help="folder of the experiment scenario files (default: scenarios/thesis)",
+        default=None,
+        help="folder of the experiment scenario files (default: the shipped thesis/* "
+        "scenarios, `cluster sim list`)",
     )
     p.add_argument(
         "-o",
@@ -929,6 +942,14 @@ def _format_metrics(m):
 
 
 def _cmd_sim(args, stop):
+    if args.sim_command == "list":
+        from sim.catalog import describe, list_scenarios
+
+        names = list_scenarios()
+        width = max(len(name) for name in names)
+        for name in names:
+            print("%-*s  %s" % (width, name, describe(name)))
+        return 0
     if args.sim_command == "ev3fs":
         from clusterspace.up import default_poses
         from sim.ev3fs import run_ev3fs

@@ -28,6 +28,7 @@ from coordinator.reference import make_reference
 from protocol.errors import ConfigError
 from protocol.faults import LinkFaults
 from protocol.keys import validate_id
+from sim.catalog import resolve
 from sim.disturbances import Disturbance
 from sim.plant import PlantParams
 
@@ -409,7 +410,9 @@ def read_toml(path: str, what: str) -> dict[str, Any]:
 
 
 def load_scenario(path: str, overrides: Sequence[str] = (), seed: int | None = None) -> Scenario:
-    """Read, override (``--set``), re-seed (``--seed``) and validate a scenario file."""
+    """Read, override (``--set``), re-seed (``--seed``) and validate a scenario file;
+    ``path`` may also name a shipped scenario (:func:`sim.catalog.resolve`)."""
+    path = resolve(path)
     data = read_toml(path, "scenario")
     data = apply_overrides(data, overrides)
     if seed is not None:

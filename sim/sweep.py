@@ -1,6 +1,6 @@
 """Resilience sweep: every controller over a grid of network loss and delay, lockstep.
 
-:func:`run_sweep` takes a base scenario (default ``scenarios/line-pd.toml``, the thesis's
+:func:`run_sweep` takes a base scenario (default ``sim/scenarios/line-pd.toml``, the thesis's
 two-robot line: ``x_c = 0.3 m``, ``y_c = 0.1 t m``, ``Q_c = pi/2``, ``d_c = 0.25 m``) and
 runs one lockstep simulation (:func:`sim.runner.run_scenario`) per cell
 ``(controller, loss, delay)``.  In every cell:
@@ -73,6 +73,7 @@ import numpy as np
 
 from coordinator.controllers import CONTROLLER_KINDS
 from protocol.errors import ConfigError
+from sim.catalog import resolve
 from sim.runner import run_scenario
 from sim.scenario import apply_overrides, parse_scenario, read_toml
 
@@ -93,7 +94,7 @@ __all__ = [
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: the thesis's two-robot line (x_c = 0.3, y_c = 0.1 t, Q_c = pi/2, d_c = 0.25)
-DEFAULT_SCENARIO = os.path.join(_ROOT, "scenarios", "line-pd.toml")
+DEFAULT_SCENARIO = resolve("line-pd")
 DEFAULT_CONTROLLERS = ("pd", "bafc", "kinematic", "smc", "asmc", "fasmc", "mpc")
 #: loss probabilities (fractions) and one-way delays (s) of the default grid
 DEFAULT_LOSS = (0.0, 0.1, 0.2, 0.3, 0.4)
@@ -1065,7 +1066,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--scenario",
         default=DEFAULT_SCENARIO,
-        help="base scenario file (default: scenarios/line-pd.toml)",
+        help="base scenario file (default: the shipped line-pd, sim/scenarios/line-pd.toml)",
     )
     parser.add_argument(
         "--controllers",

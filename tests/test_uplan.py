@@ -44,7 +44,7 @@ def test_one_robot_is_not_a_cluster():
 
 
 def test_a_scenario_file_maps_onto_the_live_processes(tmp_path):
-    plan = plan_from_scenario("scenarios/line-pd.toml", plant_dir=str(tmp_path))
+    plan = plan_from_scenario("line-pd", plant_dir=str(tmp_path))
     config = coordinator_config(plan)
     assert config.controller == "pd" and config.kind == "two"
     assert config.reference_origin_m == (0.3, 0.0)
@@ -112,11 +112,11 @@ def test_scenario_gains_agent_keys_and_per_robot_plants(tmp_path):
 def test_what_the_live_processes_cannot_do_is_an_error(tmp_path):
     # the thesis's sinusoid runs torque actuation: refused first
     with pytest.raises(ConfigError, match="torque actuation exists only"):
-        plan_from_scenario("scenarios/thesis/sinusoid-smc-two.toml", plant_dir=str(tmp_path))
+        plan_from_scenario("thesis/sinusoid-smc-two", plant_dir=str(tmp_path))
     # in velocity actuation, the sinusoid reference itself is what the coordinator lacks
     with pytest.raises(ConfigError, match="line and constant"):
         plan_from_scenario(
-            "scenarios/thesis/sinusoid-smc-two.toml",
+            "thesis/sinusoid-smc-two",
             overrides=["controller.actuation=velocity"],
             plant_dir=str(tmp_path),
         )

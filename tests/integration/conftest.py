@@ -206,11 +206,11 @@ def sshd(tmp_path):
 
 
 def faulty_line_scenario(folder, duration_s, robot, start_s, end_s, loss):
-    """Write ``folder/faulty.toml``: scenarios/line-pd.toml for ``duration_s`` without its
+    """Write ``folder/faulty.toml``: sim/scenarios/line-pd.toml for ``duration_s`` without its
     push, with one loss window (``loss`` on both directions of ``robot`` from ``start_s`` to
     ``end_s``); return its path as a str."""
     with open(
-        os.path.join(os.path.dirname(__file__), "..", "..", "scenarios", "line-pd.toml")
+        os.path.join(os.path.dirname(__file__), "..", "..", "sim", "scenarios", "line-pd.toml")
     ) as fh:
         text = fh.read()
     head = text[: text.index("[[disturbances]]")].replace(

@@ -111,7 +111,13 @@ def test_up_refuses_what_a_scenario_cannot_do_live_before_starting(tmp_path):
         tmp_path,
         "--scenario",
         os.path.join(
-            os.path.dirname(__file__), "..", "..", "scenarios", "thesis", "sinusoid-smc-two.toml"
+            os.path.dirname(__file__),
+            "..",
+            "..",
+            "sim",
+            "scenarios",
+            "thesis",
+            "sinusoid-smc-two.toml",
         ),
     )
     assert code == 2 and "torque actuation exists only in `cluster sim run`" in out

@@ -211,7 +211,7 @@ def test_record_a_live_cluster_then_plot_it(processes, router, tmp_path):
 
 def test_plot_a_lockstep_simulation_recording(tmp_path):
     path = tmp_path / "line.mcap"
-    result = cli("sim", "run", "scenarios/line-pd.toml", "--record", path, "--set", "duration_s=5")
+    result = cli("sim", "run", "line-pd", "--record", path, "--set", "duration_s=5")
     assert result.returncode == 0, result.stderr
     assert read_metadata(path)["clock"] == "recorder"
     out_dir = tmp_path / "figures"

@@ -11,17 +11,17 @@ import pytest
 from clusterspace.cli import build_parser
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-SCENARIO = str(ROOT / "scenarios" / "line-pd.toml")
+SCENARIO = str(ROOT / "sim" / "scenarios" / "line-pd.toml")
 
 
-def cluster(*argv, timeout_s=120):
+def cluster(*argv, timeout_s=120, cwd=ROOT):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.run(
         [sys.executable, "-m", "clusterspace", "--log-level", "ERROR", *argv],
         capture_output=True,
         text=True,
         timeout=timeout_s,
-        cwd=str(ROOT),
+        cwd=str(cwd),
         env=env,
     )
 
@@ -32,7 +32,7 @@ def test_sim_run_help_documents_every_option(capsys):
         parser.parse_args(["sim", "run", "--help"])
     assert exc.value.code == 0
     out = capsys.readouterr().out
-    for option in ("--json", "--seed", "--set", "--plot", "--record", "SCENARIO.toml"):
+    for option in ("--json", "--seed", "--set", "--plot", "--record", "SCENARIO", "sim list"):
         assert option in out
     assert "default" in out
 
@@ -88,3 +88,40 @@ def test_a_bad_scenario_exits_2_naming_the_key(tmp_path):
     proc = cluster("sim", "run", str(bad))
     assert proc.returncode == 2
     assert "velocity" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_sim_list_prints_every_shipped_name_with_its_description(tmp_path):
+    from sim.catalog import describe, list_scenarios
+
+    proc = cluster("sim", "list", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert [line.split()[0] for line in lines] == list_scenarios()
+    hold = next(line for line in lines if line.startswith("thesis/line-bafc-hold "))
+    assert hold.endswith(describe("thesis/line-bafc-hold")) and describe("thesis/line-bafc-hold")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sim_run_takes_a_shipped_name_in_any_folder(tmp_path):
+    proc = cluster(
+        "sim", "run", "thesis/line-bafc-hold", "--json", "--set", "duration_s=1", cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["scenario"] == "line-bafc-hold"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_existing_file_wins_over_the_shipped_name(tmp_path):
+    (tmp_path / "line-pd").write_text(
+        pathlib.Path(SCENARIO).read_text().replace('name = "line-pd"', 'name = "mine"')
+    )
+    proc = cluster("sim", "run", "line-pd", "--json", "--set", "duration_s=1", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["scenario"] == "mine"
+
+
+def test_an_unknown_name_is_one_line_pointing_at_sim_list(tmp_path):
+    proc = cluster("sim", "run", "thesis/no-such-run", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    assert "thesis/no-such-run" in proc.stderr and "cluster sim list" in proc.stderr

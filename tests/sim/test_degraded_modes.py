@@ -14,7 +14,7 @@ def partitioned_run(mode):
         "cluster.degraded_mode=%s" % mode,
         'faults=[{robot="r2", start_s=12.0, end_s=15.0, partition=true, direction="both"}]',
     ]
-    return run_scenario(load_scenario("scenarios/line-pd.toml", overrides=overrides, seed=1))
+    return run_scenario(load_scenario("line-pd", overrides=overrides, seed=1))
 
 
 @pytest.mark.parametrize("mode", ["hold", "stop"])
@@ -37,7 +37,7 @@ def test_torque_actuation_never_degrades():
     """Under torque actuation no command travels to the agents, so their watchdogs stay
     tripped: that must not count as "commands do not reach it" (it made every torque run
     of `make report` degraded, with zero torques)."""
-    scenario = load_scenario("scenarios/thesis/sinusoid-smc-two.toml", overrides=["duration_s=5"])
+    scenario = load_scenario("thesis/sinusoid-smc-two", overrides=["duration_s=5"])
     trace = run_scenario(scenario).trace
     assert set(trace.mode) == {"running"}
 
@@ -51,5 +51,5 @@ def test_the_first_commands_on_their_way_do_not_degrade_the_start():
         'faults=[{robot="r1", start_s=0.0, end_s=3.0, delay_s=0.2, direction="both"},'
         ' {robot="r2", start_s=0.0, end_s=3.0, delay_s=0.2, direction="both"}]',
     ]
-    trace = run_scenario(load_scenario("scenarios/line-pd.toml", overrides=overrides, seed=1)).trace
+    trace = run_scenario(load_scenario("line-pd", overrides=overrides, seed=1)).trace
     assert "degraded" not in trace.mode

@@ -63,7 +63,7 @@ def test_the_documented_example_and_the_shipped_scenarios_load(tmp_path):
         "for_s": 3.0,
     }
     assert sc.disturbances[0].force_n == 0.3
-    for path in sorted((ROOT / "scenarios").rglob("*.toml")):
+    for path in sorted((ROOT / "sim" / "scenarios").rglob("*.toml")):
         load_scenario(str(path))
 
 

@@ -7,7 +7,7 @@ import numpy as np
 from sim import thesis
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-SCENARIOS = str(ROOT / "scenarios" / "thesis")
+SCENARIOS = str(ROOT / "sim" / "scenarios" / "thesis")
 
 
 def test_every_experiment_names_existing_scenarios_and_a_judge():
@@ -16,7 +16,7 @@ def test_every_experiment_names_existing_scenarios_and_a_judge():
     for exp in thesis.EXPERIMENTS:
         assert exp.runs and callable(exp.judge)
         for run in exp.runs:
-            assert (ROOT / "scenarios" / "thesis" / run.scenario).is_file(), run.scenario
+            assert (ROOT / "sim" / "scenarios" / "thesis" / run.scenario).is_file(), run.scenario
 
 
 def test_the_report_is_generated_from_the_runs(tmp_path, monkeypatch):
