@@ -18,8 +18,9 @@ demo: $(STAMP)
 	$(VENV)/bin/cluster --log-level WARNING up --duration 30 --plot out/demo --log-dir out/demo/logs --summary-json out/demo/summary.json
 
 # the thesis's experiments in the lockstep simulator -> docs/thesis-reproduction.md
+# (cluster report thesis alone writes into the current folder)
 report: $(STAMP)
-	$(VENV)/bin/cluster --log-level ERROR report thesis
+	$(VENV)/bin/cluster --log-level ERROR report thesis -o docs/thesis-reproduction.md --figures docs/figures/thesis
 
 vermin: $(STAMP)
 	$(VENV)/bin/vermin --no-tips --target=3.5- --violations $$($(PY) -m agents.brickside)

@@ -4,6 +4,7 @@ import argparse
 import importlib
 import json
 import logging
+import os
 import sys
 
 from agents.config import AGENT_SCHEMA
@@ -612,8 +613,9 @@ def build_parser():
         formatter_class=_formatter,
         help="reproduce the thesis's experiments and write the document",
         description="Run the thesis's experiments (the shipped thesis/* scenarios) in the "
-        "lockstep simulator and write docs/thesis-reproduction.md "
-        "with its figures.",
+        "lockstep simulator and write the document with its figures, by default into the "
+        "current folder (thesis-reproduction.md, figures/); `make report` in a source "
+        "checkout writes docs/thesis-reproduction.md and docs/figures/thesis.",
     )
     p.add_argument("which", choices=("thesis",), help="the report to write")
     p.add_argument(
@@ -627,14 +629,25 @@ def build_parser():
         "-o",
         "--out",
         metavar="FILE",
-        default="docs/thesis-reproduction.md",
-        help="the document to write (default: docs/thesis-reproduction.md)",
+        default="thesis-reproduction.md",
+        help="the document to write; its folder is created (default: thesis-reproduction.md)",
     )
     p.add_argument(
         "--figures",
         metavar="DIR",
-        default="docs/figures/thesis",
-        help="folder for the figures (default: docs/figures/thesis)",
+        default=None,
+        help="folder for the figures, linked from the document relative to it (default: "
+        "figures/ next to the document)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scenario override applied to every run after its own, e.g. duration_s=2 "
+        "for a quick check; the document then says it is shortened; repeatable "
+        "(default: none, the full experiments)",
     )
 
     p = sub.add_parser(
@@ -761,15 +774,19 @@ def _cmd_keys(args, stop):
 def _cmd_report(args, stop):
     from sim.thesis import write_report
 
+    figures = args.figures
+    if figures is None:
+        figures = os.path.join(os.path.dirname(args.out), "figures")
     summary = write_report(
         args.scenarios,
         args.out,
-        args.figures,
+        figures,
         progress=lambda text: print("running " + text, file=sys.stderr),
+        overrides=tuple(args.overrides),
     )
     for entry in summary:
         print("%-20s %s" % (entry["key"], entry["verdict"]))
-    print("report: %s" % args.out)
+    print("report: %s (figures: %s)" % (args.out, figures))
     return 0
 
 

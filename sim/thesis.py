@@ -2,9 +2,10 @@
 
 ``cluster report thesis`` (``make report``) runs every :data:`EXPERIMENTS` entry - each a
 set of the shipped scenarios ``thesis/*`` (``sim/scenarios/thesis/``, :mod:`sim.catalog`)
-with per-run overrides - and writes
-``docs/thesis-reproduction.md`` with one figure per experiment (the cluster errors of every
-run overlaid) and a table of measured figures next to the thesis's claims.  Nothing in the
+with per-run overrides - and writes a Markdown document (``make report``:
+``docs/thesis-reproduction.md``) with one figure per experiment (the cluster errors of every
+run overlaid, in a folder of its own, linked relative to the document) and a table of
+measured figures next to the thesis's claims.  Nothing in the
 document is typed by hand: the numbers come from the runs, the "chosen here" notes from
 the scenario files' header comments.
 
@@ -25,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.errors import ConfigError
 from sim.catalog import SUFFIX, resolve
 from sim.runner import RunResult, run_scenario
 from sim.scenario import load_scenario
@@ -472,25 +474,51 @@ def _scenario_name(scenario_dir: str | None, file_name: str) -> str:
     return os.path.join(scenario_dir, file_name)
 
 
+def _make_folder(path: str, what: str) -> None:
+    """Create folder ``path`` (and its parents); ConfigError naming ``what`` if impossible."""
+    try:
+        os.makedirs(path or ".", exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(
+            "cannot create the %s folder %s: %s" % (what, path, exc.strerror or exc)
+        ) from exc
+
+
+def figure_link(figure_path: str, out_path: str) -> str:
+    """The Markdown link target of ``figure_path`` from the document at ``out_path``: the
+    figure's path relative to the document's folder, with ``/`` separators."""
+    start = os.path.dirname(os.path.abspath(out_path))
+    return os.path.relpath(os.path.abspath(figure_path), start).replace(os.sep, "/")
+
+
 def write_report(
     scenario_dir: str | None,
     out_path: str,
     figure_dir: str,
     progress: Callable[[str], None] = lambda text: None,
+    overrides: tuple[str, ...] = (),
 ) -> list[dict[str, Any]]:
-    """Run every experiment; write ``out_path`` (Markdown) and its figures; return a summary.
+    """Run every experiment; write ``out_path`` (Markdown) and its figures (PNG, one per
+    experiment, into ``figure_dir``); return the summary ``[{"key", "claim", "verdict"}]``.
 
     ``scenario_dir`` is the folder of the experiments' scenario files, None for the shipped
-    ``thesis/*`` scenarios.
+    ``thesis/*`` scenarios.  ``overrides`` (``KEY=VALUE`` as ``cluster sim run --set``) are
+    applied to every run after its own, e.g. ``("duration_s=2",)`` for a short check; the
+    document then says it is shortened.  Both folders are created first; ConfigError (one
+    line) when one cannot be, or when the document cannot be written.
     """
-    os.makedirs(figure_dir, exist_ok=True)
+    overrides = tuple(overrides)
+    _make_folder(figure_dir, "figures")
+    _make_folder(os.path.dirname(out_path), "report")
     summary = []
     sections = []
     for exp in EXPERIMENTS:
         results = {}
         for run in exp.runs:
             progress("%s: %s" % (exp.key, run.label))
-            scenario = load_scenario(_scenario_name(scenario_dir, run.scenario), run.overrides)
+            scenario = load_scenario(
+                _scenario_name(scenario_dir, run.scenario), run.overrides + overrides
+            )
             results[run.label] = run_scenario(scenario)
         rows, verdict = exp.judge(results)
         figure = os.path.join(figure_dir, exp.key + ".png")
@@ -504,7 +532,7 @@ def write_report(
             % (
                 r.label,
                 _scenario_name(scenario_dir, r.scenario),
-                "".join(" --set %s" % o for o in r.overrides),
+                "".join(" --set %s" % o for o in r.overrides + overrides),
             )
             for r in exp.runs
         )
@@ -524,7 +552,7 @@ def write_report(
                     "**Verdict: %s.**" % verdict,
                     "",
                     *(["Note: %s" % exp.notes, ""] if exp.notes else []),
-                    "![%s](%s)" % (exp.key, os.path.relpath(figure, os.path.dirname(out_path))),
+                    "![%s](%s)" % (exp.key, figure_link(figure, out_path)),
                     "",
                 ]
             )
@@ -546,6 +574,15 @@ def write_report(
             else "the scenario files in `%s`" % scenario_dir,
         ),
         "",
+    ]
+    if overrides:
+        head += [
+            "**Shortened**: every run also with %s, so the figures and verdicts below are "
+            "not those of the thesis's experiments; `make report` runs them in full."
+            % ", ".join("`--set %s`" % o for o in overrides),
+            "",
+        ]
+    head += [
         "| experiment | thesis claim | verdict |",
         "| --- | --- | --- |",
     ]
@@ -553,6 +590,11 @@ def write_report(
         "| %s | %s | %s |" % (_cell(s["key"]), _cell(s["claim"]), _cell(s["verdict"]))
         for s in summary
     ]
-    with open(out_path, "w") as fh:
-        fh.write("\n".join(head) + "\n\n" + "\n".join(sections))
+    try:
+        with open(out_path, "w") as fh:
+            fh.write("\n".join(head) + "\n\n" + "\n".join(sections))
+    except OSError as exc:
+        raise ConfigError(
+            "cannot write the report %s: %s" % (out_path, exc.strerror or exc)
+        ) from exc
     return summary

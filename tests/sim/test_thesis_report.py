@@ -1,8 +1,13 @@
 """The thesis report: experiments run for real and the document is generated from them."""
 
+import os
 import pathlib
+import re
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 
 from sim import thesis
 
@@ -50,3 +55,76 @@ def test_measures():
     assert thesis._time_to(Result(), "x_c", 0.01) is None
     assert thesis._total_variation_per_s(Result(), 1) == 1.5  # (1 + 2) / 2 s
     assert thesis._cell("a|b") == "a\\|b"
+
+
+@pytest.mark.parametrize(
+    "figure,out,link",
+    [
+        ("figures/a.png", "thesis-reproduction.md", "figures/a.png"),
+        ("docs/figures/thesis/a.png", "docs/thesis-reproduction.md", "figures/thesis/a.png"),
+        ("figs/a.png", "out/report.md", "../figs/a.png"),
+    ],
+)
+def test_figure_links_are_relative_to_the_document(figure, out, link, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert thesis.figure_link(figure, out) == link
+    assert thesis.figure_link(str(tmp_path / figure), out) == link  # absolute paths as well
+
+
+def _cluster(*argv, cwd):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run(
+        [sys.executable, "-m", "clusterspace", "--log-level", "ERROR", *argv],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=str(cwd),
+        env=env,
+    )
+
+
+def test_cluster_report_writes_where_it_is_told_with_working_links(tmp_path):
+    proc = _cluster(
+        "report",
+        "thesis",
+        "-o",
+        "out/r.md",
+        "--figures",
+        "figs",
+        "--set",
+        "duration_s=1",
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figs", "out"]
+    text = (tmp_path / "out" / "r.md").read_text()
+    links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
+    assert len(links) == len(thesis.EXPERIMENTS)
+    for link in links:
+        assert link.startswith("../figs/")
+        assert (tmp_path / "out" / link).stat().st_size > 10_000
+    assert "**Shortened**" in text and "`--set duration_s=1`" in text
+    assert (
+        "`cluster sim run thesis/line-bafc-hold --set controller.kind=pd --set duration_s=1`"
+        in text
+    )
+
+
+def test_cluster_report_defaults_to_the_current_folder(tmp_path):
+    proc = _cluster("report", "thesis", "--set", "duration_s=0.5", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figures", "thesis-reproduction.md"]
+    text = (tmp_path / "thesis-reproduction.md").read_text()
+    links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
+    assert links and all((tmp_path / link).is_file() for link in links)
+    assert all(link.startswith("figures/") for link in links)
+
+
+def test_cluster_report_fails_in_one_line_when_a_folder_cannot_be_made(tmp_path):
+    (tmp_path / "file").write_text("not a folder")
+    for argv in (["--figures", "file/figs"], ["-o", "file/out/r.md"]):
+        proc = _cluster("report", "thesis", *argv, cwd=tmp_path)
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
+        assert "cannot create the" in proc.stderr and "file/" in proc.stderr
+        assert "running" not in proc.stderr  # before any run
