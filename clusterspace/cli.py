@@ -4,16 +4,16 @@ import argparse
 import importlib
 import json
 import logging
+import os
 import sys
 
 from agents.config import AGENT_SCHEMA
 from coordinator.config import COORDINATOR_SCHEMA
 from protocol.config import load
+from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
+from protocol.defaults import ROUTER as DEFAULT_ROUTER
+from protocol.defaults import SECURE_ROUTER as DEFAULT_SECURE_ROUTER
 from protocol.errors import ClusterspaceError, ConfigError
-
-DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
-DEFAULT_SECURE_ROUTER = "tls/127.0.0.1:7447"
-DEFAULT_CLUSTER = "demo"
 
 
 def _formatter(prog):
@@ -224,11 +224,11 @@ def build_parser():
     )
     p.add_argument(
         "--scenario",
-        metavar="FILE",
+        metavar="NAME|FILE",
         default=None,
-        help="run a scenario file live: robots, controller, reference, [cluster] "
-        "and [agent] keys, and its [[faults]] sent while it runs (default: "
-        "none, the embedded two-robot line)",
+        help="run a scenario live (a shipped name from `cluster sim list`, or a file): "
+        "robots, controller, reference, [cluster] and [agent] keys, and its [[faults]] "
+        "sent while it runs (default: none, the embedded two-robot line)",
     )
     p.add_argument(
         "--controller",
@@ -289,12 +289,17 @@ def build_parser():
         "run",
         formatter_class=_formatter,
         help="run a scenario on a virtual clock and print its metrics",
-        description="Run SCENARIO.toml (docs/scenarios.md) in one process on a virtual clock: "
+        description="Run a scenario (docs/scenarios.md) in one process on a virtual clock: "
         "the real coordinator and agent loops, the simulated EV3 robots (1 kHz "
         "physics) and the in-process link with its fault layer.  Prints the metrics "
         "(errors against ground truth, control effort, network counters).",
     )
-    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
+    p.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        help="a scenario file, or the name of a shipped one (`cluster sim list`, e.g. "
+        "thesis/line-bafc-hold); an existing file wins",
+    )
     p.add_argument(
         "--json",
         action="store_true",
@@ -326,6 +331,13 @@ def build_parser():
         default=None,
         help="record every frame of the run into FILE (MCAP, JSON messages; opens "
         "in Foxglove) (default: none)",
+    )
+    sim_sub.add_parser(
+        "list",
+        formatter_class=_formatter,
+        help="list the shipped scenarios (names for `cluster sim run NAME`)",
+        description="Print the name and description of every scenario shipped with the "
+        "package (sim/scenarios/); `cluster sim run NAME` runs one.",
     )
     p = sim_sub.add_parser(
         "ev3fs",
@@ -601,29 +613,42 @@ def build_parser():
         "report",
         formatter_class=_formatter,
         help="reproduce the thesis's experiments and write the document",
-        description="Run the thesis's experiments (scenarios/thesis/) in the "
-        "lockstep simulator and write docs/thesis-reproduction.md "
-        "with its figures.",
+        description="Run the thesis's experiments (the shipped thesis/* scenarios) in the "
+        "lockstep simulator and write the document with its figures, by default into the "
+        "current folder (thesis-reproduction.md, figures/); `make report` in a source "
+        "checkout writes docs/thesis-reproduction.md and docs/figures/thesis.",
     )
     p.add_argument("which", choices=("thesis",), help="the report to write")
     p.add_argument(
         "--scenarios",
         metavar="DIR",
-        default="scenarios/thesis",
-        help="folder of the experiment scenario files (default: scenarios/thesis)",
+        default=None,
+        help="folder of the experiment scenario files (default: the shipped thesis/* "
+        "scenarios, `cluster sim list`)",
     )
     p.add_argument(
         "-o",
         "--out",
         metavar="FILE",
-        default="docs/thesis-reproduction.md",
-        help="the document to write (default: docs/thesis-reproduction.md)",
+        default="thesis-reproduction.md",
+        help="the document to write; its folder is created (default: thesis-reproduction.md)",
     )
     p.add_argument(
         "--figures",
         metavar="DIR",
-        default="docs/figures/thesis",
-        help="folder for the figures (default: docs/figures/thesis)",
+        default=None,
+        help="folder for the figures, linked from the document relative to it (default: "
+        "figures/ next to the document)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scenario override applied to every run after its own, e.g. duration_s=2 "
+        "for a quick check; the document then says it is shortened; repeatable "
+        "(default: none, the full experiments)",
     )
 
     p = sub.add_parser(
@@ -750,15 +775,19 @@ def _cmd_keys(args, stop):
 def _cmd_report(args, stop):
     from sim.reports.thesis import write_report
 
+    figures = args.figures
+    if figures is None:
+        figures = os.path.join(os.path.dirname(args.out), "figures")
     summary = write_report(
         args.scenarios,
         args.out,
-        args.figures,
+        figures,
         progress=lambda text: print("running " + text, file=sys.stderr),
+        overrides=tuple(args.overrides),
     )
     for entry in summary:
         print("%-20s %s" % (entry["key"], entry["verdict"]))
-    print("report: %s" % args.out)
+    print("report: %s (figures: %s)" % (args.out, figures))
     return 0
 
 
@@ -877,12 +906,8 @@ def _cmd_up(args, stop):
 
 
 def _cmd_bench(args, stop):
-    try:
-        from benchmarks.suite import format_table, run_suite
-    except ImportError as exc:  # benchmarks/ lives in the source tree, not in the wheel
-        raise ConfigError(
-            "cluster bench runs from a source checkout (pip install -e .): %s" % exc
-        ) from exc
+    from clusterspace.bench.suite import format_table, run_suite
+
     # the coordinator logs every robot it discovers: keep the timed loops quiet
     logging.getLogger().setLevel(max(logging.getLogger().level, logging.WARNING))
     result = run_suite(
@@ -937,6 +962,14 @@ def _format_metrics(m):
 def _cmd_sim(args, stop):
     if args.sim_command == "grid":
         return importlib.import_module("clusterspace.simgrid").run(args, stop)
+    if args.sim_command == "list":
+        from sim.catalog import describe, list_scenarios
+
+        names = list_scenarios()
+        width = max(len(name) for name in names)
+        for name in names:
+            print("%-*s  %s" % (width, name, describe(name)))
+        return 0
     if args.sim_command == "ev3fs":
         from clusterspace.up import default_poses
         from sim.ev3fs import run_ev3fs

@@ -40,7 +40,7 @@ from clusterspace.faultspec import (
     wire_spec,
 )
 from clusterspace.toolsession import open_tool_session, tool_stdout, tool_target
-from protocol import codec, keys
+from protocol import codec, defaults, keys
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.faults import CLEAR_LINK, DIRECTIONS
 
@@ -214,13 +214,14 @@ def add_parser(sub, formatter, common_net):
             "--router",
             metavar="ENDPOINT",
             default=argparse.SUPPRESS,
-            help="zenoh router endpoint, as `cluster fault --router` (default: tcp/127.0.0.1:7447)",
+            help="zenoh router endpoint, as `cluster fault --router` (default: %s)"
+            % defaults.ROUTER,
         )
         q.add_argument(
             "--cluster",
             metavar="NAME",
             default=argparse.SUPPRESS,
-            help="cluster name, as `cluster fault --cluster` (default: demo)",
+            help="cluster name, as `cluster fault --cluster` (default: %s)" % defaults.CLUSTER,
         )
         q.add_argument(
             "--certs",

@@ -45,7 +45,7 @@ PROG = "cluster sim grid"
 #: the option defaults: those of :func:`sim.sweep.run_sweep`, written out so that building
 #: the ``cluster`` parser does not import the simulator (a test keeps them equal)
 DEFAULTS = {
-    "scenario": "scenarios/line-pd.toml",
+    "scenario": "sim/scenarios/line-pd.toml",
     "controllers": ("pd", "bafc", "kinematic", "smc", "asmc", "fasmc", "mpc"),
     "loss": (0.0, 0.1, 0.2, 0.3, 0.4),
     "delay_s": (0.0, 0.05, 0.1, 0.15, 0.2),
@@ -61,7 +61,8 @@ def _add_options(p):
     p.add_argument(
         "--scenario",
         default=None,
-        help="base scenario file (default: %s)" % DEFAULTS["scenario"],
+        help="base scenario: a shipped name or a file (default: line-pd, %s)"
+        % DEFAULTS["scenario"],
     )
     p.add_argument(
         "--controllers",
@@ -232,6 +233,7 @@ def run(args, stop):
     """
     from sim import plots, sweep
     from sim.reports import resilience
+    from sim.catalog import resolve
 
     if args.from_json:
         try:
@@ -253,7 +255,7 @@ def run(args, stop):
         print(_progress_line(cell, done, total, args.compare_delay_compensation), flush=True)
 
     data = sweep.run_sweep(
-        scenario_path=sweep.DEFAULT_SCENARIO if args.scenario is None else args.scenario,
+        scenario_path=sweep.DEFAULT_SCENARIO if args.scenario is None else resolve(args.scenario),
         controllers=controllers,
         loss=loss,
         delay_s=delay,

@@ -24,7 +24,7 @@ import os
 import sys
 from typing import NamedTuple
 
-from protocol import keys
+from protocol import defaults, keys
 from protocol.errors import LinkError
 
 #: how long a tool waits for the router before giving up, ms
@@ -43,9 +43,8 @@ class ToolTarget(NamedTuple):
 def tool_router(args):
     """The router endpoint of a tool: ``--router``, else the (secure) default."""
     from clusterspace.certs import secure_router
-    from clusterspace.cli import DEFAULT_ROUTER
 
-    return secure_router(args.router, getattr(args, "certs", None), DEFAULT_ROUTER)
+    return secure_router(args.router, getattr(args, "certs", None), defaults.ROUTER)
 
 
 def tool_security(args, router):
@@ -60,11 +59,9 @@ def tool_target(args):
     """The :class:`ToolTarget` of a tool's parsed ``args`` (``--router``, ``--cluster``,
     ``--certs``, ``--identity``).  Raises ConfigError for a TLS identity that does not fit
     the router and InvalidIdError for a bad cluster name."""
-    from clusterspace.cli import DEFAULT_CLUSTER
-
     router = tool_router(args)
     extra = tool_security(args, router)
-    cluster = keys.validate_id(args.cluster or DEFAULT_CLUSTER, "cluster name")
+    cluster = keys.validate_id(args.cluster or defaults.CLUSTER, "cluster name")
     return ToolTarget(router, cluster, extra)
 
 

@@ -1,9 +1,11 @@
 """The thesis reproduction: run its experiments in the lockstep simulator, write the document.
 
 ``cluster report thesis`` (``make report``) runs every :data:`EXPERIMENTS` entry - each a
-set of scenario files under ``scenarios/thesis/`` with per-run overrides - and writes
-``docs/thesis-reproduction.md`` with one figure per experiment (the cluster errors of every
-run overlaid) and a table of measured figures next to the thesis's claims.  Nothing in the
+set of the shipped scenarios ``thesis/*`` (``sim/scenarios/thesis/``, :mod:`sim.catalog`)
+with per-run overrides - and writes a Markdown document (``make report``:
+``docs/thesis-reproduction.md``) with one figure per experiment (the cluster errors of every
+run overlaid, in a folder of its own, linked relative to the document) and a table of
+measured figures next to the thesis's claims.  Nothing in the
 document is typed by hand: the numbers come from the runs, the "chosen here" notes from
 the scenario files' header comments.
 
@@ -24,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from protocol.errors import ConfigError
+from sim.catalog import SUFFIX, resolve
 from sim.runner import RunResult, run_scenario
 from sim.scenario import load_scenario
 
@@ -32,7 +36,8 @@ __all__ = ["EXPERIMENTS", "Experiment", "Run", "write_report"]
 
 @dataclass(frozen=True)
 class Run:
-    """One run of an experiment: ``label``, scenario file (in ``scenarios/thesis``), overrides."""
+    """One run of an experiment: ``label``, scenario file name (in ``sim/scenarios/thesis``),
+    overrides."""
 
     label: str
     scenario: str
@@ -461,32 +466,74 @@ def _figure(experiment: Experiment, results: dict[str, RunResult], path: str) ->
     plt.close(fig)
 
 
+def _scenario_name(scenario_dir: str | None, file_name: str) -> str:
+    """What ``cluster sim run`` takes for ``file_name``: the shipped name
+    ``thesis/<stem>`` when ``scenario_dir`` is None, else the file's path."""
+    if scenario_dir is None:
+        return "thesis/" + file_name[: -len(SUFFIX)]
+    return os.path.join(scenario_dir, file_name)
+
+
+def _make_folder(path: str, what: str) -> None:
+    """Create folder ``path`` (and its parents); ConfigError naming ``what`` if impossible."""
+    try:
+        os.makedirs(path or ".", exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(
+            "cannot create the %s folder %s: %s" % (what, path, exc.strerror or exc)
+        ) from exc
+
+
+def figure_link(figure_path: str, out_path: str) -> str:
+    """The Markdown link target of ``figure_path`` from the document at ``out_path``: the
+    figure's path relative to the document's folder, with ``/`` separators."""
+    start = os.path.dirname(os.path.abspath(out_path))
+    return os.path.relpath(os.path.abspath(figure_path), start).replace(os.sep, "/")
+
+
 def write_report(
-    scenario_dir: str,
+    scenario_dir: str | None,
     out_path: str,
     figure_dir: str,
     progress: Callable[[str], None] = lambda text: None,
+    overrides: tuple[str, ...] = (),
 ) -> list[dict[str, Any]]:
-    """Run every experiment; write ``out_path`` (Markdown) and its figures; return a summary."""
-    os.makedirs(figure_dir, exist_ok=True)
+    """Run every experiment; write ``out_path`` (Markdown) and its figures (PNG, one per
+    experiment, into ``figure_dir``); return the summary ``[{"key", "claim", "verdict"}]``.
+
+    ``scenario_dir`` is the folder of the experiments' scenario files, None for the shipped
+    ``thesis/*`` scenarios.  ``overrides`` (``KEY=VALUE`` as ``cluster sim run --set``) are
+    applied to every run after its own, e.g. ``("duration_s=2",)`` for a short check; the
+    document then says it is shortened.  Both folders are created first; ConfigError (one
+    line) when one cannot be, or when the document cannot be written.
+    """
+    overrides = tuple(overrides)
+    _make_folder(figure_dir, "figures")
+    _make_folder(os.path.dirname(out_path), "report")
     summary = []
     sections = []
     for exp in EXPERIMENTS:
         results = {}
         for run in exp.runs:
             progress("%s: %s" % (exp.key, run.label))
-            scenario = load_scenario(os.path.join(scenario_dir, run.scenario), run.overrides)
+            scenario = load_scenario(
+                _scenario_name(scenario_dir, run.scenario), run.overrides + overrides
+            )
             results[run.label] = run_scenario(scenario)
         rows, verdict = exp.judge(results)
         figure = os.path.join(figure_dir, exp.key + ".png")
         _figure(exp, results, figure)
         summary.append({"key": exp.key, "claim": exp.claim, "verdict": verdict})
-        chosen = _header_comment(os.path.join(scenario_dir, exp.runs[0].scenario))
+        chosen = _header_comment(resolve(_scenario_name(scenario_dir, exp.runs[0].scenario)))
         table = ["| quantity | thesis | measured |", "| --- | --- | --- |"]
         table += ["| %s | %s | %s |" % tuple(_cell(v) for v in row) for row in rows]
         runs = ", ".join(
-            "**%s**: `cluster sim run scenarios/thesis/%s%s`"
-            % (r.label, r.scenario, "".join(" --set %s" % o for o in r.overrides))
+            "**%s**: `cluster sim run %s%s`"
+            % (
+                r.label,
+                _scenario_name(scenario_dir, r.scenario),
+                "".join(" --set %s" % o for o in r.overrides + overrides),
+            )
             for r in exp.runs
         )
         sections.append(
@@ -505,7 +552,7 @@ def write_report(
                     "**Verdict: %s.**" % verdict,
                     "",
                     *(["Note: %s" % exp.notes, ""] if exp.notes else []),
-                    "![%s](%s)" % (exp.key, os.path.relpath(figure, os.path.dirname(out_path))),
+                    "![%s](%s)" % (exp.key, figure_link(figure, out_path)),
                     "",
                 ]
             )
@@ -515,12 +562,27 @@ def write_report(
         "# Reproduction of the thesis's results",
         "",
         "Generated by `make report` (`cluster report thesis`) on %s, Python %s; do not edit by "
-        "hand. Every number below comes from a lockstep run of the scenario files in "
-        "`scenarios/thesis/` (simulated EV3 robots, real coordinator and agent loops, "
-        "`docs/scenarios.md`); where the thesis leaves a gain, a membership function or a "
-        "disturbance unspecified, the scenario file says what we chose."
-        % (now, platform.python_version()),
+        "hand. Every number below comes from a lockstep run of %s: simulated EV3 robots, "
+        "real coordinator and agent loops (`docs/scenarios.md`); where the thesis leaves a "
+        "gain, a membership function or a disturbance unspecified, the scenario file says "
+        "what we chose."
+        % (
+            now,
+            platform.python_version(),
+            "the shipped scenarios `thesis/*` (`sim/scenarios/thesis/`, `cluster sim list`)"
+            if scenario_dir is None
+            else "the scenario files in `%s`" % scenario_dir,
+        ),
         "",
+    ]
+    if overrides:
+        head += [
+            "**Shortened**: every run also with %s, so the figures and verdicts below are "
+            "not those of the thesis's experiments; `make report` runs them in full."
+            % ", ".join("`--set %s`" % o for o in overrides),
+            "",
+        ]
+    head += [
         "| experiment | thesis claim | verdict |",
         "| --- | --- | --- |",
     ]
@@ -528,6 +590,11 @@ def write_report(
         "| %s | %s | %s |" % (_cell(s["key"]), _cell(s["claim"]), _cell(s["verdict"]))
         for s in summary
     ]
-    with open(out_path, "w") as fh:
-        fh.write("\n".join(head) + "\n\n" + "\n".join(sections))
+    try:
+        with open(out_path, "w") as fh:
+            fh.write("\n".join(head) + "\n\n" + "\n".join(sections))
+    except OSError as exc:
+        raise ConfigError(
+            "cannot write the report %s: %s" % (out_path, exc.strerror or exc)
+        ) from exc
     return summary
