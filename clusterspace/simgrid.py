@@ -232,8 +232,8 @@ def run(args, stop):
     polled: the grid runs to its end (Ctrl-C interrupts the worker pool).
     """
     from sim import plots, sweep
-    from sim.reports import resilience
     from sim.catalog import resolve
+    from sim.reports import resilience
 
     if args.from_json:
         try:
