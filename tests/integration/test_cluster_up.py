@@ -107,18 +107,7 @@ def test_up_runs_a_scenario_file_and_sends_its_faults_on_schedule(tmp_path):
 
 
 def test_up_refuses_what_a_scenario_cannot_do_live_before_starting(tmp_path):
-    code, out, endpoint = run_up(
-        tmp_path,
-        "--scenario",
-        os.path.join(
-            os.path.dirname(__file__),
-            "..",
-            "..",
-            "sim",
-            "scenarios",
-            "thesis",
-            "sinusoid-smc-two.toml",
-        ),
-    )
+    # a shipped scenario by name (sim/scenarios/thesis/sinusoid-smc-two.toml)
+    code, out, endpoint = run_up(tmp_path, "--scenario", "thesis/sinusoid-smc-two")
     assert code == 2 and "torque actuation exists only in `cluster sim run`" in out
     assert processes_mentioning(endpoint) == []
