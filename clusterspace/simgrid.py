@@ -129,19 +129,22 @@ def _add_options(p):
         help="scenario override applied to every cell (repeatable), e.g. "
         "cluster.state_timeout_s=0.5",
     )
-    p.add_argument("--json", metavar="OUT.json", help="write the sweep as JSON")
+    p.add_argument("--json", metavar="OUT.json", help="write the sweep as JSON (default: none)")
     p.add_argument(
         "--from-json",
         metavar="IN.json",
         help="run nothing: read a sweep written by --json and write its "
-        "--figures and --doc (the document keeps the command stored in it)",
+        "--figures and --doc (the document keeps the command stored in it) (default: none, run "
+        "the grid)",
     )
-    p.add_argument("--figures", metavar="DIR", help="write the PNG figures into DIR")
+    p.add_argument(
+        "--figures", metavar="DIR", help="write the PNG figures into DIR (default: none)"
+    )
     p.add_argument(
         "--doc",
         metavar="FILE.md",
         help="write the section 'Lockstep sweep: loss and delay' of FILE.md "
-        "(created if missing; needs --figures for the images)",
+        "(created if missing; needs --figures for the images) (default: none)",
     )
 
 

@@ -22,6 +22,7 @@ SUBCOMMANDS = (
     "deploy",
     "certs",
     "bench",
+    "sim",
 )
 
 
@@ -77,3 +78,26 @@ def test_agent_help_shows_units():
     parser = build_parser()
     sub = parser._subparsers._group_actions[0].choices["agent"]
     assert ", s (default: 0.25" in sub.epilog  # cmd_timeout_s with its unit and default
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("coordinator",),
+        ("agent",),
+        ("router",),
+        ("up",),
+        ("watch",),
+        ("record",),
+        ("fault",),
+        ("fault", "set"),
+        ("gateway",),
+    ],
+)
+def test_router_and_cluster_defaults_in_the_help_come_from_protocol_defaults(argv, capsys):
+    from protocol import defaults
+
+    help_text(*argv)
+    out = " ".join(capsys.readouterr().out.split())  # argparse wraps long lines
+    assert defaults.ROUTER in out, argv
+    assert "(default: %s)" % defaults.CLUSTER in out, argv
