@@ -12,6 +12,7 @@ import os
 BRICK_MODULES = (
     "protocol/__init__.py",
     "protocol/errors.py",
+    "protocol/defaults.py",
     "protocol/mathutil.py",
     "protocol/messages.py",
     "protocol/codec.py",
@@ -23,6 +24,7 @@ BRICK_MODULES = (
     "protocol/faulty_link.py",
     "protocol/inproc.py",
     "protocol/periodic.py",
+    "protocol/rejects.py",
     "protocol/udp_frames.py",
     "protocol/udp_link.py",
     "agents/__init__.py",

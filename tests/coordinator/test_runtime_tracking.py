@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.runtime import DEGRADED, RUNNING, WAITING, RobotTrack
+from coordinator.modes import Mode
+from coordinator.track import RobotTrack
 from protocol import codec
 from protocol.messages import Info, State
 from tests.coordinator.test_runtime import TICK_S, Lockstep
@@ -28,19 +29,24 @@ def state(seq, cmd_seq=-1, pose=(0.0, 0.0, 0.0), twist=(0.0, 0.0), flags=()):
 
 # ---------------------------------------------------------------- RobotTrack arithmetic
 def test_rate_and_loss_from_seq_gaps_over_the_window():
+    """The status's rate and loss are the SeqWindow's (protocol/seq_window.py), ``lost``
+    is cumulative."""
     track = RobotTrack("r1")
-    assert track.rate_hz(0.0) == 0.0 and track.loss(0.0) == 0.0  # nothing heard yet
+    assert track.rate_hz(0.0) is None and track.loss(0.0) is None  # nothing heard yet
     # 40 Hz for 2 s, every 4th state lost: seq 0..79, 60 received
     received = [seq for seq in range(80) if seq % 4 != 3]
     for seq in received:
         track.accept(state(seq), seq * 0.025)
     now = 79 * 0.025
-    # window [now - 2 s, now] holds seqs 0..79 minus the lost: 60 of 80 sent
-    assert track.rate_hz(now) == pytest.approx(60 / 2.0)  # 30 Hz
+    # window (now - 2 s, now] holds every state so far, heard for 1.975 s: 60 of 0..78
+    assert track.rate_hz(now) == pytest.approx(60 / 1.975)  # 30.4 Hz
     assert track.loss(now) == pytest.approx(1.0 - 60 / 79.0)  # 0..78 sent, 60 received
     assert track.lost == 19  # one gap of 1 after every third state: seqs 3, 7, ..., 75
-    # silence: the window empties and a robot that reported before shows total loss
-    assert track.rate_hz(now + 2.1) == 0.0 and track.loss(now + 2.1) == 1.0
+    # silence: the window empties, nothing arrives (0 Hz) and the loss is unknown
+    assert track.rate_hz(now + 2.1) == 0.0 and track.loss(now + 2.1) is None
+    assert track.lost == 19  # (cumulative: the silence is counted once states resume)
+    track.accept(state(200), now + 2.2)
+    assert track.lost == 19 + 200 - 78 - 1 and track.loss(now + 2.2) == 0.0
 
 
 def test_a_track_keeps_no_containers_a_garbage_collection_walks():
@@ -57,11 +63,13 @@ def test_a_track_keeps_no_containers_a_garbage_collection_walks():
     assert len(track._sent) == 128  # SENT_MEMORY, the newest
     assert min(track._sent) == 200 - 128
     assert not gc.is_tracked(track._sent)
-    for numbers in (track._window_s, track._window_seq):
+    window = track.window
+    for numbers in (window._times, window._seqs):
         assert all(isinstance(ref, type) for ref in gc.get_referents(numbers))
-    kept = len(track._window_s)
-    assert kept == len(track._window_seq) and 80 <= kept <= 81  # 2 s at 40 Hz
-    assert list(track._window_seq) == list(range(200 - kept, 200))
+    assert not hasattr(window, "__dict__")  # (slots: no dict to track either)
+    kept = len(window._times)
+    assert kept == len(window._seqs) and 79 <= kept <= 80  # 2 s at 40 Hz
+    assert list(window._seqs) == list(range(200 - kept, 200))
     assert track.rate_hz(199 * 0.025 + 0.01) == pytest.approx(kept / 2.0)
     assert track.loss(199 * 0.025 + 0.01) == 0.0
 
@@ -139,11 +147,11 @@ def test_a_fault_flag_change_triggers_a_new_info_request():
 def test_a_robot_whose_token_disappears_degrades_the_cluster_at_once():
     sim = Lockstep()
     sim.run(5.0)
-    assert sim.coordinator.mode == RUNNING
+    assert sim.coordinator.mode == Mode.RUNNING
     sim.agents["r2"].link.close()  # the token goes with the link (a killed process)
     sim.frozen = {"r2"}
     sim.run(2 * 0.025)  # within two coordinator ticks, long before state_timeout_s
-    assert sim.coordinator.mode == DEGRADED
+    assert sim.coordinator.mode == Mode.DEGRADED
     assert "r2: no liveliness token" in sim.coordinator.degraded_reason
     entry = sim.status().robots["r2"]
     assert entry["present"] is False and entry["ok"] is False
@@ -154,7 +162,7 @@ def test_waiting_needs_every_robot_present():
     sim.agents["r2"].link.close()
     sim.frozen = {"r2"}
     sim.run(1.0)
-    assert sim.coordinator.mode == WAITING
+    assert sim.coordinator.mode == Mode.WAITING
 
 
 # ------------------------------------------------------------------ the degraded modes
@@ -163,7 +171,7 @@ def hold_run(mode, away_s=3.0):
     sim.run(10.0)
     sim.frozen = {"r2"}
     sim.run(0.3 + 2 * 0.025)
-    assert sim.coordinator.mode == DEGRADED
+    assert sim.coordinator.mode == Mode.DEGRADED
     r1_start = np.array(sim.agents["r1"].core.pose)
     sim.run(away_s)
     return sim, np.array(sim.agents["r1"].core.pose) - r1_start
@@ -181,7 +189,7 @@ def test_the_others_wait_in_shape_while_a_robot_is_missing(mode):
     sim.frozen = set()
     sim.run(10.0)
     status = sim.status()
-    assert status.mode == RUNNING
+    assert status.mode == Mode.RUNNING
     err = dict(zip(status.names, status.error))
     assert abs(err["d_c"]) < 0.01 and abs(err["Q_c"]) < 0.05
 
@@ -228,11 +236,11 @@ def test_a_robot_that_stops_hearing_commands_degrades_the_cluster():
     agent.link.receive = lambda now_s: (inbox(now_s), [])[1]
     sim.run(0.25 + 0.05 + 0.025)  # cmd_timeout_s + an agent period + a coordinator period
     assert "watchdog" in agent.core.flags
-    assert sim.coordinator.mode == DEGRADED
+    assert sim.coordinator.mode == Mode.DEGRADED
     assert "r1: its command watchdog tripped" in sim.coordinator.degraded_reason
     agent.link.receive = inbox  # commands get through again
     sim.run(0.2)
-    assert sim.coordinator.mode == RUNNING and "watchdog" not in agent.core.flags
+    assert sim.coordinator.mode == Mode.RUNNING and "watchdog" not in agent.core.flags
 
 
 def test_a_restarted_agent_is_taken_back_although_its_seq_starts_again():
@@ -246,13 +254,13 @@ def test_a_restarted_agent_is_taken_back_although_its_seq_starts_again():
     old.link.close()  # killed: the token goes
     sim.frozen = {"r2"}
     sim.run(0.5)
-    assert sim.coordinator.mode == DEGRADED
+    assert sim.coordinator.mode == Mode.DEGRADED
     # the same robot, a new agent process: its states count from 1 again
     sim.agents["r2"] = AgentRuntime(old.config, old.core, sim.bus.agent_link("r2"))
     sim.frozen = set()
     sim.run(1.0)
     track = sim.coordinator.tracks["r2"]
-    assert track.state.seq < 100 and sim.coordinator.mode == RUNNING
+    assert track.state.seq < 100 and sim.coordinator.mode == Mode.RUNNING
     assert track.loss(sim.now) == 0.0  # the numbering of the old incarnation is gone
     # outside the rejoin window (2 s) a seq going back is a stale frame again
     sim.run(1.5)

@@ -1,6 +1,6 @@
 """The distributed loop's latency against its floor, with real processes on loopback.
 
-``python -m benchmarks.bench_latency [--quick] [--no-wake]`` starts a zenoh router, the
+``python -m clusterspace.bench.latency [--quick] [--no-wake]`` starts a zenoh router, the
 coordinator and three simulated agents (``cluster agent --backend sim``; 40 Hz states
 and ticks), and, in the same run and through the same router, two more processes that
 play ping-pong with a payload of the size of a state frame. It prints one JSON object.
@@ -71,7 +71,7 @@ import threading
 import time
 
 from agents.runtime import LATENCY_SAMPLES_ENV as SAMPLES_ENV
-from benchmarks.common import free_port, machine
+from clusterspace.bench.common import free_port, machine
 
 ROBOTS = 3
 RATE_HZ = 40
@@ -107,16 +107,17 @@ def state_frame_bytes() -> int:
 
 
 def _session(router: str):
-    from protocol.zenoh_link import make_config, open_session
+    from clusterspace.toolsession import open_tool_session
 
-    return open_session(make_config("client", connect=[router]))
+    return open_tool_session(router, connect_timeout_ms=None)
 
 
 def run_echo(router: str, prefix: str, stop: threading.Event) -> None:
     """Echo every ``<prefix>/ping`` sample back on ``<prefix>/pong`` until ``stop``."""
     import collections
 
-    import zenoh
+    from protocol.link import CMD
+    from protocol.zenoh_link import declare_publisher
 
     session = _session(router)
     inbox = collections.deque(maxlen=64)
@@ -126,13 +127,7 @@ def run_echo(router: str, prefix: str, stop: threading.Event) -> None:
         inbox.append(sample.payload.to_bytes())
         bell.set()
 
-    pub = session.declare_publisher(
-        prefix + "/pong",
-        congestion_control=zenoh.CongestionControl.BLOCK,
-        priority=zenoh.Priority.REAL_TIME,
-        express=True,
-        reliability=zenoh.Reliability.RELIABLE,
-    )
+    pub = declare_publisher(session, prefix + "/pong", CMD)  # the pong is a command
     sub = session.declare_subscriber(prefix + "/ping", on_ping)
     try:
         while not stop.is_set():
@@ -156,7 +151,8 @@ def run_ping(
 ) -> list:
     """Ping at ``rate_hz`` for ``duration_s``; return ``(sent_s, round trip s)`` pairs
     (``sent_s`` on the monotonic clock)."""
-    import zenoh
+    from protocol.link import STATE
+    from protocol.zenoh_link import declare_publisher
 
     session = _session(router)
     got = {}
@@ -167,13 +163,7 @@ def run_ping(
         got[int.from_bytes(data[:8], "big")] = time.monotonic()
         bell.set()
 
-    pub = session.declare_publisher(
-        prefix + "/ping",
-        congestion_control=zenoh.CongestionControl.DROP,
-        priority=zenoh.Priority.REAL_TIME,
-        express=True,
-        reliability=zenoh.Reliability.BEST_EFFORT,
-    )
+    pub = declare_publisher(session, prefix + "/ping", STATE)  # the ping is a state
     sub = session.declare_subscriber(prefix + "/pong", on_pong)
     rtts = []
     try:
@@ -394,7 +384,7 @@ def measure_loop_latency(
         children.append(
             Child(
                 "echo",
-                [sys.executable, "-m", "benchmarks.bench_latency", "--echo", router, prefix],
+                [sys.executable, "-m", "clusterspace.bench.latency", "--echo", router, prefix],
                 os.path.join(log_dir, "echo.log"),
             )
         )
@@ -406,7 +396,7 @@ def measure_loop_latency(
                 [
                     sys.executable,
                     "-m",
-                    "benchmarks.bench_latency",
+                    "clusterspace.bench.latency",
                     "--ping",
                     router,
                     prefix,
@@ -502,7 +492,7 @@ def main(argv=None) -> int:
     if argv and argv[0] in ("--echo", "--ping"):
         return _child_main(argv)
     parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.bench_latency", description=__doc__.split("\n\n")[0]
+        prog="python -m clusterspace.bench.latency", description=__doc__.split("\n\n")[0]
     )
     parser.add_argument("--quick", action="store_true", help="8 s instead of 30 s")
     parser.add_argument("--duration", type=float, default=None, help="seconds to run")
