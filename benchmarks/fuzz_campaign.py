@@ -79,7 +79,7 @@ import time
 
 import msgpack
 
-from benchmarks.common import free_port, machine
+from clusterspace.bench.common import free_port, machine
 from clusterspace.up import wait_for_port as _port_open
 from protocol import codec, keys
 from protocol.errors import ConfigError, DecodeError
@@ -674,8 +674,8 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
     valid, fresh, in-range command for r1 (``seq`` 2**53 - 1, not a fuzz frame), which
     r1 rightly takes: the checks must then fail (a test of the checks themselves)."""
     from clusterspace.linkkeys import new_keys
+    from clusterspace.toolsession import open_tool_session
     from clusterspace.uplan import plan_from_robots
-    from protocol.zenoh_link import make_config, open_session
 
     t_start = time.monotonic()
     rng = random.Random(seed)
@@ -706,7 +706,7 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
             "--cluster",
             cluster,
         )
-        session = open_session(make_config("client", connect=[router]))
+        session = open_tool_session(router, connect_timeout_ms=None)
         t0_us = int(time.time() * 1e6)  # every coordinator command seq is above this
         watcher = Watcher(session, cluster, t0_us)
         args = [
@@ -769,18 +769,17 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
             )
 
         # -- fuzz
-        from zenoh import CongestionControl, Reliability
+        from protocol.link import FAULT
+        from protocol.zenoh_link import declare_publisher
 
         pubs = {}
 
         def publisher(key):
+            # every fuzz frame must reach its receiver to be counted there, whatever its
+            # key: the fault channel's QoS (reliable, blocking) on every key
             pub = pubs.get(key)
             if pub is None:
-                pub = pubs[key] = session.declare_publisher(
-                    key,
-                    congestion_control=CongestionControl.BLOCK,
-                    reliability=Reliability.RELIABLE,
-                )
+                pub = pubs[key] = declare_publisher(session, key, FAULT)
             return pub
 
         gen = Gen(rng, t0_us)

@@ -10,31 +10,39 @@ Sub-commands (router ``--router``, cluster ``--cluster``)::
 
 ``set``/``partition``/``clear`` build the fault map with :mod:`protocol.faults` (so an
 invalid combination is a :class:`~protocol.errors.ConfigError` naming the key), publish a
-``Fault`` message on ``cs/<cluster>/robot/<id>/fault`` (reliable), then query that robot's
+``Fault`` message on ``cs/<cluster>/robot/<id>/fault`` (the fault channel's QoS in
+:data:`protocol.zenoh_link.QOS`: reliable, blocking), then query that robot's
 ``info`` until its ``fault`` field is the map that was sent: the robot (or the gateway of
 a UDP robot) confirms it.  Exit codes: 0 done and confirmed, 1 robot not present or no
 confirmation in time, 2 bad arguments (raised as ConfigError, printed by the CLI).
 
-Units on the command line: durations are ``50ms``, ``0.05s`` or ``2s`` (a bare number is
-seconds); fractions are ``20%`` or ``0.2`` (a bare number above 1 is refused: write
-``20%``).  The parsing, message building and formatting here are pure and unit-tested;
-only :func:`run` and the ``_Net`` helper touch zenoh (imported inside functions).
+Units on the command line, the fault map and its wire form: :mod:`clusterspace.faultspec`;
+the session (router, TLS identity, connect timeout): :mod:`clusterspace.toolsession`.
+Only :func:`run` and the ``_Net`` helper touch zenoh (imported inside functions).
 """
 
 import argparse
-import io
 import json
 import logging
-import math
-import os
-import re
 import sys
 import time
 
-from protocol import codec, keys
+from clusterspace.faultspec import (
+    DURATION_HELP,
+    FRACTION_HELP,
+    build_faults,
+    describe,
+    fault_message,
+    parse_duration,
+    parse_fraction,
+    parse_positive,
+    same_faults,
+    wire_spec,
+)
+from clusterspace.toolsession import open_tool_session, tool_stdout, tool_target
+from protocol import codec, defaults, keys
 from protocol.errors import ConfigError, DecodeError, LinkError
-from protocol.faults import CLEAR, CLEAR_LINK, DIRECTIONS, FaultSpec, LinkFaults
-from protocol.messages import SEQ_LIMIT, Fault
+from protocol.faults import CLEAR_LINK, DIRECTIONS
 
 log = logging.getLogger(__name__)
 
@@ -44,278 +52,6 @@ CONFIRM_TIMEOUT_S = 2.0
 QUERY_TIMEOUT_S = 0.5
 #: re-publish the fault if the robot has not confirmed it this long after a publish, s
 REPUBLISH_AFTER_S = 0.5
-#: how long a tool waits for the router before giving up, ms
-CONNECT_TIMEOUT_MS = 3000
-
-DURATION_HELP = "durations: 50ms, 0.05s or 2s; a bare number is seconds"
-FRACTION_HELP = "fractions: 20% or 0.2 (a bare number must be in 0..1)"
-
-_NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
-_DURATION_RE = re.compile(r"\s*(" + _NUMBER + r")\s*([A-Za-z]*)\s*\Z")
-_FRACTION_RE = re.compile(r"\s*(" + _NUMBER + r")\s*(%?)\s*\Z")
-_DURATION_UNITS = {"": 1.0, "s": 1.0, "ms": 1e-3}
-
-#: command-line option of each fault key (for error messages)
-_OPTION_OF = {
-    "delay_s": "--delay",
-    "jitter_s": "--jitter",
-    "loss": "--loss",
-    "burst_len": "--burst",
-    "duplicate": "--duplicate",
-    "reorder": "--reorder",
-    "reorder_delay_s": "--reorder-delay",
-    "rate_limit_hz": "--rate-limit",
-    "for_s": "--for",
-    "direction": "--direction",
-    "partition": "partition",
-}
-
-
-def _finite(option, text, value):
-    if not math.isfinite(value):
-        raise ConfigError("%s: %r is not a finite number" % (option, text))
-    if value < 0.0:
-        raise ConfigError("%s: %r is negative" % (option, text))
-    return value
-
-
-def parse_duration(text, option="duration"):
-    """Seconds (float >= 0) from ``"50ms"``, ``"0.05s"``, ``"2s"`` or ``"2"`` (seconds).
-
-    ``option`` names the option in the error.  Raises ConfigError for anything else:
-    other or ambiguous units (``"5m"``: minutes or milliseconds?), negative, NaN or
-    infinite values.
-    """
-    m = _DURATION_RE.match(text)
-    if m is None:
-        raise ConfigError("%s: %r is not a duration (%s)" % (option, text, DURATION_HELP))
-    number, unit = m.group(1), m.group(2)
-    if unit not in _DURATION_UNITS:
-        raise ConfigError(
-            "%s: %r: unit %r is ambiguous or unknown; use ms or s (%s)"
-            % (option, text, unit, DURATION_HELP)
-        )
-    return _finite(option, text, float(number) * _DURATION_UNITS[unit])
-
-
-def parse_fraction(text, option="fraction"):
-    """A probability in [0, 1] from ``"20%"`` or ``"0.2"``; ConfigError otherwise.
-
-    A bare number above 1 is refused as ambiguous (``"20"``: 20 % or 2000 %?).
-    """
-    m = _FRACTION_RE.match(text)
-    if m is None:
-        raise ConfigError("%s: %r is not a fraction (%s)" % (option, text, FRACTION_HELP))
-    value = _finite(option, text, float(m.group(1)))
-    if m.group(2):
-        value /= 100.0
-    elif value > 1.0:
-        raise ConfigError(
-            "%s: %r: a bare number is a fraction 0..1; did you mean %s%%?"
-            % (option, text, m.group(1))
-        )
-    if value > 1.0:
-        raise ConfigError("%s: %r is above 100%%" % (option, text))
-    return value
-
-
-def parse_positive(text, option):
-    """A finite number > 0 (e.g. ``--burst 3``); ConfigError otherwise."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise ConfigError("%s: %r is not a number" % (option, text)) from None
-    _finite(option, text, value)
-    if value <= 0.0:
-        raise ConfigError("%s: %r must be > 0" % (option, text))
-    return value
-
-
-def _with_option(exc):
-    """ConfigError ``exc`` from protocol.faults, prefixed with the option of its key."""
-    text = str(exc)
-    for key, option in _OPTION_OF.items():
-        if "%r" % (key,) in text:
-            return ConfigError("%s: %s" % (option, text))
-    return ConfigError(text)
-
-
-def build_faults(
-    command,
-    direction="both",
-    for_s=None,
-    delay_s=None,
-    jitter_s=None,
-    loss=None,
-    burst_len=None,
-    duplicate=None,
-    reorder=None,
-    reorder_delay_s=None,
-    rate_limit_hz=None,
-):
-    """The :class:`LinkFaults` of ``command`` (``"set"``, ``"partition"`` or ``"clear"``).
-
-    Values are SI floats (already parsed) or None for "not given".  ``set`` needs at least
-    one fault and a combination that changes something (``--burst`` alone does not);
-    ``clear`` takes no options.  Raises ConfigError naming the option and the fault key.
-    """
-    try:
-        if command == "clear":
-            return CLEAR_LINK
-        if command == "partition":
-            return LinkFaults.on(direction, FaultSpec(partition=True), for_s)
-        if command != "set":
-            raise ValueError("unknown fault command %r" % (command,))
-        given = dict(
-            (k, v)
-            for k, v in (
-                ("delay_s", delay_s),
-                ("jitter_s", jitter_s),
-                ("loss", loss),
-                ("burst_len", burst_len),
-                ("duplicate", duplicate),
-                ("reorder", reorder),
-                ("reorder_delay_s", reorder_delay_s),
-                ("rate_limit_hz", rate_limit_hz),
-            )
-            if v is not None
-        )
-        if not given:
-            raise ConfigError(
-                "set: name at least one fault (--delay, --jitter, --loss, "
-                "--duplicate, --reorder, --rate-limit); "
-                "`cluster fault partition` partitions, `clear` clears"
-            )
-        spec = FaultSpec(**given)
-        if spec.is_clear():
-            raise ConfigError(
-                "set: %s changes nothing (--burst needs --loss, --reorder-delay "
-                "needs --reorder, zero values are no fault)"
-                % ", ".join(_OPTION_OF[k] for k in sorted(given))
-            )
-        return LinkFaults.on(direction, spec, for_s)
-    except ConfigError as exc:
-        if str(exc).startswith(("set:", "--")):
-            raise
-        raise _with_option(exc) from exc
-
-
-def _compact(spec_dict):
-    return dict((k, v) for k, v in spec_dict.items() if CLEAR.to_dict().get(k, object()) != v)
-
-
-def wire_spec(faults):
-    """The wire map of ``faults`` (:class:`LinkFaults`): flat form, default fields left out.
-
-    ``{}`` for clear; e.g. ``{"direction": "both", "delay_s": 0.05, "loss": 0.2,
-    "for_s": 5.0}`` (the module docstring of :mod:`protocol.faults`).  Parses back to an
-    equal LinkFaults.
-    """
-    if faults.is_clear():
-        return {}
-    full = faults.to_dict()
-    if "direction" in full:
-        out = _compact(full)
-        out["direction"] = full["direction"]
-    else:
-        out = dict(
-            (name, _compact(full[name]))
-            for name in ("to_robot", "from_robot")
-            if _compact(full[name])
-        )
-    if faults.for_s is not None:
-        out["for_s"] = faults.for_s
-    return out
-
-
-def same_faults(reported, sent):
-    """True when the fault map a robot reports means the same faults as ``sent``.
-
-    Both are wire maps; a map that does not parse never matches.  A clear ``sent``
-    matches a report of ``{}``.
-    """
-    try:
-        a = LinkFaults.from_dict(reported) if reported else CLEAR_LINK
-        b = LinkFaults.from_dict(sent) if sent else CLEAR_LINK
-    except ConfigError:
-        return False
-    if a.is_clear() and b.is_clear():
-        return True
-    return a == b
-
-
-def _ms(seconds):
-    return "%g ms" % round(seconds * 1000.0, 3) if seconds < 1.0 else "%g s" % seconds
-
-
-def _pct(fraction):
-    return "%g%%" % round(fraction * 100.0, 4)
-
-
-def _describe_spec(spec):
-    parts = []
-    if spec.partition:
-        parts.append("partition")
-    if spec.delay_s:
-        parts.append("delay %s" % _ms(spec.delay_s))
-    if spec.jitter_s:
-        parts.append("jitter %s" % _ms(spec.jitter_s))
-    if spec.loss:
-        parts.append(
-            "loss %s" % _pct(spec.loss)
-            + (" (bursts of %g)" % spec.burst_len if spec.burst_len is not None else "")
-        )
-    if spec.duplicate:
-        parts.append("duplicate %s" % _pct(spec.duplicate))
-    if spec.reorder:
-        parts.append("reorder %s by %s" % (_pct(spec.reorder), _ms(spec.reorder_delay_s)))
-    if spec.rate_limit_hz is not None:
-        parts.append("rate limit %g Hz" % spec.rate_limit_hz)
-    return ", ".join(parts) or "clear"
-
-
-def describe(spec):
-    """One human line for a wire fault map: ``"both: delay 20 ms, loss 30%; for 3 s"``.
-
-    ``{}`` is ``"clear"``; a map that does not parse is shown raw with the reason.
-    """
-    if not spec:
-        return "clear"
-    try:
-        faults = LinkFaults.from_dict(spec)
-    except ConfigError as exc:
-        return "unreadable %r (%s)" % (spec, exc)
-    if faults.is_clear():
-        return "clear"
-    if faults.to_robot == faults.from_robot:
-        text = "both: " + _describe_spec(faults.to_robot)
-    else:
-        text = "; ".join(
-            "%s: %s" % (name, _describe_spec(faults.spec(name)))
-            for name in ("to_robot", "from_robot")
-            if not faults.spec(name).is_clear()
-        )
-    if faults.for_s is not None:
-        text += "; for %s" % _ms(faults.for_s)
-    return text
-
-
-def fault_message(robot_id, spec, seq, t_s):
-    """The encoded :class:`~protocol.messages.Fault` frame for ``robot_id`` (bytes)."""
-    return codec.encode(
-        Fault(
-            id=keys.validate_id(robot_id), seq=int(seq) % SEQ_LIMIT, t=float(t_s), spec=dict(spec)
-        )
-    )
-
-
-def put_fault(session, cluster, robot_id, spec):
-    """Publish ``spec`` as ``robot_id``'s fault frame on an open zenoh ``session`` (no
-    confirmation; ``seq`` from the wall clock in microseconds, like the tool's)."""
-    session.put(
-        keys.fault_key(cluster, robot_id),
-        fault_message(robot_id, spec, int(time.time() * 1e6), time.monotonic()),
-    )
 
 
 def show_table(rows):
@@ -334,61 +70,6 @@ def show_table(rows):
 
 
 # --------------------------------------------------------------------------- network
-
-
-def tool_stdout():
-    """The stream a tool prints its results to, kept free of zenoh's own log lines.
-
-    zenoh's Rust logger writes to file descriptor 1, which would corrupt ``--json``
-    output.  When ``sys.stdout`` is the process's real stdout, fd 1 is pointed at stderr
-    (so those log lines land there) and a stream on a duplicate of the original stdout
-    is returned; otherwise (tests capturing ``sys.stdout``) ``sys.stdout`` itself.
-    """
-    if sys.stdout is not sys.__stdout__ or sys.stdout is None:
-        return sys.stdout
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):
-        return sys.stdout
-    sys.stdout.flush()
-    keep = os.dup(fd)
-    os.dup2(sys.stderr.fileno(), fd)
-    return io.TextIOWrapper(io.FileIO(keep, "w"), encoding="utf-8", line_buffering=True)
-
-
-def tool_security(args, router):
-    """``zenoh_extra`` of a tool run with parsed ``args``: None without ``--certs``, else
-    mutual TLS as ``--identity`` (ConfigError unless ``router`` is ``tls/...``)."""
-    from clusterspace.certs import zenoh_security
-
-    return zenoh_security(getattr(args, "certs", None), getattr(args, "identity", None), router)
-
-
-def tool_router(args):
-    """The router endpoint of a tool: ``--router``, else the (secure) default."""
-    from clusterspace.certs import secure_router
-    from clusterspace.cli import DEFAULT_ROUTER
-
-    return secure_router(args.router, getattr(args, "certs", None), DEFAULT_ROUTER)
-
-
-def open_tool_session(router, zenoh_extra=None):
-    """A zenoh client session on ``router`` that gives up after ``CONNECT_TIMEOUT_MS``.
-
-    ``zenoh_extra`` further settings (the TLS identity of :func:`tool_security`).
-    Raises LinkError naming the router when it cannot be reached.
-    """
-    from protocol.zenoh_link import make_config, open_session
-
-    extra = {"connect/timeout_ms": CONNECT_TIMEOUT_MS}
-    extra.update(zenoh_extra or {})
-    try:
-        return open_session(make_config("client", connect=[router], extra=extra))
-    except LinkError as exc:
-        raise LinkError(
-            "no zenoh router reachable at %s within %.0f s (is `cluster router` "
-            "or `cluster up` running there?): %s" % (router, CONNECT_TIMEOUT_MS / 1000.0, exc)
-        ) from exc
 
 
 def _matching(pub):
@@ -452,17 +133,16 @@ class _Net:
         return out
 
     def publish(self, robot_id, spec, wait_match_s=1.0):
-        """Publish the fault map ``spec`` to ``robot_id`` (reliable), once."""
+        """Publish the fault map ``spec`` to ``robot_id`` (the fault channel's QoS), once."""
         import zenoh
+
+        from protocol.link import FAULT
+        from protocol.zenoh_link import declare_publisher
 
         try:
             pub = self._pubs.get(robot_id)
             if pub is None:
-                pub = self.session.declare_publisher(
-                    keys.fault_key(self.cluster, robot_id),
-                    reliability=zenoh.Reliability.RELIABLE,
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                )
+                pub = declare_publisher(self.session, keys.fault_key(self.cluster, robot_id), FAULT)
                 self._pubs[robot_id] = pub
                 # a fresh publisher learns the robot's subscriber from the router first
                 deadline = time.monotonic() + wait_match_s
@@ -534,13 +214,14 @@ def add_parser(sub, formatter, common_net):
             "--router",
             metavar="ENDPOINT",
             default=argparse.SUPPRESS,
-            help="zenoh router endpoint, as `cluster fault --router` (default: tcp/127.0.0.1:7447)",
+            help="zenoh router endpoint, as `cluster fault --router` (default: %s)"
+            % defaults.ROUTER,
         )
         q.add_argument(
             "--cluster",
             metavar="NAME",
             default=argparse.SUPPRESS,
-            help="cluster name, as `cluster fault --cluster` (default: demo)",
+            help="cluster name, as `cluster fault --cluster` (default: %s)" % defaults.CLUSTER,
         )
         q.add_argument(
             "--certs",
@@ -761,11 +442,8 @@ def run(args, stop):
     Bad arguments raise ConfigError (the CLI prints it and exits with 2); an unreachable
     router raises LinkError.
     """
-    from clusterspace.cli import DEFAULT_CLUSTER
-
-    router = tool_router(args)
-    extra = tool_security(args, router)
-    cluster = keys.validate_id(args.cluster or DEFAULT_CLUSTER, "cluster name")
+    target = tool_target(args)
+    cluster = target.cluster
     command = args.fault_command
     robot = getattr(args, "robot", None)
     if robot is not None:
@@ -776,7 +454,7 @@ def run(args, stop):
         spec = wire_spec(faults_from_args(args))
         timeout_s = parse_duration(args.timeout, "--timeout")
     out = tool_stdout()
-    net = _Net(router, cluster, extra)
+    net = _Net(target.router, cluster, target.zenoh_extra)
     try:
         if command == "show":
             return _show(net, args.json, out)

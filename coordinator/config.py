@@ -1,9 +1,129 @@
-"""The coordinator's configuration schema (one frozen config per coordinator)."""
+"""The coordinator's configuration schema (one frozen config per coordinator).
 
+:func:`load_coordinator_config` is :func:`protocol.config.load` plus the controller's gains:
+``--set controller.KEY=VALUE`` (a TOML value, like a scenario's ``--set``) sets one gain
+of the chosen controller into ``controller_gains``; the old spelling, an inline TOML table
+string ``controller_gains='{kp = [...]}'``, still works and logs one deprecation warning.
+"""
+
+import logging
 import re
+import sys
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from coordinator.controllers import CONTROLLER_KINDS
-from protocol.config import BOOL, FLOAT, FLOATS, STR, STRS, Field, Schema
+from protocol import defaults
+from protocol.config import (
+    BOOL,
+    FLOAT,
+    FLOATS,
+    STR,
+    STRS,
+    TABLE,
+    Field,
+    Schema,
+    load,
+    parse_value,
+)
+from protocol.errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+log = logging.getLogger(__name__)
+
+#: ``--set`` keys with this prefix are gains of the controller (``controller.kp=[...]``)
+GAIN_PREFIX = "controller."
+_deprecation_logged: list[bool] = []
+
+
+def parse_inline_gains(text: str) -> dict[str, Any]:
+    """The deprecated ``controller_gains`` string (a TOML inline table) as a dict.
+
+    ``""`` gives ``{}``; anything else logs (once per process) that the spelling is
+    deprecated.  Raises ConfigError naming ``controller_gains`` for a string that is not an
+    inline table.
+    """
+    if not text.strip():
+        return {}
+    if not _deprecation_logged:
+        _deprecation_logged.append(True)
+        log.warning(
+            "config key 'controller_gains' as an inline table is deprecated: "
+            "use --set controller.KEY=VALUE, e.g. --set controller.kp=[1,1,1,1]"
+        )
+    try:
+        table = tomllib.loads("gains = " + text)["gains"]
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(
+            "config key 'controller_gains': not a TOML inline table (%s): %r" % (exc, text)
+        ) from exc
+    if not isinstance(table, dict):
+        raise ConfigError(
+            "config key 'controller_gains': expected a table like "
+            "'{k = [1.0, 20.0, 4.0]}', got %r" % (text,)
+        )
+    return table
+
+
+class _GainsField(Field):
+    """``controller_gains``: a table; a string is the deprecated inline-TOML spelling."""
+
+    def coerce(self, value: Any, label: str | None = None, strict: bool = False) -> Any:
+        if isinstance(value, str) and not strict:
+            value = parse_inline_gains(value)
+        return Field.coerce(self, value, label, strict)
+
+
+def split_gain_overrides(pairs: Sequence[str] | None) -> tuple[list[str], dict[str, Any]]:
+    """``--set`` pairs split into the plain config keys and the ``controller.KEY`` gains.
+
+    Returns ``(plain_pairs, {gain: typed value})``; a gain's value is a TOML value
+    (:func:`protocol.config.parse_value`).  ``controller=pd`` (the kind) stays plain.
+    Raises ConfigError for ``controller.`` without a key or with a nested one.
+    """
+    plain: list[str] = []
+    gains: dict[str, Any] = {}
+    for pair in pairs or ():
+        key, sep, value = pair.partition("=")
+        key = key.strip()
+        if not key.startswith(GAIN_PREFIX):
+            plain.append(pair)
+            continue
+        name = key[len(GAIN_PREFIX) :]
+        if not sep or not name or "." in name:
+            raise ConfigError(
+                "--set %r: expected controller.KEY=VALUE with one gain name, e.g. "
+                "controller.kp=[1,1,1,1]" % (pair,)
+            )
+        gains[name] = parse_value(value.strip())
+    return plain, gains
+
+
+def load_coordinator_config(
+    flags: Mapping[str, Any] | None = None,
+    path: str | None = None,
+    overrides: Sequence[str] | None = None,
+    defaults: Mapping[str, Any] | None = None,
+) -> Any:
+    """The coordinator's frozen config: :func:`protocol.config.load` with ``controller.KEY``.
+
+    Layers as :func:`~protocol.config.load` (defaults, file, flags, ``--set``); every
+    ``--set controller.KEY=VALUE`` is merged into ``controller_gains`` last (over a
+    deprecated inline table).  The gains are checked against the controller when it is
+    built (``clusterspace.services.check_coordinator_config``).
+    """
+    plain, gains = split_gain_overrides(overrides)
+    config = load(COORDINATOR_SCHEMA, flags=flags, path=path, overrides=plain, defaults=defaults)
+    if gains:
+        merged = dict(config.controller_gains)
+        merged.update(gains)
+        config = COORDINATOR_SCHEMA.update(config, {"controller_gains": merged})
+    return config
+
 
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
@@ -27,12 +147,16 @@ COORDINATOR_SCHEMA = Schema(
     "CoordinatorConfig",
     [
         Field(
-            "cluster", STR, "demo", "cluster name (key prefix cs/<cluster>/...)", check=_valid_id
+            "cluster",
+            STR,
+            defaults.CLUSTER,
+            "cluster name (key prefix cs/<cluster>/...)",
+            check=_valid_id,
         ),
         Field(
             "coordinator_id", STR, "coordinator", "id carried in status messages", check=_valid_id
         ),
-        Field("router", STR, "tcp/127.0.0.1:7447", "zenoh router endpoint to connect to"),
+        Field("router", STR, defaults.ROUTER, "zenoh router endpoint to connect to"),
         Field(
             "certs",
             STR,
@@ -58,7 +182,8 @@ COORDINATOR_SCHEMA = Schema(
             "control_period_s",
             FLOAT,
             0.025,
-            "control loop period, s (thesis: 25 ms)",
+            "control loop period (thesis: 25 ms)",
+            unit="s",
             minimum=0.001,
             maximum=1.0,
         ),
@@ -67,7 +192,8 @@ COORDINATOR_SCHEMA = Schema(
             "state_timeout_s",
             FLOAT,
             0.3,
-            "a robot whose newest state is older than this makes the cluster degraded, s",
+            "a robot whose newest state is older than this makes the cluster degraded",
+            unit="s",
             minimum=0.01,
             maximum=10.0,
         ),
@@ -91,7 +217,8 @@ COORDINATOR_SCHEMA = Schema(
             "status_period_s",
             FLOAT,
             0.0,
-            "status publishing period, s (0: every control tick; mode changes always publish)",
+            "status publishing period (0: every control tick; mode changes always publish)",
+            unit="s",
             minimum=0.0,
             maximum=10.0,
         ),
@@ -99,7 +226,8 @@ COORDINATOR_SCHEMA = Schema(
             "cmd_ttl_s",
             FLOAT,
             0.25,
-            "validity carried by every command (ttl_s), s",
+            "validity carried by every command (ttl_s)",
+            unit="s",
             minimum=0.01,
             maximum=10.0,
         ),
@@ -108,11 +236,21 @@ COORDINATOR_SCHEMA = Schema(
             "reference_origin_m",
             FLOATS,
             (0.3, 0.0),
-            "line: cluster centre x_c, y_c at t = 0, m; constant: the held centre",
+            "line: cluster centre x_c, y_c at t = 0; constant: the held centre",
+            unit="m",
             length=2,
         ),
-        Field("reference_velocity_mps", FLOATS, (0.0, 0.1), "line: centre velocity, m/s", length=2),
-        Field("reference_heading_rad", FLOAT, 1.5707963267948966, "cluster heading Q_c, rad"),
+        Field(
+            "reference_velocity_mps",
+            FLOATS,
+            (0.0, 0.1),
+            "line: centre velocity",
+            unit="m/s",
+            length=2,
+        ),
+        Field(
+            "reference_heading_rad", FLOAT, 1.5707963267948966, "cluster heading Q_c", unit="rad"
+        ),
         Field(
             "reference_heading_follows_path",
             BOOL,
@@ -123,22 +261,24 @@ COORDINATOR_SCHEMA = Schema(
             "reference_shape",
             FLOATS,
             (0.25,),
-            "shape variables; two robots: d_c (half the "
-            "spacing), m; three: beta_c rad, q_c m, p_c m",
-            check=lambda v: None if v else "needs at least one shape variable",
+            "shape variables; two robots: d_c (half the spacing, m); three: beta_c (rad), "
+            "q_c (m), p_c (m)",
+            min_length=1,
         ),
-        Field(
+        _GainsField(
             "controller_gains",
-            STR,
-            "",
-            "gains of the controller as a TOML inline table, e.g. '{k = [1.0, 20.0, 4.0]}' "
-            "(keys: docs/scenarios.md, [controller]); for pd they override the pd_* keys",
+            TABLE,
+            {},
+            "gains of the controller, one per --set controller.KEY=VALUE (e.g. "
+            "controller.kp=[1,1,1,1]; keys: docs/scenarios.md, [controller]); for pd they "
+            "override the pd_* keys.  Deprecated spelling: controller_gains='{kp = [...]}'",
         ),
         Field(
             "pd_kp",
             FLOATS,
             None,
-            "PD proportional gains for x_c, y_c, Q_c, d_c, 1/s (default: the controller's)",
+            "PD proportional gains for x_c, y_c, Q_c, d_c; unset: the controller's",
+            unit="1/s",
             length=4,
             nullable=True,
         ),
@@ -146,7 +286,7 @@ COORDINATOR_SCHEMA = Schema(
             "pd_kd",
             FLOATS,
             None,
-            "PD derivative gains for x_c, y_c, Q_c, d_c (default: the controller's)",
+            "PD derivative gains for x_c, y_c, Q_c, d_c; unset: the controller's",
             length=4,
             nullable=True,
         ),
@@ -154,7 +294,8 @@ COORDINATOR_SCHEMA = Schema(
             "pd_k_low",
             FLOATS,
             None,
-            "low-level heading gains k1, k2 of thesis eq. 3.9, 1/s (default: the controller's)",
+            "low-level heading gains k1, k2 of thesis eq. 3.9; unset: the controller's",
+            unit="1/s",
             length=2,
             nullable=True,
         ),

@@ -1,8 +1,8 @@
 """The coordinator's loop: states in -> cluster controller -> commands out.
 
 :class:`CoordinatorRuntime.step` is one tick at local time ``now_s`` and never reads a
-clock itself, so the same code runs under the real-time driver (:func:`run_realtime`)
-and under a virtual clock.  Per tick:
+clock itself, so the same code runs under the real-time driver
+(:func:`coordinator.realtime.run_realtime`) and under a virtual clock.  Per tick:
 
 1. drain the link; decode every ``state``, ``truth`` (and ``info``) frame, reject
    (count in :attr:`CoordinatorRuntime.rejected` by reason, and per robot in its
@@ -14,10 +14,12 @@ and under a virtual clock.  Per tick:
    ``state`` and ``truth`` separately) or that come on another channel (``channel``);
    anything unexpected while handling one frame is counted as ``error`` (logged with
    its traceback) and the loop goes on.  Track per robot the state age, rate and
-   loss (``seq`` gaps) and the command round trip (the ``cmd_seq`` a state echoes);
+   loss (``seq`` gaps) and the command round trip (the ``cmd_seq`` a state echoes):
+   :class:`coordinator.track.RobotTrack`;
 2. discovery: a robot is *present* while its liveliness token is; when it appears
    (and every 2 s until it answers) its ``info`` is requested without blocking;
-3. decide the mode: ``waiting`` until every configured robot is present and has
+3. decide the mode (:func:`coordinator.modes.transition`, the modes
+   :class:`coordinator.modes.Mode`): ``waiting`` until every configured robot is present and has
    reported a state, then ``running``; ``degraded`` while any robot is *not ok*
    (token gone, newest state older than ``state_timeout_s``, or -- while running --
    its state reports the command watchdog tripped), back to ``running``
@@ -37,13 +39,14 @@ and under a virtual clock.  Per tick:
    step against the reference at the reference time, one ``cmd`` per robot;
 5. publish ``status`` (cluster state, reference, errors, mode, per-robot summary:
    ``age_s``, ``rate_hz``, ``loss``, ``lost``, ``present``, ``ok``, ``rtt_s``,
-   ``fault``, ``backend``, pose, flags).
+   ``fault``, ``backend``, pose, flags), built by :mod:`coordinator.status`.
 
 Outgoing frames never stop the loop either: a command the controller made non-finite
 or beyond the codec's twist limits is replaced by a stop or clipped (counted as
 ``bad_command``), a status the codec refuses is counted as ``encode_failed``.
-:func:`run_realtime` logs the counters (:meth:`CoordinatorRuntime.counters`) at exit
-as one JSON line, ``coordinator counters: {...}``.
+:func:`coordinator.realtime.run_realtime` logs the counters
+(:meth:`CoordinatorRuntime.counters`) at exit as one JSON line,
+``coordinator counters: {...}``.
 
 Every command carries ``state_seq`` (optional field): the ``seq`` of the robot's newest
 state at the tick (``-1`` if none), so the agent can time the loop.  A cluster of more
@@ -51,218 +54,60 @@ than ``STATUS_ROBOT_ENTRIES`` robots gets a status with that many per-robot entr
 ok ones first) plus a summary entry (:meth:`CoordinatorRuntime.status_robots`), and one
 of more than 256 cluster variables the first 256 with summary error figures.
 
-Scheduling: :meth:`step` is pure (the lockstep simulator calls it on a virtual clock).
-The real-time driver :func:`run_realtime` ticks every ``control_period_s``, or -- on a
-link with ``wait_frames`` -- as soon as every robot ok at the last tick has sent a newer
-state (between 0.8 and 1.2 periods after the previous tick; up to 1.6 when no state of
-the round has come by then, a stall that delays them all), and after a late tick it
-answers the states that tick went without as soon as they arrive (a catch-up tick), see
-:func:`_run_woken`.
+Scheduling: :meth:`step` is pure (the lockstep simulator calls it on a virtual clock);
+the real-time driver, :func:`coordinator.realtime.run_realtime`, decides when it runs.
 
 A restarted coordinator picks running agents up as they are: it needs nothing from
 its predecessor (its command ``seq`` starts above the old one, see
 :class:`CoordinatorRuntime`).
 """
 
-import array
-import bisect
-import collections
-import json
+from __future__ import annotations
+
 import logging
 import math
-import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from coordinator.cluster import SingularConfigurationError
+from coordinator.cluster import ClusterDefinition, SingularConfigurationError
 from coordinator.controllers.base import Measurement
+from coordinator.modes import Action, Mode, NotOk, tick_action, transition
+from coordinator.status import (
+    STATUS_ROBOT_ENTRIES,
+    cluster_figures,
+    status_message,
+    status_robots,
+)
+from coordinator.track import RobotTrack
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
-from protocol.link import INFO, STATE, TRUTH
-from protocol.mathutil import integrate_arc
+from protocol.link import INFO, STATE, TRUTH, CoordinatorLink
 from protocol.messages import (
     FLAG_WATCHDOG,
     MAX_ROBOT_STR_LEN,
     MAX_SPEED_MPS,
-    MAX_STATUS_DIMS,
     MAX_YAW_RATE_RADPS,
-    STATUS_SUMMARY_KEY,
     Cmd,
-    Status,
 )
-from protocol.periodic import run_periodic
+from protocol.rejects import RejectCounter
+
+if TYPE_CHECKING:
+    from coordinator.controllers import Controller
+    from coordinator.reference import Reference
 
 log = logging.getLogger(__name__)
 
-WAITING = "waiting"
-RUNNING = "running"
-DEGRADED = "degraded"
-STOPPED = "stopped"
 
-
-#: window of the per-robot state rate and loss figures, s
-RATE_WINDOW_S = 2.0
 #: a present robot that has not answered its info request is asked again after this, s
 INFO_RETRY_S = 2.0
-#: command round-trip samples kept per robot (the median is used)
-RTT_SAMPLES = 15
-#: send times of the newest commands kept per robot (for the round trip)
-SENT_MEMORY = 128
 #: after a robot's token reappears, a state ``seq`` going back is a restarted agent for
 #: this long (afterwards it is a stale frame), s
 REJOIN_WINDOW_S = 2.0
-#: longest forward prediction of the delay compensation, s
-MAX_PREDICTION_S = 0.5
-#: per-robot entries in one status at most (the frame limit is 64 KiB, an entry is up to
-#: ~300 bytes); a bigger cluster's status lists the robots that are not ok first, then
-#: the others in cluster order, and adds the whole-cluster summary
-#: ``robots[STATUS_SUMMARY_KEY]`` (:meth:`CoordinatorRuntime.status_robots`)
-STATUS_ROBOT_ENTRIES = 128
-#: ids of robots that are not ok listed in the status summary at most
-SUMMARY_IDS = 32
-#: event-driven real-time driver (:func:`run_realtime` on a link with ``wait_frames``):
-#: no tick sooner than this fraction of the period after the previous one (the rate cap;
-#: the agents' 40 Hz states set the rate), none later than (1 + this) periods (a late or
-#: missing robot does not hold the others)
-MIN_TICK_FRACTION = 0.8
-LATE_TICK_FRACTION = 0.2
 
 
-_NO_OK_FIGURES = (None, {})
-
-
-class RobotTrack:
-    """What the coordinator knows about one robot (all times on the coordinator clock)."""
-
-    __slots__ = (
-        "robot_id",
-        "state",
-        "received_s",
-        "truth",
-        "truth_seq",
-        "states",
-        "rejected",
-        "cmd_seq_sent",
-        "present",
-        "info",
-        "info_requested_s",
-        "lost",
-        "_window_s",
-        "_window_seq",
-        "_rtt_samples",
-        "_sent",
-        "_echoed_cmd_seq",
-        "fault_text",
-        "rejoined_until_s",
-    )
-
-    def __init__(self, robot_id):
-        self.robot_id = robot_id
-        self.state = None  # newest decoded State
-        self.received_s = None  # local receive time of ``state``
-        self.truth = None  # newest ground-truth pose (sim backends), never used for control
-        self.truth_seq = None  # seq of the truth frame that gave ``truth``
-        self.states = 0
-        self.rejected = 0
-        self.cmd_seq_sent = -1
-        self.present = False  # liveliness token alive
-        self.info = None  # newest decoded Info
-        self.info_requested_s = None
-        self.lost = 0  # states missing from seq gaps, cumulative
-        self.fault_text = ""  # the robot's active fault (from its info), "" none
-        self.rejoined_until_s = -math.inf  # token came back: till then a seq may restart
-        # receive times and seqs of the states of the last RATE_WINDOW_S, oldest first
-        # (arrays and a plain dict of numbers: nothing a garbage collection has to walk,
-        # which at 1000 robots was ~11 ms of every full collection)
-        self._window_s = array.array("d")
-        self._window_seq = array.array("q")
-        self._rtt_samples = collections.deque(maxlen=RTT_SAMPLES)
-        self._sent = {}  # cmd seq -> send time, oldest first (insertion order)
-        self._echoed_cmd_seq = None
-
-    def age_s(self, now_s):
-        """Seconds since the newest state arrived (inf before the first)."""
-        return math.inf if self.received_s is None else now_s - self.received_s
-
-    def accept(self, msg, now_s):
-        """Take ``msg`` (a State whose ``seq`` advanced) as the newest state."""
-        if self.state is not None:
-            self.lost += max(0, msg.seq - self.state.seq - 1)
-        self.state = msg
-        self.received_s = now_s
-        self.states += 1
-        self._window_s.append(now_s)
-        self._window_seq.append(msg.seq)
-        self._trim(now_s)
-        if msg.cmd_seq != self._echoed_cmd_seq:
-            self._echoed_cmd_seq = msg.cmd_seq
-            sent_s = self._sent.get(msg.cmd_seq)
-            if sent_s is not None:  # first state that reports this command applied
-                self._rtt_samples.append(now_s - sent_s)
-
-    def restart(self):
-        """Forget the previous incarnation's states (its ``seq`` numbering)."""
-        self.state = None
-        self.received_s = None
-        self.truth_seq = None
-        del self._window_s[:], self._window_seq[:]
-        self._echoed_cmd_seq = None
-        self.rejoined_until_s = -math.inf
-
-    def sent(self, seq, now_s):
-        """Remember that command ``seq`` left at ``now_s``."""
-        sent = self._sent
-        sent[seq] = now_s
-        if len(sent) > SENT_MEMORY:
-            del sent[next(iter(sent))]
-
-    def _trim(self, now_s):
-        times = self._window_s
-        if times and times[0] < now_s - RATE_WINDOW_S:
-            old = bisect.bisect_left(times, now_s - RATE_WINDOW_S)
-            del times[:old], self._window_seq[:old]
-
-    def rate_hz(self, now_s):
-        """States received per second over the last ``RATE_WINDOW_S``."""
-        self._trim(now_s)
-        if not self._window_s:
-            return 0.0
-        return len(self._window_s) / RATE_WINDOW_S
-
-    def loss(self, now_s):
-        """Fraction of the states sent in the last ``RATE_WINDOW_S`` that did not arrive
-        (from ``seq`` gaps; 1.0 when a robot that reported before has gone silent)."""
-        self._trim(now_s)
-        seqs = self._window_seq
-        if not seqs:
-            return 0.0 if self.state is None else 1.0
-        return 1.0 - len(seqs) / float(seqs[-1] - seqs[0] + 1)
-
-    @property
-    def rtt_s(self):
-        """Median command round trip (command sent -> first state reporting it applied),
-        s; None before the first sample."""
-        if not self._rtt_samples:
-            return None
-        ordered = sorted(self._rtt_samples)
-        return ordered[len(ordered) // 2]
-
-    def predicted_pose(self, now_s, loop_s=0.0):
-        """The newest pose moved forward along an exact arc with the measured twist, by
-        the state's age here plus half of what the command round trip exceeds ``loop_s``
-        (the coordinator's control period: the wait for its tick, which the round trip
-        includes on any network), capped at ``MAX_PREDICTION_S``.
-
-        Chosen in the lockstep simulator (docs/resilience.md, PD, RMS centre error after
-        10 s): age + half the round trip cut the error at 50 ms each way from 6.3 to
-        1.3 mm but cost 1.3 mm on a clean network; minus one period it is 0.32 mm at
-        50 ms, 0.65 mm at 200 ms (21.5 mm without) and 0.57 mm on a clean network (0.46
-        mm without); the whole round trip over-corrects."""
-        x_m, y_m, theta_rad = self.state.pose
-        excess_s = max(0.0, (self.rtt_s or 0.0) - loop_s)
-        horizon_s = min(MAX_PREDICTION_S, self.age_s(now_s) + 0.5 * excess_s)
-        v_mps, w_radps = self.state.twist
-        return integrate_arc(x_m, y_m, theta_rad, v_mps * horizon_s, w_radps * horizon_s)
+_NO_OK_FIGURES: tuple[float | None, dict[str, bool]] = (None, {})
 
 
 class CoordinatorRuntime:
@@ -284,8 +129,15 @@ class CoordinatorRuntime:
     """
 
     def __init__(
-        self, config, cluster, controller, reference, link, first_cmd_seq=0, torque_sink=None
-    ):
+        self,
+        config: Any,
+        cluster: ClusterDefinition,
+        controller: Controller,
+        reference: Reference,
+        link: CoordinatorLink,
+        first_cmd_seq: int = 0,
+        torque_sink: Callable[[np.ndarray, float], None] | None = None,
+    ) -> None:
         self.torque_output = getattr(controller, "output", "twist") == "torque"
         if self.torque_output and torque_sink is None:
             raise ConfigError(
@@ -302,44 +154,38 @@ class CoordinatorRuntime:
         self.robot_ids = tuple(config.robots)
         self.tracks = dict((rid, RobotTrack(rid)) for rid in self.robot_ids)
         self.memory = controller.initial_memory()
-        self.mode = WAITING
+        self.mode = Mode.WAITING
         self.reference_time_s = 0.0
         self.names = tuple(cluster.names[: cluster.n_pose])
-        self._last_step_s = None
+        self._last_step_s: float | None = None
         self._cmd_seq = int(first_cmd_seq)
         self._first_cmd_seq = int(first_cmd_seq)
         self._status_seq = 0
-        self.rejected = {}  # reason -> count
-        self._logged = set()
-        self.last_info = None
-        self.last_command = None  # (n_robots, 2) array of the newest commands sent
+        self.rejected = RejectCounter(log)  # reason -> count, the first of each logged
+        self.last_info: dict[str, Any] | None = None  # the controller's newest info
+        # (n_robots, 2) array of the newest commands sent
+        self.last_command: np.ndarray | None = None
         self.ticks = 0
-        self._status_due_s = None
-        self._hold_pose = None  # cluster pose held while degraded in hold mode
+        self._status_due_s: float | None = None
+        self._hold_pose: np.ndarray | None = None  # cluster pose held while degraded (hold)
         self.degraded_reason = ""  # why the cluster is degraded ("" when it is not)
         # the round: robots whose newest state arrived since the last tick, and how many
         # robots were ok at the last tick (round_complete() for event-driven drivers)
-        self._fresh = set()
-        self._round_ids = frozenset()
-        self._ok_now = _NO_OK_FIGURES
+        self._fresh: set[str] = set()
+        self._round_ids: frozenset[str] = frozenset()
+        self._ok_now: tuple[float | None, dict[str, bool]] = _NO_OK_FIGURES
 
     # -- input ------------------------------------------------------------------
-    def _reject(self, reason, detail, track=None, exc_info=False):
+    def _reject(
+        self, reason: str, detail: str, track: RobotTrack | None = None, exc_info: bool = False
+    ) -> None:
         """Count one rejected frame under ``reason`` (and in ``track.rejected``); log the
         first of each reason."""
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.rejected.reject(reason, detail, exc_info=exc_info)
         if track is not None:
             track.rejected += 1
-        if reason not in self._logged:  # log each kind of bad input once
-            self._logged.add(reason)
-            log.warning(
-                "rejected frame (%s): %s; further ones are only counted",
-                reason,
-                detail,
-                exc_info=exc_info,
-            )
 
-    def _decode(self, track, payload, kind, what):
+    def _decode(self, track: RobotTrack, payload: bytes, kind: str, what: str) -> Any:
         """The decoded ``kind`` message of ``payload`` (``what`` of ``track``'s robot:
         state, truth, info) if it names that robot, or None (counted: ``decode``,
         ``out_of_range`` or ``wrong_id``)."""
@@ -358,17 +204,17 @@ class CoordinatorRuntime:
             return None
         return msg
 
-    def ingest(self, now_s):
+    def ingest(self, now_s: float) -> None:
         """Take the frames that have arrived by ``now_s`` without ticking (an
         event-driven driver calls this as frames arrive; :meth:`step` takes the rest)."""
         self._ingest(now_s)
 
-    def round_complete(self):
+    def round_complete(self) -> bool:
         """True once every robot that was ok at the last tick has sent a newer state
         (False before the first tick and while no robot is ok)."""
         return 0 < len(self._round_ids) <= len(self._fresh)
 
-    def round_quiet(self, late_s):
+    def round_quiet(self, late_s: float) -> bool:
         """True while the round (not empty) had no newer state by local time ``late_s``:
         none yet, or only ones that arrived after it (a stall that delayed every state:
         they come in a bunch, and a real-time driver waits for the bunch)."""
@@ -376,11 +222,12 @@ class CoordinatorRuntime:
             return False
         tracks = self.tracks
         for rid in self._fresh:
-            if tracks[rid].received_s <= late_s:
+            received_s = tracks[rid].received_s  # (a fresh robot has one)
+            if received_s is not None and received_s <= late_s:
                 return False
         return True
 
-    def round_stale(self):
+    def round_stale(self) -> dict[str, int] | None:
         """``{robot id: seq of its newest state}`` of the robots of the round that have
         not sent a newer state (a late tick is about to go without them); None if none."""
         stale = {}
@@ -389,7 +236,7 @@ class CoordinatorRuntime:
             stale[rid] = state.seq if state is not None else -1
         return stale or None
 
-    def reported_since(self, stale):
+    def reported_since(self, stale: Mapping[str, int]) -> bool:
         """True once every robot of ``stale`` (:meth:`round_stale`) has a newer state."""
         tracks = self.tracks
         for rid, seq in stale.items():
@@ -398,7 +245,7 @@ class CoordinatorRuntime:
                 return False
         return True
 
-    def _ingest(self, now_s):
+    def _ingest(self, now_s: float) -> None:
         for robot_id, channel, payload in self.link.receive(now_s):
             try:
                 self._take(robot_id, channel, payload, now_s)
@@ -409,7 +256,7 @@ class CoordinatorRuntime:
                     exc_info=True,
                 )
 
-    def _take(self, robot_id, channel, payload, now_s):
+    def _take(self, robot_id: object, channel: str, payload: bytes, now_s: float) -> None:
         """Handle one received frame: ``payload`` (bytes) on ``robot_id``'s ``channel``."""
         track = self.tracks.get(robot_id) if type(robot_id) is str else None
         if track is None:
@@ -424,7 +271,7 @@ class CoordinatorRuntime:
         else:
             self._reject("channel", "%r frame of %s" % (channel, robot_id), track)
 
-    def _take_state(self, track, payload, now_s):
+    def _take_state(self, track: RobotTrack, payload: bytes, now_s: float) -> None:
         robot_id = track.robot_id
         msg = self._decode(track, payload, "state", "state")
         if msg is None:
@@ -456,7 +303,7 @@ class CoordinatorRuntime:
             self._fresh.add(robot_id)
         self._ok_now = _NO_OK_FIGURES
 
-    def _take_truth(self, track, payload, now_s):
+    def _take_truth(self, track: RobotTrack, payload: bytes, now_s: float) -> None:
         """A ground-truth frame (a state whose pose is the truth): same checks as a
         state, its ``seq`` counted apart (the agent sends it with its state's ``seq``)."""
         msg = self._decode(track, payload, "state", "truth")
@@ -475,7 +322,7 @@ class CoordinatorRuntime:
         track.truth_seq = msg.seq
         track.truth = tuple(msg.pose)
 
-    def _take_info(self, track, payload):
+    def _take_info(self, track: RobotTrack, payload: bytes) -> None:
         msg = self._decode(track, payload, "info", "info")
         if msg is None:
             return
@@ -499,14 +346,14 @@ class CoordinatorRuntime:
         track.info = msg
         track.fault_text = fault_text
 
-    def _request_info(self, track, now_s):
+    def _request_info(self, track: RobotTrack, now_s: float) -> None:
         track.info_requested_s = now_s
         try:
             self.link.request_info(track.robot_id)
         except LinkError as exc:
             self._reject("send_failed", "info request to %s: %s" % (track.robot_id, exc))
 
-    def _discover(self, now_s):
+    def _discover(self, now_s: float) -> None:
         """Follow the liveliness tokens; ask new robots (and silent ones) for their info."""
         present = self.link.present_robots()
         for rid, track in self.tracks.items():
@@ -527,7 +374,7 @@ class CoordinatorRuntime:
             ):
                 self._request_info(track, now_s)
 
-    def robot_ok(self, track, now_s):
+    def robot_ok(self, track: RobotTrack, now_s: float) -> bool:
         """A robot is ok while its token is alive, its newest state is fresh and it does not
         report its command watchdog tripped after applying our commands (they no longer
         reach it: a one-way partition)."""
@@ -535,7 +382,7 @@ class CoordinatorRuntime:
             return False
         return not self._watchdog_counts(track)
 
-    def _ok(self, track, now_s):
+    def _ok(self, track: RobotTrack, now_s: float) -> bool:
         """:meth:`robot_ok`, from this tick's figures when ``now_s`` is the tick's."""
         at_s, ok = self._ok_now
         if at_s == now_s:
@@ -544,27 +391,42 @@ class CoordinatorRuntime:
                 return value
         return self.robot_ok(track, now_s)
 
-    def _watchdog_counts(self, track):
+    def _watchdog_counts(self, track: RobotTrack) -> bool:
         """The robot's watchdog flag says *our* commands stopped reaching it: it has applied
         one of this coordinator's commands before (so not at start-up, while the first
         command is on its way, and never under torque actuation, which sends none)."""
-        return FLAG_WATCHDOG in track.state.flags and track.state.cmd_seq > self._first_cmd_seq
+        state = track.state
+        return (
+            state is not None
+            and FLAG_WATCHDOG in state.flags
+            and state.cmd_seq > self._first_cmd_seq
+        )
 
-    def _not_ok_reasons(self, now_s):
-        reasons = []
-        for rid, track in self.tracks.items():
-            if not track.present:
-                reasons.append("%s: no liveliness token" % rid)
-            elif track.state is None:
-                reasons.append("%s: no state yet" % rid)
-            elif track.age_s(now_s) > self.config.state_timeout_s:
-                reasons.append("%s: no state for %.2f s" % (rid, track.age_s(now_s)))
-            elif self._watchdog_counts(track):
-                reasons.append("%s: its command watchdog tripped" % rid)
-        return reasons
+    def _not_ok(self, now_s: float, ok: Sequence[bool]) -> list[NotOk]:
+        """The facts about every robot that is not ok (``ok``: :meth:`robot_ok` of each
+        robot at ``now_s``, cluster order), for :func:`coordinator.modes.transition`."""
+        timeout_s = self.config.state_timeout_s
+        facts = []
+        for rid, robot_ok in zip(self.robot_ids, ok):
+            if robot_ok:
+                continue
+            track = self.tracks[rid]
+            age_s = track.age_s(now_s)
+            reported = track.state is not None
+            facts.append(
+                NotOk(
+                    robot_id=rid,
+                    present=track.present,
+                    reported=reported,
+                    stale=age_s > timeout_s,
+                    age_s=age_s,
+                    watchdog=reported and self._watchdog_counts(track),
+                )
+            )
+        return facts
 
     # -- the tick ---------------------------------------------------------------
-    def step(self, now_s):
+    def step(self, now_s: float) -> Mode:
         """Run one coordinator tick at local time ``now_s`` (s).  Returns the mode."""
         dt = (
             self.config.control_period_s
@@ -583,14 +445,11 @@ class CoordinatorRuntime:
         # until the next ingest: measurement() and the status reuse them)
 
         previous = self.mode
-        if self.mode == WAITING:
-            if all_ok:
-                self.mode = RUNNING
-        elif self.mode in (RUNNING, DEGRADED):
-            self.mode = RUNNING if all_ok else DEGRADED
-        if self.mode != previous:
-            if self.mode == DEGRADED:
-                self.degraded_reason = "; ".join(self._not_ok_reasons(now_s))
+        not_ok = [] if all_ok else self._not_ok(now_s, ok)
+        self.mode, reason = transition(previous, not_ok)
+        if self.mode is not previous:
+            if self.mode is Mode.DEGRADED:
+                self.degraded_reason = reason
                 log.warning(
                     "cluster %s: %s -> degraded (%s): %s",
                     self.config.cluster,
@@ -607,11 +466,13 @@ class CoordinatorRuntime:
             self.memory = self.controller.initial_memory()
 
         error = reference_values = values = None
-        hold = self.mode == DEGRADED and self.config.degraded_mode == "hold"
-        if self.mode == RUNNING or hold:
+        action = tick_action(self.mode, self.config.degraded_mode)
+        if action is Action.CONTROL or action is Action.HOLD:
+            hold = action is Action.HOLD
             measurement = self.measurement(now_s)
             sample = self.reference.evaluate(self.reference_time_s)
             if hold:  # hold the shape the cluster had when the robot went missing
+                assert self._hold_pose is not None  # (taken on entering degraded)
                 sample = (self._hold_pose, np.zeros_like(sample[1]), np.zeros_like(sample[2]))
             try:
                 command, self.memory, info = self.controller.step(
@@ -634,9 +495,9 @@ class CoordinatorRuntime:
                 command[:, 1] = 0.0
             command[[not k for k in ok]] = 0.0  # a missing robot is told to stop
             self._send_commands(command, now_s)
-            if self.mode == RUNNING:
+            if not hold:
                 self.reference_time_s += dt
-        elif self.mode == DEGRADED:
+        elif action is Action.STOP:
             self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)
         period = self.config.status_period_s
         if (
@@ -650,19 +511,21 @@ class CoordinatorRuntime:
         self.ticks += 1
         return self.mode
 
-    def hold_pose(self):
+    def hold_pose(self) -> np.ndarray:
         """The cluster pose (``n_pose`` values) of the newest reported robot poses: what
         ``hold`` keeps while a robot is missing (its last reported pose included)."""
         return np.asarray(self.cluster.forward(self.robot_vector()), dtype=float)[
             : len(self.names)
         ].copy()
 
-    def robot_vector(self):
+    def robot_vector(self) -> np.ndarray:
         """``r = [x1, y1, q1, x2, ...]`` from the newest odometry poses (cluster order)."""
         tracks = self.tracks
-        return np.array([tracks[rid].state.pose for rid in self.robot_ids], dtype=float).reshape(-1)
+        # (only called once every robot has reported: running, or holding in degraded)
+        poses = [tracks[rid].state.pose for rid in self.robot_ids]  # type: ignore[union-attr]
+        return np.array(poses, dtype=float).reshape(-1)
 
-    def measurement(self, now_s=None):
+    def measurement(self, now_s: float | None = None) -> Measurement:
         """The :class:`Measurement` the controller sees at ``now_s``: the newest odometry
         poses -- predicted forward (:meth:`RobotTrack.predicted_pose`) when
         ``delay_compensation`` is on, ``now_s`` is given and the robot is ok -- and the
@@ -676,12 +539,12 @@ class CoordinatorRuntime:
             if now_s is not None and not self._ok(track, now_s):
                 twists.append(stopped)
                 continue
-            twists.append(track.state.twist)
-            if compensate:
+            twists.append(track.state.twist)  # type: ignore[union-attr]
+            if compensate and now_s is not None:
                 r[3 * i : 3 * i + 3] = track.predicted_pose(now_s, self.config.control_period_s)
         return Measurement(r, np.array(twists, dtype=float).reshape(-1))
 
-    def _safe_twist(self, rid, v_mps, w_radps):
+    def _safe_twist(self, rid: str, v_mps: float, w_radps: float) -> list[float]:
         """``[v, w]`` the codec accepts: a non-finite command becomes a stop, one beyond
         the twist limits is clipped to them (both counted as ``bad_command``)."""
         v_mps, w_radps = float(v_mps), float(w_radps)
@@ -702,10 +565,12 @@ class CoordinatorRuntime:
             w_radps = max(-MAX_YAW_RATE_RADPS, min(MAX_YAW_RATE_RADPS, w_radps))
         return [v_mps, w_radps]
 
-    def _send_commands(self, command, now_s):
+    def _send_commands(self, command: np.ndarray, now_s: float) -> None:
         self.last_command = command
-        if self.torque_output:  # wheel torques go straight to the plants (lockstep only)
-            self.torque_sink(command, now_s)
+        sink = self.torque_sink  # (never None with torque output: see __init__)
+        if self.torque_output and sink is not None:
+            # wheel torques go straight to the plants (lockstep only)
+            sink(command, now_s)
             return
         ttl_s = float(self.config.cmd_ttl_s)
         tracks = self.tracks
@@ -732,125 +597,33 @@ class CoordinatorRuntime:
             except codec.EncodeError as exc:  # (cannot happen after _safe_twist)
                 self._reject("encode_failed", "cmd to %s: %s" % (rid, exc))
 
-    def _robot_entry(self, track, now_s, ok):
-        """The status entry of one robot (``ok``: :meth:`robot_ok`)."""
-        entry = {
-            "age_s": min(track.age_s(now_s), 1e9),
-            "states": track.states,
-            "rejected": track.rejected,
-            "rate_hz": track.rate_hz(now_s),
-            "loss": track.loss(now_s),
-            "lost": track.lost,
-            "present": track.present,
-            "ok": ok,
-            "rtt_s": track.rtt_s,
-            "fault": track.fault_text,
-        }
-        if track.info is not None:
-            entry["backend"] = track.info.backend
-        state = track.state
-        if state is not None:
-            entry["pose"] = list(state.pose)  # (decoded: a fresh list of floats)
-            entry["flags"] = list(state.flags)
-            entry["cmd_seq"] = state.cmd_seq
-        if track.truth is not None:
-            entry["truth"] = list(track.truth)
-        return entry
-
-    def status_robots(self, now_s, limit=STATUS_ROBOT_ENTRIES):
-        """The ``Status.robots`` map at ``now_s``.
-
-        A cluster of at most ``limit`` robots: one entry per robot (docs/protocol.md).
-        A bigger one: entries of at most ``limit`` robots -- every robot that is not ok
-        first (cluster order), then ok ones in cluster order -- and the whole-cluster
-        summary under :data:`~protocol.messages.STATUS_SUMMARY_KEY`: ``robots`` (cluster
-        size), ``listed`` (entries in this status), ``ok``, ``not_ok``, ``present``,
-        ``watchdog`` (robots reporting the watchdog flag), ``fault`` (robots with an
-        active fault), ``states``, ``lost``, ``rejected`` (totals), ``age_max_s`` (the
-        stalest state, s; 1e9 when a robot never reported), ``rate_hz_min``,
-        ``loss_max``, ``rtt_s_median`` (the median robot's round trip, nil if none) and
-        ``not_ok_ids`` (the first :data:`SUMMARY_IDS` robots that are not ok)."""
-        tracks = self.tracks
-        if len(tracks) <= limit:
-            return dict(
-                (rid, self._robot_entry(t, now_s, self._ok(t, now_s))) for rid, t in tracks.items()
-            )
-        bad, good = [], []
-        for rid in self.robot_ids:
-            (good if self._ok(tracks[rid], now_s) else bad).append(rid)
-        listed = (bad + good)[:limit]
-        bad_set = set(bad)
-        robots = dict(
-            (rid, self._robot_entry(tracks[rid], now_s, rid not in bad_set)) for rid in listed
+    def status_robots(
+        self, now_s: float, limit: int = STATUS_ROBOT_ENTRIES
+    ) -> dict[str, dict[str, Any]]:
+        """The ``Status.robots`` map at ``now_s`` (s): :func:`coordinator.status.status_robots`
+        of this cluster's tracks, each robot ok by :meth:`robot_ok` (this tick's figures)."""
+        return status_robots(
+            self.tracks, self.robot_ids, lambda track: self._ok(track, now_s), now_s, limit
         )
-        present = watchdog = faulty = states = lost = rejected = 0
-        age_max = 0.0
-        rate_min = math.inf
-        loss_max = 0.0
-        rtts = []
-        for rid in self.robot_ids:
-            track = tracks[rid]
-            present += track.present
-            faulty += bool(track.fault_text)
-            states += track.states
-            lost += track.lost
-            rejected += track.rejected
-            age_max = max(age_max, min(track.age_s(now_s), 1e9))
-            rate_min = min(rate_min, track.rate_hz(now_s))
-            loss_max = max(loss_max, track.loss(now_s))
-            if track.state is not None and FLAG_WATCHDOG in track.state.flags:
-                watchdog += 1
-            if track._rtt_samples:
-                rtts.append(track.rtt_s)
-        rtts.sort()
-        robots[STATUS_SUMMARY_KEY] = {
-            "robots": len(self.robot_ids),
-            "listed": len(listed),
-            "ok": len(good),
-            "not_ok": len(bad),
-            "present": present,
-            "watchdog": watchdog,
-            "fault": faulty,
-            "states": states,
-            "lost": lost,
-            "rejected": rejected,
-            "age_max_s": age_max,
-            "rate_hz_min": rate_min,
-            "loss_max": loss_max,
-            "rtt_s_median": rtts[len(rtts) // 2] if rtts else None,
-            "not_ok_ids": bad[:SUMMARY_IDS],
-        }
-        return robots
 
-    def _publish_status(self, now_s, values, reference_values, error):
-        n = len(self.names)
+    def _publish_status(
+        self,
+        now_s: float,
+        values: list[float] | None,
+        reference_values: list[float] | None,
+        error: list[float] | None,
+    ) -> None:
         self._status_seq += 1
-        nan_free = [0.0] * n
-        values = values if values is not None else nan_free
-        reference_values = reference_values if reference_values is not None else nan_free
-        error = error if error is not None else nan_free
-        names = list(self.names)
-        dims = None
-        if n > MAX_STATUS_DIMS:  # a big n-robot cluster: the first MAX_STATUS_DIMS variables
-            dims = _error_figures(n, error)
-            names, values, reference_values, error = (
-                v[:MAX_STATUS_DIMS] for v in (names, values, reference_values, error)
-            )
+        figures = cluster_figures(self.names, values, reference_values, error)
         limit = STATUS_ROBOT_ENTRIES
         while True:
-            robots = self.status_robots(now_s, limit)
-            if dims is not None:
-                robots.setdefault(STATUS_SUMMARY_KEY, {}).update(dims)
-            msg = Status(
-                id=self.config.coordinator_id,
-                seq=self._status_seq,
-                t=now_s,
-                mode=self.mode,
-                names=names,
-                cluster=values,
-                reference=reference_values,
-                error=error,
-                robots=robots,
+            msg = status_message(
+                self.config.coordinator_id,
+                self._status_seq,
+                now_s,
+                self.mode.value,
+                figures,
+                self.status_robots(now_s, limit),
             )
             try:
                 self.link.publish_status(codec.encode(msg), now_s)
@@ -863,7 +636,7 @@ class CoordinatorRuntime:
                 self._reject("encode_failed", "status: %s" % exc)
             return
 
-    def counters(self):
+    def counters(self) -> dict[str, Any]:
         """The rejection counters as a JSON-ready dict: ``rejected`` (reason -> count),
         ``robots`` (robot id -> ``{"rejected": n, "states": n}``), ``inbox_overflowed``
         (frames a zenoh link dropped because the loop lagged; 0 for other links)."""
@@ -876,99 +649,7 @@ class CoordinatorRuntime:
             "inbox_overflowed": int(getattr(self.link, "inbox_overflowed", 0) or 0),
         }
 
-    def stop_all(self, now_s):
+    def stop_all(self, now_s: float) -> None:
         """Command every robot to stop (used on shutdown)."""
-        self.mode = STOPPED
+        self.mode = Mode.STOPPED
         self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)
-
-
-def _error_figures(n, error):
-    """Summary figures of all ``n`` cluster variables' errors (a status carries only the
-    first ``MAX_STATUS_DIMS``): ``dims``, ``error_rms`` and ``error_max_abs``."""
-    finite = [abs(float(e)) for e in error if math.isfinite(e)]
-    rms = math.sqrt(sum(e * e for e in finite) / len(finite)) if finite else 0.0
-    return {"dims": n, "error_rms": rms, "error_max_abs": max(finite) if finite else 0.0}
-
-
-#: event-driven driver: if no robot of the round has sent a newer state by the late
-#: tick's deadline, it waits until (1 + this) periods after the previous tick instead
-#: (a tick on no new state at all only repeats the previous commands, a period older)
-QUIET_TICK_FRACTION = 0.6
-
-
-def _run_woken(runtime, period_s, should_stop, clock, sleep):
-    """The loop of :func:`run_realtime` on a link with ``wait_frames``: frames are taken
-    as they arrive (:meth:`CoordinatorRuntime.ingest`), and a tick runs as soon as the
-    round is complete (:meth:`CoordinatorRuntime.round_complete`: every robot ok at the
-    last tick has sent a newer state) but not sooner than ``MIN_TICK_FRACTION`` periods
-    after the previous tick, and at the latest ``1 + LATE_TICK_FRACTION`` periods after
-    it -- ``1 + QUIET_TICK_FRACTION`` periods if no robot of the round had sent a newer
-    state by then (a stall of the host or the network that delays every state: a tick
-    then would only answer the same states again, and when they come, they come in a
-    bunch).  ``step(now_s)`` itself is unchanged
-    (the lockstep simulator calls it on its virtual clock).
-
-    A *catch-up* tick follows a late one: the states the late tick went without (a
-    robot's state delayed past the deadline by a stall of the network or the host) are
-    answered the moment the last of them arrives, not a whole round later, and the
-    rate cap and the deadline still count from the late tick (so the next regular tick
-    keeps its cadence).  Without it, those states would wait most of a period, and the
-    agents, whose state phase follows the commands, would lock onto a coordinator that
-    ticks at its rate cap on states that arrived just after each tick (measured:
-    rounds of 17-25 ms loop latency after one stall of ~6 ms)."""
-    min_gap_s = MIN_TICK_FRACTION * period_s
-    max_gap_s = (1.0 + LATE_TICK_FRACTION) * period_s
-    quiet_gap_s = (1.0 + QUIET_TICK_FRACTION) * period_s
-    overruns = 0
-    last_s = None
-    missing = None  # after a late tick: {robot id: state seq} of those it went without
-    while not should_stop():
-        now = clock()
-        runtime.ingest(now)
-        catch_up = missing is not None and runtime.reported_since(missing)
-        if last_s is not None:
-            if runtime.round_complete():
-                deadline = last_s + min_gap_s
-            elif runtime.round_quiet(last_s + max_gap_s):
-                deadline = last_s + quiet_gap_s
-            else:
-                deadline = last_s + max_gap_s
-        if catch_up or last_s is None or now >= deadline:
-            missing = None
-            if not catch_up:
-                if last_s is not None and now - last_s > 2.0 * period_s:
-                    overruns += 1
-                if last_s is not None and not runtime.round_complete():
-                    missing = runtime.round_stale()
-                last_s = now
-            runtime.step(now)
-            continue
-        timeout = deadline - now
-        wait = getattr(runtime.link, "wait_frames", None)
-        if wait is None:
-            sleep(min(timeout, 0.001))
-        else:
-            wait(timeout)
-    return overruns
-
-
-def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=time.sleep):
-    """Drive ``runtime.step`` until ``should_stop()``; returns overruns.
-
-    On a link with ``wait_frames(timeout_s)`` (block until a frame may have arrived; the
-    zenoh link of :mod:`clusterspace.services`) a tick follows the arrival of the states
-    of the cluster (:func:`_run_woken`): the loop's latency is then the network's, not up
-    to a period of waiting for a free-running clock.  Otherwise ``step`` runs every
-    ``period_s`` (:func:`protocol.periodic.run_periodic`).
-
-    On every exit path the counters (:meth:`CoordinatorRuntime.counters`) are logged as
-    one line ``coordinator counters: <JSON>``."""
-    try:
-        if getattr(runtime.link, "wait_frames", None) is not None:
-            return _run_woken(runtime, period_s, should_stop, clock, sleep)
-        return run_periodic(runtime.step, period_s, should_stop, clock, sleep)
-    finally:
-        try:
-            log.info("coordinator counters: %s", json.dumps(runtime.counters(), sort_keys=True))
-        except Exception as exc:  # reporting must not hide the real exit reason
-            log.warning("coordinator counters unavailable: %s", exc)

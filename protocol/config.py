@@ -70,8 +70,20 @@ def _show_number(value):
     return repr(value)
 
 
+def _values(n):
+    """``"1 value"``, ``"3 values"``."""
+    return "%d value%s" % (n, "" if n == 1 else "s")
+
+
 def _is_mapping(value):
     return isinstance(value, Mapping)
+
+
+def _is_sequence(value):
+    """An ordered collection that is not text or a table (a list, tuple, numpy array...)."""
+    if isinstance(value, (str, bytes, bytearray)) or _is_mapping(value):
+        return False
+    return hasattr(value, "__len__") and hasattr(value, "__getitem__")
 
 
 class Field(object):
@@ -232,17 +244,19 @@ class Field(object):
             text = value.strip().strip("[]")
             value = [p.strip() for p in text.split(",")] if text else []
         if not isinstance(value, (list, tuple)):
-            raise ConfigError("%s must be a list, got %r" % (label, value))
+            if not _is_sequence(value):
+                raise ConfigError("%s must be a list, got %r" % (label, value))
+            value = list(value)  # another sequence (a numpy array, a range)
         n = len(value)
         if self.length is not None and n != self.length:
-            raise ConfigError("%s must have %d values, got %d" % (label, self.length, n))
+            raise ConfigError("%s must have %s, got %d" % (label, _values(self.length), n))
         if self.min_length is not None and n < self.min_length:
             raise ConfigError(
-                "%s must have at least %d values, got %d" % (label, self.min_length, n)
+                "%s must have at least %s, got %d" % (label, _values(self.min_length), n)
             )
         if self.max_length is not None and n > self.max_length:
             raise ConfigError(
-                "%s must have at most %d values, got %d" % (label, self.max_length, n)
+                "%s must have at most %s, got %d" % (label, _values(self.max_length), n)
             )
         items = []
         for i, v in enumerate(value):
@@ -323,7 +337,7 @@ class Field(object):
         if self.kind in _LISTS and self.length is not None:
             text = "list of %d %s" % (self.length, text.split(" of ", 1)[1])
         if self.kind in (FLOAT, INT) and self.choices:
-            text += " or string"
+            text += " or " + " or ".join('"%s"' % c for c in self.choices)
         return text
 
     def bounds_text(self):
@@ -348,16 +362,14 @@ class Field(object):
             parts.append(("> " if lo[0] == "(" else ">= ") + lo[1:])
         elif hi:
             parts.append(("< " if hi[-1] == ")" else "<= ") + hi[:-1])
-        if self.choices and self.kind in (FLOAT, INT):
-            parts.append("or: " + ", ".join(self.choices))
-        elif self.choices:
+        if self.choices and self.kind not in (FLOAT, INT):  # a number's names are in its kind
             parts.append("one of: " + ", ".join(self.choices))
         if self.min_length is not None and self.max_length is not None:
-            parts.append("%d to %d values" % (self.min_length, self.max_length))
+            parts.append("%d to %s" % (self.min_length, _values(self.max_length)))
         elif self.min_length is not None:
-            parts.append("at least %d values" % self.min_length)
+            parts.append("at least " + _values(self.min_length))
         elif self.max_length is not None:
-            parts.append("at most %d values" % self.max_length)
+            parts.append("at most " + _values(self.max_length))
         if self.nullable:
             parts.append("may be unset")
         return "; ".join(parts)
@@ -396,13 +408,16 @@ class Schema(object):
     ``name`` names the namedtuple type (``schema.type``, whose ``schema`` attribute points
     back here); ``where`` the table the fields live in (``"[plant]"``), used by
     :meth:`parse` when no other is given; ``check`` an optional callable taking the parsed
-    config and returning an error text (or None) for rules across fields.
+    config and returning an error text (or None) for rules across fields; ``title`` how
+    messages about the table itself (unknown or missing keys) name it when there is no
+    ``where`` (e.g. ``"the scenario"`` for a file's top level, whose keys are named bare).
     """
 
-    def __init__(self, name, fields, where=None, check=None):
+    def __init__(self, name, fields, where=None, check=None, title=None):
         self.name = name
         self.where = where
         self.check = check
+        self.title = title
         self.fields = collections.OrderedDict()
         for f in fields:
             if f.name in self.fields:
@@ -440,7 +455,7 @@ class Schema(object):
                 where = self.where
             raise ConfigError(
                 "unknown key %r in %s (known: %s)"
-                % (key, where or self.name, ", ".join(self.fields))
+                % (key, where or self.title or self.name, ", ".join(self.fields))
             ) from None
 
     def update(self, config, mapping):
@@ -466,8 +481,9 @@ class Schema(object):
         """
         if where is None:
             where = self.where
+        table = where or self.title or self.name
         if not _is_mapping(mapping):
-            raise ConfigError("%s must be a table, got %r" % (where or self.name, mapping))
+            raise ConfigError("%s must be a table, got %r" % (table, mapping))
         for key in mapping:
             if key not in self.fields:
                 self.field(key, where)
@@ -479,7 +495,7 @@ class Schema(object):
             elif defaults is not None and name in defaults:
                 values[name] = f.coerce(defaults[name], label, strict)
             elif f.required:
-                raise ConfigError("%s needs the key %r" % (where or self.name, name))
+                raise ConfigError("%s needs the key %r" % (table, name))
             else:
                 values[name] = f.default
         config = self.type(**values)
@@ -506,6 +522,37 @@ def parse_overrides(pairs):
     return out
 
 
+def _toml():
+    """The TOML reader of this Python (``tomllib``, else ``tomli``), or None (the brick)."""
+    try:
+        import tomllib as toml  # novermin  (host only; guarded)
+    except ImportError:  # Python < 3.11
+        try:
+            import tomli as toml
+        except ImportError:
+            return None
+    return toml
+
+
+def parse_value(text):
+    """A ``--set`` value as a typed value: a TOML value (``0.5``, ``[1, 2]``, ``true``,
+    ``"x"``; JSON where there is no TOML reader), else the text itself (``pd``, ``path``).
+
+    Used where a dotted ``--set table.key=value`` feeds a table validated strictly (a
+    scenario, a controller's gains), so ``controller.kp=[1, 1, 1, 1]`` gives a list.
+    """
+    toml = _toml()
+    if toml is not None:
+        try:
+            return toml.loads("v = " + text)["v"]
+        except ValueError:  # TOMLDecodeError
+            return text
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
 def read_file(path):
     """Read a flat TOML (``.toml``) or JSON (anything else) config file into a dict."""
     try:
@@ -514,16 +561,11 @@ def read_file(path):
     except OSError as exc:
         raise ConfigError("cannot read config file %r: %s" % (path, exc)) from exc
     if str(path).endswith(".toml"):
-        try:
-            import tomllib as toml  # novermin  (host only; guarded)
-        except ImportError:  # Python < 3.11
-            try:
-                import tomli as toml
-            except ImportError as exc:
-                raise ConfigError(
-                    "TOML config files need Python >= 3.11 or tomli; "
-                    "use a JSON file on this machine"
-                ) from exc
+        toml = _toml()
+        if toml is None:
+            raise ConfigError(
+                "TOML config files need Python >= 3.11 or tomli; use a JSON file on this machine"
+            )
         try:
             mapping = toml.loads(data.decode("utf-8"))
         except (ValueError, UnicodeDecodeError) as exc:

@@ -6,14 +6,14 @@ import pytest
 
 from agents.config import AGENT_SCHEMA
 from clusterspace.uplan import plan_from_robots, plan_from_scenario, toml_value
-from coordinator.config import COORDINATOR_SCHEMA
+from coordinator.config import load_coordinator_config
 from protocol.config import load
 from protocol.errors import ConfigError
 
 
 def coordinator_config(plan):
     ids = ",".join(rid for rid, _ in plan.robots)
-    return load(COORDINATOR_SCHEMA, overrides=plan.coordinator_set + ["robots=" + ids])
+    return load_coordinator_config(overrides=plan.coordinator_set + ["robots=" + ids])
 
 
 def test_the_default_is_the_thesis_two_robot_line():
@@ -44,7 +44,7 @@ def test_one_robot_is_not_a_cluster():
 
 
 def test_a_scenario_file_maps_onto_the_live_processes(tmp_path):
-    plan = plan_from_scenario("scenarios/line-pd.toml", plant_dir=str(tmp_path))
+    plan = plan_from_scenario("line-pd", plant_dir=str(tmp_path))
     config = coordinator_config(plan)
     assert config.controller == "pd" and config.kind == "two"
     assert config.reference_origin_m == (0.3, 0.0)
@@ -99,7 +99,8 @@ def test_scenario_gains_agent_keys_and_per_robot_plants(tmp_path):
     config = coordinator_config(plan)
     assert config.reference_kind == "constant" and config.reference_shape == (0.3,)
     assert config.degraded_mode == "stop" and config.delay_compensation is True
-    assert config.controller_gains == "{kp = [1.0, 1.0, 2.0, 1.0]}"
+    assert config.controller_gains == {"kp": [1.0, 1.0, 2.0, 1.0]}
+    assert "controller.kp=[1.0, 1.0, 2.0, 1.0]" in plan.coordinator_set
     assert load(AGENT_SCHEMA, overrides=plan.agent_set).cmd_timeout_s == 0.4
     assert "a" not in plan.robot_set  # default plant: nothing to pass
     (plant_set,) = plan.robot_set["b"]
@@ -112,11 +113,11 @@ def test_scenario_gains_agent_keys_and_per_robot_plants(tmp_path):
 def test_what_the_live_processes_cannot_do_is_an_error(tmp_path):
     # the thesis's sinusoid runs torque actuation: refused first
     with pytest.raises(ConfigError, match="torque actuation exists only"):
-        plan_from_scenario("scenarios/thesis/sinusoid-smc-two.toml", plant_dir=str(tmp_path))
+        plan_from_scenario("thesis/sinusoid-smc-two", plant_dir=str(tmp_path))
     # in velocity actuation, the sinusoid reference itself is what the coordinator lacks
     with pytest.raises(ConfigError, match="line and constant"):
         plan_from_scenario(
-            "scenarios/thesis/sinusoid-smc-two.toml",
+            "thesis/sinusoid-smc-two",
             overrides=["controller.actuation=velocity"],
             plant_dir=str(tmp_path),
         )

@@ -630,7 +630,7 @@ def test_bounds_apply_to_every_element_and_name_the_index():
 def test_variable_length_lists_with_min_and_max_length():
     f = Field("shape", FLOATS, (0.25,), "shape variables", min_length=1, max_length=3)
     assert f.coerce([1, 2, 3]) == (1.0, 2.0, 3.0)
-    with pytest.raises(ConfigError, match="at least 1 values, got 0"):
+    with pytest.raises(ConfigError, match="at least 1 value, got 0"):
         f.coerce([])
     with pytest.raises(ConfigError, match="at most 3 values, got 4"):
         f.coerce([1, 2, 3, 4])
@@ -803,7 +803,7 @@ def test_a_number_may_have_named_values():
     with pytest.raises(ConfigError) as info:
         f.coerce("paths", label="heading_rad", strict=True)
     assert str(info.value) == "heading_rad must be a number or 'path', got 'paths'"
-    assert f.kind_text() == "float or string" and f.bounds_text() == "or: path"
+    assert f.kind_text() == 'float or "path"' and f.bounds_text() == ""
 
 
 def test_points_are_pairs_with_bounds_on_each_coordinate():
@@ -828,3 +828,26 @@ def test_any_real_number_type_is_accepted_and_the_message_shows_the_raw_value():
     assert n.coerce(np.int64(4)) == 4 and type(n.coerce(np.int64(4))) is int
     with pytest.raises(ConfigError, match="^x must be > 0, got -1$"):
         f.coerce(-1, label="x")
+
+
+def test_lists_accept_other_sequences_but_not_text_or_tables():
+    import numpy as np
+
+    f = Field("v", FLOATS, (0.0,), "v")
+    assert f.coerce(np.array([1.0, 2.0]), strict=True) == (1.0, 2.0)
+    assert f.coerce(range(3), strict=True) == (0.0, 1.0, 2.0)
+    for bad in ("12", b"12", {"a": 1}, {1.0, 2.0}, 3.0):
+        with pytest.raises(ConfigError, match="must be a list"):
+            f.coerce(bad, strict=True)
+
+
+def test_a_title_names_a_top_level_table_whose_keys_are_named_bare():
+    schema = Schema(
+        "Top", [Field("duration_s", FLOAT, None, "d", greater_than=0.0)], title="the file"
+    )
+    with pytest.raises(ConfigError, match=r"^unknown key 'x' in the file \(known: duration_s\)$"):
+        schema.parse({"duration_s": 1.0, "x": 1})
+    with pytest.raises(ConfigError, match=r"^the file needs the key 'duration_s'$"):
+        schema.parse({})
+    with pytest.raises(ConfigError, match=r"^duration_s must be > 0, got 0$"):
+        schema.parse({"duration_s": 0})
