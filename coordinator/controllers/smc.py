@@ -95,10 +95,11 @@ import numpy as np
 from scipy.special import erf
 
 from coordinator.cluster import ClusterDefinition, TwoRobotCluster
-from coordinator.controllers.base import as_measurement, gain_values
+from coordinator.controllers.base import as_measurement, gain_values, renamed
 from coordinator.controllers.kinematic import GAINS as KINEMATIC_GAINS
 from coordinator.controllers.kinematic import KinematicController, KinematicGains
 from coordinator.dynamics import RobotParams
+from protocol import ev3
 from protocol.config import FLOAT, FLOATS, Field, Schema
 from protocol.errors import ConfigError
 
@@ -116,8 +117,6 @@ __all__ = [
     "build_fasmc",
     "build_smc",
 ]
-
-_EV3 = RobotParams()
 
 # Defaults (see SMCGains for why).
 DEFAULT_BETA = 4.0
@@ -175,39 +174,11 @@ GAINS = Schema(
             "k_reach", DEFAULT_K_REACH, "reaching-law gain K of eq. 4.8", _ACCEL, positive=False
         ),
         _per_sliding_variable("erf_width", DEFAULT_ERF_WIDTH, "width w in erf(s / w)", _SPEED),
-        Field(
-            "mass_kg", FLOAT, _EV3.mass_kg, "nominal model: total mass", unit="kg", greater_than=0.0
-        ),
-        Field(
-            "inertia_kgm2",
-            FLOAT,
-            _EV3.inertia_kgm2,
-            "nominal model: yaw moment of inertia about the centre of mass",
-            unit="kg m^2",
-            greater_than=0.0,
-        ),
-        Field(
-            "com_offset_m",
-            FLOAT,
-            _EV3.com_offset_m,
-            "nominal model: centre of mass ahead of the wheel axle (negative: behind)",
-            unit="m",
-        ),
-        Field(
-            "wheel_radius_m",
-            FLOAT,
-            _EV3.wheel_radius_m,
-            "nominal model: wheel radius",
-            unit="m",
-            greater_than=0.0,
-        ),
-        Field(
-            "wheel_separation_m",
-            FLOAT,
-            _EV3.wheel_separation_m,
-            "nominal model: distance between the wheel contact points",
-            unit="m",
-            greater_than=0.0,
+        # the nominal model: the rigid-body declaration's fields (coordinator.dynamics)
+        *(
+            renamed(f, f.name, doc="nominal model: " + f.doc)
+            for name, f in RobotParams.SCHEMA.fields.items()
+            if name in _MODEL_FIELDS
         ),
         Field(
             "vc_dot_filter_s",
@@ -280,7 +251,7 @@ INTEGRATOR = Schema(
         Field(
             "wheel_speed_limit_radps",
             FLOAT,
-            15.0,
+            ev3.MAX_WHEEL_SPEED_RADPS,
             "anti-windup: scale V_cmd so no wheel exceeds this (the agents' default limit)",
             unit="rad/s",
             greater_than=0.0,

@@ -15,10 +15,8 @@ from sim.plant import PlantParams
 
 #: the packages whose code must take the EV3 geometry from protocol.ev3
 PACKAGES = ("agents", "coordinator", "protocol", "sim", "clusterspace", "benchmarks")
-#: files another work package owns and converts (the lead removes an entry when it lands):
-#: coordinator/controllers/* belongs to WP-B2 (controller gains as declarations; mpc.py moves
-#: to mpc/base.py there)
-PENDING = {"coordinator/controllers/mpc.py", "coordinator/controllers/mpc/base.py"}
+#: files another work package owns and converts (the lead removes an entry when it lands)
+PENDING: set[str] = set()
 
 
 def _code_files():

@@ -57,6 +57,8 @@ from coordinator.cluster import ClusterDefinition
 from coordinator.controllers.base import as_measurement, gain_values, reference_arrays, renamed
 from coordinator.controllers.kinematic import GAINS as KINEMATIC_GAINS
 from coordinator.controllers.kinematic import KinematicController, KinematicGains
+from coordinator.dynamics import RobotParams
+from protocol import ev3
 from protocol.config import FLOAT, FLOATS, INT, STR, Field, Schema
 from protocol.errors import ConfigError
 from protocol.mathutil import wrap_to_pi
@@ -139,13 +141,14 @@ GAINS = Schema(
         Field(
             "max_wheel_speed_radps",
             FLOAT,
-            15.0,
+            ev3.MAX_WHEEL_SPEED_RADPS,
             "wheel-speed limit of the constraint set",
             unit="rad/s",
             greater_than=0.0,
         ),
-        Field("wheel_radius_m", FLOAT, 0.028, "wheel radius", unit="m", greater_than=0.0),
-        Field("wheel_separation_m", FLOAT, 0.118, "wheel separation", unit="m", greater_than=0.0),
+        # the geometry: the rigid-body declaration's fields (coordinator.dynamics)
+        RobotParams.SCHEMA.fields["wheel_radius_m"],
+        RobotParams.SCHEMA.fields["wheel_separation_m"],
         Field(
             "constraint",
             STR,
@@ -349,7 +352,9 @@ class MPCMemory:
 
 
 def wheel_speeds_radps(
-    command: Any, wheel_radius_m: float = 0.028, wheel_separation_m: float = 0.118
+    command: Any,
+    wheel_radius_m: float = ev3.WHEEL_RADIUS_M,
+    wheel_separation_m: float = ev3.WHEEL_SEPARATION_M,
 ) -> np.ndarray:
     """``(n, 2)`` wheel speeds ``[left, right]`` (rad/s) of twists ``(n, 2)`` ``[v, w]``."""
     command = np.asarray(command, dtype=float)
