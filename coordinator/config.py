@@ -271,7 +271,8 @@ COORDINATOR_SCHEMA = Schema(
             {},
             "gains of the controller, one per --set controller.KEY=VALUE (e.g. "
             "controller.kp=[1,1,1,1]; keys: docs/scenarios.md, [controller]); for pd they "
-            "override the pd_* keys.  Deprecated spelling: controller_gains='{kp = [...]}'",
+            "override the pd_* keys.  In a TOML config file: controller_gains = {kp = [...]}.  "
+            "Deprecated: the same table as a string, --set controller_gains='{kp = [...]}'",
         ),
         Field(
             "pd_kp",

@@ -553,8 +553,13 @@ def parse_value(text):
         return text
 
 
-def read_file(path):
-    """Read a flat TOML (``.toml``) or JSON (anything else) config file into a dict."""
+def read_file(path, tables=()):
+    """Read a flat TOML (``.toml``) or JSON (anything else) config file into a dict.
+
+    Only the keys named in ``tables`` (a schema's :data:`TABLE` fields, e.g. the
+    coordinator's ``controller_gains``) may hold a table; any other nested table raises
+    ConfigError.
+    """
     try:
         with open(path, "rb") as fh:
             data = fh.read()
@@ -578,7 +583,7 @@ def read_file(path):
     if not isinstance(mapping, dict):
         raise ConfigError("config file %r must hold a table of keys" % (path,))
     for key, value in mapping.items():
-        if isinstance(value, dict):
+        if isinstance(value, dict) and key not in tables:
             raise ConfigError(
                 "config key %r: nested tables are not supported; use flat keys" % (key,)
             )
@@ -598,7 +603,8 @@ def load(schema, flags=None, path=None, overrides=None, defaults=None):
     if defaults:
         config = schema.update(config, defaults)
     if path:
-        config = schema.update(config, read_file(path))
+        tables = [n for n, f in schema.fields.items() if f.kind == TABLE]
+        config = schema.update(config, read_file(path, tables))
     if flags:
         config = schema.update(config, dict((k, v) for k, v in flags.items() if v is not None))
     if overrides:

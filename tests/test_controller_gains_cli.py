@@ -118,3 +118,15 @@ def test_cli_up_checks_the_coordinator_gains_before_starting_anything():
     assert run.returncode == 2, (run.stdout, run.stderr)
     assert "kq" in run.stderr
     assert "router" not in run.stdout.lower()
+
+
+def test_a_toml_config_file_takes_the_gains_as_a_table(tmp_path, caplog, fresh_deprecation):
+    path = tmp_path / "coordinator.toml"
+    path.write_text('controller = "kinematic"\ncontroller_gains = {k = [1.0, 20.0, 4.0]}\n')
+    config = load_coordinator_config(path=str(path), overrides=["controller.k=[2, 20, 4]"])
+    assert config.controller_gains == {"k": [2, 20, 4]}
+    assert "deprecated" not in caplog.text
+    nested = tmp_path / "nested.toml"
+    nested.write_text("[reference]\nkind = 1\n")
+    with pytest.raises(ConfigError, match="nested tables are not supported"):
+        load_coordinator_config(path=str(nested))

@@ -851,3 +851,10 @@ def test_a_title_names_a_top_level_table_whose_keys_are_named_bare():
         schema.parse({})
     with pytest.raises(ConfigError, match=r"^duration_s must be > 0, got 0$"):
         schema.parse({"duration_s": 0})
+
+
+def test_read_file_allows_tables_only_for_the_named_keys(tmp_path):
+    path = write(tmp_path, "c.toml", "a = 1\ng = {kp = [1, 2]}\n")
+    assert read_file(path, tables=["g"]) == {"a": 1, "g": {"kp": [1, 2]}}
+    with pytest.raises(ConfigError, match="'g': nested tables are not supported"):
+        read_file(path)
