@@ -1,7 +1,8 @@
 """Rigid-body dynamics of differential-drive robots, in robot space and in cluster space.
 
-Thesis §2.2 (eqs 2.3-2.8) with design errata 2, 3 and 4 applied; the derivation, the checks
-of every erratum and the conventions are in ``docs/cluster-space.md`` (section "Cluster dynamics").
+Thesis §2.2 (eqs 2.3-2.8) with errata 2, 3 and 4 of docs/architecture.md §16 applied; the
+derivation, the checks of every erratum and the conventions are in ``docs/cluster-space.md``
+(section "Cluster dynamics").
 
 Conventions (SI units, REP-103: x forward, y left, angles counter-clockwise positive):
 

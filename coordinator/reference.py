@@ -26,10 +26,10 @@ Kinds: :class:`ConstantReference`, :class:`LineReference`, :class:`SinusoidRefer
 them from a scenario-style dict.
 
 Heading.  ``heading_rad`` is either a fixed angle (rad) or ``"path"``: the cluster heading
-follows the direction of motion of the centre, ``Q_c = atan2(y_dot, x_dot)`` (design erratum
-10: the thesis writes ``Q_cd = tan^-1(x_dot_cd / y_dot_cd)``, which contradicts its own ``Q_c``
-convention -- its experiments move along +y with ``Q_c = pi/2``, while ``tan^-1(x_dot/y_dot)``
-would give 0 there).  Its derivatives are exact (see :func:`path_heading`).  The direction of
+follows the direction of motion of the centre, ``Q_c = atan2(y_dot, x_dot)`` (erratum 10 of
+docs/architecture.md §16: the thesis writes ``Q_cd = tan^-1(x_dot_cd / y_dot_cd)``, which
+contradicts its own ``Q_c`` convention -- its experiments move along +y with ``Q_c = pi/2``,
+while ``tan^-1(x_dot/y_dot)`` would give 0 there).  Its derivatives are exact (see :func:`path_heading`).  The direction of
 motion is undefined where the centre is at rest; what each kind does there is documented on
 the kind (a pure function cannot "hold the last heading": it has no memory).
 
@@ -242,8 +242,8 @@ class LineReference:
     * ``origin_m`` - ``(x0, y0)``, centre position at ``t = 0``, m;
     * ``velocity_mps`` - ``(vx, vy)``, centre velocity, m/s;
     * ``heading_rad`` - constant cluster heading ``Q_c`` (rad, stored wrapped to (-pi, pi]),
-      or ``"path"`` for the heading of motion ``atan2(vy, vx)`` (design erratum 10), which
-      needs a non-zero velocity;
+      or ``"path"`` for the heading of motion ``atan2(vy, vx)`` (erratum 10 of
+      docs/architecture.md §16), which needs a non-zero velocity;
     * ``shape`` - the cluster shape variables after ``Q_c`` (two robots: ``(d_c,)``, the
       half spacing in m).
 

@@ -1,6 +1,6 @@
 """Zenoh key-expression builders and parsers: the one place that knows the key layout.
 
-Layout (design section 4)::
+Layout (docs/architecture.md §7)::
 
     cs/<cluster>/robot/<id>/state      agent -> all         (best effort, newest wins)
     cs/<cluster>/robot/<id>/cmd        coordinator -> one   (reliable, REAL_TIME, express)

@@ -7,8 +7,9 @@ duty cycles are percent in -100..100, positive forward (the ev3dev backend owns 
 Model (all per robot, every parameter in :class:`PlantParams`)
 -------------------------------------------------------------
 **Body.**  The reduced non-holonomic model of :mod:`coordinator.dynamics` (thesis eq. 2.8
-with design errata 2-4), written in wheel coordinates ``omega = [omega_l, omega_r]``
-(rad/s) with ``V = [v, w] = K omega``, ``K = [[rho_l/2, rho_r/2], [-rho_l/b, rho_r/b]]``::
+with errata 2-4 of docs/architecture.md §16), written in wheel coordinates
+``omega = [omega_l, omega_r]`` (rad/s) with ``V = [v, w] = K omega``,
+``K = [[rho_l/2, rho_r/2], [-rho_l/b, rho_r/b]]``::
 
     (K^T diag(m, I + m d^2) K + J_engaged) omega_dot = tau_wheels - E_w(V) + K^T [F_ext, T_ext]
     E_w = K^T [-m d w^2, m d v w]

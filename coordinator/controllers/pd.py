@@ -1,7 +1,8 @@
 """Cluster-space PD controller with the thesis's low-level robot controller (thesis §3.1).
 
-The thesis's classical controller (eqs 3.1-3.9, with design errata 1 and 7 applied), and the
-reference implementation of the controller interface every clusterspace controller follows::
+The thesis's classical controller (eqs 3.1-3.9, with errata 1 and 7 of docs/architecture.md
+§16 applied), and the reference implementation of the controller interface every
+clusterspace controller follows::
 
     controller = ClusterPD(PDGains(), TwoRobotCluster())
     memory = controller.initial_memory()

@@ -6,7 +6,7 @@ of the reaching law:
 * :class:`SlidingModeController` (``smc``, eq. 4.8) - a fixed gain ``K``;
 * :class:`AdaptiveSlidingModeController` (``asmc``, eqs 4.9-4.10) - an adaptive gain
   ``gamma_hat`` that grows with ``s erf(s)``, **bounded** to ``[0, gamma_max]`` (the thesis's law
-  only ever grows; design erratum 8);
+  only ever grows; erratum 8 of docs/architecture.md §16);
 * :class:`FuzzyAdaptiveSlidingModeController` (``fasmc``, eq. 5.10) - a gain ``gamma(s, s_dot)``
   from the Mamdani rule base of table 5.1 (:func:`coordinator.controllers.fuzzy.fasmc_gain`).
 
@@ -610,8 +610,8 @@ class AdaptiveSlidingModeController(SlidingModeController):
     memory with the left Riemann sum (the gain used at ``t_k`` includes the growth up to
     ``t_{k-1}``) and clipped to ``[0, gamma_max]``.  The thesis's law only grows
     (``s erf(s) >= 0``): without the bound any persistent ``s`` (disturbance, noise) would
-    raise it for ever (design erratum 8).  ``info`` adds ``gamma_next`` (the updated
-    ``gamma_hat``) and ``gamma_at_max`` (bool, the bound is active).
+    raise it for ever (erratum 8 of docs/architecture.md §16).  ``info`` adds ``gamma_next``
+    (the updated ``gamma_hat``) and ``gamma_at_max`` (bool, the bound is active).
     """
 
     kind = "asmc"

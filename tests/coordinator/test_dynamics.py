@@ -1,4 +1,4 @@
-"""Robot-space and cluster-space dynamics (thesis §2.2, design errata 2-4).
+"""Robot-space and cluster-space dynamics (thesis §2.2, errata 2-4 of docs/architecture.md §16).
 
 Every closed form in coordinator/dynamics.py is checked against an independent construction:
 M against the kinetic energy of the offset centre of mass, b against the Christoffel symbols
