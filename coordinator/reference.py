@@ -29,8 +29,8 @@ Heading.  ``heading_rad`` is either a fixed angle (rad) or ``"path"``: the clust
 follows the direction of motion of the centre, ``Q_c = atan2(y_dot, x_dot)`` (erratum 10 of
 docs/architecture.md §16: the thesis writes ``Q_cd = tan^-1(x_dot_cd / y_dot_cd)``, which
 contradicts its own ``Q_c`` convention -- its experiments move along +y with ``Q_c = pi/2``,
-while ``tan^-1(x_dot/y_dot)`` would give 0 there).  Its derivatives are exact (see :func:`path_heading`).  The direction of
-motion is undefined where the centre is at rest; what each kind does there is documented on
+while ``tan^-1(x_dot/y_dot)`` would give 0 there).  Its derivatives are exact (see
+:func:`path_heading`).  The direction of motion is undefined where the centre is at rest; what each kind does there is documented on
 the kind (a pure function cannot "hold the last heading": it has no memory).
 
 Shape.  The shape variables (``d_c`` for two robots; ``beta_c, q_c, p_c`` for three; 2n - 3
