@@ -30,8 +30,9 @@ follows the direction of motion of the centre, ``Q_c = atan2(y_dot, x_dot)`` (er
 docs/architecture.md §16: the thesis writes ``Q_cd = tan^-1(x_dot_cd / y_dot_cd)``, which
 contradicts its own ``Q_c`` convention -- its experiments move along +y with ``Q_c = pi/2``,
 while ``tan^-1(x_dot/y_dot)`` would give 0 there).  Its derivatives are exact (see
-:func:`path_heading`).  The direction of motion is undefined where the centre is at rest; what each kind does there is documented on
-the kind (a pure function cannot "hold the last heading": it has no memory).
+:func:`path_heading`).  The direction of motion is undefined where the centre is at rest;
+what each kind does there is documented on the kind (a pure function cannot "hold the last
+heading": it has no memory).
 
 Shape.  The shape variables (``d_c`` for two robots; ``beta_c, q_c, p_c`` for three; 2n - 3
 values for n robots) are constant in every reference here, as in the thesis: their
