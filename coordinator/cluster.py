@@ -888,7 +888,9 @@ class NRobotCluster(ClusterDefinition):
         w[-1] -= w[1:-1].sum()
         return u, w
 
-    def _frame(self, r: Any, name: str = "r") -> tuple[np.ndarray, ...]:
+    def _frame(
+        self, r: Any, name: str = "r"
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float, np.ndarray, np.ndarray]:
         """``(r, centroid, d, dist1, cos Q_c, sin Q_c, u, w)``: validated robot vector,
         centroid (2,), offsets ``d = r_i - centroid`` (n, 2), ``|d_1|`` and the body
         coordinates; raises SingularConfigurationError when ``|d_1| < min_spacing_m``."""
@@ -909,7 +911,7 @@ class NRobotCluster(ClusterDefinition):
 
     def _body_rates(
         self, r_dot: Any, cos_q: float, sin_q: float, dist1: float, u: np.ndarray, w: np.ndarray
-    ) -> tuple[np.ndarray, ...]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
         """``(r_dot, centroid_dot, nu_x, nu_y, Q_c_dot, u_dot, w_dot)`` for all robots."""
         r_dot = _as_vector(r_dot, 3 * self.n_robots, "r_dot")
         vel = r_dot.reshape(self.n_robots, 3)[:, :2]

@@ -201,8 +201,7 @@ def make_unpacker(unpackb):
     refused rather than run unsafely).
     """
     for name, extra, bind in _API_CANDIDATES:
-        kwargs = dict(_LIMITS)
-        kwargs.update(extra)
+        kwargs = dict(_LIMITS, **extra)
         try:
             probe = unpackb(_PROBE_FRAME, **kwargs)
         except TypeError:
@@ -544,9 +543,16 @@ def _check_status(args):
 
 _COMMON = (("id", _id), ("seq", _seq), ("t", _finite))
 
+
+def _schema(cls, fields, post) -> tuple:
+    """One entry of :data:`_SCHEMAS`: ``(cls, fields, post)`` as given.  Declared ``tuple``
+    so that a type checker does not join the five message classes into their metaclass."""
+    return cls, fields, post
+
+
 # kind -> (class, ((field, check), ...) in namedtuple order, cross-field check or None)
 _SCHEMAS = {
-    "state": (
+    "state": _schema(
         State,
         _COMMON
         + (
@@ -558,8 +564,8 @@ _SCHEMAS = {
         ),
         None,
     ),
-    "cmd": (Cmd, _COMMON + (("twist", _twist), ("ttl_s", _ttl)), None),
-    "info": (
+    "cmd": _schema(Cmd, _COMMON + (("twist", _twist), ("ttl_s", _ttl)), None),
+    "info": _schema(
         Info,
         _COMMON
         + (
@@ -572,8 +578,8 @@ _SCHEMAS = {
         ),
         None,
     ),
-    "fault": (Fault, _COMMON + (("spec", _spec),), None),
-    "status": (
+    "fault": _schema(Fault, _COMMON + (("spec", _spec),), None),
+    "status": _schema(
         Status,
         _COMMON
         + (

@@ -471,7 +471,7 @@ class McapRecorder:
                     self._reject(t_ns, robot_id, channel, "robot_id", str(exc), payload)
                     return False
                 metadata = {"cluster": self.cluster, "channel": channel, "robot": robot_id}
-            extras = {}
+            extras: dict[str, Any] = {}
             try:
                 msg = codec.decode(payload, expected_kind=kind, extras=extras)
             except DecodeError as exc:

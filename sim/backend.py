@@ -27,13 +27,14 @@ class SimBackend(Hardware):
 
     def __init__(self, plant: RobotPlant) -> None:
         self.plant = plant
-        self._origin_s = None
+        self._origin_s: float | None = None
         self._closed = False
 
     def _plant_time(self, now_s: float) -> float:
-        if self._origin_s is None:
-            self._origin_s = now_s - self.plant.t_s
-        return now_s - self._origin_s
+        origin_s = self._origin_s
+        if origin_s is None:
+            origin_s = self._origin_s = now_s - self.plant.t_s
+        return now_s - origin_s
 
     def read(self, now_s: float) -> WheelReading:
         if self._closed:

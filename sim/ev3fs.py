@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from dataclasses import dataclass
 
 from sim.backend import SimBackend
 from sim.plant import PlantParams, RobotPlant
@@ -52,6 +53,17 @@ class _HotFile:
         self.handle.close()
 
 
+@dataclass(frozen=True)
+class _MotorFiles:
+    """One motor's files: the three kept open (rewritten or read in place every step) and
+    the path of ``command``, read afresh on every step."""
+
+    position: _HotFile
+    speed: _HotFile
+    duty: _HotFile
+    command_path: str
+
+
 class Ev3FsRobot:
     """One simulated robot and its sysfs tree under ``root`` (``root/tacho-motor/...``)."""
 
@@ -59,7 +71,7 @@ class Ev3FsRobot:
         self.root = root
         self.plant = RobotPlant(params or PlantParams(), pose=pose)
         self.backend = SimBackend(self.plant)  # the plant's sensors, as the agent would see
-        self.files = []
+        self.files: list[_MotorFiles] = []
         for name, port in _PORTS:
             d = os.path.join(root, "tacho-motor", name)
             os.makedirs(d, exist_ok=True)
@@ -73,19 +85,19 @@ class Ev3FsRobot:
             ):
                 _write(os.path.join(d, attr), value)
             self.files.append(
-                {
-                    "position": _HotFile(os.path.join(d, "position"), 0),
-                    "speed": _HotFile(os.path.join(d, "speed"), 0),
-                    "duty": _HotFile(os.path.join(d, "duty_cycle_sp"), 0),
-                    "command": os.path.join(d, "command"),
-                }
+                _MotorFiles(
+                    position=_HotFile(os.path.join(d, "position"), 0),
+                    speed=_HotFile(os.path.join(d, "speed"), 0),
+                    duty=_HotFile(os.path.join(d, "duty_cycle_sp"), 0),
+                    command_path=os.path.join(d, "command"),
+                )
             )
 
-    def _duty(self, files) -> float:
-        with open(files["command"]) as fh:
+    def _duty(self, files: _MotorFiles) -> float:
+        with open(files.command_path) as fh:
             running = fh.read().strip() == "run-direct"
         try:
-            return float(int(files["duty"].get() or 0)) if running else 0.0
+            return float(int(files.duty.get() or 0)) if running else 0.0
         except ValueError:
             return 0.0
 
@@ -98,13 +110,13 @@ class Ev3FsRobot:
             (self.files[0], reading.left_rad, reading.left_radps),
             (self.files[1], reading.right_rad, reading.right_radps),
         ):
-            files["position"].put(int(round(angle * deg)))
-            files["speed"].put(int(round(speed * deg)))
+            files.position.put(int(round(angle * deg)))
+            files.speed.put(int(round(speed * deg)))
 
     def close(self) -> None:
         for files in self.files:
-            for key in ("position", "speed", "duty"):
-                files[key].close()
+            for hot in (files.position, files.speed, files.duty):
+                hot.close()
 
 
 def run_ev3fs(out_dir: str, robots, stop, period_s: float = 0.002) -> dict:

@@ -49,14 +49,14 @@ def write_run_figures(result: Any, out_dir: str) -> list[str]:
     # -- paths ---------------------------------------------------------------------------------
     fig, ax = plt.subplots(figsize=(6.5, 7))
     ax.plot(trace.reference[:, 0], trace.reference[:, 1], "k--", lw=1, label="reference centre")
-    ref_positions = []
+    ref_rows = []
     for k in range(len(trace.t_s)):
         c = np.concatenate([trace.reference[k], trace.truth[k, :, 2]])
         try:
-            ref_positions.append(cluster.inverse(c).reshape(-1, 3)[:, :2])
+            ref_rows.append(cluster.inverse(c).reshape(-1, 3)[:, :2])
         except ValueError:  # a reference the cluster cannot realise (degenerate shape)
-            ref_positions.append(np.full((len(ids), 2), np.nan))
-    ref_positions = np.array(ref_positions)
+            ref_rows.append(np.full((len(ids), 2), np.nan))
+    ref_positions = np.array(ref_rows)
     for i, rid in enumerate(ids):
         color = "C%d" % i
         ax.plot(
