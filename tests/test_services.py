@@ -6,9 +6,11 @@ from clusterspace.services import build_controller, parse_gains
 from coordinator.cluster import make_cluster_for
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import CONTROLLER_KINDS
+from coordinator.controllers.smc import IntegratorFilter
 from protocol.errors import ConfigError
 
 TWO = make_cluster_for("two", 2)
+TORQUE_KINDS = ("smc", "asmc", "fasmc")
 
 
 def config(**changes):
@@ -18,7 +20,11 @@ def config(**changes):
 @pytest.mark.parametrize("kind", CONTROLLER_KINDS)
 def test_every_kind_builds_for_velocity_agents(kind):
     controller = build_controller(config(controller=kind), TWO)
-    assert getattr(controller, "output", "twist") == "twist"  # torque ones come filtered
+    assert controller.output == "twist"
+    # a torque law reaches velocity agents only through the integrator filter (Fig. 4.8)
+    assert isinstance(controller, IntegratorFilter) == (kind in TORQUE_KINDS)
+    if kind in TORQUE_KINDS:
+        assert controller.controller.output == "torque"
 
 
 def test_gains_come_from_the_inline_table_and_pd_keys():
