@@ -39,4 +39,4 @@ test: $(STAMP) vermin test-packages
 	$(PY) -m pytest -q
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -rf $(VENV) out .pytest_cache .hypothesis .mypy_cache .ruff_cache
