@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck vermin setup report clean test-packages
+.PHONY: demo test test-fast lint typecheck vermin setup report clean test-packages
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,7 @@ vermin: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 # mypy on protocol/, coordinator/ and sim/ ([tool.mypy] in pyproject.toml)
 typecheck: $(STAMP)
@@ -36,7 +37,11 @@ test-packages:
 	sh tools/ensure-test-packages
 
 test: $(STAMP) vermin test-packages
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=25
+
+# the edit-test loop: every test not marked slow (pyproject.toml [tool.pytest.ini_options])
+test-fast: $(STAMP) test-packages
+	$(PY) -m pytest -q -m "not slow"
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis .mypy_cache .ruff_cache

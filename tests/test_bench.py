@@ -49,6 +49,7 @@ def quick_run():
     return json.loads(proc.stdout)  # exactly one JSON object on stdout
 
 
+@pytest.mark.slow
 def test_quick_json_has_every_key(quick_run):
     out = quick_run
     for key in ("cpu", "cores", "python", "numpy", "zenoh"):

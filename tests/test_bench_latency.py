@@ -9,6 +9,7 @@ from benchmarks import bench_latency
 pytestmark = pytest.mark.integration
 
 
+@pytest.mark.slow
 def test_loop_latency_bench_runs_and_reports_every_figure(tmp_path, monkeypatch):
     import time
 

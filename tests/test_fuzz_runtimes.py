@@ -13,6 +13,7 @@ kinds of frames against real processes.
 import math
 
 import msgpack
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -29,6 +30,8 @@ from protocol.inproc import InProcBus
 from protocol.link import CMD, FAULT
 from protocol.messages import Cmd, Fault, Info, State, Status
 from tests.coordinator.test_runtime import Lockstep
+
+pytestmark = pytest.mark.slow
 
 FUZZ = settings(
     deadline=None,

@@ -445,6 +445,7 @@ def test_recorder_clock_times_are_kept(tmp_path):
     assert data.faults["r2"][0][:2] == pytest.approx((2.0, 3.5))
 
 
+@pytest.mark.slow
 def test_plot_run_writes_every_figure_and_prints_its_path(tmp_path, capsys):
     path = _synthetic(tmp_path / "live.mcap")
     out = tmp_path / "figs" / "nested"
@@ -467,6 +468,7 @@ def test_plot_run_writes_every_figure_and_prints_its_path(tmp_path, capsys):
         assert size > 15_000, p  # axes, curves and labels, not an empty canvas
 
 
+@pytest.mark.slow
 def test_plot_default_folder_is_the_file_without_suffix(tmp_path, capsys):
     path = _synthetic(tmp_path / "run.mcap")
     args = argparse.Namespace(file=str(path), out=None, router=None, cluster=None)
@@ -474,6 +476,7 @@ def test_plot_default_folder_is_the_file_without_suffix(tmp_path, capsys):
     assert (tmp_path / "run" / "links.png").is_file()
 
 
+@pytest.mark.slow
 def test_plot_of_a_recording_with_only_commands_still_draws(tmp_path):
     path = tmp_path / "cmds.mcap"
     with McapRecorder(path, cluster="demo") as rec:

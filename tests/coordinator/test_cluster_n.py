@@ -144,6 +144,7 @@ def test_relation_to_the_three_robot_cluster(cluster_r):
 
 @PROPERTY
 @given(robot_vectors())
+@pytest.mark.slow
 def test_body_coordinates_obey_the_three_identities(cluster_r):
     cluster, r = cluster_r
     c = cluster.forward(r)
@@ -185,6 +186,7 @@ def test_headings_are_wrapped():
 
 @PROPERTY
 @given(robot_vectors())
+@pytest.mark.slow
 def test_jacobian_matches_finite_differences(cluster_r):
     cluster, r = cluster_r
     np.testing.assert_allclose(
@@ -194,6 +196,7 @@ def test_jacobian_matches_finite_differences(cluster_r):
 
 @PROPERTY
 @given(robot_vectors())
+@pytest.mark.slow
 def test_jacobian_times_inverse_is_identity(cluster_r):
     cluster, r = cluster_r
     jac, jac_inv = cluster.jacobian(r), cluster.jacobian_inverse(r)
@@ -204,6 +207,7 @@ def test_jacobian_times_inverse_is_identity(cluster_r):
 
 @PROPERTY
 @given(robot_vectors())
+@pytest.mark.slow
 def test_inverse_of_forward_is_identity(cluster_r):
     cluster, r = cluster_r
     np.testing.assert_allclose(robot_diff(cluster.inverse(cluster.forward(r)), r), 0, atol=1e-9)
@@ -220,6 +224,7 @@ def test_forward_of_inverse_is_identity(cluster_c):
 
 @PROPERTY
 @given(robot_vectors(), st.data())
+@pytest.mark.slow
 def test_jacobian_dot_matches_finite_differences(cluster_r, data):
     cluster, r = cluster_r
     r_dot = data.draw(vectors(cluster.size))
@@ -230,6 +235,7 @@ def test_jacobian_dot_matches_finite_differences(cluster_r, data):
 
 @PROPERTY
 @given(robot_vectors(), st.data())
+@pytest.mark.slow
 def test_jacobian_maps_robot_velocity_to_cluster_velocity(cluster_r, data):
     cluster, r = cluster_r
     r_dot = data.draw(vectors(cluster.size))
@@ -242,6 +248,7 @@ def test_jacobian_maps_robot_velocity_to_cluster_velocity(cluster_r, data):
 
 @PROPERTY
 @given(robot_vectors(), st.data())
+@pytest.mark.slow
 def test_apply_methods_agree_with_dense_matrices(cluster_r, data):
     cluster, r = cluster_r
     x, y = data.draw(vectors(cluster.size)), data.draw(vectors(cluster.size))

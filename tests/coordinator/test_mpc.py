@@ -437,6 +437,7 @@ def test_linearised_dynamics_match_the_nonlinear_rollout_to_second_order():
 # -- closed loops -----------------------------------------------------------------------
 @pytest.mark.parametrize("kind", ["horizon", "gains"])
 @pytest.mark.parametrize("speed_mps", [0.01, 0.1])
+@pytest.mark.slow
 def test_mpc_converges_on_the_thesis_line_under_saturation(kind, speed_mps):
     errors, infos = line_run(kind, speed_mps)
     assert np.all(np.abs(errors[-1]) < [0.005, 0.01, 0.01, 0.005]), errors[-1]
@@ -490,12 +491,14 @@ def test_mpc_settles_the_formation_before_a_well_tuned_kinematic_controller(spee
     ],
     ids=["wrong-way", "swapped", "offset"],
 )
+@pytest.mark.slow
 def test_horizon_mpc_converges_from_other_starts(r0):
     errors, infos = closed_loop(mpc(), r0, thesis_line(0.1), 30.0, LOW_LIMIT_RADPS)
     assert np.all(np.abs(errors[-1]) < 0.005), errors[-1]
     assert not any(info["fallback"] for info in infos)
 
 
+@pytest.mark.slow
 def test_mpc_tracks_the_thesis_sinusoid_at_the_agents_wheel_limit():
     """x_cd = 10 cos(0.03 t), y_cd = 30 sin(0.01 t) needs up to ~0.4 m/s of the 0.42 m/s rim
     limit (15 rad/s); the robots start 0.5 m off, across the path.  Measured: the MPC's
@@ -514,6 +517,7 @@ def test_mpc_tracks_the_thesis_sinusoid_at_the_agents_wheel_limit():
     assert not any(info["fallback"] for info in infos)
 
 
+@pytest.mark.slow
 def test_horizon_mpc_catches_the_thesis_sinusoid_from_far_behind():
     """Regression: from 9.5 m behind (robots at (1, 0), (0, 0) facing +x, 12 rad/s = 0.336 m/s
     at the rim, N = 10) the horizon mode drove straight on forever - e_x reached -30 m.  Far
@@ -552,6 +556,7 @@ def test_horizon_mpc_catches_the_thesis_sinusoid_from_far_behind():
 
 
 @pytest.mark.parametrize("gains", [{}, {"mode": "gains", "horizon": 1}], ids=["horizon", "gains"])
+@pytest.mark.slow
 def test_three_robots_converge(gains):
     reference = LineReference(
         origin_m=(0.0, 0.0), velocity_mps=(0.0, 0.05), heading_rad=H, shape=(math.pi / 3, 0.4, 0.4)

@@ -639,6 +639,7 @@ def test_asmc_gain_grows_under_a_disturbance_and_respects_its_bounds():
 # -- closed loop -------------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", list(KINDS))
 @pytest.mark.parametrize("scenario", list(SCENARIOS))
+@pytest.mark.slow
 def test_closed_loop_tracks_the_thesis_references(kind, scenario):
     cluster, reference, r0, k = SCENARIOS[scenario]
     gains = SMCGains() if k is None else SMCGains(k=k)
@@ -653,6 +654,7 @@ def test_closed_loop_tracks_the_thesis_references(kind, scenario):
         assert e.max() < 0.06 and late < 0.06
 
 
+@pytest.mark.slow
 def test_line_experiment_torques_are_within_the_ev3_stall_torque():
     for cls in KINDS.values():
         run = simulate(cls(SMCGains(), TWO), LINE_START_TWO, thesis_line(), 30.0)
@@ -671,6 +673,7 @@ def _disturbance_after_20_s(n):
 
 
 @pytest.mark.parametrize("scenario", ["sinusoid-two", "sinusoid-three", "line-two"])
+@pytest.mark.slow
 def test_after_a_disturbance_the_adaptive_controllers_recover_and_smc_does_not(scenario):
     cluster, reference, r0, k = SCENARIOS[scenario]
     gains = SMCGains() if k is None else SMCGains(k=k)
@@ -689,6 +692,7 @@ def test_after_a_disturbance_the_adaptive_controllers_recover_and_smc_does_not(s
     assert final["smc"] > 0.2  # delta > K: s ramps and e_c keeps an offset (delta - K) / beta
 
 
+@pytest.mark.slow
 def test_fasmc_rejects_the_disturbance_faster_than_asmc_on_three_robots():
     """Thesis §5.3.2: FASMC at least 30 % faster than ASMC on three robots.
 

@@ -10,7 +10,7 @@ from benchmarks.common import StateRecorder
 from clusterspace.up import StatusMonitor
 from protocol.zenoh_link import make_config, open_session
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 POSES = {"r1": (0.2, 0.0, math.pi / 2), "r2": (0.0, 0.0, math.pi / 2)}
 

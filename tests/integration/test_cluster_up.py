@@ -59,6 +59,7 @@ def run_up(tmp_path, *extra, stop_after_s=None):
     return proc.returncode, out.decode(), endpoint
 
 
+@pytest.mark.slow
 def test_up_runs_for_its_duration_converges_writes_figures_and_leaves_nothing(tmp_path):
     code, out, endpoint = run_up(
         tmp_path, "--duration", "12", "--plot", "fig", "--summary-json", "summary.json"
@@ -77,6 +78,7 @@ def test_up_runs_for_its_duration_converges_writes_figures_and_leaves_nothing(tm
     assert processes_mentioning(endpoint) == []
 
 
+@pytest.mark.slow
 def test_up_stops_cleanly_on_ctrl_c(tmp_path):
     code, out, endpoint = run_up(tmp_path, stop_after_s=6.0)
     assert code == 0, out
@@ -91,6 +93,7 @@ def test_up_rejects_a_bad_override_before_starting_anything(tmp_path):
     assert processes_mentioning(endpoint) == []
 
 
+@pytest.mark.slow
 def test_up_runs_a_scenario_file_and_sends_its_faults_on_schedule(tmp_path):
     # 12 s of the line with a 30 % loss window on r2 from 3 s to 7 s, and no push
     scenario = faulty_line_scenario(tmp_path, 12.0, "r2", 3.0, 7.0, 0.3)

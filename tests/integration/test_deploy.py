@@ -150,6 +150,7 @@ def mode(path):
     return stat.S_IMODE(os.stat(str(path)).st_mode)
 
 
+@pytest.mark.slow
 def test_deploy_installs_and_starts_the_agent_and_its_unit_stops_the_motors(
     sshd, processes, router, tmp_path
 ):

@@ -15,7 +15,7 @@ from clusterspace.up import StatusMonitor
 from tests.integration.test_cluster_processes import POSES, wait_converged
 from tests.integration.test_gateway import free_udp_port
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def duty(tree, rid, motor):

@@ -13,7 +13,7 @@ from clusterspace.watch import LiveWatch
 from tests.integration.test_cluster_processes import POSES
 from tests.integration.test_gateway import free_udp_port
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def cli(router, cluster, *args, timeout_s=15.0):

@@ -14,7 +14,7 @@ from protocol import codec
 from protocol.udp_frames import GATEWAY, FrameAuth, FrameError, load_key
 from tests.integration.test_cluster_processes import POSES, wait_converged
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def free_udp_port():

@@ -106,6 +106,7 @@ def check_figures(result, out_dir):
         assert len(data) > 15_000, path  # curves, axes and labels, not an empty canvas
 
 
+@pytest.mark.slow
 def test_record_a_live_cluster_then_plot_it(processes, router, tmp_path):
     timed, stopped = tmp_path / "timed.mcap", tmp_path / "stopped.mcap"
     procs = start_cluster(processes, router)
@@ -209,6 +210,7 @@ def test_record_a_live_cluster_then_plot_it(processes, router, tmp_path):
     check_figures(cli("plot", timed, "-o", out_dir), out_dir)
 
 
+@pytest.mark.slow
 def test_plot_a_lockstep_simulation_recording(tmp_path):
     path = tmp_path / "line.mcap"
     result = cli("sim", "run", "scenarios/line-pd.toml", "--record", path, "--set", "duration_s=5")
@@ -234,6 +236,7 @@ def test_plot_refuses_a_file_that_is_not_a_recording(tmp_path):
     assert not (tmp_path / "figures").exists()
 
 
+@pytest.mark.slow
 def test_record_gives_up_on_an_unreachable_router_after_its_duration(tmp_path):
     path = tmp_path / "none.mcap"
     started = time.monotonic()

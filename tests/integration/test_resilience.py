@@ -13,7 +13,7 @@ from clusterspace.up import StatusMonitor
 from protocol.zenoh_link import make_config, open_session
 from tests.integration.test_cluster_processes import POSES, StateWatcher, wait_converged
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 CMD_TIMEOUT_S = 0.25  # the agents' default cmd_timeout_s
 AGENT_PERIOD_S = 0.01  # the agents' default control period on a PC

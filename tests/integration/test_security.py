@@ -28,7 +28,7 @@ from tests.integration.conftest import faulty_line_scenario, free_port, wait_for
 from tests.integration.test_cluster_processes import POSES, wait_converged
 from tests.integration.test_cluster_up import processes_mentioning
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 CLUSTER = "sec"
 FORGED_SEQ = 2**52  # outranks every real seq: an agent or coordinator would take it

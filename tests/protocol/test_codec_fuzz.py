@@ -94,6 +94,7 @@ messages = st.one_of(states, cmds, infos, faults, statuses())
 
 @FUZZ
 @given(messages)
+@pytest.mark.slow
 def test_valid_messages_round_trip_exactly(msg):
     data = encode(msg)
     out = decode(data, expected_kind=msg.KIND)
@@ -127,6 +128,7 @@ def test_random_bytes_after_a_map_header_only_raise_decode_error(tail):
 
 @FUZZ
 @given(messages)
+@pytest.mark.slow
 def test_every_truncated_frame_is_a_decode_error(msg):
     data = encode(msg)
     for end in range(len(data)):
@@ -175,6 +177,7 @@ mutations = st.one_of(
 
 @FUZZ
 @given(messages, st.lists(mutations, min_size=1, max_size=4))
+@pytest.mark.slow
 def test_mutated_frames_only_raise_decode_error(msg, ops):
     frame = msgpack.unpackb(encode(msg), raw=False)
     deep = None
@@ -240,6 +243,7 @@ def _unpackb_04(
         ),
     )
 )
+@pytest.mark.slow
 def test_msgpack_04_path_only_raises_decode_error(data):
     name, unpack = codec.make_unpacker(_unpackb_04)
     assert name == "encoding"

@@ -37,6 +37,7 @@ def test_sim_run_help_documents_every_option(capsys):
     assert "default" in out
 
 
+@pytest.mark.slow
 def test_json_output_is_one_object_with_the_scenario_metrics(tmp_path):
     proc = cluster(
         "sim",

@@ -18,6 +18,8 @@ from coordinator.reference import make_reference
 from sim.runner import run_scenario
 from sim.scenario import parse_scenario
 
+pytestmark = pytest.mark.slow
+
 SHAPES = {"two": [0.25], "three": [0.9, 0.4, 0.4]}
 #: final-error bounds: lengths (m), angles (rad)
 LENGTH_TOL_M, ANGLE_TOL_RAD = 0.02, 0.03

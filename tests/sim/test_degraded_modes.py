@@ -18,6 +18,7 @@ def partitioned_run(mode):
 
 
 @pytest.mark.parametrize("mode", ["hold", "stop"])
+@pytest.mark.slow
 def test_the_present_robot_keeps_its_place_without_turning(mode):
     trace = partitioned_run(mode).trace
     degraded = np.array([m == "degraded" for m in trace.mode])

@@ -147,6 +147,7 @@ def test_the_pd_cluster_converges_on_simulated_ev3_robots():
         ),
     ],
 )
+@pytest.mark.slow
 def test_three_and_n_robot_clusters_run_and_converge(kind, poses, shape):
     from coordinator.cluster import make_cluster_for
 
@@ -172,6 +173,7 @@ def test_the_same_seed_gives_identical_json():
     assert deterministic(first) == deterministic(second)
 
 
+@pytest.mark.slow
 def test_a_different_seed_changes_only_the_noisy_parts():
     data = noisy_line()
     a = run_scenario(parse_scenario({**data, "seed": 1})).metrics
@@ -232,6 +234,7 @@ def test_a_hold_keeps_that_robot_still_while_the_other_moves():
     assert np.ptp(after[:, 1]) > 0.01  # released, robot 2 moves again
 
 
+@pytest.mark.slow
 def test_a_push_shows_in_the_errors_and_is_rejected():
     push = [{"robot": "r2", "start_s": 6.0, "end_s": 8.0, "force_n": -1.0}]
     quiet, pushed = run(duration_s=12.0).trace, run(duration_s=12.0, disturbances=push).trace

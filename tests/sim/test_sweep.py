@@ -41,6 +41,7 @@ def cell(result, loss, delay_s, compensation=False):
     return out
 
 
+@pytest.mark.slow
 def test_structure(tiny):
     assert tiny["config"]["controllers"] == ["pd"]
     assert tiny["config"]["loss"] == [0.0, 0.2]
@@ -88,6 +89,7 @@ def test_the_faults_reach_both_directions_of_every_link(tiny, compensation):
     assert both["dropped"] > 0 and both["in_flight"] > 0
 
 
+@pytest.mark.slow
 def test_the_same_seed_reproduces_the_same_numbers(tiny):
     again = sw.run_sweep(workers=1, **TINY)  # in-process: the pool changes nothing either
     assert deterministic(again) == deterministic(tiny)
@@ -189,6 +191,7 @@ def test_doc_section_keeps_the_rest_of_the_document(tmp_path, tiny):
     assert text.rstrip().endswith("## Live runs\n\nsomeone else's section")
 
 
+@pytest.mark.slow
 def test_cli_writes_json_figures_and_doc(tmp_path, capsys):
     out_json, figures, doc = tmp_path / "sweep.json", tmp_path / "fig", tmp_path / "res.md"
     code = sw.main(

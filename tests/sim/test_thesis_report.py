@@ -3,6 +3,7 @@
 import pathlib
 
 import numpy as np
+import pytest
 
 from sim import thesis
 
@@ -19,6 +20,7 @@ def test_every_experiment_names_existing_scenarios_and_a_judge():
             assert (ROOT / "scenarios" / "thesis" / run.scenario).is_file(), run.scenario
 
 
+@pytest.mark.slow
 def test_the_report_is_generated_from_the_runs(tmp_path, monkeypatch):
     short = tuple(
         thesis.Run(r.label, r.scenario, r.overrides + ("duration_s=3",))
