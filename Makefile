@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# pytest-xdist workers for `make test` (two cores); JOBS=0 runs the tests serially
+JOBS   ?= 2
 
 .PHONY: demo test test-fast lint typecheck vermin setup report clean test-packages
 
@@ -37,7 +39,7 @@ test-packages:
 	sh tools/ensure-test-packages
 
 test: $(STAMP) vermin test-packages
-	$(PY) -m pytest -q --durations=25
+	$(PY) -m pytest -q -n $(JOBS) --durations=25
 
 # the edit-test loop: every test not marked slow (pyproject.toml [tool.pytest.ini_options])
 test-fast: $(STAMP) test-packages
