@@ -3,8 +3,10 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# pytest-xdist workers for `make test` (two cores); JOBS=0 runs the tests serially
+JOBS   ?= 2
 
-.PHONY: demo test lint vermin setup report clean test-packages
+.PHONY: demo test test-fast lint typecheck vermin setup report clean test-packages
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,13 +29,22 @@ vermin: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+# mypy on protocol/, coordinator/ and sim/ ([tool.mypy] in pyproject.toml)
+typecheck: $(STAMP)
+	$(VENV)/bin/mypy
 
 # Debian packages used as real components by the tests (OpenSSH server, systemd-analyze)
 test-packages:
 	sh tools/ensure-test-packages
 
 test: $(STAMP) vermin test-packages
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(JOBS) --durations=25
+
+# the edit-test loop: every test not marked slow (pyproject.toml [tool.pytest.ini_options])
+test-fast: $(STAMP) test-packages
+	$(PY) -m pytest -q -m "not slow"
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -rf $(VENV) out .pytest_cache .hypothesis .mypy_cache .ruff_cache

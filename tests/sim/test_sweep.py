@@ -26,6 +26,7 @@ def cell(result, loss, delay_s, compensation=False):
     return out
 
 
+@pytest.mark.slow
 def test_structure(tiny):
     assert tiny["config"]["controllers"] == ["pd"]
     assert tiny["config"]["loss"] == [0.0, 0.2]
@@ -73,6 +74,7 @@ def test_the_faults_reach_both_directions_of_every_link(tiny, compensation):
     assert both["dropped"] > 0 and both["in_flight"] > 0
 
 
+@pytest.mark.slow
 def test_the_same_seed_reproduces_the_same_numbers(tiny):
     again = sw.run_sweep(workers=1, **TINY)  # in-process: the pool changes nothing either
     assert deterministic(again) == deterministic(tiny)
