@@ -469,7 +469,8 @@ def code_state() -> dict[str, Any]:
 
     ``uncommitted`` lists the files of ``protocol/``, ``agents/``, ``coordinator/`` and
     ``sim/`` that differ from HEAD (read-only ``git rev-parse`` / ``git diff --name-only``);
-    both None when git is not available.
+    both None when git is not available or the code is not a git checkout's top level (an
+    installed wheel, even in a venv inside some other git repository).
     """
 
     def git(*args: str) -> str | None:
@@ -481,6 +482,9 @@ def code_state() -> dict[str, Any]:
             return None
         return done.stdout if done.returncode == 0 else None
 
+    top = git("rev-parse", "--show-toplevel")
+    if top is None or os.path.realpath(top.strip()) != os.path.realpath(_ROOT):
+        return {"commit": None, "uncommitted": None}
     head = git("rev-parse", "HEAD")
     changed = git("diff", "--name-only", "HEAD", "--", "protocol", "agents", "coordinator", "sim")
     return {

@@ -149,6 +149,11 @@ class WheelProcesses(Processes):
 def venv(tmp_path_factory):
     """``(python, cluster, site-packages)`` of a fresh venv with the wheel of this tree."""
     base = tmp_path_factory.mktemp("wheel")
+    # the venv inside a git repository of its own, as a project's .venv often is: the
+    # installed code is not that repository's
+    _run(["git", "init", "-q", base], base)
+    git_commit = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q"]
+    _run(git_commit + ["--allow-empty", "-m", "a project that has a venv"], base)
     dist = base / "dist"
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", dist, ROOT], base)
     (wheel,) = dist.glob("clusterspace-*.whl")
@@ -237,6 +242,8 @@ def test_sim_list_run_and_grid(venv, work):
     sweep = json.loads((work / "G.json").read_text())
     (cell,) = sweep["cells"]
     assert cell["completed"] and cell["loss"] == 0.1 and cell["delay_s"] == 0.05
+    # installed code has no commit (not the one of the git repository around the venv)
+    assert sweep["code"] == {"commit": None, "uncommitted": None}, sweep["code"]
     assert "## Lockstep sweep: loss and delay" in (work / "RES.md").read_text()
     assert _listing(work / "GFIGS") == ["heatmap-pd.png", "summary.png"]
     assert _listing(work) == ["G.json", "GFIGS", "RES.md"]
