@@ -227,11 +227,18 @@ def test_sim_list_run_and_grid(venv, work):
             "--json",
             "--set",
             "duration_s=2",
+            "--plot",
+            "RUNFIGS",
+            "--record",
+            "RUN.mcap",
         ],
         work,
     )
     metrics = json.loads(run.stdout)
     assert metrics["scenario"] == "line-bafc-hold" and metrics["duration_s"] == 2.0
+    assert any(m.kind == "status" for m in read_recording(work / "RUN.mcap"))
+    pngs = sorted((work / "RUNFIGS").glob("*.png"))
+    assert pngs and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs), pngs
 
     # the smallest grid on the shipped default scenario: one cell of 2 simulated seconds
     grid = [cluster, "--log-level", "ERROR", "sim", "grid", "--controllers", "pd"]
@@ -246,7 +253,7 @@ def test_sim_list_run_and_grid(venv, work):
     assert sweep["code"] == {"commit": None, "uncommitted": None}, sweep["code"]
     assert "## Lockstep sweep: loss and delay" in (work / "RES.md").read_text()
     assert _listing(work / "GFIGS") == ["heatmap-pd.png", "summary.png"]
-    assert _listing(work) == ["G.json", "GFIGS", "RES.md"]
+    assert _listing(work) == ["G.json", "GFIGS", "RES.md", "RUN.mcap", "RUNFIGS"]
 
 
 def test_report_thesis_writes_where_it_is_told(venv, work):
@@ -258,6 +265,12 @@ def test_report_thesis_writes_where_it_is_told(venv, work):
     assert "**Shortened**" in text and "](FIGS/line-bafc-hold.png)" in text
     assert (work / "FIGS" / "line-bafc-hold.png").stat().st_size > 10_000
     assert _listing(work) == ["FIGS", "OUT.md"]
+    # by default: into the current folder, the figures next to the document
+    _run([cluster, "--log-level", "ERROR", "report", "thesis", "--set", "duration_s=1"], work)
+    text = (work / "thesis-reproduction.md").read_text()
+    assert "](figures/line-bafc-hold.png)" in text
+    assert (work / "figures" / "line-bafc-hold.png").stat().st_size > 10_000
+    assert _listing(work) == ["FIGS", "OUT.md", "figures", "thesis-reproduction.md"]
 
 
 def test_bench_quick(venv, work):
@@ -330,7 +343,8 @@ def test_secure_up_with_watch_fault_record_and_plot(venv, work, tmp_path):
         up = subprocess.Popen(
             [str(a) for a in [cluster, "--log-level", "WARNING", "up", "--secure"]]
             + ["--certs", "certs", "--router", endpoint, "--cluster", name]
-            + ["--duration", "15", "--log-dir", "logs", "--summary-json", "summary.json"],
+            + ["--duration", "15", "--log-dir", "logs", "--summary-json", "summary.json"]
+            + ["--plot", "upfigs"],
             cwd=str(work),
             env=_env(),
             stdin=subprocess.DEVNULL,
@@ -383,6 +397,9 @@ def test_secure_up_with_watch_fault_record_and_plot(venv, work, tmp_path):
         "router.log",
     ]
     assert "zenoh router stopped" in (work / "logs" / "router.log").read_text()
+    for f in ("paths", "errors"):
+        assert "figure: upfigs/%s.png" % f in text, text
+        assert (work / "upfigs" / (f + ".png")).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     assert rec_out.startswith("recorded x.mcap: ")
     topics = {m.topic for m in read_recording(work / "x.mcap")}
@@ -394,7 +411,7 @@ def test_secure_up_with_watch_fault_record_and_plot(venv, work, tmp_path):
     assert [line for line in plotted.splitlines() if line.startswith("figure: ")] == expected
     for f in figures:
         assert (work / "figs" / (f + ".png")).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", f
-    assert _listing(work) == ["certs", "figs", "logs", "summary.json", "x.mcap"]
+    assert _listing(work) == ["certs", "figs", "logs", "summary.json", "upfigs", "x.mcap"]
 
 
 def duty(work, rid, motor):
