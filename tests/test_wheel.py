@@ -322,17 +322,17 @@ def test_keys_deploy_bundle_certs_and_the_coordinator_dry_run(venv, work):
     for name in ("ca", "router", "coordinator", "gateway", "r1", "r2", "watch", "fault"):
         assert (work / "certs" / (name + ".pem")).is_file(), name
     acl = json.loads(_run([cluster, "certs", "acl", "certs", "--json"], work).stdout)
-    assert acl, acl
+    assert acl["default_permission"] == "deny" and acl["rules"], acl
 
     dry = _run([cluster, "coordinator", "--dry-run", "--set", "controller=bafc"], work)
-    assert "bafc" in dry.stdout
+    assert "controller = 'bafc'" in dry.stdout.splitlines(), dry.stdout
     assert _listing(work) == ["agent.pyz", "certs", "keys"]
 
 
 def test_secure_up_with_watch_fault_record_and_plot(venv, work, tmp_path):
     """``cluster up --secure`` with the certificates of the wheel's ``cluster certs init``;
-    while it runs, ``watch``, ``fault set/show/clear`` and ``record`` against it as the
-    tools' identities; then ``plot`` of the recording."""
+    while it runs, ``watch``, ``fault set/partition/show/clear`` and ``record`` against it
+    as the tools' identities; then ``plot`` of the recording."""
     _, cluster, _ = venv
     _run([cluster, "certs", "init", "certs", "--robots", "r1,r2"], work)
     name = "wheelup"
