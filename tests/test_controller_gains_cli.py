@@ -99,6 +99,7 @@ def _cluster(*args):
     )
 
 
+@pytest.mark.slow
 def test_cli_coordinator_dry_run_takes_dotted_gains():
     run = _cluster("coordinator", "--set", "controller.kp=[1,2,3,4]", "--dry-run")
     assert run.returncode == 0, run.stderr

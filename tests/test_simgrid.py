@@ -24,6 +24,7 @@ def never():
     return False
 
 
+@pytest.mark.slow
 def test_cli_writes_json_figures_and_doc(tmp_path, capsys):
     out_json, figures, doc = tmp_path / "sweep.json", tmp_path / "fig", tmp_path / "res.md"
     args = parse(

@@ -484,6 +484,7 @@ def test_mpc_converges_on_the_thesis_line_under_saturation(kind, speed_mps):
     assert peak == pytest.approx(LOW_LIMIT_RADPS, rel=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("speed_mps", [0.01, 0.1])
 def test_mpc_closes_the_x_error_faster_than_the_kinematic_controller(speed_mps):
     """Thesis §6.5: under saturation the MPC's x error converges ~50 % faster.

@@ -606,6 +606,7 @@ def test_smc_under_a_constant_disturbance_settles_at_erfinv_and_e_c_vanishes():
     assert np.abs(run.final_error).max() < 0.01
 
 
+@pytest.mark.slow
 def test_asmc_gain_grows_under_a_disturbance_and_respects_its_bounds():
     delta = np.array([5.0, 1.2])
     tau_d = np.tile(h_inverse_disturbance(*delta), 2)

@@ -3,11 +3,14 @@
 import json
 import pathlib
 
+import pytest
+
 from sim.reports import resilience
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow
 def test_doc_section_keeps_the_rest_of_the_document(tmp_path, tiny):
     doc = tmp_path / "resilience.md"
     resilience.write_doc_section(tiny, str(doc), [], "cluster sim grid")

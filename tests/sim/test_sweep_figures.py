@@ -7,6 +7,7 @@ import pytest
 from sim import plots
 
 
+@pytest.mark.slow
 def test_one_heatmap_per_controller_and_compensation_and_a_summary(tmp_path, tiny):
     paths = plots.write_sweep_figures(tiny, str(tmp_path / "fig"))
     names = [p.rsplit("/", 1)[-1] for p in paths]

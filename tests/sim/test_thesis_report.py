@@ -84,6 +84,7 @@ def _cluster(*argv, cwd):
     )
 
 
+@pytest.mark.slow
 def test_cluster_report_writes_where_it_is_told_with_working_links(tmp_path):
     proc = _cluster(
         "report",
@@ -111,6 +112,7 @@ def test_cluster_report_writes_where_it_is_told_with_working_links(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_cluster_report_defaults_to_the_current_folder(tmp_path):
     proc = _cluster("report", "thesis", "--set", "duration_s=0.5", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
