@@ -14,7 +14,7 @@ from agents.main import build_brick_hardware, build_udp_link
 from agents.main import run as run_agent_loop
 from clusterspace.certs import COORDINATOR, check_tls_endpoints, router_settings, zenoh_security
 from coordinator.cluster import make_cluster_for
-from coordinator.config import parse_inline_gains
+from coordinator.config import parse_inline_gains, pd_alias_gains
 from coordinator.controllers import make_controller
 from coordinator.realtime import run_realtime as run_coordinator_realtime
 from coordinator.reference import ConstantReference, LineReference
@@ -145,13 +145,7 @@ def build_controller(config, cluster):
     ``controller.actuation`` other than velocity (torque actuation is the simulator's)."""
     spec = {"kind": config.controller}
     if config.controller == "pd":
-        spec["feedforward"] = config.pd_feedforward
-        if config.pd_kp is not None:
-            spec["kp"] = config.pd_kp
-        if config.pd_kd is not None:
-            spec["kd"] = config.pd_kd
-        if config.pd_k_low is not None:
-            spec["k_low"] = config.pd_k_low
+        spec.update(pd_alias_gains(config))
     gains = config.controller_gains
     if isinstance(gains, str):  # a config built without the schema (old callers)
         gains = parse_inline_gains(gains)
@@ -170,6 +164,8 @@ def build_controller(config, cluster):
     try:
         return make_controller(spec, cluster)
     except ConfigError as exc:
+        if str(exc).startswith("controller %r:" % (config.controller,)):
+            raise  # make_controller already named it
         raise ConfigError("controller %s: %s" % (config.controller, exc)) from exc
 
 

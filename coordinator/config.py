@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from coordinator.controllers import CONTROLLER_KINDS
+from coordinator.controllers.pd import GAINS as PD_GAINS
 from protocol import defaults
 from protocol.config import (
     BOOL,
@@ -38,6 +39,7 @@ log = logging.getLogger(__name__)
 #: ``--set`` keys with this prefix are gains of the controller (``controller.kp=[...]``)
 GAIN_PREFIX = "controller."
 _deprecation_logged: list[bool] = []
+_alias_logged: list[bool] = []
 
 
 def parse_inline_gains(text: str) -> dict[str, Any]:
@@ -123,6 +125,52 @@ def load_coordinator_config(
         merged.update(gains)
         config = COORDINATOR_SCHEMA.update(config, {"controller_gains": merged})
     return config
+
+
+#: PD gains the coordinator config still takes as flat ``pd_<gain>`` keys (deprecated
+#: spellings of ``--set controller.<gain>=...``; declared from the PD's own GAINS)
+PD_ALIAS_GAINS = ("kp", "kd", "k_low", "feedforward")
+
+
+def _pd_alias(gain: str) -> Field:
+    """The deprecated ``pd_<gain>`` key: the PD's declaration of ``gain`` (kind, unit,
+    bounds) under another name, unset (None) by default so the controller's default
+    applies."""
+    source = PD_GAINS.fields[gain]
+    return Field(
+        "pd_" + gain,
+        source.kind,
+        None,
+        "deprecated spelling of --set controller.%s=...: %s" % (gain, source.doc),
+        unit=source.unit,
+        minimum=source.minimum,
+        maximum=source.maximum,
+        greater_than=source.greater_than,
+        less_than=source.less_than,
+        length=source.length,
+        min_length=source.min_length,
+        max_length=source.max_length,
+        check=source.check,
+        nullable=True,
+    )
+
+
+def pd_alias_gains(config: Any) -> dict[str, Any]:
+    """The PD gains set through the deprecated ``pd_<gain>`` keys of ``config``, as
+    ``{gain: value}``; logs once per process that the spelling is deprecated."""
+    gains = {}
+    for gain in PD_ALIAS_GAINS:
+        value = getattr(config, "pd_" + gain)
+        if value is not None:
+            gains[gain] = value
+    if gains and not _alias_logged:
+        _alias_logged.append(True)
+        log.warning(
+            "config keys %s are deprecated: use %s",
+            ", ".join("pd_" + g for g in gains),
+            " ".join("--set controller.%s=..." % g for g in gains),
+        )
+    return gains
 
 
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
@@ -274,37 +322,6 @@ COORDINATOR_SCHEMA = Schema(
             "override the pd_* keys.  In a TOML config file: controller_gains = {kp = [...]}.  "
             "Deprecated: the same table as a string, --set controller_gains='{kp = [...]}'",
         ),
-        Field(
-            "pd_kp",
-            FLOATS,
-            None,
-            "PD proportional gains for x_c, y_c, Q_c, d_c; unset: the controller's",
-            unit="1/s",
-            length=4,
-            nullable=True,
-        ),
-        Field(
-            "pd_kd",
-            FLOATS,
-            None,
-            "PD derivative gains for x_c, y_c, Q_c, d_c; unset: the controller's",
-            length=4,
-            nullable=True,
-        ),
-        Field(
-            "pd_k_low",
-            FLOATS,
-            None,
-            "low-level heading gains k1, k2 of thesis eq. 3.9; unset: the controller's",
-            unit="1/s",
-            length=2,
-            nullable=True,
-        ),
-        Field(
-            "pd_feedforward",
-            BOOL,
-            True,
-            "add the reference velocity to the PD command (the thesis has none)",
-        ),
+        *(_pd_alias(gain) for gain in PD_ALIAS_GAINS),
     ],
 )

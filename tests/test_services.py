@@ -39,6 +39,32 @@ def test_gains_come_from_the_inline_table_and_pd_keys():
     assert parse_gains("  ") == {}
 
 
+def test_the_deprecated_pd_keys_are_the_pds_own_declaration_and_warn(caplog):
+    import coordinator.config as coordinator_config
+    from coordinator.config import PD_ALIAS_GAINS
+    from coordinator.controllers.pd import GAINS
+
+    for gain in PD_ALIAS_GAINS:
+        alias, source = COORDINATOR_SCHEMA.fields["pd_" + gain], GAINS.fields[gain]
+        assert (alias.kind, alias.unit, alias.greater_than, alias.length, alias.minimum) == (
+            source.kind,
+            source.unit,
+            source.greater_than,
+            source.length,
+            source.minimum,
+        )
+        assert alias.default is None and source.doc in alias.doc
+    # sized by the cluster, not fixed at four values: a three-robot cluster has six
+    three = make_cluster_for("three", 3)
+    coordinator_config._alias_logged.clear()  # logged once per process
+    with caplog.at_level("WARNING", logger="coordinator.config"):
+        pd = build_controller(config(pd_kp=(0.5,) * 6, pd_kd=(0.0,) * 6), three)
+    assert pd.gains.kp == (0.5,) * 6
+    assert "pd_kp, pd_kd are deprecated: use --set controller.kp=..." in caplog.text
+    with pytest.raises(ConfigError, match="pd_kp"):
+        config(pd_kp=(0.0, 1.0, 1.0, 1.0))
+
+
 @pytest.mark.parametrize(
     "kind,gains,named",
     [
@@ -78,3 +104,11 @@ def test_the_agent_config_builds_the_ev3dev_backend_on_a_sysfs_tree(tmp_path):
         hardware.close()
     with pytest.raises(ConfigError, match="left_polarity"):
         AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), {"left_polarity": 0})
+
+
+def test_a_bad_gain_is_named_once_with_the_controller():
+    with pytest.raises(ConfigError) as info:
+        build_controller(config(controller_gains={"kp": [1.0, 1.0, 1.0]}), TWO)
+    text = str(info.value)
+    assert "kp has 3 values but the cluster has 4 pose variables" in text
+    assert text.count("controller") == 1, text

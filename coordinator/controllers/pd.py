@@ -454,4 +454,10 @@ def build(gains: dict[str, Any], cluster: ClusterDefinition) -> ClusterPD:
     ``gains`` is not modified.  Raises ConfigError for unknown keys or bad values (ValueError
     for a size mismatch with the cluster).
     """
-    return ClusterPD(PDGains(**{**default_gains(cluster), **dict(gains)}), cluster)
+    merged = {**default_gains(cluster), **dict(gains)}
+    kp = gains.get("kp")
+    if "kd" not in gains and isinstance(kp, (list, tuple)):
+        # kd's default follows a given kp, so a kp of the wrong size is reported as such
+        # (against the cluster), not as a kd/kp mismatch the user never wrote
+        merged["kd"] = (DEFAULT_KD[0],) * len(kp)
+    return ClusterPD(PDGains(**merged), cluster)

@@ -446,3 +446,13 @@ def test_the_builder_sizes_the_per_variable_defaults_to_the_cluster():
     given = {"kp": [1.0] * 6}
     assert pd.build(given, ThreeRobotCluster()).gains.kp == (1.0,) * 6
     assert given == {"kp": [1.0] * 6}  # not modified
+
+
+def test_a_kp_of_the_wrong_size_is_reported_against_the_cluster():
+    """With kd left to its default, a three-value kp on a two-robot cluster names the
+    cluster's pose variables (it used to be reported as a kd/kp mismatch)."""
+    from coordinator.controllers import pd
+
+    with pytest.raises(ValueError, match="kp has 3 values but the cluster has 4 pose"):
+        pd.build({"kp": [1.0, 1.0, 1.0]}, TwoRobotCluster())
+    assert pd.build({"kp": [1.0] * 4}, TwoRobotCluster()).gains.kd == (0.05,) * 4

@@ -70,7 +70,7 @@ def test_coordinator_defaults():
     assert cfg.reference_velocity_mps == (0.0, 0.1)
     assert cfg.reference_shape == (0.25,)
     assert cfg.pd_kp is None and cfg.pd_kd is None and cfg.pd_k_low is None
-    assert cfg.pd_feedforward is True
+    assert cfg.pd_feedforward is None  # unset: the PD's own default (feed-forward on)
     assert cfg.reference_heading_rad == pytest.approx(math.pi / 2)
 
 
@@ -302,7 +302,7 @@ def test_bounds_are_inclusive():
         (AGENT_SCHEMA, "initial_pose", (0.0, True, 0.0)),
         (AGENT_SCHEMA, "initial_pose", 3.0),
         (COORDINATOR_SCHEMA, "reference_origin_m", (1.0,)),
-        (COORDINATOR_SCHEMA, "pd_kp", (1.0, 2.0, 3.0)),
+        (COORDINATOR_SCHEMA, "pd_kp", (0.0, 2.0, 3.0, 4.0)),  # kp > 0
         (COORDINATOR_SCHEMA, "pd_k_low", (1.0, "x")),
         (COORDINATOR_SCHEMA, "robots", ["r1", 2]),
         (COORDINATOR_SCHEMA, "robots", "r1"),  # one robot (string form)
@@ -332,7 +332,7 @@ def test_ill_typed_values_from_flags(schema, key, value):
         (AGENT_SCHEMA, "initial_pose=1,x,3"),
         (AGENT_SCHEMA, "initial_pose=1,nan,3"),
         (AGENT_SCHEMA, "publish_truth=2"),
-        (COORDINATOR_SCHEMA, "pd_kp=1,2,3"),
+        (COORDINATOR_SCHEMA, "pd_kp=1,-2,3,4"),
         (COORDINATOR_SCHEMA, "reference_shape="),
     ],
 )
