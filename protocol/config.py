@@ -27,9 +27,22 @@ import collections
 import json
 import math
 import numbers
+import sys
 from collections.abc import Mapping
 
 from protocol.errors import ConfigError
+
+#: False when run (the brick imports no ``typing``); mypy takes any name ``TYPE_CHECKING``
+#: as true and reads the names imported under it in ``# type:`` comments (ruff does not
+#: read those comments, hence its F401).
+TYPE_CHECKING = False
+if TYPE_CHECKING:
+    from typing import Any, Callable  # noqa: F401
+
+#: ``collections.namedtuple`` for :class:`Schema`, whose namedtuple types are made at run time
+#: from the field names: their fields are not known statically, so the type is Any to mypy
+#: (a direct call would be checked as a static NamedTuple declaration, which needs literals)
+_namedtuple = collections.namedtuple  # type: Callable[..., Any]
 
 _TRUE = ("1", "true", "yes", "on")
 _FALSE = ("0", "false", "no", "off")
@@ -423,7 +436,7 @@ class Schema(object):
             if f.name in self.fields:
                 raise ValueError("duplicate config field %r" % f.name)
             self.fields[f.name] = f
-        self.type = collections.namedtuple(name, list(self.fields))
+        self.type = _namedtuple(name, list(self.fields))
         self.type.schema = self
 
     def keys(self):
@@ -524,14 +537,15 @@ def parse_overrides(pairs):
 
 def _toml():
     """The TOML reader of this Python (``tomllib``, else ``tomli``), or None (the brick)."""
-    try:
-        import tomllib as toml  # novermin  (host only; guarded)
-    except ImportError:  # Python < 3.11
-        try:
-            import tomli as toml
-        except ImportError:
-            return None
-    return toml
+    if sys.version_info >= (3, 11):
+        import tomllib  # novermin  (host only; guarded)
+
+        return tomllib
+    try:  # Python < 3.11: tomli where installed (a host), none on the brick
+        import tomli
+    except ImportError:
+        return None
+    return tomli
 
 
 def parse_value(text):
