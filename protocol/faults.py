@@ -86,6 +86,11 @@ import random
 from protocol.config import BOOL, FLOAT, STR, Field, Schema
 from protocol.errors import ConfigError
 
+#: False when run; mypy takes any name ``TYPE_CHECKING`` as true, so the blocks below it
+#: declare, for the type checker only, the fields the frozen classes set through
+#: ``object.__setattr__`` (a class attribute of a ``__slots__`` name is an error when run).
+TYPE_CHECKING = False
+
 __all__ = [
     "CLEAR",
     "DEFAULT_REORDER_DELAY_S",
@@ -235,6 +240,16 @@ class FaultSpec(object):
     """
 
     __slots__ = _FIELDS
+    if TYPE_CHECKING:
+        delay_s = 0.0  # type: float
+        jitter_s = 0.0  # type: float
+        loss = 0.0  # type: float
+        burst_len = None  # type: float | None
+        duplicate = 0.0  # type: float
+        reorder = 0.0  # type: float
+        reorder_delay_s = 0.0  # type: float
+        partition = False  # type: bool
+        rate_limit_hz = None  # type: float | None
 
     def __init__(
         self,
@@ -355,6 +370,10 @@ class LinkFaults(object):
     """
 
     __slots__ = ("to_robot", "from_robot", "for_s")
+    if TYPE_CHECKING:
+        to_robot = CLEAR  # type: FaultSpec
+        from_robot = CLEAR  # type: FaultSpec
+        for_s = None  # type: float | None
 
     def __init__(self, to_robot=CLEAR, from_robot=CLEAR, for_s=None):
         for name, spec in ((TO_ROBOT, to_robot), (FROM_ROBOT, from_robot)):
@@ -545,7 +564,7 @@ class FaultChannel(object):
         self._floor_s = -math.inf
         self._last_pass_s = None
         self._bad = False
-        self._spec = None
+        self._spec = CLEAR  # the spec in force; _apply below sets the given one
         self._ge = False
         self._apply(spec)
 
@@ -560,14 +579,15 @@ class FaultChannel(object):
         self._spec = spec
         self._clear = spec.is_clear()
         self._loss = spec.loss
-        self._ge = spec.burst_len is not None and spec.loss > 0.0
-        if self._ge:
+        if spec.burst_len is not None and spec.loss > 0.0:
+            self._ge = True
             r = 1.0 / spec.burst_len
             self._p_bg = r
             self._p_gb = spec.loss * r / (1.0 - spec.loss)
             if not was_ge:  # start the chain in its stationary distribution
                 self._bad = self._rng_loss.random() < spec.loss
         else:
+            self._ge = False
             self._bad = False
         self._period_s = None if spec.rate_limit_hz is None else 1.0 / spec.rate_limit_hz
         self._floor_s = -math.inf
@@ -678,7 +698,7 @@ class DuplexFaults(object):
 
     def __init__(self, faults=CLEAR_LINK, seed=None, now_s=0.0):
         if seed is None:
-            seeds = (None, None)
+            seeds = (None, None)  # type: tuple[str | None, str | None]
         else:
             seeds = ("%r/to_robot" % (seed,), "%r/from_robot" % (seed,))
         self.to_robot = FaultChannel(CLEAR, seeds[0])
