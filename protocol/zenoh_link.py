@@ -104,7 +104,7 @@ def declare_publisher(session, key, channel):
 
 
 _log_init = threading.Lock()
-_log_done = []
+_log_done: list[bool] = []
 
 
 def init_logging():
@@ -153,11 +153,16 @@ def open_session(config):
         raise LinkError("cannot open zenoh session: %s" % exc) from exc
 
 
+#: one received frame: ``(channel, payload)`` on an agent's link, ``(robot_id, channel,
+#: payload)`` on the coordinator's
+_Frame = tuple[str, bytes] | tuple[str, str, bytes]
+
+
 class _Inbox:
     """Thread-safe bounded queue filled by zenoh callbacks, drained by the loop."""
 
     def __init__(self, maxlen=INBOX_FRAMES):
-        self._q = collections.deque(maxlen=maxlen)
+        self._q: collections.deque[_Frame] = collections.deque(maxlen=maxlen)
         self.overflowed = 0
         self._arrived = threading.Event()
 
@@ -191,7 +196,8 @@ class _Presence:
     def __init__(self):
         self._lock = threading.Lock()
         self._alive = set()
-        self.events = collections.deque(maxlen=1024)
+        #: ``(key, alive)`` per liveliness sample, newest last
+        self.events: collections.deque[tuple[str, bool]] = collections.deque(maxlen=1024)
 
     def on_sample(self, sample):
         key = str(sample.key_expr)
