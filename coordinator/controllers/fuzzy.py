@@ -236,7 +236,11 @@ class FuzzySet:
         return _memberships(x.reshape(-1), _edges([self]))[:, 0].reshape(x.shape)
 
 
-def _edges(sets: Sequence[FuzzySet]) -> tuple[np.ndarray, ...]:
+#: :func:`_edges` of some sets: six arrays of shape ``(n_sets,)`` and the ``vertical`` flag
+_Edges = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]
+
+
+def _edges(sets: Sequence[FuzzySet]) -> _Edges:
     """Precomputed ``(slope_up, offset_up, slope_down, offset_down, a, d, vertical)``.
 
     The membership is ``clip(min(x slope_up + offset_up, x slope_down + offset_down), 0, 1)``
@@ -265,7 +269,7 @@ def _edges(sets: Sequence[FuzzySet]) -> tuple[np.ndarray, ...]:
     )
 
 
-def _memberships(x: np.ndarray, edges: tuple[np.ndarray, ...]) -> np.ndarray:
+def _memberships(x: np.ndarray, edges: _Edges) -> np.ndarray:
     """Memberships of the points ``x`` (shape ``(m,)``) in every set: shape ``(m, n_sets)``."""
     slope_up, offset_up, slope_down, offset_down, a, d, vertical = edges
     xc = x[:, None]
@@ -470,10 +474,8 @@ class MamdaniEngine:
         self._columns = [
             np.array(
                 [
-                    len(var.names)
-                    if rules[k].antecedent[j] is None
-                    else var.index(rules[k].antecedent[j])
-                    for k in order
+                    len(var.names) if name is None else var.index(name)
+                    for name in (rules[k].antecedent[j] for k in order)
                 ]
             )
             for j, var in enumerate(inputs)
