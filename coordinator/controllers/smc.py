@@ -555,6 +555,7 @@ class SlidingModeController:
         v_c_2d, info = self.kinematic.velocity_command(m.r, reference)
         v_c = v_c_2d.reshape(size)
         V = m.twist
+        assert V is not None  # need_twist=True: as_measurement raised ValueError otherwise
         g = self.gains
 
         # eq. 4.3: PI surface on e_c = v_c - V, left Riemann sum for the integral
@@ -788,6 +789,7 @@ class IntegratorFilter:
         V = _state(memory.velocity, 2 * n, "velocity")
         if V is None:
             V = m.twist
+            assert V is not None  # need_twist=True: as_measurement raised ValueError otherwise
         accel = self._model.acceleration(np.asarray(tau, dtype=float).reshape(2 * n), V)
         V_next = self._limit(V + self.gain * dt * accel)
         command = V_next.reshape(n, 2)
