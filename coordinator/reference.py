@@ -692,12 +692,12 @@ class WaypointsReference:
         t0, t_end = float(knots[0]), float(knots[-1])
         if not self.closed and (t <= t0 or t >= t_end):
             at_start = t <= t0
-            position = self.waypoints_m[0 if at_start else -1]
+            rest_position = self.waypoints_m[0 if at_start else -1]
             if self._end_headings is None:
                 heading = (float(self.heading_rad), 0.0, 0.0)
             else:
                 heading = (self._end_headings[0 if at_start else 1], 0.0, 0.0)
-            return _planar_sample(position, (0.0, 0.0), (0.0, 0.0), heading, self.shape)
+            return _planar_sample(rest_position, (0.0, 0.0), (0.0, 0.0), heading, self.shape)
         spline = self._spline
         position, velocity, acceleration = spline(t), spline(t, 1), spline(t, 2)
         if isinstance(self.heading_rad, str):
