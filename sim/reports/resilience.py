@@ -94,8 +94,8 @@ def _range_table(
     for p in cfg["loss"]:
         row = []
         for d in cfg["delay_s"]:
-            values = [value(c) for c in sweep["cells"] if c["loss"] == p and c["delay_s"] == d]
-            values = [v for v in values if v is not None]
+            cells = [c for c in sweep["cells"] if c["loss"] == p and c["delay_s"] == d]
+            values = [v for v in map(value, cells) if v is not None]
             if not values:
                 row.append("n/a")
             elif fmt % min(values) == fmt % max(values):

@@ -70,7 +70,8 @@ def _fmt_s(value: float | None) -> str:
 def _worst_settle(result: RunResult, names: tuple[str, ...] | None = None) -> float | None:
     names = names or tuple(result.metrics["states"])
     values = [_settle(result, n) for n in names]
-    return None if any(v is None for v in values) else max(values)
+    settled = [v for v in values if v is not None]
+    return None if len(settled) < len(values) else max(settled)
 
 
 def _window_max(result: RunResult, name: str, start_s: float, end_s: float = math.inf) -> float:
