@@ -201,7 +201,7 @@ def write_sweep_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
     delay_ms = [round(1000 * v, 3) for v in cfg["delay_s"]]
     paths = []
 
-    norms = {}
+    norms = {}  # (error, stat) -> (its colour scale, the scale's lower end)
     for error, stat, _title, factor, _unit in _SWEEP_PANELS:
         values = np.concatenate(
             [
@@ -213,20 +213,20 @@ def write_sweep_figures(sweep: Mapping[str, Any], out_dir: str) -> list[str]:
         values = values[np.isfinite(values) & (values > 0)]
         lo = float(values.min()) if len(values) else 1e-3
         hi = float(values.max()) if len(values) else 1.0
-        norms[(error, stat)] = LogNorm(vmin=lo, vmax=max(hi, lo * 10))
+        norms[(error, stat)] = (LogNorm(vmin=lo, vmax=max(hi, lo * 10)), lo)
 
     for kind in kinds:
         for label, comp in subgrids:
             fig, axes = plt.subplots(3, 2, figsize=(10, 11.5))
             for ax, (error, stat, title, factor, unit) in zip(axes.ravel(), _SWEEP_PANELS):
                 grid = error_grid(sweep, kind, error, stat, comp) * factor
-                norm = norms[(error, stat)]
-                shown = np.where(np.isfinite(grid), np.maximum(grid, norm.vmin), np.nan)
+                norm, floor = norms[(error, stat)]
+                shown = np.where(np.isfinite(grid), np.maximum(grid, floor), np.nan)
                 image = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis", norm=norm)
                 for i in range(grid.shape[0]):
                     for j in range(grid.shape[1]):
                         value = grid[i, j]
-                        shade = norm(max(value, norm.vmin)) if math.isfinite(value) else 0.0
+                        shade = norm(max(value, floor)) if math.isfinite(value) else 0.0
                         ax.text(
                             j,
                             i,
