@@ -247,7 +247,7 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         entry = _ROBOT_ENTRY.parse(raw, where)
         plant_keys = {k: v for k, v in raw.items() if k not in ROBOT_SCHEMA.fields}
         plant = PlantParams.from_mapping({**shared_plant, **plant_keys}, where=where)
-        robots.append(RobotSpec(id=entry.id, pose=entry.pose, plant=plant))  # type: ignore[arg-type]
+        robots.append(RobotSpec(id=entry.id, pose=entry.pose, plant=plant))
     ids = [r.id for r in robots]
     if len(set(ids)) != len(ids):
         raise ConfigError("robot ids must be unique, got %s" % ", ".join(ids))
