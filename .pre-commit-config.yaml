@@ -33,6 +33,3 @@ repos:
         language: system
         files: ^(protocol|agents|coordinator|sim)/.*\.py$|^pyproject\.toml$
         pass_filenames: false
-        # manual until `make typecheck` is clean on main (then it joins `make lint`, and
-        # this line goes): `pre-commit run --hook-stage manual mypy --all-files`
-        stages: [manual]

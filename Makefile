@@ -27,11 +27,13 @@ report: $(STAMP)
 vermin: $(STAMP)
 	$(VENV)/bin/vermin --no-tips --target=3.5- --violations $$($(PY) -m agents.brickside)
 
+# ruff check, ruff format --check and mypy (the typecheck target)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
-# mypy on protocol/, coordinator/ and sim/ ([tool.mypy] in pyproject.toml)
+# mypy on protocol/, coordinator/ and sim/ ([tool.mypy] in pyproject.toml); part of lint
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
