@@ -80,6 +80,7 @@ import time
 import msgpack
 
 from clusterspace.bench.common import free_port, machine
+from clusterspace.up import coordinator_args, sim_agent_args
 from clusterspace.up import wait_for_port as _port_open
 from protocol import codec, keys
 from protocol.errors import ConfigError, DecodeError
@@ -709,33 +710,11 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
         session = open_tool_session(router, connect_timeout_ms=None)
         t0_us = int(time.time() * 1e6)  # every coordinator command seq is above this
         watcher = Watcher(session, cluster, t0_us)
-        args = [
-            "coordinator",
-            "--router",
-            router,
-            "--cluster",
-            cluster,
-            "--robots",
-            ",".join(CLUSTER_ROBOTS),
-        ]
-        for item in plan.coordinator_set:
-            args += ["--set", item]
-        procs.cluster("coordinator", *args)
+        procs.cluster(
+            "coordinator", *coordinator_args(router, cluster, CLUSTER_ROBOTS, plan.coordinator_set)
+        )
         for rid in ZENOH_AGENTS:
-            procs.cluster(
-                "agent-" + rid,
-                "agent",
-                "--robot-id",
-                rid,
-                "--router",
-                router,
-                "--cluster",
-                cluster,
-                "--backend",
-                "sim",
-                "--set",
-                "initial_pose=%r,%r,%r" % poses[rid],
-            )
+            procs.cluster("agent-" + rid, *sim_agent_args(rid, router, cluster, poses[rid]))
         procs.cluster(
             "agent-" + UDP_AGENT,
             "agent",

@@ -41,7 +41,15 @@ import time
 from clusterspace.bench.common import StateRecorder, free_port, machine
 from clusterspace.faultspec import put_fault
 from clusterspace.toolsession import open_tool_session
-from clusterspace.up import Child, StatusMonitor, cli_argv, default_poses, wait_for_port
+from clusterspace.up import (
+    Child,
+    StatusMonitor,
+    cli_argv,
+    coordinator_args,
+    default_poses,
+    sim_agent_args,
+    wait_for_port,
+)
 
 SHAPE_D_C_M = 0.25
 
@@ -62,13 +70,11 @@ def one_run(
             Child(
                 "coordinator",
                 cli_argv(
-                    "coordinator",
-                    "--router",
-                    router,
-                    "--cluster",
-                    cluster,
-                    "--set",
-                    "delay_compensation=%s" % ("true" if compensation else "false"),
+                    *coordinator_args(
+                        router,
+                        cluster,
+                        sets=["delay_compensation=%s" % ("true" if compensation else "false")],
+                    )
                 ),
                 "%s/coordinator-%s.log" % (log_dir, compensation),
             )
@@ -78,19 +84,7 @@ def one_run(
             children.append(
                 Child(
                     "agent " + rid,
-                    cli_argv(
-                        "agent",
-                        "--robot-id",
-                        rid,
-                        "--router",
-                        router,
-                        "--cluster",
-                        cluster,
-                        "--backend",
-                        "sim",
-                        "--set",
-                        "initial_pose=%r,%r,%r" % tuple(pose),
-                    ),
+                    cli_argv(*sim_agent_args(rid, router, cluster, pose)),
                 )
             )
         session = open_tool_session(router, connect_timeout_ms=None)
@@ -158,26 +152,14 @@ def detection(log_dir: str) -> dict:
     def coordinator(name):
         return Child(
             name,
-            cli_argv("coordinator", "--router", router, "--cluster", cluster),
+            cli_argv(*coordinator_args(router, cluster)),
             "%s/%s.log" % (log_dir, name),
         )
 
     def agent(rid, pose):
         return Child(
             "agent " + rid,
-            cli_argv(
-                "agent",
-                "--robot-id",
-                rid,
-                "--router",
-                router,
-                "--cluster",
-                cluster,
-                "--backend",
-                "sim",
-                "--set",
-                "initial_pose=%r,%r,%r" % tuple(pose),
-            ),
+            cli_argv(*sim_agent_args(rid, router, cluster, pose)),
         )
 
     poses = dict(zip(("r1", "r2"), default_poses(2)))

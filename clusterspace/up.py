@@ -94,6 +94,51 @@ def cli_argv(*args):
     return [sys.executable, "-m", "clusterspace"] + [str(a) for a in args]
 
 
+def sim_agent_args(robot_id, router, cluster, pose, sets=(), secure=()):
+    """``cluster`` arguments (no interpreter: see :func:`cli_argv`) of one simulated agent.
+
+    ``robot_id`` the agent's id, ``router`` its zenoh endpoint (``tcp/HOST:PORT`` or
+    ``tls/...``), ``cluster`` the cluster name, ``pose`` its start pose ``(x_m, y_m,
+    theta_rad)`` (written as floats in ``--set initial_pose=``), ``sets`` further
+    ``key=value`` settings (each one ``--set``, after the pose), ``secure`` extra
+    arguments such as ``["--certs", DIR]`` (before the settings).  Returns a list of
+    str: ``["agent", "--robot-id", ID, "--router", ..., "--backend", "sim", ...]``.
+    """
+    args = [
+        "agent",
+        "--robot-id",
+        robot_id,
+        "--router",
+        router,
+        "--cluster",
+        cluster,
+        "--backend",
+        "sim",
+        "--set",
+        "initial_pose=%r,%r,%r" % tuple(float(p) for p in pose),
+    ] + list(secure)
+    for kv in sets:
+        args += ["--set", kv]
+    return args
+
+
+def coordinator_args(router, cluster, robots=None, sets=(), secure=()):
+    """``cluster`` arguments (no interpreter: see :func:`cli_argv`) of the coordinator.
+
+    ``router`` the zenoh endpoint, ``cluster`` the cluster name, ``robots`` the robot
+    ids it drives (an iterable of str, written as one ``--robots a,b``; None: the
+    coordinator's default), ``secure`` extra arguments such as ``["--certs", DIR]``,
+    ``sets`` ``key=value`` settings (each one ``--set``, last).  Returns a list of str.
+    """
+    args = ["coordinator", "--router", router, "--cluster", cluster]
+    if robots is not None:
+        args += ["--robots", ",".join(robots)]
+    args += list(secure)
+    for kv in sets:
+        args += ["--set", kv]
+    return args
+
+
 class StatusMonitor:
     """Collects decoded ``status`` messages of one cluster (thread-safe)."""
 
@@ -206,35 +251,13 @@ def run_up(
         children.append(Child("router", cli_argv(*router_args), log_path("router")))
         if not wait_for_port(host, port, wait_s):
             raise LinkError("the zenoh router did not start listening on %s" % router)
-        ids = ",".join(rid for rid, _ in robots)
-        coord_args = [
-            "coordinator",
-            "--router",
-            router,
-            "--cluster",
-            cluster,
-            "--robots",
-            ids,
-        ] + secure
-        for kv in coordinator_set:
-            coord_args += ["--set", kv]
+        coord_args = coordinator_args(
+            router, cluster, [rid for rid, _ in robots], coordinator_set, secure
+        )
         children.append(Child("coordinator", cli_argv(*coord_args), log_path("coordinator")))
         for rid, pose in robots:
-            args = [
-                "agent",
-                "--robot-id",
-                rid,
-                "--router",
-                router,
-                "--cluster",
-                cluster,
-                "--backend",
-                "sim",
-                "--set",
-                "initial_pose=%r,%r,%r" % tuple(float(p) for p in pose),
-            ] + secure
-            for kv in list(agent_set) + list((robot_set or {}).get(rid, ())):
-                args += ["--set", kv]
+            sets = list(agent_set) + list((robot_set or {}).get(rid, ()))
+            args = sim_agent_args(rid, router, cluster, pose, sets, secure)
             children.append(Child("agent " + rid, cli_argv(*args), log_path("agent-" + rid)))
         monitor = StatusMonitor(router, cluster, zenoh_extra=zenoh_security(certs, "watch", router))
         start = time.monotonic()

@@ -127,3 +127,55 @@ def test_toml_values():
     assert toml_value({"k": [1.0, 2], "s": "x", "b": False}) == '{k = [1.0, 2], s = "x", b = false}'
     with pytest.raises(ConfigError):
         toml_value(float("nan"))
+
+
+def test_the_sim_agent_and_coordinator_argv_are_what_the_cli_parses():
+    from clusterspace.cli import build_parser
+    from clusterspace.up import coordinator_args, sim_agent_args
+
+    agent = sim_agent_args("r2", "tls/h:7447", "demo", (0, 0.5, math.pi), ["a=1"], ["--certs", "d"])
+    assert agent == [
+        "agent",
+        "--robot-id",
+        "r2",
+        "--router",
+        "tls/h:7447",
+        "--cluster",
+        "demo",
+        "--backend",
+        "sim",
+        "--set",
+        "initial_pose=0.0,0.5,%r" % math.pi,
+        "--certs",
+        "d",
+        "--set",
+        "a=1",
+    ]
+    coordinator = coordinator_args("tcp/h:1", "demo", ("r1", "r2"), ["controller=pd"], ["-x"])
+    assert coordinator == [
+        "coordinator",
+        "--router",
+        "tcp/h:1",
+        "--cluster",
+        "demo",
+        "--robots",
+        "r1,r2",
+        "-x",
+        "--set",
+        "controller=pd",
+    ]
+    assert coordinator_args("tcp/h:1", "demo") == [
+        "coordinator",
+        "--router",
+        "tcp/h:1",
+        "--cluster",
+        "demo",
+    ]
+    parsed = build_parser().parse_args(agent)
+    assert (parsed.robot_id, parsed.router, parsed.cluster, parsed.backend) == (
+        "r2",
+        "tls/h:7447",
+        "demo",
+        "sim",
+    )
+    assert parsed.overrides == ["initial_pose=0.0,0.5,%r" % math.pi, "a=1"]

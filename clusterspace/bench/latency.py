@@ -300,7 +300,14 @@ def measure_loop_latency(
     ``warmup_s`` the start of the window after the first ping (both records alike);
     ``truth`` True lets the sim agents publish their ground truth too (module docstring).
     """
-    from clusterspace.up import Child, StatusMonitor, cli_argv, wait_for_port
+    from clusterspace.up import (
+        Child,
+        StatusMonitor,
+        cli_argv,
+        coordinator_args,
+        sim_agent_args,
+        wait_for_port,
+    )
     from clusterspace.uplan import plan_from_robots
 
     run_s = duration_s if duration_s is not None else (QUICK_S if quick else FULL_S)
@@ -330,17 +337,9 @@ def measure_loop_latency(
         if not wait_for_port("127.0.0.1", port, 20.0):
             raise RuntimeError("the zenoh router did not start")
         plan = plan_from_robots(ROBOTS)  # what `cluster up --robots 3` runs
-        coord_args = [
-            "coordinator",
-            "--router",
-            router,
-            "--cluster",
-            cluster,
-            "--robots",
-            ",".join(rid for rid, _pose in plan.robots),
-        ]
-        for kv in plan.coordinator_set:
-            coord_args += ["--set", kv]
+        coord_args = coordinator_args(
+            router, cluster, [rid for rid, _pose in plan.robots], plan.coordinator_set
+        )
         children.append(
             Child("coordinator", cli_argv(*coord_args), os.path.join(log_dir, "coordinator.log"))
         )
@@ -349,19 +348,13 @@ def measure_loop_latency(
                 Child(
                     "agent " + rid,
                     cli_argv(
-                        "agent",
-                        "--robot-id",
-                        rid,
-                        "--router",
-                        router,
-                        "--cluster",
-                        cluster,
-                        "--backend",
-                        "sim",
-                        "--set",
-                        "publish_truth=%s" % ("true" if truth else "false"),
-                        "--set",
-                        "initial_pose=%r,%r,%r" % tuple(pose),
+                        *sim_agent_args(
+                            rid,
+                            router,
+                            cluster,
+                            pose,
+                            ["publish_truth=%s" % ("true" if truth else "false")],
+                        )
                     ),
                     os.path.join(log_dir, "agent-%s.log" % rid),
                 )

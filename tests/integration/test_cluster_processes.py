@@ -7,7 +7,7 @@ import time
 import pytest
 
 from clusterspace.bench.common import StateRecorder
-from clusterspace.up import StatusMonitor
+from clusterspace.up import StatusMonitor, coordinator_args, sim_agent_args
 from protocol.zenoh_link import make_config, open_session
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -28,22 +28,10 @@ class StateWatcher(StateRecorder):
 
 
 def start_cluster(processes, router, cluster):
-    processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
+    """Start the coordinator and the two simulated agents of ``POSES`` in ``cluster``."""
+    processes.start("coordinator", *coordinator_args(router, cluster))
     for rid, pose in POSES.items():
-        processes.start(
-            "agent-" + rid,
-            "agent",
-            "--robot-id",
-            rid,
-            "--router",
-            router,
-            "--cluster",
-            cluster,
-            "--backend",
-            "sim",
-            "--set",
-            "initial_pose=%r,%r,%r" % pose,
-        )
+        processes.start("agent-" + rid, *sim_agent_args(rid, router, cluster, pose))
 
 
 def wait_converged(monitor, timeout_s):

@@ -10,7 +10,7 @@ import pytest
 from clusterspace.faultspec import same_faults
 from clusterspace.linkkeys import new_keys
 from clusterspace.watch import LiveWatch
-from tests.integration.test_cluster_processes import POSES
+from tests.integration.test_cluster_processes import POSES, start_cluster
 from tests.integration.test_gateway import free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -47,25 +47,6 @@ def show(router, cluster):
     return json.loads(ok(cli(router, cluster, "fault", "show", "--json")).stdout)["robots"]
 
 
-def start_agents(processes, router, cluster):
-    processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
-    for rid, pose in POSES.items():
-        processes.start(
-            "agent-" + rid,
-            "agent",
-            "--robot-id",
-            rid,
-            "--router",
-            router,
-            "--cluster",
-            cluster,
-            "--backend",
-            "sim",
-            "--set",
-            "initial_pose=%r,%r,%r" % pose,
-        )
-
-
 def poll(watch, condition, timeout_s, what):
     """Update ``watch`` until ``condition(snapshot)`` holds; returns that snapshot."""
     deadline = time.monotonic() + timeout_s
@@ -90,7 +71,7 @@ def all_fresh(snap):
 
 def test_a_timed_fault_is_confirmed_shown_watched_and_clears_itself(processes, router):
     cluster = "itfw"
-    start_agents(processes, router, cluster)
+    start_cluster(processes, router, cluster)
     watch = LiveWatch(router, cluster)
     try:
         poll(watch, all_fresh, 20.0, "both robots publishing")
@@ -164,7 +145,7 @@ def test_a_timed_fault_is_confirmed_shown_watched_and_clears_itself(processes, r
 
 def test_a_partition_stops_the_states_until_it_ends_and_clear_clears_all(processes, router):
     cluster = "itfp"
-    start_agents(processes, router, cluster)
+    start_cluster(processes, router, cluster)
     watch = LiveWatch(router, cluster)
     try:
         poll(watch, all_fresh, 20.0, "both robots publishing")

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from clusterspace.faultspec import put_fault
-from clusterspace.up import StatusMonitor
+from clusterspace.up import StatusMonitor, coordinator_args, sim_agent_args
 from protocol.zenoh_link import make_config, open_session
 from tests.integration.test_cluster_processes import POSES, StateWatcher, wait_converged
 
@@ -26,26 +26,12 @@ def start(processes, router, cluster, coordinator_set=()):
 
 
 def start_coordinator(processes, router, cluster, coordinator_set=(), name="coordinator"):
-    args = ["coordinator", "--router", router, "--cluster", cluster]
-    for kv in coordinator_set:
-        args += ["--set", kv]
-    return processes.start(name, *args)
+    return processes.start(name, *coordinator_args(router, cluster, sets=coordinator_set))
 
 
 def start_agent(processes, router, cluster, rid, name=None):
     return processes.start(
-        name or "agent-" + rid,
-        "agent",
-        "--robot-id",
-        rid,
-        "--router",
-        router,
-        "--cluster",
-        cluster,
-        "--backend",
-        "sim",
-        "--set",
-        "initial_pose=%r,%r,%r" % POSES[rid],
+        name or "agent-" + rid, *sim_agent_args(rid, router, cluster, POSES[rid])
     )
 
 
