@@ -28,6 +28,36 @@ def _valid_link(value):
     return None
 
 
+def _motor_port(side, default):
+    """The Field ``<side>_port`` (``side`` "left" or "right"): the output port, A-D, of
+    that wheel's motor, ``default`` when not given."""
+    return Field(
+        side + "_port",
+        STR,
+        default,
+        "ev3dev backend: output port of the %s wheel motor (A-D)" % side,
+        choices=("A", "B", "C", "D"),
+    )
+
+
+def _one_or_minus_one(value):
+    return None if value in (-1, 1) else "must be 1 or -1"
+
+
+def _motor_polarity(side):
+    """The Field ``<side>_polarity`` (``side`` "left" or "right"): +1, or -1 for a motor
+    mounted so that it turns backward for a positive duty; default +1."""
+    return Field(
+        side + "_polarity",
+        INT,
+        1,
+        "ev3dev backend: +1, or -1 if the %s motor turns backward for a positive duty" % side,
+        minimum=-1,
+        maximum=1,
+        check=_one_or_minus_one,
+    )
+
+
 AGENT_SCHEMA = Schema(
     "AgentConfig",
     [
@@ -177,38 +207,10 @@ AGENT_SCHEMA = Schema(
             "/sys/class",
             "ev3dev backend: the folder that holds tacho-motor/ (a fake tree in tests)",
         ),
-        Field(
-            "left_port",
-            STR,
-            "B",
-            "ev3dev backend: output port of the left wheel motor (A-D)",
-            choices=("A", "B", "C", "D"),
-        ),
-        Field(
-            "right_port",
-            STR,
-            "C",
-            "ev3dev backend: output port of the right wheel motor (A-D)",
-            choices=("A", "B", "C", "D"),
-        ),
-        Field(
-            "left_polarity",
-            INT,
-            1,
-            "ev3dev backend: +1, or -1 if the left motor turns backward for a positive duty",
-            minimum=-1,
-            maximum=1,
-            check=lambda v: None if v in (-1, 1) else "must be 1 or -1",
-        ),
-        Field(
-            "right_polarity",
-            INT,
-            1,
-            "ev3dev backend: +1, or -1 if the right motor turns backward for a positive duty",
-            minimum=-1,
-            maximum=1,
-            check=lambda v: None if v in (-1, 1) else "must be 1 or -1",
-        ),
+        _motor_port("left", "B"),
+        _motor_port("right", "C"),
+        _motor_polarity("left"),
+        _motor_polarity("right"),
         Field(
             "plant_file",
             STR,
