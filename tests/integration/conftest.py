@@ -63,6 +63,45 @@ class Processes:
             proc.log_file.close()
 
 
+def start_gateway(processes, router, cluster, keys_dir, listen, secure=()):
+    """Start ``cluster gateway`` (process name ``gateway``) serving the robots whose keys are
+    in ``keys_dir`` on the UDP endpoint ``listen`` (``udp://HOST:PORT``) into ``cluster`` at
+    ``router``; ``secure`` extra arguments such as ``["--certs", DIR]``.  Returns the
+    process."""
+    return processes.start(
+        "gateway",
+        "gateway",
+        "--listen",
+        listen,
+        "--keys",
+        keys_dir,
+        "--router",
+        router,
+        "--cluster",
+        cluster,
+        *secure,
+    )
+
+
+def start_udp_agents(processes, listen, keys_dir, poses):
+    """Start one agent (process ``agent-<id>``) per robot of ``poses`` (id -> start pose
+    ``(x_m, y_m, theta_rad)``) on the UDP link to the gateway at ``listen``, each with its
+    ``keys_dir/<id>.key``."""
+    for rid, pose in poses.items():
+        processes.start(
+            "agent-" + rid,
+            "agent",
+            "--robot-id",
+            rid,
+            "--link",
+            listen,
+            "--key-file",
+            "%s/%s.key" % (keys_dir, rid),
+            "--set",
+            "initial_pose=%r,%r,%r" % pose,
+        )
+
+
 @pytest.fixture
 def processes(tmp_path):
     procs = Processes(str(tmp_path))

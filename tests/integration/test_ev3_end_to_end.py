@@ -11,7 +11,8 @@ import pytest
 
 from clusterspace.bundle import build_bundle
 from clusterspace.linkkeys import new_keys
-from clusterspace.up import StatusMonitor
+from clusterspace.up import StatusMonitor, coordinator_args
+from tests.integration.conftest import start_gateway
 from tests.integration.test_cluster_processes import POSES, wait_converged
 from tests.integration.test_gateway import free_udp_port
 
@@ -36,19 +37,8 @@ def test_bundled_agents_on_ev3fs_converge_and_stop_when_the_gateway_dies(
     tree = str(tmp_path / "ev3fs")
     port = free_udp_port()
     processes.start("ev3fs", "sim", "ev3fs", tree, "--robots", ",".join(POSES))
-    gateway = processes.start(
-        "gateway",
-        "gateway",
-        "--listen",
-        "udp://127.0.0.1:%d" % port,
-        "--keys",
-        keys_dir,
-        "--router",
-        router,
-        "--cluster",
-        cluster,
-    )
-    processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
+    gateway = start_gateway(processes, router, cluster, keys_dir, "udp://127.0.0.1:%d" % port)
+    processes.start("coordinator", *coordinator_args(router, cluster))
     deadline = time.monotonic() + 20
     while not all(
         os.path.exists(os.path.join(tree, rid, "tacho-motor", "motor1", "speed")) for rid in POSES

@@ -9,7 +9,9 @@ import pytest
 
 from clusterspace.faultspec import same_faults
 from clusterspace.linkkeys import new_keys
+from clusterspace.up import coordinator_args
 from clusterspace.watch import LiveWatch
+from tests.integration.conftest import start_gateway, start_udp_agents
 from tests.integration.test_cluster_processes import POSES, start_cluster
 from tests.integration.test_gateway import free_udp_port
 
@@ -200,32 +202,10 @@ def test_udp_robots_behind_the_gateway_report_their_faults_the_same_way(
     keys_dir = str(tmp_path / "keys")
     new_keys(list(POSES), keys_dir)
     port = free_udp_port()
-    processes.start(
-        "gateway",
-        "gateway",
-        "--listen",
-        "udp://127.0.0.1:%d" % port,
-        "--keys",
-        keys_dir,
-        "--router",
-        router,
-        "--cluster",
-        cluster,
-    )
-    processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
-    for rid, pose in POSES.items():
-        processes.start(
-            "agent-" + rid,
-            "agent",
-            "--robot-id",
-            rid,
-            "--link",
-            "udp://127.0.0.1:%d" % port,
-            "--key-file",
-            "%s/%s.key" % (keys_dir, rid),
-            "--set",
-            "initial_pose=%r,%r,%r" % pose,
-        )
+    listen = "udp://127.0.0.1:%d" % port
+    start_gateway(processes, router, cluster, keys_dir, listen)
+    processes.start("coordinator", *coordinator_args(router, cluster))
+    start_udp_agents(processes, listen, keys_dir, POSES)
     watch = LiveWatch(router, cluster)
     try:
         poll(watch, all_fresh, 20.0, "both UDP robots publishing through the gateway")

@@ -9,9 +9,10 @@ import pytest
 
 from clusterspace.bench.common import free_port
 from clusterspace.linkkeys import new_keys
-from clusterspace.up import StatusMonitor
+from clusterspace.up import StatusMonitor, coordinator_args
 from protocol import codec
 from protocol.udp_frames import GATEWAY, FrameAuth, FrameError, load_key
+from tests.integration.conftest import start_gateway, start_udp_agents
 from tests.integration.test_cluster_processes import POSES, wait_converged
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -27,34 +28,12 @@ def test_udp_agents_converge_through_the_gateway_and_stop_when_it_dies(processes
     keys_dir = str(tmp_path / "keys")
     new_keys(list(POSES), keys_dir)
     port = free_udp_port()
-    gateway = processes.start(
-        "gateway",
-        "gateway",
-        "--listen",
-        "udp://127.0.0.1:%d" % port,
-        "--keys",
-        keys_dir,
-        "--router",
-        router,
-        "--cluster",
-        cluster,
-    )
+    listen = "udp://127.0.0.1:%d" % port
+    gateway = start_gateway(processes, router, cluster, keys_dir, listen)
     monitor = StatusMonitor(router, cluster)
     try:
-        processes.start("coordinator", "coordinator", "--router", router, "--cluster", cluster)
-        for rid, pose in POSES.items():
-            processes.start(
-                "agent-" + rid,
-                "agent",
-                "--robot-id",
-                rid,
-                "--link",
-                "udp://127.0.0.1:%d" % port,
-                "--key-file",
-                "%s/%s.key" % (keys_dir, rid),
-                "--set",
-                "initial_pose=%r,%r,%r" % pose,
-            )
+        processes.start("coordinator", *coordinator_args(router, cluster))
+        start_udp_agents(processes, listen, keys_dir, POSES)
         status = wait_converged(monitor, timeout_s=40.0)
         for rid in POSES:  # the coordinator sees UDP robots like any other
             assert "watchdog" not in status.robots[rid]["flags"]

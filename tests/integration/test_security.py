@@ -19,12 +19,18 @@ import time
 import pytest
 
 from clusterspace.certs import client_tls_settings, init_certs
-from clusterspace.up import StatusMonitor
+from clusterspace.up import StatusMonitor, coordinator_args, sim_agent_args
 from protocol import codec, keys
 from protocol.errors import LinkError
 from protocol.messages import Cmd, Fault, State
 from protocol.zenoh_link import make_config, open_session
-from tests.integration.conftest import faulty_line_scenario, free_port, wait_for_port
+from tests.integration.conftest import (
+    faulty_line_scenario,
+    free_port,
+    start_gateway,
+    start_udp_agents,
+    wait_for_port,
+)
 from tests.integration.test_cluster_processes import POSES, wait_converged
 from tests.integration.test_cluster_up import processes_mentioning
 
@@ -102,25 +108,10 @@ def test_secure_cluster_converges_and_every_attack_fails(processes, pki):
     router = "tls/127.0.0.1:%d" % port
     processes.start("router", "router", "--listen", router, "--certs", certs, "--cluster", CLUSTER)
     wait_for_port(port)
-    processes.start(
-        "coordinator", "coordinator", "--router", router, "--cluster", CLUSTER, "--certs", certs
-    )
+    processes.start("coordinator", *coordinator_args(router, CLUSTER, secure=["--certs", certs]))
     for rid, pose in POSES.items():
         processes.start(
-            "agent-" + rid,
-            "agent",
-            "--robot-id",
-            rid,
-            "--router",
-            router,
-            "--cluster",
-            CLUSTER,
-            "--backend",
-            "sim",
-            "--certs",
-            certs,
-            "--set",
-            "initial_pose=%r,%r,%r" % pose,
+            "agent-" + rid, *sim_agent_args(rid, router, CLUSTER, pose, secure=["--certs", certs])
         )
     monitor = StatusMonitor(router, CLUSTER, zenoh_extra=client_tls_settings(certs, "watch"))
     observer = Observer(router, certs)
@@ -279,36 +270,9 @@ def test_udp_robots_through_a_secure_gateway_converge(processes, pki, tmp_path):
     keys_dir = str(tmp_path / "keys")
     new_keys(list(POSES), keys_dir)
     udp = "udp://127.0.0.1:%d" % free_udp_port()
-    processes.start(
-        "gateway",
-        "gateway",
-        "--listen",
-        udp,
-        "--keys",
-        keys_dir,
-        "--router",
-        router,
-        "--cluster",
-        CLUSTER,
-        "--certs",
-        certs,
-    )
-    processes.start(
-        "coordinator", "coordinator", "--router", router, "--cluster", CLUSTER, "--certs", certs
-    )
-    for rid, pose in POSES.items():
-        processes.start(
-            "agent-" + rid,
-            "agent",
-            "--robot-id",
-            rid,
-            "--link",
-            udp,
-            "--key-file",
-            "%s/%s.key" % (keys_dir, rid),
-            "--set",
-            "initial_pose=%r,%r,%r" % pose,
-        )
+    start_gateway(processes, router, CLUSTER, keys_dir, udp, secure=["--certs", certs])
+    processes.start("coordinator", *coordinator_args(router, CLUSTER, secure=["--certs", certs]))
+    start_udp_agents(processes, udp, keys_dir, POSES)
     monitor = StatusMonitor(router, CLUSTER, zenoh_extra=client_tls_settings(certs, "watch"))
     try:
         status = wait_converged(monitor, timeout_s=30.0)
