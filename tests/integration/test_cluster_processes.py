@@ -98,28 +98,10 @@ def test_thesis_controllers_drive_real_agent_processes(processes, router, contro
     monitor = StatusMonitor(router, cluster)
     try:
         processes.start(
-            "coordinator",
-            "coordinator",
-            "--router",
-            router,
-            "--cluster",
-            cluster,
-            "--set",
-            "controller=%s" % controller,
+            "coordinator", *coordinator_args(router, cluster, sets=["controller=%s" % controller])
         )
         for rid, pose in POSES.items():
-            processes.start(
-                "agent-" + rid,
-                "agent",
-                "--robot-id",
-                rid,
-                "--router",
-                router,
-                "--cluster",
-                cluster,
-                "--set",
-                "initial_pose=%r,%r,%r" % pose,
-            )
+            processes.start("agent-" + rid, *sim_agent_args(rid, router, cluster, pose))
         status = wait_converged(monitor, timeout_s=40.0)
         assert status.mode == "running"
     finally:

@@ -11,7 +11,7 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from clusterspace.up import StatusMonitor
+from clusterspace.up import StatusMonitor, coordinator_args, sim_agent_args
 from protocol import keys
 from protocol.recording import read_metadata, read_recording
 from tests.integration.conftest import free_port
@@ -47,26 +47,9 @@ def poll(condition, timeout_s, what):
 
 
 def start_cluster(processes, router):
-    procs = {
-        "coordinator": processes.start(
-            "coordinator", "coordinator", "--router", router, "--cluster", NAME
-        )
-    }
-    for rid, pose in zip(ROBOTS, ("0.2,0.0,1.5708", "0,0,1.5708")):
-        procs[rid] = processes.start(
-            "agent " + rid,
-            "agent",
-            "--robot-id",
-            rid,
-            "--router",
-            router,
-            "--cluster",
-            NAME,
-            "--backend",
-            "sim",
-            "--set",
-            "initial_pose=" + pose,
-        )
+    procs = {"coordinator": processes.start("coordinator", *coordinator_args(router, NAME))}
+    for rid, pose in zip(ROBOTS, ((0.2, 0.0, 1.5708), (0.0, 0.0, 1.5708))):
+        procs[rid] = processes.start("agent " + rid, *sim_agent_args(rid, router, NAME, pose))
     return procs
 
 
