@@ -227,7 +227,41 @@ def _check_mapping(d, what):
             raise ConfigError("%s: keys must be strings, got key %r" % (what, key))
 
 
-class FaultSpec(object):
+class _Value(object):
+    """Base of the immutable value classes here: a subclass stores its fields with
+    ``object.__setattr__`` in ``__init__`` and returns them as a tuple from ``_values()``;
+    setting or deleting an attribute raises AttributeError, and equality (with an
+    instance of the same class), hashing and pickling are by that tuple."""
+
+    __slots__ = ()
+
+    def _values(self):
+        """The instance's fields as a tuple, in ``__init__``'s argument order."""
+        raise NotImplementedError
+
+    def __setattr__(self, name, value):
+        raise AttributeError("%s is immutable" % type(self).__name__)
+
+    def __delattr__(self, name):
+        raise AttributeError("%s is immutable" % type(self).__name__)
+
+    def __eq__(self, other):
+        if not isinstance(other, type(self)):
+            return NotImplemented
+        return self._values() == other._values()
+
+    def __ne__(self, other):
+        result = self.__eq__(other)
+        return result if result is NotImplemented else not result
+
+    def __hash__(self):
+        return hash(self._values())
+
+    def __reduce__(self):
+        return (type(self), self._values())
+
+
+class FaultSpec(_Value):
     """Immutable faults of one link direction (all SI; see the module docstring).
 
     ``delay_s`` (>= 0), ``jitter_s`` (>= 0), ``loss`` (0..1, long-run mean),
@@ -294,26 +328,8 @@ class FaultSpec(object):
     def __setattr__(self, name, value):
         raise AttributeError("FaultSpec is immutable; use replace()")
 
-    def __delattr__(self, name):
-        raise AttributeError("FaultSpec is immutable")
-
     def _values(self):
         return tuple(getattr(self, name) for name in _FIELDS)
-
-    def __eq__(self, other):
-        if not isinstance(other, FaultSpec):
-            return NotImplemented
-        return self._values() == other._values()
-
-    def __ne__(self, other):
-        result = self.__eq__(other)
-        return result if result is NotImplemented else not result
-
-    def __hash__(self):
-        return hash(self._values())
-
-    def __reduce__(self):
-        return (FaultSpec, self._values())
 
     def __repr__(self):
         changed = [
@@ -362,7 +378,7 @@ CLEAR = FaultSpec()
 _DEFAULTS = CLEAR.to_dict()
 
 
-class LinkFaults(object):
+class LinkFaults(_Value):
     """Immutable fault state of one robot's link: a spec per direction and a duration.
 
     ``for_s`` None means "until changed"; otherwise the receiver clears the faults
@@ -397,29 +413,8 @@ class LinkFaults(object):
             return cls(CLEAR, spec, for_s)
         _fail("direction", "expected one of %s, got %r" % (", ".join(DIRECTIONS), direction))
 
-    def __setattr__(self, name, value):
-        raise AttributeError("LinkFaults is immutable")
-
-    def __delattr__(self, name):
-        raise AttributeError("LinkFaults is immutable")
-
     def _values(self):
         return (self.to_robot, self.from_robot, self.for_s)
-
-    def __eq__(self, other):
-        if not isinstance(other, LinkFaults):
-            return NotImplemented
-        return self._values() == other._values()
-
-    def __ne__(self, other):
-        result = self.__eq__(other)
-        return result if result is NotImplemented else not result
-
-    def __hash__(self):
-        return hash(self._values())
-
-    def __reduce__(self):
-        return (LinkFaults, self._values())
 
     def __repr__(self):
         return "LinkFaults(to_robot=%r, from_robot=%r, for_s=%r)" % self._values()
