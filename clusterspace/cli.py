@@ -4,16 +4,31 @@ import argparse
 import importlib
 import json
 import logging
+import math
 import os
 import sys
 
 from agents.config import AGENT_SCHEMA
+from clusterspace import lifeline
 from coordinator.config import COORDINATOR_SCHEMA, load_coordinator_config
 from protocol.config import load
 from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
 from protocol.defaults import ROUTER as DEFAULT_ROUTER
 from protocol.defaults import SECURE_ROUTER as DEFAULT_SECURE_ROUTER
 from protocol.errors import ClusterspaceError, ConfigError
+
+
+def _positive_seconds(text):
+    """argparse type: a finite duration > 0 in seconds (float), else a one-line error."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = None
+    if value is None or not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(
+            "%r is not a duration: a finite number of seconds > 0" % (text,)
+        )
+    return value
 
 
 def _formatter(prog):
@@ -249,7 +264,7 @@ def build_parser():
     )
     p.add_argument(
         "--duration",
-        type=float,
+        type=_positive_seconds,
         default=None,
         metavar="S",
         help="stop after this many seconds (default: run until Ctrl-C)",
@@ -693,6 +708,12 @@ def _cmd_gateway(args, stop):
         listen = parse_udp_endpoint(args.listen)
     except ValueError as exc:
         raise ConfigError("--listen: %s" % exc) from exc
+    from clusterspace.up import check_port_free
+
+    if listen[1]:  # port 0: the system picks a free one
+        check_port_free(
+            listen[0], listen[1], "udp", "choose a free one with --listen udp://%s:PORT" % listen[0]
+        )
     from clusterspace.certs import secure_router
 
     run_gateway(
@@ -805,6 +826,16 @@ def _cmd_router(args, stop):
     from clusterspace.services import run_router
 
     listen = args.listen or [DEFAULT_SECURE_ROUTER if args.certs else DEFAULT_ROUTER]
+    from clusterspace.up import check_port_free, endpoint_host_port
+
+    for endpoint in listen:
+        try:
+            host, port = endpoint_host_port(endpoint)
+        except ValueError:
+            continue  # another kind of endpoint: zenoh reports its own errors
+        check_port_free(
+            host, port, hint="choose a free one with --listen %s/%s:PORT" % (endpoint[:3], host)
+        )
     run_router(listen, stop, certs=args.certs, cluster=args.cluster)
     return 0
 
@@ -862,13 +893,34 @@ def _cmd_agent(args, stop):
 
 
 def _cmd_up(args, stop):
+    import shutil
+    import signal
     import tempfile
 
+    # a closed terminal or a dropped ssh session stops the cluster like Ctrl-C
+    signal.signal(signal.SIGHUP, stop.set)
+    own_dir = None if args.log_dir else tempfile.mkdtemp(prefix="cluster-up-")
+    plant_dir = args.log_dir or own_dir
+    try:
+        code = _up(args, stop, plant_dir)
+    except BaseException:
+        if own_dir:
+            shutil.rmtree(own_dir, ignore_errors=True)
+        raise
+    if own_dir and code in (0, 130):  # ran as asked, or interrupted before it ran
+        shutil.rmtree(own_dir, ignore_errors=True)
+    elif own_dir:
+        print("cluster up: the logs of every process are in %s" % own_dir, file=sys.stderr)
+    return code
+
+
+def _up(args, stop, plant_dir):
+    """The body of :func:`_cmd_up`, with ``plant_dir`` the folder of the children's logs
+    and plant files; returns the exit code (:meth:`clusterspace.up.UpRun.exit_code`)."""
     from clusterspace.report import summarize, write_figures
-    from clusterspace.up import run_up
+    from clusterspace.up import log_tail, run_up
     from clusterspace.uplan import plan_from_robots, plan_from_scenario
 
-    plant_dir = args.log_dir or tempfile.mkdtemp(prefix="cluster-up-")
     if args.scenario:
         if args.robots is not None:
             raise ConfigError("--robots and --scenario: the scenario names its robots")
@@ -898,19 +950,30 @@ def _cmd_up(args, stop):
         certs_dir = prepare_up_certs(
             args.certs or "certs", ids, router, print_fn=print, faults=bool(plan.faults)
         )
-    history = run_up(
+    result = run_up(
         router,
         args.cluster,
         plan.robots,
         duration,
         stop,
-        log_dir=args.log_dir,
+        log_dir=plant_dir,
         coordinator_set=coordinator_set,
         agent_set=agent_set,
         robot_set=plan.robot_set,
         faults=plan.faults,
         certs=certs_dir,
     )
+    for name, _code, path, reason in result.failed:
+        print("cluster up: %s %s" % (name, reason), file=sys.stderr)
+        tail = log_tail(path) if path else []
+        if tail:
+            print("  last lines of %s:" % path, file=sys.stderr)
+            for line in tail:
+                print("  | " + line, file=sys.stderr)
+    if result.failed and not result.ran:
+        print("cluster up: the cluster never ran", file=sys.stderr)
+        return result.exit_code()
+    history = result.history
     summary = summarize(history)
     print()
     print(summary["text"])
@@ -920,7 +983,7 @@ def _cmd_up(args, stop):
     if args.plot:
         for path in write_figures(history, args.plot):
             print("figure: %s" % path)
-    return 0
+    return result.exit_code()
 
 
 def _cmd_bench(args, stop):
@@ -1044,6 +1107,7 @@ def main(argv=None):
     from agents.main import StopFlag
 
     stop = StopFlag().install()
+    lifeline.watch()  # started by `cluster up`: stop as on SIGTERM when it is gone
     try:
         if args.command in TOOL_MODULES:
             return importlib.import_module(TOOL_MODULES[args.command]).run(args, stop)

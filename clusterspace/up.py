@@ -4,13 +4,21 @@ Children are started with ``subprocess`` (fork+exec of a fresh interpreter, whic
 the ``spawn`` start method: no zenoh session is ever inherited) in their own
 session, so a terminal Ctrl-C reaches only this supervisor, which then stops them in
 order: coordinator (commands the robots to stop), agents (motors off), router.
-Anything still alive after a grace period is killed; nothing is left behind.
+Anything still alive after a grace period is killed; nothing is left behind.  If the
+supervisor itself dies (SIGKILL included), every child sees its lifeline
+(:mod:`clusterspace.lifeline`) reach end-of-file and stops as on SIGTERM.
+
+Before starting anything the router's port is checked (:func:`check_port_free`).
+Each child's output goes to ``LOG_DIR/NAME.log``; the result (:class:`UpRun`) says
+whether the cluster ran as asked, and :func:`log_tail` shows the end of a failed
+child's log.
 
 While running it subscribes to the cluster's ``status`` key, prints one line per
 second, keeps the status history, and at the end returns it for the summary and
 figures.
 """
 
+import errno
 import logging
 import math
 import os
@@ -21,6 +29,7 @@ import sys
 import threading
 import time
 
+from clusterspace import lifeline
 from clusterspace.certs import FAULT_TOOL, check_tls_endpoints, zenoh_security
 from protocol import codec, keys
 from protocol.errors import DecodeError, LinkError
@@ -40,10 +49,48 @@ def endpoint_host_port(endpoint):
     return host.strip("[]"), int(port)
 
 
-def wait_for_port(host, port, timeout_s):
-    """Return True once a TCP connection to host:port succeeds within timeout_s."""
+def check_port_free(host, port, kind="tcp", hint=None):
+    """Raise LinkError (one line) unless this host can listen on ``host``:``port``.
+
+    ``kind`` ``"tcp"`` (bound with SO_REUSEADDR, as zenoh's listener is: a port left in
+    TIME_WAIT counts as free, one another process listens on does not) or ``"udp"``;
+    ``hint`` what to do instead, e.g. ``"choose another port with --router
+    tcp/127.0.0.1:PORT"``.  Returns None when every address of ``host`` can be bound.
+    """
+    sock_type = socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM
+    where = "%s port %d on %s" % (kind, port, host)
+    try:
+        infos = socket.getaddrinfo(host, port, type=sock_type)
+    except OSError as exc:
+        raise LinkError("cannot listen on %s: %s" % (where, exc)) from exc
+    for family, stype, proto, _name, addr in infos:
+        sock = socket.socket(family, stype, proto)
+        try:
+            if kind == "tcp":
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(addr)
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                who = "a router or `cluster up`" if kind == "tcp" else "a gateway"
+                raise LinkError(
+                    "%s is already in use (%s still running, or another program): stop it%s"
+                    % (where, who, ", or " + hint if hint else "")
+                ) from exc
+            raise LinkError("cannot listen on %s: %s" % (where, exc)) from exc
+        finally:
+            sock.close()
+
+
+def wait_for_port(host, port, timeout_s, alive=None, stop=None):
+    """Return True once a TCP connection to host:port succeeds within timeout_s.
+
+    ``alive`` (optional, no arguments) False: give up at once (the process that should
+    listen has exited); ``stop`` (optional, no arguments) True: give up at once.
+    """
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        if (alive is not None and not alive()) or (stop is not None and stop()):
+            return False
         try:
             with socket.create_connection((host, port), timeout=0.2):
                 return True
@@ -52,16 +99,36 @@ def wait_for_port(host, port, timeout_s):
     return False
 
 
+def log_tail(path, lines=20):
+    """The last ``lines`` lines (a list of str) of the text file ``path`` ([] if none)."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            fh.seek(max(0, fh.tell() - 64 * 1024))
+            text = fh.read().decode(errors="replace")
+    except OSError:
+        return []
+    return text.splitlines()[-lines:]
+
+
 class Child:
     """One supervised process."""
 
-    def __init__(self, name, argv, log_path=None):
+    def __init__(self, name, argv, log_path=None, lifeline_fd=None):
+        """Start ``argv`` (a list of str) in its own session, stdout and stderr to
+        ``log_path`` (None: discarded); ``lifeline_fd`` the read end of the
+        supervisor's lifeline pipe (:mod:`clusterspace.lifeline`; None: no lifeline)."""
         self.name = name
         self.argv = argv
+        self.log_path = log_path
         out = open(log_path, "wb") if log_path else subprocess.DEVNULL
         self._out = out
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
+        fds = ()
+        if lifeline_fd is not None:
+            env = lifeline.child_env(env, lifeline_fd)
+            fds = (lifeline_fd,)
         self.proc = subprocess.Popen(
             argv,
             stdin=subprocess.DEVNULL,
@@ -69,6 +136,7 @@ class Child:
             stderr=subprocess.STDOUT,
             start_new_session=True,
             env=env,
+            pass_fds=fds,
         )
 
     def alive(self):
@@ -205,6 +273,29 @@ def default_poses(n):
     return poses
 
 
+class UpRun:
+    """What :func:`run_up` saw: ``history`` the status history (list of ``(receive
+    time s, Status)``), ``ran`` True once the coordinator reported ``running``,
+    ``stopped`` True when ``stop()`` ended the run (a signal) rather than the duration,
+    ``failed`` ``(name, exit code, log path or None, reason)`` of every child that
+    exited early or with a non-zero code."""
+
+    def __init__(self):
+        self.history = []
+        self.ran = False
+        self.stopped = False
+        self.failed = []
+
+    def exit_code(self):
+        """0 when the cluster ran as asked; 1 when a child failed or the coordinator
+        never ran; 130 when a signal stopped it before it ran."""
+        if self.failed:
+            return 1
+        if not self.ran:
+            return 130 if self.stopped else 1
+        return 0
+
+
 def run_up(
     router,
     cluster,
@@ -220,7 +311,7 @@ def run_up(
     faults=(),
     certs=None,
 ):
-    """Start router, coordinator and agents; supervise; return the status history.
+    """Start router, coordinator and agents; supervise; return an :class:`UpRun`.
 
     ``robots`` is a list of ``(robot_id, (x_m, y_m, theta_rad))``; ``duration_s`` None
     runs until ``stop()``; ``coordinator_set``/``agent_set`` are extra ``key=value``
@@ -230,47 +321,74 @@ def run_up(
     one themselves).  ``certs`` a folder of ``cluster certs init`` (None: plain tcp): then
     ``router`` is ``tls/...``, every child gets ``--certs``, the router enforces the ACL,
     the status monitor is the ``watch`` identity and faults are sent as ``fault``.
-    Raises LinkError if the router does not come up.
+    ``log_dir`` receives ``NAME.log`` of every child (None: discarded).  Raises
+    LinkError (nothing started) if the router's port is in use; a child that exits
+    early ends the run and is listed in :attr:`UpRun.failed`.
     """
     host, port = endpoint_host_port(router)
     secure = ["--certs", certs] if certs else []
     if certs:
         check_tls_endpoints([router])
+    check_port_free(
+        host, port, hint="choose a free port with --router %s/%s:PORT" % (router[:3], host)
+    )
     if log_dir:
         os.makedirs(log_dir, exist_ok=True)
 
     def log_path(name):
         return os.path.join(log_dir, name + ".log") if log_dir else None
 
+    result = UpRun()
     children = []
+    early = {}  # child name -> why it counts as failed
     monitor = fault_session = None
+    # the write end stays open as long as this process lives (module docstring)
+    line_r, line_w = lifeline.open_lifeline()
+
+    def start(name, args, log_name):
+        children.append(Child(name, cli_argv(*args), log_path(log_name), lifeline_fd=line_r))
+
     try:
         router_args = ["router", "--listen", router]
         if certs:
             router_args += ["--cluster", cluster] + secure
-        children.append(Child("router", cli_argv(*router_args), log_path("router")))
-        if not wait_for_port(host, port, wait_s):
-            raise LinkError("the zenoh router did not start listening on %s" % router)
+        start("router", router_args, "router")
+        if not wait_for_port(host, port, wait_s, alive=children[0].alive, stop=stop):
+            if stop():
+                result.stopped = True
+                return result
+            if children[0].alive():
+                early["router"] = "did not listen on %s within %.0f s" % (router, wait_s)
+            else:
+                early["router"] = "exited before listening on %s" % router
+            return result
         coord_args = coordinator_args(
             router, cluster, [rid for rid, _ in robots], coordinator_set, secure
         )
-        children.append(Child("coordinator", cli_argv(*coord_args), log_path("coordinator")))
+        start("coordinator", coord_args, "coordinator")
         for rid, pose in robots:
             sets = list(agent_set) + list((robot_set or {}).get(rid, ()))
-            args = sim_agent_args(rid, router, cluster, pose, sets, secure)
-            children.append(Child("agent " + rid, cli_argv(*args), log_path("agent-" + rid)))
+            start(
+                "agent " + rid,
+                sim_agent_args(rid, router, cluster, pose, sets, secure),
+                "agent-" + rid,
+            )
         monitor = StatusMonitor(router, cluster, zenoh_extra=zenoh_security(certs, "watch", router))
-        start = time.monotonic()
-        next_print = start
+        begin = time.monotonic()
+        next_print = begin
         pending = sorted(faults, key=lambda f: f.at_s)
         running_since = None
-        while not stop():
+        while True:
+            if stop():
+                result.stopped = True
+                break
             now = time.monotonic()
-            if duration_s is not None and now - start >= duration_s:
+            if duration_s is not None and now - begin >= duration_s:
                 break
             latest = monitor.latest()
             if running_since is None and latest is not None and latest.mode == "running":
                 running_since = now
+                result.ran = True
             while pending and running_since is not None and now - running_since >= pending[0].at_s:
                 fault = pending.pop(0)
                 if fault_session is None:  # only the fault identity may publish faults
@@ -286,15 +404,18 @@ def run_up(
                         )
                     )
                 _send_fault(fault_session, cluster, fault.robot, fault.spec)
-                print_fn("%6.1f s  fault on %s: %s" % (now - start, fault.robot, fault.spec))
-            dead = [c.name for c in children if not c.alive()]
+                print_fn("%6.1f s  fault on %s: %s" % (now - begin, fault.robot, fault.spec))
+            dead = [c for c in children if not c.alive()]
             if dead:
-                raise LinkError("process(es) exited unexpectedly: %s" % ", ".join(dead))
+                for child in dead:
+                    early[child.name] = "exited early (code %s)" % child.proc.returncode
+                break
             if now >= next_print:
-                print_fn(status_line(monitor.latest(), now - start))
+                print_fn(status_line(monitor.latest(), now - begin))
                 next_print += 1.0
             stop.wait(0.05)
-        return monitor.snapshot()
+        result.history = monitor.snapshot()
+        return result
     finally:
         if (
             fault_session is not None
@@ -311,5 +432,8 @@ def run_up(
         order = children[1:2] + children[2:] + children[:1]
         for child in order:
             code = child.stop()
-            if code not in (0, None):
-                log.warning("%s exited with code %s", child.name, code)
+            if child.name in early or code not in (0, None):
+                reason = early.get(child.name, "exited with code %s" % code)
+                result.failed.append((child.name, code, child.log_path, reason))
+        os.close(line_r)
+        os.close(line_w)
