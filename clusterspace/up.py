@@ -3,7 +3,8 @@
 Children are started with ``subprocess`` (fork+exec of a fresh interpreter, which is
 the ``spawn`` start method: no zenoh session is ever inherited) in their own
 session, so a terminal Ctrl-C reaches only this supervisor, which then stops them in
-order: coordinator (commands the robots to stop), agents (motors off), router.
+order with SIGTERM: coordinator (commands the robots to stop), agents (motors off),
+router.
 Anything still alive after a grace period is killed; nothing is left behind.  If the
 supervisor itself dies (SIGKILL included), every child sees its lifeline
 (:mod:`clusterspace.lifeline`) reach end-of-file and stops as on SIGTERM.
@@ -38,6 +39,10 @@ from protocol.zenoh_link import make_config, open_session
 log = logging.getLogger(__name__)
 
 GRACE_S = 5.0
+
+#: exit codes of a child that obeyed :meth:`Child.stop`: a clean exit, or the SIGTERM
+#: itself when it came before the child had installed its handlers (still importing)
+STOPPED_CODES = (0, -signal.SIGTERM, 128 + signal.SIGTERM)
 
 
 def endpoint_host_port(endpoint):
@@ -121,6 +126,7 @@ class Child:
         self.name = name
         self.argv = argv
         self.log_path = log_path
+        self.killed = False
         out = open(log_path, "wb") if log_path else subprocess.DEVNULL
         self._out = out
         env = dict(os.environ)
@@ -143,13 +149,17 @@ class Child:
         return self.proc.poll() is None
 
     def stop(self, grace_s=GRACE_S):
-        """SIGINT, wait, then SIGKILL.  Returns the exit code."""
+        """SIGTERM, wait up to ``grace_s`` seconds, then SIGKILL (and :attr:`killed`
+        True).  Returns the exit code (negative: the signal that ended it)."""
         if self.alive():
-            self.proc.send_signal(signal.SIGINT)
+            # SIGTERM, not SIGINT: a child still importing dies of it quietly, where
+            # SIGINT would print a KeyboardInterrupt traceback into its log
+            self.proc.send_signal(signal.SIGTERM)
             try:
                 self.proc.wait(grace_s)
             except subprocess.TimeoutExpired:
                 log.warning("%s did not stop within %.1f s: killing it", self.name, grace_s)
+                self.killed = True
                 self.proc.kill()
                 self.proc.wait()
         if self._out is not subprocess.DEVNULL:
@@ -432,7 +442,9 @@ def run_up(
         order = children[1:2] + children[2:] + children[:1]
         for child in order:
             code = child.stop()
-            if child.name in early or code not in (0, None):
+            if child.killed:
+                early.setdefault(child.name, "did not stop within %.0f s: killed" % GRACE_S)
+            if child.name in early or code not in STOPPED_CODES:
                 reason = early.get(child.name, "exited with code %s" % code)
                 result.failed.append((child.name, code, child.log_path, reason))
         os.close(line_r)
