@@ -305,3 +305,93 @@ def test_a_signal_before_the_cluster_runs_exits_130(start_up):
     assert up.proc.wait(EXIT_TIMEOUT_S) == 130, up.output()
     assert "the cluster never ran" in up.output()
     assert leftovers_after(up.endpoint, 1.0) == []
+
+
+_LIFELINE_CHILD = """
+import os, signal, sys, time
+from clusterspace import lifeline
+signal.signal(signal.SIGTERM, lambda *a: (print("SIGTERM", flush=True), sys.exit(7)))
+thread = lifeline.watch(hard_exit_s=float(sys.argv[1]))
+print("watching" if thread else "not watching", lifeline.ENV in os.environ, flush=True)
+if sys.argv[2] == "deaf":
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+time.sleep(30)
+"""
+
+
+def _lifeline_child(env, fds, *args):
+    return subprocess.Popen(
+        [sys.executable, "-c", _LIFELINE_CHILD, *args],
+        env=env,
+        pass_fds=fds,
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+
+
+@pytest.mark.parametrize("how", ["close", "kill"])
+def test_a_lifeline_child_gets_sigterm_when_the_write_end_goes(how):
+    from clusterspace import lifeline
+
+    read_fd, write_fd = lifeline.open_lifeline()
+    holder = None
+    try:
+        env = lifeline.child_env(os.environ, read_fd)
+        child = _lifeline_child(env, (read_fd,), "10", "obeys")
+        try:
+            # the variable is consumed: the child's own children do not inherit it
+            assert child.stdout.readline().split() == ["watching", "False"]
+            if how == "kill":  # the write end held by a process that is SIGKILLed
+                holder = subprocess.Popen(
+                    [sys.executable, "-c", "import time; time.sleep(30)"], pass_fds=(write_fd,)
+                )
+            os.close(write_fd)
+            write_fd = None
+            t0 = time.monotonic()
+            if holder is not None:
+                time.sleep(0.3)
+                assert child.poll() is None  # a live holder keeps the lifeline up
+                t0 = time.monotonic()
+                holder.kill()
+            assert child.wait(5.0) == 7
+            assert time.monotonic() - t0 < 1.0
+            assert child.stdout.read().split() == ["SIGTERM"]
+        finally:
+            child.kill()
+            child.wait()
+            child.stdout.close()
+    finally:
+        os.close(read_fd)
+        if write_fd is not None:
+            os.close(write_fd)
+        if holder is not None:
+            holder.kill()
+            holder.wait()
+
+
+def test_a_lifeline_child_that_ignores_sigterm_is_killed_after_the_hard_exit_delay():
+    from clusterspace import lifeline
+
+    read_fd, write_fd = lifeline.open_lifeline()
+    child = _lifeline_child(lifeline.child_env(os.environ, read_fd), (read_fd,), "0.5", "deaf")
+    try:
+        assert child.stdout.readline().split() == ["watching", "False"]
+        os.close(read_fd)
+        os.close(write_fd)
+        assert child.wait(5.0) == -signal.SIGKILL
+    finally:
+        child.kill()
+        child.wait()
+        child.stdout.close()
+
+
+def test_a_stale_lifeline_variable_is_ignored():
+    from clusterspace import lifeline
+
+    with open(os.devnull) as not_a_pipe:  # an open descriptor, but not a pipe
+        for value in (str(not_a_pipe.fileno()), "999", "x"):
+            environ = {lifeline.ENV: value}
+            assert lifeline.watch(environ) is None
+            assert environ == {}
+    assert lifeline.watch({}) is None
