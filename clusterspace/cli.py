@@ -9,7 +9,6 @@ import os
 import sys
 
 from agents.config import AGENT_SCHEMA
-from clusterspace import lifeline
 from coordinator.config import COORDINATOR_SCHEMA, load_coordinator_config
 from protocol.config import load
 from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
@@ -279,7 +278,8 @@ def build_parser():
         "--log-dir",
         metavar="DIR",
         default=None,
-        help="write each child process's log to DIR/NAME.log (default: discard)",
+        help="write each child process's log to DIR/NAME.log (default: a temporary "
+        "folder, removed after a run that went as asked, named at the end of one that did not)",
     )
     p.add_argument(
         "--summary-json",
@@ -917,9 +917,12 @@ def _cmd_up(args, stop):
 def _up(args, stop, plant_dir):
     """The body of :func:`_cmd_up`, with ``plant_dir`` the folder of the children's logs
     and plant files; returns the exit code (:meth:`clusterspace.up.UpRun.exit_code`)."""
+    from agents.config import AGENT_SCHEMA
     from clusterspace.report import summarize, write_figures
     from clusterspace.up import log_tail, run_up
     from clusterspace.uplan import plan_from_robots, plan_from_scenario
+    from coordinator.config import load_coordinator_config
+    from protocol.config import load
 
     if args.scenario:
         if args.robots is not None:
@@ -1105,9 +1108,10 @@ def main(argv=None):
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     from agents.main import StopFlag
+    from clusterspace.lifeline import watch as watch_lifeline
 
     stop = StopFlag().install()
-    lifeline.watch()  # started by `cluster up`: stop as on SIGTERM when it is gone
+    watch_lifeline()  # started by `cluster up`: stop as on SIGTERM once it is gone
     try:
         if args.command in TOOL_MODULES:
             return importlib.import_module(TOOL_MODULES[args.command]).run(args, stop)
