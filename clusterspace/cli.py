@@ -834,7 +834,7 @@ def _cmd_router(args, stop):
         except ValueError:
             continue  # another kind of endpoint: zenoh reports its own errors
         check_port_free(
-            host, port, hint="choose a free one with --listen %s/%s:PORT" % (endpoint[:3], host)
+            host, port, hint="choose a free one with --listen %s:PORT" % endpoint.rsplit(":", 1)[0]
         )
     run_router(listen, stop, certs=args.certs, cluster=args.cluster)
     return 0

@@ -340,7 +340,7 @@ def run_up(
     if certs:
         check_tls_endpoints([router])
     check_port_free(
-        host, port, hint="choose a free port with --router %s/%s:PORT" % (router[:3], host)
+        host, port, hint="choose a free port with --router %s:PORT" % router.rsplit(":", 1)[0]
     )
     if log_dir:
         os.makedirs(log_dir, exist_ok=True)
