@@ -395,3 +395,15 @@ def test_a_stale_lifeline_variable_is_ignored():
             assert lifeline.watch(environ) is None
             assert environ == {}
     assert lifeline.watch({}) is None
+
+
+@pytest.mark.slow
+def test_a_run_whose_coordinator_never_runs_exits_1(start_up):
+    # the coordinator waits for a robot no agent is: it never reaches `running`
+    up = start_up("--duration", "3", "--coordinator-set", "robots=r1,r9")
+    code = up.proc.wait(EXIT_TIMEOUT_S)
+    out = up.output()
+    assert code == 1, out
+    assert "the cluster never ran" in out
+    assert "the logs of every process are in" in out
+    assert leftovers_after(up.endpoint, 1.0) == []
