@@ -100,6 +100,15 @@ def start_up(tmp_path):
         up.close()
 
 
+@pytest.fixture
+def spare_port():
+    """A free loopback TCP port; whatever process mentions it is killed at the end (a
+    `cluster up` that should have refused to start but did leaves nothing)."""
+    port = free_port()
+    yield port
+    _kill_all("127.0.0.1:%d" % port)
+
+
 def leftovers_after(text, window_s):
     """Poll for ``window_s`` seconds until no process mentions ``text``; return the
     ones still alive at the end (a list of ``(pid, cmdline)``)."""
@@ -137,7 +146,7 @@ def _time_up_against_busy_port(tmp_path, port):
     base = [sys.executable, "-m", "clusterspace", "up", "--router", "tcp/127.0.0.1:%d" % port]
     # the command's own start-up (imports, argument parsing): a refused duration
     t0 = time.monotonic()
-    subprocess.run(base + ["--duration", "0"], capture_output=True, timeout=30, cwd=str(tmp_path))
+    subprocess.run(base + ["--duration=-1"], capture_output=True, timeout=30, cwd=str(tmp_path))
     startup_s = time.monotonic() - t0
     t0 = time.monotonic()
     proc = subprocess.run(
@@ -163,11 +172,11 @@ def _assert_refused_for_busy_port(tmp_path, port):
     return out
 
 
-def test_cluster_up_refuses_a_port_a_plain_tcp_server_listens_on(tmp_path):
+def test_cluster_up_refuses_a_port_a_plain_tcp_server_listens_on(tmp_path, spare_port):
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as server:
-        server.bind(("127.0.0.1", 0))
+        server.bind(("127.0.0.1", spare_port))
         server.listen(1)
-        port = server.getsockname()[1]
+        port = spare_port
         _assert_refused_for_busy_port(tmp_path, port)
         assert processes_mentioning("127.0.0.1:%d" % port) == []
 
@@ -218,8 +227,10 @@ def test_cluster_gateway_refuses_a_busy_udp_port(tmp_path):
 
 
 @pytest.mark.parametrize("duration", ["-5", "0", "nan", "inf", "-inf", "soon"])
-def test_cluster_up_refuses_a_duration_that_is_not_finite_and_positive(tmp_path, duration):
-    port = free_port()
+def test_cluster_up_refuses_a_duration_that_is_not_finite_and_positive(
+    tmp_path, duration, spare_port
+):
+    port = spare_port
     proc = subprocess.run(
         [
             sys.executable,
@@ -242,8 +253,8 @@ def test_cluster_up_refuses_a_duration_that_is_not_finite_and_positive(tmp_path,
     assert processes_mentioning("127.0.0.1:%d" % port) == []
 
 
-def test_cluster_up_with_a_bad_gain_exits_non_zero_at_once_naming_it(tmp_path):
-    port = free_port()
+def test_cluster_up_with_a_bad_gain_exits_non_zero_at_once_naming_it(tmp_path, spare_port):
+    port = spare_port
     t0 = time.monotonic()
     proc = subprocess.run(
         [
