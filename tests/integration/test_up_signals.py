@@ -322,10 +322,10 @@ _LIFELINE_CHILD = """
 import os, signal, sys, time
 from clusterspace import lifeline
 signal.signal(signal.SIGTERM, lambda *a: (print("SIGTERM", flush=True), sys.exit(7)))
+if sys.argv[2] == "deaf":  # deaf before it says it watches: the test closes the pipe then
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 thread = lifeline.watch(hard_exit_s=float(sys.argv[1]))
 print("watching" if thread else "not watching", lifeline.ENV in os.environ, flush=True)
-if sys.argv[2] == "deaf":
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 time.sleep(30)
 """
 
