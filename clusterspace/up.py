@@ -441,7 +441,10 @@ def run_up(
         # coordinator first (it commands a stop), then agents, then the router
         order = children[1:2] + children[2:] + children[:1]
         for child in order:
+            exited_on_its_own = not child.alive()  # before we asked it to stop, at any phase
             code = child.stop()
+            if exited_on_its_own:
+                early.setdefault(child.name, "exited early (code %s)" % code)
             if child.killed:
                 early.setdefault(child.name, "did not stop within %.0f s: killed" % GRACE_S)
             if child.name in early or code not in STOPPED_CODES:
