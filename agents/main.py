@@ -29,7 +29,10 @@ BRICK_DEFAULTS = {"control_period_s": 0.02, "backend": "ev3dev"}
 
 
 class StopFlag(object):
-    """Set by SIGINT/SIGTERM (after :meth:`install`); polled by the loop."""
+    """Set by SIGINT, SIGTERM or SIGHUP (after :meth:`install`); polled by the loop.
+
+    SIGHUP (a closed terminal, a dropped SSH session) stops the process like SIGTERM
+    instead of killing it with its motors running."""
 
     def __init__(self):
         self._event = threading.Event()
@@ -46,6 +49,8 @@ class StopFlag(object):
     def install(self):
         signal.signal(signal.SIGINT, self.set)
         signal.signal(signal.SIGTERM, self.set)
+        if hasattr(signal, "SIGHUP"):  # POSIX only
+            signal.signal(signal.SIGHUP, self.set)
         return self
 
 

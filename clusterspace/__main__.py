@@ -1,7 +1,10 @@
-"""``python -m clusterspace`` = ``cluster``."""
+"""``python -m clusterspace`` = ``cluster``; a Ctrl-C while importing exits 130 quietly."""
 
 import sys
 
-from clusterspace.cli import main
+try:
+    from clusterspace.cli import main
+except KeyboardInterrupt:
+    sys.exit(130)
 
 sys.exit(main())

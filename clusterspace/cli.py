@@ -7,9 +7,6 @@ import logging
 import os
 import sys
 
-from agents.config import AGENT_SCHEMA
-from coordinator.config import COORDINATOR_SCHEMA, load_coordinator_config
-from protocol.config import load
 from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
 from protocol.defaults import ROUTER as DEFAULT_ROUTER
 from protocol.defaults import SECURE_ROUTER as DEFAULT_SECURE_ROUTER
@@ -85,6 +82,9 @@ TOOL_MODULES = {
 
 
 def build_parser():
+    from agents.config import AGENT_SCHEMA
+    from coordinator.config import COORDINATOR_SCHEMA
+
     parser = argparse.ArgumentParser(
         prog="cluster",
         formatter_class=_formatter,
@@ -816,6 +816,7 @@ def _secure_defaults(args):
 
 def _cmd_coordinator(args, stop):
     from clusterspace.services import check_coordinator_config, run_coordinator
+    from coordinator.config import load_coordinator_config
 
     flags = {
         "router": args.router,
@@ -839,7 +840,9 @@ def _cmd_coordinator(args, stop):
 
 
 def _cmd_agent(args, stop):
+    from agents.config import AGENT_SCHEMA
     from clusterspace.services import run_agent
+    from protocol.config import load
 
     flags = {
         "robot_id": args.robot_id,
@@ -864,9 +867,12 @@ def _cmd_agent(args, stop):
 def _cmd_up(args, stop):
     import tempfile
 
+    from agents.config import AGENT_SCHEMA
     from clusterspace.report import summarize, write_figures
     from clusterspace.up import run_up
     from clusterspace.uplan import plan_from_robots, plan_from_scenario
+    from coordinator.config import load_coordinator_config
+    from protocol.config import load
 
     plant_dir = args.log_dir or tempfile.mkdtemp(prefix="cluster-up-")
     if args.scenario:
@@ -1036,6 +1042,21 @@ COMMANDS = {
 
 
 def main(argv=None):
+    """Run the ``cluster`` command of ``argv`` (default ``sys.argv[1:]``); return its exit code.
+
+    0 on success, also when a service is stopped by SIGINT, SIGTERM or SIGHUP (its stop
+    flag); 2 with a one-line error for a bad configuration or link; 130, quietly, for a
+    Ctrl-C that arrives before the stop flag is installed (during the imports) or that a
+    command turns into KeyboardInterrupt.  The heavy imports (numpy, zenoh, the configs)
+    happen in here, never at module import, so that an early Ctrl-C is caught too.
+    """
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return 130
+
+
+def _main(argv):
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=getattr(logging, args.log_level),
@@ -1051,8 +1072,6 @@ def main(argv=None):
     except ClusterspaceError as exc:
         print("cluster %s: error: %s" % (args.command, exc), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
 
 
 if __name__ == "__main__":

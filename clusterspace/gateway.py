@@ -40,7 +40,7 @@ from protocol.faulty_link import FaultyAgentLink
 from protocol.link import CMD, FAULT, INFO, STATE, TRUTH
 from protocol.rejects import RejectCounter
 from protocol.udp_frames import GATEWAY, FrameAuth, FrameError, load_key, peek_robot_id
-from protocol.zenoh_link import ZenohAgentLink, make_config, open_session
+from protocol.zenoh_link import ConnectCancelled, ZenohAgentLink, make_config, open_session
 
 log = logging.getLogger(__name__)
 
@@ -264,12 +264,23 @@ def run_gateway(keys_dir, listen, cluster, router, stop, period_s=0.002, certs=N
     ``certs`` a folder of ``cluster certs init`` (None: plain zenoh): then the gateway
     connects to a ``tls/`` router with mutual TLS as the ``gateway`` identity, which the
     router's ACL lets act for every robot of the cluster.
+
+    While the router is not reachable it logs "waiting for the router at ..." and keeps
+    trying; a stop meanwhile returns None at once.  Returns the :class:`Gateway`.
     """
     from clusterspace import certs as zcerts
 
     keys = load_keys(keys_dir)
     extra = zcerts.zenoh_security(certs, zcerts.GATEWAY, router)
-    session = open_session(make_config("client", connect=[router], lease_ms=1000, extra=extra))
+    try:
+        session = open_session(
+            make_config("client", connect=[router], lease_ms=1000, extra=extra),
+            stop=stop,
+            endpoint=router,
+        )
+    except ConnectCancelled:
+        log.info("gateway stopped before the router was reached")
+        return None
     gateway = Gateway(keys, listen, cluster, session)
     log.info(
         "gateway up: udp %s:%d, robots %s, router %s",

@@ -21,7 +21,13 @@ from coordinator.reference import ConstantReference, LineReference
 from coordinator.runtime import CoordinatorRuntime
 from protocol import defaults
 from protocol.errors import ConfigError
-from protocol.zenoh_link import ZenohAgentLink, ZenohCoordinatorLink, make_config, open_session
+from protocol.zenoh_link import (
+    ConnectCancelled,
+    ZenohAgentLink,
+    ZenohCoordinatorLink,
+    make_config,
+    open_session,
+)
 from sim.backend import SimBackend
 from sim.plant import PlantParams, RobotPlant
 from sim.scenario import load_plant_file
@@ -85,9 +91,12 @@ def build_hardware(config):
     return build_brick_hardware(config)
 
 
-def build_agent_link(config):
+def build_agent_link(config, stop=None):
     """The agent's link named by ``config.link``: zenoh (mutual TLS as the robot's own
-    identity when ``config.certs`` is set), or UDP to a gateway."""
+    identity when ``config.certs`` is set), or UDP to a gateway.
+
+    ``stop`` the process's stop flag, watched while the zenoh session connects
+    (ConnectCancelled once it is set)."""
     if config.link == "zenoh":
         return ZenohAgentLink(
             config.robot_id,
@@ -96,17 +105,27 @@ def build_agent_link(config):
             lease_ms=config.lease_ms,
             wake=wake_enabled(),
             zenoh_extra=zenoh_security(config.certs, config.robot_id, config.router),
+            stop=stop,
         )
     return build_udp_link(config)
 
 
 def run_agent(config, stop, link=None):
-    """Run one agent until ``stop()``; motors are stopped on every exit path."""
+    """Run one agent until ``stop()``; motors are stopped on every exit path.
+
+    The motors are stopped before the link connects, and stay stopped while the agent
+    waits for its router ("waiting for the router at ..."); a stop meanwhile closes the
+    hardware and returns None.  Otherwise returns the agent's runtime."""
     hardware = build_hardware(config)
+    hardware.stop()
     try:
         if link is None:
-            link = build_agent_link(config)
-    except Exception:
+            link = build_agent_link(config, stop)
+    except ConnectCancelled:
+        hardware.close()
+        log.info("[%s] agent stopped before the router was reached (motors off)", config.robot_id)
+        return None
+    except BaseException:
         hardware.close()
         raise
     settle_heap()
@@ -186,15 +205,24 @@ def check_coordinator_config(config):
 
 
 def run_coordinator(config, stop, link=None):
-    """Run the coordinator until ``stop()``; robots are commanded to stop at the end."""
+    """Run the coordinator until ``stop()``; robots are commanded to stop at the end.
+
+    The configuration is checked first (ConfigError before any connection); while the
+    router is not reachable it logs "waiting for the router at ..." and a stop meanwhile
+    returns None.  Otherwise returns the coordinator's runtime."""
     cluster, reference, controller = check_coordinator_config(config)
     if link is None:
-        link = ZenohCoordinatorLink(
-            cluster=config.cluster,
-            router=config.router,
-            wake=wake_enabled(),
-            zenoh_extra=zenoh_security(config.certs, COORDINATOR, config.router),
-        )
+        try:
+            link = ZenohCoordinatorLink(
+                cluster=config.cluster,
+                router=config.router,
+                wake=wake_enabled(),
+                zenoh_extra=zenoh_security(config.certs, COORDINATOR, config.router),
+                stop=stop,
+            )
+        except ConnectCancelled:
+            log.info("coordinator stopped before the router was reached")
+            return None
     # wall-clock microseconds: a restarted coordinator's commands outrank the old ones
     runtime = CoordinatorRuntime(
         config,

@@ -29,6 +29,7 @@ import collections
 import json
 import logging
 import threading
+import time
 from dataclasses import dataclass
 
 import zenoh
@@ -144,13 +145,76 @@ def make_config(mode="client", connect=(), listen=(), lease_ms=None, extra=None)
     return cfg
 
 
-def open_session(config):
-    """Open a zenoh session, mapping zenoh errors to LinkError."""
+#: seconds without a session before :func:`open_session` says it is waiting for the router
+WAITING_NOTICE_S = 0.5
+
+#: seconds between two checks of the stop flag while a session is being opened
+STOP_POLL_S = 0.05
+
+
+class ConnectCancelled(LinkError):
+    """The process was asked to stop (its stop flag) while its zenoh session was still
+    connecting; a service treats it as a clean stop, not as an error."""
+
+
+def open_session(config, stop=None, endpoint=None):
+    """Open a zenoh session, mapping zenoh errors to LinkError.
+
+    ``config`` a ``zenoh.Config`` (:func:`make_config`).  Without ``stop`` the call blocks
+    until zenoh returns (a client with ``connect/timeout_ms`` -1 retries forever).  With
+    ``stop`` (a callable, True once the process must stop, e.g.
+    :class:`agents.main.StopFlag`) zenoh's open runs in a worker thread and the calling
+    (main) thread only waits on it in :data:`STOP_POLL_S` steps, so the process's signal
+    handlers run and a stop is noticed at once: then ConnectCancelled is raised (a session
+    that opens later is closed by the worker).  After :data:`WAITING_NOTICE_S` without a
+    session a warning "waiting for the router at ``endpoint`` ..." is logged, once.
+    Returns the ``zenoh.Session``.
+    """
     init_logging()
-    try:
-        return zenoh.open(config)
-    except zenoh.ZError as exc:
+    if stop is None:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise LinkError("cannot open zenoh session: %s" % exc) from exc
+    done = threading.Event()
+    lock = threading.Lock()
+    result = {}
+
+    def opener():
+        try:
+            session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            result["error"] = exc
+        else:
+            with lock:
+                abandoned = result.get("abandoned", False)
+                result["session"] = session
+            if abandoned:  # the caller gave up meanwhile: nobody else will close it
+                try:
+                    session.close()
+                except zenoh.ZError:
+                    pass
+        finally:
+            done.set()
+
+    threading.Thread(target=opener, name="zenoh-open", daemon=True).start()
+    started_s = time.monotonic()
+    noticed = False
+    while not done.wait(STOP_POLL_S):
+        if stop():
+            with lock:
+                result["abandoned"] = True
+                session = result.get("session")
+            if session is not None:  # opened just now: ours to close
+                session.close()
+            raise ConnectCancelled("stopped while connecting to the router at %s" % endpoint)
+        if not noticed and time.monotonic() - started_s >= WAITING_NOTICE_S:
+            noticed = True
+            log.warning("waiting for the router at %s ...", endpoint or "the configured endpoint")
+    if "error" in result:
+        exc = result["error"]
         raise LinkError("cannot open zenoh session: %s" % exc) from exc
+    return result["session"]
 
 
 #: one received frame: ``(channel, payload)`` on an agent's link, ``(robot_id, channel,
@@ -215,7 +279,10 @@ class _Presence:
 
 
 class ZenohAgentLink(AgentLink):
-    """Agent side over zenoh; ``router`` is the endpoint (:data:`protocol.defaults.ROUTER`)."""
+    """Agent side over zenoh; ``router`` is the endpoint (:data:`protocol.defaults.ROUTER`).
+
+    ``stop`` (a callable, optional): the stop flag :func:`open_session` watches while the
+    session connects (ConnectCancelled once it is set)."""
 
     def __init__(
         self,
@@ -226,13 +293,16 @@ class ZenohAgentLink(AgentLink):
         session=None,
         zenoh_extra=None,
         wake=False,
+        stop=None,
     ):
         self.robot_id = keys.validate_id(robot_id)
         self.cluster = keys.validate_id(cluster, "cluster name")
         self._own_session = session is None
         if session is None:
             session = open_session(
-                make_config("client", connect=[router], lease_ms=lease_ms, extra=zenoh_extra)
+                make_config("client", connect=[router], lease_ms=lease_ms, extra=zenoh_extra),
+                stop=stop,
+                endpoint=router,
             )
         self.session = session
         self._inbox = _Inbox()
@@ -320,7 +390,10 @@ class ZenohAgentLink(AgentLink):
 
 
 class ZenohCoordinatorLink(CoordinatorLink):
-    """Coordinator side over zenoh for the cluster named ``cluster``."""
+    """Coordinator side over zenoh for the cluster named ``cluster``.
+
+    ``stop`` (a callable, optional): the stop flag :func:`open_session` watches while the
+    session connects (ConnectCancelled once it is set)."""
 
     def __init__(
         self,
@@ -330,11 +403,16 @@ class ZenohCoordinatorLink(CoordinatorLink):
         announce=True,
         zenoh_extra=None,
         wake=False,
+        stop=None,
     ):
         self.cluster = keys.validate_id(cluster, "cluster name")
         self._own_session = session is None
         if session is None:
-            session = open_session(make_config("client", connect=[router], extra=zenoh_extra))
+            session = open_session(
+                make_config("client", connect=[router], extra=zenoh_extra),
+                stop=stop,
+                endpoint=router,
+            )
         self.session = session
         self._inbox = _Inbox(maxlen=INBOX_FRAMES * 4)
         if wake:  # the real-time loop ticks when the states arrive (coordinator.runtime)
