@@ -1,12 +1,12 @@
 """The ``cluster`` command line.  Argument parsing lives here and only here."""
 
-import argparse
 import importlib
 import json
-import logging
 import os
 import sys
 
+# argparse, logging and every project module but the two below are imported inside the
+# functions: an early Ctrl-C must land inside main()'s try (module import stays ~10 ms)
 from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
 from protocol.defaults import ROUTER as DEFAULT_ROUTER
 from protocol.defaults import SECURE_ROUTER as DEFAULT_SECURE_ROUTER
@@ -14,6 +14,8 @@ from protocol.errors import ClusterspaceError, ConfigError
 
 
 def _formatter(prog):
+    import argparse
+
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=34, width=100)
 
 
@@ -82,6 +84,8 @@ TOOL_MODULES = {
 
 
 def build_parser():
+    import argparse
+
     from agents.config import AGENT_SCHEMA
     from coordinator.config import COORDINATOR_SCHEMA
 
@@ -930,6 +934,8 @@ def _cmd_up(args, stop):
 
 
 def _cmd_bench(args, stop):
+    import logging
+
     from clusterspace.bench.suite import format_table, run_suite
 
     # the coordinator logs every robot it discovers: keep the timed loops quiet
@@ -1057,6 +1063,8 @@ def main(argv=None):
 
 
 def _main(argv):
+    import logging
+
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=getattr(logging, args.log_level),

@@ -21,8 +21,10 @@ Time base: Unix time of this host when a sample arrived (metadata ``clock = "uni
 
 Threads: zenoh callbacks only stamp the arrival time and put a plain tuple on a bounded
 queue (no zenoh call, no file I/O there); the thread that called :func:`run` drains it,
-writes the file and issues the info queries.  The recording stops on SIGINT/SIGTERM
-(``stop``) or after ``--duration``; the session and the file are always closed.
+writes the file and issues the info queries.  The recording stops on SIGINT, SIGTERM or
+SIGHUP (``stop``) or after ``--duration``; the session and the file are always closed, so
+the file is a valid, finished MCAP file whichever signal ended it (a stop before the router
+was reached writes no file and exits 0).
 """
 
 import logging
@@ -290,11 +292,14 @@ def _open_session(router, deadline_s, stop, zenoh_extra=None):
     ``zenoh_extra`` further settings (a TLS identity)."""
     from clusterspace.toolsession import open_tool_session
     from protocol.errors import LinkError
+    from protocol.zenoh_link import ConnectCancelled
 
     warned = False
     while True:
         try:
-            return open_tool_session(router, zenoh_extra, int(CONNECT_TIMEOUT_S * 1000))
+            return open_tool_session(router, zenoh_extra, int(CONNECT_TIMEOUT_S * 1000), stop=stop)
+        except ConnectCancelled:
+            return None
         except LinkError as exc:
             if stop() or (deadline_s is not None and time.monotonic() >= deadline_s):
                 raise LinkError("cannot reach the zenoh router %s: %s" % (router, exc)) from exc

@@ -78,16 +78,25 @@ def tool_config(router, zenoh_extra=None, connect_timeout_ms=CONNECT_TIMEOUT_MS)
     return make_config("client", connect=[router], extra=extra)
 
 
-def open_tool_session(router, zenoh_extra=None, connect_timeout_ms=CONNECT_TIMEOUT_MS):
+def open_tool_session(router, zenoh_extra=None, connect_timeout_ms=CONNECT_TIMEOUT_MS, stop=None):
     """A zenoh client session on ``router`` (:func:`tool_config`).
 
     Raises LinkError naming the router when it cannot be reached within
-    ``connect_timeout_ms`` (ms; None: waits for ever).
+    ``connect_timeout_ms`` (ms; None: waits for ever).  ``stop`` the process's stop flag
+    (optional): opening then never blocks the main thread, and a stop meanwhile raises
+    :class:`protocol.zenoh_link.ConnectCancelled` at once.
     """
-    from protocol.zenoh_link import open_session
+    from protocol.zenoh_link import ConnectCancelled, open_session
 
     try:
-        return open_session(tool_config(router, zenoh_extra, connect_timeout_ms))
+        return open_session(
+            tool_config(router, zenoh_extra, connect_timeout_ms),
+            stop=stop,
+            endpoint=router,
+            notice_s=None,
+        )
+    except ConnectCancelled:
+        raise
     except LinkError as exc:
         within = (
             "" if connect_timeout_ms is None else " within %g s" % (connect_timeout_ms / 1000.0)

@@ -352,7 +352,9 @@ class LiveWatch:
     returns the model's snapshot at the current time.
     """
 
-    def __init__(self, router, cluster, clock=time.monotonic, session=None, zenoh_extra=None):
+    def __init__(
+        self, router, cluster, clock=time.monotonic, session=None, zenoh_extra=None, stop=None
+    ):
         import zenoh
 
         from clusterspace.toolsession import open_tool_session
@@ -364,7 +366,7 @@ class LiveWatch:
         self.overflowed = 0
         self._own = session is None
         if session is None:
-            session = open_tool_session(router, zenoh_extra)
+            session = open_tool_session(router, zenoh_extra, stop=stop)
         self.session = session
         self._prefix = "%s/robot/" % keys.cluster_prefix(self.cluster)
         try:
@@ -558,6 +560,7 @@ def run(args, stop, out=None):
     """
     from clusterspace.toolsession import tool_stdout, tool_target
     from protocol.errors import ConfigError
+    from protocol.zenoh_link import ConnectCancelled
 
     for name in ("interval", "collect"):
         value = getattr(args, name)
@@ -567,7 +570,10 @@ def run(args, stop, out=None):
             )
     out = out or tool_stdout()
     target = tool_target(args)
-    watch = LiveWatch(target.router, target.cluster, zenoh_extra=target.zenoh_extra)
+    try:
+        watch = LiveWatch(target.router, target.cluster, zenoh_extra=target.zenoh_extra, stop=stop)
+    except ConnectCancelled:  # a signal while connecting: a clean stop
+        return 0
     render = render_json if args.json else render_table
     tty = (not args.json) and hasattr(out, "isatty") and out.isatty()
     try:

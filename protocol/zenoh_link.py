@@ -157,7 +157,7 @@ class ConnectCancelled(LinkError):
     connecting; a service treats it as a clean stop, not as an error."""
 
 
-def open_session(config, stop=None, endpoint=None):
+def open_session(config, stop=None, endpoint=None, notice_s=WAITING_NOTICE_S):
     """Open a zenoh session, mapping zenoh errors to LinkError.
 
     ``config`` a ``zenoh.Config`` (:func:`make_config`).  Without ``stop`` the call blocks
@@ -166,8 +166,9 @@ def open_session(config, stop=None, endpoint=None):
     :class:`agents.main.StopFlag`) zenoh's open runs in a worker thread and the calling
     (main) thread only waits on it in :data:`STOP_POLL_S` steps, so the process's signal
     handlers run and a stop is noticed at once: then ConnectCancelled is raised (a session
-    that opens later is closed by the worker).  After :data:`WAITING_NOTICE_S` without a
-    session a warning "waiting for the router at ``endpoint`` ..." is logged, once.
+    that opens later is closed by the worker).  After ``notice_s`` seconds without a
+    session (default :data:`WAITING_NOTICE_S`; None: never) a warning "waiting for the
+    router at ``endpoint`` ..." is logged, once.
     Returns the ``zenoh.Session``.
     """
     init_logging()
@@ -176,45 +177,62 @@ def open_session(config, stop=None, endpoint=None):
             return zenoh.open(config)
         except zenoh.ZError as exc:
             raise LinkError("cannot open zenoh session: %s" % exc) from exc
-    done = threading.Event()
-    lock = threading.Lock()
-    result = {}
-
-    def opener():
-        try:
-            session = zenoh.open(config)
-        except zenoh.ZError as exc:
-            result["error"] = exc
-        else:
-            with lock:
-                abandoned = result.get("abandoned", False)
-                result["session"] = session
-            if abandoned:  # the caller gave up meanwhile: nobody else will close it
-                try:
-                    session.close()
-                except zenoh.ZError:
-                    pass
-        finally:
-            done.set()
-
-    threading.Thread(target=opener, name="zenoh-open", daemon=True).start()
+    opening = _Opening(config)
+    threading.Thread(target=opening.run, name="zenoh-open", daemon=True).start()
     started_s = time.monotonic()
     noticed = False
-    while not done.wait(STOP_POLL_S):
+    while not opening.done.wait(STOP_POLL_S):
         if stop():
-            with lock:
-                result["abandoned"] = True
-                session = result.get("session")
-            if session is not None:  # opened just now: ours to close
-                session.close()
+            opening.abandon()
             raise ConnectCancelled("stopped while connecting to the router at %s" % endpoint)
-        if not noticed and time.monotonic() - started_s >= WAITING_NOTICE_S:
+        if not noticed and notice_s is not None and time.monotonic() - started_s >= notice_s:
             noticed = True
             log.warning("waiting for the router at %s ...", endpoint or "the configured endpoint")
-    if "error" in result:
-        exc = result["error"]
-        raise LinkError("cannot open zenoh session: %s" % exc) from exc
-    return result["session"]
+    if opening.error is not None:
+        raise LinkError("cannot open zenoh session: %s" % opening.error) from opening.error
+    return opening.session
+
+
+class _Opening:
+    """One ``zenoh.open`` on a worker thread (:meth:`run`); ``done`` is set when it
+    returned, with ``session`` or ``error``.  :meth:`abandon` (the caller gave up) closes
+    the session, now or as soon as it opens."""
+
+    def __init__(self, config):
+        self.config = config
+        self.done = threading.Event()
+        self.session = None
+        self.error = None
+        self._abandoned = False
+        self._lock = threading.Lock()
+
+    def run(self):
+        try:
+            session = zenoh.open(self.config)
+        except zenoh.ZError as exc:
+            self.error = exc
+            self.done.set()
+            return
+        with self._lock:
+            self.session = session
+            abandoned = self._abandoned
+        self.done.set()
+        if abandoned:  # the caller gave up meanwhile: nobody else will close it
+            _close_quietly(session)
+
+    def abandon(self):
+        with self._lock:
+            self._abandoned = True
+            session = self.session
+        if session is not None:  # opened just now: ours to close
+            _close_quietly(session)
+
+
+def _close_quietly(session):
+    try:
+        session.close()
+    except zenoh.ZError as exc:  # closing must never raise
+        log.debug("closing an abandoned zenoh session: %s", exc)
 
 
 #: one received frame: ``(channel, payload)`` on an agent's link, ``(robot_id, channel,
