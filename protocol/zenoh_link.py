@@ -177,6 +177,7 @@ def open_session(config, stop=None, endpoint=None, notice_s=WAITING_NOTICE_S):
             return zenoh.open(config)
         except zenoh.ZError as exc:
             raise LinkError("cannot open zenoh session: %s" % exc) from exc
+    log.debug("opening a zenoh session to %s", endpoint)
     opening = _Opening(config)
     threading.Thread(target=opening.run, name="zenoh-open", daemon=True).start()
     started_s = time.monotonic()

@@ -261,3 +261,49 @@ def test_record_leaves_a_finished_mcap_file_on_every_signal(tmp_path, spawned, s
         reader = make_reader(stream)
         assert reader.get_summary() is not None, "the file was not closed"
         assert reader.get_header() is not None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: s.name)
+def test_gateway_without_router_waits_and_stops_on_signal(tmp_path, spawned, sig):
+    from clusterspace.linkkeys import new_keys
+
+    new_keys(["r1"], str(tmp_path / "keys"))
+    router = closed_port_endpoint()
+    args = ["gateway", "--keys", tmp_path / "keys", "--router", router]
+    args += ["--listen", "udp://127.0.0.1:%d" % free_port()]
+    proc = spawn(args, tmp_path / "g.log")
+    spawned.append(proc)
+    wait_for_text(proc, "%s %s" % (WAITING, router), STARTUP_BOUND_S)
+    assert stop_within(proc, sig) == 0, text(proc)
+    assert "Traceback" not in text(proc)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: s.name)
+def test_router_and_watch_stop_on_signal(tmp_path, spawned, sig):
+    port = free_port()
+    router = "tcp/127.0.0.1:%d" % port
+    proc = spawn(["router", "--listen", router], tmp_path / "router.log")
+    spawned.append(proc)
+    wait_for_port(port, STARTUP_BOUND_S)
+    watch = spawn(["watch", "--json", "--router", router], tmp_path / "watch.log")
+    spawned.append(watch)
+    wait_for_text(watch, '"cluster"', STARTUP_BOUND_S)
+    assert stop_within(watch, sig) == 0, text(watch)
+    assert stop_within(proc, sig) == 0, text(proc)
+    assert "zenoh router stopped" in text(proc)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: s.name)
+def test_watch_stopped_while_connecting_exits_at_once(tmp_path, spawned, sig):
+    # no router: watch gives up after 3 s; a signal before that ends it at once, cleanly
+    proc = spawn(
+        ["--log-level", "DEBUG", "watch", "--router", closed_port_endpoint()],
+        tmp_path / "w.log",
+    )
+    spawned.append(proc)
+    wait_for_text(proc, "opening a zenoh session to", STARTUP_BOUND_S)
+    assert stop_within(proc, sig, bound_s=1.0) == 0, text(proc)
+    assert "Traceback" not in text(proc)
