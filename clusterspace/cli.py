@@ -2,6 +2,7 @@
 
 import importlib
 import json
+import math
 import os
 import sys
 
@@ -11,6 +12,21 @@ from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
 from protocol.defaults import ROUTER as DEFAULT_ROUTER
 from protocol.defaults import SECURE_ROUTER as DEFAULT_SECURE_ROUTER
 from protocol.errors import ClusterspaceError, ConfigError
+
+
+def _positive_seconds(text):
+    """argparse type: a finite duration > 0 in seconds (float), else a one-line error."""
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = None
+    if value is None or not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(
+            "%r is not a duration: a finite number of seconds > 0" % (text,)
+        )
+    return value
 
 
 def _formatter(prog):
@@ -253,7 +269,7 @@ def build_parser():
     )
     p.add_argument(
         "--duration",
-        type=float,
+        type=_positive_seconds,
         default=None,
         metavar="S",
         help="stop after this many seconds (default: run until Ctrl-C)",
@@ -268,7 +284,8 @@ def build_parser():
         "--log-dir",
         metavar="DIR",
         default=None,
-        help="write each child process's log to DIR/NAME.log (default: discard)",
+        help="write each child process's log to DIR/NAME.log (default: a temporary "
+        "folder, removed after a run that went as asked, named at the end of one that did not)",
     )
     p.add_argument(
         "--summary-json",
@@ -697,6 +714,12 @@ def _cmd_gateway(args, stop):
         listen = parse_udp_endpoint(args.listen)
     except ValueError as exc:
         raise ConfigError("--listen: %s" % exc) from exc
+    from clusterspace.up import check_port_free
+
+    if listen[1]:  # port 0: the system picks a free one
+        check_port_free(
+            listen[0], listen[1], "udp", "choose a free one with --listen udp://%s:PORT" % listen[0]
+        )
     from clusterspace.certs import secure_router
 
     run_gateway(
@@ -809,6 +832,16 @@ def _cmd_router(args, stop):
     from clusterspace.services import run_router
 
     listen = args.listen or [DEFAULT_SECURE_ROUTER if args.certs else DEFAULT_ROUTER]
+    from clusterspace.up import check_port_free, endpoint_host_port
+
+    for endpoint in listen:
+        try:
+            host, port = endpoint_host_port(endpoint)
+        except ValueError:
+            continue  # another kind of endpoint: zenoh reports its own errors
+        check_port_free(
+            host, port, hint="choose a free one with --listen %s:PORT" % endpoint.rsplit(":", 1)[0]
+        )
     run_router(listen, stop, certs=args.certs, cluster=args.cluster)
     return 0
 
@@ -869,16 +902,37 @@ def _cmd_agent(args, stop):
 
 
 def _cmd_up(args, stop):
+    import shutil
+    import signal
     import tempfile
 
+    # a closed terminal or a dropped ssh session stops the cluster like Ctrl-C
+    signal.signal(signal.SIGHUP, stop.set)
+    own_dir = None if args.log_dir else tempfile.mkdtemp(prefix="cluster-up-")
+    plant_dir = args.log_dir or own_dir
+    try:
+        code = _up(args, stop, plant_dir)
+    except BaseException:
+        if own_dir:
+            shutil.rmtree(own_dir, ignore_errors=True)
+        raise
+    if own_dir and code in (0, 130):  # ran as asked, or interrupted before it ran
+        shutil.rmtree(own_dir, ignore_errors=True)
+    elif own_dir:
+        print("cluster up: the logs of every process are in %s" % own_dir, file=sys.stderr)
+    return code
+
+
+def _up(args, stop, plant_dir):
+    """The body of :func:`_cmd_up`, with ``plant_dir`` the folder of the children's logs
+    and plant files; returns the exit code (:meth:`clusterspace.up.UpRun.exit_code`)."""
     from agents.config import AGENT_SCHEMA
     from clusterspace.report import summarize, write_figures
-    from clusterspace.up import run_up
+    from clusterspace.up import log_tail, run_up
     from clusterspace.uplan import plan_from_robots, plan_from_scenario
     from coordinator.config import load_coordinator_config
     from protocol.config import load
 
-    plant_dir = args.log_dir or tempfile.mkdtemp(prefix="cluster-up-")
     if args.scenario:
         if args.robots is not None:
             raise ConfigError("--robots and --scenario: the scenario names its robots")
@@ -908,19 +962,30 @@ def _cmd_up(args, stop):
         certs_dir = prepare_up_certs(
             args.certs or "certs", ids, router, print_fn=print, faults=bool(plan.faults)
         )
-    history = run_up(
+    result = run_up(
         router,
         args.cluster,
         plan.robots,
         duration,
         stop,
-        log_dir=args.log_dir,
+        log_dir=plant_dir,
         coordinator_set=coordinator_set,
         agent_set=agent_set,
         robot_set=plan.robot_set,
         faults=plan.faults,
         certs=certs_dir,
     )
+    for name, _code, path, reason in result.failed:
+        print("cluster up: %s %s" % (name, reason), file=sys.stderr)
+        tail = log_tail(path) if path else []
+        if tail:
+            print("  last lines of %s:" % path, file=sys.stderr)
+            for line in tail:
+                print("  | " + line, file=sys.stderr)
+    if result.failed and not result.ran:
+        print("cluster up: the cluster never ran", file=sys.stderr)
+        return result.exit_code()
+    history = result.history
     summary = summarize(history)
     print()
     print(summary["text"])
@@ -930,7 +995,7 @@ def _cmd_up(args, stop):
     if args.plot:
         for path in write_figures(history, args.plot):
             print("figure: %s" % path)
-    return 0
+    return result.exit_code()
 
 
 def _cmd_bench(args, stop):
@@ -1071,8 +1136,10 @@ def _main(argv):
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     from agents.main import StopFlag
+    from clusterspace.lifeline import watch as watch_lifeline
 
     stop = StopFlag().install()
+    watch_lifeline()  # started by `cluster up`: stop as on SIGTERM once it is gone
     try:
         if args.command in TOOL_MODULES:
             return importlib.import_module(TOOL_MODULES[args.command]).run(args, stop)
