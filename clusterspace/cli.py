@@ -1,16 +1,13 @@
 """The ``cluster`` command line.  Argument parsing lives here and only here."""
 
-import argparse
 import importlib
 import json
-import logging
 import math
 import os
 import sys
 
-from agents.config import AGENT_SCHEMA
-from coordinator.config import COORDINATOR_SCHEMA, load_coordinator_config
-from protocol.config import load
+# argparse, logging and every project module but the two below are imported inside the
+# functions: an early Ctrl-C must land inside main()'s try (module import stays ~10 ms)
 from protocol.defaults import CLUSTER as DEFAULT_CLUSTER
 from protocol.defaults import ROUTER as DEFAULT_ROUTER
 from protocol.defaults import SECURE_ROUTER as DEFAULT_SECURE_ROUTER
@@ -19,6 +16,8 @@ from protocol.errors import ClusterspaceError, ConfigError
 
 def _positive_seconds(text):
     """argparse type: a finite duration > 0 in seconds (float), else a one-line error."""
+    import argparse
+
     try:
         value = float(text)
     except ValueError:
@@ -31,6 +30,8 @@ def _positive_seconds(text):
 
 
 def _formatter(prog):
+    import argparse
+
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=34, width=100)
 
 
@@ -99,6 +100,11 @@ TOOL_MODULES = {
 
 
 def build_parser():
+    import argparse
+
+    from agents.config import AGENT_SCHEMA
+    from coordinator.config import COORDINATOR_SCHEMA
+
     parser = argparse.ArgumentParser(
         prog="cluster",
         formatter_class=_formatter,
@@ -847,6 +853,7 @@ def _secure_defaults(args):
 
 def _cmd_coordinator(args, stop):
     from clusterspace.services import check_coordinator_config, run_coordinator
+    from coordinator.config import load_coordinator_config
 
     flags = {
         "router": args.router,
@@ -870,7 +877,9 @@ def _cmd_coordinator(args, stop):
 
 
 def _cmd_agent(args, stop):
+    from agents.config import AGENT_SCHEMA
     from clusterspace.services import run_agent
+    from protocol.config import load
 
     flags = {
         "robot_id": args.robot_id,
@@ -990,6 +999,8 @@ def _up(args, stop, plant_dir):
 
 
 def _cmd_bench(args, stop):
+    import logging
+
     from clusterspace.bench.suite import format_table, run_suite
 
     # the coordinator logs every robot it discovers: keep the timed loops quiet
@@ -1102,6 +1113,23 @@ COMMANDS = {
 
 
 def main(argv=None):
+    """Run the ``cluster`` command of ``argv`` (default ``sys.argv[1:]``); return its exit code.
+
+    0 on success, also when a service is stopped by SIGINT, SIGTERM or SIGHUP (its stop
+    flag); 2 with a one-line error for a bad configuration or link; 130, quietly, for a
+    Ctrl-C that arrives before the stop flag is installed (during the imports) or that a
+    command turns into KeyboardInterrupt.  The heavy imports (numpy, zenoh, the configs)
+    happen in here, never at module import, so that an early Ctrl-C is caught too.
+    """
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return 130
+
+
+def _main(argv):
+    import logging
+
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=getattr(logging, args.log_level),
@@ -1119,8 +1147,6 @@ def main(argv=None):
     except ClusterspaceError as exc:
         print("cluster %s: error: %s" % (args.command, exc), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
 
 
 if __name__ == "__main__":

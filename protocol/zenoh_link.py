@@ -29,6 +29,7 @@ import collections
 import json
 import logging
 import threading
+import time
 from dataclasses import dataclass
 
 import zenoh
@@ -144,13 +145,95 @@ def make_config(mode="client", connect=(), listen=(), lease_ms=None, extra=None)
     return cfg
 
 
-def open_session(config):
-    """Open a zenoh session, mapping zenoh errors to LinkError."""
+#: seconds without a session before :func:`open_session` says it is waiting for the router
+WAITING_NOTICE_S = 0.5
+
+#: seconds between two checks of the stop flag while a session is being opened
+STOP_POLL_S = 0.05
+
+
+class ConnectCancelled(LinkError):
+    """The process was asked to stop (its stop flag) while its zenoh session was still
+    connecting; a service treats it as a clean stop, not as an error."""
+
+
+def open_session(config, stop=None, endpoint=None, notice_s=WAITING_NOTICE_S):
+    """Open a zenoh session, mapping zenoh errors to LinkError.
+
+    ``config`` a ``zenoh.Config`` (:func:`make_config`).  Without ``stop`` the call blocks
+    until zenoh returns (a client with ``connect/timeout_ms`` -1 retries forever).  With
+    ``stop`` (a callable, True once the process must stop, e.g.
+    :class:`agents.main.StopFlag`) zenoh's open runs in a worker thread and the calling
+    (main) thread only waits on it in :data:`STOP_POLL_S` steps, so the process's signal
+    handlers run and a stop is noticed at once: then ConnectCancelled is raised (a session
+    that opens later is closed by the worker).  After ``notice_s`` seconds without a
+    session (default :data:`WAITING_NOTICE_S`; None: never) a warning "waiting for the
+    router at ``endpoint`` ..." is logged, once.
+    Returns the ``zenoh.Session``.
+    """
     init_logging()
+    if stop is None:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise LinkError("cannot open zenoh session: %s" % exc) from exc
+    log.debug("opening a zenoh session to %s", endpoint)
+    opening = _Opening(config)
+    threading.Thread(target=opening.run, name="zenoh-open", daemon=True).start()
+    started_s = time.monotonic()
+    noticed = False
+    while not opening.done.wait(STOP_POLL_S):
+        if stop():
+            opening.abandon()
+            raise ConnectCancelled("stopped while connecting to the router at %s" % endpoint)
+        if not noticed and notice_s is not None and time.monotonic() - started_s >= notice_s:
+            noticed = True
+            log.warning("waiting for the router at %s ...", endpoint or "the configured endpoint")
+    if opening.error is not None:
+        raise LinkError("cannot open zenoh session: %s" % opening.error) from opening.error
+    return opening.session
+
+
+class _Opening:
+    """One ``zenoh.open`` on a worker thread (:meth:`run`); ``done`` is set when it
+    returned, with ``session`` or ``error``.  :meth:`abandon` (the caller gave up) closes
+    the session, now or as soon as it opens."""
+
+    def __init__(self, config):
+        self.config = config
+        self.done = threading.Event()
+        self.session = None
+        self.error = None
+        self._abandoned = False
+        self._lock = threading.Lock()
+
+    def run(self):
+        try:
+            session = zenoh.open(self.config)
+        except zenoh.ZError as exc:
+            self.error = exc
+            self.done.set()
+            return
+        with self._lock:
+            self.session = session
+            abandoned = self._abandoned
+        self.done.set()
+        if abandoned:  # the caller gave up meanwhile: nobody else will close it
+            _close_quietly(session)
+
+    def abandon(self):
+        with self._lock:
+            self._abandoned = True
+            session = self.session
+        if session is not None:  # opened just now: ours to close
+            _close_quietly(session)
+
+
+def _close_quietly(session):
     try:
-        return zenoh.open(config)
-    except zenoh.ZError as exc:
-        raise LinkError("cannot open zenoh session: %s" % exc) from exc
+        session.close()
+    except zenoh.ZError as exc:  # closing must never raise
+        log.debug("closing an abandoned zenoh session: %s", exc)
 
 
 #: one received frame: ``(channel, payload)`` on an agent's link, ``(robot_id, channel,
@@ -215,7 +298,10 @@ class _Presence:
 
 
 class ZenohAgentLink(AgentLink):
-    """Agent side over zenoh; ``router`` is the endpoint (:data:`protocol.defaults.ROUTER`)."""
+    """Agent side over zenoh; ``router`` is the endpoint (:data:`protocol.defaults.ROUTER`).
+
+    ``stop`` (a callable, optional): the stop flag :func:`open_session` watches while the
+    session connects (ConnectCancelled once it is set)."""
 
     def __init__(
         self,
@@ -226,13 +312,16 @@ class ZenohAgentLink(AgentLink):
         session=None,
         zenoh_extra=None,
         wake=False,
+        stop=None,
     ):
         self.robot_id = keys.validate_id(robot_id)
         self.cluster = keys.validate_id(cluster, "cluster name")
         self._own_session = session is None
         if session is None:
             session = open_session(
-                make_config("client", connect=[router], lease_ms=lease_ms, extra=zenoh_extra)
+                make_config("client", connect=[router], lease_ms=lease_ms, extra=zenoh_extra),
+                stop=stop,
+                endpoint=router,
             )
         self.session = session
         self._inbox = _Inbox()
@@ -320,7 +409,10 @@ class ZenohAgentLink(AgentLink):
 
 
 class ZenohCoordinatorLink(CoordinatorLink):
-    """Coordinator side over zenoh for the cluster named ``cluster``."""
+    """Coordinator side over zenoh for the cluster named ``cluster``.
+
+    ``stop`` (a callable, optional): the stop flag :func:`open_session` watches while the
+    session connects (ConnectCancelled once it is set)."""
 
     def __init__(
         self,
@@ -330,11 +422,16 @@ class ZenohCoordinatorLink(CoordinatorLink):
         announce=True,
         zenoh_extra=None,
         wake=False,
+        stop=None,
     ):
         self.cluster = keys.validate_id(cluster, "cluster name")
         self._own_session = session is None
         if session is None:
-            session = open_session(make_config("client", connect=[router], extra=zenoh_extra))
+            session = open_session(
+                make_config("client", connect=[router], extra=zenoh_extra),
+                stop=stop,
+                endpoint=router,
+            )
         self.session = session
         self._inbox = _Inbox(maxlen=INBOX_FRAMES * 4)
         if wake:  # the real-time loop ticks when the states arrive (coordinator.runtime)
