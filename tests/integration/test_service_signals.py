@@ -227,8 +227,10 @@ def test_an_early_ctrl_c_exits_130_quietly(tmp_path, spawned, prefix):
             raise AssertionError("ignored an early SIGINT:\n%s" % text(proc)) from None
         assert "Traceback" not in text(proc), text(proc)
         assert "KeyboardInterrupt" not in text(proc), text(proc)
-    # 130 while importing; 0 (a clean stop) once the stop flag is installed
-    assert set(codes) <= {130, 0}, codes
+    # 130 while importing; 0 (a clean stop) once the stop flag is installed; -SIGINT when
+    # the signal beat the interpreter's own handler (a loaded machine: the calibration above
+    # runs without site) - killed by SIGINT, which a shell reports as 130, silently
+    assert set(codes) <= {130, 0, -signal.SIGINT}, codes
     assert 130 in codes, codes
 
 
