@@ -1121,10 +1121,29 @@ def main(argv=None):
     command turns into KeyboardInterrupt.  The heavy imports (numpy, zenoh, the configs)
     happen in here, never at module import, so that an early Ctrl-C is caught too.
     """
+    import signal
+
+    interrupted = []
+
+    def on_sigint(signum, frame):
+        interrupted.append(signum)
+        raise KeyboardInterrupt
+
+    # until a command installs its stop flag: an interrupt inside a C extension's import
+    # can surface as another error (numpy turns it into an ImportError), so remember it
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, on_sigint)
     try:
         return _main(argv)
     except KeyboardInterrupt:
         return 130
+    except Exception:
+        if interrupted:
+            return 130  # the error is the interrupt's doing: quiet, as for Ctrl-C
+        raise
+    finally:
+        if signal.getsignal(signal.SIGINT) is on_sigint:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _main(argv):

@@ -29,7 +29,6 @@ was reached writes no file and exits 0).
 
 import logging
 import queue
-import sys
 import time
 
 from protocol import codec
@@ -315,11 +314,14 @@ def run(args, stop):
     print the summary and return the exit code (0)."""
     import zenoh
 
-    from clusterspace.toolsession import tool_target
+    from clusterspace.toolsession import tool_stdout, tool_target
     from protocol import keys
     from protocol.errors import ConfigError, LinkError
     from protocol.recording import McapRecorder
 
+    # before the session exists: zenoh's Rust logger writes to fd 1, which would otherwise
+    # mix its lines into the summary (seen: an ERROR line as the TLS router went away)
+    out = tool_stdout()
     target = tool_target(args)
     router, extra, cluster = target.router, target.zenoh_extra, target.cluster
     if args.duration is not None and not args.duration > 0:
@@ -389,8 +391,8 @@ def run(args, stop):
             finally:
                 recorder.close()
     for line in summary_lines(recorder, live, args.file, time.monotonic() - start_s):
-        print(line)
-    sys.stdout.flush()
+        print(line, file=out)
+    out.flush()
     return 0
 
 

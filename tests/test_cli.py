@@ -101,3 +101,29 @@ def test_router_and_cluster_defaults_in_the_help_come_from_protocol_defaults(arg
     out = " ".join(capsys.readouterr().out.split())  # argparse wraps long lines
     assert defaults.ROUTER in out, argv
     assert "(default: %s)" % defaults.CLUSTER in out, argv
+
+
+def test_an_interrupt_that_an_import_turns_into_another_error_still_exits_130(monkeypatch):
+    """A Ctrl-C inside a C extension's import can surface as an ImportError (numpy's
+    PyCapsule_Import did, in CI): main() still exits 130, quietly; an error without an
+    interrupt is not hidden; the SIGINT handler is the default again afterwards."""
+    import signal
+
+    from clusterspace import cli
+
+    def interrupted_import(argv):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt as exc:
+            raise ImportError('PyCapsule_Import could not import module "datetime"') from exc
+
+    monkeypatch.setattr(cli, "_main", interrupted_import)
+    assert cli.main([]) == 130
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+    def broken(argv):
+        raise ImportError("a real one")
+
+    monkeypatch.setattr(cli, "_main", broken)
+    with pytest.raises(ImportError, match="a real one"):
+        cli.main([])

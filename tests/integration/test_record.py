@@ -116,10 +116,10 @@ def test_record_a_live_cluster_then_plot_it(processes, router, tmp_path):
         )
         end_unix_s = time.time()
         assert result.returncode == 0, result.stderr
-        # zenoh's own (Rust) error log may also go to stdout: find the summary block
+        # the summary is all of stdout: zenoh's own (Rust) log lines go to stderr
         lines = result.stdout.splitlines()
         heads = [i for i, line in enumerate(lines) if line.startswith("recorded %s: " % timed)]
-        assert len(heads) == 1, result.stdout
+        assert heads == [0], result.stdout
         summary = lines[heads[0] :]
         assert "0 rejected" in summary[0]
 
