@@ -99,15 +99,21 @@ def closed_port_endpoint():
     return "tcp/127.0.0.1:%d" % free_port()
 
 
+def waits_then_stops(proc, router, sig):
+    """``proc`` says it waits for ``router``, then ``sig`` stops it cleanly (exit 0, no
+    traceback) within the bound of :func:`stop_within`."""
+    wait_for_text(proc, "%s %s" % (WAITING, router), STARTUP_BOUND_S)
+    assert stop_within(proc, sig) == 0, text(proc)
+    assert "Traceback" not in text(proc)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: s.name)
 def test_coordinator_without_router_waits_and_stops_on_signal(tmp_path, spawned, sig):
     router = closed_port_endpoint()
     proc = spawn(["coordinator", "--robots", "r1,r2", "--router", router], tmp_path / "c.log")
     spawned.append(proc)
-    wait_for_text(proc, "%s %s" % (WAITING, router), STARTUP_BOUND_S)
-    assert stop_within(proc, sig) == 0, text(proc)
-    assert "Traceback" not in text(proc)
+    waits_then_stops(proc, router, sig)
 
 
 @pytest.mark.slow
@@ -276,9 +282,7 @@ def test_gateway_without_router_waits_and_stops_on_signal(tmp_path, spawned, sig
     args += ["--listen", "udp://127.0.0.1:%d" % free_port()]
     proc = spawn(args, tmp_path / "g.log")
     spawned.append(proc)
-    wait_for_text(proc, "%s %s" % (WAITING, router), STARTUP_BOUND_S)
-    assert stop_within(proc, sig) == 0, text(proc)
-    assert "Traceback" not in text(proc)
+    waits_then_stops(proc, router, sig)
 
 
 @pytest.mark.slow
