@@ -117,9 +117,14 @@ def test_an_interrupt_that_an_import_turns_into_another_error_still_exits_130(mo
         except KeyboardInterrupt as exc:
             raise ImportError('PyCapsule_Import could not import module "datetime"') from exc
 
-    monkeypatch.setattr(cli, "_main", interrupted_import)
-    assert cli.main([]) == 130
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # as in a shell-started process (a pytest-xdist worker ignores SIGINT)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        monkeypatch.setattr(cli, "_main", interrupted_import)
+        assert cli.main([]) == 130
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
     def broken(argv):
         raise ImportError("a real one")
