@@ -415,11 +415,8 @@ def run_up(
                     )
                 _send_fault(fault_session, cluster, fault.robot, fault.spec)
                 print_fn("%6.1f s  fault on %s: %s" % (now - begin, fault.robot, fault.spec))
-            dead = [c for c in children if not c.alive()]
-            if dead:
-                for child in dead:
-                    early[child.name] = "exited early (code %s)" % child.proc.returncode
-                break
+            if any(not c.alive() for c in children):
+                break  # the stop below reports each one that exited on its own
             if now >= next_print:
                 print_fn(status_line(monitor.latest(), now - begin))
                 next_print += 1.0
