@@ -150,12 +150,6 @@ def build_reference(config):
     return ConstantReference(pose)
 
 
-def parse_gains(text):
-    """The deprecated ``controller_gains`` string (a TOML inline table) as a dict (ConfigError);
-    see :func:`coordinator.config.parse_inline_gains`."""
-    return parse_inline_gains(text)
-
-
 def build_controller(config, cluster):
     """The controller named by ``config.controller``; gains from ``controller_gains`` (set by
     ``--set controller.KEY=VALUE``; for pd they override the ``pd_*`` keys).

@@ -2,9 +2,9 @@
 
 import pytest
 
-from clusterspace.services import build_controller, parse_gains
+from clusterspace.services import build_controller
 from coordinator.cluster import make_cluster_for
-from coordinator.config import COORDINATOR_SCHEMA
+from coordinator.config import COORDINATOR_SCHEMA, parse_inline_gains
 from coordinator.controllers import CONTROLLER_KINDS
 from coordinator.controllers.smc import IntegratorFilter
 from protocol.errors import ConfigError
@@ -36,7 +36,7 @@ def test_gains_come_from_the_inline_table_and_pd_keys():
         config(pd_kp=(1.0, 1.0, 1.0, 1.0), controller_gains="{kd = [0.0, 0.0, 0.0, 0.0]}"), TWO
     )
     assert pd.gains.kp == (1.0,) * 4 and pd.gains.kd == (0.0,) * 4
-    assert parse_gains("  ") == {}
+    assert parse_inline_gains("  ") == {}
 
 
 def test_the_deprecated_pd_keys_are_the_pds_own_declaration_and_warn(caplog):
