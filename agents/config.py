@@ -129,6 +129,16 @@ AGENT_SCHEMA = Schema(
             minimum=1.0,
         ),
         Field(
+            "body_radius_m",
+            FLOAT,
+            ev3.BODY_RADIUS_M,
+            "radius of the disc round the axle's midpoint that holds the whole robot "
+            "(reported in info: the coordinator's safety filter keeps these discs apart)",
+            unit="m",
+            greater_than=0.0,
+            maximum=10.0,
+        ),
+        Field(
             "wheel_radius_m",
             FLOAT,
             ev3.WHEEL_RADIUS_M,

@@ -241,7 +241,8 @@ class AgentRuntime(object):
                 wheel_separation_m=cfg.wheel_separation_m,
                 max_wheel_speed_radps=cfg.max_wheel_speed_radps,
                 fault=dict(self.fault_spec),
-            )
+            ),
+            {"body_radius_m": float(cfg.body_radius_m)},
         )
 
     def _decode(self, payload, kind, extras=None):

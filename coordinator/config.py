@@ -14,6 +14,7 @@ from typing import Any
 
 from coordinator.controllers import CONTROLLER_KINDS
 from coordinator.controllers.pd import GAINS as PD_GAINS
+from coordinator.safety import SAFETY
 from protocol import defaults
 from protocol.config import (
     BOOL,
@@ -38,6 +39,8 @@ log = logging.getLogger(__name__)
 
 #: ``--set`` keys with this prefix are gains of the controller (``controller.kp=[...]``)
 GAIN_PREFIX = "controller."
+#: ``--set`` keys with this prefix are safety filter settings (``safety.enabled=false``)
+SAFETY_PREFIX = "safety."
 _deprecation_logged: list[bool] = []
 _alias_logged: list[bool] = []
 
@@ -80,29 +83,37 @@ class _GainsField(Field):
         return Field.coerce(self, value, label, strict)
 
 
-def split_gain_overrides(pairs: Sequence[str] | None) -> tuple[list[str], dict[str, Any]]:
-    """``--set`` pairs split into the plain config keys and the ``controller.KEY`` gains.
+def split_table_overrides(
+    pairs: Sequence[str] | None, prefix: str, example: str
+) -> tuple[list[str], dict[str, Any]]:
+    """``--set`` pairs split into the plain config keys and the ``<prefix>KEY`` ones.
 
-    Returns ``(plain_pairs, {gain: typed value})``; a gain's value is a TOML value
-    (:func:`protocol.config.parse_value`).  ``controller=pd`` (the kind) stays plain.
-    Raises ConfigError for ``controller.`` without a key or with a nested one.
+    Returns ``(plain_pairs, {key: typed value})``; a value is a TOML value
+    (:func:`protocol.config.parse_value`).  Raises ConfigError (showing ``example``) for
+    the prefix without a key or with a nested one.
     """
     plain: list[str] = []
-    gains: dict[str, Any] = {}
+    table: dict[str, Any] = {}
     for pair in pairs or ():
         key, sep, value = pair.partition("=")
         key = key.strip()
-        if not key.startswith(GAIN_PREFIX):
+        if not key.startswith(prefix):
             plain.append(pair)
             continue
-        name = key[len(GAIN_PREFIX) :]
+        name = key[len(prefix) :]
         if not sep or not name or "." in name:
             raise ConfigError(
-                "--set %r: expected controller.KEY=VALUE with one gain name, e.g. "
-                "controller.kp=[1,1,1,1]" % (pair,)
+                "--set %r: expected %sKEY=VALUE with one key name, e.g. %s"
+                % (pair, prefix, example)
             )
-        gains[name] = parse_value(value.strip())
-    return plain, gains
+        table[name] = parse_value(value.strip())
+    return plain, table
+
+
+def split_gain_overrides(pairs: Sequence[str] | None) -> tuple[list[str], dict[str, Any]]:
+    """``--set`` pairs split into the plain config keys and the ``controller.KEY`` gains
+    (:func:`split_table_overrides`).  ``controller=pd`` (the kind) stays plain."""
+    return split_table_overrides(pairs, GAIN_PREFIX, "controller.kp=[1,1,1,1]")
 
 
 def load_coordinator_config(
@@ -119,11 +130,17 @@ def load_coordinator_config(
     built (``clusterspace.services.check_coordinator_config``).
     """
     plain, gains = split_gain_overrides(overrides)
+    plain, safety = split_table_overrides(plain, SAFETY_PREFIX, "safety.enabled=false")
     config = load(COORDINATOR_SCHEMA, flags=flags, path=path, overrides=plain, defaults=defaults)
     if gains:
         merged = dict(config.controller_gains)
         merged.update(gains)
         config = COORDINATOR_SCHEMA.update(config, {"controller_gains": merged})
+    if safety:
+        merged = dict(config.safety)
+        merged.update(safety)
+        config = COORDINATOR_SCHEMA.update(config, {"safety": merged})
+    SAFETY.parse(config.safety, "safety")  # a bad key or value: one line naming it
     return config
 
 
@@ -323,5 +340,20 @@ COORDINATOR_SCHEMA = Schema(
             "Deprecated: the same table as a string, --set controller_gains='{kp = [...]}'",
         ),
         *(_pd_alias(gain) for gain in PD_ALIAS_GAINS),
+        Field(
+            "safety",
+            TABLE,
+            {},
+            "safety filter settings, one per --set safety.KEY=VALUE (keys: enabled, "
+            "margin_m, gain, lookahead_m, ...: docs/safety.md); in a TOML config file: "
+            "safety = {margin_m = 0.08}",
+        ),
+        Field(
+            "world_file",
+            STR,
+            "",
+            "TOML file of the obstacles and the arena the safety filter keeps the robots "
+            "clear of ([[obstacles]], [arena]: docs/safety.md); empty: none",
+        ),
     ],
 )

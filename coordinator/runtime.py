@@ -74,6 +74,13 @@ import numpy as np
 from coordinator.cluster import ClusterDefinition, SingularConfigurationError
 from coordinator.controllers.base import Measurement
 from coordinator.modes import Action, Mode, NotOk, tick_action, transition
+from coordinator.safety import (
+    SAFETY,
+    RobotGeometry,
+    SafetyFilter,
+    SafetyInfo,
+    separating_command,
+)
 from coordinator.status import (
     STATUS_ROBOT_ENTRIES,
     cluster_figures,
@@ -81,6 +88,7 @@ from coordinator.status import (
     status_robots,
 )
 from coordinator.track import RobotTrack
+from coordinator.world import World
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.link import INFO, STATE, TRUTH, CoordinatorLink
@@ -102,6 +110,9 @@ log = logging.getLogger(__name__)
 
 #: a present robot that has not answered its info request is asked again after this, s
 INFO_RETRY_S = 2.0
+#: how fast each robot's look-ahead point moves while the cluster is steered out of a
+#: singular configuration, m/s
+SEPARATING_SPEED_MPS = 0.05
 #: after a robot's token reappears, a state ``seq`` going back is a restarted agent for
 #: this long (afterwards it is a stale frame), s
 REJOIN_WINDOW_S = 2.0
@@ -137,6 +148,7 @@ class CoordinatorRuntime:
         link: CoordinatorLink,
         first_cmd_seq: int = 0,
         torque_sink: Callable[[np.ndarray, float], None] | None = None,
+        world: World | None = None,
     ) -> None:
         self.torque_output = getattr(controller, "output", "twist") == "torque"
         if self.torque_output and torque_sink is None:
@@ -145,6 +157,17 @@ class CoordinatorRuntime:
                 "through its integrator filter (actuation = velocity), or give "
                 "a torque sink (the lockstep simulator's torque actuation)"
             )
+        self.safety_settings = SAFETY.parse(config.safety, "safety")
+        self.world = world if world is not None else World()
+        self.safety: SafetyFilter | None = None
+        if self.safety_settings.enabled:
+            if self.torque_output:
+                raise ConfigError(
+                    "torque actuation cannot run with the safety filter on (it filters "
+                    "velocity commands): set safety.enabled = false ([safety] enabled = "
+                    "false in a scenario; docs/safety.md)"
+                )
+            self.safety = SafetyFilter(self.safety_settings, self.world, tuple(config.robots))
         self.torque_sink = torque_sink
         self.config = config
         self.cluster = cluster
@@ -174,6 +197,15 @@ class CoordinatorRuntime:
         self._fresh: set[str] = set()
         self._round_ids: frozenset[str] = frozenset()
         self._ok_now: tuple[float | None, dict[str, bool]] = _NO_OK_FIGURES
+        # the safety filter's memory and newest info; the robots' geometry (from their info)
+        self.safety_memory = self.safety.initial_memory() if self.safety is not None else None
+        self.last_safety: SafetyInfo | None = None
+        self._geometry: list[RobotGeometry] = []
+        self._geometry_of: tuple[Any, ...] = ()
+        self._safety_failure_logged = False
+        # steering out of a singular configuration: whether we are, and how often we were
+        self.singular = False
+        self.singular_escapes = 0
 
     # -- input ------------------------------------------------------------------
     def _reject(
@@ -185,12 +217,19 @@ class CoordinatorRuntime:
         if track is not None:
             track.rejected += 1
 
-    def _decode(self, track: RobotTrack, payload: bytes, kind: str, what: str) -> Any:
+    def _decode(
+        self,
+        track: RobotTrack,
+        payload: bytes,
+        kind: str,
+        what: str,
+        extras: dict[str, Any] | None = None,
+    ) -> Any:
         """The decoded ``kind`` message of ``payload`` (``what`` of ``track``'s robot:
         state, truth, info) if it names that robot, or None (counted: ``decode``,
-        ``out_of_range`` or ``wrong_id``)."""
+        ``out_of_range`` or ``wrong_id``); ``extras`` receives its optional fields."""
         try:
-            msg = codec.decode(payload, expected_kind=kind)
+            msg = codec.decode(payload, expected_kind=kind, extras=extras)
         except codec.OutOfRangeError as exc:
             self._reject("out_of_range", "%s of %s: %s" % (what, track.robot_id, exc), track)
             return None
@@ -323,9 +362,11 @@ class CoordinatorRuntime:
         track.truth = tuple(msg.pose)
 
     def _take_info(self, track: RobotTrack, payload: bytes) -> None:
-        msg = self._decode(track, payload, "info", "info")
+        extras: dict[str, Any] = {}
+        msg = self._decode(track, payload, "info", "info", extras)
         if msg is None:
             return
+        track.body_radius_m = extras.get("body_radius_m")
         fault_text = " ".join("%s=%s" % (k, msg.fault[k]) for k in sorted(msg.fault))
         if len(fault_text) > MAX_ROBOT_STR_LEN:  # the status carries at most this much
             fault_text = fault_text[: MAX_ROBOT_STR_LEN - 3] + "..."
@@ -479,9 +520,26 @@ class CoordinatorRuntime:
                     self.memory, measurement, sample, dt
                 )
             except SingularConfigurationError as exc:
-                self._reject("singular", str(exc))
-                command = np.zeros((len(self.robot_ids), 2))
+                # a freeze would keep it singular for ever: spread the robots apart (under
+                # the safety filter) until the cluster map is regular again
+                if not self.singular:
+                    self.singular = True
+                    self.singular_escapes += 1
+                    log.warning(
+                        "cluster %s: singular configuration (%s): moving the robots apart",
+                        self.config.cluster,
+                        exc,
+                    )
+                lookahead_m = float(self.safety_settings.lookahead_m)
+                command = separating_command(measurement.r, SEPARATING_SPEED_MPS, lookahead_m)
                 info = None
+            else:
+                if self.singular:
+                    self.singular = False
+                    log.info(
+                        "cluster %s: out of the singular configuration: control resumes",
+                        self.config.cluster,
+                    )
             self.last_info = info
             if info is not None:
                 values = [float(v) for v in info["cluster"][: len(self.names)]]
@@ -494,6 +552,8 @@ class CoordinatorRuntime:
                 # robot told to correct 1 mm sideways would turn round on the spot
                 command[:, 1] = 0.0
             command[[not k for k in ok]] = 0.0  # a missing robot is told to stop
+            if self.safety is not None:
+                command = self._filter(measurement.r, command, ok)
             self._send_commands(command, now_s)
             if not hold:
                 self.reference_time_s += dt
@@ -510,6 +570,55 @@ class CoordinatorRuntime:
             self._status_due_s = now_s + period
         self.ticks += 1
         return self.mode
+
+    def robot_geometry(self) -> list[RobotGeometry]:
+        """Each robot's :class:`~coordinator.safety.RobotGeometry` from its newest info
+        (the EV3's for a robot that has not answered, or did not report its body)."""
+        infos = tuple(self.tracks[rid].info for rid in self.robot_ids)
+        if infos != self._geometry_of or not self._geometry:
+            geometry = []
+            for track in (self.tracks[rid] for rid in self.robot_ids):
+                msg = track.info
+                if msg is None:
+                    geometry.append(RobotGeometry())
+                    continue
+                geometry.append(
+                    RobotGeometry(
+                        body_radius_m=track.body_radius_m or RobotGeometry().body_radius_m,
+                        wheel_radius_m=msg.wheel_radius_m,
+                        wheel_separation_m=msg.wheel_separation_m,
+                        max_wheel_speed_radps=msg.max_wheel_speed_radps,
+                    )
+                )
+            self._geometry, self._geometry_of = geometry, infos
+        return self._geometry
+
+    def _filter(self, r: np.ndarray, command: np.ndarray, ok: Sequence[bool]) -> np.ndarray:
+        """``command`` through the safety filter at the robot vector ``r``; a robot that is
+        not ok is an obstacle at its last reported pose.  Sets each track's
+        ``safety_active``; logs the first failure."""
+        assert self.safety is not None and self.safety_memory is not None
+        poses = np.asarray(r, dtype=float).reshape(-1, 3)
+        try:
+            out, self.safety_memory, info = self.safety.step(
+                self.safety_memory,
+                poses,
+                command,
+                self.robot_geometry(),
+                fixed=[not k for k in ok],
+            )
+        except Exception as exc:  # never out of the tick: brake everyone, count it
+            self._reject("safety_error", "safety filter: %s: %s" % (type(exc).__name__, exc))
+            for rid in self.robot_ids:
+                self.tracks[rid].safety_active = True
+            return np.zeros_like(command)
+        self.last_safety = info
+        for rid, active in zip(self.robot_ids, info.active.tolist()):
+            self.tracks[rid].safety_active = active
+        if info.failure and not self._safety_failure_logged:
+            self._safety_failure_logged = True
+            log.warning("cluster %s: safety filter: %s", self.config.cluster, info.failure)
+        return out
 
     def hold_pose(self) -> np.ndarray:
         """The cluster pose (``n_pose`` values) of the newest reported robot poses: what
@@ -647,6 +756,24 @@ class CoordinatorRuntime:
                 for rid, t in self.tracks.items()
             ),
             "inbox_overflowed": int(getattr(self.link, "inbox_overflowed", 0) or 0),
+            "safety": self.safety_counters(),
+        }
+
+    def safety_counters(self) -> dict[str, Any]:
+        """The safety filter's run figures: ``enabled``, ``ticks`` filtered,
+        ``active_ticks`` (a command changed), ``deadlocks``, ``failures`` (groups
+        braked), ``recoveries`` (groups inside their margins given a gap-holding command) and
+        ``singular_escapes`` (times the cluster was steered out of a singular
+        configuration)."""
+        memory = self.safety_memory
+        return {
+            "enabled": self.safety is not None,
+            "ticks": memory.ticks if memory is not None else 0,
+            "active_ticks": memory.active_ticks if memory is not None else 0,
+            "deadlocks": memory.deadlocks if memory is not None else 0,
+            "failures": memory.failures if memory is not None else 0,
+            "recoveries": memory.recoveries if memory is not None else 0,
+            "singular_escapes": self.singular_escapes,
         }
 
     def stop_all(self, now_s: float) -> None:

@@ -56,6 +56,7 @@ __all__ = [
     "SafetyInfo",
     "SafetyMemory",
     "point_twist",
+    "separating_command",
     "solve_qp",
     "unicycle_twist",
 ]
@@ -94,7 +95,7 @@ SAFETY = Schema(
         Field(
             "lookahead_m",
             FLOAT,
-            0.05,
+            0.04,
             "distance of the controlled point ahead of the axle",
             unit="m",
             greater_than=0.0,
@@ -133,13 +134,16 @@ class SafetyMemory(NamedTuple):
     """The filter's state between steps: ``stuck`` per robot (steps blocked in a row) and
     the run's counters: ``ticks``, ``active_ticks`` (steps that changed a command),
     ``deadlocks`` (episodes of a robot blocked ``deadlock_ticks`` steps), ``failures``
-    (groups braked because their QP failed)."""
+    (groups braked because their QP failed), ``recoveries`` (groups whose margins were
+    breached beyond what their wheels can reopen at the barrier's rate: they got the
+    closest command that closes no gap instead)."""
 
     stuck: tuple[int, ...] = ()
     ticks: int = 0
     active_ticks: int = 0
     deadlocks: int = 0
     failures: int = 0
+    recoveries: int = 0
 
 
 class SafetyInfo(NamedTuple):
@@ -171,6 +175,39 @@ def unicycle_twist(poses: np.ndarray, point_velocity: np.ndarray, lookahead_m: f
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     ux, uy = point_velocity[:, 0], point_velocity[:, 1]
     return np.stack([c * ux + s * uy, (-s * ux + c * uy) / lookahead_m], axis=1)
+
+
+def separating_command(poses: Any, speed_mps: float, lookahead_m: float) -> np.ndarray:
+    """Twists ``(n, 2)`` that move robots out of a singular configuration of their cluster
+    map (coincident robots, a collinear triangle) at ``speed_mps`` each.
+
+    Each look-ahead point moves away from the points' centroid (a robot at the centroid:
+    along ``2 pi i / n``) plus, alternately by its place along the points' principal axis,
+    to one side of that axis or the other: robots in a line spread into a polygon.  Meant to
+    go through :meth:`SafetyFilter.step` like any command.  ``poses`` ``(n, 3)``.
+    """
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    n = len(poses)
+    p = poses[:, :2] + lookahead_m * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+    offsets = p - p.mean(axis=0)
+    if np.abs(offsets).max() > 1e-9:
+        axis = np.linalg.svd(offsets, full_matrices=False)[2][0]
+    else:
+        axis = np.array([1.0, 0.0])
+    normal = np.array([-axis[1], axis[0]])
+    ranks = np.empty(n, dtype=int)
+    ranks[np.argsort(offsets @ axis, kind="stable")] = np.arange(n)
+    u = np.empty((n, 2))
+    for i in range(n):
+        dist = math.hypot(float(offsets[i, 0]), float(offsets[i, 1]))
+        if dist > 1e-3:
+            radial = offsets[i] / dist
+        else:
+            angle = 2.0 * math.pi * i / n
+            radial = np.array([math.cos(angle), math.sin(angle)])
+        direction = radial + (1.0 if ranks[i] % 2 else -1.0) * normal
+        u[i] = speed_mps * direction / max(float(np.hypot(*direction)), 1e-12)
+    return unicycle_twist(poses, u, lookahead_m)
 
 
 def solve_qp(u_hat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
@@ -329,6 +366,7 @@ class SafetyFilter:
         deadlocked = np.zeros(n, dtype=bool)
         correction = np.zeros(n)
         deadlocks, failures, failure_text = memory.deadlocks, memory.failures, ""
+        recoveries = memory.recoveries
         n_constraints = len(pairs) + sum(len(r) for r in obstacle_rows.values())
         blocked = set(k for k in range(n) if stuck[k] >= self.settings.deadlock_ticks)
 
@@ -415,18 +453,15 @@ class SafetyFilter:
                 solution = solve_qp(target, a, b_vec)
             if solution is None:
                 # infeasible: only where a gap is already inside its margin (h < 0; with
-                # every h >= 0 a stop is feasible).  Ask for no closing instead of
-                # recovery: a stop satisfies that, so it is feasible again.
-                failures += 1
-                if not failure_text:
-                    failure_text = (
-                        "no command keeps robots %s recovering their margins: each gap is "
-                        "held instead" % (self._names(robots))
-                    )
+                # every h >= 0 a stop is feasible) and the wheels cannot reopen it at the
+                # barrier's rate.  Ask for no closing instead: a stop satisfies that, so
+                # it is feasible; the robots reopen their gaps as fast as the nominal lets.
+                recoveries += 1
                 relaxed = b_vec.copy()
                 relaxed[:n_coupling] = np.maximum(relaxed[:n_coupling], 0.0)
                 solution = solve_qp(target, a, relaxed)
             if solution is None:
+                failures += 1
                 failure_text = "no safe command for robots %s (QP failed): braked" % (
                     self._names(robots)
                 )
@@ -476,6 +511,7 @@ class SafetyFilter:
             active_ticks=memory.active_ticks + (1 if active.any() else 0),
             deadlocks=deadlocks,
             failures=failures,
+            recoveries=recoveries,
         )
         return out, memory, info
 

@@ -40,6 +40,8 @@ class RobotTrack:
         "cmd_seq_sent",
         "present",
         "info",
+        "body_radius_m",
+        "safety_active",
         "info_requested_s",
         "lost",
         "window",
@@ -62,6 +64,8 @@ class RobotTrack:
         self.cmd_seq_sent = -1
         self.present = False  # liveliness token alive
         self.info: Info | None = None  # newest decoded Info
+        self.body_radius_m: float | None = None  # from its info (None: not reported)
+        self.safety_active = False  # the safety filter changed its newest command
         self.info_requested_s: float = -math.inf
         self.lost = 0  # states missing from seq gaps, cumulative
         self.fault_text = ""  # the robot's active fault (from its info), "" none

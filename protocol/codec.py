@@ -56,6 +56,7 @@ from protocol.messages import (
     MAX_STATUS_ROBOTS,
     MAX_TEXT_LEN,
     MAX_TTL_S,
+    MAX_BODY_RADIUS_M,
     MAX_WHEEL_RADIUS_M,
     MAX_WHEEL_SEPARATION_M,
     MAX_WHEEL_SPEED_RADPS,
@@ -518,6 +519,7 @@ def _wheel_speeds(field, v):
 
 _ttl = _positive_upto(MAX_TTL_S, "s")
 _wheel_radius = _positive_upto(MAX_WHEEL_RADIUS_M, "m")
+_body_radius = _positive_upto(MAX_BODY_RADIUS_M, "m")
 _wheel_separation = _positive_upto(MAX_WHEEL_SEPARATION_M, "m")
 _wheel_speed_limit = _positive_upto(MAX_WHEEL_SPEED_RADPS, "rad/s")
 
@@ -606,8 +608,14 @@ def _plain_cmd_seq(v):
 # writes them, ``decode(data, extras=...)`` reads them, and a frame without one decodes
 # with its default.  A present one must be valid (a new decoder understands it); an old
 # decoder ignores it like any unknown field.
+def _plain_body_radius(v):
+    return type(v) is float and 0.0 < v <= MAX_BODY_RADIUS_M
+
+
 _OPTIONAL = {
     "cmd": (("state_seq", _cmd_seq, -1, _plain_cmd_seq),),
+    # the robot's body radius (the safety filter's); None: not reported (an older agent)
+    "info": (("body_radius_m", _body_radius, None, _plain_body_radius),),
 }
 _OPTIONAL_BY_NAME = dict(
     (kind, dict((entry[0], entry[1:]) for entry in fields)) for kind, fields in _OPTIONAL.items()
@@ -958,6 +966,8 @@ def _with_extras(kind, frame, extras):
         if name not in optional:
             raise EncodeError("%s has no optional field %r" % (kind, name), name)
         check, default, plain = optional[name]
+        if value is None and default is None:
+            continue  # "not given" (e.g. Info's body_radius_m of an older agent)
         if not plain(value):
             try:
                 value = check(name, value)

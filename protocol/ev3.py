@@ -12,6 +12,9 @@ Brick-side module: Python 3.5 compatible, standard library only.
 WHEEL_RADIUS_M = 0.028
 #: distance between the two wheels' contact points, m
 WHEEL_SEPARATION_M = 0.118
+#: radius of the disc round the axle's midpoint that holds the whole robot (the EV3
+#: driving base is about 20 cm across), m: what the safety filter keeps apart
+BODY_RADIUS_M = 0.10
 #: total mass of the thesis robot, kg
 MASS_KG = 0.5
 #: yaw moment of inertia of the thesis robot about its centre of mass, kg m^2

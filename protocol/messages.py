@@ -38,6 +38,7 @@ far beyond what any robot of this project does, so only nonsense is refused:
 ``Info.wheel_radius_m``                ``0 < r <= 10 m`` (:data:`MAX_WHEEL_RADIUS_M`)
 ``Info.wheel_separation_m``            ``0 < b <= 100 m`` (:data:`MAX_WHEEL_SEPARATION_M`)
 ``Info.max_wheel_speed_radps``         ``0 < w <= 1000 rad/s``
+``Info`` optional ``body_radius_m``    ``0 < r <= 10 m`` (:data:`MAX_BODY_RADIUS_M`)
 ``t`` and every other number           finite (NaN and +-inf are refused everywhere)
 ``Status.robots[<id>]`` str values     at most 256 characters (:data:`MAX_ROBOT_STR_LEN`)
 =====================================  ===============================================
@@ -91,6 +92,7 @@ __all__ = [
     "MAX_POSITION_M",
     "MAX_TTL_S",
     "MAX_WHEEL_RADIUS_M",
+    "MAX_BODY_RADIUS_M",
     "MAX_WHEEL_SEPARATION_M",
     "STATUS_SUMMARY_KEY",
     "State",
@@ -116,6 +118,7 @@ MAX_POSITION_M = 1.0e6  # |x|, |y| of State.pose, m (theta: |theta| <= pi)
 MAX_TTL_S = 10.0  # Cmd.ttl_s in (0, MAX_TTL_S], s
 MAX_WHEEL_RADIUS_M = 10.0  # Info.wheel_radius_m in (0, MAX_WHEEL_RADIUS_M], m
 MAX_WHEEL_SEPARATION_M = 100.0  # Info.wheel_separation_m in (0, ...], m
+MAX_BODY_RADIUS_M = 10.0  # Info's optional body_radius_m in (0, ...], m
 
 #: Known ``State.flags`` (unknown flags are allowed and passed through).
 FLAG_WATCHDOG = "watchdog"  # no fresh command: the agent is stopping / stopped the robot

@@ -230,6 +230,14 @@ _OPTIONAL_FIELDS = {
             "unknown (the agent times the loop with it)",
         },
     },
+    "info": {
+        "body_radius_m": {
+            "type": ["number", "null"],
+            "exclusiveMinimum": 0,
+            "description": "radius of the disc round the axle that holds the robot, m "
+            "(the safety filter's; absent or null: not reported)",
+        },
+    },
 }
 
 

@@ -23,6 +23,8 @@ import sys
 from collections.abc import Callable
 
 from coordinator.reference import reference_schemas
+from coordinator.safety import SAFETY
+from coordinator.world import ARENA_SCHEMA, CIRCLE_SCHEMA, POLYGON_SCHEMA
 from protocol.config import Schema
 from protocol.paramdoc import markdown_table, rewrite_regions
 from sim.disturbances import Disturbance
@@ -91,6 +93,10 @@ def tables() -> dict[str, str | Callable[[], str]]:
         "agent": markdown_table(AGENT_TABLE_SCHEMA),
         "disturbances": markdown_table(Disturbance.SCHEMA),
         "faults": markdown_table(_faults_schema()),
+        "safety": markdown_table(SAFETY),
+        "obstacles.circle": markdown_table(CIRCLE_SCHEMA),
+        "obstacles.polygon": markdown_table(POLYGON_SCHEMA),
+        "arena": markdown_table(ARENA_SCHEMA),
     }
     for kind, schema in reference_schemas().items():
         out["reference." + kind] = markdown_table(schema)

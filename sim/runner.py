@@ -65,7 +65,9 @@ class Trace:
     reference and the ground-truth cluster pose; ``error`` (k, n_pose) reference minus
     truth (angles wrapped); ``truth`` and ``odometry`` (k, n_robots, 3) poses; ``command``
     (k, n_robots, 2) the ``[v_mps, w_radps]`` sent (zeros before the first);
-    ``duty`` (k, n_robots, 2) the duty cycles applied (%).
+    ``duty`` (k, n_robots, 2) the duty cycles applied (%); ``safety_active`` (k, n_robots)
+    bool, the safety filter changed the robot's command at that tick, and
+    ``safety_correction`` (k, n_robots) how much (look-ahead point velocity, m/s).
     """
 
     t_s: np.ndarray
@@ -77,6 +79,8 @@ class Trace:
     odometry: np.ndarray
     command: np.ndarray
     duty: np.ndarray
+    safety_active: np.ndarray
+    safety_correction: np.ndarray
 
 
 @dataclass
@@ -106,6 +110,7 @@ class _Robot:
         config = AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), dict(scenario.agent))
         config = config._replace(
             robot_id=spec.id,
+            body_radius_m=spec.body_radius_m,
             initial_pose=tuple(spec.pose),
             publish_truth=publish_truth,
             backend="sim",
@@ -175,6 +180,7 @@ def run_scenario(
             "delay_compensation": scenario.delay_compensation,
             # status is for people and recordings: 10 Hz is plenty and saves ~30 % of a run
             "status_period_s": 0.1,
+            "safety": dict(scenario.safety),
         },
     )
     link = bus.coordinator_link()
@@ -193,6 +199,7 @@ def run_scenario(
         reference,
         link,
         torque_sink=apply_torques if torque_actuation else None,
+        world=scenario.world,
     )
     coordinator_us = _period_us(scenario.control_period_s, "[cluster].control_period_s")
 
@@ -215,6 +222,8 @@ def run_scenario(
     odom_trace = np.empty((samples, n, 3))
     cmd_trace = np.zeros((samples, n, 2))
     duty_trace = np.empty((samples, n, 2))
+    safety_active = np.zeros((samples, n), dtype=bool)
+    safety_correction = np.zeros((samples, n))
     k = 0
     next_progress_s = 1.0
 
@@ -248,6 +257,11 @@ def run_scenario(
                 duty_trace[k, i] = robot.plant.duty_pct
             if coordinator.last_command is not None:
                 cmd_trace[k] = coordinator.last_command
+            safety = coordinator.last_safety
+            if safety is not None:
+                safety_active[k] = safety.active
+                safety_correction[k] = safety.correction_mps
+                coordinator.last_safety = None  # (taken: a tick that does not filter has none)
             k += 1
         if progress is not None and now_s >= next_progress_s:
             progress(now_s)
@@ -256,6 +270,7 @@ def run_scenario(
     t_s, ref_trace = t_s[:k], ref_trace[:k]
     truth_trace, odom_trace = truth_trace[:k], odom_trace[:k]
     cmd_trace, duty_trace = cmd_trace[:k], duty_trace[:k]
+    safety_active, safety_correction = safety_active[:k], safety_correction[:k]
     full = [cluster.forward(r.reshape(-1)) for r in truth_trace]
     cluster_trace = np.array([c[:n_pose] for c in full]).reshape(k, n_pose)
     error_trace = np.array([cluster.pose_error(cd, c) for cd, c in zip(ref_trace, full)])
@@ -270,6 +285,8 @@ def run_scenario(
         odometry=odom_trace,
         command=cmd_trace,
         duty=duty_trace,
+        safety_active=safety_active,
+        safety_correction=safety_correction,
     )
     if recorder is not None:
         recorder.close()
@@ -307,6 +324,7 @@ def run_scenario(
         "wall_time_s": round(wall_s, 4),
         "realtime_factor": round(scenario.duration_s / wall_s, 2) if wall_s > 0 else None,
         "physics_rate_hz": sorted({r.plant.params.physics_rate_hz for r in robots}),
+        "safety": coordinator.safety_counters(),
         "rejected": {
             "coordinator": dict(coordinator.rejected),
             **{r.config.robot_id: dict(r.runtime.rejected) for r in robots},

@@ -21,10 +21,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from agents.config import AGENT_SCHEMA
-from coordinator.cluster import make_cluster_for
+from coordinator.cluster import ClusterDefinition, SingularConfigurationError, make_cluster_for
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import make_controller
 from coordinator.reference import make_reference
+from coordinator.safety import DEFAULT_BODY_RADIUS_M, SAFETY
+from coordinator.world import World, check_starts, parse_world
 from protocol.config import FLOAT, FLOATS, INT, STR, TABLE, TABLES, Field, Schema, parse_value
 from protocol.errors import ConfigError
 from protocol.faults import FAULT_SCHEMA, LINK_SCHEMA, LinkFaults
@@ -92,6 +94,9 @@ SCENARIO_SCHEMA = Schema(
         Field("agent", TABLE, {}, "agent config shared by every robot: [agent]"),
         Field("disturbances", TABLES, (), "pushes and holds: [[disturbances]]"),
         Field("faults", TABLES, (), "network fault windows: [[faults]]"),
+        Field("safety", TABLE, {}, "the safety filter's settings: [safety]"),
+        Field("obstacles", TABLES, (), "circle and convex-polygon obstacles: [[obstacles]]"),
+        Field("arena", TABLE, {}, "the rectangle the robots stay inside: [arena]"),
     ],
     title="the scenario",
 )
@@ -140,6 +145,17 @@ ROBOT_SCHEMA = Schema(
             unit="m, m, rad",
             length=3,
         ),
+        Field(
+            "body_radius_m",
+            FLOAT,
+            None,
+            "radius of the disc round the axle that holds this robot (default: [agent]'s "
+            "body_radius_m, the EV3 driving base's 0.10 m)",
+            unit="m",
+            greater_than=0.0,
+            maximum=10.0,
+            nullable=True,
+        ),
     ],
 )
 _ROBOT_ENTRY = ROBOT_SCHEMA.extend("RobotEntry", PlantParams.SCHEMA.fields.values())
@@ -166,11 +182,13 @@ _FAULT_ENTRY = FAULT_WINDOW_SCHEMA.extend(
 
 @dataclass(frozen=True)
 class RobotSpec:
-    """One robot: ``id``, initial ``pose`` (x_m, y_m, theta_rad) and its ``plant`` parameters."""
+    """One robot: ``id``, initial ``pose`` (x_m, y_m, theta_rad), its ``plant`` parameters
+    and ``body_radius_m`` (the disc round its axle that holds it, m)."""
 
     id: str
     pose: tuple[float, float, float]
     plant: PlantParams
+    body_radius_m: float = DEFAULT_BODY_RADIUS_M
 
 
 @dataclass(frozen=True)
@@ -209,6 +227,8 @@ class Scenario:
     delay_compensation: bool = False
     description: str = ""
     source: str | None = None
+    safety: Mapping[str, Any] = field(default_factory=dict)
+    world: World = field(default_factory=World)
 
     @property
     def robot_ids(self) -> tuple[str, ...]:
@@ -241,13 +261,22 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
     cluster = CLUSTER_SCHEMA.parse(top.cluster)
     shared_plant = dict(top.plant)
     PlantParams.from_mapping(shared_plant, where="[plant]")
+    agent = dict(top.agent)
+    shared_radius_m = AGENT_TABLE_SCHEMA.parse(agent).body_radius_m
     robots = []
     for i, raw in enumerate(top.robots):
         where = "robots[%d]" % i
         entry = _ROBOT_ENTRY.parse(raw, where)
         plant_keys = {k: v for k, v in raw.items() if k not in ROBOT_SCHEMA.fields}
         plant = PlantParams.from_mapping({**shared_plant, **plant_keys}, where=where)
-        robots.append(RobotSpec(id=entry.id, pose=entry.pose, plant=plant))
+        robots.append(
+            RobotSpec(
+                id=entry.id,
+                pose=entry.pose,
+                plant=plant,
+                body_radius_m=entry.body_radius_m or shared_radius_m,
+            )
+        )
     ids = [r.id for r in robots]
     if len(set(ids)) != len(ids):
         raise ConfigError("robot ids must be unique, got %s" % ", ".join(ids))
@@ -268,8 +297,16 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         raise ConfigError("[controller]: %s" % exc) from exc
     make_reference(reference, cluster_def.n_pose, where="[reference]")
 
-    agent = dict(top.agent)
-    AGENT_TABLE_SCHEMA.parse(agent)
+    safety = dict(top.safety)
+    settings = SAFETY.parse(safety)
+    world = parse_world({"obstacles": top.obstacles, "arena": top.arena})
+    if settings.enabled and controller.get("actuation", "velocity") == "torque":
+        raise ConfigError(
+            "[safety]: torque actuation cannot run with the safety filter on (it filters "
+            "velocity commands): set [safety] enabled = false (docs/safety.md)"
+        )
+    check_starts(world, ids, [r.pose for r in robots], [r.body_radius_m for r in robots])
+    check_regular_start(cluster_def, cluster.kind, robots)
 
     disturbances = []
     for i, raw in enumerate(top.disturbances):
@@ -326,7 +363,24 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         delay_compensation=cluster.delay_compensation,
         description=top.description,
         source=source,
+        safety=safety,
+        world=world,
     )
+
+
+def check_regular_start(
+    cluster_def: ClusterDefinition, kind: str, robots: Sequence[RobotSpec]
+) -> None:
+    """Refuse robots that start in a singular configuration of the cluster map
+    (coincident robots, a collinear triangle): ConfigError naming the robots."""
+    r = [value for spec in robots for value in spec.pose]
+    try:
+        cluster_def.forward(r)
+    except SingularConfigurationError as exc:
+        raise ConfigError(
+            "robots %s start in a singular configuration of the %r cluster (%s): move "
+            "them apart" % (", ".join(spec.id for spec in robots), kind, exc)
+        ) from None
 
 
 # -- overrides ---------------------------------------------------------------------------------

@@ -82,6 +82,12 @@ def test_a_torque_controller_needs_a_sink_and_sends_no_commands():
     )
     with pytest.raises(ConfigError, match="torque"):
         CoordinatorRuntime(config, TWO, ConstantTorque(), reference, bus.coordinator_link())
+    sink = lambda cmd, t: None  # noqa: E731
+    with pytest.raises(ConfigError, match="torque actuation cannot run with the safety filter"):
+        CoordinatorRuntime(
+            config, TWO, ConstantTorque(), reference, bus.coordinator_link(), torque_sink=sink
+        )
+    config = COORDINATOR_SCHEMA.update(config, {"safety": {"enabled": False}})
     received = []
     runtime = CoordinatorRuntime(
         config,

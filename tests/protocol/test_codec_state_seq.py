@@ -30,7 +30,7 @@ def test_a_frame_without_state_seq_decodes_with_the_default():
     extras = {}
     assert decode(encode(CMD), extras=extras) == CMD
     assert extras == {"state_seq": -1}
-    assert codec.OPTIONAL_DEFAULTS == {"cmd": {"state_seq": -1}}
+    assert codec.OPTIONAL_DEFAULTS["cmd"] == {"state_seq": -1}
 
 
 def test_the_default_leaves_the_frame_as_before():
