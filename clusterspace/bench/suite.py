@@ -24,7 +24,13 @@
 * ``agent_tick_us`` - CPU time of one ``AgentRuntime.step`` (:func:`clusterspace.bench.agent.run`,
   ideal backend; the ev3dev backend on a fake sysfs tree as a sub-key);
 * ``agent_rss_mb`` - resident memory of one real ``cluster agent --backend sim`` process
-  connected to a zenoh router on a free loopback port, a few seconds after its start.
+  connected to a zenoh router on a free loopback port, a few seconds after its start;
+* ``safety_step_us`` - p50/p99 of one :meth:`coordinator.safety.SafetyFilter.step` for 2, 10
+  and 100 robots pressing together in a crowded scene (:mod:`clusterspace.bench.safety`:
+  closed loop around ideal unicycles, most constraints active);
+* ``safety_anchor_step_us`` - the same for the Robotarium-style anchor (one dense cvxopt QP
+  over all pairs, ``benchmarks/safety_anchor.py``) on the same steps' inputs, or
+  ``{"error": ...}`` outside a source checkout or without cvxopt (the bench extra).
 
 ``quick=True`` shortens every part (fewer steps, shorter runs, a coarser search) so the
 whole suite finishes in well under a minute on a 2-core machine; every key is still there.
@@ -99,6 +105,9 @@ def machine() -> dict:
         osqp=_version("osqp"),
         msgpack=_version("msgpack"),
         irsim=_version("ir-sim"),
+        quadprog=_version("quadprog"),
+        daqp=_version("daqp"),
+        cvxopt=_version("cvxopt"),
     )
     try:
         out["load_avg"] = [round(v, 2) for v in os.getloadavg()]
@@ -556,6 +565,21 @@ def agent_rss_mb(quick: bool, progress: Progress = _quiet) -> dict:
                     _stop(proc)
 
 
+# -- safety filter -------------------------------------------------------------------------
+def safety_step_us(quick: bool, progress: Progress = _quiet) -> dict:
+    """:func:`clusterspace.bench.safety.safety_step_us`: our filter's step, us."""
+    from clusterspace.bench import safety
+
+    return safety.safety_step_us(quick, progress)
+
+
+def safety_anchor_step_us(quick: bool, progress: Progress = _quiet) -> dict:
+    """:func:`clusterspace.bench.safety.safety_anchor_step_us`: the anchor's, or an error."""
+    from clusterspace.bench import safety
+
+    return safety.safety_anchor_step_us(quick, progress)
+
+
 # -- the suite ----------------------------------------------------------------------------
 #: in the order they run: IR-SIM last, so that its modules (matplotlib, shapely, ...) are
 #: not in the heap a full garbage collection walks during the coordinator's timed ticks
@@ -567,6 +591,8 @@ PARTS = (
     ("coordinator_tick_ms", coordinator_tick_ms),
     ("agent_tick_us", agent_tick_us),
     ("agent_rss_mb", agent_rss_mb),
+    ("safety_step_us", safety_step_us),
+    ("safety_anchor_step_us", safety_anchor_step_us),
     ("irsim_rtf", irsim_rtf),
 )
 #: the order of the keys in the result
@@ -582,6 +608,8 @@ KEYS = (
     "coordinator_tick_ms",
     "agent_tick_us",
     "agent_rss_mb",
+    "safety_step_us",
+    "safety_anchor_step_us",
     "wall_s",
 )
 
@@ -714,8 +742,39 @@ def format_table(result: dict) -> str:
             % (_fmt(rss["after_s"]), _fmt(rss["rss"]), _fmt(rss["peak"]))
         )
     lines.append("")
+    lines.extend(_safety_lines(result, error_of))
+    lines.append("")
     lines.append("wall time: %s s" % result.get("wall_s"))
     return "\n".join(lines)
+
+
+def _safety_lines(result: dict, error_of) -> list[str]:
+    """The safety filter's rows of :func:`format_table`: ours and the anchor per robot
+    count, and the anchor's time over ours at the largest count."""
+    from clusterspace.bench.safety import COUNTS as SAFETY_COUNTS
+
+    ours, anchor = result.get("safety_step_us"), result.get("safety_anchor_step_us")
+    lines = ["safety filter step, us    ours p50  ours p99  anchor p50  anchor p99"]
+    if error_of("safety_step_us"):
+        return lines + ["  error: %s" % error_of("safety_step_us")]
+    for n in SAFETY_COUNTS:
+        row = [ours[str(n)]["p50"], ours[str(n)]["p99"], None, None]
+        if not error_of("safety_anchor_step_us") and str(n) in anchor:
+            row[2:] = anchor[str(n)]["p50"], anchor[str(n)]["p99"]
+        lines.append("  %4d robots %13s %9s %11s %11s" % ((n,) + tuple(_fmt(v) for v in row)))
+    if error_of("safety_anchor_step_us"):
+        lines.append("  anchor (Robotarium-style) error: %s" % error_of("safety_anchor_step_us"))
+    else:
+        n = str(SAFETY_COUNTS[-1])
+        lines.append(
+            "  anchor / ours at %s robots: p50 %s, p99 %s (Robotarium-style dense QP, cvxopt)"
+            % (
+                n,
+                _fmt(anchor[n]["p50"] / ours[n]["p50"], "x"),
+                _fmt(anchor[n]["p99"] / ours[n]["p99"], "x"),
+            )
+        )
+    return lines
 
 
 def main(argv=None) -> int:
