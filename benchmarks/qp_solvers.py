@@ -278,8 +278,8 @@ def solve_qp(u_hat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | No
     or the constraints are infeasible (the filter then brakes the group).
 
     ``u_hat`` (n,), ``a`` (k, n), ``b`` (k,): the nominal look-ahead velocities (m/s) and the
-    constraint rows.  Uses DAQP (measured fastest with 1e-12-ish accuracy at every group size,
-    see BENCHMARKS.md); the Hessian is the identity, the cost's minimiser is unchanged."""
+    constraint rows.  DAQP (dual active set): the fastest candidate at every group size,
+    exact to rounding (``python -m benchmarks.qp_solvers``); Hessian I, ``q = -u_hat``."""
     import daqp
 
     u_hat = np.ascontiguousarray(u_hat, dtype=float)

@@ -21,6 +21,7 @@ The anchor lives in ``benchmarks/`` (not part of the installed product) and need
 from __future__ import annotations
 
 import functools
+import gc
 import importlib
 import math
 import sys
@@ -171,14 +172,21 @@ def _pcts_us(times_s) -> dict:
 @functools.lru_cache(maxsize=1)
 def closed_loops(quick: bool) -> dict[int, tuple[list[float], list]]:
     """Per robot count of :func:`plan`: ``(times_s, anchor_inputs)``, every timed step of
-    our filter over the count's scenes and the inputs the anchor is timed on (every k-th
-    step's).  Cached: ``safety_step_us`` and ``safety_anchor_step_us`` of one run share it."""
+    our filter over the count's scenes (the heap collected and frozen before each, as in the
+    coordinator service) and the inputs the anchor is timed on (every k-th step's).
+    Cached: ``safety_step_us`` and ``safety_anchor_step_us`` of one run share it."""
+    from clusterspace.services import settle_heap
+
     out = {}
     for n, (scenes, steps, anchor_steps) in plan(quick).items():
         times, inputs = [], []
         stride = max(1, steps // anchor_steps)
         for seed in range(scenes):
-            run = closed_loop(n, seed, steps)
+            settle_heap()  # as the coordinator service does before its loop
+            try:
+                run = closed_loop(n, seed, steps)
+            finally:
+                gc.unfreeze()
             times += run["times_s"]
             inputs += run["inputs"][::stride][:anchor_steps]
         out[n] = (times, inputs)
