@@ -665,6 +665,8 @@ def format_table(result: dict) -> str:
             m.get("osqp"),
             m.get("irsim") or "not installed",
         ),
+        "QP solvers: quadprog %s, daqp %s, cvxopt %s (the safety anchor's)"
+        % tuple(m.get(k) or "not installed" for k in ("quadprog", "daqp", "cvxopt")),
         "",
     ]
 
