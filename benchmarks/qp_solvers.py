@@ -283,16 +283,13 @@ def solve_qp(u_hat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | No
     import daqp
 
     u_hat = np.ascontiguousarray(u_hat, dtype=float)
+    a = np.ascontiguousarray(a, dtype=float)
+    b = np.ascontiguousarray(b, dtype=float)
     k = b.shape[0]
     if k == 0:
         return u_hat.copy()
     x, _, exitflag, _ = daqp.solve(
-        np.eye(u_hat.shape[0]),
-        -u_hat,
-        np.ascontiguousarray(a, dtype=float),
-        np.ascontiguousarray(b, dtype=float),
-        np.full(k, -1e30),
-        np.zeros(k, dtype=np.int32),
+        np.eye(u_hat.shape[0]), -u_hat, a, b, np.full(k, -1e30), np.zeros(k, dtype=np.int32)
     )
     if exitflag != 1:
         return None
