@@ -261,6 +261,14 @@ def build_parser():
         "sent while it runs (default: none, the embedded two-robot line)",
     )
     p.add_argument(
+        "--world",
+        metavar="FILE",
+        default=None,
+        help="world file of obstacles and the arena the safety filter keeps the robots "
+        "clear of ([[obstacles]], [arena]: docs/safety.md); a scenario's own world "
+        "comes with --scenario",
+    )
+    p.add_argument(
         "--controller",
         metavar="KIND",
         default=None,
@@ -940,16 +948,30 @@ def _up(args, stop, plant_dir):
     else:
         plan = plan_from_robots(2 if args.robots is None else args.robots, args.controller)
     coordinator_set = plan.coordinator_set + list(args.coordinator_set)
+    if args.world:
+        if any(kv.startswith("world_file=") for kv in plan.coordinator_set):
+            raise ConfigError("--world: the scenario has its own [[obstacles]] / [arena]")
+        if not os.path.isfile(args.world):
+            raise ConfigError("--world %s: no such file" % args.world)
+        coordinator_set.append("world_file=" + os.path.abspath(args.world))
     agent_set = plan.agent_set + list(args.agent_set)
     # validate everything here, before any process starts
     ids = [rid for rid, _ in plan.robots]
-    from clusterspace.services import check_coordinator_config
+    from clusterspace.services import build_world, check_coordinator_config
+    from coordinator.safety import SAFETY
+    from coordinator.world import check_starts
 
-    check_coordinator_config(
-        load_coordinator_config(overrides=coordinator_set + ["robots=" + ",".join(ids)])
+    coordinator_config = load_coordinator_config(
+        overrides=coordinator_set + ["robots=" + ",".join(ids)]
     )
+    check_coordinator_config(coordinator_config)
+    radii = []
     for rid in ids:
-        load(AGENT_SCHEMA, overrides=agent_set + plan.robot_set.get(rid, []))
+        agent_config = load(AGENT_SCHEMA, overrides=agent_set + plan.robot_set.get(rid, []))
+        radii.append(agent_config.body_radius_m)
+    check_starts(build_world(coordinator_config), ids, [pose for _, pose in plan.robots], radii)
+    if not SAFETY.parse(coordinator_config.safety, "safety").enabled:
+        print("note: the safety filter is OFF (safety.enabled = false)")
     for note in plan.notes:
         print("note: " + note)
     duration = args.duration if args.duration is not None else plan.duration_s

@@ -19,6 +19,7 @@ from coordinator.controllers import make_controller
 from coordinator.realtime import run_realtime as run_coordinator_realtime
 from coordinator.reference import ConstantReference, LineReference
 from coordinator.runtime import CoordinatorRuntime
+from coordinator.world import World, load_world_file
 from protocol import defaults
 from protocol.errors import ConfigError
 from protocol.zenoh_link import (
@@ -182,11 +183,38 @@ def build_controller(config, cluster):
         raise ConfigError("controller %s: %s" % (config.controller, exc)) from exc
 
 
+def log_safety(settings, world):
+    """Say whether the safety filter is on (and with what), or loudly that it is off."""
+    if not settings.enabled:
+        log.warning(
+            "safety filter OFF (safety.enabled = false): nothing keeps the robots from "
+            "driving into each other or the world"
+        )
+        return
+    log.info(
+        "safety filter on: margin %.3f m, gain %g 1/s, look-ahead %.3f m; %d obstacles%s",
+        settings.margin_m,
+        settings.gain,
+        settings.lookahead_m,
+        len(world.circles) + len(world.polygons),
+        ", arena [%g, %g] x [%g, %g] m" % tuple(world.arena) if world.arena else ", no arena",
+    )
+
+
+def build_world(config):
+    """The obstacles and arena of ``config.world_file`` (an empty world without one);
+    ConfigError naming the file and the key for a bad one."""
+    if not config.world_file:
+        return World()
+    return load_world_file(config.world_file)
+
+
 def check_coordinator_config(config):
     """Build what the coordinator builds from ``config`` before it connects: the cluster, the
-    reference and the controller with its gains.  Returns ``(cluster, reference,
-    controller)``; raises ConfigError naming the first bad key (``cluster up`` calls it
-    before any process starts)."""
+    reference, the controller with its gains, and the world file.  Returns ``(cluster,
+    reference, controller)``; raises ConfigError naming the first bad key (``cluster up``
+    calls it before any process starts)."""
+    build_world(config)
     cluster = make_cluster_for(config.kind, len(config.robots))
     reference = build_reference(config)
     if reference.n_pose != cluster.n_pose:
@@ -205,6 +233,7 @@ def run_coordinator(config, stop, link=None):
     router is not reachable it logs "waiting for the router at ..." and a stop meanwhile
     returns None.  Otherwise returns the coordinator's runtime."""
     cluster, reference, controller = check_coordinator_config(config)
+    world = build_world(config)
     if link is None:
         try:
             link = ZenohCoordinatorLink(
@@ -225,6 +254,7 @@ def run_coordinator(config, stop, link=None):
         reference,
         link,
         first_cmd_seq=int(time.time() * 1e6),
+        world=world,
     )
     log.info(
         "coordinator up: cluster %s, robots %s, controller %s, period %.3f s",
@@ -233,6 +263,7 @@ def run_coordinator(config, stop, link=None):
         config.controller,
         config.control_period_s,
     )
+    log_safety(runtime.safety_settings, world)
     settle_heap()
     try:
         run_coordinator_realtime(runtime, config.control_period_s, stop)

@@ -18,6 +18,7 @@ import math
 import os
 from dataclasses import dataclass, field
 
+from coordinator.safety import DEFAULT_BODY_RADIUS_M
 from protocol.errors import ConfigError
 
 
@@ -63,6 +64,26 @@ def toml_value(value) -> str:
     if isinstance(value, dict):
         return "{" + ", ".join("%s = %s" % (k, toml_value(v)) for k, v in value.items()) + "}"
     raise ConfigError("%r cannot be written as a TOML value" % (value,))
+
+
+def write_world_file(world, path: str) -> None:
+    """Write ``world`` (a :class:`coordinator.world.World`) as a world file at ``path``."""
+    lines = []
+    for item in list(world.circles) + list(world.polygons):
+        lines.append("[[obstacles]]")
+        if hasattr(item, "radius_m"):
+            lines.append('kind = "circle"')
+            lines.append("center = %s" % toml_value([float(v) for v in item.center_m]))
+            lines.append("radius_m = %r" % float(item.radius_m))
+        else:
+            lines.append('kind = "polygon"')
+            points = [[float(x), float(y)] for x, y in item.points_m]
+            lines.append("points = %s" % toml_value(points))
+    if world.arena is not None:
+        lines.append("[arena]")
+        lines.append("bounds = %s" % toml_value([float(v) for v in world.arena]))
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
 
 
 def _set(key, value) -> str:
@@ -165,8 +186,27 @@ def plan_from_scenario(
             "constant references (the others run in `cluster sim run`)"
             % (path, scenario.reference.get("kind"))
         )
+    coordinator_set += ["safety.%s=%s" % (k, toml_value(v)) for k, v in scenario.safety.items()]
     agent_set = ["%s=%s" % (k, toml_value(v)) for k, v in scenario.agent.items()]
-    robot_set = {}
+    robot_set: dict[str, list[str]] = {}
+    if not scenario.world.empty:
+        if plant_dir is None:
+            raise ConfigError(
+                "%s has obstacles or an arena: a folder for its world file is needed" % path
+            )
+        os.makedirs(plant_dir, exist_ok=True)
+        world_path = os.path.join(plant_dir, "world.toml")
+        write_world_file(scenario.world, world_path)
+        coordinator_set.append("world_file=" + world_path)
+    shared_radius_m = scenario.agent.get("body_radius_m")
+    for spec_robot in scenario.robots:
+        if (
+            spec_robot.body_radius_m != shared_radius_m
+            and spec_robot.body_radius_m != DEFAULT_BODY_RADIUS_M
+        ):
+            robot_set.setdefault(spec_robot.id, []).append(
+                _set("body_radius_m", spec_robot.body_radius_m)
+            )
     default_plant = PlantParams()
     for spec_robot in scenario.robots:
         if spec_robot.plant != default_plant:
@@ -180,7 +220,7 @@ def plan_from_scenario(
             with open(plant_path, "w") as fh:
                 for key in PlantParams.keys():
                     fh.write("%s = %s\n" % (key, toml_value(getattr(spec_robot.plant, key))))
-            robot_set[spec_robot.id] = ["plant_file=" + plant_path]
+            robot_set.setdefault(spec_robot.id, []).append("plant_file=" + plant_path)
     faults = [
         ScheduledFault(w.start_s, w.robot, dict(w.faults, for_s=round(w.end_s - w.start_s, 9)))
         for w in sorted(scenario.faults, key=lambda w: w.start_s)
