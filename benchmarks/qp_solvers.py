@@ -38,6 +38,7 @@ from collections.abc import Callable
 import numpy as np
 
 from clusterspace.bench.common import machine as common_machine
+from protocol import ev3
 
 #: safety distance between look-ahead points, m (2 x (0.10 body + 0.05 look-ahead) + 0.05 margin)
 SAFETY_DISTANCE_M = 0.35
@@ -47,9 +48,9 @@ LOOKAHEAD_M = 0.05
 GAIN_PER_S = 4.0
 NOMINAL_SPEED_MPS = 0.3
 #: EV3 driving base (protocol/ev3.py): wheel radius and separation, m; wheel speed limit, rad/s
-WHEEL_RADIUS_M = 0.028
-WHEEL_SEPARATION_M = 0.118
-MAX_WHEEL_SPEED_RADPS = 15.0
+WHEEL_RADIUS_M = ev3.WHEEL_RADIUS_M
+WHEEL_SEPARATION_M = ev3.WHEEL_SEPARATION_M
+MAX_WHEEL_SPEED_RADPS = ev3.MAX_WHEEL_SPEED_RADPS
 GRID_SPACING_M = SAFETY_DISTANCE_M + 0.02
 GRID_JITTER_M = 0.005
 ROBOT_COUNTS = (2, 3, 5, 10, 30, 100)

@@ -266,7 +266,7 @@ def build_parser():
         default=None,
         help="world file of obstacles and the arena the safety filter keeps the robots "
         "clear of ([[obstacles]], [arena]: docs/safety.md); a scenario's own world "
-        "comes with --scenario",
+        "comes with --scenario (default: none)",
     )
     p.add_argument(
         "--controller",
