@@ -585,32 +585,73 @@ def unicycle_advance(poses, cmd, dt_s):
     return out
 
 
-def test_two_robots_exactly_head_on_resolve_their_deadlock_and_reach_their_goals():
-    poses = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, math.pi]])
-    goals = np.array([[1.0, 0.0], [-1.0, 0.0]])  # swap places along one line
-    filt = SafetyFilter(SETTINGS)
+def go_to_goals(poses, goals, world=None, duration_s=40.0, speed_mps=0.2):
+    """Ideal unicycles in closed loop: each look-ahead point driven straight at its goal
+    (at most ``speed_mps``), through the filter every 25 ms, integrated exactly in 5 ms
+    steps.  Returns ``(reached_at_s or None, memory, closest body gap, closest obstacle
+    gap)``, m, over every integration step."""
+    poses = np.array(poses, dtype=float)
+    goals = np.array(goals, dtype=float)
+    n = len(poses)
+    filt = SafetyFilter(SETTINGS, world)
     memory = filt.initial_memory()
-    period_s, substeps, speed = 0.025, 5, 0.2
-    closest = math.inf
-    reached_at = None
-    for tick in range(int(30.0 / period_s)):
+    period_s, substeps = 0.025, 5
+    closest = closest_obstacle = math.inf
+    for tick in range(int(duration_s / period_s)):
         p = np.array([point(pose) for pose in poses])
         if np.all(np.linalg.norm(goals - p, axis=1) < 0.02):
-            reached_at = tick * period_s
-            break
+            return tick * period_s, memory, closest, closest_obstacle
         cmd = []
-        for k in range(2):  # go to goal: the point straight at its goal, at most `speed`
+        for k in range(n):
             u = goals[k] - p[k]
-            u = u * min(1.0, speed / max(np.linalg.norm(u), 1e-12))
+            u = u * min(1.0, speed_mps / max(np.linalg.norm(u), 1e-12))
             cmd.append(twist(poses[k], u))
-        out, memory, info = filt.step(memory, poses, np.array(cmd), [EV3, EV3])
-        assert not info.failed.any()
+        out, memory, info = filt.step(memory, poses, np.array(cmd), [EV3] * n)
+        assert not info.failed.any(), info.failure
         for _ in range(substeps):
             poses = unicycle_advance(poses, out, period_s / substeps)
-            closest = min(closest, float(np.linalg.norm(poses[0, :2] - poses[1, :2])) - 0.2)
+            for i in range(n):
+                for j in range(i + 1, n):
+                    gap = float(np.linalg.norm(poses[i, :2] - poses[j, :2])) - 2 * EV3.body_radius_m
+                    closest = min(closest, gap)
+            if world is not None:
+                gaps = obstacle_gaps(world, poses[:, :2], [EV3.body_radius_m] * n)
+                closest_obstacle = min(closest_obstacle, float(gaps.min()))
+    return None, memory, closest, closest_obstacle
+
+
+def test_two_robots_exactly_head_on_resolve_their_deadlock_and_reach_their_goals():
+    # swap places along one line: without a tie-break both stop nose to nose for ever
+    reached_at, memory, closest, _ = go_to_goals(
+        [[-1.0, 0.0, 0.0], [1.0, 0.0, math.pi]], [[1.0, 0.0], [-1.0, 0.0]]
+    )
     assert reached_at is not None, "the robots never reached their goals (deadlock)"
     assert memory.deadlocks >= 1
     assert closest > 0.0  # never touching
+
+
+def test_four_robots_swapping_antipodal_places_resolve_a_four_way_deadlock():
+    angles = [k * math.pi / 2 for k in range(4)]
+    poses = [[math.cos(a), math.sin(a), a + math.pi] for a in angles]
+    goals = [[-math.cos(a), -math.sin(a)] for a in angles]
+    reached_at, memory, closest, _ = go_to_goals(poses, goals)
+    assert reached_at is not None, "the robots never reached their goals (deadlock)"
+    assert memory.deadlocks >= 1 and closest > 0.0
+
+
+@pytest.mark.parametrize(
+    "obstacle",
+    [
+        {"kind": "circle", "center": [0.0, 0.0], "radius_m": 0.2},
+        {"kind": "polygon", "points": [[-0.2, -0.2], [0.2, -0.2], [0.2, 0.2], [-0.2, 0.2]]},
+    ],
+    ids=["circle", "square"],
+)
+def test_a_robot_blocked_exactly_by_an_obstacle_goes_round_it(obstacle):
+    world = parse_world({"obstacles": [obstacle]})
+    reached_at, memory, _, clearance = go_to_goals([[-1.0, 0.0, 0.0]], [[1.0, 0.0]], world=world)
+    assert reached_at is not None, "the robot never got round the obstacle"
+    assert memory.deadlocks >= 1 and clearance > 0.0
 
 
 # -- 7. separating_command -------------------------------------------------------------------------

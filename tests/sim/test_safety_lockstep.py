@@ -218,13 +218,18 @@ def premise(holds):
     assert holds
 
 
-def check_property(case, require=assume):
+def check_property(case, require=assume, duration_s=3.0):
     poses, radii, reference, tables = case
     try:
-        sc = scenario(poses, reference, radii=radii, duration_s=3.0, **tables)
+        sc = scenario(poses, reference, radii=radii, duration_s=duration_s, **tables)
     except ConfigError:  # a start the filter's guarantee does not cover is not a case
         require(False)
-    # the guarantee's premise: every barrier h >= 0 at the start
+    # the guarantee's premise: every barrier h >= 0 at the start (look-ahead discs apart)
+    points = np.array([[x + LOOK_M * math.cos(q), y + LOOK_M * math.sin(q)] for x, y, q in poses])
+    for i in range(len(poses)):
+        for j in range(i + 1, len(poses)):
+            reach_ij = radii[i] + radii[j] + 2 * LOOK_M + MARGIN_M
+            require(np.hypot(*(points[i] - points[j])) >= reach_ij)
     xy = np.array(poses)[:, :2]
     reach = np.array(radii) + 2 * LOOK_M + MARGIN_M
     if not sc.world.empty:
