@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from coordinator.cluster import make_cluster_for
+from coordinator.cluster import SingularConfigurationError, make_cluster_for
 from coordinator.world import obstacle_gaps, obstacle_names
 from protocol.errors import ConfigError
 from sim.runner import run_scenario
@@ -272,6 +272,48 @@ def test_one_crossing_case_with_obstacles_never_touches():
         },
     )
     check_property(case, require=premise)
+
+
+# -- a singular configuration reached at run time ----------------------------------------------
+COLLINEAR_BUG = (
+    "bug: a three-robot cluster that reaches a collinear triangle at run time (here: told to "
+    "by a reference with beta_c = pi) is steered out by the coordinator (logged 'moving the "
+    "robots apart'), but run_scenario then raises SingularConfigurationError: "
+    "sim/runner.py computes the ground-truth cluster trace with cluster.forward, which "
+    "raises at the samples where the truth is collinear (cluster sim run: a traceback, exit 1)"
+)
+COLLINEAR_TARGET = {
+    "duration_s": 8.0,
+    "cluster": {"kind": "three"},
+    "robots": robots([[0.0, 0.0, 0.0], [0.6, 0.0, 0.0], [0.3, 0.5, 0.0]]),
+    # x_c, y_c, Q_c, beta_c = pi (a straight angle at robot 1: collinear), q_c, p_c
+    "reference": {"kind": "constant", "pose": [0.3, 0.2, 0.0, math.pi, 0.6, 0.6]},
+}
+
+
+@pytest.mark.xfail(strict=True, raises=SingularConfigurationError, reason=COLLINEAR_BUG)
+def test_a_cluster_that_reaches_a_collinear_triangle_is_steered_out_and_the_run_completes():
+    result = run_scenario(parse_scenario(COLLINEAR_TARGET))
+    assert result.metrics["safety"]["singular_escapes"] >= 1
+    assert_no_contact(result)
+
+
+@pytest.mark.xfail(strict=True, reason=COLLINEAR_BUG)
+def test_cluster_sim_run_of_a_cluster_reaching_a_singular_configuration_has_no_traceback(tmp_path):
+    path = tmp_path / "collinear.toml"
+    lines = ["duration_s = 8.0", "[cluster]", 'kind = "three"']
+    for robot in COLLINEAR_TARGET["robots"]:
+        lines += ["[[robots]]", 'id = "%s"' % robot["id"], "pose = %r" % (robot["pose"],)]
+    lines += [
+        "[reference]",
+        'kind = "constant"',
+        "pose = %r" % (COLLINEAR_TARGET["reference"]["pose"],),
+    ]
+    path.write_text("\n".join(lines) + "\n")
+    proc = cluster("sim", "run", str(path), "--json")
+    assert "Traceback" not in proc.stderr
+    assert proc.returncode == 0
+    assert json.loads(proc.stdout)["safety"]["singular_escapes"] >= 1
 
 
 # -- refused starts and bad [safety] values -----------------------------------------------------
