@@ -281,3 +281,23 @@ def test_a_robot_inside_an_obstacle_is_refused_naming_it_and_the_obstacle():
 def test_a_robot_across_the_arena_edge_is_refused():
     text = refusal([[-2.0, -2.0, 0.0], [-2.0, 2.95, 0.0]])
     assert "robot b" in text and "arena" in text
+
+
+def test_a_world_written_for_cluster_up_loads_back_the_same_geometry(tmp_path):
+    # cluster up --scenario writes the scenario's world to a file the coordinator loads
+    from clusterspace.uplan import write_world_file
+
+    world = parse_world(
+        {
+            "obstacles": [polygon(SQUARE), circle(0.1 + 0.2, center=(-0.3, 1.0 / 3.0))],
+            "arena": {"bounds": [-1.5, 2.0, -0.5, 3.5]},
+        }
+    )
+    path = tmp_path / "world.toml"
+    write_world_file(world, str(path))
+    loaded = load_world_file(str(path))
+    assert [(c.center_m, c.radius_m) for c in loaded.circles] == [
+        (c.center_m, c.radius_m) for c in world.circles
+    ]
+    assert [p.points_m for p in loaded.polygons] == [p.points_m for p in world.polygons]
+    assert loaded.arena == world.arena

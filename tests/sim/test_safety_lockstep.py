@@ -471,3 +471,12 @@ def test_set_safety_enabled_false_switches_the_filter_off(tmp_path):
     on_json, off_json = json.loads(on.stdout), json.loads(off.stdout)
     assert on_json["safety"]["enabled"] is True and on_json["safety"]["ticks"] > 0
     assert off_json["safety"]["enabled"] is False
+
+
+def test_a_bad_safety_value_given_with_set_is_one_line_naming_the_key(tmp_path):
+    path = tmp_path / "ok.toml"
+    path.write_text(SCENARIO_TOML.format(x=0.6, extra=""))
+    proc = cluster("sim", "run", str(path), "--set", "safety.gain=0")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "gain" in lines[0] and "Traceback" not in proc.stderr
