@@ -753,6 +753,26 @@ def test_a_separating_command_through_the_filter_stays_safe():
             assert -pair_rate(dp, u[i], u[j]) <= GAIN * h + TOL
 
 
+COINCIDENT_WARNING_BUG = (
+    "bug: two robots whose look-ahead points coincide (same pose) make the closed form "
+    "divide by |row|^2 = 0 (coordinator/safety.py, 'candidate = target - residual / "
+    "float(row @ row) * row'): a RuntimeWarning 'divide by zero' on every such step, an "
+    "exception where warnings are errors (the test suite's filterwarnings = error); the "
+    "answer itself falls through to the recovery and is right"
+)
+
+
+@pytest.mark.xfail(strict=True, raises=RuntimeWarning, reason=COINCIDENT_WARNING_BUG)
+def test_coincident_robots_through_the_filter_get_their_separating_command():
+    # the runtime's escape from a singular configuration: separating_command, then the filter
+    poses = np.array([[0.2, 0.1, 0.5], [0.2, 0.1, 0.5]])
+    cmd = separating_command(poses, 0.1, L)
+    out, memory, info = filter_step(poses, cmd)
+    assert not info.failed.any() and memory.failures == 0 and memory.recoveries == 1
+    u = [point_velocity(poses[k], out[k]) for k in range(2)]
+    assert np.linalg.norm(u[0] - u[1]) > 0.1  # they part
+
+
 def test_the_empty_world_and_the_default_world_are_the_same():
     poses = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, math.pi]])
     cmd = np.array([[0.3, 0.0], [0.3, 0.0]])
