@@ -1014,6 +1014,8 @@ def _cmd_bench(args, stop):
 
 def _format_metrics(m):
     """A readable summary of ``cluster sim run`` metrics."""
+    from sim.metrics import format_safety
+
     lines = [
         "scenario %s: %s controller (%s actuation), %s cluster (%s), %.1f s simulated "
         "in %.2f s (%.0fx real time), seed %d"
@@ -1051,6 +1053,7 @@ def _format_metrics(m):
         "odometry drift [m]: %s" % {k: round(v, 4) for k, v in m["odometry_drift_m"].items()}
     )
     lines.append("network: %s" % m["network"])
+    lines.extend(format_safety(m))
     return "\n".join(lines)
 
 

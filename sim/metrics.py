@@ -16,6 +16,11 @@ robot; wheel torques ``[tau_left_nm, tau_right_nm]`` under torque actuation):
 ``max_abs_control`` the peak absolute value per channel over all robots, ``control_energy``
 the sum over robots of the time integral of its square (m^2/s for ``v``, rad^2/s for ``w``,
 N^2 m^2 s for torques).
+
+:func:`contact_metrics` gives the safety figures from ground truth: the smallest body-to-body
+gap and the contact events between robots, the smallest clearance to the obstacles and the
+arena edge and the penetration events, and how much the safety filter acted
+(:func:`format_safety` is their block of the ``cluster sim run`` table).
 """
 
 from __future__ import annotations
@@ -26,10 +31,32 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SETTLING_TOLERANCE", "compute_metrics", "settling_time"]
+__all__ = [
+    "CONTACT_KEYS",
+    "SETTLING_TOLERANCE",
+    "compute_metrics",
+    "contact_metrics",
+    "format_safety",
+    "settling_time",
+]
 
 #: (length tolerance m, angle tolerance rad) of ``settling_time_s``
 SETTLING_TOLERANCE = (0.02, 0.05)
+
+#: the keys of :func:`contact_metrics`, in the order the table shows them
+CONTACT_KEYS = (
+    "min_separation_m",
+    "collisions",
+    "min_obstacle_clearance_m",
+    "obstacle_penetrations",
+    "safety_active_fraction",
+    "safety_max_correction_mps",
+    "deadlocks",
+)
+
+#: robot pairs x ticks of one block of the pairwise gaps (bounds the memory: ~16 MB of
+#: float64 per temporary at 2e6)
+_PAIR_BLOCK = 2_000_000
 
 
 def settling_time(t_s: np.ndarray, abs_error: np.ndarray, tolerance: float) -> float | None:
@@ -96,3 +123,165 @@ def compute_metrics(
         "odometry_drift_m": drift,
         "network": dict(network),
     }
+
+
+def _rising_edges(inside: np.ndarray, before: np.ndarray) -> tuple[int, np.ndarray]:
+    """Contact events in ``inside`` (ticks, columns) bool, given the row ``before`` it
+    (columns,): the ticks where a column turns True; returns ``(count, last row)``."""
+    previous = np.concatenate([before[None, :], inside[:-1]], axis=0)
+    return int(np.count_nonzero(inside & ~previous)), inside[-1]
+
+
+def _pair_figures(truth: np.ndarray, radii: np.ndarray) -> tuple[float | None, int]:
+    """``(min gap m, contact events)`` of every robot pair over ``truth`` (k, n, >=2)."""
+    n = truth.shape[1]
+    if n < 2 or len(truth) == 0:
+        return None, 0
+    first, second = np.triu_indices(n, k=1)
+    reach = radii[first] + radii[second]  # (pairs,)
+    block = max(1, _PAIR_BLOCK // len(first))
+    smallest = math.inf
+    events = 0
+    before = np.zeros(len(first), dtype=bool)  # not in contact before the run
+    for start in range(0, len(truth), block):
+        x, y = truth[start : start + block, :, 0], truth[start : start + block, :, 1]
+        gap = x[:, first]  # (ticks, pairs), computed in place: 5x faster than np.hypot
+        gap -= x[:, second]
+        gap *= gap
+        dy = y[:, first]
+        dy -= y[:, second]
+        dy *= dy
+        gap += dy
+        np.sqrt(gap, out=gap)
+        gap -= reach
+        smallest = min(smallest, float(np.min(gap)))
+        count, before = _rising_edges(gap < 0.0, before)
+        events += count
+    return smallest, events
+
+
+def _obstacle_figures(truth: np.ndarray, radii: np.ndarray, world: Any) -> tuple[float | None, int]:
+    """``(min clearance m, penetration events)`` of every robot against every obstacle
+    column of ``world`` (:func:`coordinator.world.obstacle_gaps`: circles, polygons, the
+    arena edge as one column); ``(None, 0)`` without a world or obstacle."""
+    if world is None or len(truth) == 0:
+        return None, 0
+    from coordinator.world import obstacle_gaps
+
+    k, n = truth.shape[:2]
+    xy = np.ascontiguousarray(truth[:, :, :2]).reshape(k * n, 2)
+    gaps = np.asarray(obstacle_gaps(world, xy, np.tile(radii, k)), dtype=float)
+    if gaps.size == 0:
+        return None, 0
+    gaps = gaps.reshape(k, n * gaps.shape[1])  # a column per (robot, obstacle)
+    count, _ = _rising_edges(gaps < 0.0, np.zeros(gaps.shape[1], dtype=bool))
+    return float(np.min(gaps)), count
+
+
+def contact_metrics(
+    t_s: np.ndarray,
+    truth: np.ndarray,
+    radii_m: Any,
+    world: Any = None,
+    safety_active: np.ndarray | None = None,
+    correction_mps: np.ndarray | None = None,
+    deadlocks: int | None = 0,
+) -> dict[str, Any]:
+    """The safety figures of a run, from ground truth (JSON-ready dict of
+    :data:`CONTACT_KEYS`).
+
+    Takes the sample times ``t_s`` (k,) s, the ground-truth poses ``truth`` (k, n, 3)
+    ``[x_m, y_m, theta_rad]``, the body radii ``radii_m`` (n,) m, the
+    :class:`coordinator.world.World` (None: no obstacles, no arena), the filter's
+    ``safety_active`` (k, n) bool (it changed robot i's command at tick k) and
+    ``correction_mps`` (k, n) (how much, m/s; both None: no filter ran) and the deadlock
+    episodes it counted.  Returns:
+
+    * ``min_separation_m``: the smallest body-to-body gap over the run (centre distance
+      minus both radii, m; negative: the bodies overlapped); None for one robot;
+    * ``collisions``: contact events between robot bodies (per pair, each tick the gap
+      turns negative; a pair touching at the first sample counts once);
+    * ``min_obstacle_clearance_m``: the smallest gap between a body and an obstacle or
+      the arena edge (m; negative: inside it / outside the arena); None without any;
+    * ``obstacle_penetrations``: those events per robot and obstacle (the arena edge one
+      obstacle);
+    * ``safety_active_fraction``: share of the ticks at which the filter changed some
+      robot's command (None: no filter; 0.0 for an empty run);
+    * ``safety_max_correction_mps``: the largest correction (None: no filter);
+    * ``deadlocks``: as given.
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    truth = np.asarray(truth, dtype=float)
+    radii = np.asarray(radii_m, dtype=float).reshape(-1)
+    if truth.ndim != 3 or truth.shape[0] != len(t_s) or truth.shape[1] != len(radii):
+        raise ValueError(
+            "truth (%s) must be (k, n, 3) with k = len(t_s) (%d) and n = len(radii_m) (%d)"
+            % (truth.shape, len(t_s), len(radii))
+        )
+    min_gap, collisions = _pair_figures(truth, radii)
+    clearance, penetrations = _obstacle_figures(truth, radii, world)
+    fraction = largest = None
+    if safety_active is not None:
+        active = np.asarray(safety_active, dtype=bool).reshape(len(t_s), len(radii))
+        fraction = float(np.mean(np.any(active, axis=1))) if len(active) else 0.0
+    if correction_mps is not None:
+        correction = np.asarray(correction_mps, dtype=float)
+        largest = float(np.max(correction)) if correction.size else 0.0
+    return {
+        "min_separation_m": None if min_gap is None else _clean(min_gap),
+        "collisions": collisions,
+        "min_obstacle_clearance_m": None if clearance is None else _clean(clearance),
+        "obstacle_penetrations": penetrations,
+        "safety_active_fraction": fraction,
+        "safety_max_correction_mps": None if largest is None else _clean(largest),
+        "deadlocks": None if deadlocks is None else int(deadlocks),
+    }
+
+
+def _metres(value: float | None) -> str:
+    return "-" if value is None else "%.4f m" % value
+
+
+def format_safety(m: Mapping[str, Any]) -> list[str]:
+    """The "safety" block of the ``cluster sim run`` table: lines (str) from the
+    :func:`contact_metrics` keys of the metrics ``m``; [] when ``m`` has none of them."""
+    if not any(key in m for key in CONTACT_KEYS):
+        return []
+    lines = ["safety (ground truth):"]
+    collisions = m.get("collisions")
+    lines.append(
+        "  robots:    min body gap %s, %s collision%s"
+        % (
+            _metres(m.get("min_separation_m")),
+            "-" if collisions is None else collisions,
+            "" if collisions == 1 else "s",
+        )
+    )
+    penetrations = m.get("obstacle_penetrations")
+    if m.get("min_obstacle_clearance_m") is None:
+        lines.append("  obstacles: none (no obstacle, no arena)")
+    else:
+        lines.append(
+            "  obstacles: min clearance %s (arena edge included), %s penetration%s"
+            % (
+                _metres(m.get("min_obstacle_clearance_m")),
+                "-" if penetrations is None else penetrations,
+                "" if penetrations == 1 else "s",
+            )
+        )
+    fraction = m.get("safety_active_fraction")
+    if fraction is None:
+        lines.append("  filter:    off")
+    else:
+        correction = m.get("safety_max_correction_mps")
+        deadlocks = m.get("deadlocks")
+        lines.append(
+            "  filter:    acted in %.1f %% of the ticks, max correction %s, %s deadlock%s"
+            % (
+                100.0 * fraction,
+                "-" if correction is None else "%.3f m/s" % correction,
+                "-" if deadlocks is None else deadlocks,
+                "" if deadlocks == 1 else "s",
+            )
+        )
+    return lines
