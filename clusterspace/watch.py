@@ -20,7 +20,10 @@ robot:
 
 and the cluster's mode and errors from the newest status.  When the coordinator's status
 carries its own per-robot figures (``age_s``, ``rate_hz``, ``loss``, ``lost``, ``present``,
-``fault``, ``ok``) they are shown next to ours, which are preferred.  Its ``rate_hz`` and
+``fault``, ``ok``, ``safety``) they are shown next to ours, which are preferred.  The
+``safety`` column is the coordinator's alone: ``ACTING`` when its safety filter changed the
+robot's command at its newest tick, ``-`` when not, ``?`` without such a status (an older
+coordinator's, or none yet).  Its ``rate_hz`` and
 ``loss`` have the same meaning as ours (measured where the coordinator receives, over the
 states it accepted); its ``lost`` is cumulative since the robot started (ours: in the
 window), so the table shows it as ``lost_total``.
@@ -58,7 +61,7 @@ INFO_TIMEOUT_S = 0.3
 #: frames buffered between the zenoh callbacks and the loop
 FEED_FRAMES = 8192
 #: per-robot keys of the coordinator's status that are shown when present
-COORDINATOR_KEYS = ("age_s", "rate_hz", "loss", "lost", "present", "fault", "ok")
+COORDINATOR_KEYS = ("age_s", "rate_hz", "loss", "lost", "present", "fault", "ok", "safety")
 #: those of them the table shows
 COORDINATOR_TABLE_KEYS = ("age_s", "rate_hz", "loss", "lost", "ok")
 #: how the table labels them where the watch's own column of that name means another thing
@@ -256,6 +259,14 @@ def _fmt_present(present):
     return "?" if present is None else "yes" if present else "NO"
 
 
+def _fmt_safety(coordinator):
+    """The ``safety`` column: the coordinator's view of whether its filter acts on the robot."""
+    value = (coordinator or {}).get("safety")
+    if not isinstance(value, bool):
+        return "?"
+    return "ACTING" if value else "-"
+
+
 def _fmt_fault(fault):
     from clusterspace.faultspec import describe
 
@@ -284,24 +295,26 @@ def render_table(snap):
         lines.append(errors)
     window = "%g s" % WINDOW_S
     lines.append(
-        "%-10s %-7s %8s %9s %-14s %-20s %s"
+        "%-10s %-7s %8s %9s %-15s %-6s %-20s %s"
         % (
             "robot",
             "present",
             "age",
             "rate " + window,
             "loss %s (lost)" % window,
+            "safety",
             "flags",
             "fault",
         )
     )
     for rid, r in snap["robots"].items():
-        line = "%-10s %-7s %8s %9s %-14s %-20s %s" % (
+        line = "%-10s %-7s %8s %9s %-15s %-6s %-20s %s" % (
             rid,
             _fmt_present(r["present"]),
             _fmt_age(r["age_s"]),
             _fmt_rate(r["rate_hz"]),
             _fmt_loss(r["loss"], r["lost"]),
+            _fmt_safety(r["coordinator"]),
             ",".join(r["flags"]) or "-",
             _fmt_fault(r["fault"]),
         )
@@ -509,13 +522,14 @@ def add_parser(sub, formatter, common_net):
     p = sub.add_parser(
         "watch",
         formatter_class=formatter,
-        help="live table: per robot state age, rate, loss, flags, presence, fault",
+        help="live table: per robot state age, rate, loss, safety filter, flags, presence, fault",
         description="Watch a running cluster: per robot the age of its newest state, its "
         "state rate and loss (distinct states per second and the fraction missing "
         "from the seq gaps, over the last %g s, measured by this process), its "
         "flags (watchdog, saturated, fault), its liveliness and the fault its "
         "info reports; the cluster mode and errors from the coordinator's "
-        "status, with the coordinator's own per-robot figures when it publishes "
+        "status, whether its safety filter is acting on the robot (safety: ACTING), "
+        "with the coordinator's own per-robot figures when it publishes "
         "them (rate and loss defined the same way, measured where the "
         "coordinator receives; its lost_total counts since the robot started).  "
         "On a terminal the table is redrawn in place; otherwise one table is "

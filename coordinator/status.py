@@ -44,6 +44,7 @@ def robot_entry(track: RobotTrack, now_s: float, ok: bool) -> Entry:
         "ok": ok,
         "rtt_s": track.rtt_s,
         "fault": track.fault_text,
+        "safety": bool(track.safety_active),
     }
     if track.info is not None:
         entry["backend"] = track.info.backend
@@ -73,7 +74,8 @@ def status_robots(
     summary under :data:`~protocol.messages.STATUS_SUMMARY_KEY`: ``robots`` (cluster
     size), ``listed`` (entries in this status), ``ok``, ``not_ok``, ``present``,
     ``watchdog`` (robots reporting the watchdog flag), ``fault`` (robots with an
-    active fault), ``states``, ``lost``, ``rejected`` (totals), ``age_max_s`` (the
+    active fault), ``safety`` (robots whose command the safety filter changed at the
+    newest tick), ``states``, ``lost``, ``rejected`` (totals), ``age_max_s`` (the
     stalest state, s; 1e9 when a robot never reported), ``rate_hz_min`` and ``loss_max``
     (over the robots whose figure is known, nil if none), ``rtt_s_median`` (the median
     robot's round trip, nil if none) and ``not_ok_ids`` (the first :data:`SUMMARY_IDS`
@@ -87,7 +89,7 @@ def status_robots(
     listed = (bad + good)[:limit]
     bad_set = set(bad)
     robots = dict((rid, robot_entry(tracks[rid], now_s, rid not in bad_set)) for rid in listed)
-    present = watchdog = faulty = states = lost = rejected = 0
+    present = watchdog = faulty = states = lost = rejected = safety = 0
     age_max = 0.0
     rate_min: float | None = None
     loss_max: float | None = None
@@ -96,6 +98,7 @@ def status_robots(
         track = tracks[rid]
         present += track.present
         faulty += bool(track.fault_text)
+        safety += bool(track.safety_active)
         states += track.states
         lost += track.lost
         rejected += track.rejected
@@ -120,6 +123,7 @@ def status_robots(
         "present": present,
         "watchdog": watchdog,
         "fault": faulty,
+        "safety": safety,
         "states": states,
         "lost": lost,
         "rejected": rejected,

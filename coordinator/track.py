@@ -3,8 +3,9 @@
 Its newest state and when it arrived, the windowed state rate and loss
 (:class:`protocol.seq_window.SeqWindow`, the definition ``cluster watch`` uses too), the
 cumulative count of states lost in ``seq`` gaps, the command round trip (command sent -> the first
-state that echoes its ``seq`` as applied) and the delay-compensated pose.  All times are
-on the coordinator's clock and passed in (s); nothing here reads a clock or does I/O.
+state that echoes its ``seq`` as applied), the delay-compensated pose, and whether the safety
+filter changed its command at the newest tick (``safety_active``, set by the runtime).  All
+times are on the coordinator's clock and passed in (s); nothing here reads a clock or does I/O.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ class RobotTrack:
         "_echoed_cmd_seq",
         "fault_text",
         "rejoined_until_s",
+        "safety_active",
     )
 
     def __init__(self, robot_id: str) -> None:
@@ -66,6 +68,9 @@ class RobotTrack:
         self.lost = 0  # states missing from seq gaps, cumulative
         self.fault_text = ""  # the robot's active fault (from its info), "" none
         self.rejoined_until_s = -math.inf  # token came back: till then a seq may restart
+        # the safety filter changed this robot's command at the newest tick (the runtime
+        # sets it every tick; the status's ``safety``)
+        self.safety_active: bool = False
         # the accepted states of the last RATE_WINDOW_S (arrays, and below a plain dict of
         # numbers: nothing a garbage collection has to walk, which at 1000 robots was
         # ~11 ms of every full collection)

@@ -232,7 +232,11 @@ class Status(
     * ``robots`` (dict): robot id -> small map (str keys, at most 32 entries; values
       finite number, bool, str of at most 256 characters, None or a list of at most 32
       such scalars), e.g.
-      ``{"r1": {"age_s": 0.02, "flags": []}}``.
+      ``{"r1": {"age_s": 0.02, "flags": []}}``.  The keys a coordinator sends are listed
+      in ``docs/protocol.md``; a receiver treats every one as optional (older
+      coordinators send fewer).  Among them ``safety`` (bool): the coordinator's safety
+      filter changed this robot's command at its newest tick; absent (older
+      coordinators): read it as False.
     """
 
     __slots__ = ()

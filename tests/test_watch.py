@@ -239,6 +239,28 @@ def test_render_table():
     assert "no robot seen yet" in render_table(WatchModel("x").snapshot(0.0))
 
 
+def test_the_safety_column_shows_whether_the_filter_acts_on_each_robot():
+    from protocol import codec
+
+    m = WatchModel("demo")
+    robots = {"r1": {"age_s": 0.02, "safety": True}, "r2": {"safety": False}, "r3": {}}
+    # as a live watch gets it: through the codec
+    m.on_status(codec.decode(codec.encode(status(robots)), expected_kind="status"), 0.0)
+    lines = render_table(m.snapshot(0.1)).splitlines()
+    header = [ln for ln in lines if ln.startswith("robot")][0]
+    column = header.index("safety")
+    cells = dict((ln.split()[0], ln[column : column + 6].strip()) for ln in lines[3:])
+    assert cells == {"r1": "ACTING", "r2": "-", "r3": "?"}
+    snap = m.snapshot(0.1)
+    assert snap["robots"]["r1"]["coordinator"]["safety"] is True
+    assert json.loads(render_json(snap))["robots"]["r2"]["coordinator"] == {"safety": False}
+    # an older coordinator's status has no such key; no status at all: unknown too
+    m = WatchModel("demo")
+    feed(m, "r1", [1, 2])
+    r1 = [ln for ln in render_table(m.snapshot(0.1)).splitlines() if ln.startswith("r1")][0]
+    assert r1[column : column + 6].strip() == "?"
+
+
 def test_render_json_has_no_nan():
     snap = WatchModel("t").snapshot(0.0)
     snap["mode"] = float("nan")
