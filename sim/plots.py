@@ -3,11 +3,18 @@
 :func:`write_run_figures` writes, from a :class:`sim.runner.RunResult`:
 
 * ``paths.png`` - ground-truth robot paths (solid), odometry (dashed), the reference
-  robot positions (dotted) and the reference cluster centre;
+  robot positions (dotted) and the reference cluster centre; the robot bodies (discs of
+  their body radius) at a few instants (faint) and at the end, the obstacles (circles,
+  polygons, grey) and the arena's edge (black rectangle);
 * ``errors.png`` - each cluster variable's error (reference minus ground truth);
 * ``commands.png`` - the commanded ``v`` and ``w`` per robot and the applied duty cycles.
 
-Disturbance windows are shaded orange and network-fault windows grey on every time axis.
+Disturbance windows are shaded orange, network-fault windows grey and the intervals in
+which the safety filter changed some robot's command purple on every time axis.
+:func:`run_figures` builds the same figures without writing them (for tests and
+notebooks); :func:`draw_world`, :func:`draw_bodies`, :func:`active_intervals` and
+:func:`shade_intervals` are shared with ``cluster plot`` (:mod:`clusterspace.plotrec`).
+Every drawn patch has a ``gid``: ``"obstacle"``, ``"arena"``, ``"body"`` or ``"safety"``.
 
 :func:`write_sweep_figures` writes the heatmaps and the summary of a sweep of
 :func:`sim.sweep.run_sweep` (``cluster sim grid --figures DIR``).
@@ -19,7 +26,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -27,34 +34,199 @@ import numpy as np
 from coordinator.cluster import make_cluster_for
 from sim.sweep import error_grid, variants
 
-__all__ = ["format_number", "sweep_heatmap_name", "write_run_figures", "write_sweep_figures"]
+__all__ = [
+    "BODY_INSTANTS",
+    "DEFAULT_BODY_RADIUS_M",
+    "SAFETY_COLOR",
+    "active_intervals",
+    "body_instants",
+    "draw_bodies",
+    "draw_world",
+    "format_number",
+    "run_figures",
+    "shade_intervals",
+    "sweep_heatmap_name",
+    "write_run_figures",
+    "write_sweep_figures",
+]
 
 _ANGLE_UNIT, _LENGTH_UNIT = "rad", "m"
+#: body radius drawn for a robot whose radius nobody gives, m (the EV3 driving base's)
+DEFAULT_BODY_RADIUS_M = 0.10
+#: how many instants the paths figure draws the bodies at (the first and the last included)
+BODY_INSTANTS = 4
+#: colour of the intervals in which the safety filter acted
+SAFETY_COLOR = "tab:purple"
+_RUN_FIGURES = ("paths", "errors", "commands")
 
 
-def _shade(ax: Any, scenario: Any) -> None:
+def active_intervals(t_s: Sequence[float], active: Any) -> list[tuple[float, float]]:
+    """The time intervals ``(start_s, end_s)`` in which ``active`` holds.
+
+    ``t_s`` (k,) the sample times (s, increasing); ``active`` (k,) bool, or (k, n) bool
+    (then: any of the n robots).  A sample's truth lasts until the next sample; that of
+    the last sample one median sample period.  Empty when nothing is active.
+    """
+    t = np.asarray(t_s, dtype=float)
+    flags = np.asarray(active, dtype=bool)
+    if flags.ndim > 1:
+        flags = flags.reshape(len(flags), -1).any(axis=1)
+    if len(t) == 0 or not flags.any():
+        return []
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    ends = np.append(t[1:], t[-1] + step)
+    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    starts = np.nonzero(edges == 1)[0]
+    stops = np.nonzero(edges == -1)[0] - 1  # the last active sample of each run
+    return [(float(t[a]), float(ends[b])) for a, b in zip(starts, stops)]
+
+
+def shade_intervals(ax: Any, intervals: Sequence[tuple[float, float]]) -> None:
+    """Shade ``intervals`` (:func:`active_intervals`) purple on the time axis ``ax``."""
+    for start, end in intervals:
+        ax.axvspan(start, end, color=SAFETY_COLOR, alpha=0.2, lw=0, gid="safety")
+
+
+def draw_world(ax: Any, world: Any) -> None:
+    """Draw the :class:`coordinator.world.World` ``world`` on the x-y axes ``ax``:
+    obstacles filled grey, the arena's edge as a black rectangle (None: nothing)."""
+    if world is None:
+        return
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    for k, circle in enumerate(world.circles):
+        ax.add_patch(
+            Circle(
+                circle.center_m,
+                circle.radius_m,
+                facecolor="0.6",
+                edgecolor="0.3",
+                alpha=0.7,
+                gid="obstacle",
+                label="obstacle" if k == 0 else None,
+            )
+        )
+    for k, polygon in enumerate(world.polygons):
+        ax.add_patch(
+            Polygon(
+                np.asarray(polygon.points_m, dtype=float),
+                closed=True,
+                facecolor="0.6",
+                edgecolor="0.3",
+                alpha=0.7,
+                gid="obstacle",
+                label="obstacle" if k == 0 and not world.circles else None,
+            )
+        )
+    arena = world.arena
+    if arena is not None:
+        ax.add_patch(
+            Rectangle(
+                (arena.x_min_m, arena.y_min_m),
+                arena.x_max_m - arena.x_min_m,
+                arena.y_max_m - arena.y_min_m,
+                fill=False,
+                edgecolor="k",
+                lw=1.5,
+                gid="arena",
+                label="arena",
+            )
+        )
+
+
+def draw_bodies(
+    ax: Any, poses: Any, radii_m: Sequence[float], colors: Sequence[str], final: bool
+) -> None:
+    """Draw the robot bodies at one instant: a disc of radius ``radii_m[i]`` (m) at
+    ``poses[i]`` ``(x_m, y_m[, theta_rad])`` in ``colors[i]``, with a line to its front
+    when the heading is given; ``final`` draws them solid, otherwise faint."""
+    from matplotlib.patches import Circle
+
+    for pose, radius, color in zip(poses, radii_m, colors):
+        if not (math.isfinite(pose[0]) and math.isfinite(pose[1])):
+            continue
+        ax.add_patch(
+            Circle(
+                (pose[0], pose[1]),
+                radius,
+                facecolor=color,
+                edgecolor=color,
+                alpha=0.35 if final else 0.12,
+                lw=1.2 if final else 0.6,
+                gid="body",
+            )
+        )
+        if len(pose) > 2 and math.isfinite(pose[2]):
+            ax.plot(
+                [pose[0], pose[0] + radius * math.cos(pose[2])],
+                [pose[1], pose[1] + radius * math.sin(pose[2])],
+                "-",
+                color=color,
+                lw=1.0 if final else 0.5,
+                alpha=0.9 if final else 0.4,
+            )
+
+
+def body_instants(k: int, count: int = BODY_INSTANTS) -> list[int]:
+    """The sample indices (of ``k``) the bodies are drawn at: ``count`` evenly spaced, the
+    first and the last included (fewer when ``k`` is small)."""
+    if k <= 0:
+        return []
+    return sorted({int(round(v)) for v in np.linspace(0, k - 1, max(1, min(count, k)))})
+
+
+def _shade(ax: Any, scenario: Any, safety: Sequence[tuple[float, float]] = ()) -> None:
     for dist in scenario.disturbances:
         ax.axvspan(dist.start_s, dist.end_s, color="tab:orange", alpha=0.15, lw=0)
     for window in scenario.faults:
         ax.axvspan(window.start_s, window.end_s, color="0.5", alpha=0.15, lw=0)
+    shade_intervals(ax, safety)
 
 
-def write_run_figures(result: Any, out_dir: str) -> list[str]:
-    """Write the figures of ``result`` into ``out_dir`` (created); return the file paths."""
+def _run_radii(scenario: Any, radii_m: Sequence[float] | None) -> list[float]:
+    if radii_m is not None:
+        radii = [float(r) for r in radii_m]
+        if len(radii) != len(scenario.robots):
+            raise ValueError("radii_m: %d radii for %d robots" % (len(radii), len(scenario.robots)))
+        return radii
+    return [
+        float(getattr(spec, "body_radius_m", None) or DEFAULT_BODY_RADIUS_M)
+        for spec in scenario.robots
+    ]
+
+
+def run_figures(
+    result: Any, world: Any = None, radii_m: Sequence[float] | None = None
+) -> dict[str, Any]:
+    """The figures of ``result`` (a :class:`sim.runner.RunResult`), not yet written:
+    ``{"paths", "errors", "commands"}`` -> matplotlib Figure (close them when done).
+
+    ``world`` (:class:`coordinator.world.World`; None: the scenario's ``world`` if it
+    has one) is drawn on the paths; ``radii_m`` (n,) m are the body radii drawn (None: each
+    robot's ``body_radius_m`` in the scenario, else :data:`DEFAULT_BODY_RADIUS_M`).  The
+    safety intervals come from the trace's ``safety_active`` (k, n) when it has one.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    os.makedirs(out_dir, exist_ok=True)
     scenario, trace = result.scenario, result.trace
     ids = scenario.robot_ids
     cluster = make_cluster_for(scenario.cluster_kind, len(ids))
     n_pose = cluster.n_pose
-    out = []
+    if world is None:
+        world = getattr(scenario, "world", None)
+    radii = _run_radii(scenario, radii_m)
+    colors = ["C%d" % (i % 10) for i in range(len(ids))]
+    active = getattr(trace, "safety_active", None)
+    safety = active_intervals(trace.t_s, active) if active is not None else []
+    safety_note = ",\npurple: the safety filter changed a command" if safety else ""
+    out = {}
 
     # -- paths ---------------------------------------------------------------------------------
     fig, ax = plt.subplots(figsize=(6.5, 7))
+    draw_world(ax, world)
     ax.plot(trace.reference[:, 0], trace.reference[:, 1], "k--", lw=1, label="reference centre")
     ref_rows = []
     for k in range(len(trace.t_s)):
@@ -65,7 +237,7 @@ def write_run_figures(result: Any, out_dir: str) -> list[str]:
             ref_rows.append(np.full((len(ids), 2), np.nan))
     ref_positions = np.array(ref_rows)
     for i, rid in enumerate(ids):
-        color = "C%d" % i
+        color = colors[i]
         ax.plot(
             trace.truth[:, i, 0],
             trace.truth[:, i, 1],
@@ -85,17 +257,19 @@ def write_run_figures(result: Any, out_dir: str) -> list[str]:
         if len(ref_positions):
             ax.plot(ref_positions[:, i, 0], ref_positions[:, i, 1], ":", color=color, lw=1)
         ax.plot(trace.truth[0, i, 0], trace.truth[0, i, 1], "o", color=color)
+    instants = body_instants(len(trace.t_s))
+    for k in instants:
+        draw_bodies(ax, trace.truth[k], radii, colors, final=k == instants[-1])
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=7)
-    ax.set_title("%s: robot paths (dotted: reference positions)" % scenario.name)
-    fig.tight_layout()
-    path = os.path.join(out_dir, "paths.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    out.append(path)
+    ax.set_title(
+        "%s: robot paths (dotted: reference positions;\nbodies at %s s)"
+        % (scenario.name, ", ".join("%.3g" % trace.t_s[k] for k in instants))
+    )
+    out["paths"] = fig
 
     # -- errors --------------------------------------------------------------------------------
     names, mask = result.names, result.angle_mask
@@ -103,44 +277,63 @@ def write_run_figures(result: Any, out_dir: str) -> list[str]:
     axes = np.atleast_1d(axes)
     for j in range(n_pose):
         ax = axes[j]
-        _shade(ax, scenario)
+        _shade(ax, scenario, safety)
         ax.plot(trace.t_s, trace.error[:, j], lw=1.3)
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_ylabel("e_%s [%s]" % (names[j], _ANGLE_UNIT if mask[j] else _LENGTH_UNIT))
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time [s]")
-    axes[0].set_title("cluster errors, reference - truth (orange: disturbance, grey: faults)")
-    fig.tight_layout()
-    path = os.path.join(out_dir, "errors.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    out.append(path)
+    axes[0].set_title(
+        "cluster errors, reference - truth (orange: disturbance, grey: faults%s)" % safety_note
+    )
+    out["errors"] = fig
 
     # -- commands ------------------------------------------------------------------------------
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 7), sharex=True)
     labels = ("v command [m/s]", "w command [rad/s]")
     for j in range(2):
-        _shade(axes[j], scenario)
+        _shade(axes[j], scenario, safety)
         for i, rid in enumerate(ids):
-            axes[j].plot(trace.t_s, trace.command[:, i, j], lw=1, color="C%d" % i, label=rid)
+            axes[j].plot(trace.t_s, trace.command[:, i, j], lw=1, color=colors[i], label=rid)
         axes[j].set_ylabel(labels[j])
         axes[j].grid(True, alpha=0.3)
-    _shade(axes[2], scenario)
+    _shade(axes[2], scenario, safety)
     for i, rid in enumerate(ids):
-        axes[2].plot(trace.t_s, trace.duty[:, i, 0], lw=0.8, color="C%d" % i, label=rid + " left")
+        axes[2].plot(trace.t_s, trace.duty[:, i, 0], lw=0.8, color=colors[i], label=rid + " left")
         axes[2].plot(
-            trace.t_s, trace.duty[:, i, 1], lw=0.8, color="C%d" % i, ls="--", label=rid + " right"
+            trace.t_s, trace.duty[:, i, 1], lw=0.8, color=colors[i], ls="--", label=rid + " right"
         )
     axes[2].set_ylabel("duty [%]")
     axes[2].grid(True, alpha=0.3)
     axes[2].set_xlabel("time [s]")
     axes[0].legend(loc="best", fontsize=7)
-    axes[0].set_title("commands sent and duty applied")
-    fig.tight_layout()
-    path = os.path.join(out_dir, "commands.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    out.append(path)
+    axes[0].set_title(
+        "commands sent and duty applied%s" % (" (purple: safety filter)" if safety else "")
+    )
+    out["commands"] = fig
+    return out
+
+
+def write_run_figures(
+    result: Any, out_dir: str, world: Any = None, radii_m: Sequence[float] | None = None
+) -> list[str]:
+    """Write the figures of ``result`` (:func:`run_figures`, with ``world`` and
+    ``radii_m``) into ``out_dir`` (created) as PNG; return the file paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    figures = run_figures(result, world=world, radii_m=radii_m)  # (selects Agg)
+    import matplotlib.pyplot as plt
+
+    out = []
+    try:
+        for name in _RUN_FIGURES:
+            fig = figures[name]
+            fig.tight_layout()
+            path = os.path.join(out_dir, name + ".png")
+            fig.savefig(path, dpi=110)
+            out.append(path)
+    finally:
+        for fig in figures.values():
+            plt.close(fig)
     return out
 
 
