@@ -6,6 +6,10 @@ Figures (PNG, matplotlib Agg), written by :func:`write_figures`:
 * ``paths.png`` - each robot's odometry path (``state`` pose, dashed) and true path
   (``truth`` pose, solid, when recorded), the reference cluster centre (status
   ``reference`` ``x_c``/``y_c``, black dashed) and the actual centre (status ``cluster``);
+  the robot bodies (discs of their body radius: the ``body_radius_m`` of their recorded
+  ``info``, else 0.10 m) at four instants (faint) and at the end, on their true poses
+  (odometry when no truth was recorded), and, given a world file (``--world FILE``), its
+  obstacles (grey) and the arena's edge (black rectangle);
 * ``cluster.png`` - every cluster variable (status ``cluster``) against its reference;
 * ``errors.png`` - the tracking errors (status ``error``) the coordinator computed;
 * ``commands.png`` - the commanded ``v`` and ``w`` per robot (``cmd`` twist);
@@ -18,11 +22,14 @@ On every time axis, fault windows are shaded grey (recorded ``fault`` messages: 
 non-empty spec opens a window on that robot, ``{}`` or the next fault message closes it,
 ``for_s`` ends it after that many seconds; :func:`fault_windows`) and absence windows red
 (liveliness ``alive`` events: from a disappearance to the next appearance;
-:func:`absence_windows`).  Time is in seconds from the first record of a Unix-time
-(live) recording, or the recorder clock itself (simulated seconds) otherwise.
+:func:`absence_windows`) and purple the intervals in which the coordinator's safety filter
+changed some robot's command (status ``robots[<id>].safety``; :func:`safety_intervals`).
+Time is in seconds from the first record of a Unix-time (live) recording, or the recorder
+clock itself (simulated seconds) otherwise.
 
 Status ``robots`` entries of older coordinators lack ``rate_hz``, ``loss``, ``lost``,
-``present``, ``fault`` and ``ok``: missing keys are plotted as gaps, never an error.
+``present``, ``fault``, ``ok`` and ``safety``: missing keys are plotted as gaps (no
+safety interval), never an error.
 """
 
 import logging
@@ -47,10 +54,11 @@ def add_parser(sub, formatter, common_net):
         "plot",
         formatter_class=formatter,
         help="figures (PNG) of an MCAP recording (cluster record / cluster sim run --record)",
-        description="Read FILE.mcap and write paths.png, cluster.png, errors.png, "
+        description="Read FILE.mcap and write paths.png (with the robot bodies, and the "
+        "obstacles and arena of --world), cluster.png, errors.png, "
         "commands.png and links.png (state age, rate and loss per robot) into "
-        "DIR; fault windows are shaded grey and robot absences red.  Prints "
-        "each figure's path.",
+        "DIR; fault windows are shaded grey, robot absences red and the intervals "
+        "where the safety filter acted purple.  Prints each figure's path.",
     )
     p.add_argument("file", metavar="FILE.mcap", help="recording to plot")
     p.add_argument(
@@ -59,6 +67,13 @@ def add_parser(sub, formatter, common_net):
         metavar="DIR",
         default=None,
         help="folder for the figures, created if missing (default: FILE without its .mcap suffix)",
+    )
+    p.add_argument(
+        "--world",
+        metavar="FILE",
+        default=None,
+        help="world file (TOML: [[obstacles]], [arena]) whose obstacles and arena the "
+        "paths figure draws (a recording does not hold them; default: none)",
     )
     # accepted for symmetry with the other tools; a file needs no network
     common_net(p)
@@ -182,16 +197,34 @@ def absence_windows(events, end_s):
     return sorted(out, key=lambda w: w[1])
 
 
+def safety_intervals(t_s, entries):
+    """The intervals ``(start_s, end_s)`` in which the safety filter acted, from statuses.
+
+    ``t_s``: the status times (s); ``entries``: per robot a map with a list ``safety`` of
+    one value per status (1.0 acting, 0.0 not, NaN unknown; a big cluster's summary
+    entry counts the robots, > 0 acting).  A status's value holds until the next status
+    (the last one's: one median status period).  :func:`sim.plots.active_intervals`."""
+    from sim.plots import active_intervals
+
+    acting = [False] * len(t_s)
+    for entry in entries:
+        for k, value in enumerate(entry.get("safety", [])[: len(t_s)]):
+            if value > 0.0:  # (NaN is not)
+                acting[k] = True
+    return active_intervals(t_s, acting)
+
+
 class RecordingData:
     """What :func:`extract` pulls out of a recording's records (times relative, s).
 
     Attributes: ``robots`` (sorted ids), ``state``/``truth`` (id -> lists ``t_s``,
-    ``x_m``, ``y_m``, ``seq``), ``cmd`` (id -> lists ``t_s``, ``v_mps``, ``w_radps``),
-    ``status`` (lists ``t_s``, ``mode``, ``cluster``, ``reference``, ``error`` (NaN rows
-    where the coordinator sent all-zero placeholders outside ``running``), ``names``, and
-    ``robots``: id -> key -> list, NaN where missing), ``faults`` (id -> windows of
-    :func:`fault_windows`), ``absences`` (:func:`absence_windows`), ``info`` (id ->
-    last info record), ``end_s``, ``t0_s`` (the time subtracted) and ``counts`` (kind ->
+    ``x_m``, ``y_m``, ``theta_rad``, ``seq``), ``cmd`` (id -> lists ``t_s``, ``v_mps``,
+    ``w_radps``), ``status`` (lists ``t_s``, ``mode``, ``cluster``, ``reference``,
+    ``error`` (NaN rows where the coordinator sent all-zero placeholders outside
+    ``running``), ``names``, and ``robots``: id -> key -> list, NaN where missing),
+    ``faults`` (id -> windows of :func:`fault_windows`), ``absences``
+    (:func:`absence_windows`), ``safety`` (:func:`safety_intervals`), ``info`` (id -> last
+    info record), ``end_s``, ``t0_s`` (the time subtracted) and ``counts`` (kind ->
     records).
     """
 
@@ -211,6 +244,7 @@ class RecordingData:
         }
         self.faults = {}
         self.absences = []
+        self.safety = []
         self.info = {}
         self.end_s = 0.0
         self.t0_s = 0.0
@@ -218,7 +252,17 @@ class RecordingData:
 
 
 #: status robot entry keys plotted (numbers; bools as 0/1)
-STATUS_ROBOT_KEYS = ("age_s", "rate_hz", "loss", "lost", "present", "ok", "states", "rejected")
+STATUS_ROBOT_KEYS = (
+    "age_s",
+    "rate_hz",
+    "loss",
+    "lost",
+    "present",
+    "ok",
+    "states",
+    "rejected",
+    "safety",
+)
 
 
 def _number(value):
@@ -254,13 +298,14 @@ def extract(records, clock="recorder"):
             if rec.kind == "state" and rec.robot_id is not None:
                 target = data.truth if channel == "truth" else data.state
                 series = target.setdefault(
-                    rec.robot_id, {"t_s": [], "x_m": [], "y_m": [], "seq": []}
+                    rec.robot_id, {"t_s": [], "x_m": [], "y_m": [], "theta_rad": [], "seq": []}
                 )
-                x, y = float(d["pose"][0]), float(d["pose"][1])
+                x, y, theta = (float(v) for v in d["pose"][:3])
                 seq = int(d["seq"])
                 series["t_s"].append(t)
                 series["x_m"].append(x)
                 series["y_m"].append(y)
+                series["theta_rad"].append(theta)
                 series["seq"].append(seq)
                 robots.add(rec.robot_id)
             elif rec.kind == "cmd" and rec.robot_id is not None:
@@ -312,6 +357,7 @@ def extract(records, clock="recorder"):
     data.status["robots"] = per_robot
     data.faults = {rid: fault_windows(msgs, data.end_s) for rid, msgs in fault_msgs.items()}
     data.absences = absence_windows(alive_events, data.end_s)
+    data.safety = safety_intervals(data.status["t_s"], per_robot.values())
     return data
 
 
@@ -348,12 +394,21 @@ def load(path):
 
 
 def _shade(ax, data):
-    """Shade the fault windows (grey) and absence windows (red) of ``data`` on ``ax``."""
+    """Shade the fault windows (grey), absence windows (red) and safety intervals
+    (purple) of ``data`` on ``ax``."""
+    from sim.plots import shade_intervals
+
     for windows in data.faults.values():
         for start, end, _spec in windows:
             ax.axvspan(start, end, color="0.5", alpha=0.18, lw=0)
     for _who, start, end in data.absences:
         ax.axvspan(start, end, color="tab:red", alpha=0.15, lw=0)
+    shade_intervals(ax, data.safety)
+
+
+def _legend_note(data):
+    """What the shading of a time-series figure means (for its title)."""
+    return "grey: faults, red: absent%s" % (", purple: safety filter" if data.safety else "")
 
 
 def _no_data(ax, what):
@@ -372,22 +427,68 @@ def _color(data, rid):
     return "C%d" % (data.robots.index(rid) % 10)
 
 
-def _save(fig, out_dir, name):
-    import matplotlib.pyplot as plt
-
-    path = os.path.join(out_dir, name + ".png")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def _time_label(data):
     return "time [s]" if data.t0_s == 0.0 else "time since the first record [s]"
 
 
-def _paths(plt, data, out_dir, title):
+def body_radii(data, radii_m=None):
+    """The body radius (m) of each robot of ``data`` (id -> float): ``radii_m`` (a number
+    for all, or id -> number) where it gives one, else the ``body_radius_m`` of the
+    robot's recorded ``info``, else :data:`sim.plots.DEFAULT_BODY_RADIUS_M`."""
+    from sim.plots import DEFAULT_BODY_RADIUS_M
+
+    out = {}
+    for rid in data.robots:
+        given = radii_m.get(rid) if isinstance(radii_m, dict) else radii_m
+        info = data.info.get(rid)
+        reported = info.get("body_radius_m") if isinstance(info, dict) else None
+        radius = DEFAULT_BODY_RADIUS_M
+        for candidate in (given, reported):
+            # (None, bools, NaN and numbers <= 0 are not radii)
+            if not isinstance(candidate, bool) and _number(candidate) > 0.0:
+                radius = float(candidate)
+                break
+        out[rid] = radius
+    return out
+
+
+def _body_poses(series, times):
+    """``series``' poses ``(x, y, theta)`` at its samples nearest to each of ``times``."""
+    import bisect
+
+    t = series["t_s"]
+    out = []
+    for when in times:
+        k = min(bisect.bisect_left(t, when), len(t) - 1)
+        if k > 0 and when - t[k - 1] < t[k] - when:
+            k -= 1
+        out.append((series["x_m"][k], series["y_m"][k], series["theta_rad"][k]))
+    return out
+
+
+def _draw_bodies(ax, data, radii):
+    """The bodies of every robot with a recorded pose (truth, else odometry) at
+    :data:`sim.plots.BODY_INSTANTS` instants from its first to its last pose."""
+    from sim.plots import BODY_INSTANTS, draw_bodies
+
+    for rid in data.robots:
+        series = data.truth.get(rid) or data.state.get(rid)
+        if not series or not series["t_s"]:
+            continue
+        first, last = series["t_s"][0], series["t_s"][-1]
+        count = BODY_INSTANTS if last > first else 1
+        times = [first + (last - first) * i / max(1, count - 1) for i in range(count)]
+        poses = _body_poses(series, times)
+        color = _color(data, rid)
+        for k, pose in enumerate(poses):
+            draw_bodies(ax, [pose], [radii[rid]], [color], final=k == len(poses) - 1)
+
+
+def _paths(plt, data, title, world=None, radii_m=None):
+    from sim.plots import draw_world
+
     fig, ax = plt.subplots(figsize=(6.5, 7))
+    draw_world(ax, world)
     st = data.status
     names = st["names"]
     if st["t_s"] and "x_c" in names and "y_c" in names:
@@ -419,6 +520,7 @@ def _paths(plt, data, out_dir, title):
             ax.plot(odo["x_m"], odo["y_m"], "--", color=color, lw=1, label=rid + " (odometry)")
             ax.plot(odo["x_m"][0], odo["y_m"][0], "o", color=color)
             drawn = True
+    _draw_bodies(ax, data, body_radii(data, radii_m))
     if not drawn and not st["t_s"]:
         _no_data(ax, "robot state")
     ax.set_xlabel("x [m]")
@@ -427,11 +529,11 @@ def _paths(plt, data, out_dir, title):
     ax.grid(True, alpha=0.3)
     if drawn or st["t_s"]:
         ax.legend(loc="best", fontsize=7)
-    ax.set_title("%s: robot paths" % title)
-    return _save(fig, out_dir, "paths")
+    ax.set_title("%s: robot paths and bodies" % title)
+    return fig
 
 
-def _status_series(plt, data, out_dir, title, name, keys, ylabel):
+def _status_series(plt, data, title, name, keys, ylabel):
     st = data.status
     names = st["names"]
     n = max(len(names), 1)
@@ -454,10 +556,10 @@ def _status_series(plt, data, out_dir, title, name, keys, ylabel):
         axes[0].legend(loc="best", fontsize=7)
     axes[-1].set_xlabel(_time_label(data))
     axes[0].set_title(title)
-    return _save(fig, out_dir, name)
+    return fig
 
 
-def _commands(plt, data, out_dir, title):
+def _commands(plt, data, title):
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
     for ax, key, label in zip(axes, ("v_mps", "w_radps"), ("v command [m/s]", "w command [rad/s]")):
         _shade(ax, data)
@@ -472,11 +574,11 @@ def _commands(plt, data, out_dir, title):
     if data.cmd:
         axes[0].legend(loc="best", fontsize=7)
     axes[-1].set_xlabel(_time_label(data))
-    axes[0].set_title("%s: commands sent (grey: faults, red: absent)" % title)
-    return _save(fig, out_dir, "commands")
+    axes[0].set_title("%s: commands sent\n(%s)" % (title, _legend_note(data)))
+    return fig
 
 
-def _links(plt, data, out_dir, title):
+def _links(plt, data, title):
     fig, axes = plt.subplots(4, 1, figsize=(7.5, 9), sharex=True)
     st = data.status
     for ax in axes:
@@ -530,50 +632,78 @@ def _links(plt, data, out_dir, title):
     axes[2].set_ylim(-5, 105)
     axes[-1].set_xlabel(_time_label(data))
     axes[0].set_title(
-        "%s: state age, rate and loss over the last %.0f s "
-        "(grey: faults, red: absent)" % (title, LOSS_WINDOW_S)
+        "%s: state age, rate and loss over the last %.0f s\n(%s)"
+        % (title, LOSS_WINDOW_S, _legend_note(data))
     )
-    return _save(fig, out_dir, "links")
+    return fig
 
 
-def write_figures(data, out_dir, title="recording"):
-    """Write the figures of ``data`` (a :class:`RecordingData`) into ``out_dir`` (created);
-    return their paths (str) in the order of :data:`_FIGURES`.  ``title`` prefixes each
-    figure's title.  Raises ``OSError`` when ``out_dir`` cannot be created or written."""
+def figures(data, title="recording", world=None, radii_m=None):
+    """The figures of ``data`` (a :class:`RecordingData`), not yet written: name (those of
+    :data:`_FIGURES`, in that order) -> matplotlib Figure (close them when done).
+    ``title`` prefixes each figure's title; ``world`` (a
+    :class:`coordinator.world.World`, None: none) is drawn on the paths; ``radii_m`` (a
+    number, or id -> number, m) overrides the body radii (:func:`body_radii`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    os.makedirs(out_dir, exist_ok=True)
-    return [
-        _paths(plt, data, out_dir, title),
-        _status_series(
+    built = {}
+    try:
+        built["paths"] = _paths(plt, data, title, world, radii_m)
+        built["cluster"] = _status_series(
             plt,
             data,
-            out_dir,
             "%s: cluster state (solid) and reference (dashed)" % title,
             "cluster",
             (("cluster", "-", "cluster"), ("reference", "k--", "reference")),
             "%s [%s]",
-        ),
-        _status_series(
+        )
+        built["errors"] = _status_series(
             plt,
             data,
-            out_dir,
-            "%s: errors, reference - cluster (grey: faults, red: absent)" % title,
+            "%s: errors, reference - cluster\n(%s)" % (title, _legend_note(data)),
             "errors",
             (("error", "-", "error"),),
             "e_%s [%s]",
-        ),
-        _commands(plt, data, out_dir, title),
-        _links(plt, data, out_dir, title),
-    ]
+        )
+        built["commands"] = _commands(plt, data, title)
+        built["links"] = _links(plt, data, title)
+    except BaseException:
+        for fig in built.values():
+            plt.close(fig)
+        raise
+    return built
+
+
+def write_figures(data, out_dir, title="recording", world=None, radii_m=None):
+    """Write the :func:`figures` of ``data`` (a :class:`RecordingData`; ``title``,
+    ``world`` and ``radii_m`` as there) into ``out_dir`` (created) as PNG; return their
+    paths (str) in the order of :data:`_FIGURES`.  Raises ``OSError`` when ``out_dir``
+    cannot be created or written."""
+    os.makedirs(out_dir, exist_ok=True)
+    built = figures(data, title, world, radii_m)  # (selects Agg)
+    import matplotlib.pyplot as plt
+
+    paths = []
+    try:
+        for name in _FIGURES:
+            fig = built[name]
+            path = os.path.join(out_dir, name + ".png")
+            fig.tight_layout()
+            fig.savefig(path, dpi=110)
+            paths.append(path)
+    finally:
+        for fig in built.values():
+            plt.close(fig)
+    return paths
 
 
 def run(args, stop):
-    """Run ``cluster plot`` for the parsed ``args``: read the recording, write the
-    figures, print each path; return the exit code (0).  Errors are ClusterspaceError."""
+    """Run ``cluster plot`` for the parsed ``args``: read the recording (and the world
+    file of ``--world``), write the figures, print each path; return the exit code (0).
+    Errors are ClusterspaceError (a bad world file: ConfigError naming the key)."""
     from protocol.errors import ConfigError
 
     path = args.file
@@ -581,13 +711,19 @@ def run(args, stop):
     if out_dir is None:
         root, ext = os.path.splitext(path)
         out_dir = root if ext.lower() == ".mcap" else path + "-plots"
+    world = None
+    world_file = getattr(args, "world", None)
+    if world_file is not None:
+        from coordinator.world import load_world_file
+
+        world = load_world_file(world_file)
     data = load(path)
     title = os.path.splitext(os.path.basename(path))[0]
     try:
-        figures = write_figures(data, out_dir, title=title)
+        written = write_figures(data, out_dir, title=title, world=world)
     except OSError as exc:
         raise ConfigError("cannot write figures into %s: %s" % (out_dir, exc)) from exc
-    for figure in figures:
+    for figure in written:
         print("figure: %s" % figure)
     for rid in data.robots:
         series = data.state.get(rid)
