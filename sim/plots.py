@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from coordinator.cluster import make_cluster_for
+from coordinator.safety import DEFAULT_BODY_RADIUS_M  # drawn when nobody gives a radius
 from sim.sweep import error_grid, variants
 
 __all__ = [
@@ -51,8 +52,6 @@ __all__ = [
 ]
 
 _ANGLE_UNIT, _LENGTH_UNIT = "rad", "m"
-#: body radius drawn for a robot whose radius nobody gives, m (the EV3 driving base's)
-DEFAULT_BODY_RADIUS_M = 0.10
 #: how many instants the paths figure draws the bodies at (the first and the last included)
 BODY_INSTANTS = 4
 #: colour of the intervals in which the safety filter acted
