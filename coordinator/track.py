@@ -51,7 +51,6 @@ class RobotTrack:
         "_echoed_cmd_seq",
         "fault_text",
         "rejoined_until_s",
-        "safety_active",
     )
 
     def __init__(self, robot_id: str) -> None:
@@ -67,14 +66,13 @@ class RobotTrack:
         self.present = False  # liveliness token alive
         self.info: Info | None = None  # newest decoded Info
         self.body_radius_m: float | None = None  # from its info (None: not reported)
-        self.safety_active = False  # the safety filter changed its newest command
+        # the safety filter changed its newest command (the runtime sets it every tick;
+        # the status's ``safety``)
+        self.safety_active = False
         self.info_requested_s: float = -math.inf
         self.lost = 0  # states missing from seq gaps, cumulative
         self.fault_text = ""  # the robot's active fault (from its info), "" none
         self.rejoined_until_s = -math.inf  # token came back: till then a seq may restart
-        # the safety filter changed this robot's command at the newest tick (the runtime
-        # sets it every tick; the status's ``safety``)
-        self.safety_active: bool = False
         # the accepted states of the last RATE_WINDOW_S (arrays, and below a plain dict of
         # numbers: nothing a garbage collection has to walk, which at 1000 robots was
         # ~11 ms of every full collection)

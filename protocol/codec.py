@@ -42,6 +42,7 @@ import msgpack
 from protocol.errors import ClusterspaceError, DecodeError
 from protocol.keys import _ID_MATCH, ID_PATTERN
 from protocol.messages import (
+    MAX_BODY_RADIUS_M,
     MAX_FLAG_LEN,
     MAX_FLAGS,
     MAX_POSITION_M,
@@ -56,7 +57,6 @@ from protocol.messages import (
     MAX_STATUS_ROBOTS,
     MAX_TEXT_LEN,
     MAX_TTL_S,
-    MAX_BODY_RADIUS_M,
     MAX_WHEEL_RADIUS_M,
     MAX_WHEEL_SEPARATION_M,
     MAX_WHEEL_SPEED_RADPS,

@@ -242,46 +242,50 @@ def _metres(value: float | None) -> str:
     return "-" if value is None else "%.4f m" % value
 
 
+def _count(value: Any, word: str, plural: str | None = None) -> str:
+    """``"3 words"``, ``"1 word"``, ``"- words"`` (unknown)."""
+    many = plural or word + "s"
+    return "%s %s" % ("-" if value is None else value, word if value == 1 else many)
+
+
 def format_safety(m: Mapping[str, Any]) -> list[str]:
     """The "safety" block of the ``cluster sim run`` table: lines (str) from the
-    :func:`contact_metrics` keys of the metrics ``m``; [] when ``m`` has none of them."""
+    :func:`contact_metrics` keys of the metrics ``m`` (and the filter's counters under
+    ``m["safety"]`` when there); [] when ``m`` has none of them."""
     if not any(key in m for key in CONTACT_KEYS):
         return []
-    lines = ["safety (ground truth):"]
-    collisions = m.get("collisions")
-    lines.append(
-        "  robots:    min body gap %s, %s collision%s"
-        % (
-            _metres(m.get("min_separation_m")),
-            "-" if collisions is None else collisions,
-            "" if collisions == 1 else "s",
-        )
-    )
-    penetrations = m.get("obstacle_penetrations")
+    lines = [
+        "safety (ground truth):",
+        "  robots:    min body gap %s, %s"
+        % (_metres(m.get("min_separation_m")), _count(m.get("collisions"), "collision")),
+    ]
     if m.get("min_obstacle_clearance_m") is None:
         lines.append("  obstacles: none (no obstacle, no arena)")
     else:
         lines.append(
-            "  obstacles: min clearance %s (arena edge included), %s penetration%s"
+            "  obstacles: min clearance %s (arena edge included), %s"
             % (
                 _metres(m.get("min_obstacle_clearance_m")),
-                "-" if penetrations is None else penetrations,
-                "" if penetrations == 1 else "s",
+                _count(m.get("obstacle_penetrations"), "penetration"),
             )
         )
     fraction = m.get("safety_active_fraction")
-    if fraction is None:
-        lines.append("  filter:    off")
-    else:
-        correction = m.get("safety_max_correction_mps")
-        deadlocks = m.get("deadlocks")
-        lines.append(
-            "  filter:    acted in %.1f %% of the ticks, max correction %s, %s deadlock%s"
-            % (
-                100.0 * fraction,
-                "-" if correction is None else "%.3f m/s" % correction,
-                "-" if deadlocks is None else deadlocks,
-                "" if deadlocks == 1 else "s",
-            )
-        )
+    counters = m.get("safety") if isinstance(m.get("safety"), Mapping) else {}
+    if fraction is None or counters.get("enabled") is False:
+        lines.append("  filter:    OFF (safety.enabled = false)")
+        return lines
+    correction = m.get("safety_max_correction_mps")
+    lines.append(
+        "  filter:    acted in %.1f %% of the ticks, max correction %s"
+        % (100.0 * fraction, "-" if correction is None else "%.3f m/s" % correction)
+    )
+    events = [_count(m.get("deadlocks"), "deadlock")]
+    for key, word, plural in (
+        ("failures", "QP failure (braked)", "QP failures (braked)"),
+        ("recoveries", "recovery", "recoveries"),
+        ("singular_escapes", "singular escape", None),
+    ):
+        if key in counters:
+            events.append(_count(counters[key], word, plural))
+    lines.append("             " + ", ".join(events))
     return lines

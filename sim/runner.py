@@ -41,7 +41,7 @@ from protocol.inproc import InProcBus
 from protocol.link import FAULT
 from protocol.messages import Fault
 from sim.backend import SimBackend
-from sim.metrics import compute_metrics
+from sim.metrics import compute_metrics, contact_metrics
 from sim.plant import RobotPlant
 from sim.scenario import Scenario
 
@@ -313,6 +313,19 @@ def run_scenario(
         },
         network=network,
     )
+    counters = coordinator.safety_counters()
+    filtered = counters["enabled"]
+    metrics.update(
+        contact_metrics(
+            trace.t_s,
+            trace.truth,
+            [spec.body_radius_m for spec in scenario.robots],
+            scenario.world,
+            safety_active=trace.safety_active if filtered else None,
+            correction_mps=trace.safety_correction if filtered else None,
+            deadlocks=counters["deadlocks"] if filtered else None,
+        )
+    )
     header = {
         "scenario": scenario.name,
         "controller": scenario.controller_kind,
@@ -324,7 +337,7 @@ def run_scenario(
         "wall_time_s": round(wall_s, 4),
         "realtime_factor": round(scenario.duration_s / wall_s, 2) if wall_s > 0 else None,
         "physics_rate_hz": sorted({r.plant.params.physics_rate_hz for r in robots}),
-        "safety": coordinator.safety_counters(),
+        "safety": counters,
         "rejected": {
             "coordinator": dict(coordinator.rejected),
             **{r.config.robot_id: dict(r.runtime.rejected) for r in robots},

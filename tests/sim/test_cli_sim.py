@@ -56,6 +56,7 @@ def test_json_output_is_one_object_with_the_scenario_metrics(tmp_path):
     assert metrics["scenario"] == "line-pd" and metrics["seed"] == 5
     assert metrics["duration_s"] == 4.0
     assert metrics["network"]["sent"] > 0
+    assert metrics["collisions"] == 0 and metrics["min_separation_m"] >= 0.0
     for name in ("paths.png", "errors.png", "commands.png"):
         assert (tmp_path / "fig" / name).stat().st_size > 10_000
     assert "figure:" in proc.stderr
@@ -68,6 +69,7 @@ def test_table_output_and_recording(tmp_path):
     proc = cluster("sim", "run", SCENARIO, "--set", "duration_s=2", "--record", str(record))
     assert proc.returncode == 0, proc.stderr
     assert "line-pd" in proc.stdout and "x_c" in proc.stdout and "network" in proc.stdout
+    assert "safety (ground truth):" in proc.stdout and "collisions" in proc.stdout
     messages = read_recording(str(record))
     kinds = {m.kind for m in messages}
     assert {"state", "cmd", "status"} <= kinds

@@ -166,9 +166,15 @@ def test_format_safety_block():
     assert "min body gap -0.0500 m, 1 collision" in text
     assert "min clearance 0.4000 m" in text and "0 penetrations" in text
     assert "acted in 0.0 % of the ticks" in text
+    assert text.endswith("\n             0 deadlocks")
+    counters = {"enabled": True, "failures": 1, "recoveries": 2, "singular_escapes": 0}
+    text = "\n".join(format_safety({**m, "deadlocks": 1, "safety": counters}))
+    assert text.endswith(
+        "             1 deadlock, 1 QP failure (braked), 2 recoveries, 0 singular escapes"
+    )
     off = contact_metrics(t, truth, radii, None, None, None, None)
     text = "\n".join(format_safety(off))
-    assert "filter:    off" in text and "no obstacle" in text
+    assert "filter:    OFF (safety.enabled = false)" in text and "no obstacle" in text
     assert format_safety({"rms_error": {}}) == []
 
 
@@ -185,4 +191,4 @@ def test_the_sim_run_table_shows_the_safety_block():
     block = table[table.index("safety (ground truth):") :].splitlines()
     assert block[1].startswith("  robots:    min body gap 0.0000 m")  # 0.2 m apart, r 0.1
     assert block[2] == "  obstacles: none (no obstacle, no arena)"
-    assert block[3] == "  filter:    off"
+    assert block[3] == "  filter:    OFF (safety.enabled = false)"

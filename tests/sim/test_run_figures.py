@@ -77,16 +77,31 @@ def test_paths_draw_the_world_and_the_bodies(result):
         close(figures)
 
 
-def test_old_callers_get_default_bodies_and_no_world(result):
-    figures = plots.run_figures(result)
+def test_old_callers_get_default_bodies_and_no_world():
+    off = run_scenario(scenario(duration_s=1.0, safety={"enabled": False}))
+    figures = plots.run_figures(off)
     try:
         ax = figures["paths"].axes[0]
         assert patches(ax, "obstacle") == [] and patches(ax, "arena") == []
         assert {b.get_radius() for b in patches(ax, "body")} == {plots.DEFAULT_BODY_RADIUS_M}
-        for name in ("errors", "commands"):
+        for name in ("errors", "commands"):  # the filter off: it never acted
             assert all(patches(ax, "safety") == [] for ax in figures[name].axes)
     finally:
         close(figures)
+
+
+def test_the_runs_own_safety_trace_is_shaded(result):
+    intervals = plots.active_intervals(result.trace.t_s, result.trace.safety_active)
+    assert intervals  # the line starts with the bodies touching: the filter acts
+    figures = plots.run_figures(result)
+    try:
+        for ax in figures["errors"].axes:
+            assert len(patches(ax, "safety")) == len(intervals)
+    finally:
+        close(figures)
+
+
+def test_radii_must_match_the_robots(result):
     with pytest.raises(ValueError, match="radii_m"):
         plots.run_figures(result, radii_m=[0.1])
 

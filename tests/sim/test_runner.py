@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sim.metrics import SETTLING_TOLERANCE, settling_time
+from sim.metrics import CONTACT_KEYS, SETTLING_TOLERANCE, settling_time
 from sim.runner import run_scenario
 from sim.scenario import parse_scenario
 
@@ -91,6 +91,7 @@ REQUIRED_KEYS = (
     "saturated_fraction",
     "odometry_drift_m",
     "network",
+    *CONTACT_KEYS,
 )
 
 
