@@ -278,6 +278,24 @@ def obstacle_names(world: World) -> list[str]:
     return names
 
 
+def _polygon_gaps(points: Sequence[tuple[float, float]], xy: np.ndarray) -> np.ndarray:
+    """The signed distance (m, negative inside) of every point of ``xy`` (n, 2) to the
+    convex counter-clockwise polygon ``points``: :func:`_polygon_signed`'s ``d``, for all
+    points at once (the contact metrics of a run ask it for every robot at every tick)."""
+    corners = np.asarray(points, dtype=float)
+    a = corners[None, :, :]  # (1, edges, 2)
+    edge = np.roll(corners, -1, axis=0)[None, :, :] - a
+    length2 = np.sum(edge * edge, axis=2)  # (1, edges)
+    rel = xy[:, None, :] - a  # (n, edges, 2)
+    # outward normal of a counter-clockwise edge: (ey, -ex) / |e|
+    side = (rel[:, :, 0] * edge[:, :, 1] - rel[:, :, 1] * edge[:, :, 0]) / np.sqrt(length2)
+    t = np.clip(np.sum(rel * edge, axis=2) / length2, 0.0, 1.0)
+    nearest = rel - t[:, :, None] * edge
+    outside = np.sqrt(np.min(np.sum(nearest * nearest, axis=2), axis=1))
+    deepest = np.max(side, axis=1)
+    return np.where(deepest > 0.0, outside, deepest)
+
+
 def obstacle_gaps(world: World, xy: Any, radii_m: Any) -> np.ndarray:
     """The signed gap (m) between every robot body and every obstacle, ``(n, n_columns)``.
 
@@ -292,7 +310,7 @@ def obstacle_gaps(world: World, xy: Any, radii_m: Any) -> np.ndarray:
     for (cx, cy), radius, _ in world.circles:
         columns.append(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) - radius)
     for polygon in world.polygons:
-        columns.append(np.array([_polygon_signed(polygon.points_m, x, y)[0] for x, y in xy]))
+        columns.append(_polygon_gaps(polygon.points_m, xy))
     arena = world.arena
     if arena is not None:
         walls = np.stack(
