@@ -549,7 +549,8 @@ def add_parser(sub, formatter, common_net):
         help="print JSON objects (one line each) instead of the table: keys "
         "cluster, mode, errors, status_age_s, coordinator_present, rejected, "
         "robots{id: {age_s, rate_hz, loss, lost, received, restarts, present, "
-        "flags, fault, fault_flag, coordinator}}",
+        "flags, fault, fault_flag, coordinator: the status's own figures of the robot, "
+        "its safety among them}}",
     )
     p.add_argument(
         "--once",
