@@ -186,8 +186,10 @@ class CoordinatorRuntime:
         self._status_seq = 0
         self.rejected = RejectCounter(log)  # reason -> count, the first of each logged
         self.last_info: dict[str, Any] | None = None  # the controller's newest info
-        # (n_robots, 2) array of the newest commands sent
+        # (n_robots, 2) array of the newest commands sent, and of what the controller (or
+        # the singular escape) asked for before the safety filter
         self.last_command: np.ndarray | None = None
+        self.last_nominal_command: np.ndarray | None = None
         self.ticks = 0
         self._status_due_s: float | None = None
         self._hold_pose: np.ndarray | None = None  # cluster pose held while degraded (hold)
@@ -552,6 +554,7 @@ class CoordinatorRuntime:
                 # robot told to correct 1 mm sideways would turn round on the spot
                 command[:, 1] = 0.0
             command[[not k for k in ok]] = 0.0  # a missing robot is told to stop
+            self.last_nominal_command = command
             if self.safety is not None:
                 command = self._filter(measurement.r, command, ok)
             self._send_commands(command, now_s)

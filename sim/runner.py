@@ -65,6 +65,7 @@ class Trace:
     reference and the ground-truth cluster pose; ``error`` (k, n_pose) reference minus
     truth (angles wrapped); ``truth`` and ``odometry`` (k, n_robots, 3) poses; ``command``
     (k, n_robots, 2) the ``[v_mps, w_radps]`` sent (zeros before the first);
+    ``command_nominal`` the same as the controller asked for, before the safety filter;
     ``duty`` (k, n_robots, 2) the duty cycles applied (%); ``safety_active`` (k, n_robots)
     bool, the safety filter changed the robot's command at that tick, and
     ``safety_correction`` (k, n_robots) how much (look-ahead point velocity, m/s).
@@ -78,6 +79,7 @@ class Trace:
     truth: np.ndarray
     odometry: np.ndarray
     command: np.ndarray
+    command_nominal: np.ndarray
     duty: np.ndarray
     safety_active: np.ndarray
     safety_correction: np.ndarray
@@ -221,6 +223,7 @@ def run_scenario(
     truth_trace = np.empty((samples, n, 3))
     odom_trace = np.empty((samples, n, 3))
     cmd_trace = np.zeros((samples, n, 2))
+    nominal_trace = np.zeros((samples, n, 2))
     duty_trace = np.empty((samples, n, 2))
     safety_active = np.zeros((samples, n), dtype=bool)
     safety_correction = np.zeros((samples, n))
@@ -257,6 +260,10 @@ def run_scenario(
                 duty_trace[k, i] = robot.plant.duty_pct
             if coordinator.last_command is not None:
                 cmd_trace[k] = coordinator.last_command
+                nominal_trace[k] = coordinator.last_command
+            if coordinator.last_nominal_command is not None:
+                nominal_trace[k] = coordinator.last_nominal_command
+                coordinator.last_nominal_command = None  # (a stop tick has none)
             safety = coordinator.last_safety
             if safety is not None:
                 safety_active[k] = safety.active
@@ -270,6 +277,7 @@ def run_scenario(
     t_s, ref_trace = t_s[:k], ref_trace[:k]
     truth_trace, odom_trace = truth_trace[:k], odom_trace[:k]
     cmd_trace, duty_trace = cmd_trace[:k], duty_trace[:k]
+    nominal_trace = nominal_trace[:k]
     safety_active, safety_correction = safety_active[:k], safety_correction[:k]
     full = [cluster.forward(r.reshape(-1)) for r in truth_trace]
     cluster_trace = np.array([c[:n_pose] for c in full]).reshape(k, n_pose)
@@ -284,6 +292,7 @@ def run_scenario(
         truth=truth_trace,
         odometry=odom_trace,
         command=cmd_trace,
+        command_nominal=nominal_trace,
         duty=duty_trace,
         safety_active=safety_active,
         safety_correction=safety_correction,

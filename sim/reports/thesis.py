@@ -91,17 +91,68 @@ def _time_to(result: RunResult, name: str, fraction: float) -> float | None:
     return float(result.trace.t_s[below[0]]) if len(below) else None
 
 
+def _controller_commands(result: RunResult) -> np.ndarray:
+    """The controller's own commands ``(k, n, 2)``: before the safety filter (the thesis's
+    claims are about the controllers; the filter's changes are reported apart)."""
+    return getattr(result.trace, "command_nominal", result.trace.command)
+
+
 def _total_variation_per_s(result: RunResult, channel: int) -> float:
-    """Mean |change| of the commands per second (a chattering measure), summed over robots."""
-    cmd = result.trace.command[:, :, channel]
+    """Mean |change| of the controller's commands per second (a chattering measure), summed
+    over robots."""
+    cmd = _controller_commands(result)[:, :, channel]
     t = result.trace.t_s
     if len(t) < 2:
         return 0.0
     return float(np.sum(np.abs(np.diff(cmd, axis=0))) / (t[-1] - t[0]))
 
 
+def _peaks(result: RunResult) -> tuple[float, float]:
+    """The largest |v| and |w| the controller asked for (before the safety filter)."""
+    cmd = _controller_commands(result)
+    if not len(cmd):
+        return 0.0, 0.0
+    return float(np.max(np.abs(cmd[:, :, 0]))), float(np.max(np.abs(cmd[:, :, 1])))
+
+
 def _peak(result: RunResult) -> float:
-    return max(result.metrics["max_abs_control"].values())
+    return max(_peaks(result))
+
+
+def safety_note(results: dict[str, RunResult]) -> str:
+    """One sentence per experiment on what the safety filter did in its runs."""
+    parts = []
+    acted = False
+    for label, r in results.items():
+        counters = r.metrics.get("safety", {})
+        if not counters.get("enabled"):
+            parts.append("%s: off" % label)
+            continue
+        active = np.asarray(getattr(r.trace, "safety_active", np.zeros((0, 0))))
+        ticks = np.nonzero(active.any(axis=1))[0] if active.size else np.array([], dtype=int)
+        if not len(ticks):
+            parts.append("%s: on, never acted" % label)
+            continue
+        acted = True
+        t = r.trace.t_s
+        parts.append(
+            "%s: on, changed the commands at %d of %d ticks (%.2f-%.2f s), by up to %.2f m/s"
+            % (
+                label,
+                len(ticks),
+                len(t),
+                t[ticks[0]],
+                t[ticks[-1]],
+                r.metrics.get("safety_max_correction_mps") or 0.0,
+            )
+        )
+    text = "Safety filter: " + "; ".join(parts) + "."
+    if acted:
+        text += (
+            " The measures of the controllers' commands (peaks, chattering) are taken before "
+            "the filter: the claims are about the controllers."
+        )
+    return text
 
 
 # -- judges -------------------------------------------------------------------------------------
@@ -160,8 +211,7 @@ def _judge_bafc(runs):
             (
                 "%s: peak |command| (v m/s, w rad/s)" % label,
                 "266 (PD) / 115 (BAFC), units unstated",
-                "%.3f, %.3f"
-                % (r.metrics["max_abs_control"]["v_mps"], r.metrics["max_abs_control"]["w_radps"]),
+                "%.3f, %.3f" % _peaks(r),
             )
         )
         shape = [n for n in r.metrics["states"] if n not in ("x_c", "y_c", "Q_c")]
@@ -551,6 +601,8 @@ def write_report(
                     *table,
                     "",
                     "**Verdict: %s.**" % verdict,
+                    "",
+                    safety_note(results),
                     "",
                     *(["Note: %s" % exp.notes, ""] if exp.notes else []),
                     "![%s](%s)" % (exp.key, figure_link(figure, out_path)),

@@ -160,7 +160,12 @@ def test_three_and_n_robot_clusters_run_and_converge(kind, poses, shape):
     if shape is not None:
         target[3:] = shape
     reference = {"kind": "constant", "pose": [float(v) for v in target]}
-    m = run(robots=robots, cluster={"kind": kind}, reference=reference, duration_s=15.0).metrics
+    # a tight formation (10 cm gaps between 20 cm bodies) holds only inside a safety
+    # distance below the default 0.33 m (margin 0.05 m + two 0.04 m look-ahead offsets)
+    tight = {"margin_m": 0.02, "lookahead_m": 0.02}
+    m = run(
+        robots=robots, cluster={"kind": kind}, reference=reference, duration_s=15.0, safety=tight
+    ).metrics
     assert len(m["states"]) == cluster.n_pose
     for name in m["states"]:
         assert m["final_error"][name] < 0.01, (name, m["final_error"])
