@@ -58,6 +58,15 @@ def contacts(result):
 
 def assert_no_contact(result):
     bodies, obstacles, where = contacts(result)
+    # the run's own figures say the same (cluster sim run --json)
+    metrics = result.metrics
+    assert metrics["min_separation_m"] == pytest.approx(bodies, abs=1e-9)
+    assert metrics["collisions"] == 0 or bodies < 0.0
+    if math.isinf(obstacles):
+        assert metrics["min_obstacle_clearance_m"] is None
+    else:
+        assert metrics["min_obstacle_clearance_m"] == pytest.approx(obstacles, abs=1e-9)
+        assert metrics["obstacle_penetrations"] == 0 or obstacles < 0.0
     assert bodies >= 0.0, "robots touched (%.4f m): %s" % (bodies, where)
     assert obstacles >= 0.0, "a robot touched an obstacle or the arena edge (%.4f m): %s" % (
         obstacles,
@@ -471,6 +480,12 @@ def test_set_safety_enabled_false_switches_the_filter_off(tmp_path):
     on_json, off_json = json.loads(on.stdout), json.loads(off.stdout)
     assert on_json["safety"]["enabled"] is True and on_json["safety"]["ticks"] > 0
     assert off_json["safety"]["enabled"] is False
+    assert off_json["safety_active_fraction"] is None
+    # and the table says so
+    table = cluster("sim", "run", str(path), "--set", "safety.enabled=false")
+    assert table.returncode == 0, table.stderr
+    assert "OFF" in table.stdout and "safety.enabled = false" in table.stdout
+    assert "OFF" not in cluster("sim", "run", str(path)).stdout
 
 
 def test_a_bad_safety_value_given_with_set_is_one_line_naming_the_key(tmp_path):
