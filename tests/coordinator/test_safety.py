@@ -258,6 +258,38 @@ def test_changed_commands_respect_the_wheel_limits_the_projection_would_break():
     assert np.abs(wheels(out[1])).max() == pytest.approx(RIM_MPS, abs=1e-9)  # j at its limit
 
 
+SATURATION_BUG = (
+    "bug: the filter reasons about the commanded twist, but the agent executes it saturated "
+    "(agents.drive.saturate_wheels scales both wheels down to the limit): the wheel rows "
+    "allow max(rim speed, the controller's own wheel speed), and a command that passes "
+    "through is not bounded at all, so a robot told to turn away at (0.5 m/s, 10 rad/s) "
+    "escapes at 0.385 of that and the one behind it closes at 0.164 m/s against a barrier "
+    "of 0.083 m/s (here unchanged); in lockstep two robots overlap (test_safety_lockstep)"
+)
+
+
+def executed(cmd, geo=EV3):
+    """The twist the agent drives for the command ``cmd``: its wheel speeds, saturated as
+    the agent does (agents.drive.saturate_wheels)."""
+    from agents.drive import saturate_wheels, twist_to_wheels, wheels_to_twist
+
+    left, right = twist_to_wheels(cmd[0], cmd[1], geo.wheel_radius_m, geo.wheel_separation_m)
+    left, right, _ = saturate_wheels(left, right, geo.max_wheel_speed_radps)
+    return np.array(wheels_to_twist(left, right, geo.wheel_radius_m, geo.wheel_separation_m))
+
+
+@pytest.mark.xfail(strict=True, reason=SATURATION_BUG)
+def test_the_barrier_holds_for_the_command_as_the_agent_executes_it():
+    # i drives at j at full rim speed; j, just ahead, is told to turn away past its wheels'
+    # limit: as commanded it escapes, as executed it does not
+    poses = [[0.0, 0.0, 0.0], [0.36, 0.0, 0.0]]
+    cmd = [[0.42, 0.0], [0.5, 10.0]]
+    h, dp = pair_h(*poses)
+    out, memory, info = filter_step(poses, cmd)
+    u = [point_velocity(poses[k], executed(out[k])) for k in range(2)]
+    assert -pair_rate(dp, *u) <= GAIN * h + TOL
+
+
 def test_a_controller_command_past_the_rim_speed_bounds_the_change_instead():
     # nominal wheels at 0.6 m/s (> 0.42): the filter may use up to the nominal's own speed
     pose = WALLS["x_max"][0]
