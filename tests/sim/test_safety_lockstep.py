@@ -249,7 +249,12 @@ def check_property(case, require=assume, duration_s=3.0):
 
 
 @pytest.mark.slow
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=40,
+    deadline=None,
+    derandomize=True,  # the same 40 cases every run: a failure here is no flake
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(crossing_scenarios())
 def test_random_crossing_starts_never_touch(case):
     check_property(case)
@@ -279,6 +284,46 @@ def test_one_crossing_case_with_obstacles_never_touches():
             ],
             "arena": {"bounds": [-0.6, 1.8, -0.6, 1.8]},
         },
+    )
+    check_property(case, require=premise)
+
+
+SATURATION_BUG = (
+    "bug: robots whose controller asks more than their wheels can give touch: the filter "
+    "plans with the commanded twists (wheel rows bounded by max(rim speed, the controller's "
+    "own wheel speed), pass-through unbounded) while the agents execute them saturated "
+    "(agents.drive.saturate_wheels), so the barrier holds for commands nobody drives; here "
+    "r2 is commanded ~1.4 m/s (its wheels give 0.42), r2-r3 overlap by 1.9 cm at t = 2.6 s "
+    "(with the wheel rows bounded by the rim speed alone they keep 12 cm)"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=SATURATION_BUG)
+def test_robots_whose_controller_saturates_their_wheels_never_touch():
+    # found by the property below with a 0.5 m grid: four robots, the pd controller's
+    # commands saturate the wheels most of the run
+    case = (
+        [
+            [1.0, 1.0, -1.152960025139122],
+            [0.04052946076151703, 0.0, -0.6316314998530324],
+            [0.5387313821817071, 0.0, 0.24829084478010355],
+            [0.0, 0.5, 0.0],
+        ],
+        [0.09384380742766674, 0.10597663170435984, 0.10655341842813276, 0.07],
+        {
+            "kind": "constant",
+            "pose": [
+                0.39481521073580605,
+                0.375,
+                -2.327798649106821,
+                0.17375293108005962,
+                0.36214193811920486,
+                -0.8699191449243431,
+                0.010691606560592704,
+                0.180275341047677,
+            ],
+        },
+        {"obstacles": []},
     )
     check_property(case, require=premise)
 
