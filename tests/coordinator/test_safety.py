@@ -409,10 +409,12 @@ def test_in_random_dense_scenes_every_barrier_and_wheel_row_holds():
 
 def test_pruning_gives_the_unpruned_answer_on_dense_safe_scenes():
     acted = pruned_something = 0
-    for poses, cmd, geometry, _ in scenes(300, seed=1717):
-        pruned, _, info = filter_step(poses, cmd, world=DENSE_WORLD, geometry=geometry)
+    for index, (poses, cmd, geometry, _) in enumerate(scenes(300, seed=1717)):
+        # every third scene with its first robot fixed (missing: an obstacle at rest)
+        fixed = [k == 0 and index % 3 == 0 for k in range(len(poses))]
+        pruned, _, info = filter_step(poses, cmd, world=DENSE_WORLD, geometry=geometry, fixed=fixed)
         full, _, info_full = filter_step(
-            poses, cmd, world=DENSE_WORLD, geometry=geometry, prune=False
+            poses, cmd, world=DENSE_WORLD, geometry=geometry, fixed=fixed, prune=False
         )
         assert not info.failed.any() and not info_full.failed.any()
         np.testing.assert_allclose(pruned, full, rtol=0, atol=1e-9)
