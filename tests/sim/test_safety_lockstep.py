@@ -19,6 +19,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from coordinator.cluster import SingularConfigurationError, make_cluster_for
+from coordinator.controllers import CONTROLLER_KINDS
 from coordinator.world import obstacle_gaps, obstacle_names
 from protocol.errors import ConfigError
 from sim.runner import run_scenario
@@ -156,6 +157,22 @@ def test_a_formation_passing_a_box_and_a_post_does_not_drive_over_them():
     assert bodies >= 0.0 and obstacles >= 0.0, where
     assert obstacles <= MARGIN_M + 2 * LOOK_M + 0.05  # the box was in the way
     assert result.trace.safety_active.any()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", CONTROLLER_KINDS)
+@pytest.mark.parametrize("kind", ["two", "three"])
+def test_every_controller_kind_squeezed_below_the_bodies_never_touches(controller, kind):
+    if kind == "two":  # spacing d_c = 0.04 m: centres 8 cm apart
+        poses = [[0.4, 0.0, math.pi / 2], [-0.4, 0.0, math.pi / 2]]
+        reference = {"kind": "constant", "pose": [0.0, 0.0, 0.0, 0.04]}
+    else:  # a triangle with sides q_c = p_c = 0.1 m
+        poses = [[0.0, 0.0, 0.0], [0.6, 0.0, 0.0], [0.3, 0.5, 0.0]]
+        reference = {"kind": "constant", "pose": [0.3, 0.2, 0.0, 1.0, 0.1, 0.1]}
+    sc = scenario(poses, reference, kind=kind, duration_s=4.0, controller={"kind": controller})
+    result = run_scenario(sc)
+    assert_no_contact(result)
+    assert result.metrics["safety"]["failures"] == 0
 
 
 # -- property: random starts, crossing references, random obstacles -----------------------------
