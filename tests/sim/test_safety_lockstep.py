@@ -345,6 +345,26 @@ def test_robots_whose_controller_saturates_their_wheels_never_touch():
     check_property(case, require=premise)
 
 
+def test_a_filter_that_raises_brakes_every_robot_and_the_run_goes_on(monkeypatch):
+    # never an exception out of the tick: the coordinator brakes and counts it
+    import coordinator.safety
+
+    def broken_step(self, *args, **kwargs):
+        raise ZeroDivisionError("a bug in the filter")
+
+    monkeypatch.setattr(coordinator.safety.SafetyFilter, "step", broken_step)
+    sc = scenario(
+        [[0.4, 0.0, math.pi / 2], [-0.4, 0.0, math.pi / 2]],
+        {"kind": "constant", "pose": [0.0, 0.0, 0.0, 0.04]},
+        kind="two",
+        duration_s=1.0,
+    )
+    result = run_scenario(sc)
+    assert result.metrics["rejected"]["coordinator"]["safety_error"] > 0
+    assert np.abs(result.trace.command).max() == 0.0
+    assert_no_contact(result)
+
+
 # -- a singular configuration reached at run time ----------------------------------------------
 COLLINEAR_BUG = (
     "bug: a three-robot cluster that reaches a collinear triangle at run time (here: told to "
