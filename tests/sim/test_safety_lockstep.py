@@ -382,9 +382,53 @@ COLLINEAR_TARGET = {
 }
 
 
-@pytest.mark.xfail(strict=True, raises=SingularConfigurationError, reason=COLLINEAR_BUG)
-def test_a_cluster_that_reaches_a_collinear_triangle_is_steered_out_and_the_run_completes():
-    result = run_scenario(parse_scenario(COLLINEAR_TARGET))
+AT_THE_CENTROID_BUG = (
+    "bug: an n-robot formation driven into the arena's edge (line reference at 0.2 m/s "
+    "towards x_max) is pressed until robot 1 is 0.4 mm from the centroid; the coordinator "
+    "escapes ('moving the robots apart'), then run_scenario raises SingularConfigurationError "
+    "from sim/runner.py's ground-truth cluster trace (cluster.forward), as for the collinear "
+    "triangle"
+)
+PRESSED_INTO_THE_WALL = {
+    "duration_s": 8.0,
+    "cluster": {"kind": "n"},
+    "robots": robots([[0.0, 0.0, 0.0], [0.0, 0.6, 0.0], [0.5, 0.3, 0.0]]),
+    "reference": {
+        "kind": "line",
+        "origin": [0.17, 0.3],
+        "velocity_mps": [0.2, 0.0],
+        "heading_rad": 0.0,
+        "shape": [-0.3, -0.3, 0.5],
+    },
+    "arena": {"bounds": [-0.6, 1.2, -0.5, 1.1]},
+}
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        pytest.param(
+            COLLINEAR_TARGET,
+            marks=pytest.mark.xfail(
+                strict=True, raises=SingularConfigurationError, reason=COLLINEAR_BUG
+            ),
+            id="collinear-triangle",
+        ),
+        pytest.param(
+            PRESSED_INTO_THE_WALL,
+            marks=pytest.mark.xfail(
+                strict=True, raises=SingularConfigurationError, reason=AT_THE_CENTROID_BUG
+            ),
+            id="robot-1-at-the-centroid",
+        ),
+    ],
+)
+def test_a_cluster_that_reaches_a_singular_configuration_is_steered_out_and_the_run_completes(
+    data,
+):
+    result = run_scenario(
+        parse_scenario(dict(data, safety={"margin_m": MARGIN_M, "lookahead_m": LOOK_M}))
+    )
     assert result.metrics["safety"]["singular_escapes"] >= 1
     assert_no_contact(result)
 
