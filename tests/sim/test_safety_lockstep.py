@@ -113,8 +113,8 @@ def test_two_robots_told_to_shrink_their_spacing_below_their_bodies_never_touch(
         duration_s=5.0,
     )
     result = run_scenario(sc)
-    bodies, _, where = contacts(result)
-    assert 0.0 <= bodies, where
+    assert_no_contact(result)
+    bodies, _, _ = contacts(result)
     assert bodies <= MARGIN_M + 2 * LOOK_M + 0.03  # they did come close: the filter held them
     assert result.trace.safety_active.any()
     assert result.metrics["safety"]["enabled"] is True
@@ -153,8 +153,8 @@ def test_a_formation_passing_a_box_and_a_post_does_not_drive_over_them():
             arena={"bounds": [-0.5, 2.0, -0.6, 1.2]},
         )
     )
-    bodies, obstacles, where = contacts(result)
-    assert bodies >= 0.0 and obstacles >= 0.0, where
+    assert_no_contact(result)
+    _, obstacles, _ = contacts(result)
     assert obstacles <= MARGIN_M + 2 * LOOK_M + 0.05  # the box was in the way
     assert result.trace.safety_active.any()
 
