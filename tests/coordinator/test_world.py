@@ -231,6 +231,25 @@ def test_obstacle_gaps_by_hand():
     assert obstacle_names(world) == ["c", "p", "arena"]
 
 
+def test_polygon_gaps_on_the_boundary_and_round_a_thin_triangle():
+    square = World(polygons=(Polygon(tuple(map(tuple, SQUARE)), "p"),))
+    on_edge_corner_inside = [[1.5, 1.0], [1.0, 1.0], [2.0, 2.0], [1.1, 1.05], [1.5, 1.5]]
+    gaps = obstacle_gaps(square, on_edge_corner_inside, np.zeros(5))[:, 0]
+    np.testing.assert_allclose(gaps, [0.0, 0.0, 0.0, -0.05, -0.5], atol=1e-12)
+    # (0, 0), (4, 0), (0, 1): the long edge's line is x / 4 + y = 1, |normal| = sqrt(17) / 4
+    thin = World(polygons=(Polygon(((0.0, 0.0), (4.0, 0.0), (0.0, 1.0)), "t"),))
+    xy = [[3.0, 0.1], [5.0, -0.1], [2.1, 0.6], [-1.0, -1.0], [0.5, 0.2]]
+    slant = math.sqrt(17.0) / 4.0
+    expected = [
+        -0.1,  # inside, nearest the bottom edge (the slanted one is 0.15 / slant away)
+        math.hypot(1.0, 0.1),  # beyond the sharp corner: the corner itself is nearest
+        (2.1 / 4.0 + 0.6 - 1.0) / slant,  # above the slanted edge
+        math.sqrt(2.0),  # beyond the right-angle corner
+        -0.2,  # inside, nearest the bottom edge
+    ]
+    np.testing.assert_allclose(obstacle_gaps(thin, xy, np.zeros(5))[:, 0], expected, atol=1e-12)
+
+
 def test_the_arena_column_is_the_nearest_wall_and_negative_outside():
     world = World(arena=Arena(0.0, 4.0, 0.0, 2.0))
     xy = [[0.3, 1.0], [3.9, 1.0], [2.0, 0.2], [2.0, 1.6], [-0.5, 1.0], [2.0, 2.5]]
