@@ -365,6 +365,28 @@ def test_a_filter_that_raises_brakes_every_robot_and_the_run_goes_on(monkeypatch
     assert_no_contact(result)
 
 
+CLOSE_START_BUG = (
+    "bug: a start the scenario accepts (bodies apart: check_starts refuses only overlap) but "
+    "inside the filter's reach (look-ahead discs plus margin overlapping, h < 0) ends in "
+    "contact: two robots facing each other 1 cm apart, told to swap places, overlap by "
+    "3.2 cm at t = 0.725 s; the recovery only keeps the look-ahead points from closing "
+    "(dh >= 0), and the axles still close in as the robots turn (either refuse such starts "
+    "or make the recovery keep the bodies apart)"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=CLOSE_START_BUG)
+def test_robots_parked_close_together_and_told_to_swap_never_touch():
+    poses = [[0.0, 0.0, 0.0], [0.21, 0.0, math.pi]]  # 1 cm between the bodies, nose to nose
+    sc = scenario(
+        poses,
+        {"kind": "constant", "pose": places_of(poses, [1, 0], kind="two")},
+        kind="two",
+        duration_s=2.0,
+    )
+    assert_no_contact(run_scenario(sc))
+
+
 # -- a singular configuration reached at run time ----------------------------------------------
 COLLINEAR_BUG = (
     "bug: a three-robot cluster that reaches a collinear triangle at run time (here: told to "
