@@ -673,6 +673,26 @@ def test_four_robots_swapping_antipodal_places_resolve_a_four_way_deadlock():
     assert memory.deadlocks >= 1 and closest > 0.0
 
 
+RECOVERY_BUG = (
+    "bug: robots that start inside each other's reach (look-ahead discs plus margin "
+    "overlapping, h < 0) with their bodies apart drive through each other: the recovery "
+    "only asks that the look-ahead points do not close (dh >= 0), and with |dp| below "
+    "r_i + r_j + 2 l that does not keep the bodies apart; nose to nose 1 cm apart, ideal "
+    "unicycles swap places overlapping by 8 cm (5 cm apart: by 4 cm)"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=RECOVERY_BUG)
+@pytest.mark.parametrize("body_gap_m", [0.01, 0.05])
+def test_robots_starting_inside_each_others_reach_never_touch(body_gap_m):
+    d = 2 * EV3.body_radius_m + body_gap_m
+    reached_at, memory, closest, _ = go_to_goals(
+        [[0.0, 0.0, 0.0], [d, 0.0, math.pi]], [[d + L, 0.0], [-L, 0.0]], duration_s=20.0
+    )
+    assert memory.recoveries > 0  # (the premise: the margins start breached)
+    assert closest >= 0.0
+
+
 @pytest.mark.parametrize(
     "obstacle",
     [
