@@ -67,6 +67,8 @@ DEFAULT_BODY_RADIUS_M = 0.10
 DEADLOCK_SPEED_RATIO = 0.1
 #: ... and its commanded point speed is above this, m/s
 DEADLOCK_MIN_SPEED_MPS = 0.02
+#: look-ahead points closer than this count as coincident / on the axis (singular escape), m
+SEPARATION_TOL_M = 1e-3
 #: feasibility tolerance of a constraint row: ``a u <= b + FEASIBILITY_TOL (1 + |b|)``
 FEASIBILITY_TOL = 1e-9
 
@@ -181,33 +183,44 @@ def separating_command(poses: Any, speed_mps: float, lookahead_m: float) -> np.n
     """Twists ``(n, 2)`` that move robots out of a singular configuration of their cluster
     map (coincident robots, a collinear triangle) at ``speed_mps`` each.
 
-    Each look-ahead point moves away from the points' centroid (a robot at the centroid:
-    along ``2 pi i / n``) plus, alternately by its place along the points' principal axis,
-    to one side of that axis or the other: robots in a line spread into a polygon.  Meant to
-    go through :meth:`SafetyFilter.step` like any command.  ``poses`` ``(n, 3)``.
+    Each look-ahead point moves straight away from the points' centroid (a point at the
+    centroid, e.g. every point of coincident robots: along ``2 pi i / n``).  Points in a
+    line instead move away along it (not at all if at the centroid) plus across it, to the
+    side each is on (a point on the line: alternately by its place along it): the line
+    opens into a polygon.  Meant to go
+    through :meth:`SafetyFilter.step` like any command.  ``poses`` ``(n, 3)``.
     """
     poses = np.asarray(poses, dtype=float).reshape(-1, 3)
     n = len(poses)
     p = poses[:, :2] + lookahead_m * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
     offsets = p - p.mean(axis=0)
-    if np.abs(offsets).max() > 1e-9:
-        axis = np.linalg.svd(offsets, full_matrices=False)[2][0]
-    else:
-        axis = np.array([1.0, 0.0])
-    normal = np.array([-axis[1], axis[0]])
-    ranks = np.empty(n, dtype=int)
-    ranks[np.argsort(offsets @ axis, kind="stable")] = np.arange(n)
-    u = np.empty((n, 2))
-    for i in range(n):
-        dist = math.hypot(float(offsets[i, 0]), float(offsets[i, 1]))
-        if dist > 1e-3:
-            radial = offsets[i] / dist
-        else:
-            angle = 2.0 * math.pi * i / n
-            radial = np.array([math.cos(angle), math.sin(angle)])
-        direction = radial + (1.0 if ranks[i] % 2 else -1.0) * normal
-        u[i] = speed_mps * direction / max(float(np.hypot(*direction)), 1e-12)
-    return unicycle_twist(poses, u, lookahead_m)
+    dist = np.hypot(offsets[:, 0], offsets[:, 1])
+    fallback = 2.0 * math.pi * np.arange(n) / n  # for a point at the centroid
+    fallback_dirs = np.stack([np.cos(fallback), np.sin(fallback)], axis=1)
+    radial = np.where(
+        (dist > SEPARATION_TOL_M)[:, None],
+        offsets / np.maximum(dist, 1e-300)[:, None],
+        fallback_dirs,
+    )
+    directions = radial
+    if float(dist.max()) > SEPARATION_TOL_M:
+        _, spread, frame = np.linalg.svd(offsets, full_matrices=False)
+        if len(spread) < 2 or spread[1] <= SEPARATION_TOL_M:  # in a line: open it
+            axis = frame[0]
+            normal = np.array([-axis[1], axis[0]])
+            along, across = offsets @ axis, offsets @ normal
+            ranks = np.empty(n, dtype=int)
+            ranks[np.argsort(along, kind="stable")] = np.arange(n)
+            side = np.where(
+                np.abs(across) > SEPARATION_TOL_M,
+                np.sign(across),
+                np.where(ranks % 2, 1.0, -1.0),
+            )
+            on_line = np.where((dist > SEPARATION_TOL_M)[:, None], radial, 0.0)
+            # |on_line + side normal| >= 1: on_line's normal part has side's sign (or ~0)
+            directions = on_line + side[:, None] * normal[None, :]
+            directions = directions / np.hypot(directions[:, 0], directions[:, 1])[:, None]
+    return unicycle_twist(poses, speed_mps * directions, lookahead_m)
 
 
 def solve_qp(u_hat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
