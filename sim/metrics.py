@@ -60,7 +60,9 @@ _PAIR_BLOCK = 2_000_000
 
 
 def settling_time(t_s: np.ndarray, abs_error: np.ndarray, tolerance: float) -> float | None:
-    """First time after which ``abs_error`` stays ``<= tolerance``; None if it ends outside."""
+    """First time after which ``abs_error`` stays ``<= tolerance``; None if it ends outside
+    (NaN samples, where it is undefined, count as outside)."""
+    abs_error = np.where(np.isnan(abs_error), np.inf, abs_error)
     if len(t_s) == 0 or abs_error[-1] > tolerance:
         return None
     outside = np.nonzero(abs_error > tolerance)[0]
@@ -93,9 +95,12 @@ def compute_metrics(
     for j, name in enumerate(names):
         e = err[:, j]
         tol = SETTLING_TOLERANCE[1] if angle_mask[j] else SETTLING_TOLERANCE[0]
-        rms[name] = _clean(math.sqrt(float(np.mean(e * e)))) if n else None
-        peak[name] = _clean(float(np.max(e))) if n else None
-        final[name] = _clean(float(np.mean(e[-tail:]))) if n else None
+        # samples where the true configuration was singular (NaN) are left out
+        defined = e[~np.isnan(e)]
+        tail_defined = e[-tail:][~np.isnan(e[-tail:])]
+        rms[name] = _clean(math.sqrt(float(np.mean(defined * defined)))) if len(defined) else None
+        peak[name] = _clean(float(np.max(defined))) if len(defined) else None
+        final[name] = _clean(float(np.mean(tail_defined))) if len(tail_defined) else None
         settle[name] = settling_time(t, e, tol)
     cmd = trace.command
     max_abs = {

@@ -29,7 +29,7 @@ import numpy as np
 from agents.config import AGENT_SCHEMA
 from agents.core import FLAG_WATCHDOG, AgentCore
 from agents.runtime import AgentRuntime
-from coordinator.cluster import make_cluster_for
+from coordinator.cluster import SingularConfigurationError, make_cluster_for
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import make_controller
 from coordinator.reference import make_reference
@@ -63,7 +63,8 @@ class Trace:
 
     ``t_s`` (k,); ``mode`` list of str; ``reference`` and ``cluster`` (k, n_pose) - the
     reference and the ground-truth cluster pose; ``error`` (k, n_pose) reference minus
-    truth (angles wrapped); ``truth`` and ``odometry`` (k, n_robots, 3) poses; ``command``
+    truth (angles wrapped; cluster and error are NaN where the true configuration is
+    singular); ``truth`` and ``odometry`` (k, n_robots, 3) poses; ``command``
     (k, n_robots, 2) the ``[v_mps, w_radps]`` sent (zeros before the first);
     ``command_nominal`` the same as the controller asked for, before the safety filter;
     ``duty`` (k, n_robots, 2) the duty cycles applied (%); ``safety_active`` (k, n_robots)
@@ -279,10 +280,15 @@ def run_scenario(
     cmd_trace, duty_trace = cmd_trace[:k], duty_trace[:k]
     nominal_trace = nominal_trace[:k]
     safety_active, safety_correction = safety_active[:k], safety_correction[:k]
-    full = [cluster.forward(r.reshape(-1)) for r in truth_trace]
-    cluster_trace = np.array([c[:n_pose] for c in full]).reshape(k, n_pose)
-    error_trace = np.array([cluster.pose_error(cd, c) for cd, c in zip(ref_trace, full)])
-    error_trace = error_trace.reshape(k, n_pose)
+    cluster_trace = np.full((k, n_pose), np.nan)
+    error_trace = np.full((k, n_pose), np.nan)
+    for j in range(k):
+        try:
+            full = cluster.forward(truth_trace[j].reshape(-1))
+        except SingularConfigurationError:
+            continue  # a singular true configuration has no cluster pose: NaN
+        cluster_trace[j] = full[:n_pose]
+        error_trace[j] = cluster.pose_error(ref_trace[j], full)
     trace = Trace(
         t_s=t_s,
         mode=modes,
