@@ -718,35 +718,7 @@ def area(points):
     return 0.5 * ((x2 - x1) * (y3 - y1) - (x3 - x1) * (y2 - y1))
 
 
-ZERO_SPEED_BUG = (
-    "bug: separating_command gives one of 4 (or 8, 12...) coincident robots almost no motion "
-    "(|u| = 1.8e-5 m/s for 4 robots instead of speed_mps = 0.1): the robot whose fallback "
-    "radial direction 2 pi i / n is -normal (or +normal) is also sent to the other side of "
-    "the axis, the two cancel and the zero vector is divided by max(|d|, 1e-12)"
-)
-PARTING_BUG = (
-    "bug: separating_command does not part 5 or more coincident robots: after 1 s of closed "
-    "loop at 0.1 m/s (40 Hz) two look-ahead points are still 1-3 mm apart (5 robots: 2.3 mm, "
-    "6: 1.3 mm, 8: 1.7 mm); likely cause: each robot's side of the principal axis is chosen "
-    "by the parity of its rank along the axis, not by the side it is on"
-)
-
-
-def xfail(reason):
-    return pytest.mark.xfail(strict=True, reason=reason)
-
-
-@pytest.mark.parametrize(
-    "n",
-    [
-        2,
-        3,
-        pytest.param(4, marks=xfail(ZERO_SPEED_BUG)),
-        5,
-        6,
-        pytest.param(8, marks=xfail(ZERO_SPEED_BUG)),
-    ],
-)
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 6, 8])
 def test_coincident_robots_each_get_the_separating_speed_in_distinct_directions(n):
     poses = np.array([[0.4, -0.2, 0.7]] * n)
     cmd = separating_command(poses, 0.1, L)
@@ -758,17 +730,7 @@ def test_coincident_robots_each_get_the_separating_speed_in_distinct_directions(
             assert np.linalg.norm(u[i] - u[j]) > 0.02  # distinct velocities: they part at once
 
 
-@pytest.mark.parametrize(
-    "n",
-    [
-        2,
-        3,
-        4,
-        pytest.param(5, marks=xfail(PARTING_BUG)),
-        pytest.param(6, marks=xfail(PARTING_BUG)),
-        pytest.param(8, marks=xfail(PARTING_BUG)),
-    ],
-)
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 6, 8])
 def test_coincident_robots_part_in_closed_loop(n):
     poses = np.array([[0.4, -0.2, 0.7]] * n)
     # closed loop for a second at 40 Hz: every pair ends apart (each point moved 0.1 m)

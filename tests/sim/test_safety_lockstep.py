@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from coordinator.cluster import SingularConfigurationError, make_cluster_for
+from coordinator.cluster import make_cluster_for
 from coordinator.controllers import CONTROLLER_KINDS
 from coordinator.world import obstacle_gaps, obstacle_names
 from protocol.errors import ConfigError
@@ -388,13 +388,6 @@ def test_robots_parked_close_together_and_told_to_swap_never_touch():
 
 
 # -- a singular configuration reached at run time ----------------------------------------------
-COLLINEAR_BUG = (
-    "bug: a three-robot cluster that reaches a collinear triangle at run time (here: told to "
-    "by a reference with beta_c = pi) is steered out by the coordinator (logged 'moving the "
-    "robots apart'), but run_scenario then raises SingularConfigurationError: "
-    "sim/runner.py computes the ground-truth cluster trace with cluster.forward, which "
-    "raises at the samples where the truth is collinear (cluster sim run: a traceback, exit 1)"
-)
 COLLINEAR_TARGET = {
     "duration_s": 8.0,
     "cluster": {"kind": "three"},
@@ -404,13 +397,8 @@ COLLINEAR_TARGET = {
 }
 
 
-AT_THE_CENTROID_BUG = (
-    "bug: an n-robot formation driven into the arena's edge (line reference at 0.2 m/s "
-    "towards x_max) is pressed until robot 1 is 0.4 mm from the centroid; the coordinator "
-    "escapes ('moving the robots apart'), then run_scenario raises SingularConfigurationError "
-    "from sim/runner.py's ground-truth cluster trace (cluster.forward), as for the collinear "
-    "triangle"
-)
+# an n-robot formation driven into the arena's edge: pressed until robot 1 reaches the
+# centroid, where the n-robot cluster's heading is undefined
 PRESSED_INTO_THE_WALL = {
     "duration_s": 8.0,
     "cluster": {"kind": "n"},
@@ -428,22 +416,8 @@ PRESSED_INTO_THE_WALL = {
 
 @pytest.mark.parametrize(
     "data",
-    [
-        pytest.param(
-            COLLINEAR_TARGET,
-            marks=pytest.mark.xfail(
-                strict=True, raises=SingularConfigurationError, reason=COLLINEAR_BUG
-            ),
-            id="collinear-triangle",
-        ),
-        pytest.param(
-            PRESSED_INTO_THE_WALL,
-            marks=pytest.mark.xfail(
-                strict=True, raises=SingularConfigurationError, reason=AT_THE_CENTROID_BUG
-            ),
-            id="robot-1-at-the-centroid",
-        ),
-    ],
+    [COLLINEAR_TARGET, PRESSED_INTO_THE_WALL],
+    ids=["collinear-triangle", "robot-1-at-the-centroid"],
 )
 def test_a_cluster_that_reaches_a_singular_configuration_is_steered_out_and_the_run_completes(
     data,
@@ -455,7 +429,6 @@ def test_a_cluster_that_reaches_a_singular_configuration_is_steered_out_and_the_
     assert_no_contact(result)
 
 
-@pytest.mark.xfail(strict=True, reason=COLLINEAR_BUG)
 def test_cluster_sim_run_of_a_cluster_reaching_a_singular_configuration_has_no_traceback(tmp_path):
     path = tmp_path / "collinear.toml"
     lines = ["duration_s = 8.0", "[cluster]", 'kind = "three"']
