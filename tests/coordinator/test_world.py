@@ -139,6 +139,35 @@ def test_a_non_finite_value_is_refused():
     assert "obstacles[0].center" in text
 
 
+@pytest.mark.parametrize(
+    "data,named",
+    [
+        (
+            {"obstacles": [{"kind": "circle", "center": [0, 1], "radius_m": True}]},
+            "obstacles[0].radius_m",
+        ),
+        (
+            {"obstacles": [{"kind": "circle", "center": "0,1", "radius_m": 1}]},
+            "obstacles[0].center",
+        ),
+        ({"obstacles": [polygon([[0, 0], [1, 0, 5], [0, 1]])]}, "obstacles[0].points[1]"),
+        ({"obstacles": {"kind": "circle"}}, "obstacles"),
+        ({"arena": [1, 2, 3, 4]}, "arena"),
+    ],
+    ids=["bool-radius", "string-center", "three-numbers-corner", "not-a-list", "not-a-table"],
+)
+def test_a_value_of_the_wrong_type_names_its_key(data, named):
+    assert named in one_line_error(data)
+
+
+def test_integers_are_metres_too():
+    world = parse_world(
+        {"obstacles": [circle(1, center=(0, 1))], "arena": {"bounds": [-5, 5, -5, 5]}}
+    )
+    assert world.circles[0].center_m == (0.0, 1.0) and world.circles[0].radius_m == 1.0
+    assert world.arena == Arena(-5.0, 5.0, -5.0, 5.0)
+
+
 def test_where_prefixes_the_key():
     text = one_line_error({"obstacles": [circle(-1.0)]}, where="[world]")
     assert "[world].obstacles[0].radius_m" in text
