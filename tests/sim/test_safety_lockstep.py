@@ -526,7 +526,12 @@ def test_torque_actuation_with_the_filter_on_is_refused():
     }
     with pytest.raises(ConfigError) as exc:
         parse_scenario(data)
-    assert "torque" in str(exc.value) and "enabled = false" in str(exc.value)
+    text = str(exc.value)
+    assert "torque" in text and "enabled = false" in text and "\n" not in text
+    # with the filter off it runs, and says the filter was off
+    result = run_scenario(parse_scenario(dict(data, safety={"enabled": False})))
+    assert result.metrics["safety"]["enabled"] is False
+    assert result.metrics["actuation"] == "torque"
 
 
 # -- the command line ----------------------------------------------------------------------------
