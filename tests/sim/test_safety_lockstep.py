@@ -175,6 +175,39 @@ def test_every_controller_kind_squeezed_below_the_bodies_never_touches(controlle
     assert result.metrics["safety"]["failures"] == 0
 
 
+def test_far_from_everything_the_robots_get_the_controllers_commands_bit_for_bit():
+    sc = scenario(
+        [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        {
+            "kind": "line",
+            "origin": [0.0, 0.5],
+            "velocity_mps": [0.1, 0.0],
+            "heading_rad": 0.0,
+            "shape": [0.5],
+        },
+        kind="two",
+        duration_s=3.0,
+        obstacles=[{"kind": "circle", "center": [5.0, 5.0], "radius_m": 0.2}],
+        arena={"bounds": [-3.0, 6.0, -3.0, 6.0]},
+    )
+    trace = run_scenario(sc).trace
+    assert not trace.safety_active.any()
+    assert trace.command.tobytes() == trace.command_nominal.tobytes()
+
+
+def test_the_trace_flags_exactly_the_commands_the_filter_changed():
+    sc = scenario(
+        [[0.4, 0.0, math.pi / 2], [-0.4, 0.0, math.pi / 2]],
+        {"kind": "constant", "pose": [0.0, 0.0, 0.0, 0.04]},
+        kind="two",
+        duration_s=3.0,
+    )
+    trace = run_scenario(sc).trace
+    changed = np.any(trace.command != trace.command_nominal, axis=2)
+    assert trace.safety_active.any()
+    assert np.array_equal(changed, trace.safety_active)
+
+
 # -- property: random starts, crossing references, random obstacles -----------------------------
 # start cells: axle distances >= 0.6 - 2 * 0.06 = 0.48 m >= 2 * 0.13 + 4 l + margin = 0.47 m,
 # so the look-ahead discs start apart (every pair's h >= 0)
