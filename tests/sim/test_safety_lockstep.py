@@ -177,12 +177,12 @@ def test_every_controller_kind_squeezed_below_the_bodies_never_touches(controlle
 
 def test_far_from_everything_the_robots_get_the_controllers_commands_bit_for_bit():
     sc = scenario(
-        [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        [[0.0, 0.0, 0.7], [0.1, 1.0, -0.4]],  # turning as they go: no rounding-free angle
         {
             "kind": "line",
             "origin": [0.0, 0.5],
-            "velocity_mps": [0.1, 0.0],
-            "heading_rad": 0.0,
+            "velocity_mps": [0.08, 0.06],
+            "heading_rad": 0.3,
             "shape": [0.5],
         },
         kind="two",
