@@ -22,7 +22,8 @@ the solver's own format included in the time.  The accuracy is the largest devia
 (max-abs, m/s) from the exact optimum, which :func:`exact_solution` gets from the active set of
 any candidate by solving the KKT equations directly and checking every KKT condition.
 
-:func:`solve_qp` is the winner's wrapper, the one the filter uses.
+:func:`solve_qp` is the winner's wrapper, the one the filter uses
+(:func:`coordinator.safety.solve_qp`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from collections.abc import Callable
 import numpy as np
 
 from clusterspace.bench.common import machine as common_machine
+from coordinator.safety import solve_qp as product_solve_qp
 
 #: safety distance between look-ahead points, m (2 x (0.10 body + 0.05 look-ahead) + 0.05 margin)
 SAFETY_DISTANCE_M = 0.35
@@ -273,28 +275,8 @@ SOLVERS: dict[str, Solver] = {
 }
 
 
-def solve_qp(u_hat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-    """``argmin ||u - u_hat||^2 subject to a u <= b``: u (n,), or None when the solver fails
-    or the constraints are infeasible (the filter then brakes the group).
-
-    ``u_hat`` (n,), ``a`` (k, n), ``b`` (k,): the nominal look-ahead velocities (m/s) and the
-    constraint rows.  DAQP (dual active set): the fastest candidate at every group size,
-    exact to rounding (``python -m benchmarks.qp_solvers``); Hessian I, ``q = -u_hat``."""
-    import daqp
-
-    u_hat = np.ascontiguousarray(u_hat, dtype=float)
-    a = np.ascontiguousarray(a, dtype=float)
-    b = np.ascontiguousarray(b, dtype=float)
-    k = b.shape[0]
-    if k == 0:
-        return u_hat.copy()
-    x, _, exitflag, _ = daqp.solve(
-        np.eye(u_hat.shape[0]), -u_hat, a, b, np.full(k, -1e30), np.zeros(k, dtype=np.int32)
-    )
-    if exitflag != 1:
-        return None
-    x = np.asarray(x, dtype=float)
-    return x if np.all(np.isfinite(x)) else None
+#: the winner's wrapper, the one the filter uses (DAQP; tests/coordinator/test_safety_qp.py)
+solve_qp = product_solve_qp
 
 
 # -- the exact optimum -----------------------------------------------------------------------

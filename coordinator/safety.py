@@ -210,23 +210,58 @@ def separating_command(poses: Any, speed_mps: float, lookahead_m: float) -> np.n
     return unicycle_twist(poses, u, lookahead_m)
 
 
+#: DAQP's primal feasibility tolerance: how far a row its answer leaves inactive may be
+#: violated (its default, 1e-6, would let the answer differ from the exact optimum by that)
+QP_PRIMAL_TOL = 1e-12
+#: a row outside a group's working set counts as violated above ``tol (1 + |b|)``
+WORKING_SET_TOL = 1e-11
+
+
+def _daqp(
+    u_hat: np.ndarray, a: np.ndarray, b: np.ndarray, sense: np.ndarray | None = None
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``(u, active)``: DAQP's optimum of ``min |u - u_hat|^2, a u <= b`` and the rows
+    (bool ``(k,)``) active at it, or ``(None, None)`` when it fails or the rows are
+    infeasible.  ``sense`` (int32 ``(k,)``, 1 on the rows believed active, else 0) warm-starts
+    the dual active set; a warm start that does not end optimal is retried cold, so a wrong
+    guess costs time, never the answer."""
+    import daqp
+
+    k = b.shape[0]
+    if k == 0:
+        return u_hat.copy(), np.zeros(0, dtype=bool)
+    eye = np.eye(u_hat.shape[0])
+    lower = np.full(k, -1e30)
+    for start in (sense, None) if sense is not None and sense.any() else (None,):
+        x, _, exitflag, info = daqp.solve(
+            eye,
+            -u_hat,
+            a,
+            b,
+            lower,
+            np.zeros(k, dtype=np.int32) if start is None else start.copy(),
+            primal_tol=QP_PRIMAL_TOL,
+        )
+        if exitflag == 1:
+            x = np.asarray(x, dtype=float)
+            if np.all(np.isfinite(x)):
+                return x, np.asarray(info["lam"]) != 0.0
+    return None, None
+
+
 def solve_qp(u_hat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """``argmin |u - u_hat|^2`` subject to ``a u <= b``, or None if the solver fails or the
-    constraints are infeasible.  ``u_hat`` ``(m,)``, ``a`` ``(k, m)``, ``b`` ``(k,)``.
+    constraints are infeasible.  ``u_hat`` ``(m,)``, ``a`` ``(k, m)``, ``b`` ``(k,)``
+    (lists and non-contiguous arrays are converted first).
 
-    Dense dual active set (Goldfarb-Idnani, ``quadprog``): exact to rounding for these
-    small, well-conditioned problems (the Hessian is the identity).
+    Dense dual active set (DAQP, Hessian ``I``, ``q = -u_hat``): exact to rounding for these
+    small, well-conditioned problems (inactive rows hold to ``QP_PRIMAL_TOL``), the fastest
+    of the candidates ``python -m benchmarks.qp_solvers`` times on the filter's QP.
     """
-    import quadprog
-
-    m = len(u_hat)
-    try:
-        u = quadprog.solve_qp(np.eye(m), u_hat, -a.T.copy(), -b, 0)[0]
-    except ValueError:  # "constraints are inconsistent, no solution" (and bad input)
-        return None
-    if not np.all(np.isfinite(u)):
-        return None
-    return np.asarray(u, dtype=float)
+    u_hat = np.ascontiguousarray(u_hat, dtype=float).reshape(-1)
+    b = np.ascontiguousarray(b, dtype=float).reshape(-1)
+    a = np.ascontiguousarray(a, dtype=float).reshape(b.shape[0], u_hat.shape[0])
+    return _daqp(u_hat, a, b)[0]
 
 
 def _wheel_rows(c: float, s: float, lookahead_m: float, half_track_m: float):
