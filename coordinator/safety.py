@@ -44,7 +44,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from coordinator.world import World, signed_distances
+from coordinator.world import World
 from protocol import ev3
 from protocol.config import BOOL, FLOAT, INT, Field, Schema
 
@@ -136,7 +136,8 @@ class SafetyMemory(NamedTuple):
     ``deadlocks`` (episodes of a robot blocked ``deadlock_ticks`` steps), ``failures``
     (groups braked because their QP failed), ``recoveries`` (groups whose margins were
     breached beyond what their wheels can reopen at the barrier's rate: they got the
-    closest command that closes no gap instead)."""
+    closest command that closes no gap instead); ``active_rows`` the QP rows active at the
+    last step's optima, which warm-start the next step's solver."""
 
     stuck: tuple[int, ...] = ()
     ticks: int = 0
@@ -144,6 +145,9 @@ class SafetyMemory(NamedTuple):
     deadlocks: int = 0
     failures: int = 0
     recoveries: int = 0
+    #: the keys of the QP rows active at the last step's optima (pairs ``i n + j``, then
+    #: obstacle and wheel rows): the next step's solver starts from them (warm start)
+    active_rows: tuple[int, ...] = ()
 
 
 class SafetyInfo(NamedTuple):
@@ -215,6 +219,11 @@ def separating_command(poses: Any, speed_mps: float, lookahead_m: float) -> np.n
 QP_PRIMAL_TOL = 1e-12
 #: a row outside a group's working set counts as violated above ``tol (1 + |b|)``
 WORKING_SET_TOL = 1e-11
+#: a solved point velocity this close to its target (m/s, per component) is the target:
+#: what is left is the solver's rounding
+SNAP_MPS = 1e-12
+#: a row counts as active at an optimum (for the next step's warm start) within this slack
+ACTIVE_TOL = 1e-9
 
 
 def _daqp(
@@ -249,10 +258,14 @@ def _daqp(
     return None, None
 
 
-def solve_qp(u_hat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+def solve_qp(
+    u_hat: np.ndarray, a: np.ndarray, b: np.ndarray, warm: np.ndarray | None = None
+) -> np.ndarray | None:
     """``argmin |u - u_hat|^2`` subject to ``a u <= b``, or None if the solver fails or the
     constraints are infeasible.  ``u_hat`` ``(m,)``, ``a`` ``(k, m)``, ``b`` ``(k,)``
-    (lists and non-contiguous arrays are converted first).
+    (lists and non-contiguous arrays are converted first); ``warm`` (bool ``(k,)``, optional)
+    the rows believed active at the optimum (the last step's), a warm start: right or
+    wrong, it changes the time, never the answer.
 
     Dense dual active set (DAQP, Hessian ``I``, ``q = -u_hat``): exact to rounding for these
     small, well-conditioned problems (inactive rows hold to ``QP_PRIMAL_TOL``), the fastest
@@ -261,13 +274,8 @@ def solve_qp(u_hat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | No
     u_hat = np.ascontiguousarray(u_hat, dtype=float).reshape(-1)
     b = np.ascontiguousarray(b, dtype=float).reshape(-1)
     a = np.ascontiguousarray(a, dtype=float).reshape(b.shape[0], u_hat.shape[0])
-    return _daqp(u_hat, a, b)[0]
-
-
-def _wheel_rows(c: float, s: float, lookahead_m: float, half_track_m: float):
-    """The rows of ``v + w b/2`` and ``v - w b/2`` as functions of ``u`` (``J^-1``)."""
-    k = half_track_m / lookahead_m
-    return (c - s * k, s + c * k), (c + s * k, s - c * k)
+    sense = None if warm is None else np.asarray(warm, dtype=bool).astype(np.int32)
+    return _daqp(u_hat, a, b, sense)[0]
 
 
 class SafetyFilter:
@@ -321,31 +329,36 @@ class SafetyFilter:
         cmd_in = cmd_in.reshape(n, 2)
         poses = np.asarray(poses, dtype=float).reshape(n, 3)
         fixed_mask = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
-        stuck = list(memory.stuck) if len(memory.stuck) == n else [0] * n
-        gain, margin, look = self.gain, self.margin_m, self.lookahead_m
+        carried = len(memory.stuck) == n
+        stuck = np.array(memory.stuck if carried else [0] * n, dtype=np.int64)
+        gain, look = self.gain, self.lookahead_m
 
-        geo = np.array(
-            [
-                (
-                    g.body_radius_m,
-                    g.wheel_radius_m,
-                    g.wheel_separation_m,
-                    g.max_wheel_speed_radps,
-                )
-                for g in geometry
-            ],
-            dtype=float,
-        ).reshape(n, 4)
+        if all(type(g) is RobotGeometry for g in geometry):
+            geo = np.array(geometry, dtype=float).reshape(n, 4)
+        else:
+            geo = np.array(
+                [
+                    (
+                        g.body_radius_m,
+                        g.wheel_radius_m,
+                        g.wheel_separation_m,
+                        g.max_wheel_speed_radps,
+                    )
+                    for g in geometry
+                ],
+                dtype=float,
+            ).reshape(n, 4)
         radius, wheel_r, track, omega_max = geo.T
         half_track = 0.5 * track
         reach = radius + look  # the disc round p_i that holds the body
 
-        u_hat = point_twist(poses, cmd_in, look)
+        cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        v_hat, w_hat = cmd_in[:, 0], cmd_in[:, 1]
+        u_hat = np.stack([cos * v_hat - look * sin * w_hat, sin * v_hat + look * cos * w_hat], 1)
         u_hat[fixed_mask] = 0.0
-        p = poses[:, :2] + look * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+        p = poses[:, :2] + look * np.stack([cos, sin], axis=1)
 
         rim = wheel_r * omega_max
-        v_hat, w_hat = cmd_in[:, 0], cmd_in[:, 1]
         bound_r = np.maximum(rim, np.abs(v_hat + w_hat * half_track))
         bound_l = np.maximum(rim, np.abs(v_hat - w_hat * half_track))
         bound_r[fixed_mask] = 0.0
@@ -355,45 +368,12 @@ class SafetyFilter:
         v2, w2 = 0.5 * (bound_r - bound_l), (bound_r + bound_l) / track
         s_max = np.sqrt(np.maximum(v1 * v1 + (look * w1) ** 2, v2 * v2 + (look * w2) ** 2))
 
-        # -- pairs: candidates by a sweep along x, then the exact bound ------------------
-        pairs = self._pairs(p, reach, s_max, fixed_mask, prune)
-        # -- obstacles and walls: per robot, (row, rhs) ----------------------------------
-        obstacle_rows: dict[int, list[tuple[float, float, float]]] = {}
-        if not self.world.empty:
-            for i in np.nonzero(~fixed_mask)[0].tolist():
-                px_i, py_i = float(p[i, 0]), float(p[i, 1])
-                clear = float(reach[i]) + margin
-                for d, nx, ny in signed_distances(self.world, px_i, py_i):
-                    h = d - clear
-                    if prune and s_max[i] <= gain * h:
-                        continue
-                    obstacle_rows.setdefault(i, []).append((-nx, -ny, gain * h))
-
-        # -- groups ------------------------------------------------------------------------
-        parent = list(range(n))
-
-        def find(k: int) -> int:
-            while parent[k] != k:
-                parent[k] = parent[parent[k]]
-                k = parent[k]
-            return k
-
-        for i, j, *_ in pairs:
-            if not fixed_mask[j]:
-                ri, rj = find(i), find(j)
-                if ri != rj:
-                    parent[rj] = ri
-        members: dict[int, list[int]] = {}
-        involved = set(obstacle_rows)
-        for i, j, *_ in pairs:
-            involved.add(i)
-            if not fixed_mask[j]:
-                involved.add(j)
-        for k in sorted(involved):
-            members.setdefault(find(k), []).append(k)
-        pair_of_group: dict[int, list[tuple]] = {}
-        for pair in pairs:
-            pair_of_group.setdefault(find(pair[0]), []).append(pair)
+        # -- the coupling rows: pairs (i commanded, j maybe fixed), then obstacles ----------
+        pi, pj, pdx, pdy, ph = self._pairs(p, reach, s_max, fixed_mask, prune)
+        orob, ocol, oax, oay, ob = self._obstacle_rows(p, reach, s_max, fixed_mask, prune)
+        n_pairs, n_obst = len(pi), len(orob)
+        n_constraints = n_pairs + n_obst
+        coupled = ~fixed_mask[pj]  # the pair ties two commanded robots
 
         out = cmd_in.copy()
         active = np.zeros(n, dtype=bool)
@@ -402,136 +382,127 @@ class SafetyFilter:
         correction = np.zeros(n)
         deadlocks, failures, failure_text = memory.deadlocks, memory.failures, ""
         recoveries = memory.recoveries
-        n_constraints = len(pairs) + sum(len(r) for r in obstacle_rows.values())
-        blocked = set(k for k in range(n) if stuck[k] >= self.settings.deadlock_ticks)
+        warm_keys: list[np.ndarray] = []
 
-        for root, robots in members.items():
-            index = {k: 2 * slot for slot, k in enumerate(robots)}
-            m = 2 * len(robots)
-            rows: list[np.ndarray] = []
-            rhs: list[float] = []
-            nominal = np.empty(m)
-            for k in robots:
-                nominal[index[k] : index[k] + 2] = u_hat[k]
-            bias_dirs: dict[int, np.ndarray] = {}
-            for i, j, dx, dy, h in pair_of_group.get(root, ()):
-                row = np.zeros(m)
-                row[index[i]] = -2.0 * dx
-                row[index[i] + 1] = -2.0 * dy
-                if not fixed_mask[j]:
-                    row[index[j]] = 2.0 * dx
-                    row[index[j] + 1] = 2.0 * dy
-                    bias_dirs.setdefault(j, np.zeros(2))
-                    bias_dirs[j] += np.array([dx, dy])  # towards i, from j
-                rows.append(row)
-                rhs.append(gain * h)
-                bias_dirs.setdefault(i, np.zeros(2))
-                bias_dirs[i] -= np.array([dx, dy])  # towards j, from i
-            for k in robots:
-                for ax, ay, b in obstacle_rows.get(k, ()):
-                    row = np.zeros(m)
-                    row[index[k]] = ax
-                    row[index[k] + 1] = ay
-                    rows.append(row)
-                    rhs.append(b)
-                    bias_dirs.setdefault(k, np.zeros(2))
-                    bias_dirs[k] += np.array([ax, ay])  # towards the obstacle (-n)
-            n_coupling = len(rows)
-            for k in robots:
-                theta = float(poses[k, 2])
-                right, left = _wheel_rows(
-                    math.cos(theta), math.sin(theta), look, float(half_track[k])
+        if n_constraints:
+            # -- groups: connected components of the commanded pairs -----------------------
+            labels = _components(n, pi[coupled], pj[coupled])
+            involved = np.zeros(n, dtype=bool)
+            involved[pi] = True
+            involved[pj[coupled]] = True
+            involved[orob] = True
+            # every coupling row's residual at the nominal: groups with none violated pass
+            # through unchanged, bit for bit, without a matrix built
+            pair_b = gain * ph
+            pair_lhs = -2.0 * (
+                pdx * (u_hat[pi, 0] - u_hat[pj, 0]) + pdy * (u_hat[pi, 1] - u_hat[pj, 1])
+            )
+            obst_lhs = oax * u_hat[orob, 0] + oay * u_hat[orob, 1]
+            rows_b = np.concatenate([pair_b, ob])
+            rows_res = np.concatenate([pair_lhs, obst_lhs]) - rows_b
+            rows_group = np.concatenate([labels[pi], labels[orob]])
+            hot = rows_res > FEASIBILITY_TOL * (1.0 + np.abs(rows_b))
+            solve_groups = np.zeros(n, dtype=bool)
+            solve_groups[rows_group[hot]] = True
+            calm = involved & ~solve_groups[labels]
+            stuck[calm] = 0
+            if hot.any():
+                # what each robot's constraints push it towards (for the deadlock bias):
+                # per robot, its pair rows in order, then its obstacle rows
+                toward = np.zeros((n, 2))
+                d = np.stack([pdx, pdy], axis=1)
+                who = np.stack([pj, pi], axis=1)
+                sign_d = np.stack([d, -d], axis=1)  # j gets +dp (towards i), i gets -dp
+                keep = np.stack([coupled, np.ones(n_pairs, dtype=bool)], axis=1)
+                np.add.at(toward, who[keep], sign_d[keep])
+                np.add.at(toward, orob, np.stack([oax, oay], axis=1))
+                wheel = _wheel_coefficients(cos, sin, look, half_track)
+                prev_keys = (
+                    np.array(memory.active_rows, dtype=np.int64)
+                    if carried and memory.active_rows
+                    else None
                 )
-                for (ax, ay), b in ((right, bound_r[k]), (left, bound_l[k])):
-                    for sign in (1.0, -1.0):
-                        row = np.zeros(m)
-                        row[index[k]] = sign * ax
-                        row[index[k] + 1] = sign * ay
-                        rows.append(row)
-                        rhs.append(float(b))
-            a = np.array(rows).reshape(-1, m)
-            b_vec = np.array(rhs)
-            tol = FEASIBILITY_TOL * (1.0 + np.abs(b_vec))
-            residual = a @ nominal - b_vec
-            violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
-            if len(violated) == 0:
-                for k in robots:
-                    stuck[k] = 0
-                continue  # every constraint holds: unchanged, bit for bit
-            # a blocked robot's nominal turns to its right of what blocks it
-            target = nominal
-            for k in robots:
-                if k in blocked and k in bias_dirs:
-                    toward = bias_dirs[k]
-                    norm = math.hypot(float(toward[0]), float(toward[1]))
-                    speed = math.hypot(float(u_hat[k, 0]), float(u_hat[k, 1]))
-                    if norm > 0.0:
-                        if target is nominal:
-                            target = nominal.copy()
-                        right_dir = np.array([toward[1], -toward[0]]) / norm
-                        target[index[k] : index[k] + 2] += (
-                            self.settings.tangential_bias * speed * right_dir
+                blocked = stuck >= self.settings.deadlock_ticks
+                n_cols = self._n_columns
+                inv_idx = np.nonzero(involved & solve_groups[labels])[0]
+                # groups in the order of their smallest member, members ascending
+                group_of = labels[inv_idx]
+                _, first = np.unique(group_of, return_index=True)
+                pair_order = np.argsort(labels[pi], kind="stable")
+                obst_order = np.argsort(labels[orob], kind="stable")
+                pair_sorted = labels[pi][pair_order]
+                obst_sorted = labels[orob][obst_order]
+                for root in group_of[np.sort(first)].tolist():
+                    robots = inv_idx[group_of == root]
+                    sel_p = pair_order[
+                        np.searchsorted(pair_sorted, root) : np.searchsorted(
+                            pair_sorted, root, side="right"
                         )
-                        deadlocked[k] = True
-            if target is not nominal:
-                residual = a @ target - b_vec
-                violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
-            solution = None
-            if len(violated) == 0 and np.all(residual <= tol):
-                solution = target
-            elif len(violated) == 1:
-                row = a[violated[0]]
-                candidate = target - residual[violated[0]] / float(row @ row) * row
-                if np.all(a @ candidate - b_vec <= tol):
-                    solution = candidate
-            if solution is None:
-                solution = solve_qp(target, a, b_vec)
-            if solution is None:
-                # infeasible: only where a gap is already inside its margin (h < 0; with
-                # every h >= 0 a stop is feasible) and the wheels cannot reopen it at the
-                # barrier's rate.  Ask for no closing instead: a stop satisfies that, so
-                # it is feasible; the robots reopen their gaps as fast as the nominal lets.
-                recoveries += 1
-                relaxed = b_vec.copy()
-                relaxed[:n_coupling] = np.maximum(relaxed[:n_coupling], 0.0)
-                solution = solve_qp(target, a, relaxed)
-            if solution is None:
-                failures += 1
-                failure_text = "no safe command for robots %s (QP failed): braked" % (
-                    self._names(robots)
-                )
-                for k in robots:
-                    out[k] = 0.0
-                    failed[k] = True
-                    active[k] = True
-                    correction[k] = math.hypot(float(u_hat[k, 0]), float(u_hat[k, 1]))
-                continue
-            for k in robots:
-                u_k = solution[index[k] : index[k] + 2]
-                change = u_k - u_hat[k]
-                correction[k] = math.hypot(float(change[0]), float(change[1]))
-                if correction[k] == 0.0:
-                    continue
-                out[k] = unicycle_twist(poses[k : k + 1], u_k.reshape(1, 2), look)[0]
-                active[k] = True
+                    ]
+                    sel_o = obst_order[
+                        np.searchsorted(obst_sorted, root) : np.searchsorted(
+                            obst_sorted, root, side="right"
+                        )
+                    ]
+                    result = self._solve_group(
+                        robots,
+                        sel_p,
+                        sel_o,
+                        (pi, pj, pdx, pdy, pair_b, coupled),
+                        (orob, ocol, oax, oay, ob),
+                        wheel,
+                        bound_r,
+                        bound_l,
+                        u_hat,
+                        toward,
+                        blocked,
+                        prev_keys,
+                        n,
+                        n_cols,
+                    )
+                    kind, solution, keys, biased = result
+                    deadlocked[biased] = True
+                    if kind == "pass":
+                        stuck[robots] = 0
+                        continue
+                    if keys is not None:
+                        warm_keys.append(keys)
+                    if kind == "recovered":
+                        recoveries += 1
+                    elif kind == "failed":
+                        recoveries += 1
+                        failures += 1
+                        failure_text = "no safe command for robots %s (QP failed): braked" % (
+                            self._names(robots.tolist())
+                        )
+                        out[robots] = 0.0
+                        failed[robots] = True
+                        active[robots] = True
+                        correction[robots] = np.hypot(u_hat[robots, 0], u_hat[robots, 1])
+                        continue
+                    u_new = solution.reshape(-1, 2)
+                    change = u_new - u_hat[robots]
+                    corr = np.hypot(change[:, 0], change[:, 1])
+                    correction[robots] = corr
+                    moved = corr != 0.0
+                    if moved.any():
+                        k = robots[moved]
+                        out[k] = unicycle_twist(poses[k], u_new[moved], look)
+                        active[k] = True
 
         # -- deadlock bookkeeping ---------------------------------------------------------
         filtered_u = point_twist(poses, out, look)
         speed_in = np.hypot(u_hat[:, 0], u_hat[:, 1])
         speed_out = np.hypot(filtered_u[:, 0], filtered_u[:, 1])
-        for k in range(n):
-            blocked_now = (
-                active[k]
-                and not failed[k]
-                and speed_in[k] > DEADLOCK_MIN_SPEED_MPS
-                and speed_out[k] < DEADLOCK_SPEED_RATIO * speed_in[k]
-            )
-            if blocked_now:
-                stuck[k] += 1
-                if stuck[k] == self.settings.deadlock_ticks:
-                    deadlocks += 1
-            elif not deadlocked[k]:
-                stuck[k] = 0
+        blocked_now = (
+            active
+            & ~failed
+            & (speed_in > DEADLOCK_MIN_SPEED_MPS)
+            & (speed_out < DEADLOCK_SPEED_RATIO * speed_in)
+        )
+        stuck[blocked_now] += 1
+        deadlocks += int(np.count_nonzero(stuck[blocked_now] == self.settings.deadlock_ticks))
+        stuck[~blocked_now & ~deadlocked] = 0
         info = SafetyInfo(
             active=active,
             correction_mps=correction,
@@ -541,14 +512,165 @@ class SafetyFilter:
             failure=failure_text,
         )
         memory = SafetyMemory(
-            stuck=tuple(stuck),
+            stuck=tuple(stuck.tolist()),
             ticks=memory.ticks + 1,
             active_ticks=memory.active_ticks + (1 if active.any() else 0),
             deadlocks=deadlocks,
             failures=failures,
             recoveries=recoveries,
+            active_rows=tuple(np.sort(np.concatenate(warm_keys)).tolist()) if warm_keys else (),
         )
         return out, memory, info
+
+    def _solve_group(
+        self,
+        robots,
+        sel_p,
+        sel_o,
+        pair_rows,
+        obst_rows,
+        wheel,
+        bound_r,
+        bound_l,
+        u_hat,
+        toward,
+        blocked,
+        prev_keys,
+        n,
+        n_cols,
+    ):
+        """One group with a violated coupling row: its QP over the look-ahead velocities of
+        ``robots`` (ascending), rows: its pairs ``sel_p``, its obstacle rows ``sel_o``, then
+        four wheel rows per robot.  Returns ``(kind, solution (2m,) or None, active row keys
+        or None, robots given the deadlock bias)``, ``kind`` one of ``pass`` (nothing
+        violated after all), ``solved``, ``recovered`` (the gap-holding relaxed solve),
+        ``failed``."""
+        pi, pj, pdx, pdy, pair_b, coupled = pair_rows
+        orob, ocol, oax, oay, ob = obst_rows
+        r = len(robots)
+        m = 2 * r
+        slot = np.full(n, -1, dtype=np.int64)
+        slot[robots] = np.arange(r)
+        n_p, n_o = len(sel_p), len(sel_o)
+        n_coupling = n_p + n_o
+        k_rows = n_coupling + 4 * r
+        a = np.zeros((k_rows, m))
+        gi, gj, gx, gy = pi[sel_p], pj[sel_p], pdx[sel_p], pdy[sel_p]
+        rows = np.arange(n_p)
+        si = 2 * slot[gi]
+        a[rows, si] = -2.0 * gx
+        a[rows, si + 1] = -2.0 * gy
+        both = coupled[sel_p]
+        sj = 2 * slot[gj[both]]
+        a[rows[both], sj] = 2.0 * gx[both]
+        a[rows[both], sj + 1] = 2.0 * gy[both]
+        go = orob[sel_o]
+        rows_o = n_p + np.arange(n_o)
+        so = 2 * slot[go]
+        a[rows_o, so] = oax[sel_o]
+        a[rows_o, so + 1] = oay[sel_o]
+        # wheel rows, per robot: +right, -right, +left, -left
+        w = wheel[robots]  # (r, 2 rows, 2)
+        block = np.stack([w[:, 0], -w[:, 0], w[:, 1], -w[:, 1]], axis=1)  # (r, 4, 2)
+        rows_w = n_coupling + np.arange(4 * r).reshape(r, 4)
+        cols_w = 2 * np.arange(r)
+        a[rows_w, cols_w[:, None]] = block[:, :, 0]
+        a[rows_w, cols_w[:, None] + 1] = block[:, :, 1]
+        br, bl = bound_r[robots], bound_l[robots]
+        b_vec = np.concatenate(
+            [pair_b[sel_p], ob[sel_o], np.stack([br, br, bl, bl], axis=1).reshape(-1)]
+        )
+        keys = np.concatenate(
+            [
+                gi * n + gj,
+                n * n + go * n_cols + ocol[sel_o],
+                n * n + n * n_cols + (4 * robots[:, None] + np.arange(4)).reshape(-1),
+            ]
+        )
+        nominal = u_hat[robots].reshape(-1)
+        tol = FEASIBILITY_TOL * (1.0 + np.abs(b_vec))
+        residual = a @ nominal - b_vec
+        violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
+        none = robots[:0]
+        if len(violated) == 0:
+            return "pass", None, None, none
+        # a blocked robot's nominal turns to its right of what blocks it
+        target = nominal
+        norm = np.hypot(toward[robots, 0], toward[robots, 1])
+        biased = blocked[robots] & (norm > 0.0)
+        if biased.any():
+            target = nominal.copy()
+            q = np.nonzero(biased)[0]
+            k = robots[q]
+            right_dir = np.stack([toward[k, 1], -toward[k, 0]], axis=1) / norm[q, None]
+            speed = np.hypot(u_hat[k, 0], u_hat[k, 1])
+            t2 = target.reshape(-1, 2)
+            t2[q] += (self.settings.tangential_bias * speed)[:, None] * right_dir
+            residual = a @ target - b_vec
+            violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
+        biased_robots = robots[biased]
+        if len(violated) == 0 and np.all(residual <= tol):
+            return "solved", target, None, biased_robots
+        if len(violated) == 1:
+            row = a[violated[0]]
+            candidate = target - residual[violated[0]] / float(row @ row) * row
+            if np.all(a @ candidate - b_vec <= tol):
+                return "solved", candidate, keys[violated[:1]], biased_robots
+        warm = np.isin(keys, prev_keys) if prev_keys is not None else np.zeros(k_rows, dtype=bool)
+        solution, act = _solve_working_set(target, a, b_vec, n_coupling, warm, residual)
+        if solution is not None:
+            return "solved", _snap(solution, target), keys[act], biased_robots
+        # infeasible: only where a gap is already inside its margin (h < 0; with every
+        # h >= 0 a stop is feasible) and the wheels cannot reopen it at the barrier's
+        # rate.  Ask for no closing instead: a stop satisfies that, so it is feasible;
+        # the robots reopen their gaps as fast as the nominal lets.
+        relaxed = b_vec.copy()
+        relaxed[:n_coupling] = np.maximum(relaxed[:n_coupling], 0.0)
+        solution, act = _solve_working_set(
+            target, a, relaxed, n_coupling, warm, a @ target - relaxed
+        )
+        if solution is not None:
+            return "recovered", _snap(solution, target), keys[act], biased_robots
+        return "failed", None, None, biased_robots
+
+    @property
+    def _n_columns(self) -> int:
+        """Obstacle rows per robot before pruning: circles, polygons, four arena walls."""
+        world = self.world
+        return len(world.circles) + len(world.polygons) + (4 if world.arena is not None else 0)
+
+    def _obstacle_rows(
+        self,
+        p: np.ndarray,
+        reach: np.ndarray,
+        s_max: np.ndarray,
+        fixed_mask: np.ndarray,
+        prune: bool,
+    ):
+        """The obstacle and wall rows ``-n^T u_k <= gain h`` that can act, robot by robot
+        (ascending), per robot in the order circles, polygons, walls: ``(robot, column,
+        a_x, a_y, b)`` arrays; ``column`` the row's place in that order (its key)."""
+        world = self.world
+        if world.empty:
+            empty_i = np.zeros(0, dtype=np.int64)
+            empty_f = np.zeros(0)
+            return empty_i, empty_i, empty_f, empty_f, empty_f
+        cand = np.nonzero(~fixed_mask)[0]
+        x, y = p[cand, 0], p[cand, 1]
+        d_cols, nx_cols, ny_cols = _signed_distances_many(world, x, y)
+        h = d_cols - (reach[cand] + self.margin_m)[:, None]
+        if prune:
+            keep = ~(s_max[cand][:, None] <= self.gain * h)
+        else:
+            keep = np.ones(h.shape, dtype=bool)
+        rr, col = np.nonzero(keep)
+        return (
+            cand[rr],
+            col.astype(np.int64),
+            -nx_cols[rr, col],
+            -ny_cols[rr, col],
+            self.gain * h[rr, col],
+        )
 
     def _pairs(
         self,
@@ -557,12 +679,14 @@ class SafetyFilter:
         s_max: np.ndarray,
         fixed_mask: np.ndarray,
         prune: bool,
-    ) -> list[tuple[int, int, float, float, float]]:
-        """The pair constraints that can act: ``(i, j, dx, dy, h)`` with ``(dx, dy) = p_i -
-        p_j``, ``h = |dp|^2 - D_ij^2``; ``i`` always commanded (``j`` may be fixed)."""
+    ):
+        """The pair constraints that can act: arrays ``(i, j, dx, dy, h)`` with ``(dx, dy) =
+        p_i - p_j``, ``h = |dp|^2 - D_ij^2``; ``i`` always commanded (``j`` may be fixed)."""
         n = len(p)
+        empty_i = np.zeros(0, dtype=np.int64)
+        empty_f = np.zeros(0)
         if n < 2:
-            return []
+            return empty_i, empty_i, empty_f, empty_f, empty_f
         gain, margin = self.gain, self.margin_m
         if prune:
             # no pair farther apart than this can act (the bound below with the largest s, D)
@@ -575,7 +699,7 @@ class SafetyFilter:
             counts = ends - np.arange(n) - 1
             total = int(counts.sum())
             if total == 0:
-                return []
+                return empty_i, empty_i, empty_f, empty_f, empty_f
             first = np.repeat(np.arange(n), counts)
             starts = np.repeat(np.cumsum(counts) - counts, counts)
             second = first + 1 + (np.arange(total) - starts)
@@ -590,15 +714,163 @@ class SafetyFilter:
         keep = ~(fixed_mask[ii] & fixed_mask[jj])
         if prune:
             keep &= 2.0 * np.sqrt(dist2) * (s_max[ii] + s_max[jj]) > gain * h
-        out = []
-        for i, j, x, y, hh in zip(
-            ii[keep].tolist(),
-            jj[keep].tolist(),
-            dx[keep].tolist(),
-            dy[keep].tolist(),
-            h[keep].tolist(),
-        ):
-            if fixed_mask[i]:  # the commanded robot first
-                i, j, x, y = j, i, -x, -y
-            out.append((i, j, x, y, hh))
-        return out
+        ii, jj, dx, dy, h = ii[keep], jj[keep], dx[keep], dy[keep], h[keep]
+        swap = fixed_mask[ii]  # the commanded robot first
+        return (
+            np.where(swap, jj, ii).astype(np.int64),
+            np.where(swap, ii, jj).astype(np.int64),
+            np.where(swap, -dx, dx),
+            np.where(swap, -dy, dy),
+            h,
+        )
+
+
+def _components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Connected-component labels ``(n,)`` of the graph on ``n`` nodes with edges ``(i[k],
+    j[k])``; each label is the smallest node of its component."""
+    labels = np.arange(n)
+    if len(i) == 0:
+        return labels
+    if len(i) < 48:  # a few edges: union-find in Python beats building a sparse graph
+        parent = list(range(n))
+
+        def find(k: int) -> int:
+            while parent[k] != k:
+                parent[k] = parent[parent[k]]
+                k = parent[k]
+            return k
+
+        for a, b in zip(i.tolist(), j.tolist()):
+            ra, rb = find(a), find(b)
+            if ra != rb:
+                if ra < rb:
+                    parent[rb] = ra
+                else:
+                    parent[ra] = rb
+        return np.array([find(k) for k in range(n)], dtype=np.int64)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    # relabel each component by its smallest node
+    smallest = np.full(comp.max() + 1, n, dtype=np.int64)
+    np.minimum.at(smallest, comp, np.arange(n))
+    return smallest[comp]
+
+
+def _wheel_coefficients(cos, sin, lookahead_m: float, half_track_m) -> np.ndarray:
+    """``(n, 2, 2)``: per robot the rows of ``v + w b/2`` and ``v - w b/2`` as functions of
+    its look-ahead velocity ``u`` (``J^-1``)."""
+    k = half_track_m / lookahead_m
+    right = np.stack([cos - sin * k, sin + cos * k], axis=1)
+    left = np.stack([cos + sin * k, sin - cos * k], axis=1)
+    return np.stack([right, left], axis=1)
+
+
+def _snap(solution: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``solution`` with every robot's velocity that is within ``SNAP_MPS`` of its
+    ``target`` (per component) set to the target exactly: a robot no active row moves has
+    ``u = target`` at the optimum, and the solver's rounding (~1e-17) must not change a
+    command the filter leaves alone."""
+    sol, tgt = solution.reshape(-1, 2), target.reshape(-1, 2)
+    near = np.all(np.abs(sol - tgt) <= SNAP_MPS, axis=1)
+    if not near.any():
+        return solution
+    out = sol.copy()
+    out[near] = tgt[near]
+    return out.reshape(-1)
+
+
+def _solve_working_set(target, a, b, n_coupling, warm, residual):
+    """The group's QP ``min |u - target|^2, a u <= b`` solved on a working set: every
+    coupling row (the first ``n_coupling``), and of the wheel rows those ``warm`` (active at
+    the last tick's optimum) or violated by ``target``; the wheel rows it leaves out are
+    checked at the answer and the violated ones added, until none is.  The optimum of a
+    relaxation that meets every row is the optimum (and an infeasible relaxation means
+    infeasible rows).  Returns ``(u, active rows (k,) bool)`` (the working rows held with
+    equality) or ``(None, None)``."""
+    k = b.shape[0]
+    work = np.ones(k, dtype=bool)
+    work[n_coupling:] = warm[n_coupling:] | (residual[n_coupling:] > 0.0)
+    guess = warm
+    while True:
+        idx = np.nonzero(work)[0]
+        x = solve_qp(target, a[idx], b[idx], warm=guess[idx])
+        if x is None and len(idx) < k:  # a solver failure on the part: the whole, cold
+            x = solve_qp(target, a, b)
+            work[:] = True
+        if x is None:
+            return None, None
+        slack = a @ x - b
+        out = ~work & (slack > WORKING_SET_TOL * (1.0 + np.abs(b)))
+        if not out.any():
+            return x, work & (slack >= -ACTIVE_TOL * (1.0 + np.abs(b)))
+        work |= out
+        guess = slack >= -ACTIVE_TOL * (1.0 + np.abs(b))
+
+
+def _signed_distances_many(world: World, x: np.ndarray, y: np.ndarray):
+    """:func:`coordinator.world.signed_distances` of many points at once: ``(d, nx, ny)``
+    arrays ``(len(x), columns)``, the columns per circle, per polygon, then the arena's walls
+    (x_min, x_max, y_min, y_max)."""
+    d_cols, nx_cols, ny_cols = [], [], []
+    for (cx, cy), radius, _ in world.circles:
+        dx, dy = x - cx, y - cy
+        dist = np.hypot(dx, dy)
+        off = dist > 0.0
+        safe = np.where(off, dist, 1.0)
+        d_cols.append(np.where(off, dist - radius, -radius))
+        nx_cols.append(np.where(off, dx / safe, 1.0))
+        ny_cols.append(np.where(off, dy / safe, 0.0))
+    for polygon in world.polygons:
+        d, nx, ny = _polygon_signed_many(polygon.points_m, x, y)
+        d_cols.append(d)
+        nx_cols.append(nx)
+        ny_cols.append(ny)
+    arena = world.arena
+    if arena is not None:
+        ones, zeros = np.ones_like(x), np.zeros_like(x)
+        d_cols += [x - arena.x_min_m, arena.x_max_m - x, y - arena.y_min_m, arena.y_max_m - y]
+        nx_cols += [ones, -ones, zeros, zeros]
+        ny_cols += [zeros, zeros, ones, -ones]
+    return np.stack(d_cols, axis=1), np.stack(nx_cols, axis=1), np.stack(ny_cols, axis=1)
+
+
+def _polygon_signed_many(points, x: np.ndarray, y: np.ndarray):
+    """The signed distance of many points to a convex, counter-clockwise polygon (negative
+    inside) and its unit gradient: ``(d, nx, ny)`` arrays like ``x`` (from the nearest point
+    outward; inside, the outward normal of the nearest edge)."""
+    count = len(points)
+    best_d2 = np.full(x.shape, math.inf)
+    best_dx, best_dy = np.zeros(x.shape), np.zeros(x.shape)
+    inside = np.ones(x.shape, dtype=bool)
+    depth = np.full(x.shape, math.inf)
+    depth_nx, depth_ny = np.zeros(x.shape), np.zeros(x.shape)
+    for k in range(count):
+        ax, ay = points[k]
+        bx, by = points[(k + 1) % count]
+        ex, ey = bx - ax, by - ay
+        length = math.hypot(ex, ey)
+        nx, ny = ey / length, -ex / length  # outward normal of a counter-clockwise edge
+        side = (x - ax) * nx + (y - ay) * ny
+        outside = side > 0.0
+        inside &= ~outside
+        deeper = ~outside & (-side < depth)
+        depth = np.where(deeper, -side, depth)
+        depth_nx = np.where(deeper, nx, depth_nx)
+        depth_ny = np.where(deeper, ny, depth_ny)
+        t = np.clip(((x - ax) * ex + (y - ay) * ey) / (length * length), 0.0, 1.0)
+        dx, dy = x - (ax + t * ex), y - (ay + t * ey)
+        d2 = dx * dx + dy * dy
+        nearer = d2 < best_d2
+        best_d2 = np.where(nearer, d2, best_d2)
+        best_dx = np.where(nearer, dx, best_dx)
+        best_dy = np.where(nearer, dy, best_dy)
+    d = np.sqrt(best_d2)
+    safe = np.where(d > 0.0, d, 1.0)
+    return (
+        np.where(inside, -depth, d),
+        np.where(inside, depth_nx, best_dx / safe),
+        np.where(inside, depth_ny, best_dy / safe),
+    )

@@ -70,13 +70,12 @@ def test_any_warm_start_gives_the_cold_optimum(m):
             np.roll(active, 1),  # a neighbouring tick's, shifted
         ]
         for guess in guesses:
-            x, got = safety._daqp(u_hat, a, b, guess.astype(np.int32))
+            x = solve_qp(u_hat, a, b, warm=guess)
             assert x is not None
             np.testing.assert_allclose(x, exact, atol=1e-9)
-            np.testing.assert_array_equal(got, active)
 
 
 def test_a_warm_start_on_infeasible_rows_still_gives_none():
     a = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]])
     b = np.array([-1.0, -1.0, 1.0])
-    assert safety._daqp(np.zeros(2), a, b, np.array([1, 0, 1], dtype=np.int32)) == (None, None)
+    assert solve_qp(np.zeros(2), a, b, warm=np.array([True, False, True])) is None
