@@ -222,6 +222,11 @@ WORKING_SET_TOL = 1e-11
 #: a solved point velocity this close to its target (m/s, per component) is the target:
 #: what is left is the solver's rounding
 SNAP_MPS = 1e-12
+#: primal-dual active-set steps tried from a warm start before DAQP takes over
+ACTIVE_SET_ITERATIONS = 8
+#: groups of at least this many robots give the solver their rows sparse (the
+#: primal-dual warm path); smaller ones go straight to DAQP
+SPARSE_MIN_ROBOTS = 16
 #: a row counts as active at an optimum (for the next step's warm start) within this slack
 ACTIVE_TOL = 1e-9
 
@@ -267,9 +272,10 @@ def solve_qp(
     the rows believed active at the optimum (the last step's), a warm start: right or
     wrong, it changes the time, never the answer.
 
-    Dense dual active set (DAQP, Hessian ``I``, ``q = -u_hat``): exact to rounding for these
-    small, well-conditioned problems (inactive rows hold to ``QP_PRIMAL_TOL``), the fastest
-    of the candidates ``python -m benchmarks.qp_solvers`` times on the filter's QP.
+    Dense dual active set (DAQP, Hessian ``I``, ``q = -u_hat``, ``warm`` as its ``sense``),
+    exact to rounding for these small, well-conditioned problems (inactive rows hold to
+    ``QP_PRIMAL_TOL``), the fastest of the candidates ``python -m benchmarks.qp_solvers``
+    times on the filter's QP.
     """
     u_hat = np.ascontiguousarray(u_hat, dtype=float).reshape(-1)
     b = np.ascontiguousarray(b, dtype=float).reshape(-1)
@@ -554,28 +560,40 @@ class SafetyFilter:
         n_p, n_o = len(sel_p), len(sel_o)
         n_coupling = n_p + n_o
         k_rows = n_coupling + 4 * r
-        a = np.zeros((k_rows, m))
         gi, gj, gx, gy = pi[sel_p], pj[sel_p], pdx[sel_p], pdy[sel_p]
         rows = np.arange(n_p)
         si = 2 * slot[gi]
-        a[rows, si] = -2.0 * gx
-        a[rows, si + 1] = -2.0 * gy
         both = coupled[sel_p]
         sj = 2 * slot[gj[both]]
-        a[rows[both], sj] = 2.0 * gx[both]
-        a[rows[both], sj + 1] = 2.0 * gy[both]
         go = orob[sel_o]
         rows_o = n_p + np.arange(n_o)
         so = 2 * slot[go]
-        a[rows_o, so] = oax[sel_o]
-        a[rows_o, so + 1] = oay[sel_o]
         # wheel rows, per robot: +right, -right, +left, -left
         w = wheel[robots]  # (r, 2 rows, 2)
         block = np.stack([w[:, 0], -w[:, 0], w[:, 1], -w[:, 1]], axis=1)  # (r, 4, 2)
-        rows_w = n_coupling + np.arange(4 * r).reshape(r, 4)
-        cols_w = 2 * np.arange(r)
-        a[rows_w, cols_w[:, None]] = block[:, :, 0]
-        a[rows_w, cols_w[:, None] + 1] = block[:, :, 1]
+        rows_w = (n_coupling + np.arange(4 * r)).reshape(r, 4)
+        cols_w = np.broadcast_to(2 * np.arange(r)[:, None], (r, 4))
+        # the non-zeros of the rows: (row, column, value)
+        at_row = np.concatenate(
+            [rows, rows, rows[both], rows[both], rows_o, rows_o, rows_w.ravel(), rows_w.ravel()]
+        )
+        at_col = np.concatenate(
+            [si, si + 1, sj, sj + 1, so, so + 1, cols_w.ravel(), cols_w.ravel() + 1]
+        )
+        value = np.concatenate(
+            [
+                -2.0 * gx,
+                -2.0 * gy,
+                2.0 * gx[both],
+                2.0 * gy[both],
+                oax[sel_o],
+                oay[sel_o],
+                block[:, :, 0].ravel(),
+                block[:, :, 1].ravel(),
+            ]
+        )
+        a = np.zeros((k_rows, m))
+        a[at_row, at_col] = value
         br, bl = bound_r[robots], bound_l[robots]
         b_vec = np.concatenate(
             [pair_b[sel_p], ob[sel_o], np.stack([br, br, bl, bl], axis=1).reshape(-1)]
@@ -617,7 +635,19 @@ class SafetyFilter:
             if np.all(a @ candidate - b_vec <= tol):
                 return "solved", candidate, keys[violated[:1]], biased_robots
         warm = np.isin(keys, prev_keys) if prev_keys is not None else np.zeros(k_rows, dtype=bool)
-        solution, act = _solve_working_set(target, a, b_vec, n_coupling, warm, residual)
+        compact = None
+        if r >= SPARSE_MIN_ROBOTS and warm.any():  # the warm path works on the compact rows
+            first = np.concatenate([slot[gi], slot[go], np.repeat(np.arange(r), 4)])
+            second = first.copy()
+            second[rows[both]] = slot[gj[both]]
+            first_c = np.zeros((k_rows, 2))
+            second_c = np.zeros((k_rows, 2))
+            first_c[:n_p, 0], first_c[:n_p, 1] = -2.0 * gx, -2.0 * gy
+            first_c[n_p:n_coupling, 0], first_c[n_p:n_coupling, 1] = oax[sel_o], oay[sel_o]
+            first_c[n_coupling:] = block.reshape(-1, 2)
+            second_c[rows[both], 0], second_c[rows[both], 1] = 2.0 * gx[both], 2.0 * gy[both]
+            compact = _CompactRows(first, first_c, second, second_c, rows[both])
+        solution, act = _solve_working_set(target, a, b_vec, n_coupling, warm, residual, compact)
         if solution is not None:
             return "solved", _snap(solution, target), keys[act], biased_robots
         # infeasible: only where a gap is already inside its margin (h < 0; with every
@@ -627,7 +657,7 @@ class SafetyFilter:
         relaxed = b_vec.copy()
         relaxed[:n_coupling] = np.maximum(relaxed[:n_coupling], 0.0)
         solution, act = _solve_working_set(
-            target, a, relaxed, n_coupling, warm, a @ target - relaxed
+            target, a, relaxed, n_coupling, warm, a @ target - relaxed, compact
         )
         if solution is not None:
             return "recovered", _snap(solution, target), keys[act], biased_robots
@@ -727,36 +757,26 @@ class SafetyFilter:
 
 def _components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """Connected-component labels ``(n,)`` of the graph on ``n`` nodes with edges ``(i[k],
-    j[k])``; each label is the smallest node of its component."""
+    j[k])``; each label is the smallest node of its component.  Min-label hooking with
+    pointer jumping: every round hooks each edge's larger label onto its smaller one, then
+    follows labels to their fixed point; the labels only fall and stay within a component,
+    and a round that changes none leaves equal labels across every edge."""
     labels = np.arange(n)
-    if len(i) == 0:
-        return labels
-    if len(i) < 48:  # a few edges: union-find in Python beats building a sparse graph
-        parent = list(range(n))
-
-        def find(k: int) -> int:
-            while parent[k] != k:
-                parent[k] = parent[parent[k]]
-                k = parent[k]
-            return k
-
-        for a, b in zip(i.tolist(), j.tolist()):
-            ra, rb = find(a), find(b)
-            if ra != rb:
-                if ra < rb:
-                    parent[rb] = ra
-                else:
-                    parent[ra] = rb
-        return np.array([find(k) for k in range(n)], dtype=np.int64)
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
-    _, comp = connected_components(graph, directed=False)
-    # relabel each component by its smallest node
-    smallest = np.full(comp.max() + 1, n, dtype=np.int64)
-    np.minimum.at(smallest, comp, np.arange(n))
-    return smallest[comp]
+    while len(i):
+        li, lj = labels[i], labels[j]
+        low = np.minimum(li, lj)
+        hooked = labels.copy()
+        np.minimum.at(hooked, li, low)
+        np.minimum.at(hooked, lj, low)
+        while True:
+            jumped = hooked[hooked]
+            if np.array_equal(jumped, hooked):
+                break
+            hooked = jumped
+        if np.array_equal(hooked, labels):
+            break
+        labels = hooked
+    return labels
 
 
 def _wheel_coefficients(cos, sin, lookahead_m: float, half_track_m) -> np.ndarray:
@@ -782,15 +802,112 @@ def _snap(solution: np.ndarray, target: np.ndarray) -> np.ndarray:
     return out.reshape(-1)
 
 
-def _solve_working_set(target, a, b, n_coupling, warm, residual):
+class _CompactRows(NamedTuple):
+    """A group's QP rows by their non-zeros: row ``r`` is ``first_c[r] . u[first[r]] +
+    second_c[r] . u[second[r]]`` (``u`` ``(robots, 2)``, slots in the group); only the rows
+    ``paired`` have a second robot (elsewhere ``second = first``, ``second_c = 0``)."""
+
+    first: np.ndarray
+    first_c: np.ndarray
+    second: np.ndarray
+    second_c: np.ndarray
+    paired: np.ndarray
+
+    def times(self, u: np.ndarray) -> np.ndarray:
+        """``a u`` for ``u`` ``(robots, 2)``: ``(k,)``."""
+        return np.einsum("ij,ij->i", self.first_c, u[self.first]) + np.einsum(
+            "ij,ij->i", self.second_c, u[self.second]
+        )
+
+
+def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, start: np.ndarray):
+    """The optimum of ``min |u - target|^2, a u <= b`` (``a`` as ``rows``) from a guess
+    ``start`` (bool ``(k,)``) of its active rows: ``(u (2m,), active (k,) bool)`` or None.
+
+    Primal-dual active set: hold the guessed rows with equality (``u = target - a_S^T
+    lambda``, ``a_S a_S^T lambda = a_S target - b_S``, by sparse LU: a row touches at most
+    two robots, so ``a_S a_S^T`` is sparse), drop the rows with ``lambda < 0``, add the
+    violated ones, repeat.  Returns only an answer that meets every KKT condition to
+    ``WORKING_SET_TOL`` (held rows tight, ``lambda >= 0``, every row satisfied): the
+    optimum, which is unique.  None when the guess does not lead there in
+    ``ACTIVE_SET_ITERATIONS`` steps or its rows are dependent: the general solver takes
+    over.  A step costs one sparse factorisation of the held rows, far less than the dense
+    solver's setup when the guess is close (the last step's active rows: a few change per
+    step), and no BLAS-3 call (whose threads stall for milliseconds on a busy machine)."""
+    from scipy.sparse import csc_matrix
+    from scipy.sparse.linalg import splu
+
+    t2 = target.reshape(-1, 2)
+    r = t2.shape[0]
+    tol = WORKING_SET_TOL * (1.0 + np.abs(b))
+    # the non-zero blocks: (row, robot, coefficients), every row's first, then the paired
+    # rows' second
+    block_row = np.concatenate([np.arange(len(b)), rows.paired])
+    block_robot = np.concatenate([rows.first, rows.second[rows.paired]])
+    block_c = np.concatenate([rows.first_c, rows.second_c[rows.paired]])
+    held = start.copy()
+    for _ in range(ACTIVE_SET_ITERATIONS):
+        idx = np.nonzero(held)[0]
+        h = len(idx)
+        if h == 0 or h > 2 * r:
+            return None
+        place = np.full(len(b), -1)
+        place[idx] = np.arange(h)
+        mine = place[block_row] >= 0
+        e_row, e_robot, e_c = place[block_row[mine]], block_robot[mine], block_c[mine]
+        # a_S a_S^T: every two blocks on the same robot
+        order = np.argsort(e_robot, kind="stable")
+        e_row, e_robot, e_c = e_row[order], e_robot[order], e_c[order]
+        counts = np.bincount(e_robot, minlength=r)
+        starts = np.cumsum(counts) - counts
+        reps = counts[e_robot]
+        left = np.repeat(np.arange(len(e_row)), reps)
+        offset = np.arange(len(left)) - np.repeat(np.cumsum(reps) - reps, reps)
+        right = starts[e_robot][left] + offset
+        weight = np.einsum("ij,ij->i", e_c[left], e_c[right])
+        gram = csc_matrix((weight, (e_row[left], e_row[right])), shape=(h, h))
+        try:
+            factor = splu(gram, permc_spec="MMD_AT_PLUS_A")
+        except RuntimeError:  # exactly singular: dependent rows
+            return None
+        rhs = rows.times(t2)[idx] - b[idx]
+        lam = factor.solve(rhs)
+        push = lam[e_row][:, None] * e_c
+        u = t2 - np.stack(
+            [
+                np.bincount(e_robot, weights=push[:, 0], minlength=r),
+                np.bincount(e_robot, weights=push[:, 1], minlength=r),
+            ],
+            axis=1,
+        )
+        slack = rows.times(u) - b
+        violated = slack > tol
+        negative = lam < 0.0
+        if not violated.any() and not negative.any():
+            if np.all(np.isfinite(u)) and np.all(np.abs(slack[idx]) <= tol[idx]):
+                return u.reshape(-1), held
+            return None
+        held = held.copy()
+        held[idx[negative]] = False
+        held |= violated
+    return None
+
+
+def _solve_working_set(target, a, b, n_coupling, warm, residual, compact=None):
     """The group's QP ``min |u - target|^2, a u <= b`` solved on a working set: every
     coupling row (the first ``n_coupling``), and of the wheel rows those ``warm`` (active at
     the last tick's optimum) or violated by ``target``; the wheel rows it leaves out are
     checked at the answer and the violated ones added, until none is.  The optimum of a
     relaxation that meets every row is the optimum (and an infeasible relaxation means
-    infeasible rows).  Returns ``(u, active rows (k,) bool)`` (the working rows held with
-    equality) or ``(None, None)``."""
+    infeasible rows).  With ``compact`` (the same rows as :class:`_CompactRows`, a large
+    group) and a warm start, :func:`_active_set_newton` from the warm rows first: an
+    answer it returns meets every KKT condition.  Returns ``(u, active rows (k,) bool)``
+    (the rows held with equality) or ``(None, None)``."""
     k = b.shape[0]
+    if compact is not None and warm.any():
+        found = _active_set_newton(target, compact, b, warm)
+        if found is not None:
+            return found
     work = np.ones(k, dtype=bool)
     work[n_coupling:] = warm[n_coupling:] | (residual[n_coupling:] > 0.0)
     guess = warm

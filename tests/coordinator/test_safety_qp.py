@@ -79,3 +79,90 @@ def test_a_warm_start_on_infeasible_rows_still_gives_none():
     a = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]])
     b = np.array([-1.0, -1.0, 1.0])
     assert solve_qp(np.zeros(2), a, b, warm=np.array([True, False, True])) is None
+
+
+def compact_rows(a):
+    """The dense rows ``a`` (each touching at most two robots' column pairs) as the
+    filter's ``_CompactRows``."""
+    k, m = a.shape
+    blocks = a.reshape(k, m // 2, 2)
+    touched = [np.nonzero(np.any(blocks[r] != 0.0, axis=1))[0] for r in range(k)]
+    assert all(1 <= len(t) <= 2 for t in touched)
+    first = np.array([t[0] for t in touched])
+    second = np.array([t[-1] for t in touched])
+    paired = np.array([r for r in range(k) if len(touched[r]) == 2], dtype=int)
+    second_c = np.zeros((k, 2))
+    second_c[paired] = blocks[paired, second[paired]]
+    return safety._CompactRows(first, blocks[np.arange(k), first], second, second_c, paired)
+
+
+@pytest.mark.parametrize("m", [10, 30, 100])
+def test_active_set_newton_returns_the_optimum_or_nothing(m):
+    rng = np.random.default_rng(7 + m)
+    for seed in range(3):
+        u_hat, a, b = crowded_instance(m, seed)
+        rows = compact_rows(a)
+        np.testing.assert_allclose(rows.times(u_hat.reshape(-1, 2)), a @ u_hat, atol=1e-15)
+        exact = solve_qp(u_hat, a, b)
+        active = b - a @ exact <= 1e-9 * (1.0 + np.abs(b))
+        dropped = active & (rng.random(len(b)) < 0.1)  # a few rows left the set, ...
+        extra = ~active & (rng.random(len(b)) < 0.02)  # ... a few joined it
+        guesses = (active, active & ~dropped, active | extra, (active & ~dropped) | extra)
+        for number, guess in enumerate(guesses):
+            out = safety._active_set_newton(u_hat, rows, b, guess)
+            if out is None:
+                assert number > 0  # from the optimal set it gets there in one step
+                continue  # the general solver's turn: allowed, never a wrong answer
+            u, held = out
+            np.testing.assert_allclose(u, exact, atol=1e-9)
+            assert np.max(a @ u - b) <= 1e-9
+            assert np.all(held <= active | (b - a @ exact <= 1e-7))
+
+
+def test_active_set_newton_gives_up_on_infeasible_rows():
+    # u_0 <= -1 and -u_0 <= -1 (u_0 >= 1): one robot, its two rows
+    a = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    rows = compact_rows(a)
+    b = np.array([-1.0, -1.0])
+    for guess in ([True, False], [False, True], [True, True]):
+        assert safety._active_set_newton(np.zeros(2), rows, b, np.array(guess)) is None
+
+
+def test_components_label_each_node_with_its_components_smallest():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n = int(rng.integers(1, 40))
+        e = int(rng.integers(0, 60))
+        i, j = rng.integers(0, n, e), rng.integers(0, n, e)
+        # the reference: repeated relaxation over the edges
+        expected = list(range(n))
+        changed = True
+        while changed:
+            changed = False
+            for x, y in zip(i.tolist(), j.tolist()):
+                low = min(expected[x], expected[y])
+                if expected[x] != low or expected[y] != low:
+                    expected[x] = expected[y] = low
+                    changed = True
+        np.testing.assert_array_equal(safety._components(n, i, j), expected)
+
+
+def test_the_filters_warm_start_changes_no_command():
+    from clusterspace.bench import safety as bench_safety
+
+    n = 30
+    run = bench_safety.closed_loop(n, 2, 15)
+    geometry = [safety.RobotGeometry(body_radius_m=bench_safety.BODY_RADIUS_M)] * n
+    filt = safety.SafetyFilter(bench_safety.settings())
+    memory = filt.initial_memory()
+    warmed = 0
+    for poses, nominal in run["inputs"]:
+        cold_memory = memory._replace(active_rows=())
+        warm_out, next_memory, warm_info = filt.step(memory, poses, nominal, geometry)
+        cold_out, cold_next, cold_info = filt.step(cold_memory, poses, nominal, geometry)
+        np.testing.assert_allclose(warm_out, cold_out, atol=1e-9, rtol=0)
+        assert next_memory._replace(active_rows=()) == cold_next._replace(active_rows=())
+        np.testing.assert_array_equal(warm_info.active, cold_info.active)
+        warmed += bool(memory.active_rows)
+        memory = next_memory
+    assert warmed >= 10  # the crowd's QP ran warm at most steps
