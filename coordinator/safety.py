@@ -38,6 +38,7 @@ its pose, with zero velocity (it may still be standing there).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
@@ -165,12 +166,21 @@ class SafetyInfo(NamedTuple):
     failure: str = ""
 
 
+def _columns(*columns: np.ndarray) -> np.ndarray:
+    """The 1-d arrays ``columns`` (equal lengths) side by side: ``(len, k)`` (``np.stack``
+    on axis 1 without its overhead)."""
+    out = np.empty((len(columns[0]), len(columns)), dtype=np.result_type(*columns))
+    for k, column in enumerate(columns):
+        out[:, k] = column
+    return out
+
+
 def point_twist(poses: np.ndarray, command: np.ndarray, lookahead_m: float) -> np.ndarray:
     """Look-ahead point velocities ``(n, 2)`` (m/s) of unicycle twists ``command`` ``(n, 2)``
     ``[v_mps, w_radps]`` at ``poses`` ``(n, 3)``: ``u = J(theta) [v, w]``."""
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     v, w = command[:, 0], command[:, 1]
-    return np.stack([c * v - lookahead_m * s * w, s * v + lookahead_m * c * w], axis=1)
+    return _columns(c * v - lookahead_m * s * w, s * v + lookahead_m * c * w)
 
 
 def unicycle_twist(poses: np.ndarray, point_velocity: np.ndarray, lookahead_m: float) -> np.ndarray:
@@ -178,7 +188,7 @@ def unicycle_twist(poses: np.ndarray, point_velocity: np.ndarray, lookahead_m: f
     ``point_velocity`` ``(n, 2)``: ``J(theta)^-1 u``."""
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     ux, uy = point_velocity[:, 0], point_velocity[:, 1]
-    return np.stack([c * ux + s * uy, (-s * ux + c * uy) / lookahead_m], axis=1)
+    return _columns(c * ux + s * uy, (-s * ux + c * uy) / lookahead_m)
 
 
 def separating_command(poses: Any, speed_mps: float, lookahead_m: float) -> np.ndarray:
@@ -222,6 +232,11 @@ WORKING_SET_TOL = 1e-11
 #: a solved point velocity this close to its target (m/s, per component) is the target:
 #: what is left is the solver's rounding
 SNAP_MPS = 1e-12
+#: up to this many edges the groups come from a union-find in Python, above from numpy
+FEW_EDGES = 24
+#: up to this many robots every pair is checked against the pruning bound directly; above,
+#: a sweep along x finds the candidates first
+SWEEP_MIN_ROBOTS = 24
 #: primal-dual active-set steps tried from a warm start before DAQP takes over
 ACTIVE_SET_ITERATIONS = 8
 #: groups of at least this many robots give the solver their rows sparse (the
@@ -360,9 +375,9 @@ class SafetyFilter:
 
         cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
         v_hat, w_hat = cmd_in[:, 0], cmd_in[:, 1]
-        u_hat = np.stack([cos * v_hat - look * sin * w_hat, sin * v_hat + look * cos * w_hat], 1)
+        u_hat = _columns(cos * v_hat - look * sin * w_hat, sin * v_hat + look * cos * w_hat)
         u_hat[fixed_mask] = 0.0
-        p = poses[:, :2] + look * np.stack([cos, sin], axis=1)
+        p = _columns(poses[:, 0] + look * cos, poses[:, 1] + look * sin)
 
         rim = wheel_r * omega_max
         bound_r = np.maximum(rim, np.abs(v_hat + w_hat * half_track))
@@ -413,43 +428,53 @@ class SafetyFilter:
             calm = involved & ~solve_groups[labels]
             stuck[calm] = 0
             if hot.any():
-                # what each robot's constraints push it towards (for the deadlock bias):
-                # per robot, its pair rows in order, then its obstacle rows
-                toward = np.zeros((n, 2))
-                d = np.stack([pdx, pdy], axis=1)
-                who = np.stack([pj, pi], axis=1)
-                sign_d = np.stack([d, -d], axis=1)  # j gets +dp (towards i), i gets -dp
-                keep = np.stack([coupled, np.ones(n_pairs, dtype=bool)], axis=1)
-                np.add.at(toward, who[keep], sign_d[keep])
-                np.add.at(toward, orob, np.stack([oax, oay], axis=1))
+                blocked = stuck >= self.settings.deadlock_ticks
+                toward = None
+                if blocked.any():
+                    # what each robot's constraints push it towards (for the deadlock
+                    # bias): per robot, its pair rows in order, then its obstacle rows
+                    toward = np.zeros((n, 2))
+                    d = _columns(pdx, pdy)
+                    who = _columns(pj, pi)
+                    sign_d = np.stack([d, -d], axis=1)  # j gets +dp (towards i), i gets -dp
+                    keep = _columns(coupled, np.ones(n_pairs, dtype=bool))
+                    np.add.at(toward, who[keep], sign_d[keep])
+                    np.add.at(toward, orob, _columns(oax, oay))
                 wheel = _wheel_coefficients(cos, sin, look, half_track)
                 prev_keys = (
                     np.array(memory.active_rows, dtype=np.int64)
                     if carried and memory.active_rows
                     else None
                 )
-                blocked = stuck >= self.settings.deadlock_ticks
                 n_cols = self._n_columns
                 inv_idx = np.nonzero(involved & solve_groups[labels])[0]
-                # groups in the order of their smallest member, members ascending
+                # a group's label is its smallest member: groups in that order, members
+                # ascending, rows in their order
                 group_of = labels[inv_idx]
-                _, first = np.unique(group_of, return_index=True)
-                pair_order = np.argsort(labels[pi], kind="stable")
-                obst_order = np.argsort(labels[orob], kind="stable")
-                pair_sorted = labels[pi][pair_order]
-                obst_sorted = labels[orob][obst_order]
-                for root in group_of[np.sort(first)].tolist():
-                    robots = inv_idx[group_of == root]
-                    sel_p = pair_order[
-                        np.searchsorted(pair_sorted, root) : np.searchsorted(
-                            pair_sorted, root, side="right"
-                        )
-                    ]
-                    sel_o = obst_order[
-                        np.searchsorted(obst_sorted, root) : np.searchsorted(
-                            obst_sorted, root, side="right"
-                        )
-                    ]
+                roots = np.unique(group_of).tolist()
+                pair_group, obst_group = labels[pi], labels[orob]
+                if len(roots) > 1:
+                    pair_order = np.argsort(pair_group, kind="stable")
+                    obst_order = np.argsort(obst_group, kind="stable")
+                    pair_sorted = pair_group[pair_order]
+                    obst_sorted = obst_group[obst_order]
+                for root in roots:
+                    if len(roots) == 1:
+                        robots = inv_idx
+                        sel_p = np.nonzero(pair_group == root)[0]
+                        sel_o = np.nonzero(obst_group == root)[0]
+                    else:
+                        robots = inv_idx[group_of == root]
+                        sel_p = pair_order[
+                            np.searchsorted(pair_sorted, root) : np.searchsorted(
+                                pair_sorted, root, side="right"
+                            )
+                        ]
+                        sel_o = obst_order[
+                            np.searchsorted(obst_sorted, root) : np.searchsorted(
+                                obst_sorted, root, side="right"
+                            )
+                        ]
                     result = self._solve_group(
                         robots,
                         sel_p,
@@ -570,7 +595,8 @@ class SafetyFilter:
         so = 2 * slot[go]
         # wheel rows, per robot: +right, -right, +left, -left
         w = wheel[robots]  # (r, 2 rows, 2)
-        block = np.stack([w[:, 0], -w[:, 0], w[:, 1], -w[:, 1]], axis=1)  # (r, 4, 2)
+        block = np.empty((r, 4, 2))  # (r, 4, 2)
+        block[:, 0], block[:, 1], block[:, 2], block[:, 3] = w[:, 0], -w[:, 0], w[:, 1], -w[:, 1]
         rows_w = (n_coupling + np.arange(4 * r)).reshape(r, 4)
         cols_w = np.broadcast_to(2 * np.arange(r)[:, None], (r, 4))
         # the non-zeros of the rows: (row, column, value)
@@ -595,9 +621,7 @@ class SafetyFilter:
         a = np.zeros((k_rows, m))
         a[at_row, at_col] = value
         br, bl = bound_r[robots], bound_l[robots]
-        b_vec = np.concatenate(
-            [pair_b[sel_p], ob[sel_o], np.stack([br, br, bl, bl], axis=1).reshape(-1)]
-        )
+        b_vec = np.concatenate([pair_b[sel_p], ob[sel_o], _columns(br, br, bl, bl).reshape(-1)])
         keys = np.concatenate(
             [
                 gi * n + gj,
@@ -614,13 +638,16 @@ class SafetyFilter:
             return "pass", None, None, none
         # a blocked robot's nominal turns to its right of what blocks it
         target = nominal
-        norm = np.hypot(toward[robots, 0], toward[robots, 1])
-        biased = blocked[robots] & (norm > 0.0)
+        if toward is None:
+            biased = np.zeros(r, dtype=bool)
+        else:
+            norm = np.hypot(toward[robots, 0], toward[robots, 1])
+            biased = blocked[robots] & (norm > 0.0)
         if biased.any():
             target = nominal.copy()
             q = np.nonzero(biased)[0]
             k = robots[q]
-            right_dir = np.stack([toward[k, 1], -toward[k, 0]], axis=1) / norm[q, None]
+            right_dir = _columns(toward[k, 1], -toward[k, 0]) / norm[q, None]
             speed = np.hypot(u_hat[k, 0], u_hat[k, 1])
             t2 = target.reshape(-1, 2)
             t2[q] += (self.settings.tangential_bias * speed)[:, None] * right_dir
@@ -718,7 +745,9 @@ class SafetyFilter:
         if n < 2:
             return empty_i, empty_i, empty_f, empty_f, empty_f
         gain, margin = self.gain, self.margin_m
-        if prune:
+        if not prune or n <= SWEEP_MIN_ROBOTS:
+            ii, jj = _pair_indices(n)
+        else:
             # no pair farther apart than this can act (the bound below with the largest s, D)
             speed = 2.0 * float(s_max.max()) / gain
             d_max = 2.0 * float(reach.max()) + margin
@@ -734,8 +763,6 @@ class SafetyFilter:
             starts = np.repeat(np.cumsum(counts) - counts, counts)
             second = first + 1 + (np.arange(total) - starts)
             ii, jj = order[first], order[second]
-        else:
-            ii, jj = np.triu_indices(n, 1)
         dx = p[ii, 0] - p[jj, 0]
         dy = p[ii, 1] - p[jj, 1]
         dist2 = dx * dx + dy * dy
@@ -755,12 +782,35 @@ class SafetyFilter:
         )
 
 
+@functools.lru_cache(maxsize=64)
+def _pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair ``(i < j)`` of ``n`` robots (``np.triu_indices``, cached: read-only)."""
+    ii, jj = np.triu_indices(n, 1)
+    ii.flags.writeable = False
+    jj.flags.writeable = False
+    return ii.astype(np.int64), jj.astype(np.int64)
+
+
 def _components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """Connected-component labels ``(n,)`` of the graph on ``n`` nodes with edges ``(i[k],
     j[k])``; each label is the smallest node of its component.  Min-label hooking with
     pointer jumping: every round hooks each edge's larger label onto its smaller one, then
     follows labels to their fixed point; the labels only fall and stay within a component,
     and a round that changes none leaves equal labels across every edge."""
+    if len(i) <= FEW_EDGES:  # union-find in Python: fewer calls than a numpy round
+        parent = list(range(n))
+        for x, y in zip(i.tolist(), j.tolist()):
+            while parent[x] != x:
+                x = parent[x]
+            while parent[y] != y:
+                y = parent[y]
+            if x < y:
+                parent[y] = x
+            elif y < x:
+                parent[x] = y
+        for k in range(n):  # parents are smaller: one pass settles every node's root
+            parent[k] = parent[parent[k]]
+        return np.array(parent, dtype=np.int64)
     labels = np.arange(n)
     while len(i):
         li, lj = labels[i], labels[j]
@@ -783,9 +833,10 @@ def _wheel_coefficients(cos, sin, lookahead_m: float, half_track_m) -> np.ndarra
     """``(n, 2, 2)``: per robot the rows of ``v + w b/2`` and ``v - w b/2`` as functions of
     its look-ahead velocity ``u`` (``J^-1``)."""
     k = half_track_m / lookahead_m
-    right = np.stack([cos - sin * k, sin + cos * k], axis=1)
-    left = np.stack([cos + sin * k, sin - cos * k], axis=1)
-    return np.stack([right, left], axis=1)
+    out = np.empty((len(cos), 2, 2))
+    out[:, 0, 0], out[:, 0, 1] = cos - sin * k, sin + cos * k
+    out[:, 1, 0], out[:, 1, 1] = cos + sin * k, sin - cos * k
+    return out
 
 
 def _snap(solution: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -825,17 +876,19 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
     ``start`` (bool ``(k,)``) of its active rows: ``(u (2m,), active (k,) bool)`` or None.
 
     Primal-dual active set: hold the guessed rows with equality (``u = target - a_S^T
-    lambda``, ``a_S a_S^T lambda = a_S target - b_S``, by sparse LU: a row touches at most
-    two robots, so ``a_S a_S^T`` is sparse), drop the rows with ``lambda < 0``, add the
-    violated ones, repeat.  Returns only an answer that meets every KKT condition to
-    ``WORKING_SET_TOL`` (held rows tight, ``lambda >= 0``, every row satisfied): the
-    optimum, which is unique.  None when the guess does not lead there in
-    ``ACTIVE_SET_ITERATIONS`` steps or its rows are dependent: the general solver takes
-    over.  A step costs one sparse factorisation of the held rows, far less than the dense
-    solver's setup when the guess is close (the last step's active rows: a few change per
-    step), and no BLAS-3 call (whose threads stall for milliseconds on a busy machine)."""
+    lambda``, ``a_S a_S^T lambda = a_S target - b_S``, by a banded Cholesky: a row touches
+    at most two robots, so ``a_S a_S^T`` is sparse, and narrow-banded once reordered),
+    drop the rows with ``lambda < 0``, add the violated ones, repeat.  Returns only an
+    answer that meets every KKT condition to ``WORKING_SET_TOL`` (held rows tight,
+    ``lambda >= 0``, every row satisfied): the optimum, which is unique.  None when the
+    guess does not lead there in ``ACTIVE_SET_ITERATIONS`` steps or its rows are
+    dependent: the general solver takes over.  A step costs one banded factorisation of
+    the held rows, far less than the dense solver's setup when the guess is close (the
+    last step's active rows: a few change per step), and no BLAS-3 call on a large matrix
+    (whose threads stall for milliseconds on a busy machine)."""
+    from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
     from scipy.sparse import csc_matrix
-    from scipy.sparse.linalg import splu
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
 
     t2 = target.reshape(-1, 2)
     r = t2.shape[0]
@@ -865,13 +918,39 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
         offset = np.arange(len(left)) - np.repeat(np.cumsum(reps) - reps, reps)
         right = starts[e_robot][left] + offset
         weight = np.einsum("ij,ij->i", e_c[left], e_c[right])
-        gram = csc_matrix((weight, (e_row[left], e_row[right])), shape=(h, h))
+        # entries sorted by (column, row), duplicates summed: compressed columns
+        key = e_row[right] * h + e_row[left]
+        order = np.argsort(key)
+        key = key[order]
+        head = np.empty(len(key), dtype=bool)
+        head[0] = True
+        np.not_equal(key[1:], key[:-1], out=head[1:])
+        heads = np.nonzero(head)[0]
+        data = np.add.reduceat(weight[order], heads)
+        key = key[heads]
+        col, row = key // h, key % h
+        indptr = np.zeros(h + 1, dtype=np.int32)
+        np.cumsum(np.bincount(col, minlength=h), out=indptr[1:])
+        # a banded Cholesky in reverse Cuthill-McKee order: the rows of a crowd couple
+        # only neighbours, so the band is narrow (LAPACK's banded factorisation on such a
+        # band stays on one thread)
+        perm = reverse_cuthill_mckee(
+            csc_matrix((data, row.astype(np.int32), indptr), shape=(h, h)), symmetric_mode=True
+        )
+        place_of = np.empty(h, dtype=np.int64)
+        place_of[perm] = np.arange(h)
+        pr, pc = place_of[row], place_of[col]
+        lower = pr >= pc
+        band = int(np.max(pr[lower] - pc[lower]))
+        banded = np.zeros((band + 1, h))
+        banded[pr[lower] - pc[lower], pc[lower]] = data[lower]
         try:
-            factor = splu(gram, permc_spec="MMD_AT_PLUS_A")
-        except RuntimeError:  # exactly singular: dependent rows
+            factor = cholesky_banded(banded, lower=True, check_finite=False)
+        except LinAlgError:  # not positive definite: dependent rows
             return None
         rhs = rows.times(t2)[idx] - b[idx]
-        lam = factor.solve(rhs)
+        lam = np.empty(h)
+        lam[perm] = cho_solve_banded((factor, True), rhs[perm], check_finite=False)
         push = lam[e_row][:, None] * e_c
         u = t2 - np.stack(
             [
