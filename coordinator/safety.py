@@ -887,7 +887,7 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
     last step's active rows: a few change per step), and no BLAS-3 call on a large matrix
     (whose threads stall for milliseconds on a busy machine)."""
     from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
-    from scipy.sparse import csc_matrix
+    from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import reverse_cuthill_mckee
 
     t2 = target.reshape(-1, 2)
@@ -895,20 +895,34 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
     tol = WORKING_SET_TOL * (1.0 + np.abs(b))
     # the non-zero blocks: (row, robot, coefficients), every row's first, then the paired
     # rows' second
-    block_row = np.concatenate([np.arange(len(b)), rows.paired])
+    k = len(b)
+    block_row = np.concatenate([np.arange(k), rows.paired])
     block_robot = np.concatenate([rows.first, rows.second[rows.paired]])
     block_c = np.concatenate([rows.first_c, rows.second_c[rows.paired]])
+    # the rows in an order that keeps a_S a_S^T narrow-banded: by the reverse
+    # Cuthill-McKee place of their robots in the graph of the paired rows (a crowd couples
+    # only neighbours), so LAPACK's banded Cholesky can factor it (on one thread)
+    robot_place = np.arange(r)
+    if len(rows.paired):
+        ends = np.concatenate([rows.first[rows.paired], rows.second[rows.paired]])
+        other = np.concatenate([rows.second[rows.paired], rows.first[rows.paired]])
+        graph = csr_matrix((np.ones(len(ends)), (ends, other)), shape=(r, r))
+        robot_place[reverse_cuthill_mckee(graph, symmetric_mode=True)] = np.arange(r)
+    row_order = np.argsort(
+        np.minimum(robot_place[rows.first], robot_place[rows.second]), kind="stable"
+    )
+    target_lhs = rows.times(t2)
     held = start.copy()
     for _ in range(ACTIVE_SET_ITERATIONS):
-        idx = np.nonzero(held)[0]
+        idx = row_order[held[row_order]]  # the held rows, in the banded order
         h = len(idx)
         if h == 0 or h > 2 * r:
             return None
-        place = np.full(len(b), -1)
+        place = np.full(k, -1)
         place[idx] = np.arange(h)
         mine = place[block_row] >= 0
         e_row, e_robot, e_c = place[block_row[mine]], block_robot[mine], block_c[mine]
-        # a_S a_S^T: every two blocks on the same robot
+        # a_S a_S^T: every two blocks on the same robot, its lower band summed in place
         order = np.argsort(e_robot, kind="stable")
         e_row, e_robot, e_c = e_row[order], e_robot[order], e_c[order]
         counts = np.bincount(e_robot, minlength=r)
@@ -917,47 +931,23 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
         left = np.repeat(np.arange(len(e_row)), reps)
         offset = np.arange(len(left)) - np.repeat(np.cumsum(reps) - reps, reps)
         right = starts[e_robot][left] + offset
-        weight = np.einsum("ij,ij->i", e_c[left], e_c[right])
-        # entries sorted by (column, row), duplicates summed: compressed columns
-        key = e_row[right] * h + e_row[left]
-        order = np.argsort(key)
-        key = key[order]
-        head = np.empty(len(key), dtype=bool)
-        head[0] = True
-        np.not_equal(key[1:], key[:-1], out=head[1:])
-        heads = np.nonzero(head)[0]
-        data = np.add.reduceat(weight[order], heads)
-        key = key[heads]
-        col, row = key // h, key % h
-        indptr = np.zeros(h + 1, dtype=np.int32)
-        np.cumsum(np.bincount(col, minlength=h), out=indptr[1:])
-        # a banded Cholesky in reverse Cuthill-McKee order: the rows of a crowd couple
-        # only neighbours, so the band is narrow (LAPACK's banded factorisation on such a
-        # band stays on one thread)
-        perm = reverse_cuthill_mckee(
-            csc_matrix((data, row.astype(np.int32), indptr), shape=(h, h)), symmetric_mode=True
-        )
-        place_of = np.empty(h, dtype=np.int64)
-        place_of[perm] = np.arange(h)
-        pr, pc = place_of[row], place_of[col]
-        lower = pr >= pc
-        band = int(np.max(pr[lower] - pc[lower]))
-        banded = np.zeros((band + 1, h))
-        banded[pr[lower] - pc[lower], pc[lower]] = data[lower]
+        at_row, at_col = e_row[left], e_row[right]
+        lower = at_row >= at_col
+        weight = np.einsum("ij,ij->i", e_c[left[lower]], e_c[right[lower]])
+        depth = at_row[lower] - at_col[lower]
+        band = int(depth.max())
+        banded = np.bincount(
+            depth * h + at_col[lower], weights=weight, minlength=(band + 1) * h
+        ).reshape(band + 1, h)
         try:
             factor = cholesky_banded(banded, lower=True, check_finite=False)
         except LinAlgError:  # not positive definite: dependent rows
             return None
-        rhs = rows.times(t2)[idx] - b[idx]
-        lam = np.empty(h)
-        lam[perm] = cho_solve_banded((factor, True), rhs[perm], check_finite=False)
+        lam = cho_solve_banded((factor, True), target_lhs[idx] - b[idx], check_finite=False)
         push = lam[e_row][:, None] * e_c
-        u = t2 - np.stack(
-            [
-                np.bincount(e_robot, weights=push[:, 0], minlength=r),
-                np.bincount(e_robot, weights=push[:, 1], minlength=r),
-            ],
-            axis=1,
+        u = t2 - _columns(
+            np.bincount(e_robot, weights=push[:, 0], minlength=r),
+            np.bincount(e_robot, weights=push[:, 1], minlength=r),
         )
         slack = rows.times(u) - b
         violated = slack > tol
