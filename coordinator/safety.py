@@ -618,8 +618,19 @@ class SafetyFilter:
                 block[:, :, 1].ravel(),
             ]
         )
-        a = np.zeros((k_rows, m))
-        a[at_row, at_col] = value
+        compact = None
+        if r >= SPARSE_MIN_ROBOTS:  # a large group: its rows by their non-zeros
+            first = np.concatenate([slot[gi], slot[go], np.repeat(np.arange(r), 4)])
+            second = first.copy()
+            second[rows[both]] = slot[gj[both]]
+            first_c = np.zeros((k_rows, 2))
+            second_c = np.zeros((k_rows, 2))
+            first_c[:n_p, 0], first_c[:n_p, 1] = -2.0 * gx, -2.0 * gy
+            first_c[n_p:n_coupling, 0], first_c[n_p:n_coupling, 1] = oax[sel_o], oay[sel_o]
+            first_c[n_coupling:] = block.reshape(-1, 2)
+            second_c[rows[both], 0], second_c[rows[both], 1] = 2.0 * gx[both], 2.0 * gy[both]
+            compact = _CompactRows(first, first_c, second, second_c, rows[both])
+        a = _GroupRows((k_rows, m), at_row, at_col, value, compact)
         br, bl = bound_r[robots], bound_l[robots]
         b_vec = np.concatenate([pair_b[sel_p], ob[sel_o], _columns(br, br, bl, bl).reshape(-1)])
         keys = np.concatenate(
@@ -631,7 +642,7 @@ class SafetyFilter:
         )
         nominal = u_hat[robots].reshape(-1)
         tol = FEASIBILITY_TOL * (1.0 + np.abs(b_vec))
-        residual = a @ nominal - b_vec
+        residual = a.times(nominal) - b_vec
         violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
         none = robots[:0]
         if len(violated) == 0:
@@ -651,30 +662,22 @@ class SafetyFilter:
             speed = np.hypot(u_hat[k, 0], u_hat[k, 1])
             t2 = target.reshape(-1, 2)
             t2[q] += (self.settings.tangential_bias * speed)[:, None] * right_dir
-            residual = a @ target - b_vec
+            residual = a.times(target) - b_vec
             violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
         biased_robots = robots[biased]
         if len(violated) == 0 and np.all(residual <= tol):
             return "solved", target, None, biased_robots
         if len(violated) == 1:
-            row = a[violated[0]]
+            row = a.row(violated[0])
             candidate = target - residual[violated[0]] / float(row @ row) * row
-            if np.all(a @ candidate - b_vec <= tol):
+            if np.all(a.times(candidate) - b_vec <= tol):
                 return "solved", candidate, keys[violated[:1]], biased_robots
-        warm = np.isin(keys, prev_keys) if prev_keys is not None else np.zeros(k_rows, dtype=bool)
-        compact = None
-        if r >= SPARSE_MIN_ROBOTS and warm.any():  # the warm path works on the compact rows
-            first = np.concatenate([slot[gi], slot[go], np.repeat(np.arange(r), 4)])
-            second = first.copy()
-            second[rows[both]] = slot[gj[both]]
-            first_c = np.zeros((k_rows, 2))
-            second_c = np.zeros((k_rows, 2))
-            first_c[:n_p, 0], first_c[:n_p, 1] = -2.0 * gx, -2.0 * gy
-            first_c[n_p:n_coupling, 0], first_c[n_p:n_coupling, 1] = oax[sel_o], oay[sel_o]
-            first_c[n_coupling:] = block.reshape(-1, 2)
-            second_c[rows[both], 0], second_c[rows[both], 1] = 2.0 * gx[both], 2.0 * gy[both]
-            compact = _CompactRows(first, first_c, second, second_c, rows[both])
-        solution, act = _solve_working_set(target, a, b_vec, n_coupling, warm, residual, compact)
+        if prev_keys is None or len(prev_keys) == 0:
+            warm = np.zeros(k_rows, dtype=bool)
+        else:  # prev_keys is sorted
+            where = np.minimum(np.searchsorted(prev_keys, keys), len(prev_keys) - 1)
+            warm = prev_keys[where] == keys
+        solution, act = _solve_working_set(target, a, b_vec, n_coupling, warm, residual)
         if solution is not None:
             return "solved", _snap(solution, target), keys[act], biased_robots
         # infeasible: only where a gap is already inside its margin (h < 0; with every
@@ -684,7 +687,7 @@ class SafetyFilter:
         relaxed = b_vec.copy()
         relaxed[:n_coupling] = np.maximum(relaxed[:n_coupling], 0.0)
         solution, act = _solve_working_set(
-            target, a, relaxed, n_coupling, warm, a @ target - relaxed, compact
+            target, a, relaxed, n_coupling, warm, a.times(target) - relaxed
         )
         if solution is not None:
             return "recovered", _snap(solution, target), keys[act], biased_robots
@@ -853,6 +856,43 @@ def _snap(solution: np.ndarray, target: np.ndarray) -> np.ndarray:
     return out.reshape(-1)
 
 
+class _GroupRows:
+    """A group's QP rows ``a`` ``(k, 2m)`` from their non-zeros ``value`` at ``(at_row,
+    at_col)``: dense for a small group, by :class:`_CompactRows` (``compact``) for a large
+    one, whose dense matrix is only built if the dense solver needs it."""
+
+    def __init__(self, shape, at_row, at_col, value, compact) -> None:
+        self.shape, self.compact = shape, compact
+        self._at = (at_row, at_col, value)
+        self._dense: np.ndarray | None = None
+        if compact is None:
+            self.dense()
+
+    def dense(self) -> np.ndarray:
+        """``a``, ``(k, 2m)``."""
+        if self._dense is None:
+            at_row, at_col, value = self._at
+            self._dense = np.zeros(self.shape)
+            self._dense[at_row, at_col] = value
+        return self._dense
+
+    def times(self, u: np.ndarray) -> np.ndarray:
+        """``a u`` for ``u`` ``(2m,)``: ``(k,)``."""
+        if self.compact is None:
+            return self.dense() @ u
+        return self.compact.times(u.reshape(-1, 2))
+
+    def row(self, r: int) -> np.ndarray:
+        """Row ``r`` of ``a``, ``(2m,)``."""
+        if self.compact is None:
+            return self.dense()[r]
+        out = np.zeros(self.shape[1])
+        c = self.compact
+        out[2 * c.first[r] : 2 * c.first[r] + 2] = c.first_c[r]
+        out[2 * c.second[r] : 2 * c.second[r] + 2] += c.second_c[r]
+        return out
+
+
 class _CompactRows(NamedTuple):
     """A group's QP rows by their non-zeros: row ``r`` is ``first_c[r] . u[first[r]] +
     second_c[r] . u[second[r]]`` (``u`` ``(robots, 2)``, slots in the group); only the rows
@@ -962,21 +1002,22 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
     return None
 
 
-def _solve_working_set(target, a, b, n_coupling, warm, residual, compact=None):
+def _solve_working_set(target, rows, b, n_coupling, warm, residual):
     """The group's QP ``min |u - target|^2, a u <= b`` solved on a working set: every
     coupling row (the first ``n_coupling``), and of the wheel rows those ``warm`` (active at
     the last tick's optimum) or violated by ``target``; the wheel rows it leaves out are
     checked at the answer and the violated ones added, until none is.  The optimum of a
     relaxation that meets every row is the optimum (and an infeasible relaxation means
-    infeasible rows).  With ``compact`` (the same rows as :class:`_CompactRows`, a large
-    group) and a warm start, :func:`_active_set_newton` from the warm rows first: an
+    infeasible rows).  ``rows`` a :class:`_GroupRows`; for a large group
+    (its compact rows) and a warm start, :func:`_active_set_newton` from the warm rows first: an
     answer it returns meets every KKT condition.  Returns ``(u, active rows (k,) bool)``
     (the rows held with equality) or ``(None, None)``."""
     k = b.shape[0]
-    if compact is not None and warm.any():
-        found = _active_set_newton(target, compact, b, warm)
+    if rows.compact is not None and warm.any():
+        found = _active_set_newton(target, rows.compact, b, warm)
         if found is not None:
             return found
+    a = rows.dense()
     work = np.ones(k, dtype=bool)
     work[n_coupling:] = warm[n_coupling:] | (residual[n_coupling:] > 0.0)
     guess = warm

@@ -147,13 +147,21 @@ def test_components_label_each_node_with_its_components_smallest():
         np.testing.assert_array_equal(safety._components(n, i, j), expected)
 
 
-def test_the_filters_warm_start_changes_no_command():
+@pytest.mark.parametrize("walled", [False, True])
+def test_the_filters_warm_start_changes_no_command(walled):
     from clusterspace.bench import safety as bench_safety
+    from coordinator.world import Arena, Circle, World
 
     n = 30
     run = bench_safety.closed_loop(n, 2, 15)
     geometry = [safety.RobotGeometry(body_radius_m=bench_safety.BODY_RADIUS_M)] * n
-    filt = safety.SafetyFilter(bench_safety.settings())
+    world = None
+    if walled:  # an arena just round the crowd and a post in it: obstacle rows act too
+        xy = run["inputs"][0][0][:, :2]
+        low, high = xy.min(axis=0) - 0.3, xy.max(axis=0) + 0.3
+        post = Circle((float(xy[0, 0]) + 0.2, float(xy[0, 1]) + 0.2), 0.02)
+        world = World(circles=(post,), arena=Arena(low[0], high[0], low[1], high[1]))
+    filt = safety.SafetyFilter(bench_safety.settings(), world)
     memory = filt.initial_memory()
     warmed = 0
     for poses, nominal in run["inputs"]:
