@@ -237,6 +237,9 @@ FEW_EDGES = 24
 #: up to this many robots every pair is checked against the pruning bound directly; above,
 #: a sweep along x finds the candidates first
 SWEEP_MIN_ROBOTS = 24
+#: a held row whose Cholesky pivot squared is below this share of its own diagonal
+#: depends on the rows before it
+DEPENDENT_PIVOT = 1e-10
 #: primal-dual active-set steps tried from a warm start before DAQP takes over
 ACTIVE_SET_ITERATIONS = 8
 #: groups of at least this many robots give the solver their rows sparse (the
@@ -926,7 +929,7 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
     the held rows, far less than the dense solver's setup when the guess is close (the
     last step's active rows: a few change per step), and no BLAS-3 call on a large matrix
     (whose threads stall for milliseconds on a busy machine)."""
-    from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
+    from scipy.linalg.lapack import dpbtrf, dpbtrs
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import reverse_cuthill_mckee
 
@@ -946,7 +949,12 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
     if len(rows.paired):
         ends = np.concatenate([rows.first[rows.paired], rows.second[rows.paired]])
         other = np.concatenate([rows.second[rows.paired], rows.first[rows.paired]])
-        graph = csr_matrix((np.ones(len(ends)), (ends, other)), shape=(r, r))
+        by_end = np.argsort(ends, kind="stable")  # compressed rows by hand: no COO
+        indptr = np.zeros(r + 1, dtype=np.int32)
+        np.cumsum(np.bincount(ends, minlength=r), out=indptr[1:])
+        graph = csr_matrix(
+            (np.ones(len(ends)), other[by_end].astype(np.int32), indptr), shape=(r, r)
+        )
         robot_place[reverse_cuthill_mckee(graph, symmetric_mode=True)] = np.arange(r)
     row_order = np.argsort(
         np.minimum(robot_place[rows.first], robot_place[rows.second]), kind="stable"
@@ -979,11 +987,21 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
         banded = np.bincount(
             depth * h + at_col[lower], weights=weight, minlength=(band + 1) * h
         ).reshape(band + 1, h)
-        try:
-            factor = cholesky_banded(banded, lower=True, check_finite=False)
-        except LinAlgError:  # not positive definite: dependent rows
+        factor, info = dpbtrf(banded, lower=1)
+        if info == 0:  # a pivot that all but vanished marks a dependent row as well
+            small = np.nonzero(factor[0] ** 2 <= DEPENDENT_PIVOT * banded[0])[0]
+            info = int(small[0]) + 1 if len(small) else 0
+        if info != 0:
+            if info < 0:
+                return None
+            # held row ``info`` depends on the rows before it: let it go; if it binds
+            # after all, the next step brings it back
+            held = held.copy()
+            held[idx[info - 1]] = False
+            continue
+        lam, info = dpbtrs(factor, target_lhs[idx] - b[idx], lower=1)
+        if info != 0:
             return None
-        lam = cho_solve_banded((factor, True), target_lhs[idx] - b[idx], check_finite=False)
         push = lam[e_row][:, None] * e_c
         u = t2 - _columns(
             np.bincount(e_robot, weights=push[:, 0], minlength=r),
