@@ -174,3 +174,16 @@ def test_the_filters_warm_start_changes_no_command(walled):
         warmed += bool(memory.active_rows)
         memory = next_memory
     assert warmed >= 10  # the crowd's QP ran warm at most steps
+
+
+def test_active_set_newton_lets_a_dependent_held_row_go():
+    u_hat, a, b = crowded_instance(30, 1)
+    exact = solve_qp(u_hat, a, b)
+    active = b - a @ exact <= 1e-9 * (1.0 + np.abs(b))
+    twin = int(np.nonzero(active)[0][0])
+    a2, b2 = np.vstack([a, a[twin]]), np.append(b, b[twin])  # one row twice: dependent
+    guess = np.append(active, True)  # both copies held
+    out = safety._active_set_newton(u_hat, compact_rows(a2), b2, guess)
+    assert out is not None
+    np.testing.assert_allclose(out[0], exact, atol=1e-9)
+    assert out[1][twin] != out[1][-1]  # one copy let go
