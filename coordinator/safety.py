@@ -43,7 +43,11 @@ import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
+import daqp
 import numpy as np
+from scipy.linalg.lapack import dpbtrf, dpbtrs
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from coordinator.world import World
 from protocol import ev3
@@ -257,8 +261,6 @@ def _daqp(
     infeasible.  ``sense`` (int32 ``(k,)``, 1 on the rows believed active, else 0) warm-starts
     the dual active set; a warm start that does not end optimal is retried cold, so a wrong
     guess costs time, never the answer."""
-    import daqp
-
     k = b.shape[0]
     if k == 0:
         return u_hat.copy(), np.zeros(0, dtype=bool)
@@ -929,10 +931,6 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
     the held rows, far less than the dense solver's setup when the guess is close (the
     last step's active rows: a few change per step), and no BLAS-3 call on a large matrix
     (whose threads stall for milliseconds on a busy machine)."""
-    from scipy.linalg.lapack import dpbtrf, dpbtrs
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import reverse_cuthill_mckee
-
     t2 = target.reshape(-1, 2)
     r = t2.shape[0]
     tol = WORKING_SET_TOL * (1.0 + np.abs(b))
@@ -1021,23 +1019,25 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
 
 
 def _solve_working_set(target, rows, b, n_coupling, warm, residual):
-    """The group's QP ``min |u - target|^2, a u <= b`` solved on a working set: every
-    coupling row (the first ``n_coupling``), and of the wheel rows those ``warm`` (active at
-    the last tick's optimum) or violated by ``target``; the wheel rows it leaves out are
-    checked at the answer and the violated ones added, until none is.  The optimum of a
-    relaxation that meets every row is the optimum (and an infeasible relaxation means
-    infeasible rows).  ``rows`` a :class:`_GroupRows`; for a large group
-    (its compact rows) and a warm start, :func:`_active_set_newton` from the warm rows first: an
-    answer it returns meets every KKT condition.  Returns ``(u, active rows (k,) bool)``
-    (the rows held with equality) or ``(None, None)``."""
+    """The group's QP ``min |u - target|^2, a u <= b`` solved on a working set: the rows
+    ``warm`` (active at the last tick's optimum) or violated by ``target`` (for a small
+    group, every coupling row too, the first ``n_coupling``); the rows it leaves out are
+    checked at the answer and the violated ones added (the solver warm-started from the
+    answer's active rows), until none is.  The optimum of a relaxation that meets every
+    row is the optimum (and an infeasible relaxation means infeasible rows).  ``rows`` a
+    :class:`_GroupRows`; for a large group (its compact rows) and a warm start,
+    :func:`_active_set_newton` from the warm rows first: an answer it returns meets every
+    KKT condition.  Returns ``(u, active rows (k,) bool)`` (the rows held with equality)
+    or ``(None, None)``."""
     k = b.shape[0]
     if rows.compact is not None and warm.any():
         found = _active_set_newton(target, rows.compact, b, warm)
         if found is not None:
             return found
     a = rows.dense()
-    work = np.ones(k, dtype=bool)
-    work[n_coupling:] = warm[n_coupling:] | (residual[n_coupling:] > 0.0)
+    work = warm | (residual > 0.0)
+    if rows.compact is None:  # a small group: every coupling row from the start
+        work[:n_coupling] = True
     guess = warm
     while True:
         idx = np.nonzero(work)[0]
