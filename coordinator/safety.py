@@ -25,8 +25,14 @@ calls it).  Per step:
 4. The remaining pair graph splits the robots into groups solved apart: a group whose
    commands satisfy every constraint passes through *unchanged, bit for bit*; one with
    exactly one violated constraint whose projection satisfies the rest takes the closed
-   form; any other solves the QP ``min sum |u_i - u_hat_i|^2`` (:func:`solve_qp`).  A group
-   whose QP fails or is infeasible brakes (zero twist), counted in ``failures``.
+   form; any other solves the QP ``min sum |u_i - u_hat_i|^2``: exactly (DAQP,
+   :func:`solve_qp`), warm-started from the rows active at the last step's optimum
+   (``SafetyMemory.active_rows``), a large group's by a primal-dual active-set Newton on its
+   sparse rows (:func:`_active_set_newton`, KKT-checked, DAQP when it does not get there).
+   A group whose QP is infeasible (a margin already breached beyond what the wheels can
+   reopen at the barrier's rate) gets the closest command that closes no gap instead,
+   counted in ``recoveries``; only when that fails too it brakes (zero twist), counted in
+   ``failures``.
 5. Deadlock: a robot whose filtered speed stays below ``DEADLOCK_SPEED_RATIO`` of its
    commanded one for ``deadlock_ticks`` steps while its constraints act gets a right-hand
    tangential bias on its nominal (each robot veers to the right of the line to what
