@@ -3,8 +3,9 @@
 Its newest state and when it arrived, the windowed state rate and loss
 (:class:`protocol.seq_window.SeqWindow`, the definition ``cluster watch`` uses too), the
 cumulative count of states lost in ``seq`` gaps, the command round trip (command sent -> the first
-state that echoes its ``seq`` as applied) and the delay-compensated pose.  All times are
-on the coordinator's clock and passed in (s); nothing here reads a clock or does I/O.
+state that echoes its ``seq`` as applied), the delay-compensated pose, and whether the safety
+filter changed its command at the newest tick (``safety_active``, set by the runtime).  All
+times are on the coordinator's clock and passed in (s); nothing here reads a clock or does I/O.
 """
 
 from __future__ import annotations
@@ -65,7 +66,9 @@ class RobotTrack:
         self.present = False  # liveliness token alive
         self.info: Info | None = None  # newest decoded Info
         self.body_radius_m: float | None = None  # from its info (None: not reported)
-        self.safety_active = False  # the safety filter changed its newest command
+        # the safety filter changed its newest command (the runtime sets it every tick;
+        # the status's ``safety``)
+        self.safety_active = False
         self.info_requested_s: float = -math.inf
         self.lost = 0  # states missing from seq gaps, cumulative
         self.fault_text = ""  # the robot's active fault (from its info), "" none
