@@ -256,7 +256,7 @@ WORKING_SET_TOL = 1e-11
 #: what is left is the solver's rounding
 SNAP_MPS = 1e-12
 #: up to this many edges the groups come from a union-find in Python, above from numpy
-FEW_EDGES = 24
+FEW_EDGES = 128
 #: up to this many robots every pair is checked against the pruning bound directly; above,
 #: a sweep along x finds the candidates first
 SWEEP_MIN_ROBOTS = 24
@@ -341,6 +341,8 @@ class SafetyFilter:
         self.lookahead_m = float(settings.lookahead_m)
         self.margin_m = float(settings.margin_m)
         self.gain = float(settings.gain)
+        #: the last geometry seen and its array (read-only): most steps reuse it
+        self._geometry: tuple[tuple, np.ndarray] = ((), np.zeros((0, 4)))
 
     def _names(self, robots: Sequence[int]) -> str:
         ids = self.robot_ids
@@ -378,8 +380,13 @@ class SafetyFilter:
         stuck = np.array(memory.stuck if carried else [0] * n, dtype=np.int64)
         gain, look = self.gain, self.lookahead_m
 
-        if all(type(g) is RobotGeometry for g in geometry):
+        key = tuple(geometry)
+        if key == self._geometry[0]:  # the robots' geometry rarely changes: once per change
+            geo = self._geometry[1]
+        elif all(type(g) is RobotGeometry for g in geometry):
             geo = np.array(geometry, dtype=float).reshape(n, 4)
+            geo.flags.writeable = False
+            self._geometry = (key, geo)
         else:
             geo = np.array(
                 [
@@ -460,7 +467,8 @@ class SafetyFilter:
                     toward = np.zeros((n, 2))
                     d = _columns(pdx, pdy)
                     who = _columns(pj, pi)
-                    sign_d = np.stack([d, -d], axis=1)  # j gets +dp (towards i), i gets -dp
+                    sign_d = np.empty((n_pairs, 2, 2))  # j gets +dp (towards i), i gets -dp
+                    sign_d[:, 0], sign_d[:, 1] = d, -d
                     keep = _columns(coupled, np.ones(n_pairs, dtype=bool))
                     np.add.at(toward, who[keep], sign_d[keep])
                     np.add.at(toward, orob, _columns(oax, oay))
@@ -475,7 +483,10 @@ class SafetyFilter:
                 # a group's label is its smallest member: groups in that order, members
                 # ascending, rows in their order
                 group_of = labels[inv_idx]
-                roots = np.unique(group_of).tolist()
+                if group_of[0] == group_of[-1] and group_of.min() == group_of.max():
+                    roots = [int(group_of[0])]
+                else:
+                    roots = np.unique(group_of).tolist()
                 pair_group, obst_group = labels[pi], labels[orob]
                 if len(roots) > 1:
                     pair_order = np.argsort(pair_group, kind="stable")
@@ -542,7 +553,11 @@ class SafetyFilter:
                     moved = corr != 0.0
                     if moved.any():
                         k = robots[moved]
-                        out[k] = unicycle_twist(poses[k], u_new[moved], look)
+                        # J(theta)^-1 u (unicycle_twist) with the step's cos, sin
+                        ux, uy = u_new[moved, 0], u_new[moved, 1]
+                        ck, sk = cos[k], sin[k]
+                        out[k, 0] = ck * ux + sk * uy
+                        out[k, 1] = (-sk * ux + ck * uy) / look
                         active[k] = True
 
         # -- deadlock bookkeeping ---------------------------------------------------------
@@ -622,14 +637,12 @@ class SafetyFilter:
         block = np.empty((r, 4, 2))  # (r, 4, 2)
         block[:, 0], block[:, 1], block[:, 2], block[:, 3] = w[:, 0], -w[:, 0], w[:, 1], -w[:, 1]
         rows_w = (n_coupling + np.arange(4 * r)).reshape(r, 4)
-        cols_w = np.broadcast_to(2 * np.arange(r)[:, None], (r, 4))
+        cols_w = np.repeat(2 * np.arange(r), 4)
         # the non-zeros of the rows: (row, column, value)
         at_row = np.concatenate(
             [rows, rows, rows[both], rows[both], rows_o, rows_o, rows_w.ravel(), rows_w.ravel()]
         )
-        at_col = np.concatenate(
-            [si, si + 1, sj, sj + 1, so, so + 1, cols_w.ravel(), cols_w.ravel() + 1]
-        )
+        at_col = np.concatenate([si, si + 1, sj, sj + 1, so, so + 1, cols_w, cols_w + 1])
         value = np.concatenate(
             [
                 -2.0 * gx,
