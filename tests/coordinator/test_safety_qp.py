@@ -131,8 +131,8 @@ def test_active_set_newton_gives_up_on_infeasible_rows():
 def test_components_label_each_node_with_its_components_smallest():
     rng = np.random.default_rng(3)
     for _ in range(200):
-        n = int(rng.integers(1, 40))
-        e = int(rng.integers(0, 60))
+        n = int(rng.integers(1, 120))
+        e = int(rng.integers(0, 3 * safety.FEW_EDGES))  # both ways: union-find and hooking
         i, j = rng.integers(0, n, e), rng.integers(0, n, e)
         # the reference: repeated relaxation over the edges
         expected = list(range(n))
