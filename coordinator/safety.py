@@ -250,6 +250,10 @@ def separating_command(poses: Any, speed_mps: float, lookahead_m: float) -> np.n
 #: DAQP's primal feasibility tolerance: how far a row its answer leaves inactive may be
 #: violated (its default, 1e-6, would let the answer differ from the exact optimum by that)
 QP_PRIMAL_TOL = 1e-12
+#: DAQP's default primal tolerance, for a solve that does not converge at ``QP_PRIMAL_TOL``
+DAQP_PRIMAL_TOL = 1e-6
+#: DAQP's exit flag for infeasible constraints
+DAQP_INFEASIBLE = -1
 #: a row outside a group's working set counts as violated above ``tol (1 + |b|)``
 WORKING_SET_TOL = 1e-11
 #: a solved point velocity this close to its target (m/s, per component) is the target:
@@ -279,26 +283,28 @@ def _daqp(
     (bool ``(k,)``) active at it, or ``(None, None)`` when it fails or the rows are
     infeasible.  ``sense`` (int32 ``(k,)``, 1 on the rows believed active, else 0) warm-starts
     the dual active set; a warm start that does not end optimal is retried cold, so a wrong
-    guess costs time, never the answer."""
+    guess costs time, never the answer.  A cold solve that cycles or runs out of iterations
+    at ``QP_PRIMAL_TOL`` is retried at DAQP's own tolerance (rows then hold to 1e-6):
+    a near optimum rather than a braked group."""
     k = b.shape[0]
     if k == 0:
         return u_hat.copy(), np.zeros(0, dtype=bool)
     eye = np.eye(u_hat.shape[0])
     lower = np.full(k, -1e30)
-    for start in (sense, None) if sense is not None and sense.any() else (None,):
+    cold = np.zeros(k, dtype=np.int32)
+    attempts = [(cold, QP_PRIMAL_TOL), (cold, DAQP_PRIMAL_TOL)]
+    if sense is not None and sense.any():
+        attempts.insert(0, (sense, QP_PRIMAL_TOL))
+    for start, primal_tol in attempts:
         x, _, exitflag, info = daqp.solve(
-            eye,
-            -u_hat,
-            a,
-            b,
-            lower,
-            np.zeros(k, dtype=np.int32) if start is None else start.copy(),
-            primal_tol=QP_PRIMAL_TOL,
+            eye, -u_hat, a, b, lower, start.copy(), primal_tol=primal_tol
         )
         if exitflag == 1:
             x = np.asarray(x, dtype=float)
             if np.all(np.isfinite(x)):
                 return x, np.asarray(info["lam"]) != 0.0
+        if exitflag == DAQP_INFEASIBLE and start is cold:
+            break  # a cold solve's verdict stands
     return None, None
 
 

@@ -187,3 +187,31 @@ def test_active_set_newton_lets_a_dependent_held_row_go():
     assert out is not None
     np.testing.assert_allclose(out[0], exact, atol=1e-9)
     assert out[1][twin] != out[1][-1]  # one copy let go
+
+
+def test_a_cold_solve_that_does_not_converge_is_retried_at_daqps_tolerance(monkeypatch):
+    real = safety.daqp.solve
+    calls = []
+
+    def stalling(*args, primal_tol, **kwargs):  # DAQP cycling at the tight tolerance
+        calls.append(primal_tol)
+        x, fval, exitflag, info = real(*args, primal_tol=primal_tol, **kwargs)
+        return (
+            (x, fval, -2, info)
+            if primal_tol < safety.DAQP_PRIMAL_TOL
+            else (x, fval, exitflag, info)
+        )
+
+    u_hat, a, b = crowded_instance(10, 0)
+    exact = solve_qp(u_hat, a, b)
+    monkeypatch.setattr(safety.daqp, "solve", stalling)
+    x = solve_qp(u_hat, a, b)
+    assert calls == [safety.QP_PRIMAL_TOL, safety.DAQP_PRIMAL_TOL]
+    np.testing.assert_allclose(x, exact, atol=1e-5)  # a near optimum, not a braked group
+    assert np.max(a @ x - b) <= 1e-5
+    calls.clear()
+    infeasible = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    real_calls = []
+    monkeypatch.setattr(safety.daqp, "solve", lambda *s, **k: real_calls.append(1) or real(*s, **k))
+    assert solve_qp(np.zeros(2), infeasible, np.array([-1.0, -1.0])) is None
+    assert len(real_calls) == 1  # a cold solve's "infeasible" stands: no retry
