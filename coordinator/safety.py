@@ -479,11 +479,7 @@ class SafetyFilter:
                     np.add.at(toward, who[keep], sign_d[keep])
                     np.add.at(toward, orob, _columns(oax, oay))
                 wheel = _wheel_coefficients(cos, sin, look, half_track)
-                prev_keys = (
-                    np.array(memory.active_rows, dtype=np.int64)
-                    if carried and memory.active_rows
-                    else None
-                )
+                prev_keys = memory.active_rows if carried else ()
                 n_cols = self._n_columns
                 inv_idx = np.nonzero(involved & solve_groups[labels])[0]
                 # a group's label is its smallest member: groups in that order, members
@@ -676,13 +672,6 @@ class SafetyFilter:
         a = _GroupRows((k_rows, m), at_row, at_col, value, compact)
         br, bl = bound_r[robots], bound_l[robots]
         b_vec = np.concatenate([pair_b[sel_p], ob[sel_o], _columns(br, br, bl, bl).reshape(-1)])
-        keys = np.concatenate(
-            [
-                gi * n + gj,
-                n * n + go * n_cols + ocol[sel_o],
-                n * n + n * n_cols + (4 * robots[:, None] + np.arange(4)).reshape(-1),
-            ]
-        )
         nominal = u_hat[robots].reshape(-1)
         tol = FEASIBILITY_TOL * (1.0 + np.abs(b_vec))
         residual = a.times(nominal) - b_vec
@@ -714,10 +703,24 @@ class SafetyFilter:
             row = a.row(violated[0])
             candidate = target - residual[violated[0]] / float(row @ row) * row
             if np.all(a.times(candidate) - b_vec <= tol):
-                return "solved", candidate, keys[violated[:1]], biased_robots
-        if prev_keys is None or len(prev_keys) == 0:
+                v = int(violated[0])  # its key, as below
+                key = (
+                    gi[v] * n + gj[v]
+                    if v < n_p
+                    else n * n + go[v - n_p] * n_cols + ocol[sel_o][v - n_p]
+                )
+                return "solved", candidate, np.array([key], dtype=np.int64), biased_robots
+        keys = np.concatenate(
+            [
+                gi * n + gj,
+                n * n + go * n_cols + ocol[sel_o],
+                n * n + n * n_cols + (4 * robots[:, None] + np.arange(4)).reshape(-1),
+            ]
+        )
+        if len(prev_keys) == 0:
             warm = np.zeros(k_rows, dtype=bool)
         else:  # prev_keys is sorted
+            prev_keys = np.array(prev_keys, dtype=np.int64)
             where = np.minimum(np.searchsorted(prev_keys, keys), len(prev_keys) - 1)
             warm = prev_keys[where] == keys
         solution, act = _solve_working_set(target, a, b_vec, n_coupling, warm, residual)
