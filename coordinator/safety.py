@@ -49,11 +49,7 @@ import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
-import daqp
 import numpy as np
-from scipy.linalg.lapack import dpbtrf, dpbtrs
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from coordinator.world import World
 from protocol import ev3
@@ -276,6 +272,31 @@ SPARSE_MIN_ROBOTS = 16
 ACTIVE_TOL = 1e-9
 
 
+class _Solvers:
+    """The QP solver and the sparse linear algebra, imported on first use (a filter's
+    construction): an agent process imports this module through the coordinator's and
+    must not pay for scipy; imported mid-run they stalled the first step by ~0.3 s."""
+
+    daqp: Any = None
+    dpbtrf: Any = None
+    dpbtrs: Any = None
+    csr_matrix: Any = None
+    reverse_cuthill_mckee: Any = None
+
+    @classmethod
+    def load(cls) -> None:
+        if cls.daqp is not None:
+            return
+        import daqp
+        from scipy.linalg.lapack import dpbtrf, dpbtrs
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+        cls.dpbtrf, cls.dpbtrs = dpbtrf, dpbtrs
+        cls.csr_matrix, cls.reverse_cuthill_mckee = csr_matrix, reverse_cuthill_mckee
+        cls.daqp = daqp
+
+
 def _daqp(
     u_hat: np.ndarray, a: np.ndarray, b: np.ndarray, sense: np.ndarray | None = None
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -296,7 +317,8 @@ def _daqp(
     if sense is not None and sense.any():
         attempts.insert(0, (sense, QP_PRIMAL_TOL))
     for start, primal_tol in attempts:
-        x, _, exitflag, info = daqp.solve(
+        _Solvers.load()
+        x, _, exitflag, info = _Solvers.daqp.solve(
             eye, -u_hat, a, b, lower, start.copy(), primal_tol=primal_tol
         )
         if exitflag == 1:
@@ -341,6 +363,7 @@ class SafetyFilter:
     def __init__(
         self, settings: Any, world: World | None = None, robot_ids: Sequence[str] = ()
     ) -> None:
+        _Solvers.load()  # (now, not in the first step)
         self.settings = settings
         self.robot_ids = tuple(robot_ids)
         self.world = world if world is not None else World()
@@ -411,16 +434,23 @@ class SafetyFilter:
         reach = radius + look  # the disc round p_i that holds the body
 
         cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        rim = wheel_r * omega_max
+        # the command as the agent will drive it: both wheels scaled by one factor so
+        # neither exceeds its limit (agents.drive.saturate_wheels); the barriers hold for
+        # that, and a command left alone goes out as given (the agent scales it the same)
         v_hat, w_hat = cmd_in[:, 0], cmd_in[:, 1]
+        peak = np.maximum(np.abs(v_hat + w_hat * half_track), np.abs(v_hat - w_hat * half_track))
+        over = peak > rim
+        if over.any():
+            scale = np.where(over, rim / np.where(over, peak, 1.0), 1.0)
+            v_hat, w_hat = v_hat * scale, w_hat * scale
         u_hat = _columns(cos * v_hat - look * sin * w_hat, sin * v_hat + look * cos * w_hat)
         u_hat[fixed_mask] = 0.0
         p = _columns(poses[:, 0] + look * cos, poses[:, 1] + look * sin)
 
-        rim = wheel_r * omega_max
-        bound_r = np.maximum(rim, np.abs(v_hat + w_hat * half_track))
-        bound_l = np.maximum(rim, np.abs(v_hat - w_hat * half_track))
+        bound_r = rim.copy()
         bound_r[fixed_mask] = 0.0
-        bound_l[fixed_mask] = 0.0
+        bound_l = bound_r.copy()
         # the largest |u| the wheel rows admit: at a vertex of the (v, w) parallelogram
         v1, w1 = 0.5 * (bound_r + bound_l), (bound_r - bound_l) / track
         v2, w2 = 0.5 * (bound_r - bound_l), (bound_r + bound_l) / track
@@ -429,6 +459,32 @@ class SafetyFilter:
         # -- the coupling rows: pairs (i commanded, j maybe fixed), then obstacles ----------
         pi, pj, pdx, pdy, ph = self._pairs(p, reach, s_max, fixed_mask, prune)
         orob, ocol, oax, oay, ob = self._obstacle_rows(p, reach, s_max, fixed_mask, prune)
+        # each pair row's coefficients on u_i and u_j, its key, its push (deadlock bias)
+        cix, ciy = -2.0 * pdx, -2.0 * pdy
+        cjx, cjy = 2.0 * pdx, 2.0 * pdy
+        pkey = pi * n + pj
+        ptx, pty = pdx, pdy
+        pair_b = gain * ph
+        # where look-ahead discs already overlap (a start inside the filter's reach, a
+        # breach by latency) they no longer hold the bodies: body rows on the axles too
+        v_max = 0.5 * (bound_r + bound_l)  # the largest |v| the wheel rows admit
+        body = self._body_rows(poses, cos, sin, radius, reach, v_max, pi, pj, pdx, pdy, prune)
+        if body is not None:
+            bi, bj, bcix, bciy, bcjx, bcjy, bb = body
+            pi, pj = np.concatenate([pi, bi]), np.concatenate([pj, bj])
+            cix, ciy = np.concatenate([cix, bcix]), np.concatenate([ciy, bciy])
+            cjx, cjy = np.concatenate([cjx, bcjx]), np.concatenate([cjy, bcjy])
+            pkey = np.concatenate([pkey, n * n + bi * n + bj])
+            ptx = np.concatenate([ptx, np.zeros(len(bi))])
+            pty = np.concatenate([pty, np.zeros(len(bi))])
+            pair_b = np.concatenate([pair_b, bb])
+        obody = self._obstacle_body_rows(poses, cos, sin, radius, p, reach, orob, ocol)
+        if obody is not None:
+            orob = np.concatenate([orob, obody[0]])
+            ocol = np.concatenate([ocol, obody[1]])
+            oax = np.concatenate([oax, obody[2]])
+            oay = np.concatenate([oay, obody[3]])
+            ob = np.concatenate([ob, obody[4]])
         n_pairs, n_obst = len(pi), len(orob)
         n_constraints = n_pairs + n_obst
         coupled = ~fixed_mask[pj]  # the pair ties two commanded robots
@@ -451,10 +507,8 @@ class SafetyFilter:
             involved[orob] = True
             # every coupling row's residual at the nominal: groups with none violated pass
             # through unchanged, bit for bit, without a matrix built
-            pair_b = gain * ph
-            pair_lhs = -2.0 * (
-                pdx * (u_hat[pi, 0] - u_hat[pj, 0]) + pdy * (u_hat[pi, 1] - u_hat[pj, 1])
-            )
+            pair_lhs = cix * u_hat[pi, 0] + ciy * u_hat[pi, 1]
+            pair_lhs = pair_lhs + np.where(coupled, cjx * u_hat[pj, 0] + cjy * u_hat[pj, 1], 0.0)
             obst_lhs = oax * u_hat[orob, 0] + oay * u_hat[orob, 1]
             rows_b = np.concatenate([pair_b, ob])
             rows_res = np.concatenate([pair_lhs, obst_lhs]) - rows_b
@@ -471,7 +525,7 @@ class SafetyFilter:
                     # what each robot's constraints push it towards (for the deadlock
                     # bias): per robot, its pair rows in order, then its obstacle rows
                     toward = np.zeros((n, 2))
-                    d = _columns(pdx, pdy)
+                    d = _columns(ptx, pty)
                     who = _columns(pj, pi)
                     sign_d = np.empty((n_pairs, 2, 2))  # j gets +dp (towards i), i gets -dp
                     sign_d[:, 0], sign_d[:, 1] = d, -d
@@ -516,7 +570,7 @@ class SafetyFilter:
                         robots,
                         sel_p,
                         sel_o,
-                        (pi, pj, pdx, pdy, pair_b, coupled),
+                        (pi, pj, cix, ciy, cjx, cjy, pair_b, coupled, pkey),
                         (orob, ocol, oax, oay, ob),
                         wheel,
                         bound_r,
@@ -617,7 +671,7 @@ class SafetyFilter:
         or None, robots given the deadlock bias)``, ``kind`` one of ``pass`` (nothing
         violated after all), ``solved``, ``recovered`` (the gap-holding relaxed solve),
         ``failed``."""
-        pi, pj, pdx, pdy, pair_b, coupled = pair_rows
+        pi, pj, cix, ciy, cjx, cjy, pair_b, coupled, pkey = pair_rows
         orob, ocol, oax, oay, ob = obst_rows
         r = len(robots)
         m = 2 * r
@@ -626,7 +680,8 @@ class SafetyFilter:
         n_p, n_o = len(sel_p), len(sel_o)
         n_coupling = n_p + n_o
         k_rows = n_coupling + 4 * r
-        gi, gj, gx, gy = pi[sel_p], pj[sel_p], pdx[sel_p], pdy[sel_p]
+        gi, gj = pi[sel_p], pj[sel_p]
+        gix, giy, gjx, gjy = cix[sel_p], ciy[sel_p], cjx[sel_p], cjy[sel_p]
         rows = np.arange(n_p)
         si = 2 * slot[gi]
         both = coupled[sel_p]
@@ -647,10 +702,10 @@ class SafetyFilter:
         at_col = np.concatenate([si, si + 1, sj, sj + 1, so, so + 1, cols_w, cols_w + 1])
         value = np.concatenate(
             [
-                -2.0 * gx,
-                -2.0 * gy,
-                2.0 * gx[both],
-                2.0 * gy[both],
+                gix,
+                giy,
+                gjx[both],
+                gjy[both],
                 oax[sel_o],
                 oay[sel_o],
                 block[:, :, 0].ravel(),
@@ -664,10 +719,10 @@ class SafetyFilter:
             second[rows[both]] = slot[gj[both]]
             first_c = np.zeros((k_rows, 2))
             second_c = np.zeros((k_rows, 2))
-            first_c[:n_p, 0], first_c[:n_p, 1] = -2.0 * gx, -2.0 * gy
+            first_c[:n_p, 0], first_c[:n_p, 1] = gix, giy
             first_c[n_p:n_coupling, 0], first_c[n_p:n_coupling, 1] = oax[sel_o], oay[sel_o]
             first_c[n_coupling:] = block.reshape(-1, 2)
-            second_c[rows[both], 0], second_c[rows[both], 1] = 2.0 * gx[both], 2.0 * gy[both]
+            second_c[rows[both], 0], second_c[rows[both], 1] = gjx[both], gjy[both]
             compact = _CompactRows(first, first_c, second, second_c, rows[both])
         a = _GroupRows((k_rows, m), at_row, at_col, value, compact)
         br, bl = bound_r[robots], bound_l[robots]
@@ -701,20 +756,21 @@ class SafetyFilter:
             return "solved", target, None, biased_robots
         if len(violated) == 1:
             row = a.row(violated[0])
-            candidate = target - residual[violated[0]] / float(row @ row) * row
-            if np.all(a.times(candidate) - b_vec <= tol):
+            norm2 = float(row @ row)  # 0: coincident points, no direction to project on
+            candidate = target - residual[violated[0]] / norm2 * row if norm2 > 0.0 else None
+            if candidate is not None and np.all(a.times(candidate) - b_vec <= tol):
                 v = int(violated[0])  # its key, as below
                 key = (
-                    gi[v] * n + gj[v]
+                    pkey[sel_p][v]
                     if v < n_p
-                    else n * n + go[v - n_p] * n_cols + ocol[sel_o][v - n_p]
+                    else 2 * n * n + go[v - n_p] * n_cols + ocol[sel_o][v - n_p]
                 )
                 return "solved", candidate, np.array([key], dtype=np.int64), biased_robots
         keys = np.concatenate(
             [
-                gi * n + gj,
-                n * n + go * n_cols + ocol[sel_o],
-                n * n + n * n_cols + (4 * robots[:, None] + np.arange(4)).reshape(-1),
+                pkey[sel_p],
+                2 * n * n + go * n_cols + ocol[sel_o],
+                2 * n * n + n * n_cols + (4 * robots[:, None] + np.arange(4)).reshape(-1),
             ]
         )
         if len(prev_keys) == 0:
@@ -741,9 +797,68 @@ class SafetyFilter:
 
     @property
     def _n_columns(self) -> int:
-        """Obstacle rows per robot before pruning: circles, polygons, four arena walls."""
+        """Obstacle row keys per robot: circles, polygons, four arena walls, for the
+        look-ahead point and again for the body (:meth:`_obstacle_body_rows`)."""
         world = self.world
-        return len(world.circles) + len(world.polygons) + (4 if world.arena is not None else 0)
+        return 2 * (
+            len(world.circles) + len(world.polygons) + (4 if world.arena is not None else 0)
+        )
+
+    def _body_rows(self, poses, cos, sin, radius, reach, v_max, pi, pj, pdx, pdy, prune):
+        """Body rows of the pairs whose look-ahead discs overlap (``|dp| < reach_i +
+        reach_j``): ``h_b = |da|^2 - (r_i + r_j)^2`` of the axles ``a``, whose rate is
+        ``2 da^T (v_i e_i - v_j e_j)`` with ``v_i = e_i^T u_i`` (``e_i`` the heading): rows
+        ``-2 (da.e_i) e_i^T u_i + 2 (da.e_j) e_j^T u_j <= gain h_b``.  Returns ``(i, j,
+        cix, ciy, cjx, cjy, b)`` arrays, or None when no pair needs one."""
+        if not len(pi):
+            return None
+        close = pdx * pdx + pdy * pdy < (reach[pi] + reach[pj]) ** 2
+        if not close.any():
+            return None
+        i, j = pi[close], pj[close]
+        dax = poses[i, 0] - poses[j, 0]
+        day = poses[i, 1] - poses[j, 1]
+        dist2 = dax * dax + day * day
+        d_b = radius[i] + radius[j]
+        h_b = dist2 - d_b * d_b
+        if prune:
+            keep = 2.0 * np.sqrt(dist2) * (v_max[i] + v_max[j]) > self.gain * h_b
+            i, j, dax, day, h_b = i[keep], j[keep], dax[keep], day[keep], h_b[keep]
+            if not len(i):
+                return None
+        along_i = dax * cos[i] + day * sin[i]
+        along_j = dax * cos[j] + day * sin[j]
+        return (
+            i,
+            j,
+            -2.0 * along_i * cos[i],
+            -2.0 * along_i * sin[i],
+            2.0 * along_j * cos[j],
+            2.0 * along_j * sin[j],
+            self.gain * h_b,
+        )
+
+    def _obstacle_body_rows(self, poses, cos, sin, radius, p, reach, orob, ocol):
+        """Body rows of the obstacle rows whose look-ahead disc already overlaps the
+        obstacle (signed distance of ``p_k`` below ``reach_k``): ``h_b`` the axle's signed
+        distance minus ``r_k``, rate ``(n_a . e_k) v_k``: rows ``-(n_a.e_k) e_k^T u_k <=
+        gain h_b``, keyed after the look-ahead rows' columns.  ``(robot, column, a_x, a_y,
+        b)`` arrays or None."""
+        if not len(orob):
+            return None
+        half = self._n_columns // 2
+        d_p = _signed_distances_many(self.world, p[orob, 0], p[orob, 1])[0]
+        d_p = d_p[np.arange(len(orob)), ocol]
+        close = d_p < reach[orob]
+        if not close.any():
+            return None
+        k, col = orob[close], ocol[close]
+        d_a, nx_a, ny_a = _signed_distances_many(self.world, poses[k, 0], poses[k, 1])
+        pick = np.arange(len(k))
+        d_a, nx_a, ny_a = d_a[pick, col], nx_a[pick, col], ny_a[pick, col]
+        h_b = d_a - radius[k]
+        along = nx_a * cos[k] + ny_a * sin[k]
+        return (k, col + half, -along * cos[k], -along * sin[k], self.gain * h_b)
 
     def _obstacle_rows(
         self,
@@ -991,10 +1106,10 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
         by_end = np.argsort(ends, kind="stable")  # compressed rows by hand: no COO
         indptr = np.zeros(r + 1, dtype=np.int32)
         np.cumsum(np.bincount(ends, minlength=r), out=indptr[1:])
-        graph = csr_matrix(
+        graph = _Solvers.csr_matrix(
             (np.ones(len(ends)), other[by_end].astype(np.int32), indptr), shape=(r, r)
         )
-        robot_place[reverse_cuthill_mckee(graph, symmetric_mode=True)] = np.arange(r)
+        robot_place[_Solvers.reverse_cuthill_mckee(graph, symmetric_mode=True)] = np.arange(r)
     row_order = np.argsort(
         np.minimum(robot_place[rows.first], robot_place[rows.second]), kind="stable"
     )
@@ -1026,7 +1141,7 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
         banded = np.bincount(
             depth * h + at_col[lower], weights=weight, minlength=(band + 1) * h
         ).reshape(band + 1, h)
-        factor, info = dpbtrf(banded, lower=1)
+        factor, info = _Solvers.dpbtrf(banded, lower=1)
         if info == 0:  # a pivot that all but vanished marks a dependent row as well
             small = np.nonzero(factor[0] ** 2 <= DEPENDENT_PIVOT * banded[0])[0]
             info = int(small[0]) + 1 if len(small) else 0
@@ -1038,7 +1153,7 @@ def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, st
             held = held.copy()
             held[idx[info - 1]] = False
             continue
-        lam, info = dpbtrs(factor, target_lhs[idx] - b[idx], lower=1)
+        lam, info = _Solvers.dpbtrs(factor, target_lhs[idx] - b[idx], lower=1)
         if info != 0:
             return None
         push = lam[e_row][:, None] * e_c

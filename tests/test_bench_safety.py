@@ -8,18 +8,31 @@ import sys
 import numpy as np
 import pytest
 
+from agents.drive import saturate_wheels, twist_to_wheels, wheels_to_twist
 from clusterspace.bench import safety as bench_safety
 from clusterspace.bench import suite
+from protocol import ev3
 
 GAIN = bench_safety.settings().gain
 LOOK_M = bench_safety.settings().lookahead_m
 D_M = bench_safety.safety_distance_m()
 
 
+def _executed(command):
+    """The commands as the agents drive them: both wheels scaled to the limit
+    (agents.drive.saturate_wheels, the EV3's geometry)."""
+    out = []
+    for v, w in command:
+        left, right = twist_to_wheels(v, w, ev3.WHEEL_RADIUS_M, ev3.WHEEL_SEPARATION_M)
+        left, right, _ = saturate_wheels(left, right, ev3.MAX_WHEEL_SPEED_RADPS)
+        out.append(wheels_to_twist(left, right, ev3.WHEEL_RADIUS_M, ev3.WHEEL_SEPARATION_M))
+    return np.array(out, dtype=float).reshape(-1, 2)
+
+
 def _points_and_velocities(poses, command):
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     p = poses[:, :2] + LOOK_M * np.column_stack([c, s])
-    v, w = command[:, 0], command[:, 1]
+    v, w = _executed(command).T
     return p, np.column_stack([c * v - LOOK_M * s * w, s * v + LOOK_M * c * w])
 
 

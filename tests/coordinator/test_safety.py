@@ -57,10 +57,10 @@ def wheels(cmd, geo=EV3):
 
 
 def wheel_limits_hold(nominal, filtered, geo=EV3):
-    """The filter never asks more of a wheel than its limit or the controller's own command."""
+    """A command the filter changed asks no wheel for more than its limit (it plans with
+    the nominal as the agent drives it: saturated)."""
     rim = geo.wheel_radius_m * geo.max_wheel_speed_radps
-    bound = np.maximum(rim, np.abs(wheels(nominal, geo)))
-    return bool(np.all(np.abs(wheels(filtered, geo)) <= bound + TOL))
+    return bool(np.all(np.abs(wheels(filtered, geo)) <= rim + TOL))
 
 
 def pair_h(pose_i, pose_j, r_i=0.1, r_j=0.1):
@@ -258,14 +258,10 @@ def test_changed_commands_respect_the_wheel_limits_the_projection_would_break():
     assert np.abs(wheels(out[1])).max() == pytest.approx(RIM_MPS, abs=1e-9)  # j at its limit
 
 
-SATURATION_BUG = (
-    "bug: the filter reasons about the commanded twist, but the agent executes it saturated "
-    "(agents.drive.saturate_wheels scales both wheels down to the limit): the wheel rows "
-    "allow max(rim speed, the controller's own wheel speed), and a command that passes "
-    "through is not bounded at all, so a robot told to turn away at (0.5 m/s, 10 rad/s) "
-    "escapes at 0.385 of that and the one behind it closes at 0.164 m/s against a barrier "
-    "of 0.083 m/s (here unchanged); in lockstep two robots overlap (test_safety_lockstep)"
-)
+# Found by this file: the filter planned with the commanded twist while the agent drives it
+# saturated (agents.drive.saturate_wheels scales both wheels down to the limit), so a robot
+# told to turn away at (0.5 m/s, 10 rad/s) escaped at 0.385 of that and the one behind it
+# closed at 0.164 m/s against a barrier of 0.083 m/s.
 
 
 def executed(cmd, geo=EV3):
@@ -278,7 +274,6 @@ def executed(cmd, geo=EV3):
     return np.array(wheels_to_twist(left, right, geo.wheel_radius_m, geo.wheel_separation_m))
 
 
-@pytest.mark.xfail(strict=True, reason=SATURATION_BUG)
 def test_the_barrier_holds_for_the_command_as_the_agent_executes_it():
     # i drives at j at full rim speed; j, just ahead, is told to turn away past its wheels'
     # limit: as commanded it escapes, as executed it does not
@@ -290,13 +285,15 @@ def test_the_barrier_holds_for_the_command_as_the_agent_executes_it():
     assert -pair_rate(dp, *u) <= GAIN * h + TOL
 
 
-def test_a_controller_command_past_the_rim_speed_bounds_the_change_instead():
-    # nominal wheels at 0.6 m/s (> 0.42): the filter may use up to the nominal's own speed
+def test_a_controller_command_past_the_rim_speed_is_planned_as_the_agent_drives_it():
+    # nominal wheels at 0.6 m/s (> 0.42): the agent drives it at 0.42, and the filter's
+    # change of it stays within the wheels' limit
     pose = WALLS["x_max"][0]
     world = parse_world({"arena": {"bounds": [-1.0, 1.0, -1.0, 1.0]}})
     cmd = [0.6, 0.0]
     out, memory, info = filter_step([pose], [cmd], world=world)
     assert info.active[0] and wheel_limits_hold(cmd, out[0])
+    assert np.abs(wheels(out[0])).max() <= RIM_MPS + TOL
 
 
 def test_a_fixed_robot_is_an_obstacle_at_rest_and_takes_no_command():
@@ -389,7 +386,11 @@ def test_in_random_dense_scenes_every_barrier_and_wheel_row_holds():
             poses, cmd, world=DENSE_WORLD, geometry=geometry, fixed=fixed
         )
         assert not info.failed.any(), info.failure
-        u = [np.zeros(2) if fixed[k] else point_velocity(poses[k], out[k]) for k in range(n)]
+        # the barriers hold for the commands as the agents drive them (saturated)
+        u = [
+            np.zeros(2) if fixed[k] else point_velocity(poses[k], executed(out[k], geometry[k]))
+            for k in range(n)
+        ]
         for i in range(n):
             for j in range(i + 1, n):
                 h, dp = pair_h(poses[i], poses[j], radii[i], radii[j])
@@ -673,16 +674,13 @@ def test_four_robots_swapping_antipodal_places_resolve_a_four_way_deadlock():
     assert memory.deadlocks >= 1 and closest > 0.0
 
 
-RECOVERY_BUG = (
-    "bug: robots that start inside each other's reach (look-ahead discs plus margin "
-    "overlapping, h < 0) with their bodies apart drive through each other: the recovery "
-    "only asks that the look-ahead points do not close (dh >= 0), and with |dp| below "
-    "r_i + r_j + 2 l that does not keep the bodies apart; nose to nose 1 cm apart, ideal "
-    "unicycles swap places overlapping by 8 cm (5 cm apart: by 4 cm)"
-)
+# Found by these tests and fixed: robots that start inside each other's reach (look-ahead
+# discs plus margin overlapping, h < 0) with their bodies apart drive through each other:
+# the recovery only asks that the look-ahead points do not close (dh >= 0), and with |dp|
+# below r_i + r_j + 2 l that does not keep the bodies apart; nose to nose 1 cm apart,
+# ideal unicycles swap places overlapping by 8 cm (5 cm apart: by 4 cm)
 
 
-@pytest.mark.xfail(strict=True, reason=RECOVERY_BUG)
 @pytest.mark.parametrize("body_gap_m", [0.01, 0.05])
 def test_robots_starting_inside_each_others_reach_never_touch(body_gap_m):
     d = 2 * EV3.body_radius_m + body_gap_m
@@ -769,16 +767,13 @@ def test_a_separating_command_through_the_filter_stays_safe():
             assert -pair_rate(dp, u[i], u[j]) <= GAIN * h + TOL
 
 
-COINCIDENT_WARNING_BUG = (
-    "bug: two robots whose look-ahead points coincide (same pose) make the closed form "
-    "divide by |row|^2 = 0 (coordinator/safety.py, 'candidate = target - residual / "
-    "float(row @ row) * row'): a RuntimeWarning 'divide by zero' on every such step, an "
-    "exception where warnings are errors (the test suite's filterwarnings = error); the "
-    "answer itself falls through to the recovery and is right"
-)
+# Found by these tests and fixed: two robots whose look-ahead points coincide (same pose)
+# make the closed form divide by |row|^2 = 0 (coordinator/safety.py, 'candidate = target -
+# residual / float(row @ row) * row'): a RuntimeWarning 'divide by zero' on every such
+# step, an exception where warnings are errors (the test suite's filterwarnings = error);
+# the answer itself falls through to the recovery and is right
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeWarning, reason=COINCIDENT_WARNING_BUG)
 def test_coincident_robots_through_the_filter_get_their_separating_command():
     # the runtime's escape from a singular configuration: separating_command, then the filter
     poses = np.array([[0.2, 0.1, 0.5], [0.2, 0.1, 0.5]])

@@ -190,7 +190,8 @@ def test_active_set_newton_lets_a_dependent_held_row_go():
 
 
 def test_a_cold_solve_that_does_not_converge_is_retried_at_daqps_tolerance(monkeypatch):
-    real = safety.daqp.solve
+    safety._Solvers.load()
+    real = safety._Solvers.daqp.solve
     calls = []
 
     def stalling(*args, primal_tol, **kwargs):  # DAQP cycling at the tight tolerance
@@ -204,7 +205,7 @@ def test_a_cold_solve_that_does_not_converge_is_retried_at_daqps_tolerance(monke
 
     u_hat, a, b = crowded_instance(10, 0)
     exact = solve_qp(u_hat, a, b)
-    monkeypatch.setattr(safety.daqp, "solve", stalling)
+    monkeypatch.setattr(safety._Solvers.daqp, "solve", stalling)
     x = solve_qp(u_hat, a, b)
     assert calls == [safety.QP_PRIMAL_TOL, safety.DAQP_PRIMAL_TOL]
     np.testing.assert_allclose(x, exact, atol=1e-5)  # a near optimum, not a braked group
@@ -212,6 +213,6 @@ def test_a_cold_solve_that_does_not_converge_is_retried_at_daqps_tolerance(monke
     calls.clear()
     infeasible = np.array([[1.0, 0.0], [-1.0, 0.0]])
     real_calls = []
-    monkeypatch.setattr(safety.daqp, "solve", lambda *s, **k: real_calls.append(1) or real(*s, **k))
+    monkeypatch.setattr(safety._Solvers.daqp, "solve", lambda *s, **k: real_calls.append(1) or real(*s, **k))
     assert solve_qp(np.zeros(2), infeasible, np.array([-1.0, -1.0])) is None
     assert len(real_calls) == 1  # a cold solve's "infeasible" stands: no retry

@@ -338,17 +338,14 @@ def test_one_crossing_case_with_obstacles_never_touches():
     check_property(case, require=premise)
 
 
-SATURATION_BUG = (
-    "bug: robots whose controller asks more than their wheels can give touch: the filter "
-    "plans with the commanded twists (wheel rows bounded by max(rim speed, the controller's "
-    "own wheel speed), pass-through unbounded) while the agents execute them saturated "
-    "(agents.drive.saturate_wheels), so the barrier holds for commands nobody drives; here "
-    "r2 is commanded ~1.4 m/s (its wheels give 0.42), r2-r3 overlap by 1.9 cm at t = 2.6 s "
-    "(with the wheel rows bounded by the rim speed alone they keep 12 cm)"
-)
+# Found by these tests and fixed: robots whose controller asks more than their wheels can
+# give touch: the filter plans with the commanded twists (wheel rows bounded by max(rim
+# speed, the controller's own wheel speed), pass-through unbounded) while the agents
+# execute them saturated (agents.drive.saturate_wheels), so the barrier holds for commands
+# nobody drives; here r2 is commanded ~1.4 m/s (its wheels give 0.42), r2-r3 overlap by
+# 1.9 cm at t = 2.6 s (with the wheel rows bounded by the rim speed alone they keep 12 cm)
 
 
-@pytest.mark.xfail(strict=True, reason=SATURATION_BUG)
 def test_robots_whose_controller_saturates_their_wheels_never_touch():
     # found by the property below with a 0.5 m grid: four robots, the pd controller's
     # commands saturate the wheels most of the run
@@ -398,17 +395,14 @@ def test_a_filter_that_raises_brakes_every_robot_and_the_run_goes_on(monkeypatch
     assert_no_contact(result)
 
 
-CLOSE_START_BUG = (
-    "bug: a start the scenario accepts (bodies apart: check_starts refuses only overlap) but "
-    "inside the filter's reach (look-ahead discs plus margin overlapping, h < 0) ends in "
-    "contact: two robots facing each other 1 cm apart, told to swap places, overlap by "
-    "3.2 cm at t = 0.725 s; the recovery only keeps the look-ahead points from closing "
-    "(dh >= 0), and the axles still close in as the robots turn (either refuse such starts "
-    "or make the recovery keep the bodies apart)"
-)
+# Found by these tests and fixed: a start the scenario accepts (bodies apart: check_starts
+# refuses only overlap) but inside the filter's reach (look-ahead discs plus margin
+# overlapping, h < 0) ends in contact: two robots facing each other 1 cm apart, told to
+# swap places, overlap by 3.2 cm at t = 0.725 s; the recovery only keeps the look-ahead
+# points from closing (dh >= 0), and the axles still close in as the robots turn (either
+# refuse such starts or make the recovery keep the bodies apart)
 
 
-@pytest.mark.xfail(strict=True, reason=CLOSE_START_BUG)
 def test_robots_parked_close_together_and_told_to_swap_never_touch():
     poses = [[0.0, 0.0, 0.0], [0.21, 0.0, math.pi]]  # 1 cm between the bodies, nose to nose
     sc = scenario(
