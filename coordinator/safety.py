@@ -25,8 +25,14 @@ calls it).  Per step:
 4. The remaining pair graph splits the robots into groups solved apart: a group whose
    commands satisfy every constraint passes through *unchanged, bit for bit*; one with
    exactly one violated constraint whose projection satisfies the rest takes the closed
-   form; any other solves the QP ``min sum |u_i - u_hat_i|^2`` (:func:`solve_qp`).  A group
-   whose QP fails or is infeasible brakes (zero twist), counted in ``failures``.
+   form; any other solves the QP ``min sum |u_i - u_hat_i|^2``: exactly (DAQP,
+   :func:`solve_qp`), warm-started from the rows active at the last step's optimum
+   (``SafetyMemory.active_rows``), a large group's by a primal-dual active-set Newton on its
+   sparse rows (:func:`_active_set_newton`, KKT-checked, DAQP when it does not get there).
+   A group whose QP is infeasible (a margin already breached beyond what the wheels can
+   reopen at the barrier's rate) gets the closest command that closes no gap instead,
+   counted in ``recoveries``; only when that fails too it brakes (zero twist), counted in
+   ``failures``.
 5. Deadlock: a robot whose filtered speed stays below ``DEADLOCK_SPEED_RATIO`` of its
    commanded one for ``deadlock_ticks`` steps while its constraints act gets a right-hand
    tangential bias on its nominal (each robot veers to the right of the line to what
@@ -38,13 +44,18 @@ its pose, with zero velocity (it may still be standing there).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
+import daqp
 import numpy as np
+from scipy.linalg.lapack import dpbtrf, dpbtrs
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
-from coordinator.world import World, signed_distances
+from coordinator.world import World
 from protocol import ev3
 from protocol.config import BOOL, FLOAT, INT, Field, Schema
 
@@ -138,7 +149,8 @@ class SafetyMemory(NamedTuple):
     ``deadlocks`` (episodes of a robot blocked ``deadlock_ticks`` steps), ``failures``
     (groups braked because their QP failed), ``recoveries`` (groups whose margins were
     breached beyond what their wheels can reopen at the barrier's rate: they got the
-    closest command that closes no gap instead)."""
+    closest command that closes no gap instead); ``active_rows`` the QP rows active at the
+    last step's optima, which warm-start the next step's solver."""
 
     stuck: tuple[int, ...] = ()
     ticks: int = 0
@@ -146,6 +158,9 @@ class SafetyMemory(NamedTuple):
     deadlocks: int = 0
     failures: int = 0
     recoveries: int = 0
+    #: the keys of the QP rows active at the last step's optima (pairs ``i n + j``, then
+    #: obstacle and wheel rows): the next step's solver starts from them (warm start)
+    active_rows: tuple[int, ...] = ()
 
 
 class SafetyInfo(NamedTuple):
@@ -163,12 +178,21 @@ class SafetyInfo(NamedTuple):
     failure: str = ""
 
 
+def _columns(*columns: np.ndarray) -> np.ndarray:
+    """The 1-d arrays ``columns`` (equal lengths) side by side: ``(len, k)`` (``np.stack``
+    on axis 1 without its overhead)."""
+    out = np.empty((len(columns[0]), len(columns)), dtype=np.result_type(*columns))
+    for k, column in enumerate(columns):
+        out[:, k] = column
+    return out
+
+
 def point_twist(poses: np.ndarray, command: np.ndarray, lookahead_m: float) -> np.ndarray:
     """Look-ahead point velocities ``(n, 2)`` (m/s) of unicycle twists ``command`` ``(n, 2)``
     ``[v_mps, w_radps]`` at ``poses`` ``(n, 3)``: ``u = J(theta) [v, w]``."""
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     v, w = command[:, 0], command[:, 1]
-    return np.stack([c * v - lookahead_m * s * w, s * v + lookahead_m * c * w], axis=1)
+    return _columns(c * v - lookahead_m * s * w, s * v + lookahead_m * c * w)
 
 
 def unicycle_twist(poses: np.ndarray, point_velocity: np.ndarray, lookahead_m: float) -> np.ndarray:
@@ -176,7 +200,7 @@ def unicycle_twist(poses: np.ndarray, point_velocity: np.ndarray, lookahead_m: f
     ``point_velocity`` ``(n, 2)``: ``J(theta)^-1 u``."""
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     ux, uy = point_velocity[:, 0], point_velocity[:, 1]
-    return np.stack([c * ux + s * uy, (-s * ux + c * uy) / lookahead_m], axis=1)
+    return _columns(c * ux + s * uy, (-s * ux + c * uy) / lookahead_m)
 
 
 def separating_command(poses: Any, speed_mps: float, lookahead_m: float) -> np.ndarray:
@@ -223,29 +247,86 @@ def separating_command(poses: Any, speed_mps: float, lookahead_m: float) -> np.n
     return unicycle_twist(poses, speed_mps * directions, lookahead_m)
 
 
-def solve_qp(u_hat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+#: DAQP's primal feasibility tolerance: how far a row its answer leaves inactive may be
+#: violated (its default, 1e-6, would let the answer differ from the exact optimum by that)
+QP_PRIMAL_TOL = 1e-12
+#: DAQP's default primal tolerance, for a solve that does not converge at ``QP_PRIMAL_TOL``
+DAQP_PRIMAL_TOL = 1e-6
+#: DAQP's exit flag for infeasible constraints
+DAQP_INFEASIBLE = -1
+#: a row outside a group's working set counts as violated above ``tol (1 + |b|)``
+WORKING_SET_TOL = 1e-11
+#: a solved point velocity this close to its target (m/s, per component) is the target:
+#: what is left is the solver's rounding
+SNAP_MPS = 1e-12
+#: up to this many edges the groups come from a union-find in Python, above from numpy
+FEW_EDGES = 128
+#: up to this many robots every pair is checked against the pruning bound directly; above,
+#: a sweep along x finds the candidates first
+SWEEP_MIN_ROBOTS = 24
+#: a held row whose Cholesky pivot squared is below this share of its own diagonal
+#: depends on the rows before it
+DEPENDENT_PIVOT = 1e-10
+#: primal-dual active-set steps tried from a warm start before DAQP takes over
+ACTIVE_SET_ITERATIONS = 8
+#: groups of at least this many robots give the solver their rows sparse (the
+#: primal-dual warm path); smaller ones go straight to DAQP
+SPARSE_MIN_ROBOTS = 16
+#: a row counts as active at an optimum (for the next step's warm start) within this slack
+ACTIVE_TOL = 1e-9
+
+
+def _daqp(
+    u_hat: np.ndarray, a: np.ndarray, b: np.ndarray, sense: np.ndarray | None = None
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``(u, active)``: DAQP's optimum of ``min |u - u_hat|^2, a u <= b`` and the rows
+    (bool ``(k,)``) active at it, or ``(None, None)`` when it fails or the rows are
+    infeasible.  ``sense`` (int32 ``(k,)``, 1 on the rows believed active, else 0) warm-starts
+    the dual active set; a warm start that does not end optimal is retried cold, so a wrong
+    guess costs time, never the answer.  A cold solve that cycles or runs out of iterations
+    at ``QP_PRIMAL_TOL`` is retried at DAQP's own tolerance (rows then hold to 1e-6):
+    a near optimum rather than a braked group."""
+    k = b.shape[0]
+    if k == 0:
+        return u_hat.copy(), np.zeros(0, dtype=bool)
+    eye = np.eye(u_hat.shape[0])
+    lower = np.full(k, -1e30)
+    cold = np.zeros(k, dtype=np.int32)
+    attempts = [(cold, QP_PRIMAL_TOL), (cold, DAQP_PRIMAL_TOL)]
+    if sense is not None and sense.any():
+        attempts.insert(0, (sense, QP_PRIMAL_TOL))
+    for start, primal_tol in attempts:
+        x, _, exitflag, info = daqp.solve(
+            eye, -u_hat, a, b, lower, start.copy(), primal_tol=primal_tol
+        )
+        if exitflag == 1:
+            x = np.asarray(x, dtype=float)
+            if np.all(np.isfinite(x)):
+                return x, np.asarray(info["lam"]) != 0.0
+        if exitflag == DAQP_INFEASIBLE and start is cold:
+            break  # a cold solve's verdict stands
+    return None, None
+
+
+def solve_qp(
+    u_hat: np.ndarray, a: np.ndarray, b: np.ndarray, warm: np.ndarray | None = None
+) -> np.ndarray | None:
     """``argmin |u - u_hat|^2`` subject to ``a u <= b``, or None if the solver fails or the
-    constraints are infeasible.  ``u_hat`` ``(m,)``, ``a`` ``(k, m)``, ``b`` ``(k,)``.
+    constraints are infeasible.  ``u_hat`` ``(m,)``, ``a`` ``(k, m)``, ``b`` ``(k,)``
+    (lists and non-contiguous arrays are converted first); ``warm`` (bool ``(k,)``, optional)
+    the rows believed active at the optimum (the last step's), a warm start: right or
+    wrong, it changes the time, never the answer.
 
-    Dense dual active set (Goldfarb-Idnani, ``quadprog``): exact to rounding for these
-    small, well-conditioned problems (the Hessian is the identity).
+    Dense dual active set (DAQP, Hessian ``I``, ``q = -u_hat``, ``warm`` as its ``sense``),
+    exact to rounding for these small, well-conditioned problems (inactive rows hold to
+    ``QP_PRIMAL_TOL``), the fastest of the candidates ``python -m benchmarks.qp_solvers``
+    times on the filter's QP.
     """
-    import quadprog
-
-    m = len(u_hat)
-    try:
-        u = quadprog.solve_qp(np.eye(m), u_hat, -a.T.copy(), -b, 0)[0]
-    except ValueError:  # "constraints are inconsistent, no solution" (and bad input)
-        return None
-    if not np.all(np.isfinite(u)):
-        return None
-    return np.asarray(u, dtype=float)
-
-
-def _wheel_rows(c: float, s: float, lookahead_m: float, half_track_m: float):
-    """The rows of ``v + w b/2`` and ``v - w b/2`` as functions of ``u`` (``J^-1``)."""
-    k = half_track_m / lookahead_m
-    return (c - s * k, s + c * k), (c + s * k, s - c * k)
+    u_hat = np.ascontiguousarray(u_hat, dtype=float).reshape(-1)
+    b = np.ascontiguousarray(b, dtype=float).reshape(-1)
+    a = np.ascontiguousarray(a, dtype=float).reshape(b.shape[0], u_hat.shape[0])
+    sense = None if warm is None else np.asarray(warm, dtype=bool).astype(np.int32)
+    return _daqp(u_hat, a, b, sense)[0]
 
 
 class SafetyFilter:
@@ -266,6 +347,8 @@ class SafetyFilter:
         self.lookahead_m = float(settings.lookahead_m)
         self.margin_m = float(settings.margin_m)
         self.gain = float(settings.gain)
+        #: the last geometry seen and its array (read-only): most steps reuse it
+        self._geometry: tuple[tuple, np.ndarray] = ((), np.zeros((0, 4)))
 
     def _names(self, robots: Sequence[int]) -> str:
         ids = self.robot_ids
@@ -299,31 +382,41 @@ class SafetyFilter:
         cmd_in = cmd_in.reshape(n, 2)
         poses = np.asarray(poses, dtype=float).reshape(n, 3)
         fixed_mask = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
-        stuck = list(memory.stuck) if len(memory.stuck) == n else [0] * n
-        gain, margin, look = self.gain, self.margin_m, self.lookahead_m
+        carried = len(memory.stuck) == n
+        stuck = np.array(memory.stuck if carried else [0] * n, dtype=np.int64)
+        gain, look = self.gain, self.lookahead_m
 
-        geo = np.array(
-            [
-                (
-                    g.body_radius_m,
-                    g.wheel_radius_m,
-                    g.wheel_separation_m,
-                    g.max_wheel_speed_radps,
-                )
-                for g in geometry
-            ],
-            dtype=float,
-        ).reshape(n, 4)
+        key = tuple(geometry)
+        if key == self._geometry[0]:  # the robots' geometry rarely changes: once per change
+            geo = self._geometry[1]
+        elif all(type(g) is RobotGeometry for g in geometry):
+            geo = np.array(geometry, dtype=float).reshape(n, 4)
+            geo.flags.writeable = False
+            self._geometry = (key, geo)
+        else:
+            geo = np.array(
+                [
+                    (
+                        g.body_radius_m,
+                        g.wheel_radius_m,
+                        g.wheel_separation_m,
+                        g.max_wheel_speed_radps,
+                    )
+                    for g in geometry
+                ],
+                dtype=float,
+            ).reshape(n, 4)
         radius, wheel_r, track, omega_max = geo.T
         half_track = 0.5 * track
         reach = radius + look  # the disc round p_i that holds the body
 
-        u_hat = point_twist(poses, cmd_in, look)
+        cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        v_hat, w_hat = cmd_in[:, 0], cmd_in[:, 1]
+        u_hat = _columns(cos * v_hat - look * sin * w_hat, sin * v_hat + look * cos * w_hat)
         u_hat[fixed_mask] = 0.0
-        p = poses[:, :2] + look * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+        p = _columns(poses[:, 0] + look * cos, poses[:, 1] + look * sin)
 
         rim = wheel_r * omega_max
-        v_hat, w_hat = cmd_in[:, 0], cmd_in[:, 1]
         bound_r = np.maximum(rim, np.abs(v_hat + w_hat * half_track))
         bound_l = np.maximum(rim, np.abs(v_hat - w_hat * half_track))
         bound_r[fixed_mask] = 0.0
@@ -333,45 +426,12 @@ class SafetyFilter:
         v2, w2 = 0.5 * (bound_r - bound_l), (bound_r + bound_l) / track
         s_max = np.sqrt(np.maximum(v1 * v1 + (look * w1) ** 2, v2 * v2 + (look * w2) ** 2))
 
-        # -- pairs: candidates by a sweep along x, then the exact bound ------------------
-        pairs = self._pairs(p, reach, s_max, fixed_mask, prune)
-        # -- obstacles and walls: per robot, (row, rhs) ----------------------------------
-        obstacle_rows: dict[int, list[tuple[float, float, float]]] = {}
-        if not self.world.empty:
-            for i in np.nonzero(~fixed_mask)[0].tolist():
-                px_i, py_i = float(p[i, 0]), float(p[i, 1])
-                clear = float(reach[i]) + margin
-                for d, nx, ny in signed_distances(self.world, px_i, py_i):
-                    h = d - clear
-                    if prune and s_max[i] <= gain * h:
-                        continue
-                    obstacle_rows.setdefault(i, []).append((-nx, -ny, gain * h))
-
-        # -- groups ------------------------------------------------------------------------
-        parent = list(range(n))
-
-        def find(k: int) -> int:
-            while parent[k] != k:
-                parent[k] = parent[parent[k]]
-                k = parent[k]
-            return k
-
-        for i, j, *_ in pairs:
-            if not fixed_mask[j]:
-                ri, rj = find(i), find(j)
-                if ri != rj:
-                    parent[rj] = ri
-        members: dict[int, list[int]] = {}
-        involved = set(obstacle_rows)
-        for i, j, *_ in pairs:
-            involved.add(i)
-            if not fixed_mask[j]:
-                involved.add(j)
-        for k in sorted(involved):
-            members.setdefault(find(k), []).append(k)
-        pair_of_group: dict[int, list[tuple]] = {}
-        for pair in pairs:
-            pair_of_group.setdefault(find(pair[0]), []).append(pair)
+        # -- the coupling rows: pairs (i commanded, j maybe fixed), then obstacles ----------
+        pi, pj, pdx, pdy, ph = self._pairs(p, reach, s_max, fixed_mask, prune)
+        orob, ocol, oax, oay, ob = self._obstacle_rows(p, reach, s_max, fixed_mask, prune)
+        n_pairs, n_obst = len(pi), len(orob)
+        n_constraints = n_pairs + n_obst
+        coupled = ~fixed_mask[pj]  # the pair ties two commanded robots
 
         out = cmd_in.copy()
         active = np.zeros(n, dtype=bool)
@@ -380,136 +440,141 @@ class SafetyFilter:
         correction = np.zeros(n)
         deadlocks, failures, failure_text = memory.deadlocks, memory.failures, ""
         recoveries = memory.recoveries
-        n_constraints = len(pairs) + sum(len(r) for r in obstacle_rows.values())
-        blocked = set(k for k in range(n) if stuck[k] >= self.settings.deadlock_ticks)
+        warm_keys: list[np.ndarray] = []
 
-        for root, robots in members.items():
-            index = {k: 2 * slot for slot, k in enumerate(robots)}
-            m = 2 * len(robots)
-            rows: list[np.ndarray] = []
-            rhs: list[float] = []
-            nominal = np.empty(m)
-            for k in robots:
-                nominal[index[k] : index[k] + 2] = u_hat[k]
-            bias_dirs: dict[int, np.ndarray] = {}
-            for i, j, dx, dy, h in pair_of_group.get(root, ()):
-                row = np.zeros(m)
-                row[index[i]] = -2.0 * dx
-                row[index[i] + 1] = -2.0 * dy
-                if not fixed_mask[j]:
-                    row[index[j]] = 2.0 * dx
-                    row[index[j] + 1] = 2.0 * dy
-                    bias_dirs.setdefault(j, np.zeros(2))
-                    bias_dirs[j] += np.array([dx, dy])  # towards i, from j
-                rows.append(row)
-                rhs.append(gain * h)
-                bias_dirs.setdefault(i, np.zeros(2))
-                bias_dirs[i] -= np.array([dx, dy])  # towards j, from i
-            for k in robots:
-                for ax, ay, b in obstacle_rows.get(k, ()):
-                    row = np.zeros(m)
-                    row[index[k]] = ax
-                    row[index[k] + 1] = ay
-                    rows.append(row)
-                    rhs.append(b)
-                    bias_dirs.setdefault(k, np.zeros(2))
-                    bias_dirs[k] += np.array([ax, ay])  # towards the obstacle (-n)
-            n_coupling = len(rows)
-            for k in robots:
-                theta = float(poses[k, 2])
-                right, left = _wheel_rows(
-                    math.cos(theta), math.sin(theta), look, float(half_track[k])
-                )
-                for (ax, ay), b in ((right, bound_r[k]), (left, bound_l[k])):
-                    for sign in (1.0, -1.0):
-                        row = np.zeros(m)
-                        row[index[k]] = sign * ax
-                        row[index[k] + 1] = sign * ay
-                        rows.append(row)
-                        rhs.append(float(b))
-            a = np.array(rows).reshape(-1, m)
-            b_vec = np.array(rhs)
-            tol = FEASIBILITY_TOL * (1.0 + np.abs(b_vec))
-            residual = a @ nominal - b_vec
-            violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
-            if len(violated) == 0:
-                for k in robots:
-                    stuck[k] = 0
-                continue  # every constraint holds: unchanged, bit for bit
-            # a blocked robot's nominal turns to its right of what blocks it
-            target = nominal
-            for k in robots:
-                if k in blocked and k in bias_dirs:
-                    toward = bias_dirs[k]
-                    norm = math.hypot(float(toward[0]), float(toward[1]))
-                    speed = math.hypot(float(u_hat[k, 0]), float(u_hat[k, 1]))
-                    if norm > 0.0:
-                        if target is nominal:
-                            target = nominal.copy()
-                        right_dir = np.array([toward[1], -toward[0]]) / norm
-                        target[index[k] : index[k] + 2] += (
-                            self.settings.tangential_bias * speed * right_dir
+        if n_constraints:
+            # -- groups: connected components of the commanded pairs -----------------------
+            labels = _components(n, pi[coupled], pj[coupled])
+            involved = np.zeros(n, dtype=bool)
+            involved[pi] = True
+            involved[pj[coupled]] = True
+            involved[orob] = True
+            # every coupling row's residual at the nominal: groups with none violated pass
+            # through unchanged, bit for bit, without a matrix built
+            pair_b = gain * ph
+            pair_lhs = -2.0 * (
+                pdx * (u_hat[pi, 0] - u_hat[pj, 0]) + pdy * (u_hat[pi, 1] - u_hat[pj, 1])
+            )
+            obst_lhs = oax * u_hat[orob, 0] + oay * u_hat[orob, 1]
+            rows_b = np.concatenate([pair_b, ob])
+            rows_res = np.concatenate([pair_lhs, obst_lhs]) - rows_b
+            rows_group = np.concatenate([labels[pi], labels[orob]])
+            hot = rows_res > FEASIBILITY_TOL * (1.0 + np.abs(rows_b))
+            solve_groups = np.zeros(n, dtype=bool)
+            solve_groups[rows_group[hot]] = True
+            calm = involved & ~solve_groups[labels]
+            stuck[calm] = 0
+            if hot.any():
+                blocked = stuck >= self.settings.deadlock_ticks
+                toward = None
+                if blocked.any():
+                    # what each robot's constraints push it towards (for the deadlock
+                    # bias): per robot, its pair rows in order, then its obstacle rows
+                    toward = np.zeros((n, 2))
+                    d = _columns(pdx, pdy)
+                    who = _columns(pj, pi)
+                    sign_d = np.empty((n_pairs, 2, 2))  # j gets +dp (towards i), i gets -dp
+                    sign_d[:, 0], sign_d[:, 1] = d, -d
+                    keep = _columns(coupled, np.ones(n_pairs, dtype=bool))
+                    np.add.at(toward, who[keep], sign_d[keep])
+                    np.add.at(toward, orob, _columns(oax, oay))
+                wheel = _wheel_coefficients(cos, sin, look, half_track)
+                prev_keys = memory.active_rows if carried else ()
+                n_cols = self._n_columns
+                inv_idx = np.nonzero(involved & solve_groups[labels])[0]
+                # a group's label is its smallest member: groups in that order, members
+                # ascending, rows in their order
+                group_of = labels[inv_idx]
+                if group_of[0] == group_of[-1] and group_of.min() == group_of.max():
+                    roots = [int(group_of[0])]
+                else:
+                    roots = np.unique(group_of).tolist()
+                pair_group, obst_group = labels[pi], labels[orob]
+                if len(roots) > 1:
+                    pair_order = np.argsort(pair_group, kind="stable")
+                    obst_order = np.argsort(obst_group, kind="stable")
+                    pair_sorted = pair_group[pair_order]
+                    obst_sorted = obst_group[obst_order]
+                for root in roots:
+                    if len(roots) == 1:
+                        robots = inv_idx
+                        sel_p = np.nonzero(pair_group == root)[0]
+                        sel_o = np.nonzero(obst_group == root)[0]
+                    else:
+                        robots = inv_idx[group_of == root]
+                        sel_p = pair_order[
+                            np.searchsorted(pair_sorted, root) : np.searchsorted(
+                                pair_sorted, root, side="right"
+                            )
+                        ]
+                        sel_o = obst_order[
+                            np.searchsorted(obst_sorted, root) : np.searchsorted(
+                                obst_sorted, root, side="right"
+                            )
+                        ]
+                    result = self._solve_group(
+                        robots,
+                        sel_p,
+                        sel_o,
+                        (pi, pj, pdx, pdy, pair_b, coupled),
+                        (orob, ocol, oax, oay, ob),
+                        wheel,
+                        bound_r,
+                        bound_l,
+                        u_hat,
+                        toward,
+                        blocked,
+                        prev_keys,
+                        n,
+                        n_cols,
+                    )
+                    kind, solution, keys, biased = result
+                    deadlocked[biased] = True
+                    if kind == "pass":
+                        stuck[robots] = 0
+                        continue
+                    if keys is not None:
+                        warm_keys.append(keys)
+                    if kind == "recovered":
+                        recoveries += 1
+                    elif kind == "failed":
+                        recoveries += 1
+                        failures += 1
+                        failure_text = "no safe command for robots %s (QP failed): braked" % (
+                            self._names(robots.tolist())
                         )
-                        deadlocked[k] = True
-            if target is not nominal:
-                residual = a @ target - b_vec
-                violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
-            solution = None
-            if len(violated) == 0 and np.all(residual <= tol):
-                solution = target
-            elif len(violated) == 1:
-                row = a[violated[0]]
-                candidate = target - residual[violated[0]] / float(row @ row) * row
-                if np.all(a @ candidate - b_vec <= tol):
-                    solution = candidate
-            if solution is None:
-                solution = solve_qp(target, a, b_vec)
-            if solution is None:
-                # infeasible: only where a gap is already inside its margin (h < 0; with
-                # every h >= 0 a stop is feasible) and the wheels cannot reopen it at the
-                # barrier's rate.  Ask for no closing instead: a stop satisfies that, so
-                # it is feasible; the robots reopen their gaps as fast as the nominal lets.
-                recoveries += 1
-                relaxed = b_vec.copy()
-                relaxed[:n_coupling] = np.maximum(relaxed[:n_coupling], 0.0)
-                solution = solve_qp(target, a, relaxed)
-            if solution is None:
-                failures += 1
-                failure_text = "no safe command for robots %s (QP failed): braked" % (
-                    self._names(robots)
-                )
-                for k in robots:
-                    out[k] = 0.0
-                    failed[k] = True
-                    active[k] = True
-                    correction[k] = math.hypot(float(u_hat[k, 0]), float(u_hat[k, 1]))
-                continue
-            for k in robots:
-                u_k = solution[index[k] : index[k] + 2]
-                change = u_k - u_hat[k]
-                correction[k] = math.hypot(float(change[0]), float(change[1]))
-                if correction[k] == 0.0:
-                    continue
-                out[k] = unicycle_twist(poses[k : k + 1], u_k.reshape(1, 2), look)[0]
-                active[k] = True
+                        out[robots] = 0.0
+                        failed[robots] = True
+                        active[robots] = True
+                        correction[robots] = np.hypot(u_hat[robots, 0], u_hat[robots, 1])
+                        continue
+                    u_new = solution.reshape(-1, 2)
+                    change = u_new - u_hat[robots]
+                    corr = np.hypot(change[:, 0], change[:, 1])
+                    correction[robots] = corr
+                    moved = corr != 0.0
+                    if moved.any():
+                        k = robots[moved]
+                        # J(theta)^-1 u (unicycle_twist) with the step's cos, sin
+                        ux, uy = u_new[moved, 0], u_new[moved, 1]
+                        ck, sk = cos[k], sin[k]
+                        out[k, 0] = ck * ux + sk * uy
+                        out[k, 1] = (-sk * ux + ck * uy) / look
+                        active[k] = True
 
         # -- deadlock bookkeeping ---------------------------------------------------------
         filtered_u = point_twist(poses, out, look)
         speed_in = np.hypot(u_hat[:, 0], u_hat[:, 1])
         speed_out = np.hypot(filtered_u[:, 0], filtered_u[:, 1])
-        for k in range(n):
-            blocked_now = (
-                active[k]
-                and not failed[k]
-                and speed_in[k] > DEADLOCK_MIN_SPEED_MPS
-                and speed_out[k] < DEADLOCK_SPEED_RATIO * speed_in[k]
-            )
-            if blocked_now:
-                stuck[k] += 1
-                if stuck[k] == self.settings.deadlock_ticks:
-                    deadlocks += 1
-            elif not deadlocked[k]:
-                stuck[k] = 0
+        blocked_now = (
+            active
+            & ~failed
+            & (speed_in > DEADLOCK_MIN_SPEED_MPS)
+            & (speed_out < DEADLOCK_SPEED_RATIO * speed_in)
+        )
+        stuck[blocked_now] += 1
+        deadlocks += int(np.count_nonzero(stuck[blocked_now] == self.settings.deadlock_ticks))
+        stuck[~blocked_now & ~deadlocked] = 0
         info = SafetyInfo(
             active=active,
             correction_mps=correction,
@@ -519,14 +584,199 @@ class SafetyFilter:
             failure=failure_text,
         )
         memory = SafetyMemory(
-            stuck=tuple(stuck),
+            stuck=tuple(stuck.tolist()),
             ticks=memory.ticks + 1,
             active_ticks=memory.active_ticks + (1 if active.any() else 0),
             deadlocks=deadlocks,
             failures=failures,
             recoveries=recoveries,
+            active_rows=tuple(np.sort(np.concatenate(warm_keys)).tolist()) if warm_keys else (),
         )
         return out, memory, info
+
+    def _solve_group(
+        self,
+        robots,
+        sel_p,
+        sel_o,
+        pair_rows,
+        obst_rows,
+        wheel,
+        bound_r,
+        bound_l,
+        u_hat,
+        toward,
+        blocked,
+        prev_keys,
+        n,
+        n_cols,
+    ):
+        """One group with a violated coupling row: its QP over the look-ahead velocities of
+        ``robots`` (ascending), rows: its pairs ``sel_p``, its obstacle rows ``sel_o``, then
+        four wheel rows per robot.  Returns ``(kind, solution (2m,) or None, active row keys
+        or None, robots given the deadlock bias)``, ``kind`` one of ``pass`` (nothing
+        violated after all), ``solved``, ``recovered`` (the gap-holding relaxed solve),
+        ``failed``."""
+        pi, pj, pdx, pdy, pair_b, coupled = pair_rows
+        orob, ocol, oax, oay, ob = obst_rows
+        r = len(robots)
+        m = 2 * r
+        slot = np.full(n, -1, dtype=np.int64)
+        slot[robots] = np.arange(r)
+        n_p, n_o = len(sel_p), len(sel_o)
+        n_coupling = n_p + n_o
+        k_rows = n_coupling + 4 * r
+        gi, gj, gx, gy = pi[sel_p], pj[sel_p], pdx[sel_p], pdy[sel_p]
+        rows = np.arange(n_p)
+        si = 2 * slot[gi]
+        both = coupled[sel_p]
+        sj = 2 * slot[gj[both]]
+        go = orob[sel_o]
+        rows_o = n_p + np.arange(n_o)
+        so = 2 * slot[go]
+        # wheel rows, per robot: +right, -right, +left, -left
+        w = wheel[robots]  # (r, 2 rows, 2)
+        block = np.empty((r, 4, 2))  # (r, 4, 2)
+        block[:, 0], block[:, 1], block[:, 2], block[:, 3] = w[:, 0], -w[:, 0], w[:, 1], -w[:, 1]
+        rows_w = (n_coupling + np.arange(4 * r)).reshape(r, 4)
+        cols_w = np.repeat(2 * np.arange(r), 4)
+        # the non-zeros of the rows: (row, column, value)
+        at_row = np.concatenate(
+            [rows, rows, rows[both], rows[both], rows_o, rows_o, rows_w.ravel(), rows_w.ravel()]
+        )
+        at_col = np.concatenate([si, si + 1, sj, sj + 1, so, so + 1, cols_w, cols_w + 1])
+        value = np.concatenate(
+            [
+                -2.0 * gx,
+                -2.0 * gy,
+                2.0 * gx[both],
+                2.0 * gy[both],
+                oax[sel_o],
+                oay[sel_o],
+                block[:, :, 0].ravel(),
+                block[:, :, 1].ravel(),
+            ]
+        )
+        compact = None
+        if r >= SPARSE_MIN_ROBOTS:  # a large group: its rows by their non-zeros
+            first = np.concatenate([slot[gi], slot[go], np.repeat(np.arange(r), 4)])
+            second = first.copy()
+            second[rows[both]] = slot[gj[both]]
+            first_c = np.zeros((k_rows, 2))
+            second_c = np.zeros((k_rows, 2))
+            first_c[:n_p, 0], first_c[:n_p, 1] = -2.0 * gx, -2.0 * gy
+            first_c[n_p:n_coupling, 0], first_c[n_p:n_coupling, 1] = oax[sel_o], oay[sel_o]
+            first_c[n_coupling:] = block.reshape(-1, 2)
+            second_c[rows[both], 0], second_c[rows[both], 1] = 2.0 * gx[both], 2.0 * gy[both]
+            compact = _CompactRows(first, first_c, second, second_c, rows[both])
+        a = _GroupRows((k_rows, m), at_row, at_col, value, compact)
+        br, bl = bound_r[robots], bound_l[robots]
+        b_vec = np.concatenate([pair_b[sel_p], ob[sel_o], _columns(br, br, bl, bl).reshape(-1)])
+        nominal = u_hat[robots].reshape(-1)
+        tol = FEASIBILITY_TOL * (1.0 + np.abs(b_vec))
+        residual = a.times(nominal) - b_vec
+        violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
+        none = robots[:0]
+        if len(violated) == 0:
+            return "pass", None, None, none
+        # a blocked robot's nominal turns to its right of what blocks it
+        target = nominal
+        if toward is None:
+            biased = np.zeros(r, dtype=bool)
+        else:
+            norm = np.hypot(toward[robots, 0], toward[robots, 1])
+            biased = blocked[robots] & (norm > 0.0)
+        if biased.any():
+            target = nominal.copy()
+            q = np.nonzero(biased)[0]
+            k = robots[q]
+            right_dir = _columns(toward[k, 1], -toward[k, 0]) / norm[q, None]
+            speed = np.hypot(u_hat[k, 0], u_hat[k, 1])
+            t2 = target.reshape(-1, 2)
+            t2[q] += (self.settings.tangential_bias * speed)[:, None] * right_dir
+            residual = a.times(target) - b_vec
+            violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
+        biased_robots = robots[biased]
+        if len(violated) == 0 and np.all(residual <= tol):
+            return "solved", target, None, biased_robots
+        if len(violated) == 1:
+            row = a.row(violated[0])
+            candidate = target - residual[violated[0]] / float(row @ row) * row
+            if np.all(a.times(candidate) - b_vec <= tol):
+                v = int(violated[0])  # its key, as below
+                key = (
+                    gi[v] * n + gj[v]
+                    if v < n_p
+                    else n * n + go[v - n_p] * n_cols + ocol[sel_o][v - n_p]
+                )
+                return "solved", candidate, np.array([key], dtype=np.int64), biased_robots
+        keys = np.concatenate(
+            [
+                gi * n + gj,
+                n * n + go * n_cols + ocol[sel_o],
+                n * n + n * n_cols + (4 * robots[:, None] + np.arange(4)).reshape(-1),
+            ]
+        )
+        if len(prev_keys) == 0:
+            warm = np.zeros(k_rows, dtype=bool)
+        else:  # prev_keys is sorted
+            prev_keys = np.array(prev_keys, dtype=np.int64)
+            where = np.minimum(np.searchsorted(prev_keys, keys), len(prev_keys) - 1)
+            warm = prev_keys[where] == keys
+        solution, act = _solve_working_set(target, a, b_vec, n_coupling, warm, residual)
+        if solution is not None:
+            return "solved", _snap(solution, target), keys[act], biased_robots
+        # infeasible: only where a gap is already inside its margin (h < 0; with every
+        # h >= 0 a stop is feasible) and the wheels cannot reopen it at the barrier's
+        # rate.  Ask for no closing instead: a stop satisfies that, so it is feasible;
+        # the robots reopen their gaps as fast as the nominal lets.
+        relaxed = b_vec.copy()
+        relaxed[:n_coupling] = np.maximum(relaxed[:n_coupling], 0.0)
+        solution, act = _solve_working_set(
+            target, a, relaxed, n_coupling, warm, a.times(target) - relaxed
+        )
+        if solution is not None:
+            return "recovered", _snap(solution, target), keys[act], biased_robots
+        return "failed", None, None, biased_robots
+
+    @property
+    def _n_columns(self) -> int:
+        """Obstacle rows per robot before pruning: circles, polygons, four arena walls."""
+        world = self.world
+        return len(world.circles) + len(world.polygons) + (4 if world.arena is not None else 0)
+
+    def _obstacle_rows(
+        self,
+        p: np.ndarray,
+        reach: np.ndarray,
+        s_max: np.ndarray,
+        fixed_mask: np.ndarray,
+        prune: bool,
+    ):
+        """The obstacle and wall rows ``-n^T u_k <= gain h`` that can act, robot by robot
+        (ascending), per robot in the order circles, polygons, walls: ``(robot, column,
+        a_x, a_y, b)`` arrays; ``column`` the row's place in that order (its key)."""
+        world = self.world
+        if world.empty:
+            empty_i = np.zeros(0, dtype=np.int64)
+            empty_f = np.zeros(0)
+            return empty_i, empty_i, empty_f, empty_f, empty_f
+        cand = np.nonzero(~fixed_mask)[0]
+        x, y = p[cand, 0], p[cand, 1]
+        d_cols, nx_cols, ny_cols = _signed_distances_many(world, x, y)
+        h = d_cols - (reach[cand] + self.margin_m)[:, None]
+        if prune:
+            keep = ~(s_max[cand][:, None] <= self.gain * h)
+        else:
+            keep = np.ones(h.shape, dtype=bool)
+        rr, col = np.nonzero(keep)
+        return (
+            cand[rr],
+            col.astype(np.int64),
+            -nx_cols[rr, col],
+            -ny_cols[rr, col],
+            self.gain * h[rr, col],
+        )
 
     def _pairs(
         self,
@@ -535,14 +785,18 @@ class SafetyFilter:
         s_max: np.ndarray,
         fixed_mask: np.ndarray,
         prune: bool,
-    ) -> list[tuple[int, int, float, float, float]]:
-        """The pair constraints that can act: ``(i, j, dx, dy, h)`` with ``(dx, dy) = p_i -
-        p_j``, ``h = |dp|^2 - D_ij^2``; ``i`` always commanded (``j`` may be fixed)."""
+    ):
+        """The pair constraints that can act: arrays ``(i, j, dx, dy, h)`` with ``(dx, dy) =
+        p_i - p_j``, ``h = |dp|^2 - D_ij^2``; ``i`` always commanded (``j`` may be fixed)."""
         n = len(p)
+        empty_i = np.zeros(0, dtype=np.int64)
+        empty_f = np.zeros(0)
         if n < 2:
-            return []
+            return empty_i, empty_i, empty_f, empty_f, empty_f
         gain, margin = self.gain, self.margin_m
-        if prune:
+        if not prune or n <= SWEEP_MIN_ROBOTS:
+            ii, jj = _pair_indices(n)
+        else:
             # no pair farther apart than this can act (the bound below with the largest s, D)
             speed = 2.0 * float(s_max.max()) / gain
             d_max = 2.0 * float(reach.max()) + margin
@@ -553,13 +807,11 @@ class SafetyFilter:
             counts = ends - np.arange(n) - 1
             total = int(counts.sum())
             if total == 0:
-                return []
+                return empty_i, empty_i, empty_f, empty_f, empty_f
             first = np.repeat(np.arange(n), counts)
             starts = np.repeat(np.cumsum(counts) - counts, counts)
             second = first + 1 + (np.arange(total) - starts)
             ii, jj = order[first], order[second]
-        else:
-            ii, jj = np.triu_indices(n, 1)
         dx = p[ii, 0] - p[jj, 0]
         dy = p[ii, 1] - p[jj, 1]
         dist2 = dx * dx + dy * dy
@@ -568,15 +820,343 @@ class SafetyFilter:
         keep = ~(fixed_mask[ii] & fixed_mask[jj])
         if prune:
             keep &= 2.0 * np.sqrt(dist2) * (s_max[ii] + s_max[jj]) > gain * h
-        out = []
-        for i, j, x, y, hh in zip(
-            ii[keep].tolist(),
-            jj[keep].tolist(),
-            dx[keep].tolist(),
-            dy[keep].tolist(),
-            h[keep].tolist(),
-        ):
-            if fixed_mask[i]:  # the commanded robot first
-                i, j, x, y = j, i, -x, -y
-            out.append((i, j, x, y, hh))
+        ii, jj, dx, dy, h = ii[keep], jj[keep], dx[keep], dy[keep], h[keep]
+        swap = fixed_mask[ii]  # the commanded robot first
+        return (
+            np.where(swap, jj, ii).astype(np.int64),
+            np.where(swap, ii, jj).astype(np.int64),
+            np.where(swap, -dx, dx),
+            np.where(swap, -dy, dy),
+            h,
+        )
+
+
+@functools.lru_cache(maxsize=64)
+def _pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair ``(i < j)`` of ``n`` robots (``np.triu_indices``, cached: read-only)."""
+    ii, jj = np.triu_indices(n, 1)
+    ii.flags.writeable = False
+    jj.flags.writeable = False
+    return ii.astype(np.int64), jj.astype(np.int64)
+
+
+def _components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Connected-component labels ``(n,)`` of the graph on ``n`` nodes with edges ``(i[k],
+    j[k])``; each label is the smallest node of its component.  Min-label hooking with
+    pointer jumping: every round hooks each edge's larger label onto its smaller one, then
+    follows labels to their fixed point; the labels only fall and stay within a component,
+    and a round that changes none leaves equal labels across every edge."""
+    if len(i) <= FEW_EDGES:  # union-find in Python: fewer calls than a numpy round
+        parent = list(range(n))
+        for x, y in zip(i.tolist(), j.tolist()):
+            while parent[x] != x:
+                x = parent[x]
+            while parent[y] != y:
+                y = parent[y]
+            if x < y:
+                parent[y] = x
+            elif y < x:
+                parent[x] = y
+        for k in range(n):  # parents are smaller: one pass settles every node's root
+            parent[k] = parent[parent[k]]
+        return np.array(parent, dtype=np.int64)
+    labels = np.arange(n)
+    while len(i):
+        li, lj = labels[i], labels[j]
+        low = np.minimum(li, lj)
+        hooked = labels.copy()
+        np.minimum.at(hooked, li, low)
+        np.minimum.at(hooked, lj, low)
+        while True:
+            jumped = hooked[hooked]
+            if np.array_equal(jumped, hooked):
+                break
+            hooked = jumped
+        if np.array_equal(hooked, labels):
+            break
+        labels = hooked
+    return labels
+
+
+def _wheel_coefficients(cos, sin, lookahead_m: float, half_track_m) -> np.ndarray:
+    """``(n, 2, 2)``: per robot the rows of ``v + w b/2`` and ``v - w b/2`` as functions of
+    its look-ahead velocity ``u`` (``J^-1``)."""
+    k = half_track_m / lookahead_m
+    out = np.empty((len(cos), 2, 2))
+    out[:, 0, 0], out[:, 0, 1] = cos - sin * k, sin + cos * k
+    out[:, 1, 0], out[:, 1, 1] = cos + sin * k, sin - cos * k
+    return out
+
+
+def _snap(solution: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``solution`` with every robot's velocity that is within ``SNAP_MPS`` of its
+    ``target`` (per component) set to the target exactly: a robot no active row moves has
+    ``u = target`` at the optimum, and the solver's rounding (~1e-17) must not change a
+    command the filter leaves alone."""
+    sol, tgt = solution.reshape(-1, 2), target.reshape(-1, 2)
+    near = np.all(np.abs(sol - tgt) <= SNAP_MPS, axis=1)
+    if not near.any():
+        return solution
+    out = sol.copy()
+    out[near] = tgt[near]
+    return out.reshape(-1)
+
+
+class _GroupRows:
+    """A group's QP rows ``a`` ``(k, 2m)`` from their non-zeros ``value`` at ``(at_row,
+    at_col)``: dense for a small group, by :class:`_CompactRows` (``compact``) for a large
+    one, whose dense matrix is only built if the dense solver needs it."""
+
+    def __init__(self, shape, at_row, at_col, value, compact) -> None:
+        self.shape, self.compact = shape, compact
+        self._at = (at_row, at_col, value)
+        self._dense: np.ndarray | None = None
+        if compact is None:
+            self.dense()
+
+    def dense(self) -> np.ndarray:
+        """``a``, ``(k, 2m)``."""
+        if self._dense is None:
+            at_row, at_col, value = self._at
+            self._dense = np.zeros(self.shape)
+            self._dense[at_row, at_col] = value
+        return self._dense
+
+    def times(self, u: np.ndarray) -> np.ndarray:
+        """``a u`` for ``u`` ``(2m,)``: ``(k,)``."""
+        if self.compact is None:
+            return self.dense() @ u
+        return self.compact.times(u.reshape(-1, 2))
+
+    def row(self, r: int) -> np.ndarray:
+        """Row ``r`` of ``a``, ``(2m,)``."""
+        if self.compact is None:
+            return self.dense()[r]
+        out = np.zeros(self.shape[1])
+        c = self.compact
+        out[2 * c.first[r] : 2 * c.first[r] + 2] = c.first_c[r]
+        out[2 * c.second[r] : 2 * c.second[r] + 2] += c.second_c[r]
         return out
+
+
+class _CompactRows(NamedTuple):
+    """A group's QP rows by their non-zeros: row ``r`` is ``first_c[r] . u[first[r]] +
+    second_c[r] . u[second[r]]`` (``u`` ``(robots, 2)``, slots in the group); only the rows
+    ``paired`` have a second robot (elsewhere ``second = first``, ``second_c = 0``)."""
+
+    first: np.ndarray
+    first_c: np.ndarray
+    second: np.ndarray
+    second_c: np.ndarray
+    paired: np.ndarray
+
+    def times(self, u: np.ndarray) -> np.ndarray:
+        """``a u`` for ``u`` ``(robots, 2)``: ``(k,)``."""
+        return np.einsum("ij,ij->i", self.first_c, u[self.first]) + np.einsum(
+            "ij,ij->i", self.second_c, u[self.second]
+        )
+
+
+def _active_set_newton(target: np.ndarray, rows: _CompactRows, b: np.ndarray, start: np.ndarray):
+    """The optimum of ``min |u - target|^2, a u <= b`` (``a`` as ``rows``) from a guess
+    ``start`` (bool ``(k,)``) of its active rows: ``(u (2m,), active (k,) bool)`` or None.
+
+    Primal-dual active set: hold the guessed rows with equality (``u = target - a_S^T
+    lambda``, ``a_S a_S^T lambda = a_S target - b_S``, by a banded Cholesky: a row touches
+    at most two robots, so ``a_S a_S^T`` is sparse, and narrow-banded once reordered),
+    drop the rows with ``lambda < 0``, add the violated ones, repeat.  Returns only an
+    answer that meets every KKT condition to ``WORKING_SET_TOL`` (held rows tight,
+    ``lambda >= 0``, every row satisfied): the optimum, which is unique.  None when the
+    guess does not lead there in ``ACTIVE_SET_ITERATIONS`` steps or its rows are
+    dependent: the general solver takes over.  A step costs one banded factorisation of
+    the held rows, far less than the dense solver's setup when the guess is close (the
+    last step's active rows: a few change per step), and no BLAS-3 call on a large matrix
+    (whose threads stall for milliseconds on a busy machine)."""
+    t2 = target.reshape(-1, 2)
+    r = t2.shape[0]
+    tol = WORKING_SET_TOL * (1.0 + np.abs(b))
+    # the non-zero blocks: (row, robot, coefficients), every row's first, then the paired
+    # rows' second
+    k = len(b)
+    block_row = np.concatenate([np.arange(k), rows.paired])
+    block_robot = np.concatenate([rows.first, rows.second[rows.paired]])
+    block_c = np.concatenate([rows.first_c, rows.second_c[rows.paired]])
+    # the rows in an order that keeps a_S a_S^T narrow-banded: by the reverse
+    # Cuthill-McKee place of their robots in the graph of the paired rows (a crowd couples
+    # only neighbours), so LAPACK's banded Cholesky can factor it (on one thread)
+    robot_place = np.arange(r)
+    if len(rows.paired):
+        ends = np.concatenate([rows.first[rows.paired], rows.second[rows.paired]])
+        other = np.concatenate([rows.second[rows.paired], rows.first[rows.paired]])
+        by_end = np.argsort(ends, kind="stable")  # compressed rows by hand: no COO
+        indptr = np.zeros(r + 1, dtype=np.int32)
+        np.cumsum(np.bincount(ends, minlength=r), out=indptr[1:])
+        graph = csr_matrix(
+            (np.ones(len(ends)), other[by_end].astype(np.int32), indptr), shape=(r, r)
+        )
+        robot_place[reverse_cuthill_mckee(graph, symmetric_mode=True)] = np.arange(r)
+    row_order = np.argsort(
+        np.minimum(robot_place[rows.first], robot_place[rows.second]), kind="stable"
+    )
+    target_lhs = rows.times(t2)
+    held = start.copy()
+    for _ in range(ACTIVE_SET_ITERATIONS):
+        idx = row_order[held[row_order]]  # the held rows, in the banded order
+        h = len(idx)
+        if h == 0 or h > 2 * r:
+            return None
+        place = np.full(k, -1)
+        place[idx] = np.arange(h)
+        mine = place[block_row] >= 0
+        e_row, e_robot, e_c = place[block_row[mine]], block_robot[mine], block_c[mine]
+        # a_S a_S^T: every two blocks on the same robot, its lower band summed in place
+        order = np.argsort(e_robot, kind="stable")
+        e_row, e_robot, e_c = e_row[order], e_robot[order], e_c[order]
+        counts = np.bincount(e_robot, minlength=r)
+        starts = np.cumsum(counts) - counts
+        reps = counts[e_robot]
+        left = np.repeat(np.arange(len(e_row)), reps)
+        offset = np.arange(len(left)) - np.repeat(np.cumsum(reps) - reps, reps)
+        right = starts[e_robot][left] + offset
+        at_row, at_col = e_row[left], e_row[right]
+        lower = at_row >= at_col
+        weight = np.einsum("ij,ij->i", e_c[left[lower]], e_c[right[lower]])
+        depth = at_row[lower] - at_col[lower]
+        band = int(depth.max())
+        banded = np.bincount(
+            depth * h + at_col[lower], weights=weight, minlength=(band + 1) * h
+        ).reshape(band + 1, h)
+        factor, info = dpbtrf(banded, lower=1)
+        if info == 0:  # a pivot that all but vanished marks a dependent row as well
+            small = np.nonzero(factor[0] ** 2 <= DEPENDENT_PIVOT * banded[0])[0]
+            info = int(small[0]) + 1 if len(small) else 0
+        if info != 0:
+            if info < 0:
+                return None
+            # held row ``info`` depends on the rows before it: let it go; if it binds
+            # after all, the next step brings it back
+            held = held.copy()
+            held[idx[info - 1]] = False
+            continue
+        lam, info = dpbtrs(factor, target_lhs[idx] - b[idx], lower=1)
+        if info != 0:
+            return None
+        push = lam[e_row][:, None] * e_c
+        u = t2 - _columns(
+            np.bincount(e_robot, weights=push[:, 0], minlength=r),
+            np.bincount(e_robot, weights=push[:, 1], minlength=r),
+        )
+        slack = rows.times(u) - b
+        violated = slack > tol
+        negative = lam < 0.0
+        if not violated.any() and not negative.any():
+            if np.all(np.isfinite(u)) and np.all(np.abs(slack[idx]) <= tol[idx]):
+                return u.reshape(-1), held
+            return None
+        held = held.copy()
+        held[idx[negative]] = False
+        held |= violated
+    return None
+
+
+def _solve_working_set(target, rows, b, n_coupling, warm, residual):
+    """The group's QP ``min |u - target|^2, a u <= b`` solved on a working set: the rows
+    ``warm`` (active at the last tick's optimum) or violated by ``target`` (for a small
+    group, every coupling row too, the first ``n_coupling``); the rows it leaves out are
+    checked at the answer and the violated ones added (the solver warm-started from the
+    answer's active rows), until none is.  The optimum of a relaxation that meets every
+    row is the optimum (and an infeasible relaxation means infeasible rows).  ``rows`` a
+    :class:`_GroupRows`; for a large group (its compact rows) and a warm start,
+    :func:`_active_set_newton` from the warm rows first: an answer it returns meets every
+    KKT condition.  Returns ``(u, active rows (k,) bool)`` (the rows held with equality)
+    or ``(None, None)``."""
+    k = b.shape[0]
+    if rows.compact is not None and warm.any():
+        found = _active_set_newton(target, rows.compact, b, warm)
+        if found is not None:
+            return found
+    a = rows.dense()
+    work = warm | (residual > 0.0)
+    if rows.compact is None:  # a small group: every coupling row from the start
+        work[:n_coupling] = True
+    guess = warm
+    while True:
+        idx = np.nonzero(work)[0]
+        x = solve_qp(target, a[idx], b[idx], warm=guess[idx])
+        if x is None and len(idx) < k:  # a solver failure on the part: the whole, cold
+            x = solve_qp(target, a, b)
+            work[:] = True
+        if x is None:
+            return None, None
+        slack = a @ x - b
+        out = ~work & (slack > WORKING_SET_TOL * (1.0 + np.abs(b)))
+        if not out.any():
+            return x, work & (slack >= -ACTIVE_TOL * (1.0 + np.abs(b)))
+        work |= out
+        guess = slack >= -ACTIVE_TOL * (1.0 + np.abs(b))
+
+
+def _signed_distances_many(world: World, x: np.ndarray, y: np.ndarray):
+    """:func:`coordinator.world.signed_distances` of many points at once: ``(d, nx, ny)``
+    arrays ``(len(x), columns)``, the columns per circle, per polygon, then the arena's walls
+    (x_min, x_max, y_min, y_max)."""
+    d_cols, nx_cols, ny_cols = [], [], []
+    for (cx, cy), radius, _ in world.circles:
+        dx, dy = x - cx, y - cy
+        dist = np.hypot(dx, dy)
+        off = dist > 0.0
+        safe = np.where(off, dist, 1.0)
+        d_cols.append(np.where(off, dist - radius, -radius))
+        nx_cols.append(np.where(off, dx / safe, 1.0))
+        ny_cols.append(np.where(off, dy / safe, 0.0))
+    for polygon in world.polygons:
+        d, nx, ny = _polygon_signed_many(polygon.points_m, x, y)
+        d_cols.append(d)
+        nx_cols.append(nx)
+        ny_cols.append(ny)
+    arena = world.arena
+    if arena is not None:
+        ones, zeros = np.ones_like(x), np.zeros_like(x)
+        d_cols += [x - arena.x_min_m, arena.x_max_m - x, y - arena.y_min_m, arena.y_max_m - y]
+        nx_cols += [ones, -ones, zeros, zeros]
+        ny_cols += [zeros, zeros, ones, -ones]
+    return np.stack(d_cols, axis=1), np.stack(nx_cols, axis=1), np.stack(ny_cols, axis=1)
+
+
+def _polygon_signed_many(points, x: np.ndarray, y: np.ndarray):
+    """The signed distance of many points to a convex, counter-clockwise polygon (negative
+    inside) and its unit gradient: ``(d, nx, ny)`` arrays like ``x`` (from the nearest point
+    outward; inside, the outward normal of the nearest edge)."""
+    count = len(points)
+    best_d2 = np.full(x.shape, math.inf)
+    best_dx, best_dy = np.zeros(x.shape), np.zeros(x.shape)
+    inside = np.ones(x.shape, dtype=bool)
+    depth = np.full(x.shape, math.inf)
+    depth_nx, depth_ny = np.zeros(x.shape), np.zeros(x.shape)
+    for k in range(count):
+        ax, ay = points[k]
+        bx, by = points[(k + 1) % count]
+        ex, ey = bx - ax, by - ay
+        length = math.hypot(ex, ey)
+        nx, ny = ey / length, -ex / length  # outward normal of a counter-clockwise edge
+        side = (x - ax) * nx + (y - ay) * ny
+        outside = side > 0.0
+        inside &= ~outside
+        deeper = ~outside & (-side < depth)
+        depth = np.where(deeper, -side, depth)
+        depth_nx = np.where(deeper, nx, depth_nx)
+        depth_ny = np.where(deeper, ny, depth_ny)
+        t = np.clip(((x - ax) * ex + (y - ay) * ey) / (length * length), 0.0, 1.0)
+        dx, dy = x - (ax + t * ex), y - (ay + t * ey)
+        d2 = dx * dx + dy * dy
+        nearer = d2 < best_d2
+        best_d2 = np.where(nearer, d2, best_d2)
+        best_dx = np.where(nearer, dx, best_dx)
+        best_dy = np.where(nearer, dy, best_dy)
+    d = np.sqrt(best_d2)
+    safe = np.where(d > 0.0, d, 1.0)
+    return (
+        np.where(inside, -depth, d),
+        np.where(inside, depth_nx, best_dx / safe),
+        np.where(inside, depth_ny, best_dy / safe),
+    )
