@@ -14,11 +14,16 @@ calls it).  Per step:
 1. Each robot's *look-ahead point* ``p_i`` (``lookahead_m`` ahead of its axle) moves with
    ``u_i = J(theta_i) [v_i, w_i]``, ``J`` invertible: a single integrator.  Its body (radius
    ``r_i`` round the axle) lies inside the disc of radius ``r_i + l`` round ``p_i``.
+   Each command is taken as the agent will drive it: both wheels scaled by one factor to
+   their limit (``agents.drive.saturate_wheels``).
 2. Constraints, all linear in ``u``: per pair ``-2 dp^T (u_i - u_j) <= gain h_ij`` with
    ``h_ij = |dp|^2 - D_ij^2`` and ``D_ij = r_i + l + r_j + l + margin_m``; per obstacle (circle,
    convex polygon) and arena wall ``-n^T u_i <= gain h`` with ``h`` the signed distance of
    ``p_i`` minus ``r_i + l + margin_m`` and ``n`` its gradient; per robot four wheel rows
-   ``|v +- w b / 2| <= max(r omega_max, |v_hat +- w_hat b / 2|)``.
+   ``|v +- w b / 2| <= r omega_max``.  Where look-ahead discs already overlap (a start
+   inside the filter's reach, a breach by latency) they no longer hold the bodies apart:
+   *body rows* on the axles then bound ``|a_i - a_j|^2 - (r_i + r_j)^2`` (and an axle's
+   distance to an obstacle) the same way, through the forward speeds ``v = e^T u``.
 3. Pruning: a constraint that holds for *every* ``u`` the wheel rows admit (``s_i``, the
    largest admissible ``|u_i|``: ``2 |dp| (s_i + s_j) <= gain h`` for a pair, ``s_i <= gain
    h`` for an obstacle) is dropped; it cannot change the answer.
@@ -34,9 +39,11 @@ calls it).  Per step:
    counted in ``recoveries``; only when that fails too it brakes (zero twist), counted in
    ``failures``.
 5. Deadlock: a robot whose filtered speed stays below ``DEADLOCK_SPEED_RATIO`` of its
-   commanded one for ``deadlock_ticks`` steps while its constraints act gets a right-hand
-   tangential bias on its nominal (each robot veers to the right of the line to what
-   blocks it), counted once per episode in ``deadlocks``.
+   commanded one for ``deadlock_ticks`` steps while its constraints act gets a sideways
+   bias on its nominal: the way its nominal already leans, else to its right of what
+   blocks it (two robots head-on pass each other on their rights), growing the longer it
+   stays blocked (up to ``MAX_BIAS_ESCALATION`` times); counted once per episode in
+   ``deadlocks``.
 
 A robot marked ``fixed`` (missing, or told to stop) is not commanded: it is an obstacle at
 its pose, with zero velocity (it may still be standing there).
@@ -76,6 +83,10 @@ DEADLOCK_SPEED_RATIO = 0.1
 DEADLOCK_MIN_SPEED_MPS = 0.02
 #: look-ahead points closer than this count as coincident / on the axis (singular escape), m
 SEPARATION_TOL_M = 1e-3
+#: a blocked robot's bias grows with the steps it stays blocked, up to this factor
+MAX_BIAS_ESCALATION = 3.0
+#: a nominal leans sideways (and the bias follows it) beyond this share of its speed
+LEAN_TOL = 0.05
 #: feasibility tolerance of a constraint row: ``a u <= b + FEASIBILITY_TOL (1 + |b|)``
 FEASIBILITY_TOL = 1e-9
 
@@ -145,7 +156,9 @@ class SafetyMemory(NamedTuple):
     ``deadlocks`` (episodes of a robot blocked ``deadlock_ticks`` steps), ``failures``
     (groups braked because their QP failed), ``recoveries`` (groups whose margins were
     breached beyond what their wheels can reopen at the barrier's rate: they got the
-    closest command that closes no gap instead); ``active_rows`` the QP rows active at the
+    closest command that closes no gap instead); ``bias_side`` per robot the side its
+    deadlock bias keeps for the episode (+1 right of what blocks it, -1 left, 0 none);
+    ``active_rows`` the QP rows active at the
     last step's optima, which warm-start the next step's solver."""
 
     stuck: tuple[int, ...] = ()
@@ -157,6 +170,7 @@ class SafetyMemory(NamedTuple):
     #: the keys of the QP rows active at the last step's optima (pairs ``i n + j``, then
     #: obstacle and wheel rows): the next step's solver starts from them (warm start)
     active_rows: tuple[int, ...] = ()
+    bias_side: tuple[float, ...] = ()
 
 
 class SafetyInfo(NamedTuple):
@@ -407,6 +421,7 @@ class SafetyFilter:
         fixed_mask = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
         carried = len(memory.stuck) == n
         stuck = np.array(memory.stuck if carried else [0] * n, dtype=np.int64)
+        side = np.array(memory.bias_side if len(memory.bias_side) == n else [0.0] * n, dtype=float)
         gain, look = self.gain, self.lookahead_m
 
         key = tuple(geometry)
@@ -519,7 +534,12 @@ class SafetyFilter:
             calm = involved & ~solve_groups[labels]
             stuck[calm] = 0
             if hot.any():
-                blocked = stuck >= self.settings.deadlock_ticks
+                ticks = self.settings.deadlock_ticks
+                blocked = stuck >= ticks
+                # the bias grows the longer the robot stays blocked (up to 3x)
+                bias_weight = np.where(
+                    blocked, np.minimum(1.0 + (stuck - ticks) / ticks, MAX_BIAS_ESCALATION), 0.0
+                )
                 toward = None
                 if blocked.any():
                     # what each robot's constraints push it towards (for the deadlock
@@ -577,7 +597,8 @@ class SafetyFilter:
                         bound_l,
                         u_hat,
                         toward,
-                        blocked,
+                        bias_weight,
+                        side,
                         prev_keys,
                         n,
                         n_cols,
@@ -629,6 +650,7 @@ class SafetyFilter:
         stuck[blocked_now] += 1
         deadlocks += int(np.count_nonzero(stuck[blocked_now] == self.settings.deadlock_ticks))
         stuck[~blocked_now & ~deadlocked] = 0
+        side[stuck == 0] = 0.0
         info = SafetyInfo(
             active=active,
             correction_mps=correction,
@@ -645,6 +667,7 @@ class SafetyFilter:
             failures=failures,
             recoveries=recoveries,
             active_rows=tuple(np.sort(np.concatenate(warm_keys)).tolist()) if warm_keys else (),
+            bias_side=tuple(side.tolist()),
         )
         return out, memory, info
 
@@ -660,7 +683,8 @@ class SafetyFilter:
         bound_l,
         u_hat,
         toward,
-        blocked,
+        bias_weight,
+        bias_side,
         prev_keys,
         n,
         n_cols,
@@ -734,21 +758,28 @@ class SafetyFilter:
         none = robots[:0]
         if len(violated) == 0:
             return "pass", None, None, none
-        # a blocked robot's nominal turns to its right of what blocks it
+        # a blocked robot's nominal turns sideways of what blocks it: the way its own
+        # nominal leans when the episode starts (a bias against it could cancel it and hold
+        # the robot for ever), to its right when it leans neither way; that side is kept
+        # for the episode (``bias_side``, written here); harder the longer it stays blocked
         target = nominal
         if toward is None:
             biased = np.zeros(r, dtype=bool)
         else:
             norm = np.hypot(toward[robots, 0], toward[robots, 1])
-            biased = blocked[robots] & (norm > 0.0)
+            biased = (bias_weight[robots] > 0.0) & (norm > 0.0)
         if biased.any():
             target = nominal.copy()
             q = np.nonzero(biased)[0]
             k = robots[q]
-            right_dir = _columns(toward[k, 1], -toward[k, 0]) / norm[q, None]
+            side = _columns(toward[k, 1], -toward[k, 0]) / norm[q, None]
             speed = np.hypot(u_hat[k, 0], u_hat[k, 1])
+            lean = u_hat[k, 0] * side[:, 0] + u_hat[k, 1] * side[:, 1]
+            fresh = bias_side[k] == 0.0
+            bias_side[k[fresh]] = np.where(lean[fresh] < -LEAN_TOL * speed[fresh], -1.0, 1.0)
+            side *= bias_side[k][:, None]
             t2 = target.reshape(-1, 2)
-            t2[q] += (self.settings.tangential_bias * speed)[:, None] * right_dir
+            t2[q] += (self.settings.tangential_bias * bias_weight[k] * speed)[:, None] * side
             residual = a.times(target) - b_vec
             violated = np.nonzero(residual[:n_coupling] > tol[:n_coupling])[0]
         biased_robots = robots[biased]
