@@ -29,7 +29,7 @@ import numpy as np
 from agents.config import AGENT_SCHEMA
 from agents.core import FLAG_WATCHDOG, AgentCore
 from agents.runtime import AgentRuntime
-from coordinator.cluster import make_cluster_for
+from coordinator.cluster import SingularConfigurationError, make_cluster_for
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import make_controller
 from coordinator.reference import make_reference
@@ -63,7 +63,8 @@ class Trace:
 
     ``t_s`` (k,); ``mode`` list of str; ``reference`` and ``cluster`` (k, n_pose) - the
     reference and the ground-truth cluster pose; ``error`` (k, n_pose) reference minus
-    truth (angles wrapped); ``truth`` and ``odometry`` (k, n_robots, 3) poses; ``command``
+    truth (angles wrapped; NaN rows where the truth is a singular configuration of the
+    cluster map); ``truth`` and ``odometry`` (k, n_robots, 3) poses; ``command``
     (k, n_robots, 2) the ``[v_mps, w_radps]`` sent (zeros before the first);
     ``duty`` (k, n_robots, 2) the duty cycles applied (%); ``safety_active`` (k, n_robots)
     bool, the safety filter changed the robot's command at that tick, and
@@ -150,13 +151,18 @@ def run_scenario(
     scenario: Scenario,
     recorder: Any = None,
     progress: Callable[[float], None] | None = None,
+    controller: Any = None,
 ) -> RunResult:
     """Run ``scenario`` to its end; return metrics and traces.
 
     ``recorder`` (optional) receives ``frame(t_s, robot_id, channel, payload)`` for every
     frame on the coordinator's link and ``close()`` at the end (e.g.
     :class:`protocol.recording.McapRecorder`).  ``progress(t_s)`` is called once per
-    simulated second.
+    simulated second.  ``controller`` (optional) replaces the controller the scenario's
+    ``[controller]`` table builds: any object with the controller interface of
+    :mod:`coordinator.controllers` for this scenario's cluster (e.g. a benchmark's
+    per-robot go-to-goal controller); the metrics still name the scenario's kind.
+    Default None: the scenario's controller.
     """
     wall_start = time.perf_counter()
     bus = InProcBus()
@@ -165,7 +171,8 @@ def run_scenario(
     ]
     ids = scenario.robot_ids
     cluster = make_cluster_for(scenario.cluster_kind, len(ids))
-    controller = make_controller(scenario.controller, cluster)
+    if controller is None:
+        controller = make_controller(scenario.controller, cluster)
     reference = make_reference(scenario.reference, cluster.n_pose)
     coordinator_config = COORDINATOR_SCHEMA.update(
         COORDINATOR_SCHEMA.defaults(),
@@ -271,10 +278,16 @@ def run_scenario(
     truth_trace, odom_trace = truth_trace[:k], odom_trace[:k]
     cmd_trace, duty_trace = cmd_trace[:k], duty_trace[:k]
     safety_active, safety_correction = safety_active[:k], safety_correction[:k]
-    full = [cluster.forward(r.reshape(-1)) for r in truth_trace]
-    cluster_trace = np.array([c[:n_pose] for c in full]).reshape(k, n_pose)
-    error_trace = np.array([cluster.pose_error(cd, c) for cd, c in zip(ref_trace, full)])
-    error_trace = error_trace.reshape(k, n_pose)
+    cluster_trace = np.full((k, n_pose), np.nan)
+    error_trace = np.full((k, n_pose), np.nan)
+    for j, (r, cd) in enumerate(zip(truth_trace, ref_trace)):
+        try:
+            c = cluster.forward(r.reshape(-1))
+        except SingularConfigurationError:
+            continue  # a singular sample (e.g. robots passing through each other with the
+            # filter off) has no cluster pose: NaN rows, not a traceback
+        cluster_trace[j] = c[:n_pose]
+        error_trace[j] = cluster.pose_error(cd, c)
     trace = Trace(
         t_s=t_s,
         mode=modes,
