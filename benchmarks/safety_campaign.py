@@ -1,6 +1,11 @@
 """The safety filter's test campaign (issue 17's targets): zero contacts, goals reached.
 
-``python -m benchmarks.safety_campaign [--quick] [--jobs N] [--out FILE] [--case ID ...]``
+``python -m benchmarks.safety_campaign [--quick] [--jobs N] [--out FILE] [--case ID ...]
+[--records FILE] [--from-records FILE]``
+
+(``--jobs`` worker processes, default 2; ``--case`` reruns one case alone, its full record in
+the output; ``--records`` appends every case's full record to a JSON-lines file as it ends,
+``--from-records`` summarises such a file again without running anything.)
 
 Every case is a lockstep scenario (:func:`sim.runner.run_scenario`, the filter on, EV3
 robots of body radius 0.10 m, the ``[safety]`` defaults), built from a dict with
@@ -664,8 +669,10 @@ def run_case(case_id: str, base_seed: int = BASE_SEED) -> dict[str, Any]:
         runner = {k: result.metrics[k] for k in _RUNNER_CONTACT_KEYS if k in result.metrics}
         if runner:
             record["runner_metrics"] = runner
-            if (runner.get("collisions", 0) or 0) + (runner.get("obstacle_penetrations", 0) or 0):
-                failed.append("runner metrics report contacts: %s" % runner)
+            mine = (contacts["collisions"], contacts["obstacle_penetrations"])
+            theirs = (runner.get("collisions"), runner.get("obstacle_penetrations"))
+            if theirs != mine:  # sim.metrics.contact_metrics counts the same events
+                failed.append("contact counts differ from the runner's: %s vs %s" % (mine, theirs))
         if contacts["collisions"]:
             failed.append("%d robot-robot collision(s)" % contacts["collisions"])
         if contacts["obstacle_penetrations"]:
@@ -809,8 +816,10 @@ def _compact(r: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, quick: bool):
-    """The campaign's JSON summary of its case records (see the module docstring)."""
+def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, mode: str):
+    """The campaign's JSON summary of its case records (see the module docstring);
+    ``wall_s`` the run's wall time, s, ``jobs`` its worker processes, ``mode`` ``"full"``,
+    ``"quick"`` or ``"cases"`` (``--case``)."""
     records = sorted(records, key=lambda r: r["id"])
     categories = {}
     for category in ("random", "swap", "obstacles", "kinds", "faults"):
@@ -870,7 +879,7 @@ def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, quick
     }
     return {
         "campaign": "safety (issue 17)",
-        "mode": "quick" if quick else "full",
+        "mode": mode,
         "base_seed": records[0].get("base_seed", BASE_SEED) if records else BASE_SEED,
         "date_utc": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()),
         "cpu_model": _cpu_model(),
@@ -944,7 +953,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             records,
             float(meta["meta"].get("wall_s", 0.0)),
             int(meta["meta"].get("jobs", args.jobs)),
-            bool(meta["meta"].get("quick", args.quick)),
+            str(meta["meta"].get("mode", "full")),
         )
         return _emit(summary, args.out)
     counts = QUICK_COUNTS if args.quick else FULL_COUNTS
@@ -964,6 +973,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for i in ids
                 if not i.startswith("kinds-") or i.endswith("-2-const") or i.endswith("-3-line")
             ]
+    mode = "cases" if args.case else ("quick" if args.quick else "full")
     ids.sort(key=_cost, reverse=True)
     start = time.perf_counter()
     records = []
@@ -998,10 +1008,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             pool.join()
     wall_s = time.perf_counter() - start
     if sink is not None:  # the run's figures last, for --from-records
-        sink.write(json.dumps({"meta": {"wall_s": wall_s, "jobs": jobs, "quick": args.quick}}))
+        sink.write(json.dumps({"meta": {"wall_s": wall_s, "jobs": jobs, "mode": mode}}))
         sink.write("\n")
         sink.close()
-    summary = summarise(records, wall_s, jobs, args.quick)
+    summary = summarise(records, wall_s, jobs, mode)
     if args.case:
         summary["records"] = sorted(records, key=lambda r: r["id"])
     return _emit(summary, args.out)

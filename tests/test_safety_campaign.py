@@ -208,3 +208,17 @@ def test_quick_campaign_json_shape(quick_summary):
 )
 def test_quick_campaign_zero_contacts(quick_summary):
     assert quick_summary["overall"]["contacts"]["total"] == 0, quick_summary["failing"]
+
+
+@pytest.mark.slow
+def test_one_case_reruns_alone_and_its_records_summarise_again(tmp_path, capsys):
+    records = tmp_path / "records.jsonl"
+    code = sc.main(["--case", "kinds-pd-2-const", "--jobs", "1", "--records", str(records)])
+    first = json.loads(capsys.readouterr().out)
+    assert first["overall"]["runs"] == 1 and first["records"][0]["id"] == "kinds-pd-2-const"
+    assert first["records"][0]["goal"] is None  # a squeeze below the bodies has no goal
+    assert code == (0 if first["targets"]["all_met"] else 1)
+    out = tmp_path / "again.json"
+    sc.main(["--from-records", str(records), "--out", str(out)])
+    again = json.loads(out.read_text())
+    assert again["overall"] == first["overall"] and again["cases"] == first["cases"]
