@@ -598,6 +598,7 @@ def _goal_facts(result: Any, goals: np.ndarray) -> dict[str, Any]:
         moved = np.hypot(*(xy[-1, missing] - xy[-window - 1, missing]).T)
         acting = trace.safety_active[-window:, missing].any(axis=0)
         ids = result.scenario.robot_ids
+        radii = np.array([r.body_radius_m for r in result.scenario.robots])
         facts["missing"] = [
             {
                 "robot": ids[i],
@@ -606,6 +607,7 @@ def _goal_facts(result: Any, goals: np.ndarray) -> dict[str, Any]:
                 "goal": [round(float(v), 3) for v in goals[i]],
                 "moved_last_%gs_m" % STALL_WINDOW_S: round(float(m), 4),
                 "filter_acting": bool(a),
+                "nearest": _nearest(result, xy[-1], radii, final, goals, i),
             }
             for i, m, a in zip(missing.tolist(), moved.tolist(), acting.tolist())
         ]
@@ -613,6 +615,36 @@ def _goal_facts(result: Any, goals: np.ndarray) -> dict[str, Any]:
     else:
         facts["unresolved_deadlock"] = False
     return facts
+
+
+def _nearest(
+    result: Any, xy: np.ndarray, radii: np.ndarray, final: np.ndarray, goals: np.ndarray, i: int
+) -> list[dict[str, Any]]:
+    """What stands round robot ``i`` at the end: the two nearest robots (body gap, their
+    own goal error, whether they stand between it and its goal) and the nearest obstacle."""
+    ids = result.scenario.robot_ids
+    to_goal = goals[i] - xy[i]
+    length = float(np.hypot(*to_goal))
+    out = []
+    gaps = np.hypot(*(xy - xy[i]).T) - radii - radii[i]
+    for j in [j for j in np.argsort(gaps).tolist() if j != i][:2]:
+        along = float((xy[j] - xy[i]) @ to_goal) / length if length > 0 else 0.0
+        out.append(
+            {
+                "robot": ids[j],
+                "gap_m": round(float(gaps[j]), 3),
+                "its_goal_error_m": round(float(final[j]), 3),
+                "ahead_on_the_way_m": round(along, 3),
+            }
+        )
+    world = result.scenario.world
+    if not world.empty:
+        from coordinator.world import obstacle_names
+
+        og = obstacle_gaps(world, xy[i : i + 1], radii[i : i + 1])[0]
+        k = int(np.argmin(og))
+        out.append({"obstacle": obstacle_names(world)[k], "gap_m": round(float(og[k]), 3)})
+    return out
 
 
 def _run(case: dict[str, Any], scenario_dict: dict[str, Any]) -> Any:
