@@ -43,7 +43,7 @@ Contacts are counted from ground truth at every coordinator tick (25 ms): robot-
 :func:`coordinator.world.obstacle_gaps` below zero).  Goal reached = every robot within
 ``GOAL_TOLERANCE_M`` of its goal at the end of the run.  An *unresolved deadlock* is a
 missed goal where the robots that miss it have moved less than ``STALL_M`` in the last
-``STALL_WINDOW_S`` while the filter acted on them.
+``STALL_WINDOW_S`` while the filter acted on one of them at least.
 
 The JSON summary (stdout, and ``--out``): per category and overall ``runs``, ``contacts``
 (``collisions``, ``obstacle_penetrations``, ``total``: target zero), ``min_separation_m``,
@@ -583,6 +583,41 @@ def contact_facts(trace: Any, world: Any, radii: np.ndarray, ids: Sequence[str])
     return out
 
 
+def _deadlocked(goal: dict[str, Any]) -> bool:
+    """A missed goal is an unresolved deadlock when every robot that misses it has stopped
+    (moved less than ``STALL_M`` in the last ``STALL_WINDOW_S``) and the filter acts on at
+    least one of them (the others may be held off their goals by the cluster controller,
+    which spreads a stuck robot's error over the formation)."""
+    missing = goal.get("missing") or []
+    key = "moved_last_%gs_m" % STALL_WINDOW_S
+    return bool(
+        missing
+        and all(m[key] < STALL_M for m in missing)
+        and any(m["filter_acting"] for m in missing)
+    )
+
+
+def _goal_missed(goal: dict[str, Any]) -> str:
+    """The failure text of a missed goal."""
+    return "goal missed (%s, worst robot %.3f m off)" % (
+        "unresolved deadlock" if _deadlocked(goal) else "not stalled",
+        goal["final_max_error_m"],
+    )
+
+
+def _refresh(record: dict[str, Any]) -> dict[str, Any]:
+    """A record with its deadlock verdict (and failure text) by today's definition (records
+    of an earlier run, read back with --from-records, may carry an older one)."""
+    goal = record.get("goal")
+    if goal is None or goal.get("reached", True):
+        return record
+    record = dict(record, goal=dict(goal, unresolved_deadlock=_deadlocked(goal)))
+    record["failed"] = [
+        _goal_missed(goal) if text.startswith("goal missed") else text for text in record["failed"]
+    ]
+    return record
+
+
 def _goal_facts(result: Any, goals: np.ndarray) -> dict[str, Any]:
     trace = result.trace
     t, xy = trace.t_s, trace.truth[:, :, :2]
@@ -611,7 +646,7 @@ def _goal_facts(result: Any, goals: np.ndarray) -> dict[str, Any]:
             }
             for i, m, a in zip(missing.tolist(), moved.tolist(), acting.tolist())
         ]
-        facts["unresolved_deadlock"] = bool(np.all(moved < STALL_M) and np.all(acting))
+        facts["unresolved_deadlock"] = _deadlocked(facts)
     else:
         facts["unresolved_deadlock"] = False
     return facts
@@ -713,15 +748,7 @@ def run_case(case_id: str, base_seed: int = BASE_SEED) -> dict[str, Any]:
             goals = np.asarray(case["goals"], dtype=float)
             record["goal"] = _goal_facts(result, goals)
             if not record["goal"]["reached"]:
-                failed.append(
-                    "goal missed (%s, worst robot %.3f m off)"
-                    % (
-                        "unresolved deadlock"
-                        if record["goal"]["unresolved_deadlock"]
-                        else "not stalled",
-                        record["goal"]["final_max_error_m"],
-                    )
-                )
+                failed.append(_goal_missed(record["goal"]))
         else:
             record["goal"] = None
         if "straight_duration_s" in case:
@@ -800,7 +827,7 @@ def _block(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "reached": reached,
             "fraction": round(reached / len(with_goal), 4) if with_goal else None,
         },
-        "unresolved_deadlocks": sum(1 for r in with_goal if r["goal"]["unresolved_deadlock"]),
+        "unresolved_deadlocks": sum(1 for r in with_goal if _deadlocked(r["goal"])),
         "safety": counters,
         "runs_with_filter_failure": sum(1 for r in ok if r["safety"].get("failures", 0)),
         "safety_active_fraction_p50": round(
@@ -852,7 +879,7 @@ def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, mode:
     """The campaign's JSON summary of its case records (see the module docstring);
     ``wall_s`` the run's wall time, s, ``jobs`` its worker processes, ``mode`` ``"full"``,
     ``"quick"`` or ``"cases"`` (``--case``)."""
-    records = sorted(records, key=lambda r: r["id"])
+    records = sorted((_refresh(r) for r in records), key=lambda r: r["id"])
     categories = {}
     for category in ("random", "swap", "obstacles", "kinds", "faults"):
         chosen = [r for r in records if r["category"] == category]
@@ -923,8 +950,9 @@ def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, mode:
             "body_radius_m": BODY_RADIUS_M,
             "goal_tolerance_m": GOAL_TOLERANCE_M,
             "contacts": "from ground truth at every coordinator tick (25 ms)",
-            "unresolved_deadlock": "goal missed, its robots moved < %g m in the last %g s "
-            "with the filter acting on them" % (STALL_M, STALL_WINDOW_S),
+            "unresolved_deadlock": "goal missed, every robot that misses it moved < %g m in "
+            "the last %g s, and the filter acts on at least one of them"
+            % (STALL_M, STALL_WINDOW_S),
             "swap_ratio": "completion time (every robot within %g m of its goal for good) over "
             "the same scenario's with [safety] enabled = false" % GOAL_TOLERANCE_M,
             "safety": "the [safety] defaults (margin 0.05 m, gain 4 /s, lookahead 0.04 m)",
