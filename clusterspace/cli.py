@@ -1015,7 +1015,8 @@ def _up(args, stop, plant_dir):
         with open(args.summary_json, "w") as fh:
             json.dump(summary["json"], fh, indent=2, sort_keys=True)
     if args.plot:
-        for path in write_figures(history, args.plot):
+        world = build_world(coordinator_config)
+        for path in write_figures(history, args.plot, world=world, radii_m=dict(zip(ids, radii))):
             print("figure: %s" % path)
     return result.exit_code()
 

@@ -77,18 +77,26 @@ def _reference_robot_positions(ref):
     )
 
 
-def write_figures(history, out_dir):
-    """Write ``paths.png`` and ``errors.png`` into ``out_dir``; return their paths."""
+def figures(history, world=None, radii_m=None):
+    """The figures of a live run, ``{"paths": Figure, "errors": Figure}`` (empty before the
+    cluster ran); see :func:`write_figures`.
+
+    ``history`` the ``(time, Status)`` pairs of the run; ``world`` the obstacles and arena
+    drawn on the paths (a :class:`coordinator.world.World`, None: none); ``radii_m`` the
+    robots' body radii by id (default: the EV3's 0.10 m), drawn at their last pose.  The
+    error panels are shaded where the status says the safety filter acted on a robot."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    os.makedirs(out_dir, exist_ok=True)
+    from coordinator.safety import DEFAULT_BODY_RADIUS_M
+    from sim.plots import active_intervals, draw_bodies, draw_world, shade_intervals
+
     t, msgs = running_samples(history)
-    paths = []
+    out = {}
     if not msgs:
-        return paths
+        return out
     names = list(msgs[-1].names)
     robot_ids = sorted(msgs[-1].robots)
 
@@ -113,30 +121,60 @@ def write_figures(history, out_dir):
             ax.plot(pose[0, 0], pose[0, 1], "o", color="C%d" % k)
     cl = np.array([m.cluster for m in msgs])
     ax.plot(cl[:, 0], cl[:, 1], "-", color="0.4", lw=1, label="cluster centre")
+    draw_world(ax, world)
+    last = msgs[-1].robots
+    radii = radii_m or {}
+    shown = [rid for rid in robot_ids if "pose" in last[rid]]
+    draw_bodies(
+        ax,
+        [last[rid].get("truth") or last[rid]["pose"] for rid in shown],
+        [radii.get(rid, DEFAULT_BODY_RADIUS_M) for rid in shown],
+        ["C%d" % robot_ids.index(rid) for rid in shown],
+        final=True,
+    )
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     ax.set_title("robot paths (odometry) and reference")
-    path = os.path.join(out_dir, "paths.png")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    out["paths"] = fig
 
     err = np.array([m.error for m in msgs])
+    acting = [any(bool(e.get("safety")) for e in m.robots.values()) for m in msgs]
+    safety = active_intervals(t, acting)
     fig, axes = plt.subplots(len(names), 1, figsize=(7, 1.8 * len(names) + 1), sharex=True)
     for i, n in enumerate(names):
+        shade_intervals(axes[i], safety)
         axes[i].plot(t, err[:, i], lw=1.5)
         axes[i].axhline(0.0, color="k", lw=0.5)
         axes[i].set_ylabel("e_%s [%s]" % (n, UNITS.get(n, "")))
         axes[i].grid(True, alpha=0.3)
     axes[-1].set_xlabel("time since the cluster started [s]")
-    axes[0].set_title("cluster errors (reference - measured)")
-    path = os.path.join(out_dir, "errors.png")
+    axes[0].set_title(
+        "cluster errors (reference - measured)"
+        + ("; shaded: the safety filter acted" if safety else "")
+    )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    out["errors"] = fig
+    return out
+
+
+def write_figures(history, out_dir, world=None, radii_m=None):
+    """Write ``paths.png`` (paths, reference, the obstacles and arena of ``world``, the
+    bodies at their last pose, radii ``radii_m`` by robot id) and ``errors.png`` (shaded
+    where the safety filter acted) into ``out_dir``; return their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    for name, fig in figures(history, world, radii_m).items():
+        path = os.path.join(out_dir, name + ".png")
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
     return paths

@@ -1,0 +1,61 @@
+"""`cluster up --plot`'s figures draw the world, the bodies and where the filter acted,
+from real Status messages (codec round trip, as the status monitor receives them)."""
+
+from clusterspace.report import figures, write_figures
+from coordinator.world import parse_world
+from protocol import codec
+from protocol.messages import Status
+
+
+def _status(seq, t_s, acting):
+    robots = {
+        "r1": {"pose": [0.1 * t_s, 0.0, 0.0], "truth": [0.1 * t_s, 0.0, 0.0], "safety": acting},
+        "r2": {"pose": [0.1 * t_s, 0.5, 0.0], "safety": False},
+    }
+    msg = Status(
+        id="coordinator",
+        seq=seq,
+        t=t_s,
+        mode="running",
+        names=["x_c", "y_c", "Q_c", "d_c"],
+        cluster=[0.1 * t_s, 0.25, 0.0, 0.25],
+        reference=[0.1 * t_s, 0.25, 0.0, 0.25],
+        error=[0.0, 0.0, 0.0, 0.0],
+        robots=robots,
+    )
+    return codec.decode(codec.encode(msg), expected_kind="status")
+
+
+def _history(acting_from, acting_to):
+    return [(0.1 * k, _status(k + 1, 0.1 * k, acting_from <= k < acting_to)) for k in range(30)]
+
+
+WORLD = parse_world(
+    {
+        "obstacles": [{"kind": "circle", "center": [1.0, 1.0], "radius_m": 0.2}],
+        "arena": {"bounds": [-1.0, 4.0, -1.0, 2.0]},
+    }
+)
+
+
+def test_paths_show_the_world_and_the_bodies_and_errors_shade_where_the_filter_acted():
+    figs = figures(_history(10, 15), world=WORLD, radii_m={"r1": 0.12, "r2": 0.1})
+    gids = [patch.get_gid() for patch in figs["paths"].axes[0].patches]
+    assert gids.count("obstacle") == 1 and gids.count("arena") == 1
+    bodies = [p for p in figs["paths"].axes[0].patches if p.get_gid() == "body"]
+    assert sorted(round(b.radius, 3) for b in bodies) == [0.1, 0.12]
+    assert abs(bodies[0].center[0] - 0.29) < 1e-9  # r1 at its ground truth at the end
+    spans = [p for p in figs["errors"].axes[0].patches if p.get_gid() == "safety"]
+    assert len(spans) == 1
+    x0 = min(x for x, _ in spans[0].get_xy())
+    assert abs(x0 - 1.0) < 1e-9  # the filter acted from the 11th sample (t = 1.0 s)
+
+
+def test_without_the_filter_acting_nothing_is_shaded_and_the_files_are_written(tmp_path):
+    figs = figures(_history(0, 0))
+    assert not [p for p in figs["errors"].axes[0].patches if p.get_gid() == "safety"]
+    paths = write_figures(_history(0, 0), str(tmp_path / "plots"))
+    assert sorted(p.rsplit("/", 1)[1] for p in paths) == ["errors.png", "paths.png"]
+    assert all(
+        (tmp_path / "plots" / name).stat().st_size > 1000 for name in ("paths.png", "errors.png")
+    )
