@@ -47,7 +47,7 @@ def test_paths_show_the_world_and_the_bodies_and_errors_shade_where_the_filter_a
     assert abs(bodies[0].center[0] - 0.29) < 1e-9  # r1 at its ground truth at the end
     spans = [p for p in figs["errors"].axes[0].patches if p.get_gid() == "safety"]
     assert len(spans) == 1
-    x0 = min(x for x, _ in spans[0].get_xy())
+    x0 = float(spans[0].get_bbox().x0)  # in data units
     assert abs(x0 - 1.0) < 1e-9  # the filter acted from the 11th sample (t = 1.0 s)
 
 
