@@ -40,8 +40,10 @@ calls it).  Per step:
    ``failures``.
 5. Deadlock: a robot whose filtered speed stays below ``DEADLOCK_SPEED_RATIO`` of its
    commanded one for ``deadlock_ticks`` steps while its constraints act gets a sideways
-   bias on its nominal: the way its nominal already leans, else to its right of what
-   blocks it (two robots head-on pass each other on their rights), growing the longer it
+   bias on its nominal, its side kept for the episode: to its right of what blocks it (two
+   robots head-on pass each other on their rights), or, blocked by something that does not
+   move (an obstacle, a wall, a missing robot), the way its nominal already leans (a bias
+   against the lean could cancel it and hold the robot for ever); growing the longer it
    stays blocked (up to ``MAX_BIAS_ESCALATION`` times); counted once per episode in
    ``deadlocks``.
 
@@ -552,6 +554,11 @@ class SafetyFilter:
                     keep = _columns(coupled, np.ones(n_pairs, dtype=bool))
                     np.add.at(toward, who[keep], sign_d[keep])
                     np.add.at(toward, orob, _columns(oax, oay))
+                # blocked by something that does not move (an obstacle, a wall, a
+                # missing robot): its side follows the nominal's lean, not the right hand
+                walled = np.zeros(n, dtype=bool)
+                walled[orob] = True
+                walled[pi[~coupled]] = True
                 wheel = _wheel_coefficients(cos, sin, look, half_track)
                 prev_keys = memory.active_rows if carried else ()
                 n_cols = self._n_columns
@@ -599,6 +606,7 @@ class SafetyFilter:
                         toward,
                         bias_weight,
                         side,
+                        walled,
                         prev_keys,
                         n,
                         n_cols,
@@ -685,6 +693,7 @@ class SafetyFilter:
         toward,
         bias_weight,
         bias_side,
+        walled,
         prev_keys,
         n,
         n_cols,
@@ -758,10 +767,11 @@ class SafetyFilter:
         none = robots[:0]
         if len(violated) == 0:
             return "pass", None, None, none
-        # a blocked robot's nominal turns sideways of what blocks it: the way its own
-        # nominal leans when the episode starts (a bias against it could cancel it and hold
-        # the robot for ever), to its right when it leans neither way; that side is kept
-        # for the episode (``bias_side``, written here); harder the longer it stays blocked
+        # a blocked robot's nominal turns sideways of what blocks it, to its right; blocked
+        # by something that does not move (``walled``), the way its nominal leans when the
+        # episode starts (a bias against it could cancel it and hold the robot for ever);
+        # that side is kept for the episode (``bias_side``, written here); harder the
+        # longer it stays blocked
         target = nominal
         if toward is None:
             biased = np.zeros(r, dtype=bool)
@@ -776,7 +786,8 @@ class SafetyFilter:
             speed = np.hypot(u_hat[k, 0], u_hat[k, 1])
             lean = u_hat[k, 0] * side[:, 0] + u_hat[k, 1] * side[:, 1]
             fresh = bias_side[k] == 0.0
-            bias_side[k[fresh]] = np.where(lean[fresh] < -LEAN_TOL * speed[fresh], -1.0, 1.0)
+            leans_left = walled[k] & (lean < -LEAN_TOL * speed)
+            bias_side[k[fresh]] = np.where(leans_left[fresh], -1.0, 1.0)
             side *= bias_side[k][:, None]
             t2 = target.reshape(-1, 2)
             t2[q] += (self.settings.tangential_bias * bias_weight[k] * speed)[:, None] * side
