@@ -63,9 +63,10 @@ class Trace:
 
     ``t_s`` (k,); ``mode`` list of str; ``reference`` and ``cluster`` (k, n_pose) - the
     reference and the ground-truth cluster pose; ``error`` (k, n_pose) reference minus
-    truth (angles wrapped; NaN rows where the truth is a singular configuration of the
-    cluster map); ``truth`` and ``odometry`` (k, n_robots, 3) poses; ``command``
+    truth (angles wrapped; cluster and error are NaN where the true configuration is
+    singular); ``truth`` and ``odometry`` (k, n_robots, 3) poses; ``command``
     (k, n_robots, 2) the ``[v_mps, w_radps]`` sent (zeros before the first);
+    ``command_nominal`` the same as the controller asked for, before the safety filter;
     ``duty`` (k, n_robots, 2) the duty cycles applied (%); ``safety_active`` (k, n_robots)
     bool, the safety filter changed the robot's command at that tick, and
     ``safety_correction`` (k, n_robots) how much (look-ahead point velocity, m/s).
@@ -79,6 +80,7 @@ class Trace:
     truth: np.ndarray
     odometry: np.ndarray
     command: np.ndarray
+    command_nominal: np.ndarray
     duty: np.ndarray
     safety_active: np.ndarray
     safety_correction: np.ndarray
@@ -228,6 +230,7 @@ def run_scenario(
     truth_trace = np.empty((samples, n, 3))
     odom_trace = np.empty((samples, n, 3))
     cmd_trace = np.zeros((samples, n, 2))
+    nominal_trace = np.zeros((samples, n, 2))
     duty_trace = np.empty((samples, n, 2))
     safety_active = np.zeros((samples, n), dtype=bool)
     safety_correction = np.zeros((samples, n))
@@ -264,6 +267,10 @@ def run_scenario(
                 duty_trace[k, i] = robot.plant.duty_pct
             if coordinator.last_command is not None:
                 cmd_trace[k] = coordinator.last_command
+                nominal_trace[k] = coordinator.last_command
+            if coordinator.last_nominal_command is not None:
+                nominal_trace[k] = coordinator.last_nominal_command
+                coordinator.last_nominal_command = None  # (a stop tick has none)
             safety = coordinator.last_safety
             if safety is not None:
                 safety_active[k] = safety.active
@@ -277,17 +284,17 @@ def run_scenario(
     t_s, ref_trace = t_s[:k], ref_trace[:k]
     truth_trace, odom_trace = truth_trace[:k], odom_trace[:k]
     cmd_trace, duty_trace = cmd_trace[:k], duty_trace[:k]
+    nominal_trace = nominal_trace[:k]
     safety_active, safety_correction = safety_active[:k], safety_correction[:k]
     cluster_trace = np.full((k, n_pose), np.nan)
     error_trace = np.full((k, n_pose), np.nan)
-    for j, (r, cd) in enumerate(zip(truth_trace, ref_trace)):
+    for j in range(k):
         try:
-            c = cluster.forward(r.reshape(-1))
+            full = cluster.forward(truth_trace[j].reshape(-1))
         except SingularConfigurationError:
-            continue  # a singular sample (e.g. robots passing through each other with the
-            # filter off) has no cluster pose: NaN rows, not a traceback
-        cluster_trace[j] = c[:n_pose]
-        error_trace[j] = cluster.pose_error(cd, c)
+            continue  # a singular true configuration has no cluster pose: NaN
+        cluster_trace[j] = full[:n_pose]
+        error_trace[j] = cluster.pose_error(ref_trace[j], full)
     trace = Trace(
         t_s=t_s,
         mode=modes,
@@ -297,6 +304,7 @@ def run_scenario(
         truth=truth_trace,
         odometry=odom_trace,
         command=cmd_trace,
+        command_nominal=nominal_trace,
         duty=duty_trace,
         safety_active=safety_active,
         safety_correction=safety_correction,
