@@ -200,13 +200,9 @@ def test_quick_campaign_json_shape(quick_summary):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="the filter lets bodies touch from a start inside its margin (random-0001: r1 "
-    "and r3 start 3.7 cm apart, r1 turns on the spot into r3 under the filter's "
-    "recovery mode); remove this mark when the filter is fixed",
-)
 def test_quick_campaign_zero_contacts(quick_summary):
+    # random-0001 (r1 and r3 start 3.7 cm apart, inside the filter's margin) touched with
+    # the filter of fcdbe2d: r1 turned on the spot into r3; the axle rows of a3a8c3a hold
     assert quick_summary["overall"]["contacts"]["total"] == 0, quick_summary["failing"]
 
 
