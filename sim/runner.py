@@ -153,13 +153,18 @@ def run_scenario(
     scenario: Scenario,
     recorder: Any = None,
     progress: Callable[[float], None] | None = None,
+    controller: Any = None,
 ) -> RunResult:
     """Run ``scenario`` to its end; return metrics and traces.
 
     ``recorder`` (optional) receives ``frame(t_s, robot_id, channel, payload)`` for every
     frame on the coordinator's link and ``close()`` at the end (e.g.
     :class:`protocol.recording.McapRecorder`).  ``progress(t_s)`` is called once per
-    simulated second.
+    simulated second.  ``controller`` (optional) replaces the controller the scenario's
+    ``[controller]`` table builds: any object with the controller interface of
+    :mod:`coordinator.controllers` for this scenario's cluster (e.g. a benchmark's
+    per-robot go-to-goal controller); the metrics still name the scenario's kind.
+    Default None: the scenario's controller.
     """
     wall_start = time.perf_counter()
     bus = InProcBus()
@@ -168,7 +173,8 @@ def run_scenario(
     ]
     ids = scenario.robot_ids
     cluster = make_cluster_for(scenario.cluster_kind, len(ids))
-    controller = make_controller(scenario.controller, cluster)
+    if controller is None:
+        controller = make_controller(scenario.controller, cluster)
     reference = make_reference(scenario.reference, cluster.n_pose)
     coordinator_config = COORDINATOR_SCHEMA.update(
         COORDINATOR_SCHEMA.defaults(),
