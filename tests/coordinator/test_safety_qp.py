@@ -213,6 +213,8 @@ def test_a_cold_solve_that_does_not_converge_is_retried_at_daqps_tolerance(monke
     calls.clear()
     infeasible = np.array([[1.0, 0.0], [-1.0, 0.0]])
     real_calls = []
-    monkeypatch.setattr(safety._Solvers.daqp, "solve", lambda *s, **k: real_calls.append(1) or real(*s, **k))
+    monkeypatch.setattr(
+        safety._Solvers.daqp, "solve", lambda *s, **k: real_calls.append(1) or real(*s, **k)
+    )
     assert solve_qp(np.zeros(2), infeasible, np.array([-1.0, -1.0])) is None
     assert len(real_calls) == 1  # a cold solve's "infeasible" stands: no retry
