@@ -275,7 +275,8 @@ def format_safety(m: Mapping[str, Any]) -> list[str]:
             )
         )
     fraction = m.get("safety_active_fraction")
-    counters = m.get("safety") if isinstance(m.get("safety"), Mapping) else {}
+    given = m.get("safety")
+    counters: Mapping[str, Any] = given if isinstance(given, Mapping) else {}
     if fraction is None or counters.get("enabled") is False:
         lines.append("  filter:    OFF (safety.enabled = false)")
         return lines

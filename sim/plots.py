@@ -67,9 +67,9 @@ def active_intervals(t_s: Sequence[float], active: Any) -> list[tuple[float, flo
     the last sample one median sample period.  Empty when nothing is active.
     """
     t = np.asarray(t_s, dtype=float)
-    flags = np.asarray(active, dtype=bool)
+    flags: np.ndarray = np.asarray(active, dtype=bool)
     if flags.ndim > 1:
-        flags = flags.reshape(len(flags), -1).any(axis=1)
+        flags = np.asarray(flags.reshape(len(flags), -1).any(axis=1))
     if len(t) == 0 or not flags.any():
         return []
     step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
