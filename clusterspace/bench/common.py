@@ -9,6 +9,11 @@ import socket
 import threading
 import time
 
+#: spacing of the benchmark clusters' robots along their line, m: outside the safety
+#: filter's reach (0.33 m with the defaults), so the filter runs its per-tick cost
+#: (pruning, pass-through) and no crowd QP; the crowd is ``safety_step_us``'s
+SPACING_M = 0.5
+
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     """A port on 127.0.0.1 that nothing is bound to right now (TCP, or UDP with

@@ -22,6 +22,7 @@ import sys
 
 import numpy as np
 
+from clusterspace.bench.common import SPACING_M
 from clusterspace.bench.common import machine as common_machine
 from coordinator.cluster import make_cluster_for
 from sim.runner import run_scenario
@@ -37,7 +38,7 @@ def experiment(n_robots: int, duration_s: float) -> dict:
         poses = [[0.0, 0.3, half_pi], [-0.2, 0.0, half_pi], [0.2, -0.05, half_pi]]
         kind = "three"
     else:
-        poses = [[-0.3 * i, 0.02 * (i % 2), half_pi] for i in range(n_robots)]
+        poses = [[-SPACING_M * i, 0.02 * (i % 2), half_pi] for i in range(n_robots)]
         kind = "two" if n_robots == 2 else "n"
     cluster = make_cluster_for(kind, n_robots)
     c0 = cluster.forward(np.array(poses, dtype=float).reshape(-1))[: cluster.n_pose]

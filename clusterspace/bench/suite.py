@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from clusterspace.bench import controllers as bench_controllers
-from clusterspace.bench.common import free_port
+from clusterspace.bench.common import SPACING_M, free_port
 from clusterspace.bench.common import machine as common_machine
 
 #: robot counts of the simulator comparison
@@ -207,8 +207,8 @@ def _irsim_world(path: Path, n: int) -> None:
     if n == 3:
         poses = [[0.0, 0.3, half_pi], [-0.2, 0.0, half_pi], [0.2, -0.05, half_pi]]
     else:
-        poses = [[-0.3 * i, 0.02 * (i % 2), half_pi] for i in range(n)]
-    size = 0.3 * n + 20.0
+        poses = [[-SPACING_M * i, 0.02 * (i % 2), half_pi] for i in range(n)]
+    size = SPACING_M * n + 20.0
     states = ", ".join("[%r, %r, %r]" % tuple(p) for p in poses)
     path.write_text(
         "world:\n"
@@ -221,7 +221,7 @@ def _irsim_world(path: Path, n: int) -> None:
         "    kinematics: {name: 'diff'}\n"
         "    shape: {name: 'circle', radius: 0.07}\n"
         "    vel_max: [1.0, 10.0]\n"
-        "    state: [%s]\n" % (size, size, -(0.3 * n + 10.0), PERIOD_S, PERIOD_S, n, states)
+        "    state: [%s]\n" % (size, size, -(SPACING_M * n + 10.0), PERIOD_S, PERIOD_S, n, states)
     )
 
 
@@ -296,7 +296,7 @@ class _TickRig:
 
         self.codec, self.State = codec, State
         ids = ["r%d" % (i + 1) for i in range(n)]
-        self.poses = [(-0.3 * i, 0.02 * (i % 2), math.pi / 2) for i in range(n)]
+        self.poses = [(-SPACING_M * i, 0.02 * (i % 2), math.pi / 2) for i in range(n)]
         cluster = make_cluster_for("n", n)
         c0 = cluster.forward(np.array(self.poses, dtype=float).reshape(-1))[: cluster.n_pose]
         reference = make_reference(

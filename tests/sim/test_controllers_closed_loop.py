@@ -68,6 +68,10 @@ def scenario(controller, cluster_kind, reference, pushed, duration_s=20.0):
         ],
         "controller": {"kind": controller},
         "reference": spec,
+        # the matrix checks the controllers' own convergence: the three-robot shape has
+        # 15 cm body gaps, where the safety filter (on by default) shapes the turns of the
+        # sinusoid; its effect is the safety tests' (tests/sim/test_safety_lockstep.py)
+        "safety": {"enabled": False},
     }
     if pushed:
         data["disturbances"] = [{"robot": "r2", "start_s": 5.0, "end_s": 7.0, "force_n": -1.0}]
