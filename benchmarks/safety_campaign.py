@@ -75,6 +75,7 @@ from coordinator.cluster import ClusterDefinition, SingularConfigurationError, m
 from coordinator.controllers import CONTROLLER_KINDS
 from coordinator.reference import make_reference
 from coordinator.world import obstacle_gaps
+from sim.metrics import CONTACT_KEYS
 
 __all__ = [
     "BODY_RADIUS_M",
@@ -693,17 +694,6 @@ def _run(case: dict[str, Any], scenario_dict: dict[str, Any]) -> Any:
     return run_scenario(scenario, controller=controller)
 
 
-_RUNNER_CONTACT_KEYS = (
-    "min_separation_m",
-    "collisions",
-    "min_obstacle_clearance_m",
-    "obstacle_penetrations",
-    "safety_active_fraction",
-    "safety_max_correction_mps",
-    "deadlocks",
-)
-
-
 def run_case(case_id: str, base_seed: int = BASE_SEED) -> dict[str, Any]:
     """Run one case; its record (JSON-ready): the case's description, ``contacts``,
     ``goal`` (None where not applicable), ``safety`` counters, the swap's
@@ -733,7 +723,7 @@ def run_case(case_id: str, base_seed: int = BASE_SEED) -> dict[str, Any]:
         record["safety_active_fraction"] = round(
             float(result.trace.safety_active.any(axis=1).mean()), 4
         )
-        runner = {k: result.metrics[k] for k in _RUNNER_CONTACT_KEYS if k in result.metrics}
+        runner = {k: result.metrics[k] for k in CONTACT_KEYS if k in result.metrics}
         if runner:
             record["runner_metrics"] = runner
             mine = (contacts["collisions"], contacts["obstacle_penetrations"])
