@@ -60,7 +60,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from coordinator.world import World
+from coordinator.world import World, signed_distances_many
 from protocol import ev3
 from protocol.config import BOOL, FLOAT, INT, Field, Schema
 
@@ -889,13 +889,13 @@ class SafetyFilter:
         if not len(orob):
             return None
         half = self._n_columns // 2
-        d_p = _signed_distances_many(self.world, p[orob, 0], p[orob, 1])[0]
+        d_p = signed_distances_many(self.world, p[orob, 0], p[orob, 1])[0]
         d_p = d_p[np.arange(len(orob)), ocol]
         close = d_p < reach[orob]
         if not close.any():
             return None
         k, col = orob[close], ocol[close]
-        d_a, nx_a, ny_a = _signed_distances_many(self.world, poses[k, 0], poses[k, 1])
+        d_a, nx_a, ny_a = signed_distances_many(self.world, poses[k, 0], poses[k, 1])
         pick = np.arange(len(k))
         d_a, nx_a, ny_a = d_a[pick, col], nx_a[pick, col], ny_a[pick, col]
         h_b = d_a - radius[k]
@@ -920,7 +920,7 @@ class SafetyFilter:
             return empty_i, empty_i, empty_f, empty_f, empty_f
         cand = np.nonzero(~fixed_mask)[0]
         x, y = p[cand, 0], p[cand, 1]
-        d_cols, nx_cols, ny_cols = _signed_distances_many(world, x, y)
+        d_cols, nx_cols, ny_cols = signed_distances_many(world, x, y)
         h = d_cols - (reach[cand] + self.margin_m)[:, None]
         if prune:
             keep = ~(s_max[cand][:, None] <= self.gain * h)
@@ -1251,69 +1251,3 @@ def _solve_working_set(target, rows, b, n_coupling, warm, residual):
             return x, work & (slack >= -ACTIVE_TOL * (1.0 + np.abs(b)))
         work |= out
         guess = slack >= -ACTIVE_TOL * (1.0 + np.abs(b))
-
-
-def _signed_distances_many(world: World, x: np.ndarray, y: np.ndarray):
-    """:func:`coordinator.world.signed_distances` of many points at once: ``(d, nx, ny)``
-    arrays ``(len(x), columns)``, the columns per circle, per polygon, then the arena's walls
-    (x_min, x_max, y_min, y_max)."""
-    d_cols, nx_cols, ny_cols = [], [], []
-    for (cx, cy), radius, _ in world.circles:
-        dx, dy = x - cx, y - cy
-        dist = np.hypot(dx, dy)
-        off = dist > 0.0
-        safe = np.where(off, dist, 1.0)
-        d_cols.append(np.where(off, dist - radius, -radius))
-        nx_cols.append(np.where(off, dx / safe, 1.0))
-        ny_cols.append(np.where(off, dy / safe, 0.0))
-    for polygon in world.polygons:
-        d, nx, ny = _polygon_signed_many(polygon.points_m, x, y)
-        d_cols.append(d)
-        nx_cols.append(nx)
-        ny_cols.append(ny)
-    arena = world.arena
-    if arena is not None:
-        ones, zeros = np.ones_like(x), np.zeros_like(x)
-        d_cols += [x - arena.x_min_m, arena.x_max_m - x, y - arena.y_min_m, arena.y_max_m - y]
-        nx_cols += [ones, -ones, zeros, zeros]
-        ny_cols += [zeros, zeros, ones, -ones]
-    return np.stack(d_cols, axis=1), np.stack(nx_cols, axis=1), np.stack(ny_cols, axis=1)
-
-
-def _polygon_signed_many(points, x: np.ndarray, y: np.ndarray):
-    """The signed distance of many points to a convex, counter-clockwise polygon (negative
-    inside) and its unit gradient: ``(d, nx, ny)`` arrays like ``x`` (from the nearest point
-    outward; inside, the outward normal of the nearest edge)."""
-    count = len(points)
-    best_d2 = np.full(x.shape, math.inf)
-    best_dx, best_dy = np.zeros(x.shape), np.zeros(x.shape)
-    inside = np.ones(x.shape, dtype=bool)
-    depth = np.full(x.shape, math.inf)
-    depth_nx, depth_ny = np.zeros(x.shape), np.zeros(x.shape)
-    for k in range(count):
-        ax, ay = points[k]
-        bx, by = points[(k + 1) % count]
-        ex, ey = bx - ax, by - ay
-        length = math.hypot(ex, ey)
-        nx, ny = ey / length, -ex / length  # outward normal of a counter-clockwise edge
-        side = (x - ax) * nx + (y - ay) * ny
-        outside = side > 0.0
-        inside &= ~outside
-        deeper = ~outside & (-side < depth)
-        depth = np.where(deeper, -side, depth)
-        depth_nx = np.where(deeper, nx, depth_nx)
-        depth_ny = np.where(deeper, ny, depth_ny)
-        t = np.clip(((x - ax) * ex + (y - ay) * ey) / (length * length), 0.0, 1.0)
-        dx, dy = x - (ax + t * ex), y - (ay + t * ey)
-        d2 = dx * dx + dy * dy
-        nearer = d2 < best_d2
-        best_d2 = np.where(nearer, d2, best_d2)
-        best_dx = np.where(nearer, dx, best_dx)
-        best_dy = np.where(nearer, dy, best_dy)
-    d = np.sqrt(best_d2)
-    safe = np.where(d > 0.0, d, 1.0)
-    return (
-        np.where(inside, -depth, d),
-        np.where(inside, depth_nx, best_dx / safe),
-        np.where(inside, depth_ny, best_dy / safe),
-    )

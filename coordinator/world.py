@@ -43,6 +43,7 @@ __all__ = [
     "obstacle_names",
     "parse_world",
     "signed_distances",
+    "signed_distances_many",
 ]
 
 
@@ -278,22 +279,70 @@ def obstacle_names(world: World) -> list[str]:
     return names
 
 
-def _polygon_gaps(points: Sequence[tuple[float, float]], xy: np.ndarray) -> np.ndarray:
-    """The signed distance (m, negative inside) of every point of ``xy`` (n, 2) to the
-    convex counter-clockwise polygon ``points``: :func:`_polygon_signed`'s ``d``, for all
-    points at once (the contact metrics of a run ask it for every robot at every tick)."""
-    corners = np.asarray(points, dtype=float)
-    a = corners[None, :, :]  # (1, edges, 2)
-    edge = np.roll(corners, -1, axis=0)[None, :, :] - a
-    length2 = np.sum(edge * edge, axis=2)  # (1, edges)
-    rel = xy[:, None, :] - a  # (n, edges, 2)
-    # outward normal of a counter-clockwise edge: (ey, -ex) / |e|
-    side = (rel[:, :, 0] * edge[:, :, 1] - rel[:, :, 1] * edge[:, :, 0]) / np.sqrt(length2)
-    t = np.clip(np.sum(rel * edge, axis=2) / length2, 0.0, 1.0)
-    nearest = rel - t[:, :, None] * edge
-    outside = np.sqrt(np.min(np.sum(nearest * nearest, axis=2), axis=1))
-    deepest = np.max(side, axis=1)
-    return np.where(deepest > 0.0, outside, deepest)
+def signed_distances_many(world: World, x: np.ndarray, y: np.ndarray):
+    """:func:`coordinator.world.signed_distances` of many points at once: ``(d, nx, ny)``
+    arrays ``(len(x), columns)``, the columns per circle, per polygon, then the arena's walls
+    (x_min, x_max, y_min, y_max)."""
+    d_cols, nx_cols, ny_cols = [], [], []
+    for (cx, cy), radius, _ in world.circles:
+        dx, dy = x - cx, y - cy
+        dist = np.hypot(dx, dy)
+        off = dist > 0.0
+        safe = np.where(off, dist, 1.0)
+        d_cols.append(np.where(off, dist - radius, -radius))
+        nx_cols.append(np.where(off, dx / safe, 1.0))
+        ny_cols.append(np.where(off, dy / safe, 0.0))
+    for polygon in world.polygons:
+        d, nx, ny = _polygon_signed_many(polygon.points_m, x, y)
+        d_cols.append(d)
+        nx_cols.append(nx)
+        ny_cols.append(ny)
+    arena = world.arena
+    if arena is not None:
+        ones, zeros = np.ones_like(x), np.zeros_like(x)
+        d_cols += [x - arena.x_min_m, arena.x_max_m - x, y - arena.y_min_m, arena.y_max_m - y]
+        nx_cols += [ones, -ones, zeros, zeros]
+        ny_cols += [zeros, zeros, ones, -ones]
+    return np.stack(d_cols, axis=1), np.stack(nx_cols, axis=1), np.stack(ny_cols, axis=1)
+
+
+def _polygon_signed_many(points, x: np.ndarray, y: np.ndarray):
+    """The signed distance of many points to a convex, counter-clockwise polygon (negative
+    inside) and its unit gradient: ``(d, nx, ny)`` arrays like ``x`` (from the nearest point
+    outward; inside, the outward normal of the nearest edge)."""
+    count = len(points)
+    best_d2 = np.full(x.shape, math.inf)
+    best_dx, best_dy = np.zeros(x.shape), np.zeros(x.shape)
+    inside = np.ones(x.shape, dtype=bool)
+    depth = np.full(x.shape, math.inf)
+    depth_nx, depth_ny = np.zeros(x.shape), np.zeros(x.shape)
+    for k in range(count):
+        ax, ay = points[k]
+        bx, by = points[(k + 1) % count]
+        ex, ey = bx - ax, by - ay
+        length = math.hypot(ex, ey)
+        nx, ny = ey / length, -ex / length  # outward normal of a counter-clockwise edge
+        side = (x - ax) * nx + (y - ay) * ny
+        outside = side > 0.0
+        inside &= ~outside
+        deeper = ~outside & (-side < depth)
+        depth = np.where(deeper, -side, depth)
+        depth_nx = np.where(deeper, nx, depth_nx)
+        depth_ny = np.where(deeper, ny, depth_ny)
+        t = np.clip(((x - ax) * ex + (y - ay) * ey) / (length * length), 0.0, 1.0)
+        dx, dy = x - (ax + t * ex), y - (ay + t * ey)
+        d2 = dx * dx + dy * dy
+        nearer = d2 < best_d2
+        best_d2 = np.where(nearer, d2, best_d2)
+        best_dx = np.where(nearer, dx, best_dx)
+        best_dy = np.where(nearer, dy, best_dy)
+    d = np.sqrt(best_d2)
+    safe = np.where(d > 0.0, d, 1.0)
+    return (
+        np.where(inside, -depth, d),
+        np.where(inside, depth_nx, best_dx / safe),
+        np.where(inside, depth_ny, best_dy / safe),
+    )
 
 
 def obstacle_gaps(world: World, xy: Any, radii_m: Any) -> np.ndarray:
@@ -310,7 +359,7 @@ def obstacle_gaps(world: World, xy: Any, radii_m: Any) -> np.ndarray:
     for (cx, cy), radius, _ in world.circles:
         columns.append(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) - radius)
     for polygon in world.polygons:
-        columns.append(_polygon_gaps(polygon.points_m, xy))
+        columns.append(_polygon_signed_many(polygon.points_m, xy[:, 0], xy[:, 1])[0])
     arena = world.arena
     if arena is not None:
         walls = np.stack(
