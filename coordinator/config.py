@@ -20,6 +20,7 @@ from protocol.config import (
     BOOL,
     FLOAT,
     FLOATS,
+    INT,
     STR,
     STRS,
     TABLE,
@@ -267,8 +268,47 @@ COORDINATOR_SCHEMA = Schema(
             STR,
             "hold",
             "while a robot is stale or gone: hold (the others keep the formation against the "
-            "paused reference) or stop (every robot is commanded to stop)",
-            choices=("hold", "stop"),
+            "paused reference), stop (every robot is commanded to stop) or reform (hold, "
+            "then after reform_after_s the others form the same kind of formation without "
+            "it and go on: docs/formations.md)",
+            choices=("hold", "stop", "reform"),
+        ),
+        Field(
+            "reform_after_s",
+            FLOAT,
+            2.0,
+            "degraded_mode = reform: how long a robot is missing before the others re-form "
+            "without it",
+            unit="s",
+            minimum=0.0,
+            maximum=600.0,
+        ),
+        Field(
+            "reform_over_s",
+            FLOAT,
+            0.0,
+            "how long a re-forming (or a robot taken in) moves the robots to their new "
+            "slots along the quintic; 0: from the farthest robot's straight-line time at "
+            "its top speed (docs/formations.md)",
+            unit="s",
+            minimum=0.0,
+            maximum=600.0,
+        ),
+        Field(
+            "max_robots",
+            INT,
+            0,
+            "robots = auto: the most robots that join the formation as their liveliness "
+            "tokens appear (0: no limit below the codec's)",
+            minimum=0,
+            maximum=10000,
+        ),
+        Field(
+            "time_scaling",
+            BOOL,
+            True,
+            "slow the reference's clock (time scale in (0, 1], changed smoothly) when it asks "
+            "for more than the slowest robot's wheels can give, instead of saturating them",
         ),
         Field(
             "delay_compensation",

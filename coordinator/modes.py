@@ -30,6 +30,9 @@ class Mode(str, Enum):
     WAITING = "waiting"
     RUNNING = "running"
     DEGRADED = "degraded"
+    #: every robot of the formation is ok, but the formation runs without one or more of
+    #: the cluster's robots (``degraded_mode = "reform"``: docs/formations.md)
+    REFORMED = "reformed"
     STOPPED = "stopped"
 
     def __str__(self) -> str:
@@ -119,11 +122,12 @@ def transition(mode: Mode, not_ok: Sequence[NotOk]) -> Transition:
 
 def tick_action(mode: Mode, degraded_mode: str) -> Action:
     """What a tick in ``mode`` does, ``degraded_mode`` being the coordinator config's
-    ``"hold"`` or ``"stop"``: ``running`` -> :attr:`Action.CONTROL`; ``degraded`` ->
-    :attr:`Action.HOLD` (``hold``) or :attr:`Action.STOP` (``stop``); ``waiting`` and
+    ``"hold"``, ``"stop"`` or ``"reform"``: ``running`` and ``reformed`` ->
+    :attr:`Action.CONTROL`; ``degraded`` -> :attr:`Action.HOLD` (``hold``, and ``reform``
+    until the formation re-forms) or :attr:`Action.STOP` (``stop``); ``waiting`` and
     ``stopped`` -> :attr:`Action.IDLE`."""
-    if mode is Mode.RUNNING:
+    if mode is Mode.RUNNING or mode is Mode.REFORMED:
         return Action.CONTROL
     if mode is Mode.DEGRADED:
-        return Action.HOLD if degraded_mode == "hold" else Action.STOP
+        return Action.STOP if degraded_mode == "stop" else Action.HOLD
     return Action.IDLE

@@ -186,6 +186,9 @@ def run_scenario(
             "state_timeout_s": scenario.state_timeout_s,
             "cmd_ttl_s": scenario.cmd_ttl_s,
             "degraded_mode": scenario.degraded_mode,
+            "reform_after_s": scenario.reform_after_s,
+            "reform_over_s": scenario.reform_over_s,
+            "time_scaling": scenario.time_scaling,
             "delay_compensation": scenario.delay_compensation,
             # status is for people and recordings: 10 Hz is plenty and saves ~30 % of a run
             "status_period_s": 0.1,

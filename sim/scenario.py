@@ -109,6 +109,9 @@ CLUSTER_SCHEMA = COORDINATOR_SCHEMA.select(
         "state_timeout_s",
         "cmd_ttl_s",
         "degraded_mode",
+        "reform_after_s",
+        "reform_over_s",
+        "time_scaling",
         "delay_compensation",
     ),
     where="[cluster]",
@@ -224,6 +227,9 @@ class Scenario:
     state_timeout_s: float = 0.3
     cmd_ttl_s: float = 0.25
     degraded_mode: str = "hold"
+    reform_after_s: float = 2.0
+    reform_over_s: float = 0.0
+    time_scaling: bool = True
     delay_compensation: bool = False
     description: str = ""
     source: str | None = None
@@ -360,6 +366,9 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         state_timeout_s=cluster.state_timeout_s,
         cmd_ttl_s=cluster.cmd_ttl_s,
         degraded_mode=cluster.degraded_mode,
+        reform_after_s=cluster.reform_after_s,
+        reform_over_s=cluster.reform_over_s,
+        time_scaling=cluster.time_scaling,
         delay_compensation=cluster.delay_compensation,
         description=top.description,
         source=source,

@@ -223,7 +223,7 @@ def test_plant_file(tmp_path):
         ),
         (
             (("cluster",), {"degraded_mode": "halt"}),
-            "[cluster].degraded_mode must be one of hold, stop, got 'halt'",
+            "[cluster].degraded_mode must be one of hold, stop, reform, got 'halt'",
         ),
         ((("agent",), {"pid_kp": "2"}), "[agent].pid_kp must be a number, got '2'"),
         (
@@ -258,5 +258,6 @@ def test_unknown_key_lists_the_declared_keys_of_its_table():
         parse_scenario(with_changes((("cluster",), {"period": 0.1})))
     assert str(info.value) == (
         "unknown key 'period' in [cluster] (known: kind, control_period_s, state_timeout_s, "
-        "degraded_mode, delay_compensation, cmd_ttl_s)"
+        "degraded_mode, reform_after_s, reform_over_s, time_scaling, delay_compensation, "
+        "cmd_ttl_s)"
     )
