@@ -69,7 +69,7 @@ def test_tick_action_table(mode, degraded_mode, expected):
 
 
 def test_modes_are_their_wire_texts():
-    assert [m.value for m in Mode] == ["waiting", "running", "degraded", "stopped"]
+    assert [m.value for m in Mode] == ["waiting", "running", "degraded", "reformed", "stopped"]
     for mode in Mode:
         assert mode == mode.value and str(mode) == mode.value
         assert "%s" % mode == mode.value and f"{mode}" == mode.value
