@@ -1,0 +1,627 @@
+"""Formation operations: shape changes over time, and re-forming for another set of robots.
+
+Pure core (no clock, no I/O, no logging): time is an argument everywhere, in seconds of the
+*reference* clock the coordinator tracks.
+
+Shape changes.  A :class:`ScheduledChange` (one ``[[schedule]]`` entry of a scenario, or one
+live ``cluster formation set`` request) moves some shape variables (``d_c``; ``beta_c, q_c,
+p_c``; ``u2, w2, ...``) and/or the cluster heading ``Q_c`` to new values over ``over_s``
+seconds.  :class:`FormationReference` is the reference a coordinator tracks: the path's pose
+(``x_c, y_c, Q_c`` of a base :class:`~coordinator.reference.Reference`), a permanent heading
+offset, the formation's shape, plus the sum of its :class:`Transition` offsets, each a
+quintic time-scaling ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` (:func:`quintic`) with zero
+rate and zero acceleration at both ends.  The reference's rates and accelerations (every
+controller's feed-forward) include the transitions'.
+
+Re-forming.  When robots are lost or taken in, :func:`plan_reform` re-spaces the configured
+formation over the robots there are (:func:`respace`), assigns the slots to the robots by a
+minimum sum of squared distances (:func:`assign_slots`), and rebases the reference
+(:meth:`FormationReference.rebased`): it starts at the robots' measured cluster values and
+moves to the new formation along one quintic.  :func:`check_change` refuses a change that
+cannot be made (unknown name, singular or too tight a formation); :func:`resize_gains` sizes
+a ``[controller]`` spec's per-variable gains to the new cluster.
+
+Errors: :class:`FormationError` (a ValueError) with a one-line reason for a change that
+cannot be made; :class:`~protocol.errors.ConfigError` naming the key for a bad
+``[[schedule]]`` table (:func:`parse_schedule`).
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from coordinator.cluster import ClusterDefinition
+from protocol.config import FLOAT, FLOATS, TABLE, Field, Schema
+from protocol.errors import ClusterspaceError, ConfigError
+from protocol.mathutil import wrap_to_pi
+
+if TYPE_CHECKING:
+    from coordinator.reference import Reference, ReferenceSample
+
+__all__ = [
+    "FormationError",
+    "FormationReference",
+    "LENGTH_NAMES",
+    "SCHEDULE_SCHEMA",
+    "ScheduledChange",
+    "Transition",
+    "parse_schedule",
+    "quintic",
+    "settable_names",
+]
+
+#: shape variables that are lengths (must stay > 0): the two- and three-robot clusters'
+LENGTH_NAMES = ("d_c", "q_c", "p_c")
+#: the quintic's peak rate over its mean rate (ds/dtau at tau = 1/2)
+QUINTIC_PEAK = 1.875
+#: fraction of a robot's top speed a re-forming transition may ask for at its peak (the
+#: rest is headroom for the feedback)
+REFORM_SPEED_FRACTION = 0.8
+#: shortest automatic re-forming transition, s
+MIN_REFORM_S = 1.0
+#: :func:`respace`: the outline is a closed polygon when its closing edge is at most this
+#: many times its longest other edge
+CLOSE_RATIO = 1.5
+
+
+class FormationError(ClusterspaceError, ValueError):
+    """A formation change cannot be made; the message is the one-line reason."""
+
+
+# -- the quintic --------------------------------------------------------------------------
+def quintic(tau: float) -> tuple[float, float, float]:
+    """``(s, ds/dtau, d2s/dtau2)`` of ``s = 10 tau^3 - 15 tau^4 + 6 tau^5``.
+
+    ``tau`` (dimensionless) is clamped to [0, 1]: ``(0, 0, 0)`` before, ``(1, 0, 0)`` after.
+    ``s`` rises from 0 to 1 with zero first and second derivatives at both ends; its peak
+    rate is ``1.875`` at ``tau = 1/2``.
+    """
+    t = float(tau)
+    if not t > 0.0:  # also NaN: the caller validates times
+        return 0.0, 0.0, 0.0
+    if t >= 1.0:
+        return 1.0, 0.0, 0.0
+    u = 1.0 - t
+    return (
+        t * t * t * (10.0 + t * (6.0 * t - 15.0)),
+        30.0 * t * t * u * u,
+        60.0 * t * u * (1.0 - 2.0 * t),
+    )
+
+
+def _finite(value: Any, name: str) -> float:
+    """``value`` as a finite float, or FormationError naming ``name``."""
+    if isinstance(value, bool):
+        raise FormationError("%s must be a number, got %r" % (name, value))
+    try:
+        out = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise FormationError("%s must be a number, got %r" % (name, value)) from None
+    if not math.isfinite(out):
+        raise FormationError("%s must be finite, got %r" % (name, value))
+    return out
+
+
+def _vector(value: Any, size: int, name: str) -> np.ndarray:
+    """``value`` as a read-only finite float64 vector of length ``size`` (FormationError)."""
+    try:
+        arr = np.array(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise FormationError("%s must be %d numbers, got %r" % (name, size, value)) from None
+    if arr.shape != (size,):
+        raise FormationError("%s must have %d values, got %d" % (name, size, arr.size))
+    if not np.isfinite(arr).all():
+        raise FormationError("%s must be finite, got %r" % (name, arr.tolist()))
+    arr.setflags(write=False)
+    return arr
+
+
+def _wrap(angle_rad: float) -> float:
+    """``angle_rad`` wrapped to (-pi, pi]; a value already inside is kept bit-exact."""
+    if -math.pi < angle_rad <= math.pi:
+        return float(angle_rad)
+    return float(wrap_to_pi(angle_rad))
+
+
+@dataclass(frozen=True, eq=False)
+class Transition:
+    """One smooth move of the reference's pose/shape offset.
+
+    * ``start_s`` - reference time the move starts, s;
+    * ``duration_s`` - how long it takes, s (> 0);
+    * ``start`` - ``(n_pose,)`` offset before and at ``start_s`` (m, rad per variable);
+    * ``end`` - ``(n_pose,)`` offset at and after :attr:`end_s`.
+
+    Between the two the offset follows ``start + s(tau) (end - start)``,
+    ``tau = (t - start_s) / duration_s`` (:func:`quintic`).  ``start`` and ``end`` are
+    stored as read-only float64 arrays.
+    """
+
+    start_s: float
+    duration_s: float
+    start: np.ndarray
+    end: np.ndarray
+    _delta: np.ndarray = field(init=False, repr=False)
+    _moves_at_start: bool = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        start_s = _finite(self.start_s, "start_s")
+        duration_s = _finite(self.duration_s, "duration_s")
+        if not duration_s > 0.0:
+            raise FormationError("duration_s must be > 0, got %r" % (self.duration_s,))
+        start = np.array(self.start, dtype=np.float64).reshape(-1)
+        start = _vector(start, start.size, "start")
+        end = _vector(self.end, start.size, "end")
+        delta = end - start
+        delta.setflags(write=False)
+        for name, value in (
+            ("start_s", start_s),
+            ("duration_s", duration_s),
+            ("start", start),
+            ("end", end),
+            ("_delta", delta),
+            ("_moves_at_start", bool(start.any())),
+        ):
+            object.__setattr__(self, name, value)
+
+    @property
+    def end_s(self) -> float:
+        """Reference time the move ends, s (``start_s + duration_s``)."""
+        return self.start_s + self.duration_s
+
+    def offset(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(value, rate, acceleration)`` of the offset at reference time ``t_s`` (s).
+
+        Each a new ``(n_pose,)`` float64 array: the offset (m, rad), its rate (per s) and
+        acceleration (per s^2); ``start`` with zero rates before the move, ``end`` after.
+        """
+        d = self.duration_s
+        s, ds, dds = quintic((float(t_s) - self.start_s) / d)
+        if s == 0.0:
+            value = self.start.copy()
+        elif s == 1.0:
+            value = self.end.copy()
+        else:
+            value = self.start + s * self._delta
+        return value, (ds / d) * self._delta, (dds / (d * d)) * self._delta
+
+
+# -- changes and the [[schedule]] tables --------------------------------------------------
+@dataclass(frozen=True)
+class ScheduledChange:
+    """One formation change: a ``[[schedule]]`` entry, or one live request.
+
+    * ``at_s`` - reference time it starts, s (live: the current reference time);
+    * ``over_s`` - its duration, s (>= 0 here; a change with ``over_s = 0`` would be a step
+      and is refused by :meth:`FormationReference.changed` and :func:`check_change`: give at
+      least one control period);
+    * ``targets`` - variable name -> final value (shape variables and ``Q_c`` only; m or
+      rad), stored as a read-only mapping of floats.
+    """
+
+    at_s: float
+    over_s: float
+    targets: Mapping[str, float]
+
+    def __post_init__(self) -> None:
+        at_s = _finite(self.at_s, "at_s")
+        over_s = _finite(self.over_s, "over_s")
+        if over_s < 0.0:
+            raise FormationError("over_s must be >= 0, got %r" % (self.over_s,))
+        if not isinstance(self.targets, Mapping):
+            raise FormationError(
+                "targets must be a mapping name -> value, got %r" % (self.targets,)
+            )
+        targets = {}
+        for name, value in self.targets.items():
+            if not isinstance(name, str):
+                raise FormationError("target names must be strings, got %r" % (name,))
+            targets[name] = _finite(value, name)
+        object.__setattr__(self, "at_s", at_s)
+        object.__setattr__(self, "over_s", over_s)
+        object.__setattr__(self, "targets", types.MappingProxyType(targets))
+
+
+def _name_list(names: Sequence[str]) -> str:
+    """``names`` joined for a message, shortened in the middle when there are many."""
+    names = list(names)
+    if len(names) > 8:
+        names = names[:4] + ["..."] + names[-2:]
+    return ", ".join(names) if names else "none"
+
+
+def _problem_of_name(name: str, names: Sequence[str], n_pose: int) -> str | None:
+    """Why ``name`` is not a settable variable of a cluster with ``names`` (None if it is)."""
+    shape_names = tuple(names[3:n_pose])
+    if name in shape_names or name == "Q_c":
+        return None
+    if name in ("x_c", "y_c"):
+        return "%s is the path's: a formation change sets shape variables and Q_c" % name
+    if name in names[n_pose:] or (name[:1] == "q" and name[1:].isdigit()):
+        return "%s is a robot's own heading: a formation change sets shape variables and Q_c" % name
+    return "unknown variable (shape variables: %s; heading: Q_c)" % _name_list(shape_names)
+
+
+def settable_names(cluster: ClusterDefinition) -> tuple[str, ...]:
+    """The names a formation change may set: the cluster's shape variables, then ``Q_c``."""
+    return tuple(cluster.names[3 : cluster.n_pose]) + ("Q_c",)
+
+
+def _check_targets(
+    targets: Mapping[str, float],
+    names: Sequence[str],
+    n_pose: int,
+    error: type,
+    labels: Mapping[str, str] | None = None,
+) -> None:
+    """Raise ``error("LABEL: reason")`` for the first target that cannot be set: an unknown
+    or non-settable name, or a length (d_c, q_c, p_c) that is not > 0.  ``LABEL`` is
+    ``labels[name]``, or the name itself."""
+    for name, value in targets.items():
+        problem = _problem_of_name(name, names, n_pose)
+        if problem is None and name in LENGTH_NAMES and not value > 0.0:
+            problem = "must be > 0 (a length), got %r" % (value,)
+        if problem is not None:
+            label = name if labels is None else labels[name]
+            raise error("%s: %s" % (label, problem))
+
+
+#: One ``[[schedule]]`` table of a scenario (declared once: validation and docs).
+SCHEDULE_SCHEMA = Schema(
+    "ScheduleEntry",
+    [
+        Field("at_s", FLOAT, None, "reference time the change starts", unit="s", minimum=0.0),
+        Field("over_s", FLOAT, None, "how long the change takes", unit="s", greater_than=0.0),
+        Field(
+            "shape",
+            FLOATS,
+            None,
+            "the new shape: every shape variable of the cluster, in cluster order (or give set)",
+            unit="m or rad",
+            min_length=1,
+            nullable=True,
+        ),
+        Field(
+            "set",
+            TABLE,
+            None,
+            "some variables only: name = value (shape variables and Q_c; or give shape)",
+            unit="m or rad",
+            nullable=True,
+        ),
+    ],
+    where="[[schedule]]",
+)
+_SET_VALUE = Field("value", FLOAT, None, "a shape variable's or Q_c's new value")
+
+
+def parse_schedule(
+    tables: Sequence[Mapping[str, Any]],
+    names: Sequence[str],
+    n_pose: int,
+    where: str = "[[schedule]]",
+) -> tuple[ScheduledChange, ...]:
+    """The :class:`ScheduledChange` of each ``[[schedule]]`` table, sorted by ``at_s``.
+
+    ``tables`` the tables as read (TOML-typed values); ``names`` the cluster's variable names
+    (``cluster.names``, or at least its first ``n_pose``); ``n_pose`` the number of pose and
+    shape variables; ``where`` how messages name the array.  Each table takes ``at_s`` (s,
+    >= 0), ``over_s`` (s, > 0) and exactly one of ``shape`` (a list of every shape variable,
+    in cluster order) or ``set`` (a table name -> value, shape variables and ``Q_c``).
+    Raises ConfigError naming the key, e.g. ``[[schedule]][1].set.d_x: unknown variable
+    (shape variables: d_c; heading: Q_c)``.  Entries with equal ``at_s`` keep their order.
+    """
+    if isinstance(tables, Mapping) or not isinstance(tables, Sequence):
+        raise ConfigError("%s must be an array of tables, got %r" % (where, tables))
+    names = tuple(names)
+    shape_names = names[3:n_pose]
+    out = []
+    for k, table in enumerate(tables):
+        label = "%s[%d]" % (where, k)
+        entry = SCHEDULE_SCHEMA.parse(table, where=label)
+        if (entry.shape is None) == (entry.set is None):
+            if entry.shape is None:
+                raise ConfigError(
+                    "%s: give shape (every shape variable) or set (some of them)" % label
+                )
+            raise ConfigError("%s: give shape or set, not both" % label)
+        if entry.shape is not None:
+            if len(entry.shape) != len(shape_names):
+                raise ConfigError(
+                    "%s.shape must have %d value%s (%s), got %d"
+                    % (
+                        label,
+                        len(shape_names),
+                        "" if len(shape_names) == 1 else "s",
+                        _name_list(shape_names),
+                        len(entry.shape),
+                    )
+                )
+            targets = dict(zip(shape_names, entry.shape))
+            labels = {name: "%s.shape" % label for name in targets}
+            _check_targets(targets, names, n_pose, ConfigError, labels)
+        else:
+            if not entry.set:
+                raise ConfigError("%s.set: name at least one variable" % label)
+            targets = {}
+            for name, value in entry.set.items():
+                key = "%s.set.%s" % (label, name)
+                problem = _problem_of_name(str(name), names, n_pose)
+                if problem is not None:
+                    raise ConfigError("%s: %s" % (key, problem))
+                targets[name] = _SET_VALUE.coerce(value, key, strict=True)
+            labels = {name: "%s.set.%s" % (label, name) for name in targets}
+            _check_targets(targets, names, n_pose, ConfigError, labels)
+        out.append(ScheduledChange(entry.at_s, entry.over_s, targets))
+    return tuple(sorted(out, key=lambda change: change.at_s))
+
+
+# -- the reference ------------------------------------------------------------------------
+class FormationReference:
+    """The reference a coordinator tracks: the path's pose plus the formation.
+
+    ``evaluate(t_s)`` gives ``(c, c_dot, c_ddot)`` (each ``(n_pose,)``, laid out like
+    ``cluster.names[:n_pose]``): the pose ``x_c, y_c, Q_c`` of ``base`` (any
+    :class:`~coordinator.reference.Reference`) with ``heading_offset_rad`` added to ``Q_c``,
+    the shape ``shape`` (constant; ``None``: the base's own shape entries, which needs
+    ``base.n_pose == cluster.n_pose``), plus the sum of the ``transitions``' offsets, rates
+    and accelerations.  Angle entries (``cluster.angle_mask``) are wrapped to (-pi, pi].
+
+    An unchanged formation (``shape`` None, offset 0, no transition) returns the base's
+    sample itself: bit-identical to tracking ``base`` directly.
+
+    Immutable: :meth:`changed` and :meth:`rebased` return new objects.  A reference they
+    return describes the formation from the change's start on (transitions that had ended
+    by then are folded into ``shape`` and ``heading_offset_rad``); evaluate it at that time
+    or later.
+
+    Attributes: ``base``, ``cluster``, ``shape`` (tuple of floats, or None),
+    ``heading_offset_rad`` (wrapped to (-pi, pi]), ``transitions`` (tuple of
+    :class:`Transition`).
+    """
+
+    __slots__ = (
+        "base",
+        "cluster",
+        "shape",
+        "heading_offset_rad",
+        "transitions",
+        "_plain",
+        "_shape",
+        "_angles",
+    )
+    base: Reference
+    cluster: ClusterDefinition
+    shape: tuple[float, ...] | None
+    heading_offset_rad: float
+    transitions: tuple[Transition, ...]
+    _plain: bool
+    _shape: np.ndarray | None
+    _angles: tuple[int, ...]
+
+    def __init__(
+        self,
+        base: Reference,
+        cluster: ClusterDefinition,
+        shape: Sequence[float] | None = None,
+        heading_offset_rad: float = 0.0,
+        transitions: Sequence[Transition] = (),
+    ) -> None:
+        n_pose = cluster.n_pose
+        if shape is None:
+            if base.n_pose != n_pose:
+                raise FormationError(
+                    "the reference gives %d pose and shape values, the %d-robot cluster has "
+                    "%d: give the shape" % (base.n_pose, cluster.n_robots, n_pose)
+                )
+            shape_arr = None
+        else:
+            shape_arr = _vector(shape, n_pose - 3, "shape")
+            shape = tuple(shape_arr.tolist())
+        offset = _wrap(_finite(heading_offset_rad, "heading_offset_rad"))
+        transitions = tuple(transitions)
+        for tr in transitions:
+            if not isinstance(tr, Transition):
+                raise FormationError("transitions must be Transition objects, got %r" % (tr,))
+            if tr.start.size != n_pose:
+                raise FormationError(
+                    "a transition has %d values, the cluster %d" % (tr.start.size, n_pose)
+                )
+        set_ = object.__setattr__
+        set_(self, "base", base)
+        set_(self, "cluster", cluster)
+        set_(self, "shape", shape)
+        set_(self, "heading_offset_rad", offset)
+        set_(self, "transitions", transitions)
+        set_(self, "_plain", shape is None and offset == 0.0 and not transitions)
+        set_(self, "_shape", shape_arr)
+        set_(self, "_angles", tuple(np.flatnonzero(cluster.angle_mask[:n_pose]).tolist()))
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("FormationReference is immutable: use changed() or rebased()")
+
+    def __repr__(self) -> str:
+        return "FormationReference(%r, %r, shape=%r, heading_offset_rad=%r, %d transitions)" % (
+            self.base,
+            self.cluster,
+            self.shape,
+            self.heading_offset_rad,
+            len(self.transitions),
+        )
+
+    @property
+    def n_pose(self) -> int:
+        """Number of pose and shape values (``cluster.n_pose``)."""
+        return self.cluster.n_pose
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Their names (``cluster.names[:n_pose]``)."""
+        return tuple(self.cluster.names[: self.cluster.n_pose])
+
+    # -- evaluation -------------------------------------------------------------------------
+    def _static(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Base pose at ``t_s`` with the heading offset, the shape, no transitions: fresh
+        float64 arrays ``(c, c_dot, c_ddot)`` of length ``n_pose``."""
+        c, c_dot, c_ddot = self.base.evaluate(t_s)
+        if self._shape is None:
+            c = np.array(c, dtype=np.float64)
+            c_dot = np.array(c_dot, dtype=np.float64)
+            c_ddot = np.array(c_ddot, dtype=np.float64)
+        else:
+            zeros = np.zeros(self.n_pose - 3)
+            c = np.concatenate((np.asarray(c[:3], dtype=np.float64), self._shape))
+            c_dot = np.concatenate((np.asarray(c_dot[:3], dtype=np.float64), zeros))
+            c_ddot = np.concatenate((np.asarray(c_ddot[:3], dtype=np.float64), zeros))
+        if self.heading_offset_rad != 0.0:
+            c[2] += self.heading_offset_rad
+        return c, c_dot, c_ddot
+
+    def _wrapped(self, c: np.ndarray) -> np.ndarray:
+        for k in self._angles:
+            value = c[k]
+            if not -math.pi < value <= math.pi:
+                c[k] = wrap_to_pi(value)
+        return c
+
+    def evaluate(self, t_s: float) -> ReferenceSample:
+        """``(c, c_dot, c_ddot)`` at reference time ``t_s`` (s); see the class docstring."""
+        if self._plain:
+            return self.base.evaluate(t_s)
+        c, c_dot, c_ddot = self._static(t_s)
+        t = float(t_s)
+        for tr in self.transitions:
+            if t <= tr.start_s:
+                if tr._moves_at_start:
+                    c += tr.start
+            elif t >= tr.end_s:
+                c += tr.end
+            else:
+                value, rate, accel = tr.offset(t)
+                c += value
+                c_dot += rate
+                c_ddot += accel
+        return self._wrapped(c), c_dot, c_ddot
+
+    def settled_s(self) -> float:
+        """Reference time the last transition ends, s (``-inf`` without transitions)."""
+        return max((tr.end_s for tr in self.transitions), default=-math.inf)
+
+    def final(self, t_s: float | None = None) -> np.ndarray:
+        """``(n_pose,)`` values once every transition has ended (m, rad).
+
+        The shape part and the heading offset are those reached at :meth:`settled_s`; the
+        pose part is the base's at :meth:`settled_s`, or at ``t_s`` (s) when that is later
+        (``final(now)``: the targets a status reports).  Without transitions and without
+        ``t_s`` the pose part is the base's at ``t = 0``.
+        """
+        t = self.settled_s()
+        if t_s is not None:
+            t = max(t, float(t_s))
+        if not math.isfinite(t):
+            t = 0.0
+        return self._final_at(t)
+
+    def _final_at(self, t_s: float) -> np.ndarray:
+        """Base pose at ``t_s`` plus every transition at its end value (wrapped)."""
+        c = self._static(t_s)[0]
+        for tr in self.transitions:
+            c += tr.end
+        return self._wrapped(c)
+
+    # -- changes --------------------------------------------------------------------------
+    def _folded(self, t_s: float) -> tuple[tuple[float, ...] | None, float, tuple[Transition, ...]]:
+        """``(shape, heading_offset_rad, transitions)`` with every transition that ended by
+        ``t_s`` and moves only the heading and the shape folded into the first two."""
+        ended = [
+            tr
+            for tr in self.transitions
+            if tr.end_s <= t_s and tr.end[0] == 0.0 and tr.end[1] == 0.0
+        ]
+        if not ended:
+            return self.shape, self.heading_offset_rad, self.transitions
+        if self._shape is None:
+            shape = np.array(self.base.evaluate(t_s)[0][3 : self.n_pose], dtype=np.float64)
+        else:
+            shape = self._shape.copy()
+        offset = self.heading_offset_rad
+        for tr in ended:
+            shape += tr.end[3:]
+            offset += tr.end[2]
+        for k in self._angles:
+            if k >= 3:
+                shape[k - 3] = _wrap(shape[k - 3])
+        kept = tuple(tr for tr in self.transitions if not any(tr is e for e in ended))
+        return tuple(shape.tolist()), _wrap(offset), kept
+
+    def changed(self, change: ScheduledChange) -> FormationReference:
+        """This formation with ``change`` applied: one more :class:`Transition` from
+        ``change.at_s`` over ``change.over_s`` seconds.
+
+        Each target's delta is taken from the value the variable reaches once every
+        transition has ended (:meth:`final`); angles take the shortest wrapped delta.
+        ``Q_c``'s target is absolute: its delta is relative to the reference heading at the
+        change's end (``at_s + over_s``) with every other transition ended, so ``Q_c``
+        reaches the target there.  Raises FormationError for a name that cannot be set, a
+        length (d_c, q_c, p_c) that is not > 0, or ``over_s <= 0``.
+        """
+        cluster = self.cluster
+        _check_targets(change.targets, cluster.names, self.n_pose, FormationError)
+        if not change.over_s > 0.0:
+            raise FormationError(
+                "over_s = %r is a step: give at least one control period" % (change.over_s,)
+            )
+        at_s = change.at_s
+        final = self._final_at(at_s + change.over_s)
+        names = self.names
+        mask = cluster.angle_mask
+        delta = np.zeros(self.n_pose)
+        for name, value in change.targets.items():
+            k = names.index(name)
+            delta[k] = wrap_to_pi(value - final[k]) if mask[k] else value - final[k]
+        shape, offset, kept = self._folded(at_s)
+        tr = Transition(at_s, change.over_s, np.zeros(self.n_pose), delta)
+        return FormationReference(self.base, cluster, shape, offset, kept + (tr,))
+
+    def rebased(
+        self,
+        cluster: ClusterDefinition,
+        c_now: Any,
+        shape: Sequence[float],
+        heading_offset_rad: float,
+        t_s: float,
+        duration_s: float,
+    ) -> FormationReference:
+        """A formation of another cluster (a robot lost or taken in) on the same path.
+
+        ``cluster`` the new cluster; ``c_now`` its measured values (the first
+        ``cluster.n_pose`` are used: m, rad); ``shape`` and ``heading_offset_rad`` the new
+        formation (its shape variables, and its ``Q_c`` minus the path's, rad); ``t_s`` the
+        reference time (s); ``duration_s`` (s, > 0).  The result's ``evaluate(t_s)`` is
+        ``c_now`` (to rounding; angles wrapped), and it moves along one quintic to the
+        base's pose plus ``heading_offset_rad`` on ``Q_c`` and ``shape``, reached at
+        ``t_s + duration_s``.  This formation's pending transitions are dropped: their
+        targets are for the caller to put in ``shape`` (from :meth:`final`).
+        """
+        n_pose = cluster.n_pose
+        c_arr = np.array(c_now, dtype=np.float64).reshape(-1)
+        if c_arr.size not in (n_pose, cluster.size):
+            raise FormationError(
+                "c_now must have %d (or %d) values, got %d" % (n_pose, cluster.size, c_arr.size)
+            )
+        c_arr = _vector(c_arr[:n_pose], n_pose, "c_now")
+        target = FormationReference(self.base, cluster, shape, heading_offset_rad)
+        goal = target._static(t_s)[0]
+        start = c_arr - goal
+        mask = cluster.angle_mask[:n_pose]
+        start[mask] = wrap_to_pi(start[mask])
+        tr = Transition(float(t_s), duration_s, start, np.zeros(n_pose))
+        return FormationReference(
+            self.base, cluster, target.shape, target.heading_offset_rad, (tr,)
+        )

@@ -1,0 +1,373 @@
+"""coordinator/formation.py: the quintic, transitions on the reference (values, rates,
+accelerations), the fast path of an unchanged formation, [[schedule]] parsing and its
+refusals, rebasing onto another cluster, re-spacing, slot assignment, re-form planning,
+change checks and gain resizing."""
+
+import math
+
+import numpy as np
+import pytest
+
+from coordinator.cluster import make_cluster_for
+from coordinator.formation import (
+    SCHEDULE_SCHEMA,
+    FormationError,
+    FormationReference,
+    ScheduledChange,
+    Transition,
+    parse_schedule,
+    quintic,
+    settable_names,
+)
+from coordinator.reference import (
+    CircleReference,
+    ConstantReference,
+    LineReference,
+    SinusoidReference,
+)
+from protocol.errors import ConfigError
+
+TWO = make_cluster_for("two", 2)
+THREE = make_cluster_for("three", 3)
+
+
+def line(shape=(0.25,), heading=math.pi / 2):
+    return LineReference(
+        origin_m=(0.3, 0.0), velocity_mps=(0.0, 0.1), heading_rad=heading, shape=shape
+    )
+
+
+def sinusoid(shape=(0.25,)):
+    return SinusoidReference.thesis_smc(shape=shape)
+
+
+def central(fun, t, h=1e-5):
+    return (fun(t + h) - fun(t - h)) / (2.0 * h)
+
+
+def s_of(t, start_s, over_s):
+    """The quintic's s at reference time t, written out (not through quintic())."""
+    tau = min(max((t - start_s) / over_s, 0.0), 1.0)
+    return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+
+
+# -- quintic --------------------------------------------------------------------------------
+def test_quintic_values_and_clamping():
+    assert quintic(0.0) == (0.0, 0.0, 0.0)
+    assert quintic(1.0) == (1.0, 0.0, 0.0)
+    assert quintic(-3.0) == (0.0, 0.0, 0.0)
+    assert quintic(7.0) == (1.0, 0.0, 0.0)
+    s, ds, dds = quintic(0.5)
+    assert s == pytest.approx(0.5, abs=1e-15)
+    assert ds == pytest.approx(1.875, abs=1e-15)  # the peak rate
+    assert dds == pytest.approx(0.0, abs=1e-15)
+    for tau in np.linspace(0.0, 1.0, 101):
+        assert quintic(tau)[0] == pytest.approx(10 * tau**3 - 15 * tau**4 + 6 * tau**5, abs=1e-14)
+        assert 0.0 <= quintic(tau)[1] <= 1.875 + 1e-15
+
+
+@pytest.mark.parametrize("tau", [0.01, 0.2, 0.37, 0.5, 0.81, 0.99])
+def test_quintic_derivatives_match_finite_differences(tau):
+    _, ds, dds = quintic(tau)
+    assert ds == pytest.approx(central(lambda x: quintic(x)[0], tau), abs=1e-8)
+    assert dds == pytest.approx(central(lambda x: quintic(x)[1], tau), abs=1e-7)
+
+
+def test_quintic_rate_and_acceleration_vanish_at_both_ends():
+    for tau in (0.0, 1.0):
+        assert quintic(tau)[1:] == (0.0, 0.0)
+    for tau in (1e-6, 1.0 - 1e-6):  # and tend to zero continuously
+        _, ds, dds = quintic(tau)
+        assert abs(ds) < 1e-9 and abs(dds) < 1e-3
+
+
+# -- Transition -----------------------------------------------------------------------------
+def test_transition_offset_follows_the_quintic():
+    tr = Transition(2.0, 4.0, [0.0, 0.0, 0.0, 0.1], [0.0, 0.0, 0.5, 0.3])
+    assert tr.end_s == 6.0
+    for t in np.linspace(0.0, 8.0, 81):
+        value, rate, accel = tr.offset(t)
+        s = s_of(t, 2.0, 4.0)
+        np.testing.assert_allclose(value, [0.0, 0.0, 0.5 * s, 0.1 + 0.2 * s], atol=1e-12)
+        if 2.0 < t < 6.0:
+            np.testing.assert_allclose(rate, central(lambda x: tr.offset(x)[0], t), atol=1e-8)
+            np.testing.assert_allclose(accel, central(lambda x: tr.offset(x)[1], t), atol=1e-7)
+    for t in (0.0, 2.0, 6.0, 9.0):
+        _, rate, accel = tr.offset(t)
+        assert not rate.any() and not accel.any()
+    np.testing.assert_array_equal(tr.offset(1.0)[0], tr.start)
+    np.testing.assert_array_equal(tr.offset(6.0)[0], tr.end)
+
+
+def test_transition_refuses_bad_values():
+    with pytest.raises(FormationError, match="duration_s must be > 0"):
+        Transition(0.0, 0.0, [0.0], [1.0])
+    with pytest.raises(FormationError, match="end must have 2 values"):
+        Transition(0.0, 1.0, [0.0, 0.0], [1.0])
+    with pytest.raises(FormationError, match="start must be finite"):
+        Transition(0.0, 1.0, [math.nan], [1.0])
+    with pytest.raises(FormationError, match="start_s must be finite"):
+        Transition(math.inf, 1.0, [0.0], [1.0])
+    tr = Transition(0.0, 1.0, [0.0], [1.0])
+    with pytest.raises(ValueError):
+        tr.end[0] = 2.0  # read-only
+
+
+# -- FormationReference: the fast path -----------------------------------------------------
+@pytest.mark.parametrize(
+    "base, cluster",
+    [
+        (line(), TWO),
+        (sinusoid(), TWO),
+        (ConstantReference((0.1, -0.2, 3.0, 0.3)), TWO),
+        (
+            CircleReference(
+                center_m=(0.0, 0.0), radius_m=1.0, angular_rate_radps=0.2, shape=(1.0, 0.4, 0.4)
+            ),
+            THREE,
+        ),
+    ],
+)
+def test_unchanged_formation_is_bit_identical_to_its_base(base, cluster):
+    ref = FormationReference(base, cluster)
+    assert ref.n_pose == base.n_pose and ref.names == cluster.names[: cluster.n_pose]
+    for t in np.linspace(0.0, 40.0, 97):
+        for ours, theirs in zip(ref.evaluate(t), base.evaluate(t)):
+            assert ours.dtype == theirs.dtype and ours.tobytes() == theirs.tobytes()
+    assert ref.settled_s() == -math.inf
+    np.testing.assert_array_equal(ref.final(3.0), base.evaluate(3.0)[0])
+
+
+def test_shape_given_replaces_the_base_shape_and_offsets_the_heading():
+    ref = FormationReference(line(), TWO, shape=(0.4,), heading_offset_rad=0.25)
+    c, c_dot, c_ddot = ref.evaluate(5.0)
+    np.testing.assert_allclose(c, [0.3, 0.5, math.pi / 2 + 0.25, 0.4])
+    np.testing.assert_allclose(c_dot, [0.0, 0.1, 0.0, 0.0])
+    assert not c_ddot.any()
+    # a heading offset wraps
+    ref = FormationReference(line(heading=3.0), TWO, heading_offset_rad=0.5)
+    assert ref.evaluate(0.0)[0][2] == pytest.approx(3.5 - 2 * math.pi)
+
+
+def test_a_base_of_another_size_needs_a_shape():
+    with pytest.raises(FormationError, match="give the shape"):
+        FormationReference(line(), THREE)
+    ref = FormationReference(line(), THREE, shape=(1.2, 0.4, 0.5))  # the path of a 2-robot ref
+    assert ref.evaluate(0.0)[0].shape == (6,)
+    with pytest.raises(FormationError, match="shape must have 3 values"):
+        FormationReference(line(), THREE, shape=(0.4,))
+
+
+def test_formation_reference_is_immutable():
+    ref = FormationReference(line(), TWO)
+    with pytest.raises(AttributeError):
+        ref.shape = (0.3,)
+
+
+# -- changes ------------------------------------------------------------------------------
+def test_a_change_follows_the_quintic_to_1e_9_and_feeds_its_rates_forward():
+    base = sinusoid()
+    ref = FormationReference(base, TWO).changed(ScheduledChange(8.0, 6.0, {"d_c": 0.45}))
+    assert len(ref.transitions) == 1 and ref.settled_s() == 14.0
+    for t in np.linspace(0.0, 20.0, 201):
+        c, c_dot, c_ddot = ref.evaluate(t)
+        b, b_dot, b_ddot = base.evaluate(t)
+        expected = 0.25 + 0.2 * s_of(t, 8.0, 6.0)
+        assert abs(c[3] - expected) <= 1e-9
+        np.testing.assert_array_equal(c[:3], b[:3])  # the path is untouched
+        np.testing.assert_array_equal(c_dot[:3], b_dot[:3])
+        if 8.0 < t < 14.0:
+            assert c_dot[3] == pytest.approx(central(lambda x: ref.evaluate(x)[0][3], t), abs=1e-8)
+            assert c_ddot[3] == pytest.approx(central(lambda x: ref.evaluate(x)[1][3], t), abs=1e-7)
+    for t in (8.0, 14.0):  # zero rate and acceleration at both ends
+        _, c_dot, c_ddot = ref.evaluate(t)
+        assert c_dot[3] == 0.0 and c_ddot[3] == 0.0
+    np.testing.assert_allclose(ref.final(), [*base.evaluate(14.0)[0][:3], 0.45])
+
+
+def test_heading_change_reaches_its_absolute_target_on_a_turning_path():
+    base = sinusoid()  # heading = "path": it turns all the time
+    ref = FormationReference(base, TWO).changed(ScheduledChange(2.0, 3.0, {"Q_c": 0.5}))
+    assert ref.evaluate(5.0)[0][2] == pytest.approx(0.5, abs=1e-12)
+    offset = ref.transitions[0].end[2]
+    for t in (7.0, 11.0):  # afterwards: the path's heading turned by the same offset
+        c = ref.evaluate(t)[0]
+        assert c[2] == pytest.approx(
+            float(np.angle(np.exp(1j * (base.evaluate(t)[0][2] + offset)))), abs=1e-12
+        )
+    for t in np.linspace(2.1, 4.9, 15):  # the heading's rate includes the transition's
+        c_dot = ref.evaluate(t)[1]
+        h = 1e-5
+        step = ref.evaluate(t + h)[0][2] - ref.evaluate(t - h)[0][2]
+        fd = float(np.angle(np.exp(1j * step))) / (2 * h)
+        assert c_dot[2] == pytest.approx(fd, abs=1e-6)
+
+
+def test_angles_take_the_shortest_way_and_stay_wrapped():
+    base = ConstantReference((0.0, 0.0, 3.0, 0.3))
+    ref = FormationReference(base, TWO).changed(ScheduledChange(0.0, 1.0, {"Q_c": -3.0}))
+    delta = ref.transitions[0].end[2]
+    assert delta == pytest.approx(2 * math.pi - 6.0)  # +0.283 through pi, not -6
+    for t in np.linspace(0.0, 2.0, 41):
+        assert -math.pi < ref.evaluate(t)[0][2] <= math.pi
+    assert ref.evaluate(2.0)[0][2] == pytest.approx(-3.0)
+    # beta_c of a three-robot cluster is an angle too
+    base3 = ConstantReference((0.0, 0.0, 0.0, 3.0, 0.4, 0.4))
+    ref3 = FormationReference(base3, THREE).changed(ScheduledChange(0.0, 1.0, {"beta_c": -3.0}))
+    assert ref3.transitions[0].end[3] == pytest.approx(2 * math.pi - 6.0)
+    assert ref3.final()[3] == pytest.approx(-3.0)
+
+
+def test_superposed_changes_add_and_the_last_target_wins():
+    base = line()
+    ref = FormationReference(base, TWO)
+    ref = ref.changed(ScheduledChange(1.0, 2.0, {"d_c": 0.4}))  # 0.25 -> 0.4 over [1, 3]
+    ref = ref.changed(ScheduledChange(2.0, 3.0, {"d_c": 0.3}))  # from 0.4 -> 0.3 over [2, 5]
+    for t in np.linspace(0.0, 6.0, 61):
+        expected = 0.25 + 0.15 * s_of(t, 1.0, 2.0) - 0.1 * s_of(t, 2.0, 3.0)
+        assert ref.evaluate(t)[0][3] == pytest.approx(expected, abs=1e-12)
+    assert ref.final()[3] == pytest.approx(0.3)
+    assert ref.settled_s() == 5.0
+
+
+def test_ended_transitions_are_folded_into_the_shape():
+    ref = FormationReference(line(), TWO).changed(
+        ScheduledChange(1.0, 2.0, {"d_c": 0.4, "Q_c": 2.0})
+    )
+    later = ref.changed(ScheduledChange(10.0, 1.0, {"d_c": 0.35}))
+    assert len(later.transitions) == 1
+    assert later.shape == pytest.approx((0.4,))
+    assert later.heading_offset_rad == pytest.approx(2.0 - math.pi / 2)
+    unfolded = FormationReference(line(), TWO, transitions=ref.transitions + later.transitions)
+    for t in np.linspace(10.0, 12.0, 21):
+        for a, b in zip(later.evaluate(t), unfolded.evaluate(t)):
+            np.testing.assert_allclose(a, b, atol=1e-14)
+
+
+def test_changed_refuses_what_cannot_be_set():
+    ref = FormationReference(line(), TWO)
+    with pytest.raises(
+        FormationError, match=r"^d_x: unknown variable \(shape variables: d_c; heading: Q_c\)$"
+    ):
+        ref.changed(ScheduledChange(0.0, 1.0, {"d_x": 0.3}))
+    with pytest.raises(FormationError, match="x_c is the path's"):
+        ref.changed(ScheduledChange(0.0, 1.0, {"x_c": 0.3}))
+    with pytest.raises(FormationError, match="q2 is a robot's own heading"):
+        ref.changed(ScheduledChange(0.0, 1.0, {"q2": 0.3}))
+    with pytest.raises(FormationError, match="d_c: must be > 0"):
+        ref.changed(ScheduledChange(0.0, 1.0, {"d_c": 0.0}))
+    with pytest.raises(FormationError, match="is a step"):
+        ref.changed(ScheduledChange(0.0, 0.0, {"d_c": 0.3}))
+    with pytest.raises(FormationError, match="d_c must be finite"):
+        ScheduledChange(0.0, 1.0, {"d_c": math.inf})
+    with pytest.raises(FormationError, match="over_s must be >= 0"):
+        ScheduledChange(0.0, -1.0, {"d_c": 0.3})
+
+
+# -- rebased --------------------------------------------------------------------------------
+def test_rebased_starts_at_the_measured_values_and_settles_on_the_new_formation():
+    base = SinusoidReference.thesis_smc(shape=(1.0, 0.5, 0.5))  # a three-robot reference
+    ref = FormationReference(base, THREE)
+    c_now = np.array([5.1, 0.6, 2.9, 0.33])  # the two robots left, measured
+    new = ref.rebased(TWO, c_now, shape=(0.25,), heading_offset_rad=0.3, t_s=4.0, duration_s=2.5)
+    assert new.cluster is TWO and new.n_pose == 4 and len(new.transitions) == 1
+    c, c_dot, c_ddot = new.evaluate(4.0)
+    np.testing.assert_allclose(c, c_now, atol=1e-12)
+    b, b_dot, b_ddot = base.evaluate(4.0)
+    np.testing.assert_allclose(c_dot, [*b_dot[:3], 0.0], atol=1e-15)  # the transition's is 0
+    np.testing.assert_allclose(c_ddot, [*b_ddot[:3], 0.0], atol=1e-15)
+    for t in (6.5, 9.0):
+        b = base.evaluate(t)[0]
+        expected = [b[0], b[1], float(np.angle(np.exp(1j * (b[2] + 0.3)))), 0.25]
+        np.testing.assert_allclose(new.evaluate(t)[0], expected, atol=1e-12)
+    assert new.settled_s() == 6.5
+    # the full cluster vector works as c_now too
+    full = np.concatenate([c_now, [0.1, 0.2]])
+    np.testing.assert_allclose(
+        ref.rebased(TWO, full, (0.25,), 0.3, 4.0, 2.5).evaluate(4.0)[0], c_now, atol=1e-12
+    )
+
+
+def test_rebased_drops_pending_transitions():
+    ref = FormationReference(line(), TWO).changed(ScheduledChange(1.0, 5.0, {"d_c": 0.4}))
+    new = ref.rebased(TWO, ref.evaluate(2.0)[0], (0.4,), 0.0, 2.0, 1.0)
+    assert len(new.transitions) == 1 and new.transitions[0].start_s == 2.0
+    assert new.evaluate(3.0)[0][3] == pytest.approx(0.4)
+
+
+# -- parse_schedule -------------------------------------------------------------------------
+def entry(**keys):
+    return {"at_s": 1.0, "over_s": 2.0, **keys}
+
+
+def test_parse_schedule_sorts_and_builds_changes():
+    changes = parse_schedule(
+        [entry(at_s=8.0, shape=[0.45]), entry(at_s=2.0, set={"Q_c": 1.0, "d_c": 0.3})],
+        TWO.names,
+        TWO.n_pose,
+    )
+    assert [c.at_s for c in changes] == [2.0, 8.0]
+    assert dict(changes[0].targets) == {"Q_c": 1.0, "d_c": 0.3}
+    assert dict(changes[1].targets) == {"d_c": 0.45} and changes[1].over_s == 2.0
+    three = parse_schedule([entry(shape=[1.0, 0.4, 0.5])], THREE.names, THREE.n_pose)
+    assert dict(three[0].targets) == {"beta_c": 1.0, "q_c": 0.4, "p_c": 0.5}
+    n4 = make_cluster_for("n", 4)
+    assert settable_names(n4) == ("u2", "w2", "u3", "w3", "u4", "Q_c")
+    (c,) = parse_schedule([entry(set={"w3": -0.2})], n4.names, n4.n_pose)
+    assert dict(c.targets) == {"w3": -0.2}
+    assert parse_schedule([], TWO.names, TWO.n_pose) == ()
+    assert set(SCHEDULE_SCHEMA.keys()) == {"at_s", "over_s", "shape", "set"}
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (
+            entry(set={"d_x": 0.3}),
+            r"^\[\[schedule\]\]\[1\]\.set\.d_x: unknown variable "
+            r"\(shape variables: d_c; heading: Q_c\)$",
+        ),
+        (
+            entry(set={"x_c": 0.3}),
+            r"^\[\[schedule\]\]\[1\]\.set\.x_c: x_c is the path's: "
+            r"a formation change sets shape variables and Q_c$",
+        ),
+        (entry(set={"y_c": 0.3}), r"set\.y_c: y_c is the path's"),
+        (entry(set={"q1": 0.3}), r"set\.q1: q1 is a robot's own heading"),
+        (
+            entry(set={"d_c": 0.3}, shape=[0.3]),
+            r"^\[\[schedule\]\]\[1\]: give shape or set, not both$",
+        ),
+        (entry(), r"^\[\[schedule\]\]\[1\]: give shape \(every shape variable\) or set"),
+        (
+            entry(shape=[0.3, 0.4]),
+            r"^\[\[schedule\]\]\[1\]\.shape must have 1 value \(d_c\), got 2$",
+        ),
+        (entry(shape=[math.nan]), r"\[1\]\.shape\[0\] must be finite"),
+        (entry(set={"d_c": math.inf}), r"\[1\]\.set\.d_c must be finite"),
+        (entry(set={"d_c": "wide"}), r"\[1\]\.set\.d_c must be a number"),
+        (entry(set={"d_c": -0.3}), r"\[1\]\.set\.d_c: must be > 0 \(a length\)"),
+        (entry(shape=[0.0]), r"\[1\]\.shape: must be > 0 \(a length\)"),
+        (entry(set={}), r"\[1\]\.set: name at least one variable"),
+        (entry(over_s=0.0, shape=[0.3]), r"\[1\]\.over_s must be > 0"),
+        (entry(at_s=-1.0, shape=[0.3]), r"\[1\]\.at_s must be >= 0"),
+        ({"over_s": 1.0, "shape": [0.3]}, r"\[1\] needs the key 'at_s'"),
+        (entry(shape=[0.3], when=3), r"unknown key 'when' in \[\[schedule\]\]\[1\]"),
+    ],
+)
+def test_parse_schedule_refusals_name_the_key(bad, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_schedule([entry(shape=[0.3]), bad], TWO.names, TWO.n_pose)
+
+
+def test_parse_schedule_names_many_shape_variables_briefly():
+    n = make_cluster_for("n", 50)
+    with pytest.raises(ConfigError) as info:
+        parse_schedule([entry(set={"d_c": 0.3})], n.names, n.n_pose, where="schedule")
+    text = str(info.value)
+    assert text.startswith(
+        "schedule[0].set.d_c: unknown variable "
+        "(shape variables: u2, w2, u3, w3, ..., w49, u50; heading: Q_c)"
+    )
+    with pytest.raises(ConfigError, match="must be an array of tables"):
+        parse_schedule({"at_s": 1.0}, TWO.names, TWO.n_pose)
