@@ -36,7 +36,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from coordinator.cluster import ClusterDefinition
+from coordinator.cluster import (
+    DEFAULT_MIN_SPACING_M,
+    ClusterDefinition,
+    SingularConfigurationError,
+    make_cluster_for,
+)
 from protocol.config import FLOAT, FLOATS, TABLE, Field, Schema
 from protocol.errors import ClusterspaceError, ConfigError
 from protocol.mathutil import wrap_to_pi
@@ -48,11 +53,17 @@ __all__ = [
     "FormationError",
     "FormationReference",
     "LENGTH_NAMES",
+    "ReformPlan",
     "SCHEDULE_SCHEMA",
     "ScheduledChange",
+    "SlotPlan",
     "Transition",
+    "assign_slots",
+    "body_points",
     "parse_schedule",
+    "plan_reform",
     "quintic",
+    "respace",
     "settable_names",
 ]
 
@@ -625,3 +636,259 @@ class FormationReference:
         return FormationReference(
             self.base, cluster, target.shape, target.heading_offset_rad, (tr,)
         )
+
+
+# -- geometry of a formation --------------------------------------------------------------
+def body_points(cluster: ClusterDefinition, shape: Sequence[float]) -> np.ndarray:
+    """Robot positions ``(n, 2)`` (m) in the cluster frame of ``shape``.
+
+    The frame's origin is the cluster's centre and its +x axis points along ``Q_c`` (the
+    cluster map at ``x_c = y_c = Q_c = 0``); rows in cluster order.  ``shape`` the
+    ``cluster.n_pose - 3`` shape values (m, rad).  Raises
+    :class:`~coordinator.cluster.SingularConfigurationError` (a ValueError) for a shape the
+    cluster cannot map (a collinear triangle, robot 1 at the centroid).
+    """
+    c = np.zeros(cluster.size)
+    c[3 : cluster.n_pose] = _vector(shape, cluster.n_pose - 3, "shape")
+    return cluster.inverse(c).reshape(cluster.n_robots, 3)[:, :2].copy()
+
+
+@dataclass(frozen=True, eq=False)
+class SlotPlan:
+    """A formation for ``k`` robots, as :func:`respace` builds it.
+
+    * ``kind`` - ``"two" | "three" | "n"``, the new cluster's kind;
+    * ``cluster`` - the new cluster (``k`` robots);
+    * ``shape`` - its shape values (m, rad);
+    * ``heading_offset_rad`` - the new cluster's ``Q_c`` minus the old frame's ``Q_c``;
+    * ``points`` - ``(k, 2)`` slot positions (m) in the OLD cluster frame, slot order
+      (slot 1 is robot 1 of the new cluster); read-only.
+    """
+
+    kind: str
+    cluster: ClusterDefinition
+    shape: tuple[float, ...]
+    heading_offset_rad: float
+    points: np.ndarray
+
+
+def _slot_plan(
+    kind: str, points: np.ndarray, min_spacing_m: float, recentre: bool = True
+) -> SlotPlan | None:
+    """The :class:`SlotPlan` of slot ``points`` ``(k, 2)`` for a ``kind`` cluster: shape
+    and heading from the cluster map; None when the map is singular there."""
+    k = points.shape[0]
+    if recentre:
+        points = points - points.mean(axis=0)
+    cluster = make_cluster_for(kind, k, min_spacing_m=min_spacing_m)
+    r = np.zeros((k, 3))
+    r[:, :2] = points
+    try:
+        c = cluster.forward(r.reshape(-1))
+    except SingularConfigurationError:
+        return None
+    points = np.array(points, dtype=np.float64)
+    points.setflags(write=False)
+    return SlotPlan(kind, cluster, tuple(c[3 : cluster.n_pose].tolist()), float(c[2]), points)
+
+
+def _resampled(template: np.ndarray, k: int) -> np.ndarray | None:
+    """``k`` points at equal arc length along the outline of ``template`` ``(n0, 2)``,
+    starting at its point 1: around the closed polygon (``n0 >= 3`` and the closing edge at
+    most :data:`CLOSE_RATIO` times the longest other edge), else along the open polyline
+    with both ends kept.  None for an outline of zero length."""
+    edges = np.hypot(*np.diff(template, axis=0).T)
+    closing = math.hypot(*(template[0] - template[-1]))
+    closed = template.shape[0] >= 3 and closing <= CLOSE_RATIO * float(edges.max())
+    path = np.vstack([template, template[:1]]) if closed else template
+    arc = np.concatenate([[0.0], np.cumsum(edges if not closed else np.append(edges, closing))])
+    total = float(arc[-1])
+    if not total > 0.0:
+        return None
+    s = np.arange(k) * (total / k) if closed else np.linspace(0.0, total, k)
+    return np.column_stack([np.interp(s, arc, path[:, 0]), np.interp(s, arc, path[:, 1])])
+
+
+def respace(
+    kind: str, template: Any, k: int, min_spacing_m: float = DEFAULT_MIN_SPACING_M
+) -> SlotPlan | None:
+    """The configured formation ``template`` made for ``k`` robots.
+
+    ``kind`` the configured cluster kind (``"two" | "three" | "n"``); ``template`` its
+    ``(n0, 2)`` body points (m; :func:`body_points` of the ORIGINAL cluster and the current
+    target shape); ``k`` the number of robots there are; ``min_spacing_m`` the new cluster's
+    singularity guard (m).
+
+    * ``k == n0``: the template itself (same kind, its shape, heading offset ~0);
+    * ``"two"``: only ``k == 2``;
+    * ``"three"``, ``k == 2``: a two-robot cluster side by side across the old heading
+      (heading offset 0), ``d_c`` = the triangle's mean side length / 2, centred at the old
+      centre; ``"three"`` takes no other ``k``;
+    * ``"n"``, any ``k >= 2``: the same outline re-spaced over ``k`` slots: the closed
+      polygon (point 1 .. n0 and back to 1) when its closing edge is at most 1.5 times its
+      longest other edge, else the open polyline 1 .. n0 (a line stays a line, its ends
+      kept); ``k`` points at equal arc length from point 1, recentred (mean 0); the heading
+      offset is the angle of slot 1 (an ``n`` cluster's ``Q_c`` points at robot 1).
+      ``k > n0`` works the same (robots taken in beyond the configured ones).
+
+    Returns None when no formation exists for ``k`` (``k < 2``: the caller holds; a kind
+    that takes no such ``k``; slot 1 at the centroid).
+    """
+    template = np.array(template, dtype=np.float64).reshape(-1, 2)
+    n0 = template.shape[0]
+    k = int(k)
+    if k < 2 or kind not in ("two", "three", "n") or not np.isfinite(template).all():
+        return None
+    if k == n0:
+        return _slot_plan(kind, template, min_spacing_m, recentre=False)
+    if kind == "three" and k == 2 and n0 == 3:
+        sides = np.hypot(*(template - np.roll(template, -1, axis=0)).T)
+        d_c = float(sides.mean()) / 2.0
+        return _slot_plan("two", np.array([[0.0, -d_c], [0.0, d_c]]), min_spacing_m, False)
+    if kind != "n" or n0 < 2:
+        return None
+    points = _resampled(template, k)
+    if points is None:
+        return None
+    return _slot_plan("n", points, min_spacing_m)
+
+
+def assign_slots(slots_xy: Any, robots_xy: Any) -> np.ndarray:
+    """``perm`` (int array, ``(k,)``) with ``perm[j]`` the index of the robot that takes
+    slot ``j``: the assignment of minimum sum of squared distances.
+
+    ``slots_xy`` and ``robots_xy`` ``(k, 2)`` positions (m) in one frame.  Uses
+    ``scipy.optimize.linear_sum_assignment`` (imported here: agents never import this
+    module, and the coordinator only needs scipy when it re-forms).  Raises ValueError for
+    different counts.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    slots = np.asarray(slots_xy, dtype=np.float64).reshape(-1, 2)
+    robots = np.asarray(robots_xy, dtype=np.float64).reshape(-1, 2)
+    if slots.shape != robots.shape:
+        raise ValueError("%d slots for %d robots" % (slots.shape[0], robots.shape[0]))
+    diff = slots[:, None, :] - robots[None, :, :]
+    cost = np.einsum("ijk,ijk->ij", diff, diff)
+    rows, cols = linear_sum_assignment(cost)
+    perm = np.empty(slots.shape[0], dtype=np.intp)
+    perm[rows] = cols
+    return perm
+
+
+@dataclass(frozen=True, eq=False)
+class ReformPlan:
+    """A re-forming as :func:`plan_reform` plans it.
+
+    * ``members`` - the robot ids in slot order (robot 1 of the new cluster first);
+    * ``slots`` - the :class:`SlotPlan` (its ``cluster`` is the cluster to control now);
+    * ``reference`` - the rebased :class:`FormationReference` to track from now on;
+    * ``duration_s`` - the transition's duration, s;
+    * ``straight_time_s`` - the largest over the robots of its straight distance to its slot
+      over its top speed, s (what the issue's re-forming time target compares with).
+    """
+
+    members: tuple[str, ...]
+    slots: SlotPlan
+    reference: FormationReference
+    duration_s: float
+    straight_time_s: float
+
+
+def _final_frame(reference: FormationReference, t_s: float) -> tuple[float, float, float]:
+    """``(x_c, y_c, Q_c)`` the reference's formation will have at ``t_s`` once its
+    transitions have ended: the base's pose at ``t_s``, ``Q_c`` with the final heading
+    offset (m, m, rad)."""
+    c = reference._final_at(t_s)
+    return float(c[0]), float(c[1]), float(c[2])
+
+
+def plan_reform(
+    reference: FormationReference,
+    t_s: float,
+    kind: str,
+    template: Any,
+    robot_ids: Sequence[str],
+    poses: Any,
+    top_speed_mps: Sequence[float],
+    over_s: float = 0.0,
+    min_spacing_m: float = DEFAULT_MIN_SPACING_M,
+) -> ReformPlan | None:
+    """Plan a re-forming at reference time ``t_s`` (s) for the robots ``robot_ids``.
+
+    ``reference`` the formation tracked now; ``kind`` and ``template`` the configured
+    cluster kind and its body points (see :func:`respace`); ``poses`` ``(k, 3)`` the robots'
+    measured ``[x_m, y_m, theta_rad]`` in ``robot_ids`` order; ``top_speed_mps`` each one's
+    top speed (m/s, > 0); ``over_s`` the transition's duration (s; 0: automatic);
+    ``min_spacing_m`` the new cluster's singularity guard (m).
+
+    The slots (:func:`respace`) are placed in the world in the frame the reference's
+    formation has at ``t_s`` once its transitions have ended (the base's centre at ``t_s``
+    and its ``Q_c`` with the final heading offset: ``evaluate(t_s)``'s when no transition is
+    running), assigned to the robots (:func:`assign_slots`), and the reference is rebased
+    (:meth:`FormationReference.rebased`) from the robots' measured cluster values in slot
+    order to the new formation.  Duration: ``over_s`` if > 0, else
+    ``max(1 s, 1.875 * distance / (0.8 * top speed))``, the largest over the robots (1.875:
+    the quintic's peak rate over its mean; 0.8: headroom for the feedback).
+
+    When the robots' measured positions are singular for the new cluster in that slot order,
+    an ``n`` cluster tries the other slots as slot 1 (the same outline and assignment,
+    numbered from another slot; the next-best order); a two- or three-robot cluster (robots
+    too close, a collinear triangle) returns None: the caller holds and may plan again
+    later.  None too when :func:`respace` has no formation for the robots.
+    """
+    ids = tuple(str(i) for i in robot_ids)
+    k = len(ids)
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if poses.shape[0] != k:
+        raise ValueError("%d poses for %d robots" % (poses.shape[0], k))
+    speeds = np.asarray(top_speed_mps, dtype=np.float64).reshape(-1)
+    if speeds.shape != (k,) or not (np.isfinite(speeds).all() and (speeds > 0.0).all()):
+        raise ValueError("top_speed_mps must be %d finite speeds > 0, got %r" % (k, speeds))
+    over_s = float(over_s)
+    if not (math.isfinite(over_s) and over_s >= 0.0):
+        raise ValueError("over_s must be finite and >= 0, got %r" % over_s)
+    slots = respace(kind, template, k, min_spacing_m)
+    if slots is None:
+        return None
+    x_c, y_c, q_c = _final_frame(reference, float(t_s))
+    cos_q, sin_q = math.cos(q_c), math.sin(q_c)
+    px, py = slots.points[:, 0], slots.points[:, 1]
+    world = np.column_stack([x_c + cos_q * px - sin_q * py, y_c + sin_q * px + cos_q * py])
+    perm = assign_slots(world, poses[:, :2])
+    distance = np.hypot(*(world - poses[perm, :2]).T)
+    straight = float(np.max(distance / speeds[perm]))
+    c_now = None
+    for shift in range(k if slots.kind == "n" else 1):
+        order = np.roll(perm, -shift)
+        plan = (
+            slots
+            if shift == 0
+            else _slot_plan(
+                "n", np.roll(slots.points, -shift, axis=0), min_spacing_m, recentre=False
+            )
+        )
+        if plan is None:
+            continue
+        try:
+            c_now = plan.cluster.forward(poses[order].reshape(-1))
+        except SingularConfigurationError:
+            continue
+        slots, perm = plan, order
+        break
+    if c_now is None:
+        return None
+    if over_s > 0.0:
+        duration = over_s
+    else:
+        duration = max(MIN_REFORM_S, QUINTIC_PEAK * straight / REFORM_SPEED_FRACTION)
+    offset = reference.heading_offset_rad + sum(float(tr.end[2]) for tr in reference.transitions)
+    rebased = reference.rebased(
+        slots.cluster,
+        c_now,
+        slots.shape,
+        _wrap(offset + slots.heading_offset_rad),
+        float(t_s),
+        duration,
+    )
+    return ReformPlan(tuple(ids[j] for j in perm), slots, rebased, duration, straight)

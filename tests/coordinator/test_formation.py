@@ -3,6 +3,7 @@ accelerations), the fast path of an unchanged formation, [[schedule]] parsing an
 refusals, rebasing onto another cluster, re-spacing, slot assignment, re-form planning,
 change checks and gain resizing."""
 
+import itertools
 import math
 
 import numpy as np
@@ -15,8 +16,12 @@ from coordinator.formation import (
     FormationReference,
     ScheduledChange,
     Transition,
+    assign_slots,
+    body_points,
     parse_schedule,
+    plan_reform,
     quintic,
+    respace,
     settable_names,
 )
 from coordinator.reference import (
@@ -371,3 +376,248 @@ def test_parse_schedule_names_many_shape_variables_briefly():
     )
     with pytest.raises(ConfigError, match="must be an array of tables"):
         parse_schedule({"at_s": 1.0}, TWO.names, TWO.n_pose)
+
+
+# -- body points and re-spacing -----------------------------------------------------------
+N5 = make_cluster_for("n", 5)
+
+
+def n_shape(cluster, points):
+    """The n-cluster shape of body points ``points`` (robot 1 on +x)."""
+    r = np.zeros((len(points), 3))
+    r[:, :2] = points
+    return cluster.forward(r.reshape(-1))[3 : cluster.n_pose]
+
+
+def line5():
+    return np.array([[0.8, 0.0], [0.4, 0.0], [0.0, 0.0], [-0.4, 0.0], [-0.8, 0.0]])
+
+
+def circle(n, radius=1.0):
+    ang = np.arange(n) * 2 * np.pi / n
+    return radius * np.column_stack([np.cos(ang), np.sin(ang)])
+
+
+def vee5():
+    """Tips 1 and 5 ahead, apex 3 behind, arms of two 0.5 m segments at +-45 deg."""
+    arm = 0.5 * np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)])
+    pts = np.array([2 * arm, arm, [0.0, 0.0], arm * [1, -1], 2 * arm * [1, -1]])
+    return pts - pts.mean(axis=0)
+
+
+def on_polyline(point, polyline):
+    """Distance (m) from ``point`` to the polyline through ``polyline``."""
+    best = math.inf
+    for a, b in zip(polyline[:-1], polyline[1:]):
+        ab = b - a
+        t = np.clip(np.dot(point - a, ab) / np.dot(ab, ab), 0.0, 1.0)
+        best = min(best, float(np.hypot(*(point - (a + t * ab)))))
+    return best
+
+
+def arc_steps(points, closed):
+    pts = np.vstack([points, points[:1]]) if closed else points
+    return np.hypot(*np.diff(pts, axis=0).T)
+
+
+def assert_consistent(plan):
+    """The plan's shape and heading offset give back its points (the new cluster's map)."""
+    cl = plan.cluster
+    c = np.zeros(cl.size)
+    c[2] = plan.heading_offset_rad
+    c[3 : cl.n_pose] = plan.shape
+    np.testing.assert_allclose(cl.inverse(c).reshape(-1, 3)[:, :2], plan.points, atol=1e-12)
+    np.testing.assert_allclose(plan.points.mean(axis=0), [0.0, 0.0], atol=1e-12)
+
+
+def test_body_points_of_each_kind():
+    np.testing.assert_allclose(body_points(TWO, (0.3,)), [[0.0, -0.3], [0.0, 0.3]], atol=1e-15)
+    pts = body_points(THREE, (1.0, 0.4, 0.5))
+    np.testing.assert_allclose(pts.mean(axis=0), [0.0, 0.0], atol=1e-15)
+    assert pts[0, 0] > 0.0 and abs(pts[0, 1]) < 1e-15  # robot 1 on +x
+    assert math.hypot(*(pts[1] - pts[0])) == pytest.approx(0.4)
+    assert math.hypot(*(pts[2] - pts[0])) == pytest.approx(0.5)
+    np.testing.assert_allclose(body_points(N5, n_shape(N5, line5())), line5(), atol=1e-15)
+    with pytest.raises(ValueError, match="collinear"):
+        body_points(THREE, (0.0, 0.4, 0.5))
+
+
+def test_respace_a_line_keeps_a_line_and_its_ends():
+    for n0, k in ((5, 4), (4, 5), (5, 2)):
+        template = np.column_stack([np.linspace(0.6, -0.6, n0), np.zeros(n0)])
+        plan = respace("n", template, k)
+        assert plan.kind == "n" and plan.cluster.n_robots == k
+        np.testing.assert_allclose(plan.points[:, 1], 0.0, atol=1e-15)
+        np.testing.assert_allclose(plan.points[:, 0], np.linspace(0.6, -0.6, k), atol=1e-12)
+        assert plan.heading_offset_rad == pytest.approx(0.0, abs=1e-15)  # slot 1 is on +x
+        assert_consistent(plan)
+
+
+@pytest.mark.parametrize("n0, k", [(5, 4), (4, 5), (5, 3), (6, 9)])
+def test_respace_a_circle_goes_round_the_closed_outline(n0, k):
+    template = circle(n0)
+    plan = respace("n", template, k)
+    closed = np.vstack([template, template[:1]])
+    offset = template[0] - plan.points[0]  # slot 1 is point 1, before the recentring
+    for p in plan.points + offset:
+        assert on_polyline(p, closed) < 1e-12
+    steps = arc_steps(plan.points, True)
+    perimeter = n0 * math.hypot(*(template[1] - template[0]))
+    # equal arc length along the outline: each chord at most the arc (corners cut)
+    assert steps.max() <= perimeter / k + 1e-12
+    assert steps.min() >= 0.5 * perimeter / k
+    assert_consistent(plan)
+
+
+def test_respace_a_vee_stays_open_with_its_tips():
+    template = vee5()
+    for k in (4, 6):
+        plan = respace("n", template, k)
+        # recentred: shift back so slot 1 is on tip 1; then the other tip is the last slot
+        offset = template[0] - plan.points[0]
+        np.testing.assert_allclose(plan.points[-1] + offset, template[-1], atol=1e-12)
+        for p in plan.points + offset:
+            assert on_polyline(p, template) < 1e-12
+        # equal arc length: the V's length / (k - 1) between neighbours (along the V)
+        length = float(np.sum(arc_steps(template, False)))
+        along = []
+        for p in plan.points + offset:
+            for i, (a, b) in enumerate(zip(template[:-1], template[1:])):
+                if on_polyline(p, np.array([a, b])) < 1e-12:
+                    along.append(0.5 * i + math.hypot(*(p - a)))
+                    break
+        np.testing.assert_allclose(np.diff(along), length / (k - 1), atol=1e-12)
+        assert_consistent(plan)
+
+
+def test_respace_three_becomes_two_side_by_side():
+    template = body_points(THREE, (1.0, 0.4, 0.5))
+    plan = respace("three", template, 2)
+    sides = [math.hypot(*(template[i] - template[(i + 1) % 3])) for i in range(3)]
+    d_c = sum(sides) / 3 / 2
+    assert plan.kind == "two" and plan.cluster.n_robots == 2
+    assert plan.shape == pytest.approx((d_c,)) and plan.heading_offset_rad == 0.0
+    np.testing.assert_allclose(plan.points, [[0.0, -d_c], [0.0, d_c]], atol=1e-15)
+    assert_consistent(plan)
+
+
+def test_respace_keeps_the_template_for_its_own_count_and_refuses_the_rest():
+    for kind, cluster, shape in (
+        ("two", TWO, (0.3,)),
+        ("three", THREE, (1.0, 0.4, 0.5)),
+        ("n", N5, tuple(n_shape(N5, circle(5)))),
+    ):
+        template = body_points(cluster, shape)
+        plan = respace(kind, template, cluster.n_robots)
+        assert plan.kind == kind
+        np.testing.assert_array_equal(plan.points, template)
+        assert plan.shape == pytest.approx(shape, abs=1e-12)
+        assert plan.heading_offset_rad == pytest.approx(0.0, abs=1e-12)
+    assert respace("two", body_points(TWO, (0.3,)), 1) is None
+    assert respace("two", body_points(TWO, (0.3,)), 3) is None
+    assert respace("three", body_points(THREE, (1.0, 0.4, 0.5)), 4) is None
+    assert respace("three", body_points(THREE, (1.0, 0.4, 0.5)), 1) is None
+    assert respace("n", circle(5), 1) is None
+    assert respace("n", np.zeros((3, 2)), 2) is None  # an outline of no length
+
+
+# -- assignment -----------------------------------------------------------------------------
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 5, 6])
+def test_assignment_is_optimal_against_brute_force(k):
+    rng = np.random.default_rng(k)
+    for _ in range(20):
+        slots = rng.uniform(-2, 2, size=(k, 2))
+        robots = rng.uniform(-2, 2, size=(k, 2))
+        perm = assign_slots(slots, robots)
+        assert sorted(perm.tolist()) == list(range(k))
+        cost = float(np.sum((slots - robots[perm]) ** 2))
+        best = min(
+            float(np.sum((slots - robots[list(p)]) ** 2)) for p in itertools.permutations(range(k))
+        )
+        assert cost <= best + 1e-12
+    with pytest.raises(ValueError, match="3 slots for 2 robots"):
+        assign_slots(np.zeros((3, 2)), np.zeros((2, 2)))
+
+
+# -- plan_reform ----------------------------------------------------------------------------
+def formation_poses(cluster, c_pose):
+    c = np.concatenate([c_pose, np.zeros(cluster.n_robots)])
+    return cluster.inverse(c).reshape(-1, 3)
+
+
+def test_plan_reform_five_lose_one_then_get_it_back():
+    shape = n_shape(N5, line5())
+    base = LineReference(origin_m=(1.0, 2.0), velocity_mps=(0.1, 0.0), heading_rad=0.3, shape=shape)
+    ref = FormationReference(base, N5)
+    t_s = 3.0
+    poses = formation_poses(N5, ref.evaluate(t_s)[0])
+    ids = ["a", "b", "c", "d", "e"]
+    keep = [0, 1, 3, 4]
+    template = body_points(N5, shape)
+    plan = plan_reform(ref, t_s, "n", template, [ids[i] for i in keep], poses[keep], [0.3] * 4)
+    assert plan.members == ("a", "b", "d", "e")  # the line's order is kept
+    cl = plan.slots.cluster
+    assert cl.n_robots == 4 and plan.reference.cluster is cl
+    # continuity: the rebased reference starts at the robots' cluster values
+    r = poses[keep].reshape(-1)
+    np.testing.assert_allclose(plan.reference.evaluate(t_s)[0], cl.forward(r)[:8], atol=1e-12)
+    # the robots' distances to their slots and the automatic duration
+    c, s = math.cos(0.3), math.sin(0.3)
+    world = ref.evaluate(t_s)[0][:2] + plan.slots.points @ np.array([[c, s], [-s, c]])
+    dist = np.hypot(*(world - poses[keep, :2]).T)
+    assert plan.straight_time_s == pytest.approx(dist.max() / 0.3)
+    assert plan.duration_s == pytest.approx(max(1.0, 1.875 * dist.max() / (0.8 * 0.3)))
+    # at the end the robots of the new reference are on the slots (the path moved on)
+    t_end = t_s + plan.duration_s
+    end = formation_poses(cl, plan.reference.evaluate(t_end)[0])[:, :2]
+    moved = base.evaluate(t_end)[0][:2] - base.evaluate(t_s)[0][:2]
+    np.testing.assert_allclose(end, world + moved, atol=1e-12)
+    # the robot comes back: five slots, the original line
+    back = formation_poses(cl, plan.reference.evaluate(t_end)[0])
+    poses5 = np.insert(back, 2, [[1.0 + 0.1 * t_end, 2.5, 0.0]], axis=0)
+    again = plan_reform(plan.reference, t_end, "n", template, ids, poses5, [0.3] * 5, over_s=4.0)
+    assert again.duration_s == 4.0 and again.slots.cluster.n_robots == 5
+    assert again.slots.shape == pytest.approx(tuple(shape), abs=1e-12)
+    assert set(again.members) == set(ids)
+    np.testing.assert_allclose(again.reference.final(t_end + 4.0)[3:], shape, atol=1e-12)
+
+
+def test_plan_reform_three_to_two():
+    base = ConstantReference((0.5, -0.5, 1.0, 1.0, 0.4, 0.5))
+    ref = FormationReference(base, THREE)
+    poses = formation_poses(THREE, base.pose)
+    template = body_points(THREE, (1.0, 0.4, 0.5))
+    plan = plan_reform(ref, 0.0, "three", template, ["r1", "r3"], poses[[0, 2]], [0.2, 0.4])
+    assert plan.slots.kind == "two" and plan.reference.n_pose == 4
+    assert set(plan.members) == {"r1", "r3"}
+    c_end = plan.reference.final()
+    assert c_end[:2] == pytest.approx([0.5, -0.5]) and c_end[2] == pytest.approx(1.0)
+    assert c_end[3] == pytest.approx(plan.slots.shape[0])
+
+
+def test_plan_reform_numbers_an_n_cluster_from_another_slot_when_robot_1_is_central():
+    template = np.array([[1.0, 0.0], [-0.5, 0.8], [-0.5, -0.8]])
+    n3 = make_cluster_for("n", 3)
+    ref = FormationReference(ConstantReference((0.0, 0.0, 0.0, *n_shape(n3, template))), n3)
+    poses = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])  # "a" is central
+    # the optimal assignment puts "a" on slot 1 (the cross terms favour it), where robot 1
+    # would sit at the centroid: singular, so another slot is numbered 1
+    assert assign_slots(template, poses[:, :2])[0] == 0
+    plan = plan_reform(ref, 0.0, "n", template, ["a", "b", "c"], poses, [0.3] * 3)
+    assert plan is not None and plan.members[0] != "a"
+    assert {tuple(p) for p in np.round(plan.slots.points, 12)} == {
+        tuple(p) for p in np.round(template, 12)
+    }
+    assert_consistent(plan.slots)
+    # a three-robot cluster cannot: a collinear triangle holds
+    three = FormationReference(ConstantReference((0.0, 0.0, 0.0, 1.0, 0.4, 0.5)), THREE)
+    tmpl3 = body_points(THREE, (1.0, 0.4, 0.5))
+    assert plan_reform(three, 0.0, "three", tmpl3, ["a", "b", "c"], poses, [0.3] * 3) is None
+
+
+def test_plan_reform_returns_none_when_no_formation_exists():
+    ref = FormationReference(line(), TWO)
+    template = body_points(TWO, (0.25,))
+    assert plan_reform(ref, 0.0, "two", template, ["a"], [[0.0, 0.0, 0.0]], [0.3]) is None
+    with pytest.raises(ValueError, match="top_speed_mps"):
+        plan_reform(ref, 0.0, "two", template, ["a", "b"], np.zeros((2, 3)), [0.3, 0.0])
