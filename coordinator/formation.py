@@ -60,9 +60,11 @@ __all__ = [
     "Transition",
     "assign_slots",
     "body_points",
+    "check_change",
     "parse_schedule",
     "plan_reform",
     "quintic",
+    "resize_gains",
     "respace",
     "settable_names",
 ]
@@ -639,7 +641,7 @@ class FormationReference:
 
 
 # -- geometry of a formation --------------------------------------------------------------
-def body_points(cluster: ClusterDefinition, shape: Sequence[float]) -> np.ndarray:
+def body_points(cluster: ClusterDefinition, shape: Sequence[float] | np.ndarray) -> np.ndarray:
     """Robot positions ``(n, 2)`` (m) in the cluster frame of ``shape``.
 
     The frame's origin is the cluster's centre and its +x axis points along ``Q_c`` (the
@@ -892,3 +894,116 @@ def plan_reform(
         duration,
     )
     return ReformPlan(tuple(ids[j] for j in perm), slots, rebased, duration, straight)
+
+
+# -- checks -------------------------------------------------------------------------------
+def _pair_distances(
+    reference: FormationReference, t_s: float, i: np.ndarray, j: np.ndarray
+) -> np.ndarray:
+    """Distances (m) of the robot pairs ``(i, j)`` in ``reference``'s formation at ``t_s``;
+    ``inf`` for every pair when that formation is singular."""
+    try:
+        pts = body_points(reference.cluster, reference.evaluate(t_s)[0][3 : reference.n_pose])
+    except SingularConfigurationError:
+        return np.full(i.shape, np.inf)
+    return np.hypot(pts[i, 0] - pts[j, 0], pts[i, 1] - pts[j, 1])
+
+
+def check_change(
+    reference: FormationReference,
+    change: ScheduledChange,
+    t_s: float,
+    body_radii_m: Sequence[float],
+    margin_m: float,
+    samples: int = 11,
+) -> None:
+    """Raise FormationError with the reason when ``change`` cannot be made on ``reference``.
+
+    ``t_s`` the current reference time (s); ``body_radii_m`` each robot's body radius (m,
+    cluster order); ``margin_m`` the clearance kept between bodies (m, >= 0); ``samples``
+    (>= 2) the points of the quintic checked.  Refused: a name that cannot be set (the
+    message lists the settable ones), ``x_c``/``y_c``/``qK``, a non-finite value, a length
+    (d_c, q_c, p_c) that is not > 0, ``over_s = 0``, a formation the cluster cannot map at
+    any checked point (a collinear triangle: the message says so), and two bodies closer
+    than ``r_i + r_j + margin_m`` at any checked point (robots named by cluster position,
+    with the distance).  The points are ``samples`` times evenly spread over the change
+    (from ``max(at_s, t_s)`` to its end) plus the end of every transition it overlaps.  A
+    pair already closer than that before the change is refused only where the change
+    brings it closer still (a heading change on a tight formation stays possible).
+    """
+    cluster = reference.cluster
+    new = reference.changed(change)  # names, values and over_s
+    n = cluster.n_robots
+    radii = np.asarray(body_radii_m, dtype=np.float64).reshape(-1)
+    if radii.shape != (n,) or not (np.isfinite(radii).all() and (radii >= 0.0).all()):
+        raise ValueError("body_radii_m must be %d finite radii >= 0, got %r" % (n, radii))
+    margin_m = float(margin_m)
+    if not (math.isfinite(margin_m) and margin_m >= 0.0):
+        raise ValueError("margin_m must be finite and >= 0, got %r" % margin_m)
+    samples = int(samples)
+    if samples < 2:
+        raise ValueError("samples must be >= 2, got %r" % samples)
+    start = max(change.at_s, float(t_s))
+    end = max(change.at_s + change.over_s, start)
+    times = list(np.linspace(start, end, samples))
+    times += sorted({tr.end_s for tr in new.transitions if start < tr.end_s and tr.end_s != end})
+    i, j = np.triu_indices(n, 1)
+    need = radii[i] + radii[j] + margin_m
+    before = _pair_distances(reference, start, i, j)
+    worst = None  # (slack, t, pair index, distance)
+    for t in times:
+        shape = new.evaluate(t)[0][3 : cluster.n_pose]
+        try:
+            pts = body_points(cluster, shape)
+        except SingularConfigurationError as exc:
+            raise FormationError(
+                "the formation would be singular at t = %.3f s: %s" % (t, exc)
+            ) from None
+        dist = np.hypot(pts[i, 0] - pts[j, 0], pts[i, 1] - pts[j, 1])
+        slack = np.where(dist < before - 1e-9, dist - need, np.inf)
+        k = int(np.argmin(slack))
+        if slack[k] < 0.0 and (worst is None or slack[k] < worst[0]):
+            worst = (float(slack[k]), t, k, float(dist[k]))
+    if worst is not None:
+        _, t, k, dist_k = worst
+        raise FormationError(
+            "robots %d and %d would be %.3f m apart at t = %.3f s, closer than their bodies "
+            "and the margin allow (%.3f + %.3f + %.3f = %.3f m)"
+            % (
+                i[k] + 1,
+                j[k] + 1,
+                dist_k,
+                t,
+                radii[i[k]],
+                radii[j[k]],
+                margin_m,
+                need[k],
+            )
+        )
+
+
+def resize_gains(spec: Mapping[str, Any], old: ClusterDefinition, new: ClusterDefinition) -> dict:
+    """A ``[controller]`` spec for the cluster ``new`` from one for ``old``.
+
+    Every list gain of ``old.n_pose`` numbers becomes ``new.n_pose`` numbers: the three
+    pose entries (``x_c, y_c, Q_c``) kept, every shape entry the mean of the old shape
+    entries (rounded for a list of integers, e.g. ``priority``).  Everything else (the kind,
+    scalars, lists of other lengths) is unchanged.  Returns a new dict (lists stay lists,
+    tuples tuples).
+    """
+    out = dict(spec)
+    if old.n_pose == new.n_pose:
+        return out
+    for key, value in spec.items():
+        if not isinstance(value, (list, tuple)) or len(value) != old.n_pose:
+            continue
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            continue
+        shape = [float(v) for v in value[3:]]
+        mean = sum(shape) / len(shape)
+        if all(isinstance(v, int) for v in value):
+            fill: Any = int(round(mean))
+        else:
+            fill = mean
+        out[key] = type(value)(list(value[:3]) + [fill] * (new.n_pose - 3))
+    return out

@@ -18,9 +18,11 @@ from coordinator.formation import (
     Transition,
     assign_slots,
     body_points,
+    check_change,
     parse_schedule,
     plan_reform,
     quintic,
+    resize_gains,
     respace,
     settable_names,
 )
@@ -621,3 +623,99 @@ def test_plan_reform_returns_none_when_no_formation_exists():
     assert plan_reform(ref, 0.0, "two", template, ["a"], [[0.0, 0.0, 0.0]], [0.3]) is None
     with pytest.raises(ValueError, match="top_speed_mps"):
         plan_reform(ref, 0.0, "two", template, ["a", "b"], np.zeros((2, 3)), [0.3, 0.0])
+
+
+# -- check_change ---------------------------------------------------------------------------
+RADII2 = (0.1, 0.1)
+
+
+def test_check_change_accepts_a_safe_change():
+    ref = FormationReference(line(), TWO)
+    check_change(ref, ScheduledChange(1.0, 3.0, {"d_c": 0.35}), 1.0, RADII2, 0.05)
+    check_change(ref, ScheduledChange(1.0, 3.0, {"Q_c": 2.0}), 1.0, RADII2, 0.05)
+
+
+@pytest.mark.parametrize(
+    "targets, over_s, message",
+    [
+        ({"d_x": 0.3}, 1.0, r"^d_x: unknown variable \(shape variables: d_c; heading: Q_c\)$"),
+        ({"x_c": 0.3}, 1.0, r"^x_c: x_c is the path's"),
+        ({"y_c": 0.3}, 1.0, r"^y_c: y_c is the path's"),
+        ({"q1": 0.3}, 1.0, r"^q1: q1 is a robot's own heading"),
+        ({"d_c": -0.3}, 1.0, r"^d_c: must be > 0 \(a length\), got -0.3$"),
+        ({"d_c": 0.3}, 0.0, r"is a step: give at least one control period"),
+        (
+            {"d_c": 0.12},
+            2.0,
+            r"^robots 1 and 2 would be 0\.240 m apart at t = 3\.000 s, closer than their "
+            r"bodies and the margin allow \(0\.100 \+ 0\.100 \+ 0\.050 = 0\.250 m\)$",
+        ),
+        ({"d_c": 0.0001}, 2.0, r"the formation would be singular at t = "),
+    ],
+)
+def test_check_change_refusals(targets, over_s, message):
+    ref = FormationReference(line(), TWO)
+    with pytest.raises(FormationError, match=message):
+        check_change(ref, ScheduledChange(1.0, over_s, targets), 1.0, RADII2, 0.05)
+
+
+def test_check_change_says_collinear_for_a_flat_triangle():
+    ref = FormationReference(ConstantReference((0.0, 0.0, 0.0, 1.0, 0.5, 0.5)), THREE)
+    with pytest.raises(FormationError, match="singular at t = .*collinear triangle"):
+        check_change(ref, ScheduledChange(0.0, 2.0, {"beta_c": math.pi}), 0.0, [0.1] * 3, 0.05)
+    with pytest.raises(FormationError, match=r"^q_c: must be > 0"):
+        check_change(ref, ScheduledChange(0.0, 2.0, {"q_c": 0.0}), 0.0, [0.1] * 3, 0.05)
+
+
+def test_check_change_finds_a_pair_that_only_meets_half_way():
+    # robots 2 and 3 swap sides (w2: +0.5 -> -0.5 and w3 the other way): they cross at the
+    # middle, although both ends are wide apart
+    n4 = make_cluster_for("n", 4)
+    pts = np.array([[1.0, 0.0], [0.0, 0.5], [0.0, -0.5], [-1.0, 0.0]])
+    shape = n_shape(n4, pts)
+    ref = FormationReference(ConstantReference((0.0, 0.0, 0.0, *shape)), n4)
+    swap = dict(zip(n4.names[3:8], shape))
+    swap["w2"], swap["w3"] = -swap["w2"], -swap["w3"]
+    with pytest.raises(
+        FormationError, match=r"^robots 2 and 3 would be 0\.000 m apart at t = 1\.500"
+    ):
+        check_change(ref, ScheduledChange(0.0, 3.0, swap), 0.0, [0.1] * 4, 0.05)
+    # checked at the two ends only, the crossing goes unseen: the samples are what finds it
+    check_change(ref, ScheduledChange(0.0, 3.0, swap), 0.0, [0.1] * 4, 0.05, samples=2)
+
+
+def test_check_change_lets_a_tight_formation_turn():
+    ref = FormationReference(line(shape=(0.11,)), TWO)  # 0.22 m apart, 0.25 m needed
+    check_change(ref, ScheduledChange(0.0, 2.0, {"Q_c": 0.0}), 0.0, RADII2, 0.05)
+    check_change(ref, ScheduledChange(0.0, 2.0, {"d_c": 0.2}), 0.0, RADII2, 0.05)  # opens up
+    with pytest.raises(FormationError, match="robots 1 and 2 would be 0.200 m apart"):
+        check_change(ref, ScheduledChange(0.0, 2.0, {"d_c": 0.1}), 0.0, RADII2, 0.05)
+
+
+# -- resize_gains ---------------------------------------------------------------------------
+def test_resize_gains_keeps_the_pose_entries_and_averages_the_shape():
+    spec = {
+        "kind": "bafc",
+        "kp_bar": [0.8, 0.9, 1.0, 0.5, 0.6, 0.7],
+        "error_scale": (0.1, 0.1, 0.5, 0.5, 0.1, 0.1),
+        "priority": [0, 0, 1, 2, 2, 3],
+        "kd_limits": [-0.5, 0.5],
+        "kp_min": 0.1,
+    }
+    out = resize_gains(spec, THREE, TWO)
+    assert out["kind"] == "bafc" and out["kd_limits"] == [-0.5, 0.5] and out["kp_min"] == 0.1
+    assert out["kp_bar"] == pytest.approx([0.8, 0.9, 1.0, 0.6])
+    assert isinstance(out["error_scale"], tuple)
+    assert out["error_scale"] == pytest.approx((0.1, 0.1, 0.5, 0.7 / 3))
+    assert out["priority"] == [0, 0, 1, 2] and all(isinstance(v, int) for v in out["priority"])
+    assert spec["kp_bar"] == [0.8, 0.9, 1.0, 0.5, 0.6, 0.7]  # the input is not touched
+    n5 = make_cluster_for("n", 5)
+    grown = resize_gains({"kind": "pd", "kp": [1.0, 1.0, 2.0, 0.4]}, TWO, n5)
+    assert grown["kp"] == [1.0, 1.0, 2.0] + [0.4] * 7
+    assert resize_gains(spec, THREE, THREE) == spec
+    # the resized spec builds a controller for the new cluster
+    from coordinator.controllers import make_controller
+
+    make_controller(
+        resize_gains({"kind": "pd", "kp": [0.8] * 6, "kd": [0.05] * 6}, THREE, TWO), TWO
+    )
