@@ -151,12 +151,10 @@ def build_reference(config):
     return ConstantReference(pose)
 
 
-def build_controller(config, cluster):
-    """The controller named by ``config.controller``; gains from ``controller_gains`` (set by
-    ``--set controller.KEY=VALUE``; for pd they override the ``pd_*`` keys).
-
-    Raises ConfigError naming the gain (``controller.kq``) for an unknown or bad gain, and for
-    ``controller.actuation`` other than velocity (torque actuation is the simulator's)."""
+def controller_spec(config):
+    """The ``[controller]``-style spec of ``config``: ``kind`` = ``config.controller`` and
+    the gains of ``controller_gains`` (for pd over the ``pd_*`` keys).  ConfigError for a
+    ``kind`` among the gains and ``actuation`` other than velocity."""
     spec = {"kind": config.controller}
     if config.controller == "pd":
         spec.update(pd_alias_gains(config))
@@ -175,6 +173,16 @@ def build_controller(config, cluster):
             "(actuation = 'velocity'); torque actuation is for the lockstep simulator"
             % (spec["actuation"],)
         )
+    return spec
+
+
+def build_controller(config, cluster):
+    """The controller named by ``config.controller``; gains from ``controller_gains`` (set by
+    ``--set controller.KEY=VALUE``; for pd they override the ``pd_*`` keys).
+
+    Raises ConfigError naming the gain (``controller.kq``) for an unknown or bad gain, and for
+    ``controller.actuation`` other than velocity (torque actuation is the simulator's)."""
+    spec = controller_spec(config)
     try:
         return make_controller(spec, cluster)
     except ConfigError as exc:
@@ -255,6 +263,7 @@ def run_coordinator(config, stop, link=None):
         link,
         first_cmd_seq=int(time.time() * 1e6),
         world=world,
+        controller_spec=controller_spec(config),
     )
     log.info(
         "coordinator up: cluster %s, robots %s, controller %s, period %.3f s",

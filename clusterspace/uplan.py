@@ -152,6 +152,9 @@ def plan_from_scenario(
         _set("state_timeout_s", scenario.state_timeout_s),
         _set("cmd_ttl_s", scenario.cmd_ttl_s),
         "degraded_mode=" + scenario.degraded_mode,
+        _set("reform_after_s", scenario.reform_after_s),
+        _set("reform_over_s", scenario.reform_over_s),
+        _set("time_scaling", scenario.time_scaling),
         _set("delay_compensation", scenario.delay_compensation),
     ]
     if spec and not controller:

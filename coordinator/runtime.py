@@ -73,6 +73,15 @@ import numpy as np
 
 from coordinator.cluster import ClusterDefinition, SingularConfigurationError
 from coordinator.controllers.base import Measurement
+from coordinator.formation import (
+    FormationError,
+    FormationReference,
+    ScheduledChange,
+    body_points,
+    check_change,
+    plan_reform,
+    resize_gains,
+)
 from coordinator.modes import Action, Mode, NotOk, tick_action, transition
 from coordinator.safety import (
     SAFETY,
@@ -149,6 +158,8 @@ class CoordinatorRuntime:
         first_cmd_seq: int = 0,
         torque_sink: Callable[[np.ndarray, float], None] | None = None,
         world: World | None = None,
+        controller_spec: Mapping[str, Any] | None = None,
+        schedule: Sequence[ScheduledChange] = (),
     ) -> None:
         self.torque_output = getattr(controller, "output", "twist") == "torque"
         if self.torque_output and torque_sink is None:
@@ -172,10 +183,51 @@ class CoordinatorRuntime:
         self.config = config
         self.cluster = cluster
         self.controller = controller
-        self.reference = reference
         self.link = link
         self.robot_ids = tuple(config.robots)
         self.tracks = dict((rid, RobotTrack(rid)) for rid in self.robot_ids)
+        # -- the formation (docs/formations.md) ------------------------------------------
+        # the reference tracked: the path plus the formation's shape and its transitions
+        formation = (
+            reference
+            if isinstance(reference, FormationReference)
+            else FormationReference(reference, cluster)
+        )
+        #: what happened to the formation: one dict per change, loss or robot taken in
+        self.formation_events: list[dict[str, Any]] = []
+        for change in schedule:
+            try:
+                formation = formation.changed(change)
+            except FormationError as exc:
+                raise ConfigError("schedule at %g s: %s" % (change.at_s, exc)) from exc
+            self.formation_events.append(
+                {
+                    "kind": "change",
+                    "t_s": None,  # (scheduled: it starts at its reference time)
+                    "reference_t_s": change.at_s,
+                    "over_s": change.over_s,
+                    "targets": dict(change.targets),
+                }
+            )
+        self.reference: FormationReference = formation
+        #: the robots of the formation, in the cluster's order (slot order)
+        self.members: tuple[str, ...] = self.robot_ids
+        self.base_cluster = cluster  # the configured formation's cluster and kind
+        self.base_kind = str(config.kind)
+        self.controller_spec = dict(controller_spec) if controller_spec is not None else None
+        self.reform_enabled = config.degraded_mode == "reform"
+        if self.reform_enabled and self.controller_spec is None:
+            raise ConfigError(
+                "degraded_mode = reform rebuilds the controller for each new formation: "
+                "give the runtime its controller spec"
+            )
+        # the configured formation's outline: (n, 2) body points (docs/formations.md)
+        self._template = body_points(cluster, formation.final()[3 : cluster.n_pose])
+        self._not_ok_since: dict[str, float] = {}  # robot -> first tick it was not ok
+        self._reform_refused = ""  # why the last planned re-forming was not possible
+        self.reforms = 0  # formations re-formed (a robot lost or taken in)
+        #: how fast the reference's clock runs against ours (time scaling), (0, 1]
+        self.time_scale = 1.0
         self.memory = controller.initial_memory()
         self.mode = Mode.WAITING
         self.reference_time_s = 0.0
@@ -445,12 +497,12 @@ class CoordinatorRuntime:
             and state.cmd_seq > self._first_cmd_seq
         )
 
-    def _not_ok(self, now_s: float, ok: Sequence[bool]) -> list[NotOk]:
-        """The facts about every robot that is not ok (``ok``: :meth:`robot_ok` of each
-        robot at ``now_s``, cluster order), for :func:`coordinator.modes.transition`."""
+    def _not_ok(self, now_s: float, ids: Sequence[str], ok: Sequence[bool]) -> list[NotOk]:
+        """The facts about every robot of ``ids`` that is not ok (``ok``: :meth:`robot_ok`
+        of each at ``now_s``), for :func:`coordinator.modes.transition`."""
         timeout_s = self.config.state_timeout_s
         facts = []
-        for rid, robot_ok in zip(self.robot_ids, ok):
+        for rid, robot_ok in zip(ids, ok):
             if robot_ok:
                 continue
             track = self.tracks[rid]
@@ -481,15 +533,22 @@ class CoordinatorRuntime:
         self._discover(now_s)
         tracks = self.tracks
         ok = [self.robot_ok(tracks[rid], now_s) for rid in self.robot_ids]
-        all_ok = all(ok)
+        ok_of = dict(zip(self.robot_ids, ok))
         self._fresh = set()
         self._round_ids = frozenset(rid for rid, k in zip(self.robot_ids, ok) if k)
-        self._ok_now = (now_s, dict(zip(self.robot_ids, ok)))  # (nothing changes them
-        # until the next ingest: measurement() and the status reuse them)
+        self._ok_now = (now_s, ok_of)  # (nothing changes them until the next ingest:
+        # measurement() and the status reuse them)
 
         previous = self.mode
-        not_ok = [] if all_ok else self._not_ok(now_s, ok)
-        self.mode, reason = transition(previous, not_ok)
+        if self.reform_enabled:
+            self._reform_if_due(now_s, ok_of, previous)
+        members = self.members
+        member_ok = [ok_of[rid] for rid in members]
+        not_ok = [] if all(member_ok) else self._not_ok(now_s, members, member_ok)
+        mode, reason = transition(Mode.RUNNING if previous is Mode.REFORMED else previous, not_ok)
+        if mode is Mode.RUNNING and len(members) < len(self.robot_ids):
+            mode = Mode.REFORMED  # every robot of the formation ok, but not all of ours
+        self.mode = mode
         if self.mode is not previous:
             if self.mode is Mode.DEGRADED:
                 self.degraded_reason = reason
@@ -500,13 +559,15 @@ class CoordinatorRuntime:
                     self.config.degraded_mode,
                     self.degraded_reason,
                 )
-                if self.config.degraded_mode == "hold":
+                if self.config.degraded_mode != "stop":
                     self._hold_pose = self.hold_pose()
             else:
                 log.info("cluster %s: %s -> %s", self.config.cluster, previous, self.mode)
                 self.degraded_reason = ""
-            # restart the derivative history: the error jumped while we were away
-            self.memory = self.controller.initial_memory()
+            if {previous, self.mode} != {Mode.RUNNING, Mode.REFORMED}:
+                # restart the derivative history: the error jumped while we were away (a
+                # re-forming restarted it already)
+                self.memory = self.controller.initial_memory()
 
         error = reference_values = values = None
         action = tick_action(self.mode, self.config.degraded_mode)
@@ -553,15 +614,22 @@ class CoordinatorRuntime:
                 # controllers' desired heading is the direction of a tiny velocity, and a
                 # robot told to correct 1 mm sideways would turn round on the spot
                 command[:, 1] = 0.0
+            if members != self.robot_ids:  # the formation's rows into every robot's
+                full = np.zeros((len(self.robot_ids), command.shape[1]))
+                index = self._index
+                for row, rid in zip(command, members):
+                    full[index[rid]] = row
+                command = full
             command[[not k for k in ok]] = 0.0  # a missing robot is told to stop
             self.last_nominal_command = command
             if self.safety is not None:
-                command = self._filter(measurement.r, command, ok)
+                command = self._filter(measurement, command, ok)
             self._send_commands(command, now_s)
             if not hold:
-                self.reference_time_s += dt
+                self.reference_time_s += dt * self.time_scale
         elif action is Action.STOP:
             self._send_commands(np.zeros((len(self.robot_ids), 2)), now_s)
+        self._serve_formation_requests(now_s)
         period = self.config.status_period_s
         if (
             period <= 0.0
@@ -573,6 +641,167 @@ class CoordinatorRuntime:
             self._status_due_s = now_s + period
         self.ticks += 1
         return self.mode
+
+    # -- the formation ----------------------------------------------------------
+    @property
+    def _index(self) -> dict[str, int]:
+        """Robot id -> its row in :attr:`robot_ids` (every robot's commands)."""
+        if getattr(self, "_index_of", (None,))[0] != self.robot_ids:
+            self._index_of = (self.robot_ids, dict((r, i) for i, r in enumerate(self.robot_ids)))
+        return self._index_of[1]
+
+    def _reform_if_due(self, now_s: float, ok_of: Mapping[str, bool], previous: Mode) -> None:
+        """``degraded_mode = reform``: re-form without the robots of the formation that have
+        been not ok for ``reform_after_s`` (all of those that are not ok), or take in the
+        robots that are ok but not in the formation while it runs."""
+        since = self._not_ok_since
+        for rid, robot_ok in ok_of.items():
+            if robot_ok:
+                since.pop(rid, None)
+            else:
+                since.setdefault(rid, now_s)
+        if previous is Mode.WAITING or previous is Mode.STOPPED:
+            return
+        lost = [rid for rid in self.members if not ok_of[rid]]
+        if lost:
+            if previous is Mode.DEGRADED and all(
+                now_s - since[rid] >= self.config.reform_after_s - 1e-9 for rid in lost
+            ):
+                keep = [rid for rid in self.members if ok_of[rid]]
+                self.reform(keep, now_s, "lost " + ",".join(lost))
+            return
+        joining = [rid for rid in self.robot_ids if ok_of[rid] and rid not in self.members]
+        if joining:
+            self.reform(list(self.members) + joining, now_s, "took in " + ",".join(joining))
+
+    def reform(self, robot_ids: Sequence[str], now_s: float, why: str = "") -> bool:
+        """Form the configured kind of formation with the robots ``robot_ids`` (each has
+        reported a pose) from their poses now: slots, assignment and the smooth transition
+        of :func:`coordinator.formation.plan_reform`; the controller is rebuilt for the new
+        cluster.  Returns False (nothing changes; logged once per reason) when no formation
+        exists for them (fewer than two robots; the cluster holds)."""
+        tracks = self.tracks
+        ids = list(robot_ids)
+        if self.cluster.n_robots == self.base_cluster.n_robots and type(self.cluster) is type(
+            self.base_cluster
+        ):  # the configured formation, maybe with changed shape: its outline now
+            self._template = body_points(
+                self.cluster, self.reference.final()[3 : self.cluster.n_pose]
+            )
+        poses = np.array([tracks[rid].state.pose for rid in ids], dtype=float)  # type: ignore[union-attr]
+        geometry = self._geometry_for(ids)
+        top_speed = [g.wheel_radius_m * g.max_wheel_speed_radps for g in geometry]
+        try:
+            plan = plan_reform(
+                self.reference,
+                self.reference_time_s,
+                self.base_kind,
+                self._template,
+                ids,
+                poses,
+                top_speed,
+                over_s=float(self.config.reform_over_s),
+            )
+            reason = "" if plan is not None else "no formation of %d robots" % len(ids)
+        except (FormationError, SingularConfigurationError) as exc:
+            plan, reason = None, str(exc)
+        if plan is None:
+            if reason != self._reform_refused:
+                self._reform_refused = reason
+                log.warning("cluster %s: cannot re-form (%s): %s", self.config.cluster, why, reason)
+            return False
+        self._reform_refused = ""
+        lost = [rid for rid in self.members if rid not in ids]
+        since = [self._not_ok_since[rid] for rid in lost if rid in self._not_ok_since]
+        cluster = plan.slots.cluster
+        controller = self._build_controller(cluster)
+        self.cluster, self.controller = cluster, controller
+        self.memory = controller.initial_memory()
+        self.members = tuple(plan.members)
+        self.reference = plan.reference
+        self.names = tuple(cluster.names[: cluster.n_pose])
+        in_formation = set(self.members)
+        for rid, track in tracks.items():
+            track.member = rid in in_formation
+        self.reforms += 1
+        self.formation_events.append(
+            {
+                "kind": "reform",
+                "why": why,
+                "t_s": now_s,
+                # when the coordinator first saw a robot it re-formed without not ok
+                "lost_at_s": min(since) if since else None,
+                "reference_t_s": self.reference_time_s,
+                "members": list(self.members),
+                "duration_s": plan.duration_s,
+                "straight_time_s": plan.straight_time_s,
+            }
+        )
+        log.warning(
+            "cluster %s: re-formed (%s): %d robots %s, %s cluster, over %.2f s",
+            self.config.cluster,
+            why,
+            len(self.members),
+            ",".join(self.members),
+            plan.slots.kind,
+            plan.duration_s,
+        )
+        return True
+
+    def _build_controller(self, cluster: ClusterDefinition) -> Controller:
+        """The configured controller (:attr:`controller_spec`) for ``cluster``, its gains
+        resized (:func:`coordinator.formation.resize_gains`)."""
+        from coordinator.controllers import make_controller
+
+        assert self.controller_spec is not None  # (checked in __init__)
+        spec = resize_gains(self.controller_spec, self.base_cluster, cluster)
+        return make_controller(spec, cluster)
+
+    def change_formation(self, targets: Mapping[str, float], over_s: float) -> ScheduledChange:
+        """Move formation variables (shape names, ``Q_c``) to ``targets`` over ``over_s`` s
+        of reference time from now, after :func:`coordinator.formation.check_change`
+        (FormationError with the reason; nothing changes then).  Returns the change."""
+        change = ScheduledChange(
+            at_s=self.reference_time_s, over_s=float(over_s), targets=dict(targets)
+        )
+        radii = [g.body_radius_m for g in self._geometry_for(self.members)]
+        check_change(
+            self.reference,
+            change,
+            self.reference_time_s,
+            radii,
+            float(self.safety_settings.margin_m),
+        )
+        self.reference = self.reference.changed(change)
+        self.formation_events.append(
+            {
+                "kind": "change",
+                "t_s": self._last_step_s,
+                "reference_t_s": change.at_s,
+                "over_s": change.over_s,
+                "targets": dict(change.targets),
+            }
+        )
+        log.info(
+            "cluster %s: formation change over %.2f s: %s",
+            self.config.cluster,
+            change.over_s,
+            " ".join("%s=%g" % kv for kv in sorted(change.targets.items())),
+        )
+        return change
+
+    def _serve_formation_requests(self, now_s: float) -> None:
+        """Answer the formation requests that arrived (``cluster formation``)."""
+        take = getattr(self.link, "formation_requests", None)
+        if take is None:
+            return
+        for payload, reply in take():
+            self._serve_formation_request(payload, reply, now_s)
+
+    def _serve_formation_request(
+        self, payload: bytes, reply: Callable[[bytes], None], now_s: float
+    ) -> None:
+        raise NotImplementedError  # (wired to the codec's formation messages)
 
     def robot_geometry(self) -> list[RobotGeometry]:
         """Each robot's :class:`~coordinator.safety.RobotGeometry` from its newest info
@@ -596,12 +825,32 @@ class CoordinatorRuntime:
             self._geometry, self._geometry_of = geometry, infos
         return self._geometry
 
-    def _filter(self, r: np.ndarray, command: np.ndarray, ok: Sequence[bool]) -> np.ndarray:
-        """``command`` through the safety filter at the robot vector ``r``; a robot that is
-        not ok is an obstacle at its last reported pose.  Sets each track's
-        ``safety_active``; logs the first failure."""
+    def _geometry_for(self, ids: Sequence[str]) -> list[RobotGeometry]:
+        """:meth:`robot_geometry` of the robots ``ids``."""
+        geometry, index = self.robot_geometry(), self._index
+        return [geometry[index[rid]] for rid in ids]
+
+    def _filter(
+        self, measurement: Measurement, command: np.ndarray, ok: Sequence[bool]
+    ) -> np.ndarray:
+        """``command`` (every robot's, :attr:`robot_ids` order) through the safety filter:
+        the formation's robots at their poses of ``measurement``, every other robot at its
+        newest reported pose; a robot that is not ok, or not in the formation, is an
+        obstacle at rest.  Sets each track's ``safety_active``; logs the first failure."""
         assert self.safety is not None and self.safety_memory is not None
-        poses = np.asarray(r, dtype=float).reshape(-1, 3)
+        poses = np.asarray(measurement.r, dtype=float).reshape(-1, 3)
+        members = self.members
+        if members != self.robot_ids:
+            tracks, index = self.tracks, self._index
+            every = np.array(
+                [tracks[rid].state.pose for rid in self.robot_ids],  # type: ignore[union-attr]
+                dtype=float,
+            )
+            for row, rid in zip(poses, members):
+                every[index[rid]] = row
+            poses = every
+            in_formation = set(members)
+            ok = [k and rid in in_formation for k, rid in zip(ok, self.robot_ids)]
         try:
             out, self.safety_memory, info = self.safety.step(
                 self.safety_memory,
@@ -624,17 +873,19 @@ class CoordinatorRuntime:
         return out
 
     def hold_pose(self) -> np.ndarray:
-        """The cluster pose (``n_pose`` values) of the newest reported robot poses: what
-        ``hold`` keeps while a robot is missing (its last reported pose included)."""
+        """The cluster pose (``n_pose`` values) of the newest reported poses of the
+        formation's robots: what ``hold`` keeps while a robot is missing (its last reported
+        pose included)."""
         return np.asarray(self.cluster.forward(self.robot_vector()), dtype=float)[
             : len(self.names)
         ].copy()
 
     def robot_vector(self) -> np.ndarray:
-        """``r = [x1, y1, q1, x2, ...]`` from the newest odometry poses (cluster order)."""
+        """``r = [x1, y1, q1, x2, ...]`` of the formation's robots (:attr:`members`, the
+        cluster's order) from their newest odometry poses."""
         tracks = self.tracks
         # (only called once every robot has reported: running, or holding in degraded)
-        poses = [tracks[rid].state.pose for rid in self.robot_ids]  # type: ignore[union-attr]
+        poses = [tracks[rid].state.pose for rid in self.members]  # type: ignore[union-attr]
         return np.array(poses, dtype=float).reshape(-1)
 
     def measurement(self, now_s: float | None = None) -> Measurement:
@@ -646,7 +897,7 @@ class CoordinatorRuntime:
         twists = []
         stopped = [0.0, 0.0]
         compensate = now_s is not None and self.config.delay_compensation
-        for i, rid in enumerate(self.robot_ids):
+        for i, rid in enumerate(self.members):
             track = self.tracks[rid]
             if now_s is not None and not self._ok(track, now_s):
                 twists.append(stopped)
@@ -738,7 +989,7 @@ class CoordinatorRuntime:
                 self.status_robots(now_s, limit),
             )
             try:
-                self.link.publish_status(codec.encode(msg), now_s)
+                self.link.publish_status(codec.encode(msg, {"time_scale": self.time_scale}), now_s)
             except LinkError as exc:
                 self._reject("send_failed", "status: %s" % exc)
             except codec.EncodeError as exc:  # e.g. a controller's non-finite error values

@@ -45,6 +45,7 @@ def robot_entry(track: RobotTrack, now_s: float, ok: bool) -> Entry:
         "rtt_s": track.rtt_s,
         "fault": track.fault_text,
         "safety": bool(track.safety_active),
+        "member": bool(track.member),
     }
     if track.info is not None:
         entry["backend"] = track.info.backend

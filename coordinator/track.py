@@ -43,6 +43,7 @@ class RobotTrack:
         "info",
         "body_radius_m",
         "safety_active",
+        "member",
         "info_requested_s",
         "lost",
         "window",
@@ -69,6 +70,9 @@ class RobotTrack:
         # the safety filter changed its newest command (the runtime sets it every tick;
         # the status's ``safety``)
         self.safety_active = False
+        # its place in the formation: True while it is one of the formation's robots (the
+        # status's ``member``; False for a robot the formation re-formed without)
+        self.member = True
         self.info_requested_s: float = -math.inf
         self.lost = 0  # states missing from seq gaps, cumulative
         self.fault_text = ""  # the robot's active fault (from its info), "" none

@@ -612,10 +612,19 @@ def _plain_body_radius(v):
     return type(v) is float and 0.0 < v <= MAX_BODY_RADIUS_M
 
 
+def _plain_time_scale(v):
+    return type(v) is float and 0.0 < v <= 1.0
+
+
+_time_scale = _positive_upto(1.0, "(a fraction)")
+
 _OPTIONAL = {
     "cmd": (("state_seq", _cmd_seq, -1, _plain_cmd_seq),),
     # the robot's body radius (the safety filter's); None: not reported (an older agent)
     "info": (("body_radius_m", _body_radius, None, _plain_body_radius),),
+    # how fast the reference's clock runs against the coordinator's, in (0, 1] (time
+    # scaling, docs/formations.md); None: not reported (an older coordinator)
+    "status": (("time_scale", _time_scale, None, _plain_time_scale),),
 }
 _OPTIONAL_BY_NAME = dict(
     (kind, dict((entry[0], entry[1:]) for entry in fields)) for kind, fields in _OPTIONAL.items()

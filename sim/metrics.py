@@ -21,6 +21,13 @@ N^2 m^2 s for torques).
 gap and the contact events between robots, the smallest clearance to the obstacles and the
 arena edge and the penetration events, and how much the safety filter acted
 (:func:`format_safety` is their block of the ``cluster sim run`` table).
+
+:func:`formation_metrics` gives the formation's figures (docs/formations.md): ``reforms``,
+``reform_time_s`` (from a robot's loss to the new formation settled: every error of its
+cluster within 2 cm / 0.05 rad for ``SETTLE_HOLD_S``), ``reform_events`` (each re-forming
+with its planned duration and the farthest robot's straight-line time) and ``transitions``
+(each scheduled or live shape change: start, duration, the changed variables' step, peak
+overshoot as a fraction of the step, and when each settled within 2 % of its step).
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ __all__ = [
     "compute_metrics",
     "contact_metrics",
     "format_safety",
+    "formation_metrics",
     "settling_time",
 ]
 
@@ -295,3 +303,124 @@ def format_safety(m: Mapping[str, Any]) -> list[str]:
             events.append(_count(counters[key], word, plural))
     lines.append("             " + ", ".join(events))
     return lines
+
+
+#: a formation counts as settled once it stays within its tolerance this long, s
+SETTLE_HOLD_S = 1.0
+#: a shape change has settled once its error stays within this fraction of its step
+CHANGE_SETTLE_FRACTION = 0.02
+
+
+def _held_from(t_s: np.ndarray, inside: np.ndarray, start: int, stop: int, hold_s: float) -> int:
+    """The first index in ``[start, stop)`` from which ``inside`` holds for ``hold_s`` (or
+    to ``stop`` if that comes first); -1 if none."""
+    j = start
+    while j < stop:
+        if not inside[j]:
+            j += 1
+            continue
+        k = j
+        while k < stop and inside[k] and t_s[k] - t_s[j] < hold_s:
+            k += 1
+        if k >= stop or t_s[k] - t_s[j] >= hold_s:
+            return j
+        j = k + 1
+    return -1
+
+
+def formation_metrics(
+    trace: Any,
+    names: Sequence[str],
+    angle_mask: Sequence[bool],
+    events: Sequence[Mapping[str, Any]],
+) -> dict[str, Any]:
+    """The formation's figures of a run: ``trace`` a :class:`sim.runner.Trace` (its
+    ``formation_settled``, ``reference_t_s``, ``reference``, ``cluster`` and ``error`` in
+    the configured cluster's ``names``), ``events`` the coordinator's
+    ``formation_events``.  JSON-ready."""
+    t = trace.t_s
+    k = len(t)
+    settled = trace.formation_settled if trace.formation_settled is not None else np.zeros(k, bool)
+    reforms = [e for e in events if e.get("kind") == "reform"]
+    changes = [e for e in events if e.get("kind") == "change"]
+    starts = sorted(
+        [float(e["t_s"]) for e in reforms]
+        + [float(e["t_s"]) for e in changes if e.get("t_s") is not None]
+    )
+    reform_rows = []
+    worst = None
+    for event in reforms:
+        at_s = float(event["t_s"])
+        later = [s for s in starts if s > at_s]
+        stop_s = later[0] if later else math.inf
+        # settled once its transition has ended (it starts at the measured poses, so it
+        # is "within tolerance" from its first tick)
+        ends_s = at_s + float(event.get("duration_s", 0.0))
+        j0 = int(np.searchsorted(t, ends_s - 1e-9))
+        stop = int(np.searchsorted(t, stop_s)) if later else k
+        j = _held_from(t, settled, j0, stop, SETTLE_HOLD_S)
+        lost_s = event.get("lost_at_s")
+        settled_s = float(t[j]) if j >= 0 else None
+        row = {
+            "t_s": at_s,
+            "why": event.get("why", ""),
+            "robots": len(event.get("members", ())),
+            "duration_s": _clean(float(event.get("duration_s", math.nan))),
+            "straight_time_s": _clean(float(event.get("straight_time_s", math.nan))),
+            "lost_at_s": lost_s,
+            "settled_s": settled_s,
+            "settle_after_reform_s": None if settled_s is None else settled_s - at_s,
+            "reform_time_s": None
+            if settled_s is None or lost_s is None
+            else settled_s - float(lost_s),
+        }
+        reform_rows.append(row)
+        if lost_s is not None:
+            if row["reform_time_s"] is None:
+                worst = math.inf
+            elif worst is None or (worst != math.inf and row["reform_time_s"] > worst):
+                worst = row["reform_time_s"]
+    transitions = []
+    ref_t = trace.reference_t_s if trace.reference_t_s is not None else t
+    index = dict((name, i) for i, name in enumerate(names))
+    for event in changes:
+        at_s, over_s = float(event["reference_t_s"]), float(event["over_s"])
+        j0 = int(np.searchsorted(ref_t, at_s - 1e-9))
+        j1 = int(np.searchsorted(ref_t, at_s + over_s - 1e-9))
+        later = [s for s in starts if s > float(t[min(j0, k - 1)])] if k else []
+        stop = int(np.searchsorted(t, later[0])) if later else k
+        row: dict[str, Any] = {
+            "start_s": float(t[j0]) if j0 < k else None,
+            "duration_s": over_s,
+            "targets": dict(event.get("targets", {})),
+            "step": {},
+            "overshoot": {},
+            "settled_s": {},
+        }
+        for name in event.get("targets", {}):
+            i = index.get(name)
+            if i is None or j0 >= k or j1 >= k:
+                row["step"][name] = row["overshoot"][name] = row["settled_s"][name] = None
+                continue
+            step = float(trace.reference[j1, i] - trace.reference[j0, i])
+            if angle_mask[i]:
+                step = math.remainder(step, 2.0 * math.pi)
+            row["step"][name] = step
+            if step == 0.0 or not math.isfinite(step):
+                row["overshoot"][name] = row["settled_s"][name] = None
+                continue
+            # the truth past the reference, along the step (error is reference - truth)
+            past = -trace.error[j0:stop, i] * math.copysign(1.0, step)
+            after = past[j1 - j0 :]
+            beyond = np.nanmax(after) if len(after) and not np.isnan(after).all() else math.nan
+            row["overshoot"][name] = _clean(max(0.0, float(beyond)) / abs(step))
+            inside = np.abs(trace.error[:, i]) <= CHANGE_SETTLE_FRACTION * abs(step)
+            j = _held_from(t, inside, j1, stop, SETTLE_HOLD_S)
+            row["settled_s"][name] = float(t[j]) if j >= 0 else None
+        transitions.append(row)
+    return {
+        "reforms": len(reforms),
+        "reform_time_s": None if worst is None or worst == math.inf else worst,
+        "reform_events": reform_rows,
+        "transitions": transitions,
+    }

@@ -41,7 +41,7 @@ from protocol.inproc import InProcBus
 from protocol.link import FAULT
 from protocol.messages import Fault
 from sim.backend import SimBackend
-from sim.metrics import compute_metrics, contact_metrics
+from sim.metrics import compute_metrics, contact_metrics, formation_metrics
 from sim.plant import RobotPlant
 from sim.scenario import Scenario
 
@@ -70,6 +70,11 @@ class Trace:
     ``duty`` (k, n_robots, 2) the duty cycles applied (%); ``safety_active`` (k, n_robots)
     bool, the safety filter changed the robot's command at that tick, and
     ``safety_correction`` (k, n_robots) how much (look-ahead point velocity, m/s).
+    ``reference``, ``cluster`` and ``error`` are in the configured cluster's variables; where
+    the formation re-formed into another cluster they are NaN, and ``formation_error``
+    (k,) covers every tick: the largest tracking error of the formation's own cluster at that
+    tick, lengths in m (``formation_settled`` (k,) bool: every error within 2 cm and angles
+    within 0.05 rad); ``time_scale`` (k,) the reference clock's rate.
     """
 
     t_s: np.ndarray
@@ -84,6 +89,19 @@ class Trace:
     duty: np.ndarray
     safety_active: np.ndarray
     safety_correction: np.ndarray
+    formation_error: np.ndarray | None = None
+    formation_settled: np.ndarray | None = None
+    time_scale: np.ndarray | None = None
+    #: per tick: (cluster definition, member rows into the robots) of the formation
+    formation: list | None = None
+    #: per tick: the reference time the tick tracked, s (paused while degraded)
+    reference_t_s: np.ndarray | None = None
+
+
+#: a formation is settled while every error of its cluster is within these (lengths m,
+#: angles rad): the issue's 2 cm / 0.05 rad
+SETTLED_LENGTH_M = 0.02
+SETTLED_ANGLE_RAD = 0.05
 
 
 @dataclass
@@ -212,6 +230,8 @@ def run_scenario(
         link,
         torque_sink=apply_torques if torque_actuation else None,
         world=scenario.world,
+        controller_spec=scenario.controller,
+        schedule=scenario.schedule,
     )
     coordinator_us = _period_us(scenario.control_period_s, "[cluster].control_period_s")
 
@@ -237,6 +257,13 @@ def run_scenario(
     duty_trace = np.empty((samples, n, 2))
     safety_active = np.zeros((samples, n), dtype=bool)
     safety_correction = np.zeros((samples, n))
+    time_scale = np.ones(samples)
+    reference_t_s = np.zeros(samples)
+    formation: list = []  # per tick: (cluster, member rows), what the tick tracked
+    formation_refs: list = []  # per tick: that cluster's reference values
+    row_of = dict((rid, i) for i, rid in enumerate(ids))
+    members_key: tuple = ()
+    member_rows = np.arange(n)
     k = 0
     next_progress_s = 1.0
 
@@ -260,7 +287,15 @@ def run_scenario(
         if now_us % coordinator_us == 0 and k < samples:
             ref_time = coordinator.reference_time_s  # what this tick tracks (paused if not running)
             coordinator.step(now_s)
-            ref_trace[k] = reference.evaluate(ref_time)[0]
+            tracked = coordinator.reference.evaluate(ref_time)[0]
+            if coordinator.members != members_key:
+                members_key = coordinator.members
+                member_rows = np.array([row_of[rid] for rid in members_key], dtype=int)
+            formation.append((coordinator.cluster, member_rows))
+            formation_refs.append(tracked)
+            ref_trace[k] = tracked if len(tracked) == n_pose else np.nan
+            time_scale[k] = coordinator.time_scale
+            reference_t_s[k] = ref_time
             t_s[k] = now_s
             modes.append(coordinator.mode)
             for i, robot in enumerate(robots):
@@ -289,15 +324,29 @@ def run_scenario(
     cmd_trace, duty_trace = cmd_trace[:k], duty_trace[:k]
     nominal_trace = nominal_trace[:k]
     safety_active, safety_correction = safety_active[:k], safety_correction[:k]
+    time_scale, reference_t_s = time_scale[:k], reference_t_s[:k]
     cluster_trace = np.full((k, n_pose), np.nan)
     error_trace = np.full((k, n_pose), np.nan)
+    formation_error = np.full(k, np.nan)
+    formation_settled = np.zeros(k, dtype=bool)
+    tolerance = None
     for j in range(k):
+        current, rows = formation[j]
         try:
-            full = cluster.forward(truth_trace[j].reshape(-1))
+            full = current.forward(truth_trace[j][rows].reshape(-1))
         except SingularConfigurationError:
             continue  # a singular true configuration has no cluster pose: NaN
-        cluster_trace[j] = full[:n_pose]
-        error_trace[j] = cluster.pose_error(ref_trace[j], full)
+        error = current.pose_error(formation_refs[j], full)
+        if current.n_pose == n_pose:  # (the configured cluster's variables)
+            cluster_trace[j] = full[:n_pose]
+            error_trace[j] = error
+        if tolerance is None or len(tolerance) != len(error):
+            mask = np.asarray(current.angle_mask[: current.n_pose], dtype=bool)
+            tolerance = np.where(mask, SETTLED_ANGLE_RAD, SETTLED_LENGTH_M)
+            lengths = ~mask
+        magnitude = np.abs(error)
+        formation_error[j] = float(magnitude[lengths].max())
+        formation_settled[j] = bool((magnitude <= tolerance).all())
     trace = Trace(
         t_s=t_s,
         mode=modes,
@@ -311,6 +360,11 @@ def run_scenario(
         duty=duty_trace,
         safety_active=safety_active,
         safety_correction=safety_correction,
+        formation_error=formation_error,
+        formation_settled=formation_settled,
+        time_scale=time_scale,
+        formation=formation,
+        reference_t_s=reference_t_s,
     )
     if recorder is not None:
         recorder.close()
@@ -337,6 +391,7 @@ def run_scenario(
         },
         network=network,
     )
+    metrics.update(formation_metrics(trace, names, angle_mask, coordinator.formation_events))
     counters = coordinator.safety_counters()
     filtered = counters["enabled"]
     metrics.update(

@@ -24,6 +24,7 @@ from agents.config import AGENT_SCHEMA
 from coordinator.cluster import ClusterDefinition, SingularConfigurationError, make_cluster_for
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import make_controller
+from coordinator.formation import ScheduledChange, parse_schedule
 from coordinator.reference import make_reference
 from coordinator.safety import DEFAULT_BODY_RADIUS_M, SAFETY
 from coordinator.world import World, check_starts, parse_world
@@ -97,6 +98,12 @@ SCENARIO_SCHEMA = Schema(
         Field("safety", TABLE, {}, "the safety filter's settings: [safety]"),
         Field("obstacles", TABLES, (), "circle and convex-polygon obstacles: [[obstacles]]"),
         Field("arena", TABLE, {}, "the rectangle the robots stay inside: [arena]"),
+        Field(
+            "schedule",
+            TABLES,
+            (),
+            "formation changes at given times: [[schedule]] (docs/formations.md)",
+        ),
     ],
     title="the scenario",
 )
@@ -235,6 +242,7 @@ class Scenario:
     source: str | None = None
     safety: Mapping[str, Any] = field(default_factory=dict)
     world: World = field(default_factory=World)
+    schedule: tuple[ScheduledChange, ...] = ()
 
     @property
     def robot_ids(self) -> tuple[str, ...]:
@@ -302,6 +310,9 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
     except ConfigError as exc:
         raise ConfigError("[controller]: %s" % exc) from exc
     make_reference(reference, cluster_def.n_pose, where="[reference]")
+    schedule = parse_schedule(
+        top.schedule, cluster_def.names[: cluster_def.n_pose], cluster_def.n_pose
+    )
 
     safety = dict(top.safety)
     settings = SAFETY.parse(safety)
@@ -374,6 +385,7 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         source=source,
         safety=safety,
         world=world,
+        schedule=schedule,
     )
 
 
