@@ -45,7 +45,10 @@ from protocol.messages import (
     MAX_BODY_RADIUS_M,
     MAX_FLAG_LEN,
     MAX_FLAGS,
+    MAX_FORMATION_ENTRIES,
+    MAX_FORMATION_OVER_S,
     MAX_POSITION_M,
+    MAX_REASON_LEN,
     MAX_ROBOT_ENTRIES,
     MAX_ROBOT_LIST_LEN,
     MAX_ROBOT_STR_LEN,
@@ -56,6 +59,7 @@ from protocol.messages import (
     MAX_STATUS_DIMS,
     MAX_STATUS_ROBOTS,
     MAX_TEXT_LEN,
+    MAX_TIME_SCALE,
     MAX_TTL_S,
     MAX_WHEEL_RADIUS_M,
     MAX_WHEEL_SEPARATION_M,
@@ -65,6 +69,8 @@ from protocol.messages import (
     SEQ_LIMIT,
     Cmd,
     Fault,
+    FormationReply,
+    FormationRequest,
     Info,
     State,
     Status,
@@ -543,6 +549,80 @@ def _check_status(args):
             _bad(name, "expected %d numbers (one per name), got %d" % (n, len(args[index])))
 
 
+def _formation_set(field, v):
+    """``FormationRequest.set``: name (1..64 characters) -> finite number, as floats."""
+    if not isinstance(v, dict):
+        _bad(field, "expected a map of variable name to number, got %s" % _show(v))
+    if len(v) > MAX_FORMATION_ENTRIES:
+        _bad(field, "expected at most %d entries, got %d" % (MAX_FORMATION_ENTRIES, len(v)))
+    out = {}
+    for key, value in v.items():
+        if not isinstance(key, str) or not 0 < len(key) <= MAX_TEXT_LEN:
+            _bad(
+                field,
+                "names must be strings of 1..%d characters, got %s" % (MAX_TEXT_LEN, _show(key)),
+            )
+        r = _number(value)
+        if r is None:
+            _bad_number(
+                field, "entry %r: expected a finite number, got %s" % (key, _show(value)), value
+            )
+        out[str(key)] = r
+    return out
+
+
+def _upto(limit, unit):
+    """A check of a number in ``[0, limit]`` (``unit`` for the message)."""
+
+    def check(field, v):
+        r = _number(v)
+        if r is None or not 0.0 <= r <= limit:
+            _bad_number(
+                field,
+                "expected a finite number >= 0 and <= %g%s, got %s" % (limit, unit, _show(v)),
+                v,
+            )
+        return r
+
+    return check
+
+
+_over_s = _upto(MAX_FORMATION_OVER_S, " s")
+_time_scale = _upto(MAX_TIME_SCALE, "")
+
+
+def _bool(field, v):
+    if v is not True and v is not False:
+        _bad(field, "expected true or false, got %s" % _show(v))
+    return v
+
+
+def _reason(field, v):
+    if not isinstance(v, str):
+        _bad(field, "expected a string, got %s" % _show(v))
+    if len(v) > MAX_REASON_LEN:
+        _bad(field, "expected at most %d characters, got %d" % (MAX_REASON_LEN, len(v)))
+    return str(v)
+
+
+def _members(field, v):
+    if not isinstance(v, (list, tuple)):
+        _bad(field, "expected a list of robot ids, got %s" % _show(v))
+    if len(v) > MAX_STATUS_ROBOTS:
+        _bad(field, "expected at most %d robot ids, got %d" % (MAX_STATUS_ROBOTS, len(v)))
+    for i, rid in enumerate(v):
+        if type(rid) is not str or _ID_MATCH(rid) is None:
+            _bad(field, "item %d: invalid robot id %s: must match %s" % (i, _show(rid), ID_PATTERN))
+    return [str(rid) for rid in v]
+
+
+def _check_formation_reply(args):
+    n = len(args[6])  # names
+    for index, name in ((7, "reference"), (8, "targets")):
+        if len(args[index]) != n:
+            _bad(name, "expected %d numbers (one per name), got %d" % (n, len(args[index])))
+
+
 _COMMON = (("id", _id), ("seq", _seq), ("t", _finite))
 
 
@@ -593,6 +673,24 @@ _SCHEMAS = {
             ("robots", _robots),
         ),
         _check_status,
+    ),
+    "formation_request": _schema(
+        FormationRequest, _COMMON + (("set", _formation_set), ("over_s", _over_s)), None
+    ),
+    "formation_reply": _schema(
+        FormationReply,
+        _COMMON
+        + (
+            ("ok", _bool),
+            ("reason", _reason),
+            ("mode", _short_text),
+            ("names", _names),
+            ("reference", _dims),
+            ("targets", _dims),
+            ("members", _members),
+            ("time_scale", _time_scale),
+        ),
+        _check_formation_reply,
     ),
 }
 _MISSING = object()
@@ -934,7 +1032,8 @@ _tuple_new = tuple.__new__
 
 def _not_a_message(msg):
     return TypeError(
-        "expected a protocol message (State, Cmd, Info, Fault, Status), got %s" % type(msg).__name__
+        "expected a protocol message (State, Cmd, Info, Fault, Status, FormationRequest, "
+        "FormationReply), got %s" % type(msg).__name__
     )
 
 

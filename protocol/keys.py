@@ -10,6 +10,7 @@ Layout (docs/architecture.md §7)::
     cs/<cluster>/robot/<id>/truth      sim only: ground-truth pose
     cs/<cluster>/status                coordinator -> all
     cs/<cluster>/coordinator/alive     liveliness token of the coordinator
+    cs/<cluster>/formation             queryable of the coordinator: formation requests
 
 Cluster and robot ids match ``[A-Za-z0-9_-]{1,32}`` (ASCII only), so an id can never
 contain a key separator (``/``) or a zenoh wildcard (``*``, ``$``).
@@ -41,6 +42,7 @@ __all__ = [
     "truth_key",
     "status_key",
     "coordinator_alive_key",
+    "formation_key",
 ]
 
 #: the cluster name when none is given (:data:`protocol.defaults.CLUSTER`)
@@ -137,6 +139,11 @@ def status_key(cluster):
 def coordinator_alive_key(cluster):
     """``cs/<cluster>/coordinator/alive`` (liveliness token of the coordinator)."""
     return cluster_prefix(cluster) + "/coordinator/alive"
+
+
+def formation_key(cluster):
+    """``cs/<cluster>/formation`` (the coordinator's queryable of formation requests)."""
+    return cluster_prefix(cluster) + "/formation"
 
 
 def parse_robot_key(key):

@@ -41,6 +41,11 @@ far beyond what any robot of this project does, so only nonsense is refused:
 ``Info`` optional ``body_radius_m``    ``0 < r <= 10 m`` (:data:`MAX_BODY_RADIUS_M`)
 ``t`` and every other number           finite (NaN and +-inf are refused everywhere)
 ``Status.robots[<id>]`` str values     at most 256 characters (:data:`MAX_ROBOT_STR_LEN`)
+``FormationRequest.set``               at most 64 entries (:data:`MAX_FORMATION_ENTRIES`),
+                                       names of 1..64 characters, finite values
+``FormationRequest.over_s``            ``0 <= over_s <= 600 s`` (:data:`MAX_FORMATION_OVER_S`)
+``FormationReply.reason``              at most 256 characters (:data:`MAX_REASON_LEN`)
+``FormationReply.time_scale``          ``0 <= time_scale <= 1`` (:data:`MAX_TIME_SCALE`)
 =====================================  ===============================================
 
 Optional fields (additive evolution, ``docs/protocol.md`` section 5): fields added after
@@ -95,11 +100,17 @@ __all__ = [
     "MAX_BODY_RADIUS_M",
     "MAX_WHEEL_SEPARATION_M",
     "STATUS_SUMMARY_KEY",
+    "MAX_FORMATION_ENTRIES",
+    "MAX_FORMATION_OVER_S",
+    "MAX_REASON_LEN",
+    "MAX_TIME_SCALE",
     "State",
     "Cmd",
     "Info",
     "Fault",
     "Status",
+    "FormationRequest",
+    "FormationReply",
 ]
 
 SCHEMA_VERSION = 1
@@ -137,6 +148,10 @@ MAX_STATUS_ROBOTS = 256  # Status.robots entries
 MAX_ROBOT_ENTRIES = 32  # entries of one Status.robots[<id>] map
 MAX_ROBOT_LIST_LEN = 32  # items of a list value inside a Status.robots[<id>] map
 MAX_ROBOT_STR_LEN = 256  # characters of a str value (or list item) in that map
+MAX_FORMATION_ENTRIES = 64  # FormationRequest.set entries (names of 1..MAX_TEXT_LEN chars)
+MAX_FORMATION_OVER_S = 600.0  # FormationRequest.over_s in [0, MAX_FORMATION_OVER_S], s
+MAX_REASON_LEN = 256  # characters of FormationReply.reason (0..256)
+MAX_TIME_SCALE = 1.0  # FormationReply.time_scale in [0, MAX_TIME_SCALE]
 
 #: ``Status.robots`` key of the whole-cluster summary entry a coordinator sends when
 #: the cluster is too big for one entry per robot (module docstring); reserved, never a
@@ -246,9 +261,56 @@ class Status(
     KIND = "status"
 
 
+class FormationRequest(collections.namedtuple("FormationRequest", "id seq t set over_s")):
+    """A live formation change (or a question), operator -> coordinator: the payload of a
+    query on ``cs/<cluster>/formation``; the coordinator answers with a
+    :class:`FormationReply`.
+
+    * ``id`` (str): the operator's name (e.g. the tool identity ``operator``).
+      ``seq`` (int): the operator's request counter.  ``t`` (float, s): operator clock.
+    * ``set`` (dict): cluster variable name (str of 1..64 characters) -> its new final
+      value (finite number, SI unit of the variable: m or rad), at most 64 entries; only
+      shape variables and the heading ``Q_c`` can be set (the coordinator refuses the
+      others, with the reason).  ``{}``: change nothing, just report (``show``).
+    * ``over_s`` (float, ``0 <= over_s <= 600``, s): how long the change takes (a
+      quintic from the values now to the targets); 0: the coordinator's default.
+    """
+
+    __slots__ = ()
+    KIND = "formation_request"
+
+
+class FormationReply(
+    collections.namedtuple(
+        "FormationReply",
+        "id seq t ok reason mode names reference targets members time_scale",
+    )
+):
+    """The coordinator's answer to a :class:`FormationRequest` (the query's reply).
+
+    * ``id`` (str): coordinator id.  ``seq`` (int): the ``seq`` of the request answered
+      (0 when the request could not be decoded).  ``t`` (float, s): coordinator clock.
+    * ``ok`` (bool): True when the change was accepted (or the request only asked);
+      ``reason`` (str, at most 256 characters, ``""`` when ok): why it was refused.
+    * ``mode`` (str, 1..64 chars): the coordinator's mode (as ``Status.mode``).
+    * ``names`` (list of str, 1..64 chars each, at most 256): the current cluster's
+      ``n_pose`` variable names (pose, then shape), e.g. ``["x_c", "y_c", "Q_c", "d_c"]``.
+    * ``reference`` (list of float, one per name): the reference now (m or rad).
+    * ``targets`` (list of float, one per name): the reference's values once every
+      transition in progress has ended (m or rad; pose entries at that end time).
+    * ``members`` (list of robot ids, at most 256): the robots in the formation, in slot
+      order (robot 1 of the cluster first).
+    * ``time_scale`` (float, ``0 <= time_scale <= 1``): the reference's time scale now
+      (1: full speed).
+    """
+
+    __slots__ = ()
+    KIND = "formation_reply"
+
+
 #: Message class by wire ``kind``.
 MESSAGE_TYPES = collections.OrderedDict(
-    (cls.KIND, cls) for cls in (State, Cmd, Info, Fault, Status)
+    (cls.KIND, cls) for cls in (State, Cmd, Info, Fault, Status, FormationRequest, FormationReply)
 )
 
 #: All wire kinds, in a fixed order.

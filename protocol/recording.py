@@ -215,6 +215,35 @@ _KIND_FIELDS = {
             "description": "robot id -> per-robot status map",
         },
     },
+    "formation_request": {
+        "id": _text("operator name"),
+        "set": {
+            "type": "object",
+            "additionalProperties": _NUMBER,
+            "description": "variable name -> its new final value (m or rad); {} = show",
+        },
+        "over_s": {"type": "number", "minimum": 0, "description": "duration of the change (s)"},
+    },
+    "formation_reply": {
+        "id": _text("coordinator id"),
+        "seq": {"type": "integer", "minimum": 0, "description": "seq of the request answered"},
+        "ok": {"type": "boolean", "description": "the change was accepted"},
+        "reason": _text("why it was refused, empty when ok"),
+        "mode": _text("coordinator mode"),
+        "names": {
+            "type": "array",
+            "items": {"type": "string"},
+            "description": "names of the cluster's pose and shape variables",
+        },
+        "reference": _numbers("reference now, one per name (m or rad)"),
+        "targets": _numbers("values when the transitions end, one per name (m or rad)"),
+        "members": {
+            "type": "array",
+            "items": {"type": "string"},
+            "description": "robot ids of the formation in slot order",
+        },
+        "time_scale": {"type": "number", "minimum": 0, "description": "reference time scale"},
+    },
 }
 
 

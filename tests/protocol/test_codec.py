@@ -85,7 +85,15 @@ def expect_field_error(frame_or_bytes, field, fragment=None, **kwargs):
 
 
 def test_kinds_and_classes():
-    assert KINDS == ("state", "cmd", "info", "fault", "status")
+    assert KINDS == (
+        "state",
+        "cmd",
+        "info",
+        "fault",
+        "status",
+        "formation_request",
+        "formation_reply",
+    )
     assert SCHEMA_VERSION == 1
     for kind, cls in MESSAGE_TYPES.items():
         assert cls.KIND == kind
