@@ -4,6 +4,9 @@ Used by the lockstep simulator (one process, one virtual clock) and by unit test
 the runtimes.  Delivery is immediate and ordered; wrap an agent's end in
 :class:`~protocol.faulty_link.FaultyAgentLink` to add delay, loss and the rest.
 Presence is explicit: an agent link is present from creation until ``close()``.
+Formation requests: :meth:`InProcBus.submit_formation` queues one (what the operator's
+query is on zenoh); the coordinator link's ``formation_requests`` hands it out, and its
+reply lands in the returned :class:`FormationCall`.
 
 Brick-side module: Python 3.5 compatible, standard library only.
 """
@@ -14,6 +17,25 @@ from protocol.errors import LinkError
 from protocol.link import AGENT_IN, AGENT_OUT, INFO, AgentLink, CoordinatorLink
 
 
+class FormationCall(object):
+    """One formation request submitted on an :class:`InProcBus`.
+
+    ``payload`` (bytes): the request as submitted.  ``reply`` (bytes or None): the
+    coordinator's encoded ``FormationReply`` once it answered, None before (and for
+    ever if it dropped the request).  ``answered`` (bool): a reply arrived.
+    """
+
+    def __init__(self, payload):
+        self.payload = payload
+        self.reply = None
+        self.answered = False
+
+    def _answer(self, payload):
+        if not self.answered:  # once, as on zenoh (the query is finalized by the first)
+            self.answered = True
+            self.reply = bytes(payload)
+
+
 class InProcBus(object):
     """Holds the queues between one coordinator link and any number of agent links."""
 
@@ -21,8 +43,17 @@ class InProcBus(object):
         self._to_agent = {}
         self._to_coordinator = collections.deque()
         self._info = {}
+        self._formation = collections.deque()
         self.status = collections.deque(maxlen=1)
         self.status_frames = 0
+
+    def submit_formation(self, payload):
+        """Queue a formation request (``payload``: an encoded ``FormationRequest``, bytes)
+        for the coordinator; return its :class:`FormationCall` (its ``reply`` is set when
+        the coordinator answers, at its next tick)."""
+        call = FormationCall(bytes(payload))
+        self._formation.append(call)
+        return call
 
     def agent_link(self, robot_id):
         if robot_id in self._to_agent:
@@ -101,3 +132,9 @@ class _InProcCoordinatorLink(CoordinatorLink):
         payload = self.bus._info.get(robot_id)
         if payload is not None:
             self.bus._to_coordinator.append((robot_id, INFO, payload))
+
+    def formation_requests(self):
+        q = self.bus._formation
+        out = [(call.payload, call._answer) for call in q]
+        q.clear()
+        return out

@@ -8,7 +8,8 @@ Agent side (:class:`AgentLink`): sends ``state``/``truth`` frames, answers ``inf
 queries, receives ``cmd`` and ``fault`` frames for its own robot only.
 Coordinator side (:class:`CoordinatorLink`): receives every robot's ``state`` and
 ``truth``, sends ``cmd`` to one robot, publishes ``status``, sees which robots are
-present (liveliness).
+present (liveliness), and answers the operators' formation requests
+(:meth:`CoordinatorLink.formation_requests`).
 
 Links never block in ``receive``: they return what has arrived (and, for links with
 a fault layer, what is due) at local time ``now_s``.
@@ -80,6 +81,19 @@ class CoordinatorLink(metaclass=abc.ABCMeta):
         """Ask for the robot's ``info`` without waiting: the reply, if any, comes out of
         a later :meth:`receive` as ``(robot_id, "info", payload)``.  Default: no reply
         (a link without info queries)."""
+
+    def formation_requests(self):
+        """Return the formation requests that arrived since the last call, as a list of
+        ``(payload, reply)``: ``payload`` the request's bytes (an encoded
+        ``FormationRequest``, not yet decoded), ``reply`` a function that takes the
+        encoded ``FormationReply`` (bytes) and sends it to the requester.
+
+        Call each ``reply`` once, from the loop that called this method (a second call is
+        ignored); it never raises (a requester that has gone is only logged).  A request
+        left unanswered is dropped (the requester sees no reply) at the next call or at
+        :meth:`close`.  Default: ``[]`` (a link without formation requests).
+        """
+        return []
 
     def close(self):
         """Release the link (idempotent)."""

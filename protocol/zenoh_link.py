@@ -22,7 +22,16 @@ secure cluster passes the mutual-TLS settings of the process's identity there
 
 Zenoh callbacks run on zenoh's threads: they only append ``(channel, payload)`` to a
 bounded deque that the owning loop drains in ``receive``; no zenoh call is made from
-a callback.  Zenoh errors are mapped to :class:`~protocol.errors.LinkError`.
+a callback (except answering a query at once: an agent's ``info``, a formation request
+refused because too many wait).  Zenoh errors are mapped to
+:class:`~protocol.errors.LinkError`.
+
+Formation requests (``cs/<cluster>/formation``): the coordinator link's queryable keeps
+each ``zenoh.Query`` (with its payload) until the coordinator's loop answers it through
+the reply function of :meth:`ZenohCoordinatorLink.formation_requests`; the reply is sent
+and the query dropped there (``Query.drop``: zenoh-python finalizes a query, which ends
+the requester's ``get``, only when every reference to it is dropped, and the Python
+object may outlive the callback).  A tool asks with :func:`request_formation`.
 """
 
 import collections
@@ -43,6 +52,10 @@ log = logging.getLogger(__name__)
 #: frames kept per link before the oldest are dropped (a loop that stalls must not
 #: grow memory without bound)
 INBOX_FRAMES = 4096
+
+#: formation requests a coordinator link holds for its loop; one more is refused at once
+#: (an error reply), never queued
+FORMATION_PENDING = 16
 
 
 @dataclass(frozen=True)
@@ -440,6 +453,11 @@ class ZenohCoordinatorLink(CoordinatorLink):
         self._presence = _Presence()
         self._cmd_pubs = {}
         self._prefix_len = len("cs/%s/robot/" % cluster)
+        self._formation_key = keys.formation_key(cluster)
+        self._formation_lock = threading.Lock()
+        self._formation_pending: collections.deque = collections.deque()
+        self._formation_handed: list = []  # _FormationQuery handed to the loop last time
+        self._formation_queryable = None
         try:
             self._subs = [
                 session.declare_subscriber(
@@ -453,6 +471,9 @@ class ZenohCoordinatorLink(CoordinatorLink):
                 ),
             ]
             self._status_pub = declare_publisher(session, keys.status_key(cluster), STATUS)
+            self._formation_queryable = session.declare_queryable(
+                self._formation_key, self._on_formation_query
+            )
             self._token = (
                 session.liveliness().declare_token(keys.coordinator_alive_key(cluster))
                 if announce
@@ -522,16 +543,131 @@ class ZenohCoordinatorLink(CoordinatorLink):
         except zenoh.ZError as exc:
             raise LinkError("requesting info of %s: %s" % (robot_id, exc)) from exc
 
+    def _on_formation_query(self, query):
+        """zenoh's thread: keep the query for the loop (or refuse it when too many wait)."""
+        payload = query.payload
+        item = _FormationQuery(query, b"" if payload is None else payload.to_bytes(), self)
+        with self._formation_lock:
+            if not self._closed and len(self._formation_pending) < FORMATION_PENDING:
+                self._formation_pending.append(item)
+                return
+            closed = self._closed
+        item.refuse("coordinator closing" if closed else "coordinator busy: too many requests")
+
+    def formation_requests(self):
+        with self._formation_lock:
+            items = list(self._formation_pending)
+            self._formation_pending.clear()
+            stale, self._formation_handed = self._formation_handed, items
+        for item in stale:  # handed out last time and never answered
+            item.finish()
+        return [(item.payload, item.reply) for item in items]
+
     @property
     def inbox_overflowed(self):
         return self._inbox.overflowed
 
     def close(self):
-        if self._closed:
-            return
-        self._closed = True
+        with self._formation_lock:
+            if self._closed:
+                return
+            self._closed = True
+            waiting = list(self._formation_pending) + self._formation_handed
+            self._formation_pending.clear()
+            self._formation_handed = []
+        for item in waiting:
+            item.refuse("coordinator closing")
+        if self._formation_queryable is not None:
+            try:
+                self._formation_queryable.undeclare()
+            except zenoh.ZError as exc:
+                log.debug("undeclaring the formation queryable: %s", exc)
         if self._own_session and getattr(self, "session", None) is not None:
             try:
                 self.session.close()
             except zenoh.ZError as exc:
                 log.debug("closing coordinator zenoh session: %s", exc)
+
+
+class _FormationQuery:
+    """One formation request held for the coordinator's loop: the ``zenoh.Query`` and its
+    payload; answered (a reply, or an error reply) and dropped exactly once."""
+
+    __slots__ = ("query", "payload", "key", "_lock")
+
+    def __init__(self, query, payload, link):
+        self.query = query
+        self.payload = payload
+        self.key = link._formation_key
+        self._lock = threading.Lock()
+
+    def _take(self):
+        with self._lock:
+            query, self.query = self.query, None
+        return query
+
+    def reply(self, payload):
+        """Send ``payload`` (an encoded FormationReply) as the reply and drop the query;
+        a second call, or one after the link closed, does nothing.  Never raises."""
+        query = self._take()
+        if query is None:
+            return
+        try:
+            query.reply(self.key, bytes(payload))
+        except zenoh.ZError as exc:  # the requester gave up, the session closed...
+            log.debug("replying to a formation request: %s", exc)
+        finally:
+            _drop_query(query)
+
+    def refuse(self, reason):
+        """Answer with an error reply ``reason`` (str) and drop the query (once)."""
+        query = self._take()
+        if query is None:
+            return
+        try:
+            query.reply_err(reason.encode("utf-8"))
+        except zenoh.ZError as exc:
+            log.debug("refusing a formation request: %s", exc)
+        finally:
+            _drop_query(query)
+
+    def finish(self):
+        """Drop the query without a reply (the loop never answered it)."""
+        query = self._take()
+        if query is not None:
+            _drop_query(query)
+
+
+def _drop_query(query):
+    try:
+        query.drop()
+    except zenoh.ZError as exc:  # already finalized
+        log.debug("dropping a formation query: %s", exc)
+
+
+def request_formation(session, cluster, payload, timeout_s=2.0):
+    """Send one formation request to the coordinator of ``cluster`` and wait for its reply.
+
+    ``session`` an open zenoh session (a tool's:
+    :func:`clusterspace.toolsession.open_tool_session`), ``payload`` an encoded
+    ``FormationRequest`` (bytes), ``timeout_s`` how long to wait, s.
+    Returns the reply's payload (bytes: an encoded ``FormationReply``, not yet decoded), or
+    None when no coordinator answered within ``timeout_s``.  Raises LinkError on a zenoh
+    error and when the coordinator link answered with an error (busy, closing: the text
+    is in the message).
+    """
+    try:
+        replies = session.get(
+            keys.formation_key(cluster), payload=bytes(payload), timeout=float(timeout_s)
+        )
+        error = None
+        for reply in replies:
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            if error is None and reply.err is not None:
+                error = reply.err.payload.to_bytes().decode("utf-8", "replace")
+    except zenoh.ZError as exc:
+        raise LinkError("formation request on cluster %s: %s" % (cluster, exc)) from exc
+    if error is not None and error != "Timeout":
+        raise LinkError("formation request on cluster %s: %s" % (cluster, error))
+    return None
