@@ -93,6 +93,7 @@ def _certs_arg(parser, what="connect to a tls/ router with mutual TLS"):
 #: ``add_parser(sub, formatter, common_net)`` and ``run(args, stop) -> exit code``
 TOOL_MODULES = {
     "fault": "clusterspace.faultcli",
+    "formation": "clusterspace.formationcli",
     "watch": "clusterspace.watch",
     "record": "clusterspace.record",
     "plot": "clusterspace.plotrec",

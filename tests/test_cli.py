@@ -19,6 +19,7 @@ SUBCOMMANDS = (
     "record",
     "plot",
     "fault",
+    "formation",
     "deploy",
     "certs",
     "bench",
