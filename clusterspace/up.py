@@ -349,6 +349,8 @@ def run_up(
         return os.path.join(log_dir, name + ".log") if log_dir else None
 
     result = UpRun()
+    # an agent that exits is a robot lost: the coordinator re-forms without it
+    reform = "degraded_mode=reform" in [str(item).replace(" ", "") for item in coordinator_set]
     children = []
     early = {}  # child name -> why it counts as failed
     monitor = fault_session = None
@@ -415,8 +417,17 @@ def run_up(
                     )
                 _send_fault(fault_session, cluster, fault.robot, fault.spec)
                 print_fn("%6.1f s  fault on %s: %s" % (now - begin, fault.robot, fault.spec))
-            if any(not c.alive() for c in children):
+            dead = [c for c in children if not c.alive()]
+            if dead and not (reform and all(c.name.startswith("agent ") for c in dead)):
                 break  # the stop below reports each one that exited on its own
+            for child in dead:  # degraded_mode = reform: the others go on without it
+                if child.name not in early:
+                    code = child.stop()
+                    early[child.name] = "exited early (code %s)" % code
+                    print_fn(
+                        "%6.1f s  %s exited (code %s): the formation re-forms without it "
+                        "(degraded_mode = reform)" % (now - begin, child.name, code)
+                    )
             if now >= next_print:
                 print_fn(status_line(monitor.latest(), now - begin))
                 next_print += 1.0

@@ -100,6 +100,7 @@ from coordinator.track import RobotTrack
 from coordinator.world import World
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
+from protocol.formation_wire import FormationView, read_request, reply_payload
 from protocol.link import INFO, STATE, TRUTH, CoordinatorLink
 from protocol.messages import (
     FLAG_WATCHDOG,
@@ -125,6 +126,8 @@ SEPARATING_SPEED_MPS = 0.05
 #: after a robot's token reappears, a state ``seq`` going back is a restarted agent for
 #: this long (afterwards it is a stale frame), s
 REJOIN_WINDOW_S = 2.0
+#: a live formation change that names no duration takes this long, s
+DEFAULT_CHANGE_S = 3.0
 
 
 _NO_OK_FIGURES: tuple[float | None, dict[str, bool]] = (None, {})
@@ -801,7 +804,46 @@ class CoordinatorRuntime:
     def _serve_formation_request(
         self, payload: bytes, reply: Callable[[bytes], None], now_s: float
     ) -> None:
-        raise NotImplementedError  # (wired to the codec's formation messages)
+        """Decode, check and apply one request (:mod:`protocol.formation_wire`); reply with
+        the outcome and the formation after it.  Never raises (a bad request is refused
+        with its reason, counted as ``formation_refused``)."""
+        request, reason = read_request(payload)
+        ok = request is not None
+        if request is not None and request.set:
+            if self.mode not in (Mode.RUNNING, Mode.REFORMED, Mode.DEGRADED):
+                ok, reason = False, "the cluster is %s: nothing to change yet" % self.mode
+            else:
+                over_s = float(request.over_s) or DEFAULT_CHANGE_S
+                try:
+                    self.change_formation(request.set, over_s)
+                except (FormationError, ConfigError) as exc:
+                    ok, reason = False, str(exc)
+                except Exception as exc:  # never out of the tick
+                    ok, reason = False, "%s: %s" % (type(exc).__name__, exc)
+                    log.exception("formation request")
+        if not ok:
+            self._reject("formation_refused", "formation request: %s" % reason)
+        try:
+            answer = reply_payload(
+                self.config.coordinator_id, now_s, request, ok, reason, self.formation_view()
+            )
+        except codec.EncodeError as exc:
+            self._reject("encode_failed", "formation reply: %s" % exc)
+            return
+        reply(answer)
+
+    def formation_view(self) -> FormationView:
+        """The formation now, as a formation reply reports it: mode, the cluster's
+        variable names, the reference now and its targets, the members, the time scale."""
+        t_s = self.reference_time_s
+        return FormationView(
+            mode=self.mode.value,
+            names=self.names,
+            reference=self.reference.evaluate(t_s)[0],
+            targets=self.reference.final(t_s),
+            members=self.members,
+            time_scale=self.time_scale,
+        )
 
     def robot_geometry(self) -> list[RobotGeometry]:
         """Each robot's :class:`~coordinator.safety.RobotGeometry` from its newest info
