@@ -28,6 +28,7 @@ cannot be made; :class:`~protocol.errors.ConfigError` naming the key for a bad
 
 from __future__ import annotations
 
+import functools
 import math
 import types
 from collections.abc import Mapping, Sequence
@@ -182,6 +183,27 @@ class Transition:
             ("_moves_at_start", bool(start.any())),
         ):
             object.__setattr__(self, name, value)
+
+    @classmethod
+    def _trusted(
+        cls, start_s: float, duration_s: float, start: np.ndarray, end: np.ndarray
+    ) -> Transition:
+        """A transition from values the caller has validated (finite floats, ``duration_s
+        > 0``, float64 vectors of one length it no longer writes to): the planner's path."""
+        obj = object.__new__(cls)
+        delta = end - start
+        for arr in (start, end, delta):
+            arr.setflags(write=False)
+        for name, value in (
+            ("start_s", start_s),
+            ("duration_s", duration_s),
+            ("start", start),
+            ("end", end),
+            ("_delta", delta),
+            ("_moves_at_start", bool(start.any())),
+        ):
+            object.__setattr__(obj, name, value)
+        return obj
 
     @property
     def end_s(self) -> float:
@@ -376,6 +398,12 @@ def parse_schedule(
 
 
 # -- the reference ------------------------------------------------------------------------
+@functools.lru_cache(maxsize=64)
+def _angle_indices(cluster: ClusterDefinition) -> tuple[int, ...]:
+    """Indices of the angle entries among the cluster's ``n_pose`` values (cached)."""
+    return tuple(np.flatnonzero(cluster.angle_mask[: cluster.n_pose]).tolist())
+
+
 class FormationReference:
     """The reference a coordinator tracks: the path's pose plus the formation.
 
@@ -454,7 +482,7 @@ class FormationReference:
         set_(self, "transitions", transitions)
         set_(self, "_plain", shape is None and offset == 0.0 and not transitions)
         set_(self, "_shape", shape_arr)
-        set_(self, "_angles", tuple(np.flatnonzero(cluster.angle_mask[:n_pose]).tolist()))
+        set_(self, "_angles", _angle_indices(cluster))
 
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError("FormationReference is immutable: use changed() or rebased()")
@@ -628,16 +656,61 @@ class FormationReference:
             raise FormationError(
                 "c_now must have %d (or %d) values, got %d" % (n_pose, cluster.size, c_arr.size)
             )
-        c_arr = _vector(c_arr[:n_pose], n_pose, "c_now")
-        target = FormationReference(self.base, cluster, shape, heading_offset_rad)
-        goal = target._static(t_s)[0]
-        start = c_arr - goal
-        mask = cluster.angle_mask[:n_pose]
-        start[mask] = wrap_to_pi(start[mask])
-        tr = Transition(float(t_s), duration_s, start, np.zeros(n_pose))
-        return FormationReference(
-            self.base, cluster, target.shape, target.heading_offset_rad, (tr,)
-        )
+        c_arr = np.array(_vector(c_arr[:n_pose], n_pose, "c_now"))
+        shape_arr = _vector(shape, n_pose - 3, "shape")
+        offset = _wrap(_finite(heading_offset_rad, "heading_offset_rad"))
+        duration_s = _finite(duration_s, "duration_s")
+        if not duration_s > 0.0:
+            raise FormationError("duration_s must be > 0, got %r" % (duration_s,))
+        return self._rebase(cluster, c_arr, shape_arr, offset, _finite(t_s, "t_s"), duration_s)
+
+    def _rebase(
+        self,
+        cluster: ClusterDefinition,
+        c_now: np.ndarray,
+        shape: np.ndarray,
+        offset: float,
+        t_s: float,
+        duration_s: float,
+        base_pose: Sequence[float] | None = None,
+    ) -> FormationReference:
+        """:meth:`rebased` on validated values: ``c_now`` a float64 ``(n_pose,)`` array the
+        result takes over, ``shape`` a read-only float64 array, ``offset`` wrapped (rad);
+        ``base_pose`` the base's ``[x_c, y_c, Q_c]`` at ``t_s`` when the caller has it."""
+        n_pose = cluster.n_pose
+        goal = np.empty(n_pose)  # the new formation at t_s, as _static builds it
+        goal[:3] = self.base.evaluate(t_s)[0][:3] if base_pose is None else base_pose
+        if offset != 0.0:
+            goal[2] += offset
+        goal[3:] = shape
+        start = np.subtract(c_now, goal, out=c_now)
+        for k in _angle_indices(cluster):
+            start[k] = wrap_to_pi(start[k])
+        tr = Transition._trusted(t_s, duration_s, start, np.zeros(n_pose))
+        return FormationReference._trusted(self.base, cluster, shape, offset, (tr,))
+
+    @classmethod
+    def _trusted(
+        cls,
+        base: Reference,
+        cluster: ClusterDefinition,
+        shape: np.ndarray,
+        offset: float,
+        transitions: tuple[Transition, ...],
+    ) -> FormationReference:
+        """A reference from validated parts (``shape`` a read-only float64 array of
+        ``n_pose - 3`` values, ``offset`` wrapped, transitions of ``n_pose`` values)."""
+        obj = object.__new__(cls)
+        set_ = object.__setattr__
+        set_(obj, "base", base)
+        set_(obj, "cluster", cluster)
+        set_(obj, "shape", tuple(shape.tolist()))
+        set_(obj, "heading_offset_rad", offset)
+        set_(obj, "transitions", transitions)
+        set_(obj, "_plain", False)
+        set_(obj, "_shape", shape)
+        set_(obj, "_angles", _angle_indices(cluster))
+        return obj
 
 
 # -- geometry of a formation --------------------------------------------------------------
@@ -674,41 +747,146 @@ class SlotPlan:
     points: np.ndarray
 
 
-def _slot_plan(
-    kind: str, points: np.ndarray, min_spacing_m: float, recentre: bool = True
-) -> SlotPlan | None:
-    """The :class:`SlotPlan` of slot ``points`` ``(k, 2)`` for a ``kind`` cluster: shape
-    and heading from the cluster map; None when the map is singular there."""
-    k = points.shape[0]
-    if recentre:
-        points = points - points.mean(axis=0)
-    cluster = make_cluster_for(kind, k, min_spacing_m=min_spacing_m)
-    r = np.zeros((k, 3))
-    r[:, :2] = points
-    try:
-        c = cluster.forward(r.reshape(-1))
-    except SingularConfigurationError:
-        return None
-    points = np.array(points, dtype=np.float64)
-    points.setflags(write=False)
-    return SlotPlan(kind, cluster, tuple(c[3 : cluster.n_pose].tolist()), float(c[2]), points)
+@functools.lru_cache(maxsize=64)
+def _cluster(kind: str, k: int, min_spacing_m: float) -> ClusterDefinition:
+    """The ``kind`` cluster of ``k`` robots (cached: cluster definitions hold no state)."""
+    return make_cluster_for(kind, k, min_spacing_m=min_spacing_m)
 
 
-def _resampled(template: np.ndarray, k: int) -> np.ndarray | None:
-    """``k`` points at equal arc length along the outline of ``template`` ``(n0, 2)``,
-    starting at its point 1: around the closed polygon (``n0 >= 3`` and the closing edge at
-    most :data:`CLOSE_RATIO` times the longest other edge), else along the open polyline
-    with both ends kept.  None for an outline of zero length."""
-    edges = np.hypot(*np.diff(template, axis=0).T)
-    closing = math.hypot(*(template[0] - template[-1]))
-    closed = template.shape[0] >= 3 and closing <= CLOSE_RATIO * float(edges.max())
-    path = np.vstack([template, template[:1]]) if closed else template
-    arc = np.concatenate([[0.0], np.cumsum(edges if not closed else np.append(edges, closing))])
-    total = float(arc[-1])
+# The planner works on lists of float pairs: with a few robots, numpy's per-call cost would
+# dominate (the target is 0.1 ms for a whole plan at n <= 10).
+Points = list  # of (x, y) float pairs, m
+
+
+def _n_pose_values(xy: Points, min_spacing_m: float) -> list[float]:
+    """``[x_c, y_c, Q_c, u2, w2, ..., u_{k-1}, w_{k-1}, u_k]`` of an
+    :class:`~coordinator.cluster.NRobotCluster` whose robots stand at ``xy`` (m): the
+    centroid, the angle of robot 1 seen from it and the robots' body-frame coordinates (the
+    cluster map's pose part, on plain floats).  Raises SingularConfigurationError when
+    robot 1 is within ``min_spacing_m`` of the centroid, as the map does."""
+    k = len(xy)
+    cx = sum(p[0] for p in xy) / k
+    cy = sum(p[1] for p in xy) / k
+    dx1, dy1 = xy[0][0] - cx, xy[0][1] - cy
+    dist1 = math.hypot(dx1, dy1)
+    if not dist1 >= min_spacing_m:
+        raise SingularConfigurationError(
+            "robot 1 is %.3g m from the centroid, closer than min_spacing_m=%.3g m: the "
+            "n-robot cluster heading Q_c is undefined" % (dist1, min_spacing_m)
+        )
+    cos_q, sin_q = dx1 / dist1, dy1 / dist1
+    out = [cx, cy, math.atan2(dy1, dx1)]
+    for x, y in xy[1:-1]:
+        dx, dy = x - cx, y - cy
+        out.append(dx * cos_q + dy * sin_q)
+        out.append(dy * cos_q - dx * sin_q)
+    x, y = xy[-1]
+    out.append((x - cx) * cos_q + (y - cy) * sin_q)
+    return out
+
+
+def _pose_values(
+    cluster: ClusterDefinition, kind: str, xy: Points, headings: Sequence[float] | None = None
+) -> list[float]:
+    """The ``n_pose`` pose and shape values of robots at ``xy`` (m) for ``cluster`` (of
+    kind ``kind``); ``headings`` (rad, default 0) only enter a two- or three-robot map.
+    Raises SingularConfigurationError where the cluster map is singular."""
+    if kind == "n":
+        return _n_pose_values(xy, cluster.min_spacing_m)
+    if headings is None:
+        headings = [0.0] * len(xy)
+    r = [v for (x, y), q in zip(xy, headings) for v in (x, y, q)]
+    return cluster.forward_values(r)[: cluster.n_pose]
+
+
+def _outline(template: Points, k: int) -> Points | None:
+    """``k`` points at equal arc length along the outline of ``template`` (``n0 >= 2``
+    points), from its point 1: around the closed polygon when ``n0 >= 3`` and the closing
+    edge is at most :data:`CLOSE_RATIO` times the longest other edge, else along the open
+    polyline with both ends kept.  None for an outline of zero length."""
+    edges = [
+        math.hypot(bx - ax, by - ay) for (ax, ay), (bx, by) in zip(template[:-1], template[1:])
+    ]
+    (ax, ay), (bx, by) = template[-1], template[0]
+    closing = math.hypot(bx - ax, by - ay)
+    closed = len(template) >= 3 and closing <= CLOSE_RATIO * max(edges)
+    path = template
+    if closed:
+        edges.append(closing)
+        path = template + [template[0]]
+    total = sum(edges)
     if not total > 0.0:
         return None
-    s = np.arange(k) * (total / k) if closed else np.linspace(0.0, total, k)
-    return np.column_stack([np.interp(s, arc, path[:, 0]), np.interp(s, arc, path[:, 1])])
+    step = total / k if closed else total / (k - 1)
+    out = []
+    seg, seg_start, last = 0, 0.0, len(edges) - 1
+    for j in range(k):
+        s = j * step
+        while seg < last and seg_start + edges[seg] < s:
+            seg_start += edges[seg]
+            seg += 1
+        length = edges[seg]
+        f = min(max((s - seg_start) / length, 0.0), 1.0) if length > 0.0 else 0.0
+        (ax, ay), (bx, by) = path[seg], path[seg + 1]
+        out.append((ax + f * (bx - ax), ay + f * (by - ay)))
+    if not closed:
+        out[-1] = path[-1]  # the end kept exactly
+    return out
+
+
+def _recentred(points: Points) -> Points:
+    k = len(points)
+    mx = sum(p[0] for p in points) / k
+    my = sum(p[1] for p in points) / k
+    return [(x - mx, y - my) for x, y in points]
+
+
+def _slots(
+    kind: str, points: Points, min_spacing_m: float
+) -> tuple[str, ClusterDefinition, list[float], float, Points] | None:
+    """``(kind, cluster, shape, heading_offset_rad, points)`` of slot ``points`` for a
+    ``kind`` cluster (shape and heading from the cluster map); None where it is singular."""
+    cluster = _cluster(kind, len(points), float(min_spacing_m))
+    try:
+        values = _pose_values(cluster, kind, points)
+    except SingularConfigurationError:
+        return None
+    return kind, cluster, values[3:], values[2], points
+
+
+def _respaced(
+    kind: str, template: Points, k: int, min_spacing_m: float
+) -> tuple[str, ClusterDefinition, list[float], float, Points] | None:
+    """:func:`respace` on plain floats: the tuple of :func:`_slots`, or None."""
+    n0 = len(template)
+    if k < 2 or kind not in ("two", "three", "n"):
+        return None
+    if k == n0:
+        return _slots(kind, template, min_spacing_m)
+    if kind == "three" and k == 2 and n0 == 3:
+        (ax, ay), (bx, by), (cx, cy) = template
+        sides = math.hypot(bx - ax, by - ay) + math.hypot(cx - bx, cy - by)
+        d_c = (sides + math.hypot(ax - cx, ay - cy)) / 6.0
+        return _slots("two", [(0.0, -d_c), (0.0, d_c)], min_spacing_m)
+    if kind != "n" or n0 < 2:
+        return None
+    points = _outline(template, k)
+    return None if points is None else _slots("n", _recentred(points), min_spacing_m)
+
+
+def _template_points(template: Any) -> Points | None:
+    """``template`` as a list of float pairs; None when not finite."""
+    arr = np.asarray(template, dtype=np.float64).reshape(-1, 2)
+    if not np.isfinite(arr).all():
+        return None
+    return [(x, y) for x, y in arr.tolist()]
+
+
+def _slot_plan(parts: tuple[str, ClusterDefinition, list[float], float, Points]) -> SlotPlan:
+    kind, cluster, shape, heading, points = parts
+    arr = np.array(points, dtype=np.float64).reshape(-1, 2)
+    arr.setflags(write=False)
+    return SlotPlan(kind, cluster, tuple(shape), heading, arr)
 
 
 def respace(
@@ -736,23 +914,11 @@ def respace(
     Returns None when no formation exists for ``k`` (``k < 2``: the caller holds; a kind
     that takes no such ``k``; slot 1 at the centroid).
     """
-    template = np.array(template, dtype=np.float64).reshape(-1, 2)
-    n0 = template.shape[0]
-    k = int(k)
-    if k < 2 or kind not in ("two", "three", "n") or not np.isfinite(template).all():
-        return None
-    if k == n0:
-        return _slot_plan(kind, template, min_spacing_m, recentre=False)
-    if kind == "three" and k == 2 and n0 == 3:
-        sides = np.hypot(*(template - np.roll(template, -1, axis=0)).T)
-        d_c = float(sides.mean()) / 2.0
-        return _slot_plan("two", np.array([[0.0, -d_c], [0.0, d_c]]), min_spacing_m, False)
-    if kind != "n" or n0 < 2:
-        return None
-    points = _resampled(template, k)
+    points = _template_points(template)
     if points is None:
         return None
-    return _slot_plan("n", points, min_spacing_m)
+    parts = _respaced(kind, points, int(k), min_spacing_m)
+    return None if parts is None else _slot_plan(parts)
 
 
 def assign_slots(slots_xy: Any, robots_xy: Any) -> np.ndarray:
@@ -770,9 +936,9 @@ def assign_slots(slots_xy: Any, robots_xy: Any) -> np.ndarray:
     robots = np.asarray(robots_xy, dtype=np.float64).reshape(-1, 2)
     if slots.shape != robots.shape:
         raise ValueError("%d slots for %d robots" % (slots.shape[0], robots.shape[0]))
-    diff = slots[:, None, :] - robots[None, :, :]
-    cost = np.einsum("ijk,ijk->ij", diff, diff)
-    rows, cols = linear_sum_assignment(cost)
+    dx = slots[:, 0:1] - robots[:, 0]
+    dy = slots[:, 1:2] - robots[:, 1]
+    rows, cols = linear_sum_assignment(dx * dx + dy * dy)
     perm = np.empty(slots.shape[0], dtype=np.intp)
     perm[rows] = cols
     return perm
@@ -797,12 +963,19 @@ class ReformPlan:
     straight_time_s: float
 
 
-def _final_frame(reference: FormationReference, t_s: float) -> tuple[float, float, float]:
-    """``(x_c, y_c, Q_c)`` the reference's formation will have at ``t_s`` once its
-    transitions have ended: the base's pose at ``t_s``, ``Q_c`` with the final heading
-    offset (m, m, rad)."""
-    c = reference._final_at(t_s)
-    return float(c[0]), float(c[1]), float(c[2])
+def _final_frame(
+    reference: FormationReference, t_s: float
+) -> tuple[list[float], tuple[float, float, float]]:
+    """The base's pose ``[x_c, y_c, Q_c]`` at ``t_s`` and the frame ``(x_c, y_c, Q_c)``
+    the reference's formation has there once its transitions have ended (every
+    transition's end offset and the heading offset added; m, m, rad)."""
+    pose = reference.base.evaluate(t_s)[0][:3].tolist()
+    x_c, y_c, q_c = pose
+    q_c += reference.heading_offset_rad
+    for tr in reference.transitions:
+        dx, dy, dq = tr.end[:3].tolist()
+        x_c, y_c, q_c = x_c + dx, y_c + dy, q_c + dq
+    return pose, (x_c, y_c, q_c)
 
 
 def plan_reform(
@@ -841,57 +1014,62 @@ def plan_reform(
     """
     ids = tuple(str(i) for i in robot_ids)
     k = len(ids)
-    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-    if poses.shape[0] != k:
-        raise ValueError("%d poses for %d robots" % (poses.shape[0], k))
-    speeds = np.asarray(top_speed_mps, dtype=np.float64).reshape(-1)
-    if speeds.shape != (k,) or not (np.isfinite(speeds).all() and (speeds > 0.0).all()):
+    pose_arr = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if pose_arr.shape[0] != k or not np.isfinite(pose_arr).all():
+        raise ValueError("poses must be %d finite [x, y, theta] rows" % k)
+    speeds = [float(v) for v in top_speed_mps]
+    if len(speeds) != k or not all(math.isfinite(v) and v > 0.0 for v in speeds):
         raise ValueError("top_speed_mps must be %d finite speeds > 0, got %r" % (k, speeds))
     over_s = float(over_s)
     if not (math.isfinite(over_s) and over_s >= 0.0):
         raise ValueError("over_s must be finite and >= 0, got %r" % over_s)
-    slots = respace(kind, template, k, min_spacing_m)
-    if slots is None:
+    points = _template_points(template)
+    parts = None if points is None else _respaced(kind, points, k, min_spacing_m)
+    if parts is None:
         return None
-    x_c, y_c, q_c = _final_frame(reference, float(t_s))
+    base_pose, (x_c, y_c, q_c) = _final_frame(reference, float(t_s))
     cos_q, sin_q = math.cos(q_c), math.sin(q_c)
-    px, py = slots.points[:, 0], slots.points[:, 1]
-    world = np.column_stack([x_c + cos_q * px - sin_q * py, y_c + sin_q * px + cos_q * py])
-    perm = assign_slots(world, poses[:, :2])
-    distance = np.hypot(*(world - poses[perm, :2]).T)
-    straight = float(np.max(distance / speeds[perm]))
+    world = [(x_c + cos_q * px - sin_q * py, y_c + sin_q * px + cos_q * py) for px, py in parts[4]]
+    rows = pose_arr.tolist()
+    perm = assign_slots(world, pose_arr[:, :2]).tolist()
+    straight = max(
+        math.hypot(wx - rows[i][0], wy - rows[i][1]) / speeds[i] for (wx, wy), i in zip(world, perm)
+    )
     c_now = None
-    for shift in range(k if slots.kind == "n" else 1):
-        order = np.roll(perm, -shift)
-        plan = (
-            slots
-            if shift == 0
-            else _slot_plan(
-                "n", np.roll(slots.points, -shift, axis=0), min_spacing_m, recentre=False
-            )
-        )
-        if plan is None:
-            continue
+    for shift in range(k if parts[0] == "n" else 1):
+        if shift:  # robot 1 at the centroid: number the same slots from the next one
+            rolled = _slots("n", parts[4][shift:] + parts[4][:shift], min_spacing_m)
+            if rolled is None:
+                continue
+            order = perm[shift:] + perm[:shift]
+        else:
+            rolled, order = parts, perm
         try:
-            c_now = plan.cluster.forward(poses[order].reshape(-1))
+            c_now = _pose_values(
+                rolled[1], rolled[0], [rows[i][:2] for i in order], [rows[i][2] for i in order]
+            )
         except SingularConfigurationError:
             continue
-        slots, perm = plan, order
+        parts, perm = rolled, order
         break
     if c_now is None:
         return None
+    slots = _slot_plan(parts)
     if over_s > 0.0:
         duration = over_s
     else:
         duration = max(MIN_REFORM_S, QUINTIC_PEAK * straight / REFORM_SPEED_FRACTION)
-    offset = reference.heading_offset_rad + sum(float(tr.end[2]) for tr in reference.transitions)
-    rebased = reference.rebased(
+    offset = q_c - base_pose[2]  # the final heading offset
+    shape = np.array(slots.shape)
+    shape.setflags(write=False)
+    rebased = reference._rebase(
         slots.cluster,
-        c_now,
-        slots.shape,
+        np.array(c_now),
+        shape,
         _wrap(offset + slots.heading_offset_rad),
         float(t_s),
         duration,
+        base_pose,
     )
     return ReformPlan(tuple(ids[j] for j in perm), slots, rebased, duration, straight)
 
