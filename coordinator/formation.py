@@ -755,7 +755,7 @@ def _cluster(kind: str, k: int, min_spacing_m: float) -> ClusterDefinition:
 
 # The planner works on lists of float pairs: with a few robots, numpy's per-call cost would
 # dominate (the target is 0.1 ms for a whole plan at n <= 10).
-Points = list  # of (x, y) float pairs, m
+Points = list  # of [x, y] (or (x, y)) float pairs, m
 
 
 def _n_pose_values(xy: Points, min_spacing_m: float) -> list[float]:
@@ -875,11 +875,11 @@ def _respaced(
 
 
 def _template_points(template: Any) -> Points | None:
-    """``template`` as a list of float pairs; None when not finite."""
+    """``template`` as a list of ``[x, y]`` float pairs; None when not finite."""
     arr = np.asarray(template, dtype=np.float64).reshape(-1, 2)
     if not np.isfinite(arr).all():
         return None
-    return [(x, y) for x, y in arr.tolist()]
+    return arr.tolist()
 
 
 def _slot_plan(parts: tuple[str, ClusterDefinition, list[float], float, Points]) -> SlotPlan:

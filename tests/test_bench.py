@@ -78,6 +78,8 @@ def test_quick_json_has_every_key(quick_run):
     assert isinstance(tick["max_robots_at_40hz"], int) and tick["max_robots_at_40hz"] >= 2
 
     _pcts(out["agent_tick_us"], "agent tick")
+    for n in ("3", "10", "100"):
+        _pcts(out["reform_plan_us"][n], ("reform plan", n))
     assert out["agent_rss_mb"].get("rss", 0) > 0, out["agent_rss_mb"]
 
 

@@ -30,7 +30,10 @@
   closed loop around ideal unicycles, most constraints active);
 * ``safety_anchor_step_us`` - the same for the Robotarium-style anchor (one dense cvxopt QP
   over all pairs, ``benchmarks/safety_anchor.py``) on the same steps' inputs, or
-  ``{"error": ...}`` outside a source checkout or without cvxopt (the bench extra).
+  ``{"error": ...}`` outside a source checkout or without cvxopt (the bench extra);
+* ``reform_plan_us`` - p50/p99 of one :func:`coordinator.formation.plan_reform` (re-spacing,
+  slot assignment, transition planning) after a random robot of a 3-, 10- or 100-robot
+  formation is lost (:mod:`clusterspace.bench.formation`).
 
 ``quick=True`` shortens every part (fewer steps, shorter runs, a coarser search) so the
 whole suite finishes in well under a minute on a 2-core machine; every key is still there.
@@ -580,6 +583,14 @@ def safety_anchor_step_us(quick: bool, progress: Progress = _quiet) -> dict:
     return safety.safety_anchor_step_us(quick, progress)
 
 
+# -- formation operations ------------------------------------------------------------------
+def reform_plan_us(quick: bool, progress: Progress = _quiet) -> dict:
+    """:func:`clusterspace.bench.formation.reform_plan_us`: one re-forming plan, us."""
+    from clusterspace.bench import formation
+
+    return formation.reform_plan_us(quick, progress)
+
+
 # -- the suite ----------------------------------------------------------------------------
 #: in the order they run: IR-SIM last, so that its modules (matplotlib, shapely, ...) are
 #: not in the heap a full garbage collection walks during the coordinator's timed ticks
@@ -593,6 +604,7 @@ PARTS = (
     ("agent_rss_mb", agent_rss_mb),
     ("safety_step_us", safety_step_us),
     ("safety_anchor_step_us", safety_anchor_step_us),
+    ("reform_plan_us", reform_plan_us),
     ("irsim_rtf", irsim_rtf),
 )
 #: the order of the keys in the result
@@ -610,6 +622,7 @@ KEYS = (
     "agent_rss_mb",
     "safety_step_us",
     "safety_anchor_step_us",
+    "reform_plan_us",
     "wall_s",
 )
 
@@ -746,6 +759,8 @@ def format_table(result: dict) -> str:
     lines.append("")
     lines.extend(_safety_lines(result, error_of))
     lines.append("")
+    lines.extend(_reform_lines(result, error_of))
+    lines.append("")
     lines.append("wall time: %s s" % result.get("wall_s"))
     return "\n".join(lines)
 
@@ -776,6 +791,20 @@ def _safety_lines(result: dict, error_of) -> list[str]:
                 _fmt(anchor[n]["p99"] / ours[n]["p99"], "x"),
             )
         )
+    return lines
+
+
+def _reform_lines(result: dict, error_of) -> list[str]:
+    """The re-forming planner's rows of :func:`format_table`."""
+    from clusterspace.bench.formation import COUNTS as REFORM_COUNTS
+
+    part = result.get("reform_plan_us")
+    lines = ["re-forming plan, us        p50       p99  (one robot lost)"]
+    if error_of("reform_plan_us"):
+        return lines + ["  error: %s" % error_of("reform_plan_us")]
+    for n in REFORM_COUNTS:
+        row = part[str(n)]
+        lines.append("  %4d robots %10s %9s" % (n, _fmt(row["p50"]), _fmt(row["p99"])))
     return lines
 
 
