@@ -719,3 +719,43 @@ def test_resize_gains_keeps_the_pose_entries_and_averages_the_shape():
     make_controller(
         resize_gains({"kind": "pd", "kp": [0.8] * 6, "kd": [0.05] * 6}, THREE, TWO), TWO
     )
+
+
+@pytest.mark.parametrize("k0", [3, 4, 7, 12])
+def test_plan_reform_starts_at_the_cluster_map_of_the_robots_for_random_scenes(k0):
+    rng = np.random.default_rng(k0)
+    cluster = make_cluster_for("n", k0)
+    template = circle(k0, radius=0.2 * k0) + rng.uniform(-0.05, 0.05, size=(k0, 2))
+    template -= template.mean(axis=0)
+    base = ConstantReference((1.0, -2.0, 0.7, *n_shape(cluster, template)))
+    ref = FormationReference(base, cluster)
+    for _ in range(5):
+        k = int(rng.integers(2, k0 + 3))
+        poses = np.column_stack(
+            [rng.uniform(-3, 3, size=(k, 2)), rng.uniform(-math.pi, math.pi, size=k)]
+        )
+        ids = ["r%d" % i for i in range(k)]
+        plan = plan_reform(ref, 0.0, "n", template, ids, poses, rng.uniform(0.1, 0.5, size=k))
+        new = plan.slots.cluster
+        order = [ids.index(m) for m in plan.members]
+        expected = new.forward(poses[order].reshape(-1))[: new.n_pose]
+        np.testing.assert_allclose(plan.reference.evaluate(0.0)[0], expected, atol=1e-12)
+        assert_consistent(plan.slots)
+
+
+def test_plan_reform_places_the_slots_where_a_running_heading_change_ends():
+    base = ConstantReference((0.0, 0.0, 0.0, 0.25))
+    ref = FormationReference(base, TWO).changed(ScheduledChange(0.0, 4.0, {"Q_c": 1.0}))
+    two_more = np.array([[0.0, -0.25], [0.0, 0.25]])
+    poses = np.array([[0.3, 0.1, 0.0], [-0.2, -0.3, 0.0]])
+    plan = plan_reform(ref, 2.0, "two", two_more, ["a", "b"], poses, [0.3, 0.3])
+    end = plan.reference.final()
+    assert end[2] == pytest.approx(1.0)  # the heading change's target is kept
+    c, s = math.cos(1.0), math.sin(1.0)
+    world = two_more @ np.array([[c, s], [-s, c]])
+    index = {"a": 0, "b": 1}
+    slots_of = formation_poses(TWO, end)[:, :2]
+    np.testing.assert_allclose(slots_of, world, atol=1e-12)
+    # and the slots went to the nearer robots
+    cost = np.sum((world - poses[[index[m] for m in plan.members], :2]) ** 2)
+    assert cost <= np.sum((world - poses[[index[m] for m in plan.members[::-1]], :2]) ** 2)
