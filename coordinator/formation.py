@@ -417,10 +417,10 @@ class FormationReference:
     An unchanged formation (``shape`` None, offset 0, no transition) returns the base's
     sample itself: bit-identical to tracking ``base`` directly.
 
-    Immutable: :meth:`changed` and :meth:`rebased` return new objects.  A reference they
-    return describes the formation from the change's start on (transitions that had ended
-    by then are folded into ``shape`` and ``heading_offset_rad``); evaluate it at that time
-    or later.
+    Immutable: :meth:`changed`, :meth:`rebased` and :meth:`folded` return new objects.
+    :meth:`changed` keeps every transition (a whole ``[[schedule]]`` may be applied up
+    front and evaluated from ``t = 0``); an ended transition adds its constant end offset,
+    until :meth:`folded` moves it into ``shape`` and ``heading_offset_rad``.
 
     Attributes: ``base``, ``cluster``, ``shape`` (tuple of floats, or None),
     ``heading_offset_rad`` (wrapped to (-pi, pi]), ``transitions`` (tuple of
@@ -601,6 +601,19 @@ class FormationReference:
         kept = tuple(tr for tr in self.transitions if not any(tr is e for e in ended))
         return tuple(shape.tolist()), _wrap(offset), kept
 
+    def folded(self, t_s: float) -> FormationReference:
+        """The same formation for reference times ``>= t_s`` (s), with every transition
+        that has ended by ``t_s`` (and moves only the heading and the shape) folded into
+        ``shape`` and ``heading_offset_rad``: evaluating it costs no more than the
+        transitions still to come.  Before ``t_s`` it is not this formation (the ended
+        transitions count from the start): call it with the current reference time, e.g.
+        before applying a live change (``reference.folded(now).changed(change)``); this
+        object itself when nothing has ended."""
+        shape, offset, kept = self._folded(float(t_s))
+        if kept is self.transitions:
+            return self
+        return FormationReference(self.base, self.cluster, shape, offset, kept)
+
     def changed(self, change: ScheduledChange) -> FormationReference:
         """This formation with ``change`` applied: one more :class:`Transition` from
         ``change.at_s`` over ``change.over_s`` seconds.
@@ -626,9 +639,10 @@ class FormationReference:
         for name, value in change.targets.items():
             k = names.index(name)
             delta[k] = wrap_to_pi(value - final[k]) if mask[k] else value - final[k]
-        shape, offset, kept = self._folded(at_s)
         tr = Transition(at_s, change.over_s, np.zeros(self.n_pose), delta)
-        return FormationReference(self.base, cluster, shape, offset, kept + (tr,))
+        return FormationReference(
+            self.base, cluster, self.shape, self.heading_offset_rad, self.transitions + (tr,)
+        )
 
     def rebased(
         self,

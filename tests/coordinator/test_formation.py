@@ -237,15 +237,31 @@ def test_superposed_changes_add_and_the_last_target_wins():
     assert ref.settled_s() == 5.0
 
 
+def test_a_whole_schedule_applied_up_front_holds_from_t_0():
+    ref = FormationReference(line(), TWO)
+    for change in parse_schedule(
+        [entry(at_s=10.0, over_s=1.0, set={"d_c": 0.35}), entry(at_s=1.0, set={"d_c": 0.4})],
+        TWO.names,
+        TWO.n_pose,
+    ):
+        ref = ref.changed(change)
+    assert len(ref.transitions) == 2
+    for t in np.linspace(0.0, 12.0, 121):
+        expected = 0.25 + 0.15 * s_of(t, 1.0, 2.0) - 0.05 * s_of(t, 10.0, 1.0)
+        assert ref.evaluate(t)[0][3] == pytest.approx(expected, abs=1e-12)
+
+
 def test_ended_transitions_are_folded_into_the_shape():
     ref = FormationReference(line(), TWO).changed(
         ScheduledChange(1.0, 2.0, {"d_c": 0.4, "Q_c": 2.0})
     )
-    later = ref.changed(ScheduledChange(10.0, 1.0, {"d_c": 0.35}))
+    assert ref.folded(2.0) is ref  # nothing has ended yet
+    later = ref.folded(10.0).changed(ScheduledChange(10.0, 1.0, {"d_c": 0.35}))
     assert len(later.transitions) == 1
     assert later.shape == pytest.approx((0.4,))
     assert later.heading_offset_rad == pytest.approx(2.0 - math.pi / 2)
-    unfolded = FormationReference(line(), TWO, transitions=ref.transitions + later.transitions)
+    unfolded = ref.changed(ScheduledChange(10.0, 1.0, {"d_c": 0.35}))
+    assert len(unfolded.transitions) == 2
     for t in np.linspace(10.0, 12.0, 21):
         for a, b in zip(later.evaluate(t), unfolded.evaluate(t)):
             np.testing.assert_allclose(a, b, atol=1e-14)
