@@ -224,6 +224,9 @@ class CoordinatorRuntime:
                 "degraded_mode = reform rebuilds the controller for each new formation: "
                 "give the runtime its controller spec"
             )
+        if self.reform_enabled:
+            import scipy.optimize  # noqa: F401 - the assignment's, ~0.6 s: not in a tick
+
         # the configured formation's outline: (n, 2) body points (docs/formations.md)
         self._template = body_points(cluster, formation.final()[3 : cluster.n_pose])
         self._not_ok_since: dict[str, float] = {}  # robot -> first tick it was not ok
@@ -775,7 +778,7 @@ class CoordinatorRuntime:
             radii,
             float(self.safety_settings.margin_m),
         )
-        self.reference = self.reference.changed(change)
+        self.reference = self.reference.folded(self.reference_time_s).changed(change)
         self.formation_events.append(
             {
                 "kind": "change",

@@ -343,10 +343,17 @@ def formation_metrics(
     settled = trace.formation_settled if trace.formation_settled is not None else np.zeros(k, bool)
     reforms = [e for e in events if e.get("kind") == "reform"]
     changes = [e for e in events if e.get("kind") == "change"]
-    starts = sorted(
-        [float(e["t_s"]) for e in reforms]
-        + [float(e["t_s"]) for e in changes if e.get("t_s") is not None]
-    )
+    ref_t = trace.reference_t_s if trace.reference_t_s is not None else t
+
+    def begins_s(event: Mapping[str, Any]) -> float:
+        """When ``event`` began on the run's clock (a scheduled change: the first tick
+        that tracked its reference time)."""
+        if event.get("t_s") is not None:
+            return float(event["t_s"])
+        j = int(np.searchsorted(ref_t, float(event["reference_t_s"]) - 1e-9))
+        return float(t[j]) if j < k else math.inf
+
+    starts = sorted(begins_s(e) for e in list(reforms) + list(changes))
     reform_rows = []
     worst = None
     for event in reforms:
@@ -381,13 +388,12 @@ def formation_metrics(
             elif worst is None or (worst != math.inf and row["reform_time_s"] > worst):
                 worst = row["reform_time_s"]
     transitions = []
-    ref_t = trace.reference_t_s if trace.reference_t_s is not None else t
     index = dict((name, i) for i, name in enumerate(names))
     for event in changes:
         at_s, over_s = float(event["reference_t_s"]), float(event["over_s"])
         j0 = int(np.searchsorted(ref_t, at_s - 1e-9))
         j1 = int(np.searchsorted(ref_t, at_s + over_s - 1e-9))
-        later = [s for s in starts if s > float(t[min(j0, k - 1)])] if k else []
+        later = [s for s in starts if s > begins_s(event) + 1e-9]
         stop = int(np.searchsorted(t, later[0])) if later else k
         row: dict[str, Any] = {
             "start_s": float(t[j0]) if j0 < k else None,

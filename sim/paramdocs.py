@@ -22,6 +22,7 @@ import importlib
 import sys
 from collections.abc import Callable
 
+from coordinator.formation import SCHEDULE_SCHEMA
 from coordinator.reference import reference_schemas
 from coordinator.safety import SAFETY
 from coordinator.world import ARENA_SCHEMA, CIRCLE_SCHEMA, POLYGON_SCHEMA
@@ -97,6 +98,7 @@ def tables() -> dict[str, str | Callable[[], str]]:
         "obstacles.circle": markdown_table(CIRCLE_SCHEMA),
         "obstacles.polygon": markdown_table(POLYGON_SCHEMA),
         "arena": markdown_table(ARENA_SCHEMA),
+        "schedule": markdown_table(SCHEDULE_SCHEMA),
     }
     for kind, schema in reference_schemas().items():
         out["reference." + kind] = markdown_table(schema)

@@ -37,6 +37,29 @@ def test_a_scheduled_change_follows_the_quintic_and_settles():
     assert metrics["reforms"] == 0
 
 
+def test_a_formation_opens_for_a_gate_and_closes_again():
+    overrides = [
+        "duration_s=30",
+        "disturbances=[]",
+        "faults=[]",
+        "schedule=[{at_s=4.0, over_s=4.0, set={d_c=0.45}}, {at_s=14.0, over_s=4.0, shape=[0.25]}]",
+    ]
+    result = run_scenario(load_scenario("line-pd", overrides=overrides, seed=1))
+    trace, metrics = result.trace, result.metrics
+    d = result.names.index("d_c")
+    ref_t = trace.reference_t_s
+    for at_s, value in ((3.9, 0.25), (10.0, 0.45), (13.9, 0.45), (20.0, 0.25)):
+        j = int(np.searchsorted(ref_t, at_s))
+        assert trace.reference[j, d] == pytest.approx(value, abs=1e-9)
+    opened, closed = metrics["transitions"]
+    assert opened["step"]["d_c"] == pytest.approx(0.20) and closed["step"]["d_c"] == pytest.approx(
+        -0.20
+    )
+    for change in (opened, closed):
+        assert change["overshoot"]["d_c"] < 0.05 and change["settled_s"]["d_c"] is not None
+    assert metrics["collisions"] == 0
+
+
 def _ring(n: int, radius_m: float) -> list[str]:
     """[[robots]] overrides: n robots on a circle, facing +y (the reference's heading)."""
     robots = []
