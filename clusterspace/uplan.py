@@ -207,6 +207,9 @@ def plan_from_scenario(
             robot_set.setdefault(spec_robot.id, []).append(
                 _set("body_radius_m", spec_robot.body_radius_m)
             )
+        for key, value in spec_robot.agent.items():  # its own agent keys ([[robots]] agent)
+            if key != "body_radius_m":  # (in spec_robot.body_radius_m, above)
+                robot_set.setdefault(spec_robot.id, []).append("%s=%s" % (key, toml_value(value)))
     default_plant = PlantParams()
     for spec_robot in scenario.robots:
         if spec_robot.plant != default_plant:

@@ -110,7 +110,7 @@ class _Robot:
             disturbances=disturbances,
         )
         self.hardware = SimBackend(self.plant)
-        config = AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), dict(scenario.agent))
+        config = AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), {**scenario.agent, **spec.agent})
         config = config._replace(
             robot_id=spec.id,
             body_radius_m=spec.body_radius_m,

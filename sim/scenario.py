@@ -6,7 +6,8 @@ every unknown key, missing key or bad value raises :class:`~protocol.errors.Conf
 naming it (with its table, e.g. ``robots[1].pose`` or ``faults[0].loss``).
 
 Top-level keys: ``name``, ``description``, ``duration_s``, ``seed`` and the tables
-``[cluster]``, ``[[robots]]``, ``[controller]``, ``[reference]``, ``[plant]`` (plant
+``[cluster]``, ``[[robots]]`` (each robot's plant keys, and its own agent keys as
+``agent = {...}``), ``[controller]``, ``[reference]``, ``[plant]`` (plant
 parameters shared by every robot), ``[agent]`` (agent config shared by every robot),
 ``[[disturbances]]`` and ``[[faults]]``.
 """
@@ -159,6 +160,13 @@ ROBOT_SCHEMA = Schema(
             maximum=10.0,
             nullable=True,
         ),
+        Field(
+            "agent",
+            TABLE,
+            {},
+            "agent config keys for this robot only, over [agent]'s (the keys of [agent], "
+            "e.g. agent = { max_wheel_speed_radps = 9.0 }); its info reports them",
+        ),
     ],
 )
 _ROBOT_ENTRY = ROBOT_SCHEMA.extend("RobotEntry", PlantParams.SCHEMA.fields.values())
@@ -185,13 +193,15 @@ _FAULT_ENTRY = FAULT_WINDOW_SCHEMA.extend(
 
 @dataclass(frozen=True)
 class RobotSpec:
-    """One robot: ``id``, initial ``pose`` (x_m, y_m, theta_rad), its ``plant`` parameters
-    and ``body_radius_m`` (the disc round its axle that holds it, m)."""
+    """One robot: ``id``, initial ``pose`` (x_m, y_m, theta_rad), its ``plant`` parameters,
+    ``body_radius_m`` (the disc round its axle that holds it, m) and ``agent``, the agent
+    config keys of this robot only (validated; they override the scenario's ``[agent]``)."""
 
     id: str
     pose: tuple[float, float, float]
     plant: PlantParams
     body_radius_m: float = DEFAULT_BODY_RADIUS_M
+    agent: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -268,19 +278,28 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
     shared_plant = dict(top.plant)
     PlantParams.from_mapping(shared_plant, where="[plant]")
     agent = dict(top.agent)
-    shared_radius_m = AGENT_TABLE_SCHEMA.parse(agent).body_radius_m
+    AGENT_TABLE_SCHEMA.parse(agent)
     robots = []
     for i, raw in enumerate(top.robots):
         where = "robots[%d]" % i
         entry = _ROBOT_ENTRY.parse(raw, where)
         plant_keys = {k: v for k, v in raw.items() if k not in ROBOT_SCHEMA.fields}
         plant = PlantParams.from_mapping({**shared_plant, **plant_keys}, where=where)
+        own_agent = dict(entry.agent)
+        radius_m = AGENT_TABLE_SCHEMA.parse(
+            {**agent, **own_agent}, where="%s.agent" % where
+        ).body_radius_m
+        if entry.body_radius_m is not None:
+            if "body_radius_m" in own_agent:
+                raise ConfigError("%s: give body_radius_m or agent.body_radius_m, not both" % where)
+            radius_m = entry.body_radius_m
         robots.append(
             RobotSpec(
                 id=entry.id,
                 pose=entry.pose,
                 plant=plant,
-                body_radius_m=entry.body_radius_m or shared_radius_m,
+                body_radius_m=radius_m,
+                agent=own_agent,
             )
         )
     ids = [r.id for r in robots]

@@ -83,6 +83,7 @@ def test_scenario_gains_agent_keys_and_per_robot_plants(tmp_path):
                 'id = "b"',
                 "pose = [0.0, 0.0, 1.5708]",
                 "wheel_radius_m = 0.03",
+                "agent = { max_wheel_speed_radps = 9.0, body_radius_m = 0.08 }",
                 "[agent]",
                 "cmd_timeout_s = 0.4",
                 "[controller]",
@@ -103,8 +104,11 @@ def test_scenario_gains_agent_keys_and_per_robot_plants(tmp_path):
     assert "controller.kp=[1.0, 1.0, 2.0, 1.0]" in plan.coordinator_set
     assert load(AGENT_SCHEMA, overrides=plan.agent_set).cmd_timeout_s == 0.4
     assert "a" not in plan.robot_set  # default plant: nothing to pass
-    (plant_set,) = plan.robot_set["b"]
+    radius_set, speed_set, plant_set = plan.robot_set["b"]
     assert plant_set.startswith("plant_file=")
+    # b's own agent keys reach b's agent only
+    b_config = load(AGENT_SCHEMA, overrides=plan.agent_set + [radius_set, speed_set])
+    assert b_config.max_wheel_speed_radps == 9.0 and b_config.body_radius_m == 0.08
     from sim.scenario import load_plant_file
 
     assert load_plant_file(plant_set.split("=", 1)[1]).wheel_radius_m == 0.03

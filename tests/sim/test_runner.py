@@ -260,3 +260,37 @@ def test_settling_time_is_the_first_time_after_which_the_error_stays_inside():
     assert settling_time(t, np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), 0.02) == 0.0
     assert settling_time(t, np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5]), 0.02) is None
     assert SETTLING_TOLERANCE == (0.02, 0.05)
+
+
+class _Frames:
+    """A recorder that keeps every frame: ``frames[channel]`` a list of (robot_id, payload)."""
+
+    def __init__(self):
+        self.frames = {}
+
+    def frame(self, t_s, robot_id, channel, payload):
+        self.frames.setdefault(channel, []).append((robot_id, payload))
+
+    def close(self):
+        pass
+
+
+def test_a_robots_own_agent_keys_build_its_agent_and_its_info_reports_them():
+    """r2 is told it has 60 % of the EV3's top wheel speed (9 of 15 rad/s): its agent
+    scales its wheels at 9 rad/s (a 0.3 m/s line needs 10.7 rad/s: it saturates, r1 does
+    not), and its info says so."""
+    from protocol import codec
+    from protocol.link import INFO
+
+    data = copy.deepcopy(LINE)
+    data["duration_s"] = 3.0
+    data["cluster"]["time_scaling"] = False  # (the scaler would slow the line for r2)
+    data["reference"]["velocity_mps"] = [0.0, 0.3]
+    data["robots"][1]["agent"] = {"max_wheel_speed_radps": 9.0}
+    recorder = _Frames()
+    result = run_scenario(parse_scenario(data), recorder=recorder)
+    infos = {rid: codec.decode(payload) for rid, payload in recorder.frames[INFO]}
+    assert infos["r1"].max_wheel_speed_radps == 15.0
+    assert infos["r2"].max_wheel_speed_radps == 9.0
+    saturated = result.metrics["saturated_fraction"]
+    assert saturated["r1"] < 0.05 and saturated["r2"] > 0.5

@@ -53,6 +53,7 @@ def test_the_documented_example_and_the_shipped_scenarios_load(tmp_path):
     assert sc.name == "line-pd" and sc.duration_s == 30.0 and sc.seed == 1
     assert sc.robot_ids == ("r1", "r2")
     assert sc.robots[1].plant.right_torque_scale == 0.9
+    assert sc.robots[1].agent == {"max_wheel_speed_radps": 12.0} and sc.robots[0].agent == {}
     assert sc.robots[0].plant.backlash_rad == pytest.approx(0.05236)  # from [plant]
     assert sc.reference["origin_m"] == [0.3, 0.0]  # the documented spelling maps to origin_m
     assert sc.faults[0].faults == {
@@ -231,6 +232,15 @@ def test_plant_file(tmp_path):
             "[reference].heading_rad must be a number or 'path', got 'north'",
         ),
         ((("robots", 0, "pose"), [0, 0]), "robots[0].pose must have 3 values, got 2"),
+        (
+            (("robots", 1, "agent"), {"max_wheel_speed_radps": 0.0}),
+            "robots[1].agent.max_wheel_speed_radps must be >= 0.1, got 0.0",
+        ),
+        (
+            (("robots", 1, "agent"), {"max_wheel_speed_radps": "9"}),
+            "robots[1].agent.max_wheel_speed_radps must be a number, got '9'",
+        ),
+        ((("robots", 0, "agent"), 9.0), "robots[0].agent must be a table, got 9.0"),
         ((("duration_s",), 0), "duration_s must be > 0, got 0"),
         ((("seed",), 1.5), "seed must be an integer, got 1.5"),
         (
@@ -261,3 +271,44 @@ def test_unknown_key_lists_the_declared_keys_of_its_table():
         "degraded_mode, reform_after_s, reform_over_s, time_scaling, delay_compensation, "
         "cmd_ttl_s)"
     )
+
+
+def test_a_robot_takes_agent_keys_for_itself_only():
+    data = with_changes(
+        (("agent",), {"max_wheel_speed_radps": 12.0, "pid_kp": 3.0}),
+        (("robots", 1, "agent"), {"max_wheel_speed_radps": 9.0, "wheel_radius_m": 0.03}),
+    )
+    sc = parse_scenario(data)
+    assert sc.robots[0].agent == {}
+    assert sc.robots[1].agent == {"max_wheel_speed_radps": 9.0, "wheel_radius_m": 0.03}
+    assert sc.agent == {"max_wheel_speed_radps": 12.0, "pid_kp": 3.0}  # shared, unchanged
+    # --set reaches it by the robot's id
+    sc = parse_scenario(apply_overrides(BASE, ["robots.r2.agent.max_wheel_speed_radps=7.5"]))
+    assert sc.robots[1].agent == {"max_wheel_speed_radps": 7.5}
+
+
+def test_a_robots_own_agent_keys_are_checked_like_the_agent_table():
+    with pytest.raises(ConfigError) as info:
+        parse_scenario(with_changes((("robots", 1, "agent"), {"max_wheel_sped_radps": 9.0})))
+    assert str(info.value).startswith("unknown key 'max_wheel_sped_radps' in robots[1].agent")
+    # the runner's keys are not the robot's to set
+    with pytest.raises(ConfigError, match=r"unknown key 'robot_id' in robots\[0\].agent"):
+        parse_scenario(with_changes((("robots", 0, "agent"), {"robot_id": "x"})))
+
+
+def test_a_robots_body_radius_from_its_agent_table():
+    sc = parse_scenario(
+        with_changes(
+            (("agent",), {"body_radius_m": 0.09}),
+            (("robots", 1, "agent"), {"body_radius_m": 0.08}),
+        )
+    )
+    assert [r.body_radius_m for r in sc.robots] == [0.09, 0.08]
+    with pytest.raises(ConfigError) as info:
+        parse_scenario(
+            with_changes(
+                (("robots", 1, "agent"), {"body_radius_m": 0.08}),
+                (("robots", 1, "body_radius_m"), 0.07),
+            )
+        )
+    assert str(info.value) == "robots[1]: give body_radius_m or agent.body_radius_m, not both"
