@@ -199,6 +199,8 @@ def make_controller(spec: Mapping[str, Any], cluster: ClusterDefinition) -> Cont
             wheel_speed_limit_radps=spec.get(
                 "wheel_speed_limit_radps", defaults.wheel_speed_limit_radps
             ),
+            # a limit the user set holds for every robot; else each robot's own top speed
+            limit_from_robots="wheel_speed_limit_radps" not in spec,
         )
     for key in ("integrator_gain", "wheel_speed_limit_radps"):
         if key in spec:

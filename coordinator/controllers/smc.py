@@ -88,6 +88,7 @@ Pure math: no clock, no I/O, no logging.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -252,7 +253,8 @@ INTEGRATOR = Schema(
             "wheel_speed_limit_radps",
             FLOAT,
             ev3.MAX_WHEEL_SPEED_RADPS,
-            "anti-windup: scale V_cmd so no wheel exceeds this (the agents' default limit)",
+            "anti-windup: scale V_cmd so no wheel exceeds this (set: for every robot; unset: "
+            "each robot's own top speed from its info, this default until it reports)",
             unit="rad/s",
             greater_than=0.0,
             nullable=True,
@@ -704,7 +706,8 @@ class IntegratorMemory:
 class IntegratorFilter:
     """Thesis Fig. 4.8: a torque controller driving velocity-controlled robots.
 
-    ``IntegratorFilter(controller, gain=1.0, params=None, wheel_speed_limit_radps=None)`` wraps
+    ``IntegratorFilter(controller, gain=1.0, params=None, wheel_speed_limit_radps=None,
+    robots=None, limit_from_robots=False)`` wraps
     any controller whose ``output`` is ``"torque"`` and presents ``output = "twist"``.  Each
     step it runs the wrapped controller and integrates its torque through the nominal model::
 
@@ -721,6 +724,15 @@ class IntegratorFilter:
     each robot's ``V_cmd`` so that neither wheel exceeds the limit (anti-windup for robots
     that cannot follow; the agents apply the diamond limit anyway).
 
+    Each robot's own wheels: ``robots`` (one :class:`~coordinator.safety.RobotGeometry` per
+    robot, e.g. from the infos; :meth:`with_robots` makes the filter for them) gives the
+    wheel radius and separation the limit is computed with, robot by robot, and, with
+    ``limit_from_robots`` (what :func:`~coordinator.controllers.make_controller` sets when
+    ``[controller]`` does not give ``wheel_speed_limit_radps``), each robot's
+    ``max_wheel_speed_radps`` as its limit: a limit the user set wins.  Without ``robots``
+    the limit uses ``params``' wheels for every robot.  The nominal model (``params``)
+    stays the controller's either way.
+
     The command is ``(n, 2)`` twists ``[v_mps, w_radps]`` (the updated ``V_cmd``); ``info`` is
     the wrapped controller's plus ``velocity_command`` ``(n, 2)``.
     """
@@ -733,6 +745,8 @@ class IntegratorFilter:
         gain: float = 1.0,
         params: RobotParams | None = None,
         wheel_speed_limit_radps: float | None = None,
+        robots: Sequence[Any] | None = None,
+        limit_from_robots: bool = False,
     ):
         if getattr(controller, "output", None) != "torque":
             raise ConfigError(
@@ -752,13 +766,51 @@ class IntegratorFilter:
         self.wheel_speed_limit_radps = fields["wheel_speed_limit_radps"].coerce(
             wheel_speed_limit_radps, "wheel_speed_limit_radps", strict=True
         )
+        self.limit_from_robots = bool(limit_from_robots)
+        self.robots = None if robots is None else tuple(robots)
+        n = self.cluster.n_robots
+        #: per robot: the limit (rad/s, inf: none), the wheel radius and separation (m)
+        self._limits: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        if self.robots is not None:
+            if len(self.robots) != n:
+                raise ValueError(
+                    "robots has %d entries; the cluster has %d robots" % (len(self.robots), n)
+                )
+            if self.limit_from_robots:
+                limit = [float(robot.max_wheel_speed_radps) for robot in self.robots]
+            else:
+                fixed = self.wheel_speed_limit_radps
+                limit = [math.inf if fixed is None else float(fixed)] * n
+            self._limits = (
+                np.array(limit),
+                np.array([float(robot.wheel_radius_m) for robot in self.robots]),
+                np.array([float(robot.wheel_separation_m) for robot in self.robots]),
+            )
 
     def __repr__(self) -> str:
-        return "IntegratorFilter(%r, gain=%r, params=%r, wheel_speed_limit_radps=%r)" % (
+        extra = ""
+        if self.robots is not None or self.limit_from_robots:
+            extra = ", robots=%r, limit_from_robots=%r" % (self.robots, self.limit_from_robots)
+        return "IntegratorFilter(%r, gain=%r, params=%r, wheel_speed_limit_radps=%r%s)" % (
             self.controller,
             self.gain,
             self.robot_params,
             self.wheel_speed_limit_radps,
+            extra,
+        )
+
+    def with_robots(self, robots: Sequence[Any]) -> IntegratorFilter:
+        """The same filter (wrapped controller, gain, model, limit) for the robots'
+        own wheels and, with ``limit_from_robots``, their own top wheel speeds: ``robots``
+        one :class:`~coordinator.safety.RobotGeometry` per robot, in cluster order.  Its
+        memory is this filter's: a caller may keep stepping with it."""
+        return IntegratorFilter(
+            self.controller,
+            gain=self.gain,
+            params=self.robot_params,
+            wheel_speed_limit_radps=self.wheel_speed_limit_radps,
+            robots=robots,
+            limit_from_robots=self.limit_from_robots,
         )
 
     def initial_memory(self) -> IntegratorMemory:
@@ -766,13 +818,22 @@ class IntegratorFilter:
         return IntegratorMemory(inner=self.controller.initial_memory())
 
     def _limit(self, V: np.ndarray) -> np.ndarray:
-        limit = self.wheel_speed_limit_radps
-        if limit is None:
-            return V
-        p = self.robot_params
+        limit: Any
+        radius: Any
+        separation: Any
+        if self._limits is not None:
+            limit, radius, separation = self._limits
+        else:
+            limit = self.wheel_speed_limit_radps
+            if limit is None:
+                return V
+            radius, separation = (
+                self.robot_params.wheel_radius_m,
+                self.robot_params.wheel_separation_m,
+            )
         v, w = V[0::2], V[1::2]
-        half = 0.5 * p.wheel_separation_m * w
-        peak = np.maximum(np.abs(v - half), np.abs(v + half)) / p.wheel_radius_m
+        half = 0.5 * separation * w
+        peak = np.maximum(np.abs(v - half), np.abs(v + half)) / radius
         scale = np.where(peak > limit, limit / np.maximum(peak, 1e-300), 1.0)
         return V * np.repeat(scale, 2)
 

@@ -47,8 +47,9 @@ callers that need a hard real-time bound.  Callers time the whole step themselve
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sparse
@@ -63,13 +64,18 @@ from protocol.config import FLOAT, FLOATS, INT, STR, Field, Schema
 from protocol.errors import ConfigError
 from protocol.mathutil import wrap_to_pi
 
+if TYPE_CHECKING:
+    from coordinator.safety import RobotGeometry
+
 __all__ = [
     "ACCEPTED",
     "GAINS",
     "MPCController",
     "MPCGains",
     "MPCMemory",
+    "ROBOT_KEYS",
     "constraint_rows",
+    "constraint_set",
     "csc_pattern",
     "saturate",
     "wheel_speeds_radps",
@@ -87,6 +93,9 @@ ANGLE_LENGTH_M = 0.25
 _RHO = 0.1
 #: the OSQP statuses whose solution a step uses (any other: the fallback)
 ACCEPTED = ("solved",)
+
+#: the gains each robot's own model gives (:meth:`MPCController.with_robots`), unless set
+ROBOT_KEYS = ("max_wheel_speed_radps", "wheel_radius_m", "wheel_separation_m")
 
 DEFAULT_K_MIN = (0.05, 1.0, 0.05)
 DEFAULT_K_MAX = (10.0, 200.0, 40.0)
@@ -142,7 +151,8 @@ GAINS = Schema(
             "max_wheel_speed_radps",
             FLOAT,
             ev3.MAX_WHEEL_SPEED_RADPS,
-            "wheel-speed limit of the constraint set",
+            "wheel-speed limit of the constraint set (set: for every robot; unset: each "
+            "robot's own from its info, this default until it reports)",
             unit="rad/s",
             greater_than=0.0,
         ),
@@ -238,7 +248,9 @@ class MPCGains:
       :mod:`coordinator.controllers.mpc.horizon`), or None: the control period passed to
       :meth:`~MPCController.step`.
     * ``max_wheel_speed_radps`` (default 15, the agents' default), ``wheel_radius_m`` (0.028),
-      ``wheel_separation_m`` (0.118): the wheel-speed limit and the EV3 geometry.
+      ``wheel_separation_m`` (0.118): the wheel-speed limit and the EV3 geometry, for every
+      robot; :meth:`MPCController.with_robots` takes each robot's own values instead, except
+      for those of these three keys that were given (``given``).
     * ``constraint`` - ``"diamond"`` (default; exact) or ``"ellipse"`` (inscribed).
 
     Cost:
@@ -297,6 +309,8 @@ class MPCGains:
     max_iter: int
     tolerance: float
     time_limit_s: float | None
+    #: the keys given to the constructor (not a field: equal gains compare equal)
+    given: ClassVar[frozenset[str]] = frozenset()
 
     def __init__(self, **gains: Any) -> None:
         values = gain_values(GAINS, gains, scalars=_TWIST_WEIGHTS)
@@ -311,6 +325,7 @@ class MPCGains:
             )
         for name, value in values.items():
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "given", frozenset(gains))
 
     @property
     def rim_speed_limit_mps(self) -> float:
@@ -364,9 +379,14 @@ def wheel_speeds_radps(
 
 def constraint_rows(gains: MPCGains) -> tuple[np.ndarray, np.ndarray]:
     """``(rows (m, 2), bound (m,))``: the twist set ``|rows @ [v, w]| <= bound`` per robot."""
-    alpha = gains.rim_speed_limit_mps
-    theta = gains.half_separation_m
-    if gains.constraint == "diamond":
+    return constraint_set(gains.constraint, gains.rim_speed_limit_mps, gains.half_separation_m)
+
+
+def constraint_set(constraint: str, alpha: float, theta: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows (m, 2), bound (m,))`` of the twist set ``|rows @ [v, w]| <= bound`` of a robot
+    with rim speed limit ``alpha`` (m/s) and half wheel separation ``theta`` (m):
+    ``constraint`` ``"diamond"`` (exact) or ``"ellipse"`` (the inscribed polygon)."""
+    if constraint == "diamond":
         return np.array([[1.0, theta], [1.0, -theta]]), np.array([alpha, alpha])
     a_v = alpha / math.sqrt(2.0)
     a_w = alpha / (math.sqrt(2.0) * theta)
@@ -377,8 +397,14 @@ def constraint_rows(gains: MPCGains) -> tuple[np.ndarray, np.ndarray]:
 
 
 def saturate(u: np.ndarray, rows: np.ndarray, bound: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Scale each twist of ``u`` (``(..., 2)``) onto the set; ``(scaled, was_scaled)``."""
-    load = np.max(np.abs(u @ rows.T) / bound, axis=-1)
+    """Scale each twist of ``u`` (``(..., 2)``) onto the set; ``(scaled, was_scaled)``.
+
+    ``rows`` ``(m, 2)`` and ``bound`` ``(m,)``: one set for every twist; or ``rows``
+    ``(n, m, 2)`` and ``bound`` ``(n, m)``: robot ``i``'s set for ``u[..., i, :]``."""
+    if rows.ndim == 3:
+        load = np.max(np.abs(np.einsum("...ik,imk->...im", u, rows)) / bound, axis=-1)
+    else:
+        load = np.max(np.abs(u @ rows.T) / bound, axis=-1)
     over = load > 1.0
     scale = np.where(over, 1.0 / np.where(over, load, 1.0), 1.0)
     return u * scale[..., None], over
@@ -410,7 +436,12 @@ class MPCController:
     #: the :attr:`MPCGains.mode` a subclass runs
     mode: ClassVar[str] = ""
 
-    def __init__(self, gains: MPCGains | None = None, cluster: ClusterDefinition | None = None):
+    def __init__(
+        self,
+        gains: MPCGains | None = None,
+        cluster: ClusterDefinition | None = None,
+        robots: Sequence[RobotGeometry] | None = None,
+    ):
         from coordinator.cluster import TwoRobotCluster
 
         if not self.mode:
@@ -452,7 +483,8 @@ class MPCController:
             q = np.array(g.weights)
         self._q = q
         self._angle = np.asarray(self.cluster.angle_mask[:n_pose], dtype=bool)
-        self._rows, self._bound = constraint_rows(g)
+        self.robots = None if robots is None else tuple(robots)
+        self._set_robot_limits()
         self._settings = {
             "verbose": False,
             "warm_starting": True,
@@ -474,7 +506,60 @@ class MPCController:
         self._setup()
 
     def __repr__(self) -> str:
-        return "%s(%r, %r)" % (type(self).__name__, self.gains, self.cluster)
+        if self.robots is None:
+            return "%s(%r, %r)" % (type(self).__name__, self.gains, self.cluster)
+        return "%s(%r, %r, robots=%r)" % (
+            type(self).__name__,
+            self.gains,
+            self.cluster,
+            self.robots,
+        )
+
+    def _set_robot_limits(self) -> None:
+        """Each robot's wheel limit and geometry: ``wheel_radius_m``, ``wheel_separation_m``
+        and ``max_wheel_speed_radps`` ``(n,)`` arrays, from ``robots`` for the
+        :data:`ROBOT_KEYS` the gains were not given, else the gains'; the twist set
+        ``_rows``/``_bound``, one ``(m, 2)``/``(m,)`` set when every robot has the same
+        (the arithmetic of a controller without robots, bit for bit), else ``(n, m, 2)``/
+        ``(n, m)``; ``_rows_n``/``_bound_n`` the per-robot views either way."""
+        g, n = self.gains, self._n
+        values = {key: [float(getattr(g, key))] * n for key in ROBOT_KEYS}
+        if self.robots is not None:
+            if len(self.robots) != n:
+                raise ValueError(
+                    "robots has %d entries; the cluster has %d robots" % (len(self.robots), n)
+                )
+            for key in ROBOT_KEYS:
+                if key not in g.given:
+                    values[key] = [float(getattr(robot, key)) for robot in self.robots]
+        self.wheel_radius_m = np.array(values["wheel_radius_m"])
+        self.wheel_separation_m = np.array(values["wheel_separation_m"])
+        self.max_wheel_speed_radps = np.array(values["max_wheel_speed_radps"])
+        models = set(zip(*(values[key] for key in ROBOT_KEYS)))
+        if len(models) == 1:
+            ((speed, radius, separation),) = models
+            self._rows, self._bound = constraint_set(g.constraint, speed * radius, 0.5 * separation)
+            self._rows_n = np.broadcast_to(self._rows, (n,) + self._rows.shape)
+            self._bound_n = np.broadcast_to(self._bound, (n,) + self._bound.shape)
+        else:
+            sets = [
+                constraint_set(g.constraint, speed * radius, 0.5 * separation)
+                for speed, radius, separation in zip(*(values[key] for key in ROBOT_KEYS))
+            ]
+            self._rows = self._rows_n = np.array([rows for rows, _ in sets])
+            self._bound = self._bound_n = np.array([bound for _, bound in sets])
+        self._uniform_wheels = (
+            len({(r, b) for r, b in zip(values["wheel_radius_m"], values["wheel_separation_m"])})
+            == 1
+        )
+
+    def with_robots(self, robots: Sequence[RobotGeometry]) -> MPCController:
+        """The same MPC (gains, cluster) using each robot's own wheel-speed limit, wheel
+        radius and separation (``robots``: one :class:`~coordinator.safety.RobotGeometry`
+        per robot, in cluster order, e.g. from the robots' infos) for the
+        :data:`ROBOT_KEYS` the gains were not given: gains the user set win.  Its memory is
+        this controller's (same shapes): a caller may keep stepping with it."""
+        return type(self)(self.gains, self.cluster, robots)
 
     def _setup(self) -> None:
         """Build the mode's QP workspace (once, from the constructor)."""
@@ -548,10 +633,19 @@ class MPCController:
             "command_unsaturated": raw,
             "command": command,
             "saturated": over,
-            "wheel_speeds_radps": wheel_speeds_radps(
-                command, self.gains.wheel_radius_m, self.gains.wheel_separation_m
-            ),
+            "wheel_speeds_radps": self._wheel_speeds(command),
         }
+
+    def _wheel_speeds(self, command: np.ndarray) -> np.ndarray:
+        """:func:`wheel_speeds_radps` of ``command`` ``(n, 2)`` with each robot's wheels."""
+        if self._uniform_wheels:
+            return wheel_speeds_radps(
+                command, float(self.wheel_radius_m[0]), float(self.wheel_separation_m[0])
+            )
+        command = np.asarray(command, dtype=float)
+        half = 0.5 * self.wheel_separation_m * command[:, 1]
+        wheels = np.column_stack((command[:, 0] - half, command[:, 0] + half))
+        return wheels / self.wheel_radius_m[:, None]
 
     @staticmethod
     def _load(solver, p_values: np.ndarray, a_values: np.ndarray) -> None:

@@ -46,7 +46,7 @@ class GainTuningMPC(MPCController):
     def _setup(self) -> None:
         n = self._n
         nk = 3 * n
-        m_c = self._rows.shape[0]
+        m_c = self._rows_n.shape[1]
         iu = np.triu_indices(nk)
         self._g_p_index = iu
         p_pattern, self._g_p_order = csc_pattern(iu[0], iu[1], (nk, nk))
@@ -126,12 +126,12 @@ class GainTuningMPC(MPCController):
         hess = gs.T @ hess_u @ gs + 2.0 * _GAIN_REGULARISATION * np.eye(3 * n)
         grad = gs.T @ (hess_u @ u_lo + grad_u) - 2.0 * _GAIN_REGULARISATION * kappa_nom
         # constraints: kappa box; |rows u_i| <= bound, linear in kappa
-        rows_c, bound = self._rows, self._bound
-        blocks = np.empty((n, rows_c.shape[0], 3))
-        offsets = np.empty((n, rows_c.shape[0]))
+        rows_c, bound = self._rows_n, self._bound_n
+        blocks = np.empty((n, rows_c.shape[1], 3))
+        offsets = np.empty((n, rows_c.shape[1]))
         for i in range(n):
-            blocks[i] = rows_c @ gs[2 * i : 2 * i + 2, 3 * i : 3 * i + 3]
-            offsets[i] = rows_c @ u_lo[2 * i : 2 * i + 2]
+            blocks[i] = rows_c[i] @ gs[2 * i : 2 * i + 2, 3 * i : 3 * i + 3]
+            offsets[i] = rows_c[i] @ u_lo[2 * i : 2 * i + 2]
         low_v = np.concatenate((np.zeros(3 * n), (-bound - offsets).ravel()))
         high_v = np.concatenate((np.ones(3 * n), (bound - offsets).ravel()))
         # our own (deterministic) equilibration: z = kappa / d with d = diag(hess)^-1/2, and

@@ -96,7 +96,7 @@ class HorizonMPC(MPCController):
         g = self.gains
         n, steps = self._n, g.horizon
         nr, nu = 3 * n, 2 * n
-        m_c = self._rows.shape[0]
+        m_c = self._rows_n.shape[1]
         n_var = steps * (nr + nu)
         self._nr, self._nu = nr, nu
 
@@ -166,8 +166,8 @@ class HorizonMPC(MPCController):
         a_pattern, self._a_order = csc_pattern(a_rows, a_cols, (self._m, n_var))
         self._a_pattern = a_pattern  # the sparsity pattern (its data is overwritten per step)
         self._n_dyn = n_dyn
-        self._a_set = np.broadcast_to(self._rows, (steps, n, m_c, 2)).ravel()
-        self._bound_all = np.tile(self._bound, steps * n)
+        self._a_set = np.broadcast_to(self._rows_n, (steps, n, m_c, 2)).ravel()
+        self._bound_all = np.tile(self._bound_n.ravel(), steps)
         self._n_var = n_var
 
         # ---- set up once; a representative problem (robots on a 0.25 m circle heading +y,
@@ -177,7 +177,9 @@ class HorizonMPC(MPCController):
         r0[0::3] = 0.25 * np.cos(angle)
         r0[1::3] = 0.25 * np.sin(angle)
         r0[2::3] = 0.5 * math.pi
-        u_bar = np.tile([0.5 * g.rim_speed_limit_mps, 0.0], (steps, n)).reshape(steps, n, 2)
+        rim_mps = self.max_wheel_speed_radps * self.wheel_radius_m  # each robot's
+        u_bar = np.zeros((steps, n, 2))
+        u_bar[:, :, 0] = 0.5 * rim_mps
         h = 0.025 if g.dt_s is None else g.dt_s
         r_bar = self._rollout(r0, u_bar, h)
         jp = np.array([self.cluster.jacobian(rb)[: self.cluster.n_pose] for rb in r_bar[1:]])
