@@ -312,3 +312,41 @@ def test_a_robots_body_radius_from_its_agent_table():
             )
         )
     assert str(info.value) == "robots[1]: give body_radius_m or agent.body_radius_m, not both"
+
+
+def test_the_shipped_scenarios_that_keep_time_scaling_never_need_it():
+    """The thesis's saturation experiments (and its sinusoids, far past the EV3's wheels)
+    switch time scaling off; every other shipped scenario asks no robot for more than the
+    scaler's headroom, so its scale stays exactly 1.0 and its runs are unchanged by it."""
+    from agents.config import AGENT_SCHEMA
+    from coordinator.cluster import make_cluster_for
+    from coordinator.reference import make_reference
+    from coordinator.safety import RobotGeometry
+    from coordinator.timescale import TimeScaler
+
+    off = set()
+    for path in sorted((ROOT / "sim" / "scenarios").rglob("*.toml")):
+        sc = load_scenario(str(path))
+        if not sc.time_scaling:
+            off.add(sc.name)
+            continue
+        cluster = make_cluster_for(sc.cluster_kind, len(sc.robots))
+        reference = make_reference(sc.reference, cluster.n_pose)
+        geometry = []
+        for spec in sc.robots:
+            agent = AGENT_SCHEMA.update(AGENT_SCHEMA.defaults(), {**sc.agent, **spec.agent})
+            geometry.append(
+                RobotGeometry(
+                    spec.body_radius_m,
+                    agent.wheel_radius_m,
+                    agent.wheel_separation_m,
+                    agent.max_wheel_speed_radps,
+                )
+            )
+        scaler = TimeScaler(cluster)
+        memory, tau, dt = scaler.initial_memory(), 0.0, sc.control_period_s
+        for _ in range(int(sc.duration_s / dt)):
+            scale, rate, memory = scaler.step(memory, reference, tau, geometry, dt)
+            assert (scale, rate) == (1.0, 0.0), (sc.name, tau)
+            tau += dt
+    assert off == {"line-mpc-two", "sinusoid-mpc-two", "sinusoid-smc-two", "sinusoid-smc-three"}
