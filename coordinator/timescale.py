@@ -23,7 +23,9 @@ memory, plus the current reference time) and keeps the scale below every ramp
 ``s_k + max_rate_per_s * (tau_k - tau)``: since the reference advances by at most one
 reference second per second, a scale that falls at ``max_rate_per_s`` reaches ``s_k`` by the
 time the reference reaches ``tau_k``.  Rising, the scale is rate-limited too: it is
-continuous (no jump) with ``|s_dot| <= max_rate_per_s``, and exactly 1.0 (with rate 0.0)
+continuous (no jump) with ``|s_dot| <= max_rate_per_s``, except at the first step, which
+starts at the scale the look-ahead allows (rate 0: before it nothing followed the reference,
+so there is nothing to jump from), and exactly 1.0 (with rate 0.0)
 whenever no robot needs less, so runs where nothing would saturate are bit-identical to runs
 without the scaler (:func:`scaled_sample` returns its argument itself at scale 1, rate 0).
 
@@ -121,10 +123,11 @@ TIME_SCALE = Schema(
 
 class TimeScaleMemory(NamedTuple):
     """The scaler's state between steps: ``scale`` (in (0, 1]) and ``rate`` (1/s) of the
-    last step; the look-ahead cache ``first`` (index ``k`` of the first cached grid point,
-    reference time ``k * sample_period_s``) and ``allowed`` (the scale allowed at each
-    cached grid point, in order), valid for the reference ``reference`` (compared by
-    identity) and the robot limits ``limits`` (compared by value)."""
+    last step, ``started`` (False until the first step); the look-ahead cache ``first``
+    (index ``k`` of the first cached grid point, reference time ``k * sample_period_s``)
+    and ``allowed`` (the scale allowed at each cached grid point, in order), valid for
+    the reference ``reference`` (compared by identity) and the robot limits ``limits``
+    (compared by value)."""
 
     scale: float = 1.0
     rate: float = 0.0
@@ -132,6 +135,7 @@ class TimeScaleMemory(NamedTuple):
     allowed: tuple[float, ...] = ()
     reference: Any = None
     limits: tuple[tuple[float, float], ...] = ()
+    started: bool = False
 
 
 def _limits(geometry: Sequence[RobotGeometry], headroom: float) -> tuple[tuple[float, float], ...]:
@@ -196,7 +200,7 @@ class TimeScaler:
         return "TimeScaler(%r, %r)" % (self.cluster, self.settings)
 
     def initial_memory(self) -> TimeScaleMemory:
-        """Memory for the first step: scale 1.0, rate 0.0, nothing looked at yet."""
+        """Memory for the first step: scale 1.0, rate 0.0, not started, nothing looked at."""
         return TimeScaleMemory()
 
     def _allowed_at(
@@ -249,20 +253,23 @@ class TimeScaler:
                 ramp = s_k + rate_limit * ((first + j) * period - tau)
                 if ramp < target:
                     target = ramp
-        previous = memory.scale
-        step = rate_limit * dt
-        scale = min(previous + step, target)
-        if scale < previous - step:
-            scale = previous - step  # a demand seen late: fall at the rate limit, no jump
-        if scale > 1.0:
-            scale = 1.0
-        if scale < self._min:
-            scale = self._min
-        rate = (scale - previous) / dt
+        if not memory.started:  # nothing followed the reference yet: start where allowed
+            scale, rate = max(self._min, target), 0.0
+        else:
+            previous = memory.scale
+            step = rate_limit * dt
+            scale = min(previous + step, target)
+            if scale < previous - step:
+                scale = previous - step  # a demand seen late: fall at the rate limit, no jump
+            if scale > 1.0:
+                scale = 1.0
+            if scale < self._min:
+                scale = self._min
+            rate = (scale - previous) / dt
         return (
             scale,
             rate,
-            TimeScaleMemory(scale, rate, first, tuple(allowed), reference, limits),
+            TimeScaleMemory(scale, rate, first, tuple(allowed), reference, limits, True),
         )
 
 

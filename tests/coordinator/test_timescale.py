@@ -177,16 +177,36 @@ def test_the_slow_robot_is_never_asked_for_more_than_its_headroom():
     assert unscaled > 1.9
 
 
-def test_a_demand_from_the_start_is_met_by_falling_at_the_rate_limit():
+def test_the_first_step_starts_at_the_allowed_scale():
+    """Before the first step nothing followed the reference: the scale starts where the
+    wheels allow (rate 0), not at 1."""
     cluster = make_cluster_for("two", 2)
     scaler = TimeScaler(cluster)
     ref = LineReference(origin_m=(0, 0), velocity_mps=(0.3, 0), shape=(0.2,))
-    rows = run(scaler, ref, [EV3, SLOW], 5.0)
-    scale = rows[:, 1]
+    rows = run(scaler, ref, [EV3, SLOW], 2.0)
     expected = 0.85 * 9.0 * EV3.wheel_radius_m / 0.3
-    assert scale[0] == pytest.approx(1.0 - 0.5 * 0.02)  # no jump
-    assert scale[-1] == pytest.approx(expected, rel=1e-12)
-    assert rows[-1, 2] == 0.0
+    np.testing.assert_allclose(rows[:, 1], expected, rtol=1e-12)
+    assert (rows[:, 2] == 0.0).all() and rows[:, 3].max() == pytest.approx(0.85)
+
+
+def test_a_demand_seen_late_is_met_by_falling_at_the_rate_limit():
+    """A new reference (a live change) that asks for more right now: the scale falls at
+    the rate limit (no jump), then holds."""
+    cluster = make_cluster_for("two", 2)
+    scaler = TimeScaler(cluster)
+    slow = LineReference(origin_m=(0, 0), velocity_mps=(0.1, 0), shape=(0.2,))
+    fast = LineReference(origin_m=(0, 0), velocity_mps=(0.3, 0), shape=(0.2,))
+    geometry, dt = [EV3, SLOW], 0.02
+    scale, rate, memory = scaler.step(scaler.initial_memory(), slow, 0.0, geometry, dt)
+    assert (scale, rate) == (1.0, 0.0)
+    scales = []
+    for k in range(100):
+        scale, rate, memory = scaler.step(memory, fast, (k + 1) * dt, geometry, dt)
+        scales.append(scale)
+    expected = 0.85 * 9.0 * EV3.wheel_radius_m / 0.3
+    assert scales[0] == pytest.approx(1.0 - 0.5 * dt)  # no jump
+    assert np.diff(scales).min() >= -0.5 * dt - 1e-12
+    assert scales[-1] == pytest.approx(expected, rel=1e-12) and rate == 0.0
 
 
 def test_the_look_ahead_cache_gives_what_a_fresh_look_gives():
@@ -207,7 +227,7 @@ def test_the_look_ahead_cache_gives_what_a_fresh_look_gives():
 
 def test_memory_starts_at_one():
     scaler = TimeScaler(make_cluster_for("two", 2))
-    assert scaler.initial_memory() == TimeScaleMemory(scale=1.0, rate=0.0)
+    assert scaler.initial_memory() == TimeScaleMemory(scale=1.0, rate=0.0, started=False)
 
 
 def test_step_refuses_a_wrong_robot_count_and_a_bad_step():
