@@ -126,8 +126,10 @@ class TimeScaleMemory(NamedTuple):
     last step, ``started`` (False until the first step); the look-ahead cache ``first``
     (index ``k`` of the first cached grid point, reference time ``k * sample_period_s``)
     and ``allowed`` (the scale allowed at each cached grid point, in order), valid for
-    the reference ``reference`` (compared by identity) and the robot limits ``limits``
-    (compared by value)."""
+    the reference ``reference`` and the cluster ``cluster`` (compared by identity) and the
+    robot limits ``limits`` (compared by value).  A memory carries over to the scaler of
+    another cluster (a re-formed formation): the scale stays continuous, the cache is
+    rebuilt."""
 
     scale: float = 1.0
     rate: float = 0.0
@@ -136,6 +138,7 @@ class TimeScaleMemory(NamedTuple):
     reference: Any = None
     limits: tuple[tuple[float, float], ...] = ()
     started: bool = False
+    cluster: Any = None
 
 
 def _limits(geometry: Sequence[RobotGeometry], headroom: float) -> tuple[tuple[float, float], ...]:
@@ -241,7 +244,11 @@ class TimeScaler:
         first = int(math.ceil(tau / period))
         last = int(math.floor((tau + self._horizon) / period))
         allowed: list[float] = []
-        if memory.reference is reference and memory.limits == limits:
+        if (
+            memory.reference is reference
+            and memory.cluster is self.cluster
+            and memory.limits == limits
+        ):
             skip = first - memory.first
             if 0 <= skip <= len(memory.allowed):
                 allowed = list(memory.allowed[skip:])
@@ -269,7 +276,9 @@ class TimeScaler:
         return (
             scale,
             rate,
-            TimeScaleMemory(scale, rate, first, tuple(allowed), reference, limits, True),
+            TimeScaleMemory(
+                scale, rate, first, tuple(allowed), reference, limits, True, self.cluster
+            ),
         )
 
 

@@ -225,9 +225,28 @@ def test_the_look_ahead_cache_gives_what_a_fresh_look_gives():
     assert faster.limits != memory.limits
 
 
+def test_a_memory_carries_over_to_the_scaler_of_another_cluster():
+    """A re-formed formation (three robots become two): the new cluster's scaler takes the
+    old memory; the scale goes on from where it was, the look-ahead is the new cluster's."""
+    three = TimeScaler(make_cluster_for("three", 3))
+    triangle = LineReference(
+        origin_m=(0, 0), velocity_mps=(0.3, 0), shape=(math.pi / 3, 0.4, 0.4), heading_rad=0.0
+    )
+    memory, tau = three.initial_memory(), 0.0
+    for _ in range(10):
+        scale, _, memory = three.step(memory, triangle, tau, [EV3, SLOW, EV3], 0.02)
+        tau += scale * 0.02
+    two = TimeScaler(make_cluster_for("two", 2))
+    pair = LineReference(origin_m=(0, 0), velocity_mps=(0.1, 0), shape=(0.2,))
+    after, rate, new_memory = two.step(memory, pair, tau, [EV3, EV3], 0.02)
+    assert after == pytest.approx(scale + 0.5 * 0.02) and rate == pytest.approx(0.5)
+    assert new_memory.cluster is two.cluster and len(new_memory.limits) == 2
+
+
 def test_memory_starts_at_one():
     scaler = TimeScaler(make_cluster_for("two", 2))
-    assert scaler.initial_memory() == TimeScaleMemory(scale=1.0, rate=0.0, started=False)
+    memory = scaler.initial_memory()
+    assert memory == TimeScaleMemory(scale=1.0, rate=0.0, started=False)
 
 
 def test_step_refuses_a_wrong_robot_count_and_a_bad_step():
