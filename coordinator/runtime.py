@@ -96,6 +96,7 @@ from coordinator.status import (
     status_message,
     status_robots,
 )
+from coordinator.timescale import TimeScaler, scaled_sample
 from coordinator.track import RobotTrack
 from coordinator.world import World
 from protocol import codec
@@ -234,6 +235,13 @@ class CoordinatorRuntime:
         self.reforms = 0  # formations re-formed (a robot lost or taken in)
         #: how fast the reference's clock runs against ours (time scaling), (0, 1]
         self.time_scale = 1.0
+        self.time_scaler = (
+            TimeScaler(cluster) if config.time_scaling and not self.torque_output else None
+        )
+        self.time_scale_memory = (
+            self.time_scaler.initial_memory() if self.time_scaler is not None else None
+        )
+        self._controller_geometry: tuple[RobotGeometry, ...] = ()
         self.memory = controller.initial_memory()
         self.mode = Mode.WAITING
         self.reference_time_s = 0.0
@@ -581,6 +589,13 @@ class CoordinatorRuntime:
             hold = action is Action.HOLD
             measurement = self.measurement(now_s)
             sample = self.reference.evaluate(self.reference_time_s)
+            geometry = self._fit_controller()
+            if self.time_scaler is not None and not hold:
+                scale, rate, self.time_scale_memory = self.time_scaler.step(
+                    self.time_scale_memory, self.reference, self.reference_time_s, geometry, dt
+                )
+                self.time_scale = scale
+                sample = scaled_sample(sample, scale, rate)
             if hold:  # hold the shape the cluster had when the robot went missing
                 assert self._hold_pose is not None  # (taken on entering degraded)
                 sample = (self._hold_pose, np.zeros_like(sample[1]), np.zeros_like(sample[2]))
@@ -723,6 +738,9 @@ class CoordinatorRuntime:
         controller = self._build_controller(cluster)
         self.cluster, self.controller = cluster, controller
         self.memory = controller.initial_memory()
+        self._controller_geometry = ()  # (refitted to its robots at the next tick)
+        if self.time_scaler is not None:  # (its memory carries the scale over)
+            self.time_scaler = TimeScaler(cluster, self.time_scaler.settings)
         self.members = tuple(plan.members)
         self.reference = plan.reference
         self.names = tuple(cluster.names[: cluster.n_pose])
@@ -753,6 +771,22 @@ class CoordinatorRuntime:
             plan.duration_s,
         )
         return True
+
+    def _fit_controller(self) -> Sequence[RobotGeometry]:
+        """The geometry of the formation's robots (their infos); a controller with a robot
+        model (``with_robots``: MPC, the torque controllers' integrator) is refitted to
+        each robot's own limits whenever they change."""
+        if self.members == self.robot_ids:
+            geometry: Sequence[RobotGeometry] = self.robot_geometry()
+        else:
+            geometry = self._geometry_for(self.members)
+        key = tuple(geometry)
+        if key != self._controller_geometry:
+            self._controller_geometry = key
+            fit = getattr(self.controller, "with_robots", None)
+            if fit is not None:
+                self.controller = fit(list(key))
+        return geometry
 
     def _build_controller(self, cluster: ClusterDefinition) -> Controller:
         """The configured controller (:attr:`controller_spec`) for ``cluster``, its gains
