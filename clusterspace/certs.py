@@ -7,7 +7,7 @@ One folder holds a site's public-key infrastructure (``cluster certs init DIR``)
     coordinator.pem/.key       CN coordinator
     gateway.pem/.key           CN gateway (speaks for the UDP robots)
     <robot>.pem/.key           CN = robot id, one per robot
-    <tool>.pem/.key            CN = tool name (watch, fault, record, ...)
+    <tool>.pem/.key            CN = tool name (watch, fault, record, operator, ...)
     identities.json            who was issued a certificate: robots, tools, router hosts
 
 A process started with ``--certs DIR`` uses ``ca.pem`` and the pair of its own identity
@@ -30,9 +30,13 @@ from protocol.errors import ConfigError
 
 #: identities that are not robots and not tools
 ROUTER, COORDINATOR, GATEWAY = "router", "coordinator", "gateway"
-#: tools issued by default, and the one tool allowed to publish ``fault``
-DEFAULT_TOOLS = ("watch", "fault", "record")
+#: tools issued by default, the one tool allowed to publish ``fault``, and the operator
+#: identity (``cluster formation``'s)
+DEFAULT_TOOLS = ("watch", "fault", "record", "operator")
 FAULT_TOOL = "fault"
+OPERATOR_TOOL = "operator"
+#: the tools that may send formation requests (query ``cs/<cluster>/formation``)
+OPERATOR_TOOLS = (FAULT_TOOL, OPERATOR_TOOL)
 DEFAULT_ROUTER_HOSTS = ("127.0.0.1", "localhost")
 DEFAULT_DAYS = 365
 MANIFEST = "identities.json"
@@ -432,8 +436,9 @@ def _all_robots(cluster, channel):
 def permissions(cluster, role, robots=()):
     """What ``role`` may do on the router of ``cluster``: a list of grants.
 
-    ``role`` is ``coordinator``, ``gateway``, ``fault`` (the fault tool), any other tool
-    name (read-only: watch, record, ...) or ``("robot", id)``; ``robots`` the cluster's
+    ``role`` is ``coordinator``, ``gateway``, ``fault`` (the fault tool), ``operator``
+    (formation requests), any other tool name (read-only: watch, record, ...) or
+    ``("robot", id)``; ``robots`` the cluster's
     robot ids (the gateway's).  Each grant is ``(flow, messages, key_exprs)``: ``ingress``
     is what the client sends to the router, ``egress`` what the router delivers to it.
     Anything not granted is denied.
@@ -441,6 +446,7 @@ def permissions(cluster, role, robots=()):
     prefix = keys.cluster_prefix(cluster)
     status = keys.status_key(cluster)
     coordinator_alive = keys.coordinator_alive_key(cluster)
+    formation = keys.formation_key(cluster)
     # the router may name the declarations it knows in the cluster (never data)
     grants = [(EGRESS, DECLARATIONS, (prefix + "/**",))]
     if isinstance(role, tuple):
@@ -480,6 +486,8 @@ def permissions(cluster, role, robots=()):
             (EGRESS, (PUT,), (_all_robots(cluster, "state"), _all_robots(cluster, "truth"))),
             (INGRESS, (QUERY,), (_all_robots(cluster, "info"),)),
             (EGRESS, (REPLY,), (_all_robots(cluster, "info"),)),
+            (INGRESS, (DECLARE_QUERYABLE, REPLY), (formation,)),
+            (EGRESS, (QUERY,), (formation,)),
             (INGRESS, (LIVELINESS_TOKEN,), (coordinator_alive,)),
             (
                 INGRESS,
@@ -487,7 +495,8 @@ def permissions(cluster, role, robots=()):
                 (_all_robots(cluster, "alive"),),
             ),
         ]
-    # tools: see the cluster (presence, info); fault also publishes fault frames
+    # tools: see the cluster (presence, info); fault also publishes fault frames; fault
+    # and operator send formation requests
     grants += [
         (INGRESS, (QUERY,), (_all_robots(cluster, "info"),)),
         (EGRESS, (REPLY,), (_all_robots(cluster, "info"),)),
@@ -497,8 +506,12 @@ def permissions(cluster, role, robots=()):
             (_all_robots(cluster, "alive"), coordinator_alive),
         ),
     ]
+    if role in OPERATOR_TOOLS:
+        grants += [(INGRESS, (QUERY,), (formation,)), (EGRESS, (REPLY,), (formation,))]
     if role == FAULT_TOOL:
         return grants + [(INGRESS, (PUT,), (_all_robots(cluster, "fault"),))]
+    if role == OPERATOR_TOOL:
+        return grants
     return grants + [  # watch, record and any other tool: read only
         (INGRESS, (DECLARE_SUBSCRIBER,), (prefix + "/**",)),
         (EGRESS, (PUT,), (prefix + "/**",)),

@@ -606,9 +606,10 @@ def build_parser():
     p.add_argument(
         "--tools",
         metavar="NAME,NAME",
-        default="watch,fault,record",
-        help="tool identities; only `fault` may publish faults, the others only "
-        "read (default: watch,fault,record)",
+        default="watch,fault,record,operator",
+        help="tool identities; only `fault` may publish faults, only `fault` and "
+        "`operator` may send formation requests, the others only read "
+        "(default: watch,fault,record,operator)",
     )
     p.add_argument(
         "--router-host",

@@ -45,7 +45,17 @@ def mode(path):
 def test_every_identity_gets_a_pair_signed_by_the_ca_with_its_name(site):
     folder, paths = site
     ca = load(folder, "ca")
-    identities = ["router", "coordinator", "gateway", "r1", "r2", "watch", "fault", "record"]
+    identities = [
+        "router",
+        "coordinator",
+        "gateway",
+        "r1",
+        "r2",
+        "watch",
+        "fault",
+        "record",
+        "operator",
+    ]
     for name in identities:
         cert = load(folder, name)
         assert cn(cert) == name
@@ -85,7 +95,7 @@ def test_the_manifest_lists_who_was_issued(site):
     folder, _ = site
     manifest = certs.load_manifest(folder)
     assert manifest["robots"] == ROBOTS
-    assert manifest["tools"] == ["watch", "fault", "record"]
+    assert manifest["tools"] == ["watch", "fault", "record", "operator"]
     assert manifest["router_hosts"] == ["127.0.0.1", "localhost"]
 
 
@@ -263,6 +273,30 @@ K = "cs/demo/robot/%s/%s"
         ("record", "ingress", "declare_subscriber", "cs/demo/**", True),
         ("record", "ingress", "put", "cs/demo/status", False),
         ("record", "ingress", "declare_subscriber", "cs/**", False),
+        # formation requests: the coordinator serves them, fault and operator send them
+        ("coordinator", "ingress", "declare_queryable", "cs/demo/formation", True),
+        ("coordinator", "ingress", "reply", "cs/demo/formation", True),
+        ("coordinator", "egress", "query", "cs/demo/formation", True),
+        ("coordinator", "ingress", "query", "cs/demo/formation", False),
+        ("operator", "ingress", "query", "cs/demo/formation", True),
+        ("operator", "egress", "reply", "cs/demo/formation", True),
+        ("operator", "ingress", "declare_queryable", "cs/demo/formation", False),
+        ("operator", "ingress", "reply", "cs/demo/formation", False),
+        ("operator", "ingress", "put", K % ("r1", "fault"), False),
+        ("operator", "ingress", "put", K % ("r1", "cmd"), False),
+        ("operator", "ingress", "declare_subscriber", "cs/demo/status", False),
+        ("operator", "ingress", "query", K % ("r1", "info"), True),
+        ("operator", "ingress", "query", "cs/other/formation", False),
+        ("fault", "ingress", "query", "cs/demo/formation", True),
+        ("fault", "egress", "reply", "cs/demo/formation", True),
+        ("watch", "ingress", "query", "cs/demo/formation", False),
+        ("record", "ingress", "query", "cs/demo/formation", False),
+        ("r1", "ingress", "query", "cs/demo/formation", False),
+        ("r1", "ingress", "declare_queryable", "cs/demo/formation", False),
+        ("r1", "egress", "query", "cs/demo/formation", False),
+        ("gateway", "ingress", "query", "cs/demo/formation", False),
+        ("gateway", "ingress", "declare_queryable", "cs/demo/formation", False),
+        ("mallory", "ingress", "query", "cs/demo/formation", False),
         # the gateway acts for every robot of the cluster, and only as a robot
         ("gateway", "ingress", "put", K % ("r1", "state"), True),
         ("gateway", "ingress", "put", K % ("r2", "state"), True),
@@ -288,6 +322,7 @@ def test_the_acl_has_one_subject_and_policy_per_identity():
         ["watch"],
         ["fault"],
         ["record"],
+        ["operator"],
     ]
     assert len(ACL["policies"]) == len(ACL["subjects"])
     assert len({r["id"] for r in ACL["rules"]}) == len(ACL["rules"])
