@@ -101,6 +101,21 @@ def test_no_coordinator_means_none_and_an_unanswered_request_is_dropped(router):
         )
         assert time.monotonic() - t0 < 3.0
 
+        # a stalled loop (never asks for its requests): the requester's timeout ends the
+        # wait with zenoh's "Timeout" error reply, which is "no answer", not an error
+        stalled = ZenohCoordinatorLink(cluster="its", router=router)
+        try:
+            deadline = time.monotonic() + 10.0
+            held = []
+            while not held and time.monotonic() < deadline:
+                t0 = time.monotonic()
+                got = request_formation(session, "its", request_payload("operator", 3, 0.0), 0.8)
+                assert got is None
+                held = stalled.formation_requests()
+            assert held and time.monotonic() - t0 >= 0.7  # it did wait out its timeout
+        finally:
+            stalled.close()
+
         # a loop that takes the request and never answers: the next call drops it, so the
         # requester sees no reply and is not kept waiting until its timeout
         link = ZenohCoordinatorLink(cluster="itg", router=router)
