@@ -588,7 +588,7 @@ def _upto(limit, unit):
 
 
 _over_s = _upto(MAX_FORMATION_OVER_S, " s")
-_time_scale = _upto(MAX_TIME_SCALE, "")
+_formation_time_scale = _upto(MAX_TIME_SCALE, "")
 
 
 def _bool(field, v):
@@ -688,7 +688,7 @@ _SCHEMAS = {
             ("reference", _dims),
             ("targets", _dims),
             ("members", _members),
-            ("time_scale", _time_scale),
+            ("time_scale", _formation_time_scale),
         ),
         _check_formation_reply,
     ),
