@@ -152,6 +152,9 @@ def plan_from_scenario(
         _set("state_timeout_s", scenario.state_timeout_s),
         _set("cmd_ttl_s", scenario.cmd_ttl_s),
         "degraded_mode=" + scenario.degraded_mode,
+        _set("reform_after_s", scenario.reform_after_s),
+        _set("reform_over_s", scenario.reform_over_s),
+        _set("time_scaling", scenario.time_scaling),
         _set("delay_compensation", scenario.delay_compensation),
     ]
     if spec and not controller:
@@ -207,6 +210,9 @@ def plan_from_scenario(
             robot_set.setdefault(spec_robot.id, []).append(
                 _set("body_radius_m", spec_robot.body_radius_m)
             )
+        for key, value in spec_robot.agent.items():  # its own agent keys ([[robots]] agent)
+            if key != "body_radius_m":  # (in spec_robot.body_radius_m, above)
+                robot_set.setdefault(spec_robot.id, []).append("%s=%s" % (key, toml_value(value)))
     default_plant = PlantParams()
     for spec_robot in scenario.robots:
         if spec_robot.plant != default_plant:

@@ -259,6 +259,14 @@ _OPTIONAL_FIELDS = {
             "unknown (the agent times the loop with it)",
         },
     },
+    "status": {
+        "time_scale": {
+            "type": ["number", "null"],
+            "exclusiveMinimum": 0,
+            "description": "how fast the reference's clock runs against the coordinator's, "
+            "in (0, 1] (time scaling; absent or null: an older coordinator)",
+        },
+    },
     "info": {
         "body_radius_m": {
             "type": ["number", "null"],
