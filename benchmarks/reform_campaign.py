@@ -89,6 +89,8 @@ BASE_SEED = 18
 REFORM_AFTER_S = 2.0
 #: simulated time after the re-forming (loss cases), and after the take-in (return), s
 AFTER_REFORM_S = 14.0
+#: the formation counts as settled before the loss when it was for this long before it, s
+SETTLED_BEFORE_S = 0.5
 #: cases per category (full campaign, quick mode)
 FULL_COUNTS = {"loss": 96, "three": 24, "return": 16}
 QUICK_COUNTS = {"loss": 3, "three": 1, "return": 1}
@@ -428,6 +430,9 @@ def run_case(case_id: str, base_seed: int = BASE_SEED) -> dict[str, Any]:
             k: int(metrics["safety"].get(k, 0))
             for k in ("deadlocks", "failures", "recoveries", "singular_escapes")
         }
+        trace = result.trace
+        before = (trace.t_s >= case["loss_s"] - SETTLED_BEFORE_S) & (trace.t_s < case["loss_s"])
+        record["settled_before_loss"] = bool(trace.formation_settled[before].all())
         events = list(metrics["reform_events"])
         losses = [e for e in events if e.get("lost_at_s") is not None]
         record["loss"] = _event_facts(losses[0], result.trace) if losses else None
@@ -505,6 +510,15 @@ def _block(records: Sequence[dict[str, Any]], event: str = "loss") -> dict[str, 
         "never_settled_fraction": round((len(rows) - len(settled)) / len(rows), 4)
         if rows
         else None,
+        "never_settled_but_settled_before_loss": sum(
+            1 for r in ok if r.get(event) and not r[event]["settled"] and r["settled_before_loss"]
+        ),
+        "settled_before_transition_end": sum(
+            1
+            for e in settled
+            if e["transition_wall_s"] is not None
+            and e["settle_after_reform_s"] < e["transition_wall_s"] - 1e-6
+        ),
         "ratio": _quantiles(ratios),
         "ratio_within_target": sum(1 for v in ratios if v <= RATIO_TARGET),
         "ratio_to_duration": _quantiles([e["ratio_to_duration"] for e in settled]),
@@ -553,6 +567,8 @@ def _compact(r: dict[str, Any]) -> dict[str, Any]:
         "shape": r["shape"],
         "lost": r["lost"]["robot"] if isinstance(r["lost"], dict) else r["lost"],
     }
+    if "settled_before_loss" in r:
+        row["settled_before"] = r["settled_before_loss"]
     if "contacts" in r:
         row["contacts"] = r["contacts"]["collisions"] + r["contacts"]["obstacle_penetrations"]
         row["min_sep_m"] = round(r["contacts"]["min_separation_m"], 4)
@@ -635,7 +651,14 @@ def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, mode:
             "settled": "every error of the new formation's cluster within 2 cm / 0.05 rad "
             "after the transition's end, and for good (sim.metrics.formation_metrics)",
             "never_settled": "a re-forming that had not settled by the run's end "
-            "(%g s after the re-forming, or the take-in)" % AFTER_REFORM_S,
+            "(%g s after the re-forming), or, for the loss of a return case, before the "
+            "take-in (4-6 s after the re-forming)" % AFTER_REFORM_S,
+            "settled_before_loss": "the formation was settled for the %g s before the loss "
+            "(a long formation on a moving line can keep a PD following error above 2 cm: "
+            "never settled then says nothing of the re-forming)" % SETTLED_BEFORE_S,
+            "settled_before_transition_end": "settled (by sim.metrics.formation_metrics) "
+            "before the transition's end on the run's clock (a time scale below 1 stretches "
+            "the transition past t_s + duration_s)",
             "slot_obstructed": "a slot of the new formation within a body gap of %g m of the "
             "lost robot's place at the transition's end" % OBSTRUCTED_GAP_M,
             "passes_lost_robot": "the lost robot ahead of the formation's centre along the "
