@@ -5,10 +5,11 @@ which runs three lockstep scenarios (:func:`sim.runner.run_scenario`) and reads 
 campaign's summary (``FILE``, default ``benchmarks/results/reform_campaign.json``, written by
 ``python -m benchmarks.reform_campaign --out FILE``):
 
-* ``reform_paths.png`` - a campaign case (:data:`PATHS_CASE`): the robots' ground-truth
-  paths before the loss (faint), while the lost robot is missing and held (dashed) and after
-  the re-forming (solid), their bodies at the loss, at the re-forming and at the end, the
-  lost robot's last place (red);
+* ``reform_paths.png`` - a campaign case (:data:`PATHS_CASE`; ``reform_paths_obstructed.png``
+  :data:`OBSTRUCTED_CASE`, where a new slot lies on the lost robot's place): the robots'
+  ground-truth paths before the loss (faint), while the lost robot is missing and held
+  (dashed) and after the re-forming (solid), their bodies at the loss, at the re-forming
+  and at the end, the lost robot's last place (red);
 * ``schedule_dc.png`` - a scheduled change of the ``line-pd`` scenario (``d_c`` 0.25 ->
   0.40 m over 5 s from 6 s, as tests/sim/test_formation_runs.py runs it): the reference
   (the quintic) and the truth's ``d_c``, and the error;
@@ -35,6 +36,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "OBSTRUCTED_CASE",
     "PATHS_CASE",
     "main",
     "paths_figure",
@@ -43,8 +45,10 @@ __all__ = [
     "write_figures",
 ]
 
-#: the campaign case drawn in reform_paths.png
+#: the campaign case drawn in reform_paths.png (a slot clear of the lost robot)
 PATHS_CASE = "loss-0010"
+#: the campaign case drawn in reform_paths_obstructed.png (a slot on the lost robot's place)
+OBSTRUCTED_CASE = "loss-0007"
 #: the scheduled change drawn in schedule_dc.png (overrides of the line-pd scenario)
 SCHEDULE_OVERRIDES = (
     "duration_s=20",
@@ -106,7 +110,7 @@ def paths_figure(case_id: str = PATHS_CASE):
     j_loss = int(np.searchsorted(t, case["loss_s"]))
     j_reform = int(np.searchsorted(t, event["t_s"] - 1e-9))
     xy = trace.truth[:, :, :2]
-    fig, ax = plt.subplots(figsize=(7.0, 6.0))
+    fig, ax = plt.subplots(figsize=(7.0, 6.5))
     colors = plt.get_cmap("tab10")
     for i, rid in enumerate(ids):
         color = "tab:red" if i == lost else colors(i % 10)
@@ -129,7 +133,9 @@ def paths_figure(case_id: str = PATHS_CASE):
             event["straight_time_s"],
         )
     ax.set_title(
-        "%s: %d-robot %s, %s lost at %.1f s, re-formed at %.1f s over %.2f s\n%s"
+        "%s: %d-robot %s, %s lost at %.1f s, re-formed at %.1f s over %.2f s\n%s\n"
+        "faint: before the loss, dashed: held, solid: after the re-forming\n"
+        "bodies: grey at the loss, blue at the re-forming, green at the end"
         % (
             case_id,
             case["n"],
@@ -147,13 +153,6 @@ def paths_figure(case_id: str = PATHS_CASE):
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best", ncol=2)
-    fig.text(
-        0.01,
-        0.01,
-        "faint: before the loss; dashed: held (reform_after_s); solid: after the re-forming\n"
-        "bodies grey at the loss, blue at the re-forming, green at the end",
-        fontsize=7,
-    )
     return fig
 
 
@@ -297,7 +296,8 @@ def write_figures(directory: str, summary_path: str | None = None) -> Sequence[s
         plt.close(fig)
         written.append(path)
 
-    save(paths_figure(), "reform_paths.png")
+    save(paths_figure(PATHS_CASE), "reform_paths.png")
+    save(paths_figure(OBSTRUCTED_CASE), "reform_paths_obstructed.png")
     fig, _ = schedule_figure()
     save(fig, "schedule_dc.png")
     fig, _ = time_scale_figure()
