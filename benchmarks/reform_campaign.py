@@ -1,10 +1,12 @@
 """The re-forming campaign (issue 18's target): a random robot of a formation lost for good.
 
-``python -m benchmarks.reform_campaign [--quick] [--jobs N] [--out FILE] [--case ID ...]``
+``python -m benchmarks.reform_campaign [--quick] [--jobs N] [--out FILE] [--case ID ...]
+[--no-time-scaling]``
 
 (``--jobs`` worker processes, default 2; ``--case`` reruns one case alone, its full record in
-the output.  The figures of docs/formations.md and BENCHMARKS.md come from
-``python -m benchmarks.reform_figures DIR``, :mod:`benchmarks.reform_figures`.)
+the output; ``--no-time-scaling`` runs every case with ``[cluster] time_scaling = false``.
+The figures of docs/formations.md and BENCHMARKS.md come from ``python -m
+benchmarks.reform_figures DIR``, :mod:`benchmarks.reform_figures`.)
 
 Every case is a lockstep scenario (:func:`sim.runner.run_scenario`) built from a dict with
 :func:`sim.scenario.parse_scenario` and seeded from its id alone (``--case loss-0042`` reruns
@@ -251,12 +253,15 @@ def case_ids(counts: dict[str, int]) -> list[str]:
     return ["%s-%04d" % (c, i) for c in ("loss", "three", "return") for i in range(counts[c])]
 
 
-def build_case(case_id: str, base_seed: int = BASE_SEED) -> dict[str, Any]:
+def build_case(
+    case_id: str, base_seed: int = BASE_SEED, time_scaling: bool = True
+) -> dict[str, Any]:
     """The case named ``case_id`` (``loss-0007``, ``three-0002``, ``return-0001``): ``id``,
     ``category``, ``kind`` (cluster kind), ``shape``, ``n``, ``lost`` (its robot id),
     ``loss_s`` / ``back_s`` (the partition, s; back None: to the end), ``motion`` and
-    ``scenario`` (the dict for :func:`sim.scenario.parse_scenario`).  ValueError for an
-    unknown id."""
+    ``scenario`` (the dict for :func:`sim.scenario.parse_scenario`; ``time_scaling`` False
+    sets its ``[cluster] time_scaling = false``, the campaign's ``--no-time-scaling``).
+    ValueError for an unknown id."""
     parts = case_id.split("-")
     try:
         if len(parts) != 2 or parts[0] not in _CATEGORY_CODE or len(parts[1]) != 4:
@@ -266,6 +271,9 @@ def build_case(case_id: str, base_seed: int = BASE_SEED) -> dict[str, Any]:
         raise ValueError("unknown case id %r" % case_id) from None
     case["seed"] = case["scenario"]["seed"]
     case["base_seed"] = base_seed
+    case["time_scaling"] = bool(time_scaling)
+    if not time_scaling:
+        case["scenario"]["cluster"]["time_scaling"] = False
     return case
 
 
@@ -379,16 +387,16 @@ def _slot_gap(result: Any, case: dict[str, Any], j: int, p_lost: np.ndarray) -> 
     return round(float(np.min(np.hypot(*(world - p_lost).T))) - 2.0 * BODY_RADIUS_M, 4)
 
 
-def run_case(case_id: str, base_seed: int = BASE_SEED) -> dict[str, Any]:
+def run_case(case_id: str, base_seed: int = BASE_SEED, time_scaling: bool = True) -> dict[str, Any]:
     """Run one case; its record (JSON-ready): the case's description, ``contacts``,
     ``reforms``, ``loss`` (the first re-forming's figures, :func:`_event_facts`), ``back``
     (the take-in's, return cases), the lost robot's facts, ``failed`` (what missed a
-    requirement: [] when none), wall time."""
+    requirement: [] when none), wall time.  ``time_scaling`` as :func:`build_case`'s."""
     from sim.runner import run_scenario
     from sim.scenario import parse_scenario
 
     wall = time.perf_counter()
-    case = build_case(case_id, base_seed)
+    case = build_case(case_id, base_seed, time_scaling)
     record: dict[str, Any] = {
         key: case[key]
         for key in (
@@ -406,6 +414,7 @@ def run_case(case_id: str, base_seed: int = BASE_SEED) -> dict[str, Any]:
         )
     }
     record["base_seed"] = base_seed
+    record["time_scaling"] = case["time_scaling"]
     record["duration_s"] = case["scenario"]["duration_s"]
     failed: list[str] = []
     try:
@@ -688,7 +697,7 @@ def _cost(case_id: str) -> float:
     return case["n"] * case["scenario"]["duration_s"]
 
 
-def _worker(args: tuple[str, int]) -> dict[str, Any]:
+def _worker(args: tuple[str, int, bool]) -> dict[str, Any]:
     import logging
 
     logging.getLogger("coordinator").setLevel(logging.ERROR)  # (a re-forming logs warnings)
@@ -705,7 +714,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--case", action="append", default=[], help="run only this case id (repeatable)"
     )
     parser.add_argument("--seed", type=int, default=BASE_SEED, help="the campaign's base seed")
+    parser.add_argument(
+        "--no-time-scaling",
+        action="store_true",
+        help="run every case with [cluster] time_scaling = false (what the scale costs)",
+    )
     args = parser.parse_args(argv)
+    scaling = not args.no_time_scaling
     if args.case:
         ids = list(args.case)
         for case_id in ids:
@@ -720,7 +735,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ids.sort(key=_cost, reverse=True)
     start = time.perf_counter()
     records = []
-    work = [(case_id, args.seed) for case_id in ids]
+    work = [(case_id, args.seed, scaling) for case_id in ids]
     jobs = max(1, min(args.jobs, len(work)))
     pool = multiprocessing.get_context("fork").Pool(jobs) if jobs > 1 else None
     try:
@@ -748,6 +763,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             pool.close()
             pool.join()
     summary = summarise(records, time.perf_counter() - start, jobs, mode)
+    summary["time_scaling"] = scaling
     if args.case:
         summary["records"] = sorted(records, key=lambda r: r["id"])
     text = json.dumps(summary, indent=1)

@@ -74,6 +74,20 @@ def test_one_case_reruns_alone_with_its_record(capsys):
     assert record["contacts"]["collisions"] == 0
 
 
+def test_without_time_scaling_the_transition_takes_its_planned_duration():
+    case = rc.build_case("three-0001", time_scaling=False)
+    assert case["scenario"]["cluster"]["time_scaling"] is False
+    assert "time_scaling" not in rc.build_case("three-0001")["scenario"]["cluster"]
+    record = rc.run_case("three-0001", time_scaling=False)
+    loss = record["loss"]
+    assert record["time_scaling"] is False and loss["time_scale_min"] == 1.0
+    # on an unscaled clock the transition ends duration_s after it began (to a tick)
+    assert loss["transition_wall_s"] == pytest.approx(loss["duration_s"], abs=0.026)
+    scaled = rc.run_case("three-0001")["loss"]
+    assert scaled["time_scale_min"] < 1.0  # (this case's scaler slows the transition)
+    assert scaled["transition_wall_s"] > scaled["duration_s"] + 0.026
+
+
 @pytest.fixture(scope="module")
 def quick_summary(tmp_path_factory):
     out = tmp_path_factory.mktemp("reform") / "quick.json"
