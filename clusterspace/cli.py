@@ -960,11 +960,15 @@ def _up(args, stop, plant_dir):
     # validate everything here, before any process starts
     ids = [rid for rid, _ in plan.robots]
     from clusterspace.services import build_world, check_coordinator_config
+    from clusterspace.up import auto_join
     from coordinator.safety import SAFETY
     from coordinator.world import check_starts
 
+    if auto_join(coordinator_set):  # robots = auto: an n formation of max_robots places
+        coordinator_set.append("kind=n")
     coordinator_config = load_coordinator_config(
-        overrides=coordinator_set + ["robots=" + ",".join(ids)]
+        overrides=coordinator_set
+        + ["robots=" + ("auto" if auto_join(coordinator_set) else ",".join(ids))]
     )
     check_coordinator_config(coordinator_config)
     radii = []

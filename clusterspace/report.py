@@ -30,7 +30,12 @@ def summarize(history):
         text = "the cluster never ran (no status in mode 'running' was received)"
         return {"text": text, "json": {"ran": False}}
     names = list(msgs[-1].names)
-    err = np.array([m.error for m in msgs])
+    # the formation's newest cluster only (a formation that re-formed or took robots in
+    # changed its variables: docs/formations.md)
+    same = [i for i, m in enumerate(msgs) if list(m.names) == names]
+    ran_s = float(t[-1])
+    t = t[same]
+    err = np.array([msgs[i].error for i in same])
     tail = err[t >= t[-1] * 0.9] if t[-1] > 0 else err[-1:]
     final = dict(zip(names, [float(v) for v in err[-1]]))
     mean_tail = dict(zip(names, [float(v) for v in np.mean(np.abs(tail), axis=0)]))
@@ -40,7 +45,7 @@ def summarize(history):
         modes[m.mode] = modes.get(m.mode, 0) + 1
     watchdog = sum(1 for m in msgs for e in m.robots.values() if "watchdog" in e.get("flags", ()))
     lines = [
-        "cluster ran for %.1f s (%d status samples while running)" % (t[-1], len(msgs)),
+        "cluster ran for %.1f s (%d status samples while running)" % (ran_s, len(msgs)),
         "final cluster errors (reference - measured):",
     ]
     for n in names:
@@ -56,7 +61,7 @@ def summarize(history):
         "text": "\n".join(lines),
         "json": {
             "ran": True,
-            "duration_s": float(t[-1]),
+            "duration_s": ran_s,
             "final_error": final,
             "mean_abs_error_last_10pct": mean_tail,
             "converged": converged,

@@ -7,6 +7,7 @@ constructed from typed configs.
 
 import gc
 import logging
+import math
 import os
 import time
 
@@ -223,6 +224,8 @@ def check_coordinator_config(config):
     reference, controller)``; raises ConfigError naming the first bad key (``cluster up``
     calls it before any process starts)."""
     build_world(config)
+    if tuple(config.robots) == ("auto",):
+        return _auto_formation(config)
     cluster = make_cluster_for(config.kind, len(config.robots))
     reference = build_reference(config)
     if reference.n_pose != cluster.n_pose:
@@ -231,6 +234,40 @@ def check_coordinator_config(config):
             "shape variables"
             % (reference.n_pose - 3, config.kind, len(config.robots), cluster.n_pose - 3)
         )
+    return cluster, reference, build_controller(config, cluster)
+
+
+#: robots = auto without a reference_shape for max_robots robots: the formation is a ring
+#: of max_robots places this far apart (neighbour to neighbour), m
+AUTO_RING_SPACING_M = 0.5
+
+
+def _auto_formation(config):
+    """``(cluster, reference, controller)`` of ``robots = auto``: an ``n`` formation of
+    ``max_robots`` robots, whose outline the robots found fill (docs/formations.md): the
+    ``reference_shape`` when it has that formation's ``2 max_robots - 3`` values, else a
+    ring with neighbours ``AUTO_RING_SPACING_M`` apart."""
+    if config.kind != "n":
+        raise ConfigError("robots = auto: the robots join an n formation: set kind = n")
+    count = int(config.max_robots)
+    if count < 2:
+        raise ConfigError(
+            "robots = auto needs max_robots >= 2: the formation's size when every robot is "
+            "there (--set max_robots=M)"
+        )
+    cluster = make_cluster_for("n", count)
+    shape = tuple(config.reference_shape)
+    if len(shape) != cluster.n_pose - 3:
+        radius_m = AUTO_RING_SPACING_M / (2.0 * math.sin(math.pi / count))
+        points = [
+            (radius_m * math.cos(2.0 * math.pi * k / count),
+             radius_m * math.sin(2.0 * math.pi * k / count))
+            for k in range(count)
+        ]  # fmt: skip
+        shape = ()
+        for k in range(1, count):
+            shape += points[k] if k < count - 1 else points[k][:1]
+    reference = build_reference(config._replace(reference_shape=shape))
     return cluster, reference, build_controller(config, cluster)
 
 

@@ -200,6 +200,21 @@ def sim_agent_args(robot_id, router, cluster, pose, sets=(), secure=()):
     return args
 
 
+def auto_join(coordinator_set):
+    """True when the coordinator settings ``coordinator_set`` (``key=value`` strings, the
+    last one of a key wins) give ``max_robots`` > 0: ``cluster up`` then runs the
+    coordinator with ``robots = auto`` (the robots join as they appear, docs/formations.md)."""
+    value = "0"
+    for item in coordinator_set:
+        key, _, text = str(item).partition("=")
+        if key.strip() == "max_robots":
+            value = text.strip()
+    try:
+        return int(value) > 0
+    except ValueError:
+        return False  # (the coordinator config names the bad value)
+
+
 def coordinator_args(router, cluster, robots=None, sets=(), secure=()):
     """``cluster`` arguments (no interpreter: see :func:`cli_argv`) of the coordinator.
 
@@ -375,7 +390,11 @@ def run_up(
                 early["router"] = "exited before listening on %s" % router
             return result
         coord_args = coordinator_args(
-            router, cluster, [rid for rid, _ in robots], coordinator_set, secure
+            router,
+            cluster,
+            ["auto"] if auto_join(coordinator_set) else [rid for rid, _ in robots],
+            coordinator_set,
+            secure,
         )
         start("coordinator", coord_args, "coordinator")
         for rid, pose in robots:

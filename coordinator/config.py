@@ -199,8 +199,10 @@ def _valid_id(value):
 
 
 def _valid_ids(values):
+    if tuple(values) == ("auto",):
+        return None  # robots = auto: they join as they appear (kind = n, max_robots)
     if len(values) < 2:
-        return "a cluster needs at least two robots"
+        return "a cluster needs at least two robots (or auto: they join as they appear)"
     if len(set(values)) != len(values):
         return "robot ids must be unique"
     for v in values:
@@ -234,7 +236,8 @@ COORDINATOR_SCHEMA = Schema(
             "robots",
             STRS,
             ("r1", "r2"),
-            "robot ids in cluster order (robot 1 first)",
+            "robot ids in cluster order (robot 1 first); auto: the robots join an n "
+            "formation of max_robots places as their liveliness tokens appear",
             check=_valid_ids,
         ),
         Field(

@@ -102,6 +102,7 @@ from coordinator.world import World
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.formation_wire import FormationView, read_request, reply_payload
+from protocol.keys import is_valid_id
 from protocol.link import INFO, STATE, TRUTH, CoordinatorLink
 from protocol.messages import (
     FLAG_WATCHDOG,
@@ -129,6 +130,10 @@ SEPARATING_SPEED_MPS = 0.05
 REJOIN_WINDOW_S = 2.0
 #: a live formation change that names no duration takes this long, s
 DEFAULT_CHANGE_S = 3.0
+#: ``robots = ["auto"]``: the robots join as their liveliness tokens appear
+AUTO = "auto"
+#: robots = auto with max_robots = 0: at most this many (the status's robot entries)
+AUTO_MAX_ROBOTS = STATUS_ROBOT_ENTRIES
 
 
 _NO_OK_FIGURES: tuple[float | None, dict[str, bool]] = (None, {})
@@ -182,14 +187,22 @@ class CoordinatorRuntime:
                     "velocity commands): set safety.enabled = false ([safety] enabled = "
                     "false in a scenario; docs/safety.md)"
                 )
-            self.safety = SafetyFilter(self.safety_settings, self.world, tuple(config.robots))
+            self.safety = SafetyFilter(self.safety_settings, self.world, ())
         self.torque_sink = torque_sink
         self.config = config
         self.cluster = cluster
         self.controller = controller
         self.link = link
-        self.robot_ids = tuple(config.robots)
+        #: robots = auto: robots join as their liveliness tokens appear, up to max_robots
+        self.auto = tuple(config.robots) == (AUTO,)
+        if self.auto and (config.kind != "n" or getattr(cluster, "n_robots", 0) < 2):
+            raise ConfigError("robots = auto: robots join an n formation (kind = n) as they appear")
+        #: the robots commanded (robots = auto: those that have reported, in that order)
+        self.robot_ids: tuple[str, ...] = () if self.auto else tuple(config.robots)
+        self.max_robots = int(config.max_robots) or AUTO_MAX_ROBOTS
         self.tracks = dict((rid, RobotTrack(rid)) for rid in self.robot_ids)
+        if self.safety is not None:
+            self.safety = SafetyFilter(self.safety_settings, self.world, self.robot_ids)
         # -- the formation (docs/formations.md) ------------------------------------------
         # the reference tracked: the path plus the formation's shape and its transitions
         formation = (
@@ -220,12 +233,14 @@ class CoordinatorRuntime:
         self.base_kind = str(config.kind)
         self.controller_spec = dict(controller_spec) if controller_spec is not None else None
         self.reform_enabled = config.degraded_mode == "reform"
-        if self.reform_enabled and self.controller_spec is None:
+        #: robots are taken into the formation as they come (back)
+        self.take_in = self.reform_enabled or self.auto
+        if self.take_in and self.controller_spec is None:
             raise ConfigError(
                 "degraded_mode = reform rebuilds the controller for each new formation: "
                 "give the runtime its controller spec"
             )
-        if self.reform_enabled:
+        if self.take_in:
             import scipy.optimize  # noqa: F401 - the assignment's, ~0.6 s: not in a tick
 
         # the configured formation's outline: (n, 2) body points (docs/formations.md)
@@ -366,6 +381,8 @@ class CoordinatorRuntime:
     def _take(self, robot_id: object, channel: str, payload: bytes, now_s: float) -> None:
         """Handle one received frame: ``payload`` (bytes) on ``robot_id``'s ``channel``."""
         track = self.tracks.get(robot_id) if type(robot_id) is str else None
+        if track is None and self.auto:
+            track = self._admit(robot_id)
         if track is None:
             self._reject("unknown_robot", "robot %r is not in this cluster" % (robot_id,))
             return
@@ -406,6 +423,8 @@ class CoordinatorRuntime:
         if track.state is not None and ("fault" in msg.flags) != ("fault" in track.state.flags):
             self._request_info(track, now_s)  # its fault changed: ask what it is now
         track.accept(msg, now_s)
+        if self.auto and robot_id not in self._index:
+            self._commanded(robot_id)
         if robot_id in self._round_ids:
             self._fresh.add(robot_id)
         self._ok_now = _NO_OK_FIGURES
@@ -465,6 +484,10 @@ class CoordinatorRuntime:
     def _discover(self, now_s: float) -> None:
         """Follow the liveliness tokens; ask new robots (and silent ones) for their info."""
         present = self.link.present_robots()
+        if self.auto:
+            for rid in sorted(present):
+                if rid not in self.tracks:
+                    self._admit(rid)
         for rid, track in self.tracks.items():
             was = track.present
             track.present = rid in present
@@ -482,6 +505,26 @@ class CoordinatorRuntime:
                 and now_s - track.info_requested_s >= INFO_RETRY_S
             ):
                 self._request_info(track, now_s)
+
+    def _admit(self, robot_id: object) -> RobotTrack | None:
+        """robots = auto: a track for a robot seen for the first time (a valid id, fewer
+        than ``max_robots`` robots known), or None (counted as ``unknown_robot``)."""
+        if not is_valid_id(robot_id) or len(self.tracks) >= self.max_robots:
+            return None
+        assert isinstance(robot_id, str)
+        track = RobotTrack(robot_id)
+        track.member = False
+        self.tracks[robot_id] = track
+        log.info("robot %s found (robots = auto): it joins once it reports", robot_id)
+        return track
+
+    def _commanded(self, robot_id: str) -> None:
+        """robots = auto: ``robot_id`` has reported its first state: it is commanded (a stop
+        until the formation takes it in) and the safety filter keeps the others clear."""
+        self.robot_ids = self.robot_ids + (robot_id,)
+        if self.safety is not None:
+            self.safety = SafetyFilter(self.safety_settings, self.world, self.robot_ids)
+            self.safety_memory = self.safety.initial_memory()
 
     def robot_ok(self, track: RobotTrack, now_s: float) -> bool:
         """A robot is ok while its token is alive, its newest state is fresh and it does not
@@ -554,12 +597,14 @@ class CoordinatorRuntime:
         # measurement() and the status reuse them)
 
         previous = self.mode
-        if self.reform_enabled:
+        if self.take_in:
             self._reform_if_due(now_s, ok_of, previous)
         members = self.members
         member_ok = [ok_of[rid] for rid in members]
         not_ok = [] if all(member_ok) else self._not_ok(now_s, members, member_ok)
         mode, reason = transition(Mode.RUNNING if previous is Mode.REFORMED else previous, not_ok)
+        if not members:  # robots = auto before the first two robots
+            mode, reason = previous, ""
         if mode is Mode.RUNNING and len(members) < len(self.robot_ids):
             mode = Mode.REFORMED  # every robot of the formation ok, but not all of ours
         self.mode = mode
@@ -681,12 +726,20 @@ class CoordinatorRuntime:
                 since.pop(rid, None)
             else:
                 since.setdefault(rid, now_s)
-        if previous is Mode.WAITING or previous is Mode.STOPPED:
+        if previous is Mode.STOPPED:
+            return
+        if previous is Mode.WAITING:
+            if self.auto and not self.members:  # the first formation: two robots or more
+                ready = [rid for rid in self.robot_ids if ok_of[rid]]
+                if len(ready) >= 2:
+                    self.reform(ready, now_s, "formed of " + ",".join(ready))
             return
         lost = [rid for rid in self.members if not ok_of[rid]]
         if lost:
-            if previous is Mode.DEGRADED and all(
-                now_s - since[rid] >= self.config.reform_after_s - 1e-9 for rid in lost
+            if (
+                self.reform_enabled
+                and previous is Mode.DEGRADED
+                and all(now_s - since[rid] >= self.config.reform_after_s - 1e-9 for rid in lost)
             ):
                 keep = [rid for rid in self.members if ok_of[rid]]
                 self.reform(keep, now_s, "lost " + ",".join(lost))

@@ -155,3 +155,39 @@ def _argv_env(pid: int) -> tuple[list[str], dict[str, str]]:
             if b"=" in part
         )
     return argv, env
+
+
+def test_robots_auto_takes_robots_in_as_they_appear(tmp_path):
+    endpoint = "tcp/127.0.0.1:%d" % free_port()
+    up = start_up(
+        tmp_path, endpoint, "fauto", "--robots", "3", "--duration", "90",
+        "--coordinator-set", "max_robots=4",
+    )  # fmt: skip
+    try:
+        reply = wait_for_mode(endpoint, "fauto", {"running"}, 40.0)
+        assert sorted(reply["members"]) == ["r1", "r2", "r3"]
+        assert len(reply["names"]) == 6  # an n cluster of 3: x_c, y_c, Q_c, u2, w2, u3
+        late = subprocess.Popen(
+            [
+                sys.executable, "-m", "clusterspace", "agent", "--robot-id", "r4",
+                "--router", endpoint, "--cluster", "fauto", "--backend", "sim",
+                "--set", "initial_pose=1.2,-0.6,1.5708",
+            ],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )  # fmt: skip
+        try:
+            deadline = time.monotonic() + 30.0
+            while time.monotonic() < deadline:
+                reply = show(endpoint, "fauto")
+                if reply is not None and len(reply["members"]) == 4:
+                    break
+                time.sleep(0.3)
+            assert reply is not None and sorted(reply["members"]) == ["r1", "r2", "r3", "r4"]
+            assert reply["mode"] == "running" and len(reply["names"]) == 8
+        finally:
+            late.send_signal(signal.SIGINT)
+            late.wait(timeout=20)
+    finally:
+        out = stop(up)
+    assert "Traceback" not in out, out
