@@ -41,6 +41,19 @@ clock itself, so the same code runs under the real-time driver
    ``age_s``, ``rate_hz``, ``loss``, ``lost``, ``present``, ``ok``, ``rtt_s``,
    ``fault``, ``backend``, pose, flags), built by :mod:`coordinator.status`.
 
+The formation (docs/formations.md): the reference tracked is a
+:class:`coordinator.formation.FormationReference` -- the path plus the formation's shape and
+its smooth transitions (``[[schedule]]`` changes given at start, live ones from
+``cluster formation set``, served each tick from :meth:`CoordinatorLink.formation_requests
+<protocol.link.CoordinatorLink.formation_requests>`).  With ``degraded_mode = reform`` the
+formation's robots (:attr:`CoordinatorRuntime.members`, the cluster's order) change: a robot
+not ok for ``reform_after_s`` is left out (:meth:`CoordinatorRuntime.reform`: the same kind
+of formation re-spaced, slots assigned, the controller rebuilt; mode ``reformed``) and
+stays an obstacle at its last pose; a robot that is ok again is taken back in; with
+``robots = auto`` robots join as their liveliness tokens appear.  With ``time_scaling`` the
+reference's clock runs at :attr:`CoordinatorRuntime.time_scale` (:mod:`coordinator.timescale`)
+so that no robot's wheels are asked for more than they can give.
+
 Outgoing frames never stop the loop either: a command the controller made non-finite
 or beyond the codec's twist limits is replaced by a stop or clipped (counted as
 ``bad_command``), a status the codec refuses is counted as ``encode_failed``.
@@ -244,7 +257,7 @@ class CoordinatorRuntime:
             import scipy.optimize  # noqa: F401 - the assignment's, ~0.6 s: not in a tick
 
         # the configured formation's outline: (n, 2) body points (docs/formations.md)
-        self._template = body_points(cluster, formation.final()[3 : cluster.n_pose])
+        self._template = self._outline(cluster, formation)
         self._not_ok_since: dict[str, float] = {}  # robot -> first tick it was not ok
         self._reform_refused = ""  # why the last planned re-forming was not possible
         self.reforms = 0  # formations re-formed (a robot lost or taken in)
@@ -636,6 +649,7 @@ class CoordinatorRuntime:
             sample = self.reference.evaluate(self.reference_time_s)
             geometry = self._fit_controller()
             if self.time_scaler is not None and not hold:
+                assert self.time_scale_memory is not None  # (made with the scaler)
                 scale, rate, self.time_scale_memory = self.time_scaler.step(
                     self.time_scale_memory, self.reference, self.reference_time_s, geometry, dt
                 )
@@ -759,10 +773,17 @@ class CoordinatorRuntime:
         if self.cluster.n_robots == self.base_cluster.n_robots and type(self.cluster) is type(
             self.base_cluster
         ):  # the configured formation, maybe with changed shape: its outline now
-            self._template = body_points(
-                self.cluster, self.reference.final()[3 : self.cluster.n_pose]
-            )
-        poses = np.array([tracks[rid].state.pose for rid in ids], dtype=float)  # type: ignore[union-attr]
+            self._template = self._outline(self.cluster, self.reference)
+        poses = np.array(
+            [tracks[rid].state.pose for rid in ids],  # type: ignore[union-attr]
+            dtype=np.float64,
+        )
+        if self._template is None:
+            reason = "the configured formation is singular: it has no outline to re-space"
+            if reason != self._reform_refused:
+                self._reform_refused = reason
+                log.warning("cluster %s: cannot re-form (%s): %s", self.config.cluster, why, reason)
+            return False
         geometry = self._geometry_for(ids)
         top_speed = [g.wheel_radius_m * g.max_wheel_speed_radps for g in geometry]
         try:
@@ -840,6 +861,15 @@ class CoordinatorRuntime:
             if fit is not None:
                 self.controller = fit(list(key))
         return geometry
+
+    @staticmethod
+    def _outline(cluster: ClusterDefinition, reference: FormationReference) -> np.ndarray | None:
+        """The formation's outline: ``(n, 2)`` body points of ``reference``'s final shape in
+        ``cluster`` (docs/formations.md); None for a singular one (no re-forming then)."""
+        try:
+            return body_points(cluster, reference.final()[3 : cluster.n_pose])
+        except SingularConfigurationError:
+            return None
 
     def _build_controller(self, cluster: ClusterDefinition) -> Controller:
         """The configured controller (:attr:`controller_spec`) for ``cluster``, its gains
@@ -929,8 +959,8 @@ class CoordinatorRuntime:
         return FormationView(
             mode=self.mode.value,
             names=self.names,
-            reference=self.reference.evaluate(t_s)[0],
-            targets=self.reference.final(t_s),
+            reference=self.reference.evaluate(t_s)[0].tolist(),
+            targets=self.reference.final(t_s).tolist(),
             members=self.members,
             time_scale=self.time_scale,
         )
@@ -976,7 +1006,7 @@ class CoordinatorRuntime:
             tracks, index = self.tracks, self._index
             every = np.array(
                 [tracks[rid].state.pose for rid in self.robot_ids],  # type: ignore[union-attr]
-                dtype=float,
+                dtype=np.float64,
             )
             for row, rid in zip(poses, members):
                 every[index[rid]] = row

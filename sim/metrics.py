@@ -368,7 +368,7 @@ def formation_metrics(
         j = _held_from(t, settled, j0, stop, SETTLE_HOLD_S)
         lost_s = event.get("lost_at_s")
         settled_s = float(t[j]) if j >= 0 else None
-        row = {
+        row: dict[str, Any] = {
             "t_s": at_s,
             "why": event.get("why", ""),
             "robots": len(event.get("members", ())),
@@ -395,7 +395,7 @@ def formation_metrics(
         j1 = int(np.searchsorted(ref_t, at_s + over_s - 1e-9))
         later = [s for s in starts if s > begins_s(event) + 1e-9]
         stop = int(np.searchsorted(t, later[0])) if later else k
-        row: dict[str, Any] = {
+        row = {
             "start_s": float(t[j0]) if j0 < k else None,
             "duration_s": over_s,
             "targets": dict(event.get("targets", {})),
