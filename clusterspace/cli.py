@@ -1043,7 +1043,7 @@ def _cmd_bench(args, stop):
 
 def _format_metrics(m):
     """A readable summary of ``cluster sim run`` metrics."""
-    from sim.metrics import format_safety
+    from sim.metrics import format_formation, format_safety
 
     lines = [
         "scenario %s: %s controller (%s actuation), %s cluster (%s), %.1f s simulated "
@@ -1061,15 +1061,19 @@ def _format_metrics(m):
         ),
         "%-6s %12s %12s %12s %10s" % ("state", "rms", "max |e|", "final", "settled"),
     ]
+
+    def number(value):  # None: no tick defined it (singular, or another formation)
+        return "%12s" % "-" if value is None else "%12.5f" % value
+
     for name in m["states"]:
         settled = m["settling_time_s"][name]
         lines.append(
-            "%-6s %12.5f %12.5f %12.5f %10s"
+            "%-6s %s %s %s %10s"
             % (
                 name,
-                m["rms_error"][name],
-                m["max_abs_error"][name],
-                m["final_error"][name],
+                number(m["rms_error"][name]),
+                number(m["max_abs_error"][name]),
+                number(m["final_error"][name]),
                 "never" if settled is None else "%.2f s" % settled,
             )
         )
@@ -1083,6 +1087,7 @@ def _format_metrics(m):
     )
     lines.append("network: %s" % m["network"])
     lines.extend(format_safety(m))
+    lines.extend(format_formation(m))
     return "\n".join(lines)
 
 

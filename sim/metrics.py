@@ -43,6 +43,7 @@ __all__ = [
     "SETTLING_TOLERANCE",
     "compute_metrics",
     "contact_metrics",
+    "format_formation",
     "format_safety",
     "formation_metrics",
     "settling_time",
@@ -430,3 +431,48 @@ def formation_metrics(
         "reform_events": reform_rows,
         "transitions": transitions,
     }
+
+
+def _percent(value: float | None) -> str:
+    return "-" if value is None else "%.1f %%" % (100.0 * value)
+
+
+def format_formation(m: Mapping[str, Any]) -> list[str]:
+    """The formation block of the ``cluster sim run`` table (empty when nothing changed):
+    each transition's overshoot and settling, each re-forming's times."""
+    lines = []
+    for change in m.get("transitions", ()):
+        parts = []
+        for name in change.get("targets", {}):
+            settled = change["settled_s"].get(name)
+            parts.append(
+                "%s overshoot %s, settled %s"
+                % (
+                    name,
+                    _percent(change["overshoot"].get(name)),
+                    "never" if settled is None else "at %.2f s" % settled,
+                )
+            )
+        start = change.get("start_s")
+        lines.append(
+            "  change at %s over %.2f s: %s"
+            % ("-" if start is None else "%.2f s" % start, change["duration_s"], "; ".join(parts))
+        )
+    for event in m.get("reform_events", ()):
+        settled = event.get("settle_after_reform_s")
+        lines.append(
+            "  re-formed at %.2f s (%s): %d robots, planned %.2f s (straight line %.2f s), "
+            "settled %s%s"
+            % (
+                event["t_s"],
+                event["why"],
+                event["robots"],
+                event["duration_s"] or 0.0,
+                event["straight_time_s"] or 0.0,
+                "never" if settled is None else "%.2f s after" % settled,
+                ""
+                if event.get("reform_time_s") is None
+                else ", %.2f s after the loss" % event["reform_time_s"],
+            )
+        )
+    return ["formation:"] + lines if lines else []
