@@ -148,3 +148,20 @@ def test_three_robots_losing_one_become_a_two_robot_cluster():
     assert metrics["reform_events"][0]["settled_s"] is not None
     assert metrics["collisions"] == 0
     assert np.isnan(trace.error[-1]).all()  # (no longer the three-robot cluster)
+
+
+def test_cluster_sim_run_reports_a_re_formed_run_without_a_traceback():
+    """The table printed None errors (the configured cluster's variables after the
+    re-forming) with %f: a TypeError traceback."""
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "clusterspace", "--log-level", "WARNING", "sim", "run"]
+    argv += ["thesis/line-bafc-three", "--set", "duration_s=12"]
+    argv += ["--set", "cluster.degraded_mode=reform", "--set", "cluster.reform_after_s=1.0"]
+    argv += ["--set", 'faults=[{robot="r3", start_s=3.0, end_s=12.0, partition=true}]']
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    assert "formation:" in done.stdout and "re-formed at" in done.stdout
+    assert "(lost r3): 2 robots" in done.stdout
