@@ -61,6 +61,8 @@ EXERCISED = {
     "fault partition": _LIVE,
     "fault clear": _LIVE,
     "fault show": _LIVE,
+    "formation set": _LIVE,
+    "formation show": _LIVE,
     "watch": _LIVE,
     "record": _LIVE,
     "plot": _LIVE,
@@ -331,8 +333,8 @@ def test_keys_deploy_bundle_certs_and_the_coordinator_dry_run(venv, work):
 
 def test_secure_up_with_watch_fault_record_and_plot(venv, work, tmp_path):
     """``cluster up --secure`` with the certificates of the wheel's ``cluster certs init``;
-    while it runs, ``watch``, ``fault set/partition/show/clear`` and ``record`` against it
-    as the tools' identities; then ``plot`` of the recording."""
+    while it runs, ``watch``, ``fault set/partition/show/clear``, ``formation set/show`` and
+    ``record`` against it as the tools' identities; then ``plot`` of the recording."""
     _, cluster, _ = venv
     _run([cluster, "certs", "init", "certs", "--robots", "r1,r2"], work)
     name = "wheelup"
@@ -377,6 +379,12 @@ def test_secure_up_with_watch_fault_record_and_plot(venv, work, tmp_path):
         assert robots["r2"]["fault"] == {"direction": "both", "partition": True}, robots
         out = _run(fault + ["clear"], work).stdout
         assert "r1: clear (confirmed" in out and "r2: clear (confirmed" in out
+
+        formation = [cluster, "formation"]  # as the operator identity (certs init's)
+        out = _run(formation + ["set", "d_c=0.3", "--over", "2s", *tool], work).stdout
+        assert "accepted: d_c=0.3 over 2 s" in out, out
+        shown = json.loads(_run(formation + ["show", "--json", *tool], work).stdout)
+        assert shown["ok"] and dict(zip(shown["names"], shown["targets"]))["d_c"] == 0.3
 
         rec_out, rec_err = record.communicate(timeout=60)
         assert record.returncode == 0, (rec_out, rec_err)
