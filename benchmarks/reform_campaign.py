@@ -364,26 +364,22 @@ def _lost_facts(result: Any, case: dict[str, Any], reform_s: float) -> dict[str,
 def _slot_gap(result: Any, case: dict[str, Any], j: int, p_lost: np.ndarray) -> float | None:
     """The body gap (m) between the lost robot's place ``p_lost`` and the nearest of the new
     formation's slots where the re-forming's transition ends (tick ``j`` started it): the
-    slots of :func:`coordinator.formation.respace` of the configured outline, placed in the
-    reference's frame at the transition's end (the line reference does not turn).  Below
-    the filter's margin a slot cannot be reached until the formation has moved on."""
-    from coordinator.formation import FormationReference, body_points, respace
-    from coordinator.reference import make_reference
+    slots the coordinator tracks then (the trace's ``formation`` and
+    ``formation_reference`` at the first tick whose reference time reaches the
+    transition's end).  Below the filter's margin a slot cannot be reached until the
+    formation has moved on."""
+    from coordinator.formation import body_points
 
-    scenario = case["scenario"]
-    n = case["n"]
-    cluster = make_cluster_for(case["kind"], n)
-    spec = scenario["reference"]
-    base = make_reference(spec, cluster.n_pose)
-    template = body_points(cluster, spec["shape"])
-    plan = respace(case["kind"], template, n - 1)
-    if plan is None:
-        return None
+    trace = result.trace
     event = result.metrics["reform_events"][0]
-    ref_t = float(result.trace.reference_t_s[j]) + float(event.get("duration_s") or 0.0)
-    x_c, y_c, q_c = FormationReference(base, cluster).evaluate(ref_t)[0][:3]
+    ref_t = float(trace.reference_t_s[j]) + float(event.get("duration_s") or 0.0)
+    end = min(int(np.searchsorted(trace.reference_t_s, ref_t - 1e-9)), len(trace.t_s) - 1)
+    cluster, _ = trace.formation[end]
+    values = np.asarray(trace.formation_reference[end], dtype=float)
+    x_c, y_c, q_c = values[:3]
+    points = body_points(cluster, values[3 : cluster.n_pose])
     rot = np.array([[math.cos(q_c), -math.sin(q_c)], [math.sin(q_c), math.cos(q_c)]])
-    world = np.asarray(plan.points, dtype=float) @ rot.T + np.array([x_c, y_c])
+    world = np.asarray(points, dtype=float) @ rot.T + np.array([x_c, y_c])
     return round(float(np.min(np.hypot(*(world - p_lost).T))) - 2.0 * BODY_RADIUS_M, 4)
 
 

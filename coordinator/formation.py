@@ -813,11 +813,14 @@ def _pose_values(
     return cluster.forward_values(r)[: cluster.n_pose]
 
 
-def _outline(template: Points, k: int) -> Points | None:
+def _outline(template: Points, k: int, shift: float = 0.0) -> Points | None:
     """``k`` points at equal arc length along the outline of ``template`` (``n0 >= 2``
     points), from its point 1: around the closed polygon when ``n0 >= 3`` and the closing
     edge is at most :data:`CLOSE_RATIO` times the longest other edge, else along the open
-    polyline with both ends kept.  None for an outline of zero length."""
+    polyline with both ends kept.  ``shift`` in [0, 1) (a fraction of the spacing) moves
+    the points along the outline: around a closed one, every point that far on; along an
+    open one (shift > 0) the points are spaced ``length / k`` from ``shift`` of that spacing
+    (the ends no longer kept).  None for an outline of zero length."""
     edges = [
         math.hypot(bx - ax, by - ay) for (ax, ay), (bx, by) in zip(template[:-1], template[1:])
     ]
@@ -831,11 +834,13 @@ def _outline(template: Points, k: int) -> Points | None:
     total = sum(edges)
     if not total > 0.0:
         return None
-    step = total / k if closed else total / (k - 1)
+    spread = shift > 0.0 and not closed
+    step = total / k if closed or spread else total / (k - 1)
+    start = shift * step
     out = []
     seg, seg_start, last = 0, 0.0, len(edges) - 1
     for j in range(k):
-        s = j * step
+        s = min(start + j * step, total)
         while seg < last and seg_start + edges[seg] < s:
             seg_start += edges[seg]
             seg += 1
@@ -843,7 +848,7 @@ def _outline(template: Points, k: int) -> Points | None:
         f = min(max((s - seg_start) / length, 0.0), 1.0) if length > 0.0 else 0.0
         (ax, ay), (bx, by) = path[seg], path[seg + 1]
         out.append((ax + f * (bx - ax), ay + f * (by - ay)))
-    if not closed:
+    if not closed and not spread:
         out[-1] = path[-1]  # the end kept exactly
     return out
 
@@ -886,6 +891,27 @@ def _respaced(
         return None
     points = _outline(template, k)
     return None if points is None else _slots("n", _recentred(points), min_spacing_m)
+
+
+#: how many placements along the outline a re-forming tries to keep its slots clear of
+#: the robots left out (:func:`plan_reform`'s ``avoid_xy``)
+SLOT_SHIFTS = 8
+
+
+def _respaced_shifted(
+    template: Points, k: int, min_spacing_m: float
+) -> list[tuple[str, ClusterDefinition, list[float], float, Points]]:
+    """The other placements of an ``n`` formation's ``k`` slots along ``template``'s
+    outline (:func:`_outline` with a shift of ``j / SLOT_SHIFTS`` of the spacing)."""
+    out = []
+    for j in range(1, SLOT_SHIFTS):
+        points = _outline(template, k, j / SLOT_SHIFTS)
+        if points is None:
+            continue
+        parts = _slots("n", _recentred(points), min_spacing_m)
+        if parts is not None:
+            out.append(parts)
+    return out
 
 
 def _template_points(template: Any) -> Points | None:
@@ -1002,6 +1028,8 @@ def plan_reform(
     top_speed_mps: Sequence[float],
     over_s: float = 0.0,
     min_spacing_m: float = DEFAULT_MIN_SPACING_M,
+    avoid_xy: Any = (),
+    clearance_m: float = 0.0,
 ) -> ReformPlan | None:
     """Plan a re-forming at reference time ``t_s`` (s) for the robots ``robot_ids``.
 
@@ -1016,7 +1044,12 @@ def plan_reform(
     and its ``Q_c`` with the final heading offset: ``evaluate(t_s)``'s when no transition is
     running), assigned to the robots (:func:`assign_slots`), and the reference is rebased
     (:meth:`FormationReference.rebased`) from the robots' measured cluster values in slot
-    order to the new formation.  Duration: ``over_s`` if > 0, else
+    order to the new formation.  ``avoid_xy`` ``(m, 2)`` positions (m) of robots left out
+    (a lost robot at its last pose: an obstacle to the safety filter): when a slot of an
+    ``n`` formation re-spaced over other than its configured count lies closer than
+    ``clearance_m`` (m) to one of them, the slots are moved along the outline
+    (:data:`SLOT_SHIFTS` placements) to the placement that keeps the most clearance
+    (the first one that keeps ``clearance_m``).  Duration: ``over_s`` if > 0, else
     ``max(1 s, 1.875 * distance / (0.8 * top speed))``, the largest over the robots (1.875:
     the quintic's peak rate over its mean; 0.8: headroom for the feedback).
 
@@ -1043,7 +1076,45 @@ def plan_reform(
         return None
     base_pose, (x_c, y_c, q_c) = _final_frame(reference, float(t_s))
     cos_q, sin_q = math.cos(q_c), math.sin(q_c)
-    world = [(x_c + cos_q * px - sin_q * py, y_c + sin_q * px + cos_q * py) for px, py in parts[4]]
+
+    def placed(slot_points: Points) -> Points:
+        return [
+            (x_c + cos_q * px - sin_q * py, y_c + sin_q * px + cos_q * py) for px, py in slot_points
+        ]
+
+    world = placed(parts[4])
+    avoid = np.asarray(avoid_xy, dtype=np.float64).reshape(-1, 2).tolist()
+    if avoid and parts[0] == "n" and points is not None and k != len(points):
+        # the frames the slots pass through over the transition (the path moves on): now,
+        # half-way and at the end of the transition (automatic: estimated from each
+        # robot's nearest slot, the assignment being made afterwards)
+        spread = max(
+            min(math.hypot(wx - row[0], wy - row[1]) for wx, wy in world) / v
+            for row, v in zip(pose_arr.tolist(), speeds)
+        )
+        ahead_s = over_s if over_s > 0.0 else QUINTIC_PEAK * spread / REFORM_SPEED_FRACTION
+        frames = []
+        for f in (0.0, 0.5, 1.0):
+            _, (fx, fy, fq) = _final_frame(reference, float(t_s) + f * ahead_s)
+            frames.append((fx, fy, math.cos(fq), math.sin(fq)))
+
+        def clearance(slot_points: Points) -> float:
+            return min(
+                math.hypot(fx + c * px - sn * py - ax, fy + sn * px + c * py - ay)
+                for fx, fy, c, sn in frames
+                for px, py in slot_points
+                for ax, ay in avoid
+            )
+
+        best = clearance(parts[4])
+        if best < clearance_m:
+            for other in _respaced_shifted(points, k, min_spacing_m):
+                gap = clearance(other[4])
+                if gap > best:
+                    parts, best = other, gap
+                    if gap >= clearance_m:
+                        break
+            world = placed(parts[4])
     rows = pose_arr.tolist()
     perm = assign_slots(world, pose_arr[:, :2]).tolist()
     straight = max(

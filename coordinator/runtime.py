@@ -648,7 +648,7 @@ class CoordinatorRuntime:
             measurement = self.measurement(now_s)
             sample = self.reference.evaluate(self.reference_time_s)
             geometry = self._fit_controller()
-            if self.time_scaler is not None and not hold:
+            if self.time_scaler is not None and not hold and self._informed():
                 assert self.time_scale_memory is not None  # (made with the scaler)
                 scale, rate, self.time_scale_memory = self.time_scaler.step(
                     self.time_scale_memory, self.reference, self.reference_time_s, geometry, dt
@@ -786,6 +786,14 @@ class CoordinatorRuntime:
             return False
         geometry = self._geometry_for(ids)
         top_speed = [g.wheel_radius_m * g.max_wheel_speed_radps for g in geometry]
+        # the robots left out stay where they are: keep the new slots clear of them by
+        # what the safety filter keeps between two robots' look-ahead points
+        staying = set(ids)
+        left = [rid for rid in self.robot_ids if rid not in staying]
+        avoid = [tracks[rid].state.pose[:2] for rid in left]  # type: ignore[union-attr]
+        radius_m = max(g.body_radius_m for g in self.robot_geometry())
+        settings = self.safety_settings
+        clearance_m = 2.0 * (radius_m + float(settings.lookahead_m)) + float(settings.margin_m)
         try:
             plan = plan_reform(
                 self.reference,
@@ -796,6 +804,8 @@ class CoordinatorRuntime:
                 poses,
                 top_speed,
                 over_s=float(self.config.reform_over_s),
+                avoid_xy=avoid,
+                clearance_m=clearance_m,
             )
             reason = "" if plan is not None else "no formation of %d robots" % len(ids)
         except (FormationError, SingularConfigurationError) as exc:
@@ -844,6 +854,15 @@ class CoordinatorRuntime:
             plan.slots.kind,
             plan.duration_s,
         )
+        return True
+
+    def _informed(self) -> bool:
+        """Every robot of the formation has answered its info request (its limits are
+        known: until then the time scaler would plan with the EV3's defaults)."""
+        tracks = self.tracks
+        for rid in self.members:
+            if tracks[rid].info is None:
+                return False
         return True
 
     def _fit_controller(self) -> Sequence[RobotGeometry]:

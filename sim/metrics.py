@@ -362,9 +362,13 @@ def formation_metrics(
         later = [s for s in starts if s > at_s]
         stop_s = later[0] if later else math.inf
         # settled once its transition has ended (it starts at the measured poses, so it
-        # is "within tolerance" from its first tick)
-        ends_s = at_s + float(event.get("duration_s", 0.0))
-        j0 = int(np.searchsorted(t, ends_s - 1e-9))
+        # is "within tolerance" from its first tick): on the reference's clock, which the
+        # time scale slows
+        ends_ref_s = float(event.get("reference_t_s", 0.0)) + float(event.get("duration_s", 0.0))
+        j0 = max(
+            int(np.searchsorted(t, at_s - 1e-9)),
+            int(np.searchsorted(ref_t, ends_ref_s - 1e-9)),
+        )
         stop = int(np.searchsorted(t, stop_s)) if later else k
         j = _held_from(t, settled, j0, stop, SETTLE_HOLD_S)
         lost_s = event.get("lost_at_s")

@@ -96,6 +96,8 @@ class Trace:
     formation: list | None = None
     #: per tick: the reference time the tick tracked, s (paused while degraded)
     reference_t_s: np.ndarray | None = None
+    #: per tick: the reference values (``n_pose``) of that tick's own cluster
+    formation_reference: list | None = None
 
 
 #: a formation is settled while every error of its cluster is within these (lengths m,
@@ -365,6 +367,7 @@ def run_scenario(
         time_scale=time_scale,
         formation=formation,
         reference_t_s=reference_t_s,
+        formation_reference=formation_refs,
     )
     if recorder is not None:
         recorder.close()

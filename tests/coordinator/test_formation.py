@@ -600,6 +600,44 @@ def test_plan_reform_five_lose_one_then_get_it_back():
     np.testing.assert_allclose(again.reference.final(t_end + 4.0)[3:], shape, atol=1e-12)
 
 
+@pytest.mark.parametrize("lost", [0, 2])
+def test_plan_reform_keeps_the_slots_clear_of_the_robot_left_out(lost):
+    """A ring of six that loses a robot: re-spaced from point 1, a slot lies at the lost
+    robot's own place when it is robot 1; with ``avoid_xy`` the slots move along the ring
+    to keep the clearance (before the fix: a slot on the lost robot, 0 m)."""
+    cluster = make_cluster_for("n", 6)
+    radius_m = 0.6
+    points = [
+        (radius_m * math.cos(2 * math.pi * k / 6), radius_m * math.sin(2 * math.pi * k / 6))
+        for k in range(6)
+    ]
+    shape = []
+    for k in range(1, 6):
+        shape += list(points[k]) if k < 5 else [points[k][0]]
+    base = ConstantReference((0.0, 0.0, 0.0, *shape))
+    ref = FormationReference(base, cluster)
+    poses = formation_poses(cluster, ref.evaluate(0.0)[0])
+    keep = [i for i in range(6) if i != lost]
+    ids = ["r%d" % (i + 1) for i in keep]
+    template = body_points(cluster, shape)
+    args = (ref, 0.0, "n", template, ids, poses[keep], [0.4] * 5)
+    plain = plan_reform(*args)
+    avoid = poses[lost, :2]
+    clear = plan_reform(*args, avoid_xy=[avoid], clearance_m=0.33)
+
+    def gap(plan):
+        return float(np.min(np.hypot(*(plan.slots.points - avoid).T)))
+
+    if lost == 0:
+        assert gap(plain) < 0.05  # slot 1 is where robot 1 stopped (recentred: 2.4 cm)
+    assert gap(clear) >= min(0.33, gap(plain)) and gap(clear) > 0.3
+    # the same outline: every slot on the ring's polygon, recentred
+    assert clear.slots.cluster.n_robots == 5
+    # and without anything to avoid nothing changes
+    same = plan_reform(*args, avoid_xy=[(50.0, 50.0)], clearance_m=0.33)
+    np.testing.assert_array_equal(same.slots.points, plain.slots.points)
+
+
 def test_plan_reform_three_to_two():
     base = ConstantReference((0.5, -0.5, 1.0, 1.0, 0.4, 0.5))
     ref = FormationReference(base, THREE)

@@ -165,3 +165,35 @@ def test_cluster_sim_run_reports_a_re_formed_run_without_a_traceback():
     assert "Traceback" not in done.stderr
     assert "formation:" in done.stdout and "re-formed at" in done.stdout
     assert "(lost r3): 2 robots" in done.stdout
+
+
+def test_a_re_forming_settles_no_earlier_than_its_transition_ends_on_the_reference_clock():
+    """With the time scale at 0.5 a 1 s transition ends 2 s after it began: settling was
+    judged from 1 s after it (the run's clock), inside the transition."""
+    from types import SimpleNamespace
+
+    from sim.metrics import formation_metrics
+
+    t = np.arange(0.0, 6.0, 0.1)
+    trace = SimpleNamespace(
+        t_s=t,
+        reference_t_s=0.5 * t,
+        formation_settled=np.ones(len(t), dtype=bool),
+        reference=np.zeros((len(t), 4)),
+        cluster=np.zeros((len(t), 4)),
+        error=np.zeros((len(t), 4)),
+    )
+    event = {
+        "kind": "reform",
+        "why": "lost r3",
+        "t_s": 1.0,
+        "reference_t_s": 0.5,
+        "lost_at_s": 0.5,
+        "members": ["r1", "r2"],
+        "duration_s": 1.0,
+        "straight_time_s": 0.4,
+    }
+    metrics = formation_metrics(trace, ("x_c", "y_c", "Q_c", "d_c"), (0, 0, 1, 0), [event])
+    (row,) = metrics["reform_events"]
+    assert row["settled_s"] == pytest.approx(3.0, abs=1e-9)
+    assert metrics["reform_time_s"] == pytest.approx(2.5, abs=1e-9)
