@@ -898,20 +898,27 @@ def _respaced(
 SLOT_SHIFTS = 8
 
 
-def _respaced_shifted(
-    template: Points, k: int, min_spacing_m: float
-) -> list[tuple[str, ClusterDefinition, list[float], float, Points]]:
+def _shifted_points(template: Points, k: int) -> np.ndarray | None:
     """The other placements of an ``n`` formation's ``k`` slots along ``template``'s
-    outline (:func:`_outline` with a shift of ``j / SLOT_SHIFTS`` of the spacing)."""
-    out = []
-    for j in range(1, SLOT_SHIFTS):
-        points = _outline(template, k, j / SLOT_SHIFTS)
-        if points is None:
-            continue
-        parts = _slots("n", _recentred(points), min_spacing_m)
-        if parts is not None:
-            out.append(parts)
-    return out
+    outline (:func:`_outline` with a shift of ``j / SLOT_SHIFTS`` of the spacing, ``j = 1
+    .. SLOT_SHIFTS - 1``), recentred: an array ``(SLOT_SHIFTS - 1, k, 2)``, m; None for an
+    outline of zero length."""
+    pts = np.asarray(template, dtype=np.float64)
+    edges = np.hypot(*np.diff(pts, axis=0).T)
+    closing = float(np.hypot(*(pts[0] - pts[-1])))
+    closed = len(pts) >= 3 and closing <= CLOSE_RATIO * float(edges.max())
+    if closed:
+        pts = np.vstack([pts, pts[:1]])
+        edges = np.append(edges, closing)
+    arc = np.concatenate([[0.0], np.cumsum(edges)])
+    total = float(arc[-1])
+    if not total > 0.0:
+        return None
+    step = total / k
+    shifts = np.arange(1, SLOT_SHIFTS) / SLOT_SHIFTS
+    at = np.minimum((shifts[:, None] + np.arange(k)[None, :]) * step, total)
+    out = np.stack([np.interp(at, arc, pts[:, 0]), np.interp(at, arc, pts[:, 1])], axis=-1)
+    return out - out.mean(axis=1, keepdims=True)
 
 
 def _template_points(template: Any) -> Points | None:
@@ -1082,44 +1089,53 @@ def plan_reform(
             (x_c + cos_q * px - sin_q * py, y_c + sin_q * px + cos_q * py) for px, py in slot_points
         ]
 
+    rows = pose_arr.tolist()
+
+    def assigned(slot_world: Points) -> tuple[list[int], float]:
+        """The assignment to ``slot_world`` and its straight-line time (s)."""
+        order = assign_slots(slot_world, pose_arr[:, :2]).tolist()
+        return order, max(
+            math.hypot(wx - rows[i][0], wy - rows[i][1]) / speeds[i]
+            for (wx, wy), i in zip(slot_world, order)
+        )
+
     world = placed(parts[4])
+    perm, straight = assigned(world)
     avoid = np.asarray(avoid_xy, dtype=np.float64).reshape(-1, 2).tolist()
     if avoid and parts[0] == "n" and points is not None and k != len(points):
         # the frames the slots pass through over the transition (the path moves on): now,
-        # half-way and at the end of the transition (automatic: estimated from each
-        # robot's nearest slot, the assignment being made afterwards)
-        spread = max(
-            min(math.hypot(wx - row[0], wy - row[1]) for wx, wy in world) / v
-            for row, v in zip(pose_arr.tolist(), speeds)
-        )
-        ahead_s = over_s if over_s > 0.0 else QUINTIC_PEAK * spread / REFORM_SPEED_FRACTION
+        # half-way and at the end of the first placement's transition
+        ahead_s = over_s if over_s > 0.0 else QUINTIC_PEAK * straight / REFORM_SPEED_FRACTION
         frames = []
         for f in (0.0, 0.5, 1.0):
             _, (fx, fy, fq) = _final_frame(reference, float(t_s) + f * ahead_s)
             frames.append((fx, fy, math.cos(fq), math.sin(fq)))
 
-        def clearance(slot_points: Points) -> float:
-            return min(
-                math.hypot(fx + c * px - sn * py - ax, fy + sn * px + c * py - ay)
-                for fx, fy, c, sn in frames
-                for px, py in slot_points
-                for ax, ay in avoid
-            )
+        frame = np.array(frames)  # (3, 4): x, y, cos, sin
+        gone = np.array(avoid)  # (m, 2)
 
-        best = clearance(parts[4])
+        def clearances(slot_points: np.ndarray) -> np.ndarray:
+            """Smallest slot-to-avoided distance (m) of each placement ``(p, k, 2)``."""
+            px, py = slot_points[..., 0][:, None], slot_points[..., 1][:, None]
+            fx, fy, c, sn = (frame[:, i][None, :, None] for i in range(4))
+            wx = (fx + c * px - sn * py)[..., None]  # (p, frames, k, 1)
+            wy = (fy + sn * px + c * py)[..., None]
+            gap = np.hypot(wx - gone[:, 0], wy - gone[:, 1])
+            return gap.reshape(gap.shape[0], -1).min(axis=1)
+
+        best = float(clearances(np.array([parts[4]]))[0])
         if best < clearance_m:
-            for other in _respaced_shifted(points, k, min_spacing_m):
-                gap = clearance(other[4])
-                if gap > best:
-                    parts, best = other, gap
-                    if gap >= clearance_m:
-                        break
-            world = placed(parts[4])
-    rows = pose_arr.tolist()
-    perm = assign_slots(world, pose_arr[:, :2]).tolist()
-    straight = max(
-        math.hypot(wx - rows[i][0], wy - rows[i][1]) / speeds[i] for (wx, wy), i in zip(world, perm)
-    )
+            others = _shifted_points(points, k)
+            if others is not None:
+                gaps = clearances(others)
+                good = np.flatnonzero(gaps >= clearance_m)
+                pick = int(good[0]) if len(good) else int(np.argmax(gaps))
+                if gaps[pick] > best:
+                    shifted = _slots("n", others[pick].tolist(), min_spacing_m)
+                    if shifted is not None:  # (None: slot 1 at the centroid, keep the first)
+                        parts = shifted
+                        world = placed(parts[4])
+                        perm, straight = assigned(world)
     c_now = None
     for shift in range(k if parts[0] == "n" else 1):
         if shift:  # robot 1 at the centroid: number the same slots from the next one

@@ -41,6 +41,11 @@ def _ring(n: int) -> np.ndarray:
     return radius * np.column_stack([np.cos(ang), np.sin(ang)])
 
 
+#: the clearance the coordinator keeps the new slots from a lost robot at the EV3's body
+#: radius and the safety filter's defaults: 2 (0.10 + 0.04) + 0.05 m
+AVOID_CLEARANCE_M = 0.33
+
+
 def lost_robot_scene(n: int, seed: int) -> dict[str, Any]:
     """The arguments of :func:`plan_reform` after a random robot of an ``n``-robot
     formation is lost (see the module docstring), plus ``"lost"``: its id."""
@@ -72,6 +77,10 @@ def lost_robot_scene(n: int, seed: int) -> dict[str, Any]:
         "robot_ids": [ids[i] for i in keep],
         "poses": poses[keep],
         "top_speed_mps": [TOP_SPEED_MPS] * (n - 1),
+        # as the coordinator plans it: the new slots kept clear of the lost robot by the
+        # filter's distance between two EV3s' look-ahead points
+        "avoid_xy": [poses[lost, :2].tolist()],
+        "clearance_m": AVOID_CLEARANCE_M,
         "lost": ids[lost],
     }
 
