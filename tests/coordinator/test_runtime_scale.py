@@ -31,7 +31,9 @@ class BigCluster:
         self.ids = ["r%d" % (i + 1) for i in range(n)]
         self.links = dict((rid, self.bus.agent_link(rid)) for rid in self.ids)
         cluster = make_cluster_for("n", n)
-        self.poses = [(0.3 * (i % 40), 0.3 * (i // 40), math.pi / 2) for i in range(n)]
+        # 0.5 m apart, outside the safety filter's reach (its crowd QPs are the safety
+        # tests' and benchmarks' business: at 0.3 m one 1000-robot tick took 25 s)
+        self.poses = [(0.5 * (i % 40), 0.5 * (i // 40), math.pi / 2) for i in range(n)]
         c = cluster.forward(np.array([v for p in self.poses for v in p]))
         cfg = COORDINATOR_SCHEMA.defaults()._replace(robots=tuple(self.ids), kind="n")
         reference = LineReference(
