@@ -1034,10 +1034,21 @@ def _cmd_bench(args, stop):
 
     # the coordinator logs every robot it discovers: keep the timed loops quiet
     logging.getLogger().setLevel(max(logging.getLogger().level, logging.WARNING))
-    result = run_suite(
-        args.quick, lambda text: print("bench: " + text, file=sys.stderr, flush=True)
-    )
-    print(json.dumps(result) if args.json else format_table(result))
+    out = sys.stdout
+    if args.json:
+        # stdout is the JSON document alone: zenoh's own (Rust) log lines, which it writes
+        # to file descriptor 1, go to stderr while the suite runs (one broke the JSON)
+        sys.stdout.flush()
+        out = os.fdopen(os.dup(1), "w")
+        os.dup2(2, 1)
+    try:
+        result = run_suite(
+            args.quick, lambda text: print("bench: " + text, file=sys.stderr, flush=True)
+        )
+        print(json.dumps(result) if args.json else format_table(result), file=out)
+    finally:
+        if out is not sys.stdout:
+            out.close()
     return 0
 
 

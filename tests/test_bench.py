@@ -93,3 +93,24 @@ def test_bench_help_says_every_default(capsys):
     with pytest.raises(SystemExit):
         parser.parse_args(["bench", "--help"])
     assert "--quick" in capsys.readouterr().out
+
+
+def test_bench_json_stdout_is_the_json_alone_even_when_a_library_writes_to_fd_1(tmp_path):
+    """zenoh writes its own (Rust) log lines to file descriptor 1: one such line before the
+    JSON broke ``cluster bench --json``'s output (the wheel test's json.loads)."""
+    code = (
+        "import json, os, sys\n"
+        "import clusterspace.bench.suite as suite\n"
+        "def fake(quick, progress):\n"
+        "    os.write(1, b'ERROR zenoh::api::session: a line on fd 1\\n')\n"
+        "    return {'quick': quick}\n"
+        "suite.run_suite = fake\n"
+        "from clusterspace.cli import main\n"
+        "sys.exit(main(['bench', '--quick', '--json']))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=tmp_path
+    )
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout) == {"quick": True}
+    assert "a line on fd 1" in done.stderr
