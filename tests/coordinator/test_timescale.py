@@ -265,3 +265,34 @@ def test_settings_are_validated():
         TIME_SCALE.parse({"max_rate_per_s": 0.2, "horizon_s": 1.0})
     with pytest.raises(ConfigError, match=r"\[time_scaling\].headroom"):
         TIME_SCALE.parse({"headroom": 1.5})
+
+
+@pytest.mark.parametrize("n", [70, 300])
+def test_the_array_path_gives_the_float_paths_scale_on_a_turning_reference(n):
+    """Big clusters take the numpy path (ARRAY_ROBOTS): the same scale as the loop of
+    floats, on a reference that turns (a path heading along a sinusoid)."""
+    import numpy as np
+
+    from coordinator import timescale
+    from coordinator.cluster import make_cluster_for
+    from coordinator.controllers.base import desired_robot_velocity_values
+    from coordinator.reference import SinusoidReference
+    from coordinator.safety import RobotGeometry
+
+    assert n >= timescale.ARRAY_ROBOTS
+    cluster = make_cluster_for("n", n)
+    angle = 2 * np.pi * np.arange(n) / n
+    r = np.zeros((n, 3))
+    r[:, 0], r[:, 1] = 1.5 * np.cos(angle), 1.5 * np.sin(angle)
+    shape = tuple(cluster.forward(r.reshape(-1))[3 : cluster.n_pose].tolist())
+    reference = SinusoidReference(
+        shape=shape, amplitude_m=(1.0, 2.0), angular_rate_radps=(0.6, 0.2)
+    )
+    limits = timescale._limits([RobotGeometry(max_wheel_speed_radps=4.0)] * n, 0.85)
+    for t_s in (0.3, 1.7, 4.1):
+        sample = reference.evaluate(t_s)
+        fast = timescale._allowed_arrays(cluster, sample, limits)
+        c, cd, cdd = (x.tolist() for x in sample)
+        v, w, _ = desired_robot_velocity_values(cluster, c, cd, cdd, 1e-6)
+        worst = max((abs(a) + hb * abs(b)) * it for a, b, (it, hb) in zip(v, w, limits))
+        assert fast == pytest.approx(1.0 if worst <= 1.0 else 1.0 / worst, rel=1e-9)
