@@ -52,10 +52,8 @@ not enforced: it is out of reach by construction).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import multiprocessing
 import os
 import platform
 import sys
@@ -66,6 +64,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.campaign import campaign_parser, checked_ids, run_cases
 from benchmarks.safety_campaign import BODY_RADIUS_M, contact_facts
 from coordinator.cluster import make_cluster_for
 from sim.metrics import CONTACT_KEYS
@@ -702,14 +701,7 @@ def _worker(args: tuple[str, int, bool]) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The command line (see the module docstring); returns the exit code."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.reform_campaign")
-    parser.add_argument("--quick", action="store_true", help="a handful of each category")
-    parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    parser.add_argument("--out", help="also write the JSON summary to this file")
-    parser.add_argument(
-        "--case", action="append", default=[], help="run only this case id (repeatable)"
-    )
-    parser.add_argument("--seed", type=int, default=BASE_SEED, help="the campaign's base seed")
+    parser = campaign_parser("python -m benchmarks.reform_campaign", BASE_SEED)
     parser.add_argument(
         "--no-time-scaling",
         action="store_true",
@@ -718,47 +710,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     scaling = not args.no_time_scaling
     if args.case:
-        ids = list(args.case)
-        for case_id in ids:
-            try:
-                build_case(case_id, args.seed)
-            except ValueError as exc:
-                print("error: %s" % exc, file=sys.stderr)
-                return 2
+        checked = checked_ids(args.case, build_case, args.seed)
+        if checked is None:
+            return 2
+        ids = checked
     else:
         ids = case_ids(QUICK_COUNTS if args.quick else FULL_COUNTS)
     mode = "cases" if args.case else ("quick" if args.quick else "full")
     ids.sort(key=_cost, reverse=True)
-    start = time.perf_counter()
-    records = []
-    work = [(case_id, args.seed, scaling) for case_id in ids]
-    jobs = max(1, min(args.jobs, len(work)))
-    pool = multiprocessing.get_context("fork").Pool(jobs) if jobs > 1 else None
-    try:
-        results = pool.imap_unordered(_worker, work) if pool else map(_worker, work)
-        for done, record in enumerate(results, 1):
-            records.append(record)
-            loss = record.get("loss") or {}
-            print(
-                "[%d/%d %.0fs] %s %s ratio %s (%.1fs)%s"
-                % (
-                    done,
-                    len(work),
-                    time.perf_counter() - start,
-                    record["id"],
-                    "FAIL" if record["failed"] else "ok",
-                    loss.get("ratio"),
-                    record["wall_s"],
-                    ": " + "; ".join(record["failed"]) if record["failed"] else "",
-                ),
-                file=sys.stderr,
-                flush=True,
-            )
-    finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
-    summary = summarise(records, time.perf_counter() - start, jobs, mode)
+    records, jobs, wall_s = run_cases(
+        [(case_id, args.seed, scaling) for case_id in ids],
+        args.jobs,
+        _worker,
+        detail=lambda record: " ratio %s" % (record.get("loss") or {}).get("ratio"),
+    )
+    summary = summarise(records, wall_s, jobs, mode)
     summary["time_scaling"] = scaling
     if args.case:
         summary["records"] = sorted(records, key=lambda r: r["id"])

@@ -57,10 +57,8 @@ run); the CPU model.  Exit code 0 when every target was met, 1 otherwise.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import multiprocessing
 import os
 import platform
 import sys
@@ -71,6 +69,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.campaign import campaign_parser, checked_ids, run_cases
 from coordinator.cluster import ClusterDefinition, SingularConfigurationError, make_cluster_for
 from coordinator.controllers import CONTROLLER_KINDS
 from coordinator.reference import make_reference
@@ -977,14 +976,7 @@ def _worker(args: tuple[str, int]) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The command line (see the module docstring); returns the exit code."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.safety_campaign")
-    parser.add_argument("--quick", action="store_true", help="a handful of each category")
-    parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    parser.add_argument("--out", help="also write the JSON summary to this file")
-    parser.add_argument(
-        "--case", action="append", default=[], help="run only this case id (repeatable)"
-    )
-    parser.add_argument("--seed", type=int, default=BASE_SEED, help="the campaign's base seed")
+    parser = campaign_parser("python -m benchmarks.safety_campaign", BASE_SEED)
     parser.add_argument(
         "--records", help="append every case's full record to this file (JSON lines)"
     )
@@ -1008,13 +1000,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _emit(summary, args.out)
     counts = QUICK_COUNTS if args.quick else FULL_COUNTS
     if args.case:
-        ids = list(args.case)
-        for case_id in ids:
-            try:
-                build_case(case_id, args.seed)
-            except ValueError as exc:
-                print("error: %s" % exc, file=sys.stderr)
-                return 2
+        checked = checked_ids(args.case, build_case, args.seed)
+        if checked is None:
+            return 2
+        ids = checked
     else:
         ids = case_ids(counts)
         if args.quick:  # two kinds cases per kind is plenty: two robots const, three line
@@ -1025,38 +1014,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             ]
     mode = "cases" if args.case else ("quick" if args.quick else "full")
     ids.sort(key=_cost, reverse=True)
-    start = time.perf_counter()
-    records = []
-    work = [(case_id, args.seed) for case_id in ids]
-    jobs = max(1, min(args.jobs, len(work)))
-    pool = multiprocessing.get_context("fork").Pool(jobs) if jobs > 1 else None
     sink = open(args.records, "w") if args.records else None
+
+    def keep(record: dict[str, Any]) -> None:
+        if sink is not None:
+            sink.write(json.dumps(record) + "\n")
+            sink.flush()
+
     try:
-        results = pool.imap_unordered(_worker, work) if pool else map(_worker, work)
-        for done, record in enumerate(results, 1):
-            records.append(record)
-            if sink is not None:
-                sink.write(json.dumps(record) + "\n")
-                sink.flush()
-            print(
-                "[%d/%d %.0fs] %s %s (%.1fs)%s"
-                % (
-                    done,
-                    len(work),
-                    time.perf_counter() - start,
-                    record["id"],
-                    "FAIL" if record["failed"] else "ok",
-                    record["wall_s"],
-                    ": " + "; ".join(record["failed"]) if record["failed"] else "",
-                ),
-                file=sys.stderr,
-                flush=True,
-            )
-    finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
-    wall_s = time.perf_counter() - start
+        records, jobs, wall_s = run_cases(
+            [(case_id, args.seed) for case_id in ids], args.jobs, _worker, on_record=keep
+        )
+    except BaseException:
+        if sink is not None:
+            sink.close()
+        raise
     if sink is not None:  # the run's figures last, for --from-records
         sink.write(json.dumps({"meta": {"wall_s": wall_s, "jobs": jobs, "mode": mode}}))
         sink.write("\n")

@@ -13,6 +13,7 @@ import time
 import pytest
 
 from tests.integration.conftest import free_port
+from tests.integration.test_cluster_up import processes_mentioning
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -106,7 +107,9 @@ def test_a_killed_agent_re_forms_the_cluster_and_its_restart_rejoins(tmp_path):
         assert len(reply["members"]) == 4
         victim = reply["members"][-1]
         agents = [
-            (pid, cmd) for pid, cmd in _processes("--robot-id %s " % victim) if endpoint in cmd
+            (pid, cmd)
+            for pid, cmd in processes_mentioning("--robot-id %s " % victim)
+            if endpoint in cmd
         ]
         assert len(agents) == 1, agents
         pid, _ = agents[0]
@@ -128,21 +131,6 @@ def test_a_killed_agent_re_forms_the_cluster_and_its_restart_rejoins(tmp_path):
     finally:
         out = stop(up)
     assert "Traceback" not in out, out
-
-
-def _processes(text: str) -> list[tuple[int, str]]:
-    found = []
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or int(pid) == os.getpid():
-            continue
-        try:
-            with open("/proc/%s/cmdline" % pid, "rb") as fh:
-                cmdline = fh.read().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if text in cmdline:
-            found.append((int(pid), cmdline))
-    return found
 
 
 def _argv_env(pid: int) -> tuple[list[str], dict[str, str]]:

@@ -1,0 +1,87 @@
+"""What the campaigns (``benchmarks/safety_campaign.py``, ``benchmarks/reform_campaign.py``)
+share: their command line's common options, the check of ``--case`` ids, and the run of
+the cases over a pool of worker processes with a progress line per case."""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+__all__ = ["campaign_parser", "checked_ids", "run_cases"]
+
+
+def campaign_parser(prog: str, base_seed: int) -> argparse.ArgumentParser:
+    """The parser of a campaign ``prog`` with the options every campaign takes: ``--quick``,
+    ``--jobs`` (default 2), ``--out``, ``--case`` (repeatable) and ``--seed`` (default
+    ``base_seed``); the campaign adds its own."""
+    parser = argparse.ArgumentParser(prog=prog)
+    parser.add_argument("--quick", action="store_true", help="a handful of each category")
+    parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument("--out", help="also write the JSON summary to this file")
+    parser.add_argument(
+        "--case", action="append", default=[], help="run only this case id (repeatable)"
+    )
+    parser.add_argument("--seed", type=int, default=base_seed, help="the campaign's base seed")
+    return parser
+
+
+def checked_ids(
+    ids: Iterable[str], build_case: Callable[[str, int], Any], seed: int
+) -> list | None:
+    """``ids`` as a list once ``build_case(id, seed)`` accepts each; None after printing
+    ``error: ...`` (the ValueError of the first it refuses) to stderr."""
+    out = list(ids)
+    for case_id in out:
+        try:
+            build_case(case_id, seed)
+        except ValueError as exc:
+            print("error: %s" % exc, file=sys.stderr)
+            return None
+    return out
+
+
+def run_cases(
+    work: Sequence[tuple],
+    jobs: int,
+    worker: Callable[[tuple], dict[str, Any]],
+    on_record: Callable[[dict[str, Any]], None] | None = None,
+    detail: Callable[[dict[str, Any]], str] = lambda record: "",
+) -> tuple[list[dict[str, Any]], int, float]:
+    """Run ``worker`` on every item of ``work`` (its records come back in any order) in
+    ``jobs`` forked worker processes (1: in this process); ``on_record`` sees each record
+    as it arrives.  Prints ``[done/total elapsed] id ok|FAIL <detail> (wall)`` per record
+    to stderr.  Returns ``(records, jobs used, wall time s)``."""
+    start = time.perf_counter()
+    records: list[dict[str, Any]] = []
+    jobs = max(1, min(jobs, len(work)))
+    pool = multiprocessing.get_context("fork").Pool(jobs) if jobs > 1 else None
+    try:
+        results = pool.imap_unordered(worker, work) if pool else map(worker, work)
+        for done, record in enumerate(results, 1):
+            records.append(record)
+            if on_record is not None:
+                on_record(record)
+            print(
+                "[%d/%d %.0fs] %s %s%s (%.1fs)%s"
+                % (
+                    done,
+                    len(work),
+                    time.perf_counter() - start,
+                    record["id"],
+                    "FAIL" if record["failed"] else "ok",
+                    detail(record),
+                    record["wall_s"],
+                    ": " + "; ".join(record["failed"]) if record["failed"] else "",
+                ),
+                file=sys.stderr,
+                flush=True,
+            )
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    return records, jobs, time.perf_counter() - start
