@@ -172,8 +172,13 @@ class Transition:
         start = np.array(self.start, dtype=np.float64).reshape(-1)
         start = _vector(start, start.size, "start")
         end = _vector(self.end, start.size, "end")
+        self._fill(start_s, duration_s, start, end)
+
+    def _fill(self, start_s: float, duration_s: float, start: np.ndarray, end: np.ndarray) -> None:
+        """Set the (frozen) fields from checked values; the vectors become read-only."""
         delta = end - start
-        delta.setflags(write=False)
+        for arr in (start, end, delta):
+            arr.setflags(write=False)
         for name, value in (
             ("start_s", start_s),
             ("duration_s", duration_s),
@@ -191,18 +196,7 @@ class Transition:
         """A transition from values the caller has validated (finite floats, ``duration_s
         > 0``, float64 vectors of one length it no longer writes to): the planner's path."""
         obj = object.__new__(cls)
-        delta = end - start
-        for arr in (start, end, delta):
-            arr.setflags(write=False)
-        for name, value in (
-            ("start_s", start_s),
-            ("duration_s", duration_s),
-            ("start", start),
-            ("end", end),
-            ("_delta", delta),
-            ("_moves_at_start", bool(start.any())),
-        ):
-            object.__setattr__(obj, name, value)
+        obj._fill(start_s, duration_s, start, end)
         return obj
 
     @property
