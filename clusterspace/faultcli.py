@@ -21,7 +21,6 @@ the session (router, TLS identity, connect timeout): :mod:`clusterspace.toolsess
 Only :func:`run` and the ``_Net`` helper touch zenoh (imported inside functions).
 """
 
-import argparse
 import json
 import logging
 import sys
@@ -39,8 +38,13 @@ from clusterspace.faultspec import (
     same_faults,
     wire_spec,
 )
-from clusterspace.toolsession import open_tool_session, tool_stdout, tool_target
-from protocol import codec, defaults, keys
+from clusterspace.toolsession import (
+    add_sub_net_options,
+    open_tool_session,
+    tool_stdout,
+    tool_target,
+)
+from protocol import codec, keys
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.faults import CLEAR_LINK, DIRECTIONS
 
@@ -208,33 +212,7 @@ def add_parser(sub, formatter, common_net):
     fsub.required = True
 
     def net_options(q):
-        # --router/--cluster also after the sub-command (``cluster fault set r1 --router
-        # EP``); SUPPRESS keeps a value given before it (``cluster fault --router EP set``)
-        q.add_argument(
-            "--router",
-            metavar="ENDPOINT",
-            default=argparse.SUPPRESS,
-            help="zenoh router endpoint, as `cluster fault --router` (default: %s)"
-            % defaults.ROUTER,
-        )
-        q.add_argument(
-            "--cluster",
-            metavar="NAME",
-            default=argparse.SUPPRESS,
-            help="cluster name, as `cluster fault --cluster` (default: %s)" % defaults.CLUSTER,
-        )
-        q.add_argument(
-            "--certs",
-            metavar="DIR",
-            default=argparse.SUPPRESS,
-            help="as `cluster fault --certs`: mutual TLS (default: none)",
-        )
-        q.add_argument(
-            "--identity",
-            metavar="NAME",
-            default=argparse.SUPPRESS,
-            help="as `cluster fault --identity` (default: fault)",
-        )
+        add_sub_net_options(q, "fault", "fault")
 
     def direction_and_for(q):
         q.add_argument(

@@ -22,7 +22,6 @@ With ``--certs`` the tool presents ``--identity`` (default ``operator``): only t
 The session: :mod:`clusterspace.toolsession`; the messages: :mod:`protocol.formation_wire`.
 """
 
-import argparse
 import json
 import logging
 import math
@@ -30,8 +29,13 @@ import sys
 import time
 
 from clusterspace.faultspec import DURATION_HELP, parse_duration
-from clusterspace.toolsession import open_tool_session, tool_stdout, tool_target
-from protocol import defaults, keys
+from clusterspace.toolsession import (
+    add_sub_net_options,
+    open_tool_session,
+    tool_stdout,
+    tool_target,
+)
+from protocol import keys
 from protocol.errors import ConfigError, DecodeError
 from protocol.messages import MAX_FORMATION_ENTRIES, MAX_FORMATION_OVER_S, MAX_TEXT_LEN
 
@@ -144,33 +148,7 @@ def add_parser(sub, formatter, common_net):
     fsub.required = True
 
     def options(q):
-        # --router/--cluster also after the sub-command; SUPPRESS keeps a value given
-        # before it (``cluster formation --router EP show``)
-        q.add_argument(
-            "--router",
-            metavar="ENDPOINT",
-            default=argparse.SUPPRESS,
-            help="zenoh router endpoint, as `cluster formation --router` (default: %s)"
-            % defaults.ROUTER,
-        )
-        q.add_argument(
-            "--cluster",
-            metavar="NAME",
-            default=argparse.SUPPRESS,
-            help="cluster name, as `cluster formation --cluster` (default: %s)" % defaults.CLUSTER,
-        )
-        q.add_argument(
-            "--certs",
-            metavar="DIR",
-            default=argparse.SUPPRESS,
-            help="as `cluster formation --certs`: mutual TLS (default: none)",
-        )
-        q.add_argument(
-            "--identity",
-            metavar="NAME",
-            default=argparse.SUPPRESS,
-            help="as `cluster formation --identity` (default: %s)" % OPERATOR,
-        )
+        add_sub_net_options(q, "formation", OPERATOR)
         q.add_argument(
             "--timeout",
             metavar="DURATION",

@@ -19,6 +19,7 @@ for all of them:
 Zenoh is imported inside the functions (``cluster --help`` does not load it).
 """
 
+import argparse
 import io
 import os
 import sys
@@ -38,6 +39,38 @@ class ToolTarget(NamedTuple):
     router: str
     cluster: str
     zenoh_extra: dict | None
+
+
+def add_sub_net_options(parser, tool, identity):
+    """``--router``, ``--cluster``, ``--certs`` and ``--identity`` on the sub-command
+    ``parser`` of ``cluster TOOL`` (``identity`` its default identity), so they may come
+    after the sub-command too; SUPPRESS keeps a value given before it (``cluster TOOL
+    --router EP SUB``)."""
+    parser.add_argument(
+        "--router",
+        metavar="ENDPOINT",
+        default=argparse.SUPPRESS,
+        help="zenoh router endpoint, as `cluster %s --router` (default: %s)"
+        % (tool, defaults.ROUTER),
+    )
+    parser.add_argument(
+        "--cluster",
+        metavar="NAME",
+        default=argparse.SUPPRESS,
+        help="cluster name, as `cluster %s --cluster` (default: %s)" % (tool, defaults.CLUSTER),
+    )
+    parser.add_argument(
+        "--certs",
+        metavar="DIR",
+        default=argparse.SUPPRESS,
+        help="as `cluster %s --certs`: mutual TLS (default: none)" % tool,
+    )
+    parser.add_argument(
+        "--identity",
+        metavar="NAME",
+        default=argparse.SUPPRESS,
+        help="as `cluster %s --identity` (default: %s)" % (tool, identity),
+    )
 
 
 def tool_router(args):
