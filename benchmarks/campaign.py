@@ -6,12 +6,34 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import os
+import platform
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
-__all__ = ["campaign_parser", "checked_ids", "run_cases"]
+__all__ = ["campaign_parser", "checked_ids", "cpu_model", "load_average", "run_cases"]
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; else ``platform.processor()``)."""
+    try:
+        with open("/proc/cpuinfo") as handle:
+            for line in handle:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def load_average() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (None where the system has none)."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:  # pragma: no cover - not on Linux
+        return None
 
 
 def campaign_parser(prog: str, base_seed: int) -> argparse.ArgumentParser:

@@ -64,7 +64,13 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.campaign import campaign_parser, checked_ids, run_cases
+from benchmarks.campaign import (
+    campaign_parser,
+    checked_ids,
+    cpu_model,
+    load_average,
+    run_cases,
+)
 from benchmarks.safety_campaign import BODY_RADIUS_M, contact_facts
 from coordinator.cluster import make_cluster_for
 from sim.metrics import CONTACT_KEYS
@@ -546,24 +552,6 @@ def _block(records: Sequence[dict[str, Any]], event: str = "loss") -> dict[str, 
     return block
 
 
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _load() -> list[float] | None:
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except OSError:  # pragma: no cover - not on Linux
-        return None
-
-
 def _compact(r: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {
         "id": r["id"],
@@ -637,9 +625,9 @@ def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, mode:
         "mode": mode,
         "base_seed": records[0].get("base_seed", BASE_SEED) if records else BASE_SEED,
         "date_utc": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()),
-        "cpu_model": _cpu_model(),
+        "cpu_model": cpu_model(),
         "cpus": os.cpu_count(),
-        "load_average": _load(),
+        "load_average": load_average(),
         "jobs": jobs,
         "python": platform.python_version(),
         "wall_s": round(wall_s, 1),

@@ -69,7 +69,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.campaign import campaign_parser, checked_ids, run_cases
+from benchmarks.campaign import campaign_parser, checked_ids, cpu_model, run_cases
 from coordinator.cluster import ClusterDefinition, SingularConfigurationError, make_cluster_for
 from coordinator.controllers import CONTROLLER_KINDS
 from coordinator.reference import make_reference
@@ -828,17 +828,6 @@ def _block(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def _compact(r: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {"id": r["id"], "n": r.get("n"), "controller": r.get("controller")}
     if "contacts" in r:
@@ -930,7 +919,7 @@ def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, mode:
         "mode": mode,
         "base_seed": records[0].get("base_seed", BASE_SEED) if records else BASE_SEED,
         "date_utc": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()),
-        "cpu_model": _cpu_model(),
+        "cpu_model": cpu_model(),
         "cpus": os.cpu_count(),
         "jobs": jobs,
         "python": platform.python_version(),
