@@ -112,3 +112,39 @@ def test_a_bad_gain_is_named_once_with_the_controller():
     text = str(info.value)
     assert "kp has 3 values but the cluster has 4 pose variables" in text
     assert text.count("controller") == 1, text
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["robots=auto", "max_robots=4"], "robots = auto: the robots join an n formation"),
+        (["robots=auto", "kind=n"], "robots = auto needs max_robots >= 2"),
+        (["robots=auto", "kind=n", "max_robots=1"], "robots = auto needs max_robots >= 2"),
+    ],
+)
+def test_robots_auto_is_refused_with_the_key_it_needs(overrides, message):
+    from clusterspace.services import check_coordinator_config
+    from coordinator.config import load_coordinator_config
+
+    with pytest.raises(ConfigError) as info:
+        check_coordinator_config(load_coordinator_config(overrides=overrides))
+    assert str(info.value).startswith(message)
+
+
+def test_robots_auto_forms_a_ring_of_max_robots_places_unless_the_shape_fits():
+    from clusterspace.services import check_coordinator_config
+    from coordinator.config import load_coordinator_config
+    from coordinator.formation import body_points
+
+    config = load_coordinator_config(overrides=["robots=auto", "kind=n", "max_robots=5"])
+    cluster, reference, _ = check_coordinator_config(config)
+    assert cluster.n_robots == 5
+    points = body_points(cluster, reference.evaluate(0.0)[0][3 : cluster.n_pose])
+    gaps = [
+        ((points[i] - points[(i + 1) % 5]) ** 2).sum() ** 0.5 for i in range(5)
+    ]  # neighbours on the ring
+    assert max(abs(g - 0.5) for g in gaps) < 1e-9
+    shape = "reference_shape=0.0,0.4,-0.4,0.0,-0.2,-0.3,0.5"  # 2 * 5 - 3 values
+    config = load_coordinator_config(overrides=["robots=auto", "kind=n", "max_robots=5", shape])
+    _, reference, _ = check_coordinator_config(config)
+    assert reference.evaluate(0.0)[0][3:].tolist() == [0.0, 0.4, -0.4, 0.0, -0.2, -0.3, 0.5]

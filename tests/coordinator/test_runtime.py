@@ -197,3 +197,38 @@ def test_a_restarted_coordinator_is_obeyed_when_seeded_above_its_predecessor():
     sim.run(1.0)
     assert sim.agents["r1"].rejected.get("stale_seq", 0) > 0
     assert "watchdog" in sim.agents["r1"].core.flags
+
+
+def test_formation_requests_are_answered_refused_or_applied_by_the_tick():
+    """A request on the in-process bus: refused while waiting (with the reason), applied
+    while running (the reply carries the new target), refused for bodies too close (and
+    nothing changes); an undecodable one gets a reply too."""
+    from protocol.formation_wire import read_reply, request_payload
+
+    sim = Lockstep()
+    sim.frozen = {"r2"}
+    sim.run(0.5)
+    early = sim.bus.submit_formation(request_payload("operator", 1, 0.0, {"d_c": 0.3}, 2.0))
+    sim.run(0.1)
+    reply = read_reply(early.reply)
+    assert not reply.ok and "waiting" in reply.reason and reply.seq == 1
+    sim.frozen = set()
+    sim.run(2.0)
+    ok = sim.bus.submit_formation(request_payload("operator", 2, 0.0, {"d_c": 0.35}, 2.0))
+    sim.run(0.1)
+    reply = read_reply(ok.reply)
+    assert reply.ok and reply.mode == "running" and reply.members == ["r1", "r2"]
+    assert dict(zip(reply.names, reply.targets))["d_c"] == pytest.approx(0.35)
+    close = sim.bus.submit_formation(request_payload("operator", 3, 0.0, {"d_c": 0.05}, 2.0))
+    sim.run(0.1)
+    reply = read_reply(close.reply)
+    assert not reply.ok and "closer" in reply.reason
+    assert dict(zip(reply.names, reply.targets))["d_c"] == pytest.approx(0.35)
+    junk = sim.bus.submit_formation(b"\x93not a request")
+    sim.run(0.1)
+    reply = read_reply(junk.reply)
+    assert not reply.ok and reply.seq == 0 and "bad formation request" in reply.reason
+    assert sim.coordinator.rejected["formation_refused"] == 3
+    sim.run(3.0)  # the change ran its course on the reference's clock
+    status = sim.status()
+    assert dict(zip(status.names, status.reference))["d_c"] == pytest.approx(0.35)
