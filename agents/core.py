@@ -78,9 +78,10 @@ class AgentCore(object):
         self._last_s = None
 
     # -- inputs -----------------------------------------------------------------
-    def offer_command(self, seq, twist, ttl_s, now_s):
-        """Hand over a decoded command received at local time ``now_s``; True if taken."""
-        return self.watchdog.offer(seq, twist, ttl_s, now_s)
+    def offer_command(self, seq, twist, ttl_s, now_s, epoch=-1):
+        """Hand over a decoded command (its coordinator's ``epoch``: -1 none) received at
+        local time ``now_s``; True if taken (why not: ``watchdog.refusal``)."""
+        return self.watchdog.offer(seq, twist, ttl_s, now_s, epoch)
 
     # -- the loop ---------------------------------------------------------------
     def tick(self, now_s):

@@ -284,12 +284,16 @@ class AgentRuntime(object):
             msg = self._decode(payload, "cmd", extras)
             if msg is None:
                 return
-            if self.core.offer_command(msg.seq, msg.twist, msg.ttl_s, now_s):
+            epoch = extras.get("epoch", -1)
+            if self.core.offer_command(msg.seq, msg.twist, msg.ttl_s, now_s, epoch):
                 self.commands_applied += 1
                 self._applied(extras.get("state_seq", -1), now_s)
             else:
+                watchdog = self.core.watchdog
                 self.rejected.reject(
-                    "stale_seq", "command seq %d after %d" % (msg.seq, self.core.watchdog.last_seq)
+                    watchdog.refusal,
+                    "command seq %d (epoch %d) after %d (epoch %d)"
+                    % (msg.seq, epoch, watchdog.last_seq, watchdog.epoch),
                 )
         elif channel == FAULT:
             self._apply_fault(payload, now_s)

@@ -122,6 +122,7 @@ from protocol.messages import (
     MAX_ROBOT_STR_LEN,
     MAX_SPEED_MPS,
     MAX_YAW_RATE_RADPS,
+    SEQ_LIMIT,
     Cmd,
 )
 from protocol.rejects import RejectCounter
@@ -1118,6 +1119,7 @@ class CoordinatorRuntime:
             return
         ttl_s = float(self.config.cmd_ttl_s)
         tracks = self.tracks
+        extras = {"state_seq": -1, "epoch": self._first_cmd_seq % SEQ_LIMIT}
         rows = command.tolist() if hasattr(command, "tolist") else command
         for rid, (v_mps, w_radps) in zip(self.robot_ids, rows):
             self._cmd_seq += 1
@@ -1130,10 +1132,11 @@ class CoordinatorRuntime:
             else:
                 twist = [float(v_mps), float(w_radps)]
             msg = Cmd(id=rid, seq=self._cmd_seq, t=now_s, twist=twist, ttl_s=ttl_s)
-            # the newest state this command was computed from (the agent times the loop)
-            state_seq = track.state.seq if track.state is not None else -1
+            # the newest state this command was computed from (the agent times the loop),
+            # and this coordinator's epoch (its first seq: it orders incarnations)
+            extras["state_seq"] = track.state.seq if track.state is not None else -1
             try:
-                self.link.send(rid, "cmd", codec.encode(msg, {"state_seq": state_seq}), now_s)
+                self.link.send(rid, "cmd", codec.encode(msg, extras), now_s)
                 track.cmd_seq_sent = self._cmd_seq
                 track.sent(self._cmd_seq, now_s)
             except LinkError as exc:

@@ -717,7 +717,12 @@ def _plain_time_scale(v):
 _time_scale = _positive_upto(1.0, "(a fraction)")
 
 _OPTIONAL = {
-    "cmd": (("state_seq", _cmd_seq, -1, _plain_cmd_seq),),
+    # state_seq: the newest state the command was computed from; epoch: the coordinator's
+    # start time (microseconds), which orders its incarnations (docs/protocol.md)
+    "cmd": (
+        ("state_seq", _cmd_seq, -1, _plain_cmd_seq),
+        ("epoch", _cmd_seq, -1, _plain_cmd_seq),
+    ),
     # the robot's body radius (the safety filter's); None: not reported (an older agent)
     "info": (("body_radius_m", _body_radius, None, _plain_body_radius),),
     # how fast the reference's clock runs against the coordinator's, in (0, 1] (time

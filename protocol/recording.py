@@ -258,6 +258,12 @@ _OPTIONAL_FIELDS = {
             "description": "seq of the robot's state the command was computed from, -1 if "
             "unknown (the agent times the loop with it)",
         },
+        "epoch": {
+            "type": "integer",
+            "minimum": -1,
+            "description": "the coordinator's start time, microseconds: orders its "
+            "incarnations (-1: an older coordinator that sends none)",
+        },
     },
     "status": {
         "time_scale": {

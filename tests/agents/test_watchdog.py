@@ -88,3 +88,41 @@ def test_offer_alone_does_not_clear_tripped_flag():
 def test_invalid_timeout_raises(timeout):
     with pytest.raises(ValueError):
         CommandWatchdog(timeout)
+
+
+def test_one_forged_command_far_ahead_does_not_lock_the_coordinator_out():
+    """Before: one frame with seq 2**53 - 2 made every later command of the real
+    coordinator stale until the agent restarted."""
+    from agents.watchdog import MAX_SEQ_JUMP, CommandWatchdog
+
+    wd = CommandWatchdog(0.25)
+    epoch = 1_766_000_000_000_000
+    seq, t = epoch, 0.0
+    for _ in range(10):
+        seq, t = seq + 2, t + 0.025
+        assert wd.offer(seq, (0.1, 0.0), 0.25, t, epoch)
+    # same epoch, far ahead: refused, and the real stream goes on
+    assert not wd.offer(2**53 - 2, (9.0, 0.0), 0.25, t + 0.001, epoch)
+    assert wd.refusal == "seq_jump" and wd.rejected_jump == 1
+    # no epoch (a forger that leaves it out): older than the real one's, refused
+    assert not wd.offer(2**53 - 2, (9.0, 0.0), 0.25, t + 0.002)
+    assert wd.refusal == "stale_seq"
+    assert wd.offer(seq + 2, (0.1, 0.0), 0.25, t + 0.025, epoch)
+    assert wd.offer(seq + 2 + MAX_SEQ_JUMP, (0.1, 0.0), 0.25, t + 0.05, epoch)  # the bound
+
+
+def test_a_forged_newer_epoch_holds_the_robot_for_at_most_cmd_timeout():
+    from agents.watchdog import CommandWatchdog
+
+    wd = CommandWatchdog(0.25)
+    epoch, seq, t = 1000, 1000, 0.0
+    assert wd.offer(seq, (0.1, 0.0), 0.25, t, epoch)
+    assert wd.offer(2**53 - 2, (0.0, 0.0), 0.25, t + 0.01, 2**53 - 2)  # "a newer coordinator"
+    refused = 0
+    while True:  # the real coordinator keeps talking at 40 Hz
+        seq, t = seq + 1, t + 0.025
+        if wd.offer(seq, (0.1, 0.0), 0.25, t, epoch):
+            break
+        refused += 1
+    assert t - 0.01 <= 0.25 + 0.025 + 1e-9  # obeyed again once the forged stream is quiet
+    assert refused >= 1 and wd.epoch == epoch

@@ -165,6 +165,8 @@ def test_commands_carry_increasing_seq_and_the_configured_ttl():
 
 
 def test_a_restarted_coordinator_is_obeyed_when_seeded_above_its_predecessor():
+    """A newer epoch (the coordinator's start time) is obeyed at once; an older one once
+    the robot has been without a command for cmd_timeout_s."""
     sim = Lockstep()
     sim.run(3.0)
     old = sim.coordinator
@@ -184,7 +186,9 @@ def test_a_restarted_coordinator_is_obeyed_when_seeded_above_its_predecessor():
     sim.run(1.0)
     assert sim.agents["r1"].core.cmd_seq > applied + 1_000_000
     assert "watchdog" not in sim.agents["r1"].core.flags
-    # whereas one that restarts its sequence at zero would be ignored as stale
+    # one that restarts its sequence at zero (a clock gone back) is refused while the
+    # newer one's commands are fresh, and obeyed once the robot has stopped for
+    # cmd_timeout_s: the high-water mark is forgotten (docs/protocol.md, command order)
     stale = CoordinatorRuntime(
         cfg,
         cluster,
@@ -194,9 +198,16 @@ def test_a_restarted_coordinator_is_obeyed_when_seeded_above_its_predecessor():
         first_cmd_seq=0,
     )
     sim.coordinator = stale
+    agent = sim.agents["r1"]
+    timeout_s = agent.core.watchdog.cmd_timeout_s
+    sim.run(timeout_s / 2)
+    assert agent.rejected.get("stale_seq", 0) > 0
+    sim.run(timeout_s)
+    refused = agent.rejected["stale_seq"]
     sim.run(1.0)
-    assert sim.agents["r1"].rejected.get("stale_seq", 0) > 0
-    assert "watchdog" in sim.agents["r1"].core.flags
+    assert agent.rejected["stale_seq"] == refused  # (no more after the gap)
+    assert agent.core.watchdog.epoch == 0 and agent.core.cmd_seq < applied
+    assert "watchdog" not in agent.core.flags
 
 
 def test_formation_requests_are_answered_refused_or_applied_by_the_tick():

@@ -15,7 +15,7 @@ def test_state_seq_round_trip():
     data = encode(CMD, {"state_seq": 41})
     extras = {}
     assert decode(data, expected_kind="cmd", extras=extras) == CMD
-    assert extras == {"state_seq": 41}
+    assert extras == {"state_seq": 41, "epoch": -1}
     assert msgpack.unpackb(data, raw=False)["state_seq"] == 41
 
 
@@ -29,8 +29,8 @@ def test_state_seq_boundaries(value):
 def test_a_frame_without_state_seq_decodes_with_the_default():
     extras = {}
     assert decode(encode(CMD), extras=extras) == CMD
-    assert extras == {"state_seq": -1}
-    assert codec.OPTIONAL_DEFAULTS["cmd"] == {"state_seq": -1}
+    assert extras == {"state_seq": -1, "epoch": -1}
+    assert codec.OPTIONAL_DEFAULTS["cmd"] == {"state_seq": -1, "epoch": -1}
 
 
 def test_the_default_leaves_the_frame_as_before():
