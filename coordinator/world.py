@@ -127,12 +127,15 @@ ARENA_SCHEMA = Schema(
 def _convex_ccw_problem(points: Sequence[Sequence[float]]) -> str | None:
     """Why ``points`` is not a strictly convex counter-clockwise polygon (None if it is)."""
     n = len(points)
+    for k in range(n):  # every edge first: a repeated corner also makes a zero-area turn
+        ax, ay = points[k]
+        bx, by = points[(k + 1) % n]
+        if math.hypot(bx - ax, by - ay) == 0.0:
+            return "has a repeated corner %r" % ([bx, by],)
     for k in range(n):
         ax, ay = points[k]
         bx, by = points[(k + 1) % n]
         cx, cy = points[(k + 2) % n]
-        if math.hypot(bx - ax, by - ay) == 0.0:
-            return "has a repeated corner %r" % ([bx, by],)
         cross = (bx - ax) * (cy - by) - (by - ay) * (cx - bx)
         if cross <= 0.0:
             area = 0.5 * sum(

@@ -91,13 +91,8 @@ def test_a_non_convex_polygon_names_its_key_and_says_not_convex(points):
     assert "obstacles[1].points" in text and "not convex" in text
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: a polygon whose ring is closed by repeating its first corner (as GeoJSON "
-    "does) is reported 'not convex (or has three corners in a line)' instead of 'has a "
-    "repeated corner': the zero-area turn is found before the zero-length edge",
-)
 def test_a_ring_closed_by_repeating_the_first_corner_says_repeated_corner():
+    """(It said 'not convex': the zero-area turn was found before the zero-length edge.)"""
     text = one_line_error({"obstacles": [polygon(SQUARE + [SQUARE[0]])]})
     assert "obstacles[0].points" in text and "repeated corner" in text
 
