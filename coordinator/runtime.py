@@ -215,6 +215,8 @@ class CoordinatorRuntime:
         self.robot_ids: tuple[str, ...] = () if self.auto else tuple(config.robots)
         self.max_robots = int(config.max_robots) or AUTO_MAX_ROBOTS
         self.tracks = dict((rid, RobotTrack(rid)) for rid in self.robot_ids)
+        #: robot id -> its row in :attr:`robot_ids` (every robot's commands)
+        self._index = dict((rid, i) for i, rid in enumerate(self.robot_ids))
         if self.safety is not None:
             self.safety = SafetyFilter(self.safety_settings, self.world, self.robot_ids)
         # -- the formation (docs/formations.md) ------------------------------------------
@@ -271,6 +273,8 @@ class CoordinatorRuntime:
             self.time_scaler.initial_memory() if self.time_scaler is not None else None
         )
         self._controller_geometry: tuple[RobotGeometry, ...] = ()
+        # (robot_geometry()'s list, members) the controller was last fitted for
+        self._controller_source: tuple[Any, ...] | None = None
         self.memory = controller.initial_memory()
         self.mode = Mode.WAITING
         self.reference_time_s = 0.0
@@ -299,6 +303,7 @@ class CoordinatorRuntime:
         self.last_safety: SafetyInfo | None = None
         self._geometry: list[RobotGeometry] = []
         self._geometry_of: tuple[Any, ...] = ()
+        self._uninformed: frozenset[str] = frozenset()  # robots that sent no info yet
         self._safety_failure_logged = False
         # steering out of a singular configuration: whether we are, and how often we were
         self.singular = False
@@ -535,6 +540,7 @@ class CoordinatorRuntime:
     def _commanded(self, robot_id: str) -> None:
         """robots = auto: ``robot_id`` has reported its first state: it is commanded (a stop
         until the formation takes it in) and the safety filter keeps the others clear."""
+        self._index[robot_id] = len(self.robot_ids)
         self.robot_ids = self.robot_ids + (robot_id,)
         if self.safety is not None:
             self.safety = SafetyFilter(self.safety_settings, self.world, self.robot_ids)
@@ -724,13 +730,6 @@ class CoordinatorRuntime:
         return self.mode
 
     # -- the formation ----------------------------------------------------------
-    @property
-    def _index(self) -> dict[str, int]:
-        """Robot id -> its row in :attr:`robot_ids` (every robot's commands)."""
-        if getattr(self, "_index_of", (None,))[0] != self.robot_ids:
-            self._index_of = (self.robot_ids, dict((r, i) for i, r in enumerate(self.robot_ids)))
-        return self._index_of[1]
-
     def _reform_if_due(self, now_s: float, ok_of: Mapping[str, bool], previous: Mode) -> None:
         """``degraded_mode = reform``: re-form without the robots of the formation that have
         been not ok for ``reform_after_s`` (all of those that are not ok), or take in the
@@ -824,6 +823,7 @@ class CoordinatorRuntime:
         self.cluster, self.controller = cluster, controller
         self.memory = controller.initial_memory()
         self._controller_geometry = ()  # (refitted to its robots at the next tick)
+        self._controller_source = None
         if self.time_scaler is not None:  # (its memory carries the scale over)
             self.time_scaler = TimeScaler(cluster, self.time_scaler.settings)
         self.members = tuple(plan.members)
@@ -860,27 +860,26 @@ class CoordinatorRuntime:
     def _informed(self) -> bool:
         """Every robot of the formation has answered its info request (its limits are
         known: until then the time scaler would plan with the EV3's defaults)."""
-        tracks = self.tracks
-        for rid in self.members:
-            if tracks[rid].info is None:
-                return False
-        return True
+        self.robot_geometry()  # (brings the set of robots without an info up to date)
+        return self._uninformed.isdisjoint(self.members)
 
     def _fit_controller(self) -> Sequence[RobotGeometry]:
         """The geometry of the formation's robots (their infos); a controller with a robot
         model (``with_robots``: MPC, the torque controllers' integrator) is refitted to
-        each robot's own limits whenever they change."""
-        if self.members == self.robot_ids:
-            geometry: Sequence[RobotGeometry] = self.robot_geometry()
-        else:
-            geometry = self._geometry_for(self.members)
+        each robot's own limits whenever they change (a new info, a new formation)."""
+        every = self.robot_geometry()  # (the same list until an info changes)
+        source = self._controller_source
+        if source is not None and source[0] is every and source[1] is self.members:
+            return self._controller_geometry
+        geometry = every if self.members == self.robot_ids else self._geometry_for(self.members)
+        self._controller_source = (every, self.members)
         key = tuple(geometry)
         if key != self._controller_geometry:
             self._controller_geometry = key
             fit = getattr(self.controller, "with_robots", None)
             if fit is not None:
                 self.controller = fit(list(key))
-        return geometry
+        return self._controller_geometry
 
     @staticmethod
     def _outline(cluster: ClusterDefinition, reference: FormationReference) -> np.ndarray | None:
@@ -1005,6 +1004,9 @@ class CoordinatorRuntime:
                     )
                 )
             self._geometry, self._geometry_of = geometry, infos
+            self._uninformed = frozenset(
+                rid for rid, info in zip(self.robot_ids, infos) if info is None
+            )
         return self._geometry
 
     def _geometry_for(self, ids: Sequence[str]) -> list[RobotGeometry]:
