@@ -13,7 +13,14 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
-__all__ = ["campaign_parser", "checked_ids", "cpu_model", "load_average", "run_cases"]
+__all__ = [
+    "campaign_parser",
+    "checked_ids",
+    "cpu_model",
+    "load_average",
+    "run_cases",
+    "run_facts",
+]
 
 
 def cpu_model() -> str:
@@ -26,6 +33,31 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def run_facts(
+    name: str,
+    mode: str,
+    records: Sequence[dict[str, Any]],
+    base_seed: int,
+    jobs: int,
+    wall_s: float,
+) -> dict[str, Any]:
+    """The head of a campaign's summary: ``campaign`` (``name``), ``mode``, ``base_seed``
+    (the records', else ``base_seed``), the UTC date, the machine (``cpu_model``, ``cpus``,
+    ``load_average``), ``jobs``, ``python`` and ``wall_s``."""
+    return {
+        "campaign": name,
+        "mode": mode,
+        "base_seed": records[0].get("base_seed", base_seed) if records else base_seed,
+        "date_utc": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()),
+        "cpu_model": cpu_model(),
+        "cpus": os.cpu_count(),
+        "load_average": load_average(),
+        "jobs": jobs,
+        "python": platform.python_version(),
+        "wall_s": round(wall_s, 1),
+    }
 
 
 def load_average() -> list[float] | None:

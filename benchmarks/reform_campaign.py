@@ -54,8 +54,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import platform
 import sys
 import time
 import traceback
@@ -67,9 +65,8 @@ import numpy as np
 from benchmarks.campaign import (
     campaign_parser,
     checked_ids,
-    cpu_model,
-    load_average,
     run_cases,
+    run_facts,
 )
 from benchmarks.safety_campaign import BODY_RADIUS_M, contact_facts
 from coordinator.cluster import make_cluster_for
@@ -621,16 +618,9 @@ def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, mode:
         else bool(overall["never_settled"] == 0 and ratio["max"] <= RATIO_TARGET),
     }
     return {
-        "campaign": "re-forming after a lost robot (issue 18)",
-        "mode": mode,
-        "base_seed": records[0].get("base_seed", BASE_SEED) if records else BASE_SEED,
-        "date_utc": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()),
-        "cpu_model": cpu_model(),
-        "cpus": os.cpu_count(),
-        "load_average": load_average(),
-        "jobs": jobs,
-        "python": platform.python_version(),
-        "wall_s": round(wall_s, 1),
+        **run_facts(
+            "re-forming after a lost robot (issue 18)", mode, records, BASE_SEED, jobs, wall_s
+        ),
         "definitions": {
             "body_radius_m": BODY_RADIUS_M,
             "controller": "cluster PD ([controller] kind = pd), safety filter on (defaults)",

@@ -59,8 +59,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import platform
 import sys
 import time
 import traceback
@@ -69,7 +67,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.campaign import campaign_parser, checked_ids, cpu_model, run_cases
+from benchmarks.campaign import campaign_parser, checked_ids, run_cases, run_facts
 from coordinator.cluster import ClusterDefinition, SingularConfigurationError, make_cluster_for
 from coordinator.controllers import CONTROLLER_KINDS
 from coordinator.reference import make_reference
@@ -915,15 +913,7 @@ def summarise(records: Sequence[dict[str, Any]], wall_s: float, jobs: int, mode:
         "swap_ratio_10_robots": ten["max"] <= SWAP_RATIO_TARGET if ten.get("count") else None,
     }
     return {
-        "campaign": "safety (issue 17)",
-        "mode": mode,
-        "base_seed": records[0].get("base_seed", BASE_SEED) if records else BASE_SEED,
-        "date_utc": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()),
-        "cpu_model": cpu_model(),
-        "cpus": os.cpu_count(),
-        "jobs": jobs,
-        "python": platform.python_version(),
-        "wall_s": round(wall_s, 1),
+        **run_facts("safety (issue 17)", mode, records, BASE_SEED, jobs, wall_s),
         "definitions": {
             "body_radius_m": BODY_RADIUS_M,
             "goal_tolerance_m": GOAL_TOLERANCE_M,

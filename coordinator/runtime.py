@@ -934,10 +934,7 @@ class CoordinatorRuntime:
 
     def _serve_formation_requests(self, now_s: float) -> None:
         """Answer the formation requests that arrived (``cluster formation``)."""
-        take = getattr(self.link, "formation_requests", None)
-        if take is None:
-            return
-        for payload, reply in take():
+        for payload, reply in self.link.formation_requests():
             self._serve_formation_request(payload, reply, now_s)
 
     def _serve_formation_request(
