@@ -21,6 +21,7 @@ from agents.core import AgentCore
 from agents.runtime import AgentRuntime, run_realtime
 from protocol.config import load
 from protocol.errors import ClusterspaceError, ConfigError
+from protocol.messages import wall_clock_seq
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +57,10 @@ class StopFlag(object):
 
 def run(config, hardware, link, stop):
     """Run the agent of ``config`` on ``hardware`` over ``link`` until ``stop()``."""
-    runtime = AgentRuntime(config, AgentCore(config, hardware), link)
+    # states numbered from the start time: a restarted agent's are newer than its last
+    runtime = AgentRuntime(
+        config, AgentCore(config, hardware), link, first_state_seq=wall_clock_seq()
+    )
     log.info(
         "[%s] agent up: backend %s, link %s, period %.3f s",
         config.robot_id,

@@ -9,10 +9,12 @@
    frame of the expected kind), ``out_of_range`` (a value outside the codec's limits,
    :class:`protocol.codec.OutOfRangeError`: NaN/inf, a twist beyond 100 m/s or
    1000 rad/s, ``ttl_s`` outside (0, 10] s, ``seq`` >= 2**53, ...), ``wrong_id`` (a
-   frame naming another robot), ``stale_seq`` (a command whose ``seq`` does not exceed
-   the last applied one), ``bad_fault`` (a fault spec the fault model refuses; checked
-   before anything changes), ``no_fault_layer``, ``channel``, and ``error`` (anything
-   unexpected while handling one frame, logged with its traceback);
+   frame naming another robot), ``stale_seq`` / ``seq_jump`` (a command the watchdog
+   refuses, :mod:`agents.watchdog`), ``fault_replayed`` / ``fault_stale_seq`` /
+   ``fault_seq_jump`` (a fault frame outside its replay window,
+   :class:`agents.watchdog.ReplayWindow`), ``bad_fault`` (a fault spec the fault model
+   refuses; checked before anything changes), ``no_fault_layer``, ``channel``, and
+   ``error`` (anything unexpected while handling one frame, logged with its traceback);
 2. ``core.tick(now_s)``: read -> odometry -> watchdog -> PID -> write;
 3. publish ``state`` (and ``truth`` for simulated backends) every ``state_period_s``,
    headings wrapped to (-pi, pi]; a state the codec refuses (a sensor gone mad) is
@@ -55,13 +57,14 @@ import logging
 import os
 import time
 
+from agents.watchdog import ReplayWindow
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.faults import FLAG_FAULT, LinkFaults
 from protocol.faulty_link import FaultyAgentLink
 from protocol.link import CMD, FAULT, STATE, TRUTH
 from protocol.mathutil import wrap_to_pi
-from protocol.messages import Info, State
+from protocol.messages import SEQ_LIMIT, Info, State
 from protocol.periodic import run_periodic
 from protocol.rejects import RejectCounter
 
@@ -190,9 +193,13 @@ class AgentRuntime(object):
     ``fault_layer`` (bool): on the first ``fault`` frame, wrap a ``link`` that has no
     fault layer of its own in a :class:`~protocol.faulty_link.FaultyAgentLink` (default
     True); with False, ``fault`` frames on such a link are rejected (``no_fault_layer``).
+    ``first_state_seq`` (int, default 0): the published states are numbered from this
+    plus one; a live agent passes :func:`protocol.messages.wall_clock_seq` (its start
+    time in microseconds), so a restarted agent's states are newer than its previous
+    incarnation's; a lockstep simulation keeps 0 (its runs must not depend on the clock).
     """
 
-    def __init__(self, config, core, link, fault_layer=True):
+    def __init__(self, config, core, link, fault_layer=True, first_state_seq=0):
         self.config = config
         self.core = core
         self.link = link
@@ -200,7 +207,8 @@ class AgentRuntime(object):
         self.robot_id = config.robot_id
         # reason -> frames rejected; the first of each reason is logged
         self.rejected = RejectCounter(log, prefix="[%s] " % self.robot_id)
-        self._state_seq = 0
+        self._state_seq = int(first_state_seq) % SEQ_LIMIT
+        self._fault_window = ReplayWindow()
         self._state_origin_s = None
         self._state_k = 0
         self._applied_faults = None
@@ -308,6 +316,13 @@ class AgentRuntime(object):
             LinkFaults.from_dict(msg.spec)
         except ConfigError as exc:
             self.rejected.reject("bad_fault", str(exc))
+            return
+        window = self._fault_window
+        if not window.offer(msg.seq, now_s):
+            self.rejected.reject(
+                "fault_" + window.refusal,
+                "fault frame seq %d (newest accepted %d)" % (msg.seq, window.newest),
+            )
             return
         apply = getattr(self.link, "apply_fault", None)
         if apply is None and self._fault_layer:

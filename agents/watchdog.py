@@ -12,12 +12,17 @@ duplicated commands are rejected and counted), by these rules (docs/protocol.md,
 * once no command has been accepted for ``cmd_timeout_s`` (the robot has stopped by
   then), the high-water mark is forgotten: the next command is accepted whatever its
   epoch and ``seq`` (so one forged frame, a coordinator whose clock went back or a
-  replayed stream can hold the robot stopped for at most that long).  It stays valid for
-``min(cmd_timeout_s, ttl_s)`` seconds measured from the *local receive time* (the
-sender's clock is never compared with ours).  When no valid command remains the
-watchdog *trips*: the agent ramps its wheels to zero and raises the ``"watchdog"``
-flag.  The next fresh command clears it.  Before the first command the watchdog is
-tripped, so a robot never moves on its own.
+  replayed stream can hold the robot stopped for at most that long).
+
+An accepted command stays valid for ``min(cmd_timeout_s, ttl_s)`` seconds measured from
+the *local receive time* (the sender's clock is never compared with ours).  When no valid
+command remains the watchdog *trips*: the agent ramps its wheels to zero and raises the
+``"watchdog"`` flag.  The next fresh command clears it.  Before the first command the
+watchdog is tripped, so a robot never moves on its own.
+
+Fault frames (:class:`ReplayWindow`, docs/protocol.md "Fault frame order") have a replay
+window instead: no epoch (every ``cluster fault`` is its own sender), their ``seq`` is the
+sender's wall clock in microseconds.
 
 Pure: time comes in as arguments.  Brick-side module (Python 3.5).
 """
@@ -112,3 +117,86 @@ class CommandWatchdog(object):
     def tripped(self):
         """True while no fresh command is available (as of the last :meth:`check`)."""
         return self._tripped
+
+
+#: fault frames: how far (in ``seq``: the tools' wall-clock microseconds) below the newest
+#: accepted one a frame not seen before is still taken (two tools sending at once), 10 s
+FAULT_REPLAY_SPAN = 10000000
+#: fault frames: how many accepted ``seq`` values are remembered to refuse a replay
+FAULT_REPLAY_KEPT = 64
+#: fault frames: the most a ``seq`` may exceed the newest accepted one (one hour of the
+#: tools' microseconds): a forged frame far ahead cannot make the real tools' stale
+FAULT_MAX_SEQ_JUMP = 3600000000
+#: fault frames: the newest accepted ``seq`` is forgotten after this long without an
+#: accepted fault frame, s (a forged or replayed frame can lock the tools out no longer)
+FAULT_FORGET_S = 60.0
+
+
+class ReplayWindow(object):
+    """Which ``seq`` of a frame kind without an epoch (fault frames) is taken.
+
+    A frame is refused as ``"replayed"`` if its ``seq`` was accepted before (among the
+    last ``kept``), as ``"stale_seq"`` if it is ``span`` or more below the newest accepted
+    one, as ``"seq_jump"`` if it exceeds the newest accepted one by more than
+    ``max_jump``; the newest accepted ``seq`` (and with it every rule) is forgotten once
+    no frame has been accepted for ``forget_after_s`` (s, local time).  :meth:`offer`
+    says whether a frame is taken and records it; ``refusal`` is the reason of the last
+    refusal ("" accepted); ``refused`` counts them by reason.
+    """
+
+    __slots__ = (
+        "span",
+        "kept",
+        "max_jump",
+        "forget_after_s",
+        "newest",
+        "refusal",
+        "refused",
+        "_seen",
+        "_accepted_s",
+    )
+
+    def __init__(
+        self,
+        span=FAULT_REPLAY_SPAN,
+        kept=FAULT_REPLAY_KEPT,
+        max_jump=FAULT_MAX_SEQ_JUMP,
+        forget_after_s=FAULT_FORGET_S,
+    ):
+        if not (span > 0 and kept > 0 and max_jump > 0 and forget_after_s > 0):
+            raise ValueError("ReplayWindow bounds must be > 0")
+        self.span = int(span)
+        self.kept = int(kept)
+        self.max_jump = int(max_jump)
+        self.forget_after_s = float(forget_after_s)
+        self.newest = None  # newest accepted seq (None: none, or forgotten)
+        self.refusal = ""
+        self.refused = {}
+        self._seen = []  # accepted seqs, oldest first, at most ``kept``
+        self._accepted_s = None
+
+    def offer(self, seq, now_s):
+        """Offer a frame's ``seq`` received at local time ``now_s`` (s); True if it is
+        taken (and then remembered), False if refused (``refusal`` says why)."""
+        seq = int(seq)
+        if self._accepted_s is not None and now_s - self._accepted_s > self.forget_after_s:
+            self.newest = None
+            self._seen = []
+        reason = ""
+        if self.newest is not None:
+            if seq in self._seen:
+                reason = "replayed"
+            elif seq <= self.newest - self.span:
+                reason = "stale_seq"
+            elif seq - self.newest > self.max_jump:
+                reason = "seq_jump"
+        self.refusal = reason
+        if reason:
+            self.refused[reason] = self.refused.get(reason, 0) + 1
+            return False
+        self._seen.append(seq)
+        if len(self._seen) > self.kept:
+            del self._seen[0]
+        self.newest = seq if self.newest is None else max(self.newest, seq)
+        self._accepted_s = now_s
+        return True

@@ -19,7 +19,7 @@ import time
 from protocol import codec, keys
 from protocol.errors import ConfigError
 from protocol.faults import CLEAR, CLEAR_LINK, FaultSpec, LinkFaults
-from protocol.messages import SEQ_LIMIT, Fault
+from protocol.messages import SEQ_LIMIT, Fault, wall_clock_seq
 
 DURATION_HELP = "durations: 50ms, 0.05s or 2s; a bare number is seconds"
 FRACTION_HELP = "fractions: 20% or 0.2 (a bare number must be in 0..1)"
@@ -292,6 +292,6 @@ def put_fault(session, cluster, robot_id, spec):
 
     session.put(
         keys.fault_key(cluster, robot_id),
-        fault_message(robot_id, spec, int(time.time() * 1e6), time.monotonic()),
+        fault_message(robot_id, spec, wall_clock_seq(), time.monotonic()),
         **QOS[FAULT].put_options(),
     )

@@ -23,6 +23,7 @@ from coordinator.runtime import CoordinatorRuntime
 from coordinator.world import World, load_world_file
 from protocol import defaults
 from protocol.errors import ConfigError
+from protocol.messages import wall_clock_seq
 from protocol.zenoh_link import (
     ConnectCancelled,
     ZenohAgentLink,
@@ -298,7 +299,7 @@ def run_coordinator(config, stop, link=None):
         controller,
         reference,
         link,
-        first_cmd_seq=int(time.time() * 1e6),
+        first_cmd_seq=wall_clock_seq(),
         world=world,
         controller_spec=controller_spec(config),
     )

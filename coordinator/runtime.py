@@ -139,8 +139,10 @@ INFO_RETRY_S = 2.0
 #: how fast each robot's look-ahead point moves while the cluster is steered out of a
 #: singular configuration, m/s
 SEPARATING_SPEED_MPS = 0.05
-#: after a robot's token reappears, a state ``seq`` going back is a restarted agent for
-#: this long (afterwards it is a stale frame), s
+#: after a robot's token reappears, a state ``seq`` going back (or further ahead than the
+#: agent can publish, :meth:`RobotTrack.implausible`) is a new incarnation for this long;
+#: after this long without an accepted state, too (a forged frame cannot lock a robot's
+#: states out for longer); otherwise it is refused (``stale_seq``, ``seq_jump``), s
 REJOIN_WINDOW_S = 2.0
 #: a live formation change that names no duration takes this long, s
 DEFAULT_CHANGE_S = 3.0
@@ -419,26 +421,31 @@ class CoordinatorRuntime:
         msg = self._decode(track, payload, "state", "state")
         if msg is None:
             return
-        if (
-            track.state is not None
-            and msg.seq <= track.state.seq
-            and now_s <= track.rejoined_until_s
-        ):
-            # a restarted agent counts from the start again: a new incarnation
-            log.info(
-                "robot %s rejoined: its states restart at seq %d (was %d)",
-                robot_id,
-                msg.seq,
-                track.state.seq,
-            )
-            track.restart()
-        if track.state is not None and msg.seq <= track.state.seq:
-            self._reject(
-                "stale_seq",
-                "state of %s seq %d after %d" % (robot_id, msg.seq, track.state.seq),
-                track,
-            )
-            return
+        previous = track.state
+        if previous is not None:
+            behind = msg.seq <= previous.seq
+            jumped = not behind and track.implausible(msg.seq, now_s)
+            # the token came back a moment ago, or is gone (a new one not yet seen)
+            rejoined = now_s <= track.rejoined_until_s or not track.present
+            silent = track.age_s(now_s) >= REJOIN_WINDOW_S
+            if (behind or jumped) and (rejoined or silent):
+                # a new incarnation (a restarted agent numbers again, from 0 or from its
+                # start time), or the real agent after a forged frame went unanswered
+                log.info(
+                    "robot %s: a new incarnation, its states go on at seq %d (was %d)",
+                    robot_id,
+                    msg.seq,
+                    previous.seq,
+                )
+                track.restart()
+            elif behind or jumped:
+                reason = "stale_seq" if behind else "seq_jump"
+                self._reject(
+                    reason,
+                    "state of %s seq %d after %d" % (robot_id, msg.seq, previous.seq),
+                    track,
+                )
+                return
         if track.state is not None and ("fault" in msg.flags) != ("fault" in track.state.flags):
             self._request_info(track, now_s)  # its fault changed: ask what it is now
         track.accept(msg, now_s)

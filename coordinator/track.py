@@ -25,6 +25,13 @@ RTT_SAMPLES = 15
 SENT_MEMORY = 128
 #: longest forward prediction of the delay compensation, s
 MAX_PREDICTION_S = 0.5
+#: the fastest an agent publishes states (its ``state_period_s`` is at least 1 ms), Hz:
+#: a ``seq`` further ahead than that rate since the robot's newest state allows is not
+#: that agent's next state (a restarted agent, numbering from its start time in
+#: microseconds, or a forged frame)
+MAX_STATE_RATE_HZ = 1000.0
+#: states a ``seq`` may skip on top of that (start-up, clock granularity)
+STATE_JUMP_SLACK = 1000
 
 
 class RobotTrack:
@@ -102,6 +109,15 @@ class RobotTrack:
             sent_s = self._sent.get(msg.cmd_seq)
             if sent_s is not None:  # first state that reports this command applied
                 self._rtt_samples.append(now_s - sent_s)
+
+    def implausible(self, seq: int, now_s: float) -> bool:
+        """True if state ``seq`` received at ``now_s`` skips more states than the robot can
+        have published since its newest one (:data:`MAX_STATE_RATE_HZ`), so it is not
+        the same incarnation's next state.  False before the first state."""
+        if self.state is None or self.received_s is None:
+            return False
+        allowed = MAX_STATE_RATE_HZ * max(0.0, now_s - self.received_s) + STATE_JUMP_SLACK
+        return seq - self.state.seq - 1 > allowed
 
     def restart(self) -> None:
         """Forget the previous incarnation's states (its ``seq`` numbering)."""

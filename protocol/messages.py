@@ -71,6 +71,7 @@ Brick-side module: Python 3.5 compatible, standard library only.
 """
 
 import collections
+import time
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -120,6 +121,17 @@ SCHEMA_VERSION = 1
 #: A larger ``seq`` is refused as nonsense: accepted, it would make every later frame
 #: of its sender look stale.
 SEQ_LIMIT = 2**53
+
+
+def wall_clock_seq(now_s=None):
+    """A ``seq`` seed from the wall clock: microseconds since the Unix epoch at ``now_s``
+    (s; default ``time.time()``), below :data:`SEQ_LIMIT`.  What a live coordinator, agent
+    and tool start their numbering at, so that a restarted sender's frames are newer
+    than its previous incarnation's (docs/protocol.md "Command order")."""
+    if now_s is None:
+        now_s = time.time()
+    return int(now_s * 1e6) % SEQ_LIMIT
+
 
 # Value limits (checked by the codec in both directions, see the module docstring).
 MAX_SPEED_MPS = 100.0  # |v| of Cmd.twist and State.twist, m/s

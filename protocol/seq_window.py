@@ -21,8 +21,11 @@ The meaning, at local time ``now_s`` (s), over the window ``(now_s - window_s, n
   silence count once states resume (the gap is then inside the window);
 * a ``seq`` more than ``restart_gap`` below the newest one in the window is a restarted
   sender (its numbering starts again): the window starts afresh with it
-  (:meth:`SeqWindow.add` says so); :meth:`SeqWindow.reset` does the same on the caller's
-  own evidence (the coordinator: a robot's token came back and its ``seq`` went back).
+  (:meth:`SeqWindow.add` says so), and so is a ``seq`` more than ``restart_jump`` above
+  it (a restarted live sender numbers from its start time in microseconds, so its
+  ``seq`` jumps *up*: no sender publishes that many frames within a window);
+  :meth:`SeqWindow.reset` does the same on the caller's own evidence (the coordinator: a
+  new incarnation of the robot, :meth:`coordinator.track.RobotTrack.restart`).
 
 Receive times must not go backwards; one that does is taken as the newest time so far.
 Pure: time is an argument.  The window is kept in two :mod:`array` arrays (no container the
@@ -41,6 +44,9 @@ WINDOW_S = 2.0
 MIN_RATE_SPAN_S = 0.2
 #: default: a seq this far below the newest one in the window is a restarted sender
 RESTART_SEQ_GAP = 50
+#: default: a seq this far above the newest one in the window is a restarted sender (more
+#: frames than 1 kHz for 100 s; a live sender's seq starts at its start time in us)
+RESTART_SEQ_JUMP = 100000
 
 
 class SeqWindow:
@@ -51,6 +57,7 @@ class SeqWindow:
         "window_s",
         "min_span_s",
         "restart_gap",
+        "restart_jump",
         "start_s",
         "_times",
         "_seqs",
@@ -62,10 +69,12 @@ class SeqWindow:
         window_s: float = WINDOW_S,
         min_span_s: float = MIN_RATE_SPAN_S,
         restart_gap: int = RESTART_SEQ_GAP,
+        restart_jump: int = RESTART_SEQ_JUMP,
     ) -> None:
         self.window_s = float(window_s)
         self.min_span_s = float(min_span_s)
         self.restart_gap = int(restart_gap)
+        self.restart_jump = int(restart_jump)
         #: receive time of the first frame since the window started (s), None before it
         self.start_s: float | None = None
         self._times = array.array("d")  # receive times, oldest first
@@ -81,14 +90,15 @@ class SeqWindow:
 
     def add(self, now_s: float, seq: int) -> int | None:
         """Record a frame ``seq`` received at ``now_s`` (s).  Returns the newest seq of the
-        window it discarded if ``seq`` is more than ``restart_gap`` below it (a restarted
-        sender: the window starts afresh with this frame), else None."""
+        window it discarded if ``seq`` is more than ``restart_gap`` below it or more than
+        ``restart_jump`` above it (a restarted sender: the window starts afresh with this
+        frame), else None."""
         restarted = None
         self._trim(now_s)
         times, seqs = self._times, self._seqs
         if seqs:
             newest = seqs[-1] if self._increasing else max(seqs)
-            if seq + self.restart_gap < newest:
+            if seq + self.restart_gap < newest or seq > newest + self.restart_jump:
                 restarted = newest
                 self.reset()
             else:

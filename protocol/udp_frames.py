@@ -34,11 +34,11 @@ Brick-side module: Python 3.5 compatible, standard library only.
 import hashlib
 import hmac
 import struct
-import time
 
 from protocol.errors import DecodeError
 from protocol.keys import validate_id
 from protocol.link import CMD, FAULT, INFO, STATE, TRUTH
+from protocol.messages import wall_clock_seq
 
 MAGIC = b"CS"
 VERSION = 1
@@ -160,7 +160,7 @@ class FrameAuth(object):
         self.peer_role = GATEWAY if role == ROBOT else ROBOT
         self.robot_id = robot_id
         self._id_bytes = robot_id.encode("ascii")
-        self._seq = int(time.time() * 1e6) if first_seq is None else int(first_seq)
+        self._seq = wall_clock_seq() if first_seq is None else int(first_seq)
         self._window = ReplayWindow()
 
     def seal(self, channel, payload):

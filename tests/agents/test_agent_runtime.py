@@ -14,6 +14,7 @@ from agents.backends.ideal import IdealBackend
 from agents.config import AGENT_SCHEMA
 from agents.core import AgentCore
 from agents.runtime import AgentRuntime, run_realtime
+from agents.watchdog import FAULT_FORGET_S, FAULT_REPLAY_SPAN, ReplayWindow
 from protocol import codec
 from protocol.faults import CLEAR_LINK, FaultSpec
 from protocol.faulty_link import FaultyAgentLink
@@ -773,3 +774,104 @@ def test_a_woken_driver_takes_commands_as_they_arrive():
     assert samples[0] == pytest.approx(0.0015)
     assert len(samples) == 2 and samples[1] < 0.01  # the state phase followed the command
     assert rig.runtime.follow_commands
+
+
+# ------------------------------------------------------------ fault frames' replay window
+
+
+def test_a_replayed_fault_frame_is_refused_and_changes_nothing():
+    rig = Rig(faulty=True)
+    us = 1_766_200_000_000_000  # the tools' seq: their wall clock in microseconds
+    rig.fault({"direction": "from_robot", "partition": True}, seq=us)
+    rig.tick()
+    rig.fault({}, seq=us + 3_000_000)  # cleared 3 s later
+    rig.tick()
+    assert rig.link.faults == CLEAR_LINK
+    rig.fault({"direction": "from_robot", "partition": True}, seq=us)  # the replay
+    rig.tick()
+    assert rig.link.faults == CLEAR_LINK and rig.runtime.fault_spec == {}
+    assert rig.runtime.rejected == {"fault_replayed": 1}
+    # a frame from a second tool, sent a moment before the clear, is still taken
+    rig.fault({"loss": 0.5}, seq=us + 2_999_000)
+    rig.tick()
+    assert rig.runtime.fault_spec == {"loss": 0.5}
+    # one from more than the replay span (10 s) before the newest accepted is not
+    rig.fault({}, seq=us + 3_000_000 - FAULT_REPLAY_SPAN)
+    rig.tick()
+    assert rig.runtime.rejected["fault_stale_seq"] == 1
+    assert rig.runtime.fault_spec == {"loss": 0.5}
+
+
+def test_a_forged_fault_frame_far_ahead_cannot_lock_the_tools_out():
+    rig = Rig(faulty=True)
+    us = 1_766_200_000_000_000
+    rig.fault({"loss": 0.5}, seq=us)
+    rig.tick()
+    rig.fault({"direction": "to_robot", "partition": True}, seq=2**53 - 2)  # forged
+    rig.tick()
+    assert rig.runtime.rejected == {"fault_seq_jump": 1}
+    assert rig.runtime.fault_spec == {"loss": 0.5}
+    rig.fault({}, seq=us + 1_000_000)  # the real tool, a second later: obeyed
+    rig.tick()
+    assert rig.runtime.fault_spec == {} and rig.link.faults == CLEAR_LINK
+
+
+def test_a_forged_first_fault_frame_locks_the_tools_out_for_at_most_the_forget_time():
+    rig = Rig(faulty=True)
+    rig.fault({"loss": 0.5}, seq=2**53 - 2)  # forged, before any real one: taken
+    rig.tick()
+    us = 1_766_200_000_000_000
+    rig.fault({}, seq=us)  # the real tool: far below, refused for now
+    rig.tick()
+    assert rig.runtime.rejected == {"fault_stale_seq": 1}
+    rig.tick(int(FAULT_FORGET_S / DT) + 2)  # quiet for FAULT_FORGET_S
+    rig.fault({}, seq=us + int(FAULT_FORGET_S * 1e6))
+    rig.tick()
+    assert rig.runtime.fault_spec == {} and rig.link.faults == CLEAR_LINK
+
+
+def test_replay_window_rules():
+    w = ReplayWindow(span=100, kept=3, max_jump=1000, forget_after_s=5.0)
+    assert w.offer(500, 0.0) and w.newest == 500
+    assert not w.offer(500, 0.1) and w.refusal == "replayed"
+    assert w.offer(450, 0.2)  # not seen, within the span below the newest
+    assert not w.offer(400, 0.3) and w.refusal == "stale_seq"  # span or more below
+    assert not w.offer(1501, 0.4) and w.refusal == "seq_jump"
+    assert w.offer(1500, 0.5) and w.newest == 1500
+    assert w.offer(1499, 0.6) and w.offer(1498, 0.7)  # keeps the last 3 accepted
+    assert w.refused == {"replayed": 1, "stale_seq": 1, "seq_jump": 1}
+    assert w.offer(10, 5.8)  # quiet for more than forget_after_s: anything goes
+    assert w.newest == 10
+    with pytest.raises(ValueError):
+        ReplayWindow(span=0)
+
+
+def test_a_live_agent_numbers_its_states_from_its_start_time():
+    """agents.main.run (every live agent: sim backend, EV3) seeds the state seq from the
+    wall clock, so a restarted agent's states are newer than its previous incarnation's;
+    a runtime built without a seed (the lockstep simulation) numbers from 1."""
+    from agents.main import run
+    from protocol.messages import wall_clock_seq
+
+    cfg = AGENT_SCHEMA.defaults()
+    bus = InProcBus()
+    coord = bus.coordinator_link()
+    calls = []
+
+    def stop():
+        calls.append(1)
+        return len(calls) > 5
+
+    before = wall_clock_seq()
+    hardware = IdealBackend(cfg.wheel_radius_m, cfg.wheel_separation_m)
+    run(cfg, hardware, bus.agent_link(cfg.robot_id), stop)
+    seqs = [
+        codec.decode(payload, expected_kind="state").seq
+        for _rid, channel, payload in coord.receive(0.0)
+        if channel == STATE
+    ]
+    assert seqs and seqs[0] > before and seqs[0] <= wall_clock_seq()
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    rig = Rig()
+    rig.tick(3)
+    assert rig.states[0].seq == 1

@@ -272,6 +272,60 @@ def test_a_restarted_agent_is_taken_back_although_its_seq_starts_again():
     assert track.state.seq > newest  # the live numbering goes on
 
 
+def test_a_restarted_live_agent_numbering_from_its_start_time_is_a_new_incarnation():
+    """A live agent seeds its state seq from the wall clock (microseconds): restarted, its
+    seq jumps *up* by ~10^6 per second of its life; that is a new incarnation, not
+    millions of lost states."""
+    from agents.runtime import AgentRuntime
+
+    sim = Lockstep()
+    sim.run(2.0)
+    old = sim.agents["r2"]
+    track = sim.coordinator.tracks["r2"]
+    lost_before = track.lost
+    old.link.close()
+    sim.frozen = {"r2"}
+    sim.run(0.5)
+    seed = 1_766_200_000_000_000  # a start time in microseconds
+    sim.agents["r2"] = AgentRuntime(
+        old.config, old.core, sim.bus.agent_link("r2"), first_state_seq=seed
+    )
+    sim.frozen = set()
+    sim.run(1.0)
+    assert track.state.seq > seed and sim.coordinator.mode == Mode.RUNNING
+    assert track.lost == lost_before and track.loss(sim.now) == 0.0
+    assert "seq_jump" not in sim.coordinator.rejected
+
+
+def test_a_forged_state_far_ahead_is_refused_and_one_near_ahead_locks_out_briefly():
+    """One forged state frame cannot lock a robot's states out: far ahead (more states
+    than the agent can have published since its last) it is refused as ``seq_jump``;
+    a forged one close ahead is accepted, the real states are then stale, and after
+    REJOIN_WINDOW_S without an accepted state the real numbering is taken again."""
+    from coordinator.runtime import REJOIN_WINDOW_S
+
+    sim = Lockstep()
+    sim.run(REJOIN_WINDOW_S + 0.5)  # past the start's rejoin window
+    track = sim.coordinator.tracks["r2"]
+    real = track.state.seq
+    forged = codec.encode(track.state._replace(seq=2**53 - 2))
+    sim.bus._to_coordinator.append(("r2", "state", forged))
+    sim.run(0.1)
+    assert sim.coordinator.rejected["seq_jump"] == 1
+    assert real < track.state.seq < real + 100  # the real numbering goes on
+    assert track.lost == 0
+
+    near = codec.encode(track.state._replace(seq=track.state.seq + 500))
+    sim.bus._to_coordinator.append(("r2", "state", near))
+    sim.run(0.1)
+    assert sim.coordinator.rejected.get("stale_seq", 0) > 0  # the real ones, for now
+    sim.run(REJOIN_WINDOW_S + 0.1)
+    newest = track.state.seq
+    sim.run(0.2)
+    assert track.state.seq > newest and track.state.seq < real + 500  # the real again
+    assert sim.coordinator.mode == Mode.RUNNING
+
+
 def test_the_prediction_leaves_out_one_control_period_of_the_round_trip():
     track = RobotTrack("r1")
     track.sent(7, 0.0)

@@ -5,7 +5,13 @@ import gc
 
 import pytest
 
-from protocol.seq_window import MIN_RATE_SPAN_S, RESTART_SEQ_GAP, WINDOW_S, SeqWindow
+from protocol.seq_window import (
+    MIN_RATE_SPAN_S,
+    RESTART_SEQ_GAP,
+    RESTART_SEQ_JUMP,
+    WINDOW_S,
+    SeqWindow,
+)
 
 PERIOD = 0.025  # 40 Hz
 
@@ -105,6 +111,18 @@ def test_a_seq_far_below_the_newest_is_a_restart():
     t2 = feed(w, range(4, 24), t0=t + 3 * PERIOD)
     assert w.loss(t2) == 0.0 and w.received(t2) == 21
     assert w.rate_hz(t2) == pytest.approx(21 / (t2 - (t + 2 * PERIOD)))
+
+
+def test_a_seq_far_above_the_newest_is_a_restart_not_loss():
+    # a restarted live agent numbers its states from its start time in microseconds
+    w = SeqWindow()
+    t = feed(w, range(500, 580))
+    assert w.add(t + PERIOD, 579 + RESTART_SEQ_JUMP) is None  # within the bound: a gap
+    assert w.lost(t + PERIOD) == RESTART_SEQ_JUMP - 1
+    seed = 1_766_000_000_000_000
+    assert w.add(t + 2 * PERIOD, seed) == 579 + RESTART_SEQ_JUMP
+    t2 = feed(w, range(seed + 1, seed + 21), t0=t + 3 * PERIOD)
+    assert w.loss(t2) == 0.0 and w.received(t2) == 21
 
 
 def test_reset_forgets_everything():
