@@ -38,7 +38,7 @@ from protocol import codec
 from protocol.errors import ConfigError
 from protocol.faulty_link import FaultyAgentLink
 from protocol.inproc import InProcBus
-from protocol.link import FAULT
+from protocol.link import FAULT, TRUTH
 from protocol.messages import Fault
 from sim.backend import SimBackend
 from sim.metrics import compute_metrics, contact_metrics, formation_metrics
@@ -117,10 +117,34 @@ class RunResult:
     angle_mask: tuple
 
 
-class _Robot:
-    """One robot's pieces in the lockstep world."""
+class _TruthToRecorder:
+    """A robot's agent link in the lockstep world whose ``truth`` frames go straight to
+    the recorder (``recorder.frame(t_s, robot_id, "truth", payload)``) and everything else
+    to ``link``.  Ground truth is an observer's view, not traffic of the simulated
+    network: over the lossy link it drew from the link's random streams, was counted as
+    sent and reached the coordinator, so recording a run changed its numbers."""
 
-    def __init__(self, spec, scenario, bus, publish_truth):
+    def __init__(self, link, robot_id, recorder):
+        self._link = link
+        self._robot_id = robot_id
+        self._recorder = recorder
+
+    def send(self, channel, payload, now_s):
+        """Send ``payload`` on ``channel`` at ``now_s`` (s); truth to the recorder only."""
+        if channel == TRUTH:
+            self._recorder.frame(now_s, self._robot_id, TRUTH, payload)
+        else:
+            self._link.send(channel, payload, now_s)
+
+    def __getattr__(self, name):  # the rest of the link (receive, fault layer, info)
+        return getattr(self._link, name)
+
+
+class _Robot:
+    """One robot's pieces in the lockstep world; with a ``recorder``, its agent publishes
+    ground truth to it (:class:`_TruthToRecorder`)."""
+
+    def __init__(self, spec, scenario, bus, recorder=None):
         seed = scenario.seed
         disturbances = [d for d in scenario.disturbances if d.robot == spec.id]
         self.plant = RobotPlant(
@@ -135,13 +159,16 @@ class _Robot:
             robot_id=spec.id,
             body_radius_m=spec.body_radius_m,
             initial_pose=tuple(spec.pose),
-            publish_truth=publish_truth,
+            publish_truth=recorder is not None,
             backend="sim",
         )
         self.config = config
         self.core = AgentCore(config, self.hardware)
         self.link = FaultyAgentLink(bus.agent_link(spec.id), seed="%d-%s-link" % (seed, spec.id))
-        self.runtime = AgentRuntime(config, self.core, self.link)
+        agent_link = self.link
+        if recorder is not None:
+            agent_link = _TruthToRecorder(self.link, spec.id, recorder)
+        self.runtime = AgentRuntime(config, self.core, agent_link)
         self.period_us = _period_us(config.control_period_s, "[agent].control_period_s")
         self.watchdog_trips = 0
         self._in_watchdog = True
@@ -188,9 +215,7 @@ def run_scenario(
     """
     wall_start = time.perf_counter()
     bus = InProcBus()
-    robots = [
-        _Robot(spec, scenario, bus, publish_truth=recorder is not None) for spec in scenario.robots
-    ]
+    robots = [_Robot(spec, scenario, bus, recorder) for spec in scenario.robots]
     ids = scenario.robot_ids
     cluster = make_cluster_for(scenario.cluster_kind, len(ids))
     if controller is None:

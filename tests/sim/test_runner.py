@@ -179,6 +179,36 @@ def test_the_same_seed_gives_identical_json():
     assert deterministic(first) == deterministic(second)
 
 
+class _Observed:
+    """A recorder that keeps what it is given (the ``frame``/``close`` seam)."""
+
+    def __init__(self):
+        self.frames = []
+
+    def frame(self, t_s, robot_id, channel, payload):
+        self.frames.append((t_s, robot_id, channel))
+
+    def close(self):
+        pass
+
+
+def test_a_recording_changes_no_number_of_the_run():
+    """Recording observes: the ground-truth frames it needs go straight to the recorder,
+    they do not cross the simulated lossy link (they drew from its random stream:
+    network.sent 3202 -> 4804 and different errors with ``--record``, issue 20)."""
+    data = {**noisy_line(), "duration_s": 6.0}
+    plain = run_scenario(parse_scenario(data)).metrics
+    recorder = _Observed()
+    recorded = run_scenario(parse_scenario(data), recorder=recorder).metrics
+    assert deterministic(recorded) == deterministic(plain)
+    channels = {channel for _t, _rid, channel in recorder.frames}
+    assert {"state", "truth", "cmd", "status"} <= channels
+    truths = [t for t, rid, channel in recorder.frames if channel == "truth" and rid == "r2"]
+    assert len(truths) == pytest.approx(6.0 * 40, abs=2)  # every one, none lost on the link
+    times = [t for t, _rid, _channel in recorder.frames]
+    assert times == sorted(times)
+
+
 @pytest.mark.slow
 def test_a_different_seed_changes_only_the_noisy_parts():
     data = noisy_line()
