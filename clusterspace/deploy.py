@@ -6,9 +6,11 @@ One run, in order (every step printed; ``--dry-run`` prints them and touches not
    reuse it for every later step, so a password is asked at most once;
 2. check the brick's Python (3.5 or newer) and msgpack, and say exactly what to install
    when one is missing (before anything is copied);
-3. copy the bundle, the robot's key (mode 0600) and, if given, its agent config into
-   ``--remote-dir`` (default ``/home/USER/clusterspace``, mode 0700); every copy goes to a
-   temporary name, is checked against its SHA-256 on the brick, then renamed;
+3. copy the bundle, the robot's key (mode 0600) and, if given, its agent config (checked
+   on the PC, then installed as ``agent.json`` whatever its format: the brick's Python
+   3.5 has no TOML parser) into ``--remote-dir`` (default ``/home/USER/clusterspace``,
+   mode 0700); every copy goes to a temporary name, is checked against its SHA-256 on the
+   brick, then renamed;
 4. check the copied bundle runs on the brick (``agent.pyz --version``);
 5. render the systemd unit ``clusterspace-agent-ID.service`` (:func:`render_unit`: restart
    on failure, every motor stopped in ``ExecStopPost``), install it into ``--unit-dir``,
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import getpass
 import hashlib
+import json
 import os
 import re
 import shlex
@@ -181,7 +184,7 @@ class DeployOptions:
     def remote_config(self) -> str | None:
         if self.config_file is None:
             return None
-        return self.remote("agent" + (os.path.splitext(self.config_file)[1] or ".toml"))
+        return self.remote("agent.json")  # always JSON: the brick's Python has no TOML
 
 
 def agent_command(opts: DeployOptions) -> list[str]:
@@ -642,7 +645,7 @@ def load_deployment(opts: DeployOptions) -> Deployment:
     """Read the local files of a deploy (building the bundle unless ``opts.bundle``)."""
     from agents.config import AGENT_SCHEMA
     from agents.main import BRICK_DEFAULTS
-    from protocol.config import load
+    from protocol.config import TABLE, load, read_file
     from protocol.udp_frames import load_key
 
     if not os.path.isfile(opts.key_file):
@@ -657,8 +660,11 @@ def load_deployment(opts: DeployOptions) -> Deployment:
     config_bytes = None
     if opts.config_file is not None:
         load(AGENT_SCHEMA, path=opts.config_file, defaults=BRICK_DEFAULTS)  # typos fail here
-        with open(opts.config_file, "rb") as fh:
-            config_bytes = fh.read()
+        # the brick gets the file's keys as JSON (its Python 3.5 reads no TOML); only the
+        # keys the file sets, so the brick's own defaults still apply to the others
+        tables = [n for n, f in AGENT_SCHEMA.fields.items() if f.kind == TABLE]
+        mapping = read_file(opts.config_file, tables)
+        config_bytes = (json.dumps(mapping, indent=2, sort_keys=True) + "\n").encode("utf-8")
     if opts.bundle is not None:
         try:
             with open(opts.bundle, "rb") as fh:

@@ -5,9 +5,33 @@ import os
 
 import numpy as np
 
-UNITS = {"x_c": "m", "y_c": "m", "Q_c": "rad", "d_c": "m"}
-#: convergence thresholds of the demo (issue 2): |e_d_c| < 1 cm, |e_Q_c| < 0.05 rad
-CONVERGED = {"d_c": 0.01, "Q_c": 0.05}
+#: the cluster variables that are angles (every other one is a length, m): the headings
+#: ``Q_c`` and the three-robot cluster's corner angle ``beta_c``
+ANGLES = ("Q_c", "beta_c")
+#: the variables the formation's convergence is not judged on: the centre, which trails a
+#: moving path by design
+CENTRE = ("x_c", "y_c")
+#: convergence thresholds of the demo (issue 2), on every other variable (the formation's
+#: heading and shape): |error| below 1 cm for a length, 0.05 rad for an angle
+CONVERGED_M = 0.01
+CONVERGED_RAD = 0.05
+
+
+def unit_of(name):
+    """The unit of cluster variable ``name``: ``"rad"`` or ``"m"``."""
+    return "rad" if name in ANGLES else "m"
+
+
+def converged_rule(names):
+    """``{name: threshold}`` (m or rad) of the variables ``names`` convergence is judged on,
+    and the rule as text, e.g. ``"|e_Q_c| < 0.05 rad, |e_d_c| < 1 cm"``."""
+    rule = {n: CONVERGED_RAD if unit_of(n) == "rad" else CONVERGED_M for n in names}
+    rule = {n: v for n, v in rule.items() if n not in CENTRE}
+    text = ", ".join(
+        "|e_%s| < %s" % (n, "%g rad" % v if unit_of(n) == "rad" else "%g cm" % (100 * v))
+        for n, v in rule.items()
+    )
+    return rule, text
 
 
 def running_samples(history):
@@ -39,7 +63,8 @@ def summarize(history):
     tail = err[t >= t[-1] * 0.9] if t[-1] > 0 else err[-1:]
     final = dict(zip(names, [float(v) for v in err[-1]]))
     mean_tail = dict(zip(names, [float(v) for v in np.mean(np.abs(tail), axis=0)]))
-    converged = all(abs(final[k]) < v for k, v in CONVERGED.items() if k in final)
+    rule, rule_text = converged_rule(names)
+    converged = all(abs(final[k]) < v for k, v in rule.items())
     modes = {}
     for _, m in history:
         modes[m.mode] = modes.get(m.mode, 0) + 1
@@ -51,12 +76,9 @@ def summarize(history):
     for n in names:
         lines.append(
             "  e_%-4s = %+9.4f %-3s  (mean |e| over the last 10 %%: %.4f)"
-            % (n, final[n], UNITS.get(n, ""), mean_tail[n])
+            % (n, final[n], unit_of(n), mean_tail[n])
         )
-    lines.append(
-        "formation converged (|e_d_c| < 1 cm and |e_Q_c| < 0.05 rad): %s"
-        % ("yes" if converged else "NO")
-    )
+    lines.append("formation converged (%s): %s" % (rule_text, "yes" if converged else "NO"))
     return {
         "text": "\n".join(lines),
         "json": {
@@ -154,7 +176,7 @@ def figures(history, world=None, radii_m=None):
         shade_intervals(axes[i], safety)
         axes[i].plot(t, err[:, i], lw=1.5)
         axes[i].axhline(0.0, color="k", lw=0.5)
-        axes[i].set_ylabel("e_%s [%s]" % (n, UNITS.get(n, "")))
+        axes[i].set_ylabel("e_%s [%s]" % (n, unit_of(n)))
         axes[i].grid(True, alpha=0.3)
     axes[-1].set_xlabel("time since the cluster started [s]")
     axes[0].set_title(

@@ -11,9 +11,10 @@ Modes (:class:`Mode`; the member values are the status message's ``mode`` texts)
 
 :func:`transition` is the whole table (current mode, the robots that are not ok) -> (new
 mode, why degraded); :func:`tick_action` what a tick in a mode does, by ``degraded_mode``.
-A singular cluster configuration changes no mode: the tick commands a stop and counts it
-(``singular``).  No clock, no I/O: the facts are taken by the caller
-(:class:`~coordinator.runtime.CoordinatorRuntime`).
+A singular cluster configuration changes no mode: the tick moves the robots apart and
+the status reports ``singular`` instead of the mode
+(:attr:`~coordinator.runtime.CoordinatorRuntime.status_mode`).  No clock, no I/O: the facts
+are taken by the caller (:class:`~coordinator.runtime.CoordinatorRuntime`).
 """
 
 from __future__ import annotations

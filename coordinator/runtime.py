@@ -144,6 +144,8 @@ SEPARATING_SPEED_MPS = 0.05
 #: after this long without an accepted state, too (a forged frame cannot lock a robot's
 #: states out for longer); otherwise it is refused (``stale_seq``, ``seq_jump``), s
 REJOIN_WINDOW_S = 2.0
+#: the status's mode text while the cluster configuration is singular (:attr:`status_mode`)
+SINGULAR = "singular"
 #: a live formation change that names no duration takes this long, s
 DEFAULT_CHANGE_S = 3.0
 #: ``robots = ["auto"]``: the robots join as their liveliness tokens appear
@@ -646,7 +648,17 @@ class CoordinatorRuntime:
                     self.degraded_reason,
                 )
                 if self.config.degraded_mode != "stop":
-                    self._hold_pose = self.hold_pose()
+                    try:
+                        self._hold_pose = self.hold_pose()
+                    except SingularConfigurationError as exc:
+                        # no cluster pose to hold: the robots are stopped instead
+                        self._hold_pose = None
+                        log.warning(
+                            "cluster %s: nothing to hold, the configuration is singular "
+                            "(%s): the robots are stopped while degraded",
+                            self.config.cluster,
+                            exc,
+                        )
             else:
                 log.info("cluster %s: %s -> %s", self.config.cluster, previous, self.mode)
                 self.degraded_reason = ""
@@ -657,6 +669,8 @@ class CoordinatorRuntime:
 
         error = reference_values = values = None
         action = tick_action(self.mode, self.config.degraded_mode)
+        if action is Action.HOLD and self._hold_pose is None:
+            action = Action.STOP  # (a singular configuration when the robot went missing)
         if action is Action.CONTROL or action is Action.HOLD:
             hold = action is Action.HOLD
             measurement = self.measurement(now_s)
@@ -980,7 +994,7 @@ class CoordinatorRuntime:
         variable names, the reference now and its targets, the members, the time scale."""
         t_s = self.reference_time_s
         return FormationView(
-            mode=self.mode.value,
+            mode=self.status_mode,
             names=self.names,
             reference=self.reference.evaluate(t_s)[0].tolist(),
             targets=self.reference.final(t_s).tolist(),
@@ -1059,6 +1073,17 @@ class CoordinatorRuntime:
             self._safety_failure_logged = True
             log.warning("cluster %s: safety filter: %s", self.config.cluster, info.failure)
         return out
+
+    @property
+    def status_mode(self) -> str:
+        """The mode as the status (and a formation reply) reports it: the mode machine's
+        text, except ``"singular"`` while the controller cannot compute the cluster pose
+        (two robots at one place, three in a line: the robots are being moved apart) in
+        a mode that would control the formation, ``running`` or ``reformed``.  Nobody is
+        told the cluster runs while no cluster error was computed."""
+        if self.singular and self.mode in (Mode.RUNNING, Mode.REFORMED):
+            return SINGULAR
+        return self.mode.value
 
     def hold_pose(self) -> np.ndarray:
         """The cluster pose (``n_pose`` values) of the newest reported poses of the
@@ -1174,7 +1199,7 @@ class CoordinatorRuntime:
                 self.config.coordinator_id,
                 self._status_seq,
                 now_s,
-                self.mode.value,
+                self.status_mode,
                 figures,
                 self.status_robots(now_s, limit),
             )

@@ -166,6 +166,29 @@ def test_a_config_typo_fails_before_the_brick(tmp_path):
         load_deployment(options(tmp_path, config_file=str(config)))
 
 
+def test_a_toml_config_is_installed_as_json_the_bricks_python_reads(tmp_path, monkeypatch):
+    """The brick's Python 3.5 has no TOML parser: a TOML file installed as is made the
+    agent exit ("TOML config files need Python >= 3.11 or tomli") and systemd restart it
+    every 3 s forever.  The deploy checks it on the PC and installs it as JSON."""
+    import protocol.config
+    from agents.config import AGENT_SCHEMA
+    from protocol.config import load
+
+    config = tmp_path / "robot.toml"
+    config.write_text("wheel_radius_m = 0.03\ninitial_pose = [0.5, 0.0, 1.5708]\n")
+    opts = options(tmp_path, config_file=str(config))
+    deployment = load_deployment(opts)
+    assert opts.remote_config.endswith("/agent.json")
+    installed = tmp_path / "agent.json"
+    installed.write_bytes(deployment.config_bytes)
+    monkeypatch.setattr(protocol.config, "_toml", lambda: None)  # the brick: no TOML
+    on_brick = load(AGENT_SCHEMA, path=str(installed))
+    assert on_brick.wheel_radius_m == 0.03
+    assert tuple(on_brick.initial_pose) == (0.5, 0.0, 1.5708)
+    with pytest.raises(ConfigError, match="TOML config files need"):
+        load(AGENT_SCHEMA, path=str(config))  # what the brick said before
+
+
 # ------------------------------------------------------------------- steps over the seam
 class Brick:
     """A scripted ``subprocess.run`` for :class:`clusterspace.deploy.Ssh`: answers each

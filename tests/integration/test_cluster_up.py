@@ -67,7 +67,7 @@ def test_up_runs_for_its_duration_converges_writes_figures_and_leaves_nothing(tm
     assert code == 0, out
     assert "running" in out
     assert "final cluster errors" in out
-    assert "formation converged (|e_d_c| < 1 cm and |e_Q_c| < 0.05 rad): yes" in out
+    assert "formation converged (|e_Q_c| < 0.05 rad, |e_d_c| < 1 cm): yes" in out
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["converged"] is True
     assert abs(summary["final_error"]["d_c"]) < 0.01
@@ -106,7 +106,7 @@ def test_up_runs_a_scenario_file_and_sends_its_faults_on_schedule(tmp_path):
     assert 2 <= len(flagged) <= 5, out
     status_lines = [line for line in out.splitlines() if " running " in line]
     assert "r2[-" in status_lines[-1], out  # cleared by the agent when for_s ran out
-    assert "formation converged (|e_d_c| < 1 cm and |e_Q_c| < 0.05 rad): yes" in out
+    assert "formation converged (|e_Q_c| < 0.05 rad, |e_d_c| < 1 cm): yes" in out
 
 
 def test_up_refuses_what_a_scenario_cannot_do_live_before_starting(tmp_path):

@@ -7,6 +7,7 @@ SIGTERM and runs its ``ExecStopPost`` line, exactly as written in the installed 
 ``systemd-analyze verify`` checks the unit as systemd would parse it.
 """
 
+import json
 import os
 import shlex
 import stat
@@ -200,7 +201,11 @@ def test_deploy_installs_and_starts_the_agent_and_its_unit_stops_the_motors(
     assert (remote / "r1.key").read_bytes() == (tmp_path / "keys" / "r1.key").read_bytes()
     assert mode(remote / "r1.key") == 0o600
     assert mode(remote / "agent.pyz") == 0o755
-    assert (remote / "agent.toml").read_text() == config.read_text()
+    # the TOML file is installed as JSON (the brick's Python 3.5 reads no TOML)
+    assert json.loads((remote / "agent.json").read_text()) == {
+        "wheel_radius_m": 0.028,
+        "backlash_rad": 0.05,
+    }
     assert not list(remote.glob("*.part"))
 
     # the unit is the rendered one, and systemd's own parser accepts it without a warning
