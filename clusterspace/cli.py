@@ -141,6 +141,15 @@ def build_parser():
         "the access-control list of the identities it issued",
     )
     p.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="endpoint of another router to connect to (router to router: clients of "
+        "both see each other), retried forever, also after it went away; repeatable "
+        "(default: none; not with --certs)",
+    )
+    p.add_argument(
         "--cluster",
         metavar="NAME",
         default=DEFAULT_CLUSTER,
@@ -838,10 +847,47 @@ def _cmd_report(args, stop):
     return 0
 
 
+#: zenoh protocols whose address is HOST:PORT (checked by :func:`_check_router_endpoints`)
+_HOST_PORT_PROTOCOLS = ("tcp", "tls", "udp", "quic", "ws")
+
+
+def _check_router_endpoints(endpoints, option):
+    """Raise ConfigError (one line naming ``option``, e.g. ``--connect``) unless every
+    endpoint of ``endpoints`` is ``PROTO/ADDRESS`` that zenoh accepts, and for the
+    protocols of :data:`_HOST_PORT_PROTOCOLS` ``PROTO/HOST:PORT`` with a port 0..65535
+    (``--connect``: 1..65535).  Returns None."""
+    from protocol.errors import LinkError
+    from protocol.zenoh_link import make_config
+
+    form = "PROTO/HOST:PORT, e.g. %s" % DEFAULT_ROUTER
+    for endpoint in endpoints:
+        proto, _, address = endpoint.partition("/")
+        address = address.split("?", 1)[0].split("#", 1)[0]
+        if not proto or not address:
+            raise ConfigError("%s %s: not a zenoh endpoint (%s)" % (option, endpoint, form))
+        if proto in _HOST_PORT_PROTOCOLS:
+            host, _, port = address.rpartition(":")
+            lowest = 1 if option == "--connect" else 0
+            if not host.strip("[]") or not port.isdigit() or not lowest <= int(port) <= 65535:
+                raise ConfigError(
+                    "%s %s: not %s/HOST:PORT with a port %d..65535"
+                    % (option, endpoint, proto, lowest)
+                )
+        try:
+            make_config("router", connect=[endpoint])
+        except LinkError:
+            raise ConfigError(
+                "%s %s: zenoh does not accept this endpoint (%s)" % (option, endpoint, form)
+            ) from None
+
+
 def _cmd_router(args, stop):
     from clusterspace.services import run_router
 
     listen = args.listen or [DEFAULT_SECURE_ROUTER if args.certs else DEFAULT_ROUTER]
+    connect = args.connect or []
+    _check_router_endpoints(listen, "--listen")
+    _check_router_endpoints(connect, "--connect")
     from clusterspace.up import check_port_free, endpoint_host_port
 
     for endpoint in listen:
@@ -852,7 +898,7 @@ def _cmd_router(args, stop):
         check_port_free(
             host, port, hint="choose a free one with --listen %s:PORT" % endpoint.rsplit(":", 1)[0]
         )
-    run_router(listen, stop, certs=args.certs, cluster=args.cluster)
+    run_router(listen, stop, certs=args.certs, cluster=args.cluster, connect=connect)
     return 0
 
 

@@ -57,21 +57,69 @@ def wake_enabled():
     return os.environ.get(WAKE_ENV, "1").strip() not in ("0", "false", "no", "off")
 
 
-def run_router(listen, stop, certs=None, cluster=defaults.CLUSTER):
+#: a router's ``connect/timeout_ms``: -1, it retries its peer routers forever (one that is
+#: down at start is connected once it listens; zenoh.open does not wait for it)
+ROUTER_CONNECT_TIMEOUT_MS = -1
+
+#: first wait before a router retries a peer router it could not reach or lost, ms
+ROUTER_RETRY_PERIOD_INIT_MS = 100
+
+#: longest wait between two retries of a peer router, ms (the wait grows by
+#: :data:`ROUTER_RETRY_INCREASE_FACTOR` per failed try up to this): a peer router that
+#: comes back is connected at most this long after it listens, plus one connect
+ROUTER_RETRY_PERIOD_MAX_MS = 300
+
+#: growth of the wait between two failed tries (dimensionless)
+ROUTER_RETRY_INCREASE_FACTOR = 1.5
+
+
+def router_connect_settings():
+    """``make_config`` ``extra`` settings of a router that connects to peer routers:
+    retry forever (:data:`ROUTER_CONNECT_TIMEOUT_MS`), never exit on a failed connect,
+    and retry every :data:`ROUTER_RETRY_PERIOD_INIT_MS` ms growing to
+    :data:`ROUTER_RETRY_PERIOD_MAX_MS` ms.  Zenoh applies the same retry to a peer router
+    that was connected and went away.  Returns a dict of zenoh config paths to values."""
+    return {
+        "connect/timeout_ms": ROUTER_CONNECT_TIMEOUT_MS,
+        "connect/exit_on_failure": False,
+        "connect/retry": {
+            "period_init_ms": ROUTER_RETRY_PERIOD_INIT_MS,
+            "period_max_ms": ROUTER_RETRY_PERIOD_MAX_MS,
+            "period_increase_factor": ROUTER_RETRY_INCREASE_FACTOR,
+        },
+    }
+
+
+def run_router(listen, stop, certs=None, cluster=defaults.CLUSTER, connect=()):
     """Run a zenoh router listening on ``listen`` (list of endpoints) until ``stop()``.
 
-    ``certs`` a folder from ``cluster certs init`` (None: plain, open router): then every
-    endpoint must be ``tls/...``, clients must present a certificate of that CA, and the
-    access-control list of :func:`clusterspace.certs.acl_config` for ``cluster`` applies.
+    ``connect`` endpoints of other routers this one connects to (router to router: the
+    clients of both see each other's publications); each is retried forever, also after
+    it went away (:func:`router_connect_settings`).  ``certs`` a folder from ``cluster
+    certs init`` (None: plain, open router): then every endpoint must be ``tls/...``,
+    clients must present a certificate of that CA, and the access-control list of
+    :func:`clusterspace.certs.acl_config` for ``cluster`` applies; ``connect`` must then
+    be empty (ConfigError: the ACL has no rule for a peer router's identity).
     """
-    extra = None
+    extra = {}
     if certs:
         check_tls_endpoints(listen, "--listen")
-        extra = router_settings(certs, cluster)
-    session = open_session(make_config("router", listen=listen, extra=extra))
+        if connect:
+            raise ConfigError(
+                "--connect with --certs: router-to-router links are not supported in secure "
+                "mode (the access-control list has no rule for a peer router); run one "
+                "secure router"
+            )
+        extra.update(router_settings(certs, cluster))
+    if connect:
+        extra.update(router_connect_settings())
+    session = open_session(
+        make_config("router", connect=list(connect), listen=listen, extra=extra or None)
+    )
     log.info(
-        "zenoh router listening on %s%s",
+        "zenoh router listening on %s%s%s",
         ", ".join(listen),
+        "; connecting to %s (retried forever)" % ", ".join(connect) if connect else "",
         " (mutual TLS, ACL of cluster %s from %s)" % (cluster, certs) if certs else "",
     )
     try:

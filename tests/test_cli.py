@@ -133,3 +133,37 @@ def test_an_interrupt_that_an_import_turns_into_another_error_still_exits_130(mo
     monkeypatch.setattr(cli, "_main", broken)
     with pytest.raises(ImportError, match="a real one"):
         cli.main([])
+
+
+@pytest.mark.parametrize(
+    "option, endpoint",
+    [
+        ("--connect", "bogus"),
+        ("--connect", "tcp/127.0.0.1"),
+        ("--connect", "tcp/127.0.0.1:0"),
+        ("--connect", "tcp/:7447"),
+        ("--connect", "tcp/127.0.0.1:70000"),
+        ("--connect", "tls/router.lan:x"),
+        ("--listen", "tcp/127.0.0.1:abc"),
+        ("--listen", "udp/"),
+    ],
+)
+def test_router_refuses_a_bad_endpoint_in_one_line_naming_the_option(option, endpoint, capsys):
+    from clusterspace.cli import main
+
+    assert main(["router", option, endpoint]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cluster router: error: %s %s: " % (option, endpoint)), err
+    assert err.count("\n") == 1, err
+
+
+def test_router_refuses_connect_with_certs_in_one_line(capsys):
+    from clusterspace.bench.common import free_port
+    from clusterspace.cli import main
+
+    listen = "tls/127.0.0.1:%d" % free_port()
+    argv = ["router", "--listen", listen, "--certs", "certs", "--connect", "tls/127.0.0.1:7447"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cluster router: error: --connect with --certs: "), err
+    assert err.count("\n") == 1, err
