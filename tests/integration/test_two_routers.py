@@ -261,7 +261,8 @@ def test_router_a_dies_and_b_reconnects_to_its_replacement_by_itself(processes):
         )
         wait_for(driven_again(watcher, t_back), 5.0, "every robot driven again")
         print(
-            "router A back: B relinked after %.2f s, running after %.2f s" % (relinked_s, running_s)
+            "r2 stopped %.3f s after A died; router A back: B relinked after %.2f s, "
+            "running after %.2f s" % (stopped_s, relinked_s, running_s)
         )
         assert all(p.poll() is None for p in procs)
         assert "connecting to %s" % a in processes.log("router-b")
