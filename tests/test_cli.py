@@ -167,3 +167,27 @@ def test_router_refuses_connect_with_certs_in_one_line(capsys):
     err = capsys.readouterr().err
     assert err.startswith("cluster router: error: --connect with --certs: "), err
     assert err.count("\n") == 1, err
+
+
+def test_zenoh_takes_the_router_retry_settings_as_given():
+    """The keys of ``router_connect_settings`` exist in the installed zenoh (it refuses
+    unknown keys) and land in the router's config with their values."""
+    import json
+
+    from clusterspace import services
+    from protocol.zenoh_link import make_config
+
+    cfg = make_config(
+        "router",
+        connect=["tcp/127.0.0.1:7448"],
+        listen=["tcp/127.0.0.1:7447"],
+        extra=services.router_connect_settings(),
+    )
+    connect = json.loads(str(cfg))["connect"]
+    assert connect["timeout_ms"] == -1 and connect["exit_on_failure"] is False
+    assert connect["retry"] == {
+        "period_init_ms": services.ROUTER_RETRY_PERIOD_INIT_MS,
+        "period_max_ms": services.ROUTER_RETRY_PERIOD_MAX_MS,
+        "period_increase_factor": services.ROUTER_RETRY_INCREASE_FACTOR,
+    }
+    assert connect["endpoints"] == ["tcp/127.0.0.1:7448"]
