@@ -131,3 +131,46 @@ def test_cluster_report_fails_in_one_line_when_a_folder_cannot_be_made(tmp_path)
         assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
         assert "cannot create the" in proc.stderr and "file/" in proc.stderr
         assert "running" not in proc.stderr  # before any run
+
+
+@pytest.mark.slow
+def test_a_report_run_gives_the_same_numbers_in_any_process_and_after_other_runs():
+    """The report's numbers depend on nothing but the scenario and the seed: not on the
+    process's hash seed (set or dict order) and not on what ran before in the same process
+    (caches, warm starts).  Issue 20 saw an MPC saturated fraction change between two
+    report runs; two full ``make report`` runs at this commit gave identical documents,
+    and this checks the two ways it could come back, on the MPC and the filter."""
+    import json
+
+    from sim.runner import run_scenario
+    from sim.scenario import load_scenario
+
+    mpc = (
+        "controller.kind=mpc",
+        "controller.mode=gains",
+        "controller.max_wheel_speed_radps=12",
+        "duration_s=3",
+    )
+    name = os.path.join(SCENARIOS, "sinusoid-mpc-two.toml")
+    wall = ("wall_time_s", "realtime_factor")
+
+    def numbers(metrics):
+        return json.dumps({k: v for k, v in metrics.items() if k not in wall}, sort_keys=True)
+
+    fresh = []
+    for hash_seed in ("1", "2"):
+        proc = subprocess.run(
+            [sys.executable, "-m", "clusterspace", "sim", "run", name, "--json"]
+            + [w for o in mpc for w in ("--set", o)],
+            capture_output=True,
+            text=True,
+            env={**os.environ, "PYTHONHASHSEED": hash_seed},
+            timeout=300,
+        )
+        assert proc.returncode == 0, proc.stderr
+        fresh.append(numbers(json.loads(proc.stdout)))
+    assert fresh[0] == fresh[1]
+    other = load_scenario(os.path.join(SCENARIOS, "line-mpc-two.toml"), ("duration_s=2",))
+    run_scenario(other)  # something else first, in this process
+    again = run_scenario(load_scenario(name, mpc)).metrics
+    assert numbers(again) == fresh[0]
