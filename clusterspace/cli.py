@@ -1248,6 +1248,9 @@ def _main(argv):
         level=getattr(logging, args.log_level),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    from protocol.native_log import route_native_stdout
+
+    route_native_stdout()  # zenoh's log lines into ours (stderr), stdout for results
     from agents.main import StopFlag
     from clusterspace.lifeline import watch as watch_lifeline
 
