@@ -15,6 +15,20 @@ benchmarks take theirs from it; ``docs/protocol.md`` shows the same table):
   ``cs/<cluster>/coordinator/alive``; agents announce a short transport lease
   (default 1000 ms) so a frozen agent is noticed in about a second.
 
+Reconnection (``docs/resilience.md``, "Real link faults"): a client whose connection to
+the router is lost (a cut link, a router killed) retries at once and then every
+:data:`RECONNECT_PERIOD_INIT_MS`, growing by :data:`RECONNECT_PERIOD_INCREASE_FACTOR` up
+to :data:`RECONNECT_PERIOD_MAX_MS` (zenoh's own default, 1 s growing to 4 s, left a
+client up to 4 s behind a link that was already back); :func:`make_config` writes these
+into every session (``connect/retry``), and the same for the keep-alives
+(:data:`KEEP_ALIVES_PER_LEASE`).  Nothing is re-declared by our code: zenoh keeps a
+session's declarations (subscribers, queryables, liveliness tokens and liveliness
+subscribers) and sends them again to the router on every new connection, and the router
+sends a liveliness subscriber the tokens alive then; a lost connection withdraws the
+tokens it carried (the coordinator sees the robot leave, then come back).
+``tests/integration/test_link_faults.py`` proves it with a TCP proxy between one agent and
+the router (blackhole, cut) and with the router killed and restarted.
+
 Security: both links take ``zenoh_extra``, further settings for :func:`make_config`; a
 secure cluster passes the mutual-TLS settings of the process's identity there
 (``clusterspace.certs.client_tls_settings``), and the router enforces the ACL
@@ -129,16 +143,69 @@ def init_logging():
             _log_done.append(True)
 
 
+#: transport lease an agent announces, ms: the router drops a silent (frozen, blackholed)
+#: agent's session, and with it the robot's liveliness token, this long after its last
+#: frame.  1 s: a frozen robot is noticed in about a second (the coordinator sees its
+#: states go stale already after ``state_timeout_s``), while a loaded machine or a Wi-Fi
+#: hiccup of a few hundred ms does not drop the session.
+AGENT_LEASE_MS = 1000
+
+#: keep-alive frames a session sends per lease while it has nothing else to send (zenoh's
+#: ``transport/link/tx/keep_alive``, a divisor of the lease): 4, zenoh's default, written
+#: here so the detection time above does not change under us: 250 ms apart for an agent,
+#: so three may be lost before its lease runs out.
+KEEP_ALIVES_PER_LEASE = 4
+
+#: first wait before trying the router again after a failed connection, ms
+#: (``connect/retry/period_init_ms``; zenoh's default 1000).  A lost connection is retried
+#: at once; 100 ms is the shortest that still lets a refused loopback connect cost nothing.
+RECONNECT_PERIOD_INIT_MS = 100
+
+#: the longest wait between two attempts, ms (``connect/retry/period_max_ms``; zenoh's
+#: default 4000, which left a client up to 4 s behind a link or router that was already
+#: back).  500 ms bounds the part of the recovery spent waiting for the next attempt,
+#: so that a cluster is back within 1.5 s of its link returning (2.5 s of a restarted
+#: router listening) with room for the handshake, the re-declarations and a loaded
+#: machine; two TCP connects a second per process while the router is away is nothing.
+RECONNECT_PERIOD_MAX_MS = 500
+
+#: factor between two successive waits (``connect/retry/period_increase_factor``;
+#: zenoh's default 2): 100, 200, 400, then 500 ms.
+RECONNECT_PERIOD_INCREASE_FACTOR = 2.0
+
+
+def session_settings(mode="client"):
+    """The reconnection and keep-alive settings every session gets (``mode`` ``client``,
+    ``peer`` or ``router``: the same for each; a router uses the retry only for its
+    ``connect`` endpoints): a list of ``(zenoh config path, value)``, values ready to be
+    JSON-encoded.  ``connect/retry`` is written as one object: zenoh refuses a path below
+    a setting that is unset (``connect/retry/period_init_ms`` alone is an unknown key)."""
+    return [
+        (
+            "connect/retry",
+            {
+                "period_init_ms": RECONNECT_PERIOD_INIT_MS,
+                "period_max_ms": RECONNECT_PERIOD_MAX_MS,
+                "period_increase_factor": RECONNECT_PERIOD_INCREASE_FACTOR,
+            },
+        ),
+        ("transport/link/tx/keep_alive", KEEP_ALIVES_PER_LEASE),
+    ]
+
+
 def make_config(mode="client", connect=(), listen=(), lease_ms=None, extra=None):
     """Build a ``zenoh.Config``.
 
     ``mode`` is ``client``, ``peer`` or ``router``; ``connect``/``listen`` are lists of
     endpoints such as :data:`protocol.defaults.ROUTER`; ``lease_ms`` the transport lease this
-    session announces; ``extra`` a mapping of further ``path -> value`` settings
-    (values JSON-encoded).  Multicast scouting is always off.
+    session announces (None: zenoh's, 10 s); ``extra`` a mapping of further
+    ``path -> value`` settings (values JSON-encoded), written last (they override).
+    Multicast scouting is always off; the reconnection and keep-alive settings of
+    :func:`session_settings` always apply.
     """
     cfg = zenoh.Config()
     settings = [("mode", mode), ("scouting/multicast/enabled", False)]
+    settings += session_settings(mode)
     if connect:
         settings.append(("connect/endpoints", list(connect)))
     if listen:
@@ -321,7 +388,7 @@ class ZenohAgentLink(AgentLink):
         robot_id,
         cluster=keys.DEFAULT_CLUSTER,
         router=defaults.ROUTER,
-        lease_ms=1000,
+        lease_ms=AGENT_LEASE_MS,
         session=None,
         zenoh_extra=None,
         wake=False,
