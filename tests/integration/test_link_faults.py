@@ -25,7 +25,7 @@ import pytest
 from clusterspace.up import StatusMonitor, coordinator_args, sim_agent_args
 from clusterspace.up import wait_for_port as port_open
 from protocol import codec, keys
-from protocol.zenoh_link import make_config, open_session
+from protocol.zenoh_link import AGENT_LEASE_MS, make_config, open_session
 from tests.integration.tcp_proxy import TcpProxy
 from tests.integration.test_cluster_processes import POSES
 
@@ -101,6 +101,14 @@ def first_status(monitor, mode, after_s):
     None."""
     times = [t for t, m in monitor.snapshot() if t >= after_s and m.mode == mode]
     return min(times) if times else None
+
+
+def absent_since(monitor, rid, after_s):
+    """True once a status received after ``after_s`` says ``rid`` is not present."""
+    return any(
+        t >= after_s and rid in m.robots and m.robots[rid].get("present") is False
+        for t, m in monitor.snapshot()
+    )
 
 
 def wait_status(monitor, mode, after_s, timeout_s, what):
@@ -180,6 +188,11 @@ def run_link_fault(kind, proxy, monitor, truth, other_check):
     t_fault = link_fault(proxy, kind)
     t_degraded = wait_status(monitor, "degraded", t_fault, 2.0, "degraded after the " + kind)
     assert t_degraded - t_fault < 1.0, t_degraded - t_fault
+    # the router drops r1's session (its liveliness token with it): a cut at once (the
+    # connection closes), a blackhole when the agent's lease runs out (nothing arrives)
+    t_gone = wait_for(lambda: absent_since(monitor, CUT_OFF, t_fault), 3.0, "r1 gone")
+    gone_within_s = AGENT_LEASE_MS / 1000.0 + 0.5 if kind == "blackhole" else 0.5
+    assert t_gone - t_fault < gone_within_s, (kind, t_gone - t_fault)
     time.sleep(max(0.0, t_fault + FAULT_S - time.monotonic()))
     proxy.restore()
     t_back = proxy.changed_s
@@ -264,13 +277,14 @@ def test_cut_link_stop_mode_and_a_restarted_router(processes, router):
         old.send_signal(signal.SIGKILL)
         old.wait(5.0)
         time.sleep(FAULT_S)
-        processes.start("router-again", "router", "--listen", router)
+        new = processes.start("router-again", "router", "--listen", router)
         t_back = wait_for(lambda: port_open("127.0.0.1", port, 0.001), 15.0, "the new router")
         t_running = wait_status(monitor, "running", t_back, 10.0, "running after the restart")
         assert t_running - t_back <= ROUTER_RECOVERY_S, t_running - t_back
         for rid in POSES:  # every robot lost its router: each stopped by its watchdog
             assert_stopped_by_watchdog(truth, rid, t_fault, t_back)
         wait_driving(monitor, truth)
+        procs.append(new)
         assert [p.name for p in procs if p.poll() is not None] == []
     finally:
         monitor.close()
