@@ -207,6 +207,16 @@ def run_link_fault(kind, proxy, monitor, truth, other_check):
     return recovery_s
 
 
+def assert_commanded(frames, t_fault):
+    """r2's frames (``(receive_s, State)``) show it commanded throughout: its watchdog
+    never tripped (the coordinator's commands kept coming)."""
+    tripped = ["%.2f" % (t - t_fault) for t, m in frames if "watchdog" in m.flags]
+    assert not tripped, "r2's watchdog tripped at %s s into the fault (of %d frames)" % (
+        ", ".join(tripped[:10]),
+        len(frames),
+    )
+
+
 def r2_held(truth):
     """hold: r2 keeps its place (< 1 cm, < 0.05 rad) from 1 s into the fault to its end."""
 
@@ -217,7 +227,7 @@ def r2_held(truth):
         turned = abs(math.remainder(frames[-1][1].pose[2] - frames[0][1].pose[2], math.tau))
         assert turned < 0.05, turned
         # it is commanded (no watchdog): the coordinator holds it
-        assert not any("watchdog" in m.flags for _, m in frames), "r2's watchdog tripped"
+        assert_commanded(frames, t_fault)
 
     return check
 
@@ -231,7 +241,7 @@ def r2_commanded_to_stop(truth):
         assert len(frames) > 20, len(frames)
         assert max(abs(m.twist[0]) for _, m in frames) < 0.005
         assert travel(frames) < 0.005, travel(frames)
-        assert not any("watchdog" in m.flags for _, m in frames), "r2's watchdog tripped"
+        assert_commanded(frames, t_fault)
         # and it was commanded throughout: its applied command seq kept advancing
         assert frames[-1][1].cmd_seq > frames[0][1].cmd_seq
 
