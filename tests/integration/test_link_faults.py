@@ -44,6 +44,9 @@ ROUTER_RECOVERY_S = 2.5
 #: the simulated motors' lag add to a stopping distance, m (generous: a robot that did
 #: not stop travels FAULT_S * 0.1 m/s = 0.4 m)
 STOP_MARGIN_M = 0.01
+#: from the coordinator going ``degraded`` to judging how the other robot behaves, s (it
+#: is driving, maybe turning, when the fault starts: its wheels ramp down meanwhile)
+SETTLE_S = 0.5
 #: the proxied robot
 CUT_OFF = "r1"
 #: the robot on a direct connection to the router
@@ -183,8 +186,9 @@ def link_fault(proxy, kind):
 
 
 def run_link_fault(kind, proxy, monitor, truth, other_check):
-    """One proxy fault of :data:`FAULT_S` on r1 and its recovery; ``other_check(t_fault,
-    t_back)`` asserts what r2 did meanwhile.  Returns the recovery time, s."""
+    """One proxy fault of :data:`FAULT_S` on r1 and its recovery; ``other_check(t_from,
+    t_back)`` asserts what r2 did from :data:`SETTLE_S` after the coordinator went
+    ``degraded`` to the link's return.  Returns the recovery time, s."""
     t_fault = link_fault(proxy, kind)
     t_degraded = wait_status(monitor, "degraded", t_fault, 2.0, "degraded after the " + kind)
     assert t_degraded - t_fault < 1.0, t_degraded - t_fault
@@ -196,7 +200,7 @@ def run_link_fault(kind, proxy, monitor, truth, other_check):
     time.sleep(max(0.0, t_fault + FAULT_S - time.monotonic()))
     proxy.restore()
     t_back = proxy.changed_s
-    other_check(t_fault, t_back)
+    other_check(t_degraded + SETTLE_S, t_back)
     t_running = wait_status(monitor, "running", t_back, 10.0, "running after the " + kind)
     recovery_s = t_running - t_back
     assert recovery_s <= LINK_RECOVERY_S, "%s: running %.2f s after the link returned" % (
@@ -207,41 +211,41 @@ def run_link_fault(kind, proxy, monitor, truth, other_check):
     return recovery_s
 
 
-def assert_commanded(frames, t_fault):
+def assert_commanded(frames, t_from):
     """r2's frames (``(receive_s, State)``) show it commanded throughout: its watchdog
     never tripped (the coordinator's commands kept coming)."""
-    tripped = ["%.2f" % (t - t_fault) for t, m in frames if "watchdog" in m.flags]
-    assert not tripped, "r2's watchdog tripped at %s s into the fault (of %d frames)" % (
+    tripped = ["%.2f" % (t - t_from) for t, m in frames if "watchdog" in m.flags]
+    assert not tripped, "r2's watchdog tripped at %s s into the window (of %d frames)" % (
         ", ".join(tripped[:10]),
         len(frames),
     )
 
 
 def r2_held(truth):
-    """hold: r2 keeps its place (< 1 cm, < 0.05 rad) from 1 s into the fault to its end."""
+    """hold: r2 keeps its place (< 1 cm, < 0.05 rad) from ``t_from`` to the fault's end."""
 
-    def check(t_fault, t_back):
-        frames = truth.of(OTHER, t_fault + 1.0, t_back)
+    def check(t_from, t_back):
+        frames = truth.of(OTHER, t_from, t_back)
         assert len(frames) > 20, len(frames)
         assert travel(frames) < 0.01, travel(frames)
         turned = abs(math.remainder(frames[-1][1].pose[2] - frames[0][1].pose[2], math.tau))
         assert turned < 0.05, turned
         # it is commanded (no watchdog): the coordinator holds it
-        assert_commanded(frames, t_fault)
+        assert_commanded(frames, t_from)
 
     return check
 
 
 def r2_commanded_to_stop(truth):
-    """stop: r2 stands (< 5 mm/s) from 1 s into the fault to its end, commanded (its
+    """stop: r2 stands (< 5 mm/s) from ``t_from`` to the fault's end, commanded (its
     watchdog never trips: the coordinator's stop commands keep coming)."""
 
-    def check(t_fault, t_back):
-        frames = truth.of(OTHER, t_fault + 1.0, t_back)
+    def check(t_from, t_back):
+        frames = truth.of(OTHER, t_from, t_back)
         assert len(frames) > 20, len(frames)
         assert max(abs(m.twist[0]) for _, m in frames) < 0.005
         assert travel(frames) < 0.005, travel(frames)
-        assert_commanded(frames, t_fault)
+        assert_commanded(frames, t_from)
         # and it was commanded throughout: its applied command seq kept advancing
         assert frames[-1][1].cmd_seq > frames[0][1].cmd_seq
 
