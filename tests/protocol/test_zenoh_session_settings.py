@@ -66,3 +66,11 @@ def test_a_retry_field_alone_is_refused_by_zenoh_hence_the_whole_object():
         zenoh.Config().insert_json5("connect/retry/period_init_ms", "100")
     with pytest.raises(LinkError, match="transport/link/tx/nonsense"):
         zenoh_link.make_config("client", extra={"transport/link/tx/nonsense": 1})
+
+
+def test_the_agents_default_lease_is_the_links():
+    # agents/config.py is brick-side (no zenoh import): its default is written twice, and
+    # must stay the one the frozen-robot detection was measured with
+    from agents.config import AGENT_SCHEMA
+
+    assert AGENT_SCHEMA.defaults().lease_ms == zenoh_link.AGENT_LEASE_MS
