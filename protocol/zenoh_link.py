@@ -174,12 +174,12 @@ RECONNECT_PERIOD_MAX_MS = 500
 RECONNECT_PERIOD_INCREASE_FACTOR = 2.0
 
 
-def session_settings(mode="client"):
-    """The reconnection and keep-alive settings every session gets (``mode`` ``client``,
-    ``peer`` or ``router``: the same for each; a router uses the retry only for its
-    ``connect`` endpoints): a list of ``(zenoh config path, value)``, values ready to be
-    JSON-encoded.  ``connect/retry`` is written as one object: zenoh refuses a path below
-    a setting that is unset (``connect/retry/period_init_ms`` alone is an unknown key)."""
+def session_settings():
+    """The reconnection and keep-alive settings every session gets, client, peer or router
+    alike (a router uses the retry only for its ``connect`` endpoints, e.g. another
+    router): a list of ``(zenoh config path, value)``, values ready to be JSON-encoded.
+    ``connect/retry`` is written as one object: zenoh refuses a path below a setting that
+    is unset (``connect/retry/period_init_ms`` alone is an unknown key)."""
     return [
         (
             "connect/retry",
@@ -205,7 +205,7 @@ def make_config(mode="client", connect=(), listen=(), lease_ms=None, extra=None)
     """
     cfg = zenoh.Config()
     settings = [("mode", mode), ("scouting/multicast/enabled", False)]
-    settings += session_settings(mode)
+    settings += session_settings()
     if connect:
         settings.append(("connect/endpoints", list(connect)))
     if listen:
