@@ -19,16 +19,29 @@ What is recorded (file layout: :mod:`protocol.recording`):
 
 Time base: Unix time of this host when a sample arrived (metadata ``clock = "unix"``).
 
-Threads: zenoh callbacks only stamp the arrival time and put a plain tuple on a bounded
-queue (no zenoh call, no file I/O there); the thread that called :func:`run` drains it,
-writes the file and issues the info queries.  The recording stops on SIGINT, SIGTERM or
-SIGHUP (``stop``) or after ``--duration``; the session and the file are always closed, so
-the file is a valid, finished MCAP file whichever signal ended it (a stop before the router
-was reached writes no file and exits 0).
+Threads: zenoh callbacks only stamp the arrival time and append a plain tuple (with the
+zenoh key and payload objects, converted later) to a bounded deque (no zenoh call, no
+lock, no file I/O there); the thread that called :func:`run` drains it in batches, writes
+the file and issues the info queries.  A full queue drops the new sample and counts it
+per channel; the summary at exit says how many samples were received, written, rejected
+and dropped, per channel, so nothing is lost silently.  Samples the router drops before
+they reach this process (``state`` and ``status`` are best effort with congestion DROP)
+are not seen here: ``cluster record --audit FILE.mcap`` finds them as ``seq`` gaps.
+
+The recording stops on SIGINT, SIGTERM or SIGHUP (``stop``) or after ``--duration``; the
+session and the file are always closed, so the file is a valid, finished MCAP file whichever
+signal ended it (a stop before the router was reached writes no file and exits 0).
+
+``cluster record --audit FILE.mcap [--json]`` reads a recording instead and reports the
+``seq`` gaps per sender (:func:`audit`); exit status 0 without gaps, 1 with gaps, 2 (one
+line) for a file that cannot be read.
 """
 
+import collections
 import logging
-import queue
+import os
+import sys
+import threading
 import time
 
 from protocol import codec
@@ -43,6 +56,18 @@ INFO_RETRY_S = 0.5
 INFO_TIMEOUT_S = 1.0
 #: samples that may wait for the writer before new ones are dropped (and counted)
 QUEUE_SAMPLES = 100000
+#: items the writer handles between two yields of the GIL to zenoh's thread
+WRITE_BATCH = 64
+#: seconds the writer sleeps between two looks at an empty queue
+PUMP_IDLE_S = 0.005
+#: ``--audit``: a seq this much above the previous one is a restarted sender, not a gap
+#: (seqs are seeded from the wall clock in microseconds; the agents' bound on a command
+#: seq jump is the same, docs/protocol.md)
+RESTART_JUMP = 10**6
+#: ``--audit``: gap ranges kept per stream in the report (the counts are always complete)
+MAX_RANGES = 1000
+#: ``--audit``: gap ranges shown per stream in the text report
+SHOWN_RANGES = 5
 #: seconds one connection attempt to the router may take (then it is retried)
 CONNECT_TIMEOUT_S = 1.0
 
@@ -63,7 +88,7 @@ def add_parser(sub, formatter, common_net):
         "recorded too.  Prints messages per topic at the end.  Plot the file "
         "with `cluster plot FILE.mcap -o DIR`.",
     )
-    p.add_argument("file", metavar="FILE.mcap", help="recording to write (overwritten)")
+    p.add_argument("file", metavar="FILE.mcap", nargs="?", help="recording to write (overwritten)")
     p.add_argument(
         "--duration",
         type=float,
@@ -71,6 +96,27 @@ def add_parser(sub, formatter, common_net):
         metavar="S",
         help="stop this many seconds after the start, the wait for the router "
         "included (default: run until Ctrl-C)",
+    )
+    p.add_argument(
+        "--audit",
+        metavar="FILE.mcap",
+        default=None,
+        help="do not record: read the recording FILE.mcap and report the seq gaps per "
+        "robot (state, truth), of the commands (one counter per coordinator for all "
+        "robots) and of the status, with totals; a seq that goes back or jumps up by "
+        "more than --restart-jump starts a new segment (a restarted sender), not a gap.  "
+        "Exit status 0: no gaps, 1: gaps, 2: unreadable file",
+    )
+    p.add_argument(
+        "--restart-jump",
+        type=int,
+        default=RESTART_JUMP,
+        metavar="N",
+        help="with --audit: a seq more than N above the previous one is a restarted "
+        "sender (seqs are seeded from the wall clock in microseconds; default %(default)s)",
+    )
+    p.add_argument(
+        "--json", action="store_true", help="with --audit: print the report as one JSON object"
     )
     common_net(p, identity="record")
     return p
@@ -115,10 +161,16 @@ class LiveRecorder:
     ``recorder`` is a :class:`protocol.recording.McapRecorder` (or anything with its
     ``frame``/``event`` methods); ``query_info(robot_id)`` starts an info query whose
     replies come back through :meth:`on_info_reply` and :meth:`on_info_done` (called on
-    any thread); ``clock()`` gives the arrival time in seconds (Unix time live).
+    any thread); ``clock()`` gives the arrival time in seconds (Unix time live);
+    ``maxsize`` how many items may wait for the writer.
 
-    The ``on_*`` methods are safe to call from zenoh callbacks: they only put tuples on
-    the queue.  :meth:`pump` (one thread) writes what is queued and issues queries.
+    The ``on_*`` methods are safe to call from zenoh callbacks: they only append a tuple to
+    a deque (no lock, no wake-up; a key or payload object is converted to str/bytes on
+    the writer's thread).  When ``maxsize`` items wait, a new one is dropped and counted
+    in :attr:`dropped_by_channel` (channel -> count), never silently.  :meth:`pump` (one
+    thread) writes what is queued in batches and issues queries; :attr:`handled_by_channel`
+    counts the frames it handed to the recorder and :attr:`written_by_channel` those the
+    recorder wrote as messages (the rest were rejected), per channel.
     """
 
     def __init__(self, recorder, cluster, query_info, clock=time.time, maxsize=QUEUE_SAMPLES):
@@ -126,8 +178,12 @@ class LiveRecorder:
         self.cluster = cluster
         self._query_info = query_info
         self._clock = clock
-        self._queue = queue.Queue(maxsize=maxsize)
-        self.dropped = 0  # samples lost because the queue was full
+        self._maxsize = maxsize
+        self._queue = collections.deque()
+        self._drop_lock = threading.Lock()  # only taken on the (rare) drop path
+        self.dropped_by_channel = {}  # channel -> samples lost because the queue was full
+        self.handled_by_channel = {}  # channel -> frames handed to the recorder
+        self.written_by_channel = {}  # channel -> frames written as messages
         self.callback_errors = 0
         self.present = set()  # robot ids whose token is up
         self._attempts = {}  # robot id -> info queries started since it appeared
@@ -135,16 +191,31 @@ class LiveRecorder:
         self._retry_at = {}  # robot id -> clock time of the next info query
         self._mode = None
 
+    @property
+    def dropped(self):
+        """Items dropped because the queue was full (int, all channels)."""
+        return sum(self.dropped_by_channel.values())
+
     # -- called on zenoh's threads ---------------------------------------------------
     def _put(self, item):
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
-            self.dropped += 1
+        queue = self._queue
+        if len(queue) < self._maxsize:
+            queue.append(item)
+            return
+        tag, _, key, _ = item
+        if tag == _FRAME:
+            channel = classify_key(self.cluster, key)[1]
+        elif tag == _ALIVE:
+            channel = "alive"
+        else:
+            channel = "info"
+        with self._drop_lock:
+            self.dropped_by_channel[channel] = self.dropped_by_channel.get(channel, 0) + 1
 
     def on_sample(self, key, payload):
-        """A data sample (``key`` str, ``payload`` bytes) arrived."""
-        self._put((_FRAME, self._clock(), str(key), payload))
+        """A data sample arrived: ``key`` a str (or a zenoh key expression), ``payload``
+        bytes (or anything with ``to_bytes()``, e.g. ``zenoh.ZBytes``)."""
+        self._put((_FRAME, self._clock(), key, payload))
 
     def on_alive(self, key, alive):
         """A liveliness token ``key`` appeared (``alive`` True) or disappeared."""
@@ -160,40 +231,48 @@ class LiveRecorder:
 
     # -- called on the writer thread -------------------------------------------------
     def pump(self, timeout_s=0.05):
-        """Write everything queued, waiting up to ``timeout_s`` (s) for the first item,
-        and start due info queries; return the number of items handled."""
-        handled = 0
-        try:
-            item = self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
-        except queue.Empty:
-            item = None
-        while item is not None:
-            self._handle(item)
-            handled += 1
-            try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
-                item = None
+        """Write everything queued (sleeping up to ``timeout_s`` s, in short steps, while
+        nothing is) and start due info queries; return the number of items handled."""
+        if timeout_s > 0:
+            until = time.monotonic() + timeout_s
+            while not self._queue:
+                left = until - time.monotonic()
+                if left <= 0:
+                    break
+                time.sleep(min(left, PUMP_IDLE_S))
+        handled = self.drain()
         self._start_due_queries()
         return handled
 
     def drain(self):
-        """Write everything still queued without starting queries; return how many."""
+        """Write everything queued without starting queries; return how many items.
+
+        Between batches of :data:`WRITE_BATCH` items the GIL is given up (``sleep(0)``) so
+        zenoh's thread can deliver the samples that arrive meanwhile."""
+        popleft = self._queue.popleft
         handled = 0
         while True:
-            try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
-                return handled
-            self._handle(item)
-            handled += 1
+            for _ in range(WRITE_BATCH):
+                try:
+                    item = popleft()
+                except IndexError:
+                    return handled
+                self._handle(item)
+                handled += 1
+            time.sleep(0)
 
     def _handle(self, item):
         tag, t_s, key, payload = item
         if tag == _FRAME:
+            key = str(key)
+            if not isinstance(payload, (bytes, bytearray, memoryview)):
+                payload = payload.to_bytes()
             robot_id, channel = classify_key(self.cluster, key)
-            if self.recorder.frame(t_s, robot_id, channel, payload) and channel == "status":
-                self._note_mode(t_s, payload)
+            self.handled_by_channel[channel] = self.handled_by_channel.get(channel, 0) + 1
+            if self.recorder.frame(t_s, robot_id, channel, payload):
+                self.written_by_channel[channel] = self.written_by_channel.get(channel, 0) + 1
+                if channel == "status":
+                    self._note_mode(t_s, payload)
         elif tag == _ALIVE:
             self._alive(t_s, key, payload)
         elif tag == _INFO:
@@ -262,10 +341,39 @@ class LiveRecorder:
                 self._info_done(now_s, robot_id)
 
 
+def _by_channel(counts):
+    return ", ".join("%s %d" % kv for kv in sorted(counts.items()))
+
+
+def sample_counts(live):
+    """The sample bookkeeping of ``live`` (a :class:`LiveRecorder`) as a dict:
+    ``received`` (frames the subscriber was given: written + rejected + dropped),
+    ``written``, ``rejected``, ``dropped`` (ints) and ``written_by_channel``,
+    ``dropped_by_channel`` (channel -> int).  Callback errors are counted apart."""
+    handled = sum(live.handled_by_channel.values())
+    written = sum(live.written_by_channel.values())
+    frames_dropped = {
+        k: v for k, v in live.dropped_by_channel.items() if k not in ("alive", "info")
+    }
+    dropped = sum(frames_dropped.values())
+    return {
+        "received": handled + dropped,
+        "written": written,
+        "rejected": handled - written,
+        "dropped": dropped,
+        "written_by_channel": dict(live.written_by_channel),
+        "dropped_by_channel": frames_dropped,
+    }
+
+
 def summary_lines(recorder, live, path, elapsed_s):
     """The end-of-recording summary (list of str) of ``recorder`` (an McapRecorder with
     its ``topics``/``messages``/``events``/``rejected`` counters) and ``live`` (a
-    :class:`LiveRecorder`, or None), for ``path`` after ``elapsed_s`` seconds."""
+    :class:`LiveRecorder`, or None), for ``path`` after ``elapsed_s`` seconds.
+
+    With ``live`` a line ``samples: R received, W written, J rejected, D dropped`` follows
+    the topics (then ``written by channel: ...``), and, if any were dropped, ``dropped
+    (writer too slow): D (CHANNEL N, ...)``."""
     rejected = sum(recorder.rejected.values())
     lines = [
         "recorded %s: %d messages, %d events, %d rejected in %.1f s"
@@ -274,12 +382,20 @@ def summary_lines(recorder, live, path, elapsed_s):
     width = max([len(t) for t in recorder.topics] + [10])
     for topic in sorted(recorder.topics):
         lines.append("  %-*s %7d" % (width, topic, recorder.topics[topic]))
-    if rejected:
+    if live is not None:
+        counts = sample_counts(live)
         lines.append(
-            "  rejected: " + ", ".join("%s %d" % kv for kv in sorted(recorder.rejected.items()))
+            "  samples: %(received)d received, %(written)d written, %(rejected)d rejected, "
+            "%(dropped)d dropped" % counts
         )
+        lines.append("  written by channel: " + (_by_channel(counts["written_by_channel"]) or "-"))
+    if rejected:
+        lines.append("  rejected: " + _by_channel(recorder.rejected))
     if live is not None and live.dropped:
-        lines.append("  dropped (writer too slow): %d" % live.dropped)
+        lines.append(
+            "  dropped (writer too slow): %d (%s)"
+            % (live.dropped, _by_channel(live.dropped_by_channel))
+        )
     if live is not None and live.callback_errors:
         lines.append("  samples lost to callback errors: %d" % live.callback_errors)
     return lines
@@ -311,12 +427,21 @@ def _open_session(router, deadline_s, stop, zenoh_extra=None):
 
 def run(args, stop):
     """Run ``cluster record`` for the parsed ``args`` until ``stop()`` or ``--duration``;
-    print the summary and return the exit code (0)."""
+    print the summary and return the exit code (0).  With ``--audit``: audit that file
+    instead (:func:`run_audit`)."""
+    from protocol.errors import ConfigError
+
+    if getattr(args, "audit", None) is not None:
+        if args.file is not None:
+            raise ConfigError("--audit: give either FILE.mcap to record or --audit FILE.mcap")
+        return run_audit(args)
+    if args.file is None:
+        raise ConfigError("FILE.mcap: missing (the recording to write; or --audit FILE.mcap)")
     import zenoh
 
     from clusterspace.toolsession import tool_stdout, tool_target
     from protocol import keys
-    from protocol.errors import ConfigError, LinkError
+    from protocol.errors import LinkError
     from protocol.recording import McapRecorder
 
     # before the session exists: zenoh's Rust logger writes to fd 1, which would otherwise
@@ -349,7 +474,7 @@ def run(args, stop):
 
         def on_sample(sample):
             try:
-                live.on_sample(sample.key_expr, sample.payload.to_bytes())
+                live.on_sample(sample.key_expr, sample.payload)
             except Exception:  # noqa: BLE001 - a callback must never raise into zenoh
                 live.callback_errors += 1
 
@@ -393,6 +518,18 @@ def run(args, stop):
     for line in summary_lines(recorder, live, args.file, time.monotonic() - start_s):
         print(line, file=out)
     out.flush()
+    counts = sample_counts(live)
+    log.info(
+        "wrote %(written)d samples (%(received)d received, %(rejected)d rejected, "
+        "%(dropped)d dropped)" % counts
+    )
+    if live.dropped or live.callback_errors:
+        log.warning(
+            "samples lost in this recorder: %d dropped (%s), %d callback errors",
+            live.dropped,
+            _by_channel(live.dropped_by_channel) or "-",
+            live.callback_errors,
+        )
     return 0
 
 
@@ -404,3 +541,207 @@ def _on_reply(live, robot_id, reply):
             live.on_info_reply(robot_id, ok.payload.to_bytes())
     except Exception:  # noqa: BLE001 - a callback must never raise into zenoh
         live.callback_errors += 1
+
+
+# ------------------------------------------------------------------------------ audit
+
+
+class _Stream:
+    """The seq bookkeeping of one sender's frames of one channel (see :func:`audit`)."""
+
+    def __init__(self, channel, robot):
+        self.channel = channel
+        self.robot = robot
+        self.received = 0
+        self.duplicates = 0
+        self.missing = 0
+        self.gaps = 0
+        self.largest_gap = 0
+        self.ranges = []  # [first_missing, last_missing], at most MAX_RANGES
+        self.segments = []  # [first_seq, last_seq, received, missing, why it started]
+        self._epoch = None
+
+    def add(self, seq, restart_jump, epoch=None):
+        """One frame with ``seq`` (int) of this stream, in arrival order; ``epoch`` the
+        sender incarnation the frame names, if it names one (commands)."""
+        self.received += 1
+        seg = self.segments[-1] if self.segments else None
+        why = None
+        if seg is None:
+            why = "start"
+        elif epoch is not None and self._epoch is not None and epoch != self._epoch:
+            why = "epoch"
+        elif seq < seg[1]:
+            why = "back"
+        elif seq - seg[1] > restart_jump:
+            why = "jump"
+        self._epoch = epoch
+        if why is not None:
+            self.segments.append([seq, seq, 1, 0, why])
+            return
+        if seq == seg[1]:
+            self.duplicates += 1
+            seg[2] += 1
+            return
+        gap = seq - seg[1] - 1
+        if gap > 0:
+            self.missing += gap
+            self.gaps += 1
+            seg[3] += gap
+            self.largest_gap = max(self.largest_gap, gap)
+            if len(self.ranges) < MAX_RANGES:
+                self.ranges.append([seg[1] + 1, seq - 1])
+        seg[1] = seq
+        seg[2] += 1
+
+    def report(self):
+        """This stream as a JSON-ready dict."""
+        return {
+            "channel": self.channel,
+            "robot": self.robot,
+            "received": self.received,
+            "missing": self.missing,
+            "gaps": self.gaps,
+            "largest_gap": self.largest_gap,
+            "ranges": self.ranges,
+            "ranges_truncated": self.gaps > len(self.ranges),
+            "duplicates": self.duplicates,
+            "restarts": max(0, len(self.segments) - 1),
+            "segments": [
+                {"first": a, "last": b, "received": n, "missing": m, "start": why}
+                for a, b, n, m, why in self.segments
+            ],
+        }
+
+
+#: channels audited, in report order; ``cmd`` is one stream for all robots
+AUDITED = ("state", "truth", "cmd", "status")
+
+
+def audit(records, restart_jump=RESTART_JUMP):
+    """Find the ``seq`` gaps of a recording.
+
+    ``records`` an iterable of :class:`protocol.recording.RecordedMessage` in arrival
+    (log time) order; ``restart_jump`` (int >= 1) the jump up beyond which a seq starts a
+    new segment.  Streams: each robot's ``state`` and ``truth`` (that robot's own
+    counter), ``cmd`` (robot ``"*"``: one coordinator counter numbers its commands to all
+    robots, so they are audited together; a new ``epoch`` starts a new segment) and
+    ``status``.  Within a segment every seq from its first one on is expected once; a seq
+    equal to the previous one is a duplicate, one lower than it (a restarted sender) or
+    more than ``restart_jump`` above it (a sender seeded anew from the wall clock) starts
+    a new segment.  Returns a JSON-ready dict: ``ok`` (no gaps), ``restart_jump``,
+    ``totals`` (received, missing, gaps, largest_gap, restarts, duplicates, streams,
+    streams_with_gaps), ``by_channel`` (channel -> received, missing, gaps) and
+    ``streams`` (list of per-stream dicts: channel, robot, received, missing, gaps,
+    largest_gap, ranges ``[first, last]`` of the missing seqs (at most
+    :data:`MAX_RANGES`), ranges_truncated, duplicates, restarts, segments).
+    """
+    streams = {}
+    for rec in records:
+        if rec.kind not in ("state", "cmd", "status"):
+            continue
+        channel = rec.topic.rsplit("/", 1)[-1]
+        if channel not in AUDITED:
+            continue
+        seq = rec.data.get("seq")
+        if isinstance(seq, bool) or not isinstance(seq, int):
+            continue
+        robot = None if channel == "status" else ("*" if channel == "cmd" else rec.robot_id)
+        stream = streams.get((channel, robot))
+        if stream is None:
+            stream = streams[(channel, robot)] = _Stream(channel, robot)
+        epoch = rec.data.get("epoch") if channel == "cmd" else None
+        stream.add(seq, restart_jump, epoch if epoch != -1 else None)
+    ordered = sorted(streams.values(), key=lambda st: (AUDITED.index(st.channel), st.robot or ""))
+    reports = [st.report() for st in ordered]
+    by_channel = {}
+    for r in reports:
+        c = by_channel.setdefault(r["channel"], {"received": 0, "missing": 0, "gaps": 0})
+        for k in c:
+            c[k] += r[k]
+    totals = {
+        k: sum(r[k] for r in reports)
+        for k in ("received", "missing", "gaps", "restarts", "duplicates")
+    }
+    totals["largest_gap"] = max([r["largest_gap"] for r in reports] + [0])
+    totals["streams"] = len(reports)
+    totals["streams_with_gaps"] = sum(1 for r in reports if r["gaps"])
+    return {
+        "ok": totals["gaps"] == 0,
+        "restart_jump": restart_jump,
+        "totals": totals,
+        "by_channel": by_channel,
+        "streams": reports,
+    }
+
+
+def audit_lines(report, path):
+    """The text form (list of str) of the :func:`audit` ``report`` of ``path``."""
+    t = report["totals"]
+    share = 100.0 * t["missing"] / (t["received"] + t["missing"]) if t["received"] else 0.0
+    lines = [
+        "audit %s: %s: %d missing of %d expected (%.3f %%) in %d gaps (largest %d), "
+        "%d of %d streams with gaps, %d restarts, %d duplicates"
+        % (
+            path,
+            "no gaps" if report["ok"] else "GAPS",
+            t["missing"],
+            t["received"] + t["missing"],
+            share,
+            t["gaps"],
+            t["largest_gap"],
+            t["streams_with_gaps"],
+            t["streams"],
+            t["restarts"],
+            t["duplicates"],
+        )
+    ]
+    for r in report["streams"]:
+        name = r["channel"] if r["robot"] is None else "%s %s" % (r["channel"], r["robot"])
+        text = "  %-16s %7d received, %d missing" % (name, r["received"], r["missing"])
+        if r["gaps"]:
+            shown = ", ".join(
+                "%d" % a if a == b else "%d-%d" % (a, b) for a, b in r["ranges"][:SHOWN_RANGES]
+            )
+            more = ", ..." if r["gaps"] > SHOWN_RANGES else ""
+            text += " in %d gaps (largest %d): %s%s" % (r["gaps"], r["largest_gap"], shown, more)
+        if r["restarts"]:
+            text += "; %d restarts" % r["restarts"]
+        if r["duplicates"]:
+            text += "; %d duplicates" % r["duplicates"]
+        lines.append(text)
+    for channel, c in report["by_channel"].items():
+        lines.append(
+            "  total %-10s %7d received, %d missing in %d gaps"
+            % (channel, c["received"], c["missing"], c["gaps"])
+        )
+    return lines
+
+
+def run_audit(args):
+    """``cluster record --audit FILE.mcap [--json]``: print the audit; return 0 (no gaps)
+    or 1 (gaps).  An unreadable or damaged file raises ConfigError/DecodeError (one line,
+    exit status 2)."""
+    import json
+
+    from protocol.errors import ConfigError
+    from protocol.recording import read_recording
+
+    if args.restart_jump < 1:
+        raise ConfigError("--restart-jump: must be >= 1, got %d" % args.restart_jump)
+    try:
+        records = read_recording(args.audit)
+    except OSError as exc:
+        raise ConfigError(
+            "--audit: cannot read %s: %s" % (args.audit, exc.strerror or exc)
+        ) from exc
+    report = audit(records, args.restart_jump)
+    report["file"] = str(args.audit)
+    text = [json.dumps(report, sort_keys=True)] if args.json else audit_lines(report, args.audit)
+    try:
+        for line in text:
+            print(line)
+        sys.stdout.flush()
+    except BrokenPipeError:  # `... | head`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0 if report["ok"] else 1

@@ -218,7 +218,8 @@ def test_a_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
     rec.close()
     assert lines[0] == "recorded live.mcap: 3 messages, 0 events, 0 rejected in 1.0 s"
     assert lines[1].split() == ["cs/demo/robot/r1/state", "3"]
-    assert lines[-1] == "  dropped (writer too slow): 2"
+    assert lines[-1] == "  dropped (writer too slow): 2 (state 2)"
+    assert "  samples: 5 received, 3 written, 0 rejected, 2 dropped" in lines
 
 
 def test_summary_names_the_rejection_reasons(tmp_path):

@@ -1,0 +1,316 @@
+"""Load generator for ``cluster record``: N robots' ``state`` frames at R Hz each, plus the
+coordinator's ``status``, from one process.
+
+``python -m benchmarks.record_load --router EP --robots 100 --rate-hz 40 --duration S
+[--cluster NAME] [--status-hz HZ] [--wait-matching S] [--json]``
+
+What it sends is what a live cluster sends, only more of it:
+
+* one publisher per robot on ``cs/<cluster>/robot/<id>/state`` and one on
+  ``cs/<cluster>/status``, each with the channel's QoS (:data:`protocol.zenoh_link.QOS`:
+  ``state`` best effort, congestion DROP, express);
+* every frame is encoded by :func:`protocol.codec.encode` (so it decodes and validates as
+  a real one); robot ids ``r001`` ... (``--robots``), each robot's ``seq`` 1, 2, 3 ...; the
+  status' ``seq`` likewise, its ``robots`` map one summary entry;
+* pacing by absolute deadlines: robot ``i``'s ``k``-th state is due at
+  ``t0 + (k + i / N) / R`` (the robots are spread over the period, as unsynchronised agents
+  are); a late loop catches up at once, so the rate never drifts; the generator reports the
+  largest lateness.
+
+At the end (``--duration`` or SIGINT/SIGTERM) it prints how many frames it published per
+robot (``--json``: one JSON object on stdout with ``published`` robot -> count,
+``status_published``, ``robots``, ``rate_hz``, ``elapsed_s``, ``late_max_s``,
+``put_errors``).  ``--wait-matching S`` first waits up to S seconds until a subscriber
+matches the publishers (so a recorder started before it sees seq 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+
+from protocol import codec, defaults, keys
+from protocol.errors import DecodeError
+from protocol.link import STATE, STATUS
+from protocol.messages import STATUS_SUMMARY_KEY, State, Status
+
+
+def robot_ids(n):
+    """The ids of ``n`` generated robots: ``["r001", "r002", ...]`` (list of str)."""
+    width = max(3, len(str(n)))
+    return ["r%0*d" % (width, i + 1) for i in range(n)]
+
+
+def state_frame(robot_id, seq, t_s):
+    """One encoded ``state`` frame (bytes) of ``robot_id`` with ``seq`` at agent time
+    ``t_s`` (s): the robot drives a slow circle of 1 m radius."""
+    theta = math.remainder(0.1 * t_s, 2 * math.pi)
+    msg = State(
+        robot_id,
+        seq,
+        t_s,
+        [math.cos(theta), math.sin(theta), theta],
+        [0.1, 0.1],
+        [1.8, 2.2],
+        seq - 1,
+        [],
+    )
+    return codec.encode(msg)
+
+
+def status_frame(n_robots, seq, t_s):
+    """One encoded ``status`` frame (bytes) of a coordinator of ``n_robots`` robots."""
+    names = ["x_c", "y_c", "theta_c"]
+    msg = Status(
+        "load",
+        seq,
+        t_s,
+        "running",
+        names,
+        [0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0],
+        {STATUS_SUMMARY_KEY: {"robots": n_robots, "ok": n_robots}},
+    )
+    return codec.encode(msg)
+
+
+def schedule(n_robots, rate_hz, status_hz):
+    """The due times, relative to the start, of the frames to send: a generator of
+    ``(due_s, index)`` in time order, ``index`` a robot index or -1 for the status."""
+    period_s = 1.0 / rate_hz
+    status_period_s = 1.0 / status_hz if status_hz > 0 else math.inf
+    k = 0
+    next_status_s = 0.0
+    while True:
+        base = k * period_s
+        for i in range(n_robots):
+            due = base + period_s * i / n_robots
+            while next_status_s <= due:
+                yield next_status_s, -1
+                next_status_s += status_period_s
+            yield due, i
+        k += 1
+
+
+#: zenoh settings of the generator's own session: it stands in for N agent processes, each
+#: with its own transmit queues, so its one session gets N times their room (and may wait a
+#: little before dropping) - losses it measures are then the router's and the receiver's,
+#: not an artefact of putting N robots behind one transmit queue
+GENERATOR_ZENOH = {
+    "transport/link/tx/queue/size/real_time": 16,
+    "transport/link/tx/queue/size/data": 16,
+    "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 20000,  # us
+}
+
+
+#: seconds the session stays open after the last put, so zenoh sends what it has queued
+LINGER_S = 0.5
+
+
+def run(router, cluster, n_robots, rate_hz, duration_s, status_hz, wait_matching_s, stop):
+    """Publish for ``duration_s`` seconds (or until ``stop()``); return the report dict."""
+    import zenoh
+
+    from clusterspace.toolsession import open_tool_session
+    from protocol.zenoh_link import QOS
+
+    ids = robot_ids(n_robots)
+    session = open_tool_session(router, dict(GENERATOR_ZENOH))
+    put_errors = 0
+    published = [0] * n_robots
+    status_published = 0
+    late_max_s = 0.0
+    try:
+        pubs = [
+            session.declare_publisher(
+                keys.state_key(cluster, rid), **QOS[STATE].publisher_options()
+            )
+            for rid in ids
+        ]
+        status_pub = session.declare_publisher(
+            keys.status_key(cluster), **QOS[STATUS].publisher_options()
+        )
+        if wait_matching_s > 0:
+            until = time.monotonic() + wait_matching_s
+            while not all(p.matching_status.matching for p in pubs + [status_pub]):
+                if time.monotonic() >= until or stop():
+                    break
+                time.sleep(0.01)
+        t0 = time.monotonic()
+        end = t0 + duration_s
+        for due_s, index in schedule(n_robots, rate_hz, status_hz):
+            due = t0 + due_s
+            if due >= end or stop():
+                break
+            now = time.monotonic()
+            if due > now:
+                time.sleep(due - now)
+            else:
+                late_max_s = max(late_max_s, now - due)
+            try:
+                if index < 0:
+                    status_pub.put(status_frame(n_robots, status_published + 1, due))
+                    status_published += 1
+                else:
+                    seq = published[index] + 1
+                    pubs[index].put(state_frame(ids[index], seq, due))
+                    published[index] = seq
+            except zenoh.ZError:
+                put_errors += 1
+        elapsed_s = time.monotonic() - t0
+        time.sleep(LINGER_S)  # the last frames are still queued: closing now drops them
+    finally:
+        session.close()
+    return {
+        "robots": n_robots,
+        "rate_hz": rate_hz,
+        "status_hz": status_hz,
+        "cluster": cluster,
+        "elapsed_s": round(elapsed_s, 3),
+        "late_max_s": round(late_max_s, 4),
+        "put_errors": put_errors,
+        "status_published": status_published,
+        "published": dict(zip(ids, published)),
+        "published_total": sum(published),
+    }
+
+
+def listen(router, cluster, duration_s, stop):
+    """The zenoh floor: subscribe to ``cs/<cluster>/**`` with a callback that only appends
+    ``(key, payload)`` to a list, for ``duration_s`` s (or until ``stop()``); afterwards
+    decode the ``seq`` of each frame.  Return the report dict ``{"received": {key: count},
+    "received_total", "missing": {key: [seq, ...]} (the seqs absent between the first and
+    the last one received, sorted), "elapsed_s"}``."""
+    from clusterspace.toolsession import open_tool_session
+
+    samples = []
+    append = samples.append
+    session = open_tool_session(router)
+
+    def on_sample(sample):
+        append((sample.key_expr, sample.payload.to_bytes()))
+
+    try:
+        session.declare_subscriber(keys.cluster_prefix(cluster) + "/**", on_sample)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < duration_s and not stop():
+            time.sleep(0.05)
+        elapsed_s = time.monotonic() - t0
+    finally:
+        session.close()
+    seqs = {}
+    for key, payload in samples:
+        try:
+            seq = codec.decode(payload).seq
+        except DecodeError:
+            seq = None
+        seqs.setdefault(str(key), []).append(seq)
+    missing = {}
+    for key, got in seqs.items():
+        valid = sorted(s for s in got if s is not None)
+        if valid:
+            present = set(valid)
+            absent = [s for s in range(valid[0], valid[-1] + 1) if s not in present]
+            if absent:
+                missing[key] = absent
+    return {
+        "received": {key: len(got) for key, got in sorted(seqs.items())},
+        "received_total": len(samples),
+        "missing": missing,
+        "elapsed_s": round(elapsed_s, 3),
+    }
+
+
+def _positive(text):
+    value = float(text)
+    if not value > 0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError("must be a finite number > 0, got %s" % text)
+    return value
+
+
+def main(argv=None):
+    """Command line entry point; returns the exit status (0)."""
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.record_load", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("--router", default=defaults.ROUTER, metavar="ENDPOINT")
+    p.add_argument("--cluster", default=defaults.CLUSTER, metavar="NAME")
+    p.add_argument("--robots", type=int, default=100, metavar="N")
+    p.add_argument("--rate-hz", type=_positive, default=40.0, metavar="HZ")
+    p.add_argument("--duration", type=_positive, default=10.0, metavar="S")
+    p.add_argument(
+        "--status-hz",
+        type=float,
+        default=40.0,
+        metavar="HZ",
+        help="status rate (default 40: the coordinator's default, one per 25 ms tick; 0: none)",
+    )
+    p.add_argument("--wait-matching", type=float, default=0.0, metavar="S")
+    p.add_argument(
+        "--listen",
+        action="store_true",
+        help="do not publish: subscribe to cs/NAME/** for --duration s with a callback that "
+        "only counts per key (the zenoh floor a recorder is compared with)",
+    )
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    args = p.parse_args(argv)
+    if args.robots < 1:
+        p.error("--robots must be >= 1")
+    keys.validate_id(args.cluster, "cluster id")
+    stopped = []
+
+    def on_signal(signum, frame):
+        stopped.append(signum)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    if args.listen:
+        report = listen(args.router, args.cluster, args.duration, lambda: bool(stopped))
+        if args.json:
+            print(json.dumps(report, sort_keys=True))
+        else:
+            print(
+                "received %d samples on %d keys in %.2f s"
+                % (report["received_total"], len(report["received"]), report["elapsed_s"])
+            )
+        sys.stdout.flush()
+        return 0
+    report = run(
+        args.router,
+        args.cluster,
+        args.robots,
+        args.rate_hz,
+        args.duration,
+        args.status_hz,
+        args.wait_matching,
+        lambda: bool(stopped),
+    )
+    if args.json:
+        print(json.dumps(report, sort_keys=True))
+    else:
+        counts = sorted(set(report["published"].values()))
+        print(
+            "published %d states (%d robots x %g Hz, %s per robot) and %d status in %.2f s; "
+            "late max %.1f ms, put errors %d"
+            % (
+                report["published_total"],
+                args.robots,
+                args.rate_hz,
+                "/".join(map(str, counts)),
+                report["status_published"],
+                report["elapsed_s"],
+                report["late_max_s"] * 1000,
+                report["put_errors"],
+            )
+        )
+    sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
