@@ -97,16 +97,24 @@ def schedule(n_robots, rate_hz, status_hz):
         k += 1
 
 
-#: zenoh settings of the generator's own session: it stands in for N agent processes, each
-#: with its own transmit queues, so its one session gets N times their room (and may wait a
-#: little before dropping) - losses it measures are then the router's and the receiver's,
-#: not an artefact of putting N robots behind one transmit queue
-GENERATOR_ZENOH = {
+#: zenoh settings of the roomy router (``--serve-router``): the default router's transmit
+#: queue to each session holds 2 batches per priority and drops a best-effort sample
+#: after waiting 1 ms for room; an express ``state`` sample is one batch, so a router
+#: whose transmit thread was not scheduled for a few ms (a loaded machine) drops the burst
+#: that came in meanwhile.  16 batches (zenoh's maximum) and 100 ms of patience let it
+#: deliver everything at 100 robots x 40 Hz here (BENCHMARKS.md, "Recorder"; 20 ms still
+#: lost one 90-sample burst at a load average of 9 on 2 cores)
+ROUTER_ZENOH = {
     "transport/link/tx/queue/size/real_time": 16,
     "transport/link/tx/queue/size/data": 16,
-    "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 20000,  # us
+    "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 100000,  # us
 }
 
+#: zenoh settings of the generator's own session, the same: it stands in for N agent
+#: processes, each with its own transmit queues, so its one session gets the room of many
+#: (losses measured are then the router's and the receiver's, not an artefact of putting
+#: N robots behind one transmit queue)
+GENERATOR_ZENOH = ROUTER_ZENOH
 
 #: seconds the session stays open after the last put, so zenoh sends what it has queued
 LINGER_S = 0.5
@@ -226,6 +234,21 @@ def listen(router, cluster, duration_s, stop):
     }
 
 
+def serve_router(listen, stop):
+    """Run a zenoh router on the endpoint ``listen`` with :data:`ROUTER_ZENOH` until
+    ``stop()``: the router of the lossless-recorder measurements (what ``cluster router``
+    is, with room in its transmit queues)."""
+    from protocol.zenoh_link import make_config, open_session
+
+    session = open_session(make_config("router", listen=[listen], extra=dict(ROUTER_ZENOH)))
+    print("router listening on %s" % listen, flush=True)
+    try:
+        while not stop():
+            time.sleep(0.1)
+    finally:
+        session.close()
+
+
 def _positive(text):
     value = float(text)
     if not value > 0 or not math.isfinite(value):
@@ -257,6 +280,13 @@ def main(argv=None):
         help="do not publish: subscribe to cs/NAME/** for --duration s with a callback that "
         "only counts per key (the zenoh floor a recorder is compared with)",
     )
+    p.add_argument(
+        "--serve-router",
+        metavar="ENDPOINT",
+        default=None,
+        help="do not publish: run a zenoh router listening on ENDPOINT with room in its "
+        "transmit queues (ROUTER_ZENOH) until SIGINT/SIGTERM",
+    )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     args = p.parse_args(argv)
     if args.robots < 1:
@@ -269,6 +299,9 @@ def main(argv=None):
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    if args.serve_router:
+        serve_router(args.serve_router, lambda: bool(stopped))
+        return 0
     if args.listen:
         report = listen(args.router, args.cluster, args.duration, lambda: bool(stopped))
         if args.json:
