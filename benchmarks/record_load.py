@@ -29,7 +29,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import re
 import signal
+import subprocess
 import sys
 import time
 
@@ -249,6 +252,132 @@ def serve_router(listen, stop):
         session.close()
 
 
+def _cpu_s(pid):
+    """CPU seconds (user + system) process ``pid`` has used so far (Linux /proc)."""
+    with open("/proc/%d/stat" % pid) as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _spawn(args, **kwargs):
+    return subprocess.Popen(
+        [sys.executable, "-m", *map(str, args)],
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+        **kwargs,
+    )
+
+
+def _end(proc, timeout_s=30.0):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        return proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.communicate()
+
+
+def bench_one(n_robots, rate_hz, duration_s, folder, roomy=True):
+    """One measured run: a router (``roomy``: :func:`serve_router`, else ``cluster
+    router``), ``cluster record`` into ``folder``, the counting floor (:func:`listen`) and
+    the generator at ``n_robots`` x ``rate_hz`` for ``duration_s`` s, each its own process.
+    Returns a dict: published, recorder/floor missing states, the recorder's written and
+    dropped counts, samples/s written, and the CPU% of the recorder and of the floor over
+    the generator's run (100 % = one core)."""
+    from clusterspace.bench.common import free_port
+    from clusterspace.up import wait_for_port
+
+    port = free_port()
+    endpoint = "tcp/127.0.0.1:%d" % port
+    path = os.path.join(folder, "load-%dx%g%s.mcap" % (n_robots, rate_hz, "" if roomy else "-d"))
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    if roomy:
+        router = _spawn(["benchmarks.record_load", "--serve-router", endpoint], **quiet)
+    else:
+        router = _spawn(["clusterspace", "router", "--listen", endpoint], **quiet)
+    procs = [router]
+    try:
+        if not wait_for_port("127.0.0.1", port, 15.0):
+            raise RuntimeError("the router did not listen on %s" % endpoint)
+        recorder = _spawn(
+            ["clusterspace", "record", path, "--router", endpoint, "--cluster", "load"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        floor = _spawn(
+            ["benchmarks.record_load", "--listen", "--router", endpoint, "--cluster", "load"]
+            + ["--duration", 3600, "--json"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        procs += [recorder, floor]
+        time.sleep(3.0)  # both subscribed (the generator also waits for a match)
+        generator = _spawn(
+            ["benchmarks.record_load", "--router", endpoint, "--cluster", "load"]
+            + ["--robots", n_robots, "--rate-hz", rate_hz, "--duration", duration_s]
+            + ["--wait-matching", 5, "--json"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        procs.append(generator)
+        t0, rec0, floor0 = time.monotonic(), _cpu_s(recorder.pid), _cpu_s(floor.pid)
+        out, _ = generator.communicate(timeout=duration_s + 60)
+        wall_s = time.monotonic() - t0
+        rec_cpu_s, floor_cpu_s = _cpu_s(recorder.pid) - rec0, _cpu_s(floor.pid) - floor0
+        published = json.loads(out)
+        time.sleep(1.0)
+        rec_out = _end(recorder)[0]
+        floor_report = json.loads(_end(floor)[0])
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                _end(proc)
+    books = re.search(
+        r"samples: (\d+) received, (\d+) written, (\d+) rejected, (\d+) dropped", rec_out
+    )
+    written, dropped = (int(books.group(2)), int(books.group(4))) if books else (None, None)
+    audit = subprocess.run(
+        [sys.executable, "-m", "clusterspace", "record", "--audit", path, "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    totals = json.loads(audit.stdout)["by_channel"].get("state", {})
+    floor_states = sum(n for k, n in floor_report["received"].items() if k.endswith("/state"))
+    os.remove(path)
+    total = published["published_total"]
+    return {
+        "robots": n_robots,
+        "rate_hz": rate_hz,
+        "router": "roomy" if roomy else "cluster router",
+        "published": total,
+        "status_published": published["status_published"],
+        "recorder_missing": total - totals.get("received", 0),
+        "floor_missing": total - floor_states,
+        "written": written,
+        "dropped": dropped,
+        "written_per_s": round(written / published["elapsed_s"]) if written else None,
+        "recorder_cpu_pct": round(100 * rec_cpu_s / wall_s, 1),
+        "floor_cpu_pct": round(100 * floor_cpu_s / wall_s, 1),
+        "generator_late_max_s": published["late_max_s"],
+    }
+
+
+def bench(rates, duration_s, folder):
+    """:func:`bench_one` for each ``(robots, rate_hz)`` of ``rates`` (roomy router), then
+    once at the first rate with ``cluster router``; return ``{"machine", "load", "runs"}``."""
+    from clusterspace.bench.common import machine
+
+    runs = [bench_one(n, hz, duration_s, folder) for n, hz in rates]
+    n, hz = rates[0]
+    runs.append(bench_one(n, hz, duration_s, folder, roomy=False))
+    return {"machine": machine(), "loadavg": os.getloadavg(), "runs": runs}
+
+
 def _positive(text):
     value = float(text)
     if not value > 0 or not math.isfinite(value):
@@ -287,6 +416,14 @@ def main(argv=None):
         help="do not publish: run a zenoh router listening on ENDPOINT with room in its "
         "transmit queues (ROUTER_ZENOH) until SIGINT/SIGTERM",
     )
+    p.add_argument(
+        "--bench",
+        metavar="NxHZ,...",
+        default=None,
+        help="do not publish: measure router, recorder, counting floor and generator (each "
+        "its own process) at each rate, e.g. 100x40,200x40, for --duration s each, then the "
+        "first rate through `cluster router`; print one JSON object",
+    )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     args = p.parse_args(argv)
     if args.robots < 1:
@@ -299,6 +436,13 @@ def main(argv=None):
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    if args.bench:
+        import tempfile
+
+        rates = [(int(a), float(b)) for a, b in (r.split("x") for r in args.bench.split(","))]
+        with tempfile.TemporaryDirectory() as folder:
+            print(json.dumps(bench(rates, args.duration, folder), sort_keys=True))
+        return 0
     if args.serve_router:
         serve_router(args.serve_router, lambda: bool(stopped))
         return 0

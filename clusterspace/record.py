@@ -22,11 +22,14 @@ Time base: Unix time of this host when a sample arrived (metadata ``clock = "uni
 Threads: zenoh callbacks only stamp the arrival time and append a plain tuple (with the
 zenoh key and payload objects, converted later) to a bounded deque (no zenoh call, no
 lock, no file I/O there); the thread that called :func:`run` drains it in batches, writes
-the file and issues the info queries.  A full queue drops the new sample and counts it
-per channel; the summary at exit says how many samples were received, written, rejected
-and dropped, per channel, so nothing is lost silently.  Samples the router drops before
-they reach this process (``state`` and ``status`` are best effort with congestion DROP)
-are not seen here: ``cluster record --audit FILE.mcap`` finds them as ``seq`` gaps.
+the file and issues the info queries; while recording, the GIL switch interval is
+:data:`SWITCH_INTERVAL_S`, so the busy writer never keeps zenoh's thread waiting long (a
+starved zenoh thread stops reading, and the router drops what it cannot send).  A full
+queue drops the new sample and counts it per channel; the summary at exit says how many
+samples were received, written, rejected and dropped, per channel, so nothing is lost
+silently.  Samples the router drops before they reach this process (``state`` and
+``status`` are best effort with congestion DROP) are not seen here: ``cluster record
+--audit FILE.mcap`` finds them as ``seq`` gaps.
 
 The recording stops on SIGINT, SIGTERM or SIGHUP (``stop``) or after ``--duration``; the
 session and the file are always closed, so the file is a valid, finished MCAP file whichever
@@ -60,6 +63,12 @@ QUEUE_SAMPLES = 100000
 WRITE_BATCH = 64
 #: seconds the writer sleeps between two looks at an empty queue
 PUMP_IDLE_S = 0.005
+#: seconds a Python thread may hold the GIL while another waits for it, while recording
+#: (Python's default is 0.005): zenoh's thread needs the GIL for every sample, and with 5 ms
+#: turns the busy writer starves it - zenoh then stops reading the socket, the router's
+#: transmit queue to this session fills and the router drops (measured: 300 robots x 40 Hz
+#: lost 10 % with 5 ms, none with 0.5 ms; BENCHMARKS.md, "Recorder")
+SWITCH_INTERVAL_S = 0.0005
 #: ``--audit``: a seq this much above the previous one is a restarted sender, not a gap
 #: (seqs are seeded from the wall clock in microseconds; the agents' bound on a command
 #: seq jump is the same, docs/protocol.md)
@@ -458,6 +467,8 @@ def run(args, stop):
         return 0
     recorder = live = None
     subscribers = []
+    switch_interval_s = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         try:
             recorder = McapRecorder(args.file, cluster=cluster, time_base="unix")
@@ -505,6 +516,7 @@ def run(args, stop):
                 break
             live.pump(0.05)
     finally:
+        sys.setswitchinterval(switch_interval_s)
         try:
             session.close()  # no callback runs after this
         except Exception as exc:  # noqa: BLE001 - closing must never raise
