@@ -21,7 +21,19 @@ At the end (``--duration`` or SIGINT/SIGTERM) it prints how many frames it publi
 robot (``--json``: one JSON object on stdout with ``published`` robot -> count,
 ``status_published``, ``robots``, ``rate_hz``, ``elapsed_s``, ``late_max_s``,
 ``put_errors``).  ``--wait-matching S`` first waits up to S seconds until a subscriber
-matches the publishers (so a recorder started before it sees seq 1).
+matches the publishers (so a recorder started before it sees seq 1).  The generator's
+session has room in its transmit queues (:data:`GENERATOR_ZENOH`): it stands in for N
+agent processes.
+
+Other modes, for the measurements in BENCHMARKS.md ("Recorder"):
+
+* ``--listen [--duration S] [--json]``: the zenoh floor, a subscriber to ``cs/NAME/**``
+  whose callback only appends; reports the samples per key and the missing seqs;
+* ``--serve-router ENDPOINT``: a zenoh router with room in its transmit queues
+  (:data:`ROUTER_ZENOH`), so that what a receiver misses is not the router's drop;
+* ``--bench 100x40,200x40,... [--duration S]``: router, ``cluster record``, floor and
+  generator as processes per rate (then the first rate through ``cluster router``);
+  prints one JSON object with the losses, samples/s written and CPU% (:func:`bench`).
 """
 
 from __future__ import annotations
@@ -86,16 +98,14 @@ def schedule(n_robots, rate_hz, status_hz):
     """The due times, relative to the start, of the frames to send: a generator of
     ``(due_s, index)`` in time order, ``index`` a robot index or -1 for the status."""
     period_s = 1.0 / rate_hz
-    status_period_s = 1.0 / status_hz if status_hz > 0 else math.inf
-    k = 0
-    next_status_s = 0.0
+    k = j = 0  # periods of the robots, status frames sent
     while True:
         base = k * period_s
         for i in range(n_robots):
             due = base + period_s * i / n_robots
-            while next_status_s <= due:
-                yield next_status_s, -1
-                next_status_s += status_period_s
+            while status_hz > 0 and j / status_hz <= due:
+                yield j / status_hz, -1
+                j += 1
             yield due, i
         k += 1
 

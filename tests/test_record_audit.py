@@ -218,3 +218,35 @@ def test_samples_are_counted_received_written_rejected_and_dropped_by_channel(tm
     assert "  samples: 6 received, 3 written, 1 rejected, 2 dropped" in lines
     assert "  written by channel: state 2, status 1" in lines
     assert lines[-1] == "  dropped (writer too slow): 3 (alive 1, state 1, status 1)"
+
+
+# ------------------------------------------------------------------ the load generator
+
+
+def test_the_load_generator_schedule_spreads_robots_on_absolute_deadlines():
+    from benchmarks.record_load import robot_ids, schedule, state_frame, status_frame
+
+    ids = robot_ids(4)
+    assert ids == ["r001", "r002", "r003", "r004"]
+    events = []
+    for due_s, index in schedule(4, 40.0, 20.0):
+        if due_s >= 0.1:
+            break
+        events.append((round(due_s, 6), index))
+    states = [e for e in events if e[1] >= 0]
+    assert len(states) == 16  # 4 robots x 4 periods of 25 ms in 0.1 s
+    assert states[:5] == [(0.0, 0), (0.00625, 1), (0.0125, 2), (0.01875, 3), (0.025, 0)]
+    # absolute: the k-th period of robot i is due at (k + i/N) / R, no accumulated error
+    assert states[-1] == (round(3 * 0.025 + 0.025 * 3 / 4, 6), 3)
+    assert [e[0] for e in events if e[1] < 0] == [0.0, 0.05]
+    assert [e[0] for e in events] == sorted(e[0] for e in events)
+    msg = codec.decode(state_frame("r002", 7, 1.5), expected_kind="state")
+    assert (msg.id, msg.seq, msg.cmd_seq) == ("r002", 7, 6)
+    assert codec.decode(status_frame(100, 3, 1.5), expected_kind="status").seq == 3
+
+
+def test_the_load_generator_without_status_sends_states_only():
+    from benchmarks.record_load import schedule
+
+    first = [e for _, e in zip(range(10), schedule(2, 40.0, 0.0))]
+    assert [index for _, index in first] == [0, 1] * 5
