@@ -66,8 +66,8 @@ PUMP_IDLE_S = 0.005
 #: seconds a Python thread may hold the GIL while another waits for it, while recording
 #: (Python's default is 0.005): zenoh's thread needs the GIL for every sample, and with 5 ms
 #: turns the busy writer starves it - zenoh then stops reading the socket, the router's
-#: transmit queue to this session fills and the router drops (measured: 300 robots x 40 Hz
-#: lost 10 % with 5 ms, none with 0.5 ms; BENCHMARKS.md, "Recorder")
+#: transmit queue to this session fills and the router drops (measured at 300 robots x
+#: 40 Hz: 10 % and 18 % lost with 5 ms, 0 with 0.5 ms; BENCHMARKS.md, "Recorder")
 SWITCH_INTERVAL_S = 0.0005
 #: ``--audit``: a seq this much above the previous one is a restarted sender, not a gap
 #: (seqs are seeded from the wall clock in microseconds; the agents' bound on a command
@@ -273,9 +273,13 @@ class LiveRecorder:
     def _handle(self, item):
         tag, t_s, key, payload = item
         if tag == _FRAME:
-            key = str(key)
-            if not isinstance(payload, (bytes, bytearray, memoryview)):
-                payload = payload.to_bytes()
+            try:
+                key = str(key)
+                if not isinstance(payload, (bytes, bytearray, memoryview)):
+                    payload = payload.to_bytes()
+            except Exception:  # noqa: BLE001 - a sample zenoh could not give us: counted
+                self.callback_errors += 1
+                return
             robot_id, channel = classify_key(self.cluster, key)
             self.handled_by_channel[channel] = self.handled_by_channel.get(channel, 0) + 1
             if self.recorder.frame(t_s, robot_id, channel, payload):

@@ -250,3 +250,20 @@ def test_the_load_generator_without_status_sends_states_only():
 
     first = [e for _, e in zip(range(10), schedule(2, 40.0, 0.0))]
     assert [index for _, index in first] == [0, 1] * 5
+
+
+def test_a_payload_that_cannot_be_read_is_counted_not_fatal(tmp_path):
+    class Broken:
+        def to_bytes(self):
+            raise RuntimeError("buffer gone")
+
+    rec = McapRecorder(tmp_path / "broken.mcap", cluster="demo", time_base="unix")
+    live = record.LiveRecorder(rec, "demo", lambda rid: None, clock=lambda: T0)
+    live.on_sample(keys.state_key("demo", "r1"), Broken())
+    live.on_sample(keys.state_key("demo", "r1"), state("r1", 1))
+    assert live.drain() == 2
+    rec.close()
+    assert live.callback_errors == 1
+    assert record.sample_counts(live)["written"] == 1
+    lines = record.summary_lines(rec, live, "broken.mcap", 1.0)
+    assert lines[-1] == "  samples lost to callback errors: 1"
