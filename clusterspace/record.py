@@ -734,6 +734,48 @@ def audit_lines(report, path):
     return lines
 
 
+def audited_records(path):
+    """The records of the audited channels (:data:`AUDITED`) of the MCAP recording
+    ``path``, one at a time in log-time order, as
+    :class:`protocol.recording.RecordedMessage`; a recording of any length is read in
+    constant memory.  A file that cannot be opened raises OSError; one that is not a
+    complete MCAP recording of JSON messages raises DecodeError naming the file (checked
+    before the first record, as :func:`protocol.recording.read_recording` does)."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from protocol.errors import DecodeError
+    from protocol.recording import RecordedMessage, read_metadata
+
+    read_metadata(path)  # a complete, readable recording, or the error of read_recording
+    with open(path, "rb") as stream:
+        try:
+            reader = make_reader(stream)
+            channels = reader.get_summary().channels.values()
+            topics = [c.topic for c in channels if c.topic.rsplit("/", 1)[-1] in AUDITED]
+            messages = reader.iter_messages(topics=topics, log_time_order=True)
+            for _, channel, message in messages:
+                data = json.loads(message.data.decode("utf-8"))
+                if not isinstance(data, dict):
+                    raise DecodeError("topic %r: message is not a JSON object" % channel.topic)
+                yield RecordedMessage(
+                    t_s=message.log_time / 1e9,
+                    topic=channel.topic,
+                    kind=str(data.get("kind")),
+                    robot_id=channel.metadata.get("robot"),
+                    data=data,
+                )
+        except OSError:
+            raise
+        except Exception as exc:  # mcap, struct, json, zstd ... errors: a damaged file
+            if isinstance(exc, DecodeError):
+                detail = str(exc)
+            else:
+                detail = "%s: %s" % (type(exc).__name__, exc)
+            raise DecodeError("%s: not a readable MCAP recording (%s)" % (path, detail)) from exc
+
+
 def run_audit(args):
     """``cluster record --audit FILE.mcap [--json]``: print the audit; return 0 (no gaps)
     or 1 (gaps).  An unreadable or damaged file raises ConfigError/DecodeError (one line,
@@ -741,17 +783,15 @@ def run_audit(args):
     import json
 
     from protocol.errors import ConfigError
-    from protocol.recording import read_recording
 
     if args.restart_jump < 1:
         raise ConfigError("--restart-jump: must be >= 1, got %d" % args.restart_jump)
     try:
-        records = read_recording(args.audit)
+        report = audit(audited_records(args.audit), args.restart_jump)
     except OSError as exc:
         raise ConfigError(
             "--audit: cannot read %s: %s" % (args.audit, exc.strerror or exc)
         ) from exc
-    report = audit(records, args.restart_jump)
     report["file"] = str(args.audit)
     text = [json.dumps(report, sort_keys=True)] if args.json else audit_lines(report, args.audit)
     try:

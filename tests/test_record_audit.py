@@ -4,6 +4,7 @@ restarts, duplicates and a new coordinator epoch; the recorder's sample bookkeep
 import json
 
 import pytest
+from mcap.reader import make_reader
 
 from clusterspace import record
 from clusterspace.cli import main
@@ -145,7 +146,9 @@ def test_a_complete_recording_audits_clean(tmp_path, capsys):
     assert out.splitlines()[0].startswith("audit %s: no gaps: 0 missing of 103 expected" % path)
 
 
-@pytest.mark.parametrize("damage", ["truncated", "garbage", "missing", "directory"])
+@pytest.mark.parametrize(
+    "damage", ["truncated", "garbage", "missing", "directory", "corrupt chunk"]
+)
 def test_a_bad_file_gives_one_line_and_status_2(tmp_path, capsys, damage):
     good = tmp_path / "good.mcap"
     write(good, [("r1", "state", state("r1", s)) for s in range(1, 200)])
@@ -156,6 +159,13 @@ def test_a_bad_file_gives_one_line_and_status_2(tmp_path, capsys, damage):
         path.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 100 + b"\x89MCAP0\r\n")
     elif damage == "directory":
         path = tmp_path
+    elif damage == "corrupt chunk":  # footer and summary intact, a chunk's bytes not
+        with open(good, "rb") as stream:
+            index = make_reader(stream).get_summary().chunk_indexes[0]
+        data = bytearray(good.read_bytes())
+        middle = index.chunk_start_offset + index.chunk_length // 2
+        data[middle : middle + 64] = b"\xff" * 64
+        path.write_bytes(bytes(data))
     code, out, err = run_audit(capsys, path)
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
