@@ -62,32 +62,17 @@ def wake_enabled():
 #: down at start is connected once it listens; zenoh.open does not wait for it)
 ROUTER_CONNECT_TIMEOUT_MS = -1
 
-#: first wait before a router retries a peer router it could not reach or lost, ms
-ROUTER_RETRY_PERIOD_INIT_MS = 100
-
-#: longest wait between two retries of a peer router, ms (the wait grows by
-#: :data:`ROUTER_RETRY_INCREASE_FACTOR` per failed try up to this): a peer router that
-#: comes back is connected at most this long after it listens, plus one connect
-ROUTER_RETRY_PERIOD_MAX_MS = 300
-
-#: growth of the wait between two failed tries (dimensionless)
-ROUTER_RETRY_INCREASE_FACTOR = 1.5
-
 
 def router_connect_settings():
     """``make_config`` ``extra`` settings of a router that connects to peer routers:
-    retry forever (:data:`ROUTER_CONNECT_TIMEOUT_MS`), never exit on a failed connect,
-    and retry every :data:`ROUTER_RETRY_PERIOD_INIT_MS` ms growing to
-    :data:`ROUTER_RETRY_PERIOD_MAX_MS` ms.  Zenoh applies the same retry to a peer router
-    that was connected and went away.  Returns a dict of zenoh config paths to values."""
+    retry forever (:data:`ROUTER_CONNECT_TIMEOUT_MS`) and never exit on a failed connect.
+    How often it retries (a peer router down at start, or one that went away) is every
+    session's reconnection back-off, :func:`protocol.zenoh_link.session_settings`
+    (``RECONNECT_PERIOD_*``), which :func:`~protocol.zenoh_link.make_config` writes into
+    the router's config too.  Returns a dict of zenoh config paths to values."""
     return {
         "connect/timeout_ms": ROUTER_CONNECT_TIMEOUT_MS,
         "connect/exit_on_failure": False,
-        "connect/retry": {
-            "period_init_ms": ROUTER_RETRY_PERIOD_INIT_MS,
-            "period_max_ms": ROUTER_RETRY_PERIOD_MAX_MS,
-            "period_increase_factor": ROUTER_RETRY_INCREASE_FACTOR,
-        },
     }
 
 

@@ -175,6 +175,7 @@ def test_zenoh_takes_the_router_retry_settings_as_given():
     import json
 
     from clusterspace import services
+    from protocol import zenoh_link
     from protocol.zenoh_link import make_config
 
     cfg = make_config(
@@ -185,9 +186,9 @@ def test_zenoh_takes_the_router_retry_settings_as_given():
     )
     connect = json.loads(str(cfg))["connect"]
     assert connect["timeout_ms"] == -1 and connect["exit_on_failure"] is False
-    assert connect["retry"] == {
-        "period_init_ms": services.ROUTER_RETRY_PERIOD_INIT_MS,
-        "period_max_ms": services.ROUTER_RETRY_PERIOD_MAX_MS,
-        "period_increase_factor": services.ROUTER_RETRY_INCREASE_FACTOR,
+    assert connect["retry"] == {  # every session's back-off, the router's too
+        "period_init_ms": zenoh_link.RECONNECT_PERIOD_INIT_MS,
+        "period_max_ms": zenoh_link.RECONNECT_PERIOD_MAX_MS,
+        "period_increase_factor": zenoh_link.RECONNECT_PERIOD_INCREASE_FACTOR,
     }
     assert connect["endpoints"] == ["tcp/127.0.0.1:7448"]

@@ -24,12 +24,13 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 REFERENCE_SPEED_MPS = 0.1
 #: how long a router stays dead in these tests, s
 DEAD_S = 2.0
-#: the longest recovery accepted after a router listens again, s (measured 0.02 to 3.5 s:
-#: the clients' reconnection back-off, protocol/zenoh_link.make_config, sets it)
-RECOVERY_BOUND_S = 8.0
+#: the longest recovery accepted after a router listens again, s: the issue's target (with
+#: the reconnection back-off of protocol/zenoh_link.session_settings, 0.01-0.07 s measured;
+#: with zenoh's own back-off it was up to 3.8 s)
+RECOVERY_BOUND_S = 2.5
 #: the longest accepted time from a restarted router A listening to router B (which
-#: lived on) being linked to it again, s: B retries at most every 300 ms
-#: (clusterspace.services.ROUTER_RETRY_PERIOD_MAX_MS), plus a connect and a fresh client
+#: lived on) being linked to it again, s: B retries at most every 500 ms
+#: (protocol.zenoh_link.RECONNECT_PERIOD_MAX_MS), plus a connect and a fresh client
 RELINK_BOUND_S = 1.0
 
 
