@@ -205,6 +205,7 @@ class AgentRuntime(object):
         self._state_k = 0
         self._applied_faults = None
         self.commands_applied = 0
+        self.states_published = 0  # states handed to the link (seq consumed, sent)
         self.fault_spec = {}
         # loop latency: publish time of the newest states by seq, and two records of
         # "state published -> the command computed from it (Cmd.state_seq)": accepted
@@ -470,6 +471,7 @@ class AgentRuntime(object):
             if len(published) > PUBLISHED_MEMORY:
                 published.popitem(last=False)
             self.link.send(STATE, frame, now_s)
+            self.states_published += 1
             truth = core.hardware.truth_pose() if self.config.publish_truth else None
             if truth is not None:  # (a plant's heading is not wrapped)
                 pose = [truth[0], truth[1], wrap_to_pi(truth[2])]
@@ -483,7 +485,9 @@ class AgentRuntime(object):
         """The rejection counters as a JSON-ready dict: ``rejected`` (reason -> count,
         this runtime), ``link_rejected`` (the UDP link's, ``{}`` for other links),
         ``inbox_overflowed`` (frames a zenoh link dropped because the loop lagged, 0 for
-        other links), ``commands_applied``."""
+        other links), ``commands_applied``, ``states_published`` (states handed to the
+        link, a fault layer's drops included) and ``state_seq`` (the newest one's ``seq``;
+        the first was ``state_seq - states_published + 1``)."""
         link = self.link
         inner = getattr(link, "inner", link)  # under a fault layer
         return {
@@ -492,6 +496,8 @@ class AgentRuntime(object):
             "link_rejected": dict(getattr(inner, "rejected", None) or {}),
             "inbox_overflowed": int(getattr(inner, "inbox_overflowed", 0) or 0),
             "commands_applied": self.commands_applied,
+            "states_published": self.states_published,
+            "state_seq": self._state_seq,
         }
 
     def stop(self):
