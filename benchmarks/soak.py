@@ -421,7 +421,7 @@ class Soak:
         :class:`benchmarks.soak_checks.StateLedger`), resume them."""
         agents = {rid: self.current[rid] for rid in self.ids}
         for child in agents.values():
-            os.kill(child.proc.pid, signal.SIGSTOP)
+            signal_child(child, signal.SIGSTOP)
         try:
             t_frozen = time.monotonic()
             self.sleep(FREEZE_S)
@@ -429,7 +429,7 @@ class Soak:
             newest = dict(self.observer.newest_seq)
         finally:
             for child in agents.values():
-                os.kill(child.proc.pid, signal.SIGCONT)
+                signal_child(child, signal.SIGCONT)
         self.ledger.checkpoint(
             self.now(),
             self.current["coordinator"].name,
@@ -508,15 +508,16 @@ class Soak:
             self._fault_frame(rid, {})
             t_ref = time.monotonic()
         elif kind == "sigstop":
-            pid = self.current[rid].proc.pid
-            os.kill(pid, signal.SIGSTOP)
+            child = self.current[rid]
+            signal_child(child, signal.SIGSTOP)
             self.sleep(hold)
-            os.kill(pid, signal.SIGCONT)
+            signal_child(child, signal.SIGCONT)
             t_ref = time.monotonic()
         elif kind == "agent_restart":
             self.kill(rid)
-            self.observer.reset_seq(rid)
             self.sleep(hold)
+            # (the killed agent's last states have all arrived by now: a new sender)
+            self.observer.reset_seq(rid)
             t_ref = self.start_agent(rid)
         elif kind == "coordinator_restart":
             self.kill("coordinator")
@@ -666,6 +667,8 @@ class Soak:
                 "states_excluded_accounting": self.ledger.excluded,
                 "accounting_intervals": self.ledger.intervals,
                 "max_settled_wheel_radps": round(self.checker.max_settled_radps, 3),
+                "max_command_age_obeyed_s": round(self.checker.max_obeyed_s, 4),
+                "watchdog_trips_seen": self.checker.trips,
                 "undecodable_frames": self.observer.bad if self.observer else 0,
             },
             "limits": {
@@ -679,6 +682,16 @@ class Soak:
             },
             "schedule": self.schedule,
         }
+
+
+def signal_child(child, sig):
+    """Send ``sig`` to ``child`` (a :class:`clusterspace.up.Child`) unless it is gone
+    (reaped: its exit is reported by the soak as ``process_exited``)."""
+    if child.proc.returncode is None:
+        try:
+            os.kill(child.proc.pid, sig)
+        except ProcessLookupError:
+            pass
 
 
 def agent_state_seq(log_path):
@@ -714,7 +727,12 @@ def main(argv=None):
         log_dir = args.log_dir or tmp
         os.makedirs(log_dir, exist_ok=True)
         soak = Soak(args.robots, seed, args.duration, log_dir)
-        soak.run()
+        try:
+            soak.run()
+        except Exception as exc:  # noqa: BLE001 - a failed soak still reports, and fails
+            soak.violate(
+                violation("soak_error", None, soak.now(), "%s: %s" % (type(exc).__name__, exc))
+            )
         result = soak.result()
     clean = not result["invariant_violations"] and result["processes_left"] == 0
     if args.json:

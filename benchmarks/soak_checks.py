@@ -75,6 +75,8 @@ class CommandChecker:
         self._last_t = {}  # robot -> agent time of its newest state checked
         self._tripped_at = {}  # robot -> agent time the watchdog flag went up (None: down)
         self.max_settled_radps = 0.0  # largest wheel speed of a settled stop seen
+        self.max_obeyed_s = 0.0  # largest age (lower bound) of a command obeyed, s
+        self.trips = 0  # watchdog flags raised after a command was obeyed
 
     def command(self, robot, seq, ttl_s):
         """A ``cmd`` frame for ``robot`` was heard: ``seq`` and its ``ttl_s`` (s)."""
@@ -110,6 +112,7 @@ class CommandChecker:
                 )
             else:
                 age_s = t - first  # a lower bound on the command's age at t
+                self.max_obeyed_s = max(self.max_obeyed_s, age_s)
                 ttl_s = self._ttl.get(key, self.default_ttl_s)
                 limit_s = self.cmd_timeout_s + self.control_period_s
                 if age_s > limit_s + EPS_S:
@@ -134,9 +137,11 @@ class CommandChecker:
                         )
                     )
         else:
-            since = self._tripped_at.get(robot)
-            if since is None:
-                self._tripped_at[robot] = since = t
+            since = self._tripped_at.get(robot, t)
+            if since is None:  # (it was obeying a command)
+                self.trips += 1
+                since = t
+            self._tripped_at[robot] = since
             if t - since >= self.stop_settle_s:
                 speed = max(abs(w) for w in msg.wheel_speeds)
                 self.max_settled_radps = max(self.max_settled_radps, speed)

@@ -64,6 +64,7 @@ def test_a_command_obeyed_within_its_ttl_then_a_watchdog_stop_is_clean():
     assert c.state("r1", state(10.22, 7, watchdog=True, wheels=(4.0, 4.0))) == []
     assert c.state("r1", state(10.6, 7, watchdog=True, wheels=(0.1, 0.0))) == []
     assert c.violations == [] and c.states == 23
+    assert c.trips == 1 and abs(c.max_obeyed_s - 0.19) < 1e-9
 
 
 def test_a_command_obeyed_after_its_ttl_is_flagged():
