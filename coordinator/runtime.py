@@ -428,7 +428,8 @@ class CoordinatorRuntime:
             # the token came back a moment ago, or is gone (a new one not yet seen)
             rejoined = now_s <= track.rejoined_until_s or not track.present
             silent = track.age_s(now_s) >= REJOIN_WINDOW_S
-            if (behind or jumped) and (rejoined or silent):
+            duplicate = msg.seq == previous.seq  # (never a new incarnation)
+            if (behind or jumped) and (rejoined or silent) and not duplicate:
                 # a new incarnation (a restarted agent numbers again, from 0 or from its
                 # start time), or the real agent after a forged frame went unanswered
                 log.info(

@@ -297,6 +297,24 @@ def test_a_restarted_live_agent_numbering_from_its_start_time_is_a_new_incarnati
     assert "seq_jump" not in sim.coordinator.rejected
 
 
+def test_a_duplicated_state_in_the_rejoin_window_is_a_duplicate_not_a_new_incarnation():
+    """A state delivered twice (the fault layer's ``duplicate``) right after the robot's
+    token appeared -- the start, a restarted coordinator or router -- is refused as stale:
+    taken as a new incarnation it was counted as one more state received (found by
+    benchmarks/soak.py: the coordinator accounted for more states than were published)."""
+    sim = Lockstep()
+    sim.run(0.5)  # within the rejoin window of the start
+    track = sim.coordinator.tracks["r2"]
+    assert sim.now <= track.rejoined_until_s
+    states, lost, newest = track.states, track.lost, track.state.seq
+    # (first in the queue: right behind the original, as the duplicate arrives)
+    sim.bus._to_coordinator.appendleft(("r2", "state", codec.encode(track.state)))
+    sim.run(0.025)  # (one coordinator tick)
+    assert sim.coordinator.rejected["stale_seq"] == 1
+    assert track.states - states == track.state.seq - newest  # each new state once
+    assert track.lost == lost
+
+
 def test_a_forged_state_far_ahead_is_refused_and_one_near_ahead_locks_out_briefly():
     """One forged state frame cannot lock a robot's states out: far ahead (more states
     than the agent can have published since its last) it is refused as ``seq_jump``;
