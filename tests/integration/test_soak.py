@@ -26,7 +26,7 @@ def test_a_30_s_soak_with_chaos_is_clean(tmp_path):
         stdin=subprocess.DEVNULL,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=240,
     )
     assert proc.stdout, proc.stderr[-3000:]
     result = json.loads(proc.stdout)
