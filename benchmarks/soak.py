@@ -148,8 +148,8 @@ def log(text):
 
 class Observer:
     """The soak's own zenoh session: every ``state`` and ``cmd`` frame of the cluster,
-    decoded, queued for the main thread (:meth:`drain`), and the newest state ``seq`` of
-    each robot."""
+    decoded, queued for the main thread (:meth:`drain`), and the ``state_seq`` of each
+    robot's newest command (:meth:`coordinator_seqs`)."""
 
     def __init__(self, router, cluster):
         from protocol import codec, keys
@@ -160,7 +160,7 @@ class Observer:
         self._lock = threading.Lock()
         self._states = collections.deque()
         self._cmds = collections.deque()
-        self.newest_seq = {}
+        self.coordinator_seq = {}  # robot -> (receive time s, Cmd state_seq) of its newest cmd
         self.bad = 0
         self._subs = [
             self.session.declare_subscriber(keys.robot_wildcard(cluster, "state"), self._on_state),
@@ -175,17 +175,18 @@ class Observer:
             return
         with self._lock:
             self._states.append(msg)
-            if msg.seq > self.newest_seq.get(msg.id, -1):
-                self.newest_seq[msg.id] = msg.seq
 
     def _on_cmd(self, sample):
+        extras = {}
         try:
-            msg = self._codec.decode(sample.payload.to_bytes(), expected_kind="cmd")
+            msg = self._codec.decode(sample.payload.to_bytes(), expected_kind="cmd", extras=extras)
         except ValueError:
             self.bad += 1
             return
         with self._lock:
             self._cmds.append(msg)
+            # the coordinator's newest state of the robot when it computed this command
+            self.coordinator_seq[msg.id] = (time.monotonic(), extras.get("state_seq", -1))
 
     def drain(self):
         """``(commands, states)`` heard since the last call (lists of messages)."""
@@ -194,10 +195,15 @@ class Observer:
             states, self._states = list(self._states), collections.deque()
         return cmds, states
 
-    def reset_seq(self, robot):
-        """``robot``'s agent restarted: its ``seq`` numbering starts again."""
+    def coordinator_seqs(self, t_min):
+        """robot -> the ``state_seq`` of its newest command heard after ``t_min`` (the
+        coordinator's newest state of it then; robots without one left out)."""
         with self._lock:
-            self.newest_seq.pop(robot, None)
+            return {
+                rid: seq
+                for rid, (t, seq) in self.coordinator_seq.items()
+                if t >= t_min and seq >= 0
+            }
 
     def close(self):
         try:
@@ -416,17 +422,19 @@ class Soak:
         return False
 
     # -- checkpoints ------------------------------------------------------------------
-    def checkpoint(self, final=False):
-        """Freeze every agent, take the coordinator's counters and the newest seqs (see
-        :class:`benchmarks.soak_checks.StateLedger`), resume them."""
+    def checkpoint(self):
+        """Freeze every agent, take the coordinator's counters and its newest state of each
+        robot (the ``state_seq`` of its commands: exact, whatever the soak's own session
+        heard), resume them (see :class:`benchmarks.soak_checks.StateLedger`)."""
         agents = {rid: self.current[rid] for rid in self.ids}
         for child in agents.values():
             signal_child(child, signal.SIGSTOP)
         try:
             t_frozen = time.monotonic()
             self.sleep(FREEZE_S)
-            counters = self._counters_after(t_frozen + 0.06)
-            newest = dict(self.observer.newest_seq)
+            t_min = t_frozen + FREEZE_S / 2  # (every state in flight has arrived by then)
+            counters = self._counters_after(t_min)
+            newest = self.observer.coordinator_seqs(t_min)
         finally:
             for child in agents.values():
                 signal_child(child, signal.SIGCONT)
@@ -516,8 +524,6 @@ class Soak:
         elif kind == "agent_restart":
             self.kill(rid)
             self.sleep(hold)
-            # (the killed agent's last states have all arrived by now: a new sender)
-            self.observer.reset_seq(rid)
             t_ref = self.start_agent(rid)
         elif kind == "coordinator_restart":
             self.kill("coordinator")

@@ -22,9 +22,10 @@ each checker *does* flag a violation.  A violation is a dict ``{"invariant", "ro
 * :class:`StateLedger` -- every state ``seq`` an agent published is received by the
   coordinator or counted lost by it.  The soak takes *checkpoints*: all agents frozen
   (nothing is being published), every fault clear, the coordinator's status counters per
-  robot (``states``, ``lost``, ``rejected``) and the newest ``seq`` the soak heard from
-  each robot.  Between two checkpoints of the same coordinator and the same agent
-  process, the agent published ``seq_k - seq_{k-1}`` states; the coordinator must account
+  robot (``states``, ``lost``) and the ``seq`` of the newest state the coordinator has of
+  each robot (the ``state_seq`` its commands carry).  States are numbered one by one, so
+  between two checkpoints of the same coordinator and the same agent process, the agent
+  published ``seq_k - seq_{k-1}`` states up to the newest one; the coordinator must account
   for exactly as many (``states + lost`` grew by that much): fewer is that many
   ``states_unaccounted``, more is a violation ``states_overcounted`` (it counted as
   lost what was never published).  An interval in which that robot's agent or the
@@ -173,15 +174,15 @@ class StateLedger:
     def checkpoint(self, t_s, coordinator, agents, newest_seq, counters):
         """One checkpoint at soak time ``t_s``: ``coordinator`` an id of the coordinator
         process, ``agents`` robot -> an id of its agent process, ``newest_seq`` robot ->
-        the newest state ``seq`` heard from it (None: none), ``counters`` robot ->
-        ``(states, lost)`` from the coordinator's status (None: not in it).  Returns the
+        the ``seq`` of the coordinator's newest state of it, ``counters`` robot ->
+        ``(states, lost)`` from the coordinator's status.  A robot missing from either is
+        not judged at this checkpoint (its interval goes on to the next one).  Returns the
         new violations."""
         found = []
         for robot, agent in agents.items():
             seq = newest_seq.get(robot)
             count = counters.get(robot)
             if seq is None or count is None:
-                self._last.pop(robot, None)
                 continue
             total = count[0] + count[1]
             before = self._last.get(robot)

@@ -170,12 +170,17 @@ def test_the_last_interval_is_closed_by_the_agents_own_count():
     assert ledger.unaccounted == 1
 
 
-def test_a_robot_missing_from_a_checkpoint_starts_its_account_again():
+def test_a_robot_missing_from_a_checkpoint_is_judged_at_the_next_one():
     ledger = StateLedger()
     ledger.checkpoint(1.0, "c1", {"r1": "a"}, {"r1": 10}, {"r1": (10, 0)})
-    ledger.checkpoint(2.0, "c1", {"r1": "a"}, {"r1": 20}, {})  # no counters: no account
-    assert ledger.checkpoint(3.0, "c1", {"r1": "a"}, {"r1": 30}, {"r1": (5, 0)}) == []
+    ledger.checkpoint(2.0, "c1", {"r1": "a"}, {"r1": 20}, {})  # no counters: not judged
     assert ledger.intervals == 0
+    found = ledger.checkpoint(3.0, "c1", {"r1": "a"}, {"r1": 30}, {"r1": (28, 1)})
+    assert kinds(found) == ["states_unaccounted"] and ledger.unaccounted == 1
+    # a restart hidden in a skipped checkpoint still excludes the interval
+    ledger.checkpoint(4.0, "c1", {"r1": "b"}, {}, {})
+    assert ledger.checkpoint(5.0, "c1", {"r1": "b"}, {"r1": 5}, {"r1": (3, 0)}) == []
+    assert ledger.intervals == 1
 
 
 # ------------------------------------------------------------------ end figures
