@@ -670,7 +670,7 @@ class Soak:
             "checks": {
                 "states_checked_watchdog": self.checker.states,
                 "states_checked_accounting": self.ledger.checked,
-                "states_excluded_accounting": self.ledger.excluded,
+                "accounting_intervals_excluded": self.ledger.excluded,
                 "accounting_intervals": self.ledger.intervals,
                 "max_settled_wheel_radps": round(self.checker.max_settled_radps, 3),
                 "max_command_age_obeyed_s": round(self.checker.max_obeyed_s, 4),

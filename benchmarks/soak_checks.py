@@ -166,7 +166,7 @@ class StateLedger:
     def __init__(self):
         self.unaccounted = 0
         self.checked = 0  # states published in checked intervals
-        self.excluded = 0  # states published in intervals not checked (a restart)
+        self.excluded = 0  # intervals not checked (a restart in them)
         self.intervals = 0
         self.violations = []
         self._last = {}  # robot -> (coordinator id, agent id, newest seq, states + lost)
@@ -192,7 +192,7 @@ class StateLedger:
             c0, a0, seq0, total0 = before
             published = seq - seq0
             if c0 != coordinator or a0 != agent:
-                self.excluded += max(0, published)
+                self.excluded += 1
                 continue
             found += self._interval(t_s, robot, published, total - total0)
         self.violations += found
@@ -207,7 +207,7 @@ class StateLedger:
             return []
         c0, a0, seq0, total0 = before
         if a0 != agent:
-            self.excluded += max(0, final_seq - seq0)
+            self.excluded += 1
             return []
         found = self._interval(t_s, robot, final_seq - seq0, counters[0] + counters[1] - total0)
         self.violations += found
@@ -260,17 +260,21 @@ def rss_growth(samples, warmup_s, min_span_s):
     ``(seconds since the process started, VmRSS kB)``.  Returns name -> ``{"start_kb",
     "end_kb", "growth", "span_s"}`` (``growth`` the fraction end / start - 1, from the
     first sample at or after ``warmup_s`` to the last) for the processes that lived at
-    least ``min_span_s`` past their warm-up; the others are left out."""
+    least ``min_span_s`` past their warm-up; the others are left out.  ``late_growth`` is
+    the growth over the second half of that span (how much is still going on)."""
     out = {}
     for name, series in sorted(samples.items()):
         after = [(t, kb) for t, kb in series if t >= warmup_s]
         if len(after) < 2 or after[-1][0] - after[0][0] < min_span_s:
             continue
         start, end = after[0][1], after[-1][1]
+        middle_s = 0.5 * (after[0][0] + after[-1][0])
+        middle = [kb for t, kb in after if t >= middle_s][0]
         out[name] = {
             "start_kb": start,
             "end_kb": end,
             "growth": round(end / start - 1.0, 4),
+            "late_growth": round(end / middle - 1.0, 4),
             "span_s": round(after[-1][0] - after[0][0], 1),
         }
     return out

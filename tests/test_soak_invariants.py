@@ -147,7 +147,7 @@ def test_intervals_with_a_restart_are_excluded_not_judged():
     assert ledger.checkpoint(2.0, "c1", {"r1": "r1-2"}, {"r1": 30}, {"r1": (110, 5)}) == []
     # the coordinator was restarted: its counters start again: excluded
     assert ledger.checkpoint(3.0, "c2", {"r1": "r1-2"}, {"r1": 70}, {"r1": (20, 0)}) == []
-    assert ledger.excluded == 40 and ledger.intervals == 0
+    assert ledger.excluded == 2 and ledger.intervals == 0
     # then judged again
     found = ledger.checkpoint(4.0, "c2", {"r1": "r1-2"}, {"r1": 110}, {"r1": (50, 0)})
     assert kinds(found) == ["states_unaccounted"] and ledger.unaccounted == 10
@@ -193,12 +193,13 @@ def test_recovery_summary_counts_the_unrecovered_and_gives_median_and_max():
 
 def test_rss_growth_starts_after_the_warm_up_and_skips_short_lives():
     samples = {
-        "agent": [(1.0, 20000), (10.0, 50000), (20.0, 50500), (40.0, 56000)],
+        "agent": [(1.0, 20000), (10.0, 50000), (20.0, 50500), (30.0, 53000), (40.0, 56000)],
         "short": [(10.0, 100), (12.0, 500)],
     }
     out = rss_growth(samples, warmup_s=10.0, min_span_s=15.0)
     assert list(out) == ["agent"]
     assert out["agent"]["start_kb"] == 50000 and out["agent"]["growth"] == 0.12
+    assert out["agent"]["late_growth"] == round(56000 / 53000 - 1, 4)  # from 25 s on
 
 
 def test_read_rss_of_this_process_and_of_a_gone_one(tmp_path):
