@@ -716,6 +716,10 @@ def agent_state_seq(log_path):
         return None
 
 
+def _interrupted(_signum, _frame):
+    raise KeyboardInterrupt
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks.soak", description=__doc__.split("\n\n")[0]
@@ -733,8 +737,11 @@ def main(argv=None):
         log_dir = args.log_dir or tmp
         os.makedirs(log_dir, exist_ok=True)
         soak = Soak(args.robots, seed, args.duration, log_dir)
+        signal.signal(signal.SIGTERM, _interrupted)  # (stopped: the children go too)
         try:
             soak.run()
+        except KeyboardInterrupt:
+            soak.violate(violation("interrupted", None, soak.now(), "stopped by a signal"))
         except Exception as exc:  # noqa: BLE001 - a failed soak still reports, and fails
             soak.violate(
                 violation("soak_error", None, soak.now(), "%s: %s" % (type(exc).__name__, exc))
