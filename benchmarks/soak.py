@@ -14,8 +14,9 @@ is injected, on stderr; the JSON repeats it): after a warm-up (the cluster ``run
 ``WARMUP_S``), faults come one at a time, in *rounds*: each round is every kind of
 :data:`KINDS` once, in an order shuffled by the seeded generator.  For each fault:
 
-1. a checkpoint (all agents frozen for a moment, the coordinator's counters and the newest
-   ``seq`` of every robot taken: :class:`benchmarks.soak_checks.StateLedger`);
+1. a checkpoint (all agents frozen for ``FREEZE_S``; the coordinator's counters and its
+   newest state ``seq`` of every robot, from its commands' ``state_seq``, taken:
+   :class:`benchmarks.soak_checks.StateLedger`);
 2. a clean gap drawn from ``GAP_S``;
 3. the fault, on a robot drawn at random (SIGKILL-and-restart never hits ``r1``, the
    proxied robot, so one agent lives the whole run), held for a time drawn from ``HOLD_S``:
@@ -46,10 +47,12 @@ process is sampled each ``RSS_PERIOD_S``; a process that lived ``RSS_MIN_SPAN_S`
 
 Output (``--json``: one object on stdout; else a summary): ``faults_injected`` (kind ->
 count), ``invariant_violations`` (list, empty when clean), ``states_unaccounted``,
-``recoveries`` (kind -> ``count``, ``p50_s``, ``max_s``), ``processes_left``, ``rss_growth``
+``recoveries`` (kind -> ``count``, ``recovered``, ``p50_s``, ``max_s``), ``processes_left``
+(a count; each one is also a violation ``process_left``), ``rss_growth``
 (process -> growth fraction), and for the record ``seed``, ``schedule``, ``limits``,
 ``checks`` (how much was checked) and ``rss`` (the RSS figures).  The exit status is 1 when
-any invariant was violated or a process is left, 0 otherwise.
+any invariant was violated or a process is left, 0 otherwise; SIGTERM or Ctrl-C stops the
+run cleanly (children stopped and reaped) with a violation ``interrupted``.
 """
 
 from __future__ import annotations
