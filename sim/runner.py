@@ -165,7 +165,7 @@ class _Robot:
         self.config = config
         self.core = AgentCore(config, self.hardware)
         self.link = FaultyAgentLink(bus.agent_link(spec.id), seed="%d-%s-link" % (seed, spec.id))
-        agent_link = self.link
+        agent_link: Any = self.link
         if recorder is not None:
             agent_link = _TruthToRecorder(self.link, spec.id, recorder)
         self.runtime = AgentRuntime(config, self.core, agent_link)
