@@ -209,6 +209,7 @@ class AgentRuntime(object):
         self.rejected = RejectCounter(log, prefix="[%s] " % self.robot_id)
         self._state_seq = int(first_state_seq) % SEQ_LIMIT
         self._fault_window = ReplayWindow()
+        self.fault_seq = -1  # seq of the fault frame last applied (info's fault_seq)
         self._state_origin_s = None
         self._state_k = 0
         self._applied_faults = None
@@ -251,7 +252,7 @@ class AgentRuntime(object):
                 max_wheel_speed_radps=cfg.max_wheel_speed_radps,
                 fault=dict(self.fault_spec),
             ),
-            {"body_radius_m": float(cfg.body_radius_m)},
+            {"body_radius_m": float(cfg.body_radius_m), "fault_seq": self.fault_seq},
         )
 
     def _decode(self, payload, kind, extras=None):
@@ -342,6 +343,7 @@ class AgentRuntime(object):
         # a spec that changes nothing (e.g. {} or {"delay_s": 0}) is reported as clear
         active = bool(msg.spec) if faults is None else not faults.is_clear()
         self.fault_spec = dict(msg.spec) if active else {}
+        self.fault_seq = msg.seq
         self._applied_faults = faults
         log.info("[%s] fault layer now %s", self.robot_id, self.fault_spec or "clear")
         self.link.set_info(self._info_frame(now_s))

@@ -47,6 +47,7 @@ from clusterspace.toolsession import (
 from protocol import codec, keys
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.faults import CLEAR_LINK, DIRECTIONS
+from protocol.messages import wall_clock_seq
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +90,12 @@ class _Net:
         self.cluster = keys.validate_id(cluster, "cluster name")
         self.session = open_tool_session(router, zenoh_extra)
         self._pubs = {}
-        self._seq = time.time_ns() // 1000000  # grows across invocations
+        # the tools' seq: wall-clock microseconds, like every sender's (the agents' replay
+        # window compares them across tools, docs/protocol.md "Fault frame order")
+        self._seq = wall_clock_seq()
+        #: id -> the ``fault_seq`` of its newest info reply (-1: none applied, or an
+        #: agent too old to say)
+        self.fault_seqs = {}
 
     def present(self):
         """Robot ids whose liveliness token ``cs/<cluster>/robot/<id>/alive`` is present."""
@@ -128,8 +134,12 @@ class _Net:
                 for reply in replies:
                     if reply.ok is None or out[rid] is not None:
                         continue
+                    extras = {}
                     try:
-                        out[rid] = codec.decode(reply.ok.payload.to_bytes(), expected_kind="info")
+                        out[rid] = codec.decode(
+                            reply.ok.payload.to_bytes(), expected_kind="info", extras=extras
+                        )
+                        self.fault_seqs[rid] = extras["fault_seq"]
                     except DecodeError as exc:
                         log.warning("invalid info reply of %s: %s", rid, exc)
         except zenoh.ZError as exc:
@@ -137,7 +147,8 @@ class _Net:
         return out
 
     def publish(self, robot_id, spec, wait_match_s=1.0):
-        """Publish the fault map ``spec`` to ``robot_id`` (the fault channel's QoS), once."""
+        """Publish the fault map ``spec`` to ``robot_id`` (the fault channel's QoS), once;
+        return the frame's ``seq``."""
         import zenoh
 
         from protocol.link import FAULT
@@ -152,10 +163,11 @@ class _Net:
                 deadline = time.monotonic() + wait_match_s
                 while not _matching(pub) and time.monotonic() < deadline:
                     time.sleep(0.01)
-            self._seq += 1
+            self._seq = max(self._seq + 1, wall_clock_seq())
             pub.put(fault_message(robot_id, spec, self._seq, time.monotonic()))
         except zenoh.ZError as exc:
             raise LinkError("publishing the fault of %s: %s" % (robot_id, exc)) from exc
+        return self._seq
 
     def close(self):
         try:
@@ -165,7 +177,11 @@ class _Net:
 
 
 def apply_and_confirm(net, robot_id, spec, stop, timeout_s=CONFIRM_TIMEOUT_S, clock=time.monotonic):
-    """Publish ``spec`` to ``robot_id`` and wait until its info reports it.
+    """Publish ``spec`` to ``robot_id`` and wait until its info reports it *from this
+    request*: its ``fault`` is ``spec`` and its ``fault_seq`` one of the frames published
+    here (a robot that refused the frame, e.g. one the ACL denied while an identical fault
+    was in force, is not confirmed by the old fault; an agent too old to report
+    ``fault_seq``, -1, is confirmed by the spec alone).
 
     Returns ``(confirmed, elapsed_s, last_reported)``: ``last_reported`` is the fault map
     of the last info reply (None if the robot never answered).  The fault is published
@@ -175,15 +191,17 @@ def apply_and_confirm(net, robot_id, spec, stop, timeout_s=CONFIRM_TIMEOUT_S, cl
     t0 = clock()
     last = None
     published_s = None
+    sent = set()  # the seqs of our frames
     while True:
         now = clock()
         if published_s is None or now - published_s >= REPUBLISH_AFTER_S:
-            net.publish(robot_id, spec)
+            sent.add(net.publish(robot_id, spec))
             published_s = clock()
         info = net.infos([robot_id]).get(robot_id)
         if info is not None:
             last = info.fault
-            if same_faults(info.fault, spec):
+            fault_seq = net.fault_seqs.get(robot_id, -1)
+            if same_faults(info.fault, spec) and (fault_seq in sent or fault_seq == -1):
                 return True, clock() - t0, last
         if clock() - t0 >= timeout_s or stop():
             return False, clock() - t0, last

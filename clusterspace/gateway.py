@@ -33,9 +33,10 @@ import select
 import socket
 import time
 
+from agents.watchdog import ReplayWindow
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
-from protocol.faults import FLAG_FAULT
+from protocol.faults import FLAG_FAULT, LinkFaults
 from protocol.faulty_link import FaultyAgentLink
 from protocol.link import CMD, FAULT, INFO, STATE, TRUTH
 from protocol.rejects import RejectCounter
@@ -64,8 +65,11 @@ class _Robot:
         self.last_heard_s = None
         self.link = None
         self.info = None  # the robot's own decoded Info (its fault: {})
+        self.info_extras = {}  # its optional info fields (body_radius_m, ...)
         self.fault_spec = {}  # the fault map in force on the gateway's layer, {} = clear
         self.applied_faults = None
+        self.fault_window = ReplayWindow()  # fault frames' replay window, as an agent's
+        self.fault_seq = -1  # seq of the fault frame last applied (info's fault_seq)
 
 
 class Gateway:
@@ -108,7 +112,8 @@ class Gateway:
         """Answer ``robot``'s info queries with its own info, ``fault`` set to ours."""
         if robot.info is None or robot.link is None:
             return
-        robot.link.set_info(codec.encode(robot.info._replace(fault=dict(robot.fault_spec))))
+        extras = dict(robot.info_extras, fault_seq=robot.fault_seq)
+        robot.link.set_info(codec.encode(robot.info._replace(fault=dict(robot.fault_spec)), extras))
 
     def _check_expiry(self, robot, now_s):
         """Report a timed fault of ``robot`` that ran out (its layer cleared it)."""
@@ -154,9 +159,11 @@ class Gateway:
         robot.last_heard_s = now_s
         link = self._link(robot, now_s)
         if channel == INFO:
-            info = self._decode_own(robot, payload, "info", "bad_info")
+            extras = {}
+            info = self._decode_own(robot, payload, "info", "bad_info", extras)
             if info is not None:
                 robot.info = info
+                robot.info_extras = {"body_radius_m": extras["body_radius_m"]}
                 self._publish_info(robot, now_s)
         elif channel in (STATE, TRUTH):
             # a key holder's garbage stops here, not at the coordinator
@@ -174,11 +181,12 @@ class Gateway:
         else:
             self.rejected.reject("channel", "%s sent on %r" % (rid, channel))
 
-    def _decode_own(self, robot, payload, kind, reason):
+    def _decode_own(self, robot, payload, kind, reason, extras=None):
         """``payload`` decoded as a ``kind`` message of ``robot``, or None (counted as
-        ``reason``: it does not decode, is out of range, or names another robot)."""
+        ``reason``: it does not decode, is out of range, or names another robot);
+        ``extras`` a dict for its optional fields (``codec.decode``)."""
         try:
-            msg = codec.decode(payload, expected_kind=kind)
+            msg = codec.decode(payload, expected_kind=kind, extras=extras)
         except DecodeError as exc:
             self.rejected.reject(reason, "%s %s: %s" % (robot.robot_id, kind, exc))
             return None
@@ -211,11 +219,25 @@ class Gateway:
             msg = codec.decode(payload, expected_kind="fault")
             if msg.id != robot.robot_id:
                 raise DecodeError("fault for %r on the key of %s" % (msg.id, robot.robot_id))
-            robot.link.apply_fault(msg.spec, now_s)
+            LinkFaults.from_dict(msg.spec)  # a bad spec is refused before the window
         except (DecodeError, ConfigError) as exc:
             self.rejected.reject("bad_fault", str(exc))
             return
+        window = robot.fault_window
+        if not window.offer(msg.seq, now_s):
+            self.rejected.reject(
+                "fault_" + window.refusal,
+                "fault frame of %s seq %d (newest accepted %d)"
+                % (robot.robot_id, msg.seq, window.newest),
+            )
+            return
+        try:
+            robot.link.apply_fault(msg.spec, now_s)
+        except ConfigError as exc:
+            self.rejected.reject("bad_fault", str(exc))
+            return
         faults = robot.link.faults
+        robot.fault_seq = msg.seq
         robot.fault_spec = {} if faults.is_clear() else dict(msg.spec)
         robot.applied_faults = faults
         self._publish_info(robot, now_s)

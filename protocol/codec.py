@@ -724,7 +724,12 @@ _OPTIONAL = {
         ("epoch", _cmd_seq, -1, _plain_cmd_seq),
     ),
     # the robot's body radius (the safety filter's); None: not reported (an older agent)
-    "info": (("body_radius_m", _body_radius, None, _plain_body_radius),),
+    # fault_seq: the seq of the fault frame whose spec is in ``fault`` (the tool's
+    # confirmation is of *its* request); -1: none applied since start (or an older agent)
+    "info": (
+        ("body_radius_m", _body_radius, None, _plain_body_radius),
+        ("fault_seq", _cmd_seq, -1, _plain_cmd_seq),
+    ),
     # how fast the reference's clock runs against the coordinator's, in (0, 1] (time
     # scaling, docs/formations.md); None: not reported (an older coordinator)
     "status": (("time_scale", _time_scale, None, _plain_time_scale),),

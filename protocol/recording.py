@@ -280,6 +280,12 @@ _OPTIONAL_FIELDS = {
             "description": "radius of the disc round the axle that holds the robot, m "
             "(the safety filter's; absent or null: not reported)",
         },
+        "fault_seq": {
+            "type": "integer",
+            "minimum": -1,
+            "description": "seq of the fault frame whose spec is in fault (a tool confirms "
+            "its own request by it); -1: none applied, or an older agent",
+        },
     },
 }
 

@@ -145,21 +145,27 @@ class FakeNet:
 
     cluster = "t"
 
-    def __init__(self, present=("r1", "r2"), lose_first=0, answer=True):
+    def __init__(self, present=("r1", "r2"), lose_first=0, answer=True, deny=False):
         self._present = set(present)
         self.lose_first = lose_first
         self.answer = answer
+        self.deny = deny  # every frame refused on the way (the ACL)
         self.published = []
         self.faults = dict((rid, {}) for rid in present)
+        self.fault_seqs = {}
         self.closed = False
+        self._seq = 1000
 
     def present(self):
         return set(self._present)
 
     def publish(self, rid, spec):
+        self._seq += 1
         self.published.append((rid, dict(spec)))
-        if len(self.published) > self.lose_first:
+        if len(self.published) > self.lose_first and not self.deny:
             self.faults[rid] = dict(spec)
+            self.fault_seqs[rid] = self._seq
+        return self._seq
 
     def infos(self, rids):
         out = {}
@@ -205,6 +211,25 @@ def test_a_lost_first_frame_is_published_again():
     )
     assert ok
     assert len(net.published) == 2
+
+
+def test_an_identical_fault_in_force_does_not_confirm_a_refused_request():
+    """The ACL denied the frame while the same fault was already active: "confirmed by the
+    robot" was printed from the old fault.  Confirmation is of this request's seq."""
+    net = FakeNet(deny=True)
+    net.faults["r1"] = {"loss": 0.3}  # the earlier request's, applied
+    net.fault_seqs["r1"] = 7
+    ok, _, last = faultcli.apply_and_confirm(
+        net, "r1", {"loss": 0.3}, never, timeout_s=1.0, clock=FakeClock()
+    )
+    assert not ok and last == {"loss": 0.3}
+    assert len(net.published) >= 2  # published again, never taken
+    older = FakeNet(deny=True)  # an agent too old to report fault_seq: the spec alone
+    older.faults["r1"] = {"loss": 0.3}
+    ok, _, _ = faultcli.apply_and_confirm(
+        older, "r1", {"loss": 0.3}, never, timeout_s=1.0, clock=FakeClock()
+    )
+    assert ok
 
 
 def test_no_confirmation_within_the_timeout():

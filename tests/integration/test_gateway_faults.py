@@ -150,6 +150,42 @@ def test_info_and_states_of_a_udp_robot_report_the_gateways_fault(router, tmp_pa
         rig.close()
 
 
+def test_the_gateway_keeps_the_bricks_body_radius_echoes_the_fault_seq_and_refuses_replays(
+    router, tmp_path
+):
+    """The brick's info goes out with its optional fields (the body radius the safety
+    filter needs was dropped), plus ``fault_seq``, the seq of the fault frame in force (a
+    tool confirms *its* request by it); a replayed fault frame is refused, as an agent
+    refuses it."""
+    brick_info = codec.encode(codec.decode(INFO, "info"), {"body_radius_m": 0.09})
+    rig = Rig(router, tmp_path)
+    try:
+        rig.send("info", brick_info)
+        rig.wait_present()
+
+        def info():
+            extras = {}
+            payload = rig.coordinator.query_info("r1", timeout_s=2.0)
+            return codec.decode(payload, "info", extras=extras), extras
+
+        assert info()[1] == {"body_radius_m": 0.09, "fault_seq": -1}
+        spec = {"direction": "to_robot", "loss": 0.1}
+        rig.fault(spec)
+        pump_until(
+            rig, lambda: rig.gateway.robots["r1"].fault_spec == spec, 2.0, "the fault applies"
+        )
+        msg, extras = info()
+        assert msg.fault == spec and extras == {"body_radius_m": 0.09, "fault_seq": 1}
+        rig.fault({})
+        pump_until(rig, lambda: rig.gateway.robots["r1"].fault_spec == {}, 2.0, "cleared")
+        rig.fault_seq = 0  # the first frame again: a replay
+        rig.fault(spec)
+        pump_until(rig, lambda: rig.gateway.rejected.get("fault_replayed") == 1, 2.0, "refused")
+        assert rig.gateway.robots["r1"].fault_spec == {} and info()[1]["fault_seq"] == 2
+    finally:
+        rig.close()
+
+
 def test_a_cleared_fault_and_a_withdrawn_link_leave_the_robot_clean(router, tmp_path):
     rig = Rig(router, tmp_path)
     try:
