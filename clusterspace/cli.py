@@ -1,9 +1,11 @@
 """The ``cluster`` command line.  Argument parsing lives here and only here."""
 
+import argparse
 import importlib
 import json
 import math
 import os
+import re
 import sys
 
 # argparse, logging and every project module but the two below are imported inside the
@@ -16,7 +18,6 @@ from protocol.errors import ClusterspaceError, ConfigError
 
 def _positive_seconds(text):
     """argparse type: a finite duration > 0 in seconds (float), else a one-line error."""
-    import argparse
 
     try:
         value = float(text)
@@ -30,7 +31,6 @@ def _positive_seconds(text):
 
 
 def _formatter(prog):
-    import argparse
 
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=34, width=100)
 
@@ -101,7 +101,6 @@ TOOL_MODULES = {
 
 
 def build_parser():
-    import argparse
 
     from agents.config import AGENT_SCHEMA
     from coordinator.config import COORDINATOR_SCHEMA
@@ -957,6 +956,71 @@ def _cmd_agent(args, stop):
     return 0
 
 
+def robot_ids(text, option):
+    """The comma-separated robot ids of ``text`` (``--robots r1,r2``), each valid
+    (:func:`protocol.keys.validate_id`) and none twice; ConfigError naming ``option``."""
+    from protocol import keys
+
+    ids = [word.strip() for word in text.split(",")]
+    for rid in ids:
+        try:
+            keys.validate_id(rid)
+        except ValueError as exc:
+            raise ConfigError("%s: %s" % (option, exc)) from exc
+    twice = sorted(set(rid for rid in ids if ids.count(rid) > 1))
+    if twice:
+        raise ConfigError("%s: robot id %s given twice" % (option, ", ".join(twice)))
+    return ids
+
+
+def output_folder(path, option):
+    """Make folder ``path`` (and its parents) for an output option (``--plot DIR``);
+    return it.  ConfigError naming the option when it cannot be (a file in the way, no
+    permission), before the command runs rather than after."""
+    blocker = _file_in_the_way(path)
+    if blocker is not None:
+        raise ConfigError("%s %s: a file is in the way: %s" % (option, path, blocker))
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("%s %s: cannot make the folder: %s" % (option, path, _why(exc))) from exc
+    return path
+
+
+def _file_in_the_way(path):
+    """The first of ``path`` and its parents that exists and is not a folder, or None."""
+    here = os.path.abspath(path)
+    while True:
+        if os.path.exists(here):
+            return None if os.path.isdir(here) else os.path.relpath(here)
+        parent = os.path.dirname(here)
+        if parent == here:
+            return None
+        here = parent
+
+
+def output_file(path, option):
+    """Make the folder of output file ``path`` (``--record FILE``, ``--summary-json FILE``)
+    and check the file can be written there; return ``path``.  ConfigError naming the
+    option when not, before the command runs."""
+    folder = os.path.dirname(path)
+    if folder:
+        output_folder(folder, option)
+    if os.path.isdir(path):
+        raise ConfigError("%s %s: is a folder, not a file" % (option, path))
+    if not os.access(folder or ".", os.W_OK):
+        raise ConfigError("%s %s: cannot write in %s" % (option, path, folder or "."))
+    return path
+
+
+def _why(exc):
+    """The reason of an OSError in words: ``Not a directory: 'a/b'`` (no errno number)."""
+    text = exc.strerror or str(exc)
+    if exc.filename is not None:
+        text += ": %r" % (exc.filename,)
+    return text
+
+
 def _cmd_up(args, stop):
     import shutil
     import signal
@@ -964,6 +1028,12 @@ def _cmd_up(args, stop):
 
     # a closed terminal or a dropped ssh session stops the cluster like Ctrl-C
     signal.signal(signal.SIGHUP, stop.set)
+    if args.log_dir:
+        output_folder(args.log_dir, "--log-dir")
+    if args.plot:
+        output_folder(args.plot, "--plot")
+    if args.summary_json:
+        output_file(args.summary_json, "--summary-json")
     own_dir = None if args.log_dir else tempfile.mkdtemp(prefix="cluster-up-")
     plant_dir = args.log_dir or own_dir
     try:
@@ -1163,13 +1233,18 @@ def _cmd_sim(args, stop):
         from clusterspace.up import default_poses
         from sim.ev3fs import run_ev3fs
 
-        ids = args.robots.split(",")
+        ids = robot_ids(args.robots, "--robots")
+        output_folder(args.dir, "DIR")
         run_ev3fs(args.dir, list(zip(ids, default_poses(len(ids)))), stop)
         return 0
     from sim.runner import run_scenario
     from sim.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, overrides=args.overrides, seed=args.seed)
+    if args.plot:
+        output_folder(args.plot, "--plot")
+    if args.record:
+        output_file(args.record, "--record")
     recorder = None
     if args.record:
         from protocol.recording import McapRecorder
@@ -1240,10 +1315,47 @@ def main(argv=None):
             signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+#: a command-line word that is a negative number, maybe with a unit ("-5%", "-5ms", "-.5")
+_NEGATIVE_VALUE = re.compile(r"^-\.?[0-9]")
+
+
+def _value_options(parser):
+    """The option strings of ``parser`` and all its sub-parsers that take one value."""
+    out = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                out |= _value_options(sub)
+        elif action.option_strings and action.nargs is None:
+            out.update(action.option_strings)
+    return out
+
+
+def attach_negative_values(parser, argv):
+    """``argv`` with every option that takes a value and is followed by a negative number
+    with a unit (``--loss -5%``, ``--for -1s``) joined into one word (``--loss=-5%``):
+    argparse takes ``-5%`` for an option and says "expected one argument", where the
+    option's own check gives the clear range error ("--loss: '-5%' is negative")."""
+    options = _value_options(parser)
+    out = []
+    i = 0
+    while i < len(argv):
+        word = argv[i]
+        if word in options and i + 1 < len(argv) and _NEGATIVE_VALUE.match(argv[i + 1]):
+            out.append("%s=%s" % (word, argv[i + 1]))
+            i += 2
+            continue
+        out.append(word)
+        i += 1
+    return out
+
+
 def _main(argv):
     import logging
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(attach_negative_values(parser, argv))
     logging.basicConfig(
         level=getattr(logging, args.log_level),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
@@ -1262,6 +1374,9 @@ def _main(argv):
         return COMMANDS[args.command](args, stop)
     except ClusterspaceError as exc:
         print("cluster %s: error: %s" % (args.command, exc), file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file or folder of the user's the command could not use
+        print("cluster %s: error: %s" % (args.command, _why(exc)), file=sys.stderr)
         return 2
 
 

@@ -33,7 +33,7 @@ import time
 from clusterspace import lifeline
 from clusterspace.certs import FAULT_TOOL, check_tls_endpoints, zenoh_security
 from protocol import codec, keys
-from protocol.errors import DecodeError, LinkError
+from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.zenoh_link import make_config, open_session
 
 log = logging.getLogger(__name__)
@@ -46,11 +46,12 @@ STOPPED_CODES = (0, -signal.SIGTERM, 128 + signal.SIGTERM)
 
 
 def endpoint_host_port(endpoint):
-    """Split ``tcp/HOST:PORT`` into ``(host, port)`` (raises ValueError)."""
+    """Split ``tcp/HOST:PORT`` into ``(host, port)`` (raises ConfigError, a ValueError:
+    ``cluster up`` starts its own router, on a tcp or tls endpoint)."""
     proto, _, rest = endpoint.partition("/")
     host, _, port = rest.rpartition(":")
     if proto not in ("tcp", "tls") or not host or not port.isdigit():
-        raise ValueError("endpoint %r is not of the form tcp/HOST:PORT" % (endpoint,))
+        raise ConfigError("endpoint %r is not of the form tcp/HOST:PORT" % (endpoint,))
     return host.strip("[]"), int(port)
 
 

@@ -62,7 +62,12 @@ class UdpAgentLink(AgentLink):
     ):
         self.robot_id = robot_id
         self.auth = FrameAuth(key, ROBOT, robot_id, first_seq=first_seq)
-        self.gateway = (socket.gethostbyname(gateway[0]), int(gateway[1]))
+        try:
+            self.gateway = (socket.gethostbyname(gateway[0]), int(gateway[1]))
+        except OSError as exc:  # socket.gaierror: an unknown host name
+            raise LinkError(
+                "cannot resolve the gateway's host %r: %s" % (gateway[0], exc.strerror or exc)
+            ) from exc
         self.info_period_s = float(info_period_s)
         self.presence_timeout_s = float(presence_timeout_s)
         self.rejected = {}

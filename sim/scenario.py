@@ -25,7 +25,7 @@ from agents.config import AGENT_SCHEMA
 from coordinator.cluster import ClusterDefinition, SingularConfigurationError, make_cluster_for
 from coordinator.config import COORDINATOR_SCHEMA
 from coordinator.controllers import make_controller
-from coordinator.formation import ScheduledChange, parse_schedule
+from coordinator.formation import LENGTH_NAMES, ScheduledChange, parse_schedule
 from coordinator.reference import make_reference
 from coordinator.safety import DEFAULT_BODY_RADIUS_M, SAFETY
 from coordinator.world import World, check_starts, parse_world
@@ -328,7 +328,13 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         make_controller(controller, cluster_def)
     except ConfigError as exc:
         raise ConfigError("[controller]: %s" % exc) from exc
-    make_reference(reference, cluster_def.n_pose, where="[reference]")
+    built = make_reference(reference, cluster_def.n_pose, where="[reference]")
+    shape_names = cluster_def.names[3 : cluster_def.n_pose]
+    for name, value in zip(shape_names, built.evaluate(0.0)[0][3 : cluster_def.n_pose]):
+        if name in LENGTH_NAMES and not float(value) > 0.0:
+            raise ConfigError(
+                "[reference].shape: %s must be > 0 (a length, m), got %r" % (name, float(value))
+            )
     schedule = parse_schedule(
         top.schedule, cluster_def.names[: cluster_def.n_pose], cluster_def.n_pose
     )
@@ -485,6 +491,8 @@ def read_toml(path: str, what: str) -> dict[str, Any]:
         raise ConfigError("cannot read %s %s: %s" % (what, path, exc.strerror or exc)) from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("%s %s is not valid TOML: %s" % (what, path, exc)) from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError("%s %s is not UTF-8 text: %s" % (what, path, exc.reason)) from exc
 
 
 def load_scenario(path: str, overrides: Sequence[str] = (), seed: int | None = None) -> Scenario:
