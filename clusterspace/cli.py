@@ -1,11 +1,9 @@
 """The ``cluster`` command line.  Argument parsing lives here and only here."""
 
-import argparse
 import importlib
 import json
 import math
 import os
-import re
 import sys
 
 # argparse, logging and every project module but the two below are imported inside the
@@ -18,6 +16,7 @@ from protocol.errors import ClusterspaceError, ConfigError
 
 def _positive_seconds(text):
     """argparse type: a finite duration > 0 in seconds (float), else a one-line error."""
+    import argparse
 
     try:
         value = float(text)
@@ -31,6 +30,7 @@ def _positive_seconds(text):
 
 
 def _formatter(prog):
+    import argparse
 
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=34, width=100)
 
@@ -101,6 +101,7 @@ TOOL_MODULES = {
 
 
 def build_parser():
+    import argparse
 
     from agents.config import AGENT_SCHEMA
     from coordinator.config import COORDINATOR_SCHEMA
@@ -1316,11 +1317,13 @@ def main(argv=None):
 
 
 #: a command-line word that is a negative number, maybe with a unit ("-5%", "-5ms", "-.5")
-_NEGATIVE_VALUE = re.compile(r"^-\.?[0-9]")
+_NEGATIVE_VALUE = r"^-\.?[0-9]"
 
 
 def _value_options(parser):
     """The option strings of ``parser`` and all its sub-parsers that take one value."""
+    import argparse
+
     out = set()
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
@@ -1336,12 +1339,15 @@ def attach_negative_values(parser, argv):
     with a unit (``--loss -5%``, ``--for -1s``) joined into one word (``--loss=-5%``):
     argparse takes ``-5%`` for an option and says "expected one argument", where the
     option's own check gives the clear range error ("--loss: '-5%' is negative")."""
+    import re
+
     options = _value_options(parser)
+    negative = re.compile(_NEGATIVE_VALUE)
     out = []
     i = 0
     while i < len(argv):
         word = argv[i]
-        if word in options and i + 1 < len(argv) and _NEGATIVE_VALUE.match(argv[i + 1]):
+        if word in options and i + 1 < len(argv) and negative.match(argv[i + 1]):
             out.append("%s=%s" % (word, argv[i + 1]))
             i += 2
             continue

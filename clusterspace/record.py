@@ -114,7 +114,7 @@ def add_parser(sub, formatter, common_net):
         "robot (state, truth), of the commands (one counter per coordinator for all "
         "robots) and of the status, with totals; a seq that goes back or jumps up by "
         "more than --restart-jump starts a new segment (a restarted sender), not a gap.  "
-        "Exit status 0: no gaps, 1: gaps, 2: unreadable file",
+        "Exit status 0: no gaps, 1: gaps, 2: unreadable file (default: record)",
     )
     p.add_argument(
         "--restart-jump",

@@ -21,7 +21,10 @@ from agents.backends.ideal import IdealBackend
 from agents.config import AGENT_SCHEMA
 from agents.core import AgentCore
 from agents.runtime import AgentRuntime
+from agents.watchdog import FAULT_MAX_SEQ_JUMP, FAULT_REPLAY_KEPT, FAULT_REPLAY_SPAN
 from coordinator.modes import Mode
+from coordinator.runtime import REJOIN_WINDOW_S
+from coordinator.track import MAX_STATE_RATE_HZ, STATE_JUMP_SLACK
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError
 from protocol.faults import LinkFaults
@@ -239,6 +242,7 @@ agent_frames = st.tuples(
 def test_agent_rejects_and_counts_every_frame_that_is_not_a_fresh_valid_command(items):
     runtime, coord = make_agent()
     now = 0.0
+    seen = []  # the fault seqs taken (docs/protocol.md "Fault frame order")
     for channel, data in items:
         watchdog = runtime.core.watchdog
         before = (watchdog.last_seq, watchdog.twist)
@@ -254,18 +258,28 @@ def test_agent_rejects_and_counts_every_frame_that_is_not_a_fresh_valid_command(
             assert total(runtime.rejected) == rejected
             continue
         if channel == FAULT and ours:
+            newest = max(seen) if seen else None
+            in_window = newest is None or (
+                msg.seq not in seen[-FAULT_REPLAY_KEPT:]
+                and msg.seq > newest - FAULT_REPLAY_SPAN
+                and msg.seq - newest <= FAULT_MAX_SEQ_JUMP
+            )
             try:
                 LinkFaults.from_dict(msg.spec)
             except ConfigError:
                 pass
-            else:  # a valid fault for this robot is applied, not rejected
-                assert total(runtime.rejected) == rejected
-                assert (watchdog.last_seq, watchdog.twist) == before
-                # clear it again (a fault in force may rightly drop the next frames)
-                coord.send("r1", FAULT, codec.encode(Fault("r1", 0, 0.0, {})), now)
-                runtime.step(now)
-                assert total(runtime.rejected) == rejected and not runtime.fault_active
-                continue
+            else:
+                if in_window:  # a valid, new fault for this robot is applied, not rejected
+                    seen.append(msg.seq)
+                    assert total(runtime.rejected) == rejected
+                    assert (watchdog.last_seq, watchdog.twist) == before
+                    # clear it again (a fault in force may rightly drop the next frames)
+                    clear = max(seen) + 1
+                    seen.append(clear)
+                    coord.send("r1", FAULT, codec.encode(Fault("r1", clear, 0.0, {})), now)
+                    runtime.step(now)
+                    assert total(runtime.rejected) == rejected and not runtime.fault_active
+                    continue
         assert total(runtime.rejected) == rejected + 1, (channel, data, runtime.rejected)
         assert (watchdog.last_seq, watchdog.twist) == before
         assert runtime.link.faults == faults_before
@@ -325,7 +339,18 @@ def test_coordinator_rejects_and_counts_every_frame_that_is_not_a_fresh_valid_st
         sim.bus._to_coordinator.append((key_id, channel, data))
         coordinator._ingest(sim.now)  # never raises
         ours = track is not None and msg is not None and msg.id == key_id
-        if ours and channel == "state" and msg.seq > seq:
+        taken = False
+        if ours and channel == "state":
+            # docs/protocol.md "State order": the next state of this incarnation (ahead,
+            # by no more than the agent can have published), or a new incarnation (any
+            # other seq) while the token is new or gone or the robot was silent
+            age_s = track.age_s(sim.now)
+            renew = (
+                sim.now <= track.rejoined_until_s or not track.present or age_s >= REJOIN_WINDOW_S
+            )
+            plausible = msg.seq - seq - 1 <= MAX_STATE_RATE_HZ * age_s + STATE_JUMP_SLACK
+            taken = (msg.seq > seq and plausible) or (msg.seq != seq and renew)
+        if taken:
             assert track.state == msg
             i = coordinator.robot_ids.index(key_id)
             expected = vector.copy()

@@ -21,6 +21,7 @@ import time
 import pytest
 
 from tests.integration.conftest import free_port, wait_for_port
+from tests.integration.test_record import poll
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -37,14 +38,6 @@ def python(*args, **kwargs):
         start_new_session=True,
         **kwargs,
     )
-
-
-def poll(condition, timeout_s, what):
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError("timed out after %.0f s waiting for %s" % (timeout_s, what))
-        time.sleep(0.05)
 
 
 def test_the_recorder_writes_every_sample_of_100_robots_at_40_hz(processes, tmp_path):

@@ -250,7 +250,7 @@ def test_cluster_up_secure_end_to_end(tmp_path):
     assert "made a CA and certificates" in out
     assert len([line for line in out.splitlines() if "fault on r2" in line]) == 1, out
     assert [line for line in out.splitlines() if "r2[fault" in line], out  # it landed
-    assert "formation converged (|e_d_c| < 1 cm and |e_Q_c| < 0.05 rad): yes" in out
+    assert "formation converged (|e_Q_c| < 0.05 rad, |e_d_c| < 1 cm): yes" in out
     assert (tmp_path / "certs" / "ca.pem").exists()
     router_log = (tmp_path / "logs" / "router.log").read_text()
     assert "mutual TLS, ACL of cluster upsec" in router_log

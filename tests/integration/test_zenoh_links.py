@@ -58,11 +58,19 @@ def test_state_cmd_presence_and_info_round_trip(router):
             )
         )
         got = []
-        for seq in range(1, 6):
-            agent.send("state", state("r1", seq), 0.0)
-        assert wait_until(lambda: got.extend(coord.receive(0.0)) or len(got) >= 5)
-        assert [(rid, ch) for rid, ch, _ in got] == [("r1", "state")] * 5
-        assert [codec.decode(p).seq for _, _, p in got] == [1, 2, 3, 4, 5]
+        sent = iter(range(1, 10**6))
+
+        def five_arrived():
+            # states are best effort (congestion DROP): a loaded router may drop some, so
+            # keep publishing, one every 10 ms, until five have made the round trip
+            agent.send("state", state("r1", next(sent)), 0.0)
+            got.extend(coord.receive(0.0))
+            return len(got) >= 5
+
+        assert wait_until(five_arrived)
+        assert {(rid, ch) for rid, ch, _ in got} == {("r1", "state")}
+        seqs = [codec.decode(p).seq for _, _, p in got]
+        assert seqs == sorted(set(seqs)) and seqs[0] >= 1  # in order, none twice
 
         cmd = codec.encode(Cmd(id="r1", seq=7, t=0.0, twist=[0.1, 0.0], ttl_s=0.25))
         coord.send("r1", "cmd", cmd, 0.0)
