@@ -77,7 +77,11 @@ def test_age_grows_rate_decays_and_loss_becomes_unknown_when_states_stop():
     assert fig["rate_hz"] == pytest.approx(20.0, rel=0.05)  # half the window is silent
     fig = m.robot_figures("r1", t + 2.5)
     assert fig["rate_hz"] == 0.0
-    assert fig["loss"] is None and fig["lost"] is None
+    assert fig["loss"] is None  # nothing in the window
+    assert fig["lost"] == 0  # cumulative: none went missing
+    assert WatchModel("t").snapshot(0.0)["robots"] == {}
+    m.on_presence("r2", True, 0.0)
+    assert m.robot_figures("r2", 0.0)["lost"] is None  # no state yet: unknown
 
 
 def test_states_lost_during_a_silence_count_once_they_resume():
@@ -173,17 +177,21 @@ def test_snapshot_has_stable_keys_and_the_coordinators_figures_when_present():
     snap = m.snapshot(0.0)
     assert snap == {
         "cluster": "t",
+        "status": "none",
         "mode": None,
+        "last_mode": None,
         "errors": {},
         "status_age_s": None,
+        "status_stale_s": watch.STATUS_STALE_MIN_S,
         "coordinator_present": None,
         "rejected": {},
+        "clusters_seen": None,
         "robots": {},
     }
     m.on_status(
         status(
             {
-                "r1": {"age_s": 0.02, "rate_hz": 39.5, "loss": 0.1, "flags": []},
+                "r1": {"age_s": 0.02, "rate_hz": 39.5, "loss": 0.1, "lost": 7, "flags": []},
                 "r2": {"age_s": 0.03},
             }
         ),
@@ -192,16 +200,18 @@ def test_snapshot_has_stable_keys_and_the_coordinators_figures_when_present():
     m.on_presence("r1", True, 0.5)
     t = feed(m, "r1", range(1, 41), t0=0.0)
     snap = m.snapshot(t)
-    assert snap["mode"] == "running"
+    assert snap["status"] == "fresh" and snap["mode"] == "running"
     assert snap["errors"] == {"x_c": 0.01, "y_c": -0.002}
     assert snap["status_age_s"] == pytest.approx(0.0)
     assert sorted(snap["robots"]) == ["r1", "r2"]
     r1, r2 = snap["robots"]["r1"], snap["robots"]["r2"]
     keys = {
+        "source",
         "age_s",
         "rate_hz",
         "loss",
         "lost",
+        "watch",
         "received",
         "restarts",
         "present",
@@ -211,31 +221,57 @@ def test_snapshot_has_stable_keys_and_the_coordinators_figures_when_present():
         "coordinator",
     }
     assert set(r1) == keys and set(r2) == keys
-    assert r1["coordinator"] == {"age_s": 0.02, "rate_hz": 39.5, "loss": 0.1}
-    assert r1["present"] is True and r1["rate_hz"] == pytest.approx(40.0, rel=0.05)
+    assert r1["coordinator"] == {"age_s": 0.02, "rate_hz": 39.5, "loss": 0.1, "lost": 7}
+    # one set: the coordinator's; the own receive view kept apart
+    assert r1["source"] == "coordinator"
+    assert (r1["rate_hz"], r1["loss"], r1["lost"]) == (39.5, 0.1, 7)
+    assert r1["watch"]["rate_hz"] == pytest.approx(40.0, rel=0.05)
+    assert r1["watch"]["loss"] == 0.0 and r1["watch"]["lost"] == 0
+    assert r1["present"] is True and r1["age_s"] == pytest.approx(PERIOD)
+    # an entry without the figures (an older coordinator's): the watch's own
+    assert r2["source"] == "watch" and r2["rate_hz"] is None and r2["lost"] is None
     assert r2["age_s"] is None and r2["present"] is None and r2["coordinator"] == {"age_s": 0.03}
     json.loads(render_json(snap))
 
 
+def row(text, rid):
+    return [ln for ln in text.splitlines() if ln.split()[:1] == [rid]][0]
+
+
 def test_render_table():
     m = WatchModel("demo")
-    m.on_status(status({"r1": {"age_s": 0.02, "rate_hz": 40.0}}), 0.0)
+    m.on_status(status({"r1": {"age_s": 0.02, "rate_hz": 40.0, "loss": 0.0, "lost": 3}}), 0.0)
     m.on_presence("r1", True, 0.0)
     m.on_presence("r2", False, 0.0)
     feed(m, "r1", [1, 2, 4, 5], t0=0.0, flags=["fault"])
     m.set_fault("r1", {"direction": "both", "loss": 0.3}, 0.1)
     m.set_fault("r2", {}, 0.1)
     m.rejected.reject("bad_state", "x")
-    text = render_table(m.snapshot(0.3))
+    m.rejected.reject("wrong_id", "x")
+    text = render_table(m.snapshot(0.3), width=120)
     lines = text.splitlines()
-    assert lines[0].startswith("cluster demo  mode running")
-    assert "e_x_c=+0.010" in lines[1]
-    r1 = [ln for ln in lines if ln.startswith("r1")][0]
-    assert "yes" in r1 and "20.0%" in r1 and "fault" in r1 and "both: loss 30%" in r1
-    assert "[coordinator: age_s=0.02 rate_hz=40]" in r1
-    r2 = [ln for ln in lines if ln.startswith("r2")][0]
-    assert r2.split()[:3] == ["r2", "NO", "-"]
-    assert lines[-1] == "ignored frames: bad_state 1"
+    assert lines[0].startswith("cluster demo  mode running  status 300 ms old")
+    assert lines[1] == "e_x_c=+0.010 m  e_y_c=-0.002 m"  # units on every number
+    assert lines[2].split() == [
+        "robot",
+        "present",
+        "age",
+        "rate",
+        "loss",
+        "2s",
+        "lost",
+        "src",
+        "ok",
+        "safety",
+        "flags",
+        "fault",
+    ]
+    r1 = row(text, "r1")
+    assert r1.split()[:8] == ["r1", "yes", "225", "ms", "40.0", "Hz", "0.0%", "3"]
+    assert "coord" in r1 and "fault" in r1 and "both: loss 30%" in r1
+    r2 = row(text, "r2")
+    assert r2.split()[:5] == ["r2", "NO", "-", "-", "-"]
+    assert lines[-1] == "ignored frames: bad_state 1, wrong_id 1"
     assert "no robot seen yet" in render_table(WatchModel("x").snapshot(0.0))
 
 
@@ -295,3 +331,184 @@ def test_watch_parser_defaults():
     args = build_parser().parse_args(["watch"])
     assert args.router is None and args.cluster is None
     assert args.interval == watch.DEFAULT_INTERVAL_S and not args.json and not args.once
+
+
+# ------------------------------------------------ issue 20.4: what a new user saw
+
+
+def test_a_partition_longer_than_the_window_still_counts_as_lost():
+    # the watch's 2 s window alone hid a 2.5 s partition's lost states entirely
+    m = WatchModel("t")
+    t = feed(m, "r1", range(1, 81))  # 2 s of states
+    t = feed(m, "r1", range(181, 201), t0=t + 2.5)  # 2.5 s partition: seqs 81..180 lost
+    fig = m.robot_figures("r1", t)
+    assert fig["source"] == "watch" and fig["lost"] == 100
+    assert fig["restarts"] == 0
+
+
+def test_the_lost_of_a_1_s_partition_stays_when_the_states_before_it_leave_the_window():
+    m = WatchModel("t")
+    t = feed(m, "r1", range(1, 81))
+    t = feed(m, "r1", range(121, 141), t0=t + 1.0)  # 1 s partition: 81..120 lost
+    assert m.robot_figures("r1", t)["lost"] == 40
+    t = feed(m, "r1", range(141, 201), t0=t)  # 1.5 s later: 1..80 left the window
+    fig = m.robot_figures("r1", t)
+    assert fig["lost"] == 40
+    assert fig["loss"] == 0.0  # the window's fraction: none missing in the last 2 s
+
+
+def test_a_restart_after_a_long_silence_is_not_counted_as_lost():
+    m = WatchModel("t")
+    t = feed(m, "r1", range(1, 81))
+    # restarted while silent: its seq numbers from its start time in microseconds
+    t = feed(m, "r1", range(5_000_000, 5_000_020), t0=t + 3.0)
+    fig = m.robot_figures("r1", t)
+    assert fig["restarts"] == 1 and fig["lost"] == 0
+
+
+def test_the_table_shows_one_set_of_figures_the_coordinators():
+    m = WatchModel("demo")
+    t = feed(m, "r1", range(1, 81))
+    t = feed(m, "r1", range(187, 207), t0=t + 2.5)  # 106 lost, out of the watch's window
+    entry = {"age_s": 0.02, "rate_hz": 10.0, "loss": 0.0, "lost": 106, "ok": True}
+    m.on_status(status({"r1": entry}), t)
+    text = render_table(m.snapshot(t), width=200)
+    r1 = row(text, "r1")
+    assert r1.split()[1:8] == ["?", "25", "ms", "10.0", "Hz", "0.0%", "106"]
+    assert "coord" in r1 and "coordinator:" not in r1 and "lost_total" not in text
+    assert text.count("%") == 1  # one loss figure, no second column to contradict it
+    assert text.splitlines()[2].count("loss") == 1 and text.splitlines()[2].count("lost") == 1
+
+
+def test_without_a_fresh_status_the_watchs_own_figures_are_shown_and_say_so():
+    m = WatchModel("demo")
+    m.on_status(status({"r1": {"rate_hz": 40.0, "loss": 0.5, "lost": 9}}), 0.0)
+    t = feed(m, "r1", [1, 2, 4, 5])
+    assert m.robot_figures("r1", t)["source"] == "coordinator"
+    later = 15.1
+    t = feed(m, "r1", [6, 7, 8, 9], t0=later - 0.1)
+    fig = m.robot_figures("r1", later)
+    assert fig["source"] == "watch" and fig["lost"] == 1 and fig["coordinator"] is None
+    r1 = row(render_table(m.snapshot(later)), "r1")
+    assert "watch" in r1 and "9" not in r1.split()[5:7]
+
+
+def test_a_stale_status_shows_as_stale_not_as_the_last_mode():
+    m = WatchModel("demo")
+    assert "no status" in render_table(m.snapshot(0.0)).splitlines()[0]
+    m.on_status(status({}), 0.0)
+    fresh = render_table(m.snapshot(0.5)).splitlines()
+    assert fresh[0] == "cluster demo  mode running  status 500 ms old" and "e_x_c" in fresh[1]
+    snap = m.snapshot(15.1)
+    assert snap["status"] == "stale" and snap["mode"] is None and snap["errors"] == {}
+    assert snap["last_mode"] == "running"
+    head = render_table(snap).splitlines()
+    assert head[0] == "cluster demo  status STALE: 15.1 s old (last mode running)"
+    assert not any("mode running " in ln or "e_x_c" in ln for ln in head)
+    json.loads(render_json(snap))
+
+
+def test_the_stale_bound_follows_a_slow_status_period():
+    m = WatchModel("demo")
+    m.on_status(status({}), 0.0)
+    assert m.status_state(watch.STATUS_STALE_MIN_S + 0.01) == "stale"
+    m.on_status(status({}), 0.5)  # one status every 0.5 s: stale after 1.5 s
+    m.on_status(status({}), 1.0)
+    assert m.status_state(1.0 + 1.4) == "fresh"
+    assert m.status_state(1.0 + 1.6) == "stale"
+
+
+def test_two_agents_with_one_id_give_one_notice_per_period_not_one_per_state(caplog):
+    caplog.set_level("INFO", logger="clusterspace.watch")
+    m = WatchModel("t")
+    t = 0.0
+    for i in range(400):  # 10 s at 40 Hz, the two agents' states interleaved
+        m.on_state(state("r1", (1000 if i % 2 else 5_000_000) + i), t)
+        t += PERIOD
+        if i % 10 == 0:
+            m.flush_notices(t)  # as the watch loop does
+    m.flush_notices(t + watch.RESTART_NOTICE_S)
+    notices = [r.getMessage() for r in caplog.records if "restart" in r.getMessage()]
+    assert m.robots["r1"].restarts == 399
+    assert 2 <= len(notices) <= 4, notices
+    assert notices[0].startswith("robot r1 restarted")
+    counted = [n for n in notices if "restarts in the last" in n]
+    assert counted and "two agents with one id?" in counted[0]
+    assert sum(int(n.split(": ")[1].split()[0]) for n in counted) == 398
+
+
+def test_a_single_restart_is_logged_at_once(caplog):
+    caplog.set_level("INFO", logger="clusterspace.watch")
+    m = WatchModel("t")
+    t = feed(m, "r1", range(500, 580))
+    feed(m, "r1", range(1, 21), t0=t)
+    m.flush_notices(t + 60.0)
+    notices = [r.getMessage() for r in caplog.records if "restart" in r.getMessage()]
+    assert notices == ["robot r1 restarted (state seq 1 after 579): rate and loss start afresh"]
+
+
+def wide_model():
+    m = WatchModel("demo")
+    long_fault = {
+        "direction": "both",
+        "loss": 0.3,
+        "delay_s": 0.05,
+        "jitter_s": 0.01,
+        "duplicate": 0.05,
+        "reorder": 0.05,
+        "burst_len": 3,
+        "for_s": 10.0,
+    }
+    for i in range(1, 4):
+        rid = "robot-with-a-long-id-%d" % i
+        m.on_presence(rid, True, 0.0)
+        feed(m, rid, range(1, 41), flags=["watchdog", "saturated", "fault"])
+        m.set_fault(rid, long_fault, 0.5)
+    m.on_status(status({}), 0.9)
+    return m
+
+
+@pytest.mark.parametrize("width", [40, 60, 80, 100, 160])
+def test_the_table_fits_the_width_and_never_wraps(width):
+    snap = wide_model().snapshot(1.0)
+    assert len(render_table(snap, width=2000).splitlines()[3]) > 160  # would wrap
+    lines = render_table(snap, width=width).splitlines()
+    assert max(len(ln) for ln in lines) <= width, lines
+    header = lines[2].split()
+    assert header[:1] == ["robot"] and "age" in header and "loss" in header
+    assert len([ln for ln in lines if ln.startswith("robot-with")]) == 3
+
+
+def test_the_lowest_priority_columns_go_first():
+    snap = wide_model().snapshot(1.0)
+    full = render_table(snap, width=2000).splitlines()[2].split()
+    narrow = render_table(snap, width=80).splitlines()[2].split()
+    assert "fault" in full and "safety" in full
+    assert "safety" not in narrow and "src" not in narrow
+    assert "rate" in narrow and "lost" in narrow
+
+
+def test_an_unknown_cluster_lists_the_clusters_seen():
+    m = WatchModel("other")
+    assert not m.seen_anything()
+    m.clusters_seen = ["demo", "lab"]
+    lines = render_table(m.snapshot(1.0)).splitlines()
+    assert lines[-2:] == ["(no robot seen yet)", "clusters seen on this router: demo, lab"]
+    assert json.loads(render_json(m.snapshot(1.0)))["clusters_seen"] == ["demo", "lab"]
+    msg = watch.not_seen_message("other", ["demo", "lab", "other"], 1.0)
+    assert msg == (
+        "cluster 'other': no robot, coordinator or status seen in 1 s "
+        "(clusters seen on this router: demo, lab)"
+    )
+    assert watch.not_seen_message("x", [], 2.0).endswith("(no cluster seen on this router)")
+    m.coordinator_present = True
+    assert m.seen_anything()
+
+
+def test_the_table_width_is_the_terminals_or_100_columns(monkeypatch):
+    import io
+
+    monkeypatch.delenv("COLUMNS", raising=False)
+    assert watch.table_width(io.StringIO()) == watch.DEFAULT_WIDTH == 100
+    monkeypatch.setenv("COLUMNS", "132")
+    assert watch.table_width(io.StringIO()) == 132

@@ -128,6 +128,9 @@ def test_a_timed_fault_is_confirmed_shown_watched_and_clears_itself(processes, r
     assert r1["rate_hz"] < 36.0, r1
     assert "fault" not in r2["flags"] and r2["fault"] == {} and r2["present"]
     assert r2["loss"] < r1["loss"] and r2["rate_hz"] > 30.0, r2
+    # one set of figures: the coordinator's, from its fresh status
+    assert snap["status"] == "fresh" and r1["source"] == r2["source"] == "coordinator"
+    assert (r1["loss"], r1["lost"]) == (r1["coordinator"]["loss"], r1["coordinator"]["lost"])
 
     # the robot clears it by itself 5 s after it received it; show and watch follow
     deadline = t_set + 10.0
@@ -140,6 +143,12 @@ def test_a_timed_fault_is_confirmed_shown_watched_and_clears_itself(processes, r
     assert robots["r1"]["fault"] == {}, robots
     assert cleared_s >= 5.0, "cleared after %.2f s, before its 5 s were up" % cleared_s
     snap = json.loads(ok(cli(router, cluster, "watch", "--json", "--once")).stdout)
+    # a wrong cluster name: exit 1, naming the clusters there are
+    wrong = cli(router, "other", "watch", "--json", "--once")
+    assert wrong.returncode == 1, (wrong.stdout, wrong.stderr)
+    assert "cluster 'other': no robot, coordinator or status seen" in wrong.stderr
+    assert cluster in wrong.stderr.split("clusters seen on this router: ")[1], wrong.stderr
+    assert cluster in json.loads(wrong.stdout)["clusters_seen"]
     for rid in POSES:
         assert "fault" not in snap["robots"][rid]["flags"], snap["robots"][rid]
         assert snap["robots"][rid]["fault"] == {}
