@@ -275,8 +275,12 @@ def status_line(msg, elapsed_s):
     flags = []
     for rid in sorted(msg.robots):
         entry = msg.robots[rid]
+        age_s = entry.get("age_s")
+        if not isinstance(age_s, (int, float)) or not age_s < 1e9:  # 1e9: never reported
+            flags.append("%s[no state yet]" % rid)
+            continue
         f = ",".join(entry.get("flags", [])) or "-"
-        flags.append("%s[%s age=%.0fms]" % (rid, f, 1000.0 * min(entry.get("age_s", 0.0), 99)))
+        flags.append("%s[%s age=%.0fms]" % (rid, f, 1000.0 * min(age_s, 99)))
     return "%6.1f s  %-8s %s  %s" % (elapsed_s, msg.mode, errs, " ".join(flags))
 
 

@@ -512,3 +512,13 @@ def test_the_table_width_is_the_terminals_or_100_columns(monkeypatch):
     assert watch.table_width(io.StringIO()) == watch.DEFAULT_WIDTH == 100
     monkeypatch.setenv("COLUMNS", "132")
     assert watch.table_width(io.StringIO()) == 132
+
+
+def test_up_status_line_says_no_state_yet_instead_of_a_fake_age():
+    from clusterspace.up import status_line
+
+    robots = {"r1": {"age_s": 0.02, "flags": []}, "r2": {"age_s": 1e9}, "r3": {}}
+    line = status_line(status(robots), 1.0)
+    assert "r1[- age=20ms]" in line
+    assert "r2[no state yet]" in line and "r3[no state yet]" in line
+    assert "99000" not in line
