@@ -15,11 +15,16 @@ The meaning, at local time ``now_s`` (s), over the window ``(now_s - window_s, n
   after the window started (created or restarted); None (unknown) while that span is
   shorter than ``min_span_s`` (a rate from two states 1 ms apart is noise), so also before
   the first state;
-* ``lost``: ``(max seq - min seq + 1) - distinct seqs`` of the states received in the
-  window, and ``loss = lost / (max seq - min seq + 1)``; duplicates and reordering are not
-  loss; None (unknown) when no state was received in the window.  States lost during a
-  silence count once states resume (the gap is then inside the window);
-* a ``seq`` more than ``restart_gap`` below the newest one in the window is a restarted
+* ``lost``: ``(max seq - low + 1) - distinct seqs`` of the states received in the
+  window, and ``loss = lost / (max seq - low + 1)``, ``low`` being the lowest seq in the
+  window or, if lower, the one after the newest seq received before the window (since the
+  window started): the seqs missing between the last state before the window and the
+  first in it count too, so a silence longer than the window is not hidden once states
+  resume (it counts until the first state after it leaves the window); duplicates and
+  reordering are not loss; None (unknown) when no state was received in the window.
+  States lost during a silence count once states resume;
+* a ``seq`` more than ``restart_gap`` below the newest one in the window (in an empty
+  window: the newest before it) is a restarted
   sender (its numbering starts again): the window starts afresh with it
   (:meth:`SeqWindow.add` says so), and so is a ``seq`` more than ``restart_jump`` above
   it (a restarted live sender numbers from its start time in microseconds, so its
@@ -62,6 +67,7 @@ class SeqWindow:
         "_times",
         "_seqs",
         "_increasing",
+        "_before",
     )
 
     def __init__(
@@ -80,23 +86,30 @@ class SeqWindow:
         self._times = array.array("d")  # receive times, oldest first
         self._seqs = array.array("q")  # their seqs
         self._increasing = True  # every seq above the one before it (the usual case)
+        self._before: int | None = None  # newest seq that left the window, None: none
 
     def reset(self) -> None:
         """Start afresh: forget every frame (a restarted sender); the next :meth:`add`
         starts the span of the rate."""
         del self._times[:], self._seqs[:]
         self._increasing = True
+        self._before = None
         self.start_s = None
 
     def add(self, now_s: float, seq: int) -> int | None:
         """Record a frame ``seq`` received at ``now_s`` (s).  Returns the newest seq of the
-        window it discarded if ``seq`` is more than ``restart_gap`` below it or more than
+        window (of an empty window: the newest before it) it discarded if ``seq`` is more
+        than ``restart_gap`` below it or more than
         ``restart_jump`` above it (a restarted sender: the window starts afresh with this
         frame), else None."""
         restarted = None
         self._trim(now_s)
         times, seqs = self._times, self._seqs
-        if seqs:
+        if not seqs and self._before is not None:  # after a silence: compare with that
+            if seq + self.restart_gap < self._before or seq > self._before + self.restart_jump:
+                restarted = self._before
+                self.reset()
+        elif seqs:
             newest = seqs[-1] if self._increasing else max(seqs)
             if seq + self.restart_gap < newest or seq > newest + self.restart_jump:
                 restarted = newest
@@ -117,7 +130,11 @@ class SeqWindow:
         horizon = now_s - self.window_s
         if times and times[0] <= horizon:
             old = bisect.bisect_right(times, horizon)
-            del times[:old], self._seqs[:old]
+            seqs = self._seqs
+            gone = seqs[old - 1] if self._increasing else max(seqs[:old])
+            if self._before is None or gone > self._before:
+                self._before = gone
+            del times[:old], seqs[:old]
             if not times:
                 self._increasing = True
 
@@ -127,10 +144,14 @@ class SeqWindow:
         seqs = self._seqs
         if not seqs:
             return 0, 0
+        before = self._before
         if self._increasing:
-            return len(seqs), seqs[-1] - seqs[0] + 1
+            low = seqs[0] if before is None else min(seqs[0], before + 1)
+            return len(seqs), seqs[-1] - low + 1
         distinct = len(set(seqs))
         low, high = min(seqs), max(seqs)
+        if before is not None and before + 1 < low:
+            low = before + 1
         if distinct == len(seqs) and all(a < b for a, b in zip(seqs, seqs[1:])):
             self._increasing = True  # the disorder has left the window
         return distinct, high - low + 1
@@ -152,13 +173,15 @@ class SeqWindow:
         return self._figures(now_s)[0] / span_s
 
     def lost(self, now_s: float) -> int | None:
-        """Seqs missing in the window at ``now_s`` (between its lowest and highest seq);
-        None when the window holds no frame."""
+        """Seqs missing in the window at ``now_s`` (between its lowest seq -- or the one
+        after the newest before the window, if lower -- and its highest); None when the
+        window holds no frame."""
         distinct, expected = self._figures(now_s)
         return expected - distinct if expected else None
 
     def loss(self, now_s: float) -> float | None:
-        """Fraction (0..1) of the seqs between the window's lowest and highest that did not
-        arrive, at ``now_s``; None when the window holds no frame."""
+        """Fraction (0..1) of the seqs between the window's lowest (or the one after the
+        newest before the window, if lower) and its highest that did not arrive, at
+        ``now_s``; None when the window holds no frame."""
         distinct, expected = self._figures(now_s)
         return (expected - distinct) / float(expected) if expected else None

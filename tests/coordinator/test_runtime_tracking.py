@@ -46,7 +46,11 @@ def test_rate_and_loss_from_seq_gaps_over_the_window():
     assert track.rate_hz(now + 2.1) == 0.0 and track.loss(now + 2.1) is None
     assert track.lost == 19  # (cumulative: the silence is counted once states resume)
     track.accept(state(200), now + 2.2)
-    assert track.lost == 19 + 200 - 78 - 1 and track.loss(now + 2.2) == 0.0
+    assert track.lost == 19 + 200 - 78 - 1
+    # the window's loss counts the silence too: 79..199 missing since 78, the newest
+    # state before the window (it used to say 0.0 -- a partition longer than the window
+    # hidden, issue 20.4)
+    assert track.loss(now + 2.2) == pytest.approx(121 / 122.0)
 
 
 def test_a_track_keeps_no_containers_a_garbage_collection_walks():

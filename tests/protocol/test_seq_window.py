@@ -76,10 +76,17 @@ def test_window_expiry_at_the_boundary():
     w.add(1.0, 1)
     w.add(1.5, 3)
     assert w.received(2.999) == 2 and w.lost(2.999) == 1
-    # a frame exactly window_s old has left: (now - 2, now]
-    assert w.received(3.0) == 1 and w.lost(3.0) == 0 and w.loss(3.0) == 0.0
+    # a frame exactly window_s old has left: (now - 2, now]; seq 2, due after it, still
+    # counts as missing
+    assert w.received(3.0) == 1 and w.lost(3.0) == 1 and w.loss(3.0) == 0.5
     assert w.received(3.5) == 0 and w.loss(3.5) is None and w.lost(3.5) is None
     assert w.rate_hz(3.5) == 0.0  # heard before, silent for a whole window
+    w = SeqWindow(window_s=2.0)
+    w.add(1.0, 1)
+    w.add(1.5, 3)
+    w.add(3.2, 4)
+    assert w.lost(3.2) == 1  # (2; 3 and 4 arrived)
+    assert w.received(3.6) == 1 and w.lost(3.6) == 0  # 3 has left too: nothing missing
 
 
 def test_rate_needs_a_minimum_span_then_counts_from_the_first_frame():
@@ -149,3 +156,22 @@ def test_the_window_holds_no_container_the_collector_walks():
     for numbers in (w._times, w._seqs):
         assert all(isinstance(ref, type) for ref in gc.get_referents(numbers))
     assert not hasattr(w, "__dict__")
+
+
+def test_a_silence_longer_than_the_window_counts_as_loss_once_frames_resume():
+    # issue 20.4: after a 2.5 s partition the window held only the frames after it, so the
+    # loss said 0.0 while 106 states were lost; the seqs missing since the newest frame
+    # before the window count, until the first frame after the silence leaves the window
+    w = SeqWindow()
+    t = feed(w, range(1, 81))  # 0 .. 1.975 s
+    t2 = feed(w, range(187, 207), t0=t + 2.5)  # 81..186 lost in the silence
+    assert w.lost(t2) == 106 and w.loss(t2) == pytest.approx(106 / 126.0)
+    assert w.rate_hz(t2) == pytest.approx(20 / WINDOW_S)
+    t3 = feed(w, range(207, 287), t0=t2 + PERIOD)  # 2 s later: the gap has left
+    assert w.lost(t3) == 0 and w.loss(t3) == 0.0
+    # a restarted sender after a silence is a restart, not a loss
+    w = SeqWindow()
+    t = feed(w, range(500, 580))
+    assert w.add(t + 3.0, 580 + RESTART_SEQ_JUMP + 1) == 579
+    assert w.lost(t + 3.0) == 0
+    assert w.add(t + 6.0 + 3.0, 1) == 580 + RESTART_SEQ_JUMP + 1  # and back down
