@@ -174,6 +174,7 @@ class WatchModel:
         self.status_period_s = None  # the newest interval between two statuses, s
         self.last_mode = None
         self.coordinator_present = None
+        self.coordinator_gone_s = None  # when its token went away, s; None: it did not
         self.clusters_seen = None  # other clusters' names, when looked for
         # reason -> frames ignored, the first of each reason logged
         self.rejected = RejectCounter(log, what="ignoring a frame")
@@ -280,10 +281,20 @@ class WatchModel:
         return max(STATUS_STALE_MIN_S, STATUS_STALE_PERIODS * period)
 
     def status_state(self, now_s):
-        """``"none"`` (no status yet), ``"stale"`` or ``"fresh"`` at ``now_s`` (s)."""
+        """``"none"`` (no status yet), ``"stale"`` (older than :meth:`status_stale_s`, or
+        received before the coordinator's token went away) or ``"fresh"`` at ``now_s`` (s)."""
         if self.status_s is None:
             return "none"
+        gone_s = self.coordinator_gone_s
+        if gone_s is not None and self.status_s <= gone_s:
+            return "stale"
         return "stale" if now_s - self.status_s > self.status_stale_s() else "fresh"
+
+    def on_coordinator_presence(self, alive, recv_s):
+        """The coordinator's liveliness token appeared (``alive``) or went away at
+        ``recv_s`` (s): a status received before it went away is stale at once."""
+        self.coordinator_present = bool(alive)
+        self.coordinator_gone_s = None if alive else recv_s
 
     def on_presence(self, robot_id, alive, recv_s):
         """``robot_id``'s liveliness token appeared (``alive``) or went away."""
@@ -668,7 +679,7 @@ class LiveWatch:
                     continue
                 model.on_presence(rid, put, recv_s)
             else:
-                model.coordinator_present = put
+                model.on_coordinator_presence(put, recv_s)
 
     def query_faults(self, robot_ids):
         """``{id: fault map, or None if it did not answer}``; all queries in flight at once."""

@@ -408,6 +408,20 @@ def test_a_stale_status_shows_as_stale_not_as_the_last_mode():
     json.loads(render_json(snap))
 
 
+def test_a_status_from_before_the_coordinator_went_away_is_stale_at_once():
+    m = WatchModel("demo")
+    m.on_coordinator_presence(True, 0.0)
+    m.on_status(status({}), 0.1)
+    m.on_coordinator_presence(False, 0.2)
+    snap = m.snapshot(0.3)
+    assert snap["status"] == "stale" and snap["mode"] is None
+    assert render_table(snap).splitlines()[0] == (
+        "cluster demo  status STALE: 200 ms old (last mode running)  coordinator gone"
+    )
+    m.on_status(status({}), 0.4)  # it publishes again (its token comes back, too)
+    assert m.status_state(0.5) == "fresh"
+
+
 def test_the_stale_bound_follows_a_slow_status_period():
     m = WatchModel("demo")
     m.on_status(status({}), 0.0)
@@ -501,7 +515,7 @@ def test_an_unknown_cluster_lists_the_clusters_seen():
         "(clusters seen on this router: demo, lab)"
     )
     assert watch.not_seen_message("x", [], 2.0).endswith("(no cluster seen on this router)")
-    m.coordinator_present = True
+    m.on_coordinator_presence(True, 1.0)
     assert m.seen_anything()
 
 
