@@ -15,12 +15,14 @@ robot:
   Why the coordinator's: it is the process that controls the robots and judges them
   ``ok``, it has received the robot's states since the robot started (the watch only
   since it was started itself), and a table that shows two loss figures side by side
-  contradicts itself whenever the two windows see different seq gaps (a watch's 2 s
-  window hid a 2.5 s partition's 106 lost states entirely).  The watch's own figures have
-  the same definitions: ``rate_hz`` and ``loss`` from its own SeqWindow over the states it
-  received, ``lost`` cumulative (seq gaps between successive newest states since the watch
-  first saw the robot or its newest restart, as the coordinator counts), so a silence
-  longer than the window still counts;
+  contradicts itself whenever the two see different seq gaps (a user saw the watch's own
+  windowed ``0.0% (0)`` next to the coordinator's ``lost=106`` after a 2.5 s partition).
+  The watch's own figures have the same definitions: ``rate_hz`` and ``loss`` from its own
+  SeqWindow over the states it received (a silence longer than the window counts there
+  too, once states resume), ``lost`` cumulative (seq gaps between successive newest
+  states since the watch first saw the robot or its newest restart, as the coordinator
+  counts; a late state that fills a gap is not lost, a seq jump after a silence beyond
+  what the agent can have sent is a restart);
 * ``flags`` of its newest state (``watchdog``, ``saturated``, ``fault``, ...);
 * ``present``: its liveliness token;
 * ``ok`` and ``safety``: the coordinator's alone (``ACTING`` when its safety filter changed
