@@ -100,6 +100,50 @@ TOOL_MODULES = {
 }
 
 
+#: the default ``--log-level`` of each command, by ``"COMMAND"`` or ``"COMMAND SUBCOMMAND"``
+#: (the longer wins): the services that run until stopped log their life at INFO (robots
+#: joining, mode changes, faults, their counters at exit); a one-shot command prints its
+#: results on stdout, its progress on stderr, and logs only what went wrong (WARNING).
+#: Every command has an entry (tests/test_cli.py checks).
+DEFAULT_LOG_LEVELS = {
+    "router": "INFO",
+    "coordinator": "INFO",
+    "agent": "INFO",
+    "gateway": "INFO",
+    "up": "INFO",
+    "record": "INFO",
+    "watch": "INFO",
+    "sim": "WARNING",  # run, list, grid
+    "sim ev3fs": "INFO",  # simulated bricks, in real time until stopped
+    "report": "WARNING",
+    "plot": "WARNING",
+    "bench": "WARNING",
+    "bundle": "WARNING",
+    "deploy": "WARNING",  # its steps are printed
+    "keys": "WARNING",
+    "certs": "WARNING",
+    "fault": "WARNING",
+    "formation": "WARNING",
+}
+
+
+def _services():
+    """The commands (words) that log at INFO by default (:data:`DEFAULT_LOG_LEVELS`)."""
+    return [name for name, level in DEFAULT_LOG_LEVELS.items() if level == "INFO"]
+
+
+def log_level_of(args):
+    """The logging level name (``"INFO"``...) of the parsed ``args``: ``--log-level`` when
+    given, else the command's entry in :data:`DEFAULT_LOG_LEVELS` (``COMMAND SUBCOMMAND``
+    before ``COMMAND``; the subcommand is the ``<command>_command`` attribute)."""
+    if args.log_level is not None:
+        return args.log_level
+    sub = getattr(args, "%s_command" % args.command, None)
+    if sub is not None and "%s %s" % (args.command, sub) in DEFAULT_LOG_LEVELS:
+        return DEFAULT_LOG_LEVELS["%s %s" % (args.command, sub)]
+    return DEFAULT_LOG_LEVELS[args.command]
+
+
 def build_parser():
 
     from agents.config import AGENT_SCHEMA
@@ -113,9 +157,11 @@ def build_parser():
     )
     parser.add_argument(
         "--log-level",
-        default="INFO",
+        default=None,
         choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-        help="logging level of this process (default: INFO)",
+        help="logging level of this process (default: INFO for the services that run until "
+        "stopped: %s; WARNING for the one-shot commands, whose results go to stdout and "
+        "progress to stderr)" % ", ".join(sorted(_services())),
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -1144,12 +1190,8 @@ def _up(args, stop, plant_dir):
 
 
 def _cmd_bench(args, stop):
-    import logging
-
     from clusterspace.bench.suite import format_table, run_suite
 
-    # the coordinator logs every robot it discovers: keep the timed loops quiet
-    logging.getLogger().setLevel(max(logging.getLogger().level, logging.WARNING))
     out = sys.stdout
     if args.json:
         # stdout is the JSON document alone: zenoh's own (Rust) log lines, which it writes
@@ -1357,7 +1399,7 @@ def _main(argv):
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(attach_negative_values(parser, argv))
     logging.basicConfig(
-        level=getattr(logging, args.log_level),
+        level=getattr(logging, log_level_of(args)),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     from protocol.native_log import route_native_stdout

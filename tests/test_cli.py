@@ -192,3 +192,78 @@ def test_zenoh_takes_the_router_retry_settings_as_given():
         "period_increase_factor": zenoh_link.RECONNECT_PERIOD_INCREASE_FACTOR,
     }
     assert connect["endpoints"] == ["tcp/127.0.0.1:7448"]
+
+
+# ------------------------------------------------------------------ default log levels
+
+
+def _commands(parser, prefix=""):
+    """``"COMMAND"`` and ``"COMMAND SUBCOMMAND"`` of every (sub)command of ``parser``."""
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out.append(prefix + name)
+                out += _commands(sub, prefix + name + " ")
+    return out
+
+
+def test_every_command_has_its_default_log_level():
+    from clusterspace.cli import DEFAULT_LOG_LEVELS
+
+    commands = _commands(build_parser())
+    top = [c for c in commands if " " not in c]
+    assert sorted(c for c in DEFAULT_LOG_LEVELS if " " not in c) == sorted(top)
+    assert set(DEFAULT_LOG_LEVELS) <= set(commands)  # no entry for a command that is gone
+
+
+@pytest.mark.parametrize(
+    "argv, level",
+    [
+        (["router"], "INFO"),
+        (["coordinator"], "INFO"),
+        (["agent"], "INFO"),
+        (["gateway"], "INFO"),
+        (["up"], "INFO"),
+        (["record", "x.mcap"], "INFO"),
+        (["watch"], "INFO"),
+        (["sim", "ev3fs", "DIR"], "INFO"),
+        (["sim", "run", "line-pd"], "WARNING"),
+        (["sim", "list"], "WARNING"),
+        (["sim", "grid"], "WARNING"),
+        (["report", "thesis"], "WARNING"),
+        (["plot", "x.mcap"], "WARNING"),
+        (["bench"], "WARNING"),
+        (["bundle"], "WARNING"),
+        (["keys", "new", "r1"], "WARNING"),
+        (["certs", "acl", "DIR"], "WARNING"),
+        (["--log-level", "DEBUG", "sim", "run", "line-pd"], "DEBUG"),
+        (["--log-level", "ERROR", "router"], "ERROR"),
+    ],
+)
+def test_services_log_at_info_and_one_shot_commands_at_warning(argv, level):
+    from clusterspace.cli import log_level_of
+
+    assert log_level_of(build_parser().parse_args(argv)) == level
+
+
+def test_sim_run_logs_no_info_unless_asked(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=os.getcwd())
+    run = [sys.executable, "-m", "clusterspace"]
+    scenario = ["sim", "run", "line-pd", "--set", "duration_s=0.5"]
+    quiet = subprocess.run(run + scenario, capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert quiet.returncode == 0, quiet.stderr
+    assert quiet.stderr == "" and "final" in quiet.stdout
+    loud = subprocess.run(
+        run + ["--log-level", "INFO"] + scenario,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+    )
+    assert loud.returncode == 0, loud.stderr
+    assert "INFO coordinator.runtime: robot r1 is present" in loud.stderr
