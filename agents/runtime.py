@@ -39,8 +39,10 @@ command whose ``state_seq`` it still knows, records ``accept time - publish time
 :attr:`AgentRuntime.loop_latency` and ``time of the next core tick - publish time`` in
 :attr:`AgentRuntime.pid_latency` (bounded :class:`LatencyStats`: a ring of samples plus
 a fixed histogram); :func:`run_realtime` logs both at exit as
-``[<id>] agent loop latency: {...}``.  All times come from ``now_s`` (or, under the
-real-time driver, its clock), so on one machine the figure is exact.
+``[<id>] agent loop latency: <count> commands, p50 ... ms`` (one readable line; the
+whole record, histogram included, as JSON at DEBUG: :func:`run_realtime`).  All times
+come from ``now_s`` (or, under the real-time driver, its clock), so on one machine the
+figure is exact.
 
 :func:`run_realtime` drives it at ``control_period_s`` on the monotonic clock; on a link
 with ``wait_frames`` it also wakes for each command, ticks at once, and publishes its
@@ -76,9 +78,13 @@ VERSION = "0.1.0"
 PUBLISHED_MEMORY = 16
 #: latency samples kept (the newest; count, mean and max cover all)
 LATENCY_SAMPLES = 4096
-#: environment variable: when "1", :func:`run_realtime` logs the kept loop latency
-#: samples with their times at exit (``loop_samples``; benchmarks window them)
+#: environment variable: when "1", :func:`run_realtime` logs the loop latency record at
+#: INFO (not DEBUG) at exit, with the kept samples and their times (``loop_samples``;
+#: benchmarks window them)
 LATENCY_SAMPLES_ENV = "CLUSTERSPACE_LATENCY_SAMPLES"
+#: what precedes the JSON of the loop latency record in its log line at exit
+#: (``[<id>] agent loop latency record: {...}``, :func:`run_realtime`)
+LATENCY_RECORD_PREFIX = "agent loop latency record: "
 #: loop latencies the state phase follows (their median is the lead)
 PHASE_SAMPLES = 9
 #: the state phase moves by the median of this many newest phase errors (one command
@@ -185,6 +191,26 @@ class LatencyStats(object):
         out["p99_ms"] = 1000.0 * self.percentile_s(0.99)
         out["max_ms"] = 1000.0 * self.max_s
         return out
+
+
+def latency_text(record):
+    """The readable one-line form of a loop latency record ``record``
+    (:meth:`AgentRuntime.latency_summary`): ``"<count> commands, p50 <ms> ms, p90 <ms> ms,
+    p99 <ms> ms, max <ms> ms (to the wheel PID: p50 <ms> ms, p99 <ms> ms)"``, or ``"no
+    command answered a known state"`` before the first sample."""
+    loop, pid = record["loop"], record["pid"]
+    if not loop["count"]:
+        return "no command answered a known state"
+    text = "%d commands, p50 %.2f ms, p90 %.2f ms, p99 %.2f ms, max %.2f ms" % (
+        loop["count"],
+        loop["p50_ms"],
+        loop["p90_ms"],
+        loop["p99_ms"],
+        loop["max_ms"],
+    )
+    if pid["count"]:
+        text += " (to the wheel PID: p50 %.2f ms, p99 %.2f ms)" % (pid["p50_ms"], pid["p99_ms"])
+    return text
 
 
 class AgentRuntime(object):
@@ -575,10 +601,13 @@ def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=tim
 
     The motors are stopped on every exit path, including exceptions, which are
     re-raised after the stop; then the rejection counters (:meth:`AgentRuntime.counters`)
-    are logged as one line ``[<id>] agent counters: <JSON>`` and the loop latency
-    (:meth:`AgentRuntime.latency_summary`; with its samples when the environment has
-    ``CLUSTERSPACE_LATENCY_SAMPLES=1``) as ``[<id>] agent loop latency: <JSON>``.
-    Returns the overrun count.
+    are logged as one line ``[<id>] agent counters: <JSON>`` (INFO), the loop latency
+    as one readable line ``[<id>] agent loop latency: <count> commands, p50 ... ms``
+    (INFO, :func:`latency_text`) and its whole record
+    (:meth:`AgentRuntime.latency_summary`, histogram included) as
+    ``[<id>] agent loop latency record: <JSON>``: at DEBUG, or at INFO with its kept
+    samples when the environment has ``CLUSTERSPACE_LATENCY_SAMPLES=1`` (what the
+    latency benchmark reads).  Returns the overrun count.
     """
     try:
         if getattr(runtime.link, "wait_frames", None) is not None:
@@ -593,10 +622,14 @@ def run_realtime(runtime, period_s, should_stop, clock=time.monotonic, sleep=tim
                 json.dumps(runtime.counters(), sort_keys=True),
             )
             samples = os.environ.get(LATENCY_SAMPLES_ENV, "").strip() == "1"
-            log.info(
-                "[%s] agent loop latency: %s",
+            record = runtime.latency_summary(samples)
+            log.info("[%s] agent loop latency: %s", runtime.robot_id, latency_text(record))
+            log.log(
+                logging.INFO if samples else logging.DEBUG,
+                "[%s] %s%s",
                 runtime.robot_id,
-                json.dumps(runtime.latency_summary(samples), sort_keys=True),
+                LATENCY_RECORD_PREFIX,
+                json.dumps(record, sort_keys=True),
             )
         except Exception as exc:  # reporting must not hide the real exit reason
             log.warning("[%s] agent counters unavailable: %s", runtime.robot_id, exc)

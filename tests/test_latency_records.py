@@ -8,7 +8,12 @@ import logging
 
 import pytest
 
-from agents.runtime import LATENCY_SAMPLES_ENV, LatencyStats, run_realtime
+from agents.runtime import (
+    LATENCY_RECORD_PREFIX,
+    LATENCY_SAMPLES_ENV,
+    LatencyStats,
+    run_realtime,
+)
 from clusterspace.bench import latency as bench_latency
 from tests.agents.test_agent_runtime import DT, LOGGER, cmd_for_state, tick_time
 from tests.agents.test_agent_runtime import Rig as AgentRig
@@ -39,7 +44,7 @@ def _logged_summary(caplog, monkeypatch, value):
         monkeypatch.delenv(LATENCY_SAMPLES_ENV, raising=False)
     else:
         monkeypatch.setenv(LATENCY_SAMPLES_ENV, value)
-    caplog.set_level(logging.INFO, logger=LOGGER)
+    caplog.set_level(logging.DEBUG, logger=LOGGER)
     caplog.clear()
     rig = AgentRig()
     clock = iter(tick_time(i) for i in range(1000))
@@ -47,14 +52,24 @@ def _logged_summary(caplog, monkeypatch, value):
     run_realtime(
         rig.runtime, DT, lambda: next(stops), clock=lambda: next(clock), sleep=lambda _s: None
     )
-    line = [r.getMessage() for r in caplog.records if "agent loop latency: " in r.getMessage()][-1]
-    return json.loads(line.split("agent loop latency: ", 1)[1])
+    (record,) = [r for r in caplog.records if LATENCY_RECORD_PREFIX in r.getMessage()]
+    return record.levelno, json.loads(record.getMessage().split(LATENCY_RECORD_PREFIX, 1)[1])
 
 
 def test_samples_are_logged_only_when_asked_for(caplog, monkeypatch):
-    assert "loop_samples" not in _logged_summary(caplog, monkeypatch, None)
-    logged = _logged_summary(caplog, monkeypatch, "1")
+    level, logged = _logged_summary(caplog, monkeypatch, None)
+    assert level == logging.DEBUG and "loop_samples" not in logged
+    level, logged = _logged_summary(caplog, monkeypatch, "1")
+    assert level == logging.INFO  # where the benchmark, which asks for them, reads them
     assert logged["loop_samples"] == {"published_s": [], "latency_s": []}
+
+
+def test_the_benchmark_reads_the_record_line():
+    line = '2026-12-20 06:00:00,000 INFO agents.runtime: [r1] %s{"robot": "r1"}' % (
+        LATENCY_RECORD_PREFIX
+    )
+    text = "x INFO agents.runtime: [r1] agent loop latency: 5 commands, p50 1.00 ms\n" + line
+    assert bench_latency._LATENCY_LINE.findall(text) == ['{"robot": "r1"}']
 
 
 def test_the_window_cuts_loop_and_floor_alike():

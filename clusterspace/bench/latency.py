@@ -12,8 +12,8 @@ What is measured, all on the one CLOCK_MONOTONIC every process of this machine s
   two network hops (agent -> router -> coordinator, coordinator -> router -> agent), the
   coordinator's wait for its tick, its tick (decode, cluster maps, controller, encode)
   and the agent's wait until it takes the command. Each agent records it
-  (:class:`agents.runtime.LatencyStats`) and logs it at exit (``agent loop latency:``);
-  the samples of the three agents are merged here (the bench runs them with
+  (:class:`agents.runtime.LatencyStats`) and logs it at exit (``agent loop latency
+  record:``, JSON); the samples of the three agents are merged here (the bench runs them with
   ``CLUSTERSPACE_LATENCY_SAMPLES=1``: they log their kept samples with the publish
   time of each state). ``pid_p50``/``pid_p99``: the same up to the wheel PID's
   next tick, where the new set-point takes effect (the inner loop samples at 10 ms).
@@ -70,6 +70,7 @@ import tempfile
 import threading
 import time
 
+from agents.runtime import LATENCY_RECORD_PREFIX
 from agents.runtime import LATENCY_SAMPLES_ENV as SAMPLES_ENV
 from clusterspace.bench.common import free_port, machine
 
@@ -79,7 +80,8 @@ QUICK_S = 8.0
 FULL_S = 30.0
 #: start of the window after the first ping, s (applied to the loop and the floor alike)
 WARMUP_S = 1.0
-_LATENCY_LINE = re.compile(r"agent loop latency: (\{.*\})")
+#: the agents' latency record at exit (logged at INFO as the bench sets ``SAMPLES_ENV``)
+_LATENCY_LINE = re.compile(re.escape(LATENCY_RECORD_PREFIX) + r"(\{.*\})")
 
 
 def state_frame_bytes() -> int:

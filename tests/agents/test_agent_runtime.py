@@ -735,18 +735,43 @@ def test_following_commands_moves_the_state_phase():
     assert rig.runtime.next_state_due_s() == pytest.approx(0.0505)
 
 
-def test_latency_is_logged_at_exit(caplog):
-    caplog.set_level(logging.INFO, logger=LOGGER)
+def _exit_lines(caplog, level, answered=0):
+    """The agent's log records at ``level`` and above of a short run_realtime after
+    ``answered`` commands answered a state 3 ms after it went out (in force at the PID
+    8 ms after it)."""
+    caplog.set_level(level, logger=LOGGER)
+    caplog.clear()
     rig = Rig()
+    for _ in range(answered):
+        rig.runtime.loop_latency.add(0.003)
+        rig.runtime.pid_latency.add(0.008)
     clock = iter(tick_time(i) for i in range(1000))
     stops = iter([False, False, True])
     run_realtime(
         rig.runtime, DT, lambda: next(stops), clock=lambda: next(clock), sleep=lambda _s: None
     )
-    lines = [r.getMessage() for r in caplog.records if "agent loop latency: " in r.getMessage()]
-    assert len(lines) == 1
-    summary = json.loads(lines[0].split("agent loop latency: ", 1)[1])
-    assert summary["robot"] == "r1" and summary["loop"]["count"] == 0
+    return [r for r in caplog.records if r.levelno >= level]
+
+
+def test_latency_is_one_readable_line_at_exit_and_the_record_at_debug(caplog):
+    infos = [r.getMessage() for r in _exit_lines(caplog, logging.INFO, answered=5)]
+    lines = [m for m in infos if "agent loop latency" in m]
+    assert len(lines) == 1, infos
+    assert lines[0] == (
+        "[r1] agent loop latency: 5 commands, p50 3.00 ms, p90 3.00 ms, p99 3.00 ms, "
+        "max 3.00 ms (to the wheel PID: p50 8.00 ms, p99 8.00 ms)"
+    )
+    debug = [r.getMessage() for r in _exit_lines(caplog, logging.DEBUG, answered=5)]
+    records = [m for m in debug if "agent loop latency record: " in m]
+    assert len(records) == 1
+    record = json.loads(records[0].split("agent loop latency record: ", 1)[1])
+    assert record["robot"] == "r1" and record["loop"]["count"] == 5
+    assert record["loop"]["hist"] == {"3.05": 5}  # the histogram is in the record
+
+
+def test_latency_before_any_command_says_so(caplog):
+    infos = [r.getMessage() for r in _exit_lines(caplog, logging.INFO)]
+    assert "[r1] agent loop latency: no command answered a known state" in infos
 
 
 def test_a_woken_driver_takes_commands_as_they_arrive():
