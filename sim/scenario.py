@@ -330,10 +330,11 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         raise ConfigError("[controller]: %s" % exc) from exc
     built = make_reference(reference, cluster_def.n_pose, where="[reference]")
     shape_names = cluster_def.names[3 : cluster_def.n_pose]
-    for name, value in zip(shape_names, built.evaluate(0.0)[0][3 : cluster_def.n_pose]):
-        if name in LENGTH_NAMES and not float(value) > 0.0:
+    for shape_name, value in zip(shape_names, built.evaluate(0.0)[0][3 : cluster_def.n_pose]):
+        if shape_name in LENGTH_NAMES and not float(value) > 0.0:
             raise ConfigError(
-                "[reference].shape: %s must be > 0 (a length, m), got %r" % (name, float(value))
+                "[reference].shape: %s must be > 0 (a length, m), got %r"
+                % (shape_name, float(value))
             )
     schedule = parse_schedule(
         top.schedule, cluster_def.names[: cluster_def.n_pose], cluster_def.n_pose
