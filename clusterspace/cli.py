@@ -1211,7 +1211,8 @@ def _cmd_bench(args, stop):
 
 
 def _format_metrics(m):
-    """A readable summary of ``cluster sim run`` metrics."""
+    """A readable summary of ``cluster sim run`` metrics (each state with its unit)."""
+    from clusterspace.report import unit_of
     from sim.metrics import format_formation, format_safety
 
     lines = [
@@ -1228,7 +1229,7 @@ def _format_metrics(m):
             m["realtime_factor"] or 0,
             m["seed"],
         ),
-        "%-6s %12s %12s %12s %10s" % ("state", "rms", "max |e|", "final", "settled"),
+        "%-10s %12s %12s %12s %10s" % ("state", "rms", "max |e|", "final", "settled"),
     ]
 
     def number(value):  # None: no tick defined it (singular, or another formation)
@@ -1237,9 +1238,9 @@ def _format_metrics(m):
     for name in m["states"]:
         settled = m["settling_time_s"][name]
         lines.append(
-            "%-6s %s %s %s %10s"
+            "%-10s %s %s %s %10s"
             % (
-                name,
+                "%s [%s]" % (name, unit_of(name)),
                 number(m["rms_error"][name]),
                 number(m["max_abs_error"][name]),
                 number(m["final_error"][name]),

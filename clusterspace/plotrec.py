@@ -35,7 +35,6 @@ safety interval), never an error.
 import logging
 import math
 import os
-import re
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +43,6 @@ LOSS_WINDOW_S = 2.0
 #: seconds between two points of the state rate/loss curves
 STATS_STEP_S = 0.1
 
-_ANGLE_RE = re.compile(r"(Q|theta|phi|beta)|q\d+$")
 _FIGURES = ("paths", "cluster", "errors", "commands", "links")
 
 
@@ -81,8 +79,11 @@ def add_parser(sub, formatter, common_net):
 
 
 def is_angle(name):
-    """True if the cluster variable ``name`` is an angle (rad), False if a length (m)."""
-    return _ANGLE_RE.match(name) is not None
+    """True if the cluster variable ``name`` is an angle (rad), False if a length (m):
+    :func:`clusterspace.report.unit_of`, the one rule of every figure and summary."""
+    from clusterspace.report import unit_of
+
+    return unit_of(name) == "rad"
 
 
 # ---------------------------------------------------------------------- pure extraction
@@ -534,6 +535,8 @@ def _paths(plt, data, title, world=None, radii_m=None):
 
 
 def _status_series(plt, data, title, name, keys, ylabel):
+    from clusterspace.report import unit_of
+
     st = data.status
     names = st["names"]
     n = max(len(names), 1)
@@ -545,7 +548,7 @@ def _status_series(plt, data, title, name, keys, ylabel):
         if not names:
             _no_data(ax, "status")
             continue
-        unit = "rad" if is_angle(names[j]) else "m"
+        unit = unit_of(names[j])
         for key, style, label in keys:
             ax.plot(st["t_s"], [r[j] for r in st[key]], style, lw=1.2, label=label)
         if name == "errors":

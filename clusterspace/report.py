@@ -2,12 +2,15 @@
 
 import math
 import os
+import re
 
 import numpy as np
 
-#: the cluster variables that are angles (every other one is a length, m): the headings
-#: ``Q_c`` and the three-robot cluster's corner angle ``beta_c``
-ANGLES = ("Q_c", "beta_c")
+#: the names of the cluster variables that are angles (every other one is a length, m):
+#: the heading ``Q_c``, the three-robot cluster's corner angle ``beta_c``, each robot's
+#: heading ``q1``, ``q2``, ... and names that start with ``theta`` or ``phi`` (other
+#: conventions, docs/protocol.md)
+ANGLE_NAME = re.compile(r"(Q|theta|phi|beta)|q\d+$")
 #: the variables the formation's convergence is not judged on: the centre, which trails a
 #: moving path by design
 CENTRE = ("x_c", "y_c")
@@ -18,8 +21,10 @@ CONVERGED_RAD = 0.05
 
 
 def unit_of(name):
-    """The unit of cluster variable ``name``: ``"rad"`` or ``"m"``."""
-    return "rad" if name in ANGLES else "m"
+    """The unit of cluster variable ``name`` (str): ``"rad"`` for an angle
+    (:data:`ANGLE_NAME`), ``"m"`` for every other variable (the centre, and the shape's
+    lengths: ``d_c``, ``p_c``, ``q_c``, ``u2``, ``w2``, ...)."""
+    return "rad" if ANGLE_NAME.match(name) else "m"
 
 
 def converged_rule(names):
@@ -132,14 +137,16 @@ def figures(history, world=None, radii_m=None):
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference centre")
     if len(robot_ids) == 2 and ref.shape[1] >= 4:
         pts = [_reference_robot_positions(r) for r in ref]
-        for k, rid in enumerate(robot_ids):
+        for k, _rid in enumerate(robot_ids):  # above the paths, which would hide them
             ax.plot(
                 [p[k][0] for p in pts],
                 [p[k][1] for p in pts],
                 ":",
-                lw=1,
-                color="C%d" % k,
-                label="reference %s" % rid,
+                lw=1.4,
+                color="k",
+                zorder=4,
+                gid="reference",
+                label="reference positions" if k == 0 else None,
             )
     for k, rid in enumerate(robot_ids):
         pose = np.array([m.robots[rid]["pose"] for m in msgs if "pose" in m.robots[rid]])

@@ -3,11 +3,14 @@
 :func:`write_run_figures` writes, from a :class:`sim.runner.RunResult`:
 
 * ``paths.png`` - ground-truth robot paths (solid), odometry (dashed), the reference
-  robot positions (dotted) and the reference cluster centre; the robot bodies (discs of
-  their body radius) at a few instants (faint) and at the end, the obstacles (circles,
-  polygons, grey) and the arena's edge (black rectangle);
+  robot positions (black dotted, above the paths) and the reference cluster centre; the
+  robot bodies (discs of their body radius) at a few instants (faint) and at the end, the
+  obstacles (circles, polygons, grey) and the arena's edge (black rectangle);
 * ``errors.png`` - each cluster variable's error (reference minus ground truth);
-* ``commands.png`` - the commanded ``v`` and ``w`` per robot and the applied duty cycles.
+* ``commands.png`` - what the coordinator commanded per robot: ``v`` [m/s] and ``w``
+  [rad/s] and the duty cycles the wheel PIDs applied (solid: left wheel, dashed: right)
+  under velocity actuation; the left and right wheel torques [N m] under torque
+  actuation (which has no motor, hence no duty panel).
 
 Disturbance windows are shaded orange, network-fault windows grey and the intervals in
 which the safety filter changed some robot's command purple on every time axis.
@@ -37,6 +40,7 @@ from sim.sweep import error_grid, variants
 
 __all__ = [
     "BODY_INSTANTS",
+    "COMMAND_LABELS",
     "DEFAULT_BODY_RADIUS_M",
     "SAFETY_COLOR",
     "active_intervals",
@@ -57,6 +61,11 @@ BODY_INSTANTS = 4
 #: colour of the intervals in which the safety filter acted
 SAFETY_COLOR = "tab:purple"
 _RUN_FIGURES = ("paths", "errors", "commands")
+#: the y labels of the two command panels by actuation: what the coordinator commanded
+COMMAND_LABELS = {
+    "velocity": ("v command [m/s]", "w command [rad/s]"),
+    "torque": ("left wheel torque [N m]", "right wheel torque [N m]"),
+}
 
 
 def active_intervals(t_s: Sequence[float], active: Any) -> list[tuple[float, float]]:
@@ -175,10 +184,16 @@ def body_instants(k: int, count: int = BODY_INSTANTS) -> list[int]:
 
 
 def _shade(ax: Any, scenario: Any, safety: Sequence[tuple[float, float]] = ()) -> None:
+    """Shade the disturbance (orange) and fault (grey) windows of ``scenario`` that fall in
+    its run (cut at ``duration_s``: a shortened run does not stretch the axis to windows
+    it never reached) and the ``safety`` intervals (purple) on the time axis ``ax``."""
+    end_s = scenario.duration_s
     for dist in scenario.disturbances:
-        ax.axvspan(dist.start_s, dist.end_s, color="tab:orange", alpha=0.15, lw=0)
+        if dist.start_s < end_s:
+            ax.axvspan(dist.start_s, min(dist.end_s, end_s), color="tab:orange", alpha=0.15, lw=0)
     for window in scenario.faults:
-        ax.axvspan(window.start_s, window.end_s, color="0.5", alpha=0.15, lw=0)
+        if window.start_s < end_s:
+            ax.axvspan(window.start_s, min(window.end_s, end_s), color="0.5", alpha=0.15, lw=0)
     shade_intervals(ax, safety)
 
 
@@ -253,9 +268,19 @@ def run_figures(
             lw=1,
             label="%s (odometry)" % rid,
         )
-        if len(ref_positions):
-            ax.plot(ref_positions[:, i, 0], ref_positions[:, i, 1], ":", color=color, lw=1)
         ax.plot(trace.truth[0, i, 0], trace.truth[0, i, 1], "o", color=color)
+    for i in range(len(ids)):  # above the paths, which would hide them
+        if len(ref_positions):
+            ax.plot(
+                ref_positions[:, i, 0],
+                ref_positions[:, i, 1],
+                ":",
+                color="k",
+                lw=1.4,
+                zorder=4,
+                gid="reference",
+                label="reference positions" if i == 0 else None,
+            )
     instants = body_instants(len(trace.t_s))
     for k in instants:
         draw_bodies(ax, trace.truth[k], radii, colors, final=k == instants[-1])
@@ -265,7 +290,7 @@ def run_figures(
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=7)
     ax.set_title(
-        "%s: robot paths (dotted: reference positions;\nbodies at %s s)"
+        "%s: robot paths and reference positions\n(bodies at %s s)"
         % (scenario.name, ", ".join("%.3g" % trace.t_s[k] for k in instants))
     )
     out["paths"] = fig
@@ -288,26 +313,47 @@ def run_figures(
     out["errors"] = fig
 
     # -- commands ------------------------------------------------------------------------------
-    fig, axes = plt.subplots(3, 1, figsize=(7.5, 7), sharex=True)
-    labels = ("v command [m/s]", "w command [rad/s]")
+    # torque actuation: the controller's wheel torques act on the bodies directly (no motor,
+    # no duty cycle: that panel would be flat); velocity actuation: the twist sent, and the
+    # duty cycles the agents' wheel PIDs applied
+    torque = result.metrics.get("actuation") == "torque"
+    fig, axes = plt.subplots(
+        2 if torque else 3, 1, figsize=(7.5, 5.5 if torque else 7), sharex=True
+    )
+    labels = COMMAND_LABELS["torque" if torque else "velocity"]
     for j in range(2):
         _shade(axes[j], scenario, safety)
         for i, rid in enumerate(ids):
             axes[j].plot(trace.t_s, trace.command[:, i, j], lw=1, color=colors[i], label=rid)
         axes[j].set_ylabel(labels[j])
         axes[j].grid(True, alpha=0.3)
-    _shade(axes[2], scenario, safety)
-    for i, rid in enumerate(ids):
-        axes[2].plot(trace.t_s, trace.duty[:, i, 0], lw=0.8, color=colors[i], label=rid + " left")
-        axes[2].plot(
-            trace.t_s, trace.duty[:, i, 1], lw=0.8, color=colors[i], ls="--", label=rid + " right"
+    if not torque:
+        from matplotlib.lines import Line2D
+
+        _shade(axes[2], scenario, safety)
+        for i in range(len(ids)):
+            axes[2].plot(trace.t_s, trace.duty[:, i, 0], lw=0.8, color=colors[i])
+            axes[2].plot(trace.t_s, trace.duty[:, i, 1], lw=0.8, color=colors[i], ls="--")
+        axes[2].legend(
+            handles=[
+                Line2D([], [], color="k", lw=0.8, label="left wheel"),
+                Line2D([], [], color="k", lw=0.8, ls="--", label="right wheel"),
+            ],
+            loc="best",
+            fontsize=7,
         )
-    axes[2].set_ylabel("duty [%]")
-    axes[2].grid(True, alpha=0.3)
-    axes[2].set_xlabel("time [s]")
+        axes[2].set_ylabel("duty [%]")
+        axes[2].grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
     axes[0].legend(loc="best", fontsize=7)
     axes[0].set_title(
-        "commands sent and duty applied%s" % (" (purple: safety filter)" if safety else "")
+        "%s%s"
+        % (
+            "wheel torques commanded (torque actuation: no motor, no duty cycle)"
+            if torque
+            else "commands sent and duty applied",
+            " (purple: safety filter)" if safety else "",
+        )
     )
     out["commands"] = fig
     return out

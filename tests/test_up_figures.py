@@ -59,3 +59,26 @@ def test_without_the_filter_acting_nothing_is_shaded_and_the_files_are_written(t
     assert all(
         (tmp_path / "plots" / name).stat().st_size > 1000 for name in ("paths.png", "errors.png")
     )
+
+
+def test_reference_positions_are_drawn_above_the_paths_and_in_the_legend():
+    ax = figures(_history(0, 0))["paths"].axes[0]
+    refs = [line for line in ax.lines if line.get_gid() == "reference"]
+    assert len(refs) == 2
+    others = [line for line in ax.lines if line.get_gid() != "reference"]
+    assert min(r.get_zorder() for r in refs) > max(o.get_zorder() for o in others)
+    assert "reference positions" in [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+def test_every_cluster_variable_has_its_unit():
+    """unit_of (every figure's and summary's unit) agrees with each cluster definition's
+    own angle mask, the n-robot cluster's u2/w2... and the robot headings included."""
+    from clusterspace.report import unit_of
+    from coordinator.cluster import make_cluster_for
+
+    clusters = [make_cluster_for("two", 2), make_cluster_for("three", 3)]
+    clusters += [make_cluster_for("n", n) for n in range(2, 7)]
+    for cluster in clusters:
+        units = [unit_of(name) for name in cluster.names]
+        assert units == ["rad" if a else "m" for a in cluster.angle_mask], cluster.names
+    assert unit_of("u2") == unit_of("w2") == "m"

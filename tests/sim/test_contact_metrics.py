@@ -192,3 +192,13 @@ def test_the_sim_run_table_shows_the_safety_block():
     assert block[1].startswith("  robots:    min body gap 0.0000 m")  # 0.2 m apart, r 0.1
     assert block[2] == "  obstacles: none (no obstacle, no arena)"
     assert block[3] == "  filter:    OFF (safety.enabled = false)"
+
+
+def test_the_sim_run_table_gives_every_state_its_unit():
+    from clusterspace.cli import _format_metrics
+    from sim.runner import run_scenario
+    from tests.sim.test_runner import scenario
+
+    table = _format_metrics(run_scenario(scenario(duration_s=0.5)).metrics).splitlines()
+    rows = [line.split()[:2] for line in table[2:6]]
+    assert rows == [["x_c", "[m]"], ["y_c", "[m]"], ["Q_c", "[rad]"], ["d_c", "[m]"]]

@@ -133,3 +133,69 @@ def test_write_run_figures_writes_the_pngs(result, tmp_path):
         with open(path, "rb") as fh:
             assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
     assert plt.get_fignums() == []  # every figure closed
+
+
+def _lines(ax, gid=None):
+    return [line for line in ax.lines if gid is None or line.get_gid() == gid]
+
+
+def test_reference_positions_are_drawn_above_the_paths_and_in_the_legend(result):
+    figures = plots.run_figures(result)
+    try:
+        ax = figures["paths"].axes[0]
+        refs = _lines(ax, "reference")
+        assert len(refs) == len(result.scenario.robot_ids)
+        paths = [line for line in ax.lines if line.get_gid() != "reference"]
+        assert min(r.get_zorder() for r in refs) > max(p.get_zorder() for p in paths)
+        labels = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert "reference positions" in labels
+    finally:
+        close(figures)
+
+
+def test_velocity_commands_label_v_and_w_and_explain_the_duty_lines(result):
+    figures = plots.run_figures(result)
+    try:
+        axes = figures["commands"].axes
+        assert [ax.get_ylabel() for ax in axes] == [
+            "v command [m/s]",
+            "w command [rad/s]",
+            "duty [%]",
+        ]
+        legend = axes[2].get_legend()
+        assert legend is not None
+        assert [t.get_text() for t in legend.get_texts()] == ["left wheel", "right wheel"]
+        assert [h.get_linestyle() for h in legend.legend_handles] == ["-", "--"]
+    finally:
+        close(figures)
+
+
+def test_torque_commands_are_labelled_as_wheel_torques_without_a_duty_panel():
+    from sim.scenario import load_scenario
+
+    torque = run_scenario(load_scenario("thesis/sinusoid-smc-two", overrides=["duration_s=0.5"]))
+    assert torque.metrics["actuation"] == "torque"
+    figures = plots.run_figures(torque)
+    try:
+        axes = figures["commands"].axes
+        assert [ax.get_ylabel() for ax in axes] == [
+            "left wheel torque [N m]",
+            "right wheel torque [N m]",
+        ]
+        assert "torque actuation" in axes[0].get_title()
+        assert axes[-1].get_xlabel() == "time [s]"
+    finally:
+        close(figures)
+
+
+def test_a_shortened_run_shades_only_the_windows_it_reached():
+    from sim.scenario import load_scenario
+
+    short = run_scenario(load_scenario("line-pd", overrides=["duration_s=6"]))
+    assert any(d.start_s > 6 for d in short.scenario.disturbances)  # the push at 10-12 s
+    figures = plots.run_figures(short)
+    try:
+        for ax in figures["errors"].axes + figures["commands"].axes:
+            assert ax.get_xlim()[1] < 7.0
+    finally:
+        close(figures)
