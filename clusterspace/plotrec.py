@@ -1,5 +1,6 @@
 """``cluster plot FILE.mcap -o DIR``: figures of a recording (``cluster record`` of a live
-cluster, or ``cluster sim run --record``).
+cluster, or ``cluster sim run --record``); without ``-o`` into ``FILE-plot/``
+(:func:`default_out_dir`).
 
 Figures (PNG, matplotlib Agg), written by :func:`write_figures`:
 
@@ -44,6 +45,10 @@ LOSS_WINDOW_S = 2.0
 STATS_STEP_S = 0.1
 
 _FIGURES = ("paths", "cluster", "errors", "commands", "links")
+#: the default figures folder is the recording's name plus this (``out/line.mcap`` ->
+#: ``out/line-plot``): not ``out/line``, where ``cluster sim run --plot out/line`` writes
+#: figures of the same names
+DEFAULT_OUT_SUFFIX = "-plot"
 
 
 def add_parser(sub, formatter, common_net):
@@ -64,7 +69,10 @@ def add_parser(sub, formatter, common_net):
         "--out",
         metavar="DIR",
         default=None,
-        help="folder for the figures, created if missing (default: FILE without its .mcap suffix)",
+        help="folder for the figures, created if missing; figures already in it are "
+        "replaced (default: FILE without its .mcap suffix plus %s, e.g. out/line.mcap -> "
+        "out/line%s/, next to `sim run --plot out/line`'s, never over them)"
+        % (DEFAULT_OUT_SUFFIX, DEFAULT_OUT_SUFFIX),
     )
     p.add_argument(
         "--world",
@@ -73,8 +81,8 @@ def add_parser(sub, formatter, common_net):
         help="world file (TOML: [[obstacles]], [arena]) whose obstacles and arena the "
         "paths figure draws (a recording does not hold them; default: none)",
     )
-    # accepted for symmetry with the other tools; a file needs no network
-    common_net(p)
+    # no --router/--cluster (``common_net``, which the other tools take): a file needs no
+    # network
     return p
 
 
@@ -703,6 +711,13 @@ def write_figures(data, out_dir, title="recording", world=None, radii_m=None):
     return paths
 
 
+def default_out_dir(path):
+    """The figures folder of recording ``path`` when ``-o`` is not given: the path without
+    its ``.mcap`` suffix (if it has one) plus :data:`DEFAULT_OUT_SUFFIX`."""
+    root, ext = os.path.splitext(path)
+    return (root if ext.lower() == ".mcap" else path) + DEFAULT_OUT_SUFFIX
+
+
 def run(args, stop):
     """Run ``cluster plot`` for the parsed ``args``: read the recording (and the world
     file of ``--world``), write the figures, print each path; return the exit code (0).
@@ -712,8 +727,7 @@ def run(args, stop):
     path = args.file
     out_dir = args.out
     if out_dir is None:
-        root, ext = os.path.splitext(path)
-        out_dir = root if ext.lower() == ".mcap" else path + "-plots"
+        out_dir = default_out_dir(path)
     world = None
     world_file = getattr(args, "world", None)
     if world_file is not None:

@@ -250,7 +250,15 @@ def test_cli_parses_record_and_plot():
         "lab",
     )
     args = build_parser().parse_args(["plot", "f.mcap", "-o", "figs"])
-    assert (args.command, args.file, args.out, args.router) == ("plot", "f.mcap", "figs", None)
+    assert (args.command, args.file, args.out) == ("plot", "f.mcap", "figs")
+
+
+@pytest.mark.parametrize("option", ["--router", "--cluster"])
+def test_plot_takes_no_network_options(option, capsys):
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["plot", "f.mcap", option, "x"])
+    assert exc.value.code == 2
+    assert "unrecognized arguments: %s x" % option in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ plot: pure functions
@@ -450,7 +458,7 @@ def test_recorder_clock_times_are_kept(tmp_path):
 def test_plot_run_writes_every_figure_and_prints_its_path(tmp_path, capsys):
     path = _synthetic(tmp_path / "live.mcap")
     out = tmp_path / "figs" / "nested"
-    args = argparse.Namespace(file=str(path), out=str(out), router=None, cluster=None)
+    args = argparse.Namespace(file=str(path), out=str(out))
     assert plotrec.run(args, lambda: False) == 0
     printed = capsys.readouterr().out.splitlines()
     expected = [
@@ -470,11 +478,21 @@ def test_plot_run_writes_every_figure_and_prints_its_path(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_plot_default_folder_is_the_file_without_suffix(tmp_path, capsys):
+def test_plot_default_folder_is_next_to_the_sim_runs_figures_not_over_them(tmp_path, capsys):
     path = _synthetic(tmp_path / "run.mcap")
-    args = argparse.Namespace(file=str(path), out=None, router=None, cluster=None)
+    (tmp_path / "run").mkdir()  # `cluster sim run --plot run`'s figures
+    (tmp_path / "run" / "paths.png").write_bytes(b"the sim run's figure")
+    args = argparse.Namespace(file=str(path), out=None)
     plotrec.run(args, lambda: False)
-    assert (tmp_path / "run" / "links.png").is_file()
+    assert (tmp_path / "run-plot" / "links.png").is_file()
+    assert (tmp_path / "run" / "paths.png").read_bytes() == b"the sim run's figure"
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["paths.png"]
+
+
+def test_default_out_dir():
+    assert plotrec.default_out_dir("out/line.mcap") == "out/line-plot"
+    assert plotrec.default_out_dir("out/line.MCAP") == "out/line-plot"
+    assert plotrec.default_out_dir("out/line.rec") == "out/line.rec-plot"
 
 
 @pytest.mark.slow
@@ -512,6 +530,6 @@ def test_plot_into_an_unwritable_folder_is_a_config_error(tmp_path):
     path = _synthetic(tmp_path / "live.mcap")
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    args = argparse.Namespace(file=str(path), out=str(blocker / "sub"), router=None, cluster=None)
+    args = argparse.Namespace(file=str(path), out=str(blocker / "sub"))
     with pytest.raises(ConfigError, match="cannot write figures"):
         plotrec.run(args, lambda: False)
