@@ -101,6 +101,8 @@ class _Net:
         """Robot ids whose liveliness token ``cs/<cluster>/robot/<id>/alive`` is present."""
         import zenoh
 
+        from protocol.zenoh_link import zenoh_error_text
+
         out = set()
         try:
             replies = self.session.liveliness().get(
@@ -113,12 +115,14 @@ class _Net:
                     except ValueError as exc:
                         log.warning("ignoring liveliness token %s: %s", reply.ok.key_expr, exc)
         except zenoh.ZError as exc:
-            raise LinkError("liveliness query: %s" % exc) from exc
+            raise LinkError("liveliness query: %s" % zenoh_error_text(exc)) from exc
         return out
 
     def infos(self, robot_ids):
         """``{id: Info or None}``: each robot's info reply (None: no or invalid reply)."""
         import zenoh
+
+        from protocol.zenoh_link import zenoh_error_text
 
         pending = {}
         out = {}
@@ -143,7 +147,7 @@ class _Net:
                     except DecodeError as exc:
                         log.warning("invalid info reply of %s: %s", rid, exc)
         except zenoh.ZError as exc:
-            raise LinkError("info query: %s" % exc) from exc
+            raise LinkError("info query: %s" % zenoh_error_text(exc)) from exc
         return out
 
     def publish(self, robot_id, spec, wait_match_s=1.0):
@@ -152,7 +156,7 @@ class _Net:
         import zenoh
 
         from protocol.link import FAULT
-        from protocol.zenoh_link import declare_publisher
+        from protocol.zenoh_link import declare_publisher, zenoh_error_text
 
         try:
             pub = self._pubs.get(robot_id)
@@ -166,7 +170,9 @@ class _Net:
             self._seq = max(self._seq + 1, wall_clock_seq())
             pub.put(fault_message(robot_id, spec, self._seq, time.monotonic()))
         except zenoh.ZError as exc:
-            raise LinkError("publishing the fault of %s: %s" % (robot_id, exc)) from exc
+            raise LinkError(
+                "publishing the fault of %s: %s" % (robot_id, zenoh_error_text(exc))
+            ) from exc
         return self._seq
 
     def close(self):

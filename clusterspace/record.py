@@ -456,6 +456,7 @@ def run(args, stop):
     from protocol import keys
     from protocol.errors import LinkError
     from protocol.recording import McapRecorder
+    from protocol.zenoh_link import zenoh_error_text
 
     # before the session exists: zenoh's Rust logger writes to fd 1, which would otherwise
     # mix its lines into the summary (seen: an ERROR line as the TLS router went away)
@@ -513,7 +514,9 @@ def run(args, stop):
                 ]
             )
         except zenoh.ZError as exc:
-            raise LinkError("subscribing to cluster %s: %s" % (cluster, exc)) from exc
+            raise LinkError(
+                "subscribing to cluster %s: %s" % (cluster, zenoh_error_text(exc))
+            ) from exc
         log.info("recording cluster %s from %s into %s", cluster, router, args.file)
         while not stop():
             if deadline_s is not None and time.monotonic() >= deadline_s:

@@ -37,8 +37,9 @@ _LINE = re.compile(r"^\s*(\S+)\s+(TRACE|DEBUG|INFO|WARN|ERROR)\s+(.*)$")
 _MAYBE_LOG = re.compile(rb"^(\x1b|\s*\d)")
 #: the thread id zenoh puts before a log line's target
 _THREAD = re.compile(r"^ThreadId\(\d+\)\s+")
-#: a zenoh message's trailing Rust source location (`` at /root/.cargo/.../x.rs:388.``)
-_RUST_PATH = re.compile(r"\s+at\s+\S+\.rs:\d+\.?\s*$")
+#: a Rust source location in a zenoh message (`` at /root/.cargo/.../x.rs:388.``): at its
+#: end, and inside where one error wraps another (``Json5Err(... at .../endpoint.rs:615.")``)
+_RUST_PATH = re.compile(r"\s+at\s+\S+\.rs:\d+(?::\d+)?\.?")
 LEVELS = {
     "TRACE": logging.DEBUG,
     "DEBUG": logging.DEBUG,
@@ -52,9 +53,10 @@ _routed: list[bool] = []
 
 
 def strip_rust_path(text: str) -> str:
-    """``text`` without a trailing Rust source location (zenoh's error messages end in
-    one: ``... Timeout! at /root/.cargo/git/.../orchestrator.rs:388.``)."""
-    return _RUST_PATH.sub("", text)
+    """``text`` without its Rust source locations (zenoh's error messages end in one:
+    ``... Timeout! at /root/.cargo/git/.../orchestrator.rs:388.``; a wrapped error has
+    one inside, too) and without trailing white space."""
+    return _RUST_PATH.sub("", text).rstrip()
 
 
 def parse_line(line: str) -> tuple[int, str] | None:

@@ -60,8 +60,17 @@ import zenoh
 from protocol import defaults, keys
 from protocol.errors import LinkError
 from protocol.link import CMD, FAULT, INFO, STATE, STATUS, TRUTH, AgentLink, CoordinatorLink
+from protocol.native_log import strip_rust_path
 
 log = logging.getLogger(__name__)
+
+
+def zenoh_error_text(exc):
+    """The message of zenoh error ``exc`` (a ``zenoh.ZError``, or any exception) for a
+    LinkError or a log line: its text without the Rust source locations zenoh ends it with
+    (``... Timeout! at /root/.cargo/.../orchestrator.rs:388.`` -> ``... Timeout!``)."""
+    return strip_rust_path(str(exc))
+
 
 #: frames kept per link before the oldest are dropped (a loop that stalls must not
 #: grow memory without bound)
@@ -221,7 +230,7 @@ def make_config(mode="client", connect=(), listen=(), lease_ms=None, extra=None)
         for key, value in settings:
             cfg.insert_json5(key, json.dumps(value))
     except zenoh.ZError as exc:
-        raise LinkError("invalid zenoh setting %s: %s" % (key, exc)) from exc
+        raise LinkError("invalid zenoh setting %s: %s" % (key, zenoh_error_text(exc))) from exc
     return cfg
 
 
@@ -256,7 +265,7 @@ def open_session(config, stop=None, endpoint=None, notice_s=WAITING_NOTICE_S):
         try:
             return zenoh.open(config)
         except zenoh.ZError as exc:
-            raise LinkError("cannot open zenoh session: %s" % exc) from exc
+            raise LinkError("cannot open zenoh session: %s" % zenoh_error_text(exc)) from exc
     log.debug("opening a zenoh session to %s", endpoint)
     opening = _Opening(config)
     threading.Thread(target=opening.run, name="zenoh-open", daemon=True).start()
@@ -270,7 +279,9 @@ def open_session(config, stop=None, endpoint=None, notice_s=WAITING_NOTICE_S):
             noticed = True
             log.warning("waiting for the router at %s ...", endpoint or "the configured endpoint")
     if opening.error is not None:
-        raise LinkError("cannot open zenoh session: %s" % opening.error) from opening.error
+        raise LinkError(
+            "cannot open zenoh session: %s" % zenoh_error_text(opening.error)
+        ) from opening.error
     return opening.session
 
 
@@ -432,7 +443,9 @@ class ZenohAgentLink(AgentLink):
             self._token = session.liveliness().declare_token(keys.alive_key(cluster, robot_id))
         except zenoh.ZError as exc:
             self.close()
-            raise LinkError("zenoh agent link for %s: %s" % (robot_id, exc)) from exc
+            raise LinkError(
+                "zenoh agent link for %s: %s" % (robot_id, zenoh_error_text(exc))
+            ) from exc
 
     def _on_info_query(self, query):
         info = self._info
@@ -448,7 +461,9 @@ class ZenohAgentLink(AgentLink):
         try:
             pub.put(payload)
         except zenoh.ZError as exc:
-            raise LinkError("publishing %s of %s: %s" % (channel, self.robot_id, exc)) from exc
+            raise LinkError(
+                "publishing %s of %s: %s" % (channel, self.robot_id, zenoh_error_text(exc))
+            ) from exc
 
     def receive(self, now_s):
         return self._inbox.drain()
@@ -548,7 +563,9 @@ class ZenohCoordinatorLink(CoordinatorLink):
             )
         except zenoh.ZError as exc:
             self.close()
-            raise LinkError("zenoh coordinator link for %s: %s" % (cluster, exc)) from exc
+            raise LinkError(
+                "zenoh coordinator link for %s: %s" % (cluster, zenoh_error_text(exc))
+            ) from exc
 
     def _on_robot_sample(self, sample):
         key = str(sample.key_expr)
@@ -572,13 +589,15 @@ class ZenohCoordinatorLink(CoordinatorLink):
                 self._cmd_pubs[(robot_id, channel)] = pub
             pub.put(payload)
         except zenoh.ZError as exc:
-            raise LinkError("sending %s to %s: %s" % (channel, robot_id, exc)) from exc
+            raise LinkError(
+                "sending %s to %s: %s" % (channel, robot_id, zenoh_error_text(exc))
+            ) from exc
 
     def publish_status(self, payload, now_s):
         try:
             self._status_pub.put(payload)
         except zenoh.ZError as exc:
-            raise LinkError("publishing status: %s" % exc) from exc
+            raise LinkError("publishing status: %s" % zenoh_error_text(exc)) from exc
 
     def receive(self, now_s):
         return self._inbox.drain()
@@ -597,7 +616,7 @@ class ZenohCoordinatorLink(CoordinatorLink):
                 if reply.ok is not None:
                     return reply.ok.payload.to_bytes()
         except zenoh.ZError as exc:
-            raise LinkError("querying info of %s: %s" % (robot_id, exc)) from exc
+            raise LinkError("querying info of %s: %s" % (robot_id, zenoh_error_text(exc))) from exc
         return None
 
     def request_info(self, robot_id):
@@ -608,7 +627,9 @@ class ZenohCoordinatorLink(CoordinatorLink):
         try:
             self.session.get(keys.info_key(self.cluster, robot_id), handler=on_reply, timeout=1.0)
         except zenoh.ZError as exc:
-            raise LinkError("requesting info of %s: %s" % (robot_id, exc)) from exc
+            raise LinkError(
+                "requesting info of %s: %s" % (robot_id, zenoh_error_text(exc))
+            ) from exc
 
     def _on_formation_query(self, query):
         """zenoh's thread: keep the query for the loop (or refuse it when too many wait)."""
@@ -734,7 +755,9 @@ def request_formation(session, cluster, payload, timeout_s=2.0):
             if error is None and reply.err is not None:
                 error = reply.err.payload.to_bytes().decode("utf-8", "replace")
     except zenoh.ZError as exc:
-        raise LinkError("formation request on cluster %s: %s" % (cluster, exc)) from exc
+        raise LinkError(
+            "formation request on cluster %s: %s" % (cluster, zenoh_error_text(exc))
+        ) from exc
     if error is not None and error != "Timeout":
         raise LinkError("formation request on cluster %s: %s" % (cluster, error))
     return None

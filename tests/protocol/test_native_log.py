@@ -65,6 +65,16 @@ def test_parse_line_and_strip_rust_path():
     assert parse_line("2026-12-20T05:50:00Z WARN a: b")[0] == logging.WARNING
     assert strip_rust_path("Timeout! at /root/.cargo/git/o.rs:388.") == "Timeout!"
     assert strip_rust_path("no path here") == "no path here"
+    wrapped = (  # (an endpoint zenoh refuses: its error wraps another)
+        'Json5Err(Message { msg: "Endpoints must be of the form <protocol>/<address>: bogus '
+        'at /root/.cargo/git/checkouts/z/commons/zenoh-protocol/src/core/endpoint.rs:615.", '
+        "location: Some(Location { line: 1, column: 2 }) }) at /root/.cargo/a/config.rs:86."
+    )
+    assert strip_rust_path(wrapped) == (
+        'Json5Err(Message { msg: "Endpoints must be of the form <protocol>/<address>: bogus", '
+        "location: Some(Location { line: 1, column: 2 }) })"
+    )
+    assert strip_rust_path("listening at tcp/127.0.0.1:7447") == "listening at tcp/127.0.0.1:7447"
 
 
 def test_stdout_keeps_its_buffering_after_routing():
