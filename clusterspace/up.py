@@ -268,13 +268,26 @@ class StatusMonitor:
 
 
 def status_line(msg, elapsed_s):
-    """One human line for a status message."""
+    """One human line for the status message ``msg`` (a :class:`protocol.messages.Status`;
+    None: none yet) ``elapsed_s`` s after the start: the mode, each cluster variable's
+    error with its unit (``e_d_c=+0.012 m``, :func:`clusterspace.report.unit_of`), and per
+    robot its state's flags and age (``r2[- age=12ms]``; ``r2[no state yet]`` before the
+    coordinator got its first state).  The whole-cluster summary entry of a big cluster's
+    status is no robot and is left out."""
+    from clusterspace.report import unit_of
+    from protocol.messages import STATUS_SUMMARY_KEY
+
     if msg is None:
         return "%6.1f s  waiting for the coordinator..." % elapsed_s
-    errs = "  ".join("e_%s=%+.3f" % (n, e) for n, e in zip(msg.names, msg.error))
+    errs = "  ".join("e_%s=%+.3f %s" % (n, e, unit_of(n)) for n, e in zip(msg.names, msg.error))
     flags = []
     for rid in sorted(msg.robots):
+        if rid == STATUS_SUMMARY_KEY:
+            continue
         entry = msg.robots[rid]
+        if "pose" not in entry:  # (the coordinator's entry has a pose once a state came)
+            flags.append("%s[no state yet]" % rid)
+            continue
         f = ",".join(entry.get("flags", [])) or "-"
         flags.append("%s[%s age=%.0fms]" % (rid, f, 1000.0 * min(entry.get("age_s", 0.0), 99)))
     return "%6.1f s  %-8s %s  %s" % (elapsed_s, msg.mode, errs, " ".join(flags))
