@@ -1,10 +1,21 @@
 """`cluster up --plot`'s figures draw the world, the bodies and where the filter acted,
 from real Status messages (codec round trip, as the status monitor receives them)."""
 
+import pytest
+
 from clusterspace.report import figures, write_figures
 from coordinator.world import parse_world
 from protocol import codec
 from protocol.messages import Status
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    """Close what a test's figures() left open (later tests count open figures)."""
+    yield
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
 
 
 def _status(seq, t_s, acting):
