@@ -100,6 +100,50 @@ TOOL_MODULES = {
 }
 
 
+#: the default ``--log-level`` of each command, by ``"COMMAND"`` or ``"COMMAND SUBCOMMAND"``
+#: (the longer wins): the services that run until stopped log their life at INFO (robots
+#: joining, mode changes, faults, their counters at exit); a one-shot command prints its
+#: results on stdout, its progress on stderr, and logs only what went wrong (WARNING).
+#: Every command has an entry (tests/test_cli.py checks).
+DEFAULT_LOG_LEVELS = {
+    "router": "INFO",
+    "coordinator": "INFO",
+    "agent": "INFO",
+    "gateway": "INFO",
+    "up": "INFO",
+    "record": "INFO",
+    "watch": "INFO",
+    "sim": "WARNING",  # run, list, grid
+    "sim ev3fs": "INFO",  # simulated bricks, in real time until stopped
+    "report": "WARNING",
+    "plot": "WARNING",
+    "bench": "WARNING",
+    "bundle": "WARNING",
+    "deploy": "WARNING",  # its steps are printed
+    "keys": "WARNING",
+    "certs": "WARNING",
+    "fault": "WARNING",
+    "formation": "WARNING",
+}
+
+
+def _services():
+    """The commands (words) that log at INFO by default (:data:`DEFAULT_LOG_LEVELS`)."""
+    return [name for name, level in DEFAULT_LOG_LEVELS.items() if level == "INFO"]
+
+
+def log_level_of(args):
+    """The logging level name (``"INFO"``...) of the parsed ``args``: ``--log-level`` when
+    given, else the command's entry in :data:`DEFAULT_LOG_LEVELS` (``COMMAND SUBCOMMAND``
+    before ``COMMAND``; the subcommand is the ``<command>_command`` attribute)."""
+    if args.log_level is not None:
+        return args.log_level
+    sub = getattr(args, "%s_command" % args.command, None)
+    if sub is not None and "%s %s" % (args.command, sub) in DEFAULT_LOG_LEVELS:
+        return DEFAULT_LOG_LEVELS["%s %s" % (args.command, sub)]
+    return DEFAULT_LOG_LEVELS[args.command]
+
+
 def build_parser():
     import argparse
 
@@ -114,9 +158,11 @@ def build_parser():
     )
     parser.add_argument(
         "--log-level",
-        default="INFO",
+        default=None,
         choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-        help="logging level of this process (default: INFO)",
+        help="logging level of this process (default: INFO for the services that run until "
+        "stopped: %s; WARNING for the one-shot commands, whose results go to stdout and "
+        "progress to stderr)" % ", ".join(sorted(_services())),
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -1145,12 +1191,8 @@ def _up(args, stop, plant_dir):
 
 
 def _cmd_bench(args, stop):
-    import logging
-
     from clusterspace.bench.suite import format_table, run_suite
 
-    # the coordinator logs every robot it discovers: keep the timed loops quiet
-    logging.getLogger().setLevel(max(logging.getLogger().level, logging.WARNING))
     out = sys.stdout
     if args.json:
         # stdout is the JSON document alone: zenoh's own (Rust) log lines, which it writes
@@ -1170,7 +1212,8 @@ def _cmd_bench(args, stop):
 
 
 def _format_metrics(m):
-    """A readable summary of ``cluster sim run`` metrics."""
+    """A readable summary of ``cluster sim run`` metrics (each state with its unit)."""
+    from clusterspace.report import unit_of
     from sim.metrics import format_formation, format_safety
 
     lines = [
@@ -1187,7 +1230,7 @@ def _format_metrics(m):
             m["realtime_factor"] or 0,
             m["seed"],
         ),
-        "%-6s %12s %12s %12s %10s" % ("state", "rms", "max |e|", "final", "settled"),
+        "%-10s %12s %12s %12s %10s" % ("state", "rms", "max |e|", "final", "settled"),
     ]
 
     def number(value):  # None: no tick defined it (singular, or another formation)
@@ -1196,9 +1239,9 @@ def _format_metrics(m):
     for name in m["states"]:
         settled = m["settling_time_s"][name]
         lines.append(
-            "%-6s %s %s %s %10s"
+            "%-10s %s %s %s %10s"
             % (
-                name,
+                "%s [%s]" % (name, unit_of(name)),
                 number(m["rms_error"][name]),
                 number(m["max_abs_error"][name]),
                 number(m["final_error"][name]),
@@ -1363,7 +1406,7 @@ def _main(argv):
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(attach_negative_values(parser, argv))
     logging.basicConfig(
-        level=getattr(logging, args.log_level),
+        level=getattr(logging, log_level_of(args)),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     from protocol.native_log import route_native_stdout
