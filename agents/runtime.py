@@ -12,7 +12,7 @@
    frame naming another robot), ``stale_seq`` / ``seq_jump`` (a command the watchdog
    refuses, :mod:`agents.watchdog`), ``fault_replayed`` / ``fault_stale_seq`` /
    ``fault_seq_jump`` (a fault frame outside its replay window,
-   :class:`agents.watchdog.ReplayWindow`), ``bad_fault`` (a fault spec the fault model
+   :class:`agents.watchdog.FaultReplayWindow`), ``bad_fault`` (a fault spec the fault model
    refuses; checked before anything changes), ``no_fault_layer``, ``channel``, and
    ``error`` (anything unexpected while handling one frame, logged with its traceback);
 2. ``core.tick(now_s)``: read -> odometry -> watchdog -> PID -> write;
@@ -59,7 +59,7 @@ import logging
 import os
 import time
 
-from agents.watchdog import ReplayWindow
+from agents.watchdog import FaultReplayWindow
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.faults import FLAG_FAULT, LinkFaults
@@ -234,7 +234,7 @@ class AgentRuntime(object):
         # reason -> frames rejected; the first of each reason is logged
         self.rejected = RejectCounter(log, prefix="[%s] " % self.robot_id)
         self._state_seq = int(first_state_seq) % SEQ_LIMIT
-        self._fault_window = ReplayWindow()
+        self._fault_window = FaultReplayWindow()
         self.fault_seq = -1  # seq of the fault frame last applied (info's fault_seq)
         self._state_origin_s = None
         self._state_k = 0

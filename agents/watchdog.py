@@ -20,7 +20,7 @@ command remains the watchdog *trips*: the agent ramps its wheels to zero and rai
 ``"watchdog"`` flag.  The next fresh command clears it.  Before the first command the
 watchdog is tripped, so a robot never moves on its own.
 
-Fault frames (:class:`ReplayWindow`, docs/protocol.md "Fault frame order") have a replay
+Fault frames (:class:`FaultReplayWindow`, docs/protocol.md "Fault frame order") have a replay
 window instead: no epoch (every ``cluster fault`` is its own sender), their ``seq`` is the
 sender's wall clock in microseconds.
 
@@ -132,7 +132,7 @@ FAULT_MAX_SEQ_JUMP = 3600000000
 FAULT_FORGET_S = 60.0
 
 
-class ReplayWindow(object):
+class FaultReplayWindow(object):
     """Which ``seq`` of a frame kind without an epoch (fault frames) is taken.
 
     A frame is refused as ``"replayed"`` if its ``seq`` was accepted before (among the
@@ -164,7 +164,7 @@ class ReplayWindow(object):
         forget_after_s=FAULT_FORGET_S,
     ):
         if not (span > 0 and kept > 0 and max_jump > 0 and forget_after_s > 0):
-            raise ValueError("ReplayWindow bounds must be > 0")
+            raise ValueError("FaultReplayWindow bounds must be > 0")
         self.span = int(span)
         self.kept = int(kept)
         self.max_jump = int(max_jump)

@@ -33,7 +33,7 @@ import select
 import socket
 import time
 
-from agents.watchdog import ReplayWindow
+from agents.watchdog import FaultReplayWindow
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, LinkError
 from protocol.faults import FLAG_FAULT, LinkFaults
@@ -68,7 +68,7 @@ class _Robot:
         self.info_extras = {}  # its optional info fields (body_radius_m, ...)
         self.fault_spec = {}  # the fault map in force on the gateway's layer, {} = clear
         self.applied_faults = None
-        self.fault_window = ReplayWindow()  # fault frames' replay window, as an agent's
+        self.fault_window = FaultReplayWindow()  # fault frames' replay window, as an agent's
         self.fault_seq = -1  # seq of the fault frame last applied (info's fault_seq)
 
 

@@ -21,7 +21,7 @@ from agents.backends.ideal import IdealBackend
 from agents.config import AGENT_SCHEMA
 from agents.core import AgentCore
 from agents.runtime import AgentRuntime
-from agents.watchdog import FAULT_MAX_SEQ_JUMP, FAULT_REPLAY_KEPT, FAULT_REPLAY_SPAN
+from agents.watchdog import FAULT_MAX_SEQ_JUMP, FAULT_REPLAY_KEPT, FAULT_REPLAY_SPAN, MAX_SEQ_JUMP
 from coordinator.modes import Mode
 from coordinator.runtime import REJOIN_WINDOW_S
 from coordinator.track import MAX_STATE_RATE_HZ, STATE_JUMP_SLACK
@@ -253,7 +253,7 @@ def test_agent_rejects_and_counts_every_frame_that_is_not_a_fresh_valid_command(
         coord.send("r1", channel, data, now)
         runtime.step(now)  # never raises
         ours = msg is not None and msg.id == "r1"
-        if channel == CMD and ours and msg.seq > before[0]:
+        if channel == CMD and ours and 0 < msg.seq - before[0] <= MAX_SEQ_JUMP:
             assert watchdog.last_seq == msg.seq and watchdog.twist == tuple(msg.twist)
             assert total(runtime.rejected) == rejected
             continue
@@ -336,20 +336,21 @@ def test_coordinator_rejects_and_counts_every_frame_that_is_not_a_fresh_valid_st
         truth_seq = track.truth_seq if track is not None else None
         rejected = total(coordinator.rejected)
         msg = decoded(data, "info" if channel == "info" else "state")
-        sim.bus._to_coordinator.append((key_id, channel, data))
-        coordinator._ingest(sim.now)  # never raises
         ours = track is not None and msg is not None and msg.id == key_id
         taken = False
         if ours and channel == "state":
-            # docs/protocol.md "State order": the next state of this incarnation (ahead,
-            # by no more than the agent can have published), or a new incarnation (any
-            # other seq) while the token is new or gone or the robot was silent
+            # docs/protocol.md "State order" (judged before the frame arrives): the next
+            # state of this incarnation (ahead, by no more than the agent can have
+            # published), or a new incarnation (any other seq) while the token is new or
+            # gone or the robot was silent
             age_s = track.age_s(sim.now)
             renew = (
                 sim.now <= track.rejoined_until_s or not track.present or age_s >= REJOIN_WINDOW_S
             )
             plausible = msg.seq - seq - 1 <= MAX_STATE_RATE_HZ * age_s + STATE_JUMP_SLACK
             taken = (msg.seq > seq and plausible) or (msg.seq != seq and renew)
+        sim.bus._to_coordinator.append((key_id, channel, data))
+        coordinator._ingest(sim.now)  # never raises
         if taken:
             assert track.state == msg
             i = coordinator.robot_ids.index(key_id)

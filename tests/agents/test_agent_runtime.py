@@ -14,7 +14,7 @@ from agents.backends.ideal import IdealBackend
 from agents.config import AGENT_SCHEMA
 from agents.core import AgentCore
 from agents.runtime import AgentRuntime, run_realtime
-from agents.watchdog import FAULT_FORGET_S, FAULT_REPLAY_SPAN, ReplayWindow
+from agents.watchdog import FAULT_FORGET_S, FAULT_REPLAY_SPAN, FaultReplayWindow
 from protocol import codec
 from protocol.faults import CLEAR_LINK, FaultSpec
 from protocol.faulty_link import FaultyAgentLink
@@ -856,7 +856,7 @@ def test_a_forged_first_fault_frame_locks_the_tools_out_for_at_most_the_forget_t
 
 
 def test_replay_window_rules():
-    w = ReplayWindow(span=100, kept=3, max_jump=1000, forget_after_s=5.0)
+    w = FaultReplayWindow(span=100, kept=3, max_jump=1000, forget_after_s=5.0)
     assert w.offer(500, 0.0) and w.newest == 500
     assert not w.offer(500, 0.1) and w.refusal == "replayed"
     assert w.offer(450, 0.2)  # not seen, within the span below the newest
@@ -868,7 +868,7 @@ def test_replay_window_rules():
     assert w.offer(10, 5.8)  # quiet for more than forget_after_s: anything goes
     assert w.newest == 10
     with pytest.raises(ValueError):
-        ReplayWindow(span=0)
+        FaultReplayWindow(span=0)
 
 
 def test_a_live_agent_numbers_its_states_from_its_start_time():

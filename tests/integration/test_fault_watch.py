@@ -125,7 +125,9 @@ def test_a_timed_fault_is_confirmed_shown_watched_and_clears_itself(processes, r
     r1, r2 = snap["robots"]["r1"], snap["robots"]["r2"]
     assert "fault" in r1["flags"] and r1["fault"] == sent and r1["present"]
     assert r1["loss"] > 0.05, r1  # 30 % of ~40 states: losing none is a 1e-6 event
-    assert r1["rate_hz"] < 36.0, r1
+    # (the coordinator's 2 s window may still hold up to a second of states from before the
+    # fault, 40 Hz: r1's rate is below r2's, not necessarily below 0.7 x 40 Hz)
+    assert r1["rate_hz"] < r2["rate_hz"], (r1, r2)
     assert "fault" not in r2["flags"] and r2["fault"] == {} and r2["present"]
     assert r2["loss"] < r1["loss"] and r2["rate_hz"] > 30.0, r2
     # one set of figures: the coordinator's, from its fresh status
@@ -174,7 +176,9 @@ def test_a_partition_stops_the_states_until_it_ends_and_clear_clears_all(process
         snap = poll(watch, lambda s: fresh(s, "r2", 0.1), 5.0, "r2's states resume")
         gap_s = time.monotonic() - t0
         assert gap_s > 0.9, "r2 resumed %.2f s after the partition started" % gap_s
-        assert snap["robots"]["r2"]["lost"] > 20, snap["robots"]["r2"]  # ~40 seqs dropped
+        # ~40 seqs dropped: shown once the coordinator's next status counts them (the
+        # watch shows the coordinator's figures, which lag its own receipt by a status)
+        poll(watch, lambda s: s["robots"]["r2"]["lost"] > 20, 2.0, "r2's lost states shown")
         poll(
             watch,
             lambda s: (
