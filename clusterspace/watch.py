@@ -599,6 +599,8 @@ class LiveWatch:
     ):
         import zenoh
 
+        from protocol.zenoh_link import zenoh_error_text
+
         from clusterspace.toolsession import open_tool_session
 
         self.cluster = keys.validate_id(cluster, "cluster name")
@@ -633,7 +635,7 @@ class LiveWatch:
             ]
         except zenoh.ZError as exc:
             self.close()
-            raise LinkError("watching cluster %s: %s" % (cluster, exc)) from exc
+            raise LinkError("watching cluster %s: %s" % (cluster, zenoh_error_text(exc))) from exc
 
     def _put(self, what, sample):
         # zenoh thread: copy out and queue, nothing else
@@ -687,6 +689,8 @@ class LiveWatch:
         """``{id: fault map, or None if it did not answer}``; all queries in flight at once."""
         import zenoh
 
+        from protocol.zenoh_link import zenoh_error_text
+
         out = {}
         try:
             pending = [
@@ -712,7 +716,7 @@ class LiveWatch:
                     except DecodeError as exc:
                         self.model.rejected.reject("bad_info", "%s: %s" % (rid, exc))
         except zenoh.ZError as exc:
-            raise LinkError("querying robot infos: %s" % exc) from exc
+            raise LinkError("querying robot infos: %s" % zenoh_error_text(exc)) from exc
         return out
 
     def find_clusters(self):
