@@ -599,9 +599,8 @@ class LiveWatch:
     ):
         import zenoh
 
-        from protocol.zenoh_link import zenoh_error_text
-
         from clusterspace.toolsession import open_tool_session
+        from protocol.zenoh_link import zenoh_error_text
 
         self.cluster = keys.validate_id(cluster, "cluster name")
         self.clock = clock
