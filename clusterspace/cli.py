@@ -1419,11 +1419,22 @@ def _main(argv):
     watch_lifeline()  # started by `cluster up`: stop as on SIGTERM once it is gone
     try:
         if args.command in TOOL_MODULES:
-            return importlib.import_module(TOOL_MODULES[args.command]).run(args, stop)
-        return COMMANDS[args.command](args, stop)
+            code = importlib.import_module(TOOL_MODULES[args.command]).run(args, stop)
+        else:
+            code = COMMANDS[args.command](args, stop)
+        sys.stdout.flush()  # (here, where a closed pipe is caught, not at the exit)
+        return code
     except ClusterspaceError as exc:
         print("cluster %s: error: %s" % (args.command, exc), file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # the reader of our output went away (`| head`): quiet, as a Unix tool is; what is
+        # still buffered goes nowhere instead of failing again at exit
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 141  # 128 + SIGPIPE, what a shell reports for a tool killed by it
     except OSError as exc:  # a file or folder of the user's the command could not use
         print("cluster %s: error: %s" % (args.command, _why(exc)), file=sys.stderr)
         return 2

@@ -100,3 +100,23 @@ def test_a_recording_into_a_new_folder_makes_it_as_a_plot_does(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "out" / "sc" / "x.mcap").stat().st_size > 1000
     assert (tmp_path / "out" / "figures" / "paths.png").is_file()
+
+
+@pytest.mark.slow
+def test_a_reader_that_goes_away_is_no_error(tmp_path):
+    """``cluster sim list | head -1``: the closed pipe is no error (it printed "error: Broken
+    pipe", before that a BrokenPipeError traceback); quiet, exit 141 as a shell reports a
+    tool killed by SIGPIPE."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "clusterspace", "sim", "list"],
+        cwd=str(tmp_path),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env={
+            k: v for k, v in {**os.environ, "PYTHONPATH": ROOT}.items() if k != "PYTHONUNBUFFERED"
+        },
+    )
+    proc.stdout.close()  # the reader is gone before a line was written
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 141, err
+    assert b"Traceback" not in err and b"error" not in err, err
