@@ -71,6 +71,7 @@ __all__ = [
     "CLUSTER_FRAME",
     "COLORS",
     "CONDITIONS",
+    "TRAIL_INTERVAL_S",
     "TRAIL_WINDOW_S",
     "WORLD_FRAME",
     "Trails",
@@ -90,8 +91,12 @@ WORLD_FRAME = "world"
 CLUSTER_FRAME = "cluster"
 #: how far back a robot's path is drawn, s
 TRAIL_WINDOW_S = 20.0
-#: poses kept per robot at most (20 s at 100 Hz): the bound whatever the state rate
+#: poses kept per robot at most: the bound whatever the state rate and interval
 TRAIL_MAX_POINTS = 2000
+#: a path keeps a pose per this interval (and always the newest), s: 200 poses per 20 s
+#: path, so 100 robots' paths are 20000 points per scene (a 40 Hz path, every pose kept,
+#: made the scene of 100 robots 1.7 MB and 78 ms to build and encode)
+TRAIL_INTERVAL_S = 0.1
 #: a robot's body: a disc of its radius (default :data:`DEFAULT_BODY_RADIUS_M`) this high, m
 BODY_HEIGHT_M = 0.04
 #: the line width of paths and outlines, m
@@ -237,24 +242,38 @@ def robot_condition(entry: Mapping[str, Any] | None, state: Any = None) -> str:
 
 class Trails:
     """Each robot's recent path: the poses of the last ``window_s`` (s, default
-    :data:`TRAIL_WINDOW_S`), at most ``max_points`` per robot (a bounded deque; the oldest
-    go first).  Time ``t_s`` is the caller's clock (s), the one it stamps scenes with."""
+    :data:`TRAIL_WINDOW_S`), one per ``interval_s`` (s, default :data:`TRAIL_INTERVAL_S`;
+    0: every pose) and always the newest, at most ``max_points`` per robot (a bounded
+    deque; the oldest go first).  Time ``t_s`` is the caller's clock (s), the one it
+    stamps scenes with."""
 
-    def __init__(self, window_s: float = TRAIL_WINDOW_S, max_points: int = TRAIL_MAX_POINTS):
+    def __init__(
+        self,
+        window_s: float = TRAIL_WINDOW_S,
+        max_points: int = TRAIL_MAX_POINTS,
+        interval_s: float = TRAIL_INTERVAL_S,
+    ):
         window_s = float(window_s)
         if not (math.isfinite(window_s) and window_s > 0.0):
             raise ValueError("window_s must be a finite time > 0 s, got %r" % window_s)
         if isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 2:
             raise ValueError("max_points must be an integer >= 2, got %r" % (max_points,))
+        interval_s = float(interval_s)
+        if not (math.isfinite(interval_s) and 0.0 <= interval_s < window_s):
+            raise ValueError("interval_s must be a time in [0, window_s) s, got %r" % interval_s)
         self.window_s = window_s
         self.max_points = max_points
+        self.interval_s = interval_s
         self._paths: dict[str, deque[tuple[float, float, float, float]]] = {}
 
     def add(self, t_s: float, robot_id: str, pose: Iterable[float]) -> None:
-        """Append ``robot_id``'s ``pose`` ``(x_m, y_m, theta_rad)`` at ``t_s`` (s) and drop
-        its poses older than ``t_s - window_s``.  A time before the robot's newest one (a
-        replay that went back, a restarted clock) starts its path afresh.  A pose that is
-        not three finite numbers raises ValueError."""
+        """Add ``robot_id``'s ``pose`` ``(x_m, y_m, theta_rad)`` at ``t_s`` (s) as its
+        newest and drop its poses older than ``t_s - window_s``.  The newest pose so far is
+        replaced by it, not kept, while that pose is less than ``interval_s`` after the
+        one before it (so the kept poses are ``interval_s`` apart, the newest ahead).
+        A time before the robot's newest one (a replay that went back, a restarted clock)
+        starts its path afresh.  A pose that is not three finite numbers raises
+        ValueError."""
         p = _triple(pose)
         if p is None:
             raise ValueError(
@@ -266,7 +285,11 @@ class Trails:
             path = self._paths[robot_id] = deque(maxlen=self.max_points)
         elif path and t_s < path[-1][0]:
             path.clear()
-        path.append((t_s, p[0], p[1], p[2]))
+        point = (t_s, p[0], p[1], p[2])
+        if len(path) >= 2 and path[-1][0] - path[-2][0] < self.interval_s - 1e-9:
+            path[-1] = point
+        else:
+            path.append(point)
         self._prune(path, t_s)
 
     def _prune(self, path: deque[tuple[float, float, float, float]], now_s: float) -> None:

@@ -243,7 +243,7 @@ def test_the_trail_holds_the_last_20_s():
 
 
 def test_the_trail_is_bounded_and_restarts_when_time_goes_back():
-    trails = scene.Trails(max_points=50)
+    trails = scene.Trails(max_points=50, interval_s=0.0)
     for k in range(200):
         trails.add(k / 1000.0, "r1", (k, 0.0, 0.0))
     assert len(trails.points("r1")) == 50
@@ -256,6 +256,21 @@ def test_the_trail_is_bounded_and_restarts_when_time_goes_back():
         trails.add(1.0, "r1", (0.0, math.nan, 0.0))
     with pytest.raises(ValueError, match="window_s"):
         scene.Trails(window_s=0.0)
+
+
+def test_the_trail_keeps_one_pose_per_interval_and_the_newest():
+    trails = scene.Trails()
+    assert trails.interval_s == 0.1
+    for k in range(2401):  # 60 s at 40 Hz
+        trails.add(k / 40.0, "r1", (0.001 * k, 0.0, 0.0))
+    points = trails.points("r1")
+    assert points[-1] == (60.0, 2.4, 0.0, 0.0)  # the head of the path is the robot
+    assert points[0][0] >= 40.0
+    gaps = [b[0] - a[0] for a, b in zip(points[:-2], points[1:-1])]
+    assert min(gaps) >= 0.1 - 1e-9 and max(gaps) <= 0.125 + 1e-9
+    assert len(points) <= 20 / 0.1 + 2
+    with pytest.raises(ValueError, match="interval_s"):
+        scene.Trails(interval_s=-1.0)
 
 
 def robots_at(cluster, r):
