@@ -398,3 +398,53 @@ def test_no_entity_id_can_clash_with_a_robot_id():
     robot_ids = {eid for eid, e in found.items() if meta(e)["kind"] == "robot"}
     assert robot_ids == {"arena"}
     assert all("/" in eid for eid in set(found) - robot_ids)
+
+
+def test_the_messages_go_into_mcap_with_the_sdks_schema_and_read_back(tmp_path):
+    """What a recording needs (the mcap library, as protocol/recording.py writes): the
+    schema name, encoding and FileDescriptorSet from the SDK, the message bytes from
+    ``encode()``; read back with the mcap reader and decoded with protobuf."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    st = status({"r1": {"ok": True, "present": True, "pose": [0.25, -0.5, 1.25]}})
+    messages = {
+        "/scene": scene.scene_update(2.5, {}, st, None),
+        "/tf": scene.frame_transforms(2.5, {}, st),
+    }
+    path = tmp_path / "scene.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        for topic, msg in messages.items():
+            schema = type(msg).get_schema()
+            schema_id = writer.register_schema(
+                name=schema.name, encoding=schema.encoding, data=schema.data
+            )
+            channel_id = writer.register_channel(
+                topic=topic, message_encoding="protobuf", schema_id=schema_id
+            )
+            writer.add_message(
+                channel_id=channel_id, log_time=2_500_000_000, data=msg.encode(), publish_time=0
+            )
+        writer.finish()
+    with open(path, "rb") as stream:
+        read = {
+            channel.topic: (schema, channel, message)
+            for schema, channel, message in make_reader(stream).iter_messages()
+        }
+    assert {t: (s.name, s.encoding, c.message_encoding) for t, (s, c, _) in read.items()} == {
+        "/scene": ("foxglove.SceneUpdate", "protobuf", "protobuf"),
+        "/tf": ("foxglove.FrameTransforms", "protobuf", "protobuf"),
+    }
+    decoded = {}
+    for topic, (schema, _, message) in read.items():  # with the schema the file holds
+        pool = descriptor_pool.DescriptorPool()
+        for f in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+            pool.Add(f)
+        cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+        decoded[topic] = cls.FromString(message.data)
+    robot = {e.id: e for e in decoded["/scene"].entities}["r1"]
+    assert robot.cylinders[0].pose.position.x == 0.25
+    assert angle_diff(yaw(robot.cylinders[0].pose.orientation), 1.25) < TOL
+    assert [t.child_frame_id for t in decoded["/tf"].transforms] == ["r1", "cluster"]
