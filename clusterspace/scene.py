@@ -562,7 +562,11 @@ def scene_update(
         flags = entry.get("flags")
         if not isinstance(flags, (list, tuple)):
             flags = list(getattr(robots.get(rid), "flags", None) or ())
-        metadata = [("kind", "robot"), ("condition", condition), ("flags", ",".join(flags))]
+        metadata = [
+            ("kind", "robot"),
+            ("condition", condition),
+            ("flags", ",".join(str(f) for f in flags)),
+        ]
         for key in ("ok", "present", "safety", "member"):
             if key in entry:
                 metadata.append((key, str(entry[key]).lower()))

@@ -153,6 +153,14 @@ def test_the_state_pose_wins_over_the_status_entry_and_body_radius_is_per_robot(
     assert abs(body.size.x - 0.14) < TOL and abs(body.size.y - 0.14) < TOL
 
 
+def test_odd_status_values_are_shown_not_fatal():
+    # a status entry's list may hold any scalar (docs/protocol.md): shown as text
+    st = status({"r1": {"ok": True, "present": True, "pose": [0, 0, 0], "flags": [1, None]}})
+    found = entities(scene.scene_update(1.0, {}, st, None))
+    assert meta(found["r1"])["flags"] == "1,None"
+    assert meta(found["r1"])["condition"] == "ok"
+
+
 def test_without_a_status_a_robot_is_judged_by_its_own_flags():
     robots = {
         "a": state("a", (0, 0, 0)),
