@@ -113,7 +113,7 @@ BASE_SEED = 17
 
 #: number of cases per category (full campaign, quick mode)
 FULL_COUNTS = {"random": 500, "swap": 100, "obstacles": 100}
-QUICK_COUNTS = {"random": 4, "swap": 2, "obstacles": 2}
+QUICK_COUNTS = {"random": 3, "swap": 2, "obstacles": 2}  # (quick: no 10-robot random case)
 #: which base cases also run under faults: index % every == 0
 FAULT_EVERY = {"random": 8, "swap": 5, "obstacles": 5}
 #: robots per random case (cycled) and per swap case (cycled: 10 robots weighted)

@@ -45,8 +45,10 @@ ROUTER_RECOVERY_S = 2.5
 #: not stop travels FAULT_S * 0.1 m/s = 0.4 m)
 STOP_MARGIN_M = 0.01
 #: from the coordinator going ``degraded`` to judging how the other robot behaves, s (it
-#: is driving, maybe turning, when the fault starts: its wheels ramp down meanwhile)
-SETTLE_S = 0.5
+#: is driving, maybe turning, when the fault starts: its wheels ramp down meanwhile; from
+#: 0.5 s a fresh-clone CI run once saw 0.0502 rad of that ramp, from 1 s on a holding robot
+#: turns at most ~0.006 rad, and the window left, ~3 s, still shows one that keeps turning)
+SETTLE_S = 1.0
 #: the proxied robot
 CUT_OFF = "r1"
 #: the robot on a direct connection to the router
