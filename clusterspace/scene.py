@@ -403,11 +403,10 @@ def _robot_entity(
                 text=label,
             )
         )
-    return SceneEntity(
-        timestamp=ts,
-        frame_id=WORLD_FRAME,
-        id=entity_id,
-        metadata=[KeyValuePair(key=k, value=v) for k, v in metadata],
+    return _entity(
+        ts,
+        entity_id,
+        metadata,
         cylinders=[
             CylinderPrimitive(
                 pose=_pose(x, y, 0.5 * BODY_HEIGHT_M, theta),
@@ -453,16 +452,27 @@ def _line(points: list[Point3], rgba: Sequence[float], loop: bool = False) -> Li
     )
 
 
+def _entity(ts: Timestamp, entity_id: str, metadata, **primitives) -> SceneEntity:
+    """A ``SceneEntity`` ``entity_id`` in the world frame at ``ts`` with ``metadata`` (pairs
+    of str) and its primitives (``cylinders=[...]``, ``lines=[...]``, ...)."""
+    return SceneEntity(
+        timestamp=ts,
+        frame_id=WORLD_FRAME,
+        id=entity_id,
+        metadata=[KeyValuePair(key=k, value=v) for k, v in metadata],
+        **primitives,
+    )
+
+
 def _world_entities(ts: Timestamp, world: World) -> list[SceneEntity]:
     out = []
     for circle in world.circles:
         cx, cy = circle.center_m
         out.append(
-            SceneEntity(
-                timestamp=ts,
-                frame_id=WORLD_FRAME,
-                id="obstacle/" + circle.name,
-                metadata=[KeyValuePair(key="kind", value="obstacle")],
+            _entity(
+                ts,
+                "obstacle/" + circle.name,
+                [("kind", "obstacle")],
                 cylinders=[
                     CylinderPrimitive(
                         pose=_pose(cx, cy, 0.5 * OBSTACLE_HEIGHT_M),
@@ -482,11 +492,10 @@ def _world_entities(ts: Timestamp, world: World) -> list[SceneEntity]:
         for k in range(1, len(corners) - 1):
             fan += [corners[0], corners[k], corners[k + 1]]
         out.append(
-            SceneEntity(
-                timestamp=ts,
-                frame_id=WORLD_FRAME,
-                id="obstacle/" + polygon.name,
-                metadata=[KeyValuePair(key="kind", value="obstacle")],
+            _entity(
+                ts,
+                "obstacle/" + polygon.name,
+                [("kind", "obstacle")],
                 triangles=[
                     TriangleListPrimitive(
                         pose=_pose(0.0, 0.0), points=fan, color=_color(OBSTACLE_COLOR)
@@ -504,11 +513,10 @@ def _world_entities(ts: Timestamp, world: World) -> list[SceneEntity]:
             Point3(x=a.x_min_m, y=a.y_max_m, z=0.0),
         ]
         out.append(
-            SceneEntity(
-                timestamp=ts,
-                frame_id=WORLD_FRAME,
-                id="world/arena",
-                metadata=[KeyValuePair(key="kind", value="arena")],
+            _entity(
+                ts,
+                "world/arena",
+                [("kind", "arena")],
                 lines=[_line(corners, ARENA_COLOR, loop=True)],
             )
         )
@@ -594,11 +602,10 @@ def scene_update(
             rgba = COLORS[conditions.get(rid, "missing")][:3] + (TRAIL_ALPHA,)
             points = [Point3(x=p[1], y=p[2], z=0.0) for p in path]
             entities.append(
-                SceneEntity(
-                    timestamp=ts,
-                    frame_id=WORLD_FRAME,
-                    id="trail/" + rid,
-                    metadata=[KeyValuePair(key="kind", value="trail")],
+                _entity(
+                    ts,
+                    "trail/" + rid,
+                    [("kind", "trail")],
                     lines=[_line(points, rgba)],
                 )
             )
@@ -606,11 +613,10 @@ def scene_update(
     if centre is not None:
         x_c, y_c, q_c = centre
         entities.append(
-            SceneEntity(
-                timestamp=ts,
-                frame_id=WORLD_FRAME,
-                id="reference/cluster",
-                metadata=[KeyValuePair(key="kind", value="reference")],
+            _entity(
+                ts,
+                "reference/cluster",
+                [("kind", "reference")],
                 spheres=[
                     SpherePrimitive(
                         pose=_pose(x_c, y_c, 0.0, q_c),
@@ -633,15 +639,10 @@ def scene_update(
     for rid, (x, y) in formation_targets(status, members).items():
         radius = float(radii.get(rid) or DEFAULT_BODY_RADIUS_M)
         entities.append(
-            SceneEntity(
-                timestamp=ts,
-                frame_id=WORLD_FRAME,
-                id="target/" + rid,
-                metadata=[
-                    KeyValuePair(key="kind", value="target"),
-                    KeyValuePair(key="x_m", value=repr(x)),
-                    KeyValuePair(key="y_m", value=repr(y)),
-                ],
+            _entity(
+                ts,
+                "target/" + rid,
+                [("kind", "target"), ("x_m", repr(x)), ("y_m", repr(y))],
                 lines=[_line(_ring(x, y, radius), REFERENCE_COLOR, loop=True)],
             )
         )
