@@ -56,7 +56,7 @@ from protocol import codec, keys
 from protocol.errors import DecodeError, LinkError
 from protocol.faults import FLAG_FAULT
 from protocol.rejects import RejectCounter
-from protocol.seq_window import RESTART_SEQ_GAP, WINDOW_S, SeqWindow
+from protocol.seq_window import RESTART_SEQ_GAP, WINDOW_S, SeqWindow, implausible_jump
 
 log = logging.getLogger(__name__)
 
@@ -71,11 +71,6 @@ STATUS_STALE_MIN_S = 1.0
 STATUS_STALE_PERIODS = 3.0
 #: one notice per robot about its restarts in this long at most, s
 RESTART_NOTICE_S = 5.0
-#: the fastest an agent publishes states, Hz, and the states its ``seq`` may skip on top of
-#: that: a larger jump after a silence is a restarted agent, not lost states (the
-#: coordinator's rule, :data:`coordinator.track.MAX_STATE_RATE_HZ`)
-MAX_STATE_RATE_HZ = 1000.0
-STATE_JUMP_SLACK = 1000
 #: missing seqs remembered per robot, so that one arriving late is not counted lost
 MISSING_MEMORY = 4 * RESTART_SEQ_GAP
 #: default refresh period of the table, s
@@ -200,8 +195,8 @@ class WatchModel:
             # nothing in the window to compare with (a silence longer than it): the
             # coordinator's rule -- further back than a reordering, or further ahead
             # than the agent can have published since its newest state
-            allowed = MAX_STATE_RATE_HZ * max(0.0, recv_s - track.newest_seq_s)
-            if seq + RESTART_SEQ_GAP < newest or seq - newest - 1 > allowed + STATE_JUMP_SLACK:
+            jumped = implausible_jump(seq, newest, recv_s - track.newest_seq_s)
+            if seq + RESTART_SEQ_GAP < newest or jumped:
                 restarted_from = newest
                 window.reset()
                 window.add(recv_s, seq)

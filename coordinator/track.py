@@ -15,7 +15,7 @@ import math
 
 from protocol.mathutil import integrate_arc
 from protocol.messages import Info, State
-from protocol.seq_window import SeqWindow
+from protocol.seq_window import SeqWindow, implausible_jump
 
 #: window of the per-robot state rate and loss figures, s
 RATE_WINDOW_S = 2.0
@@ -25,13 +25,6 @@ RTT_SAMPLES = 15
 SENT_MEMORY = 128
 #: longest forward prediction of the delay compensation, s
 MAX_PREDICTION_S = 0.5
-#: the fastest an agent publishes states (its ``state_period_s`` is at least 1 ms), Hz:
-#: a ``seq`` further ahead than that rate since the robot's newest state allows is not
-#: that agent's next state (a restarted agent, numbering from its start time in
-#: microseconds, or a forged frame)
-MAX_STATE_RATE_HZ = 1000.0
-#: states a ``seq`` may skip on top of that (start-up, clock granularity)
-STATE_JUMP_SLACK = 1000
 
 
 class RobotTrack:
@@ -112,12 +105,11 @@ class RobotTrack:
 
     def implausible(self, seq: int, now_s: float) -> bool:
         """True if state ``seq`` received at ``now_s`` skips more states than the robot can
-        have published since its newest one (:data:`MAX_STATE_RATE_HZ`), so it is not
-        the same incarnation's next state.  False before the first state."""
+        have published since its newest one (:func:`protocol.seq_window.implausible_jump`),
+        so it is not the same incarnation's next state.  False before the first state."""
         if self.state is None or self.received_s is None:
             return False
-        allowed = MAX_STATE_RATE_HZ * max(0.0, now_s - self.received_s) + STATE_JUMP_SLACK
-        return seq - self.state.seq - 1 > allowed
+        return implausible_jump(seq, self.state.seq, now_s - self.received_s)
 
     def restart(self) -> None:
         """Forget the previous incarnation's states (its ``seq`` numbering)."""

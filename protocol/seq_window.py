@@ -54,6 +54,23 @@ RESTART_SEQ_GAP = 50
 RESTART_SEQ_JUMP = 100000
 
 
+#: the fastest an agent publishes states (its ``state_period_s`` is at least 1 ms), Hz: a
+#: ``seq`` further ahead than that rate since the sender's newest frame allows is not that
+#: sender's next frame (a restarted agent, numbering from its start time in microseconds,
+#: or a forged frame); the coordinator and ``cluster watch`` both judge by it
+MAX_STATE_RATE_HZ = 1000.0
+#: frames a ``seq`` may skip on top of that (start-up, clock granularity)
+STATE_JUMP_SLACK = 1000
+
+
+def implausible_jump(seq: int, newest_seq: int, elapsed_s: float) -> bool:
+    """True if ``seq`` skips more frames after ``newest_seq`` than a sender can have
+    published in the ``elapsed_s`` seconds since it (:data:`MAX_STATE_RATE_HZ` plus
+    :data:`STATE_JUMP_SLACK`)."""
+    allowed = MAX_STATE_RATE_HZ * max(0.0, elapsed_s) + STATE_JUMP_SLACK
+    return seq - newest_seq - 1 > allowed
+
+
 class SeqWindow:
     """The ``(receive time, seq)`` of one sender's frames of the last ``window_s`` (s),
     and their rate and loss (see the module docstring for the exact meaning)."""

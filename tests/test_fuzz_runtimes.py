@@ -24,7 +24,6 @@ from agents.runtime import AgentRuntime
 from agents.watchdog import FAULT_MAX_SEQ_JUMP, FAULT_REPLAY_KEPT, FAULT_REPLAY_SPAN, MAX_SEQ_JUMP
 from coordinator.modes import Mode
 from coordinator.runtime import REJOIN_WINDOW_S
-from coordinator.track import MAX_STATE_RATE_HZ, STATE_JUMP_SLACK
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError
 from protocol.faults import LinkFaults
@@ -32,6 +31,7 @@ from protocol.faulty_link import FaultyAgentLink
 from protocol.inproc import InProcBus
 from protocol.link import CMD, FAULT
 from protocol.messages import Cmd, Fault, Info, State, Status
+from protocol.seq_window import MAX_STATE_RATE_HZ, STATE_JUMP_SLACK
 from tests.coordinator.test_runtime import Lockstep
 
 pytestmark = pytest.mark.slow
