@@ -345,12 +345,7 @@ class AgentRuntime(object):
         except ConfigError as exc:
             self.rejected.reject("bad_fault", str(exc))
             return
-        window = self._fault_window
-        if not window.offer(msg.seq, now_s):
-            self.rejected.reject(
-                "fault_" + window.refusal,
-                "fault frame seq %d (newest accepted %d)" % (msg.seq, window.newest),
-            )
+        if not self._fault_window.admit(msg.seq, now_s, self.rejected):
             return
         apply = getattr(self.link, "apply_fault", None)
         if apply is None and self._fault_layer:

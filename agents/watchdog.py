@@ -175,6 +175,18 @@ class FaultReplayWindow(object):
         self._seen = []  # accepted seqs, oldest first, at most ``kept``
         self._accepted_s = None
 
+    def admit(self, seq, now_s, rejected, label="fault frame"):
+        """:meth:`offer` ``seq`` at ``now_s``; on a refusal count it in ``rejected`` (a
+        :class:`protocol.rejects.RejectCounter`) as ``fault_<refusal>``, naming ``label``
+        and the seqs.  Returns True if the frame is taken."""
+        if self.offer(seq, now_s):
+            return True
+        rejected.reject(
+            "fault_" + self.refusal,
+            "%s seq %d (newest accepted %d)" % (label, seq, self.newest),
+        )
+        return False
+
     def offer(self, seq, now_s):
         """Offer a frame's ``seq`` received at local time ``now_s`` (s); True if it is
         taken (and then remembered), False if refused (``refusal`` says why)."""

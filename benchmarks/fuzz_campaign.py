@@ -85,7 +85,7 @@ from clusterspace.up import wait_for_port as _port_open
 from protocol import codec, keys
 from protocol.errors import ConfigError, DecodeError
 from protocol.faults import LinkFaults
-from protocol.messages import Cmd, Fault, Info, State, Status
+from protocol.messages import Cmd, Fault, Info, State, Status, wall_clock_seq
 from protocol.udp_frames import (
     CHANNEL_CODES,
     GATEWAY,
@@ -708,7 +708,7 @@ def campaign(frames, seed, rate_hz, log_dir, say, control=False):
             cluster,
         )
         session = open_tool_session(router, connect_timeout_ms=None)
-        t0_us = int(time.time() * 1e6)  # every coordinator command seq is above this
+        t0_us = wall_clock_seq()  # every coordinator command seq is above this
         watcher = Watcher(session, cluster, t0_us)
         procs.cluster(
             "coordinator", *coordinator_args(router, cluster, CLUSTER_ROBOTS, plan.coordinator_set)

@@ -223,13 +223,8 @@ class Gateway:
         except (DecodeError, ConfigError) as exc:
             self.rejected.reject("bad_fault", str(exc))
             return
-        window = robot.fault_window
-        if not window.offer(msg.seq, now_s):
-            self.rejected.reject(
-                "fault_" + window.refusal,
-                "fault frame of %s seq %d (newest accepted %d)"
-                % (robot.robot_id, msg.seq, window.newest),
-            )
+        label = "fault frame of %s" % robot.robot_id
+        if not robot.fault_window.admit(msg.seq, now_s, self.rejected, label):
             return
         try:
             robot.link.apply_fault(msg.spec, now_s)
